@@ -1,0 +1,351 @@
+"""Polynomial-shape IK as a CasADi nonlinear program (DESIGN.md section 2).
+
+Unknowns: the joint angles ``q`` (rad, ``N + 1``) and the coefficients
+``a = (a0, ..., am)`` of the configuration polynomial, ``m = 2 + k`` for
+``k`` critical points. With ``p_j(q)`` the world positions of the shoulder,
+the pitch joints and the tip (forward kinematics from Pinocchio, see
+:mod:`planner.kinematics`) and ``(X_j, Z_j)`` their in-plane coordinates at
+azimuth ``q0``::
+
+    minimise    sum_i w_i (q_i - q_ref,i)^2                    (continuity)
+    subject to  p_tip(q) = p*                                   (3 equations)
+                a0 = 0                                          (through the shoulder)
+                Z_j - P_a(X_j) = 0,   j = 1..N                  (joints and tip on the curve)
+                Z_ci - P_a(X_ci) = 0, i = 1..k                  (through every critical point)
+                X_{j+1} - X_j >= delta                          (the curve is a graph over X)
+                q_lower <= q <= q_upper                         (joint limits)
+                d(link_l, obstacle_o) >= margin                 (clearance mode only)
+
+The equalities are square (``N + k + 3`` unknowns once ``a0`` is fixed), so
+solutions are isolated and the objective picks the one nearest ``q_ref``.
+The NLP is built once per ``(N, k, n_obstacles)`` and solved many times
+with new parameters ``(p*, critical points, q_ref, obstacles)``,
+warm-started from the previous solution (primal and dual).
+
+Solvers: ``"ipopt"`` (interior point, handles the inequalities) or
+``"newton"`` (CasADi's Newton rootfinder on the square equality system from
+the warm start, then the inequalities are checked; the fast path for a
+control loop, which falls back to IPOPT when a check fails).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from planner.ik.result import IKResult, check_solution, failure, reachability, validate_inputs
+from planner.kinematics import SymbolicKinematics, chain_points_function
+from planner.shape import degree_for, to_plane
+from robots.arm import Arm
+
+
+def _segment_point_distance(p, a, b):
+    """Distance (m) from point ``p`` to segment ``[a, b]`` as a CasADi expression."""
+    ab = b - a
+    t = ca.dot(p - a, ab) / (ca.dot(ab, ab) + 1e-12)
+    t = ca.fmin(1.0, ca.fmax(0.0, t))
+    d = p - (a + t * ab)
+    return ca.sqrt(ca.dot(d, d) + 1e-12)
+
+
+def initial_guess(arm: Arm, target: np.ndarray, bulge: float = 1.0) -> np.ndarray:
+    """A configuration whose chain follows a circular arc of the chain's length from the shoulder towards ``target``.
+
+    ``bulge = +1`` arches the arc upwards, ``-1`` downwards. The arc's
+    chord is the shoulder-target segment; its angle ``theta`` solves
+    ``sin(theta/2) / (theta/2) = |chord| / L``. Used as the cold start.
+    """
+    q0 = float(np.arctan2(target[1], target[0]))
+    X, Z = to_plane(target, q0, arm.shoulder_height)
+    chord = float(np.hypot(X, Z))
+    L = arm.reach
+    ratio = min(chord / L, 1.0 - 1e-9)
+    lo, hi = 1e-9, 2 * np.pi - 1e-9  # sin(x/2)/(x/2) decreasing on (0, 2 pi)
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if np.sin(mid / 2) / (mid / 2) > ratio:
+            lo = mid
+        else:
+            hi = mid
+    theta = min(0.5 * (lo + hi), np.deg2rad(150))
+    alpha = np.arctan2(Z, X)
+    s = np.concatenate([[0.0], np.cumsum(arm.link_lengths)]) / L  # arc-length fractions
+    # tangent direction along the arc rotates by theta from start to end
+    start_dir = alpha + bulge * theta / 2
+    phis = start_dir - bulge * theta * (0.5 * (s[:-1] + s[1:]))
+    q = np.zeros(arm.nq)
+    q[0] = q0
+    q[1:] = -np.diff(np.concatenate([[0.0], phis]))
+    return np.clip(q, arm.limits.lower, arm.limits.upper)
+
+
+def fit_coefficients(arm: Arm, q: np.ndarray, degree: int) -> np.ndarray:
+    """Least-squares polynomial through the chain of ``q`` with ``a0 = 0`` (a warm start for ``a``)."""
+    xz = to_plane(arm.chain_points(q), float(q[0]), arm.shoulder_height)
+    V = np.vander(xz[1:, 0], degree + 1, increasing=True)[:, 1:]
+    a = np.linalg.lstsq(V, xz[1:, 1], rcond=None)[0]
+    return np.concatenate([[0.0], a])
+
+
+class PolynomialIK:
+    """Build once, solve many: the polynomial-shape IK NLP of the module docstring.
+
+    Args:
+        arm: an N-link planar arm from :func:`robots.nlink_arm`.
+        n_critical: number ``k`` of critical points the curve must pass through.
+        solver: ``"ipopt"`` or ``"newton"``.
+        n_obstacles: number of capsule obstacles for clearance constraints (0: paper mode).
+        clearance: minimum link-obstacle distance in clearance mode, m.
+        samples_per_link: points per link where clearance is imposed.
+        weights: objective weights per joint (default 1).
+        min_radius: targets closer to the base axis than this (m) are refused;
+            default 10 % of the reach.
+        ee_tolerance, shape_tolerance: success thresholds of the independent check, m.
+        delta: minimum X step between consecutive joints, m.
+        solver_options: extra IPOPT options.
+    """
+
+    def __init__(
+        self,
+        arm: Arm,
+        n_critical: int = 0,
+        solver: str = "ipopt",
+        *,
+        n_obstacles: int = 0,
+        clearance: float = 0.0,
+        samples_per_link: int = 9,
+        weights: Sequence[float] | None = None,
+        min_radius: float | None = None,
+        ee_tolerance: float = 1e-6,
+        shape_tolerance: float = 1e-6,
+        delta: float | None = None,
+        solver_options: dict | None = None,
+    ):
+        if not arm.is_planar_chain:
+            raise ValueError(f"PolynomialIK needs an N-link planar arm, got {arm.name}")
+        if solver not in ("ipopt", "newton"):
+            raise ValueError(f"solver must be 'ipopt' or 'newton', got {solver!r}")
+        if n_critical < 0 or n_obstacles < 0:
+            raise ValueError("n_critical and n_obstacles must be >= 0")
+        self.arm = arm
+        self.n_critical = int(n_critical)
+        self.n_obstacles = int(n_obstacles)
+        self.clearance = float(clearance)
+        self.samples_per_link = int(samples_per_link)
+        self.solver_name = solver
+        self.degree = degree_for(self.n_critical)
+        self.min_radius = 0.1 * arm.reach if min_radius is None else float(min_radius)
+        self.ee_tolerance = ee_tolerance
+        self.shape_tolerance = shape_tolerance
+        self.delta = 1e-3 * float(np.min(arm.link_lengths)) if delta is None else float(delta)
+        nq, m = arm.nq, self.degree
+        self.weights = np.ones(nq) if weights is None else np.asarray(weights, dtype=float)
+        if self.weights.shape != (nq,) or np.any(self.weights < 0):
+            raise ValueError(f"weights must be {nq} non-negative numbers")
+        self.kinematics = SymbolicKinematics(arm.model)
+        self._chain = chain_points_function(self.kinematics, arm.tip_frame)
+        self._build(nq, m, samples_per_link, solver_options or {})
+        self._last: dict | None = None  # warm start: x, lam_x, lam_g
+
+    # ------------------------------------------------------------------ build
+    def _build(self, nq: int, m: int, samples_per_link: int, extra: dict) -> None:
+        arm, k, n_obs = self.arm, self.n_critical, self.n_obstacles
+        q = ca.SX.sym("q", nq)
+        a = ca.SX.sym("a", m + 1)
+        target = ca.SX.sym("target", 3)
+        crit = ca.SX.sym("crit", 3, k) if k else ca.SX(3, 0)
+        qref = ca.SX.sym("qref", nq)
+        w = ca.SX.sym("w", nq)
+        obs = ca.SX.sym("obs", 7, n_obs) if n_obs else ca.SX(7, 0)
+        h = arm.shoulder_height
+        pts = self._chain(q)  # 3 x (N+1)
+        c0, s0 = ca.cos(q[0]), ca.sin(q[0])
+        X = c0 * pts[0, :] + s0 * pts[1, :]
+        Z = pts[2, :] - h
+
+        def P(x):
+            return sum(a[i] * x**i for i in range(m + 1))
+
+        eq = [pts[:, -1] - target]
+        eq += [ca.vec(Z[1:] - ca.horzcat(*[P(X[j]) for j in range(1, X.shape[1])]))]
+        for i in range(k):
+            Xc = c0 * crit[0, i] + s0 * crit[1, i]
+            eq.append(crit[2, i] - h - P(Xc))
+        g_eq = ca.vertcat(*eq)
+        n_eq = g_eq.shape[0]
+        ineq = [ca.vec(X[1:] - X[:-1])]
+        lb_in = [np.full(X.shape[1] - 1, self.delta)]
+        if n_obs:
+            r_link = arm.link_radius
+            fr = np.linspace(0.0, 1.0, samples_per_link)
+            dists = []
+            for o in range(n_obs):
+                A, B, r = obs[0:3, o], obs[3:6, o], obs[6, o]
+                for j in range(pts.shape[1] - 1):
+                    for f in fr:
+                        p = (1 - f) * pts[:, j] + f * pts[:, j + 1]
+                        dists.append(_segment_point_distance(p, A, B) - r - r_link)
+            ineq.append(ca.vertcat(*dists))
+            lb_in.append(np.full(len(dists), self.clearance))
+        g_in = ca.vertcat(*ineq)
+        x = ca.vertcat(q, a)
+        p_all = ca.vertcat(target, ca.vec(crit), qref, w, ca.vec(obs))
+        f = ca.sum1(w * (q - qref) ** 2)
+        self._n_eq = n_eq
+        self._lbg = np.concatenate([np.zeros(n_eq)] + lb_in)
+        self._ubg = np.concatenate([np.zeros(n_eq), np.full(g_in.shape[0], np.inf)])
+        lbx = np.concatenate([arm.limits.lower, [0.0], np.full(m, -np.inf)])
+        ubx = np.concatenate([arm.limits.upper, [0.0], np.full(m, np.inf)])
+        self._lbx, self._ubx = lbx, ubx
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.tol": 1e-12,
+            "ipopt.constr_viol_tol": 1e-11,
+            "ipopt.acceptable_tol": 1e-9,
+            "ipopt.acceptable_constr_viol_tol": 1e-10,
+            "ipopt.max_iter": 300,
+            "error_on_fail": False,
+        }
+        opts.update(extra)
+        nlp = {"x": x, "p": p_all, "f": f, "g": ca.vertcat(g_eq, g_in)}
+        self._nlp_solver = ca.nlpsol("polyshape_ik", "ipopt", nlp, opts)
+        if self.solver_name == "newton":
+            # square system in (q, a1..am): equalities with a0 = 0 substituted
+            y = ca.SX.sym("y", nq + m)
+            residual = ca.substitute(g_eq, x, ca.vertcat(y[:nq], 0, y[nq:]))
+            p_root = ca.vertcat(target, ca.vec(crit))
+            resid_fun = ca.Function("resid", [y, p_root], [residual])
+            self._root = ca.rootfinder(
+                "polyshape_newton", "newton", resid_fun,
+                {"abstol": 1e-13, "max_iter": 30, "error_on_fail": False},
+            )
+            self._ineq_fun = ca.Function("ineq", [x, p_all], [g_in])
+        self._p_size = p_all.shape[0]
+
+    # ------------------------------------------------------------------ solve
+    def _params(self, target, crit, qref, obstacles) -> np.ndarray:
+        obs = np.zeros((7, self.n_obstacles))
+        for o, ob in enumerate(obstacles):
+            A, B, r = ob.capsule() if hasattr(ob, "capsule") else ob
+            obs[:, o] = np.concatenate([np.asarray(A, float), np.asarray(B, float), [float(r)]])
+        return np.concatenate([target, crit.ravel(), qref, self.weights, obs.T.ravel()])
+
+    def reset(self) -> None:
+        """Forget the warm start."""
+        self._last = None
+
+    def solve(self, target, critical_points=(), q_init=None, *, obstacles=()) -> IKResult:
+        """Solve for ``target`` (world, m) through ``critical_points`` ((k, 3), world, m).
+
+        ``q_init`` is both the initial guess and the continuity reference
+        ``q_ref``; without it the previous solution is used, or the arc
+        guess of :func:`initial_guess` on the first call. ``obstacles`` are
+        ``n_obstacles`` capsules ``(A, B, radius)`` or objects with a
+        ``capsule()`` method (clearance mode).
+
+        Raises:
+            ValueError: malformed arguments (shapes, NaN, wrong counts).
+        """
+        arm = self.arm
+        t_start = time.perf_counter()
+        target, crit, qi = validate_inputs(arm, target, critical_points, q_init, self.n_critical)
+        obstacles = list(obstacles)
+        if len(obstacles) != self.n_obstacles:
+            raise ValueError(f"this solver was built for {self.n_obstacles} obstacle(s), got {len(obstacles)}")
+        bad = reachability(arm, target, self.min_radius)
+        if bad is not None:
+            return failure(arm, self.degree, bad[0], bad[1], solve_time=time.perf_counter() - t_start)
+        use_warm = qi is None and self._last is not None
+        if qi is None:
+            qi = self._last["x"][: arm.nq] if use_warm else initial_guess(arm, target)
+        # keep the base angle on the target's azimuth branch nearest the guess
+        az = float(np.arctan2(target[1], target[0]))
+        q_guess = qi.copy()
+        q_guess[0] = az
+        p = self._params(target, crit, qi, obstacles)
+        x0 = np.concatenate([q_guess, fit_coefficients(arm, q_guess, self.degree)])
+        if use_warm:
+            x0[arm.nq:] = self._last["x"][arm.nq:]
+        iterations = 0
+        x_sol = None
+        status = ""
+        if self.solver_name == "newton":
+            y0 = np.concatenate([x0[: arm.nq], x0[arm.nq + 1:]])
+            y = np.asarray(self._root(y0, np.concatenate([target, crit.ravel()]))).ravel()
+            cand = np.concatenate([y[: arm.nq], [0.0], y[arm.nq:]])
+            stats = self._root.stats()
+            iterations = int(stats.get("n_iter", 0) or 0)
+            g_in = np.asarray(self._ineq_fun(cand, p)).ravel()
+            ok = (
+                stats.get("success", False)
+                and np.all(np.isfinite(cand))
+                and np.all(g_in >= self._lbg[self._n_eq:] - 1e-12)
+                and np.all(cand[: arm.nq] >= arm.limits.lower)
+                and np.all(cand[: arm.nq] <= arm.limits.upper)
+            )
+            if ok:
+                x_sol, status = cand, "newton: converged"
+        if x_sol is None:
+            kw = dict(x0=x0, p=p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
+            if use_warm:
+                kw.update(lam_x0=self._last["lam_x"], lam_g0=self._last["lam_g"])
+            sol = self._nlp_solver(**kw)
+            st = self._nlp_solver.stats()
+            iterations += int(st.get("iter_count", 0))
+            status = st.get("return_status", "unknown")
+            x_sol = np.asarray(sol["x"]).ravel()
+            solver_ok = bool(st.get("success", False)) or status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+            if solver_ok:
+                self._last = {"x": x_sol, "lam_x": np.asarray(sol["lam_x"]).ravel(),
+                              "lam_g": np.asarray(sol["lam_g"]).ravel()}
+        else:
+            if self._last is not None:
+                self._last = {**self._last, "x": x_sol}
+            else:
+                self._last = {"x": x_sol, "lam_x": np.zeros(len(x_sol)), "lam_g": np.zeros(len(self._lbg))}
+        return self._finish(x_sol, target, crit, obstacles, status, iterations, t_start)
+
+    def _finish(self, x_sol, target, crit, obstacles, status, iterations, t_start) -> IKResult:
+        arm = self.arm
+        q = x_sol[: arm.nq].copy()
+        a = x_sol[arm.nq:].copy()
+        ee, shape_res, crit_res, violations = check_solution(
+            arm, q, a, target, crit, ee_tolerance=self.ee_tolerance, shape_tolerance=self.shape_tolerance
+        )
+        if self.n_obstacles:
+            # re-evaluate the clearance constraints at the answer
+            g_in = self._clearance_values(q, obstacles)
+            worst = float(np.min(g_in)) if g_in.size else np.inf
+            if worst < self.clearance - 1e-7:
+                violations = violations + (f"clearance {worst:.4f} m < required {self.clearance:.4f} m",)
+        solver_ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "newton: converged")
+        if not solver_ok:
+            violations = (f"solver: {status}",) + violations
+        success = not violations
+        reason = "ok" if success else ("solver_failed" if not solver_ok else "constraint_violation")
+        message = f"{status}" if success else "; ".join(violations)
+        return IKResult(
+            q=q, coefficients=a, degree=self.degree, success=success, message=message, reason=reason,
+            ee_error=ee, shape_residual=shape_res, critical_residual=crit_res,
+            solve_time=time.perf_counter() - t_start, iterations=iterations, violations=violations,
+        )
+
+    def _clearance_values(self, q: np.ndarray, obstacles) -> np.ndarray:
+        """Sampled link-obstacle distances (m) at ``q``, the quantities the NLP bounds."""
+        pts = self.arm.chain_points(q)
+        out = []
+        for ob in obstacles:
+            A, B, r = (np.asarray(v, float) if i < 2 else float(v)
+                       for i, v in enumerate(ob.capsule() if hasattr(ob, "capsule") else ob))
+            ab = B - A
+            for j in range(len(pts) - 1):
+                for f in np.linspace(0, 1, self.samples_per_link):
+                    p = (1 - f) * pts[j] + f * pts[j + 1]
+                    t = np.clip(np.dot(p - A, ab) / (np.dot(ab, ab) + 1e-12), 0, 1)
+                    out.append(np.linalg.norm(p - (A + t * ab)) - r - self.arm.link_radius)
+        return np.asarray(out)

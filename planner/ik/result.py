@@ -1,0 +1,174 @@
+"""Results of the polynomial-shape IK and the checks every solver shares.
+
+Every solver's answer is checked independently of the solver with
+Pinocchio's forward kinematics before it is reported as a success:
+
+* end-effector error ``|p_tip(q) - p*|`` (m) at most ``ee_tolerance``;
+* shape residual ``max_j |Z_j - P(X_j)|`` (m) over every pitch-joint origin
+  and the tip, in the arm plane of ``q0``, at most ``shape_tolerance``;
+* critical-point residual ``max_i |Z_ci - P(X_ci)|`` (m), same tolerance;
+* joint position limits, and ``X_j`` strictly increasing along the chain.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.shape import ConfigurationPolynomial, out_of_plane, to_plane
+from robots.arm import Arm
+
+
+class IKError(RuntimeError):
+    """Raised by :meth:`IKResult.raise_on_failure` for a failed solve."""
+
+    def __init__(self, result: "IKResult"):
+        super().__init__(f"IK failed ({result.reason}): {result.message}")
+        self.result = result
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Answer of a polynomial-shape IK solve.
+
+    Attributes:
+        q: joint configuration, rad (``nq``); the solver's last iterate on failure.
+        coefficients: ``(a0, ..., am)`` of the configuration polynomial, lowest order first.
+        degree: ``m``.
+        success: every check of the module docstring holds.
+        message: human-readable outcome.
+        reason: ``"ok"``, or the failure kind: ``"out_of_reach"``,
+            ``"too_close_to_base"``, ``"above_base"``, ``"solver_failed"``,
+            ``"no_root"``, ``"constraint_violation"``.
+        ee_error: tip position error, m.
+        shape_residual: max vertical distance of a joint origin/tip to the polynomial, m.
+        critical_residual: max vertical distance of a critical point to the polynomial, m.
+        solve_time: wall time of the solve, s.
+        iterations: solver iterations (root-search evaluations for the reference IK).
+        violations: failed checks, empty on success.
+    """
+
+    q: np.ndarray
+    coefficients: np.ndarray
+    degree: int
+    success: bool
+    message: str
+    reason: str
+    ee_error: float
+    shape_residual: float
+    critical_residual: float
+    solve_time: float
+    iterations: int = 0
+    violations: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def polynomial(self) -> ConfigurationPolynomial:
+        return ConfigurationPolynomial(self.coefficients)
+
+    def raise_on_failure(self) -> "IKResult":
+        if not self.success:
+            raise IKError(self)
+        return self
+
+
+def failure(arm: Arm, degree: int, reason: str, message: str, q: np.ndarray | None = None,
+            solve_time: float = 0.0) -> IKResult:
+    """An unsuccessful result that carries no configuration worth using."""
+    return IKResult(
+        q=np.full(arm.nq, np.nan) if q is None else np.asarray(q, dtype=float),
+        coefficients=np.full(degree + 1, np.nan),
+        degree=degree,
+        success=False,
+        message=message,
+        reason=reason,
+        ee_error=float("inf"),
+        shape_residual=float("inf"),
+        critical_residual=float("inf"),
+        solve_time=solve_time,
+        violations=(reason,),
+    )
+
+
+def validate_inputs(arm: Arm, target, critical_points, q_init, n_critical: int | None = None):
+    """Check shapes and finiteness; returns ``(target (3,), critical (k, 3), q_init or None)``.
+
+    Raises:
+        ValueError: wrong shapes, NaN or inf, or a critical-point count the solver was not built for.
+    """
+    if not arm.is_planar_chain:
+        raise ValueError(f"polynomial-shape IK needs an N-link planar arm, got {arm.name}")
+    t = np.asarray(target, dtype=float)
+    if t.shape != (3,):
+        raise ValueError(f"target must have shape (3,), got {t.shape}")
+    if not np.all(np.isfinite(t)):
+        raise ValueError(f"target must be finite, got {t}")
+    c = np.asarray(critical_points if critical_points is not None else (), dtype=float)
+    c = c.reshape(-1, 3) if c.size else np.zeros((0, 3))
+    if c.ndim != 2 or c.shape[1] != 3:
+        raise ValueError(f"critical_points must have shape (k, 3), got {c.shape}")
+    if not np.all(np.isfinite(c)):
+        raise ValueError("critical points must be finite")
+    if n_critical is not None and c.shape[0] != n_critical:
+        raise ValueError(f"this solver was built for {n_critical} critical point(s), got {c.shape[0]}")
+    qi = None
+    if q_init is not None:
+        qi = np.asarray(q_init, dtype=float)
+        if qi.shape != (arm.nq,):
+            raise ValueError(f"q_init must have shape ({arm.nq},), got {qi.shape}")
+        if not np.all(np.isfinite(qi)):
+            raise ValueError("q_init must be finite")
+    return t, c, qi
+
+
+def reachability(arm: Arm, target: np.ndarray, min_radius: float) -> tuple[str, str] | None:
+    """``(reason, message)`` when the target cannot be reached by a polynomial shape, else None.
+
+    * on the base axis (horizontal distance below 1e-9 m): the arm plane is undefined;
+    * farther from the shoulder than the chain's reach;
+    * horizontal distance below ``min_radius`` (m): the graph ``Z(X)`` would
+      have to be steeper than the chain can follow.
+    """
+    shoulder = np.array([0.0, 0.0, arm.shoulder_height])
+    rho = float(np.hypot(target[0], target[1]))
+    dist = float(np.linalg.norm(target - shoulder))
+    if rho < 1e-9:
+        where = "above" if target[2] >= arm.shoulder_height else "below"
+        return "above_base", (f"target is straight {where} the base (horizontal distance {rho:.3g} m): "
+                              "the arm plane is undefined")
+    if dist > arm.reach * (1 + 1e-12):
+        return "out_of_reach", f"target is out of reach: {dist:.4f} m from the shoulder, reach {arm.reach:.4f} m"
+    if rho < min_radius:
+        return "too_close_to_base", (f"target is too close to the base: horizontal distance {rho:.4f} m "
+                                     f"< minimum {min_radius:.4f} m")
+    return None
+
+
+def check_solution(arm: Arm, q: np.ndarray, coefficients: np.ndarray, target: np.ndarray,
+                   critical: np.ndarray, *, ee_tolerance: float, shape_tolerance: float,
+                   limit_tolerance: float = 1e-9) -> tuple[float, float, float, tuple[str, ...]]:
+    """Independent Pinocchio check of a candidate; returns ``(ee_error, shape_residual, critical_residual, violations)``."""
+    poly = ConfigurationPolynomial(coefficients)
+    pts = arm.chain_points(q)
+    q0 = float(q[0])
+    xz = to_plane(pts, q0, arm.shoulder_height)
+    ee_error = float(np.linalg.norm(pts[-1] - target))
+    shape_res = float(np.max(np.abs(poly.residuals(xz))))
+    crit_res = float(np.max(np.abs(poly.residuals(to_plane(critical, q0, arm.shoulder_height))))) if len(critical) else 0.0
+    v: list[str] = []
+    if ee_error > ee_tolerance:
+        v.append(f"end-effector error {ee_error:.3g} m > {ee_tolerance:g} m")
+    if shape_res > shape_tolerance:
+        v.append(f"shape residual {shape_res:.3g} m > {shape_tolerance:g} m")
+    if crit_res > shape_tolerance:
+        v.append(f"critical-point residual {crit_res:.3g} m > {shape_tolerance:g} m")
+    plane_err = float(np.max(np.abs(out_of_plane(pts, q0))))
+    if plane_err > shape_tolerance:
+        v.append(f"chain leaves the arm plane by {plane_err:.3g} m")
+    lo, hi = arm.limits.lower, arm.limits.upper
+    bad = np.where((q < lo - limit_tolerance) | (q > hi + limit_tolerance))[0]
+    for j in bad:
+        v.append(f"joint {j} at {q[j]:.4f} rad outside [{lo[j]:.4f}, {hi[j]:.4f}]")
+    if np.any(np.diff(xz[:, 0]) <= 0):
+        v.append("joint X coordinates are not strictly increasing along the chain")
+    return ee_error, shape_res, crit_res, tuple(v)

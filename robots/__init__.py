@@ -1,0 +1,16 @@
+"""Robot models: the paper's N-link arm and standard arms from example-robot-data."""
+
+from robots.arm import TRIPLET_DIRECTIONS, Arm, JointLimits, SensorTripletFrame
+from robots.catalogue import available, load
+from robots.nlink import default_triplets, nlink_arm
+
+__all__ = [
+    "Arm",
+    "JointLimits",
+    "SensorTripletFrame",
+    "TRIPLET_DIRECTIONS",
+    "available",
+    "default_triplets",
+    "load",
+    "nlink_arm",
+]

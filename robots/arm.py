@@ -1,0 +1,180 @@
+"""The `Arm` type: a Pinocchio model with the facts a planner needs about it.
+
+Every robot of the project, generated N-link arm or example-robot-data arm,
+is handed around as an :class:`Arm`. Pinocchio is the single source of truth
+for the kinematics and dynamics; the fields here only name things in it
+(the tip frame, the sensor-triplet frames) and add what URDF cannot say
+(acceleration and jerk limits).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Per-joint limits, one entry per velocity coordinate (``model.nv``).
+
+    Units: ``lower``/``upper`` in rad (or m for prismatic joints),
+    ``velocity`` in rad/s, ``acceleration`` in rad/s^2, ``jerk`` in rad/s^3,
+    ``effort`` in N m. Position limits are given per configuration
+    coordinate only for joints with ``nq == nv``; unbounded (continuous)
+    joints carry ``-inf``/``+inf``.
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+    effort: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.velocity)
+        for name in ("lower", "upper", "acceleration", "jerk", "effort"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"JointLimits.{name} has length {len(getattr(self, name))}, expected {n}")
+        if np.any(np.asarray(self.lower) > np.asarray(self.upper)):
+            raise ValueError("JointLimits: lower > upper for some joint")
+        for name in ("velocity", "acceleration", "jerk", "effort"):
+            if np.any(np.asarray(getattr(self, name)) <= 0):
+                raise ValueError(f"JointLimits.{name} must be positive")
+
+    def contains(self, q: np.ndarray, tol: float = 1e-9) -> bool:
+        """True when ``q`` (one coordinate per joint) lies inside the position limits."""
+        q = np.asarray(q, dtype=float)
+        return bool(np.all(q >= self.lower - tol) and np.all(q <= self.upper + tol))
+
+
+#: Viewing directions of a sensor triplet, as unit vectors in the frame of the
+#: link that carries it (link frame: +X along the link towards the next joint,
+#: +Y the pitch axis, +Z completing the right-handed frame; +Z points up when
+#: the arm is stretched horizontally).
+TRIPLET_DIRECTIONS: dict[str, tuple[float, float, float]] = {
+    "up": (0.0, 0.0, 1.0),
+    "down": (0.0, 0.0, -1.0),
+    "left": (0.0, 1.0, 0.0),
+    "right": (0.0, -1.0, 0.0),
+    "forward": (1.0, 0.0, 0.0),
+}
+
+
+@dataclass(frozen=True)
+class SensorTripletFrame:
+    """Where a triplet of echo sensors sits on the arm.
+
+    The Pinocchio frame ``name`` has its origin at the triplet origin ``O``
+    and its +X axis along the viewing direction (the paper's Fig. 9 frame:
+    the sensors sit at A(0, d, -d), B(0, -d, -d), C(0, d, d) in it).
+
+    Attributes:
+        name: Pinocchio frame name.
+        link: 1-based index of the link carrying the triplet.
+        offset: distance from the link's proximal joint along the link, m.
+        direction: key of :data:`TRIPLET_DIRECTIONS`.
+        spacing: the paper's ``d``, m.
+    """
+
+    name: str
+    link: int
+    offset: float
+    direction: str = "up"
+    spacing: float = 0.02
+
+
+@dataclass
+class Arm:
+    """A robot arm: Pinocchio model and data, collision geometry and limits.
+
+    Attributes:
+        name: human-readable name.
+        model, data: Pinocchio model and a data buffer for it.
+        collision_model, collision_data: coal collision geometry.
+        urdf: the URDF text the model was built from.
+        limits: joint limits, see :class:`JointLimits`.
+        tip_frame: name of the end-effector frame.
+        sensor_frames: sensor-triplet frames keyed by frame name.
+        link_lengths: link lengths in m (planar N-link arms only).
+        shoulder_height: height of the first pitch joint above the world
+            origin, m (planar N-link arms only).
+        link_radius: capsule radius of the links, m (planar N-link arms only).
+    """
+
+    name: str
+    model: pin.Model
+    data: pin.Data
+    collision_model: pin.GeometryModel
+    collision_data: pin.GeometryData
+    urdf: str
+    limits: JointLimits
+    tip_frame: str = "tip"
+    sensor_frames: dict[str, SensorTripletFrame] = field(default_factory=dict)
+    link_lengths: np.ndarray | None = None
+    shoulder_height: float | None = None
+    link_radius: float | None = None
+
+    @property
+    def nq(self) -> int:
+        return self.model.nq
+
+    @property
+    def nv(self) -> int:
+        return self.model.nv
+
+    @property
+    def is_planar_chain(self) -> bool:
+        """True for the generated N-link arm (base yaw + pitch chain)."""
+        return self.link_lengths is not None
+
+    @property
+    def n_links(self) -> int:
+        if self.link_lengths is None:
+            raise AttributeError(f"{self.name} is not an N-link planar chain")
+        return len(self.link_lengths)
+
+    @property
+    def reach(self) -> float:
+        """Total link length from the shoulder to the tip, m."""
+        if self.link_lengths is None:
+            raise AttributeError(f"{self.name} is not an N-link planar chain")
+        return float(np.sum(self.link_lengths))
+
+    def frame_id(self, name: str) -> int:
+        if not self.model.existFrame(name):
+            raise KeyError(f"{self.name} has no frame {name!r}")
+        return self.model.getFrameId(name)
+
+    def neutral(self) -> np.ndarray:
+        return pin.neutral(self.model)
+
+    def frame_placement(self, q: np.ndarray, name: str) -> pin.SE3:
+        """World placement of frame ``name`` at configuration ``q``."""
+        fid = self.frame_id(name)
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return self.data.oMf[fid].copy()
+
+    def tip_position(self, q: np.ndarray) -> np.ndarray:
+        return self.frame_placement(q, self.tip_frame).translation.copy()
+
+    def chain_points(self, q: np.ndarray) -> np.ndarray:
+        """World positions of the pitch-joint origins and the tip, shape (N+1, 3).
+
+        Row 0 is the shoulder (first pitch joint), row N the tip. Planar
+        N-link arms only.
+        """
+        if not self.is_planar_chain:
+            raise AttributeError(f"{self.name} is not an N-link planar chain")
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        pts = [self.data.oMi[j].translation.copy() for j in range(2, self.model.njoints)]
+        pts.append(self.data.oMf[self.frame_id(self.tip_frame)].translation.copy())
+        return np.array(pts)
+
+    def update_collision(self, q: np.ndarray) -> None:
+        """Place the collision geometry at ``q`` (fills ``collision_data.oMg``)."""
+        pin.updateGeometryPlacements(
+            self.model, self.data, self.collision_model, self.collision_data, np.asarray(q, dtype=float)
+        )

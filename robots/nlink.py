@@ -1,0 +1,262 @@
+"""The paper's highly redundant arm: a base yaw joint and an N-link pitch chain.
+
+Kinematic structure (all lengths in m, angles in rad):
+
+* joint 0, ``base_yaw``: revolute about the world vertical +Z at the origin;
+* joints 1..N, ``pitch_1`` .. ``pitch_N``: revolute about their local +Y axis.
+  ``pitch_1`` (the shoulder) sits on the base axis at height
+  ``shoulder_height``; ``pitch_{j+1}`` sits at ``(L_j, 0, 0)`` in the frame of
+  ``pitch_j``; the ``tip`` frame sits at ``(L_N, 0, 0)`` in ``pitch_N``.
+
+With every angle zero the chain is stretched horizontally along the base's
++X. All pitch axes are parallel, so the chain stays in the vertical plane of
+azimuth ``q0``. A positive pitch angle turns the link *down* (Pinocchio's
+right-handed rotation about +Y takes +X towards -Z), so the elevation of link
+``j`` is ``phi_j = -(q_1 + ... + q_j)``.
+
+Each link is a uniform rod of mass ``m_j`` (inertia ``m L^2 / 12`` about its
+centre across the rod) with a capsule collision shape of radius
+``link_radius`` around its segment.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from robots.arm import TRIPLET_DIRECTIONS, Arm, JointLimits, SensorTripletFrame
+
+GRAVITY = 9.81  # m/s^2
+
+
+def _fmt(x: float) -> str:
+    return repr(float(x))
+
+
+def _rotation_x_to(direction: np.ndarray) -> np.ndarray:
+    """A rotation matrix whose first column is ``direction`` (unit vector)."""
+    x = np.asarray(direction, dtype=float)
+    x = x / np.linalg.norm(x)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(x[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    y = np.cross(helper, x)
+    y /= np.linalg.norm(y)
+    z = np.cross(x, y)
+    return np.column_stack([x, y, z])
+
+
+def _rpy(rotation: np.ndarray) -> tuple[float, float, float]:
+    r, p, y = pin.rpy.matrixToRpy(rotation)
+    return float(r), float(p), float(y)
+
+
+def default_triplets(link_lengths: Sequence[float], spacing: float = 0.02) -> list[SensorTripletFrame]:
+    """One upward-looking triplet at the middle of every link."""
+    return [
+        SensorTripletFrame(name=f"triplet_{j}", link=j, offset=0.5 * float(L), direction="up", spacing=spacing)
+        for j, L in enumerate(link_lengths, start=1)
+    ]
+
+
+def nlink_urdf(
+    link_lengths: Sequence[float],
+    link_masses: Sequence[float],
+    *,
+    shoulder_height: float,
+    link_radius: float,
+    pitch_limit: float,
+    base_limit: float,
+    velocity_limit: float,
+    effort_limits: Sequence[float],
+    triplets: Sequence[SensorTripletFrame],
+    name: str = "nlink_arm",
+) -> str:
+    """URDF text of the N-link arm; see the module docstring for the geometry."""
+    n = len(link_lengths)
+    out = [f'<?xml version="1.0"?>', f'<robot name="{name}">', '  <link name="world_base"/>']
+    # base turret: a light link so the base joint has a child with inertia
+    out += [
+        '  <joint name="base_yaw" type="revolute">',
+        '    <parent link="world_base"/><child link="turret"/>',
+        '    <origin xyz="0 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/>',
+        f'    <limit lower="{_fmt(-base_limit)}" upper="{_fmt(base_limit)}" '
+        f'effort="{_fmt(effort_limits[0])}" velocity="{_fmt(velocity_limit)}"/>',
+        "  </joint>",
+        '  <link name="turret">',
+        '    <inertial><origin xyz="0 0 0"/><mass value="0.5"/>'
+        '<inertia ixx="0.001" iyy="0.001" izz="0.001" ixy="0" ixz="0" iyz="0"/></inertial>',
+        "  </link>",
+    ]
+    parent = "turret"
+    for j in range(1, n + 1):
+        L = float(link_lengths[j - 1])
+        m = float(link_masses[j - 1])
+        origin = f"0 0 {_fmt(shoulder_height)}" if j == 1 else f"{_fmt(link_lengths[j - 2])} 0 0"
+        i_across = m * L * L / 12.0
+        i_along = 0.5 * m * link_radius**2
+        out += [
+            f'  <joint name="pitch_{j}" type="revolute">',
+            f'    <parent link="{parent}"/><child link="link_{j}"/>',
+            f'    <origin xyz="{origin}" rpy="0 0 0"/><axis xyz="0 1 0"/>',
+            f'    <limit lower="{_fmt(-pitch_limit)}" upper="{_fmt(pitch_limit)}" '
+            f'effort="{_fmt(effort_limits[j])}" velocity="{_fmt(velocity_limit)}"/>',
+            "  </joint>",
+            f'  <link name="link_{j}">',
+            f'    <inertial><origin xyz="{_fmt(L / 2)} 0 0"/><mass value="{_fmt(m)}"/>'
+            f'<inertia ixx="{_fmt(i_along)}" iyy="{_fmt(i_across)}" izz="{_fmt(i_across)}" '
+            'ixy="0" ixz="0" iyz="0"/></inertial>',
+            # cylinder along the link; turned into a capsule of the same radius
+            # and segment when the collision model is built (URDF has no capsule)
+            f'    <collision><origin xyz="{_fmt(L / 2)} 0 0" rpy="0 {_fmt(np.pi / 2)} 0"/>'
+            f'<geometry><cylinder radius="{_fmt(link_radius)}" length="{_fmt(L)}"/></geometry></collision>',
+            "  </link>",
+        ]
+        parent = f"link_{j}"
+    out += [
+        '  <joint name="tip_joint" type="fixed">',
+        f'    <parent link="link_{n}"/><child link="tip"/>',
+        f'    <origin xyz="{_fmt(link_lengths[-1])} 0 0" rpy="0 0 0"/>',
+        "  </joint>",
+        '  <link name="tip"/>',
+    ]
+    for t in triplets:
+        rot = _rotation_x_to(np.array(TRIPLET_DIRECTIONS[t.direction]))
+        # the triplet sits on the link's surface, on the side it looks towards
+        surface = np.array(TRIPLET_DIRECTIONS[t.direction]) * (link_radius if t.direction != "forward" else 0.0)
+        pos = np.array([t.offset, 0.0, 0.0]) + surface
+        r, p, y = _rpy(rot)
+        out += [
+            f'  <joint name="{t.name}_joint" type="fixed">',
+            f'    <parent link="link_{t.link}"/><child link="{t.name}"/>',
+            f'    <origin xyz="{_fmt(pos[0])} {_fmt(pos[1])} {_fmt(pos[2])}" '
+            f'rpy="{_fmt(r)} {_fmt(p)} {_fmt(y)}"/>',
+            "  </joint>",
+            f'  <link name="{t.name}"/>',
+        ]
+    out.append("</robot>")
+    return "\n".join(out) + "\n"
+
+
+def _capsule_collision_model(model: pin.Model, urdf: str) -> pin.GeometryModel:
+    """The URDF's link cylinders, replaced by capsules of the same axis segment."""
+    geom = pin.buildGeomFromUrdfString(model, urdf, pin.COLLISION)
+    capsules = pin.GeometryModel()
+    for go in geom.geometryObjects:
+        cyl = go.geometry
+        cap = coal.Capsule(float(cyl.radius), float(cyl.halfLength))
+        obj = pin.GeometryObject(go.name, go.parentFrame, go.parentJoint, go.placement, cap)
+        capsules.addGeometryObject(obj)
+    return capsules
+
+
+def nlink_arm(
+    n_links: int = 4,
+    link_lengths: float | Sequence[float] | None = None,
+    *,
+    total_length: float | None = None,
+    shoulder_height: float = 0.3,
+    link_radius: float = 0.02,
+    link_mass_per_m: float = 1.6,
+    pitch_limit: float = np.deg2rad(150.0),
+    base_limit: float = np.pi,
+    velocity_limit: float = 2.0,
+    acceleration_limit: float = 10.0,
+    jerk_limit: float = 200.0,
+    effort_margin: float = 3.0,
+    triplets: Sequence[SensorTripletFrame] | None = None,
+    triplet_spacing: float = 0.02,
+    name: str | None = None,
+) -> Arm:
+    """Build the paper's highly redundant arm as a Pinocchio model.
+
+    Args:
+        n_links: number of pitch links N (>= 1).
+        link_lengths: one length for every link, or a list of N lengths, m.
+            Default: 0.25 m each (the paper's arm: 4 x 0.25 m), or
+            ``total_length / N`` when ``total_length`` is given.
+        total_length: alternative to ``link_lengths``: the chain's reach, m.
+        shoulder_height: height of the shoulder joint above the base, m.
+        link_radius: capsule radius of every link, m.
+        link_mass_per_m: linear density of the links, kg/m (1.6 kg/m is an
+            aluminium tube with cabling and a small servo share per link).
+        pitch_limit: symmetric position limit of every pitch joint, rad.
+        base_limit: symmetric position limit of the base joint, rad.
+        velocity_limit, acceleration_limit, jerk_limit: per-joint limits in
+            rad/s, rad/s^2, rad/s^3.
+        effort_margin: effort limit of each joint as a multiple of the
+            static torque it needs to hold the stretched, horizontal arm.
+        triplets: sensor-triplet frames; default one upward-looking triplet
+            at the middle of every link.
+        triplet_spacing: the paper's ``d`` for the default triplets, m.
+
+    Returns:
+        The :class:`~robots.arm.Arm`.
+    """
+    if not isinstance(n_links, (int, np.integer)) or n_links < 1:
+        raise ValueError(f"n_links must be a positive integer, got {n_links!r}")
+    n = int(n_links)
+    if link_lengths is None:
+        lengths = np.full(n, (total_length / n) if total_length is not None else 0.25)
+    elif np.isscalar(link_lengths):
+        lengths = np.full(n, float(link_lengths))
+    else:
+        lengths = np.asarray(link_lengths, dtype=float)
+        if lengths.shape != (n,):
+            raise ValueError(f"link_lengths must have {n} entries, got {lengths.shape}")
+    if not np.all(np.isfinite(lengths)) or np.any(lengths <= 0):
+        raise ValueError("link lengths must be finite and positive")
+    if shoulder_height < 0 or link_radius <= 0:
+        raise ValueError("shoulder_height must be >= 0 and link_radius > 0")
+    masses = link_mass_per_m * lengths
+    # static torque to hold the stretched arm horizontally, about each pitch joint
+    starts = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
+    centres = starts + lengths / 2
+    hold = np.array([GRAVITY * np.sum(masses[j:] * (centres[j:] - starts[j])) for j in range(n)])
+    efforts = np.concatenate([[max(hold[0], 1.0)], hold]) * effort_margin
+    if triplets is None:
+        triplets = default_triplets(lengths, triplet_spacing)
+    for t in triplets:
+        if not 1 <= t.link <= n:
+            raise ValueError(f"triplet {t.name}: link {t.link} outside 1..{n}")
+        if t.direction not in TRIPLET_DIRECTIONS:
+            raise ValueError(f"triplet {t.name}: direction must be one of {sorted(TRIPLET_DIRECTIONS)}")
+    name = name or f"nlink_{n}"
+    urdf = nlink_urdf(
+        lengths,
+        masses,
+        shoulder_height=shoulder_height,
+        link_radius=link_radius,
+        pitch_limit=pitch_limit,
+        base_limit=base_limit,
+        velocity_limit=velocity_limit,
+        effort_limits=efforts,
+        triplets=triplets,
+        name=name,
+    )
+    model = pin.buildModelFromXML(urdf)
+    collision = _capsule_collision_model(model, urdf)
+    nv = model.nv
+    limits = JointLimits(
+        lower=model.lowerPositionLimit.copy(),
+        upper=model.upperPositionLimit.copy(),
+        velocity=model.velocityLimit.copy(),
+        acceleration=np.full(nv, float(acceleration_limit)),
+        jerk=np.full(nv, float(jerk_limit)),
+        effort=model.effortLimit.copy(),
+    )
+    return Arm(
+        name=name,
+        model=model,
+        data=model.createData(),
+        collision_model=collision,
+        collision_data=pin.GeometryData(collision),
+        urdf=urdf,
+        limits=limits,
+        tip_frame="tip",
+        sensor_frames={t.name: t for t in triplets},
+        link_lengths=lengths,
+        shoulder_height=float(shoulder_height),
+        link_radius=float(link_radius),
+    )
