@@ -18,6 +18,11 @@ azimuth ``q0``::
 
 The equalities are square (``N + k + 3`` unknowns once ``a0`` is fixed), so
 solutions are isolated and the objective picks the one nearest ``q_ref``.
+A square system leaves a clearance constraint nothing to act on, so in
+clearance mode the polynomial gets ``extra_degree`` (default 1) more
+coefficients: the curves through the same points then form a
+``1 + extra_degree`` parameter family, the tip landing fixes one parameter
+and the clearance constraints and the objective choose among the rest.
 The NLP is built once per ``(N, k, n_obstacles)`` and solved many times
 with new parameters ``(p*, critical points, q_ref, obstacles)``,
 warm-started from the previous solution (primal and dual).
@@ -99,6 +104,8 @@ class PolynomialIK:
         solver: ``"ipopt"`` or ``"newton"``.
         n_obstacles: number of capsule obstacles for clearance constraints (0: paper mode).
         clearance: minimum link-obstacle distance in clearance mode, m.
+        extra_degree: coefficients added beyond ``2 + k``; default 1 in
+            clearance mode, 0 otherwise (see the module docstring).
         samples_per_link: points per link where clearance is imposed.
         weights: objective weights per joint (default 1).
         min_radius: targets closer to the base axis than this (m) are refused;
@@ -116,6 +123,7 @@ class PolynomialIK:
         *,
         n_obstacles: int = 0,
         clearance: float = 0.0,
+        extra_degree: int | None = None,
         samples_per_link: int = 9,
         weights: Sequence[float] | None = None,
         min_radius: float | None = None,
@@ -136,7 +144,12 @@ class PolynomialIK:
         self.clearance = float(clearance)
         self.samples_per_link = int(samples_per_link)
         self.solver_name = solver
-        self.degree = degree_for(self.n_critical)
+        self.extra_degree = (1 if self.n_obstacles else 0) if extra_degree is None else int(extra_degree)
+        if self.extra_degree < 0:
+            raise ValueError("extra_degree must be >= 0")
+        if solver == "newton" and self.extra_degree:
+            raise ValueError("the newton solver needs the square system: use extra_degree=0 or solver='ipopt'")
+        self.degree = degree_for(self.n_critical) + self.extra_degree
         self.min_radius = 0.1 * arm.reach if min_radius is None else float(min_radius)
         self.ee_tolerance = ee_tolerance
         self.shape_tolerance = shape_tolerance

@@ -173,7 +173,7 @@ class ReferenceIK:
         found: list[float] = []
         for direction in (+1, -1):
             s_prev, f_prev = s0, f0
-            step = 1e-3 * scale
+            step = 1e-5 * scale
             while step < 1e3 * scale:
                 s_new = s0 + direction * step
                 f_new = self._landing(family, s_new)

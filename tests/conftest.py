@@ -1,0 +1,50 @@
+"""Shared fixtures and generators for the test suite."""
+
+from __future__ import annotations
+
+import os
+
+import matplotlib
+import numpy as np
+import pytest
+
+matplotlib.use("Agg")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import robots  # noqa: E402
+from planner.ik import ReferenceIK  # noqa: E402
+from planner.shape import from_plane  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def arm4():
+    return robots.nlink_arm(4)
+
+
+def random_polynomial_chain(arm, n_critical, rng, max_slope=1.3, lateral=0.03):
+    """A ground-truth configuration whose joints lie on a random polynomial of degree 2 + k.
+
+    The chain is laid on the curve with the reference method's circle-curve
+    placement; the target is its tip and the ``k`` critical points are
+    points of the same curve (shifted off the arm plane by ``lateral`` m, so
+    that the projection into the plane matters). Returns
+    ``(q_true, coefficients, target, critical_points)``.
+    """
+    ref = ReferenceIK(arm)
+    m = 2 + n_critical
+    while True:
+        a = np.concatenate([[0.0], rng.normal(0, 1.0, m) * np.array([1.0] + [2.0] * (m - 1))])
+        pts = ref.place(a)
+        if pts is None or pts[-1, 0] < 0.3 * arm.reach:
+            continue
+        if np.any(np.abs(np.arctan2(np.diff(pts[:, 1]), np.diff(pts[:, 0]))) > max_slope):
+            continue
+        az = rng.uniform(-1.5, 1.5)
+        q = ref.configuration(pts, az)
+        if not arm.limits.contains(q):
+            continue
+        target = arm.tip_position(q)
+        Xc = np.sort(rng.uniform(0.15, 0.85, n_critical)) * pts[-1, 0]
+        crit = from_plane(np.stack([Xc, np.polynomial.polynomial.polyval(Xc, a)], -1), az, arm.shoulder_height)
+        crit = crit.reshape(-1, 3) + lateral * np.array([-np.sin(az), np.cos(az), 0.0])
+        return q, a, target, crit
