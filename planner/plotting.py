@@ -1,0 +1,85 @@
+"""Figures shared by the experiments and notebooks (matplotlib, SI units; degrees on axes)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg", force=False)
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from planner.shape import ConfigurationPolynomial, to_plane  # noqa: E402
+from robots.arm import Arm  # noqa: E402
+
+
+def save(fig, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def joint_profiles(s: np.ndarray, profiles: dict[str, np.ndarray], *, title: str = "",
+                   regions: Sequence[tuple[float, float]] = (), xlabel: str = "base angle [deg]"):
+    """Joint angles (deg) against the path parameter (rad, shown in deg); one line style per profile set."""
+    nq = next(iter(profiles.values())).shape[1]
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    styles = ["-", "--", ":", "-."]
+    colors = plt.cm.viridis(np.linspace(0, 0.9, nq))
+    for k, (label, q) in enumerate(profiles.items()):
+        for j in range(nq):
+            ax.plot(np.rad2deg(s), np.rad2deg(q[:, j]), styles[k % 4], color=colors[j], lw=1.5,
+                    label=f"{'base' if j == 0 else f'joint {j}'} ({label})")
+    for lo, hi in regions:
+        ax.axvspan(np.rad2deg(lo), np.rad2deg(hi), color="0.9", zorder=0)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("joint angle [deg]")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2, loc="best")
+    return fig
+
+
+def arm_views(arm: Arm, configurations: Sequence[np.ndarray], *, path_points: np.ndarray | None = None,
+              coefficients: Sequence[np.ndarray] | None = None, obstacles: Sequence = (),
+              critical_points: np.ndarray | None = None, title: str = ""):
+    """Top view (x-y) and side view (in-plane X-Z) of the arm at several configurations."""
+    fig, (top, side) = plt.subplots(1, 2, figsize=(11, 4.8))
+    colors = plt.cm.plasma(np.linspace(0, 0.85, max(len(configurations), 1)))
+    if path_points is not None:
+        top.plot(path_points[:, 0], path_points[:, 1], "k:", lw=1, label="task path")
+    for ob in obstacles:
+        ob.draw_top(top)
+    for i, q in enumerate(configurations):
+        pts = arm.chain_points(q)
+        top.plot(pts[:, 0], pts[:, 1], "o-", color=colors[i], ms=3)
+        xz = to_plane(pts, q[0], arm.shoulder_height)
+        side.plot(xz[:, 0], xz[:, 1] + arm.shoulder_height, "o-", color=colors[i], ms=3,
+                  label=f"base {np.rad2deg(q[0]):.0f} deg")
+        if coefficients is not None:
+            X = np.linspace(0, xz[-1, 0], 100)
+            side.plot(X, ConfigurationPolynomial(coefficients[i])(X) + arm.shoulder_height, "--",
+                      color=colors[i], lw=0.8)
+    if critical_points is not None and len(critical_points):
+        cp = np.asarray(critical_points)
+        top.plot(cp[:, 0], cp[:, 1], "rx", ms=7, label="critical points")
+    top.plot(0, 0, "ks", ms=8)
+    top.set_aspect("equal")
+    top.set_xlabel("x [m]")
+    top.set_ylabel("y [m]")
+    top.set_title("top view")
+    top.grid(alpha=0.3)
+    top.legend(fontsize=7)
+    side.plot([0, 0], [0, arm.shoulder_height], "k-", lw=4)
+    side.set_aspect("equal")
+    side.set_xlabel("in-plane X [m]")
+    side.set_ylabel("z [m]")
+    side.set_title("side view (arm plane; dashed: configuration polynomial)")
+    side.grid(alpha=0.3)
+    side.legend(fontsize=7)
+    fig.suptitle(title)
+    return fig

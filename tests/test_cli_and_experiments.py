@@ -1,0 +1,63 @@
+import json
+
+import numpy as np
+import pytest
+
+from planner.cli import main, run_experiment
+
+
+def test_cli_ik_prints_solution(capsys):
+    assert main(["ik", "--links", "6", "--target", "0.8", "0.3", "0.2"]) == 0
+    out = capsys.readouterr().out
+    assert "success: True" in out and "shape residual" in out
+
+
+def test_cli_ik_unreachable_exits_nonzero(capsys):
+    assert main(["ik", "--target", "5", "0", "0"]) == 1
+    assert "out of reach" in capsys.readouterr().out
+
+
+def test_cli_ik_with_critical_point_and_reference(capsys):
+    from robots import nlink_arm
+    from planner.ik import PolynomialIK
+
+    arm = nlink_arm(4)
+    r = PolynomialIK(arm).solve([0.7, 0.0, 0.2])
+    mid = arm.chain_points(r.q)[2] + [0, 0, 0.005]
+    args = ["ik", "--target", "0.7", "0", "0.2", "--critical", *map(str, mid)]
+    assert main(args + ["--solver", "reference"]) == 0
+    assert main(args) == 0
+
+
+def test_unknown_experiment():
+    with pytest.raises(SystemExit, match="unknown experiment"):
+        run_experiment("nope")
+
+
+def test_semicircle_free_experiment(tmp_path):
+    metrics = run_experiment("semicircle_free", quick=True, out_dir=tmp_path)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["ik_success_rate"] == 1.0 and metrics["ik_success_rate"] == 1.0
+    assert saved["max_ee_error_m"] < 1e-6 and saved["max_shape_residual_m"] < 1e-6
+    assert saved["nlp_vs_reference_max_dq_rad"] < 1e-6
+    assert {"median", "p99"} <= set(saved["ik_solve_time_ms"])
+    for png in ("joint_profiles.png", "arm_views.png"):
+        assert (tmp_path / png).stat().st_size > 10_000
+    data = np.load(tmp_path / "joint_profiles.npz")
+    # on a semicircle centred on the base only the base joint moves (paper, Fig. 6 in R1/R3)
+    assert np.ptp(data["q_nlp"][:, 1:], axis=0).max() < 1e-6
+    np.testing.assert_allclose(data["q_nlp"][:, 0], data["s"], atol=1e-9)
+
+
+def test_benchmark_script_runs_small(tmp_path, capsys):
+    import importlib.util
+
+    from planner.results import REPO_ROOT
+
+    spec = importlib.util.spec_from_file_location("ik_latency", REPO_ROOT / "benchmarks" / "ik_latency.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = mod.main(["--links", "4", "--steps", "5", "--out", str(tmp_path)])
+    assert (tmp_path / "ik_latency.json").exists()
+    assert {r["solver"] for r in out["rows"]} >= {"ipopt (cold, baseline)", "newton (warm)", "reference (warm)"}
+    assert all(r["success"] == 1.0 for r in out["rows"])
