@@ -145,8 +145,9 @@ def _capsule_collision_model(model: pin.Model, urdf: str) -> pin.GeometryModel:
     capsules = pin.GeometryModel()
     for go in geom.geometryObjects:
         cyl = go.geometry
-        cap = coal.Capsule(float(cyl.radius), float(cyl.halfLength))
-        obj = pin.GeometryObject(go.name, go.parentFrame, go.parentJoint, go.placement, cap)
+        # coal's Capsule(radius, lz) takes the full length of its segment, like Cylinder
+        cap = coal.Capsule(float(cyl.radius), 2.0 * float(cyl.halfLength))
+        obj = pin.GeometryObject(go.name, go.parentJoint, go.parentFrame, go.placement, cap)
         capsules.addGeometryObject(obj)
     return capsules
 

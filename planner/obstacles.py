@@ -1,0 +1,196 @@
+"""Obstacles, scenes and exact arm-obstacle distances (coal).
+
+Every obstacle gives
+
+* ``coal_geometry()``: a coal shape and its world placement (``pin.SE3``),
+  for exact distances and for the echo-sensor model;
+* ``capsule()``: a capsule ``(A, B, radius)`` (segment end points in m,
+  radius in m) that *contains* the obstacle, for the smooth clearance
+  constraints of :class:`planner.ik.PolynomialIK` (the NLP needs a
+  differentiable distance; the reported clearance is always coal's exact one);
+* ``draw_top(ax)`` / ``draw_side(ax, q0, shoulder_height)`` for figures.
+
+:meth:`Scene.min_distance` is the minimum signed distance (m, negative when
+penetrating) between the arm's collision capsules and every obstacle.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from robots.arm import Arm
+
+
+def _se3(translation, rotation=None) -> pin.SE3:
+    return pin.SE3(np.eye(3) if rotation is None else np.asarray(rotation, float), np.asarray(translation, float))
+
+
+@dataclass(frozen=True)
+class Sphere:
+    center: tuple[float, float, float]
+    radius: float
+    name: str = "sphere"
+
+    def coal_geometry(self):
+        return coal.Sphere(float(self.radius)), _se3(self.center)
+
+    def capsule(self):
+        c = np.asarray(self.center, float)
+        return c, c, float(self.radius)
+
+    def draw_top(self, ax):
+        import matplotlib.pyplot as plt
+
+        ax.add_patch(plt.Circle(self.center[:2], self.radius, color="k", alpha=0.8))
+
+    def draw_side(self, ax, q0: float, shoulder_height: float):
+        import matplotlib.pyplot as plt
+
+        c = np.asarray(self.center, float)
+        off = -np.sin(q0) * c[0] + np.cos(q0) * c[1]
+        if abs(off) < self.radius:
+            r = np.sqrt(self.radius**2 - off**2)
+            X = np.cos(q0) * c[0] + np.sin(q0) * c[1]
+            ax.add_patch(plt.Circle((X, c[2]), r, color="k", alpha=0.6))
+
+
+@dataclass(frozen=True)
+class Column:
+    """A vertical cylinder hanging from a ceiling: axis at ``(x, y)``, from ``bottom_z`` up to ``top_z`` (m)."""
+
+    x: float
+    y: float
+    radius: float
+    bottom_z: float
+    top_z: float
+    name: str = "column"
+
+    def __post_init__(self):
+        if self.radius <= 0 or self.top_z <= self.bottom_z:
+            raise ValueError("column needs radius > 0 and top_z > bottom_z")
+
+    def coal_geometry(self):
+        half = 0.5 * (self.top_z - self.bottom_z)
+        # coal's Cylinder(radius, lz) takes the full length
+        return coal.Cylinder(float(self.radius), 2.0 * half), _se3([self.x, self.y, self.bottom_z + half])
+
+    def capsule(self):
+        """Segment from the bottom face centre to the top, radius ``radius``: contains the cylinder."""
+        return (np.array([self.x, self.y, self.bottom_z]), np.array([self.x, self.y, self.top_z]), float(self.radius))
+
+    @property
+    def azimuth(self) -> float:
+        return float(np.arctan2(self.y, self.x))
+
+    def draw_top(self, ax):
+        import matplotlib.pyplot as plt
+
+        ax.add_patch(plt.Circle((self.x, self.y), self.radius, color="k", alpha=0.85))
+
+    def draw_side(self, ax, q0: float, shoulder_height: float):
+        import matplotlib.pyplot as plt
+
+        off = -np.sin(q0) * self.x + np.cos(q0) * self.y
+        if abs(off) < self.radius:  # the arm plane cuts the column
+            w = np.sqrt(self.radius**2 - off**2)
+            X = np.cos(q0) * self.x + np.sin(q0) * self.y
+            ax.add_patch(plt.Rectangle((X - w, self.bottom_z), 2 * w, self.top_z - self.bottom_z,
+                                       color="k", alpha=0.6))
+
+
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned box: ``center`` and ``half_extents`` in m."""
+
+    center: tuple[float, float, float]
+    half_extents: tuple[float, float, float]
+    name: str = "box"
+
+    def coal_geometry(self):
+        return coal.Box(*(2.0 * np.asarray(self.half_extents, float))), _se3(self.center)
+
+    def capsule(self):
+        """Capsule along the longest axis whose radius covers the cross-section's corners."""
+        h = np.asarray(self.half_extents, float)
+        c = np.asarray(self.center, float)
+        ax = int(np.argmax(h))
+        other = np.delete(h, ax)
+        e = np.zeros(3)
+        e[ax] = h[ax]
+        return c - e, c + e, float(np.linalg.norm(other))
+
+    def draw_top(self, ax):
+        import matplotlib.pyplot as plt
+
+        c, h = np.asarray(self.center), np.asarray(self.half_extents)
+        ax.add_patch(plt.Rectangle(c[:2] - h[:2], 2 * h[0], 2 * h[1], color="k", alpha=0.7))
+
+    def draw_side(self, ax, q0, shoulder_height):
+        pass
+
+
+@dataclass(frozen=True)
+class Wall:
+    """The half-space ``{w : n . (w - point) <= 0}`` (``normal`` points out of the wall, into free space)."""
+
+    point: tuple[float, float, float]
+    normal: tuple[float, float, float]
+    name: str = "wall"
+
+    def coal_geometry(self):
+        n = np.asarray(self.normal, float)
+        n = n / np.linalg.norm(n)
+        # coal.Halfspace(n, d) is the solid {x : n . x <= d}
+        return coal.Halfspace(n, float(n @ np.asarray(self.point, float))), pin.SE3.Identity()
+
+    def capsule(self):
+        raise NotImplementedError("a wall has no bounding capsule: saturated sensors freeze the arm instead")
+
+    def draw_top(self, ax):
+        p, n = np.asarray(self.point, float), np.asarray(self.normal, float)
+        t = np.array([-n[1], n[0]]) / max(np.hypot(n[0], n[1]), 1e-12)
+        seg = np.array([p[:2] - 2 * t, p[:2] + 2 * t])
+        ax.plot(seg[:, 0], seg[:, 1], "k-", lw=3)
+
+    def draw_side(self, ax, q0, shoulder_height):
+        pass
+
+
+@dataclass
+class Scene:
+    """A set of obstacles with exact distances to an arm's collision capsules."""
+
+    obstacles: Sequence = field(default_factory=list)
+
+    def __post_init__(self):
+        self.obstacles = list(self.obstacles)
+        self._geoms = [ob.coal_geometry() for ob in self.obstacles]
+        self._request = coal.DistanceRequest()
+        self._request.enable_signed_distance = True
+
+    def distances(self, arm: Arm, q: np.ndarray) -> np.ndarray:
+        """Signed distances (m), shape (n_obstacles, n_collision_objects)."""
+        arm.update_collision(q)
+        out = np.empty((len(self.obstacles), len(arm.collision_model.geometryObjects)))
+        for i, (g, M) in enumerate(self._geoms):
+            tf_o = coal.Transform3s(M.rotation, M.translation)
+            for j, go in enumerate(arm.collision_model.geometryObjects):
+                oMg = arm.collision_data.oMg[j]
+                res = coal.DistanceResult()
+                out[i, j] = coal.distance(go.geometry, coal.Transform3s(oMg.rotation, oMg.translation),
+                                          g, tf_o, self._request, res)
+        return out
+
+    def min_distance(self, arm: Arm, q: np.ndarray) -> float:
+        """Minimum signed arm-obstacle distance (m); +inf for an empty scene."""
+        if not self.obstacles:
+            return float("inf")
+        return float(np.min(self.distances(arm, q)))
+
+    def min_distance_along(self, arm: Arm, qs: np.ndarray) -> np.ndarray:
+        return np.array([self.min_distance(arm, q) for q in qs])
