@@ -22,7 +22,9 @@ STRETCHED = np.zeros(5)  # horizontal along +x at z = 0.3, capsule radius 0.02, 
     (Wall((0.9, 0.0, 0.0), (-1.0, 0.0, 0.0)), 0.9 - 1.0 - 0.02),
 ])
 def test_distances_to_the_stretched_arm(obstacle, expected):
-    assert Scene([obstacle]).min_distance(ARM, STRETCHED) == pytest.approx(expected, abs=1e-6)
+    # separation distances are exact; penetration depths come from EPA, accurate to ~1e-4 m
+    tol = 1e-6 if expected > 0 else 2e-4
+    assert Scene([obstacle]).min_distance(ARM, STRETCHED) == pytest.approx(expected, abs=tol)
 
 
 def test_scene_minimum_over_obstacles_and_links():
