@@ -1,0 +1,426 @@
+"""An HC-SR04-class ultrasonic echo sensor and the paper's sensor triplet.
+
+**Sensor.** A sensor at apex ``s`` looking along the unit axis ``u`` hears
+the first echo from the nearest obstacle surface inside its *effectual cone*
+``K = {x : angle(x - s, u) <= alpha}``, ``alpha = 7.5 deg`` (a 15 degree
+effectual angle). Its range is
+
+    r* = min { |x - s| : x in K, x in obstacle }          [m]
+
+The echo pulse is ``t = 2 r* / c`` with the speed of sound
+``c = 331.3 + 0.606 T`` (m/s, ``T`` in deg C). The model adds Gaussian noise
+of standard deviation ``noise_std`` (m, converted to time) and quantises
+``t`` as the Uno measures it: the difference of two ``micros()`` readings,
+each a multiple of 4 us, with the pulse starting at a random phase of the
+4 us tick (so the quantisation error is in (-4, 4) us and has zero mean).
+Beyond the 4 m span, with nothing in the cone, or past the firmware's
+30 ms echo timeout, the sensor *times out*.
+
+**Exact nearest surface inside the cone** (for convex obstacles: spheres,
+vertical columns, boxes, walls). Let ``x0`` be the point of the obstacle
+nearest to ``s``. If ``x0`` lies in ``K``, then ``r* = |x0 - s|``. Otherwise
+the minimiser of the convex function ``|x - s|`` over the convex set
+``K n O`` cannot lie in the interior of ``K`` (there it would be a local,
+hence global, minimiser over ``O``, i.e. ``x0``), so it lies on the cone's
+boundary: ``r*`` is the smallest ray-entry distance over the boundary rays
+``v(phi) = cos(alpha) u + sin(alpha) (cos(phi) e1 + sin(phi) e2)``. The
+model samples ``phi`` on a fan of rays, then refines every sampled local
+minimum with a bounded Brent search (to 1e-12 rad). Ray entry distances
+and nearest points are analytic per coal primitive (``Sphere``, ``Cylinder``,
+``Box``, ``Halfspace``) in the primitive's own frame; coal itself does the
+broad phase (``coal.collide`` of the obstacle with a ``coal.Cone`` as long
+as the span, which contains the sensor's whole spherical sector). The test
+suite checks this against brute-force sampling of the obstacle surfaces.
+
+**Obstacles.** Anything with ``coal_geometry() -> (coal.CollisionGeometry,
+pin.SE3)`` (the planner's obstacle classes), or such a pair directly.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import coal
+import numpy as np
+import pinocchio as pin
+from scipy.optimize import minimize_scalar
+
+from planner.sensing.protocol import ECHO_TIMEOUT_US, MICROS_TICK_US, EchoReading
+from planner.sensing.trilateration import sensor_positions
+
+
+def speed_of_sound(temperature_c: float = 20.0) -> float:
+    """Speed of sound in dry air, m/s: ``c = 331.3 + 0.606 T`` (``T`` in deg C)."""
+    return 331.3 + 0.606 * float(temperature_c)
+
+
+class HasCoalGeometry(Protocol):
+    def coal_geometry(self) -> tuple[coal.CollisionGeometry, pin.SE3]: ...
+
+
+Obstacle = HasCoalGeometry | tuple  # (coal geometry, pin.SE3)
+
+
+def _geometry(obstacle: Any) -> tuple[Any, pin.SE3]:
+    if hasattr(obstacle, "coal_geometry"):
+        geom, placement = obstacle.coal_geometry()
+    else:
+        geom, placement = obstacle
+    if not isinstance(placement, pin.SE3):
+        placement = pin.SE3(np.asarray(placement.getRotation()), np.asarray(placement.getTranslation()))
+    return geom, placement
+
+
+# ---------------------------------------------------------------------------
+# per-primitive exact geometry, in the primitive's frame
+# ---------------------------------------------------------------------------
+
+_SUPPORTED = (coal.Sphere, coal.Cylinder, coal.Box, coal.Halfspace)
+
+
+def _ray_entry(geom: Any, p: np.ndarray, v: np.ndarray) -> float:
+    """Distance along the unit ray ``p + t v`` (t >= 0) to its entry into ``geom``; inf if it misses; 0 if p is inside."""
+    if isinstance(geom, coal.Sphere):
+        r = float(geom.radius)
+        b = float(p @ v)
+        c = float(p @ p) - r * r
+        if c <= 0.0:
+            return 0.0
+        disc = b * b - c
+        if disc < 0.0 or b > 0.0:
+            return math.inf
+        return -b - math.sqrt(disc)
+    if isinstance(geom, coal.Halfspace):
+        n = np.asarray(geom.n, dtype=float)
+        depth = float(n @ p) - float(geom.d)
+        if depth <= 0.0:
+            return 0.0
+        nv = float(n @ v)
+        return depth / -nv if nv < 0.0 else math.inf
+    if isinstance(geom, coal.Box):
+        h = np.asarray(geom.halfSide, dtype=float)
+        t0, t1 = 0.0, math.inf
+        for k in range(3):
+            if abs(v[k]) < 1e-300:
+                if abs(p[k]) > h[k]:
+                    return math.inf
+                continue
+            a = (-h[k] - p[k]) / v[k]
+            b = (h[k] - p[k]) / v[k]
+            if a > b:
+                a, b = b, a
+            t0, t1 = max(t0, a), min(t1, b)
+            if t0 > t1:
+                return math.inf
+        return t0
+    if isinstance(geom, coal.Cylinder):
+        r, hl = float(geom.radius), float(geom.halfLength)
+        t0, t1 = 0.0, math.inf
+        # slab |z| <= hl
+        if abs(v[2]) < 1e-300:
+            if abs(p[2]) > hl:
+                return math.inf
+        else:
+            a, b = (-hl - p[2]) / v[2], (hl - p[2]) / v[2]
+            if a > b:
+                a, b = b, a
+            t0, t1 = max(t0, a), min(t1, b)
+        # infinite cylinder x^2 + y^2 <= r^2
+        qa = v[0] * v[0] + v[1] * v[1]
+        qb = p[0] * v[0] + p[1] * v[1]
+        qc = p[0] * p[0] + p[1] * p[1] - r * r
+        if qa < 1e-300:
+            if qc > 0.0:
+                return math.inf
+        else:
+            disc = qb * qb - qa * qc
+            if disc < 0.0:
+                return math.inf
+            sq = math.sqrt(disc)
+            t0, t1 = max(t0, (-qb - sq) / qa), min(t1, (-qb + sq) / qa)
+        return t0 if t0 <= t1 else math.inf
+    raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__} (supported: Sphere, Cylinder, Box, Halfspace)")
+
+
+def _nearest_point(geom: Any, p: np.ndarray) -> np.ndarray:
+    """The point of ``geom`` nearest to ``p`` (``p`` itself when inside)."""
+    if isinstance(geom, coal.Sphere):
+        r = float(geom.radius)
+        n = float(np.linalg.norm(p))
+        return p.copy() if n <= r else p * (r / n)
+    if isinstance(geom, coal.Halfspace):
+        n = np.asarray(geom.n, dtype=float)
+        depth = float(n @ p) - float(geom.d)
+        return p.copy() if depth <= 0.0 else p - depth * n
+    if isinstance(geom, coal.Box):
+        h = np.asarray(geom.halfSide, dtype=float)
+        return np.clip(p, -h, h)
+    if isinstance(geom, coal.Cylinder):
+        r, hl = float(geom.radius), float(geom.halfLength)
+        q = p.copy()
+        rho = math.hypot(p[0], p[1])
+        if rho > r:
+            q[0], q[1] = p[0] * r / rho, p[1] * r / rho
+        q[2] = min(max(p[2], -hl), hl)
+        return q
+    raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__}")
+
+
+def _cone_broad_phase(geom: Any, placement: pin.SE3, apex: np.ndarray, axis: np.ndarray, half_angle: float, length: float) -> bool:
+    """coal: does the obstacle touch the cone of axial length ``length``? (It contains the spherical sector.)"""
+    cone = coal.Cone(length * math.tan(half_angle), length)  # apex at local +z, base at -z
+    rot = _rotation_taking(np.array([0.0, 0.0, -1.0]), axis)
+    m_cone = pin.SE3(rot, apex + 0.5 * length * axis)
+    req, res = coal.CollisionRequest(), coal.CollisionResult()
+    return coal.collide(cone, m_cone, geom, placement, req, res) > 0
+
+
+def _rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """A rotation matrix R with R a = b (unit vectors)."""
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if c < -1.0 + 1e-12:
+        perp = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        w = np.cross(a, perp)
+        w /= np.linalg.norm(w)
+        return 2.0 * np.outer(w, w) - np.eye(3)
+    vx = pin.skew(v)
+    return np.eye(3) + vx + vx @ vx / (1.0 + c)
+
+
+def _orthonormal_pair(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    helper = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(u, helper)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(u, e1)
+
+
+def nearest_in_cone(
+    obstacle: Any,
+    apex: np.ndarray,
+    axis: np.ndarray,
+    half_angle: float,
+    *,
+    max_range: float = math.inf,
+    n_fan: int = 180,
+) -> float:
+    """Distance from ``apex`` to the nearest point of ``obstacle`` inside the cone, m (inf if none).
+
+    The cone has apex ``apex``, unit axis ``axis`` and half-angle
+    ``half_angle`` (rad); see the module docstring for the method. When the
+    nearest point is farther than ``max_range`` the result may be any value
+    above ``max_range`` (including inf): the sensor times out either way.
+    """
+    geom, placement = _geometry(obstacle)
+    if not isinstance(geom, _SUPPORTED):
+        raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__}")
+    apex = np.asarray(apex, dtype=float).reshape(3)
+    axis = np.asarray(axis, dtype=float).reshape(3)
+    axis = axis / np.linalg.norm(axis)
+    if math.isfinite(max_range) and not _cone_broad_phase(geom, placement, apex, axis, half_angle, max_range):
+        return math.inf
+    rot_t = placement.rotation.T
+    p = rot_t @ (apex - placement.translation)
+    u = rot_t @ axis
+    x0 = _nearest_point(geom, p)
+    w = x0 - p
+    dist0 = float(np.linalg.norm(w))
+    if dist0 == 0.0:
+        return 0.0
+    if float(w @ u) >= dist0 * math.cos(half_angle):
+        return dist0
+    e1, e2 = _orthonormal_pair(u)
+    ca, sa = math.cos(half_angle), math.sin(half_angle)
+
+    def entry(phi: float) -> float:
+        v = ca * u + sa * (math.cos(phi) * e1 + math.sin(phi) * e2)
+        return _ray_entry(geom, p, v)
+
+    phis = np.linspace(0.0, 2.0 * math.pi, n_fan, endpoint=False)
+    vals = np.array([entry(f) for f in phis])
+    if not np.any(np.isfinite(vals)):
+        # no fan ray hits: either nothing is in the cone, or the obstacle's
+        # trace on the cone's boundary is narrower than the fan spacing
+        if n_fan < 6000:
+            return nearest_in_cone(obstacle, apex, axis, half_angle, max_range=max_range, n_fan=n_fan * 8)
+        return math.inf
+    best = float(np.min(vals))
+    step = phis[1] - phis[0]
+    big = 1e9
+    for i in range(n_fan):
+        vi = vals[i]
+        if not math.isfinite(vi):
+            continue
+        if vi <= vals[i - 1] and vi <= vals[(i + 1) % n_fan]:
+            res = minimize_scalar(
+                lambda f: min(entry(f), big),
+                bounds=(phis[i] - step, phis[i] + step),
+                method="bounded",
+                options={"xatol": 1e-12},
+            )
+            best = min(best, float(res.fun))
+    return best
+
+
+def first_echo_range(
+    obstacles: Iterable[Any],
+    apex: np.ndarray,
+    axis: np.ndarray,
+    half_angle: float,
+    *,
+    max_range: float = math.inf,
+) -> float:
+    """Nearest obstacle surface inside the cone over all ``obstacles``, m (inf if none)."""
+    best = math.inf
+    for ob in obstacles:
+        best = min(best, nearest_in_cone(ob, apex, axis, half_angle, max_range=max_range))
+    return best
+
+
+# ---------------------------------------------------------------------------
+# the sensor and the triplet
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EchoSensorModel:
+    """Parameters of an HC-SR04-class sensor.
+
+    Attributes:
+        half_angle: half of the effectual angle, rad (7.5 deg).
+        min_range, max_range: span, m (2 cm to 4 m).
+        temperature_c: air temperature, deg C (sets the speed of sound).
+        tick_us: resolution of the board's timer, us (``micros()``: 4 us).
+        noise_std: standard deviation of the range noise, m.
+        timeout_us: the firmware's echo timeout, us.
+    """
+
+    half_angle: float = math.radians(7.5)
+    min_range: float = 0.02
+    max_range: float = 4.0
+    temperature_c: float = 20.0
+    tick_us: float = float(MICROS_TICK_US)
+    noise_std: float = 0.002
+    timeout_us: int = ECHO_TIMEOUT_US
+
+    @property
+    def speed_of_sound(self) -> float:
+        return speed_of_sound(self.temperature_c)
+
+    @property
+    def resolution(self) -> float:
+        """Range resolution of one timer tick, m: ``c tick / 2`` (0.69 mm at 20 C)."""
+        return 0.5 * self.speed_of_sound * self.tick_us * 1e-6
+
+    def echo_time_us(self, true_range: float, rng: np.random.Generator | None = None) -> int:
+        """Echo time the board reports for a surface at ``true_range`` m, us; 0 means timeout.
+
+        Noise-free when ``rng`` is None (and then rounded to the nearest tick).
+        """
+        if not math.isfinite(true_range) or true_range > self.max_range:
+            return 0
+        c = self.speed_of_sound
+        t = 2.0 * true_range / c * 1e6
+        if rng is not None:
+            t += rng.normal(0.0, 2.0 * self.noise_std / c * 1e6) if self.noise_std > 0 else 0.0
+            phase = rng.uniform(0.0, self.tick_us)
+            ticks = math.floor((phase + max(t, 0.0)) / self.tick_us) - math.floor(phase / self.tick_us)
+        else:
+            ticks = round(t / self.tick_us)
+        t_us = int(ticks * self.tick_us)
+        if t_us <= 0 or t_us > self.timeout_us:
+            return 0
+        return t_us
+
+    def range_from_time(self, echo_us: float) -> float:
+        """``r = c t / 2``, m."""
+        return 0.5 * self.speed_of_sound * float(echo_us) * 1e-6
+
+
+@dataclass(frozen=True)
+class TripletMeasurement:
+    """Echo times and ranges of the sensors A, B, C of one triplet.
+
+    Attributes:
+        echo_us: reported echo times, us (0 when timed out).
+        true_ranges: exact nearest-surface-in-cone distances, m (inf when none).
+        sensor: the sensor model that produced them.
+    """
+
+    echo_us: tuple[int, int, int]
+    true_ranges: tuple[float, float, float]
+    sensor: EchoSensorModel = field(default_factory=EchoSensorModel)
+
+    @property
+    def timed_out(self) -> tuple[bool, bool, bool]:
+        return tuple(t == 0 for t in self.echo_us)  # type: ignore[return-value]
+
+    @property
+    def status(self) -> int:
+        return sum(1 << i for i, to in enumerate(self.timed_out) if to)
+
+    @property
+    def ranges(self) -> tuple[float | None, float | None, float | None]:
+        """Measured ranges, m (``None`` for a timed-out sensor)."""
+        return tuple(None if t == 0 else self.sensor.range_from_time(t) for t in self.echo_us)  # type: ignore[return-value]
+
+    def to_reading(self, seq: int = 0, millis: int = 0) -> EchoReading:
+        """The protocol frame a board would send for this measurement."""
+        return EchoReading(seq=seq, millis=millis, echo_us=self.echo_us, status=self.status)
+
+
+@dataclass(frozen=True)
+class SensorTriplet:
+    """Three sensors at A(0, d, -d), B(0, -d, -d), C(0, d, d) of a frame, looking along its +X.
+
+    Attributes:
+        spacing: the paper's ``d``, m.
+        sensor: the sensor model shared by the three sensors.
+        frame: name of the arm frame carrying the triplet (optional).
+    """
+
+    spacing: float = 0.02
+    sensor: EchoSensorModel = field(default_factory=EchoSensorModel)
+    frame: str | None = None
+
+    @classmethod
+    def from_arm(cls, arm: Any, frame: str, sensor: EchoSensorModel | None = None) -> SensorTriplet:
+        """The triplet of ``arm.sensor_frames[frame]`` (its spacing)."""
+        spec = arm.sensor_frames[frame]
+        return cls(spacing=float(spec.spacing), sensor=sensor or EchoSensorModel(), frame=frame)
+
+    @property
+    def positions_local(self) -> np.ndarray:
+        """Rows A, B, C in the triplet frame, m."""
+        return sensor_positions(self.spacing)
+
+    def positions_world(self, placement: pin.SE3) -> np.ndarray:
+        return (placement.rotation @ self.positions_local.T).T + placement.translation
+
+    def true_ranges(self, placement: pin.SE3, obstacles: Sequence[Any]) -> tuple[float, float, float]:
+        """Exact first-echo distances of A, B, C, m (inf when nothing is in a cone)."""
+        axis = placement.rotation[:, 0]
+        return tuple(  # type: ignore[return-value]
+            first_echo_range(obstacles, s, axis, self.sensor.half_angle, max_range=self.sensor.max_range)
+            for s in self.positions_world(placement)
+        )
+
+    def measure(
+        self, placement: pin.SE3, obstacles: Sequence[Any], rng: np.random.Generator | None = None
+    ) -> TripletMeasurement:
+        """Fire A, B, C one after another (no cross-talk: each hears only its own echo)."""
+        truth = self.true_ranges(placement, obstacles)
+        echo = tuple(self.sensor.echo_time_us(r, rng) for r in truth)
+        return TripletMeasurement(echo_us=echo, true_ranges=truth, sensor=self.sensor)  # type: ignore[arg-type]
+
+    def measure_on_arm(
+        self, arm: Any, q: np.ndarray, obstacles: Sequence[Any], rng: np.random.Generator | None = None
+    ) -> TripletMeasurement:
+        if self.frame is None:
+            raise ValueError("this SensorTriplet has no frame; build it with SensorTriplet.from_arm")
+        return self.measure(arm.frame_placement(q, self.frame), obstacles, rng)
