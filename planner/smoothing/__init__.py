@@ -8,14 +8,17 @@ Every method has the signature
 * ``timestep``: paper remedy 1, longer steps where the limits demand;
 * ``linearise``: paper remedy 2 (eqs. 3-4), linear profiles in obstacle regions;
 * ``ruckig``: Ruckig tracking the waypoint stream online (jerk-limited);
-* ``toppra``: time-optimal path parameterisation.
+* ``toppra``: time-optimal path parameterisation;
+* ``trajopt``: whole-trajectory CasADi/IPOPT optimisation (minimum jerk, tip on
+  the task path, soft configuration polynomial, hard clearance and limits);
+  it needs the keyword options ``arm`` and ``path``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
-from planner.smoothing import linearise, raw, ruckig, timestep, toppra
+from planner.smoothing import linearise, raw, ruckig, timestep, toppra, trajopt
 from planner.trajectory import Trajectory, Waypoints
 from robots.arm import JointLimits
 
@@ -25,6 +28,7 @@ METHODS: dict[str, Callable[..., Trajectory]] = {
     "linearise": linearise.smooth,
     "ruckig": ruckig.smooth,
     "toppra": toppra.smooth,
+    "trajopt": trajopt.smooth,
 }
 
 
@@ -37,4 +41,4 @@ def smooth(name: str, waypoints: Waypoints, limits: JointLimits, **kw) -> Trajec
     return method(waypoints, limits, **kw)
 
 
-__all__ = ["METHODS", "smooth", "raw", "timestep", "linearise", "ruckig", "toppra"]
+__all__ = ["METHODS", "smooth", "raw", "timestep", "linearise", "ruckig", "toppra", "trajopt"]

@@ -22,4 +22,5 @@ def waypoints():
 def trajectories(waypoints, arm):
     from planner import smoothing
 
-    return {name: smoothing.smooth(name, waypoints, arm.limits) for name in smoothing.METHODS}
+    # trajopt needs the arm and the task path: tests/smoothing/test_trajopt.py covers it
+    return {name: smoothing.smooth(name, waypoints, arm.limits) for name in smoothing.METHODS if name != "trajopt"}

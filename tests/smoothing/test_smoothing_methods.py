@@ -18,13 +18,18 @@ def ratio(x, lim):
     return float(np.max(np.abs(x) / np.asarray(lim)[None, :]))
 
 
+# methods that need nothing but the waypoints and the limits; trajopt also needs the
+# arm and the task path and has its own tests (tests/smoothing/test_trajopt.py)
+PATH_FREE = [name for name in smoothing.METHODS if name != "trajopt"]
+
+
 def test_method_registry():
-    assert list(smoothing.METHODS) == ["raw", "timestep", "linearise", "ruckig", "toppra"]
+    assert list(smoothing.METHODS) == ["raw", "timestep", "linearise", "ruckig", "toppra", "trajopt"]
     with pytest.raises(ValueError, match="unknown smoothing method"):
         smoothing.smooth("nope", paper_waypoints(), None)
 
 
-@pytest.mark.parametrize("name", list(smoothing.METHODS))
+@pytest.mark.parametrize("name", PATH_FREE)
 def test_start_end_at_waypoints_and_rest(name, trajectories, waypoints):
     tr = trajectories[name]
     assert tr.method == name
@@ -37,7 +42,7 @@ def test_start_end_at_waypoints_and_rest(name, trajectories, waypoints):
     assert np.max(np.diff(tr.t)) <= 1e-3 + 1e-12
 
 
-@pytest.mark.parametrize("name", list(smoothing.METHODS))
+@pytest.mark.parametrize("name", PATH_FREE)
 def test_derivatives_consistent(name, trajectories):
     assert_trajectory_consistent(trajectories[name])
 
@@ -137,7 +142,7 @@ def test_toppra_passes_through_the_waypoints(trajectories, waypoints):
 
 
 def test_bad_inputs(arm, waypoints):
-    for name in smoothing.METHODS:
+    for name in PATH_FREE:
         with pytest.raises(ValueError, match="joints"):
             smoothing.smooth(name, waypoints, robots_limits_of(3))
         with pytest.raises(ValueError, match="dt_sample"):

@@ -1,0 +1,157 @@
+"""``trajopt``: whole-trajectory optimisation on the Fig. 6-like jumping waypoints (robots.nlink_arm(4)).
+
+The task path is the semicircle the first (and last) waypoint's tip lies on;
+inside R2 the synthetic waypoints' tips are ~0.12 m off it, so the optimiser
+has to reshape the arm there, not just retime it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from smoothing_cases import assert_trajectory_consistent
+
+from planner import metrics, smoothing
+from planner.obstacles import Column, Scene, Sphere
+from planner.paths import SemicirclePath
+from planner.smoothing import trajopt
+
+LIMIT_RTOL = 1e-6
+KNOT_DEVIATION_M = 1e-6  # tip vs path at the knots (equality constraints; measured ~4e-16 m)
+SAMPLE_DEVIATION_M = 1e-4  # between knots, unconstrained (measured ~1.0e-5 m free, ~1.8e-5 m with the sphere)
+CLEARANCE_TOL_M = 1e-5  # coal vs the sampled smooth model (measured 1.2e-6 m below for the sphere)
+
+
+@pytest.fixture(scope="module")
+def path(arm, waypoints):
+    tip = arm.tip_position(waypoints.q[0])
+    return SemicirclePath(float(np.hypot(tip[0], tip[1])), float(tip[2]))
+
+
+@pytest.fixture(scope="module")
+def free(arm, waypoints, path):
+    return smoothing.smooth("trajopt", waypoints, arm.limits, arm=arm, path=path)
+
+
+def _ratio(x, lim):
+    return float(np.max(np.abs(x) / np.asarray(lim)[None, :]))
+
+
+def _knot_deviation(arm, path, tr):
+    knots = tr.pp.x
+    q = tr.pp(knots)
+    return float(np.max(path.deviation(metrics.tip_positions(arm, q))))
+
+
+def _obstacle_near_the_arm(arm, free, lift):
+    """A sphere ``lift`` m above the middle of link 2 at the free trajectory's middle sample."""
+    pts = arm.chain_points(free.q[len(free.t) // 2])
+    centre = 0.5 * (pts[1] + pts[2]) + np.array([0.0, 0.0, lift])
+    return Sphere(tuple(float(c) for c in centre), 0.05), pts
+
+
+def test_ipopt_succeeds_and_reports(free):
+    assert free.method == "trajopt"
+    assert free.info["status"] in trajopt.ACCEPTED
+    assert free.info["iterations"] > 0
+    assert free.info["n_knots"] == trajopt.DEFAULT_KNOTS
+    assert np.isfinite(free.info["objective"])
+    assert free.compute_time_s > 0
+    assert free.pp is not None and len(free.pp.x) == trajopt.DEFAULT_KNOTS
+
+
+def test_limits_hold_at_every_sample(free, arm):
+    lim = arm.limits
+    assert _ratio(free.qd, lim.velocity) <= 1 + LIMIT_RTOL
+    assert _ratio(free.qdd, lim.acceleration) <= 1 + LIMIT_RTOL
+    assert _ratio(free.qddd, lim.jerk) <= 1 + LIMIT_RTOL
+    assert np.all(free.q >= lim.lower - 1e-9) and np.all(free.q <= lim.upper + 1e-9)
+    # exact at a finer grid too (the representation is the PPoly itself)
+    fine = free.resample(dt=1e-4)
+    assert _ratio(fine.qd, lim.velocity) <= 1 + LIMIT_RTOL
+    assert _ratio(fine.qdd, lim.acceleration) <= 1 + LIMIT_RTOL
+    assert metrics.limit_violations(free, lim) == []
+
+
+def test_starts_and_ends_at_the_waypoints_at_rest(free, waypoints):
+    np.testing.assert_allclose(free.q[0], waypoints.q[0], atol=1e-12)
+    np.testing.assert_allclose(free.q[-1], waypoints.q[-1], atol=1e-7)
+    for x in (free.qd, free.qdd):
+        np.testing.assert_allclose(x[[0, -1]], 0.0, atol=1e-7)
+    assert free.t[0] == pytest.approx(waypoints.t[0])
+    assert np.max(np.diff(free.t)) <= 1e-3 + 1e-12
+    assert free.duration >= waypoints.t[-1] - waypoints.t[0] - 1e-9
+
+
+def test_derivatives_consistent(free):
+    assert_trajectory_consistent(free)
+
+
+def test_end_effector_on_the_path(free, arm, path):
+    assert _knot_deviation(arm, path, free) < KNOT_DEVIATION_M
+    m = metrics.evaluate(free, arm, path, Scene([]))
+    assert m.ee_deviation_max_m < SAMPLE_DEVIATION_M
+    assert not m.limits_violated, m.violations
+
+
+def test_smoother_than_raw(free, arm, waypoints):
+    raw = smoothing.smooth("raw", waypoints, arm.limits)
+    assert np.max(np.abs(raw.qdd)) / np.max(np.abs(free.qdd)) > 20
+    assert np.max(np.abs(raw.qddd)) / np.max(np.abs(free.qddd)) > 100
+
+
+def test_sphere_clearance_holds(free, arm, waypoints, path):
+    sphere, _ = _obstacle_near_the_arm(arm, free, 0.10)
+    scene = Scene([sphere])
+    clearance = 0.04
+    before = metrics.min_clearance(arm, scene, free.t, free.q, free.qd)[0]
+    assert before < clearance - 0.02  # the obstacle-free optimum violates it: the constraint has work to do
+    tr = trajopt.smooth(waypoints, arm.limits, arm=arm, path=path, obstacles=[sphere], clearance=clearance)
+    assert tr.info["status"] in trajopt.ACCEPTED
+    assert tr.info["model_clearance_min_m"] >= clearance - 1e-7
+    m = metrics.evaluate(tr, arm, path, scene)
+    assert m.min_clearance_m >= clearance - CLEARANCE_TOL_M
+    assert not m.limits_violated, m.violations
+    assert _knot_deviation(arm, path, tr) < KNOT_DEVIATION_M
+    assert m.ee_deviation_max_m < SAMPLE_DEVIATION_M
+
+
+def test_column_clearance_holds(free, arm, waypoints, path):
+    pts = arm.chain_points(free.q[len(free.t) // 2])
+    column = Column(float(pts[2][0]), 0.0, 0.04, float(pts[2][2]) + 0.07, 1.5)
+    scene = Scene([column])
+    clearance = 0.04
+    tr = trajopt.smooth(waypoints, arm.limits, arm=arm, path=path, obstacles=[column], clearance=clearance,
+                        n_knots=45)
+    m = metrics.evaluate(tr, arm, path, scene)
+    assert m.min_clearance_m >= clearance - CLEARANCE_TOL_M
+    assert not m.limits_violated, m.violations
+    assert _knot_deviation(arm, path, tr) < KNOT_DEVIATION_M
+
+
+def test_missing_arm_or_path_raises(arm, waypoints, path):
+    with pytest.raises(ValueError, match="arm"):
+        trajopt.smooth(waypoints, arm.limits, path=path)
+    with pytest.raises(ValueError, match="path"):
+        trajopt.smooth(waypoints, arm.limits, arm=arm)
+    with pytest.raises(ValueError, match="arm, path"):
+        smoothing.smooth("trajopt", waypoints, arm.limits)
+
+
+def test_bad_inputs_raise(arm, waypoints, path):
+    with pytest.raises(ValueError, match="unknown option"):
+        trajopt.smooth(waypoints, arm.limits, arm=arm, path=path, bogus=1)
+    off = SemicirclePath(path.radius + 0.1, path.height)
+    with pytest.raises(ValueError, match="first waypoint"):
+        trajopt.smooth(waypoints, arm.limits, arm=arm, path=off)
+    with pytest.raises(ValueError, match="n_knots"):
+        trajopt.smooth(waypoints, arm.limits, arm=arm, path=path, n_knots=2)
+
+
+def test_ipopt_failure_raises_named_error(arm, waypoints, path):
+    # the motion cannot be done in 0.3 s within the limits (the base alone needs > 1.5 s)
+    with pytest.raises(trajopt.TrajoptError) as err:
+        trajopt.smooth(waypoints, arm.limits, arm=arm, path=path, duration=0.3, n_knots=20, max_iter=200,
+                       dt_sample=1e-3)
+    assert err.value.status not in trajopt.ACCEPTED
+    assert "status" in err.value.info
