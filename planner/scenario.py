@@ -38,16 +38,16 @@ static obstacles, the critical-point thresholds and a safety margin.
    * ``free``: no sensing, the parabola everywhere (degree 2);
    * ``paper``: the curve passes through every critical point, degree ``2 + k``
      (paper eqs. 1-2);
-   * ``clearance``: degree ``2 + k`` as in the paper, but the ``k`` coefficients
-     the critical points would fix are left free and chosen by the NLP under a
-     hard minimum distance ``margin`` (m) between every link capsule and the
-     capsule of every sensed obstacle (the scene obstacle whose echo produced
-     the critical point: a stand-in for a shape fitted from the echoes);
-   * ``paper+clearance``: the literal combination: through every critical
-     point *and* the hard clearance (one more free coefficient, degree
-     ``3 + k``). With tangential triplets the critical point lies within a few
-     cm of the obstacle, so this is infeasible near the obstacle; it is kept to
-     measure exactly that (its failures are recorded, never hidden).
+   * ``clearance`` (issue 4's clearance mode): the curve passes through every
+     critical point as in the paper *and* keeps a hard minimum distance
+     ``margin`` (m) between every link capsule and the capsule of every sensed
+     obstacle (the scene obstacle whose echo produced the critical point: a
+     stand-in for a shape fitted from the echoes). The square paper system
+     leaves the clearance nothing to act on, so the polynomial gets one more
+     coefficient (degree ``3 + k``, see :class:`planner.ik.PolynomialIK`);
+   * ``relaxed``: degree ``2 + k`` as in the paper, but the ``k`` coefficients
+     the critical points would fix are left free and chosen by the NLP under
+     the same hard clearance (the curve need not pass through the points).
 
 A failed IK is retried once from the downward-arched cold start; a failure that
 remains is recorded (``success=False``, NaN configuration); the next
@@ -76,7 +76,7 @@ from planner.sensing.echo import EchoSensorModel, SensorTriplet
 from planner.sensing.trilateration import TrilaterationError, is_saturated, trilaterate
 from robots.arm import Arm
 
-MODES = ("free", "paper", "clearance", "paper+clearance")
+MODES = ("free", "paper", "clearance", "relaxed")
 SENSING = ("echo", "truth")
 
 
@@ -154,14 +154,16 @@ def paper_column(n_waypoints: int = 181) -> Scenario:
 
 
 def two_obstacles(n_waypoints: int = 181) -> Scenario:
-    """Paper Fig. 3: two obstacles seen at once. The column of :func:`paper_column` and a sphere hanging
-    beside link 3 (0.51 m out, z = 0.44 m) at azimuth +2 deg, so that both are within sensing range over part of R2 and the
-    polynomial becomes quartic there.
+    """Paper Fig. 3: two obstacles seen at once. The column of :func:`paper_column` and a sphere of radius
+    0.05 m hanging beside link 3 (0.51 m out, z = 0.44 m) at azimuth +2 deg, so that both are within
+    sensing range over part of R2 and the paper's polynomial becomes quartic there (a scan of sphere
+    placements showed the smaller 0.035 m sphere leaves sensing range before the paper-mode arm gets
+    within the creation threshold of it).
     """
     arm = robots.nlink_arm(4, triplets=_tangential_triplets(PAPER_TRIPLET_SITES + ((3, 0.15),)))
     column = Column(0.40, 0.0, 0.04, 0.48, 1.2, name="column")
     az = np.deg2rad(2.0)
-    sphere = Sphere((0.51 * np.cos(az), 0.51 * np.sin(az), 0.44), 0.035, name="sphere")
+    sphere = Sphere((0.51 * np.cos(az), 0.51 * np.sin(az), 0.44), 0.05, name="sphere")
     return Scenario(name="two_obstacles", arm=arm, path=SemicirclePath(0.7, 0.15),
                     obstacles=(column, sphere), triplets=tuple(arm.sensor_frames), n_waypoints=n_waypoints)
 
@@ -387,7 +389,7 @@ class SolverCache:
                 s = PolynomialIK(self.arm)
             elif mode == "paper":
                 s = PolynomialIK(self.arm, n_critical=k)
-            elif mode == "clearance":
+            elif mode == "relaxed":
                 s = PolynomialIK(self.arm, n_critical=0, n_obstacles=k, clearance=self.margin, extra_degree=k)
             else:
                 s = PolynomialIK(self.arm, n_critical=k, n_obstacles=k, clearance=self.margin)
@@ -403,7 +405,7 @@ def _solve(solver: PolynomialIK, mode: str, target, crit, q_init, obstacles) -> 
         return solver.solve(target, (), q_init=q_init)
     if mode == "paper":
         return solver.solve(target, crit, q_init=q_init)
-    if mode == "clearance":
+    if mode == "relaxed":
         return solver.solve(target, (), q_init=q_init, obstacles=obstacles)
     return solver.solve(target, crit, q_init=q_init, obstacles=obstacles)
 

@@ -33,7 +33,9 @@ def test_two_obstacles_quick_reaches_quartic(tmp_path):
     import two_obstacles
 
     m = two_obstacles.run(out_dir=tmp_path, quick=True)
-    assert m["max_degree"]["clearance"] == 4  # both obstacles sensed at once
+    assert m["max_degree"]["paper"] == 4  # both obstacles sensed at once: the quartic of Fig. 3
+    assert m["max_degree"]["clearance"] == 5  # through both points, plus the clearance coefficient
+    assert m["min_clearance_m"]["free"] < 0
     assert m["min_clearance_m"]["clearance"] >= m["safety_margin_m"]
 
 

@@ -54,9 +54,10 @@ def test_memory_hysteresis_and_release_behind():
 
 def test_degree_follows_critical_points_and_solvers_reused(runs):
     r, cache = runs
-    for m in ("paper", "clearance"):
+    for m, extra in (("paper", 0), ("clearance", 1)):
         p = r[m]
-        assert np.all(p.degrees == 2 + p.n_critical)
+        # paper: 2 + k (eqs. 1-2); clearance: one more coefficient for the clearance to act on
+        assert np.all(p.degrees == 2 + p.n_critical + extra * (p.n_critical > 0))
         assert p.n_critical.max() == 1
     assert np.all(r["free"].degrees == 2)
     assert len(cache) == 3  # free, paper k=1, clearance k=1: built once each
@@ -85,11 +86,7 @@ def test_profiles_constant_outside_r2_and_jump_at_boundaries(runs):
 
 
 def test_linearised_profile_continuous_and_through_knots(scen, runs):
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-    from paper_semicircle_column import linearised
+    from planner.reproduction import linearised
     from planner.smoothing.linearise import region_knots
 
     p = runs[0]["paper"]

@@ -1,0 +1,192 @@
+"""Reproducing the paper's obstacle scenarios (Figs. 4-8): plan every mode, measure, draw.
+
+:func:`reproduce` runs :func:`planner.scenario.plan` in the modes ``free``,
+``paper``, ``clearance`` and ``relaxed`` with echo sensing (and ``paper``
+with ground-truth obstacle points), measures coal clearance along each,
+linearises the paper-mode profile by eqs. 3-4
+(:func:`planner.smoothing.linearise.linearise_profile`) and measures the
+end-effector deviation it causes inside the obstacle regions, and draws:
+top and side views (Fig. 4), regions (Fig. 5), joint profiles (Fig. 6), the
+linearised profile (Fig. 7), the end-effector path (Fig. 8) and the arm
+beside the obstacles. Units: m, rad (degrees in figures and in the
+``*_deg`` metrics).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from planner import plotting
+from planner import regions as reg
+from planner import scenario as sc
+from planner.results import print_summary, results_dir, write_metrics
+from planner.shape import to_plane
+from planner.smoothing.linearise import linearise_profile, region_knots
+from planner.trajectory import Waypoints
+
+MODES = ("free", "paper", "clearance", "relaxed")
+
+
+def waypoints_of(s: sc.Scenario, p: sc.PlannedPath, dt: float = 1.0) -> Waypoints:
+    """The planned path as smoother input: regions are the runs with active critical points,
+    each run's middle knot (eqs. 3-4) the mean azimuth of the obstacles it saw; nominal step ``dt`` (s)."""
+    labels = reg.region_labels(p.n_critical)
+    az = s.obstacle_azimuths()
+    obstacle_s = {}
+    for k, first, last in Waypoints.uniform(np.nan_to_num(p.q), dt, p.s, labels).runs():
+        seen = sorted({o for i in range(first, last + 1) for o in p.sensed_obstacles[i]})
+        obstacle_s[k] = float(np.mean([az[o] for o in seen]))
+    return Waypoints.uniform(p.q, dt, p.s, labels, obstacle_s)
+
+
+def linearised(s: sc.Scenario, p: sc.PlannedPath) -> tuple[Waypoints, np.ndarray]:
+    """Waypoints of a planned path and their eqs. 3-4 profile."""
+    wp = waypoints_of(s, p)
+    return wp, linearise_profile(wp)
+
+
+def analyse(s: sc.Scenario, out: Path, quick: bool) -> dict:
+    """Plan every mode along the scenario's path, measure, draw the paper's figures into ``out``; the metrics."""
+    n = 91 if quick else s.n_waypoints
+    solvers = sc.SolverCache(s.arm, s.margin + s.nlp_buffer)
+    runs = {m: sc.plan(s, m, n_waypoints=n, solvers=solvers, progress=True) for m in MODES}
+    truth = sc.plan(s, "paper", sensing="truth", n_waypoints=n, solvers=solvers, progress=True)
+    clear = {m: sc.clearance_along(s, p.q) for m, p in runs.items()}
+    paper = runs["paper"]
+    wp, q_lin = linearised(s, paper)
+    tips_ik = np.array([s.arm.tip_position(q) for q in paper.q])
+    tips_lin = np.array([s.arm.tip_position(q) for q in q_lin])
+    in_r2 = paper.n_critical > 0
+    dev = s.path.deviation(tips_lin[in_r2]) if np.any(in_r2) else np.array([np.nan])
+    knots = region_knots(wp)
+    knot_err = max((float(np.max(np.abs(q_lin[list(kn)] - paper.q[list(kn)]))) for *_, kn in knots), default=0.0)
+    on_off = paper.on_off_deg()
+
+    def jumps(p: sc.PlannedPath) -> list[dict]:
+        return [{"base_angle_deg": float(np.rad2deg(t.s_after)), "k_before": t.k_before, "k_after": t.k_after,
+                 "jump_rad": t.jump.tolist(), "max_abs_pitch_jump_rad": float(np.nanmax(np.abs(t.jump[1:])))}
+                for t in p.transitions]
+
+    times = np.concatenate([1e3 * p.solve_times for p in runs.values()])
+    metrics = {
+        "n_waypoints": n,
+        "critical_point_on_deg": on_off[0][0] if on_off else None,
+        "critical_point_off_deg": on_off[0][1] if on_off else None,
+        "critical_point_runs_deg": {m: p.on_off_deg() for m, p in runs.items() if m != "free"},
+        "transition_jumps_rad": jumps(paper),
+        "transition_jumps_rad_by_mode": {m: jumps(p) for m, p in runs.items() if m != "free"},
+        "min_clearance_m": {"free": float(np.nanmin(clear["free"])), "paper": float(np.nanmin(clear["paper"])),
+                            "clearance": float(np.nanmin(clear["clearance"])),
+                            "relaxed": float(np.nanmin(clear["relaxed"])),
+                            "paper_truth_points": float(np.nanmin(sc.clearance_along(s, truth.q)))},
+        "safety_margin_m": s.margin,
+        "collision_waypoints": {m: int(np.sum(c < 0)) for m, c in clear.items()},
+        "linearised_ee_deviation_m": {"max": float(np.max(dev)), "rms": float(np.sqrt(np.mean(dev**2)))},
+        "linearised_knot_max_error_rad": knot_err,
+        "linearised_max_step_rad": float(np.max(np.abs(np.diff(q_lin[:, 1:], axis=0)))),
+        "ik_success_rate": {m: p.success_rate for m, p in runs.items()},
+        "ik_solve_time_ms": {"median": float(np.median(times)), "p99": float(np.percentile(times, 99))},
+        "max_degree": {m: int(np.max(p.degrees)) for m, p in runs.items()},
+        "solvers_built": len(solvers),
+        "truth_critical_point_runs_deg": truth.on_off_deg(),
+        "saturated_readings": int(sum(p.n_saturated.sum() for p in runs.values())),
+    }
+    np.savez(out / "profiles.npz", s=paper.s, **{f"q_{m.replace('+', '_')}": p.q for m, p in runs.items()},
+             q_linearised=q_lin, n_critical=paper.n_critical, **{f"clearance_{m.replace('+', '_')}": c
+                                                                 for m, c in clear.items()})
+    figures(s, runs, clear, q_lin, tips_ik, tips_lin, out)
+    return metrics
+
+
+def _spans(p: sc.PlannedPath) -> list[tuple[float, float]]:
+    return [(r.s_start, r.s_end) for r in p.regions if not r.is_free]
+
+
+def figures(s, runs, clear, q_lin, tips_ik, tips_lin, out: Path) -> None:
+    paper, arm = runs["paper"], s.arm
+    obst = list(s.obstacles)
+    picks = [int(np.argmin(np.abs(paper.s - np.deg2rad(a)))) for a in (-60, -20, -10, 0, 10, 20, 60)]
+    cps = np.concatenate([c for c in paper.critical_points if len(c)] or [np.zeros((0, 3))])
+    fig = plotting.arm_views(arm, [paper.q[i] for i in picks], path_points=paper.targets,
+                             coefficients=[paper.results[i].coefficients for i in picks], obstacles=obst,
+                             critical_points=cps, title=f"{s.name}: top and side views, paper mode (cf. Fig. 4)")
+    plotting.save(fig, out / "fig4_top_side.png")
+    # Fig. 5: regions
+    fig, ax = plt.subplots(figsize=(6, 6))
+    R = s.path.radius
+    for r in paper.regions:
+        th = np.linspace(r.s_start, r.s_end, 50)
+        ax.fill(np.r_[0, R * 1.1 * np.cos(th), 0], np.r_[0, R * 1.1 * np.sin(th), 0],
+                color="tab:red" if not r.is_free else "tab:green", alpha=0.15 if r.is_free else 0.3)
+        mid = 0.5 * (r.s_start + r.s_end)
+        ax.text(0.8 * R * np.cos(mid), 0.8 * R * np.sin(mid), f"{r.name}\nk={r.n_critical}", ha="center")
+    ax.plot(paper.targets[:, 0], paper.targets[:, 1], "k:")
+    for ob in obst:
+        ob.draw_top(ax)
+    if len(cps):
+        ax.plot(cps[:, 0], cps[:, 1], "r.", ms=3, label="critical points")
+    ax.set_aspect("equal")
+    ax.set_title("regions (cf. Fig. 5): red = critical point active")
+    ax.legend()
+    plotting.save(fig, out / "fig5_regions.png")
+    # Fig. 6
+    fig = plotting.joint_profiles(paper.s, {"paper": paper.q, "clearance": runs["clearance"].q}, regions=_spans(paper),
+                                  title="joint profiles with jumps at the region boundaries (cf. Fig. 6)")
+    plotting.save(fig, out / "fig6_joint_profiles.png")
+    # Fig. 7
+    fig = plotting.joint_profiles(paper.s, {"IK (paper)": paper.q, "linearised eqs. 3-4": q_lin},
+                                  regions=_spans(paper), title="linearised profile (cf. Fig. 7)")
+    plotting.save(fig, out / "fig7_linearised.png")
+    # Fig. 8
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.5))
+    a.plot(tips_ik[:, 0], tips_ik[:, 1], "k-", label="IK (on the semicircle)")
+    a.plot(tips_lin[:, 0], tips_lin[:, 1], "r--", label="after linearisation")
+    for ob in obst:
+        ob.draw_top(a)
+    a.set_aspect("equal")
+    a.legend()
+    a.set_title("end-effector path (cf. Fig. 8)")
+    b.plot(np.rad2deg(paper.s), 1e3 * s.path.deviation(tips_lin), "r-")
+    b.set_xlabel("base angle [deg]")
+    b.set_ylabel("deviation from the semicircle [mm]")
+    b.grid(alpha=0.3)
+    plotting.save(fig, out / "fig8_ee_path.png")
+    # the arm beside the obstacles, side views per mode, and clearance along the path
+    at = [int(np.argmin(np.abs(paper.s - np.deg2rad(a)))) for a in (-15, 0, 15)]
+    fig, axes = plt.subplots(1, len(at) + 1, figsize=(16, 4))
+    for ax, i in zip(axes, at):
+        q0 = paper.s[i]
+        for ob in obst:
+            ob.draw_side(ax, q0, arm.shoulder_height)
+        for m, style in (("free", "k:"), ("paper", "r-"), ("clearance", "b-")):
+            q = runs[m].q[i]
+            if np.all(np.isfinite(q)):
+                xz = to_plane(arm.chain_points(q), q0, arm.shoulder_height)
+                ax.plot(xz[:, 0], xz[:, 1] + arm.shoulder_height, style, marker="o", ms=3, label=m)
+        ax.set_aspect("equal")
+        ax.set_title(f"arm plane at {np.rad2deg(q0):.0f} deg")
+        ax.legend(fontsize=7)
+    ax = axes[-1]
+    for m, c in clear.items():
+        ax.plot(np.rad2deg(paper.s), 1e3 * c, label=m)
+    ax.axhline(0, color="k", lw=0.8)
+    ax.axhline(1e3 * s.margin, color="b", ls="--", lw=0.8, label="margin")
+    ax.set_ylim(-100, 250)
+    ax.set_xlabel("base angle [deg]")
+    ax.set_ylabel("min arm-obstacle distance (coal) [mm]")
+    ax.legend(fontsize=7)
+    plotting.save(fig, out / "arm_beside_obstacle.png")
+
+
+
+def reproduce(s: sc.Scenario, out_dir: Path | None = None, quick: bool = False) -> dict:
+    """Run :func:`analyse` for scenario ``s`` into ``results/<name>/`` (or ``out_dir``), write and print the metrics."""
+    out = results_dir(s.name, out_dir)
+    metrics = analyse(s, out, quick)
+    write_metrics(out, metrics)
+    print_summary(s.name, metrics)
+    print(f"results written to {out}")
+    return metrics
