@@ -58,6 +58,8 @@ def arm_views(arm: Arm, configurations: Sequence[np.ndarray], *, path_points: np
         pts = arm.chain_points(q)
         top.plot(pts[:, 0], pts[:, 1], "o-", color=colors[i], ms=3)
         xz = to_plane(pts, q[0], arm.shoulder_height)
+        for ob in obstacles:  # the obstacle's cross-section where this arm plane cuts it
+            ob.draw_side(side, q[0], arm.shoulder_height)
         side.plot(xz[:, 0], xz[:, 1] + arm.shoulder_height, "o-", color=colors[i], ms=3,
                   label=f"base {np.rad2deg(q[0]):.0f} deg")
         if coefficients is not None:

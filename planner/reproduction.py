@@ -48,6 +48,27 @@ def linearised(s: sc.Scenario, p: sc.PlannedPath) -> tuple[Waypoints, np.ndarray
     return wp, linearise_profile(wp)
 
 
+def arm_to_critical_distance(arm, p: sc.PlannedPath) -> float:
+    """Largest in-plane distance (m) from an active critical point to the arm itself (links as segments).
+
+    The IK puts the critical point, projected into the arm plane, on the
+    configuration *curve*; the links are chords of that curve between the
+    joints, so the arm can pass far from a point the curve goes through.
+    Measured in the arm plane of each waypoint; NaN when no critical point was active.
+    """
+    worst = np.nan
+    for q, crit in zip(p.q, p.critical_points):
+        if not len(crit) or not np.all(np.isfinite(q)):
+            continue
+        a_b = to_plane(arm.chain_points(q), float(q[0]), arm.shoulder_height)
+        a, b = a_b[:-1], a_b[1:]
+        for c in to_plane(crit, float(q[0]), arm.shoulder_height):
+            t = np.clip(np.einsum("ij,ij->i", c - a, b - a) / np.einsum("ij,ij->i", b - a, b - a), 0, 1)
+            d = float(np.min(np.linalg.norm(a + t[:, None] * (b - a) - c, axis=1)))
+            worst = d if not np.isfinite(worst) else max(worst, d)
+    return worst
+
+
 def analyse(s: sc.Scenario, out: Path, quick: bool) -> dict:
     """Plan every mode along the scenario's path, measure, draw the paper's figures into ``out``; the metrics."""
     n = 91 if quick else s.n_waypoints
@@ -90,6 +111,8 @@ def analyse(s: sc.Scenario, out: Path, quick: bool) -> dict:
         "ik_success_rate": {m: p.success_rate for m, p in runs.items()},
         "ik_solve_time_ms": {"median": float(np.median(times)), "p99": float(np.percentile(times, 99))},
         "max_degree": {m: int(np.max(p.degrees)) for m, p in runs.items()},
+        "arm_to_critical_point_max_m": {m: arm_to_critical_distance(s.arm, p) for m, p in runs.items()
+                                        if m in ("paper", "clearance")},
         "solvers_built": len(solvers),
         "truth_critical_point_runs_deg": truth.on_off_deg(),
         "saturated_readings": int(sum(p.n_saturated.sum() for p in runs.values())),

@@ -49,6 +49,10 @@ static obstacles, the critical-point thresholds and a safety margin.
      the critical points would fix are left free and chosen by the NLP under
      the same hard clearance (the curve need not pass through the points).
 
+On leaving an obstacle region (``k`` back to 0) the IK restarts from the
+nominal upward arc, so the arm returns to the free-space branch of R1
+(a jump at the R2/R3 boundary, as in the paper's Fig. 6).
+
 A failed IK is retried once from the downward-arched cold start; a failure that
 remains is recorded (``success=False``, NaN configuration); the next
 waypoint is warm-started from the last successful configuration.
@@ -450,7 +454,13 @@ def plan(
         crit = np.array([a.critical_world for a in active]).reshape(k, 3)
         obst = [scenario.obstacles[a.obstacle] for a in active]
         solver = solvers.get(mode, k)
-        r = _solve(solver, mode, targets[i], crit, q_prev, obst)
+        q_start = q_prev
+        if k == 0 and ks and ks[-1] > 0:
+            # leaving an obstacle region: back to the nominal free-space branch (the upward arc of the
+            # first waypoint), so that R3 mirrors R1 as in the paper's Fig. 6 instead of staying on
+            # whatever branch the avoidance needed
+            q_start = initial_guess(arm, targets[i])
+        r = _solve(solver, mode, targets[i], crit, q_start, obst)
         if not r.success and mode != "free":
             # a local NLP can be stuck on the far side of the constraint from the warm start:
             # retry once from the downward-arched cold start (recorded in the result's iterations/time)
