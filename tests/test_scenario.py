@@ -83,6 +83,11 @@ def test_profiles_constant_outside_r2_and_jump_at_boundaries(runs):
         assert not reg.constant_within(p.q, x, [0], 1e-5)
     for t in p.transitions:
         assert np.max(np.abs(t.jump[1:])) > np.deg2rad(5)
+    # R3 mirrors R1 (the arm returns to its free-space branch), in every mode that leaves R2
+    for m in ("paper", "clearance"):
+        q = runs[0][m].q
+        rr = runs[0][m].regions
+        np.testing.assert_allclose(q[rr[-1].first, 1:], q[rr[0].last, 1:], atol=1e-6)
 
 
 def test_linearised_profile_continuous_and_through_knots(scen, runs):
