@@ -16,7 +16,7 @@ from planner.results import REPO_ROOT
 
 EXPERIMENTS_DIR = REPO_ROOT / "experiments"
 #: what `planner experiment demo` (and `make demo`) runs, in order
-DEMO = ["semicircle_free", "paper_semicircle_column", "two_obstacles"]
+DEMO = ["semicircle_free", "paper_semicircle_column", "two_obstacles", "compare_smoothing"]
 
 
 def _experiment_names() -> list[str]:

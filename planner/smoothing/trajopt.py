@@ -80,7 +80,23 @@ Warm start: the waypoints interpolated to the knots; ``qd, qdd, j`` from
 finite differences of that, clipped to the limits; ``sigma`` interpolated
 from the waypoints' ``s``.
 
-Solver. The NLP (exact Hessian from CasADi SX) is built per call and solved
+Solver. The NLP (exact Hessian from CasADi SX) is built once per problem
+structure and reused with new parameters (DESIGN section 4). The structure is
+what shapes the expression graph: ``n_knots``, ``nq``, the number of obstacle
+capsules, ``path_subsamples``, ``clearance_subsamples``, ``samples_per_link``,
+the highest polynomial degree, which joints have finite position limits, the
+arm's symbolic kinematics and the path's CasADi form (both keyed by a digest of
+their serialised expression graphs) and the IPOPT options. Everything that
+depends on the waypoints is a parameter or a bound: the knot step ``h`` and the
+duration ``T``, the velocity/acceleration/jerk limits, the reference
+configurations ``q_ref``, the fixed ``a_0`` of given coefficients, the obstacle
+capsules ``(A, B, r)``, the link radius, shoulder height and reach, the weights
+and the direction of the path parameter (parameters ``p``); the start and end
+states, position limits and clearance (bounds); the warm start (``x0``). Up
+to :data:`CACHE_SIZE` built NLPs are kept (:func:`cache_info`,
+:func:`clear_cache`); ``info`` says whether the solver was reused and how long
+this call spent building (``build_time_s``, ~0 when reused) and solving
+(``solve_time_s``). The NLP is then solved
 by IPOPT. Anything but ``Solve_Succeeded`` or ``Solved_To_Acceptable_Level``
 raises :class:`TrajoptError`; after a success the limits are re-checked on
 the ``dt_sample`` grid (relative ``LIMIT_RTOL``) and the knot deviation
@@ -95,8 +111,11 @@ or have a ``casadi_point(s)`` method.
 
 from __future__ import annotations
 
+import hashlib
 import time
+from collections import OrderedDict
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -215,6 +234,226 @@ def _polynomial_data(waypoints: Waypoints, coefficients, degrees) -> tuple[np.nd
     return deg, None
 
 
+# --------------------------------------------------------------------------- build once per structure
+#: parameters of the cached NLP, in the order of the parameter vector ``p`` (sizes in :func:`_build`)
+_PARAMETERS = ("h", "T", "vmax", "amax", "jmax", "r_link", "z_sh", "reach", "direction",
+               "w_poly", "w_ref", "q_ref", "a0", "capsules")
+
+
+@dataclass(frozen=True, eq=False)
+class _Structure:
+    """What fixes the NLP's shape (and so its CasADi graph): the cache key's readable part."""
+
+    n_knots: int
+    nq: int
+    n_obstacles: int
+    path_subsamples: int
+    clearance_subsamples: int
+    samples_per_link: int
+    max_degree: int
+    finite_joints: tuple[int, ...]
+
+    def key(self) -> tuple:
+        return (self.n_knots, self.nq, self.n_obstacles, self.path_subsamples, self.clearance_subsamples,
+                self.samples_per_link, self.max_degree, self.finite_joints)
+
+
+@dataclass(frozen=True, eq=False)
+class _Problem:
+    """A built NLP: the IPOPT solver and the functions to read its result, all of ``(x, p)``.
+
+    ``lbg``/``ubg`` are the templates of the constraint bounds; the rows that depend on
+    the call's numbers (position limits, clearance) are filled per call.
+    """
+
+    structure: _Structure
+    solver: ca.Function
+    parts: ca.Function
+    g_fun: ca.Function
+    lbg: np.ndarray
+    ubg: np.ndarray
+    rows_pos: tuple[slice, ...]
+    rows_path: slice
+    rows_clear: slice | None
+    param_sizes: dict[str, int]
+    n_variables: int
+    n_constraints: int
+    build_time_s: float
+    uses: list = field(default_factory=lambda: [0])
+
+    def parameters(self, values: dict[str, np.ndarray]) -> np.ndarray:
+        """The parameter vector ``p`` from named values (column-major like ``ca.vec``)."""
+        out = []
+        for name in _PARAMETERS:
+            v = np.asarray(values[name], dtype=float).ravel(order="F")
+            if v.size != self.param_sizes[name]:
+                raise ValueError(f"trajopt: parameter {name} has {v.size} values, the NLP expects {self.param_sizes[name]}")
+            out.append(v)
+        return np.concatenate(out)
+
+
+#: built NLPs by structure key (least recently used first); see :func:`cache_info`
+_CACHE: OrderedDict[tuple, _Problem] = OrderedDict()
+#: how many built NLPs are kept
+CACHE_SIZE = 16
+
+
+def clear_cache() -> None:
+    """Forget every built NLP (the next call of each structure builds again)."""
+    _CACHE.clear()
+
+
+def cache_info() -> list[dict]:
+    """One entry per cached NLP: its structure, build time (s) and how many solves used it."""
+    return [{**{k: getattr(p.structure, k) for k in _Structure.__dataclass_fields__},
+             "build_time_s": p.build_time_s, "uses": p.uses[0]} for p in _CACHE.values()]
+
+
+def _function_key(f: ca.Function) -> str:
+    """A digest of a CasADi function's full serialisation (its exact expression graph)."""
+    return hashlib.sha1(f.serialize().encode()).hexdigest()
+
+
+def _get_problem(arm, point_of: ca.Function, structure: _Structure, opts: dict) -> tuple[_Problem, bool]:
+    """The cached NLP of this structure, arm kinematics, path and solver options, building it if needed.
+
+    Returns ``(problem, reused)``.
+    """
+    kin = SymbolicKinematics(arm.model)
+    chain = chain_points_function(kin, arm.tip_frame)
+    key = (structure.key(), _function_key(chain), _function_key(point_of),
+           tuple(sorted((k, repr(v)) for k, v in opts.items())))
+    if key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key], True
+    problem = _build(chain, point_of, structure, opts)
+    _CACHE[key] = problem
+    while len(_CACHE) > CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return problem, False
+
+
+def _build(chain: ca.Function, point_of: ca.Function, st: _Structure, opts: dict) -> _Problem:
+    """Build the NLP of the module docstring with every waypoint-dependent number a parameter."""
+    start = time.perf_counter()
+    K, nq, S, Sc = st.n_knots, st.nq, st.path_subsamples, st.clearance_subsamples
+    m_deg, n_obs = st.max_degree, st.n_obstacles
+    sizes = {"h": 1, "T": 1, "vmax": nq, "amax": nq, "jmax": nq, "r_link": 1, "z_sh": 1, "reach": 1,
+             "direction": 1, "w_poly": 1, "w_ref": 1, "q_ref": nq * K, "a0": K, "capsules": 7 * n_obs}
+    par = {name: ca.SX.sym(name, sizes[name]) for name in _PARAMETERS}
+    h, T, r_link, z_sh, reach = par["h"], par["T"], par["r_link"], par["z_sh"], par["reach"]
+    direction, w_poly, w_ref = par["direction"], par["w_poly"], par["w_ref"]
+    q_ref = ca.reshape(par["q_ref"], nq, K)  # column k = knot k (the values are passed as q_ref.T)
+    a0 = par["a0"]
+    caps = ca.reshape(par["capsules"], 7, n_obs) if n_obs else ca.SX(7, 0)  # rows: A (3), B (3), r
+
+    Q = ca.SX.sym("q", nq, K)
+    V = ca.SX.sym("v", nq, K)  # qd / v_max
+    A = ca.SX.sym("a", nq, K)  # qdd / a_max
+    J = ca.SX.sym("j", nq, K - 1)  # jerk / j_max
+    SIG = ca.SX.sym("sig", 1, K)
+    SUB = ca.SX.sym("sub", S, K - 1) if S else ca.SX(0, K - 1)
+    COEF = ca.SX.sym("coef", m_deg, K)  # a1..am of each knot's configuration polynomial
+    vm, am, jm = par["vmax"], par["amax"], par["jmax"]
+    qd = ca.diag(vm) @ V
+    qdd = ca.diag(am) @ A
+    jk = ca.diag(jm) @ J
+
+    g, lbg, ubg = [], [], []
+
+    def add(expr, lb, ub) -> slice:
+        """Append constraints ``lb <= expr <= ub``; returns their rows in ``g``."""
+        first = sum(e.numel() for e in g)
+        expr = ca.vec(expr)
+        g.append(expr)
+        size = expr.numel()
+        lbg.append(np.broadcast_to(np.asarray(lb, float), (size,)).ravel().copy())
+        ubg.append(np.broadcast_to(np.asarray(ub, float), (size,)).ravel().copy())
+        return slice(first, first + size)
+
+    # exact integration of the constant jerk (linear equalities), scaled per joint
+    q0_, v0_, a0_ = Q[:, :-1], qd[:, :-1], qdd[:, :-1]
+    add(q0_ + v0_ * h + a0_ * h**2 / 2 + jk * h**3 / 6 - Q[:, 1:], 0.0, 0.0)
+    add(ca.diag(1.0 / vm) @ (v0_ + a0_ * h + jk * h**2 / 2 - qd[:, 1:]), 0.0, 0.0)
+    add(ca.diag(1.0 / am) @ (a0_ + jk * h - qdd[:, 1:]), 0.0, 0.0)
+    # velocity: middle Bernstein coefficient of the quadratic qd on every interval
+    add(ca.diag(1.0 / vm) @ (v0_ + a0_ * h / 2), -1.0, 1.0)
+    # position: inner Bernstein coefficients of the cubic q (joints with finite limits; bounds per call)
+    finite = list(st.finite_joints)
+    rows_pos = []
+    if finite:
+        b1 = q0_ + v0_ * h / 3
+        b2 = q0_ + 2 * v0_ * h / 3 + a0_ * h**2 / 6
+        for b in (b1, b2):
+            rows_pos.append(add(b[finite, :], -np.inf, np.inf))
+
+    # instants with path and clearance constraints: the knots, and interior
+    # sub-samples (``path_subsamples`` with the path equality, ``clearance_subsamples``
+    # with the clearance). The first and last knot are fixed by bounds and checked
+    # in smooth(): constraints on them would be constant rows, which make the equality
+    # Jacobian rank deficient.
+    cache: dict[tuple[int, int, int], ca.SX] = {}
+
+    def chain_at(k: int, i: int, n_sub: int) -> ca.SX:
+        """Chain points at ``tau_k + h i / (n_sub + 1)``."""
+        key = (k, i, n_sub) if i else (k, 0, 0)
+        if key not in cache:
+            u = h * i / (n_sub + 1)
+            qu = Q[:, k] + qd[:, k] * u + qdd[:, k] * u**2 / 2 + jk[:, k] * u**3 / 6 if i else Q[:, k]
+            cache[key] = chain(qu)
+        return cache[key]
+
+    path_res = [chain_at(k, 0, 0)[:, -1] - point_of(SIG[0, k]) for k in range(1, K - 1)]
+    path_res += [chain_at(k, i + 1, S)[:, -1] - point_of(SUB[i, k]) for k in range(K - 1) for i in range(S)]
+    clear_points = [chain_at(k, 0, 0) for k in range(1, K - 1)]
+    clear_points += [chain_at(k, i + 1, Sc) for k in range(K - 1) for i in range(Sc)]
+    fr = np.linspace(0.0, 1.0, int(st.samples_per_link))
+    clear = []
+    for pts in clear_points:
+        for o in range(n_obs):
+            Acap, Bcap, r = caps[0:3, o], caps[3:6, o], caps[6, o]
+            for l in range(pts.shape[1] - 1):
+                for f in fr:
+                    p = (1 - f) * pts[:, l] + f * pts[:, l + 1]
+                    clear.append(_segment_point_distance(p, Acap, Bcap) - r - r_link)
+    rows_path = add(ca.vertcat(*path_res), 0.0, 0.0)
+    # monotone path parameter along the trajectory
+    seq = []
+    for k in range(K - 1):
+        seq.append(SIG[0, k])
+        seq.extend(SUB[i, k] for i in range(S))
+    seq.append(SIG[0, K - 1])
+    seq = ca.vertcat(*seq)
+    add(direction * (seq[1:] - seq[:-1]), 0.0, np.inf)
+    rows_clear = add(ca.vertcat(*clear), -np.inf, np.inf) if clear else None  # lower bound per call
+
+    # objective
+    f_jerk = ca.sumsqr(J) * h / (T * nq)
+    res = []
+    for k in range(K):
+        pts = chain_at(k, 0, 0)
+        c0, s0 = ca.cos(Q[0, k]), ca.sin(Q[0, k])
+        X = c0 * pts[0, 1:] + s0 * pts[1, 1:]
+        Z = pts[2, 1:] - z_sh
+        Pz = a0[k] + sum(COEF[i - 1, k] * X**i for i in range(1, m_deg + 1))
+        res.append(ca.vec(Z - Pz) / reach)
+    res = ca.vertcat(*res)
+    f_poly = ca.sumsqr(res) / res.numel()
+    f_ref = ca.sumsqr(Q - q_ref) / (K * nq)
+    f = f_jerk + w_poly * f_poly + w_ref * f_ref
+
+    x = ca.vertcat(ca.vec(Q), ca.vec(V), ca.vec(A), ca.vec(J), ca.vec(SIG), ca.vec(SUB), ca.vec(COEF))
+    p = ca.vertcat(*(par[name] for name in _PARAMETERS))
+    G = ca.vertcat(*g)
+    solver = ca.nlpsol("trajopt", "ipopt", {"x": x, "f": f, "g": G, "p": p}, opts)
+    parts = ca.Function("parts", [x, p], [f_jerk, f_poly, f_ref])
+    g_fun = ca.Function("g", [x, p], [G])
+    return _Problem(structure=st, solver=solver, parts=parts, g_fun=g_fun, lbg=np.concatenate(lbg),
+                    ubg=np.concatenate(ubg), rows_pos=tuple(rows_pos), rows_path=rows_path, rows_clear=rows_clear,
+                    param_sizes=sizes, n_variables=int(x.numel()), n_constraints=int(G.numel()),
+                    build_time_s=time.perf_counter() - start)
+
+
 def smooth(
     waypoints: Waypoints,
     limits: JointLimits,
@@ -259,8 +498,10 @@ def smooth(
 
     ``info``: ``status``, ``iterations``, ``objective``, ``objective_jerk``,
     ``objective_polynomial``, ``objective_reference``, ``n_knots``,
-    ``duration_s``, ``nominal_duration_s``, ``build_time_s``,
-    ``solve_time_s``, ``knot_path_deviation_max_m``,
+    ``duration_s``, ``nominal_duration_s``, ``build_time_s`` (this call's NLP
+    lookup and, when not reused, build), ``solve_time_s``, ``solver_reused``,
+    ``solver_build_time_s`` (when the cached NLP was built), ``solver_uses``,
+    ``knot_path_deviation_max_m``,
     ``model_clearance_min_m`` (of the smooth model, at the constrained
     instants; inf without obstacles), ``peak_velocity_ratio``,
     ``peak_acceleration_ratio``, ``peak_jerk_ratio``.
@@ -325,111 +566,44 @@ def smooth(
     deg_k = deg_wp[nearest]
     m_deg = int(np.max(deg_wp))
 
-    # ---------------------------------------------------------------- build
-    kin = SymbolicKinematics(arm.model)
-    chain = chain_points_function(kin, arm.tip_frame)
-    z_sh, reach, r_link = float(arm.shoulder_height), float(arm.reach), float(arm.link_radius)
-    Q = ca.SX.sym("q", nq, K)
-    V = ca.SX.sym("v", nq, K)  # qd / v_max
-    A = ca.SX.sym("a", nq, K)  # qdd / a_max
-    J = ca.SX.sym("j", nq, K - 1)  # jerk / j_max
-    SIG = ca.SX.sym("sig", 1, K)
-    SUB = ca.SX.sym("sub", S, K - 1) if S else ca.SX(0, K - 1)
-    COEF = ca.SX.sym("coef", m_deg, K)  # a1..am of each knot's configuration polynomial
-    vm, am, jm = (ca.DM(x) for x in (vmax, amax, jmax))
-    qd = ca.diag(vm) @ V
-    qdd = ca.diag(am) @ A
-    jk = ca.diag(jm) @ J
-
-    g, lbg, ubg = [], [], []
-
-    def add(expr, lb, ub) -> slice:
-        """Append constraints ``lb <= expr <= ub``; returns their rows in ``g``."""
-        first = sum(e.numel() for e in g)
-        expr = ca.vec(expr)
-        g.append(expr)
-        size = expr.numel()
-        lbg.append(np.broadcast_to(np.asarray(lb, float), (size,)).ravel().copy())
-        ubg.append(np.broadcast_to(np.asarray(ub, float), (size,)).ravel().copy())
-        return slice(first, first + size)
-
-    # exact integration of the constant jerk (linear equalities), scaled per joint
-    q0_, v0_, a0_ = Q[:, :-1], qd[:, :-1], qdd[:, :-1]
-    add(q0_ + v0_ * h + a0_ * h**2 / 2 + jk * h**3 / 6 - Q[:, 1:], 0.0, 0.0)
-    add(ca.diag(1.0 / vm) @ (v0_ + a0_ * h + jk * h**2 / 2 - qd[:, 1:]), 0.0, 0.0)
-    add(ca.diag(1.0 / am) @ (a0_ + jk * h - qdd[:, 1:]), 0.0, 0.0)
-    # velocity: middle Bernstein coefficient of the quadratic qd on every interval
-    add(ca.diag(1.0 / vm) @ (v0_ + a0_ * h / 2), -1.0, 1.0)
-    # position: inner Bernstein coefficients of the cubic q (joints with finite limits)
+    # ---------------------------------------------------------------- the NLP: built once per structure
+    opts = {
+        "ipopt.print_level": 0,
+        "print_time": False,
+        "ipopt.sb": "yes",
+        "ipopt.max_iter": int(max_iter),
+        "ipopt.tol": 1e-6,
+        "ipopt.constr_viol_tol": 1e-9,
+        "ipopt.acceptable_tol": 1e-4,
+        "ipopt.acceptable_constr_viol_tol": 1e-8,
+        "ipopt.acceptable_iter": 10,
+        "error_on_fail": False,
+    }
+    opts.update({(k if k.startswith("ipopt.") else f"ipopt.{k}"): v for k, v in (solver_options or {}).items()})
     finite = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi))
-    if finite.size:
-        b1 = q0_ + v0_ * h / 3
-        b2 = q0_ + 2 * v0_ * h / 3 + a0_ * h**2 / 6
-        for b in (b1, b2):
-            add(b[finite.tolist(), :], np.repeat(lo[finite][:, None], K - 1, 1).T.ravel(),
-                np.repeat(hi[finite][:, None], K - 1, 1).T.ravel())
-
-    # instants with path and clearance constraints: the knots, and interior
-    # sub-samples (``path_subsamples`` with the path equality, ``clearance_subsamples``
-    # with the clearance). The first and last knot are fixed by bounds and checked
-    # above: constraints on them would be constant rows, which make the equality
-    # Jacobian rank deficient.
-    cache: dict[tuple[int, int, int], ca.SX] = {}
-
-    def chain_at(k: int, i: int, n_sub: int) -> ca.SX:
-        """Chain points at ``tau_k + h i / (n_sub + 1)``."""
-        key = (k, i, n_sub) if i else (k, 0, 0)
-        if key not in cache:
-            u = h * i / (n_sub + 1)
-            qu = Q[:, k] + qd[:, k] * u + qdd[:, k] * u**2 / 2 + jk[:, k] * u**3 / 6 if i else Q[:, k]
-            cache[key] = chain(qu)
-        return cache[key]
-
-    path_res = [chain_at(k, 0, 0)[:, -1] - point_of(SIG[0, k]) for k in range(1, K - 1)]
-    path_res += [chain_at(k, i + 1, S)[:, -1] - point_of(SUB[i, k]) for k in range(K - 1) for i in range(S)]
-    clear_points = [chain_at(k, 0, 0) for k in range(1, K - 1)]
-    clear_points += [chain_at(k, i + 1, Sc) for k in range(K - 1) for i in range(Sc)]
-    fr = np.linspace(0.0, 1.0, int(samples_per_link))
-    clear = []
-    for pts in clear_points:
-        for Acap, Bcap, r in capsules:
-            Ad, Bd = ca.DM(Acap), ca.DM(Bcap)
-            for l in range(pts.shape[1] - 1):
-                for f in fr:
-                    p = (1 - f) * pts[:, l] + f * pts[:, l + 1]
-                    clear.append(_segment_point_distance(p, Ad, Bd) - r - r_link)
-    rows_path = add(ca.vertcat(*path_res), 0.0, 0.0)
-    # monotone path parameter along the trajectory
-    seq = []
-    for k in range(K - 1):
-        seq.append(SIG[0, k])
-        seq.extend(SUB[i, k] for i in range(S))
-    seq.append(SIG[0, K - 1])
-    seq = ca.vertcat(*seq)
-    add(direction * (seq[1:] - seq[:-1]), 0.0, np.inf)
-    n_clear = len(clear)
-    rows_clear = add(ca.vertcat(*clear), float(clearance), np.inf) if n_clear else None
-
-    # objective
-    f_jerk = ca.sumsqr(J) * h / (T * nq)
-    res = []
-    for k in range(K):
-        pts = chain_at(k, 0, 0)
-        c0, s0 = ca.cos(Q[0, k]), ca.sin(Q[0, k])
-        X = c0 * pts[0, 1:] + s0 * pts[1, 1:]
-        Z = pts[2, 1:] - z_sh
-        a0 = float(fixed_coef[nearest[k], 0]) if fixed_coef is not None else 0.0
-        Pz = a0 + sum(COEF[i - 1, k] * X**i for i in range(1, m_deg + 1))
-        res.append(ca.vec(Z - Pz) / reach)
-    res = ca.vertcat(*res)
-    f_poly = ca.sumsqr(res) / res.numel()
-    f_ref = ca.sumsqr(Q - ca.DM(q_ref.T)) / (K * nq)
-    f = f_jerk + float(polynomial_weight) * f_poly + float(reference_weight) * f_ref
-
-    x = ca.vertcat(ca.vec(Q), ca.vec(V), ca.vec(A), ca.vec(J), ca.vec(SIG), ca.vec(SUB), ca.vec(COEF))
-    G = ca.vertcat(*g)
-    lbg_all, ubg_all = np.concatenate(lbg), np.concatenate(ubg)
-
+    structure = _Structure(n_knots=K, nq=nq, n_obstacles=len(capsules), path_subsamples=S,
+                           clearance_subsamples=Sc, samples_per_link=int(samples_per_link), max_degree=m_deg,
+                           finite_joints=tuple(int(j) for j in finite))
+    t_build = time.perf_counter()
+    problem, reused = _get_problem(arm, point_of, structure, opts)
+    build_time = time.perf_counter() - t_build  # the lookup (and the build, when not reused)
+    problem.uses[0] += 1
+    a0_k = fixed_coef[nearest, 0] if fixed_coef is not None else np.zeros(K)
+    cap_values = np.array([np.concatenate([Acap, Bcap, [r]]) for Acap, Bcap, r in capsules]).T.reshape(7, len(capsules))
+    p_val = problem.parameters({
+        "h": h, "T": T, "vmax": vmax, "amax": amax, "jmax": jmax, "r_link": float(arm.link_radius),
+        "z_sh": float(arm.shoulder_height), "reach": float(arm.reach), "direction": direction,
+        "w_poly": float(polynomial_weight), "w_ref": float(reference_weight), "q_ref": q_ref.T, "a0": a0_k,
+        "capsules": cap_values,
+    })
+    lbg_all, ubg_all = problem.lbg.copy(), problem.ubg.copy()
+    for rows in problem.rows_pos:
+        lbg_all[rows] = np.tile(lo[finite], K - 1)
+        ubg_all[rows] = np.tile(hi[finite], K - 1)
+    rows_path, rows_clear = problem.rows_path, problem.rows_clear
+    n_clear = 0 if rows_clear is None else rows_clear.stop - rows_clear.start
+    if n_clear:
+        lbg_all[rows_clear] = float(clearance)
     # bounds (column-major vec: joint index fastest)
     qlo = np.tile(np.where(np.isfinite(lo), lo, -np.inf), K)
     qhi = np.tile(np.where(np.isfinite(hi), hi, np.inf), K)
@@ -475,29 +649,12 @@ def smooth(
                          s_sub.ravel(order="F"), c_ws.ravel()])
     x0 = np.clip(x0, lbx, ubx)
 
-    opts = {
-        "ipopt.print_level": 0,
-        "print_time": False,
-        "ipopt.sb": "yes",
-        "ipopt.max_iter": int(max_iter),
-        "ipopt.tol": 1e-6,
-        "ipopt.constr_viol_tol": 1e-9,
-        "ipopt.acceptable_tol": 1e-4,
-        "ipopt.acceptable_constr_viol_tol": 1e-8,
-        "ipopt.acceptable_iter": 10,
-        "error_on_fail": False,
-    }
-    opts.update({(k if k.startswith("ipopt.") else f"ipopt.{k}"): v for k, v in (solver_options or {}).items()})
-    solver = ca.nlpsol("trajopt", "ipopt", {"x": x, "f": f, "g": G}, opts)
-    parts = ca.Function("parts", [x], [f_jerk, f_poly, f_ref])
-    g_fun = ca.Function("g", [x], [G])
-    build_time = time.perf_counter() - start
 
     # ---------------------------------------------------------------- solve
     t_solve = time.perf_counter()
-    sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg_all, ubg=ubg_all)
+    sol = problem.solver(x0=x0, p=p_val, lbx=lbx, ubx=ubx, lbg=lbg_all, ubg=ubg_all)
     solve_time = time.perf_counter() - t_solve
-    st = solver.stats()
+    st = problem.solver.stats()
     status = str(st.get("return_status", "unknown"))
     xs = np.asarray(sol["x"]).ravel()
     info = {
@@ -511,10 +668,13 @@ def smooth(
         "nominal_duration_s": nominal,
         "build_time_s": build_time,
         "solve_time_s": solve_time,
-        "n_variables": int(x.numel()),
-        "n_constraints": int(G.numel()),
+        "solver_reused": bool(reused),
+        "solver_build_time_s": problem.build_time_s,
+        "solver_uses": int(problem.uses[0]),
+        "n_variables": problem.n_variables,
+        "n_constraints": problem.n_constraints,
     }
-    fj, fp, fr_ = (float(v) for v in parts(xs))
+    fj, fp, fr_ = (float(v) for v in problem.parts(xs, p_val))
     info.update(objective_jerk=fj, objective_polynomial=float(polynomial_weight) * fp,
                 objective_reference=float(reference_weight) * fr_)
     if status not in ACCEPTED:
@@ -537,7 +697,7 @@ def smooth(
     breaks[-1] = waypoints.t[0] + T
     pp = PPoly(c, breaks, extrapolate=False)
     traj = Trajectory.from_ppoly(pp, dt_sample, method="trajopt")
-    gv = np.asarray(g_fun(xs)).ravel()
+    gv = np.asarray(problem.g_fun(xs, p_val)).ravel()
     knot_dev = max(float(np.linalg.norm(arm.tip_position(q_k[k]) - np.asarray(path.point(sig_k[k]), float)))
                    for k in range(K))
     ratios = {

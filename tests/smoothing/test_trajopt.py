@@ -155,3 +155,28 @@ def test_ipopt_failure_raises_named_error(arm, waypoints, path):
                        dt_sample=1e-3)
     assert err.value.status not in trajopt.ACCEPTED
     assert "status" in err.value.info
+
+
+def test_nlp_is_built_once_per_structure_and_reused(free, arm, waypoints, path):
+    """DESIGN section 4: a second call of the same structure (other duration, obstacle, clearance) reuses the NLP
+    and gives what a freshly built NLP gives."""
+    assert free.info["build_time_s"] >= 0 and free.info["solve_time_s"] > 0
+    trajopt.clear_cache()  # other tests in the session may have built this structure already
+    sphere, _ = _obstacle_near_the_arm(arm, free, 0.10)
+    moved, _ = _obstacle_near_the_arm(arm, free, 0.12)
+    kw = dict(arm=arm, path=path, n_knots=30, duration=1.1 * free.info["duration_s"])
+    first = trajopt.smooth(waypoints, arm.limits, obstacles=[sphere], clearance=0.03, **kw)
+    again = trajopt.smooth(waypoints, arm.limits, obstacles=[moved], clearance=0.02, **kw)
+    assert again.info["solver_reused"] is True
+    assert again.info["build_time_s"] < again.info["solver_build_time_s"]
+    assert again.info["status"] in trajopt.ACCEPTED
+    assert first.info["solver_reused"] is False
+    (structure,) = trajopt.cache_info()
+    assert structure["n_knots"] == 30 and structure["n_obstacles"] == 1 and structure["uses"] == 2
+    # the parameters really change the problem: another obstacle and clearance, another optimum
+    assert np.max(np.abs(first.q - again.q)) > 1e-6
+    trajopt.clear_cache()
+    fresh = trajopt.smooth(waypoints, arm.limits, obstacles=[moved], clearance=0.02, **kw)
+    assert fresh.info["solver_reused"] is False
+    np.testing.assert_allclose(fresh.q, again.q, atol=1e-8)
+    assert fresh.info["iterations"] == again.info["iterations"]

@@ -1,0 +1,150 @@
+"""The smoothing comparison (issue 5 items 4-6): the quick experiment, its rows, limits, spikes and figures."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner import comparison as cmp
+from planner import scenario as sc
+from planner import smoothing
+from planner.trajectory import Trajectory
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
+
+LIMIT_RTOL = 1e-6
+SCENARIOS = ("paper_semicircle_column", "two_obstacles")
+LABELS = SCENARIOS + ("paper_semicircle_column" + cmp.PAPER_IK_SUFFIX,)
+BOUNDED = ("ruckig", "toppra", "trajopt")  # methods that promise velocity and acceleration limits
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    import compare_smoothing
+
+    out = tmp_path_factory.mktemp("compare_smoothing")
+    metrics = compare_smoothing.run(out_dir=out, quick=True)
+    return out, metrics, json.loads((out / "comparison.json").read_text())
+
+
+def _row(rows, label, method):
+    (r,) = [r for r in rows if r["scenario"] == label and r["method"] == method]
+    return r
+
+
+def _arm(label):
+    return (sc.two_obstacles() if label.startswith("two_obstacles") else sc.paper_column()).arm
+
+
+def _trajectory(out, label, method) -> Trajectory:
+    return Trajectory.from_npz(out / "trajectories" / f"{cmp.file_label(label)}__{method}.npz")
+
+
+@pytest.mark.slow
+def test_one_row_per_scenario_and_method_with_exact_keys(quick):
+    out, metrics, rows = quick
+    assert metrics["failures"] == {}
+    assert sorted((r["scenario"], r["method"]) for r in rows) == sorted(
+        (label, m) for label in LABELS for m in smoothing.METHODS)
+    for r in rows:
+        assert list(r) == list(cmp.ROW_KEYS)
+        assert isinstance(r["limits_violated"], bool)
+        assert all(isinstance(r[k], float) for k in cmp.ROW_KEYS if k not in ("scenario", "method", "limits_violated"))
+    json.dumps(rows, allow_nan=False)
+    json.loads((out / "metrics.json").read_text())
+    assert metrics["scenarios"]["paper_semicircle_column"]["ik_mode"] == "clearance"
+    assert metrics["scenarios"]["paper_semicircle_column" + cmp.PAPER_IK_SUFFIX]["ik_mode"] == "paper"
+    # the nominal timing: 0.05 s per degree, 9 s for the semicircle
+    assert metrics["scenarios"]["two_obstacles"]["nominal_duration_s"] == pytest.approx(9.0)
+
+
+@pytest.mark.slow
+def test_csv_equals_json(quick):
+    out, _, rows = quick
+    assert cmp.read_csv_rows(out / "comparison.csv") == rows
+
+
+@pytest.mark.slow
+def test_bounded_methods_keep_their_limits_per_metrics_and_per_sample(quick):
+    out, metrics, rows = quick
+    for label in LABELS:
+        lim = _arm(label).limits
+        for method in BOUNDED:
+            r = _row(rows, label, method)
+            violations = metrics["scenarios"][label]["violations"][method]
+            kinds = ["velocity", "acceleration"] + (["jerk"] if method == "ruckig" else [])
+            assert not [v for v in violations if v.split()[0] in kinds], (label, method, violations)
+            assert r["peak_velocity"] <= np.max(lim.velocity) * (1 + LIMIT_RTOL)
+            # independently, on the trajectory itself at every stored sample (ruckig: every 1 ms control
+            # cycle) and, where the method returns its exact piecewise polynomial, on a 4x finer grid
+            tr = _trajectory(out, label, method)
+            for t in (tr, tr.resample(dt=2.5e-4)) if tr.pp is not None else (tr,):
+                assert np.all(np.abs(t.qd) <= lim.velocity * (1 + LIMIT_RTOL)), (label, method)
+                assert np.all(np.abs(t.qdd) <= lim.acceleration * (1 + LIMIT_RTOL)), (label, method)
+            if method == "ruckig":
+                assert np.all(np.abs(tr.qddd) <= lim.jerk * (1 + LIMIT_RTOL)), label
+
+
+@pytest.mark.slow
+def test_raw_shows_the_spikes(quick):
+    out, metrics, rows = quick
+    ratios = metrics["ratios_raw_over_method"]
+    recomputed = cmp.spike_ratios(rows)
+    assert set(ratios) == set(recomputed)
+    for label, by_method in recomputed.items():
+        for method, r in by_method.items():
+            assert ratios[label][method] == pytest.approx(r)
+    for label in SCENARIOS:  # the collision-free (clearance-mode) waypoints of both scenarios
+        raw = _row(rows, label, "raw")
+        for method in smoothing.METHODS:
+            if method == "raw":
+                continue
+            r = _row(rows, label, method)
+            for key in cmp.RATIO_KEYS:
+                assert raw[key] > r[key], (label, method, key)
+                assert ratios[label][method][key] > 1, (label, method, key)
+                assert ratios[label][method][key] == pytest.approx(raw[key] / r[key])
+
+
+@pytest.mark.slow
+def test_every_row_reports_deviation_and_clearance(quick):
+    _, _, rows = quick
+    for r in rows:
+        for key in ("ee_deviation_max_m", "ee_deviation_rms_m", "min_clearance_m"):
+            assert math.isfinite(r[key]), (r["scenario"], r["method"], key)
+        assert 0 <= r["ee_deviation_rms_m"] <= r["ee_deviation_max_m"]
+
+
+@pytest.mark.slow
+def test_trajopt_reuses_its_solver_and_reports_build_and_solve_time(quick):
+    _, metrics, _ = quick
+    info = {label: metrics["scenarios"][label]["trajopt"] for label in LABELS}
+    for v in info.values():
+        assert v["build_time_s"] >= 0 and v["solve_time_s"] > 0
+    # the paper-mode waypoints of the column scenario have the structure of its clearance-mode ones
+    assert info["paper_semicircle_column" + cmp.PAPER_IK_SUFFIX]["solver_reused"] is True
+
+
+@pytest.mark.slow
+def test_figures_exist(quick):
+    out, _, _ = quick
+    for label in LABELS:
+        for kind in ("joints", "ee_paths", "metrics"):
+            assert (out / f"{kind}_{cmp.file_label(label)}.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_notebook_executes():
+    import nbformat
+    from nbclient import NotebookClient
+
+    nb = nbformat.read(ROOT / "notebooks" / "smoothing_comparison.ipynb", as_version=4)
+    NotebookClient(nb, kernel_name="python3", timeout=600, resources={"metadata": {"path": str(ROOT)}}).execute()
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    assert "Recommendation" in text
