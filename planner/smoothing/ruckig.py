@@ -1,10 +1,14 @@
 """``ruckig``: Ruckig tracks the IK waypoint stream online within velocity, acceleration and jerk limits.
 
 Control loop (cycle ``dt_sample``, s). The arm starts at rest at the first
-waypoint. At the cycle that starts at time ``tau`` (relative to the first
-waypoint's time), the target is the waypoint the nominal timing says is
-reached next: the first ``i`` with ``t_i - t_0 > tau`` (the last waypoint
-once ``tau`` has passed its time), with
+waypoint. The stream is first simplified into *keyframes*
+(:func:`keyframes`: waypoints that linear interpolation in time reproduces
+within ``keyframe_tol`` are skipped, the waypoints on both sides of a region
+transition are kept, and keyframes are at most ``keyframe_span`` s apart;
+the tracker looks that far ahead in the waypoint buffer). At the cycle that
+starts at time ``tau`` (relative to the first waypoint's time) the target is
+the next keyframe ``i`` due, the first with ``t_i - t_0 > tau`` (the last
+waypoint once ``tau`` has passed its time), with
 
 * target position ``q_i``;
 * target velocity ``v_i``: the waypoint stream's velocity, estimated by
@@ -13,9 +17,16 @@ once ``tau`` has passed its time), with
   jump across a transition is not mistaken for a velocity; zero for a
   one-waypoint region), clipped to ``+-v_max``; zero at the last waypoint;
 * target acceleration zero;
-* minimum duration ``t_i - t_0 - tau``: Ruckig may not arrive earlier than
-  the nominal stream (it arrives later when the limits demand it, e.g.
-  behind a joint jump, and catches up afterwards).
+* minimum duration ``t_i - t_0 - tau``, set once when ``i`` becomes the
+  target: Ruckig may not arrive earlier than the nominal stream (it arrives
+  later when the limits demand it, e.g. behind a joint jump, and catches up
+  afterwards).
+
+The input changes only when a new keyframe becomes the target; in between
+Ruckig follows the trajectory it computed. Re-planning every cycle, or to
+every waypoint of a dense stream, makes a time-optimal generator answer each
+small correction with jerk pulses at the limit (chatter); the keyframes
+avoid it (``tests/smoothing/test_smoothing_methods.py`` shows both).
 
 Ruckig (community edition, time synchronisation by default; a cycle whose
 synchronised solution fails is recomputed without synchronisation, counted
@@ -85,6 +96,39 @@ def stream_velocity(waypoints: Waypoints) -> np.ndarray:
     return v
 
 
+def keyframes(waypoints: Waypoints, tol: float, max_span: float = np.inf) -> np.ndarray:
+    """Indices of the waypoints Ruckig is sent to: the stream simplified within ``tol`` rad.
+
+    Greedy from the first waypoint: the next keyframe is the farthest
+    waypoint ``b`` such that every waypoint between the current keyframe
+    ``a`` and ``b`` lies within ``tol`` (rad, every joint) of the linear
+    interpolation in time between ``q_a`` and ``q_b``, and no region
+    boundary lies strictly inside ``(a, b)`` (the waypoints on either side
+    of a transition are always keyframes), and ``t_b - t_a <= max_span``
+    (s; so that an arm lagging behind a jump is sent back onto the stream
+    soon, rather than at the end of a long segment). ``tol = 0`` keeps
+    every waypoint.
+    """
+    q, t, r = waypoints.q, waypoints.t, waypoints.region
+    last = waypoints.n - 1
+    if tol <= 0:
+        return np.arange(waypoints.n)
+    keys = [0]
+    a = 0
+    while a < last:
+        b = a + 1
+        while b < last and r[b + 1] == r[a] and r[b] == r[a] and t[b + 1] - t[a] <= max_span + 1e-12:
+            c = b + 1
+            w = (t[a + 1 : c] - t[a]) / (t[c] - t[a])
+            interp = q[a] + w[:, None] * (q[c] - q[a])
+            if np.max(np.abs(interp - q[a + 1 : c])) > tol:
+                break
+            b = c
+        keys.append(b)
+        a = b
+    return np.array(keys)
+
+
 def smooth(
     waypoints: Waypoints,
     limits: JointLimits,
@@ -92,6 +136,8 @@ def smooth(
     dt_sample: float = 1e-3,
     synchronization: str = "time",
     max_duration_factor: float = 20.0,
+    keyframe_tol: float = 1e-3,
+    keyframe_span: float = 0.5,
     **options,
 ) -> Trajectory:
     """Track the waypoint stream with Ruckig (see module docstring).
@@ -102,6 +148,9 @@ def smooth(
             ``"time_if_necessary"`` or ``"none"``.
         max_duration_factor: give up (RuntimeError) when the motion lasts
             longer than this multiple of the nominal duration plus 10 s.
+        keyframe_tol: simplification tolerance of the stream, rad (see
+            :func:`keyframes`; 0 sends every waypoint).
+        keyframe_span: longest time between two keyframes, s.
 
     ``info``: ``cycles``, ``nominal_duration_s``, ``added_time_s``,
     ``max_lag_rad`` (largest distance of a joint from the nominal stream's
@@ -142,13 +191,21 @@ def smooth(
     fallback_cycles = 0
     max_lag = 0.0
     finished = False
+    target_index = -1
+    keys = keyframes(waypoints, keyframe_tol, keyframe_span)
+    t_key = t_rel[keys]
     for k in range(max_cycles):
         tau = k * dt_sample
-        i = int(np.searchsorted(t_rel, tau + 1e-12 * max(1.0, tau), side="right"))
-        i = min(i, last)
-        inp.target_position = q_wp[i].tolist()
-        inp.target_velocity = v_target[i].tolist()
-        inp.minimum_duration = max(float(t_rel[i] - tau), 0.0)
+        j = int(np.searchsorted(t_key, tau + 1e-12 * max(1.0, tau), side="right"))
+        i = int(keys[min(j, len(keys) - 1)])
+        if i != target_index:
+            # a new waypoint becomes the target: plan to it once; until the next one is due, Ruckig
+            # follows that plan (re-setting the remaining duration every cycle would make it
+            # re-plan every cycle, with bang-bang jerk pulses at the limit)
+            target_index = i
+            inp.target_position = q_wp[i].tolist()
+            inp.target_velocity = v_target[i].tolist()
+            inp.minimum_duration = max(float(t_rel[i] - tau), 0.0)
         result = _update(otg, inp, out)
         if result not in (ruckig.Result.Working, ruckig.Result.Finished) and synchronization != "none":
             inp.synchronization = ruckig.Synchronization.No
@@ -183,6 +240,7 @@ def smooth(
         "max_lag_rad": max_lag,
         "fallback_cycles": fallback_cycles,
         "synchronization": synchronization,
+        "keyframes": len(keys),
     }
     return Trajectory(t=t, q=q, qd=qd, qdd=qdd, qddd=qddd, method="ruckig", compute_time_s=elapsed, info=info)
 

@@ -194,3 +194,31 @@ def test_free_ends_remove_the_start_spike(name, arm, waypoints):
     assert free.qd[0, 0] == pytest.approx(np.pi / 90 / 0.05, rel=1e-9)
     with pytest.raises(ValueError, match="ends"):
         smoothing.smooth(name, waypoints, arm.limits, ends="bogus")
+
+
+def test_ruckig_keyframes_simplify_the_stream(waypoints):
+    from planner.smoothing.ruckig import keyframes
+
+    n = waypoints.n
+    assert list(keyframes(waypoints, 0.0)) == list(range(n))  # tol 0: every waypoint
+    keys = keyframes(waypoints, 1e-3)
+    assert keys[0] == 0 and keys[-1] == n - 1
+    for i in np.flatnonzero(np.diff(waypoints.region)):  # both sides of every transition are keyframes
+        assert i in keys and i + 1 in keys
+    assert len(keys) < n / 3  # the linear base sweep and constant pitches need few keyframes
+    spans = np.diff(waypoints.t[keyframes(waypoints, 1e-3, 0.5)])
+    assert np.max(spans) <= 0.5 + 1e-9
+
+
+def test_ruckig_does_not_chatter_on_a_steady_stream(arm):
+    """A constant-velocity stream is tracked at constant velocity: no bang-bang jerk in the steady part
+    (re-planning every cycle to a waypoint due in a few ms gives jerk pulses at the limit)."""
+    steady = paper_waypoints(jump=np.zeros(4), n=91, dt=0.05, wobble=0.0)
+    tr = smoothing.smooth("ruckig", steady, arm.limits)
+    middle = (tr.t > 1.0) & (tr.t < tr.t[-1] - 1.0)
+    assert np.max(np.abs(tr.qddd[middle])) < 1e-6 * arm.limits.jerk[0]
+    np.testing.assert_allclose(tr.qd[middle, 0], np.pi / 90 / 0.05, rtol=1e-6)
+    # sending every waypoint instead makes Ruckig re-plan every 50 ms: jerk pulses at the limit
+    every = smoothing.smooth("ruckig", steady, arm.limits, keyframe_tol=0.0)
+    mid = (every.t > 1.0) & (every.t < every.t[-1] - 1.0)
+    assert np.max(np.abs(every.qddd[mid])) > 0.5 * arm.limits.jerk[0]
