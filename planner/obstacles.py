@@ -10,6 +10,15 @@ Every obstacle gives
   differentiable distance; the reported clearance is always coal's exact one);
 * ``draw_top(ax)`` / ``draw_side(ax, q0, shoulder_height)`` for figures.
 
+:func:`link_clearances` is the smooth clearance the NLPs bound (IK and
+trajectory optimisation): for sample points ``p`` on every link segment and
+every capsule ``(A, B, r)``,
+
+    d(p) = | p - (A + t* (B - A)) | - r - r_link,   t* = clip((p - A).(B - A) / |B - A|^2, 0, 1),
+
+in m, written with CasADi operations so that it accepts symbolic and
+numeric points alike.
+
 :meth:`Scene.min_distance` is the minimum signed distance (m, negative when
 penetrating) between the arm's collision capsules and every obstacle.
 """
@@ -19,11 +28,61 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import casadi as ca
 import coal
 import numpy as np
 import pinocchio as pin
 
 from robots.arm import Arm
+
+
+def capsule_parameters(obstacles: Sequence) -> np.ndarray:
+    """Capsules of ``obstacles`` (objects with ``capsule()``, or ``(A, B, r)`` tuples) as columns ``(A, B, r)``, (7, n)."""
+    cols = []
+    for ob in obstacles:
+        A, B, r = ob.capsule() if hasattr(ob, "capsule") else ob
+        cols.append(np.concatenate([np.asarray(A, float).ravel(), np.asarray(B, float).ravel(), [float(r)]]))
+    return np.array(cols).T.reshape(7, len(cols))
+
+
+def segment_point_distance(p, a, b):
+    """Distance (m) from point ``p`` to segment ``[a, b]`` (CasADi expression; 1e-12 m^2 regularises the root)."""
+    ab = b - a
+    t = ca.dot(p - a, ab) / (ca.dot(ab, ab) + 1e-12)
+    t = ca.fmin(1.0, ca.fmax(0.0, t))
+    d = p - (a + t * ab)
+    return ca.sqrt(ca.dot(d, d) + 1e-12)
+
+
+def link_clearances(points, capsules, link_radius: float, samples_per_link: int):
+    """Sampled link-capsule clearances (m) of a chain, see the module docstring.
+
+    Args:
+        points: chain points, (3, N+1): link ``j`` is ``[points[:, j], points[:, j+1]]``
+            (numpy array or CasADi expression).
+        capsules: (7, n) capsule columns ``(A, B, r)`` (numpy or CasADi), e.g. from
+            :func:`capsule_parameters`.
+        link_radius: capsule radius of the links, m.
+        samples_per_link: points per link, end points included.
+
+    Returns:
+        ``n * N * samples_per_link`` clearances: a CasADi column for symbolic
+        input, a numpy array for numeric input.
+    """
+    numeric = isinstance(points, np.ndarray) and isinstance(capsules, np.ndarray)
+    P = ca.DM(points) if numeric else points
+    C = ca.DM(capsules) if numeric else capsules
+    fr = np.linspace(0.0, 1.0, int(samples_per_link))
+    out = []
+    for o in range(C.shape[1]):
+        A, B, r = C[0:3, o], C[3:6, o], C[6, o]
+        for j in range(P.shape[1] - 1):
+            for f in fr:
+                out.append(segment_point_distance((1 - f) * P[:, j] + f * P[:, j + 1], A, B) - r - link_radius)
+    if not out:
+        return np.zeros(0) if numeric else ca.DM(0, 1)
+    col = ca.vertcat(*out)
+    return np.asarray(ca.evalf(col)).ravel() if numeric else col
 
 
 def _se3(translation, rotation=None) -> pin.SE3:

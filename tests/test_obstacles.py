@@ -56,3 +56,29 @@ def test_bad_column():
         Column(0, 0, 0.1, 1.0, 0.5)
     with pytest.raises(NotImplementedError):
         Wall((1, 0, 0), (-1, 0, 0)).capsule()
+
+
+def test_link_clearances_symbolic_equals_numeric_and_bounds_coal():
+    """The smooth sampled clearance the NLPs bound: the same numbers symbolically and numerically, never
+    below coal's exact capsule distance, and close to it with dense samples."""
+    import casadi as ca
+
+    from planner.obstacles import capsule_parameters, link_clearances
+
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        q = rng.uniform(-0.8, 0.8, ARM.nq)
+        sphere = Sphere(tuple(rng.uniform([0.2, -0.3, 0.3], [0.8, 0.3, 0.7])), 0.05)
+        column = Column(*rng.uniform([0.2, -0.3], [0.8, 0.3]), 0.04, 0.45, 1.2)
+        obs = [sphere, column]
+        caps = capsule_parameters(obs)
+        pts = ARM.chain_points(q).T
+        num = link_clearances(pts, caps, ARM.link_radius, 9)
+        P, C = ca.SX.sym("P", *pts.shape), ca.SX.sym("C", *caps.shape)
+        f = ca.Function("f", [P, C], [link_clearances(P, C, ARM.link_radius, 9)])
+        np.testing.assert_allclose(np.asarray(f(pts, caps)).ravel(), num, atol=1e-12)
+        # the sphere's capsule is exact, so the sampled distance is an upper bound of coal's
+        exact = Scene([sphere]).min_distance(ARM, q)
+        dense = link_clearances(pts, capsule_parameters([sphere]), ARM.link_radius, 401)
+        assert np.min(num[: len(num) // 2]) >= exact - 1e-6
+        assert abs(np.min(dense) - exact) < 1e-4

@@ -43,17 +43,9 @@ import numpy as np
 
 from planner.ik.result import IKResult, check_solution, failure, reachability, validate_inputs
 from planner.kinematics import SymbolicKinematics, chain_points_function
+from planner.obstacles import capsule_parameters, link_clearances
 from planner.shape import degree_for, to_plane
 from robots.arm import Arm
-
-
-def _segment_point_distance(p, a, b):
-    """Distance (m) from point ``p`` to segment ``[a, b]`` as a CasADi expression."""
-    ab = b - a
-    t = ca.dot(p - a, ab) / (ca.dot(ab, ab) + 1e-12)
-    t = ca.fmin(1.0, ca.fmax(0.0, t))
-    d = p - (a + t * ab)
-    return ca.sqrt(ca.dot(d, d) + 1e-12)
 
 
 def initial_guess(arm: Arm, target: np.ndarray, bulge: float = 1.0) -> np.ndarray:
@@ -192,17 +184,9 @@ class PolynomialIK:
         ineq = [ca.vec(X[1:] - X[:-1])]
         lb_in = [np.full(X.shape[1] - 1, self.delta)]
         if n_obs:
-            r_link = arm.link_radius
-            fr = np.linspace(0.0, 1.0, samples_per_link)
-            dists = []
-            for o in range(n_obs):
-                A, B, r = obs[0:3, o], obs[3:6, o], obs[6, o]
-                for j in range(pts.shape[1] - 1):
-                    for f in fr:
-                        p = (1 - f) * pts[:, j] + f * pts[:, j + 1]
-                        dists.append(_segment_point_distance(p, A, B) - r - r_link)
-            ineq.append(ca.vertcat(*dists))
-            lb_in.append(np.full(len(dists), self.clearance))
+            dists = link_clearances(pts, obs, arm.link_radius, samples_per_link)
+            ineq.append(dists)
+            lb_in.append(np.full(dists.shape[0], self.clearance))
         g_in = ca.vertcat(*ineq)
         x = ca.vertcat(q, a)
         p_all = ca.vertcat(target, ca.vec(crit), qref, w, ca.vec(obs))
@@ -242,10 +226,7 @@ class PolynomialIK:
 
     # ------------------------------------------------------------------ solve
     def _params(self, target, crit, qref, obstacles) -> np.ndarray:
-        obs = np.zeros((7, self.n_obstacles))
-        for o, ob in enumerate(obstacles):
-            A, B, r = ob.capsule() if hasattr(ob, "capsule") else ob
-            obs[:, o] = np.concatenate([np.asarray(A, float), np.asarray(B, float), [float(r)]])
+        obs = capsule_parameters(obstacles)
         return np.concatenate([target, crit.ravel(), qref, self.weights, obs.T.ravel()])
 
     def reset(self) -> None:
@@ -350,15 +331,5 @@ class PolynomialIK:
 
     def _clearance_values(self, q: np.ndarray, obstacles) -> np.ndarray:
         """Sampled link-obstacle distances (m) at ``q``, the quantities the NLP bounds."""
-        pts = self.arm.chain_points(q)
-        out = []
-        for ob in obstacles:
-            A, B, r = (np.asarray(v, float) if i < 2 else float(v)
-                       for i, v in enumerate(ob.capsule() if hasattr(ob, "capsule") else ob))
-            ab = B - A
-            for j in range(len(pts) - 1):
-                for f in np.linspace(0, 1, self.samples_per_link):
-                    p = (1 - f) * pts[j] + f * pts[j + 1]
-                    t = np.clip(np.dot(p - A, ab) / (np.dot(ab, ab) + 1e-12), 0, 1)
-                    out.append(np.linalg.norm(p - (A + t * ab)) - r - self.arm.link_radius)
-        return np.asarray(out)
+        return link_clearances(self.arm.chain_points(q).T, capsule_parameters(obstacles), self.arm.link_radius,
+                               self.samples_per_link)

@@ -121,7 +121,8 @@ import casadi as ca
 import numpy as np
 from scipy.interpolate import PPoly
 
-from planner.ik.polynomial import _segment_point_distance, fit_coefficients
+from planner.ik.polynomial import fit_coefficients
+from planner.obstacles import link_clearances
 from planner.kinematics import SymbolicKinematics, chain_points_function
 from planner.paths import SemicirclePath
 from planner.smoothing.raw import check_inputs, reject_options
@@ -407,15 +408,7 @@ def _build(chain: ca.Function, point_of: ca.Function, st: _Structure, opts: dict
     path_res += [chain_at(k, i + 1, S)[:, -1] - point_of(SUB[i, k]) for k in range(K - 1) for i in range(S)]
     clear_points = [chain_at(k, 0, 0) for k in range(1, K - 1)]
     clear_points += [chain_at(k, i + 1, Sc) for k in range(K - 1) for i in range(Sc)]
-    fr = np.linspace(0.0, 1.0, int(st.samples_per_link))
-    clear = []
-    for pts in clear_points:
-        for o in range(n_obs):
-            Acap, Bcap, r = caps[0:3, o], caps[3:6, o], caps[6, o]
-            for l in range(pts.shape[1] - 1):
-                for f in fr:
-                    p = (1 - f) * pts[:, l] + f * pts[:, l + 1]
-                    clear.append(_segment_point_distance(p, Acap, Bcap) - r - r_link)
+    clear = [link_clearances(pts, caps, r_link, int(st.samples_per_link)) for pts in clear_points] if n_obs else []
     rows_path = add(ca.vertcat(*path_res), 0.0, 0.0)
     # monotone path parameter along the trajectory
     seq = []
