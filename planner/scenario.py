@@ -73,6 +73,7 @@ from planner import regions as reg
 from planner.ik import PolynomialIK
 from planner.ik.polynomial import initial_guess
 from planner.ik.result import IKResult
+from planner.tracking import IKSummary
 from planner.obstacles import Column, Scene, Sphere
 from planner.paths import SemicirclePath
 from planner.sensing.critical import critical_point
@@ -322,8 +323,8 @@ class CriticalPointMemory:
 
 # --------------------------------------------------------------------------- planning
 @dataclass(frozen=True)
-class PlannedPath:
-    """The outcome of :func:`plan`.
+class PlannedPath(IKSummary):
+    """The outcome of :func:`plan` (``success``, ``success_rate``, ``solve_times`` from :class:`IKSummary`).
 
     Attributes:
         scenario_name, mode, sensing: what was run.
@@ -350,19 +351,6 @@ class PlannedPath:
     sensed_obstacles: tuple[tuple[int, ...], ...]
     results: tuple[IKResult, ...]
     n_saturated: np.ndarray
-
-    @property
-    def success(self) -> np.ndarray:
-        return np.array([r.success for r in self.results])
-
-    @property
-    def success_rate(self) -> float:
-        return float(np.mean(self.success))
-
-    @property
-    def solve_times(self) -> np.ndarray:
-        """IK wall time per waypoint, s."""
-        return np.array([r.solve_time for r in self.results])
 
     @property
     def regions(self) -> list[reg.Region]:

@@ -16,8 +16,25 @@ from tqdm.auto import tqdm
 from planner.ik.result import IKResult
 
 
+class IKSummary:
+    """Per-waypoint summaries of a dataclass with a field ``results: tuple[IKResult, ...]`` (a mixin, no fields)."""
+
+    @property
+    def success(self) -> np.ndarray:
+        return np.array([r.success for r in self.results])
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean(self.success))
+
+    @property
+    def solve_times(self) -> np.ndarray:
+        """IK wall time per waypoint, s."""
+        return np.array([r.solve_time for r in self.results])
+
+
 @dataclass(frozen=True)
-class TrackedPath:
+class TrackedPath(IKSummary):
     """IK solutions along a path.
 
     Attributes:
@@ -33,24 +50,12 @@ class TrackedPath:
     results: tuple[IKResult, ...]
 
     @property
-    def success(self) -> np.ndarray:
-        return np.array([r.success for r in self.results])
-
-    @property
-    def success_rate(self) -> float:
-        return float(np.mean(self.success))
-
-    @property
     def max_ee_error(self) -> float:
         return float(max(r.ee_error for r in self.results))
 
     @property
     def max_shape_residual(self) -> float:
         return float(max(r.shape_residual for r in self.results))
-
-    @property
-    def solve_times(self) -> np.ndarray:
-        return np.array([r.solve_time for r in self.results])
 
     @property
     def degrees(self) -> np.ndarray:
