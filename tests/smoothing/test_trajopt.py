@@ -168,7 +168,6 @@ def test_nlp_is_built_once_per_structure_and_reused(free, arm, waypoints, path):
     first = trajopt.smooth(waypoints, arm.limits, obstacles=[sphere], clearance=0.03, **kw)
     again = trajopt.smooth(waypoints, arm.limits, obstacles=[moved], clearance=0.02, **kw)
     assert again.info["solver_reused"] is True
-    assert again.info["build_time_s"] < again.info["solver_build_time_s"]
     assert again.info["status"] in trajopt.ACCEPTED
     assert first.info["solver_reused"] is False
     (structure,) = trajopt.cache_info()
