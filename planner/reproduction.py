@@ -170,7 +170,7 @@ def figures(s, runs, clear, q_lin, tips_ik, tips_lin, out: Path) -> None:
     for ob in obst:
         ob.draw_top(a)
     a.set_aspect("equal")
-    a.legend()
+    a.legend(loc="upper right", fontsize=8)
     a.set_title("end-effector path (cf. Fig. 8)")
     b.plot(np.rad2deg(paper.s), 1e3 * s.path.deviation(tips_lin), "r-")
     b.set_xlabel("base angle [deg]")
