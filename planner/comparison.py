@@ -119,12 +119,33 @@ def nominal_dt(scenario: sc.Scenario, n_waypoints: int, seconds_per_degree: floa
 TRAJOPT_OPTIONS = {"clearance_subsamples": 2}
 
 
-def method_options(name: str, scenario: sc.Scenario, trajopt_options: dict | None = None) -> dict:
+def sensed_obstacles(scenario: sc.Scenario, planned: sc.PlannedPath, n_max: int = 12) -> list[tuple]:
+    """The planner's sensed model at the end of the run as capsules ``(c, c, rho)`` for trajopt: the
+    ``n_max`` spheres nearest the planned arm poses (the scene itself is the scorer's, not the smoother's)."""
+    sph = planned.sensed_spheres
+    if not len(sph):
+        return []
+    from planner.sensing.model import segment_distances
+
+    arm = scenario.arm
+    near = np.full(len(sph), np.inf)
+    for q in planned.q[:: max(1, len(planned.q) // 60)]:
+        if np.all(np.isfinite(q)):
+            pts = arm.chain_points(q)
+            near = np.minimum(near, segment_distances(pts[:-1], pts[1:], sph[:, :3]).min(axis=0) - sph[:, 3])
+    idx = np.argsort(near)[:n_max]
+    return [(sph[i, :3], sph[i, :3], float(sph[i, 3])) for i in idx]
+
+
+def method_options(name: str, scenario: sc.Scenario, trajopt_options: dict | None = None,
+                   planned: sc.PlannedPath | None = None) -> dict:
     """Keyword options of method ``name`` on ``scenario`` (only ``trajopt`` needs any): arm, path,
-    obstacle capsules, ``clearance = scenario.margin``, then :data:`TRAJOPT_OPTIONS` and ``trajopt_options``."""
+    the sensed obstacle spheres of ``planned`` (:func:`sensed_obstacles`), ``clearance = scenario.margin``,
+    then :data:`TRAJOPT_OPTIONS` and ``trajopt_options``."""
     if name != "trajopt":
         return {}
-    return dict(arm=scenario.arm, path=scenario.path, obstacles=scenario.obstacles, clearance=scenario.margin,
+    obstacles = sensed_obstacles(scenario, planned) if planned is not None else []
+    return dict(arm=scenario.arm, path=scenario.path, obstacles=obstacles, clearance=scenario.margin,
                 **{**TRAJOPT_OPTIONS, **(trajopt_options or {})})
 
 
@@ -135,9 +156,9 @@ def plan_waypoints(scenario: sc.Scenario, mode: str, n_waypoints: int, *, solver
     Raises ``RuntimeError`` when an IK waypoint failed (the smoothers need every waypoint).
     """
     planned = sc.plan(scenario, mode, n_waypoints=n_waypoints, solvers=solvers)
-    if not np.all(planned.success):
-        bad = np.flatnonzero(~planned.success)
-        raise RuntimeError(f"{scenario.name} [{mode}]: IK failed at waypoints {bad.tolist()}")
+    failed = [i for i, st in enumerate(planned.status) if st == "failed"]
+    if failed:
+        raise RuntimeError(f"{scenario.name} [{mode}]: no configuration at waypoints {failed}")
     return planned, waypoints_of(scenario, planned, nominal_dt(scenario, n_waypoints, seconds_per_degree))
 
 
@@ -158,7 +179,7 @@ def compare(scenario: sc.Scenario, planned: sc.PlannedPath, waypoints: Waypoints
             it.set_postfix_str(name)
         try:
             traj = smoothing.smooth(name, waypoints, scenario.arm.limits,
-                                    **method_options(name, scenario, trajopt_options))
+                                    **method_options(name, scenario, trajopt_options, planned))
         except Exception as exc:  # a failed method is a result to report, not a crash of the comparison
             runs[name] = MethodRun(name, None, None, f"{type(exc).__name__}: {exc}")
             continue
@@ -355,7 +376,7 @@ def run_comparison(scenarios: Sequence[sc.Scenario], directory: Path, *, n_waypo
     comps: list[ScenarioComparison] = []
     for s in scenarios:
         n = n_waypoints or s.n_waypoints
-        solvers = sc.SolverCache(s.arm, s.margin + s.nlp_buffer)
+        solvers = sc.solver_cache(s)
         modes = [(WAYPOINT_MODE, s.name)] + ([("paper", s.name + PAPER_IK_SUFFIX)] if s.name in paper_ik else [])
         for mode, label in modes:
             planned, wp = plan_waypoints(s, mode, n, solvers=solvers, seconds_per_degree=seconds_per_degree)

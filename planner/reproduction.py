@@ -1,8 +1,8 @@
 """Reproducing the paper's obstacle scenarios (Figs. 4-8): plan every mode, measure, draw.
 
 :func:`reproduce` runs :func:`planner.scenario.plan` in the modes ``free``,
-``paper``, ``clearance`` and ``relaxed`` with echo sensing (and ``paper``
-with ground-truth obstacle points), measures coal clearance along each,
+``paper``, ``clearance`` and ``relaxed`` with echo sensing, from the sensors alone (the scene is the simulator's and
+the scorer's), measures the true clearance along each (coal and the floor),
 linearises the paper-mode profile by eqs. 3-4
 (:func:`planner.smoothing.linearise.linearise_profile`) and measures the
 end-effector deviation it causes inside the obstacle regions, and draws:
@@ -31,15 +31,38 @@ MODES = ("free", "paper", "clearance", "relaxed")
 
 
 def waypoints_of(s: sc.Scenario, p: sc.PlannedPath, dt: float = 1.0) -> Waypoints:
-    """The planned path as smoother input: regions are the runs with active critical points,
-    each run's middle knot (eqs. 3-4) the mean azimuth of the obstacles it saw; nominal step ``dt`` (s)."""
+    """The planned path as smoother input, at nominal step ``dt`` (s).
+
+    Regions are the runs with active critical points; each run's middle knot (eqs. 3-4) is the mean
+    azimuth of the critical points the run used (what the sensors saw, not the scene). Every jump that the
+    planner executes as a reconfiguration is inserted as its joint-space segment, sampled so that no step
+    exceeds ``p.max_step`` (the arm stops, moves along it and resumes), so that no smoother interpolates a
+    jump through an obstacle on its own.
+    """
     labels = reg.region_labels(p.n_critical)
-    az = s.obstacle_azimuths()
+    q = np.asarray(p.q, dtype=float)
+    q = np.where(np.isfinite(q), q, np.nan_to_num(q))
+    reconf = {j.index for j in p.jumps if j.reconfiguration}
+    rows_q, rows_s, rows_l = [q[0]], [p.s[0]], [labels[0]]
+    for i in range(1, len(q)):
+        if i in reconf:
+            n = int(np.ceil(np.max(np.abs(q[i] - q[i - 1])) / p.max_step))
+            for f in np.linspace(0.0, 1.0, n + 1)[1:-1]:
+                rows_q.append((1 - f) * q[i - 1] + f * q[i])
+                rows_s.append(p.s[i - 1])
+                rows_l.append(labels[i - 1])
+        rows_q.append(q[i])
+        rows_s.append(p.s[i])
+        rows_l.append(labels[i])
+    Q, S, L = np.array(rows_q), np.array(rows_s), np.array(rows_l)
     obstacle_s = {}
-    for k, first, last in Waypoints.uniform(np.nan_to_num(p.q), dt, p.s, labels).runs():
-        seen = sorted({o for i in range(first, last + 1) for o in p.sensed_obstacles[i]})
-        obstacle_s[k] = float(np.mean([az[o] for o in seen]))
-    return Waypoints.uniform(p.q, dt, p.s, labels, obstacle_s)
+    for k, first, last in Waypoints.uniform(Q, dt, S, L).runs():
+        cps = [c for i in range(len(p.s)) if labels[i] == k and len(p.critical_points[i])
+               for c in p.critical_points[i]]
+        if cps:
+            cps = np.array(cps)
+            obstacle_s[k] = float(np.mean(np.unwrap(np.arctan2(cps[:, 1], cps[:, 0]))))
+    return Waypoints.uniform(Q, dt, S, L, obstacle_s)
 
 
 def linearised(s: sc.Scenario, p: sc.PlannedPath) -> tuple[Waypoints, np.ndarray]:
@@ -72,9 +95,8 @@ def arm_to_critical_distance(arm, p: sc.PlannedPath) -> float:
 def analyse(s: sc.Scenario, out: Path, quick: bool) -> dict:
     """Plan every mode along the scenario's path, measure, draw the paper's figures into ``out``; the metrics."""
     n = 91 if quick else s.n_waypoints
-    solvers = sc.SolverCache(s.arm, s.margin + s.nlp_buffer)
+    solvers = sc.solver_cache(s)
     runs = {m: sc.plan(s, m, n_waypoints=n, solvers=solvers, progress=True) for m in MODES}
-    truth = sc.plan(s, "paper", sensing="truth", n_waypoints=n, solvers=solvers, progress=True)
     clear = {m: sc.clearance_along(s, p.q) for m, p in runs.items()}
     paper = runs["paper"]
     wp, q_lin = linearised(s, paper)
@@ -101,8 +123,7 @@ def analyse(s: sc.Scenario, out: Path, quick: bool) -> dict:
         "transition_jumps_rad_by_mode": {m: jumps(p) for m, p in runs.items() if m != "free"},
         "min_clearance_m": {"free": float(np.nanmin(clear["free"])), "paper": float(np.nanmin(clear["paper"])),
                             "clearance": float(np.nanmin(clear["clearance"])),
-                            "relaxed": float(np.nanmin(clear["relaxed"])),
-                            "paper_truth_points": float(np.nanmin(sc.clearance_along(s, truth.q)))},
+                            "relaxed": float(np.nanmin(clear["relaxed"]))},
         "safety_margin_m": s.margin,
         "collision_waypoints": {m: int(np.sum(c < 0)) for m, c in clear.items()},
         "linearised_ee_deviation_m": {"max": float(np.max(dev)), "rms": float(np.sqrt(np.mean(dev**2)))},
@@ -114,8 +135,17 @@ def analyse(s: sc.Scenario, out: Path, quick: bool) -> dict:
         "arm_to_critical_point_max_m": {m: arm_to_critical_distance(s.arm, p) for m, p in runs.items()
                                         if m in ("paper", "clearance")},
         "solvers_built": len(solvers),
-        "truth_critical_point_runs_deg": truth.on_off_deg(),
         "saturated_readings": int(sum(p.n_saturated.sum() for p in runs.values())),
+        "partial_readings": int(sum(p.n_partial.sum() for p in runs.values())),
+        "status_counts": {m: {st: int(sum(x == st for x in p.status)) for st in sc.STATUSES}
+                          for m, p in runs.items()},
+        "completed_fraction": {m: p.completed_fraction for m, p in runs.items()},
+        "freezes": {m: p.freezes for m, p in runs.items()},
+        "silent_collisions": {m: int(np.sum((np.nan_to_num(clear[m], nan=1.0) < 0) & p.success))
+                              for m, p in runs.items()},
+        "jumps": {m: p.jump_report() for m, p in runs.items()},
+        "continuity_bound_rad": runs["paper"].max_step,
+        "sensor_layout": str(s.coverage),
     }
     np.savez(out / "profiles.npz", s=paper.s, **{f"q_{m.replace('+', '_')}": p.q for m, p in runs.items()},
              q_linearised=q_lin, n_critical=paper.n_critical, **{f"clearance_{m.replace('+', '_')}": c

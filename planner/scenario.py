@@ -1,91 +1,136 @@
-"""Scenarios of the paper (Figs. 2-5) and the sense -> critical point -> IK loop along a path.
+"""Scenarios and the sense -> sensed model -> critical points -> IK loop along a path, from the sensors alone.
 
-**Scenario.** An N-link arm carrying sensor triplets, a task path (the
-semicircle of :mod:`planner.paths`, parameter = base angle ``s``, rad),
-static obstacles, the critical-point thresholds and a safety margin.
+**Who knows what** (DESIGN.md section 2b). A :class:`Scenario` bundles the
+arm with its sensor layout, the task path, the planner's settings, the
+*known geometry* (the floor the base stands on, the base body, any mapped
+obstacle) and the true scene. The scene belongs to the simulator
+(:class:`planner.sim.EchoSimulator`, which turns the arm's pose into echoes)
+and to the scorer (:mod:`planner.evaluation`). :class:`PathPlanner`, the loop,
+is built without the scene: it is handed a ``sense(q) -> readings`` callable
+and knows only its readings and the known geometry.
 
-**Loop** (:func:`plan`). For waypoints ``i = 0..M-1`` with targets ``p(s_i)``:
+**Loop** (:meth:`PathPlanner.run`), waypoints ``i = 0..M-1`` with targets
+``p(s_i)`` (``s`` the base angle, rad):
 
-1. *Sense* at ``q_{i-1}``, the pose the arm is in when it fires its sensors
-   (the free-space IK of waypoint 0 for ``i = 0``). Every triplet measures
-   three echo ranges (:class:`planner.sensing.echo.SensorTriplet`, noisy and
-   quantised like the Uno); ranges with a time-out are unusable; equal ranges
-   are *saturation* (recorded as a freeze request); otherwise ``P`` is
-   trilaterated (paper eqs. 5-13) in the triplet frame and carried to the
-   world with the frame's placement ``oMf``. The obstacle that produced the
-   echo is taken to be the scene obstacle nearest ``P`` (the simulation knows
-   what it placed; a real system would cluster its points). With
-   ``sensing="truth"`` the trigger is the same but ``P`` is replaced by the
-   exact point of that obstacle nearest the triplet origin ``O`` (coal).
-2. *Critical points*, one per obstacle at most (:class:`CriticalPointMemory`):
-   among the triplets that see an obstacle, the one with the smallest
-   ``|OP|`` speaks for it. Only triplets looking along the motion
-   (``Scenario.approach_direction``) create; those looking back only update
-   and release. A critical point ``c = oMf (P / 2)`` (midpoint of
-   ``O`` and ``P``) is *created* when ``|OP| < create_below``; while the
-   obstacle is seen it follows the newest measurement and is *removed* when
-   ``|OP| > release_above``. When no triplet sees the obstacle any more (the
-   arm's avoiding motion takes the sensors out of view of it) the point is
-   *held* in the world (the obstacles are static) and removed once the
-   remembered obstacle point ``P`` lies more than ``release_above`` behind the
-   arm's plane (:func:`behind_plane`), the same distance a backward-looking
-   triplet would have measured had it still seen the obstacle. This memory is our addition: the paper
-   does not say how a critical point survives the motion it causes.
-3. *IK* with the solver of the active count ``k`` (one solver per
-   ``(mode, k)``, built once and reused), warm-started from and continuous
-   with ``q_{i-1}``:
+1. *Sense* at the pose the arm holds, ``q_{i-1}``: every triplet's reading is
+   interpreted (:func:`planner.sensing.readings.interpret`): proximity from every
+   echo, ``P`` from trilateration or saturation.
+2. *Sensed model* (:class:`planner.sensing.model.SensedModel`): a sphere
+   around every echo within ``model_range``, forgotten only when seen free or
+   passed. *Critical points* (:class:`planner.sensing.memory.CriticalPointMemory`):
+   one per sensed obstacle (a cluster of located points), released only when
+   the arm is past it.
+3. *Freeze on saturation*: a saturated triplet whose range is below
+   ``danger_distance`` (a large obstacle close ahead, the paper's wall case)
+   freezes the arm in every sensing mode. A saturated triplet farther away
+   only feeds the model.
+4. *IK* (one solver per ``(mode, k)``, built once):
 
    * ``free``: no sensing, the parabola everywhere (degree 2);
    * ``paper``: the curve passes through every critical point, degree ``2 + k``
-     (paper eqs. 1-2);
-   * ``clearance`` (issue 4's clearance mode): the curve passes through every
-     critical point as in the paper *and* keeps a hard minimum distance
-     ``margin`` (m) between every link capsule and the capsule of every sensed
-     obstacle (the scene obstacle whose echo produced the critical point: a
-     stand-in for a shape fitted from the echoes). The square paper system
-     leaves the clearance nothing to act on, so the polynomial gets one more
-     coefficient (degree ``3 + k``, see :class:`planner.ik.PolynomialIK`);
-   * ``relaxed``: degree ``2 + k`` as in the paper, but the ``k`` coefficients
-     the critical points would fix are left free and chosen by the NLP under
-     the same hard clearance (the curve need not pass through the points).
+     (paper eqs. 1-2); the answer is ``ok`` when the IK holds and the known
+     geometry is not crossed;
+   * ``clearance``: the curve through the critical points with one more
+     coefficient, and hard constraints: every link at least ``margin`` from
+     every sensed sphere (the ``n_slots`` nearest the arm enter the NLP; the
+     answer is checked against *all* of them, and re-solved with the nearest
+     of the answer when one is violated), the known geometry cleared by the
+     margin, and a trust region ``|q - q_{i-1}| <= max_step`` per joint. Where
+     no such curve exists the curve is freed (``relaxed``'s problem); where
+     the trust region admits none, the step is solved without it and becomes
+     a *reconfiguration* (below). Free of sensed obstacles nearby, the paper's
+     parabola is used as long as it keeps the margin;
+   * ``relaxed``: as ``clearance`` but the curve never has to pass through the
+     critical points.
 
-On leaving an obstacle region (``k`` back to 0) the IK restarts from the
-nominal upward arc, so the arm returns to the free-space branch of R1
-(a jump at the R2/R3 boundary, as in the paper's Fig. 6).
-
-A failed IK is retried once from the downward-arched cold start; a failure that
-remains is recorded (``success=False``, NaN configuration); the next
-waypoint is warm-started from the last successful configuration.
+5. *Continuity*. ``max_step`` (rad) is the largest joint step the arm executes
+   in one waypoint interval at the nominal speed: ``v_max * dt`` with ``dt``
+   the nominal time per waypoint (``seconds_per_degree`` times the base-angle
+   step in degrees); 0.1 rad for 2 rad/s and 0.05 s per degree. Any larger
+   step is a **jump**, and every jump is reported (:class:`Jump`). In
+   ``clearance`` and ``relaxed`` a jump is executed only as a reconfiguration:
+   the joint-space segment between the two configurations is checked densely
+   (steps of ``max_step / 4``) against the sensed model and the known
+   geometry; if it keeps the margin the arm stops, moves along it and resumes
+   (the smoothers are given the segment, :func:`planner.reproduction.waypoints_of`),
+   otherwise the arm freezes.
+6. *Status* per waypoint: ``ok`` (reached, every constraint the planner knows
+   of holds), ``frozen`` (the arm holds its last safe configuration; finite)
+   or ``failed`` (no safe configuration yet: NaN). The reason is recorded.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 
-import coal
 import numpy as np
-import pinocchio as pin
 from tqdm.auto import tqdm
 
 import robots
 from planner import regions as reg
 from planner.ik import PolynomialIK
 from planner.ik.polynomial import initial_guess
-from planner.ik.result import IKResult
-from planner.tracking import IKSummary
+from planner.ik.result import IKResult, failure
+from planner.known import KnownGeometry
 from planner.obstacles import Column, Scene, Sphere
 from planner.paths import SemicirclePath
-from planner.sensing.critical import critical_point
-from planner.sensing.echo import EchoSensorModel, SensorTriplet
-from planner.sensing.trilateration import TrilaterationError, is_saturated, trilaterate
+from planner.sensing.echo import EchoSensorModel
+from planner.sensing.memory import ActivePoint, CriticalPointMemory
+from planner.sensing.model import SensedModel
+from planner.sensing.readings import TripletObservation, TripletReading, TripletStatus, interpret
+from planner.sim import EchoSimulator
+from planner.tracking import IKSummary
 from robots.arm import Arm
 
 MODES = ("free", "paper", "clearance", "relaxed")
-SENSING = ("echo", "truth")
+STATUSES = ("ok", "frozen", "failed")
+
+#: nominal execution speed of the comparison and of the continuity bound: s per degree of base angle
+SECONDS_PER_DEGREE = 0.05
 
 
-# --------------------------------------------------------------------------- scenarios
+# --------------------------------------------------------------------------- settings and scenarios
+@dataclass(frozen=True)
+class PlannerSettings:
+    """What the planner is told besides its readings. Lengths in m, angles in rad, times in s.
+
+    Attributes:
+        create_below, release_above: critical-point thresholds on ``|OP|``.
+        margin: minimum link clearance to sensed spheres and known geometry (clearance modes).
+        nlp_buffer: added to ``margin`` inside the NLP so the checked clearance meets ``margin``.
+        danger_distance: a saturated triplet closer than this freezes the arm.
+        model_range: echoes farther than this are not stored in the sensed model.
+        n_slots: sensed spheres imposed in the NLP at once (the nearest to the arm).
+        max_critical: critical points used by the polynomial at once (the nearest).
+        cluster_radius: located points this close belong to one sensed obstacle.
+        seconds_per_degree: nominal execution speed (sets ``max_step``).
+    """
+
+    create_below: float = 0.09
+    release_above: float = 0.17
+    margin: float = 0.03
+    nlp_buffer: float = 2e-3
+    danger_distance: float = 0.06
+    model_range: float = 0.25
+    n_slots: int = 8
+    max_critical: int = 3
+    cluster_radius: float = 0.12
+    seconds_per_degree: float = SECONDS_PER_DEGREE
+
+    def __post_init__(self):
+        for name in ("create_below", "release_above", "margin", "danger_distance", "model_range",
+                     "cluster_radius", "seconds_per_degree"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"PlannerSettings.{name} must be a positive finite number, got {v!r}")
+        if self.release_above < self.create_below:
+            raise ValueError("PlannerSettings.release_above must be >= create_below")
+        if self.n_slots < 1 or self.max_critical < 0:
+            raise ValueError("PlannerSettings needs n_slots >= 1 and max_critical >= 0")
+
+
 @dataclass(frozen=True)
 class Scenario:
     """Everything a run needs.
@@ -94,18 +139,13 @@ class Scenario:
         name: label.
         arm: the arm, with the triplet frames named in ``triplets``.
         path: the task path (parameter: base angle, rad).
-        obstacles: the scene's obstacles (objects with ``coal_geometry()`` and ``capsule()``).
+        obstacles: the true scene's obstacles: for the simulator and the scorer only.
         triplets: names of the arm's sensor-triplet frames that are fired.
         sensor: echo-sensor model of every sensor.
-        create_below, release_above: critical-point thresholds on ``|OP|``, m.
-        margin: clearance-mode minimum link-obstacle distance, m.
+        settings: :class:`PlannerSettings`.
+        known: :class:`planner.known.KnownGeometry` (floor, base, mapped obstacles).
         n_waypoints: waypoints along the path (full run).
-        nlp_buffer: added to ``margin`` in the NLP, m: the NLP bounds the distance at sampled link
-            points to the obstacle's bounding capsule, so the exact (coal) clearance between samples
-            can be a little smaller; the buffer makes the *reported* coal clearance meet ``margin``.
-        approach_direction: the triplets looking this way (the direction of motion) may *create*
-            critical points; the others (looking back) only update and release them, so an
-            obstacle receding behind the arm is not picked up again.
+        coverage: what the sensor layout covers (:class:`robots.Coverage`), when known.
     """
 
     name: str
@@ -114,243 +154,173 @@ class Scenario:
     obstacles: tuple
     triplets: tuple[str, ...]
     sensor: EchoSensorModel = field(default_factory=EchoSensorModel)
-    create_below: float = 0.09
-    release_above: float = 0.17
-    margin: float = 0.03
+    settings: PlannerSettings = field(default_factory=PlannerSettings)
+    known: KnownGeometry = field(default_factory=KnownGeometry)
     n_waypoints: int = 181
-    approach_direction: str = "left"
-    nlp_buffer: float = 3e-3
+    coverage: object = None
 
     @property
     def scene(self) -> Scene:
         return Scene(list(self.obstacles))
 
-    def obstacle_azimuths(self) -> list[float]:
-        """Azimuth (rad) of every obstacle's centre, the middle knot of eqs. 3-4."""
-        out = []
-        for ob in self.obstacles:
-            a, b, _ = ob.capsule()
-            c = 0.5 * (np.asarray(a) + np.asarray(b))
-            out.append(float(np.arctan2(c[1], c[0])))
-        return out
+    @property
+    def margin(self) -> float:
+        return self.settings.margin
+
+    @property
+    def nlp_buffer(self) -> float:
+        return self.settings.nlp_buffer
+
+    @property
+    def create_below(self) -> float:
+        return self.settings.create_below
+
+    @property
+    def release_above(self) -> float:
+        return self.settings.release_above
 
 
-def _tangential_triplets(links_offsets: Sequence[tuple[int, float]], spacing: float = 0.02) -> list[robots.SensorTripletFrame]:
-    """A forward ("left": direction of increasing base angle) and a backward ("right") triplet at every (link, offset)."""
-    out = []
-    for link, off in links_offsets:
-        for d in ("left", "right"):
-            out.append(robots.SensorTripletFrame(f"tri_{link}_{int(round(off * 1000))}_{d}", link, off, d, spacing))
-    return out
+def make_scenario(
+    obstacles: Sequence = (),
+    *,
+    n_links: int = 4,
+    reach: float | None = None,
+    link_length: float | None = None,
+    path=None,
+    name: str = "custom",
+    sensor: EchoSensorModel | None = None,
+    settings: PlannerSettings | None = None,
+    known: KnownGeometry | None = None,
+    directions: Sequence[str] = ("left", "right", "up", "down"),
+    n_waypoints: int = 181,
+) -> Scenario:
+    """A scenario on any scene: the N-link arm with the default sensor layout (:func:`robots.coverage_layout`).
+
+    Args:
+        obstacles: the true scene (simulator and scorer only).
+        n_links: N.
+        reach: the chain's length, m (default ``N * link_length``, or 1 m when neither is given).
+        link_length: each link's length, m (default ``reach / N``).
+        path: the task path (default: the paper's semicircle, radius 0.7 m at z = 0.15 m, -90 to +90 deg).
+        known: known geometry (default: the floor at z = 0 and the base).
+        directions: the layout's viewing directions.
+    """
+    if reach is None and link_length is None:
+        reach = 1.0
+    lengths = [float(link_length)] * n_links if link_length is not None else [float(reach) / n_links] * n_links
+    sensor = sensor or EchoSensorModel()
+    triplets, cov = robots.coverage_layout(lengths, half_angle=sensor.half_angle, directions=directions)
+    arm = robots.nlink_arm(n_links, lengths, triplets=triplets)
+    return Scenario(name=name, arm=arm, path=path or SemicirclePath(0.7, 0.15), obstacles=tuple(obstacles),
+                    triplets=tuple(arm.sensor_frames), sensor=sensor, settings=settings or PlannerSettings(),
+                    known=known or KnownGeometry(), n_waypoints=n_waypoints, coverage=cov)
 
 
-PAPER_TRIPLET_SITES = ((2, 0.15), (2, 0.22), (3, 0.05))  # (link, offset from its proximal joint, m)
-
-
-def paper_column(n_waypoints: int = 181) -> Scenario:
+def paper_column(n_waypoints: int = 181, **kw) -> Scenario:
     """Paper Figs. 4-5: the 4-link arm (0.25 m links, shoulder 0.3 m), a semicircle of radius 0.7 m at
     height 0.15 m from -90 to +90 deg, and a column hanging from a ceiling at azimuth 0, 0.40 m from the
     base axis, radius 0.04 m, from z = 0.48 m up to 1.2 m: the free parabola at azimuth 0 arches through it.
     """
-    arm = robots.nlink_arm(4, triplets=_tangential_triplets(PAPER_TRIPLET_SITES))
     column = Column(0.40, 0.0, 0.04, 0.48, 1.2, name="column")
-    return Scenario(name="paper_semicircle_column", arm=arm, path=SemicirclePath(0.7, 0.15),
-                    obstacles=(column,), triplets=tuple(arm.sensor_frames), n_waypoints=n_waypoints)
+    return make_scenario((column,), n_links=4, link_length=0.25, name="paper_semicircle_column",
+                         n_waypoints=n_waypoints, **kw)
 
 
-def two_obstacles(n_waypoints: int = 181) -> Scenario:
+def two_obstacles(n_waypoints: int = 181, **kw) -> Scenario:
     """Paper Fig. 3: two obstacles seen at once. The column of :func:`paper_column` and a sphere of radius
     0.05 m hanging beside link 3 (0.51 m out, z = 0.44 m) at azimuth +2 deg, so that both are within
-    sensing range over part of R2 and the paper's polynomial becomes quartic there (a scan of sphere
-    placements showed the smaller 0.035 m sphere leaves sensing range before the paper-mode arm gets
-    within the creation threshold of it).
+    sensing range over part of R2 and the paper's polynomial becomes quartic there.
     """
-    arm = robots.nlink_arm(4, triplets=_tangential_triplets(PAPER_TRIPLET_SITES + ((3, 0.15),)))
     column = Column(0.40, 0.0, 0.04, 0.48, 1.2, name="column")
     az = np.deg2rad(2.0)
     sphere = Sphere((0.51 * np.cos(az), 0.51 * np.sin(az), 0.44), 0.05, name="sphere")
-    return Scenario(name="two_obstacles", arm=arm, path=SemicirclePath(0.7, 0.15),
-                    obstacles=(column, sphere), triplets=tuple(arm.sensor_frames), n_waypoints=n_waypoints)
+    return make_scenario((column, sphere), n_links=4, link_length=0.25, name="two_obstacles",
+                         n_waypoints=n_waypoints, **kw)
 
 
-# --------------------------------------------------------------------------- sensing
+# --------------------------------------------------------------------------- results
 @dataclass(frozen=True)
-class Observation:
-    """One triplet's located obstacle point.
+class Jump:
+    """A joint step between consecutive waypoints larger than ``max_step``.
 
     Attributes:
-        frame: triplet frame name.
-        obstacle: index of the scene obstacle that produced the echo.
-        p_local: ``P`` in the triplet frame, m.
-        p_world: ``P`` in the world, m.
-        origin_world: the triplet origin ``O`` in the world, m.
-        critical_world: the critical point ``oMf (P/2)``, m.
-        distance: ``|OP|``, m.
+        index: the waypoint reached by the step.
+        max_abs: largest |dq| over the joints, rad.
+        at_boundary: the number of critical points changed at this step (a region transition).
+        reconfiguration: executed as a planned stop / joint-space move / resume (clearance modes).
+        swept_clearance: smallest sensed-model and known-geometry clearance along the move, m (NaN: not checked).
     """
 
-    frame: str
-    obstacle: int
-    may_create: bool
-    p_local: np.ndarray
-    p_world: np.ndarray
-    origin_world: np.ndarray
-    critical_world: np.ndarray
-    distance: float
+    index: int
+    max_abs: float
+    at_boundary: bool
+    reconfiguration: bool
+    swept_clearance: float
 
 
-@dataclass(frozen=True)
-class SenseReport:
-    """All triplets fired once: usable observations, saturated triplets, and the triplets whose ranges were rejected."""
-
-    observations: tuple[Observation, ...]
-    saturated: tuple[str, ...]
-    rejected: tuple[tuple[str, str], ...]  # (frame, reason)
-
-
-def _nearest_point(obstacle, point: np.ndarray) -> tuple[float, np.ndarray]:
-    """Distance (m) from ``point`` to ``obstacle`` and the obstacle's nearest point (coal)."""
-    geom, M = obstacle.coal_geometry()
-    req, res = coal.DistanceRequest(), coal.DistanceResult()
-    d = coal.distance(coal.Sphere(1e-9), coal.Transform3s(np.eye(3), np.asarray(point, float)),
-                      geom, coal.Transform3s(M.rotation, M.translation), req, res)
-    return float(d), np.asarray(res.getNearestPoint2(), dtype=float).copy()
-
-
-class Sensors:
-    """The scenario's triplets, fired at a configuration (see the module docstring, step 1)."""
-
-    def __init__(self, scenario: Scenario, sensing: str = "echo", rng: np.random.Generator | None = None):
-        if sensing not in SENSING:
-            raise ValueError(f"sensing must be one of {SENSING}, got {sensing!r}")
-        self.scenario = scenario
-        self.sensing = sensing
-        self.rng = rng
-        self.triplets = [SensorTriplet.from_arm(scenario.arm, f, scenario.sensor) for f in scenario.triplets]
-
-    def origins(self, q: np.ndarray) -> np.ndarray:
-        """World positions of every triplet origin ``O`` at ``q``, (n_triplets, 3), m."""
-        return np.array([self.scenario.arm.frame_placement(q, t.frame).translation for t in self.triplets])
-
-    def fire(self, q: np.ndarray) -> SenseReport:
-        arm, obstacles = self.scenario.arm, list(self.scenario.obstacles)
-        obs, sat, rej = [], [], []
-        for t in self.triplets:
-            placement: pin.SE3 = arm.frame_placement(q, t.frame)
-            m = t.measure(placement, obstacles, self.rng)
-            ranges = m.ranges
-            if any(r is None for r in ranges):
-                if not all(r is None for r in ranges):
-                    rej.append((t.frame, "partial"))
-                continue
-            if is_saturated(*ranges, 2 * t.sensor.resolution):
-                sat.append(t.frame)
-                continue
-            try:
-                p = trilaterate(*ranges, t.spacing)
-            except TrilaterationError as exc:
-                rej.append((t.frame, exc.reason))
-                continue
-            p_world = np.asarray(placement.act(p), dtype=float).copy()
-            owner = int(np.argmin([_nearest_point(ob, p_world)[0] for ob in obstacles]))
-            if self.sensing == "truth":
-                _, p_world = _nearest_point(obstacles[owner], placement.translation)
-                p = np.asarray(placement.actInv(p_world), dtype=float).copy()
-            cp = critical_point(p, placement, t.frame)
-            may_create = arm.sensor_frames[t.frame].direction == self.scenario.approach_direction
-            obs.append(Observation(frame=t.frame, obstacle=owner, may_create=may_create, p_local=p, p_world=p_world,
-                                   origin_world=placement.translation.copy(), critical_world=cp.point_world,
-                                   distance=cp.distance))
-        return SenseReport(tuple(obs), tuple(sat), tuple(rej))
-
-
-@dataclass(frozen=True)
-class ActivePoint:
-    """An active critical point of one obstacle."""
-
-    obstacle: int
-    critical_world: np.ndarray
-    p_world: np.ndarray
-    distance: float
-    frame: str
-    seen: bool  # measured at this step (False: held from memory)
-
-
-def behind_plane(point: np.ndarray, q0: float, approach_sign: float = 1.0) -> float:
-    """How far (m) ``point`` lies behind the vertical arm plane of azimuth ``q0``, counted against the motion.
-
-    The plane's normal in the direction of increasing base angle is ``n = (-sin q0, cos q0, 0)``;
-    with ``approach_sign = +1`` (the base angle increases along the path) the result is ``-n . point``.
-    """
-    p = np.asarray(point, dtype=float)
-    return float(-approach_sign * (-np.sin(q0) * p[0] + np.cos(q0) * p[1]))
-
-
-class CriticalPointMemory:
-    """At most one critical point per obstacle, created / moved / held / removed as in the module docstring (step 2)."""
-
-    def __init__(self, create_below: float, release_above: float, approach_sign: float = 1.0):
-        if not 0 < create_below <= release_above:
-            raise ValueError("need 0 < create_below <= release_above")
-        self.approach_sign = 1.0 if approach_sign >= 0 else -1.0
-        self.create_below = float(create_below)
-        self.release_above = float(release_above)
-        self.active: dict[int, ActivePoint] = {}
-
-    def update(self, report: SenseReport, q0: float) -> list[ActivePoint]:
-        """Feed one sensing step taken with the arm plane at azimuth ``q0`` (rad). Returns the active points by obstacle index."""
-        best: dict[int, Observation] = {}
-        for o in report.observations:
-            if not o.may_create and o.obstacle not in self.active:
-                continue  # a receding obstacle seen from behind does not create a critical point
-            if o.obstacle not in best or o.distance < best[o.obstacle].distance:
-                best[o.obstacle] = o
-        for k, o in best.items():
-            was = k in self.active
-            if (not was and o.distance < self.create_below) or (was and o.distance <= self.release_above):
-                self.active[k] = ActivePoint(k, o.critical_world, o.p_world, o.distance, o.frame, True)
-            elif was:
-                del self.active[k]
-        for k in list(self.active):
-            if k in best:
-                continue
-            held = self.active[k]
-            if behind_plane(held.p_world, q0, self.approach_sign) > self.release_above:
-                del self.active[k]
-            else:
-                self.active[k] = ActivePoint(k, held.critical_world, held.p_world, held.distance, held.frame, False)
-        return [self.active[k] for k in sorted(self.active)]
-
-
-# --------------------------------------------------------------------------- planning
 @dataclass(frozen=True)
 class PlannedPath(IKSummary):
-    """The outcome of :func:`plan` (``success``, ``success_rate``, ``solve_times`` from :class:`IKSummary`).
+    """The outcome of a run (``solve_times`` from :class:`IKSummary`).
 
     Attributes:
-        scenario_name, mode, sensing: what was run.
+        scenario_name, mode: what was run.
         s: base angles of the waypoints, (M,), rad.
         targets: end-effector targets, (M, 3), m.
-        q: configurations, (M, nq), rad (NaN rows where the IK failed).
+        q: configurations, (M, nq), rad: the reached one (``ok``), the held one (``frozen``), NaN (``failed``).
+        status: ``ok`` / ``frozen`` / ``failed`` per waypoint.
+        reasons: why a waypoint is not ``ok`` ("" when it is).
         n_critical: active critical points per waypoint, (M,).
         degrees: polynomial degree per waypoint, (M,).
         critical_points: per waypoint, the (k, 3) world critical points used, m.
-        sensed_obstacles: per waypoint, the obstacle indices of the active critical points.
-        results: per waypoint IK result.
-        n_saturated: per waypoint, saturated triplets (a real controller would freeze).
+        sensed_obstacles: per waypoint, the cluster ids of the active critical points.
+        results: per waypoint, the last IK result.
+        n_saturated: per waypoint, saturated triplets.
+        n_partial: per waypoint, triplets with one or two echoes (proximity only).
+        model_size: per waypoint, spheres in the sensed model.
+        sensed_clearance: per waypoint, the smallest link clearance to the sensed model, m.
+        jumps: every step larger than ``max_step``.
+        max_step: the continuity bound, rad.
+        sensed_spheres: the sensed model at the end of the run, (S, 4) rows ``(c, rho)``, m.
     """
 
     scenario_name: str
     mode: str
-    sensing: str
     s: np.ndarray
     targets: np.ndarray
     q: np.ndarray
+    status: tuple[str, ...]
+    reasons: tuple[str, ...]
     n_critical: np.ndarray
     degrees: np.ndarray
     critical_points: tuple[np.ndarray, ...]
     sensed_obstacles: tuple[tuple[int, ...], ...]
     results: tuple[IKResult, ...]
     n_saturated: np.ndarray
+    n_partial: np.ndarray
+    model_size: np.ndarray
+    sensed_clearance: np.ndarray
+    jumps: tuple[Jump, ...]
+    max_step: float
+    sensed_spheres: np.ndarray
+
+    @property
+    def success(self) -> np.ndarray:
+        """Waypoints reached with every known constraint held (status ``ok``)."""
+        return np.array([s == "ok" for s in self.status])
+
+    @property
+    def frozen(self) -> np.ndarray:
+        return np.array([s == "frozen" for s in self.status])
+
+    @property
+    def completed_fraction(self) -> float:
+        return float(np.mean(self.success))
+
+    @property
+    def freezes(self) -> int:
+        """Number of maximal runs of frozen waypoints."""
+        f = self.frozen.astype(int)
+        return int(np.sum(np.diff(np.concatenate([[0], f])) == 1))
 
     @property
     def regions(self) -> list[reg.Region]:
@@ -363,28 +333,52 @@ class PlannedPath(IKSummary):
     def on_off_deg(self) -> list[tuple[float, float | None]]:
         return [(np.rad2deg(a), None if b is None else np.rad2deg(b)) for a, b in reg.on_off(self.s, self.n_critical)]
 
+    def jump_report(self) -> list[dict]:
+        return [{"base_angle_deg": float(np.rad2deg(self.s[j.index])), "index": j.index,
+                 "max_abs_rad": j.max_abs, "at_boundary": j.at_boundary, "reconfiguration": j.reconfiguration,
+                 "swept_clearance_m": j.swept_clearance} for j in self.jumps]
+
+
+# --------------------------------------------------------------------------- solvers
+#: IPOPT options of the clearance problems: a waypoint that needs more iterations is a freeze, not a wait
+CLEARANCE_IPOPT = {"ipopt.max_iter": 60}
 
 class SolverCache:
-    """One :class:`PolynomialIK` per ``(mode, k)``, built on first use and reused."""
+    """One :class:`PolynomialIK` per ``(problem, k)``, built on first use and reused.
 
-    def __init__(self, arm: Arm, margin: float):
+    Problems: ``free`` (the parabola), ``paper`` (through ``k`` critical points), ``clearance`` (through
+    ``k`` points plus one coefficient, sensed-sphere slots and known geometry), ``relaxed`` (``max(k, 1)``
+    free coefficients, the same constraints).
+    """
+
+    def __init__(self, arm: Arm, margin: float, *, n_slots: int = 8, known: KnownGeometry | None = None):
         self.arm = arm
         self.margin = float(margin)
+        self.n_slots = int(n_slots)
+        self.known = known if known is not None else KnownGeometry()
         self._solvers: dict[tuple[str, int], PolynomialIK] = {}
 
     def get(self, mode: str, k: int) -> PolynomialIK:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-        key = ("free", 0) if (mode == "free" or k == 0) else (mode, k)
+        if mode == "free" or (mode == "paper" and k == 0):
+            key = ("free", 0)
+        elif mode == "clearance" and k == 0:
+            key = ("relaxed", 0)
+        else:
+            key = (mode, k)
         if key not in self._solvers:
-            if key[0] == "free":
+            kind, kk = key
+            if kind == "free":
                 s = PolynomialIK(self.arm)
-            elif mode == "paper":
-                s = PolynomialIK(self.arm, n_critical=k)
-            elif mode == "relaxed":
-                s = PolynomialIK(self.arm, n_critical=0, n_obstacles=k, clearance=self.margin, extra_degree=k)
+            elif kind == "paper":
+                s = PolynomialIK(self.arm, n_critical=kk)
+            elif kind == "relaxed":
+                s = PolynomialIK(self.arm, n_critical=0, n_spheres=self.n_slots, known=self.known,
+                                 clearance=self.margin, extra_degree=kk + 2, solver_options=CLEARANCE_IPOPT)
             else:
-                s = PolynomialIK(self.arm, n_critical=k, n_obstacles=k, clearance=self.margin)
+                s = PolynomialIK(self.arm, n_critical=kk, n_spheres=self.n_slots, known=self.known,
+                                 clearance=self.margin, solver_options=CLEARANCE_IPOPT)
             self._solvers[key] = s
         return self._solvers[key]
 
@@ -392,83 +386,310 @@ class SolverCache:
         return len(self._solvers)
 
 
-def _solve(solver: PolynomialIK, mode: str, target, crit, q_init, obstacles) -> IKResult:
-    if solver.n_critical == 0 and solver.n_obstacles == 0:
-        return solver.solve(target, (), q_init=q_init)
-    if mode == "paper":
-        return solver.solve(target, crit, q_init=q_init)
-    if mode == "relaxed":
-        return solver.solve(target, (), q_init=q_init, obstacles=obstacles)
-    return solver.solve(target, crit, q_init=q_init, obstacles=obstacles)
+# --------------------------------------------------------------------------- the loop
+def nominal_dt(path, n_waypoints: int, seconds_per_degree: float = SECONDS_PER_DEGREE) -> float:
+    """Nominal time between waypoints, s: ``seconds_per_degree`` times the base-angle step in degrees."""
+    span_deg = abs(np.rad2deg(path.stop - path.start))
+    return float(seconds_per_degree * span_deg / (n_waypoints - 1))
+
+
+class PathPlanner:
+    """The sensing-only planning loop of the module docstring. It is never given the scene.
+
+    Args:
+        arm: the arm (its triplet frames are the ones the readings name).
+        path: the task path.
+        mode: one of :data:`MODES`.
+        settings: :class:`PlannerSettings`.
+        known: the known geometry.
+        sensor: the sensor model (to interpret echo times).
+        solvers: a :class:`SolverCache` to share between runs.
+    """
+
+    def __init__(self, arm: Arm, path, mode: str = "clearance", *, settings: PlannerSettings | None = None,
+                 known: KnownGeometry | None = None, sensor: EchoSensorModel | None = None,
+                 solvers: SolverCache | None = None):
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        self.arm, self.path, self.mode = arm, path, mode
+        self.settings = settings or PlannerSettings()
+        self.known = known if known is not None else KnownGeometry()
+        self.sensor = sensor or EchoSensorModel()
+        st = self.settings
+        self.solvers = solvers if solvers is not None else SolverCache(
+            arm, st.margin + st.nlp_buffer, n_slots=st.n_slots, known=self.known)
+
+    # ------------------------------------------------------------------ helpers
+    def _chain(self, q):
+        return self.arm.chain_points(q)
+
+    def _known_ok(self, q, need: float) -> float:
+        return self.known.min_clearance(self._chain(q), self.arm.link_radius, self.arm.shoulder_height) >= need
+
+    def _safe(self, q, model: SensedModel) -> bool:
+        """Every link keeps the margin from the sensed model and the known geometry."""
+        m = self.settings.margin - 1e-6
+        pts = self._chain(q)
+        return model.clearance(pts, self.arm.link_radius) >= m and \
+            self.known.min_clearance(pts, self.arm.link_radius, self.arm.shoulder_height) >= m - 2e-3
+
+    def _swept(self, qa, qb, model: SensedModel, max_step: float) -> float:
+        """Smallest clearance (m) along the joint-space segment qa -> qb, sampled every ``max_step / 4``."""
+        n = max(2, int(math.ceil(np.max(np.abs(qb - qa)) / (0.25 * max_step))) + 1)
+        worst = math.inf
+        for f in np.linspace(0.0, 1.0, n):
+            pts = self._chain((1 - f) * qa + f * qb)
+            worst = min(worst, model.clearance(pts, self.arm.link_radius),
+                        self.known.min_clearance(pts, self.arm.link_radius, self.arm.shoulder_height))
+        return worst
+
+    def _start(self, target) -> IKResult | None:
+        free = self.solvers.get("free", 0)
+        for bulge in (1.0, -1.0):
+            r = free.solve(target, (), q_init=initial_guess(self.arm, target, bulge=bulge))
+            if r.success and self._known_ok(r.q, 0.0 if self.mode in ("free", "paper") else self.settings.margin):
+                return r
+        return None
+
+    def _clearance_solve(self, target, crit: np.ndarray, q_prev, model: SensedModel, box,
+                         starts: Sequence[np.ndarray] = ()) -> IKResult | None:
+        """Clearance/relaxed IK with the sensed-sphere slots, checked against the whole model.
+
+        Solved from ``q_prev`` and then from every configuration in ``starts`` (the continuity reference
+        stays ``q_prev`` only for the first); the first answer that keeps the margin from the whole model
+        and the known geometry is returned.
+        """
+        st, k = self.settings, len(crit)
+        problems = [("clearance", k)] if (self.mode == "clearance" and k) else []
+        problems.append(("relaxed", k))
+        for kind, kk in problems:
+            solver = self.solvers.get(kind, kk)
+            for q0 in (q_prev, *starts):
+                spheres = model.nearest(self._chain(q_prev), self.arm.link_radius, st.n_slots)
+                for _ in range(3):
+                    r = solver.solve(target, crit if kind == "clearance" else (), q_init=q0, spheres=spheres,
+                                     q_bounds=box)
+                    if not r.success:
+                        break
+                    if self._safe(r.q, model):
+                        return r
+                    spheres = model.nearest(self._chain(r.q), self.arm.link_radius, st.n_slots)
+        return None
+
+    # ------------------------------------------------------------------ run
+    def run(self, sense: Callable[[np.ndarray], Sequence[TripletReading]], n_waypoints: int = 181, *,
+            progress: bool | str = False) -> PlannedPath:
+        """Follow the path, sensing with ``sense(q)`` at the pose the arm holds before every waypoint."""
+        arm, st, mode = self.arm, self.settings, self.mode
+        s, targets = self.path.samples(n_waypoints)
+        az = np.unwrap(np.arctan2(targets[:, 1], targets[:, 0]))
+        sign = 1.0 if az[-1] >= az[0] else -1.0
+        may_create_dir = "left" if sign > 0 else "right"
+        max_step = float(np.min(arm.limits.velocity)) * nominal_dt(self.path, n_waypoints, st.seconds_per_degree)
+        model = SensedModel(self.sensor, model_range=st.model_range, known=self.known)
+        spacing = {f: arm.sensor_frames[f].spacing for f in arm.sensor_frames}
+        d_min = min(spacing.values()) if spacing else 0.02
+        u = 3 * math.sqrt(2) * self.sensor.noise_std * st.create_below / (2 * d_min) + self.sensor.resolution
+        memory = CriticalPointMemory(st.create_below, st.release_above, uncertainty=u, cluster_radius=st.cluster_radius)
+
+        def may_create(frame: str) -> bool:
+            return arm.sensor_frames[frame].direction == may_create_dir
+
+        rec = {k: [] for k in ("results", "q", "status", "reason", "k", "deg", "cps", "own", "sat", "part",
+                               "msize", "sclear")}
+        jumps: list[Jump] = []
+        q_prev = None
+        k_prev = 0
+        it = range(len(s))
+        if progress:
+            it = tqdm(it, desc=progress if isinstance(progress, str) else f"{mode}", leave=False)
+        for i in it:
+            target = targets[i]
+            if q_prev is None:
+                r0 = self._start(target)
+                if r0 is None:
+                    self._record(rec, failure(arm, 2, "unreachable", "no safe start configuration"),
+                                 np.full(arm.nq, np.nan), "failed", "no safe start configuration", 0, 2,
+                                 np.zeros((0, 3)), (), 0, 0, len(model), np.nan)
+                    continue
+                q_prev = r0.q
+            active: list[ActivePoint] = []
+            n_sat = n_part = 0
+            freeze_reason = ""
+            if mode != "free":
+                obs = [interpret(rd, arm.frame_placement(q_prev, rd.frame), spacing[rd.frame], self.sensor)
+                       for rd in sense(q_prev)]
+                chain = self._chain(q_prev)
+                model.update(obs, chain, float(q_prev[0]), sign)
+                active = memory.update(obs, may_create, chain, float(q_prev[0]), arm.link_radius, sign)
+                if len(active) > st.max_critical:
+                    active = sorted(active, key=lambda a: a.distance)[: st.max_critical]
+                    active.sort(key=lambda a: a.obstacle)
+                n_sat = sum(o.status is TripletStatus.SATURATED for o in obs)
+                n_part = sum(o.status is TripletStatus.PARTIAL for o in obs)
+                danger = [o for o in obs if o.status is TripletStatus.SATURATED and o.min_range < st.danger_distance]
+                if danger:
+                    freeze_reason = f"saturated triplet {danger[0].frame} at {danger[0].min_range:.3f} m"
+            k = len(active)
+            crit = np.array([a.critical_world for a in active]).reshape(k, 3)
+            r = None
+            reconfig = None
+            if not freeze_reason:
+                if mode in ("free", "paper"):
+                    solver = self.solvers.get(mode, k)
+                    r = solver.solve(target, crit if mode == "paper" else (), q_init=q_prev)
+                    if not r.success and mode == "paper":
+                        r2 = solver.solve(target, crit, q_init=initial_guess(arm, target, bulge=-1.0))
+                        r = r2 if r2.success else r
+                    if k == 0 and k_prev > 0:
+                        # leaving an obstacle region: back to the nominal branch (R3 mirrors R1, paper Fig. 6)
+                        rn = solver.solve(target, (), q_init=initial_guess(arm, target))
+                        r = rn if rn.success else r
+                    if not r.success:
+                        freeze_reason = f"IK failed: {r.message}"
+                    elif mode == "paper" and not self._known_ok(r.q, 0.0):
+                        freeze_reason = "the paper curve crosses the known geometry (floor or base)"
+                else:
+                    r, reconfig, freeze_reason = self._step_clearance(target, crit, q_prev, k, k_prev, model, max_step)
+            if freeze_reason:
+                res = r if r is not None else failure(arm, 2 + k, "frozen", freeze_reason)
+                self._record(rec, res, q_prev.copy(), "frozen", freeze_reason, k, res.degree, crit,
+                             tuple(a.obstacle for a in active), n_sat, n_part, len(model),
+                             model.clearance(self._chain(q_prev), arm.link_radius))
+                k_prev = k
+                continue
+            step = float(np.max(np.abs(r.q - q_prev)))
+            if step > max_step * (1 + 1e-6) + 1e-9:
+                jumps.append(Jump(len(rec["q"]), step, k != k_prev, reconfig is not None,
+                                  np.nan if reconfig is None else reconfig))
+            self._record(rec, r, r.q.copy(), "ok", "", k, r.degree, crit, tuple(a.obstacle for a in active),
+                         n_sat, n_part, len(model), model.clearance(self._chain(r.q), arm.link_radius))
+            q_prev = r.q
+            k_prev = k
+        spheres = np.column_stack([model.centres, model.radii]) if len(model) else np.zeros((0, 4))
+        return PlannedPath(
+            scenario_name="", mode=mode, s=s, targets=targets, q=np.array(rec["q"]), status=tuple(rec["status"]),
+            reasons=tuple(rec["reason"]), n_critical=np.array(rec["k"]), degrees=np.array(rec["deg"]),
+            critical_points=tuple(rec["cps"]), sensed_obstacles=tuple(rec["own"]), results=tuple(rec["results"]),
+            n_saturated=np.array(rec["sat"]), n_partial=np.array(rec["part"]), model_size=np.array(rec["msize"]),
+            sensed_clearance=np.array(rec["sclear"], dtype=float), jumps=tuple(jumps), max_step=max_step,
+            sensed_spheres=spheres)
+
+    #: while frozen, the reconfiguration search is retried every this many waypoints
+    RETRY_EVERY = 5
+    _frozen_for = 0
+
+    def _step_clearance(self, target, crit, q_prev, k, k_prev, model, max_step):
+        """One clearance/relaxed waypoint: ``(result, reconfiguration swept clearance or None, freeze reason)``."""
+        arm, st = self.arm, self.settings
+        box = (q_prev - max_step, q_prev + max_step)
+        if k == 0:
+            # free of critical points: the paper's parabola while it keeps the margin
+            free = self.solvers.get("free", 0)
+            cands = [q_prev]
+            if k_prev > 0:
+                cands.insert(0, initial_guess(arm, target))  # leaving a region: try the nominal branch first
+            for q0 in cands:
+                r = free.solve(target, (), q_init=q0)
+                if r.success and self._safe(r.q, model):
+                    if np.max(np.abs(r.q - q_prev)) <= max_step:
+                        self._frozen_for = 0
+                        return r, None, ""
+                    sw = self._swept(q_prev, r.q, model, max_step)
+                    if sw >= st.margin - 2e-3:
+                        self._frozen_for = 0
+                        return r, sw, ""
+        # while frozen, the search is retried every RETRY_EVERY waypoints only (a failing search is the
+        # expensive part of a step; in between the arm holds)
+        if self._frozen_for and self._frozen_for % self.RETRY_EVERY:
+            self._frozen_for += 1
+            return None, None, "frozen: waiting to retry the IK"
+        r = self._clearance_solve(target, crit, q_prev, model, box)
+        if r is not None:
+            self._frozen_for = 0
+            return r, None, ""
+        # no configuration within the trust region: a reconfiguration, if its motion is safe
+        self._frozen_for += 1
+        r = self._clearance_solve(target, crit, q_prev, model, None, starts=reconfiguration_starts(arm, target))
+        if r is None:
+            return None, None, "no IK keeps the margin from the sensed model and the known geometry"
+        sw = self._swept(q_prev, r.q, model, max_step)
+        if sw >= st.margin - 2e-3:
+            self._frozen_for = 0
+            return r, sw, ""
+        return r, None, f"reconfiguration of {np.max(np.abs(r.q - q_prev)):.2f} rad is not clear ({sw:.3f} m)"
+
+    @staticmethod
+    def _record(rec, res, q, status, reason, k, deg, crit, own, sat, part, msize, sclear):
+        rec["results"].append(res)
+        rec["q"].append(q)
+        rec["status"].append(status)
+        rec["reason"].append(reason)
+        rec["k"].append(k)
+        rec["deg"].append(deg)
+        rec["cps"].append(crit)
+        rec["own"].append(own)
+        rec["sat"].append(sat)
+        rec["part"].append(part)
+        rec["msize"].append(msize)
+        rec["sclear"].append(sclear)
+
+
+def reconfiguration_starts(arm: Arm, target: np.ndarray) -> list[np.ndarray]:
+    """Cold starts for a reconfiguration: the arcs bulging up and down, and S-shapes rising near the base
+    and falling towards the target (elevation ``phi(s) = phi_t + A cos(pi s)`` along the arc length ``s``
+    in [0, 1], amplitudes ``A`` = 0.6 and 1.0 rad), clipped to the joint limits."""
+    out = [initial_guess(arm, target, 1.0), initial_guess(arm, target, -1.0)]
+    q0 = float(np.arctan2(target[1], target[0]))
+    rho = float(np.hypot(target[0], target[1]))
+    phi_t = float(np.arctan2(target[2] - arm.shoulder_height, rho))
+    L = np.asarray(arm.link_lengths)
+    mid = (np.cumsum(L) - 0.5 * L) / L.sum()
+    for A in (0.6, 1.0):
+        phis = phi_t + A * np.cos(np.pi * mid)
+        q = np.zeros(arm.nq)
+        q[0] = q0
+        q[1:] = -np.diff(np.concatenate([[0.0], phis]))
+        out.append(np.clip(q, arm.limits.lower, arm.limits.upper))
+    return out
 
 
 def plan(
     scenario: Scenario,
     mode: str = "paper",
     *,
-    sensing: str = "echo",
     n_waypoints: int | None = None,
     seed: int | None = 0,
     solvers: SolverCache | None = None,
     progress: bool = False,
+    simulator: EchoSimulator | None = None,
 ) -> PlannedPath:
-    """Run the sense -> critical point -> IK loop of the module docstring along the scenario's path.
+    """Simulate the scenario: its :class:`EchoSimulator` (the scene) feeds a :class:`PathPlanner` (no scene).
 
     ``seed`` seeds the sensor noise (None: noise-free, ranges rounded to the tick).
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    arm = scenario.arm
-    solvers = solvers if solvers is not None else SolverCache(arm, scenario.margin + scenario.nlp_buffer)
-    s, targets = scenario.path.samples(n_waypoints or scenario.n_waypoints)
-    sensors = Sensors(scenario, sensing, None if seed is None else np.random.default_rng(seed))
-    sign = 1.0 if scenario.path.stop > scenario.path.start else -1.0
-    memory = CriticalPointMemory(scenario.create_below, scenario.release_above, sign)
-    results, ks, degs, cps, owners, nsat = [], [], [], [], [], []
-    # the start pose must not depend on what a shared solver solved before: cold start, upward arc
-    q_prev = solvers.get("free", 0).solve(targets[0], q_init=initial_guess(arm, targets[0])).q
-    it = range(len(s))
-    if progress:
-        it = tqdm(it, desc=f"{scenario.name} [{mode}]", leave=False)
-    for i in it:
-        active: list[ActivePoint] = []
-        if mode != "free":
-            report = sensors.fire(q_prev)
-            active = memory.update(report, float(q_prev[0]))
-            nsat.append(len(report.saturated))
-        else:
-            nsat.append(0)
-        k = len(active)
-        crit = np.array([a.critical_world for a in active]).reshape(k, 3)
-        obst = [scenario.obstacles[a.obstacle] for a in active]
-        solver = solvers.get(mode, k)
-        q_start = q_prev
-        if k == 0 and ks and ks[-1] > 0:
-            # leaving an obstacle region: back to the nominal free-space branch (the upward arc of the
-            # first waypoint), so that R3 mirrors R1 as in the paper's Fig. 6 instead of staying on
-            # whatever branch the avoidance needed
-            q_start = initial_guess(arm, targets[i])
-        r = _solve(solver, mode, targets[i], crit, q_start, obst)
-        if not r.success and mode != "free":
-            # a local NLP can be stuck on the far side of the constraint from the warm start:
-            # retry once from the downward-arched cold start (recorded in the result's iterations/time)
-            r2 = _solve(solver, mode, targets[i], crit, initial_guess(arm, targets[i], bulge=-1.0), obst)
-            if r2.success:
-                r = r2
-        results.append(r)
-        ks.append(k)
-        degs.append(r.degree)
-        cps.append(crit)
-        owners.append(tuple(a.obstacle for a in active))
-        if r.success:
-            q_prev = r.q
-    q = np.array([r.q if r.success else np.full(arm.nq, np.nan) for r in results])
-    return PlannedPath(scenario_name=scenario.name, mode=mode, sensing=sensing, s=s, targets=targets, q=q,
-                       n_critical=np.array(ks), degrees=np.array(degs), critical_points=tuple(cps),
-                       sensed_obstacles=tuple(owners), results=tuple(results), n_saturated=np.array(nsat))
+    sim = simulator or EchoSimulator(scenario.scene, scenario.arm, scenario.triplets, scenario.sensor,
+                                     None if seed is None else np.random.default_rng(seed))
+    planner = PathPlanner(scenario.arm, scenario.path, mode, settings=scenario.settings, known=scenario.known,
+                          sensor=scenario.sensor, solvers=solvers)
+    p = planner.run(sim.fire, n_waypoints or scenario.n_waypoints,
+                    progress=f"{scenario.name} [{mode}]" if progress else False)
+    return replace(p, scenario_name=scenario.name)
+
+
+def solver_cache(scenario: Scenario) -> SolverCache:
+    """A :class:`SolverCache` matching the scenario's settings and known geometry."""
+    st = scenario.settings
+    return SolverCache(scenario.arm, st.margin + st.nlp_buffer, n_slots=st.n_slots, known=scenario.known)
 
 
 def clearance_along(scenario: Scenario, q: np.ndarray) -> np.ndarray:
-    """Minimum signed arm-obstacle distance (coal, m) per waypoint; NaN where ``q`` is NaN."""
-    scene = scenario.scene
-    return np.array([scene.min_distance(scenario.arm, qi) if np.all(np.isfinite(qi)) else np.nan for qi in q])
+    """The scorer's true clearance per waypoint (m): coal against the scene's obstacles and the floor plane.
+
+    NaN where ``q`` is NaN.
+    """
+    from planner.evaluation import true_clearance
+
+    return true_clearance(scenario, q)

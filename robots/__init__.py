@@ -2,6 +2,7 @@
 
 from robots.arm import TRIPLET_DIRECTIONS, Arm, JointLimits, SensorTripletFrame
 from robots.catalogue import available, load
+from robots.layout import Coverage, coverage_layout
 from robots.nlink import default_triplets, nlink_arm
 
 __all__ = [
@@ -13,4 +14,6 @@ __all__ = [
     "default_triplets",
     "load",
     "nlink_arm",
+    "coverage_layout",
+    "Coverage",
 ]

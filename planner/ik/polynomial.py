@@ -15,6 +15,8 @@ azimuth ``q0``::
                 X_{j+1} - X_j >= delta                          (the curve is a graph over X)
                 q_lower <= q <= q_upper                         (joint limits)
                 d(link_l, obstacle_o) >= margin                 (clearance mode only)
+                |c_s - link_l| - rho_s - r_link >= margin       (sensed spheres, exact)
+                z_j >= floor + r_link + margin, base cleared    (known geometry)
 
 The equalities are square (``N + k + 3`` unknowns once ``a0`` is fixed), so
 solutions are isolated and the objective picks the one nearest ``q_ref``.
@@ -43,7 +45,7 @@ import numpy as np
 
 from planner.ik.result import IKResult, check_solution, failure, reachability, validate_inputs
 from planner.kinematics import SymbolicKinematics, chain_points_function
-from planner.obstacles import capsule_parameters, link_clearances
+from planner.obstacles import capsule_parameters, link_clearances, segment_point_distance
 from planner.shape import degree_for, to_plane
 from robots.arm import Arm
 
@@ -95,6 +97,11 @@ class PolynomialIK:
         n_critical: number ``k`` of critical points the curve must pass through.
         solver: ``"ipopt"`` or ``"newton"``.
         n_obstacles: number of capsule obstacles for clearance constraints (0: paper mode).
+        n_spheres: number of sensed-sphere slots ``(c, rho)`` (:class:`planner.sensing.model.SensedModel`),
+            each imposing the exact link-sphere clearance ``|c - link| - rho - r_link >= clearance``
+            (an unused slot is a sphere of radius 0 far away).
+        known: :class:`planner.known.KnownGeometry` (floor, base, mapped obstacles) imposed as hard
+            constraints with the same ``clearance`` (None: none).
         clearance: minimum link-obstacle distance in clearance mode, m.
         extra_degree: coefficients added beyond ``2 + k``; default 1 in
             clearance mode, 0 otherwise (see the module docstring).
@@ -114,6 +121,8 @@ class PolynomialIK:
         solver: str = "ipopt",
         *,
         n_obstacles: int = 0,
+        n_spheres: int = 0,
+        known=None,
         clearance: float = 0.0,
         extra_degree: int | None = None,
         samples_per_link: int = 9,
@@ -133,10 +142,14 @@ class PolynomialIK:
         self.arm = arm
         self.n_critical = int(n_critical)
         self.n_obstacles = int(n_obstacles)
+        if n_spheres < 0 or int(n_spheres) != n_spheres:
+            raise ValueError(f"n_spheres must be a non-negative integer, got {n_spheres!r}")
+        self.n_spheres = int(n_spheres)
+        self.known = known
         self.clearance = float(clearance)
         self.samples_per_link = int(samples_per_link)
         self.solver_name = solver
-        self.extra_degree = (1 if self.n_obstacles else 0) if extra_degree is None else int(extra_degree)
+        self.extra_degree = (1 if (self.n_obstacles or self.n_spheres) else 0) if extra_degree is None else int(extra_degree)
         if self.extra_degree < 0:
             raise ValueError("extra_degree must be >= 0")
         if solver == "newton" and self.extra_degree:
@@ -165,6 +178,8 @@ class PolynomialIK:
         qref = ca.SX.sym("qref", nq)
         w = ca.SX.sym("w", nq)
         obs = ca.SX.sym("obs", 7, n_obs) if n_obs else ca.SX(7, 0)
+        n_sph = self.n_spheres
+        sph = ca.SX.sym("sph", 4, n_sph) if n_sph else ca.SX(4, 0)
         h = arm.shoulder_height
         pts = self._chain(q)  # 3 x (N+1)
         c0, s0 = ca.cos(q[0]), ca.sin(q[0])
@@ -187,9 +202,19 @@ class PolynomialIK:
             dists = link_clearances(pts, obs, arm.link_radius, samples_per_link)
             ineq.append(dists)
             lb_in.append(np.full(dists.shape[0], self.clearance))
+        if n_sph:
+            sd = [segment_point_distance(sph[0:3, i], pts[:, j], pts[:, j + 1]) - sph[3, i] - arm.link_radius
+                  for i in range(n_sph) for j in range(pts.shape[1] - 1)]
+            ineq.append(ca.vertcat(*sd))
+            lb_in.append(np.full(len(sd), self.clearance))
+        if self.known is not None:
+            kn = self._known_constraints(pts, samples_per_link)
+            if kn.shape[0]:
+                ineq.append(kn)
+                lb_in.append(np.full(kn.shape[0], self.clearance))
         g_in = ca.vertcat(*ineq)
         x = ca.vertcat(q, a)
-        p_all = ca.vertcat(target, ca.vec(crit), qref, w, ca.vec(obs))
+        p_all = ca.vertcat(target, ca.vec(crit), qref, w, ca.vec(obs), ca.vec(sph))
         f = ca.sum1(w * (q - qref) ** 2)
         self._n_eq = n_eq
         self._lbg = np.concatenate([np.zeros(n_eq)] + lb_in)
@@ -224,23 +249,44 @@ class PolynomialIK:
             self._ineq_fun = ca.Function("ineq", [x, p_all], [g_in])
         self._p_size = p_all.shape[0]
 
+    def _known_constraints(self, pts, samples_per_link: int):
+        """Known-geometry clearances (m) of the chain ``pts`` (3, N+1): floor, base, mapped capsules."""
+        arm, kn = self.arm, self.known
+        out = []
+        if kn.floor_z is not None:
+            out.append(ca.vec(pts[2, 1:]) - kn.floor_z - arm.link_radius)
+        seg = kn.base_segment(arm.shoulder_height)
+        if seg is not None:
+            base = np.concatenate([seg[0], seg[1], [kn.base_radius]]).reshape(7, 1)
+            # the far joint of link 1 and links 2..N (link 1 itself is attached on top of the base)
+            out.append(link_clearances(pts[:, 1:], base, arm.link_radius, samples_per_link))
+        caps = kn.mapped_capsules()
+        if caps.shape[1]:
+            out.append(link_clearances(pts, caps, arm.link_radius, samples_per_link))
+        return ca.vertcat(*out) if out else ca.DM(0, 1)
+
     # ------------------------------------------------------------------ solve
-    def _params(self, target, crit, qref, obstacles) -> np.ndarray:
+    def _params(self, target, crit, qref, obstacles, spheres=None) -> np.ndarray:
         obs = capsule_parameters(obstacles)
-        return np.concatenate([target, crit.ravel(), qref, self.weights, obs.T.ravel()])
+        sph = np.zeros((4, 0)) if spheres is None else np.asarray(spheres, dtype=float).reshape(4, -1)
+        return np.concatenate([target, crit.ravel(), qref, self.weights, obs.T.ravel(), sph.T.ravel()])
 
     def reset(self) -> None:
         """Forget the warm start."""
         self._last = None
 
-    def solve(self, target, critical_points=(), q_init=None, *, obstacles=()) -> IKResult:
+    def solve(self, target, critical_points=(), q_init=None, *, obstacles=(), spheres=None,
+              q_bounds: tuple[np.ndarray, np.ndarray] | None = None) -> IKResult:
         """Solve for ``target`` (world, m) through ``critical_points`` ((k, 3), world, m).
 
         ``q_init`` is both the initial guess and the continuity reference
         ``q_ref``; without it the previous solution is used, or the arc
         guess of :func:`initial_guess` on the first call. ``obstacles`` are
         ``n_obstacles`` capsules ``(A, B, radius)`` or objects with a
-        ``capsule()`` method (clearance mode).
+        ``capsule()`` method (clearance mode). ``spheres`` is the (4, n_spheres) array of sensed
+        spheres ``(c, rho)`` (see :meth:`planner.sensing.model.SensedModel.nearest`). ``q_bounds``
+        ``(lo, hi)`` narrows the joint box for this solve (a trust region around the previous
+        configuration: the continuity bound of the planner), within the joint limits.
 
         Raises:
             ValueError: malformed arguments (shapes, NaN, wrong counts).
@@ -251,6 +297,19 @@ class PolynomialIK:
         obstacles = list(obstacles)
         if len(obstacles) != self.n_obstacles:
             raise ValueError(f"this solver was built for {self.n_obstacles} obstacle(s), got {len(obstacles)}")
+        if self.n_spheres:
+            spheres = np.asarray(spheres, dtype=float) if spheres is not None else None
+            if spheres is None or spheres.shape != (4, self.n_spheres) or not np.all(np.isfinite(spheres)):
+                raise ValueError(f"this solver needs spheres of shape (4, {self.n_spheres}), finite")
+        lbx, ubx = self._lbx, self._ubx
+        if q_bounds is not None:
+            lo, hi = (np.asarray(b, dtype=float) for b in q_bounds)
+            if lo.shape != (arm.nq,) or hi.shape != (arm.nq,) or np.any(~(lo <= hi)):
+                raise ValueError(f"q_bounds must be two ({arm.nq},) arrays with lo <= hi")
+            lbx, ubx = lbx.copy(), ubx.copy()
+            lbx[: arm.nq] = np.maximum(lbx[: arm.nq], lo)
+            ubx[: arm.nq] = np.minimum(ubx[: arm.nq], hi)
+            ubx[: arm.nq] = np.maximum(ubx[: arm.nq], lbx[: arm.nq])
         bad = reachability(arm, target, self.min_radius)
         if bad is not None:
             return failure(arm, self.degree, bad[0], bad[1], solve_time=time.perf_counter() - t_start)
@@ -261,8 +320,10 @@ class PolynomialIK:
         az = float(np.arctan2(target[1], target[0]))
         q_guess = qi.copy()
         q_guess[0] = az
-        p = self._params(target, crit, qi, obstacles)
+        p = self._params(target, crit, qi, obstacles, spheres)
         x0 = np.concatenate([q_guess, fit_coefficients(arm, q_guess, self.degree)])
+        if q_bounds is not None:
+            x0[: arm.nq] = np.clip(x0[: arm.nq], lbx[: arm.nq], ubx[: arm.nq])
         if use_warm:
             x0[arm.nq:] = self._last["x"][arm.nq:]
         iterations = 0
@@ -279,13 +340,13 @@ class PolynomialIK:
                 stats.get("success", False)
                 and np.all(np.isfinite(cand))
                 and np.all(g_in >= self._lbg[self._n_eq:] - 1e-12)
-                and np.all(cand[: arm.nq] >= arm.limits.lower)
-                and np.all(cand[: arm.nq] <= arm.limits.upper)
+                and np.all(cand[: arm.nq] >= lbx[: arm.nq])
+                and np.all(cand[: arm.nq] <= ubx[: arm.nq])
             )
             if ok:
                 x_sol, status = cand, "newton: converged"
         if x_sol is None:
-            kw = dict(x0=x0, p=p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
+            kw = dict(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
             if use_warm:
                 kw.update(lam_x0=self._last["lam_x"], lam_g0=self._last["lam_g"])
             sol = self._nlp_solver(**kw)
@@ -302,9 +363,10 @@ class PolynomialIK:
                 self._last = {**self._last, "x": x_sol}
             else:
                 self._last = {"x": x_sol, "lam_x": np.zeros(len(x_sol)), "lam_g": np.zeros(len(self._lbg))}
-        return self._finish(x_sol, target, crit, obstacles, status, iterations, t_start)
+        return self._finish(x_sol, target, crit, obstacles, status, iterations, t_start, spheres, (lbx, ubx))
 
-    def _finish(self, x_sol, target, crit, obstacles, status, iterations, t_start) -> IKResult:
+    def _finish(self, x_sol, target, crit, obstacles, status, iterations, t_start, spheres=None,
+                bounds=None) -> IKResult:
         arm = self.arm
         q = x_sol[: arm.nq].copy()
         a = x_sol[arm.nq:].copy()
@@ -317,6 +379,26 @@ class PolynomialIK:
             worst = float(np.min(g_in)) if g_in.size else np.inf
             if worst < self.clearance - 1e-7:
                 violations = violations + (f"clearance {worst:.4f} m < required {self.clearance:.4f} m",)
+        if self.n_spheres or self.known is not None:
+            pts = arm.chain_points(q)
+            if self.n_spheres:
+                from planner.sensing.model import segment_distances
+
+                d = segment_distances(pts[:-1], pts[1:], spheres[:3].T) - spheres[3][None, :] - arm.link_radius
+                if d.size and float(d.min()) < self.clearance - 1e-7:
+                    violations = violations + (f"sensed clearance {float(d.min()):.4f} m < required "
+                                               f"{self.clearance:.4f} m",)
+            if self.known is not None:
+                kc = self.known.chain_clearance(pts, arm.link_radius, arm.shoulder_height)
+                # the NLP samples the base and mapped capsules at discrete link points: allow the sampling error
+                for name, v in kc.items():
+                    if v < self.clearance - (1e-7 if name == "floor" else 2e-3):
+                        violations = violations + (f"known geometry ({name}) clearance {v:.4f} m < required "
+                                                   f"{self.clearance:.4f} m",)
+        if bounds is not None:
+            lo, hi = bounds[0][: arm.nq], bounds[1][: arm.nq]
+            if np.any(q < lo - 1e-7) or np.any(q > hi + 1e-7):
+                violations = violations + ("outside the requested joint box (continuity bound)",)
         solver_ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "newton: converged")
         if not solver_ok:
             violations = (f"solver: {status}",) + violations

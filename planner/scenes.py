@@ -1,0 +1,117 @@
+"""Random scenes nobody tuned for: a seeded generator over the obstacle kinds the library models.
+
+:func:`random_scenario` draws, from one integer seed, one to three obstacles
+around the paper's semicircle task (radius 0.7 m at z = 0.15 m, base angle
+-90 to +90 deg) and an arm with N in ``n_links_choices`` (1 m reach):
+
+* **column** hanging from a ceiling: azimuth in [-70, 70] deg, axis 0.25-0.75 m
+  from the base axis, radius 0.012-0.09 m, bottom 0.3-0.75 m, top 1.5 m;
+* **sphere**: azimuth in [-70, 70] deg, 0.25-0.8 m out, centre 0.15-0.75 m high,
+  radius 0.03-0.12 m;
+* **box** (axis-aligned): the same placement, half extents 0.02-0.1 m;
+* **panel** hanging from a ceiling: a thin box (0.01 m thick) across the
+  azimuth, 0.1-0.4 m wide, bottom 0.35-0.7 m;
+* **wall**: a vertical half-space whose face is parallel to the radial line at an
+  azimuth in [-60, 60] deg, 0.15 m from the base axis, facing the arm's start (it
+  blocks the rest of the path).
+
+Obstacles that would contain the base, the arm's start or end pose, or the
+task path's end points are redrawn (a scene must be solvable at its ends).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.obstacles import Box, Column, Sphere, Wall
+
+KINDS = ("column", "sphere", "box", "panel", "wall")
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """What the generator drew: seed, N, and the obstacles."""
+
+    seed: int
+    n_links: int
+    obstacles: tuple
+    kinds: tuple[str, ...]
+
+
+def _draw(rng: np.random.Generator, kind: str):
+    az = np.deg2rad(rng.uniform(-70, 70))
+    c, s = np.cos(az), np.sin(az)
+    if kind == "column":
+        rho = rng.uniform(0.25, 0.75)
+        return Column(rho * c, rho * s, rng.uniform(0.012, 0.09), rng.uniform(0.3, 0.75), 1.5, name="column")
+    if kind == "sphere":
+        rho = rng.uniform(0.25, 0.8)
+        return Sphere((rho * c, rho * s, rng.uniform(0.15, 0.75)), rng.uniform(0.03, 0.12), name="sphere")
+    if kind == "box":
+        rho = rng.uniform(0.25, 0.8)
+        h = tuple(rng.uniform(0.02, 0.1, 3))
+        return Box((rho * c, rho * s, rng.uniform(0.15, 0.75)), h, name="box")
+    if kind == "panel":
+        rho = rng.uniform(0.3, 0.7)
+        w = rng.uniform(0.05, 0.2)
+        bottom = rng.uniform(0.35, 0.7)
+        top = 1.5
+        # a radial panel (thin across the motion) centred at azimuth az
+        hx, hy = (w, 0.005) if abs(c) > abs(s) else (0.005, w)
+        return Box((rho * c, rho * s, 0.5 * (bottom + top)), (hx, hy, 0.5 * (top - bottom)), name="panel")
+    if kind == "wall":
+        az = np.deg2rad(rng.uniform(-60, 60))
+        # a vertical plane parallel to the radial line at azimuth az, 0.15 m past the base axis, free
+        # towards the start (decreasing azimuth): it blocks the path beyond az + asin(0.15 / R)
+        n = np.array([np.sin(az), -np.cos(az), 0.0])
+        return Wall(tuple(-0.15 * n), tuple(n), name="wall")
+    raise ValueError(f"unknown obstacle kind {kind!r}; known: {KINDS}")
+
+
+def _blocks_ends(ob, n_links: int) -> bool:
+    """Does the obstacle sit on the base, or within 0.12 m of the path's end points?"""
+    from planner.obstacles import Scene
+
+    import coal
+
+    scene = Scene([ob])
+    geom, M = scene._geoms[0]
+    probes = [np.array([0.0, 0.0, 0.15]), np.array([0.0, 0.0, 0.3]),
+              np.array([0.0, -0.7, 0.15]), np.array([0.0, 0.7, 0.15]), np.array([0.0, -0.35, 0.35])]
+    req = coal.DistanceRequest()
+    for p in probes:
+        res = coal.DistanceResult()
+        d = coal.distance(coal.Sphere(1e-9), coal.Transform3s(np.eye(3), p), geom,
+                          coal.Transform3s(M.rotation, M.translation), req, res)
+        if d < 0.12:
+            return True
+    return False
+
+
+def random_spec(seed: int, n_links_choices=(4, 8, 16), kinds=KINDS, max_obstacles: int = 3) -> SceneSpec:
+    """Draw a scene from ``seed`` (module docstring). Walls are drawn with a fifth of the other kinds' weight."""
+    rng = np.random.default_rng(seed)
+    n_links = int(rng.choice(n_links_choices))
+    count = int(rng.integers(1, max_obstacles + 1))
+    weights = np.array([0.2 if k == "wall" else 1.0 for k in kinds])
+    obs, names = [], []
+    while len(obs) < count:
+        kind = str(rng.choice(kinds, p=weights / weights.sum()))
+        if kind == "wall" and "wall" in names:
+            continue
+        ob = _draw(rng, kind)
+        if not _blocks_ends(ob, n_links):
+            obs.append(ob)
+            names.append(kind)
+    return SceneSpec(seed, n_links, tuple(obs), tuple(names))
+
+
+def random_scenario(seed: int, n_links_choices=(4, 8, 16), n_waypoints: int = 91, **kw):
+    """The :class:`planner.scenario.Scenario` of :func:`random_spec` (default sensor layout, floor known)."""
+    from planner.scenario import make_scenario
+
+    spec = random_spec(seed, n_links_choices)
+    return make_scenario(spec.obstacles, n_links=spec.n_links, reach=1.0, name=f"random_{seed}",
+                         n_waypoints=n_waypoints, **kw), spec

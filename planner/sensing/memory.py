@@ -1,0 +1,153 @@
+"""Critical points per sensed obstacle: created, followed, held and released from the sensors alone.
+
+The paper creates a critical point, the midpoint of the triplet origin ``O``
+and the located obstacle point ``P``, when ``|OP|`` falls below a threshold,
+and drops it when the obstacle recedes. Which obstacle a point belongs to is
+not known to a real arm: here the located points (trilaterated or saturated
+readings, world frame) are **clustered**: a point within ``cluster_radius``
+(m) of a point of an existing cluster joins it, otherwise it starts a new one.
+One cluster is one sensed obstacle and has at most one critical point.
+
+Per sensing step and cluster, the observation with the smallest ``|OP|``
+speaks for it:
+
+* **create**: an inactive cluster becomes active when an observation from a
+  triplet looking along the motion (``may_create``) has ``|OP| < create_below``;
+* **follow**: an active cluster seen with ``|OP| <= release_above`` takes the
+  new critical point;
+* **hold**: otherwise an active cluster keeps its last critical point (world
+  frame; the obstacles are taken as static between readings);
+* **release**: an active cluster is released only when the arm is *past* it:
+  every point of the cluster lies behind the arm plane (against the motion)
+  by more than its uncertainty ``u``, and every link is farther than
+  ``release_above + u`` from every point of the cluster. The release looks at
+  all the cluster's points, not at the last noisy one, so one noisy reading
+  cannot release it early.
+
+``u`` is the location uncertainty of a trilaterated point at the creation
+range (m): the lateral coordinates come from range differences over the
+baseline ``2d``, so ``u = 3 sqrt(2) sigma create_below / (2 d) + tick``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner.sensing.model import segment_distances
+from planner.sensing.readings import TripletObservation, TripletStatus
+
+
+@dataclass(frozen=True)
+class ActivePoint:
+    """An active critical point of one sensed obstacle (cluster)."""
+
+    obstacle: int  # cluster id
+    critical_world: np.ndarray
+    p_world: np.ndarray
+    distance: float
+    frame: str
+    seen: bool  # measured at this step (False: held)
+
+
+@dataclass
+class _Cluster:
+    id: int
+    points: np.ndarray  # (n, 3) located points, m
+    active: ActivePoint | None = None
+    last_seen: int = 0
+
+
+@dataclass
+class CriticalPointMemory:
+    """Clusters of located points and their critical points (module docstring).
+
+    Attributes:
+        create_below, release_above: thresholds on ``|OP|``, m.
+        uncertainty: ``u``, m.
+        cluster_radius: m.
+        max_points: points kept per cluster (the newest).
+    """
+
+    create_below: float
+    release_above: float
+    uncertainty: float = 0.0
+    cluster_radius: float = 0.12
+    max_points: int = 400
+    clusters: list[_Cluster] = field(default_factory=list)
+    _next: int = 0
+    _step: int = 0
+
+    def __post_init__(self):
+        if not (0 < self.create_below <= self.release_above and math.isfinite(self.release_above)):
+            raise ValueError("need 0 < create_below <= release_above (finite)")
+        if self.uncertainty < 0 or self.cluster_radius <= 0:
+            raise ValueError("uncertainty must be >= 0 and cluster_radius > 0")
+
+    def _assign(self, p: np.ndarray) -> _Cluster:
+        best, best_d = None, math.inf
+        for c in self.clusters:
+            d = float(np.min(np.linalg.norm(c.points - p, axis=1)))
+            if d < best_d:
+                best, best_d = c, d
+        if best is not None and best_d <= self.cluster_radius:
+            best.points = np.vstack([best.points, p])[-self.max_points:]
+            return best
+        c = _Cluster(self._next, p[None, :].copy())
+        self._next += 1
+        self.clusters.append(c)
+        return c
+
+    def update(self, observations, may_create, chain_points: np.ndarray, q0: float, link_radius: float,
+               approach_sign: float = 1.0) -> list[ActivePoint]:
+        """Feed one sensing step.
+
+        Args:
+            observations: the step's :class:`TripletObservation` s.
+            may_create: ``may_create(frame) -> bool``: does this triplet look along the motion?
+            chain_points: (N+1, 3) chain points of the pose the readings were taken at, m.
+            q0: azimuth of that pose, rad.
+            link_radius: m.
+            approach_sign: +1 when the base angle increases along the path, -1 otherwise.
+
+        Returns:
+            The active critical points, ordered by cluster id.
+        """
+        self._step += 1
+        best: dict[int, TripletObservation] = {}
+        for o in observations:
+            if o.status not in (TripletStatus.LOCATED, TripletStatus.SATURATED) or o.p_world is None:
+                continue
+            c = self._assign(o.p_world)
+            c.last_seen = self._step
+            if c.active is None and not may_create(o.frame):
+                continue
+            if c.id not in best or o.distance < best[c.id].distance:
+                best[c.id] = o
+        sign = 1.0 if approach_sign >= 0 else -1.0
+        n_plane = np.array([-np.sin(q0), np.cos(q0), 0.0])
+        a, b = chain_points[:-1], chain_points[1:]
+        for c in self.clusters:
+            o = best.get(c.id)
+            if c.active is None:
+                if o is not None and may_create(o.frame) and o.distance < self.create_below:
+                    c.active = ActivePoint(c.id, o.critical_world, o.p_world.copy(), o.distance, o.frame, True)
+                continue
+            if o is not None and o.distance <= self.release_above:
+                c.active = ActivePoint(c.id, o.critical_world, o.p_world.copy(), o.distance, o.frame, True)
+                continue
+            behind = -sign * (c.points @ n_plane)
+            near = float(np.min(segment_distances(a, b, c.points))) - link_radius
+            if np.all(behind > self.uncertainty) and near > self.release_above + self.uncertainty:
+                c.active = None
+            else:
+                h = c.active
+                c.active = ActivePoint(h.obstacle, h.critical_world, h.p_world, h.distance, h.frame, False)
+        return [c.active for c in sorted(self.clusters, key=lambda c: c.id) if c.active is not None]
+
+    def reset(self) -> None:
+        self.clusters.clear()
+        self._next = 0
+        self._step = 0

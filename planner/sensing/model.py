@@ -1,0 +1,230 @@
+"""The sensed obstacle model: what the arm knows of its surroundings from its echoes alone.
+
+Every echo is a **proximity indicator**: a sensor with apex ``s``, axis ``u``
+and half-angle ``alpha`` that reports the range ``r`` has an obstacle surface
+point somewhere on the cap ``{s + r v : |v| = 1, angle(v, u) <= alpha}``. The
+model stores, for every such echo, a sphere that contains the cap, inflated
+by the sensor's uncertainty:
+
+    centre  c = s + r (1 + cos alpha) / 2 u
+    radius  rho = r sqrt(sin^2 alpha + ((1 - cos alpha) / 2)^2) + 3 sigma + tick
+
+(m; ``sigma`` the range noise, ``tick`` the range of one timer tick). The cap
+lies inside that sphere, so with probability of 3 sigma an obstacle point
+lies inside every stored sphere: keeping the arm's links outside every sphere
+by the margin keeps them away from every obstacle point that was measured.
+Echoes farther than ``model_range`` (m) are not stored: the arm is re-measured
+before it gets there (the reaction budget of the planner's settings).
+
+Echoes that the declared **known geometry** explains (the floor seen by a
+downward-looking sensor: the sphere reaches the known surface) are not
+stored: the known geometry is a constraint of its own.
+
+**Merging.** A new sphere contained in a stored one, up to a growth of
+``merge_growth`` (m), enlarges the stored one just enough to contain it
+(the union of the avoided volumes never shrinks); a stored sphere the new
+one contains is replaced. This bounds the count for a slowly moving sensor.
+
+**Forgetting** (the only two ways a sphere goes):
+
+* *seen free*: a later reading's cone, up to its measured range less the
+  uncertainty (the whole span for a time-out), contains the whole sphere, or
+  the sensor that produced the sphere, from the same place (5 mm, 0.5 deg),
+  now sees farther than the sphere's range plus the uncertainty: the cap the
+  obstacle point lay on is free, so the point is no longer there (a sphere
+  that absorbed others by merging is cleared only by the first rule);
+* *passed*: the sphere lies, with its radius, more than ``forget_behind``
+  (m) behind the arm plane against the direction of motion and farther than
+  ``forget_behind`` from every link.
+
+No rule that a single noisy range can trigger removes a sphere.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.sensing.echo import EchoSensorModel
+from planner.sensing.readings import TripletObservation
+
+#: centre of an unused sphere slot: far from every arm (m); its radius is 0
+FAR_AWAY = np.array([1.0e3, 1.0e3, 1.0e3])
+
+
+def segment_distances(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Distances (m) from points ``c`` (S, 3) to segments ``[a_l, b_l]`` ((L, 3) each): shape (L, S)."""
+    ab = b - a  # (L, 3)
+    ac = c[None, :, :] - a[:, None, :]  # (L, S, 3)
+    den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-24)
+    t = np.clip(np.einsum("lsj,lj->ls", ac, ab) / den[:, None], 0.0, 1.0)
+    d = ac - t[..., None] * ab[:, None, :]
+    return np.sqrt(np.einsum("lsj,lsj->ls", d, d))
+
+
+def cap_sphere(apex: np.ndarray, axis: np.ndarray, r: float, sensor: EchoSensorModel) -> tuple[np.ndarray, float]:
+    """The sphere (centre, radius; m) containing the cone cap at range ``r`` (module docstring)."""
+    a = sensor.half_angle
+    centre = np.asarray(apex, float) + r * 0.5 * (1.0 + math.cos(a)) * np.asarray(axis, float)
+    rho = r * math.hypot(math.sin(a), 0.5 * (1.0 - math.cos(a))) + 3.0 * sensor.noise_std + sensor.resolution
+    return centre, rho
+
+
+@dataclass(frozen=True)
+class ModelUpdate:
+    """What one sensing step did to the model (counts)."""
+
+    added: int
+    merged: int
+    explained: int
+    seen_free: int
+    passed: int
+
+
+class SensedModel:
+    """Spheres around every echo the arm measured (module docstring).
+
+    Args:
+        sensor: the echo-sensor model (cone, noise, resolution).
+        model_range: echoes beyond this range are not stored, m.
+        merge_growth: largest radius growth of a merge, m.
+        forget_behind: the *passed* distance, m.
+        known: known geometry (anything with ``point_clearance(points) -> (n,)``, m) that explains echoes.
+        max_spheres: hard bound on the count; beyond it the spheres farthest from the arm go first.
+    """
+
+    def __init__(self, sensor: EchoSensorModel, *, model_range: float = 0.4, merge_growth: float = 0.004,
+                 forget_behind: float = 0.25, known=None, max_spheres: int = 5000):
+        if not (model_range > 0 and merge_growth >= 0 and forget_behind > 0 and max_spheres > 0):
+            raise ValueError("SensedModel needs model_range > 0, merge_growth >= 0, forget_behind > 0, max_spheres > 0")
+        self.sensor = sensor
+        self.model_range = float(model_range)
+        self.merge_growth = float(merge_growth)
+        self.forget_behind = float(forget_behind)
+        self.known = known
+        self.max_spheres = int(max_spheres)
+        self.centres = np.zeros((0, 3))
+        self.radii = np.zeros(0)
+        # the cone that produced each sphere: apex, axis, range (NaN range: merged, no single cone)
+        self._gen = np.zeros((0, 7))
+
+    def __len__(self) -> int:
+        return len(self.radii)
+
+    # ------------------------------------------------------------------ update
+    def _seen_free(self, obs: TripletObservation) -> np.ndarray:
+        """Mask of stored spheres inside a cone's observed free space."""
+        n = len(self.radii)
+        free = np.zeros(n, dtype=bool)
+        if n == 0:
+            return free
+        tol = 3.0 * self.sensor.noise_std + self.sensor.resolution
+        for apex, r in zip(obs.apexes, obs.ranges):
+            length = self.sensor.max_range if r is None else r - tol
+            if length <= 0:
+                continue
+            v = self.centres - apex
+            dist = np.linalg.norm(v, axis=1)
+            ok = (dist + self.radii < length) & (dist > self.radii)
+            cosang = np.clip((v @ obs.axis) / np.maximum(dist, 1e-12), -1.0, 1.0)
+            ang = np.arccos(cosang) + np.arcsin(np.clip(self.radii / np.maximum(dist, 1e-12), 0.0, 1.0))
+            free |= ok & (ang < self.sensor.half_angle)
+            g = self._gen
+            same = (np.linalg.norm(g[:, :3] - apex, axis=1) < 5e-3) & (g[:, 3:6] @ obs.axis > np.cos(np.radians(0.5)))
+            farther = (r is None) | (np.nan_to_num(g[:, 6], nan=np.inf) + 2 * tol < (np.inf if r is None else r))
+            free |= same & farther & np.isfinite(g[:, 6])
+        return free
+
+    def _keep(self, keep: np.ndarray) -> None:
+        self.centres, self.radii, self._gen = self.centres[keep], self.radii[keep], self._gen[keep]
+
+    def update(self, observations, chain_points: np.ndarray | None = None, q0: float | None = None,
+               approach_sign: float = 1.0) -> ModelUpdate:
+        """Feed one sensing step (all triplets), taken with the arm at ``chain_points`` ((N+1, 3), m) and azimuth ``q0``."""
+        seen_free = 0
+        for o in observations:
+            mask = self._seen_free(o)
+            if np.any(mask):
+                seen_free += int(mask.sum())
+                self._keep(~mask)
+        added = merged = explained = 0
+        for o in observations:
+            for apex, r in zip(o.apexes, o.ranges):
+                if r is None or r > self.model_range:
+                    continue
+                c, rho = cap_sphere(apex, o.axis, r, self.sensor)
+                if self.known is not None and float(self.known.point_clearance(c[None, :])[0]) <= rho:
+                    explained += 1
+                    continue
+                a, m = self._insert(c, rho, np.concatenate([apex, o.axis, [r]]))
+                added += a
+                merged += m
+        passed = 0
+        if chain_points is not None and q0 is not None and len(self.radii):
+            behind = -np.sign(approach_sign or 1.0) * (-np.sin(q0) * self.centres[:, 0] + np.cos(q0) * self.centres[:, 1])
+            d = segment_distances(chain_points[:-1], chain_points[1:], self.centres).min(axis=0) - self.radii
+            gone = (behind - self.radii > self.forget_behind) & (d > self.forget_behind)
+            passed = int(gone.sum())
+            self._keep(~gone)
+            if len(self.radii) > self.max_spheres:
+                self._keep(np.argsort(d[~gone])[: self.max_spheres])
+        return ModelUpdate(added, merged, explained, seen_free, passed)
+
+    def _insert(self, c: np.ndarray, rho: float, gen: np.ndarray | None = None) -> tuple[int, int]:
+        merged = np.concatenate([np.zeros(6), [np.nan]])
+        gen = merged if gen is None else gen
+        if len(self.radii):
+            gap = np.linalg.norm(self.centres - c, axis=1)
+            inside = gap + rho <= self.radii + self.merge_growth  # the new one is (almost) inside a stored one
+            if np.any(inside):
+                j = int(np.flatnonzero(inside)[np.argmin(self.radii[inside])])
+                self.radii[j] = max(self.radii[j], gap[j] + rho)
+                self._gen[j] = merged
+                return 0, 1
+            contains = gap + self.radii <= rho + self.merge_growth
+            if np.any(contains):
+                keep = ~contains
+                grown = max(rho, float(np.max(gap[contains] + self.radii[contains])))
+                self._keep(keep)
+                self.centres = np.vstack([self.centres, c])
+                self.radii = np.append(self.radii, grown)
+                self._gen = np.vstack([self._gen, merged])
+                return 0, 1
+        self.centres = np.vstack([self.centres, c])
+        self.radii = np.append(self.radii, rho)
+        self._gen = np.vstack([self._gen, gen])
+        return 1, 0
+
+    def add_sphere(self, centre, radius: float) -> None:
+        """Store a sphere directly (centre in m, radius in m), e.g. from a replayed model."""
+        self._insert(np.asarray(centre, float).reshape(3), float(radius))
+
+    # ------------------------------------------------------------------ queries
+    def link_clearances(self, chain_points: np.ndarray, link_radius: float) -> np.ndarray:
+        """Clearance (m) of every link capsule to every sphere, (N, S): ``|c - seg| - rho - r_link``."""
+        if not len(self.radii):
+            return np.full((len(chain_points) - 1, 0), np.inf)
+        d = segment_distances(chain_points[:-1], chain_points[1:], self.centres)
+        return d - self.radii[None, :] - float(link_radius)
+
+    def clearance(self, chain_points: np.ndarray, link_radius: float) -> float:
+        """Smallest link-sphere clearance, m (+inf for an empty model)."""
+        c = self.link_clearances(chain_points, link_radius)
+        return float(c.min()) if c.size else math.inf
+
+    def nearest(self, chain_points: np.ndarray, link_radius: float, k: int) -> np.ndarray:
+        """The ``k`` spheres nearest the arm as columns ``(c, rho)``, (4, k); unused columns far away with radius 0."""
+        out = np.zeros((4, k))
+        out[:3, :] = FAR_AWAY[:, None]
+        if len(self.radii) and k:
+            c = self.link_clearances(chain_points, link_radius).min(axis=0)
+            idx = np.argsort(c)[:k]
+            out[:3, : len(idx)] = self.centres[idx].T
+            out[3, : len(idx)] = self.radii[idx]
+        return out
+
+    def swept_clearance(self, chain_points_seq, link_radius: float) -> float:
+        """Smallest clearance (m) over a sequence of chain poses (a densely sampled motion)."""
+        return min((self.clearance(p, link_radius) for p in chain_points_seq), default=math.inf)

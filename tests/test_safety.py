@@ -1,0 +1,142 @@
+"""Safety from the sensors alone on scenes the planner was never tuned for (issue 8)."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from planner import scenario as sc
+from planner.evaluation import score, true_clearance
+from planner.known import KnownGeometry
+from planner.obstacles import Column, Wall
+from planner.sensing.echo import EchoSensorModel
+from planner.sensing.memory import CriticalPointMemory
+from planner.sensing.model import SensedModel, cap_sphere
+from planner.sensing.readings import TripletReading, TripletStatus, interpret
+from planner.sim import EchoSimulator
+
+
+def _reading(ranges, sensor):
+    return TripletReading("f", tuple(0 if r is None else int(round(2 * r / sensor.speed_of_sound * 1e6 / 4)) * 4
+                                     for r in ranges))
+
+
+def test_partial_reading_creates_proximity_knowledge():
+    sensor = EchoSensorModel()
+    obs = interpret(_reading((0.2, None, None), sensor), pin.SE3.Identity(), 0.02, sensor)
+    assert obs.status is TripletStatus.PARTIAL and obs.p_local is None
+    model = SensedModel(sensor, known=KnownGeometry(floor_z=None))
+    model.update([obs])
+    assert len(model) == 1
+    # every point of the cap of sensor A at that range lies inside the stored sphere
+    apex, u = obs.apexes[0], obs.axis
+    r = obs.ranges[0]
+    e1, e2 = np.array([0, 1.0, 0]), np.array([0, 0, 1.0])
+    for th in np.linspace(0, sensor.half_angle, 5):
+        for ph in np.linspace(0, 2 * np.pi, 12):
+            p = apex + r * (np.cos(th) * u + np.sin(th) * (np.cos(ph) * e1 + np.sin(ph) * e2))
+            assert np.linalg.norm(p - model.centres[0]) <= model.radii[0] + 1e-12
+
+
+def test_cap_sphere_radius_formula():
+    sensor = EchoSensorModel(noise_std=0.0)
+    c, rho = cap_sphere(np.zeros(3), np.array([1.0, 0, 0]), 1.0, sensor)
+    a = sensor.half_angle
+    assert rho == pytest.approx(np.hypot(np.sin(a), 0.5 * (1 - np.cos(a))) + sensor.resolution)
+    assert c[0] == pytest.approx(0.5 * (1 + np.cos(a)))
+
+
+def test_seen_free_forgets_and_floor_echo_is_explained():
+    sensor = EchoSensorModel()
+    model = SensedModel(sensor, known=KnownGeometry(floor_z=0.0))
+    near = interpret(_reading((0.1, 0.1, 0.1), sensor), pin.SE3.Identity(), 0.02, sensor)
+    model.update([near])
+    assert len(model) >= 1
+    free = interpret(TripletReading("f", (0, 0, 0)), pin.SE3.Identity(), 0.02, sensor)
+    model.update([free])  # the cones now see nothing up to their span: the point is gone
+    assert len(model) == 0
+    # a downward-looking triplet 5 cm above the floor sees the floor: explained, not stored
+    down = pin.SE3(pin.utils.rotate("y", np.pi / 2), np.array([0.5, 0.0, 0.05]))
+    floor_obs = interpret(_reading((0.05, 0.05, 0.05), sensor), down, 0.02, sensor)
+    model.update([floor_obs])
+    assert len(model) == 0
+
+
+def test_thick_column_not_released_early():
+    """The release looks at every located point of the obstacle: the arm still beside it keeps it."""
+    mem = CriticalPointMemory(0.09, 0.17, uncertainty=0.02)
+    chain = np.array([[0, 0, 0.3], [0.3, 0.0, 0.4], [0.6, 0.0, 0.3]])
+
+    class O:  # a located observation from a forward triplet
+        status = TripletStatus.LOCATED
+
+        def __init__(self, p, d):
+            self.p_world, self.distance, self.frame = np.asarray(p, float), d, "f"
+            self.critical_world = 0.5 * self.p_world
+
+    act = mem.update([O([0.35, 0.05, 0.45], 0.06)], lambda f: True, chain, 0.0, 0.02)
+    assert len(act) == 1
+    # the near point is now behind the plane, but the column's far side (seen earlier) is not: held
+    mem.update([O([0.35, -0.05, 0.45], 0.2)], lambda f: True, chain, 0.0, 0.02)
+    act = mem.update([], lambda f: True, chain, np.deg2rad(3), 0.02)
+    assert len(act) == 1 and not act[0].seen
+    # far past it: released
+    away = np.array([[0, 0, 0.3], [0.0, 0.3, 0.4], [0.0, 0.6, 0.3]])
+    assert mem.update([], lambda f: True, away, np.deg2rad(90), 0.02) == []
+
+
+@pytest.mark.parametrize("radius,bottom", [(0.015, 0.45), (0.04, 0.56)], ids=["thin", "high"])
+def test_thin_and_high_columns_are_detected_and_avoided(radius, bottom):
+    scen = sc.make_scenario((Column(0.42, 0.0, radius, bottom, 1.5),), n_links=4, link_length=0.25)
+    free = sc.plan(scen, "free", n_waypoints=61)
+    assert np.nanmin(true_clearance(scen, free.q)) < 0  # the column is in the way
+    p = sc.plan(scen, "clearance", n_waypoints=61)
+    assert p.model_size.max() > 0  # detected
+    s = score(scen, p)
+    assert s["colliding_waypoints"] == 0 and s["silent_collisions"] == 0
+
+
+@pytest.mark.parametrize("mode", ["paper", "clearance", "relaxed"])
+def test_wall_stops_the_arm_before_contact(mode):
+    az = np.deg2rad(10.0)
+    n = np.array([np.sin(az), -np.cos(az), 0.0])
+    scen = sc.make_scenario((Wall(tuple(-0.15 * n), tuple(n)),), n_links=4, link_length=0.25)
+    p = sc.plan(scen, mode, n_waypoints=61)
+    c = true_clearance(scen, p.q)
+    assert np.nanmin(c) > 0
+    assert p.frozen[-1] and p.freezes >= 1
+    assert np.all(np.isfinite(p.q[p.frozen]))
+
+
+def test_floor_never_crossed_in_clearance_mode():
+    # a low column pushes the arm down: the floor (known geometry) stops it
+    scen = sc.make_scenario((Column(0.45, 0.0, 0.06, 0.32, 1.5),), n_links=4, link_length=0.25)
+    p = sc.plan(scen, "clearance", n_waypoints=61)
+    for q in p.q[p.success]:
+        z = scen.arm.chain_points(q)[1:, 2]
+        assert z.min() - scen.arm.link_radius >= scen.margin - 1e-3
+        assert scen.known.chain_clearance(scen.arm.chain_points(q), scen.arm.link_radius,
+                                          scen.arm.shoulder_height)["base"] >= scen.margin - 3e-3
+    assert score(scen, p)["colliding_waypoints"] == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n_links", [8, 16, 32])
+def test_long_arms_complete_or_freeze_without_collision(n_links):
+    scen = sc.make_scenario((Column(0.40, 0.0, 0.04, 0.48, 1.2),), n_links=n_links, reach=1.0)
+    p = sc.plan(scen, "clearance", n_waypoints=31)
+    s = score(scen, p)
+    assert s["colliding_waypoints"] == 0 and s["silent_collisions"] == 0 and s["failed_waypoints"] == 0
+    assert set(p.status) <= {"ok", "frozen"}
+
+
+def test_planner_loop_never_sees_the_scene():
+    """The loop is built from the arm, the path and the known geometry; the scene lives in the simulator."""
+    world = sc.make_scenario((Column(0.40, 0.0, 0.04, 0.48, 1.2),), n_links=4, link_length=0.25)
+    blind = sc.make_scenario((), n_links=4, link_length=0.25)  # the planner's scenario has no obstacles
+    sim = EchoSimulator(world.scene, blind.arm, blind.triplets, blind.sensor, np.random.default_rng(3))
+    planner = sc.PathPlanner(blind.arm, blind.path, "clearance", settings=blind.settings, known=blind.known,
+                             sensor=blind.sensor)
+    assert not any(hasattr(planner, a) for a in ("scene", "obstacles", "scenario"))
+    p = planner.run(sim.fire, 61)
+    assert sim.n_fired > 0 and p.model_size.max() > 0
+    assert np.nanmin(true_clearance(world, p.q)) >= world.margin - 1e-3
