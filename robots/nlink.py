@@ -27,9 +27,18 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from planner.validation import InvalidSetting, non_negative_real, positive_int, positive_real, real
 from robots.arm import TRIPLET_DIRECTIONS, Arm, JointLimits, SensorTripletFrame
 
 GRAVITY = 9.81  # m/s^2
+
+#: Largest N :func:`nlink_arm` builds. Pinocchio's ``model.createData()``
+#: allocates tensors of size ``nv^3`` (second-order derivative buffers), so
+#: memory grows with N^3: measured with ``/usr/bin/time -v`` on the
+#: development machine (2 cores, pin 4.1), N = 256 builds in 1.5 s with a
+#: peak resident set of 1.2 GB (N = 128: 0.2 s, 0.25 GB); N = 1000 would
+#: need tens of GB and N = 5000 crashes Pinocchio.
+MAX_LINKS = 256
 
 
 def _fmt(x: float) -> str:
@@ -173,7 +182,10 @@ def nlink_arm(
     """Build the paper's highly redundant arm as a Pinocchio model.
 
     Args:
-        n_links: number of pitch links N (>= 1).
+        n_links: number of pitch links N, an integer in ``1..MAX_LINKS``
+            (256; at N = 256 the build takes about 1.5 s and 1.2 GB peak
+            memory, dominated by Pinocchio's ``createData``, which grows
+            as N^3).
         link_lengths: one length for every link, or a list of N lengths, m.
             Default: 0.25 m each (the paper's arm: 4 x 0.25 m), or
             ``total_length / N`` when ``total_length`` is given.
@@ -194,10 +206,26 @@ def nlink_arm(
 
     Returns:
         The :class:`~robots.arm.Arm`.
+
+    Raises:
+        planner.validation.InvalidSetting: (a ``ValueError``) ``n_links``
+            not an integer in ``1..MAX_LINKS``, or a length, radius, mass,
+            limit or spacing that is not finite and positive (the shoulder
+            height may be 0, the pitch limit at most pi).
     """
-    if not isinstance(n_links, (int, np.integer)) or n_links < 1:
-        raise ValueError(f"n_links must be a positive integer, got {n_links!r}")
-    n = int(n_links)
+    n = positive_int("n_links", n_links, maximum=MAX_LINKS, why="robots.nlink.MAX_LINKS, bounded by Pinocchio's N^3 data")
+    if total_length is not None:
+        total_length = positive_real("total_length", total_length, unit="m")
+    shoulder_height = non_negative_real("shoulder_height", shoulder_height, unit="m")
+    link_radius = positive_real("link_radius", link_radius, unit="m")
+    link_mass_per_m = positive_real("link_mass_per_m", link_mass_per_m, unit="kg/m")
+    pitch_limit = real("pitch_limit", pitch_limit, unit="rad", above=0.0, maximum=np.pi)
+    base_limit = positive_real("base_limit", base_limit, unit="rad")
+    velocity_limit = positive_real("velocity_limit", velocity_limit, unit="rad/s")
+    acceleration_limit = positive_real("acceleration_limit", acceleration_limit, unit="rad/s^2")
+    jerk_limit = positive_real("jerk_limit", jerk_limit, unit="rad/s^3")
+    effort_margin = positive_real("effort_margin", effort_margin)
+    triplet_spacing = positive_real("triplet_spacing", triplet_spacing, unit="m")
     if link_lengths is None:
         lengths = np.full(n, (total_length / n) if total_length is not None else 0.25)
     elif np.isscalar(link_lengths):
@@ -205,11 +233,9 @@ def nlink_arm(
     else:
         lengths = np.asarray(link_lengths, dtype=float)
         if lengths.shape != (n,):
-            raise ValueError(f"link_lengths must have {n} entries, got {lengths.shape}")
+            raise InvalidSetting(f"link_lengths must have {n} entries, got {lengths.shape}")
     if not np.all(np.isfinite(lengths)) or np.any(lengths <= 0):
-        raise ValueError("link lengths must be finite and positive")
-    if shoulder_height < 0 or link_radius <= 0:
-        raise ValueError("shoulder_height must be >= 0 and link_radius > 0")
+        raise InvalidSetting(f"link lengths must be finite and positive, got {lengths.tolist()}")
     masses = link_mass_per_m * lengths
     # static torque to hold the stretched arm horizontally, about each pitch joint
     starts = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
@@ -223,6 +249,7 @@ def nlink_arm(
             raise ValueError(f"triplet {t.name}: link {t.link} outside 1..{n}")
         if t.direction not in TRIPLET_DIRECTIONS:
             raise ValueError(f"triplet {t.name}: direction must be one of {sorted(TRIPLET_DIRECTIONS)}")
+        positive_real(f"triplet {t.name}: spacing", t.spacing, unit="m")
     name = name or f"nlink_{n}"
     urdf = nlink_urdf(
         lengths,

@@ -45,6 +45,7 @@ from planner.ik.result import IKResult, check_solution, failure, reachability, v
 from planner.kinematics import SymbolicKinematics, chain_points_function
 from planner.obstacles import capsule_parameters, link_clearances
 from planner.shape import degree_for, to_plane
+from planner.validation import integer, non_negative_real, positive_int, positive_real
 from robots.arm import Arm
 
 
@@ -128,8 +129,15 @@ class PolynomialIK:
             raise ValueError(f"PolynomialIK needs an N-link planar arm, got {arm.name}")
         if solver not in ("ipopt", "newton"):
             raise ValueError(f"solver must be 'ipopt' or 'newton', got {solver!r}")
-        if n_critical < 0 or n_obstacles < 0:
-            raise ValueError("n_critical and n_obstacles must be >= 0")
+        n_critical = integer("n_critical", n_critical, minimum=0)
+        n_obstacles = integer("n_obstacles", n_obstacles, minimum=0)
+        clearance = non_negative_real("clearance", clearance, unit="m")
+        extra_degree = None if extra_degree is None else integer("extra_degree", extra_degree, minimum=0)
+        samples_per_link = positive_int("samples_per_link", samples_per_link)
+        min_radius = None if min_radius is None else non_negative_real("min_radius", min_radius, unit="m")
+        ee_tolerance = positive_real("ee_tolerance", ee_tolerance, unit="m")
+        shape_tolerance = positive_real("shape_tolerance", shape_tolerance, unit="m")
+        delta = None if delta is None else positive_real("delta", delta, unit="m")
         self.arm = arm
         self.n_critical = int(n_critical)
         self.n_obstacles = int(n_obstacles)

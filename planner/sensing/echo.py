@@ -50,11 +50,26 @@ from scipy.optimize import minimize_scalar
 
 from planner.sensing.protocol import ECHO_TIMEOUT_US, MICROS_TICK_US, EchoReading
 from planner.sensing.trilateration import sensor_positions
+from planner.validation import InvalidSetting, integer, non_negative_real, positive_real, real
+
+
+#: Air temperatures the speed-of-sound law accepts, deg C: above absolute
+#: zero, and at most 200 deg C (far beyond an HC-SR04's -15..70 deg C
+#: operating range; the linear law is an approximation near room temperature).
+TEMPERATURE_RANGE_C: tuple[float, float] = (-273.15, 200.0)
+
+
+def check_temperature(temperature_c: float) -> float:
+    """``temperature_c`` (deg C) as a float, or :class:`~planner.validation.InvalidSetting`
+    when it is not finite, at or below absolute zero, or above 200 deg C."""
+    lo, hi = TEMPERATURE_RANGE_C
+    t = real("temperature", temperature_c, unit="deg C", above=lo, why="absolute zero is -273.15 deg C")
+    return real("temperature", t, unit="deg C", maximum=hi, why="beyond the speed-of-sound law")
 
 
 def speed_of_sound(temperature_c: float = 20.0) -> float:
-    """Speed of sound in dry air, m/s: ``c = 331.3 + 0.606 T`` (``T`` in deg C)."""
-    return 331.3 + 0.606 * float(temperature_c)
+    """Speed of sound in dry air, m/s: ``c = 331.3 + 0.606 T`` (``T`` in deg C, checked by :func:`check_temperature`)."""
+    return 331.3 + 0.606 * check_temperature(temperature_c)
 
 
 class HasCoalGeometry(Protocol):
@@ -307,6 +322,18 @@ class EchoSensorModel:
     tick_us: float = float(MICROS_TICK_US)
     noise_std: float = 0.002
     timeout_us: int = ECHO_TIMEOUT_US
+
+    def __post_init__(self) -> None:
+        """Refuse impossible physics (:class:`~planner.validation.InvalidSetting`)."""
+        real("half_angle", self.half_angle, unit="rad", above=0.0, maximum=math.pi / 2)
+        non_negative_real("min_range", self.min_range, unit="m")
+        max_range = positive_real("max_range", self.max_range, unit="m")
+        if not max_range > self.min_range:
+            raise InvalidSetting(f"max_range ({max_range:g} m) must be > min_range ({self.min_range:g} m)")
+        check_temperature(self.temperature_c)
+        positive_real("tick_us", self.tick_us, unit="us")
+        non_negative_real("noise_std", self.noise_std, unit="m")
+        integer("timeout_us", self.timeout_us, minimum=1)
 
     @property
     def speed_of_sound(self) -> float:

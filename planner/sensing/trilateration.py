@@ -45,6 +45,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.validation import non_negative_real, positive_real
+
 #: HC-SR04 span, m (datasheet: 2 cm to 4 m).
 DEFAULT_SPAN: tuple[float, float] = (0.02, 4.0)
 
@@ -127,8 +129,11 @@ def _check_inputs(ra: float, rb: float, rc: float, d: float, span: tuple[float, 
     return ra, rb, rc, d
 
 
-def _check_triangles(ra: float, rb: float, rc: float, d: float) -> None:
-    """Each pair of ranges and the baseline between the two sensors must form a triangle."""
+def _check_triangles(ra: float, rb: float, rc: float, d: float, unit: float = 1.0) -> None:
+    """Each pair of ranges and the baseline between the two sensors must form a triangle.
+
+    ``unit``: the length (m) the arguments are expressed in (messages report metres).
+    """
     scale = max(ra, rb, rc, d)
     tol = 1e-12 * scale
     pairs = (("A", "B", ra, rb, 2.0 * d), ("A", "C", ra, rc, 2.0 * d), ("B", "C", rb, rc, 2.0 * math.sqrt(2.0) * d))
@@ -136,13 +141,40 @@ def _check_triangles(ra: float, rb: float, rc: float, d: float) -> None:
         if abs(r1 - r2) > base + tol:
             raise TrilaterationError(
                 "triangle-inequality",
-                f"|R{n1.lower()} - R{n2.lower()}| = {abs(r1 - r2):.6g} m exceeds the baseline |{n1}{n2}| = {base:.6g} m",
+                f"|R{n1.lower()} - R{n2.lower()}| = {abs(r1 - r2) * unit:.6g} m exceeds the baseline |{n1}{n2}| = {base * unit:.6g} m",
             )
         if r1 + r2 < base - tol:
             raise TrilaterationError(
                 "triangle-inequality",
-                f"R{n1.lower()} + R{n2.lower()} = {r1 + r2:.6g} m is shorter than the baseline |{n1}{n2}| = {base:.6g} m",
+                f"R{n1.lower()} + R{n2.lower()} = {(r1 + r2) * unit:.6g} m is shorter than the baseline |{n1}{n2}| = {base * unit:.6g} m",
             )
+
+
+def check_spacing(d: float) -> float:
+    """The triplet spacing ``d`` (m) as a float; :class:`~planner.validation.InvalidSetting` unless finite and > 0.
+
+    The check a setting (CLI option, pipeline parameter) gets once; a
+    per-measurement call of :func:`trilaterate` with a bad ``d`` raises
+    :class:`TrilaterationError` ``bad-spacing`` instead.
+    """
+    return positive_real("spacing", d, unit="m")
+
+
+def check_resolution(resolution: float) -> float:
+    """The saturation tolerance (m) of :func:`is_saturated`; :class:`~planner.validation.InvalidSetting` unless finite and >= 0."""
+    return non_negative_real("resolution", resolution, unit="m")
+
+
+def _median_squares(ra: float, rb: float, rc: float, d: float, unit: float = 1.0) -> tuple[float, float, float]:
+    """Eqs. (5)-(7) for lengths expressed in ``unit`` m; squares in ``unit^2``."""
+    _check_triangles(ra, rb, rc, d, unit)
+    r1_sq = (2.0 * ra * ra + 2.0 * rb * rb - 4.0 * d * d) / 4.0  # eq. (5), base |AB| = 2d
+    r2_sq = (2.0 * ra * ra + 2.0 * rc * rc - 4.0 * d * d) / 4.0  # eq. (6), base |AC| = 2d
+    r3_sq = (2.0 * rb * rb + 2.0 * rc * rc - 8.0 * d * d) / 4.0  # eq. (7), base |BC| = 2 sqrt(2) d
+    for name, v in (("R1^2 (eq. 5)", r1_sq), ("R2^2 (eq. 6)", r2_sq), ("R3^2 (eq. 7)", r3_sq)):
+        if v < 0.0:
+            raise TrilaterationError("negative-radicand", f"{name} = {v * unit * unit:.6g} m^2 < 0")
+    return r1_sq, r2_sq, r3_sq
 
 
 def medians(ra: float, rb: float, rc: float, d: float, *, span: tuple[float, float] | None = DEFAULT_SPAN) -> Medians:
@@ -150,17 +182,15 @@ def medians(ra: float, rb: float, rc: float, d: float, *, span: tuple[float, flo
 
     Raises:
         TrilaterationError: non-finite or out-of-span ranges, ``d <= 0``,
-            triangle-inequality violations, or a negative radicand.
+            triangle-inequality violations, a negative radicand, or squares
+            beyond the double range (``non-finite``: ranges above about
+            1e154 m; :func:`trilaterate` rescales and has no such limit).
     """
     ra, rb, rc, d = _check_inputs(ra, rb, rc, d, span)
-    _check_triangles(ra, rb, rc, d)
-    r1_sq = (2.0 * ra * ra + 2.0 * rb * rb - 4.0 * d * d) / 4.0  # eq. (5), base |AB| = 2d
-    r2_sq = (2.0 * ra * ra + 2.0 * rc * rc - 4.0 * d * d) / 4.0  # eq. (6), base |AC| = 2d
-    r3_sq = (2.0 * rb * rb + 2.0 * rc * rc - 8.0 * d * d) / 4.0  # eq. (7), base |BC| = 2 sqrt(2) d
-    for name, v in (("R1^2 (eq. 5)", r1_sq), ("R2^2 (eq. 6)", r2_sq), ("R3^2 (eq. 7)", r3_sq)):
-        if v < 0.0:
-            raise TrilaterationError("negative-radicand", f"{name} = {v:.6g} m^2 < 0")
-    return Medians(r1_sq, r2_sq, r3_sq)
+    sq = _median_squares(ra, rb, rc, d)
+    if not all(math.isfinite(v) for v in sq):
+        raise TrilaterationError("non-finite", f"squared medians overflow the double range (ranges up to {max(ra, rb, rc):.3g} m)")
+    return Medians(*sq)
 
 
 def trilaterate(
@@ -194,20 +224,28 @@ def trilaterate(
     normal through the triplet's centroid); the planner must test
     :func:`is_saturated` first and freeze.
     """
-    m = medians(ra, rb, rc, d, span=span)
-    d = float(d)
-    y = (m.r3_sq + d * d - m.r2_sq) / (2.0 * d)  # eq. (11)
+    ra, rb, rc, d = _check_inputs(ra, rb, rc, d, span)
+    # Work in units of a power of two near the largest length: exact scaling,
+    # and the squares below cannot overflow (or underflow) whatever the unit.
+    scale = math.ldexp(1.0, math.frexp(max(ra, rb, rc, d))[1])
+    ra, rb, rc, d_s = ra / scale, rb / scale, rc / scale, d / scale
+    r1_sq, r2_sq, r3_sq = _median_squares(ra, rb, rc, d_s, scale)
+    y = (r3_sq + d_s * d_s - r2_sq) / (2.0 * d_s)  # eq. (11)
     # eq. (12): the print has "+ d^2"; derivation from (8) gives "- d^2" (see module docstring).
-    z = (m.r1_sq - m.r3_sq - d * d) / (2.0 * d)
-    x_sq = m.r3_sq - y * y - z * z  # radicand of eq. (13)
-    tol = _REL_TOL * max(m.r3_sq, d * d)
+    z = (r1_sq - r3_sq - d_s * d_s) / (2.0 * d_s)
+    x_sq = r3_sq - y * y - z * z  # radicand of eq. (13)
+    tol = _REL_TOL * max(r3_sq, d_s * d_s)
+    if not all(math.isfinite(v) for v in (y, z, x_sq)):
+        raise TrilaterationError(
+            "non-finite", f"spacing d = {d:.3g} m is too small against ranges of {scale:.3g} m for double precision"
+        )
     if x_sq < -tol:
         raise TrilaterationError(
             "negative-radicand",
-            f"X^2 = R3^2 - Y^2 - Z^2 = {x_sq:.6g} m^2 < 0 (eq. 13): the three spheres do not meet",
+            f"X^2 = R3^2 - Y^2 - Z^2 = {x_sq * scale * scale:.6g} m^2 < 0 (eq. 13): the three spheres do not meet",
         )
     x = math.sqrt(max(x_sq, 0.0))  # eq. (13)
-    return np.array([x, y, z])
+    return np.array([x, y, z]) * scale
 
 
 def is_saturated(ra: float, rb: float, rc: float, resolution: float) -> bool:
@@ -222,7 +260,6 @@ def is_saturated(ra: float, rb: float, rc: float, resolution: float) -> bool:
     vals = (float(ra), float(rb), float(rc))
     if not all(math.isfinite(v) for v in vals):
         return False
-    if not math.isfinite(resolution) or resolution < 0:
-        raise ValueError(f"resolution must be a finite non-negative length, got {resolution!r}")
+    resolution = check_resolution(resolution)
     # a relative epsilon so that a spread of exactly one resolution step counts as equal
     return max(vals) - min(vals) <= resolution * (1.0 + 1e-9)
