@@ -1,6 +1,15 @@
 """Command-line interface: ``planner ik``, ``planner experiment``, ``planner sense``.
 
 Degrees appear only here (and in plots); the library works in SI units.
+
+Exit status (the CLI's contract):
+
+* 0: success;
+* 1: the requested computation ran and failed (IK infeasible, no valid frame read);
+* 2: usage error or invalid setting (bad option, impossible physical value,
+  missing file, port that cannot be opened): one line on stderr, no traceback.
+
+``--debug`` (before the command) shows the traceback of any error instead.
 """
 
 from __future__ import annotations
@@ -8,11 +17,18 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import sys
+import traceback
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from planner import __version__
 from planner.results import REPO_ROOT
+from planner.validation import InvalidSetting
+
+#: exit statuses of the contract above
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 EXPERIMENTS_DIR = REPO_ROOT / "experiments"
 #: what `planner experiment demo` (and `make demo`) runs, in order
@@ -23,11 +39,27 @@ def _experiment_names() -> list[str]:
     return sorted(p.stem for p in EXPERIMENTS_DIR.glob("*.py") if not p.stem.startswith("_"))
 
 
+def experiment_path(name: str) -> Path:
+    """``experiments/<name>.py`` for one of the names :func:`_experiment_names` lists.
+
+    Only those names are accepted (no paths, no ``..``): the CLI never runs a
+    file outside ``experiments/``.
+
+    Raises:
+        InvalidSetting: any other name.
+    """
+    names = _experiment_names()
+    if name not in names:
+        raise InvalidSetting(f"unknown experiment {name!r}; available: {', '.join(names)}")
+    return EXPERIMENTS_DIR / f"{name}.py"
+
+
 def run_experiment(name: str, quick: bool = False, out_dir: Path | None = None) -> dict:
-    """Import ``experiments/<name>.py`` and call its ``run``."""
-    path = EXPERIMENTS_DIR / f"{name}.py"
-    if not path.exists():
-        raise SystemExit(f"unknown experiment {name!r}; available: {', '.join(_experiment_names())}")
+    """Import ``experiments/<name>.py`` and call its ``run``; ``SystemExit`` for an unknown name."""
+    try:
+        path = experiment_path(name)
+    except InvalidSetting as exc:
+        raise SystemExit(str(exc)) from None
     spec = importlib.util.spec_from_file_location(f"experiments.{name}", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -38,17 +70,14 @@ def _cmd_ik(args) -> int:
     import robots
     from planner.ik import PolynomialIK, ReferenceIK
 
+    # every check lives in the library (arm builder, solvers, validate_inputs): a ValueError is exit 2
     arm = robots.nlink_arm(args.links, total_length=args.length)
     crit = np.asarray(args.critical, dtype=float).reshape(-1, 3) if args.critical else np.zeros((0, 3))
     if args.solver == "reference":
         solver = ReferenceIK(arm)
     else:
         solver = PolynomialIK(arm, n_critical=len(crit), solver=args.solver)
-    try:
-        r = solver.solve(np.array(args.target, dtype=float), crit)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    r = solver.solve(np.array(args.target, dtype=float), crit)
     np.set_printoptions(precision=6, suppress=True)
     print(f"arm: {arm.n_links} links, reach {arm.reach:.3f} m; solver: {args.solver}")
     print(f"target: {np.array(args.target)} m; critical points: {len(crit)}")
@@ -71,12 +100,21 @@ def _cmd_experiment(args) -> int:
         return 0
     names = DEMO if args.name == "demo" else (_experiment_names() if args.name == "all" else [args.name])
     for name in names:
+        experiment_path(name)  # refuse an unknown name before running anything
+    for name in names:
         run_experiment(name, quick=args.quick)
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="planner", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="planner",
+        description=__doc__.splitlines()[0],
+        epilog="exit status: 0 success; 1 the computation ran and failed (IK infeasible, no valid frame); "
+        "2 usage error or invalid setting (one line on stderr; --debug shows the traceback)",
+    )
+    parser.add_argument("--version", action="version", version=f"planner {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("ik", help="solve the polynomial-shape IK for one target")
@@ -102,9 +140,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def run(parser: argparse.ArgumentParser, argv: list[str] | None, debug: bool = False) -> int:
+    """Parse ``argv`` and run the chosen command under the exit-status contract of the module docstring.
+
+    Never raises (``KeyboardInterrupt`` aside): argparse's own exits become
+    their status, ``ValueError``/``OSError`` (invalid settings, missing
+    files, ports that cannot be opened) one ``prog: error:`` line and 2, any
+    other exception one ``internal error`` line and 1. With ``--debug`` the
+    traceback is printed too.
+    """
+    prog = parser.prog
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, usage errors
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
+    debug = debug or bool(getattr(args, "debug", False)) or bool(getattr(args, "sense_debug", False))
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return int(func(args) or 0)
+    except (ValueError, OSError) as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except SystemExit as exc:
+        if isinstance(exc.code, int) or exc.code is None:
+            return exc.code or 0
+        print(f"{prog}: error: {exc.code}", file=sys.stderr)
+        return EXIT_USAGE
+    except Exception as exc:  # noqa: BLE001 - the contract: no traceback without --debug
+        if debug:
+            traceback.print_exc()
+        print(f"{prog}: internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", file=sys.stderr)
+        return EXIT_FAILED
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    """``planner`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
+    return run(build_parser(), argv)
 
 
 if __name__ == "__main__":

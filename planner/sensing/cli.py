@@ -8,10 +8,13 @@ For every valid frame it prints the three ranges, the trilaterated point
 frame when ``--frame``/``--q`` place the triplet on the N-link arm,
 otherwise the triplet frame). At the end it prints the reader's counters.
 Exit status: 0 when at least one valid frame was read, 1 otherwise, 2 on a
-usage error.
+usage error or an invalid setting (one line on stderr), decided before the
+source is opened or a recording touched: a port that cannot be opened, a
+missing recording, an impossible temperature, spacing or threshold. The
+checks are the library's own (sensor physics, trilateration, critical-point
+tracker, reader); this module only parses.
 
-Until ``planner/cli.py`` registers :func:`add_sense_parser`, run it as
-``python -m planner.sensing.cli sense ...`` (the ``sense`` word is optional).
+``python -m planner.sensing.cli sense ...`` runs it alone (the ``sense`` word is optional).
 """
 
 from __future__ import annotations
@@ -25,8 +28,11 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from planner.sensing.arduino import ReplayReader, SerialReader
+from planner.sensing.arduino import ReplayReader, SerialReader, check_limits, check_record_path
 from planner.sensing.critical import CriticalEvent, SenseStatus, TripletPipeline
+from planner.sensing.echo import check_temperature
+from planner.sensing.trilateration import check_resolution, check_spacing
+from planner.validation import InvalidSetting
 
 
 def _fmt(v: float | None) -> str:
@@ -37,33 +43,61 @@ def _vec(v: np.ndarray) -> str:
     return "(" + ", ".join(f"{x:+.4f}" for x in v) + ")"
 
 
+def _joint_angles(text: str, nq: int) -> np.ndarray:
+    """``--q``: ``nq`` comma-separated finite joint angles, rad."""
+    try:
+        q = np.array([float(x) for x in text.split(",")])
+    except ValueError:
+        q = np.zeros(0)
+    if q.shape != (nq,) or not np.all(np.isfinite(q)):
+        raise InvalidSetting(f"--q needs {nq} comma-separated finite joint angles in rad, got {text!r}")
+    return q
+
+
 def _placement(args: argparse.Namespace) -> tuple[pin.SE3, str]:
     if args.frame is None:
         if args.q is not None:
-            raise SystemExit("planner sense: --q needs --frame")
+            raise InvalidSetting("--q needs --frame")
         return pin.SE3.Identity(), "triplet"
     import robots
 
     arm = robots.nlink_arm(n_links=args.n_links)
     if args.frame not in arm.sensor_frames:
-        raise SystemExit(f"planner sense: {arm.name} has no triplet frame {args.frame!r} (has {sorted(arm.sensor_frames)})")
-    q = arm.neutral() if args.q is None else np.array([float(x) for x in args.q.split(",")])
-    if q.shape != (arm.nq,):
-        raise SystemExit(f"planner sense: --q needs {arm.nq} comma-separated joint angles (rad)")
+        raise InvalidSetting(f"{arm.name} has no triplet frame {args.frame!r} (has {sorted(arm.sensor_frames)})")
+    q = arm.neutral() if args.q is None else _joint_angles(args.q, arm.nq)
     if args.spacing is None:
         args.spacing = arm.sensor_frames[args.frame].spacing
     return arm.frame_placement(q, args.frame), args.frame
 
 
-def run_sense(args: argparse.Namespace) -> int:
-    """Body of ``planner sense``; returns the exit status."""
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+def _source_options(args: argparse.Namespace) -> None:
     if (args.port is None) == (args.replay is None):
-        print("planner sense: give exactly one of --port or --replay", file=sys.stderr)
-        return 2
+        raise InvalidSetting("give exactly one of --port or --replay")
+    if args.replay is not None and args.record is not None:
+        raise InvalidSetting("--record applies to --port (a replay is already a recording)")
+    if args.port is not None and args.realtime:
+        raise InvalidSetting("--realtime applies to --replay")
+    if args.overwrite and args.record is None:
+        raise InvalidSetting("--overwrite applies to --record")
+
+
+def run_sense(args: argparse.Namespace) -> int:
+    """Body of ``planner sense``; returns the exit status.
+
+    Raises:
+        ValueError, OSError: an invalid setting, a recording that cannot be
+            read or written, a port that cannot be opened (exit status 2 in
+            :func:`planner.cli.run`), all before anything is read or written.
+    """
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    _source_options(args)
+    check_limits(args.max_lines, args.duration, args.max_readings)
+    check_temperature(args.temperature)
+    if args.resolution is not None:
+        check_resolution(args.resolution)
     placement, frame = _placement(args)
     pipe = TripletPipeline(
-        spacing=args.spacing if args.spacing is not None else 0.02,
+        spacing=check_spacing(args.spacing if args.spacing is not None else 0.02),
         create_below=args.threshold,
         release_above=args.release,
         temperature_c=args.temperature,
@@ -74,10 +108,17 @@ def run_sense(args: argparse.Namespace) -> int:
     where = "world" if args.frame is not None else "triplet"
     if args.replay is not None:
         reader: Any = ReplayReader(args.replay, realtime=args.realtime)
-        stream = reader.readings(max_lines=args.max_lines, duration=args.duration)
-    else:
-        reader = SerialReader(args.port, args.baud, record=args.record)
         stream = reader.readings(max_lines=args.max_lines, duration=args.duration, max_readings=args.max_readings)
+    else:
+        if args.record is not None:
+            check_record_path(args.record)
+        reader = SerialReader(args.port, args.baud, record=args.record, overwrite=args.overwrite)
+        try:
+            # opens the port (PortError at once when it cannot), then the recording
+            stream = reader.readings(max_lines=args.max_lines, duration=args.duration, max_readings=args.max_readings)
+        except BaseException:
+            reader.close()
+            raise
     n = 0
     out = sys.stdout
     try:
@@ -134,7 +175,9 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     src.add_argument("--port", help="serial device or pyserial URL of the board (e.g. /dev/ttyACM0, a pty)")
     src.add_argument("--replay", metavar="FILE", help="play back a recording made with --record")
     p.add_argument("--baud", type=int, default=115200, help="line speed (default 115200)")
-    p.add_argument("--record", metavar="FILE", help="write every raw line received to FILE (with --port)")
+    p.add_argument("--record", metavar="FILE",
+                   help="append every raw line received to FILE (with --port; opened once the port is)")
+    p.add_argument("--overwrite", action="store_true", help="truncate the --record FILE instead of appending")
     p.add_argument("--realtime", action="store_true", help="replay at the recorded pace")
     p.add_argument("--spacing", type=float, default=None, help="triplet spacing d in m (default 0.02, or the arm frame's)")
     p.add_argument("--threshold", type=float, default=0.3, help="create a critical point when |OP| < THRESHOLD m (default 0.3)")
@@ -148,24 +191,32 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-readings", type=int, default=None, help="stop after this many valid readings")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--json", action="store_true", help="one JSON object per reading")
-    p.add_argument("-v", "--verbose", action="store_true", help="log every rejected line")
+    p.add_argument("-v", "--verbose", action="store_true", help="log every rejected line (else a summary every 5 s)")
+    p.add_argument("--debug", dest="sense_debug", action="store_true", help="show the traceback of an error")
     p.set_defaults(func=run_sense)
 
 
 def add_sense_parser(subparsers: Any) -> None:
     """Add the ``sense`` subcommand to an argparse ``subparsers`` object."""
-    p = subparsers.add_parser("sense", help="read the echo-triplet board or a recording", description=__doc__.split("\n\n")[0])
+    p = subparsers.add_parser("sense", help="read the echo-triplet board or a recording", description=__doc__.split("\n\n")[0],
+                              epilog=_EPILOG)
     configure_parser(p)
+
+
+_EPILOG = ("exit status: 0 at least one valid frame read; 1 none; 2 usage error or invalid setting "
+           "(missing recording, port that cannot be opened, impossible value), before anything is read or written")
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``planner sense`` alone, under the exit-status contract of :func:`planner.cli.run`."""
+    from planner.cli import run
+
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "sense":
         argv = argv[1:]
-    p = argparse.ArgumentParser(prog="planner sense", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="planner sense", description=__doc__.split("\n\n")[0], epilog=_EPILOG)
     configure_parser(p)
-    args = p.parse_args(argv)
-    return args.func(args)
+    return run(p, argv)
 
 
 if __name__ == "__main__":
