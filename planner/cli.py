@@ -89,7 +89,11 @@ def _cmd_ik(args) -> int:
     print(f"end-effector error: {r.ee_error:.3e} m")
     print(f"shape residual: {r.shape_residual:.3e} m")
     if len(crit):
-        print(f"critical-point residual: {r.critical_residual:.3e} m")
+        from planner.ik.result import critical_off_plane
+
+        print(f"critical-point residual: {r.critical_residual:.3e} m (in the arm plane)")
+        off = np.abs(critical_off_plane(args.target, crit))
+        print(f"critical points off the arm plane (projected into it): max {np.max(off):.3e} m")
     print(f"solve time: {1e3 * r.solve_time:.3f} ms ({r.iterations} iterations)")
     return 0 if r.success else 1
 

@@ -8,6 +8,17 @@ Pinocchio's forward kinematics before it is reported as a success:
   and the tip, in the arm plane of ``q0``, at most ``shape_tolerance``;
 * critical-point residual ``max_i |Z_ci - P(X_ci)|`` (m), same tolerance;
 * joint position limits, and ``X_j`` strictly increasing along the chain.
+
+**Critical points off the arm plane.** The curve lives in the vertical arm
+plane of the target's azimuth; a critical point is used through its
+in-plane coordinates, i.e. projected into that plane (DESIGN.md section 2).
+Sensed points are off the plane by up to about 0.2 m on the paper's 1 m arm
+(the column seen from the side as the base turns). The projection is stated,
+not silent: :func:`critical_off_plane` gives the distances, ``planner ik``
+prints them, and :func:`validate_inputs` refuses a critical point farther
+from the plane than the chain's reach (:data:`OFF_PLANE_TOLERANCE_REACHES`
+reaches): no configuration in that plane can come near it, so the
+constraint it would impose is meaningless.
 """
 
 from __future__ import annotations
@@ -90,11 +101,25 @@ def failure(arm: Arm, degree: int, reason: str, message: str, q: np.ndarray | No
     )
 
 
+#: Largest distance of a critical point from the arm plane, in units of the chain's reach.
+OFF_PLANE_TOLERANCE_REACHES = 1.0
+
+
+def critical_off_plane(target, critical_points) -> np.ndarray:
+    """Signed distances (m) of critical points ``(k, 3)`` from the arm plane of ``target``'s azimuth."""
+    t = np.asarray(target, dtype=float)
+    c = np.asarray(critical_points, dtype=float).reshape(-1, 3)
+    return out_of_plane(c, float(np.arctan2(t[1], t[0])))
+
+
 def validate_inputs(arm: Arm, target, critical_points, q_init, n_critical: int | None = None):
     """Check shapes and finiteness; returns ``(target (3,), critical (k, 3), q_init or None)``.
 
     Raises:
-        ValueError: wrong shapes, NaN or inf, or a critical-point count the solver was not built for.
+        ValueError: wrong shapes, NaN or inf, a critical-point count the
+            solver was not built for, or a critical point farther than
+            ``OFF_PLANE_TOLERANCE_REACHES * arm.reach`` (m) from the arm plane
+            of the target (see the module docstring).
     """
     if not arm.is_planar_chain:
         raise ValueError(f"polynomial-shape IK needs an N-link planar arm, got {arm.name}")
@@ -111,6 +136,13 @@ def validate_inputs(arm: Arm, target, critical_points, q_init, n_critical: int |
         raise ValueError("critical points must be finite")
     if n_critical is not None and c.shape[0] != n_critical:
         raise ValueError(f"this solver was built for {n_critical} critical point(s), got {c.shape[0]}")
+    if len(c) and np.hypot(t[0], t[1]) >= 1e-9:  # on the base axis the plane is undefined (reachability says so)
+        off = np.abs(critical_off_plane(t, c))
+        limit = OFF_PLANE_TOLERANCE_REACHES * arm.reach
+        if np.max(off) > limit:
+            i = int(np.argmax(off))
+            raise ValueError(f"critical point {i} {c[i].tolist()} is {off[i]:.4g} m from the arm plane of the target, "
+                             f"more than the reach {limit:.4g} m: it cannot constrain the arm")
     qi = None
     if q_init is not None:
         qi = np.asarray(q_init, dtype=float)

@@ -1,0 +1,389 @@
+"""Issue #12: every bad input a clear error, nothing lost, no hang (one section per numbered item)."""
+
+from __future__ import annotations
+
+import logging
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import serial
+
+import robots
+from planner.cli import main
+from planner.ik import PolynomialIK
+from planner.ik.result import critical_off_plane, validate_inputs
+from planner.sensing.arduino import (
+    LineRecorder,
+    PortError,
+    ReplayReader,
+    SerialReader,
+    WarningLimiter,
+    read_recording,
+)
+from planner.sensing.echo import EchoSensorModel, speed_of_sound
+from planner.sensing.protocol import EchoReading, format_line
+from planner.sensing.trilateration import TrilaterationError, medians, ranges_to_point, trilaterate
+from planner.validation import InvalidSetting
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _good(seq: int) -> bytes:
+    return format_line(EchoReading(seq, 37 * seq, (1748, 1804, 1776), 0))
+
+
+def _recording_line(t: float, raw: bytes) -> bytes:
+    return f"{t:.6f} ".encode() + raw.decode("latin-1").encode("unicode_escape") + b"\n"
+
+
+def _run(argv, capsys):
+    code = main(argv)
+    cap = capsys.readouterr()
+    return code, cap.out, cap.err
+
+
+def _assert_usage_error(argv, capsys, *words):
+    code, out, err = _run(argv, capsys)
+    assert code == 2, (argv, code, err)
+    assert "Traceback" not in err and err.strip().count("\n") == 0 and "error:" in err, err
+    for w in words:
+        assert w in err, (w, err)
+    return err
+
+
+# -- 1. replay of bytes that are not UTF-8 ---------------------------------------------------------------------------
+def test_replay_bad_byte_costs_only_its_line(tmp_path, capsys):
+    path = tmp_path / "r.log"
+    lines = [b"# planner-sense recording v1\n"] + [_recording_line(100.0 + i, _good(i)) for i in range(3)]
+    lines.insert(2, b"\xff\xfe bad \x80 line\n")  # in the first 8 kB, after a good line
+    lines.append(b"100.5 \xc3\x28\n")
+    lines.append(_recording_line(101.0, _good(3)))
+    path.write_bytes(b"".join(lines))
+    reader = ReplayReader(path)
+    assert [r.seq for r in reader.readings()] == [0, 1, 2, 3]
+    assert reader.stats.unreadable == 2 and reader.stats.good == 4
+    code, out, err = _run(["sense", "--replay", str(path)], capsys)
+    assert code == 0 and "Traceback" not in err and "good=4" in out and "unreadable=2" in out
+
+
+# -- 2. ports: permanent errors at once, recordings not truncated -----------------------------------------------------
+@pytest.mark.parametrize("port,baud", [("/dev/nonexistent", 115200), ("nosuch://x", 115200), ("/dev/null", 115200)])
+def test_permanent_port_errors_raise_at_once(port, baud):
+    reader = SerialReader(port, baud)
+    with pytest.raises(PortError, match="cannot open port"):
+        reader.readings(duration=30.0)  # raises from the call: no retry loop
+    reader.close()
+
+
+def test_invalid_baud_is_refused():
+    with pytest.raises(InvalidSetting, match="baud"):
+        SerialReader("loop://", -5)
+    with pytest.raises(PortError):  # pyserial refuses what the check lets through
+        SerialReader("loop://", 10**12).readings(max_lines=1)
+
+
+def test_nonexistent_port_leaves_recording_unchanged(tmp_path):
+    existing = tmp_path / "existing.log"
+    existing.write_bytes(b"# planner-sense recording v1\n1.000000 precious\\r\\n\n")
+    before = existing.read_bytes()
+    out = subprocess.run(
+        [sys.executable, "-m", "planner.cli", "sense", "--port", "/dev/nonexistent", "--record", str(existing)],
+        capture_output=True, text=True, timeout=60, cwd=REPO,
+    )
+    assert out.returncode == 2 and "Traceback" not in out.stderr and "cannot open port" in out.stderr
+    assert existing.read_bytes() == before
+
+
+class _FakePort:
+    def __init__(self, chunks):
+        self.chunks = list(chunks)
+
+    @property
+    def in_waiting(self):
+        return len(self.chunks[0]) if self.chunks else 0
+
+    def read(self, n):
+        if not self.chunks:
+            raise serial.SerialException("gone")
+        return self.chunks.pop(0)
+
+    def close(self):
+        pass
+
+
+def test_recording_appends_unless_overwrite_and_opens_after_the_port(tmp_path):
+    rec = tmp_path / "rec.log"
+    rec.write_text("# planner-sense recording v1\n5.000000 old\\r\\n\n")
+    ports = [_FakePort([_good(1)])]
+
+    def opener(p, b, t):
+        assert rec.read_text().startswith("# planner-sense recording v1\n5.000000 old")  # untouched before opening
+        return ports.pop(0)
+
+    reader = SerialReader("fake://", open_port=opener, record=rec)
+    assert [r.seq for r in reader.readings(max_readings=1)] == [1]
+    reader.close()
+    raws = [raw for _, raw in read_recording(rec)]
+    assert raws == [b"old\r\n", _good(1)]
+    assert rec.read_text().count("# planner-sense recording v1") == 1
+    reader = SerialReader("fake://", open_port=lambda p, b, t: _FakePort([_good(2)]), record=rec, overwrite=True)
+    assert [r.seq for r in reader.readings(max_readings=1)] == [2]
+    reader.close()
+    assert [raw for _, raw in read_recording(rec)] == [_good(2)]
+
+
+def test_transient_disconnect_reconnects():
+    ports = [_FakePort([_good(1)]), OSError("re-enumerating"), _FakePort([_good(2)])]
+
+    def opener(p, b, t):
+        item = ports.pop(0)
+        if isinstance(item, BaseException):
+            raise item
+        return item
+
+    reader = SerialReader("fake://", open_port=opener, backoff_initial=0.001)
+    assert [r.seq for r in reader.readings(max_readings=2, duration=30.0)] == [1, 2]
+    assert (reader.stats.disconnects, reader.stats.reconnects) == (1, 1)
+
+
+# -- 3. resynchronisation on '$' ------------------------------------------------------------------------------------
+def test_reader_resynchronises_on_dollar(tmp_path):
+    g = [_good(i) for i in range(6)]
+    chunks = [
+        g[0],
+        b"\x7f" + g[1],  # one stray byte
+        g[2][:20] + g[3],  # an unterminated partial frame, then a frame
+        b"noise noise" + g[4][:9], g[4][9:],  # line noise, a frame split across reads
+        b"#" * 80 + g[5],  # a run longer than a line before the frame
+    ]
+    rec = tmp_path / "rec.log"
+    reader = SerialReader("fake://", open_port=lambda p, b, t: _FakePort(list(chunks)), record=rec)
+    got = [r.seq for r in reader.readings(max_readings=5, duration=30.0)]
+    reader.close()
+    assert got == [0, 1, 3, 4, 5]  # only the frame cut off by the partial one (2) is lost
+    assert reader.stats.resync == 4 and reader.stats.good == 5
+    replay = ReplayReader(rec)
+    assert [r.seq for r in replay.readings()] == got
+    assert replay.stats.resync == reader.stats.resync and replay.stats.good == 5
+
+
+def test_over_long_run_keeps_the_frame_after_the_last_dollar():
+    g = _good(7)
+    chunks = [b"x" * 100 + g[:30], g[30:]]
+    reader = SerialReader("fake://", open_port=lambda p, b, t: _FakePort(list(chunks)))
+    assert [r.seq for r in reader.readings(max_readings=1, duration=30.0)] == [7]
+
+
+# -- 4. usage errors: exit 2, one line, no traceback ----------------------------------------------------------------
+@pytest.fixture
+def good_log(tmp_path):
+    path = tmp_path / "good.log"
+    with LineRecorder(path) as rec:
+        for i in range(3):
+            rec.write(_good(i), t=100.0 + 0.01 * i)
+    return path
+
+
+@pytest.mark.parametrize(
+    "argv,word",
+    [
+        (["ik", "--links", "0", "--target", "0.5", "0", "0.2"], "n_links"),
+        (["ik", "--length", "0", "--target", "0.5", "0", "0.2"], "total_length"),
+        (["ik", "--length", "-1", "--target", "0.5", "0", "0.2"], "total_length"),
+        (["ik", "--length", "nan", "--target", "0.5", "0", "0.2"], "total_length"),
+        (["ik", "--target", "nan", "0", "0.2"], "target"),
+        (["ik", "--links", "500", "--target", "0.5", "0", "0.2"], "n_links"),
+    ],
+)
+def test_ik_usage_errors(argv, word, capsys):
+    _assert_usage_error(argv, capsys, word)
+
+
+@pytest.mark.parametrize(
+    "extra,word",
+    [
+        (["--threshold", "-1"], "create_below"),
+        (["--threshold", "nan"], "create_below"),
+        (["--threshold", "0.3", "--release", "0.2"], "release_above"),
+        (["--frame", "triplet_1", "--q", "0,1,x"], "--q"),
+        (["--frame", "triplet_1", "--q", "0,0"], "--q"),
+        (["--resolution", "-1"], "resolution"),
+        (["--resolution", "nan"], "resolution"),
+        (["--frame", "nosuch"], "nosuch"),
+        (["--spacing", "0"], "spacing"),
+        (["--temperature", "-300"], "absolute zero"),
+        (["--temperature", "nan"], "temperature"),
+        (["--max-readings", "0"], "max_readings"),
+        (["--duration", "-1"], "duration"),
+        (["--n-links", "0", "--frame", "triplet_1"], "n_links"),
+    ],
+)
+def test_sense_usage_errors(extra, word, good_log, capsys):
+    _assert_usage_error(["sense", "--replay", str(good_log), *extra], capsys, word)
+
+
+def test_sense_source_errors(tmp_path, capsys):
+    _assert_usage_error(["sense", "--replay", str(tmp_path / "missing.log")], capsys, "No such file")
+    _assert_usage_error(["sense", "--replay", str(tmp_path)], capsys, "directory")
+    _assert_usage_error(["sense", "--port", "/dev/nonexistent", "--record", str(tmp_path / "no" / "r.log")], capsys, "does not exist")
+    assert not (tmp_path / "no").exists()
+
+
+def test_realtime_replay_with_absurd_timestamps_does_not_hang(tmp_path, capsys):
+    path = tmp_path / "r.log"
+    path.write_bytes(
+        b"".join([
+            b"# planner-sense recording v1\n",
+            _recording_line(100.0, _good(0)),
+            _recording_line(1e300, _good(1)).replace(b"1" + b"0" * 300 + b".000000", b"1e300"),
+            b"inf " + _good(2).replace(b"\r\n", b"\\r\\n") + b"\n",
+            _recording_line(3e9, _good(3)),  # a jump of 95 years
+            _recording_line(50.0, _good(4)),  # and back
+            _recording_line(50.2, _good(5)),
+        ])
+    )
+    sleeps: list[float] = []
+    reader = ReplayReader(path, realtime=True, sleep=sleeps.append)
+    assert [r.seq for r in reader.readings()] == [0, 3, 4, 5]
+    assert reader.stats.unreadable == 2
+    assert all(0 < s <= reader.max_gap for s in sleeps) and len(sleeps) >= 1  # only the 0.2 s step is slept
+    code, out, err = _run(["sense", "--replay", str(path), "--realtime"], capsys)
+    assert code == 0 and "Traceback" not in err
+
+
+# -- 5. impossible physical settings ----------------------------------------------------------------------------------
+def test_sensor_physics_refused():
+    for t in (-300.0, -273.15, math.nan, math.inf):
+        with pytest.raises(InvalidSetting, match="temperature"):
+            speed_of_sound(t)
+        with pytest.raises(InvalidSetting, match="temperature"):
+            EchoSensorModel(temperature_c=t)
+    with pytest.raises(InvalidSetting, match="max_range"):
+        EchoSensorModel(min_range=1.0, max_range=0.5)
+    with pytest.raises(InvalidSetting, match="noise_std"):
+        EchoSensorModel(noise_std=-0.001)
+    assert speed_of_sound(20.0) == pytest.approx(343.42)
+
+
+def test_arm_and_ik_arguments_refused():
+    with pytest.raises(InvalidSetting, match="n_links"):
+        robots.nlink_arm(n_links=True)
+    with pytest.raises(InvalidSetting, match="jerk_limit"):
+        robots.nlink_arm(4, jerk_limit=math.nan)
+    with pytest.raises(InvalidSetting, match="triplet_spacing"):
+        robots.nlink_arm(4, triplet_spacing=-1)
+    with pytest.raises(InvalidSetting, match="n_critical"):
+        PolynomialIK(robots.nlink_arm(4), n_critical=2.5)
+
+
+def test_same_words_in_library_and_cli(good_log, capsys):
+    with pytest.raises(InvalidSetting) as lib:
+        speed_of_sound(-300)
+    err = _assert_usage_error(["sense", "--replay", str(good_log), "--temperature", "-300"], capsys)
+    assert str(lib.value) in err
+
+
+# -- 6. a limit on N ----------------------------------------------------------------------------------------------------
+def test_arm_size_limit():
+    with pytest.raises(InvalidSetting, match="<= 256"):
+        robots.nlink_arm(257)
+    with pytest.raises(InvalidSetting, match="<= 256"):
+        robots.nlink_arm(5000)
+
+
+@pytest.mark.slow
+def test_largest_arm_builds():
+    arm = robots.nlink_arm(robots.nlink.MAX_LINKS)
+    assert arm.n_links == 256 and arm.nq == 257
+    np.testing.assert_allclose(arm.chain_points(arm.neutral())[-1], [arm.reach, 0.0, arm.shoulder_height], atol=1e-9)
+
+
+# -- 7. silent wrong numbers ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("scale", [1e154, 1e200, 1e300])
+def test_trilateration_without_span_does_not_overflow(scale):
+    p_unit, d_unit = np.array([0.3, 0.05, -0.02]), 0.02
+    ranges = ranges_to_point(p_unit, d_unit) * scale
+    got = trilaterate(*ranges, d_unit * scale, span=None)
+    np.testing.assert_allclose(got, p_unit * scale, rtol=1e-9, atol=1e-9 * scale)
+    if scale > 1e155:  # squares in m^2 cannot be represented: said, not NaN
+        with pytest.raises(TrilaterationError, match="non-finite"):
+            medians(*ranges, d_unit * scale, span=None)
+    # a spacing too small for the ranges in double precision: an error or finite numbers, never NaN
+    try:
+        out = trilaterate(*ranges, 0.02, span=None)
+    except TrilaterationError:
+        pass
+    else:
+        assert np.all(np.isfinite(out))
+
+
+def test_off_plane_critical_point_is_refused_or_reported():
+    arm = robots.nlink_arm(4)
+    target = [0.7, 0.0, 0.2]
+    with pytest.raises(ValueError, match="arm plane"):
+        validate_inputs(arm, target, [[0.35, 2.0, 0.5]], None, 1)
+    with pytest.raises(ValueError, match="arm plane"):
+        PolynomialIK(arm, n_critical=1).solve(target, [[0.35, -1.5, 0.5]])
+    t, c, _ = validate_inputs(arm, target, [[0.35, 0.1, 0.5]], None, 1)
+    np.testing.assert_allclose(critical_off_plane(t, c), [0.1])
+
+
+def test_cli_ik_reports_the_projection(capsys):
+    code, out, _ = _run(["ik", "--target", "0.7", "0", "0.2", "--critical", "0.35", "0.1", "0.5"], capsys)
+    assert code in (0, 1) and "off the arm plane" in out and "1.000e-01 m" in out
+
+
+# -- 8. bounded warnings -----------------------------------------------------------------------------------------------
+def test_warning_limiter_summarises():
+    now = [0.0]
+    msgs: list[str] = []
+
+    class _Log:
+        def warning(self, fmt, *a):
+            msgs.append(fmt % a)
+
+    lim = WarningLimiter(5.0, clock=lambda: now[0], logger=_Log())  # type: ignore[arg-type]
+    for i in range(10_001):
+        now[0] = i * 1e-3  # 10 s of bad input, one every ms
+        lim.note("garbage", f"line {i}")
+    assert len(msgs) == 3  # at once, after 5 s, after 10 s
+    assert msgs[0].startswith("bad input (garbage=1)") and msgs[1].startswith("5000 bad inputs in the last 5.0 s")
+    lim.note("checksum", "one more")
+    lim.flush()
+    assert len(msgs) == 4 and "checksum=1" in msgs[3] and lim.emitted == 4
+
+
+def test_random_megabyte_then_good_frames(tmp_path, capsys, caplog):
+    rng = np.random.default_rng(12)
+    path = tmp_path / "random.log"
+    good = b"".join(_recording_line(200.0 + 0.01 * i, _good(i)) for i in range(100))
+    path.write_bytes(b"# planner-sense recording v1\n" + rng.integers(0, 256, 1 << 20, dtype=np.uint8).tobytes() + b"\n" + good)
+    with caplog.at_level(logging.WARNING, logger="planner.sensing.arduino"):
+        code, out, err = _run(["sense", "--replay", str(path), "--json"], capsys)
+    assert code == 0 and "Traceback" not in err
+    assert len(out.splitlines()) == 100
+    assert "readings=100 " in err and "good=100" in err
+    warnings = [r for r in caplog.records if r.levelno >= logging.WARNING]
+    assert 1 <= len(warnings) <= 20  # thousands of bad lines; a summary every 5 s
+
+
+# -- 9. experiment names ------------------------------------------------------------------------------------------------
+def test_experiment_name_cannot_be_a_path(tmp_path, capsys):
+    marker = tmp_path / "ran"
+    evil = tmp_path / "evil.py"
+    evil.write_text(f"open({str(marker)!r}, 'w').write('x')\ndef run(**kw):\n    return {{}}\n")
+    rel = Path("..") / Path(*[".."] * 10) / evil.relative_to("/")
+    for name in (str(evil.with_suffix("")), str(rel.with_suffix("")), "../README", "list/../x"):
+        _assert_usage_error(["experiment", name], capsys, "unknown experiment")
+    assert not marker.exists()
+
+
+def test_version_and_debug(capsys):
+    code, out, _ = _run(["--version"], capsys)
+    assert code == 0 and out.startswith("planner ")
+    code, _, err = _run(["--debug", "ik", "--links", "0", "--target", "0.5", "0", "0.2"], capsys)
+    assert code == 2 and "Traceback" in err and "n_links" in err
