@@ -2,11 +2,11 @@
 
 The 4-link arm follows the semicircle (radius 0.7 m, height 0.15 m, base
 angle -90 -> +90 deg) past a column at azimuth 0 that the free-space
-parabola would hit. Tangential echo triplets on links 2 and 3 sense it;
+parabola would hit. The default sensor layout's triplets sense it;
 trilaterated critical points switch the IK from the parabola to the cubic
 (:mod:`planner.scenario`). Runs the modes ``free``, ``paper``, ``clearance``
-and ``relaxed`` with echo sensing from the sensors alone (the scene is the simulator's and the scorer's);
-points; linearises the paper-mode profile by eqs. 3-4
+and ``relaxed`` with echo sensing, from the sensors alone (the scene is the
+simulator's and the scorer's); linearises the paper-mode profile by eqs. 3-4
 (:mod:`planner.reproduction`); writes ``results/paper_semicircle_column/``
 (metrics.json, profiles.npz, PNG figures).
 
