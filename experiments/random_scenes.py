@@ -64,6 +64,7 @@ def summarise(rows: list[dict]) -> dict:
             "scenes_with_freeze": int(sum(x["freezes"] > 0 for x in r)),
             "jumps": int(sum(x["jumps"] for x in r)),
             "reconfigurations": int(sum(x["reconfigurations"] for x in r)),
+            "colliding_transits": int(sum(x["colliding_transits"] for x in r)),
             "runtime_s": {"median": float(np.median([x["runtime_s"] for x in r])),
                           "max": float(np.max([x["runtime_s"] for x in r]))},
         }

@@ -119,7 +119,7 @@ def nominal_dt(scenario: sc.Scenario, n_waypoints: int, seconds_per_degree: floa
 TRAJOPT_OPTIONS = {"clearance_subsamples": 2}
 
 
-def sensed_obstacles(scenario: sc.Scenario, planned: sc.PlannedPath, n_max: int = 12) -> list[tuple]:
+def sensed_obstacles(scenario: sc.Scenario, planned: sc.PlannedPath, n_max: int = 8) -> list[tuple]:
     """The planner's sensed model at the end of the run as capsules ``(c, c, rho)`` for trajopt: the
     ``n_max`` spheres nearest the planned arm poses (the scene itself is the scorer's, not the smoother's)."""
     sph = planned.sensed_spheres
@@ -396,6 +396,8 @@ def run_comparison(scenarios: Sequence[sc.Scenario], directory: Path, *, n_waypo
             "n_waypoints": c.waypoints.n,
             "nominal_dt_s": c.waypoints.dt,
             "nominal_duration_s": float(c.waypoints.t[-1] - c.waypoints.t[0]),
+            "completed_fraction": c.planned.completed_fraction,
+            "reconfigurations": int(sum(j.reconfiguration for j in c.planned.jumps)),
             "margin_m": c.scenario.margin,
             "waypoint_min_clearance_m": c.waypoint_clearance_m,
             "regions": [[k, float(np.rad2deg(c.waypoints.s[a])), float(np.rad2deg(c.waypoints.s[b]))]

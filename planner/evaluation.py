@@ -9,7 +9,9 @@ For every waypoint the **true clearance** is the smallest signed distance
   straight capsules).
 
 A waypoint **collides** when its true clearance is below 0; a collision is
-**silent** when the planner called that waypoint ``ok``. :func:`score` is the
+**silent** when the planner called that waypoint ``ok``. The joint-space
+segments of the planner's reconfigurations are scored too, sampled every
+``max_step / 4`` (``colliding_transits``). :func:`score` is the
 one scoring function of every evaluation (the random-scene experiment and the
 studies).
 """
@@ -40,6 +42,17 @@ def score(scenario, planned, runtime_s: float = float("nan")) -> dict:
     ok = planned.success
     collide = np.nan_to_num(c, nan=np.inf) < 0.0
     fin = np.isfinite(c)
+    transit = [np.inf]
+    for j in planned.jumps:
+        if j.reconfiguration:
+            qa, qb = planned.q[j.index - 1], planned.q[j.index]
+            back = j.index - 1
+            while back > 0 and planned.status[back] != "ok":
+                back -= 1
+            qa = planned.q[back]
+            n = max(2, int(np.ceil(np.max(np.abs(qb - qa)) / (0.25 * planned.max_step))) + 1)
+            f = np.linspace(0.0, 1.0, n)[:, None]
+            transit.append(float(np.nanmin(true_clearance(scenario, (1 - f) * qa + f * qb))))
     return {
         "n_waypoints": int(len(c)),
         "colliding_waypoints": int(np.sum(collide)),
@@ -52,6 +65,8 @@ def score(scenario, planned, runtime_s: float = float("nan")) -> dict:
         "failed_waypoints": int(sum(s == "failed" for s in planned.status)),
         "jumps": len(planned.jumps),
         "reconfigurations": int(sum(j.reconfiguration for j in planned.jumps)),
+        "colliding_transits": int(sum(t < 0 for t in transit)),
+        "min_transit_clearance_m": float(min(transit)),
         "max_critical": int(np.max(planned.n_critical)) if len(planned.n_critical) else 0,
         "runtime_s": float(runtime_s),
     }

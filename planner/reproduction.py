@@ -37,20 +37,22 @@ def waypoints_of(s: sc.Scenario, p: sc.PlannedPath, dt: float = 1.0) -> Waypoint
     azimuth of the critical points the run used (what the sensors saw, not the scene). Every jump that the
     planner executes as a reconfiguration is inserted as its joint-space segment, sampled so that no step
     exceeds ``p.max_step`` (the arm stops, moves along it and resumes), so that no smoother interpolates a
-    jump through an obstacle on its own.
+    jump through an obstacle on its own. Frozen waypoints are left out (the arm holds the pose before them).
     """
     labels = reg.region_labels(p.n_critical)
     q = np.asarray(p.q, dtype=float)
-    q = np.where(np.isfinite(q), q, np.nan_to_num(q))
     reconf = {j.index for j in p.jumps if j.reconfiguration}
-    rows_q, rows_s, rows_l = [q[0]], [p.s[0]], [labels[0]]
-    for i in range(1, len(q)):
+    keep = [i for i, st in enumerate(p.status) if st == "ok"]  # a frozen waypoint holds the previous pose
+    if len(keep) < 2:
+        raise ValueError(f"{p.scenario_name} [{p.mode}]: fewer than two reached waypoints to smooth")
+    rows_q, rows_s, rows_l = [q[keep[0]]], [p.s[keep[0]]], [labels[keep[0]]]
+    for a, i in zip(keep[:-1], keep[1:]):
         if i in reconf:
-            n = int(np.ceil(np.max(np.abs(q[i] - q[i - 1])) / p.max_step))
+            n = int(np.ceil(np.max(np.abs(q[i] - q[a])) / p.max_step))
             for f in np.linspace(0.0, 1.0, n + 1)[1:-1]:
-                rows_q.append((1 - f) * q[i - 1] + f * q[i])
-                rows_s.append(p.s[i - 1])
-                rows_l.append(labels[i - 1])
+                rows_q.append((1 - f) * q[a] + f * q[i])
+                rows_s.append((1 - f) * p.s[a] + f * p.s[i])
+                rows_l.append(labels[a])
         rows_q.append(q[i])
         rows_s.append(p.s[i])
         rows_l.append(labels[i])
@@ -100,12 +102,12 @@ def analyse(s: sc.Scenario, out: Path, quick: bool) -> dict:
     clear = {m: sc.clearance_along(s, p.q) for m, p in runs.items()}
     paper = runs["paper"]
     wp, q_lin = linearised(s, paper)
-    tips_ik = np.array([s.arm.tip_position(q) for q in paper.q])
+    tips_ik = np.array([s.arm.tip_position(q) for q in wp.q])  # the reached waypoints (frozen ones left out)
     tips_lin = np.array([s.arm.tip_position(q) for q in q_lin])
-    in_r2 = paper.n_critical > 0
+    in_r2 = np.asarray(wp.region) > 0
     dev = s.path.deviation(tips_lin[in_r2]) if np.any(in_r2) else np.array([np.nan])
     knots = region_knots(wp)
-    knot_err = max((float(np.max(np.abs(q_lin[list(kn)] - paper.q[list(kn)]))) for *_, kn in knots), default=0.0)
+    knot_err = max((float(np.max(np.abs(q_lin[list(kn)] - wp.q[list(kn)]))) for *_, kn in knots), default=0.0)
     on_off = paper.on_off_deg()
 
     def jumps(p: sc.PlannedPath) -> list[dict]:
@@ -148,9 +150,9 @@ def analyse(s: sc.Scenario, out: Path, quick: bool) -> dict:
         "sensor_layout": str(s.coverage),
     }
     np.savez(out / "profiles.npz", s=paper.s, **{f"q_{m.replace('+', '_')}": p.q for m, p in runs.items()},
-             q_linearised=q_lin, n_critical=paper.n_critical, **{f"clearance_{m.replace('+', '_')}": c
+             q_linearised=q_lin, s_linearised=wp.s, n_critical=paper.n_critical, **{f"clearance_{m.replace('+', '_')}": c
                                                                  for m, c in clear.items()})
-    figures(s, runs, clear, q_lin, tips_ik, tips_lin, out)
+    figures(s, runs, clear, wp, q_lin, tips_ik, tips_lin, out)
     return metrics
 
 
@@ -158,7 +160,7 @@ def _spans(p: sc.PlannedPath) -> list[tuple[float, float]]:
     return [(r.s_start, r.s_end) for r in p.regions if not r.is_free]
 
 
-def figures(s, runs, clear, q_lin, tips_ik, tips_lin, out: Path) -> None:
+def figures(s, runs, clear, wp, q_lin, tips_ik, tips_lin, out: Path) -> None:
     paper, arm = runs["paper"], s.arm
     obst = list(s.obstacles)
     picks = [int(np.argmin(np.abs(paper.s - np.deg2rad(a)))) for a in (-60, -20, -10, 0, 10, 20, 60)]
@@ -190,7 +192,7 @@ def figures(s, runs, clear, q_lin, tips_ik, tips_lin, out: Path) -> None:
                                   title="joint profiles with jumps at the region boundaries (cf. Fig. 6)")
     plotting.save(fig, out / "fig6_joint_profiles.png")
     # Fig. 7
-    fig = plotting.joint_profiles(paper.s, {"IK (paper)": paper.q, "linearised eqs. 3-4": q_lin},
+    fig = plotting.joint_profiles(wp.s, {"IK (paper)": wp.q, "linearised eqs. 3-4": q_lin},
                                   regions=_spans(paper), title="linearised profile (cf. Fig. 7)")
     plotting.save(fig, out / "fig7_linearised.png")
     # Fig. 8
@@ -202,7 +204,7 @@ def figures(s, runs, clear, q_lin, tips_ik, tips_lin, out: Path) -> None:
     a.set_aspect("equal")
     a.legend(loc="upper right", fontsize=8)
     a.set_title("end-effector path (cf. Fig. 8)")
-    b.plot(np.rad2deg(paper.s), 1e3 * s.path.deviation(tips_lin), "r-")
+    b.plot(np.rad2deg(wp.s), 1e3 * s.path.deviation(tips_lin), "r-")
     b.set_xlabel("base angle [deg]")
     b.set_ylabel("deviation from the semicircle [mm]")
     b.grid(alpha=0.3)

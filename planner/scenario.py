@@ -51,7 +51,8 @@ and knows only its readings and the known geometry.
    ``clearance`` and ``relaxed`` a jump is executed only as a reconfiguration:
    the joint-space segment between the two configurations is checked densely
    (steps of ``max_step / 4``) against the sensed model and the known
-   geometry; if it keeps the margin the arm stops, moves along it and resumes
+   geometry; if it keeps ``transit_margin`` (0.015 m; its end points keep the
+   full margin) the arm stops, moves along it and resumes
    (the smoothers are given the segment, :func:`planner.reproduction.waypoints_of`),
    otherwise the arm freezes.
 6. *Status* per waypoint: ``ok`` (reached, every constraint the planner knows
@@ -106,6 +107,8 @@ class PlannerSettings:
         max_critical: critical points used by the polynomial at once (the nearest).
         cluster_radius: located points this close belong to one sensed obstacle.
         seconds_per_degree: nominal execution speed (sets ``max_step``).
+        transit_margin: clearance a reconfiguration's joint-space segment must keep from the sensed model
+            and the known geometry (its end points keep ``margin``).
     """
 
     create_below: float = 0.09
@@ -118,15 +121,18 @@ class PlannerSettings:
     max_critical: int = 3
     cluster_radius: float = 0.12
     seconds_per_degree: float = SECONDS_PER_DEGREE
+    transit_margin: float = 0.015
 
     def __post_init__(self):
         for name in ("create_below", "release_above", "margin", "danger_distance", "model_range",
-                     "cluster_radius", "seconds_per_degree"):
+                     "cluster_radius", "seconds_per_degree", "transit_margin"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"PlannerSettings.{name} must be a positive finite number, got {v!r}")
         if self.release_above < self.create_below:
             raise ValueError("PlannerSettings.release_above must be >= create_below")
+        if self.transit_margin > self.margin:
+            raise ValueError("PlannerSettings.transit_margin must be <= margin")
         if self.n_slots < 1 or self.max_critical < 0:
             raise ValueError("PlannerSettings needs n_slots >= 1 and max_critical >= 0")
 
@@ -459,6 +465,13 @@ class PathPlanner:
         stays ``q_prev`` only for the first); the first answer that keeps the margin from the whole model
         and the known geometry is returned.
         """
+        for r in self._clearance_candidates(target, crit, q_prev, model, box, starts):
+            return r
+        return None
+
+    def _clearance_candidates(self, target, crit, q_prev, model: SensedModel, box, starts=()):
+        """Every answer of the clearance/relaxed problems (from ``q_prev``, then from each of ``starts``) that
+        keeps the margin from the whole sensed model and the known geometry, lazily, in that order."""
         st, k = self.settings, len(crit)
         problems = [("clearance", k)] if (self.mode == "clearance" and k) else []
         problems.append(("relaxed", k))
@@ -472,9 +485,9 @@ class PathPlanner:
                     if not r.success:
                         break
                     if self._safe(r.q, model):
-                        return r
+                        yield r
+                        break
                     spheres = model.nearest(self._chain(r.q), self.arm.link_radius, st.n_slots)
-        return None
 
     # ------------------------------------------------------------------ run
     def run(self, sense: Callable[[np.ndarray], Sequence[TripletReading]], n_waypoints: int = 181, *,
@@ -596,7 +609,7 @@ class PathPlanner:
                         self._frozen_for = 0
                         return r, None, ""
                     sw = self._swept(q_prev, r.q, model, max_step)
-                    if sw >= st.margin - 2e-3:
+                    if sw >= st.transit_margin:
                         self._frozen_for = 0
                         return r, sw, ""
         # while frozen, the search is retried every RETRY_EVERY waypoints only (a failing search is the
@@ -610,14 +623,20 @@ class PathPlanner:
             return r, None, ""
         # no configuration within the trust region: a reconfiguration, if its motion is safe
         self._frozen_for += 1
-        r = self._clearance_solve(target, crit, q_prev, model, None, starts=reconfiguration_starts(arm, target))
-        if r is None:
+        # every safe answer from every start; the smallest motion whose joint-space segment keeps the margin
+        found = sorted(self._clearance_candidates(target, crit, q_prev, model, None,
+                                                  starts=reconfiguration_starts(arm, target)),
+                       key=lambda r: float(np.max(np.abs(r.q - q_prev))))
+        if not found:
             return None, None, "no IK keeps the margin from the sensed model and the known geometry"
-        sw = self._swept(q_prev, r.q, model, max_step)
-        if sw >= st.margin - 2e-3:
-            self._frozen_for = 0
-            return r, sw, ""
-        return r, None, f"reconfiguration of {np.max(np.abs(r.q - q_prev)):.2f} rad is not clear ({sw:.3f} m)"
+        best_sw = -math.inf
+        for r in found:
+            sw = self._swept(q_prev, r.q, model, max_step)
+            if sw >= st.transit_margin:
+                self._frozen_for = 0
+                return r, sw, ""
+            best_sw = max(best_sw, sw)
+        return found[0], None, f"no reconfiguration of the {len(found)} found is clear (best {best_sw:.3f} m)"
 
     @staticmethod
     def _record(rec, res, q, status, reason, k, deg, crit, own, sat, part, msize, sclear):

@@ -77,7 +77,7 @@ def test_clearance_jumps_are_reconfigurations_and_smoothers_get_them(scen, runs)
     for i, st in zip(ok[1:], steps):
         if st > p.max_step * (1 + 1e-6):
             assert i in jumped  # every jump is reported
-    assert all(j.reconfiguration and j.swept_clearance >= scen.margin - 2e-3 for j in p.jumps)
+    assert all(j.reconfiguration and j.swept_clearance >= scen.settings.transit_margin for j in p.jumps)
     wp = waypoints_of(scen, p)
     assert np.max(np.abs(np.diff(wp.q, axis=0))) <= p.max_step * (1 + 1e-6)
 
