@@ -60,10 +60,12 @@ def test_one_row_per_scenario_and_method_with_exact_keys(quick):
     json.loads((out / "metrics.json").read_text())
     assert metrics["scenarios"]["paper_semicircle_column"]["ik_mode"] == "clearance"
     assert metrics["scenarios"]["paper_semicircle_column" + cmp.PAPER_IK_SUFFIX]["ik_mode"] == "paper"
-    # the nominal timing: 0.05 s per degree, 9 s for the semicircle
-    # the nominal timing: 0.05 s per degree, 9 s for the semicircle, plus 0.1 s per inserted reconfiguration step
+    # the nominal timing: 0.05 s per degree, 9 s for the semicircle, plus one nominal step per inserted
+    # reconfiguration sample
     m = metrics["scenarios"]["two_obstacles"]
-    assert m["nominal_duration_s"] >= 9.0 - 1e-9 or m["completed_fraction"] < 1
+    assert m["completed_fraction"] == 1.0
+    assert m["nominal_duration_s"] >= 9.0 - 1e-9
+    assert (m["nominal_duration_s"] > 9.0 + 1e-9) == (m["reconfigurations"] > 0)
 
 
 @pytest.mark.slow
