@@ -13,7 +13,8 @@ Writes ``results/random_scenes/metrics.json`` (per mode: ``n_scenes``,
 10th percentile, ``freezes``, ...), ``runs.csv`` (one row per scene and mode)
 and ``random_scenes.png``.
 
-Run: ``python experiments/random_scenes.py [--scenes 300] [--workers 2] [--quick]``.
+Run: ``python experiments/random_scenes.py [--scenes 300] [--workers 2] [--waypoints 61] [--quick]``
+(61 waypoints: 3 degree steps, so the continuity bound is 0.3 rad at 2 rad/s and 0.05 s per degree).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import csv
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -35,9 +37,9 @@ from planner.scenes import random_scenario
 MODES = ("paper", "clearance")
 
 
-def run_scene(seed: int, n_waypoints: int = 91) -> list[dict]:
+def run_scene(seed: int, n_waypoints: int = 61) -> list[dict]:
     """Plan and score one scene in every mode: one row per mode."""
-    scen, spec = random_scenario(seed, n_waypoints=n_waypoints)
+    scen, spec = random_scenario(seed, n_waypoints=n_waypoints)  # plan() uses the scenario's n_waypoints
     cache = sc.solver_cache(scen)
     rows = []
     for mode in MODES:
@@ -92,7 +94,7 @@ def figure(rows: list[dict], out: Path) -> None:
 
 
 def run(out_dir: Path | None = None, quick: bool = False, n_scenes: int = 300, workers: int = 2,
-        first_seed: int = 0) -> dict:
+        first_seed: int = 0, n_waypoints: int = 61) -> dict:
     n = 6 if quick else n_scenes
     out = results_dir("random_scenes", out_dir)
     seeds = list(range(first_seed, first_seed + n))
@@ -102,20 +104,29 @@ def run(out_dir: Path | None = None, quick: bool = False, n_scenes: int = 300, w
         from tqdm.auto import tqdm
     except ImportError:  # pragma: no cover
         tqdm = None
+    csv_path = out / "runs.csv"
+    csv_path.unlink(missing_ok=True)
+
+    def keep(r: list[dict]) -> None:  # rows are written as they arrive: an interrupted run keeps its scenes
+        new = not csv_path.exists()
+        with open(csv_path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(r[0]))
+            if new:
+                w.writeheader()
+            w.writerows(r)
+        rows.extend(r)
+
+    job = partial(run_scene, n_waypoints=n_waypoints)
     if workers > 1:
         with ProcessPoolExecutor(workers) as ex:
-            it = ex.map(run_scene, seeds)
+            it = ex.map(job, seeds)
             for r in (tqdm(it, total=n, desc="random scenes") if tqdm else it):
-                rows.extend(r)
+                keep(r)
     else:
         for s in (tqdm(seeds, desc="random scenes") if tqdm else seeds):
-            rows.extend(run_scene(s))
-    keys = list(rows[0])
-    with open(out / "runs.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-    metrics = {"n_scenes": n, "seeds": [seeds[0], seeds[-1]], "wall_time_s": time.perf_counter() - t0,
+            keep(job(s))
+    metrics = {"n_scenes": n, "seeds": [seeds[0], seeds[-1]], "n_waypoints": n_waypoints, "workers": workers,
+               "wall_time_s": time.perf_counter() - t0,
                "by_mode": summarise(rows)}
     write_metrics(out, metrics)
     figure(rows, out)
@@ -131,8 +142,9 @@ if __name__ == "__main__":
     ap.add_argument("--scenes", type=int, default=300)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--waypoints", type=int, default=61, help="waypoints along the semicircle (61: 3 deg steps)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
-    run(a.out, a.quick, a.scenes, a.workers, a.first_seed)
+    run(a.out, a.quick, a.scenes, a.workers, a.first_seed, a.waypoints)
     sys.exit(0)

@@ -475,9 +475,9 @@ class PathPlanner:
         st, k = self.settings, len(crit)
         problems = [("clearance", k)] if (self.mode == "clearance" and k) else []
         problems.append(("relaxed", k))
-        for kind, kk in problems:
-            solver = self.solvers.get(kind, kk)
-            for q0 in (q_prev, *starts):
+        for q0 in (q_prev, *starts):
+            for kind, kk in problems:
+                solver = self.solvers.get(kind, kk)
                 spheres = model.nearest(self._chain(q_prev), self.arm.link_radius, st.n_slots)
                 for _ in range(3):
                     r = solver.solve(target, crit if kind == "clearance" else (), q_init=q0, spheres=spheres,
@@ -623,20 +623,19 @@ class PathPlanner:
             return r, None, ""
         # no configuration within the trust region: a reconfiguration, if its motion is safe
         self._frozen_for += 1
-        # every safe answer from every start; the smallest motion whose joint-space segment keeps the margin
-        found = sorted(self._clearance_candidates(target, crit, q_prev, model, None,
-                                                  starts=reconfiguration_starts(arm, target)),
-                       key=lambda r: float(np.max(np.abs(r.q - q_prev))))
-        if not found:
-            return None, None, "no IK keeps the margin from the sensed model and the known geometry"
-        best_sw = -math.inf
-        for r in found:
+        # the safe answers from each start in turn: the first whose joint-space segment is clear
+        found, best_sw = 0, -math.inf
+        for r in self._clearance_candidates(target, crit, q_prev, model, None,
+                                            starts=reconfiguration_starts(arm, target)):
+            found += 1
             sw = self._swept(q_prev, r.q, model, max_step)
             if sw >= st.transit_margin:
                 self._frozen_for = 0
                 return r, sw, ""
             best_sw = max(best_sw, sw)
-        return found[0], None, f"no reconfiguration of the {len(found)} found is clear (best {best_sw:.3f} m)"
+        if not found:
+            return None, None, "no IK keeps the margin from the sensed model and the known geometry"
+        return None, None, f"no reconfiguration of the {found} found is clear (best {best_sw:.3f} m)"
 
     @staticmethod
     def _record(rec, res, q, status, reason, k, deg, crit, own, sat, part, msize, sclear):

@@ -114,28 +114,30 @@ class SensedModel:
         return len(self.radii)
 
     # ------------------------------------------------------------------ update
-    def _seen_free(self, obs: TripletObservation) -> np.ndarray:
-        """Mask of stored spheres inside a cone's observed free space."""
+    def _seen_free(self, observations) -> np.ndarray:
+        """Mask of stored spheres inside the observed free space of any cone of ``observations``."""
         n = len(self.radii)
-        free = np.zeros(n, dtype=bool)
-        if n == 0:
-            return free
+        if n == 0 or not observations:
+            return np.zeros(n, dtype=bool)
         tol = 3.0 * self.sensor.noise_std + self.sensor.resolution
-        for apex, r in zip(obs.apexes, obs.ranges):
-            length = self.sensor.max_range if r is None else r - tol
-            if length <= 0:
-                continue
-            v = self.centres - apex
-            dist = np.linalg.norm(v, axis=1)
-            ok = (dist + self.radii < length) & (dist > self.radii)
-            cosang = np.clip((v @ obs.axis) / np.maximum(dist, 1e-12), -1.0, 1.0)
-            ang = np.arccos(cosang) + np.arcsin(np.clip(self.radii / np.maximum(dist, 1e-12), 0.0, 1.0))
-            free |= ok & (ang < self.sensor.half_angle)
-            g = self._gen
-            same = (np.linalg.norm(g[:, :3] - apex, axis=1) < 5e-3) & (g[:, 3:6] @ obs.axis > np.cos(np.radians(0.5)))
-            farther = (r is None) | (np.nan_to_num(g[:, 6], nan=np.inf) + 2 * tol < (np.inf if r is None else r))
-            free |= same & farther & np.isfinite(g[:, 6])
-        return free
+        apex = np.concatenate([o.apexes for o in observations])  # (m, 3)
+        axis = np.repeat(np.array([o.axis for o in observations]), 3, axis=0)
+        rng = np.array([np.nan if r is None else r for o in observations for r in o.ranges])
+        length = np.where(np.isnan(rng), self.sensor.max_range, rng - tol)  # (m,)
+        v = self.centres[None, :, :] - apex[:, None, :]  # (m, n, 3)
+        dist = np.linalg.norm(v, axis=2)
+        safe = np.maximum(dist, 1e-12)
+        cosang = np.clip(np.einsum("mnj,mj->mn", v, axis) / safe, -1.0, 1.0)
+        ang = np.arccos(cosang) + np.arcsin(np.clip(self.radii[None, :] / safe, 0.0, 1.0))
+        inside = (dist + self.radii[None, :] < length[:, None]) & (dist > self.radii[None, :]) & \
+            (ang < self.sensor.half_angle)
+        g = self._gen
+        same = (np.linalg.norm(g[None, :, :3] - apex[:, None, :], axis=2) < 5e-3) & \
+            (np.einsum("nj,mj->mn", g[:, 3:6], axis) > np.cos(np.radians(0.5)))
+        g_r = g[:, 6]
+        farther = np.isnan(rng)[:, None] | (g_r[None, :] + 2 * tol < np.nan_to_num(rng, nan=np.inf)[:, None])
+        cleared = same & farther & np.isfinite(g_r)[None, :]
+        return np.any(inside | cleared, axis=0)
 
     def _keep(self, keep: np.ndarray) -> None:
         self.centres, self.radii, self._gen = self.centres[keep], self.radii[keep], self._gen[keep]
@@ -143,12 +145,11 @@ class SensedModel:
     def update(self, observations, chain_points: np.ndarray | None = None, q0: float | None = None,
                approach_sign: float = 1.0) -> ModelUpdate:
         """Feed one sensing step (all triplets), taken with the arm at ``chain_points`` ((N+1, 3), m) and azimuth ``q0``."""
-        seen_free = 0
-        for o in observations:
-            mask = self._seen_free(o)
-            if np.any(mask):
-                seen_free += int(mask.sum())
-                self._keep(~mask)
+        observations = list(observations)
+        mask = self._seen_free(observations)
+        seen_free = int(mask.sum())
+        if seen_free:
+            self._keep(~mask)
         added = merged = explained = 0
         for o in observations:
             for apex, r in zip(o.apexes, o.ranges):
