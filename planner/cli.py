@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"), help="target in m")
     p.add_argument("--critical", type=float, nargs=3, action="append", metavar=("X", "Y", "Z"),
                    help="a critical point in m (repeatable)")
-    p.add_argument("--solver", choices=["ipopt", "newton", "reference"], default="ipopt")
+    p.add_argument("--solver", choices=["structured", "ipopt", "newton", "reference"], default="structured")
     p.set_defaults(func=_cmd_ik)
 
     p = sub.add_parser("experiment", help="run an experiment script (NAME, 'demo', 'all' or 'list')")

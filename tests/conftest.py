@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import os
+import tempfile
 
-import matplotlib
-import numpy as np
-import pytest
+# built solvers and compiled kernels are cached across runs; the tests keep theirs in a temp dir
+os.environ["POLYSHAPE_CACHE_DIR"] = tempfile.mkdtemp(prefix="polyshape-test-cache-")
+
+import matplotlib  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 matplotlib.use("Agg")
 os.environ.setdefault("MPLBACKEND", "Agg")

@@ -57,7 +57,9 @@ def test_benchmark_script_runs_small(tmp_path, capsys):
     spec = importlib.util.spec_from_file_location("ik_latency", REPO_ROOT / "benchmarks" / "ik_latency.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    out = mod.main(["--links", "4", "--steps", "5", "--out", str(tmp_path)])
-    assert (tmp_path / "ik_latency.json").exists()
-    assert {r["solver"] for r in out["rows"]} >= {"ipopt (cold, baseline)", "newton (warm)", "reference (warm)"}
+    out = mod.main(["--links", "4", "--steps", "5", "--reference", "--cold", "--json", str(tmp_path / "ik.json")])
+    assert (tmp_path / "ik.json").exists()
+    assert {r["solver"] for r in out["rows"]} >= {"structured (default)", "newton (CasADi rootfinder)", "ipopt",
+                                                  "ipopt (cold)", "reference", "pinocchio DLS", "pink + daqp"}
     assert all(r["success"] == 1.0 for r in out["rows"])
+    assert all(r["max_tip_error_m"] < 1e-6 for r in out["rows"])

@@ -27,14 +27,28 @@ The NLP is built once per ``(N, k, n_obstacles)`` and solved many times
 with new parameters ``(p*, critical points, q_ref, obstacles)``,
 warm-started from the previous solution (primal and dual).
 
-Solvers: ``"ipopt"`` (interior point, handles the inequalities) or
-``"newton"`` (CasADi's Newton rootfinder on the square equality system from
-the warm start, then the inequalities are checked; the fast path for a
-control loop, which falls back to IPOPT when a check fails).
+Solvers:
+
+* ``"structured"`` (the default for the square system: ``extra_degree = 0``
+  and no clearance obstacles): the O(N) Newton iteration of
+  :mod:`planner.ik.structured` on the chain-on-curve form of the square
+  system, compiled with numba, warm-started from the previous solution,
+  then checked with one Pinocchio pass;
+* ``"newton"``: CasADi's generic Newton rootfinder on the square equality
+  system in ``(q, a)``;
+* ``"ipopt"``: the interior-point NLP above (the default in clearance mode).
+
+``structured`` and ``newton`` only check the inequalities; whenever their
+candidate is rejected (no convergence, an inequality, or the Pinocchio
+check: :func:`planner.ik.result.check_solution`, or for ``structured`` its
+one-pass equivalent :meth:`planner.ik.structured.StructuredNewton.check`),
+the NLP is solved with IPOPT from the same start before the solve reports
+failure.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 
@@ -42,6 +56,7 @@ import casadi as ca
 import numpy as np
 
 from planner.ik.result import IKResult, check_solution, failure, reachability, validate_inputs
+from planner.ik.structured import StructuredNewton
 from planner.kinematics import SymbolicKinematics, chain_points_function
 from planner.obstacles import capsule_parameters, link_clearances
 from planner.shape import degree_for, to_plane
@@ -93,7 +108,10 @@ class PolynomialIK:
     Args:
         arm: an N-link planar arm from :func:`robots.nlink_arm`.
         n_critical: number ``k`` of critical points the curve must pass through.
-        solver: ``"ipopt"`` or ``"newton"``.
+        solver: ``"structured"``, ``"newton"`` or ``"ipopt"``; default
+            (None): ``"structured"`` for the square system (``extra_degree = 0``,
+            no obstacles) when the arm has the chain structure it needs,
+            ``"ipopt"`` otherwise.
         n_obstacles: number of capsule obstacles for clearance constraints (0: paper mode).
         clearance: minimum link-obstacle distance in clearance mode, m.
         extra_degree: coefficients added beyond ``2 + k``; default 1 in
@@ -111,7 +129,7 @@ class PolynomialIK:
         self,
         arm: Arm,
         n_critical: int = 0,
-        solver: str = "ipopt",
+        solver: str | None = None,
         *,
         n_obstacles: int = 0,
         clearance: float = 0.0,
@@ -126,8 +144,8 @@ class PolynomialIK:
     ):
         if not arm.is_planar_chain:
             raise ValueError(f"PolynomialIK needs an N-link planar arm, got {arm.name}")
-        if solver not in ("ipopt", "newton"):
-            raise ValueError(f"solver must be 'ipopt' or 'newton', got {solver!r}")
+        if solver not in (None, "structured", "ipopt", "newton"):
+            raise ValueError(f"solver must be 'structured', 'ipopt' or 'newton', got {solver!r}")
         if n_critical < 0 or n_obstacles < 0:
             raise ValueError("n_critical and n_obstacles must be >= 0")
         self.arm = arm
@@ -135,17 +153,29 @@ class PolynomialIK:
         self.n_obstacles = int(n_obstacles)
         self.clearance = float(clearance)
         self.samples_per_link = int(samples_per_link)
-        self.solver_name = solver
         self.extra_degree = (1 if self.n_obstacles else 0) if extra_degree is None else int(extra_degree)
         if self.extra_degree < 0:
             raise ValueError("extra_degree must be >= 0")
-        if solver == "newton" and self.extra_degree:
-            raise ValueError("the newton solver needs the square system: use extra_degree=0 or solver='ipopt'")
+        square = self.extra_degree == 0 and self.n_obstacles == 0
+        if solver in ("newton", "structured") and self.extra_degree:
+            raise ValueError(f"the {solver} solver needs the square system: use extra_degree=0 or solver='ipopt'")
+        if solver == "structured" and self.n_obstacles:
+            raise ValueError("the structured solver has no clearance constraints: use solver='ipopt'")
         self.degree = degree_for(self.n_critical) + self.extra_degree
         self.min_radius = 0.1 * arm.reach if min_radius is None else float(min_radius)
         self.ee_tolerance = ee_tolerance
         self.shape_tolerance = shape_tolerance
         self.delta = 1e-3 * float(np.min(arm.link_lengths)) if delta is None else float(delta)
+        self._reach = arm.reach
+        self._structured: StructuredNewton | None = None
+        if solver == "structured" or (solver is None and square):
+            try:
+                self._structured = StructuredNewton(arm, self.n_critical, delta=self.delta,
+                                                    ee_tolerance=ee_tolerance, shape_tolerance=shape_tolerance)
+            except ValueError:
+                if solver == "structured":
+                    raise
+        self.solver_name = solver or ("structured" if self._structured is not None else "ipopt")
         nq, m = arm.nq, self.degree
         self.weights = np.ones(nq) if weights is None else np.asarray(weights, dtype=float)
         if self.weights.shape != (nq,) or np.any(self.weights < 0):
@@ -251,12 +281,23 @@ class PolynomialIK:
         obstacles = list(obstacles)
         if len(obstacles) != self.n_obstacles:
             raise ValueError(f"this solver was built for {self.n_obstacles} obstacle(s), got {len(obstacles)}")
-        bad = reachability(arm, target, self.min_radius)
+        bad = reachability(arm, target, self.min_radius, self._reach)
         if bad is not None:
             return failure(arm, self.degree, bad[0], bad[1], solve_time=time.perf_counter() - t_start)
         use_warm = qi is None and self._last is not None
         if qi is None:
             qi = self._last["x"][: arm.nq] if use_warm else initial_guess(arm, target)
+        iterations = 0
+        notes: list[str] = []
+        if self._structured is not None:
+            cand = self._structured.solve(target, crit, qi)
+            iterations = cand.iterations
+            if cand.ok:
+                self._remember(cand.x.copy())
+                return IKResult.success_of(
+                    cand.q, cand.coefficients, self.degree, "structured Newton: converged", cand.ee_error,
+                    cand.shape_residual, cand.critical_residual, time.perf_counter() - t_start, iterations)
+            notes.append("; ".join(cand.problems))
         # keep the base angle on the target's azimuth branch nearest the guess
         az = float(np.arctan2(target[1], target[0]))
         q_guess = qi.copy()
@@ -265,15 +306,12 @@ class PolynomialIK:
         x0 = np.concatenate([q_guess, fit_coefficients(arm, q_guess, self.degree)])
         if use_warm:
             x0[arm.nq:] = self._last["x"][arm.nq:]
-        iterations = 0
-        x_sol = None
-        status = ""
         if self.solver_name == "newton":
             y0 = np.concatenate([x0[: arm.nq], x0[arm.nq + 1:]])
             y = np.asarray(self._root(y0, np.concatenate([target, crit.ravel()]))).ravel()
             cand = np.concatenate([y[: arm.nq], [0.0], y[arm.nq:]])
             stats = self._root.stats()
-            iterations = int(stats.get("n_iter", 0) or 0)
+            iterations = int(stats.get("iter_count", 0) or 0)
             g_in = np.asarray(self._ineq_fun(cand, p)).ravel()
             ok = (
                 stats.get("success", False)
@@ -283,26 +321,38 @@ class PolynomialIK:
                 and np.all(cand[: arm.nq] <= arm.limits.upper)
             )
             if ok:
-                x_sol, status = cand, "newton: converged"
-        if x_sol is None:
-            kw = dict(x0=x0, p=p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
-            if use_warm:
-                kw.update(lam_x0=self._last["lam_x"], lam_g0=self._last["lam_g"])
-            sol = self._nlp_solver(**kw)
-            st = self._nlp_solver.stats()
-            iterations += int(st.get("iter_count", 0))
-            status = st.get("return_status", "unknown")
-            x_sol = np.asarray(sol["x"]).ravel()
-            solver_ok = bool(st.get("success", False)) or status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-            if solver_ok:
-                self._last = {"x": x_sol, "lam_x": np.asarray(sol["lam_x"]).ravel(),
-                              "lam_g": np.asarray(sol["lam_g"]).ravel()}
-        else:
-            if self._last is not None:
-                self._last = {**self._last, "x": x_sol}
+                # the candidate must also pass the Pinocchio check, else IPOPT gets its turn
+                result = self._finish(cand, target, crit, obstacles, "newton: converged", iterations, t_start)
+                if result.success:
+                    self._remember(cand)
+                    return result
+                notes.append("newton: " + result.message)
             else:
-                self._last = {"x": x_sol, "lam_x": np.zeros(len(x_sol)), "lam_g": np.zeros(len(self._lbg))}
-        return self._finish(x_sol, target, crit, obstacles, status, iterations, t_start)
+                notes.append("newton: " + ("rootfinder failed" if not stats.get("success", False)
+                                           else "root violates an inequality"))
+        kw = dict(x0=x0, p=p, lbx=self._lbx, ubx=self._ubx, lbg=self._lbg, ubg=self._ubg)
+        if use_warm:
+            kw.update(lam_x0=self._last["lam_x"], lam_g0=self._last["lam_g"])
+        sol = self._nlp_solver(**kw)
+        st = self._nlp_solver.stats()
+        iterations += int(st.get("iter_count", 0))
+        status = st.get("return_status", "unknown")
+        x_sol = np.asarray(sol["x"]).ravel()
+        solver_ok = bool(st.get("success", False)) or status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        if solver_ok:
+            self._last = {"x": x_sol, "lam_x": np.asarray(sol["lam_x"]).ravel(),
+                          "lam_g": np.asarray(sol["lam_g"]).ravel()}
+        result = self._finish(x_sol, target, crit, obstacles, status, iterations, t_start)
+        if notes:  # say which fast path was rejected and why
+            result = dataclasses.replace(result, message=f"{result.message} (IPOPT fallback after {'; '.join(notes)})")
+        return result
+
+    def _remember(self, x_sol: np.ndarray) -> None:
+        """Keep an accepted root as the next warm start (IPOPT's multipliers stay those of its last solve)."""
+        if self._last is not None:
+            self._last = {**self._last, "x": x_sol}
+        else:
+            self._last = {"x": x_sol, "lam_x": np.zeros(len(x_sol)), "lam_g": np.zeros(len(self._lbg))}
 
     def _finish(self, x_sol, target, crit, obstacles, status, iterations, t_start) -> IKResult:
         arm = self.arm

@@ -12,6 +12,7 @@ Pinocchio's forward kinematics before it is reported as a success:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -66,6 +67,22 @@ class IKResult:
     def polynomial(self) -> ConfigurationPolynomial:
         return ConfigurationPolynomial(self.coefficients)
 
+    @classmethod
+    def success_of(cls, q: np.ndarray, coefficients: np.ndarray, degree: int, message: str, ee_error: float,
+                   shape_residual: float, critical_residual: float, solve_time: float,
+                   iterations: int) -> "IKResult":
+        """A successful result, built without the frozen dataclass's per-field ``object.__setattr__``.
+
+        Equal to ``IKResult(..., success=True, reason="ok", violations=())``
+        (the dataclass validates nothing); a control loop builds one per
+        step, where the generated ``__init__`` costs a few microseconds.
+        """
+        r = object.__new__(cls)
+        r.__dict__.update(q=q, coefficients=coefficients, degree=degree, success=True, message=message, reason="ok",
+                          ee_error=ee_error, shape_residual=shape_residual, critical_residual=critical_residual,
+                          solve_time=solve_time, iterations=iterations, violations=())
+        return r
+
     def raise_on_failure(self) -> "IKResult":
         if not self.success:
             raise IKError(self)
@@ -101,14 +118,17 @@ def validate_inputs(arm: Arm, target, critical_points, q_init, n_critical: int |
     t = np.asarray(target, dtype=float)
     if t.shape != (3,):
         raise ValueError(f"target must have shape (3,), got {t.shape}")
-    if not np.all(np.isfinite(t)):
+    if not np.isfinite(t).all():
         raise ValueError(f"target must be finite, got {t}")
-    c = np.asarray(critical_points if critical_points is not None else (), dtype=float)
-    c = c.reshape(-1, 3) if c.size else np.zeros((0, 3))
-    if c.ndim != 2 or c.shape[1] != 3:
-        raise ValueError(f"critical_points must have shape (k, 3), got {c.shape}")
-    if not np.all(np.isfinite(c)):
-        raise ValueError("critical points must be finite")
+    if critical_points is None or (isinstance(critical_points, (tuple, list)) and not critical_points):
+        c = np.zeros((0, 3))
+    else:
+        c = np.asarray(critical_points, dtype=float)
+        c = c.reshape(-1, 3) if c.size else np.zeros((0, 3))
+        if c.ndim != 2 or c.shape[1] != 3:
+            raise ValueError(f"critical_points must have shape (k, 3), got {c.shape}")
+        if not np.isfinite(c).all():
+            raise ValueError("critical points must be finite")
     if n_critical is not None and c.shape[0] != n_critical:
         raise ValueError(f"this solver was built for {n_critical} critical point(s), got {c.shape[0]}")
     qi = None
@@ -116,28 +136,31 @@ def validate_inputs(arm: Arm, target, critical_points, q_init, n_critical: int |
         qi = np.asarray(q_init, dtype=float)
         if qi.shape != (arm.nq,):
             raise ValueError(f"q_init must have shape ({arm.nq},), got {qi.shape}")
-        if not np.all(np.isfinite(qi)):
+        if not np.isfinite(qi).all():
             raise ValueError("q_init must be finite")
     return t, c, qi
 
 
-def reachability(arm: Arm, target: np.ndarray, min_radius: float) -> tuple[str, str] | None:
+def reachability(arm: Arm, target: np.ndarray, min_radius: float, reach: float | None = None) -> tuple[str, str] | None:
     """``(reason, message)`` when the target cannot be reached by a polynomial shape, else None.
 
     * on the base axis (horizontal distance below 1e-9 m): the arm plane is undefined;
     * farther from the shoulder than the chain's reach;
     * horizontal distance below ``min_radius`` (m): the graph ``Z(X)`` would
       have to be steeper than the chain can follow.
+
+    ``reach`` (m) defaults to ``arm.reach``; a solver called in a loop passes it precomputed.
     """
-    shoulder = np.array([0.0, 0.0, arm.shoulder_height])
-    rho = float(np.hypot(target[0], target[1]))
-    dist = float(np.linalg.norm(target - shoulder))
+    x, y, z = np.asarray(target, dtype=float).tolist()
+    rho = math.hypot(x, y)
+    dist = math.hypot(x, y, z - arm.shoulder_height)
     if rho < 1e-9:
         where = "above" if target[2] >= arm.shoulder_height else "below"
         return "above_base", (f"target is straight {where} the base (horizontal distance {rho:.3g} m): "
                               "the arm plane is undefined")
-    if dist > arm.reach * (1 + 1e-12):
-        return "out_of_reach", f"target is out of reach: {dist:.4f} m from the shoulder, reach {arm.reach:.4f} m"
+    reach = arm.reach if reach is None else reach
+    if dist > reach * (1 + 1e-12):
+        return "out_of_reach", f"target is out of reach: {dist:.4f} m from the shoulder, reach {reach:.4f} m"
     if rho < min_radius:
         return "too_close_to_base", (f"target is too close to the base: horizontal distance {rho:.4f} m "
                                      f"< minimum {min_radius:.4f} m")

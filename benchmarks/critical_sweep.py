@@ -1,0 +1,73 @@
+"""Random critical-point cases at N = 4: the default solver succeeds wherever IPOPT does.
+
+Each case is a ground-truth chain on a random polynomial through one or two
+critical points (``tests.conftest.random_polynomial_chain``), solved cold
+(no warm start) by the default solver (structured Newton with IPOPT as the
+fallback), by CasADi's Newton rootfinder (IPOPT fallback) and by IPOPT
+alone. Prints the success counts, the cases only IPOPT solved (must be
+none), how often the fallback ran, and the median solve times.
+
+Run: ``python benchmarks/critical_sweep.py [--cases 2000] [--seed 0]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import robots  # noqa: E402
+from planner.ik import PolynomialIK  # noqa: E402
+from tests.conftest import random_polynomial_chain  # noqa: E402
+
+
+def sweep(arm, cases: int, seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    solvers = {k: {s: PolynomialIK(arm, n_critical=k, solver=s) for s in ("structured", "newton", "ipopt")}
+               for k in (1, 2)}
+    ok = {s: 0 for s in ("structured", "newton", "ipopt")}
+    times = {s: [] for s in ok}
+    fallbacks = 0
+    ipopt_only, newton_missed = [], []
+    for i in range(cases):
+        k = 1 + i % 2
+        _, _, target, crit = random_polynomial_chain(arm, k, rng)
+        res = {}
+        for name, ik in solvers[k].items():
+            ik.reset()
+            r = ik.solve(target, crit)
+            res[name] = r
+            ok[name] += r.success
+            times[name].append(r.solve_time)
+        fallbacks += "IPOPT fallback" in res["structured"].message
+        if res["ipopt"].success and not res["structured"].success:
+            ipopt_only.append((i, target.tolist(), crit.tolist(), res["structured"].message))
+        if res["ipopt"].success and not res["newton"].success:
+            newton_missed.append((i, res["newton"].message))
+    return {"cases": cases, **ok, "ipopt_only": len(ipopt_only), "ipopt_only_cases": ipopt_only,
+            "newton_missed": len(newton_missed), "newton_missed_cases": newton_missed,
+            "structured_fallbacks": fallbacks,
+            "median_ms": {s: 1e3 * float(np.median(t)) for s, t in times.items()}}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cases", type=int, default=2000)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    out = sweep(robots.nlink_arm(4), args.cases, args.seed)
+    print(f"{out['cases']} cold-started cases at N=4 (k = 1 and 2 alternating)")
+    for s in ("structured", "newton", "ipopt"):
+        print(f"  {s:10s} success {out[s]:5d}  median {out['median_ms'][s]:.3f} ms")
+    print(f"  structured fell back to IPOPT in {out['structured_fallbacks']} cases")
+    print(f"  cases IPOPT solved and the default did not: {out['ipopt_only']} (must be 0)")
+    print(f"  cases IPOPT solved and newton did not: {out['newton_missed']}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
