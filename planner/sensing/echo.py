@@ -145,6 +145,65 @@ def _ray_entry(geom: Any, p: np.ndarray, v: np.ndarray) -> float:
     raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__} (supported: Sphere, Cylinder, Box, Halfspace)")
 
 
+def _ray_entries(geom: Any, p: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """:func:`_ray_entry` for a fan of unit rays ``p + t V[i]`` at once (NumPy over the rays), m.
+
+    The same formulas element by element: slab intersections for boxes and
+    cylinder caps, the quadratic for spheres and the cylinder's side, the
+    plane for half-spaces; inf where a ray misses, 0 everywhere when ``p``
+    is inside.
+    """
+    n = V.shape[0]
+    vx, vy, vz = V[:, 0], V[:, 1], V[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if isinstance(geom, coal.Sphere):
+            r = float(geom.radius)
+            b = vx * p[0] + vy * p[1] + vz * p[2]
+            c = float(p @ p) - r * r
+            if c <= 0.0:
+                return np.zeros(n)
+            disc = b * b - c
+            return np.where((disc < 0.0) | (b > 0.0), np.inf, -b - np.sqrt(np.maximum(disc, 0.0)))
+        if isinstance(geom, coal.Halfspace):
+            nn = np.asarray(geom.n, dtype=float)
+            depth = float(nn @ p) - float(geom.d)
+            if depth <= 0.0:
+                return np.zeros(n)
+            nv = vx * nn[0] + vy * nn[1] + vz * nn[2]
+            return np.where(nv < 0.0, depth / -nv, np.inf)
+        t0, t1 = np.zeros(n), np.full(n, np.inf)
+        miss = np.zeros(n, dtype=bool)
+
+        def slab(vk, pk, half):
+            nonlocal t0, t1, miss
+            small = np.abs(vk) < 1e-300
+            miss |= small & (abs(pk) > half)
+            a, b = (-half - pk) / vk, (half - pk) / vk
+            t0 = np.where(small, t0, np.maximum(t0, np.minimum(a, b)))
+            t1 = np.where(small, t1, np.minimum(t1, np.maximum(a, b)))
+
+        if isinstance(geom, coal.Box):
+            h = np.asarray(geom.halfSide, dtype=float)
+            for k in range(3):
+                slab(V[:, k], p[k], h[k])
+            return np.where(miss | (t0 > t1), np.inf, t0)
+        if isinstance(geom, coal.Cylinder):
+            r, hl = float(geom.radius), float(geom.halfLength)
+            slab(vz, p[2], hl)  # slab |z| <= hl
+            qa = vx * vx + vy * vy  # infinite cylinder x^2 + y^2 <= r^2
+            qb = p[0] * vx + p[1] * vy
+            qc = p[0] * p[0] + p[1] * p[1] - r * r
+            small = qa < 1e-300
+            miss |= small & (qc > 0.0)
+            disc = qb * qb - qa * qc
+            miss |= ~small & (disc < 0.0)
+            sq = np.sqrt(np.maximum(disc, 0.0))
+            t0 = np.where(small, t0, np.maximum(t0, (-qb - sq) / qa))
+            t1 = np.where(small, t1, np.minimum(t1, (-qb + sq) / qa))
+            return np.where(miss | ~(t0 <= t1), np.inf, t0)
+    raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__} (supported: Sphere, Cylinder, Box, Halfspace)")
+
+
 def _nearest_point(geom: Any, p: np.ndarray) -> np.ndarray:
     """The point of ``geom`` nearest to ``p`` (``p`` itself when inside)."""
     if isinstance(geom, coal.Sphere):
@@ -242,7 +301,8 @@ def nearest_in_cone(
         return _ray_entry(geom, p, v)
 
     phis = np.linspace(0.0, 2.0 * math.pi, n_fan, endpoint=False)
-    vals = np.array([entry(f) for f in phis])
+    fan = ca * u[None, :] + sa * (np.cos(phis)[:, None] * e1[None, :] + np.sin(phis)[:, None] * e2[None, :])
+    vals = _ray_entries(geom, p, fan)
     if not np.any(np.isfinite(vals)):
         # no fan ray hits: either nothing is in the cone, or the obstacle's
         # trace on the cone's boundary is narrower than the fan spacing

@@ -191,3 +191,26 @@ def test_triplet_on_an_arm_frame():
     assert reading.echo_us == meas.echo_us and reading.status == 0
     nothing = trip.measure_on_arm(arm, q, [])
     assert nothing.status == 7 and nothing.ranges == (None, None, None)
+
+
+def test_vectorised_ray_fan_matches_the_scalar_ray_entry():
+    """nearest_in_cone's fan is evaluated with NumPy over the rays: same hits, same distances."""
+    import coal
+
+    from planner.sensing import echo
+
+    rng = np.random.default_rng(0)
+    geoms = [coal.Sphere(0.3), coal.Box(0.2, 0.5, 0.3), coal.Cylinder(0.2, 0.8),
+             coal.Halfspace(np.array([0.0, 0.0, 1.0]), 0.1)]
+    for g in geoms:
+        for trial in range(100):
+            p = rng.normal(0, 1, 3)
+            V = rng.normal(0, 1, (40, 3))
+            if trial % 5 == 0:  # rays parallel to a slab or the cylinder's axis
+                V[:4, 2] = 0.0
+                V[4:8, :2] = 0.0
+            V /= np.linalg.norm(V, axis=1)[:, None]
+            fan = echo._ray_entries(g, p, V)
+            one = np.array([echo._ray_entry(g, p, v) for v in V])
+            np.testing.assert_array_equal(np.isinf(fan), np.isinf(one))
+            np.testing.assert_allclose(fan[np.isfinite(fan)], one[np.isfinite(one)], rtol=0, atol=1e-12)
