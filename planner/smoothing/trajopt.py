@@ -80,27 +80,39 @@ Warm start: the waypoints interpolated to the knots; ``qd, qdd, j`` from
 finite differences of that, clipped to the limits; ``sigma`` interpolated
 from the waypoints' ``s``.
 
-Solver. The NLP (exact Hessian from CasADi SX) is built once per problem
-structure and reused with new parameters (DESIGN section 4). The structure is
-what shapes the expression graph: ``n_knots``, ``nq``, the number of obstacle
-capsules, ``path_subsamples``, ``clearance_subsamples``, ``samples_per_link``,
-the highest polynomial degree, which joints have finite position limits, the
-arm's symbolic kinematics and the path's CasADi form (both keyed by a digest of
-their serialised expression graphs) and the IPOPT options. Everything that
-depends on the waypoints is a parameter or a bound: the knot step ``h`` and the
-duration ``T``, the velocity/acceleration/jerk limits, the reference
-configurations ``q_ref``, the fixed ``a_0`` of given coefficients, the obstacle
-capsules ``(A, B, r)``, the link radius, shoulder height and reach, the weights
-and the direction of the path parameter (parameters ``p``); the start and end
-states, position limits and clearance (bounds); the warm start (``x0``). Up
-to :data:`CACHE_SIZE` built NLPs are kept (:func:`cache_info`,
-:func:`clear_cache`); ``info`` says whether the solver was reused and how long
-this call spent building (``build_time_s``, ~0 when reused) and solving
-(``solve_time_s``). The NLP is then solved
-by IPOPT. Anything but ``Solve_Succeeded`` or ``Solved_To_Acceptable_Level``
-raises :class:`TrajoptError`; after a success the limits are re-checked on
-the ``dt_sample`` grid (relative ``LIMIT_RTOL``) and the knot deviation
-from the path is measured with Pinocchio, and a violation also raises.
+Solver. :class:`TrajectoryOptimizer` builds the NLP once per problem
+structure and solves it many times with new numbers (DESIGN section 4). The
+structure is what shapes the expression graph: ``n_knots``, ``nq``, the
+number of obstacle capsules, ``path_subsamples``, ``clearance_subsamples``,
+``samples_per_link``, the highest polynomial degree, which joints have
+finite position limits, the arm's symbolic kinematics and the path's CasADi
+form. Everything that depends on the waypoints is a parameter or a bound:
+the knot step ``h`` and the duration ``T``, the velocity/acceleration/jerk
+limits, the reference configurations ``q_ref``, the fixed ``a_0`` of given
+coefficients, the obstacle capsules ``(A, B, r)``, the link radius,
+shoulder height and reach, the weights and the direction of the path
+parameter (parameters ``p``); the start and end states, position limits and
+clearance (bounds); the warm start (``x0``).
+
+The graph is an MX graph over small SX functions of one instant (tip,
+sampled clearances, polynomial residual of one configuration) mapped over
+the knots and sub-samples, so its size, its exact derivatives and their
+generated C code grow with one instant's expressions, not with ``K`` times
+them. With a C compiler (``$CC``, ``cc`` or ``gcc``) the NLP's functions and
+derivatives (``generate_dependencies``) are compiled into a shared library
+that IPOPT calls; without one (or when compiling fails) CasADi's virtual
+machine evaluates them. Both persist across runs in
+:func:`planner.cache.cache_dir` ``/trajopt`` (the compiled library, or the
+serialised solver), keyed by a digest of the structure, the kinematics and
+path graphs, the IPOPT options, the CasADi and Pinocchio versions, the
+compiler and :data:`FORMAT_VERSION`: a change to any of them builds anew.
+The solve is then by IPOPT. Anything but ``Solve_Succeeded`` or
+``Solved_To_Acceptable_Level`` raises :class:`TrajoptError`; after a success
+the limits are re-checked on the ``dt_sample`` grid (relative
+``LIMIT_RTOL``) and the knot deviation from the path is measured with
+Pinocchio, and a violation also raises. :func:`smooth` is the one-call form
+(build or load, then solve) with the common signature of the smoothing
+methods.
 
 Path genericity. ``path.point`` is called with a CasADi symbol; if it
 cannot take one (the project's :class:`~planner.paths.SemicirclePath` uses
@@ -112,15 +124,22 @@ or have a ``casadi_point(s)`` method.
 from __future__ import annotations
 
 import hashlib
+import json
+import os
+import shutil
+import subprocess
+import tempfile
 import time
-from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
+import pinocchio as pin
 from scipy.interpolate import PPoly
 
+from planner.cache import cache_dir
 from planner.ik.polynomial import fit_coefficients
 from planner.obstacles import link_clearances
 from planner.kinematics import SymbolicKinematics, chain_points_function
@@ -236,14 +255,26 @@ def _polynomial_data(waypoints: Waypoints, coefficients, degrees) -> tuple[np.nd
 
 
 # --------------------------------------------------------------------------- build once per structure
-#: parameters of the cached NLP, in the order of the parameter vector ``p`` (sizes in :func:`_build`)
+#: bump when the NLP's formulation changes: persisted solvers of another format are never read
+FORMAT_VERSION = 1
+#: blocks of the parameter vector ``p``, in order
 _PARAMETERS = ("h", "T", "vmax", "amax", "jmax", "r_link", "z_sh", "reach", "direction",
                "w_poly", "w_ref", "q_ref", "a0", "capsules")
+#: blocks of the decision vector ``x``, in order: knot states (scaled), jerks (scaled), path parameters, coefficients
+_VARIABLES = ("q", "v", "a", "j", "sig", "sub", "coef")
+#: blocks of the constraint vector ``g``, in order
+_CONSTRAINTS = ("q_step", "v_step", "a_step", "v_mid", "pos_b1", "pos_b2", "path", "monotone", "clearance")
+#: set to "0" to make the interpreted solver the default (``compiled=None``), e.g. in the test suite
+COMPILE_ENV = "POLYSHAPE_TRAJOPT_COMPILE"
+#: flags of the C compiler for the generated derivatives
+CFLAGS = ("-O1",)
+#: what is written to the cache directory besides the solver
+_AUX = ("pack_x", "unpack_x", "pack_p", "pack_g", "g_blocks", "parts")
 
 
-@dataclass(frozen=True, eq=False)
-class _Structure:
-    """What fixes the NLP's shape (and so its CasADi graph): the cache key's readable part."""
+@dataclass(frozen=True)
+class TrajoptStructure:
+    """What fixes the NLP's shape (and so its CasADi graph); see the module docstring."""
 
     n_knots: int
     nq: int
@@ -254,197 +285,500 @@ class _Structure:
     max_degree: int
     finite_joints: tuple[int, ...]
 
-    def key(self) -> tuple:
-        return (self.n_knots, self.nq, self.n_obstacles, self.path_subsamples, self.clearance_subsamples,
-                self.samples_per_link, self.max_degree, self.finite_joints)
+
+def c_compiler() -> str | None:
+    """The C compiler for the NLP's derivatives: ``$CC``, else ``cc`` or ``gcc`` on the PATH; None without one."""
+    for name in (os.environ.get("CC"), "cc", "gcc"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
 
 
-@dataclass(frozen=True, eq=False)
-class _Problem:
-    """A built NLP: the IPOPT solver and the functions to read its result, all of ``(x, p)``.
-
-    ``lbg``/``ubg`` are the templates of the constraint bounds; the rows that depend on
-    the call's numbers (position limits, clearance) are filled per call.
-    """
-
-    structure: _Structure
-    solver: ca.Function
-    parts: ca.Function
-    g_fun: ca.Function
-    lbg: np.ndarray
-    ubg: np.ndarray
-    rows_pos: tuple[slice, ...]
-    rows_path: slice
-    rows_clear: slice | None
-    param_sizes: dict[str, int]
-    n_variables: int
-    n_constraints: int
-    build_time_s: float
-    uses: list = field(default_factory=lambda: [0])
-
-    def parameters(self, values: dict[str, np.ndarray]) -> np.ndarray:
-        """The parameter vector ``p`` from named values (column-major like ``ca.vec``)."""
-        out = []
-        for name in _PARAMETERS:
-            v = np.asarray(values[name], dtype=float).ravel(order="F")
-            if v.size != self.param_sizes[name]:
-                raise ValueError(f"trajopt: parameter {name} has {v.size} values, the NLP expects {self.param_sizes[name]}")
-            out.append(v)
-        return np.concatenate(out)
+def _compiler_id(cc: str) -> str:
+    try:
+        return subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout.splitlines()[0]
+    except (OSError, IndexError, subprocess.SubprocessError):
+        return cc
 
 
-#: built NLPs by structure key (least recently used first); see :func:`cache_info`
-_CACHE: OrderedDict[tuple, _Problem] = OrderedDict()
-#: how many built NLPs are kept
-CACHE_SIZE = 16
-
-
-def clear_cache() -> None:
-    """Forget every built NLP (the next call of each structure builds again)."""
-    _CACHE.clear()
-
-
-def cache_info() -> list[dict]:
-    """One entry per cached NLP: its structure, build time (s) and how many solves used it."""
-    return [{**{k: getattr(p.structure, k) for k in _Structure.__dataclass_fields__},
-             "build_time_s": p.build_time_s, "uses": p.uses[0]} for p in _CACHE.values()]
-
-
-def _function_key(f: ca.Function) -> str:
-    """A digest of a CasADi function's full serialisation (its exact expression graph)."""
+def _digest(f: ca.Function) -> str:
+    """A digest of a CasADi function's serialisation (its exact expression graph)."""
     return hashlib.sha1(f.serialize().encode()).hexdigest()
 
 
-def _get_problem(arm, point_of: ca.Function, structure: _Structure, opts: dict) -> tuple[_Problem, bool]:
-    """The cached NLP of this structure, arm kinematics, path and solver options, building it if needed.
+def _write_atomic(path: Path, write) -> None:
+    """``write(tmp_name)`` then rename onto ``path`` (concurrent runs never read half a file)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".part")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
-    Returns ``(problem, reused)``.
+
+def _symbolic(chain: ca.Function, point_of: ca.Function, st: TrajoptStructure) -> tuple[dict, dict]:
+    """The NLP of the module docstring as an MX graph over mapped one-instant SX functions.
+
+    Returns ``(nlp, aux)``: ``nlp = {x, p, f, g}`` and the auxiliary functions
+    of :data:`_AUX` (named packing and unpacking of ``x``, ``p`` and ``g``,
+    the constraint blocks and the objective's parts).
     """
-    kin = SymbolicKinematics(arm.model)
-    chain = chain_points_function(kin, arm.tip_frame)
-    key = (structure.key(), _function_key(chain), _function_key(point_of),
-           tuple(sorted((k, repr(v)) for k, v in opts.items())))
-    if key in _CACHE:
-        _CACHE.move_to_end(key)
-        return _CACHE[key], True
-    problem = _build(chain, point_of, structure, opts)
-    _CACHE[key] = problem
-    while len(_CACHE) > CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return problem, False
-
-
-def _build(chain: ca.Function, point_of: ca.Function, st: _Structure, opts: dict) -> _Problem:
-    """Build the NLP of the module docstring with every waypoint-dependent number a parameter."""
-    start = time.perf_counter()
     K, nq, S, Sc = st.n_knots, st.nq, st.path_subsamples, st.clearance_subsamples
-    m_deg, n_obs = st.max_degree, st.n_obstacles
-    sizes = {"h": 1, "T": 1, "vmax": nq, "amax": nq, "jmax": nq, "r_link": 1, "z_sh": 1, "reach": 1,
-             "direction": 1, "w_poly": 1, "w_ref": 1, "q_ref": nq * K, "a0": K, "capsules": 7 * n_obs}
-    par = {name: ca.SX.sym(name, sizes[name]) for name in _PARAMETERS}
+    m_deg, n_obs, spl = st.max_degree, st.n_obstacles, int(st.samples_per_link)
+    p_sizes = {"h": 1, "T": 1, "vmax": nq, "amax": nq, "jmax": nq, "r_link": 1, "z_sh": 1, "reach": 1,
+               "direction": 1, "w_poly": 1, "w_ref": 1, "q_ref": nq * K, "a0": K, "capsules": 7 * n_obs}
+    par = {name: ca.MX.sym(name, p_sizes[name]) for name in _PARAMETERS}
+    p = ca.vertcat(*(par[n] for n in _PARAMETERS))
+    shapes = {"q": (nq, K), "v": (nq, K), "a": (nq, K), "j": (nq, K - 1), "sig": (1, K), "sub": (S, K - 1),
+              "coef": (m_deg, K)}
+    x = ca.MX.sym("x", sum(r * c for r, c in shapes.values()))
+    offs = np.cumsum([0] + [r * c for r, c in shapes.values()]).tolist()
+    blocks = {n: ca.reshape(b, *shapes[n]) for n, b in zip(_VARIABLES, ca.vertsplit(x, offs))}
+    Q, V, A, J, SIG, SUB, COEF = (blocks[n] for n in _VARIABLES)
     h, T, r_link, z_sh, reach = par["h"], par["T"], par["r_link"], par["z_sh"], par["reach"]
-    direction, w_poly, w_ref = par["direction"], par["w_poly"], par["w_ref"]
     q_ref = ca.reshape(par["q_ref"], nq, K)  # column k = knot k (the values are passed as q_ref.T)
-    a0 = par["a0"]
-    caps = ca.reshape(par["capsules"], 7, n_obs) if n_obs else ca.SX(7, 0)  # rows: A (3), B (3), r
-
-    Q = ca.SX.sym("q", nq, K)
-    V = ca.SX.sym("v", nq, K)  # qd / v_max
-    A = ca.SX.sym("a", nq, K)  # qdd / a_max
-    J = ca.SX.sym("j", nq, K - 1)  # jerk / j_max
-    SIG = ca.SX.sym("sig", 1, K)
-    SUB = ca.SX.sym("sub", S, K - 1) if S else ca.SX(0, K - 1)
-    COEF = ca.SX.sym("coef", m_deg, K)  # a1..am of each knot's configuration polynomial
+    caps = ca.reshape(par["capsules"], 7, n_obs) if n_obs else ca.MX(7, 0)  # rows: A (3), B (3), r
     vm, am, jm = par["vmax"], par["amax"], par["jmax"]
-    qd = ca.diag(vm) @ V
-    qdd = ca.diag(am) @ A
-    jk = ca.diag(jm) @ J
+    qd, qdd, jk = ca.diag(vm) @ V, ca.diag(am) @ A, ca.diag(jm) @ J
 
-    g, lbg, ubg = [], [], []
+    # one instant, as small SX functions mapped below
+    qs = ca.SX.sym("q", nq)
+    pts = chain(qs)
+    tip_f = ca.Function("tip", [qs], [pts[:, -1]])
+    caps_s, rl_s = ca.SX.sym("caps", 7, n_obs), ca.SX.sym("r_link")
+    clear_f = ca.Function("clear", [qs, caps_s, rl_s], [link_clearances(pts, caps_s, rl_s, spl)]) if n_obs else None
+    coef_s, a0_s, z_s, reach_s = ca.SX.sym("coef", m_deg), ca.SX.sym("a0"), ca.SX.sym("z_sh"), ca.SX.sym("reach")
+    Xp = ca.cos(qs[0]) * pts[0, 1:] + ca.sin(qs[0]) * pts[1, 1:]
+    Zp = pts[2, 1:] - z_s
+    Pz = a0_s + sum(coef_s[i - 1] * Xp**i for i in range(1, m_deg + 1))
+    poly_f = ca.Function("poly_res", [qs, coef_s, a0_s, z_s, reach_s], [ca.vec(Zp - Pz) / reach_s])
 
-    def add(expr, lb, ub) -> slice:
-        """Append constraints ``lb <= expr <= ub``; returns their rows in ``g``."""
-        first = sum(e.numel() for e in g)
-        expr = ca.vec(expr)
-        g.append(expr)
-        size = expr.numel()
-        lbg.append(np.broadcast_to(np.asarray(lb, float), (size,)).ravel().copy())
-        ubg.append(np.broadcast_to(np.asarray(ub, float), (size,)).ravel().copy())
-        return slice(first, first + size)
+    def at(u: float):
+        """Configurations at ``tau_k + u h`` (0 < u < 1) on every interval, (nq, K-1)."""
+        return Q[:, :-1] + qd[:, :-1] * (u * h) + qdd[:, :-1] * (u * h) ** 2 / 2 + jk * (u * h) ** 3 / 6
 
-    # exact integration of the constant jerk (linear equalities), scaled per joint
+    G = {}
     q0_, v0_, a0_ = Q[:, :-1], qd[:, :-1], qdd[:, :-1]
-    add(q0_ + v0_ * h + a0_ * h**2 / 2 + jk * h**3 / 6 - Q[:, 1:], 0.0, 0.0)
-    add(ca.diag(1.0 / vm) @ (v0_ + a0_ * h + jk * h**2 / 2 - qd[:, 1:]), 0.0, 0.0)
-    add(ca.diag(1.0 / am) @ (a0_ + jk * h - qdd[:, 1:]), 0.0, 0.0)
+    # exact integration of the constant jerk (linear equalities), scaled per joint
+    G["q_step"] = q0_ + v0_ * h + a0_ * h**2 / 2 + jk * h**3 / 6 - Q[:, 1:]
+    G["v_step"] = ca.diag(1.0 / vm) @ (v0_ + a0_ * h + jk * h**2 / 2 - qd[:, 1:])
+    G["a_step"] = ca.diag(1.0 / am) @ (a0_ + jk * h - qdd[:, 1:])
     # velocity: middle Bernstein coefficient of the quadratic qd on every interval
-    add(ca.diag(1.0 / vm) @ (v0_ + a0_ * h / 2), -1.0, 1.0)
-    # position: inner Bernstein coefficients of the cubic q (joints with finite limits; bounds per call)
-    finite = list(st.finite_joints)
-    rows_pos = []
-    if finite:
-        b1 = q0_ + v0_ * h / 3
-        b2 = q0_ + 2 * v0_ * h / 3 + a0_ * h**2 / 6
-        for b in (b1, b2):
-            rows_pos.append(add(b[finite, :], -np.inf, np.inf))
+    G["v_mid"] = ca.diag(1.0 / vm) @ (v0_ + a0_ * h / 2)
+    # position: inner Bernstein coefficients of the cubic q (joints with finite limits)
+    fin = list(st.finite_joints)
+    G["pos_b1"] = (q0_ + v0_ * h / 3)[fin, :] if fin else ca.MX(0, 1)
+    G["pos_b2"] = (q0_ + 2 * v0_ * h / 3 + a0_ * h**2 / 6)[fin, :] if fin else ca.MX(0, 1)
+    # the tip on the path at the interior knots and at the path sub-samples (the end knots are fixed by bounds)
+    inner = Q[:, 1:-1]
+    path = [tip_f.map(K - 2)(inner) - point_of.map(K - 2)(SIG[:, 1:-1])]
+    path += [tip_f.map(K - 1)(at((i + 1) / (S + 1))) - point_of.map(K - 1)(SUB[i, :]) for i in range(S)]
+    G["path"] = ca.vertcat(*(ca.vec(r) for r in path))
+    # monotone path parameter along the trajectory: sig_0, sub_0.., sig_1, ...
+    seq = ca.vertcat(ca.vec(ca.vertcat(SIG[:, :-1], SUB)), SIG[:, -1])
+    G["monotone"] = par["direction"] * (seq[1:] - seq[:-1])
+    if n_obs:
+        clear = [clear_f.map(K - 2)(inner, caps, r_link)]
+        clear += [clear_f.map(K - 1)(at((i + 1) / (Sc + 1)), caps, r_link) for i in range(Sc)]
+        G["clearance"] = ca.vertcat(*(ca.vec(c) for c in clear))
+    else:
+        G["clearance"] = ca.MX(0, 1)
+    G = {n: ca.vec(G[n]) for n in _CONSTRAINTS}
+    g = ca.vertcat(*G.values())
 
-    # instants with path and clearance constraints: the knots, and interior
-    # sub-samples (``path_subsamples`` with the path equality, ``clearance_subsamples``
-    # with the clearance). The first and last knot are fixed by bounds and checked
-    # in smooth(): constraints on them would be constant rows, which make the equality
-    # Jacobian rank deficient.
-    cache: dict[tuple[int, int, int], ca.SX] = {}
-
-    def chain_at(k: int, i: int, n_sub: int) -> ca.SX:
-        """Chain points at ``tau_k + h i / (n_sub + 1)``."""
-        key = (k, i, n_sub) if i else (k, 0, 0)
-        if key not in cache:
-            u = h * i / (n_sub + 1)
-            qu = Q[:, k] + qd[:, k] * u + qdd[:, k] * u**2 / 2 + jk[:, k] * u**3 / 6 if i else Q[:, k]
-            cache[key] = chain(qu)
-        return cache[key]
-
-    path_res = [chain_at(k, 0, 0)[:, -1] - point_of(SIG[0, k]) for k in range(1, K - 1)]
-    path_res += [chain_at(k, i + 1, S)[:, -1] - point_of(SUB[i, k]) for k in range(K - 1) for i in range(S)]
-    clear_points = [chain_at(k, 0, 0) for k in range(1, K - 1)]
-    clear_points += [chain_at(k, i + 1, Sc) for k in range(K - 1) for i in range(Sc)]
-    clear = [link_clearances(pts, caps, r_link, int(st.samples_per_link)) for pts in clear_points] if n_obs else []
-    rows_path = add(ca.vertcat(*path_res), 0.0, 0.0)
-    # monotone path parameter along the trajectory
-    seq = []
-    for k in range(K - 1):
-        seq.append(SIG[0, k])
-        seq.extend(SUB[i, k] for i in range(S))
-    seq.append(SIG[0, K - 1])
-    seq = ca.vertcat(*seq)
-    add(direction * (seq[1:] - seq[:-1]), 0.0, np.inf)
-    rows_clear = add(ca.vertcat(*clear), -np.inf, np.inf) if clear else None  # lower bound per call
-
-    # objective
     f_jerk = ca.sumsqr(J) * h / (T * nq)
-    res = []
-    for k in range(K):
-        pts = chain_at(k, 0, 0)
-        c0, s0 = ca.cos(Q[0, k]), ca.sin(Q[0, k])
-        X = c0 * pts[0, 1:] + s0 * pts[1, 1:]
-        Z = pts[2, 1:] - z_sh
-        Pz = a0[k] + sum(COEF[i - 1, k] * X**i for i in range(1, m_deg + 1))
-        res.append(ca.vec(Z - Pz) / reach)
-    res = ca.vertcat(*res)
-    f_poly = ca.sumsqr(res) / res.numel()
+    res = poly_f.map(K)(Q, COEF, ca.reshape(par["a0"], 1, K), z_sh, reach)
+    f_poly = ca.sumsqr(res) / (res.shape[0] * K)
     f_ref = ca.sumsqr(Q - q_ref) / (K * nq)
-    f = f_jerk + w_poly * f_poly + w_ref * f_ref
+    f = f_jerk + par["w_poly"] * f_poly + par["w_ref"] * f_ref
 
-    x = ca.vertcat(ca.vec(Q), ca.vec(V), ca.vec(A), ca.vec(J), ca.vec(SIG), ca.vec(SUB), ca.vec(COEF))
-    p = ca.vertcat(*(par[name] for name in _PARAMETERS))
-    G = ca.vertcat(*g)
-    solver = ca.nlpsol("trajopt", "ipopt", {"x": x, "f": f, "g": G, "p": p}, opts)
-    parts = ca.Function("parts", [x, p], [f_jerk, f_poly, f_ref])
-    g_fun = ca.Function("g", [x, p], [G])
-    return _Problem(structure=st, solver=solver, parts=parts, g_fun=g_fun, lbg=np.concatenate(lbg),
-                    ubg=np.concatenate(ubg), rows_pos=tuple(rows_pos), rows_path=rows_path, rows_clear=rows_clear,
-                    param_sizes=sizes, n_variables=int(x.numel()), n_constraints=int(G.numel()),
-                    build_time_s=time.perf_counter() - start)
+    xb = {n: ca.MX.sym(n, *shapes[n]) for n in _VARIABLES}
+    gb = {n: ca.MX.sym(n, G[n].shape[0]) for n in _CONSTRAINTS}
+    aux = {
+        "pack_x": ca.Function("pack_x", list(xb.values()), [ca.vertcat(*(ca.vec(b) for b in xb.values()))],
+                              list(_VARIABLES), ["x"]),
+        "unpack_x": ca.Function("unpack_x", [x], [blocks[n] for n in _VARIABLES], ["x"], list(_VARIABLES)),
+        "pack_p": ca.Function("pack_p", [par[n] for n in _PARAMETERS], [p], list(_PARAMETERS), ["p"]),
+        "pack_g": ca.Function("pack_g", list(gb.values()), [ca.vertcat(*gb.values())], list(_CONSTRAINTS), ["g"]),
+        "g_blocks": ca.Function("g_blocks", [x, p], list(G.values()), ["x", "p"], list(_CONSTRAINTS)),
+        "parts": ca.Function("parts", [x, p], [f_jerk, f_poly, f_ref], ["x", "p"], ["jerk", "polynomial", "reference"]),
+    }
+    return {"x": x, "p": p, "f": f, "g": g}, aux
+
+
+class TrajectoryOptimizer:
+    """Build once per problem structure, solve many times: the whole-trajectory NLP of the module docstring.
+
+    Args:
+        arm: the N-link planar arm (:func:`robots.nlink_arm`); its Pinocchio
+            model gives the CasADi forward kinematics.
+        path: the task path (``point(s)``, see :func:`symbolic_path_point`).
+        n_knots: ``K`` (at least 4).
+        n_obstacles: number of obstacle capsules the solves will pass.
+        path_subsamples, clearance_subsamples, samples_per_link: as for :func:`smooth`.
+        max_degree: highest configuration-polynomial degree of the waypoints (3: one critical point).
+        finite_joints: joints with finite position limits (default: those of ``arm.limits``).
+        max_iter, solver_options: IPOPT settings (``solver_options`` are passed as ``ipopt.*``).
+        compiled: compile the NLP's functions and derivatives with the C
+            compiler (default: when :func:`c_compiler` finds one and
+            ``$POLYSHAPE_TRAJOPT_COMPILE`` is not ``0``); falls back to
+            CasADi's virtual machine when there is no compiler or compiling fails.
+        persist: read and write built solvers in :func:`planner.cache.cache_dir` ``/trajopt``.
+        check_at: path parameters where the CasADi path must reproduce ``path.point``.
+
+    Attributes:
+        structure: the :class:`TrajoptStructure`.
+        compiled: whether IPOPT calls compiled code.
+        loaded: whether the solver came from the cache directory.
+        build_time_s: wall time of the construction (build or load), s.
+        uses: solves so far.
+    """
+
+    def __init__(self, arm, path, *, n_knots: int = DEFAULT_KNOTS, n_obstacles: int = 0, path_subsamples: int = 0,
+                 clearance_subsamples: int = 1, samples_per_link: int = 9, max_degree: int = 3,
+                 finite_joints: Sequence[int] | None = None, max_iter: int = 1000, solver_options: dict | None = None,
+                 compiled: bool | None = None, persist: bool = True, check_at: Sequence[float] = (0.0,)):
+        start = time.perf_counter()
+        if arm is None or path is None:
+            raise ValueError("TrajectoryOptimizer needs the arm (forward kinematics) and the task path")
+        if not getattr(arm, "is_planar_chain", False):
+            raise ValueError("trajopt needs an N-link planar arm (robots.nlink_arm)")
+        if int(n_knots) < 4:
+            raise ValueError(f"n_knots must be >= 4, got {n_knots}")
+        if int(path_subsamples) < 0 or int(clearance_subsamples) < 0:
+            raise ValueError("path_subsamples and clearance_subsamples must be >= 0")
+        if int(samples_per_link) < 2:
+            raise ValueError("samples_per_link must be >= 2")
+        lo, hi = np.asarray(arm.limits.lower, float), np.asarray(arm.limits.upper, float)
+        if finite_joints is None:
+            finite_joints = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi))
+        self.arm, self.path = arm, path
+        self.structure = TrajoptStructure(
+            n_knots=int(n_knots), nq=int(arm.nq), n_obstacles=int(n_obstacles), path_subsamples=int(path_subsamples),
+            clearance_subsamples=int(clearance_subsamples), samples_per_link=int(samples_per_link),
+            max_degree=int(max_degree), finite_joints=tuple(int(j) for j in finite_joints))
+        self.options = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": int(max_iter),
+            "ipopt.tol": 1e-6,
+            "ipopt.constr_viol_tol": 1e-9,
+            "ipopt.acceptable_tol": 1e-4,
+            "ipopt.acceptable_constr_viol_tol": 1e-8,
+            "ipopt.acceptable_iter": 10,
+            "error_on_fail": False,
+        }
+        self.options.update({(k if k.startswith("ipopt.") else f"ipopt.{k}"): v
+                             for k, v in (solver_options or {}).items()})
+        self.point_of = symbolic_path_point(path, check_at)
+        self._chain = chain_points_function(SymbolicKinematics(arm.model), arm.tip_frame)
+        cc = c_compiler()
+        if compiled is None:  # default: compile when a compiler exists, unless $POLYSHAPE_TRAJOPT_COMPILE=0
+            compiled = os.environ.get(COMPILE_ENV, "1") != "0"
+        want_compiled = bool(compiled)
+        if want_compiled and cc is None:
+            want_compiled = False
+        self.compile_error: str | None = None
+        self.key = self._key(want_compiled, cc)
+        folder = cache_dir("trajopt") if persist else None
+        self.loaded = False
+        self.compiled = False
+        if folder is not None and self._load(folder, want_compiled):
+            self.loaded = True
+        else:
+            self._build(folder, want_compiled, cc)
+        self.uses = 0
+        self.build_time_s = time.perf_counter() - start
+
+    # ------------------------------------------------------------------ build / load
+    def _key(self, compiled: bool, cc: str | None) -> str:
+        parts = {
+            "format": FORMAT_VERSION, "structure": asdict(self.structure), "chain": _digest(self._chain),
+            "path": _digest(self.point_of), "options": sorted((k, repr(v)) for k, v in self.options.items()),
+            "casadi": ca.__version__, "pinocchio": pin.__version__,
+            "compiler": _compiler_id(cc) if compiled and cc else None,
+        }
+        return hashlib.sha1(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:20]
+
+    def _files(self, folder: Path, compiled: bool) -> dict[str, Path]:
+        files = {name: folder / f"{self.key}.{name}.casadi" for name in _AUX}
+        files["solver"] = folder / (f"{self.key}.nlp.so" if compiled else f"{self.key}.solver.casadi")
+        files["meta"] = folder / f"{self.key}.json"
+        return files
+
+    def _load(self, folder: Path, compiled: bool) -> bool:
+        files = self._files(folder, compiled)
+        if not all(f.exists() for f in files.values()):
+            return False
+        try:
+            meta = json.loads(files["meta"].read_text())
+            aux = {name: ca.Function.load(str(files[name])) for name in _AUX}
+            solver = (ca.nlpsol("trajopt", "ipopt", str(files["solver"]), self.options) if compiled
+                      else ca.Function.load(str(files["solver"])))
+        except Exception:  # a damaged or foreign entry: build anew
+            return False
+        self._set(solver, aux, meta["n_variables"], meta["n_constraints"], compiled)
+        self.original_build_time_s = float(meta.get("build_time_s", float("nan")))
+        return True
+
+    def _build(self, folder: Path | None, compiled: bool, cc: str | None) -> None:
+        start = time.perf_counter()
+        nlp, aux = _symbolic(self._chain, self.point_of, self.structure)
+        solver = ca.nlpsol("trajopt", "ipopt", nlp, self.options)
+        n_x, n_g = int(nlp["x"].numel()), int(nlp["g"].numel())
+        so = None
+        if compiled:
+            try:
+                so = self._compile(solver, cc, folder)
+                solver = ca.nlpsol("trajopt", "ipopt", str(so), self.options)
+            except Exception as e:  # noqa: BLE001 - any compiler trouble: interpreted fallback
+                self.compile_error = f"{type(e).__name__}: {e}"[:500]
+                so, compiled = None, False
+        self._set(solver, aux, n_x, n_g, compiled)
+        self.original_build_time_s = time.perf_counter() - start
+        if folder is None:
+            return
+        files = self._files(folder, compiled)
+        try:
+            for name in _AUX:
+                _write_atomic(files[name], lambda tmp, f=aux[name]: f.save(tmp))
+            if not compiled:
+                _write_atomic(files["solver"], lambda tmp: solver.save(tmp))
+            meta = {"structure": asdict(self.structure), "n_variables": n_x, "n_constraints": n_g,
+                    "build_time_s": self.original_build_time_s, "compiled": compiled,
+                    "casadi": ca.__version__, "pinocchio": pin.__version__, "format": FORMAT_VERSION}
+            _write_atomic(files["meta"], lambda tmp: Path(tmp).write_text(json.dumps(meta, indent=1)))
+        except (OSError, RuntimeError):
+            pass  # not persisted: the next run builds again
+
+    def _compile(self, solver: ca.Function, cc: str, folder: Path | None) -> Path:
+        """The NLP's functions and derivatives as C, compiled into a shared library (in ``folder`` or a temp dir)."""
+        work = Path(tempfile.mkdtemp(prefix="trajopt-cc-"))
+        try:
+            c_file = work / f"trajopt_{self.key}.c"
+            cwd = os.getcwd()
+            os.chdir(work)  # generate_dependencies takes a bare file name and writes into the working directory
+            try:
+                solver.generate_dependencies(c_file.name, {"with_header": False})
+            finally:
+                os.chdir(cwd)
+            out_dir = folder if folder is not None else Path(tempfile.mkdtemp(prefix="trajopt-so-"))
+            so = out_dir / f"{self.key}.nlp.so"
+            tmp_so = work / so.name
+            subprocess.run([cc, *CFLAGS, "-fPIC", "-shared", str(c_file), "-o", str(tmp_so), "-lm"],
+                           check=True, capture_output=True, timeout=900)
+            shutil.move(str(tmp_so), str(so))
+            return so
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+
+    def _set(self, solver, aux, n_x, n_g, compiled) -> None:
+        self.solver, self.n_variables, self.n_constraints, self.compiled = solver, n_x, n_g, compiled
+        self._pack_x, self._unpack_x, self._pack_p = aux["pack_x"], aux["unpack_x"], aux["pack_p"]
+        self._pack_g, self._g_blocks, self._parts = aux["pack_g"], aux["g_blocks"], aux["parts"]
+        self._g_sizes = {n: self._pack_g.size1_in(i) for i, n in enumerate(_CONSTRAINTS)}
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, waypoints: Waypoints, limits: JointLimits, *, dt_sample: float = 1e-3, obstacles: Sequence = (),
+              clearance: float = 0.0, polynomial_weight: float = 1e3, reference_weight: float = 1e-2,
+              duration: float | None = None, coefficients: Sequence | None = None,
+              degrees: Sequence[int] | None = None) -> Trajectory:
+        """Solve for ``waypoints`` within ``limits`` (see :func:`smooth` for the arguments and ``info``).
+
+        Raises:
+            ValueError: inputs that do not fit the built structure, end waypoints off the path.
+            TrajoptError: IPOPT failed, or the result fails the independent checks.
+        """
+        check_inputs(waypoints, limits, dt_sample)
+        st, arm, path = self.structure, self.arm, self.path
+        if arm.nq != waypoints.nq:
+            raise ValueError(f"arm has {arm.nq} joints, the waypoints {waypoints.nq}")
+        if polynomial_weight < 0 or reference_weight < 0:
+            raise ValueError("weights must be >= 0")
+        if not np.isfinite(clearance):
+            raise ValueError("clearance must be finite")
+        start = time.perf_counter()
+        K, nq, S = st.n_knots, st.nq, st.path_subsamples
+        vmax = np.asarray(limits.velocity, float)
+        amax = np.asarray(limits.acceleration, float)
+        jmax = np.asarray(limits.jerk, float)
+        lo = np.asarray(limits.lower, float)
+        hi = np.asarray(limits.upper, float)
+        finite = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi))
+        if tuple(int(j) for j in finite) != st.finite_joints:
+            raise ValueError(f"trajopt: joints with finite limits {finite.tolist()} differ from the built "
+                             f"structure's {list(st.finite_joints)}")
+        capsules = _capsules(obstacles)
+        if len(capsules) != st.n_obstacles:
+            raise ValueError(f"trajopt: built for {st.n_obstacles} obstacle(s), got {len(capsules)}")
+        nominal = float(waypoints.t[-1] - waypoints.t[0])
+        T = default_duration(waypoints, vmax) if duration is None else float(duration)
+        if not (np.isfinite(T) and T > 0):
+            raise ValueError(f"duration must be positive, got {duration}")
+        h = T / (K - 1)
+        if dt_sample > h:
+            raise ValueError(f"dt_sample ({dt_sample} s) must not exceed the knot step ({h} s)")
+        s_first, s_last = float(waypoints.s[0]), float(waypoints.s[-1])
+        for label, q_end, s_end in (("first", waypoints.q[0], s_first), ("last", waypoints.q[-1], s_last)):
+            gap = float(np.linalg.norm(arm.tip_position(q_end) - np.asarray(path.point(s_end), float)))
+            if gap > ENDPOINT_TOL:
+                raise ValueError(f"trajopt: the {label} waypoint's tip is {gap:.3g} m from path.point(s) "
+                                 f"(> {ENDPOINT_TOL} m)")
+        direction = 1.0 if s_last >= s_first else -1.0
+        s_lo, s_hi = min(s_first, s_last), max(s_first, s_last)
+
+        # references at the knots (nominal time of each knot)
+        tau = np.arange(K) * h
+        t_nom = waypoints.t[0] + tau * (nominal / T)
+        q_ref = np.column_stack([np.interp(t_nom, waypoints.t, waypoints.q[:, j]) for j in range(nq)])
+        nearest = np.clip(np.rint((t_nom - waypoints.t[0]) / waypoints.dt).astype(int), 0, waypoints.n - 1)
+        deg_wp, fixed_coef = _polynomial_data(waypoints, coefficients, degrees)
+        deg_k = deg_wp[nearest]
+        m_deg = st.max_degree
+        if int(np.max(deg_wp)) != m_deg:
+            raise ValueError(f"trajopt: the waypoints' highest polynomial degree {int(np.max(deg_wp))} differs "
+                             f"from the built structure's {m_deg}")
+        a0_k = fixed_coef[nearest, 0] if fixed_coef is not None else np.zeros(K)
+        cap_values = np.array([np.concatenate([A, B, [r]]) for A, B, r in capsules]).reshape(-1, 7).T
+        p_val = self._pack_p(
+            h=h, T=T, vmax=vmax, amax=amax, jmax=jmax, r_link=float(arm.link_radius),
+            z_sh=float(arm.shoulder_height), reach=float(arm.reach), direction=direction,
+            w_poly=float(polynomial_weight), w_ref=float(reference_weight), q_ref=q_ref.ravel(), a0=a0_k,
+            capsules=cap_values.ravel(order="F"))["p"]
+
+        # constraint bounds by block
+        zeros = {n: np.zeros(self._g_sizes[n]) for n in _CONSTRAINTS}
+        lb_pos, ub_pos = np.tile(lo[finite], K - 1), np.tile(hi[finite], K - 1)
+        lbg = self._pack_g(**{**zeros, "v_mid": -1.0 + zeros["v_mid"], "pos_b1": lb_pos, "pos_b2": lb_pos,
+                              "clearance": float(clearance) + zeros["clearance"]})["g"]
+        ubg = self._pack_g(**{**zeros, "v_mid": 1.0 + zeros["v_mid"], "pos_b1": ub_pos, "pos_b2": ub_pos,
+                              "monotone": np.inf + zeros["monotone"], "clearance": np.inf + zeros["clearance"]})["g"]
+        # variable bounds by block (columns = knots)
+        q_lo = np.tile(np.where(np.isfinite(lo), lo, -np.inf)[:, None], (1, K))
+        q_hi = np.tile(np.where(np.isfinite(hi), hi, np.inf)[:, None], (1, K))
+        q_lo[:, 0] = q_hi[:, 0] = waypoints.q[0]
+        q_lo[:, -1] = q_hi[:, -1] = waypoints.q[-1]
+        rest_lo, rest_hi = -np.ones((nq, K)), np.ones((nq, K))
+        rest_lo[:, [0, -1]] = rest_hi[:, [0, -1]] = 0.0
+        sig_lo, sig_hi = np.full((1, K), s_lo), np.full((1, K), s_hi)
+        sig_lo[0, 0] = sig_hi[0, 0] = s_first
+        sig_lo[0, -1] = sig_hi[0, -1] = s_last
+        # polynomial coefficients: free up to each knot's degree (zero above it), or fixed to the given ones
+        if fixed_coef is not None:
+            width = fixed_coef.shape[1]
+            c_fix = np.zeros((m_deg, K))
+            c_fix[: width - 1, :] = fixed_coef[nearest, 1:].T
+            c_lo = c_hi = c_ws = c_fix
+        else:
+            free = np.arange(m_deg)[:, None] < deg_k[None, :]  # (m, K)
+            c_lo, c_hi = np.where(free, -np.inf, 0.0), np.where(free, np.inf, 0.0)
+            c_ws = np.zeros((m_deg, K))
+            for k in range(K):
+                c_ws[: deg_k[k], k] = fit_coefficients(arm, q_ref[k], int(deg_k[k]))[1:]
+        lbx = self._pack_x(q=q_lo, v=rest_lo, a=rest_lo, j=-np.ones((nq, K - 1)), sig=sig_lo,
+                           sub=np.full((S, K - 1), s_lo), coef=c_lo)["x"]
+        ubx = self._pack_x(q=q_hi, v=rest_hi, a=rest_hi, j=np.ones((nq, K - 1)), sig=sig_hi,
+                           sub=np.full((S, K - 1), s_hi), coef=c_hi)["x"]
+
+        # warm start: waypoints at the knots, finite differences clipped to the limits
+        qd_ws = np.clip(np.gradient(q_ref, h, axis=0) / vmax, -1, 1)
+        qd_ws[[0, -1]] = 0.0
+        qdd_ws = np.clip(np.gradient(qd_ws * vmax, h, axis=0) / amax, -1, 1)
+        qdd_ws[[0, -1]] = 0.0
+        j_ws = np.clip(np.diff(qdd_ws * amax, axis=0) / h / jmax, -1, 1)
+        s_knots = np.interp(t_nom, waypoints.t, waypoints.s)
+        t_sub = waypoints.t[0] + (tau[:-1, None] + h * np.arange(1, S + 1)[None, :] / (S + 1)) * (nominal / T)
+        s_sub = np.interp(t_sub, waypoints.t, waypoints.s).T  # (S, K-1)
+        x0 = self._pack_x(q=q_ref.T, v=qd_ws.T, a=qdd_ws.T, j=j_ws.T, sig=s_knots[None, :], sub=s_sub,
+                          coef=c_ws)["x"]
+        x0 = np.clip(np.asarray(x0).ravel(), np.asarray(lbx).ravel(), np.asarray(ubx).ravel())
+
+        # ---------------------------------------------------------------- solve
+        t_solve = time.perf_counter()
+        sol = self.solver(x0=x0, p=p_val, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        solve_time = time.perf_counter() - t_solve
+        self.uses += 1
+        stats = self.solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        xs = sol["x"]
+        info = {
+            "status": status,
+            "iterations": int(stats.get("iter_count", 0)),
+            "objective": float(sol["f"]),
+            "n_knots": K,
+            "path_subsamples": S,
+            "clearance_subsamples": st.clearance_subsamples,
+            "duration_s": T,
+            "nominal_duration_s": nominal,
+            "solve_time_s": solve_time,
+            "compiled": self.compiled,
+            "solver_loaded": self.loaded,
+            "solver_build_time_s": self.build_time_s,
+            "solver_uses": self.uses,
+            "n_variables": self.n_variables,
+            "n_constraints": self.n_constraints,
+        }
+        if self.compile_error:
+            info["compile_error"] = self.compile_error
+        parts = self._parts(x=xs, p=p_val)
+        info.update(objective_jerk=float(parts["jerk"]),
+                    objective_polynomial=float(polynomial_weight) * float(parts["polynomial"]),
+                    objective_reference=float(reference_weight) * float(parts["reference"]))
+        if status not in ACCEPTED:
+            raise TrajoptError(f"trajopt: IPOPT did not converge ({status}, {info['iterations']} iterations); "
+                               "try a longer duration, more knots or a smaller clearance", status,
+                               {**info, "x": np.asarray(xs).ravel()})
+
+        # ---------------------------------------------------------------- result
+        var = {k: np.asarray(v) for k, v in self._unpack_x(x=xs).items()}  # (rows, knots) each
+        q_k = var["q"].T.copy()
+        qd_k = var["v"].T * vmax
+        qdd_k = var["a"].T * amax
+        j_k = var["j"].T * jmax
+        sig_k = var["sig"].ravel()
+        # the knot values come from the solver; the polynomial pieces are rebuilt from
+        # (q_k, qd_k, qdd_k, j_k) so that the samples are continuous to rounding
+        q_k[0], q_k[-1] = waypoints.q[0], waypoints.q[-1]
+        c = np.stack([j_k / 6, qdd_k[:-1] / 2, qd_k[:-1], q_k[:-1]])  # (4, K-1, nq), descending powers
+        breaks = waypoints.t[0] + tau
+        breaks[-1] = waypoints.t[0] + T
+        pp = PPoly(c, breaks, extrapolate=False)
+        traj = Trajectory.from_ppoly(pp, dt_sample, method="trajopt")
+        gb = {k: np.asarray(v).ravel() for k, v in self._g_blocks(x=xs, p=p_val).items()}
+        knot_dev = max(float(np.linalg.norm(arm.tip_position(q_k[k]) - np.asarray(path.point(sig_k[k]), float)))
+                       for k in range(K))
+        ratios = {
+            "peak_velocity_ratio": float(np.max(np.abs(traj.qd) / vmax)),
+            "peak_acceleration_ratio": float(np.max(np.abs(traj.qdd) / amax)),
+            "peak_jerk_ratio": float(np.max(np.abs(traj.qddd) / jmax)),
+        }
+        info.update(ratios)
+        info["knot_path_deviation_max_m"] = knot_dev
+        info["model_clearance_min_m"] = float(np.min(gb["clearance"])) if gb["clearance"].size else float("inf")
+        info["path_residual_max_m"] = float(np.max(np.abs(gb["path"]))) if gb["path"].size else 0.0
+        # landing: the pieces integrate to the next knot up to the equality tolerance
+        end_gap = float(np.max(np.abs(pp(breaks[-1]) - waypoints.q[-1])))
+        info["end_gap_rad"] = end_gap
+        problems = [f"{k} {v:.9g} > 1" for k, v in ratios.items() if v > 1 + LIMIT_RTOL]
+        qs = traj.q
+        fin = np.isfinite(lo) & np.isfinite(hi)
+        if np.any(qs[:, fin] < lo[fin] - LIMIT_RTOL) or np.any(qs[:, fin] > hi[fin] + LIMIT_RTOL):
+            problems.append("position limits")
+        if knot_dev > KNOT_DEVIATION_TOL:
+            problems.append(f"knot path deviation {knot_dev:.3g} m > {KNOT_DEVIATION_TOL} m")
+        if gb["clearance"].size and info["model_clearance_min_m"] < clearance - 1e-7:
+            problems.append(f"model clearance {info['model_clearance_min_m']:.6g} m < {clearance} m")
+        if end_gap > 1e-7:
+            problems.append(f"end gap {end_gap:.3g} rad")
+        if problems:
+            raise TrajoptError(f"trajopt: IPOPT reported {status} but the result fails its checks: "
+                               f"{'; '.join(problems)}", "check_failed", info)
+        info["compute_s"] = time.perf_counter() - start
+        return Trajectory(t=traj.t, q=traj.q, qd=traj.qd, qdd=traj.qdd, qddd=traj.qddd, method="trajopt",
+                          compute_time_s=info["compute_s"], info=info, pp=pp)
 
 
 def smooth(
@@ -467,9 +801,15 @@ def smooth(
     degrees: Sequence[int] | None = None,
     max_iter: int = 1000,
     solver_options: dict | None = None,
+    compiled: bool | None = None,
     **options,
 ) -> Trajectory:
     """Minimum-jerk whole-trajectory optimisation with the tip on ``path`` (see module docstring).
+
+    The one-call form: a :class:`TrajectoryOptimizer` of the waypoints'
+    structure (loaded from the cache directory when it was built before),
+    then one solve. Code that solves the same structure repeatedly should
+    keep the optimizer instead.
 
     Args:
         arm: the N-link planar arm (:func:`robots.nlink_arm`), required: its
@@ -488,16 +828,16 @@ def smooth(
         coefficients: optional per-waypoint IK polynomial coefficients (lowest order first).
         degrees: optional per-waypoint polynomial degree for the fitted polynomials.
         max_iter, solver_options: IPOPT settings (``solver_options`` are passed as ``ipopt.*``).
+        compiled: see :class:`TrajectoryOptimizer`.
 
     ``info``: ``status``, ``iterations``, ``objective``, ``objective_jerk``,
     ``objective_polynomial``, ``objective_reference``, ``n_knots``,
-    ``duration_s``, ``nominal_duration_s``, ``build_time_s`` (this call's NLP
-    lookup and, when not reused, build), ``solve_time_s``, ``solver_reused``,
-    ``solver_build_time_s`` (when the cached NLP was built), ``solver_uses``,
-    ``knot_path_deviation_max_m``,
-    ``model_clearance_min_m`` (of the smooth model, at the constrained
-    instants; inf without obstacles), ``peak_velocity_ratio``,
-    ``peak_acceleration_ratio``, ``peak_jerk_ratio``.
+    ``duration_s``, ``nominal_duration_s``, ``build_time_s`` (this call's
+    construction: build, or load from the cache directory), ``solve_time_s``,
+    ``compiled``, ``solver_loaded``, ``solver_build_time_s``, ``solver_uses``,
+    ``knot_path_deviation_max_m``, ``model_clearance_min_m`` (of the smooth
+    model, at the constrained instants; inf without obstacles),
+    ``peak_velocity_ratio``, ``peak_acceleration_ratio``, ``peak_jerk_ratio``.
 
     Raises:
         ValueError: missing ``arm``/``path``, malformed options, end waypoints off the path.
@@ -515,210 +855,25 @@ def smooth(
     K = DEFAULT_KNOTS if n_knots is None else int(n_knots)
     if K < 4:
         raise ValueError(f"n_knots must be >= 4, got {n_knots}")
-    S = int(path_subsamples)
-    Sc = int(clearance_subsamples)
-    if S < 0 or Sc < 0:
-        raise ValueError("path_subsamples and clearance_subsamples must be >= 0")
-    if int(samples_per_link) < 2:
-        raise ValueError("samples_per_link must be >= 2")
     if polynomial_weight < 0 or reference_weight < 0:
         raise ValueError("weights must be >= 0")
     if not np.isfinite(clearance):
         raise ValueError("clearance must be finite")
-
     start = time.perf_counter()
-    nq = waypoints.nq
-    vmax = np.asarray(limits.velocity, float)
-    amax = np.asarray(limits.acceleration, float)
-    jmax = np.asarray(limits.jerk, float)
-    lo = np.asarray(limits.lower, float)
-    hi = np.asarray(limits.upper, float)
-    nominal = float(waypoints.t[-1] - waypoints.t[0])
-    T = default_duration(waypoints, vmax) if duration is None else float(duration)
-    if not (np.isfinite(T) and T > 0):
-        raise ValueError(f"duration must be positive, got {duration}")
-    h = T / (K - 1)
-    if dt_sample > h:
-        raise ValueError(f"dt_sample ({dt_sample} s) must not exceed the knot step ({h} s)")
-    capsules = _capsules(obstacles)
+    deg_wp, _ = _polynomial_data(waypoints, coefficients, degrees)
+    lo, hi = np.asarray(limits.lower, float), np.asarray(limits.upper, float)
     s_first, s_last = float(waypoints.s[0]), float(waypoints.s[-1])
-    point_of = symbolic_path_point(path, (s_first, 0.5 * (s_first + s_last), s_last))
-    for label, q_end, s_end in (("first", waypoints.q[0], s_first), ("last", waypoints.q[-1], s_last)):
-        gap = float(np.linalg.norm(arm.tip_position(q_end) - np.asarray(path.point(s_end), float)))
-        if gap > ENDPOINT_TOL:
-            raise ValueError(f"trajopt: the {label} waypoint's tip is {gap:.3g} m from path.point(s) (> {ENDPOINT_TOL} m)")
-    direction = 1.0 if s_last >= s_first else -1.0
-    s_lo, s_hi = min(s_first, s_last), max(s_first, s_last)
-
-    # references at the knots (nominal time of each knot)
-    tau = np.arange(K) * h
-    t_nom = waypoints.t[0] + tau * (nominal / T)
-    q_ref = np.column_stack([np.interp(t_nom, waypoints.t, waypoints.q[:, j]) for j in range(nq)])
-    nearest = np.clip(np.rint((t_nom - waypoints.t[0]) / waypoints.dt).astype(int), 0, waypoints.n - 1)
-    deg_wp, fixed_coef = _polynomial_data(waypoints, coefficients, degrees)
-    deg_k = deg_wp[nearest]
-    m_deg = int(np.max(deg_wp))
-
-    # ---------------------------------------------------------------- the NLP: built once per structure
-    opts = {
-        "ipopt.print_level": 0,
-        "print_time": False,
-        "ipopt.sb": "yes",
-        "ipopt.max_iter": int(max_iter),
-        "ipopt.tol": 1e-6,
-        "ipopt.constr_viol_tol": 1e-9,
-        "ipopt.acceptable_tol": 1e-4,
-        "ipopt.acceptable_constr_viol_tol": 1e-8,
-        "ipopt.acceptable_iter": 10,
-        "error_on_fail": False,
-    }
-    opts.update({(k if k.startswith("ipopt.") else f"ipopt.{k}"): v for k, v in (solver_options or {}).items()})
-    finite = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi))
-    structure = _Structure(n_knots=K, nq=nq, n_obstacles=len(capsules), path_subsamples=S,
-                           clearance_subsamples=Sc, samples_per_link=int(samples_per_link), max_degree=m_deg,
-                           finite_joints=tuple(int(j) for j in finite))
-    t_build = time.perf_counter()
-    problem, reused = _get_problem(arm, point_of, structure, opts)
-    build_time = time.perf_counter() - t_build  # the lookup (and the build, when not reused)
-    problem.uses[0] += 1
-    a0_k = fixed_coef[nearest, 0] if fixed_coef is not None else np.zeros(K)
-    cap_values = np.array([np.concatenate([Acap, Bcap, [r]]) for Acap, Bcap, r in capsules]).T.reshape(7, len(capsules))
-    p_val = problem.parameters({
-        "h": h, "T": T, "vmax": vmax, "amax": amax, "jmax": jmax, "r_link": float(arm.link_radius),
-        "z_sh": float(arm.shoulder_height), "reach": float(arm.reach), "direction": direction,
-        "w_poly": float(polynomial_weight), "w_ref": float(reference_weight), "q_ref": q_ref.T, "a0": a0_k,
-        "capsules": cap_values,
-    })
-    lbg_all, ubg_all = problem.lbg.copy(), problem.ubg.copy()
-    for rows in problem.rows_pos:
-        lbg_all[rows] = np.tile(lo[finite], K - 1)
-        ubg_all[rows] = np.tile(hi[finite], K - 1)
-    rows_path, rows_clear = problem.rows_path, problem.rows_clear
-    n_clear = 0 if rows_clear is None else rows_clear.stop - rows_clear.start
-    if n_clear:
-        lbg_all[rows_clear] = float(clearance)
-    # bounds (column-major vec: joint index fastest)
-    qlo = np.tile(np.where(np.isfinite(lo), lo, -np.inf), K)
-    qhi = np.tile(np.where(np.isfinite(hi), hi, np.inf), K)
-    qlo[:nq] = qhi[:nq] = waypoints.q[0]
-    qlo[-nq:] = qhi[-nq:] = waypoints.q[-1]
-    vlo, vhi = -np.ones(nq * K), np.ones(nq * K)
-    for arr in (vlo, vhi):
-        arr[:nq] = 0.0
-        arr[-nq:] = 0.0
-    alo, ahi = vlo.copy(), vhi.copy()
-    jlo, jhi = -np.ones(nq * (K - 1)), np.ones(nq * (K - 1))
-    slo, shi = np.full(K, s_lo), np.full(K, s_hi)
-    slo[0] = shi[0] = s_first
-    slo[-1] = shi[-1] = s_last
-    sublo, subhi = np.full(S * (K - 1), s_lo), np.full(S * (K - 1), s_hi)
-    # polynomial coefficients: free up to each knot's degree (zero above it), or fixed to the given ones
-    if fixed_coef is not None:
-        width = fixed_coef.shape[1]
-        c_fix = np.zeros((K, m_deg))
-        c_fix[:, : width - 1] = fixed_coef[nearest, 1:]
-        clo = chi = c_fix.ravel()
-        c_ws = c_fix
-    else:
-        free = np.arange(m_deg)[None, :] < deg_k[:, None]  # (K, m)
-        clo = np.where(free, -np.inf, 0.0).ravel()
-        chi = np.where(free, np.inf, 0.0).ravel()
-        c_ws = np.zeros((K, m_deg))
-        for k in range(K):
-            c_ws[k, : deg_k[k]] = fit_coefficients(arm, q_ref[k], int(deg_k[k]))[1:]
-    lbx = np.concatenate([qlo, vlo, alo, jlo, slo, sublo, clo])
-    ubx = np.concatenate([qhi, vhi, ahi, jhi, shi, subhi, chi])
-
-    # warm start: waypoints at the knots, finite differences clipped to the limits
-    qd_ws = np.clip(np.gradient(q_ref, h, axis=0) / vmax, -1, 1)
-    qd_ws[[0, -1]] = 0.0
-    qdd_ws = np.clip(np.gradient(qd_ws * vmax, h, axis=0) / amax, -1, 1)
-    qdd_ws[[0, -1]] = 0.0
-    j_ws = np.clip(np.diff(qdd_ws * amax, axis=0) / h / jmax, -1, 1)
-    s_knots = np.interp(t_nom, waypoints.t, waypoints.s)
-    t_sub = (waypoints.t[0] + (tau[:-1, None] + h * np.arange(1, S + 1)[None, :] / (S + 1)) * (nominal / T))
-    s_sub = np.interp(t_sub, waypoints.t, waypoints.s).T  # (S, K-1)
-    x0 = np.concatenate([q_ref.ravel(), qd_ws.ravel(), qdd_ws.ravel(), j_ws.ravel(), s_knots,
-                         s_sub.ravel(order="F"), c_ws.ravel()])
-    x0 = np.clip(x0, lbx, ubx)
-
-
-    # ---------------------------------------------------------------- solve
-    t_solve = time.perf_counter()
-    sol = problem.solver(x0=x0, p=p_val, lbx=lbx, ubx=ubx, lbg=lbg_all, ubg=ubg_all)
-    solve_time = time.perf_counter() - t_solve
-    st = problem.solver.stats()
-    status = str(st.get("return_status", "unknown"))
-    xs = np.asarray(sol["x"]).ravel()
-    info = {
-        "status": status,
-        "iterations": int(st.get("iter_count", 0)),
-        "objective": float(sol["f"]),
-        "n_knots": K,
-        "path_subsamples": S,
-        "clearance_subsamples": Sc,
-        "duration_s": T,
-        "nominal_duration_s": nominal,
-        "build_time_s": build_time,
-        "solve_time_s": solve_time,
-        "solver_reused": bool(reused),
-        "solver_build_time_s": problem.build_time_s,
-        "solver_uses": int(problem.uses[0]),
-        "n_variables": problem.n_variables,
-        "n_constraints": problem.n_constraints,
-    }
-    fj, fp, fr_ = (float(v) for v in problem.parts(xs, p_val))
-    info.update(objective_jerk=fj, objective_polynomial=float(polynomial_weight) * fp,
-                objective_reference=float(reference_weight) * fr_)
-    if status not in ACCEPTED:
-        raise TrajoptError(f"trajopt: IPOPT did not converge ({status}, {info['iterations']} iterations); "
-                           "try a longer duration, more knots or a smaller clearance", status,
-                           {**info, "x": xs})
-
-    # ---------------------------------------------------------------- result
-    n = nq * K
-    q_k = xs[:n].reshape(K, nq)
-    qd_k = xs[n : 2 * n].reshape(K, nq) * vmax
-    qdd_k = xs[2 * n : 3 * n].reshape(K, nq) * amax
-    j_k = xs[3 * n : 3 * n + nq * (K - 1)].reshape(K - 1, nq) * jmax
-    sig_k = xs[3 * n + nq * (K - 1) : 3 * n + nq * (K - 1) + K]
-    # the knot values come from the solver; the polynomial pieces are rebuilt from
-    # (q_k, qd_k, qdd_k, j_k) so that the samples are continuous to rounding
-    q_k[0], q_k[-1] = waypoints.q[0], waypoints.q[-1]
-    c = np.stack([j_k / 6, qdd_k[:-1] / 2, qd_k[:-1], q_k[:-1]])  # (4, K-1, nq), descending powers
-    breaks = waypoints.t[0] + tau
-    breaks[-1] = waypoints.t[0] + T
-    pp = PPoly(c, breaks, extrapolate=False)
-    traj = Trajectory.from_ppoly(pp, dt_sample, method="trajopt")
-    gv = np.asarray(problem.g_fun(xs, p_val)).ravel()
-    knot_dev = max(float(np.linalg.norm(arm.tip_position(q_k[k]) - np.asarray(path.point(sig_k[k]), float)))
-                   for k in range(K))
-    ratios = {
-        "peak_velocity_ratio": float(np.max(np.abs(traj.qd) / vmax)),
-        "peak_acceleration_ratio": float(np.max(np.abs(traj.qdd) / amax)),
-        "peak_jerk_ratio": float(np.max(np.abs(traj.qddd) / jmax)),
-    }
-    info.update(ratios)
-    info["knot_path_deviation_max_m"] = knot_dev
-    info["model_clearance_min_m"] = float(np.min(gv[rows_clear])) if n_clear else float("inf")
-    info["path_residual_max_m"] = float(np.max(np.abs(gv[rows_path])))
-    # landing: the pieces integrate to the next knot up to the equality tolerance
-    end_gap = float(np.max(np.abs(pp(breaks[-1]) - waypoints.q[-1])))
-    info["end_gap_rad"] = end_gap
-    problems = [f"{k} {v:.9g} > 1" for k, v in ratios.items() if v > 1 + LIMIT_RTOL]
-    qs = traj.q
-    fin = np.isfinite(lo) & np.isfinite(hi)
-    if np.any(qs[:, fin] < lo[fin] - LIMIT_RTOL) or np.any(qs[:, fin] > hi[fin] + LIMIT_RTOL):
-        problems.append("position limits")
-    if knot_dev > KNOT_DEVIATION_TOL:
-        problems.append(f"knot path deviation {knot_dev:.3g} m > {KNOT_DEVIATION_TOL} m")
-    if n_clear and info["model_clearance_min_m"] < clearance - 1e-7:
-        problems.append(f"model clearance {info['model_clearance_min_m']:.6g} m < {clearance} m")
-    if end_gap > 1e-7:
-        problems.append(f"end gap {end_gap:.3g} rad")
-    if problems:
-        raise TrajoptError(f"trajopt: IPOPT reported {status} but the result fails its checks: {'; '.join(problems)}",
-                           "check_failed", info)
+    opt = TrajectoryOptimizer(
+        arm, path, n_knots=K, n_obstacles=len(_capsules(obstacles)), path_subsamples=path_subsamples,
+        clearance_subsamples=clearance_subsamples, samples_per_link=samples_per_link,
+        max_degree=int(np.max(deg_wp)), finite_joints=np.flatnonzero(np.isfinite(lo) & np.isfinite(hi)),
+        max_iter=max_iter, solver_options=solver_options, compiled=compiled,
+        check_at=(s_first, 0.5 * (s_first + s_last), s_last))
+    tr = opt.solve(waypoints, limits, dt_sample=dt_sample, obstacles=obstacles, clearance=clearance,
+                   polynomial_weight=polynomial_weight, reference_weight=reference_weight, duration=duration,
+                   coefficients=coefficients, degrees=degrees)
+    tr.info["build_time_s"] = opt.build_time_s
+    tr.info["solver_reused"] = opt.loaded
     elapsed = time.perf_counter() - start
-    return Trajectory(t=traj.t, q=traj.q, qd=traj.qd, qdd=traj.qdd, qddd=traj.qddd, method="trajopt",
-                      compute_time_s=elapsed, info=info, pp=pp)
+    return Trajectory(t=tr.t, q=tr.q, qd=tr.qd, qdd=tr.qdd, qddd=tr.qddd, method="trajopt",
+                      compute_time_s=elapsed, info=tr.info, pp=tr.pp)

@@ -158,24 +158,67 @@ def test_ipopt_failure_raises_named_error(arm, waypoints, path):
 
 
 def test_nlp_is_built_once_per_structure_and_reused(free, arm, waypoints, path):
-    """DESIGN section 4: a second call of the same structure (other duration, obstacle, clearance) reuses the NLP
-    and gives what a freshly built NLP gives."""
+    """DESIGN section 4: one TrajectoryOptimizer, solved twice with other numbers (duration, obstacle,
+    clearance), gives what a freshly built one gives; a second optimizer of the structure loads it from
+    the cache directory."""
     assert free.info["build_time_s"] >= 0 and free.info["solve_time_s"] > 0
-    trajopt.clear_cache()  # other tests in the session may have built this structure already
     sphere, _ = _obstacle_near_the_arm(arm, free, 0.10)
     moved, _ = _obstacle_near_the_arm(arm, free, 0.12)
-    kw = dict(arm=arm, path=path, n_knots=30, duration=1.1 * free.info["duration_s"])
-    first = trajopt.smooth(waypoints, arm.limits, obstacles=[sphere], clearance=0.03, **kw)
-    again = trajopt.smooth(waypoints, arm.limits, obstacles=[moved], clearance=0.02, **kw)
-    assert again.info["solver_reused"] is True
-    assert again.info["status"] in trajopt.ACCEPTED
-    assert first.info["solver_reused"] is False
-    (structure,) = trajopt.cache_info()
-    assert structure["n_knots"] == 30 and structure["n_obstacles"] == 1 and structure["uses"] == 2
+    structure = dict(n_knots=30, n_obstacles=1, max_degree=3, check_at=(waypoints.s[0],))
+    kw = dict(duration=1.1 * free.info["duration_s"])
+    opt = trajopt.TrajectoryOptimizer(arm, path, persist=False, **structure)
+    assert not opt.loaded
+    first = opt.solve(waypoints, arm.limits, obstacles=[sphere], clearance=0.03, **kw)
+    again = opt.solve(waypoints, arm.limits, obstacles=[moved], clearance=0.02, **kw)
+    assert first.info["status"] in trajopt.ACCEPTED and again.info["status"] in trajopt.ACCEPTED
+    assert opt.uses == 2 and again.info["solver_uses"] == 2
     # the parameters really change the problem: another obstacle and clearance, another optimum
     assert np.max(np.abs(first.q - again.q)) > 1e-6
-    trajopt.clear_cache()
-    fresh = trajopt.smooth(waypoints, arm.limits, obstacles=[moved], clearance=0.02, **kw)
-    assert fresh.info["solver_reused"] is False
+    fresh = trajopt.TrajectoryOptimizer(arm, path, persist=False, **structure).solve(
+        waypoints, arm.limits, obstacles=[moved], clearance=0.02, **kw)
     np.testing.assert_allclose(fresh.q, again.q, atol=1e-8)
     assert fresh.info["iterations"] == again.info["iterations"]
+    # persisted: the first optimizer of a run builds and writes, the next loads
+    built = trajopt.TrajectoryOptimizer(arm, path, **structure)
+    loaded = trajopt.TrajectoryOptimizer(arm, path, **structure)
+    assert loaded.loaded and loaded.key == built.key
+    tr = loaded.solve(waypoints, arm.limits, obstacles=[moved], clearance=0.02, **kw)
+    np.testing.assert_allclose(tr.q, again.q, atol=1e-8)
+    with pytest.raises(ValueError, match="built for 1 obstacle"):
+        loaded.solve(waypoints, arm.limits, **kw)
+
+
+def test_cache_key_follows_structure_and_versions(arm, waypoints, path, monkeypatch):
+    a = trajopt.TrajectoryOptimizer(arm, path, n_knots=8, persist=False, compiled=False)
+    b = trajopt.TrajectoryOptimizer(arm, path, n_knots=9, persist=False, compiled=False)
+    assert a.key != b.key
+    monkeypatch.setattr(trajopt.ca, "__version__", "0.0-other")
+    c = trajopt.TrajectoryOptimizer(arm, path, n_knots=8, persist=False, compiled=False)
+    assert c.key != a.key
+    monkeypatch.undo()
+    monkeypatch.setattr(trajopt, "FORMAT_VERSION", trajopt.FORMAT_VERSION + 1)
+    assert trajopt.TrajectoryOptimizer(arm, path, n_knots=8, persist=False, compiled=False).key != a.key
+
+
+def test_without_a_working_compiler_it_falls_back_to_the_interpreter(arm, waypoints, path, monkeypatch):
+    monkeypatch.setattr(trajopt, "c_compiler", lambda: None)
+    opt = trajopt.TrajectoryOptimizer(arm, path, n_knots=10, persist=False, compiled=None)
+    assert not opt.compiled
+    monkeypatch.setattr(trajopt, "c_compiler", lambda: "/bin/false")  # a "compiler" that always fails
+    opt = trajopt.TrajectoryOptimizer(arm, path, n_knots=10, persist=False, compiled=True)
+    assert not opt.compiled and opt.compile_error
+    tr = opt.solve(waypoints, arm.limits)
+    assert tr.info["status"] in trajopt.ACCEPTED and tr.info["compiled"] is False
+
+
+@pytest.mark.skipif(trajopt.c_compiler() is None, reason="no C compiler")
+def test_compiled_derivatives_give_the_interpreted_result(arm, waypoints, path):
+    kw = dict(n_knots=20, persist=False, check_at=(waypoints.s[0],))
+    compiled = trajopt.TrajectoryOptimizer(arm, path, compiled=True, **kw)
+    assert compiled.compiled, compiled.compile_error
+    interpreted = trajopt.TrajectoryOptimizer(arm, path, compiled=False, **kw)
+    a = compiled.solve(waypoints, arm.limits)
+    b = interpreted.solve(waypoints, arm.limits)
+    assert a.info["compiled"] and not b.info["compiled"]
+    np.testing.assert_allclose(a.q, b.q, atol=1e-7)
+    assert a.info["objective"] == pytest.approx(b.info["objective"], rel=1e-8)
