@@ -101,7 +101,10 @@ generated C code grow with one instant's expressions, not with ``K`` times
 them. With a C compiler (``$CC``, ``cc`` or ``gcc``) the NLP's functions and
 derivatives (``generate_dependencies``) are compiled into a shared library
 that IPOPT calls; without one (or when compiling fails) CasADi's virtual
-machine evaluates them. Both persist across runs in
+machine evaluates them. By default the first construction of a structure
+solves with the virtual machine and leaves the compiler to a detached
+background process, so that a first run does not wait for it; the next
+construction finds the library. Both persist across runs in
 :func:`planner.cache.cache_dir` ``/trajopt`` (the compiled library, or the
 serialised solver), keyed by a digest of the structure, the kinematics and
 path graphs, the IPOPT options, the CasADi and Pinocchio versions, the
@@ -126,6 +129,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -421,16 +425,21 @@ class TrajectoryOptimizer:
         max_degree: highest configuration-polynomial degree of the waypoints (3: one critical point).
         finite_joints: joints with finite position limits (default: those of ``arm.limits``).
         max_iter, solver_options: IPOPT settings (``solver_options`` are passed as ``ipopt.*``).
-        compiled: compile the NLP's functions and derivatives with the C
-            compiler (default: when :func:`c_compiler` finds one and
-            ``$POLYSHAPE_TRAJOPT_COMPILE`` is not ``0``); falls back to
-            CasADi's virtual machine when there is no compiler or compiling fails.
+        compiled: True: compile the NLP's functions and derivatives with the C
+            compiler now (a minute or two of ``cc -O1``), falling back to
+            CasADi's virtual machine when there is no compiler or compiling
+            fails; False: the virtual machine; None (default): the compiled
+            library from the cache directory when there is one, else the
+            virtual machine while a detached, niced compiler process builds
+            the library for the next construction (not when
+            ``$POLYSHAPE_TRAJOPT_COMPILE`` is ``0``).
         persist: read and write built solvers in :func:`planner.cache.cache_dir` ``/trajopt``.
         check_at: path parameters where the CasADi path must reproduce ``path.point``.
 
     Attributes:
         structure: the :class:`TrajoptStructure`.
         compiled: whether IPOPT calls compiled code.
+        compile_pending: a background compile of this structure was started.
         loaded: whether the solver came from the cache directory.
         build_time_s: wall time of the construction (build or load), s.
         uses: solves so far.
@@ -476,20 +485,34 @@ class TrajectoryOptimizer:
         self.point_of = symbolic_path_point(path, check_at)
         self._chain = chain_points_function(SymbolicKinematics(arm.model), arm.tip_frame)
         cc = c_compiler()
-        if compiled is None:  # default: compile when a compiler exists, unless $POLYSHAPE_TRAJOPT_COMPILE=0
-            compiled = os.environ.get(COMPILE_ENV, "1") != "0"
-        want_compiled = bool(compiled)
-        if want_compiled and cc is None:
-            want_compiled = False
         self.compile_error: str | None = None
-        self.key = self._key(want_compiled, cc)
+        self.compile_pending = False
+        if compiled is None:  # auto: use a compiled library when there is one, else compile it in the background
+            mode = "auto" if cc is not None and os.environ.get(COMPILE_ENV, "1") != "0" else "interpreted"
+        elif compiled:
+            mode = "compiled" if cc is not None else "interpreted"
+            if cc is None:
+                self.compile_error = "no C compiler ($CC, cc, gcc) found"
+        else:
+            mode = "interpreted"
         folder = cache_dir("trajopt") if persist else None
+        key_c = self._key(True, cc) if cc is not None else None
+        key_i = self._key(False, None)
         self.loaded = False
         self.compiled = False
-        if folder is not None and self._load(folder, want_compiled):
-            self.loaded = True
+        if mode != "interpreted" and folder is not None and self._load(folder, key_c, True):
+            self.key, self.loaded = key_c, True
+        elif mode == "compiled":
+            self.key = key_c
+            self._build(folder, key_c, True, cc)
         else:
-            self._build(folder, want_compiled, cc)
+            self.key = key_i
+            if folder is not None and self._load(folder, key_i, False):
+                self.loaded = True
+            else:
+                self._build(folder, key_i, False, cc)
+            if mode == "auto" and folder is not None:
+                self.compile_pending = self._compile_in_background(cc, folder, key_c)
         self.uses = 0
         self.build_time_s = time.perf_counter() - start
 
@@ -503,14 +526,15 @@ class TrajectoryOptimizer:
         }
         return hashlib.sha1(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:20]
 
-    def _files(self, folder: Path, compiled: bool) -> dict[str, Path]:
-        files = {name: folder / f"{self.key}.{name}.casadi" for name in _AUX}
-        files["solver"] = folder / (f"{self.key}.nlp.so" if compiled else f"{self.key}.solver.casadi")
-        files["meta"] = folder / f"{self.key}.json"
+    @staticmethod
+    def _files(folder: Path, key: str, compiled: bool) -> dict[str, Path]:
+        files = {name: folder / f"{key}.{name}.casadi" for name in _AUX}
+        files["solver"] = folder / (f"{key}.nlp.so" if compiled else f"{key}.solver.casadi")
+        files["meta"] = folder / f"{key}.json"
         return files
 
-    def _load(self, folder: Path, compiled: bool) -> bool:
-        files = self._files(folder, compiled)
+    def _load(self, folder: Path, key: str, compiled: bool) -> bool:
+        files = self._files(folder, key, compiled)
         if not all(f.exists() for f in files.values()):
             return False
         try:
@@ -524,7 +548,7 @@ class TrajectoryOptimizer:
         self.original_build_time_s = float(meta.get("build_time_s", float("nan")))
         return True
 
-    def _build(self, folder: Path | None, compiled: bool, cc: str | None) -> None:
+    def _build(self, folder: Path | None, key: str, compiled: bool, cc: str | None) -> None:
         start = time.perf_counter()
         nlp, aux = _symbolic(self._chain, self.point_of, self.structure)
         solver = ca.nlpsol("trajopt", "ipopt", nlp, self.options)
@@ -532,7 +556,7 @@ class TrajectoryOptimizer:
         so = None
         if compiled:
             try:
-                so = self._compile(solver, cc, folder)
+                so = self._compile(solver, cc, folder, key)
                 solver = ca.nlpsol("trajopt", "ipopt", str(so), self.options)
             except Exception as e:  # noqa: BLE001 - any compiler trouble: interpreted fallback
                 self.compile_error = f"{type(e).__name__}: {e}"[:500]
@@ -541,7 +565,7 @@ class TrajectoryOptimizer:
         self.original_build_time_s = time.perf_counter() - start
         if folder is None:
             return
-        files = self._files(folder, compiled)
+        files = self._files(folder, key, compiled)
         try:
             for name in _AUX:
                 _write_atomic(files[name], lambda tmp, f=aux[name]: f.save(tmp))
@@ -554,31 +578,75 @@ class TrajectoryOptimizer:
         except (OSError, RuntimeError):
             pass  # not persisted: the next run builds again
 
-    def _compile(self, solver: ca.Function, cc: str, folder: Path | None) -> Path:
-        """The NLP's functions and derivatives as C, compiled into a shared library (in ``folder`` or a temp dir)."""
+    @staticmethod
+    def _generate(solver: ca.Function, work: Path, key: str) -> Path:
+        """The C source of the NLP's functions and derivatives (``generate_dependencies``) in ``work``."""
+        c_file = work / f"trajopt_{key}.c"
+        cwd = os.getcwd()
+        os.chdir(work)  # generate_dependencies takes a bare file name and writes into the working directory
+        try:
+            solver.generate_dependencies(c_file.name, {"with_header": False})
+        finally:
+            os.chdir(cwd)
+        return c_file
+
+    def _compile(self, solver: ca.Function, cc: str, folder: Path | None, key: str) -> Path:
+        """Compile the NLP into a shared library (in ``folder`` or a temp dir), waiting for the compiler."""
         work = Path(tempfile.mkdtemp(prefix="trajopt-cc-"))
         try:
-            c_file = work / f"trajopt_{self.key}.c"
-            cwd = os.getcwd()
-            os.chdir(work)  # generate_dependencies takes a bare file name and writes into the working directory
-            try:
-                solver.generate_dependencies(c_file.name, {"with_header": False})
-            finally:
-                os.chdir(cwd)
+            c_file = self._generate(solver, work, key)
             out_dir = folder if folder is not None else Path(tempfile.mkdtemp(prefix="trajopt-so-"))
-            so = out_dir / f"{self.key}.nlp.so"
-            tmp_so = work / so.name
+            so = out_dir / f"{key}.nlp.so"
+            tmp_so = out_dir / f"{so.name}.{os.getpid()}.part"
             subprocess.run([cc, *CFLAGS, "-fPIC", "-shared", str(c_file), "-o", str(tmp_so), "-lm"],
-                           check=True, capture_output=True, timeout=900)
-            shutil.move(str(tmp_so), str(so))
+                           check=True, capture_output=True, timeout=1800)
+            os.replace(tmp_so, so)
             return so
         finally:
             shutil.rmtree(work, ignore_errors=True)
+
+    def _compile_in_background(self, cc: str, folder: Path, key: str) -> bool:
+        """Start the C compiler on this NLP in a detached process that drops ``<key>.nlp.so`` into the cache.
+
+        The auxiliary functions and metadata are written now under ``key``,
+        so that the next construction (this run or a later one) loads the
+        compiled library once it exists. Returns whether a compile was started
+        (not when one is already running, younger than an hour).
+        """
+        lock = folder / f"{key}.compiling"
+        try:
+            if lock.exists() and time.time() - lock.stat().st_mtime < 3600:
+                return False
+            lock.write_text(str(os.getpid()))
+            files = self._files(folder, key, True)
+            for name in _AUX:
+                _write_atomic(files[name], lambda tmp, f=self._aux[name]: f.save(tmp))
+            meta = {"structure": asdict(self.structure), "n_variables": self.n_variables,
+                    "n_constraints": self.n_constraints, "build_time_s": self.original_build_time_s,
+                    "compiled": True, "casadi": ca.__version__, "pinocchio": pin.__version__,
+                    "format": FORMAT_VERSION}
+            _write_atomic(files["meta"], lambda tmp: Path(tmp).write_text(json.dumps(meta, indent=1)))
+            work = Path(tempfile.mkdtemp(prefix="trajopt-cc-"))
+            c_file = self._generate(self.solver, work, key)
+        except (OSError, RuntimeError) as e:
+            self.compile_error = f"{type(e).__name__}: {e}"[:500]
+            lock.unlink(missing_ok=True)
+            return False
+        so = files["solver"]
+        part = f"{so}.bg.part"
+        q = shlex.quote
+        script = (f"{q(cc)} {' '.join(CFLAGS)} -fPIC -shared {q(str(c_file))} -o {q(part)} -lm "
+                  f"&& mv -f {q(part)} {q(str(so))}; rm -f {q(part)} {q(str(lock))}; rm -rf {q(str(work))}")
+        subprocess.Popen(["nice", "-n", "10", "sh", "-c", script] if shutil.which("nice") else ["sh", "-c", script],
+                         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         start_new_session=True)
+        return True
 
     def _set(self, solver, aux, n_x, n_g, compiled) -> None:
         self.solver, self.n_variables, self.n_constraints, self.compiled = solver, n_x, n_g, compiled
         self._pack_x, self._unpack_x, self._pack_p = aux["pack_x"], aux["unpack_x"], aux["pack_p"]
         self._pack_g, self._g_blocks, self._parts = aux["pack_g"], aux["g_blocks"], aux["parts"]
+        self._aux = aux
         self._g_sizes = {n: self._pack_g.size1_in(i) for i, n in enumerate(_CONSTRAINTS)}
 
     # ------------------------------------------------------------------ solve
