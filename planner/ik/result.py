@@ -107,6 +107,12 @@ def failure(arm: Arm, degree: int, reason: str, message: str, q: np.ndarray | No
     )
 
 
+def _finite(a: np.ndarray) -> bool:
+    """Every entry finite (``math.isfinite`` over the values: for the few numbers of an IK call this
+    is several times cheaper than a NumPy ufunc and its reduction)."""
+    return all(map(math.isfinite, a.ravel().tolist()))
+
+
 def validate_inputs(arm: Arm, target, critical_points, q_init, n_critical: int | None = None):
     """Check shapes and finiteness; returns ``(target (3,), critical (k, 3), q_init or None)``.
 
@@ -118,7 +124,7 @@ def validate_inputs(arm: Arm, target, critical_points, q_init, n_critical: int |
     t = np.asarray(target, dtype=float)
     if t.shape != (3,):
         raise ValueError(f"target must have shape (3,), got {t.shape}")
-    if not np.isfinite(t).all():
+    if not _finite(t):
         raise ValueError(f"target must be finite, got {t}")
     if critical_points is None or (isinstance(critical_points, (tuple, list)) and not critical_points):
         c = np.zeros((0, 3))
@@ -127,7 +133,7 @@ def validate_inputs(arm: Arm, target, critical_points, q_init, n_critical: int |
         c = c.reshape(-1, 3) if c.size else np.zeros((0, 3))
         if c.ndim != 2 or c.shape[1] != 3:
             raise ValueError(f"critical_points must have shape (k, 3), got {c.shape}")
-        if not np.isfinite(c).all():
+        if not _finite(c):
             raise ValueError("critical points must be finite")
     if n_critical is not None and c.shape[0] != n_critical:
         raise ValueError(f"this solver was built for {n_critical} critical point(s), got {c.shape[0]}")
@@ -136,7 +142,7 @@ def validate_inputs(arm: Arm, target, critical_points, q_init, n_critical: int |
         qi = np.asarray(q_init, dtype=float)
         if qi.shape != (arm.nq,):
             raise ValueError(f"q_init must have shape ({arm.nq},), got {qi.shape}")
-        if not np.isfinite(qi).all():
+        if not _finite(qi):
             raise ValueError("q_init must be finite")
     return t, c, qi
 
