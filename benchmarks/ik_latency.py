@@ -31,7 +31,7 @@ Prints medians and p99s (us), ``p99 / median``, and ``ratio`` = solver median
 acceptance checks of issue #10; writes JSON (``--json OUT``, default
 ``results/benchmarks/ik_latency.json``).
 
-Run: ``python benchmarks/ik_latency.py [--steps 600] [--links 4 8 16 32 64] [--quick] [--json OUT]``
+Run: ``python benchmarks/ik_latency.py [--steps 600] [--links 4 8 16 32 64] [--quick] [--json OUT] [--markdown]``
 """
 
 from __future__ import annotations
@@ -212,6 +212,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--cold", action="store_true", help="also time IPOPT started cold at every target")
     ap.add_argument("--json", default=None, help="output JSON file (default results/benchmarks/ik_latency.json)")
     ap.add_argument("--out", default=None, help="output folder for ik_latency.json (alternative to --json)")
+    ap.add_argument("--markdown", action="store_true", help="also print the table as Markdown (the README's)")
     args = ap.parse_args(argv)
     links = args.links or ([4, 16, 64] if args.quick else [4, 8, 16, 32, 64])
     steps = args.steps or (100 if args.quick else 600)
@@ -222,6 +223,12 @@ def main(argv=None) -> dict:
     print()
     print(format_table(rows, ["N", "solver", "median_us", "p99_us", "p99/median", "ratio", "success",
                               "max_tip_error_m"], ".3g"))
+    if args.markdown:
+        print("\n| N | solver | median us | p99 us | p99/median | ratio to default | success | max tip error m |")
+        print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+        for r in rows:
+            print(f"| {r['N']} | {r['solver']} | {r['median_us']:.3g} | {r['p99_us']:.3g} | {r['p99/median']:.2f} "
+                  f"| {r['ratio']:.3g} | {r['success']:.3g} | {r['max_tip_error_m']:.2g} |")
     checks = acceptance(rows)
     if checks:
         print("\nacceptance (issue #10):\n  " + "\n  ".join(checks))
