@@ -104,16 +104,21 @@ def test_raw_shows_the_spikes(quick):
     for label, by_method in recomputed.items():
         for method, r in by_method.items():
             assert ratios[label][method] == pytest.approx(r)
-    for label in SCENARIOS:  # the collision-free (clearance-mode) waypoints of both scenarios
+    # the paper-mode waypoints jump at the region boundaries (Fig. 6): raw spikes above every smoothed method
+    label = "paper_semicircle_column" + cmp.PAPER_IK_SUFFIX
+    raw = _row(rows, label, "raw")
+    for method in smoothing.METHODS:
+        if method == "raw":
+            continue
+        r = _row(rows, label, method)
+        for key in cmp.RATIO_KEYS:
+            assert raw[key] > r[key], (label, method, key)
+            assert ratios[label][method][key] == pytest.approx(raw[key] / r[key])
+    # the clearance-mode waypoints carry their reconfigurations as joint-space segments sampled within the
+    # continuity bound (max_step = v_max dt): even raw keeps the velocity limit
+    for label in SCENARIOS:
         raw = _row(rows, label, "raw")
-        for method in smoothing.METHODS:
-            if method == "raw":
-                continue
-            r = _row(rows, label, method)
-            for key in cmp.RATIO_KEYS:
-                assert raw[key] > r[key], (label, method, key)
-                assert ratios[label][method][key] > 1, (label, method, key)
-                assert ratios[label][method][key] == pytest.approx(raw[key] / r[key])
+        assert raw["peak_velocity"] <= float(np.max(_arm(label).limits.velocity)) * (1 + 1e-6), label
 
 
 @pytest.mark.slow
