@@ -198,6 +198,7 @@ def make_scenario(
     settings: PlannerSettings | None = None,
     known: KnownGeometry | None = None,
     directions: Sequence[str] = ("left", "right", "up", "down"),
+    spacing: float = 0.02,
     n_waypoints: int = 181,
 ) -> Scenario:
     """A scenario on any scene: the N-link arm with the default sensor layout (:func:`robots.coverage_layout`).
@@ -210,12 +211,14 @@ def make_scenario(
         path: the task path (default: the paper's semicircle, radius 0.7 m at z = 0.15 m, -90 to +90 deg).
         known: known geometry (default: the floor at z = 0 and the base).
         directions: the layout's viewing directions.
+        spacing: the triplets' sensor spacing ``d``, m (:func:`robots.coverage_layout`).
     """
     if reach is None and link_length is None:
         reach = 1.0
     lengths = [float(link_length)] * n_links if link_length is not None else [float(reach) / n_links] * n_links
     sensor = sensor or EchoSensorModel()
-    triplets, cov = robots.coverage_layout(lengths, half_angle=sensor.half_angle, directions=directions)
+    triplets, cov = robots.coverage_layout(lengths, spacing=spacing, half_angle=sensor.half_angle,
+                                           directions=directions)
     arm = robots.nlink_arm(n_links, lengths, triplets=triplets)
     return Scenario(name=name, arm=arm, path=path or SemicirclePath(0.7, 0.15), obstacles=tuple(obstacles),
                     triplets=tuple(arm.sensor_frames), sensor=sensor, settings=settings or PlannerSettings(),

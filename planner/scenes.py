@@ -92,6 +92,13 @@ def _blocks_ends(ob, n_links: int) -> bool:
 
 def random_spec(seed: int, n_links_choices=(4, 8, 16), kinds=KINDS, max_obstacles: int = 3) -> SceneSpec:
     """Draw a scene from ``seed`` (module docstring). Walls are drawn with a fifth of the other kinds' weight."""
+    unknown = [k for k in kinds if k not in KINDS]
+    if unknown or not len(kinds):
+        raise ValueError(f"kinds must be a non-empty selection of {KINDS}, got {tuple(kinds)}")
+    if tuple(kinds) == ("wall",) and max_obstacles > 1:
+        raise ValueError("a scene holds at most one wall: with kinds ('wall',) max_obstacles must be 1")
+    if max_obstacles < 1:
+        raise ValueError(f"max_obstacles must be >= 1, got {max_obstacles}")
     rng = np.random.default_rng(seed)
     n_links = int(rng.choice(n_links_choices))
     count = int(rng.integers(1, max_obstacles + 1))
@@ -108,10 +115,15 @@ def random_spec(seed: int, n_links_choices=(4, 8, 16), kinds=KINDS, max_obstacle
     return SceneSpec(seed, n_links, tuple(obs), tuple(names))
 
 
-def random_scenario(seed: int, n_links_choices=(4, 8, 16), n_waypoints: int = 91, **kw):
-    """The :class:`planner.scenario.Scenario` of :func:`random_spec` (default sensor layout, floor known)."""
+def random_scenario(seed: int, n_links_choices=(4, 8, 16), n_waypoints: int = 91, *, kinds=KINDS,
+                    max_obstacles: int = 3, reach: float = 1.0, **kw):
+    """The :class:`planner.scenario.Scenario` of :func:`random_spec` (default sensor layout, floor known).
+
+    ``kinds`` and ``max_obstacles`` go to :func:`random_spec`; ``reach`` (m) and ``kw`` to
+    :func:`planner.scenario.make_scenario`.
+    """
     from planner.scenario import make_scenario
 
-    spec = random_spec(seed, n_links_choices)
-    return make_scenario(spec.obstacles, n_links=spec.n_links, reach=1.0, name=f"random_{seed}",
+    spec = random_spec(seed, n_links_choices, kinds=kinds, max_obstacles=max_obstacles)
+    return make_scenario(spec.obstacles, n_links=spec.n_links, reach=reach, name=f"random_{seed}",
                          n_waypoints=n_waypoints, **kw), spec
