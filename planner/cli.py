@@ -1,4 +1,4 @@
-"""Command-line interface: ``planner ik``, ``planner experiment``, ``planner sense``.
+"""Command-line interface: ``planner ik``, ``planner experiment``, ``planner study``, ``planner sense``.
 
 Degrees appear only here (and in plots); the library works in SI units.
 
@@ -29,6 +29,7 @@ from planner.validation import InvalidSetting
 
 #: exit statuses of the contract above
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+PROG = "planner"
 
 EXPERIMENTS_DIR = REPO_ROOT / "experiments"
 #: what `planner experiment demo` (and `make demo`) runs, in order
@@ -110,6 +111,58 @@ def _cmd_experiment(args) -> int:
     return 0
 
 
+def _cmd_study(args) -> int:
+    """``planner study run SPEC`` (exit 1 when a task errored or timed out) and ``planner study summary DIR``."""
+    from planner import study
+
+    if args.study_command == "run":
+        path = Path(args.spec)
+        if not path.is_file():
+            raise FileNotFoundError(f"study spec {str(path)!r} does not exist")
+        spec = study.load_spec(path)
+        rep = study.run_study(spec, args.out, scheduler=args.scheduler, workers=args.workers, limit=args.limit,
+                              retry_failed=args.retry_failed, progress=not args.no_progress)
+        print(f"study {spec.name}: ran {rep.n_run} task(s) ({rep.n_ok} ok, {rep.n_error} error, {rep.n_timeout} "
+              f"timeout), skipped {rep.n_skipped} already done, wall time {rep.wall_time_s:.1f} s "
+              f"on {rep.workers} worker(s); table in {rep.out_dir}")
+        if rep.n_error or rep.n_timeout:
+            print(f"{PROG}: {rep.n_error + rep.n_timeout} task(s) failed (recorded with their error in "
+                  f"{rep.out_dir})", file=sys.stderr)
+            return EXIT_FAILED
+        return EXIT_OK
+    df = study.load_results(args.dir)
+    by = [c for c in args.by.split(",") if c] if args.by is not None else None
+    table = study.summarise(df, by)
+    if args.markdown:
+        print(study.format_markdown(table))
+    else:
+        from planner.results import format_table
+
+        print(format_table(table.to_dict("records"), floatfmt=".3g"))
+    return EXIT_OK
+
+
+def _add_study_parser(sub) -> None:
+    p = sub.add_parser("study", help="scene studies on Dask: 'run SPEC.toml' or 'summary DIR'")
+    ssub = p.add_subparsers(dest="study_command", required=True)
+    r = ssub.add_parser("run", help="run a study spec (TOML); a rerun skips the tasks already done")
+    r.add_argument("spec", help="study spec (TOML), e.g. experiments/studies/n_noise_mode.toml")
+    r.add_argument("--scheduler", default=None, metavar="ADDR",
+                   help="address of an existing Dask scheduler (tcp://HOST:8786); default: a local cluster")
+    r.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="local worker processes, one thread each (default: one per core)")
+    r.add_argument("--limit", type=int, default=None, metavar="N", help="run only the first N tasks of the spec")
+    r.add_argument("--out", type=Path, default=None, metavar="DIR", help="results directory (default results/<study>/)")
+    r.add_argument("--retry-failed", action="store_true", help="also rerun tasks recorded as error or timeout")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s = ssub.add_parser("summary", help="rates and quantiles of a study table, grouped by parameters")
+    s.add_argument("dir", type=Path, help="the study's results directory")
+    s.add_argument("--by", default=None, metavar="P1,P2",
+                   help="comma-separated parameters to group by (default: those that vary; '' for none)")
+    s.add_argument("--markdown", action="store_true", help="print a Markdown table")
+    p.set_defaults(func=_cmd_study)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="planner",
@@ -134,6 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name")
     p.add_argument("--quick", action="store_true", help="fewer waypoints/trials")
     p.set_defaults(func=_cmd_experiment)
+
+    _add_study_parser(sub)
 
     try:
         from planner.sensing.cli import add_sense_parser
