@@ -121,7 +121,8 @@ def _cmd_study(args) -> int:
             raise FileNotFoundError(f"study spec {str(path)!r} does not exist")
         spec = study.load_spec(path)
         rep = study.run_study(spec, args.out, scheduler=args.scheduler, workers=args.workers, limit=args.limit,
-                              retry_failed=args.retry_failed, progress=not args.no_progress)
+                              retry_failed=args.retry_failed, flush_every=args.flush_every,
+                              progress=not args.no_progress)
         print(f"study {spec.name}: ran {rep.n_run} task(s) ({rep.n_ok} ok, {rep.n_error} error, {rep.n_timeout} "
               f"timeout), skipped {rep.n_skipped} already done, wall time {rep.wall_time_s:.1f} s "
               f"on {rep.workers} worker(s); table in {rep.out_dir}")
@@ -154,6 +155,8 @@ def _add_study_parser(sub) -> None:
     r.add_argument("--limit", type=int, default=None, metavar="N", help="run only the first N tasks of the spec")
     r.add_argument("--out", type=Path, default=None, metavar="DIR", help="results directory (default results/<study>/)")
     r.add_argument("--retry-failed", action="store_true", help="also rerun tasks recorded as error or timeout")
+    r.add_argument("--flush-every", type=int, default=8, metavar="K",
+                   help="finished tasks per Parquet part file (default 8; at most K tasks are redone after a kill)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     s = ssub.add_parser("summary", help="rates and quantiles of a study table, grouped by parameters")
     s.add_argument("dir", type=Path, help="the study's results directory")

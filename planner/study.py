@@ -526,7 +526,7 @@ class ResultWriter:
 
     def __init__(self, directory: Path, flush_every: int = 8):
         self.directory = Path(directory)
-        self.flush_every = max(1, int(flush_every))
+        self.flush_every = int(flush_every)
         self.run_id = f"{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:6]}"
         self._rows: list[dict] = []
         self._parts = 0
@@ -667,7 +667,7 @@ def run_study(spec: StudySpec, out_dir: str | os.PathLike | None = None, *, sche
 
     if scheduler is not None and workers is not None:
         raise InvalidSetting("--workers sizes the local cluster; with --scheduler the cluster has its own workers")
-    for name, v in (("workers", workers), ("limit", limit)):
+    for name, v in (("workers", workers), ("limit", limit), ("flush_every", flush_every)):
         if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
             raise InvalidSetting(f"{name} must be a positive integer, got {v!r}")
     all_tasks = list(tasks) if tasks is not None else spec.tasks(limit)

@@ -1,0 +1,332 @@
+"""planner.study: specs, tasks, the Parquet table, Dask execution (local and a real scheduler), resume, CLI.
+
+The studies here are cheap (N in {4, 6}, 16 waypoints, columns only); every result goes to a temporary
+directory.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("distributed")
+pytest.importorskip("pyarrow")
+
+from planner import study  # noqa: E402
+from planner.cli import main  # noqa: E402
+from planner.validation import InvalidSetting  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+PY = sys.executable
+
+SMALL_TOML = """
+[study]
+name = "small"
+scenes = 3
+time_limit_s = 300
+
+[fixed]
+kinds = "column"
+n_waypoints = 16
+
+[grid]
+n_links = [4, 6]
+noise_std = [0.002, 0.01]
+mode = ["paper", "clearance"]
+"""
+
+
+def small_spec(**study_kw) -> study.StudySpec:
+    import tomllib
+
+    data = tomllib.loads(SMALL_TOML)
+    data["study"].update(study_kw)
+    return study.parse_spec(data)
+
+
+def _env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), *filter(None, [env.get("PYTHONPATH")])])
+    return env
+
+
+# --------------------------------------------------------------------------- spec and tasks
+def test_tasks_are_seed_major_and_limited():
+    spec = small_spec()
+    assert spec.n_tasks == 24
+    tasks = spec.tasks()
+    assert [t.index for t in tasks] == list(range(24))
+    assert [t.seed for t in tasks[:8]] == [0] * 8 and tasks[8].seed == 1
+    assert {(t.params["n_links"], t.params["noise_std"], t.params["mode"]) for t in tasks[:8]} == {
+        (n, s, m) for n in (4, 6) for s in (0.002, 0.01) for m in ("paper", "clearance")}
+    assert [t.task_id for t in spec.tasks(limit=20)] == [t.task_id for t in tasks[:20]]
+    assert len({t.task_id for t in tasks}) == 24
+    # defaults fill every parameter; the identity ignores the time limit
+    assert set(tasks[0].params) == set(study.PARAMETERS)
+    assert tasks[0].task_id == small_spec(time_limit_s=5).tasks()[0].task_id
+
+
+def test_random_draws_are_deterministic_per_seed():
+    data = {"study": {"name": "d", "seeds": [3, 4, 3], "draw_seed": 7},
+            "grid": {"mode": ["paper", "clearance"]},
+            "random": {"noise_std": {"uniform": [0.0, 0.01]}, "n_links": {"choice": [4, 8]}}}
+    tasks = study.parse_spec(data).tasks()
+    # one draw per scene seed, shared by the grid combinations of that seed
+    assert tasks[0].params["noise_std"] == tasks[1].params["noise_std"]
+    assert tasks[0].params == {**tasks[4].params}  # seed 3 twice: the same draw
+    assert tasks[0].params["noise_std"] != tasks[2].params["noise_std"]
+    again = study.parse_spec(data).tasks()
+    assert [t.params for t in again] == [t.params for t in tasks]
+
+
+@pytest.mark.parametrize("patch, words", [
+    ({"grid": {"noise_std": [-0.001]}}, "noise_std must be >= 0"),
+    ({"grid": {"flux": [1]}}, "unknown study parameter 'flux'"),
+    ({"fixed": {"mode": "fast"}}, "mode must be one of"),
+    ({"fixed": {"kinds": "column+cube"}}, "kinds must be a '\\+'-joined selection"),
+    ({"fixed": {"n_links": 4.5}}, "n_links must be an integer"),
+    ({"fixed": {"create_below": 0.3}}, "release_above must be >= create_below"),
+    ({"fixed": {"kinds": "wall", "max_obstacles": 2}}, "one wall per scene"),
+    ({"grid": {"mode": []}}, "non-empty list"),
+    ({"fixed": {"n_links": 4}, "grid": {"n_links": [4, 8]}}, "more than one of"),
+])
+def test_invalid_specs_are_refused(patch, words):
+    data = {"study": {"name": "bad", "scenes": 2}, **patch}
+    with pytest.raises(InvalidSetting, match=words):
+        study.parse_spec(data)
+
+
+def test_example_specs_parse():
+    full = study.load_spec(ROOT / "experiments" / "studies" / "n_noise_mode.toml")
+    assert len(full.seeds) == 500 and full.n_tasks == 4000
+    quick = study.load_spec(ROOT / "experiments" / "studies" / "n_noise_mode_quick.toml")
+    assert quick.n_tasks >= 500
+
+
+# --------------------------------------------------------------------------- one task
+def test_task_is_deterministic_and_scored_like_random_scenes():
+    from planner import scenario as sc
+    from planner.evaluation import score
+    from planner.scenes import random_scenario
+
+    task = small_spec().tasks()[0]  # seed 0, N = 4, paper mode
+    a, b = study.run_task(task), study.run_task(task)
+    assert a["status"] == "ok", a["error"]
+    for k in ("colliding_waypoints", "min_true_clearance_m", "completed_fraction", "freezes", "jumps"):
+        assert a[k] == b[k]
+    # the same numbers as planning the scene directly with the library's defaults and the shared scorer
+    scen, _ = random_scenario(0, n_links_choices=(4,), n_waypoints=16, kinds=("column",))
+    ref = score(scen, sc.plan(scen, "paper", seed=0))
+    for k in ref:
+        if k != "runtime_s":
+            assert a[k] == ref[k], k
+
+
+def test_failing_and_timed_out_tasks_are_rows():
+    base = small_spec().tasks()[0]
+    bad = study.Task(0, {**base.params, "mode": "teleport"}, 60.0)
+    row = study.run_task(bad)
+    assert row["status"] == "error" and "mode must be one of" in row["error"]
+    slow = study.Task(0, base.params, 1e-6)
+    row = study.run_task(slow)
+    assert row["status"] == "timeout" and "time limit" in row["error"]
+
+
+# --------------------------------------------------------------------------- studies on Dask
+@pytest.fixture(scope="module")
+def local_study(tmp_path_factory):
+    """The 20-task study on a LocalCluster of 2 workers."""
+    out = tmp_path_factory.mktemp("local_study")
+    spec = small_spec()
+    rep = study.run_study(spec, out, workers=2, limit=20, progress=False, flush_every=5)
+    return spec, out, rep
+
+
+def test_local_cluster_study(local_study):
+    spec, out, rep = local_study
+    assert (rep.n_tasks, rep.n_skipped, rep.n_ok, rep.n_error, rep.n_timeout) == (20, 0, 20, 0, 0)
+    assert rep.dashboard.startswith("http://127.0.0.1:")
+    df = study.load_results(out)
+    assert len(df) == 20 and set(df["task_id"]) == {t.task_id for t in spec.tasks(20)}
+    assert (df["status"] == "ok").all()
+    assert df["worker"].nunique() == 2  # both workers took tasks
+    assert len(list(out.glob("part-*.parquet"))) == 4
+    for col in ("seed", "n_links", "noise_std", "mode", "colliding_waypoints", "min_true_clearance_m",
+                "completed_fraction", "freezes", "runtime_s", "worker", "error"):
+        assert col in df.columns
+    # paper mode collides on some of these scenes; the summary sees it
+    summ = study.summarise(df, ["mode"])
+    assert list(summ["mode"]) == ["clearance", "paper"] and list(summ["tasks"]) == [10, 10]
+    assert summ.set_index("mode").loc["paper", "collision_rate"] > 0
+    # a rerun has nothing to do
+    rep2 = study.run_study(spec, out, workers=1, limit=20, progress=False)
+    assert (rep2.n_skipped, rep2.n_run) == (20, 0)
+
+
+@pytest.fixture()
+def dask_cluster(tmp_path):
+    """A real ``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1 (free ports), killed after."""
+    sched_file = tmp_path / "scheduler.json"
+    dask = str(Path(PY).with_name("dask"))
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--dashboard-address", "127.0.0.1:0",
+                               "--scheduler-file", str(sched_file)], env=_env(), cwd=tmp_path,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)]
+    try:
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() or not sched_file.read_text().strip():
+            assert time.monotonic() < deadline, "the dask scheduler did not start"
+            assert procs[0].poll() is None, "the dask scheduler exited"
+            time.sleep(0.2)
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        for i in range(2):
+            procs.append(subprocess.Popen(
+                [dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1",
+                 "--nworkers", "1", "--no-dashboard", "--name", f"w{i}", "--local-directory", str(tmp_path)],
+                env=_env(), cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                start_new_session=True))
+        from distributed import Client
+
+        with Client(address, timeout="30s") as c:
+            c.wait_for_workers(2, timeout=120)
+            # the workers import this worktree's planner
+            files = set(c.run(lambda: __import__("planner").__file__).values())
+        assert files == {str(ROOT / "planner" / "__init__.py")}
+        yield address
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+
+def test_scheduler_study_matches_local_cluster(local_study, dask_cluster, tmp_path):
+    spec, local_out, _ = local_study
+    out = tmp_path / "remote"
+    rep = study.run_study(spec, out, scheduler=dask_cluster, limit=20, progress=False)
+    assert (rep.n_ok, rep.workers) == (20, 2)
+    a, b = study.load_results(local_out), study.load_results(out)
+    assert b["worker"].str.startswith("tcp://127.0.0.1:").all() and b["worker"].nunique() == 2
+    cols = study.score_columns(a)
+    assert "colliding_waypoints" in cols and "runtime_s" not in cols and "worker" not in cols
+    a = a.set_index("task_id").sort_index()
+    b = b.set_index("task_id").sort_index()
+    assert list(a.index) == list(b.index)
+    for c in [*cols, "seed", *study.PARAMETERS]:
+        assert a[c].equals(b[c]), c
+
+
+def test_workers_with_scheduler_is_a_usage_error(tmp_path):
+    with pytest.raises(InvalidSetting, match="--workers"):
+        study.run_study(small_spec(), tmp_path, scheduler="tcp://127.0.0.1:1", workers=2)
+
+
+def test_failing_and_timed_out_tasks_do_not_stop_the_study(tmp_path):
+    spec = small_spec()
+    good = spec.tasks(2)
+    bad = study.Task(1, {**good[0].params, "mode": "teleport"}, 60.0, 2)
+    slow = study.Task(2, good[0].params, 1e-6, 3)
+    rep = study.run_study(spec, tmp_path, workers=1, tasks=[*good, bad, slow], progress=False)
+    assert (rep.n_ok, rep.n_error, rep.n_timeout) == (2, 1, 1)
+    df = study.load_results(tmp_path).set_index("index")
+    assert list(df["status"]) == ["ok", "ok", "error", "timeout"]
+    assert "teleport" in df.loc[2, "error"] and "time limit" in df.loc[3, "error"]
+    assert np.isnan(df.loc[2, "colliding_waypoints"])
+    summ = study.summarise(df.reset_index(), [])
+    assert (summ.loc[0, "errors"], summ.loc[0, "timeouts"], summ.loc[0, "tasks"]) == (1, 1, 4)
+    # the failed rows are done (skipped by a rerun) unless asked to retry them
+    assert study.run_study(spec, tmp_path, workers=1, tasks=[*good, bad, slow], progress=False).n_run == 0
+
+
+def test_interrupted_study_reruns_only_missing_tasks(tmp_path):
+    spec_path = tmp_path / "small.toml"
+    spec_path.write_text(SMALL_TOML.replace('mode = ["paper", "clearance"]', 'mode = ["paper"]'))
+    spec = study.load_spec(spec_path)
+    out = tmp_path / "out"
+    proc = subprocess.Popen([PY, "-m", "planner.cli", "study", "run", str(spec_path), "--workers", "1", "--out",
+                             str(out), "--flush-every", "2", "--no-progress"], env=_env(), cwd=tmp_path,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while len(list(out.glob("part-*.parquet"))) < 2:
+            assert proc.poll() is None, "the study ended before it could be interrupted"
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the client, its scheduler and its workers
+        proc.wait()
+    done = study.load_results(out)
+    k = len(done)
+    assert 4 <= k < spec.n_tasks
+    rep = study.run_study(spec, out, workers=1, progress=False)
+    assert (rep.n_skipped, rep.n_run, rep.n_ok) == (k, spec.n_tasks - k, spec.n_tasks - k)
+    df = study.load_results(out)
+    assert sorted(df["index"]) == list(range(spec.n_tasks))
+    import pyarrow.parquet as pq
+
+    raw = [tid for p in out.glob("part-*.parquet") for tid in pq.read_table(p, columns=["task_id"])["task_id"].to_pylist()]
+    assert len(raw) == len(set(raw)) == spec.n_tasks  # no task ran twice
+    assert not list(out.glob(".*.tmp"))
+
+
+# --------------------------------------------------------------------------- CLI and notebook
+def test_cli_usage_errors(tmp_path, capsys):
+    assert main(["study", "run", str(tmp_path / "missing.toml")]) == 2
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[study]\nname = 'x'\nscenes = 2\n[grid]\nnoise_std = [-1.0]\n")
+    assert main(["study", "run", str(bad)]) == 2
+    assert main(["study", "run", str(bad), "--scheduler", "tcp://127.0.0.1:1", "--workers", "2"]) == 2
+    assert main(["study", "summary", str(tmp_path / "nothing")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 4 and all(line.startswith("planner: error: ") for line in err)
+    assert "noise_std must be >= 0" in err[1]
+    assert "Traceback" not in "".join(err)
+
+
+def test_cli_unreachable_scheduler_is_exit_2(tmp_path, capsys):
+    spec = tmp_path / "s.toml"
+    spec.write_text(SMALL_TOML)
+    with __import__("socket").socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # nothing listens there
+    assert main(["study", "run", str(spec), "--scheduler", f"tcp://127.0.0.1:{port}", "--out", str(tmp_path / "o"),
+                 "--no-progress"]) == 2
+    assert "cannot reach the Dask scheduler" in capsys.readouterr().err
+
+
+def test_cli_summary(local_study, capsys):
+    _, out, _ = local_study
+    assert main(["study", "summary", str(out), "--by", "n_links,mode", "--markdown"]) == 0
+    text = capsys.readouterr().out
+    lines = text.strip().splitlines()
+    assert lines[0].startswith("| n_links | mode | tasks |") and len(lines) == 2 + 4  # header, rule, 2 x 2 groups
+    assert main(["study", "summary", str(out), "--by", "colour"]) == 2
+
+
+@pytest.mark.slow
+def test_notebook_executes(local_study, monkeypatch):
+    import nbformat
+    from nbclient import NotebookClient
+
+    _, out, _ = local_study
+    monkeypatch.setenv("STUDY_RESULTS", str(out))
+    monkeypatch.setenv("PYTHONPATH", _env()["PYTHONPATH"])
+    nb = nbformat.read(ROOT / "notebooks" / "study.ipynb", as_version=4)
+    NotebookClient(nb, kernel_name="python3", timeout=600, resources={"metadata": {"path": str(ROOT)}}).execute()
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    text = "".join(o.get("text", "") for o in outputs)
+    assert "20 tasks" in text
+    assert sum("image/png" in o.get("data", {}) for o in outputs) >= 3
