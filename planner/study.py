@@ -54,7 +54,6 @@ import math
 import os
 import threading
 import time
-import tomllib
 import traceback
 import uuid
 from collections import OrderedDict
@@ -66,6 +65,11 @@ import numpy as np
 
 from planner.results import REPO_ROOT
 from planner.validation import InvalidSetting
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python < 3.11: the same parser as the tomli package
+    import tomli as tomllib
 
 # --------------------------------------------------------------------------- parameters
 

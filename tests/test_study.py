@@ -45,7 +45,7 @@ mode = ["paper", "clearance"]
 
 
 def small_spec(**study_kw) -> study.StudySpec:
-    import tomllib
+    from planner.study import tomllib
 
     data = tomllib.loads(SMALL_TOML)
     data["study"].update(study_kw)
