@@ -715,10 +715,14 @@ def run_study(spec: StudySpec, out_dir: str | os.PathLike | None = None, *, sche
             bar = tqdm(total=len(todo), desc=spec.name, unit="task")
         for fut in as_completed(list(futures)):
             task = futures.pop(fut)
-            if fut.status == "error":
-                row = _lost_row(task, fut.exception())
-            else:
+            if fut.status == "finished":
                 row = fut.result()
+            else:  # the task never returned (its worker died, or the cluster cancelled it)
+                try:
+                    exc = fut.exception()
+                except Exception as lost:  # noqa: BLE001 - a cancelled future raises instead of returning
+                    exc = lost
+                row = _lost_row(task, exc)
             fut.release()
             counts[row["status"]] += 1
             writer.add(row)
