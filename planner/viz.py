@@ -1,0 +1,515 @@
+"""3D replay of a planned or smoothed motion: one self-contained ``replay.html`` (meshcat).
+
+:func:`write_replay` records a :class:`meshcat.animation.Animation` of
+
+* the arm, drawn from its Pinocchio collision model by
+  :class:`pinocchio.visualize.MeshcatVisualizer` (capsules for the N-link arm)
+  and placed at every frame by Pinocchio's forward kinematics; it is drawn
+  in the colour of the waypoint's status: :data:`STATUS_COLORS` (``ok`` green,
+  ``frozen`` orange, ``failed`` red, held at the last reached configuration);
+* the obstacles, from their ``coal_geometry()`` (sphere, cylinder = column,
+  box, capsule; a half-space = wall as a 3 m x 3 m x 2 cm slab), and the floor;
+* the sensor cones of the triplets (apex at the triplet origin, along the
+  frame's +X, half-angle of the sensor model, ``cone_length`` long);
+* the active critical points (per frame: position and visibility), the
+  configuration polynomial in the arm plane (one line strip per frame), the
+  target path, and the sensed model at the end of the run (``PlannedPath``
+  keeps only the final model: it is shown on the last frame);
+* a HUD line (time, base angle, status and reason, critical points, sensed
+  spheres) and a legend,
+
+and writes it with :meth:`meshcat.Visualizer.static_html`: the page carries
+the meshcat viewer and every drawing command inline (about 1 MB, no network
+references) and plays offline. ``replay.html#t=2.5`` opens the animation
+paused at 2.5 s (``&hud=0`` hides the HUD); :func:`screenshot` takes a still
+of it with headless chromium (that is how the browser test and
+``planner view --screenshot`` work).
+
+meshcat is an optional dependency (``pip install 'polyshape-planner[viewer]'``);
+without it :func:`write_replay` raises :class:`ViewerUnavailable` and
+:func:`replay_or_skip` logs why and returns ``None``. Units: m, rad, s.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import logging
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from robots.arm import Arm
+
+log = logging.getLogger(__name__)
+
+#: RGB in [0, 1] of the arm for each waypoint status
+STATUS_COLORS = {"ok": (0.10, 0.65, 0.20), "frozen": (1.00, 0.55, 0.00), "failed": (0.85, 0.10, 0.10)}
+OBSTACLE_COLOR = 0x5A4A6A
+FLOOR_COLOR = 0xB8B8B8
+CONE_COLOR = 0x30A0D0
+CRITICAL_COLOR = 0xD000D0
+SENSED_COLOR = 0xE0C000
+PATH_COLOR = 0x101010
+SHAPE_COLOR = 0x2040FF
+BACKGROUND = ((1.0, 1.0, 1.0), (0.88, 0.88, 0.88))
+
+#: default camera position (world frame, m); the camera looks at the world origin
+CAMERA_POSITION = (1.0, -0.85, 0.8)
+#: meshcat's default camera: vertical field of view, deg
+CAMERA_FOV_DEG = 75.0
+
+#: half-size (m) of the slab that stands for a half-space (a wall), and its thickness (m)
+WALL_HALF_SIZE, WALL_THICKNESS = 1.5, 0.02
+
+
+class ViewerUnavailable(ImportError):
+    """meshcat (the optional ``viewer`` extra) is not installed."""
+
+
+def _import_meshcat():
+    try:
+        import meshcat
+        import meshcat.animation
+        import meshcat.geometry
+        from pinocchio.visualize import MeshcatVisualizer
+        from pinocchio.visualize.meshcat_visualizer import createCapsule
+    except ImportError as exc:
+        raise ViewerUnavailable(
+            f"the 3D replay needs meshcat ({exc}); install it with: pip install 'polyshape-planner[viewer]'"
+        ) from exc
+    return meshcat, MeshcatVisualizer, createCapsule
+
+
+def _hex(rgb: Sequence[float]) -> int:
+    r, g, b = (int(round(255 * float(c))) for c in rgb[:3])
+    return (r << 16) | (g << 8) | b
+
+
+def _rot_x90() -> np.ndarray:
+    """Homogeneous rotation taking meshcat's cylinder axis (+Y) to coal's (+Z)."""
+    T = np.eye(4)
+    T[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
+    return T
+
+
+def _rotation_z_to(n: np.ndarray) -> np.ndarray:
+    """A rotation matrix whose third column is the unit vector ``n``."""
+    n = n / np.linalg.norm(n)
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(a, n)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(n, x), n])
+
+
+def held_configurations(q_frames: np.ndarray) -> np.ndarray:
+    """``q_frames`` (F, nq) with every non-finite row replaced by the last finite one before it (rad).
+
+    Raises:
+        ValueError: no finite row at all (nothing to draw).
+    """
+    q = np.array(q_frames, dtype=float)
+    ok = np.all(np.isfinite(q), axis=1)
+    if not np.any(ok):
+        raise ValueError("no finite configuration to draw")
+    last = q[int(np.argmax(ok))]
+    for i in range(len(q)):
+        if ok[i]:
+            last = q[i]
+        else:
+            q[i] = last
+    return q
+
+
+def project(points: np.ndarray, width: int, height: int, camera: Sequence[float] = CAMERA_POSITION,
+            fov_deg: float = CAMERA_FOV_DEG) -> np.ndarray:
+    """Pixel coordinates ``(u, v)`` (u right, v down, px) of world points (K, 3) in m, as the replay's camera sees them.
+
+    The replay's camera sits at ``camera`` (world, m), looks at the world origin with +Z up and has
+    meshcat's perspective (``fov_deg`` vertical, aspect ``width / height``).
+    """
+    c = np.asarray(camera, float)
+    f = -c / np.linalg.norm(c)  # forward
+    r = np.cross(f, [0.0, 0.0, 1.0])
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    d = np.asarray(points, float).reshape(-1, 3) - c
+    x, y, z = d @ r, d @ u, d @ f
+    t = math.tan(math.radians(fov_deg) / 2)
+    ndc_x = x / (z * t * width / height)
+    ndc_y = y / (z * t)
+    return np.column_stack([(ndc_x + 1) / 2 * width, (1 - ndc_y) / 2 * height])
+
+
+def _per_frame(planned, name: str, n: int):
+    """``planned.<name>`` when ``planned`` is given and has one entry per frame, else None."""
+    if planned is None:
+        return None
+    v = getattr(planned, name, None)
+    return v if v is not None and len(v) == n else None
+
+
+def write_replay(
+    out_dir: Path | str,
+    arm: Arm,
+    q_frames: np.ndarray | None,
+    dt: float,
+    *,
+    obstacles: Sequence = (),
+    planned=None,
+    status: Sequence[str] | None = None,
+    reasons: Sequence[str] | None = None,
+    critical_points: Sequence[np.ndarray] | None = None,
+    coefficients: Sequence[np.ndarray] | None = None,
+    targets: np.ndarray | None = None,
+    sensed_spheres: np.ndarray | None = None,
+    triplets: Sequence[str] | None = None,
+    cone_length: float = 0.25,
+    cone_half_angle: float = math.radians(7.5),
+    floor: bool = True,
+    camera: Sequence[float] = CAMERA_POSITION,
+    title: str = "",
+    filename: str = "replay.html",
+) -> Path:
+    """Write a self-contained 3D replay (see the module docstring); returns its path.
+
+    Args:
+        out_dir: folder of the file (created).
+        arm: the robot (its Pinocchio model and collision model are drawn).
+        q_frames: configurations, (F, nq), rad, one per frame (NaN rows: held at the last finite
+            one and drawn as ``failed``); ``None`` takes ``planned.q``.
+        dt: time between frames, s (> 0).
+        obstacles: objects with ``coal_geometry()`` (the planner's obstacle classes).
+        planned: a :class:`planner.scenario.PlannedPath`: its status, reasons, critical points,
+            polynomial coefficients, targets and final sensed model are drawn whenever it has one entry
+            per frame (and the explicit arguments below are not given).
+        status, reasons: per frame ``ok`` / ``frozen`` / ``failed`` and why; default all ``ok``.
+        critical_points: per frame, the (k, 3) active critical points, m.
+        coefficients: per frame, the configuration polynomial ``a0..am`` (planar N-link arms only).
+        targets: (K, 3) task path drawn as a line, m.
+        sensed_spheres: (S, 4) rows ``(cx, cy, cz, rho)`` in m, shown on the last frame.
+        triplets: names of the sensor-triplet frames whose cones are drawn (default: all of
+            ``arm.sensor_frames``; ``()`` draws none).
+        cone_length: drawn length of a sensor cone, m; cone_half_angle: its half-angle, rad.
+        floor: draw the floor (z = 0).
+        camera: camera position, world frame, m (it looks at the origin), see :func:`project`.
+        title: shown in the HUD and as the page title.
+        filename: name of the file in ``out_dir``.
+
+    Raises:
+        ViewerUnavailable: meshcat is not installed.
+        ValueError: ``dt`` not positive, shapes that do not match the arm or the frames, no finite frame.
+    """
+    meshcat, MeshcatVisualizer, createCapsule = _import_meshcat()
+    import meshcat.geometry as mg
+    from meshcat.animation import Animation
+
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive time step in s, got {dt}")
+    if q_frames is None:
+        if planned is None:
+            raise ValueError("give q_frames or planned")
+        q_frames = planned.q
+    q_raw = np.asarray(q_frames, dtype=float)
+    if q_raw.ndim != 2 or q_raw.shape[1] != arm.nq or len(q_raw) == 0:
+        raise ValueError(f"q_frames must have shape (F >= 1, {arm.nq}), got {q_raw.shape}")
+    n = len(q_raw)
+    q = held_configurations(q_raw)
+    status = list(status if status is not None else (_per_frame(planned, "status", n) or ["ok"] * n))
+    finite = np.all(np.isfinite(q_raw), axis=1)
+    status = [("failed" if not finite[i] else st) for i, st in enumerate(status)]
+    if len(status) != n or any(st not in STATUS_COLORS for st in status):
+        raise ValueError(f"status must be {n} entries of {sorted(STATUS_COLORS)}")
+    reasons = list(reasons if reasons is not None else (_per_frame(planned, "reasons", n) or [""] * n))
+    if critical_points is None:
+        critical_points = _per_frame(planned, "critical_points", n)
+    if coefficients is None:
+        res = _per_frame(planned, "results", n)
+        coefficients = [r.coefficients for r in res] if res is not None else None
+    if targets is None and planned is not None:
+        targets = planned.targets
+    if sensed_spheres is None and planned is not None:
+        sensed_spheres = getattr(planned, "sensed_spheres", None)
+    model_size = _per_frame(planned, "model_size", n)
+    if triplets is None:
+        triplets = list(arm.sensor_frames)
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its server's URL
+        vis = meshcat.Visualizer()
+    try:
+        vis["/Background"].set_property("top_color", list(BACKGROUND[0]))
+        vis["/Background"].set_property("bottom_color", list(BACKGROUND[1]))
+        vis["/Grid"].set_property("visible", False)  # the floor replaces the grid
+        vis["/Axes"].set_property("visible", False)  # its colours are the status colours
+        cx, cy, cz = (float(v) for v in camera)
+        vis["/Cameras/default/rotated/<object>"].set_property("position", [cx, cz, -cy])  # meshcat's camera is Y-up
+        root = vis["replay"]
+        anim = Animation(default_framerate=1.0 / dt)
+
+        # the arm: one copy per status colour, only the copy of the frame's status visible
+        arm_nodes: dict[str, list[str]] = {}
+        for st, rgb in STATUS_COLORS.items():
+            mv = MeshcatVisualizer(arm.model, arm.collision_model, arm.collision_model)
+            mv.initViewer(viewer=root)
+            mv.loadViewerModel(rootNodeName=f"arm_{st}", collision_color=[*rgb, 1.0])
+            mv.displayCollisions(True)
+            mv.displayVisuals(False)
+            arm_nodes[st] = [mv.getViewerNodeName(go, pin.GeometryType.COLLISION)
+                             for go in arm.collision_model.geometryObjects]
+        # the scene
+        if floor:
+            root["floor"].set_object(mg.Box([3.0, 3.0, 0.01]), mg.MeshLambertMaterial(color=FLOOR_COLOR))
+            root["floor"].set_transform(_translation([0.0, 0.0, -0.0051]))
+        if arm.is_planar_chain and arm.shoulder_height:  # the base column up to the shoulder (not in the model)
+            root["base"].set_object(mg.Cylinder(float(arm.shoulder_height), 0.03),
+                                    mg.MeshLambertMaterial(color=0x303030))
+            root["base"].set_transform(_translation([0.0, 0.0, arm.shoulder_height / 2]) @ _rot_x90())
+        for k, ob in enumerate(obstacles):
+            _draw_obstacle(root[f"obstacles/{k}_{getattr(ob, 'name', 'obstacle')}"], ob, mg, createCapsule)
+        if targets is not None and len(targets) > 1:
+            root["target_path"].set_object(mg.Line(mg.PointsGeometry(np.asarray(targets, float).T),
+                                                   mg.LineBasicMaterial(color=PATH_COLOR, linewidth=2)))
+        # sensor cones (apex at the triplet origin, opening along the frame's +X)
+        r_cone = cone_length * math.tan(cone_half_angle)
+        shape_T = _translation([cone_length / 2, 0.0, 0.0])
+        shape_T[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]  # +Y (the apex side) to -X
+        for name in triplets:
+            arm.frame_id(name)  # KeyError with the arm's name for an unknown triplet
+            node = root[f"cones/{name}/shape"]
+            node.set_object(mg.Cylinder(cone_length, radiusTop=0.0, radiusBottom=r_cone),
+                            mg.MeshLambertMaterial(color=CONE_COLOR, opacity=0.25, transparent=True))
+            node.set_transform(shape_T)
+        # critical-point slots
+        n_slots = max((len(c) for c in critical_points), default=0) if critical_points is not None else 0
+        for k in range(n_slots):
+            root[f"critical/{k}"].set_object(mg.Sphere(0.015), mg.MeshLambertMaterial(color=CRITICAL_COLOR))
+        # the configuration polynomial in the arm plane, one line per frame
+        shape_frames = []
+        if coefficients is not None and arm.is_planar_chain:
+            from planner.shape import ConfigurationPolynomial, from_plane, to_plane
+
+            for i in range(n):
+                a = np.asarray(coefficients[i], float)
+                if not finite[i] or a.size == 0 or not np.all(np.isfinite(a)):
+                    continue
+                X_tip = float(to_plane(arm.chain_points(q[i])[-1], q[i, 0], arm.shoulder_height)[0])
+                X = np.linspace(0.0, X_tip, 40)
+                pts = from_plane(np.column_stack([X, ConfigurationPolynomial(a)(X)]), q[i, 0], arm.shoulder_height)
+                root[f"shape/{i}"].set_object(mg.Line(mg.PointsGeometry(pts.T),
+                                                      mg.LineBasicMaterial(color=SHAPE_COLOR, linewidth=2)))
+                shape_frames.append(i)
+        # the sensed model at the end of the run
+        spheres = np.asarray(sensed_spheres, float).reshape(-1, 4) if sensed_spheres is not None else np.zeros((0, 4))
+        for k, (sx, sy, sz, rho) in enumerate(spheres):
+            root[f"sensed_end/{k}"].set_object(mg.Sphere(float(rho)),
+                                               mg.MeshLambertMaterial(color=SENSED_COLOR, opacity=0.35, transparent=True))
+            root[f"sensed_end/{k}"].set_transform(_translation([sx, sy, sz]))
+
+        # the animation
+        frame_ids = {name: arm.frame_id(name) for name in triplets}
+        for i in range(n):
+            f = anim.at_frame(root, i)
+            arm.update_collision(q[i])  # forward kinematics and geometry placements (Pinocchio)
+            for st, nodes in arm_nodes.items():
+                f[f"arm_{st}"].set_property("visible", "boolean", status[i] == st)
+                for j, node in enumerate(nodes):
+                    f[node].set_transform(arm.collision_data.oMg[j].homogeneous)
+            for name, fid in frame_ids.items():
+                f[f"cones/{name}"].set_transform(arm.data.oMf[fid].homogeneous)
+            cps = np.asarray(critical_points[i], float).reshape(-1, 3) if critical_points is not None else ()
+            for k in range(n_slots):
+                visible = k < len(cps)
+                f[f"critical/{k}"].set_property("visible", "boolean", visible)
+                if visible:
+                    f[f"critical/{k}"].set_transform(_translation(cps[k]))
+            f["sensed_end"].set_property("visible", "boolean", i == n - 1)
+        for i in shape_frames:
+            track = [(0, False), (i, True), (i + 1, False)] if i > 0 else [(0, True), (1, False)]
+            for frame, visible in track:
+                if frame < n:
+                    anim.at_frame(root, frame)[f"shape/{i}"].set_property("visible", "boolean", visible)
+        vis.set_animation(anim, play=True, repetitions=1)
+        html = vis.static_html()
+    finally:
+        _close(vis)
+
+    hud = {"title": title, "dt": dt, "status": status, "reasons": reasons,
+           "base_deg": np.rad2deg(q[:, 0]).round(2).tolist(),
+           "n_critical": [len(c) for c in critical_points] if critical_points is not None else [0] * n,
+           "model_size": [int(m) for m in model_size] if model_size is not None else None,
+           "colors": {k: "#%06x" % _hex(v) for k, v in STATUS_COLORS.items()}}
+    html = _add_hud(html, hud)
+    path = out / filename
+    path.write_text(html, encoding="utf-8")
+    log.info("replay written to %s (%d frames, %.1f s)", path, n, (n - 1) * dt)
+    return path
+
+
+def replay_or_skip(*args, **kwargs) -> Path | None:
+    """:func:`write_replay`, or ``None`` with a printed and logged reason when meshcat is not installed."""
+    try:
+        path = write_replay(*args, **kwargs)
+    except ViewerUnavailable as exc:
+        msg = f"3D replay skipped: {exc}"
+        log.warning(msg)
+        print(msg)
+        return None
+    print(f"3D replay: {path} (open it in a browser, or: planner view {path.parent})")
+    return path
+
+
+def _translation(p) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = np.asarray(p, float)[:3]
+    return T
+
+
+def _draw_obstacle(node, ob, mg, createCapsule) -> None:
+    """One obstacle from its coal geometry and placement; an unsupported shape is logged and skipped."""
+    import coal
+
+    geom, M = ob.coal_geometry()
+    T = M.homogeneous
+    mat = mg.MeshLambertMaterial(color=OBSTACLE_COLOR, opacity=0.9, transparent=True)
+    if isinstance(geom, coal.Sphere):
+        node.set_object(mg.Sphere(float(geom.radius)), mat)
+    elif isinstance(geom, coal.Cylinder):
+        node.set_object(mg.Cylinder(2.0 * float(geom.halfLength), float(geom.radius)), mat)
+        T = T @ _rot_x90()
+    elif isinstance(geom, coal.Capsule):
+        node.set_object(createCapsule(2.0 * float(geom.halfLength), float(geom.radius)), mat)
+    elif isinstance(geom, coal.Box):
+        node.set_object(mg.Box((2.0 * np.asarray(geom.halfSide, float)).tolist()), mat)
+    elif isinstance(geom, coal.Halfspace):
+        nrm = np.asarray(geom.n, float)
+        nrm /= np.linalg.norm(nrm)
+        p = np.asarray(getattr(ob, "point", nrm * float(geom.d)), float)
+        p = p - (nrm @ p - float(geom.d)) * nrm  # onto the plane
+        node.set_object(mg.Box([2 * WALL_HALF_SIZE, 2 * WALL_HALF_SIZE, WALL_THICKNESS]), mat)
+        T = T @ _translation(p - nrm * WALL_THICKNESS / 2)
+        T[:3, :3] = T[:3, :3] @ _rotation_z_to(nrm)
+    else:
+        log.warning("replay: obstacle %r has a %s, which the replay cannot draw; skipped", ob, type(geom).__name__)
+        return
+    node.set_transform(T)
+
+
+def _close(vis) -> None:
+    """Stop the meshcat server this module started and close its socket."""
+    window = vis.window
+    with contextlib.suppress(Exception):
+        window.zmq_socket.close(linger=0)
+    proc = getattr(window, "server_proc", None)
+    if proc is not None and proc.poll() is None:
+        proc.kill()
+        proc.wait()
+    for stream in (getattr(proc, "stdout", None), getattr(proc, "stderr", None)):
+        if stream is not None:
+            stream.close()
+
+
+_HUD = """
+<div id="replay-hud" style="position:absolute;left:8px;top:8px;font:13px/1.35 monospace;background:rgba(255,255,255,.85);
+ padding:6px 8px;border-radius:4px;pointer-events:none;max-width:60vw"></div>
+<script>
+(function () {
+  var R = __REPLAY__;
+  var hud = document.getElementById("replay-hud");
+  document.title = R.title || "replay";
+  function legend() {
+    return Object.keys(R.colors).map(function (k) {
+      return '<span style="color:' + R.colors[k] + '">&#9632; ' + k + '</span>';
+    }).join(" ");
+  }
+  function time() {
+    var a = viewer.animator.actions;
+    return a.reduce(function (m, x) { return Math.max(m, x.time); }, 0);
+  }
+  function draw() {
+    var n = R.status.length, i = Math.min(n - 1, Math.max(0, Math.round(time() / R.dt)));
+    var st = R.status[i], why = R.reasons[i] ? " (" + R.reasons[i] + ")" : "";
+    hud.innerHTML = "<b>" + (R.title || "") + "</b><br>t = " + (i * R.dt).toFixed(2) + " s, frame " + i + "/" + (n - 1) +
+      ", base " + R.base_deg[i].toFixed(1) + "&deg;<br>status: <span style='color:" + R.colors[st] + "'>" + st + "</span>" + why +
+      "<br>critical points: " + R.n_critical[i] + (R.model_size ? ", sensed spheres: " + R.model_size[i] : "") +
+      "<br>" + legend();
+    requestAnimationFrame(draw);
+  }
+  var seek = /(?:^|[#&?])t=([0-9.]+)/.exec(location.hash.slice(1) + "&" + location.search.slice(1));
+  var wait = setInterval(function () {
+    if (!window.viewer || !viewer.animator || viewer.animator.actions.length === 0) return;
+    clearInterval(wait);
+    if (/(?:^|[#&?])hud=0/.test(location.hash.slice(1) + "&" + location.search.slice(1))) hud.style.display = "none";
+    if (seek) { viewer.animator.pause(); viewer.animator.seek(parseFloat(seek[1])); }
+    draw();
+  }, 10);
+})();
+</script>
+"""
+
+
+def _add_hud(html: str, data: dict) -> str:
+    """Insert the HUD and the ``#t=`` seek handler before ``</body>``."""
+    snippet = _HUD.replace("__REPLAY__", json.dumps(data).replace("</", "<\\/"))
+    i = html.rfind("</body>")
+    if i < 0:
+        raise RuntimeError("meshcat's static HTML has no </body>: unexpected meshcat version")
+    return html[:i] + snippet + html[i:]
+
+
+#: flags of a headless, offline, software-WebGL chromium (Debian's ``chromium`` package)
+CHROMIUM_FLAGS = ("--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                  "--no-first-run", "--disable-background-networking", "--disable-component-update",
+                  "--disable-sync", "--hide-scrollbars", "--mute-audio")
+
+
+def find_chromium() -> str | None:
+    """Path of a chromium executable (``chromium``, ``chromium-browser``, ``google-chrome``) or None."""
+    import shutil
+
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        p = shutil.which(name)
+        if p:
+            return p
+    return None
+
+
+def screenshot(html: Path | str, png: Path | str, *, t: float | None = None, hud: bool = True,
+               width: int = 800, height: int = 600, budget_ms: int = 4000, chromium: str | None = None,
+               timeout_s: float = 120.0) -> Path:
+    """A PNG still of a replay at animation time ``t`` (s; ``None``: as it plays), by headless chromium.
+
+    ``budget_ms`` is chromium's ``--virtual-time-budget`` (virtual ms the page runs before the
+    still: loading the inline commands takes a few hundred). A fresh ``--user-data-dir`` in a
+    temporary folder is used and removed.
+
+    Raises:
+        FileNotFoundError: no chromium (install Debian's ``chromium``: ``make browser``).
+        RuntimeError: chromium failed or wrote no PNG (its stderr is in the message).
+    """
+    import subprocess
+    import tempfile
+
+    exe = chromium or find_chromium()
+    if exe is None:
+        raise FileNotFoundError("no chromium found: install it (Debian: apt-get install chromium, or make browser)")
+    html, png = Path(html).resolve(), Path(png).resolve()
+    if not html.is_file():
+        raise FileNotFoundError(f"no replay at {html}")
+    png.parent.mkdir(parents=True, exist_ok=True)
+    frag = "&".join(([f"t={float(t):g}"] if t is not None else []) + ([] if hud else ["hud=0"]))
+    url = html.as_uri() + (f"#{frag}" if frag else "")
+    with tempfile.TemporaryDirectory(prefix="replay-chromium-") as profile:
+        cmd = [exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--window-size={int(width)},{int(height)}",
+               f"--virtual-time-budget={int(budget_ms)}", f"--screenshot={png}", url]
+        if png.exists():
+            png.unlink()
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+    if proc.returncode != 0 or not png.exists():
+        raise RuntimeError(f"chromium failed (exit {proc.returncode}) on {url}: {proc.stderr.strip()[-2000:]}")
+    return png
