@@ -143,8 +143,9 @@ def test_browser_renders_the_arm_where_it_is(meshcat, chromium, arm, tmp_path):
         inside = (us >= lo[0]) & (us <= hi[0]) & (vs >= lo[1]) & (vs <= hi[1])
         assert mask.sum() >= 300, f"frame {i}: only {mask.sum()} arm-coloured pixels"
         assert inside.mean() > 0.97, f"frame {i}: arm pixels outside the projected arm: {1 - inside.mean():.3f}"
-        centroid = np.array([us.mean(), vs.mean()])
-        assert np.linalg.norm(centroid - uv.mean(axis=0)) < 30, (centroid, uv.mean(axis=0))
+        # the projected centre line of every link lies on arm-coloured pixels
+        hits = [mask[max(0, int(v) - 3):int(v) + 4, max(0, int(u) - 3):int(u) + 4].any() for u, v in uv]
+        assert np.mean(hits) > 0.9, f"frame {i}: {np.mean(hits):.2f} of the arm's projected centre line is arm-coloured"
         assert _mask(img, other).sum() < 30, f"frame {i}: the other status colour is visible"
     # the two stills differ where the arm moved
     diff = np.abs(shots[0].astype(int) - shots[2].astype(int)).max(axis=2) > 40
