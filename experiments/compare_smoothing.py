@@ -22,12 +22,13 @@ Run: ``python experiments/compare_smoothing.py [--quick]``.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 from planner import comparison as cmp
 from planner import scenario as sc
-from planner.results import results_dir, write_metrics
+from planner import viz
+from planner.results import experiment_args, results_dir, write_metrics
+from planner.trajectory import Trajectory
 
 # quick: 4 deg steps (the same 9 s nominal duration) and a coarse trajopt; full: the scenarios' 181 waypoints
 # (1 deg steps) and trajopt's default 60 knots
@@ -41,6 +42,11 @@ def run(out_dir: Path | None = None, quick: bool = False) -> dict:
     metrics = cmp.run_comparison(scenarios, out, paper_ik=[scenarios[0].name], **(QUICK if quick else FULL))
     metrics["quick"] = quick
     write_metrics(out, metrics)
+    s0, method = scenarios[0], "ruckig"  # one replay: the paper scenario, smoothed by Ruckig
+    traj = out / "trajectories" / f"{cmp.file_label(s0.name)}__{method}.npz"
+    if traj.exists():
+        viz.replay_trajectory(out, s0.arm, Trajectory.from_npz(traj), title=f"{s0.name}: {method}",
+                              **viz.scenario_kwargs(s0))
     rows = json.loads((out / "comparison.json").read_text())
     cmp.print_report(rows, metrics["ratios_raw_over_method"], metrics["failures"])
     print(f"results written to {out}")
@@ -48,4 +54,5 @@ def run(out_dir: Path | None = None, quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    run(quick="--quick" in sys.argv)
+    args = experiment_args(__doc__)
+    run(out_dir=args.out, quick=args.quick)

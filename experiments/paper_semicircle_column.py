@@ -15,11 +15,11 @@ Run: ``python experiments/paper_semicircle_column.py [--quick]``.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from planner import scenario as sc
 from planner.reproduction import reproduce
+from planner.results import experiment_args
 
 
 def run(out_dir: Path | None = None, quick: bool = False) -> dict:
@@ -27,4 +27,5 @@ def run(out_dir: Path | None = None, quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    run(quick="--quick" in sys.argv)
+    args = experiment_args(__doc__)
+    run(out_dir=args.out, quick=args.quick)

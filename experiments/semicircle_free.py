@@ -15,10 +15,11 @@ from pathlib import Path
 import numpy as np
 
 import robots
-from planner import plotting
+from planner import plotting, viz
 from planner.ik import PolynomialIK, ReferenceIK
 from planner.paths import SemicirclePath
-from planner.results import print_summary, results_dir, write_metrics
+from planner.results import experiment_args, print_summary, results_dir, write_metrics
+from planner.scenario import nominal_dt
 from planner.tracking import track
 
 RADIUS = 0.7  # m, semicircle radius
@@ -61,6 +62,8 @@ def run(out_dir: Path | None = None, quick: bool = False) -> dict:
                              coefficients=[nlp.results[i].coefficients for i in picks],
                              title="4-link arm on the free semicircle")
     plotting.save(fig, out / "arm_views.png")
+    viz.replay_or_skip(out, arm, nlp.q, nominal_dt(path, len(s)), targets=targets,
+                       coefficients=[r.coefficients for r in nlp.results], title="semicircle_free: NLP IK, free space")
     write_metrics(out, metrics)
     print_summary("semicircle_free", metrics)
     print(f"results written to {out}")
@@ -68,4 +71,5 @@ def run(out_dir: Path | None = None, quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    run()
+    args = experiment_args(__doc__)
+    run(out_dir=args.out, quick=args.quick)

@@ -23,17 +23,15 @@ import csv
 import json
 import math
 import pathlib
-import sys
 
 import coal
 import numpy as np
 import pinocchio as pin
 
+from planner.results import experiment_args, results_dir
 from planner.sensing.echo import EchoSensorModel, SensorTriplet
 from planner.sensing.trilateration import TrilaterationError, is_saturated, trilaterate
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-DEFAULT_OUT = REPO / "results" / "sensing_accuracy"
 BALL_RADIUS = 0.005
 OFF_AXIS = math.radians(4.0)
 
@@ -198,8 +196,7 @@ def _figures(out: pathlib.Path, acc: list[dict], wall: list[dict], noises, spaci
 
 def run(out_dir: pathlib.Path | None = None, quick: bool = False) -> dict:
     """Run the experiment; returns the metrics dict (also written to ``metrics.json``)."""
-    out = pathlib.Path(out_dir) if out_dir is not None else DEFAULT_OUT
-    out.mkdir(parents=True, exist_ok=True)
+    out = results_dir("sensing_accuracy", out_dir)
     rng = np.random.default_rng(12345)
     noises = [0.0, 0.001, 0.002, 0.003, 0.005]
     spacings = [0.01, 0.02, 0.05, 0.10]
@@ -269,4 +266,5 @@ def _print_summary(acc, wall, noises) -> None:
 
 
 if __name__ == "__main__":
-    run(quick="--quick" in sys.argv[1:])
+    args = experiment_args(__doc__)
+    run(out_dir=args.out, quick=args.quick)

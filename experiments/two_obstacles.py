@@ -8,11 +8,11 @@ Run: ``python experiments/two_obstacles.py``.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from planner import scenario as sc
 from planner.reproduction import reproduce
+from planner.results import experiment_args
 
 
 def run(out_dir: Path | None = None, quick: bool = False) -> dict:
@@ -20,4 +20,5 @@ def run(out_dir: Path | None = None, quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    run(quick="--quick" in sys.argv)
+    args = experiment_args(__doc__)
+    run(out_dir=args.out, quick=args.quick)

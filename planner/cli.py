@@ -1,4 +1,4 @@
-"""Command-line interface: ``planner ik``, ``planner experiment``, ``planner sense``.
+"""Command-line interface: ``planner ik``, ``planner experiment``, ``planner view``, ``planner sense``.
 
 Degrees appear only here (and in plots); the library works in SI units.
 
@@ -15,6 +15,7 @@ Exit status (the CLI's contract):
 from __future__ import annotations
 
 import argparse
+import importlib
 import importlib.util
 import sys
 import traceback
@@ -30,7 +31,21 @@ from planner.validation import InvalidSetting
 #: exit statuses of the contract above
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
-EXPERIMENTS_DIR = REPO_ROOT / "experiments"
+
+
+def _experiments_package() -> str | None:
+    """``planner.experiments`` when installed (``experiments/`` is shipped as that subpackage), else None."""
+    try:
+        importlib.import_module("planner.experiments")
+    except ImportError:
+        return None
+    return "planner.experiments"
+
+
+_PACKAGE = _experiments_package()
+#: where the experiment scripts are: the installed subpackage, or ``experiments/`` of the source checkout
+EXPERIMENTS_DIR = (Path(importlib.import_module(_PACKAGE).__file__).parent if _PACKAGE
+                   else REPO_ROOT / "experiments")
 #: what `planner experiment demo` (and `make demo`) runs, in order
 DEMO = ["semicircle_free", "paper_semicircle_column", "two_obstacles", "compare_smoothing"]
 
@@ -55,14 +70,21 @@ def experiment_path(name: str) -> Path:
 
 
 def run_experiment(name: str, quick: bool = False, out_dir: Path | None = None) -> dict:
-    """Import ``experiments/<name>.py`` and call its ``run``; ``SystemExit`` for an unknown name."""
+    """Import ``experiments/<name>.py`` and call its ``run``; ``SystemExit`` for an unknown name.
+
+    ``out_dir`` is the result folder (default ``./results/<name>``, relative to the working directory).
+    """
     try:
         path = experiment_path(name)
     except InvalidSetting as exc:
         raise SystemExit(str(exc)) from None
-    spec = importlib.util.spec_from_file_location(f"experiments.{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    if _PACKAGE:
+        module = importlib.import_module(f"{_PACKAGE}.{name}")
+    else:
+        spec = importlib.util.spec_from_file_location(f"experiments.{name}", path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module  # picklable functions (process pools)
+        spec.loader.exec_module(module)
     return module.run(out_dir=out_dir, quick=quick)
 
 
@@ -106,8 +128,25 @@ def _cmd_experiment(args) -> int:
     for name in names:
         experiment_path(name)  # refuse an unknown name before running anything
     for name in names:
-        run_experiment(name, quick=args.quick)
+        # --out is the result folder of one experiment, the parent of one folder each for several
+        out = None if args.out is None else (args.out if len(names) == 1 else args.out / name)
+        run_experiment(name, quick=args.quick, out_dir=out)
     return 0
+
+
+def _cmd_view(args) -> int:
+    from planner import viz
+
+    html = viz.find_replay(args.path, args.file)
+    if args.screenshot is not None:
+        print(viz.screenshot(html, args.screenshot, t=args.time, width=args.size[0], height=args.size[1]))
+        return 0
+    if args.print_only:
+        print(html.resolve().as_uri())
+        return 0
+    if not 0 <= args.port <= 65535:
+        raise ValueError(f"--port must be in 0..65535, got {args.port}")
+    return viz.serve(html, port=args.port, open_browser=not args.no_browser)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -133,7 +172,21 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("experiment", help="run an experiment script (NAME, 'demo', 'all' or 'list')")
     p.add_argument("name")
     p.add_argument("--quick", action="store_true", help="fewer waypoints/trials")
+    p.add_argument("--out", type=Path, default=None,
+                   help="result folder (default ./results/NAME; for demo/all: the parent of one folder each)")
     p.set_defaults(func=_cmd_experiment)
+
+    p = sub.add_parser("view", help="open the 3D replay of a result folder (served on localhost)")
+    p.add_argument("path", type=Path, help="a result folder (results/NAME) or a replay .html file")
+    p.add_argument("--file", default=None, help="replay file in the folder (default replay.html)")
+    p.add_argument("--port", type=int, default=0, help="HTTP port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--no-browser", action="store_true", help="serve and print the URL, do not open a browser")
+    p.add_argument("--print-only", action="store_true", help="print the replay's file:// URL and exit")
+    p.add_argument("--screenshot", type=Path, default=None, metavar="PNG",
+                   help="write a still with headless chromium instead (see --time, --size)")
+    p.add_argument("--time", type=float, default=None, help="animation time of the still, s")
+    p.add_argument("--size", type=int, nargs=2, default=(800, 600), metavar=("W", "H"), help="still size, px")
+    p.set_defaults(func=_cmd_view)
 
     try:
         from planner.sensing.cli import add_sense_parser

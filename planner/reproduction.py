@@ -19,7 +19,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from planner import plotting
+from planner import plotting, viz
 from planner import regions as reg
 from planner import scenario as sc
 from planner.results import print_summary, results_dir, write_metrics
@@ -153,6 +153,9 @@ def analyse(s: sc.Scenario, out: Path, quick: bool) -> dict:
              q_linearised=q_lin, s_linearised=wp.s, n_critical=paper.n_critical, **{f"clearance_{m.replace('+', '_')}": c
                                                                  for m, c in clear.items()})
     figures(s, runs, clear, wp, q_lin, tips_ik, tips_lin, out)
+    for mode, name in (("clearance", "replay.html"), ("paper", "replay_paper.html")):
+        viz.replay_or_skip(out, s.arm, None, sc.nominal_dt(s.path, n), planned=runs[mode], filename=name,
+                           title=f"{s.name}: {mode} mode", **{**viz.scenario_kwargs(s), "targets": None})
     return metrics
 
 

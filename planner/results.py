@@ -1,20 +1,40 @@
-"""Writing experiment results: ``results/<experiment>/metrics.json`` and a summary table."""
+"""Writing experiment results: ``results/<experiment>/metrics.json`` and a summary table.
+
+Results go to ``./results/<experiment>/`` relative to the working directory (so an installed
+``planner experiment NAME`` writes beside the user, not into site-packages), or to ``--out DIR``.
+"""
 
 from __future__ import annotations
 
+import argparse
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+#: the source checkout (notebooks and benchmarks live there; an installed package has only planner/ and robots/)
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
+def default_results_dir(name: str) -> Path:
+    """``./results/<name>``: relative to the current working directory."""
+    return Path.cwd() / "results" / name
+
+
 def results_dir(name: str, out_dir: Path | None = None) -> Path:
-    """``out_dir`` or ``<repo>/results/<name>``, created."""
-    d = Path(out_dir) if out_dir is not None else REPO_ROOT / "results" / name
+    """``out_dir`` or :func:`default_results_dir` ``(name)``, created."""
+    d = Path(out_dir) if out_dir is not None else default_results_dir(name)
     d.mkdir(parents=True, exist_ok=True)
     return d
+
+
+def experiment_args(description: str, argv: Sequence[str] | None = None) -> argparse.Namespace:
+    """The command line of an experiment script: ``--quick`` and ``--out DIR`` (default ``./results/<name>``)."""
+    ap = argparse.ArgumentParser(description=(description or "").strip().splitlines()[0] if description else None)
+    ap.add_argument("--quick", action="store_true", help="fewer waypoints/trials")
+    ap.add_argument("--out", type=Path, default=None, help="result folder (default ./results/<experiment>)")
+    return ap.parse_args(argv)
 
 
 def _plain(x):

@@ -364,6 +364,25 @@ def replay_or_skip(*args, **kwargs) -> Path | None:
     return path
 
 
+def scenario_kwargs(scenario) -> dict:
+    """The :func:`write_replay` arguments a :class:`planner.scenario.Scenario` gives: its (true) obstacles,
+    its triplets' cones (half-angle of its sensor model, length of its planner's sensed-model range), its path."""
+    path = scenario.path
+    return {"obstacles": tuple(scenario.obstacles), "triplets": tuple(scenario.triplets),
+            "cone_half_angle": float(scenario.sensor.half_angle), "cone_length": float(scenario.settings.model_range),
+            "targets": path.point(np.linspace(path.start, path.stop, 181))}
+
+
+def replay_trajectory(out_dir: Path | str, arm: Arm, trajectory, *, fps: float = 20.0, **kwargs) -> Path | None:
+    """:func:`replay_or_skip` of a :class:`planner.trajectory.Trajectory`, sampled at ``fps`` frames per second (1/s)."""
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be positive, got {fps}")
+    t0, t1 = float(trajectory.t[0]), float(trajectory.t[-1])
+    times = t0 + np.arange(int(np.floor((t1 - t0) * fps + 1e-9)) + 1) / fps
+    q = trajectory.sample(times)[0]
+    return replay_or_skip(out_dir, arm, q, 1.0 / fps, **kwargs)
+
+
 def _translation(p) -> np.ndarray:
     T = np.eye(4)
     T[:3, 3] = np.asarray(p, float)[:3]
@@ -513,3 +532,51 @@ def screenshot(html: Path | str, png: Path | str, *, t: float | None = None, hud
     if proc.returncode != 0 or not png.exists():
         raise RuntimeError(f"chromium failed (exit {proc.returncode}) on {url}: {proc.stderr.strip()[-2000:]}")
     return png
+
+
+def find_replay(path: Path | str, name: str | None = None) -> Path:
+    """The replay file ``path`` names: the file itself, or ``name`` (default ``replay.html``) in that folder.
+
+    Raises:
+        FileNotFoundError: no such file (the message lists the replays the folder has).
+    """
+    p = Path(path)
+    if p.is_file():
+        return p
+    if not p.is_dir():
+        raise FileNotFoundError(f"no result folder or replay file {p}")
+    f = p / (name or "replay.html")
+    if not f.is_file():
+        have = sorted(x.name for x in p.glob("replay*.html"))
+        raise FileNotFoundError(f"no {f.name} in {p}" + (f" (it has {', '.join(have)})" if have else
+                                                         " (run the experiment with meshcat installed)"))
+    return f
+
+
+def serve(html: Path | str, *, host: str = "127.0.0.1", port: int = 0, open_browser: bool = True) -> int:
+    """Serve the folder of ``html`` over HTTP on ``host:port`` (0: a free port) until interrupted.
+
+    Prints the URL of the replay (one line, flushed) before serving; opens it in the default browser
+    when ``open_browser``. Returns 0 after Ctrl-C.
+    """
+    import functools
+    import http.server
+    import webbrowser
+
+    html = Path(html).resolve()
+
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, format, *args):  # noqa: A002 - the base class's name
+            log.debug("view: " + format, *args)
+
+    handler = functools.partial(Quiet, directory=str(html.parent))
+    with http.server.ThreadingHTTPServer((host, int(port)), handler) as httpd:
+        url = f"http://{host}:{httpd.server_address[1]}/{html.name}"
+        print(url, flush=True)
+        if open_browser:
+            webbrowser.open(url, new=2)
+        try:
+            httpd.serve_forever()
+        except KeyboardInterrupt:
+            pass
+    return 0
