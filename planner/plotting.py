@@ -1,18 +1,19 @@
-"""Figures shared by the experiments and notebooks (matplotlib, SI units; degrees on axes)."""
+"""Figures shared by the experiments and notebooks (matplotlib, SI units; degrees on axes).
+
+Importing this module does not choose a matplotlib backend: matplotlib picks a non-interactive one
+where there is no display, and ``MPLBACKEND=Agg`` forces it.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg", force=False)
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from planner.shape import ConfigurationPolynomial, to_plane  # noqa: E402
-from robots.arm import Arm  # noqa: E402
+from planner.shape import ConfigurationPolynomial, to_plane
+from robots.arm import Arm
 
 
 def save(fig, path: Path) -> Path:
