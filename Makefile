@@ -5,14 +5,16 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: demo test install firmware experiments bench clean
+.PHONY: demo test install firmware browser experiments bench clean
+
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 install: $(STAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -e '.[test,viewer]'
 	touch $(STAMP)
 
 ## Run the main experiment(s); results and figures land in results/.
@@ -23,12 +25,26 @@ demo: $(STAMP)
 firmware:
 	$(MAKE) -C firmware all
 
-## The whole test suite (builds the firmware first: the simulated board is tested).
-test: $(STAMP) firmware
+## Debian's chromium for the replay's browser test (installed only when /usr/bin/chromium is missing).
+browser:
+	@if [ -x /usr/bin/chromium ]; then \
+	  echo "browser: /usr/bin/chromium present"; \
+	else \
+	  echo "browser: installing Debian's chromium"; \
+	  $(SUDO) apt-get update && \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y --no-install-recommends chromium; \
+	fi
+
+## The whole test suite (builds the firmware first: the simulated board is tested; chromium renders the replay).
+test: $(STAMP) firmware browser
 	MPLBACKEND=Agg $(PY) -m pytest $(PYTEST_ARGS)
 
 experiments: $(STAMP)
 	$(PY) -m planner.cli experiment all
+
+## The README's still of the 3D replay (after make demo): docs/replay.png
+docs/replay.png: $(STAMP) browser
+	$(VENV)/bin/planner view results/paper_semicircle_column --screenshot $@ --time 4.6 --size 800 500
 
 bench: $(STAMP)
 	$(PY) benchmarks/ik_latency.py
