@@ -299,7 +299,7 @@ def write_replay(
                 if not finite[i] or a.size == 0 or not np.all(np.isfinite(a)):
                     continue
                 X_tip = float(to_plane(arm.chain_points(q[i])[-1], q[i, 0], arm.shoulder_height)[0])
-                X = np.linspace(0.0, X_tip, 40)
+                X = np.linspace(0.0, X_tip, 120)
                 pts = from_plane(np.column_stack([X, ConfigurationPolynomial(a)(X)]), q[i, 0], arm.shoulder_height)
                 root[f"shape/{i}"].set_object(mg.Line(mg.PointsGeometry(pts.T),
                                                       mg.LineBasicMaterial(color=SHAPE_COLOR, linewidth=2)))
@@ -316,6 +316,7 @@ def write_replay(
         for i in range(n):
             f = anim.at_frame(root, i)
             arm.update_collision(q[i])  # forward kinematics and geometry placements (Pinocchio)
+            pin.updateFramePlacements(arm.model, arm.data)  # the triplet frames of the cones
             for st, nodes in arm_nodes.items():
                 f[f"arm_{st}"].set_property("visible", "boolean", status[i] == st)
                 for j, node in enumerate(nodes):

@@ -150,3 +150,31 @@ def test_browser_renders_the_arm_where_it_is(meshcat, chromium, arm, tmp_path):
     # the two stills differ where the arm moved
     diff = np.abs(shots[0].astype(int) - shots[2].astype(int)).max(axis=2) > 40
     assert diff.sum() > 500
+
+
+def _commands(html: str) -> list[dict]:
+    import base64
+
+    import umsgpack
+
+    return [umsgpack.unpackb(base64.b64decode(b))
+            for b in re.findall(r'fetch\("data:application/octet-binary;base64,([^"]+)"\)', html)]
+
+
+def test_animation_places_links_and_cones_by_forward_kinematics(meshcat, arm, tmp_path):
+    q = _frames(arm, 3)
+    html = viz.write_replay(tmp_path, arm, q, 0.5).read_text()
+    anim = next(c for c in _commands(html) if c["type"] == "set_animation")
+    tracks = {a["path"]: {t["name"]: t for t in a["clip"]["tracks"]} for a in anim["animations"]}
+    for name in arm.sensor_frames:
+        keys = tracks[f"/meshcat/replay/cones/{name}"][".position"]["keys"]
+        for i in range(len(q)):
+            expected = arm.frame_placement(q[i], name).translation
+            np.testing.assert_allclose(keys[i]["value"], expected, atol=1e-6, err_msg=f"cone {name} frame {i}")
+    go = arm.collision_model.geometryObjects[2]
+    keys = tracks[f"/meshcat/replay/arm_ok/collisions/{go.name}"][".position"]["keys"]
+    for i in range(len(q)):
+        arm.update_collision(q[i])
+        np.testing.assert_allclose(keys[i]["value"], arm.collision_data.oMg[2].translation, atol=1e-6)
+    visible = [k["value"] for k in tracks["/meshcat/replay/arm_frozen"][".visible"]["keys"]]
+    assert visible == [False, False, False]
