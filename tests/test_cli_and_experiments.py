@@ -1,3 +1,4 @@
+import importlib.util
 import json
 
 import numpy as np
@@ -43,6 +44,8 @@ def test_semicircle_free_experiment(tmp_path):
     assert {"median", "p99"} <= set(saved["ik_solve_time_ms"])
     for png in ("joint_profiles.png", "arm_views.png"):
         assert (tmp_path / png).stat().st_size > 10_000
+    if importlib.util.find_spec("meshcat"):  # the 3D replay (viewer extra)
+        assert (tmp_path / "replay.html").stat().st_size > 500_000
     data = np.load(tmp_path / "joint_profiles.npz")
     # on a semicircle centred on the base only the base joint moves (paper, Fig. 6 in R1/R3)
     assert np.ptp(data["q_nlp"][:, 1:], axis=0).max() < 1e-6

@@ -1,3 +1,4 @@
+import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -26,6 +27,9 @@ def test_paper_semicircle_column_quick(tmp_path):
     for f in ("fig4_top_side", "fig5_regions", "fig6_joint_profiles", "fig7_linearised", "fig8_ee_path",
               "arm_beside_obstacle"):
         assert (tmp_path / f"{f}.png").stat().st_size > 10_000
+    if importlib.util.find_spec("meshcat"):  # the 3D replays (viewer extra): clearance and paper mode
+        for f in ("replay.html", "replay_paper.html"):
+            assert (tmp_path / f).stat().st_size > 500_000
 
 
 @pytest.mark.slow

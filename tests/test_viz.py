@@ -178,3 +178,13 @@ def test_animation_places_links_and_cones_by_forward_kinematics(meshcat, arm, tm
         np.testing.assert_allclose(keys[i]["value"], arm.collision_data.oMg[2].translation, atol=1e-6)
     visible = [k["value"] for k in tracks["/meshcat/replay/arm_frozen"][".visible"]["keys"]]
     assert visible == [False, False, False]
+
+
+def test_replay_is_skipped_with_a_reason_without_meshcat(arm, tmp_path, monkeypatch, capsys):
+    def missing():
+        raise viz.ViewerUnavailable("the 3D replay needs meshcat (No module named 'meshcat'); install it with: ...")
+
+    monkeypatch.setattr(viz, "_import_meshcat", missing)
+    assert viz.replay_or_skip(tmp_path, arm, _frames(arm), 0.1) is None
+    assert "3D replay skipped: the 3D replay needs meshcat" in capsys.readouterr().out
+    assert not (tmp_path / "replay.html").exists()
