@@ -63,7 +63,7 @@ def arm_views(arm: Arm, configurations: Sequence[np.ndarray], *, path_points: np
             ob.draw_side(side, q[0], arm.shoulder_height)
         side.plot(xz[:, 0], xz[:, 1] + arm.shoulder_height, "o-", color=colors[i], ms=3,
                   label=f"base {np.rad2deg(q[0]):.0f} deg")
-        if coefficients is not None:
+        if coefficients is not None and np.all(np.isfinite(coefficients[i])) and np.isfinite(xz[-1, 0]):
             X = np.linspace(0, xz[-1, 0], 100)
             side.plot(X, ConfigurationPolynomial(coefficients[i])(X) + arm.shoulder_height, "--",
                       color=colors[i], lw=0.8)
