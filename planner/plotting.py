@@ -1,18 +1,19 @@
-"""Figures shared by the experiments and notebooks (matplotlib, SI units; degrees on axes)."""
+"""Figures shared by the experiments and notebooks (matplotlib, SI units; degrees on axes).
+
+Importing this module does not choose a matplotlib backend: matplotlib picks a non-interactive one
+where there is no display, and ``MPLBACKEND=Agg`` forces it.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
 
-matplotlib.use("Agg", force=False)
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from planner.shape import ConfigurationPolynomial, to_plane  # noqa: E402
-from robots.arm import Arm  # noqa: E402
+from planner.shape import ConfigurationPolynomial, to_plane
+from robots.arm import Arm
 
 
 def save(fig, path: Path) -> Path:
@@ -62,7 +63,7 @@ def arm_views(arm: Arm, configurations: Sequence[np.ndarray], *, path_points: np
             ob.draw_side(side, q[0], arm.shoulder_height)
         side.plot(xz[:, 0], xz[:, 1] + arm.shoulder_height, "o-", color=colors[i], ms=3,
                   label=f"base {np.rad2deg(q[0]):.0f} deg")
-        if coefficients is not None:
+        if coefficients is not None and np.all(np.isfinite(coefficients[i])) and np.isfinite(xz[-1, 0]):
             X = np.linspace(0, xz[-1, 0], 100)
             side.plot(X, ConfigurationPolynomial(coefficients[i])(X) + arm.shoulder_height, "--",
                       color=colors[i], lw=0.8)
