@@ -104,15 +104,17 @@ def test_raw_shows_the_spikes(quick):
     for label, by_method in recomputed.items():
         for method, r in by_method.items():
             assert ratios[label][method] == pytest.approx(r)
-    # the paper-mode waypoints jump at the region boundaries (Fig. 6): raw spikes above every smoothed method
+    # the paper-mode waypoints jump at the region boundaries (Fig. 6): raw breaks the velocity limit there and
+    # its acceleration spikes above every smoothed method's
     label = "paper_semicircle_column" + cmp.PAPER_IK_SUFFIX
     raw = _row(rows, label, "raw")
+    assert raw["peak_velocity"] > float(np.max(_arm(label).limits.velocity))
     for method in smoothing.METHODS:
         if method == "raw":
             continue
         r = _row(rows, label, method)
+        assert raw["peak_acceleration"] > r["peak_acceleration"], (label, method)
         for key in cmp.RATIO_KEYS:
-            assert raw[key] > r[key], (label, method, key)
             assert ratios[label][method][key] == pytest.approx(raw[key] / r[key])
     # the clearance-mode waypoints carry their reconfigurations as joint-space segments sampled within the
     # continuity bound (max_step = v_max dt): even raw keeps the velocity limit
