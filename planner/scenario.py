@@ -109,6 +109,9 @@ class PlannerSettings:
         seconds_per_degree: nominal execution speed (sets ``max_step``).
         transit_margin: clearance a reconfiguration's joint-space segment must keep from the sensed model
             and the known geometry (its end points keep ``margin``).
+        max_sweep: the farthest any point of the arm may move between two sensing steps: the reach times
+            the base-angle step. The default layout sees an obstacle 1.7 cm wide from 10 cm on, so a step
+            must stay below that range less the margin (0.07 m); a coarser path is refused.
     """
 
     create_below: float = 0.09
@@ -122,10 +125,11 @@ class PlannerSettings:
     cluster_radius: float = 0.12
     seconds_per_degree: float = SECONDS_PER_DEGREE
     transit_margin: float = 0.015
+    max_sweep: float = 0.07
 
     def __post_init__(self):
         for name in ("create_below", "release_above", "margin", "danger_distance", "model_range",
-                     "cluster_radius", "seconds_per_degree", "transit_margin"):
+                     "cluster_radius", "seconds_per_degree", "transit_margin", "max_sweep"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"PlannerSettings.{name} must be a positive finite number, got {v!r}")
@@ -499,6 +503,13 @@ class PathPlanner:
         arm, st, mode = self.arm, self.settings, self.mode
         s, targets = self.path.samples(n_waypoints)
         az = np.unwrap(np.arctan2(targets[:, 1], targets[:, 0]))
+        if mode != "free" and len(az) > 1:
+            sweep = arm.reach * float(np.max(np.abs(np.diff(az))))
+            if sweep > st.max_sweep:
+                need = int(np.ceil(arm.reach * abs(az[-1] - az[0]) / st.max_sweep)) + 1
+                raise ValueError(f"{n_waypoints} waypoints move the arm up to {sweep:.3f} m between two sensing "
+                                 f"steps, more than max_sweep = {st.max_sweep:.3f} m that the sensors cover: use at "
+                                 f"least {need} waypoints")
         sign = 1.0 if az[-1] >= az[0] else -1.0
         may_create_dir = "left" if sign > 0 else "right"
         max_step = float(np.min(arm.limits.velocity)) * nominal_dt(self.path, n_waypoints, st.seconds_per_degree)

@@ -123,10 +123,17 @@ def test_floor_never_crossed_in_clearance_mode():
 @pytest.mark.parametrize("n_links", [8, 16, 32])
 def test_long_arms_complete_or_freeze_without_collision(n_links):
     scen = sc.make_scenario((Column(0.40, 0.0, 0.04, 0.48, 1.2),), n_links=n_links, reach=1.0)
-    p = sc.plan(scen, "clearance", n_waypoints=31)
+    p = sc.plan(scen, "clearance", n_waypoints=46)
     s = score(scen, p)
     assert s["colliding_waypoints"] == 0 and s["silent_collisions"] == 0 and s["failed_waypoints"] == 0
     assert set(p.status) <= {"ok", "frozen"}
+
+
+def test_a_path_too_coarse_for_the_sensors_is_refused():
+    scen = sc.make_scenario((Column(0.40, 0.0, 0.04, 0.48, 1.2),), n_links=4, link_length=0.25)
+    with pytest.raises(ValueError, match="at least 46 waypoints"):
+        sc.plan(scen, "clearance", n_waypoints=31)
+    sc.plan(scen, "free", n_waypoints=31)  # no sensing, nothing to cover
 
 
 def test_planner_loop_never_sees_the_scene():

@@ -35,7 +35,7 @@ def test_degree_follows_critical_points_and_solvers_reused(runs):
     assert p.n_critical.max() == 1
     assert np.all(r["free"].degrees == 2)
     n = len(cache)
-    sc.plan(sc.paper_column(), "paper", n_waypoints=31, solvers=cache)
+    sc.plan(sc.paper_column(), "paper", n_waypoints=46, solvers=cache)
     assert len(cache) == n  # built once, reused
 
 

@@ -1,6 +1,6 @@
 """planner.study: specs, tasks, the Parquet table, Dask execution (local and a real scheduler), resume, CLI.
 
-The studies here are cheap (N in {4, 6}, 16 waypoints, columns only); every result goes to a temporary
+The studies here are cheap (N in {4, 6}, 46 waypoints, columns only); every result goes to a temporary
 directory.
 """
 
@@ -35,7 +35,7 @@ time_limit_s = 300
 
 [fixed]
 kinds = "column"
-n_waypoints = 16
+n_waypoints = 46
 
 [grid]
 n_links = [4, 6]
@@ -123,7 +123,7 @@ def test_task_is_deterministic_and_scored_like_random_scenes():
     for k in ("colliding_waypoints", "min_true_clearance_m", "completed_fraction", "freezes", "jumps"):
         assert a[k] == b[k]
     # the same numbers as planning the scene directly with the library's defaults and the shared scorer
-    scen, _ = random_scenario(0, n_links_choices=(4,), n_waypoints=16, kinds=("column",))
+    scen, _ = random_scenario(0, n_links_choices=(4,), n_waypoints=46, kinds=("column",))
     ref = score(scen, sc.plan(scen, "paper", seed=0))
     for k in ref:
         if k != "runtime_s":
