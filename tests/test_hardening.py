@@ -387,3 +387,13 @@ def test_version_and_debug(capsys):
     assert code == 0 and out.startswith("planner ")
     code, _, err = _run(["--debug", "ik", "--links", "0", "--target", "0.5", "0", "0.2"], capsys)
     assert code == 2 and "Traceback" in err and "n_links" in err
+
+
+@pytest.mark.parametrize("kw", [{"spacing": 0.0}, {"spacing": -0.02}, {"spacing": float("nan")},
+                                {"resolution": -1e-3}, {"resolution": float("nan")}])
+def test_triplet_pipeline_refuses_impossible_settings(kw):
+    from planner.sensing.critical import TripletPipeline
+    from planner.validation import InvalidSetting
+
+    with pytest.raises((InvalidSetting, ValueError)):
+        TripletPipeline(**kw)

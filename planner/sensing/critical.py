@@ -26,7 +26,8 @@ import pinocchio as pin
 
 from planner.sensing.echo import speed_of_sound
 from planner.sensing.protocol import MICROS_TICK_US, EchoReading
-from planner.sensing.trilateration import DEFAULT_SPAN, TrilaterationError, is_saturated, trilaterate
+from planner.sensing.trilateration import (DEFAULT_SPAN, TrilaterationError, check_resolution, check_spacing,
+                                           is_saturated, trilaterate)
 
 
 @dataclass(frozen=True)
@@ -193,9 +194,12 @@ class TripletPipeline:
     tracker: CriticalPointTracker = field(init=False)
 
     def __post_init__(self) -> None:
+        # the same checks, with the same words, as the CLI and the sensor model (planner.validation)
+        self.spacing = check_spacing(self.spacing)
         self.tracker = CriticalPointTracker(self.create_below, self.release_above, frame=self.frame)
         if self.resolution is None:
             self.resolution = 2 * 0.5 * speed_of_sound(self.temperature_c) * MICROS_TICK_US * 1e-6
+        self.resolution = check_resolution(self.resolution)
 
     def process(self, reading: EchoReading, placement: pin.SE3 | None = None) -> SenseResult:
         if placement is not None:
