@@ -15,13 +15,16 @@ around the paper's semicircle task (radius 0.7 m at z = 0.15 m, base angle
   azimuth in [-60, 60] deg, 0.15 m from the base axis, facing the arm's start (it
   blocks the rest of the path).
 
-Obstacles that would contain the base, the arm's start or end pose, or the
-task path's end points are redrawn (a scene must be solvable at its ends).
+Obstacles that would contain the base or the task path's end points, or come
+within 6 cm of the arm's free-space configuration at the start or the end of
+the path, are redrawn (a scene must be solvable at its ends: an arm that
+starts in collision has no chance to sense anything).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -90,6 +93,32 @@ def _blocks_ends(ob, n_links: int) -> bool:
     return False
 
 
+@lru_cache(maxsize=8)
+def _end_poses(n_links: int):
+    """The arm (1 m reach, no triplets) and its free-space configurations at the path's two ends."""
+    import robots
+    from planner.ik import PolynomialIK
+    from planner.ik.polynomial import initial_guess
+
+    arm = robots.nlink_arm(n_links, total_length=1.0, triplets=[])
+    ik = PolynomialIK(arm)
+    qs = []
+    for p in (np.array([0.0, -0.7, 0.15]), np.array([0.0, 0.7, 0.15])):
+        r = ik.solve(p, q_init=initial_guess(arm, p))
+        if r.success:
+            qs.append(r.q)
+    return arm, qs
+
+
+def _near_end_poses(ob, n_links: int, clearance: float = 0.06) -> bool:
+    """Does the obstacle come within ``clearance`` (m) of the arm at the start or the end of the path?"""
+    from planner.obstacles import Scene
+
+    arm, qs = _end_poses(n_links)
+    scene = Scene([ob])
+    return any(scene.min_distance(arm, q) < clearance for q in qs)
+
+
 def random_spec(seed: int, n_links_choices=(4, 8, 16), kinds=KINDS, max_obstacles: int = 3) -> SceneSpec:
     """Draw a scene from ``seed`` (module docstring). Walls are drawn with a fifth of the other kinds' weight."""
     unknown = [k for k in kinds if k not in KINDS]
@@ -109,7 +138,7 @@ def random_spec(seed: int, n_links_choices=(4, 8, 16), kinds=KINDS, max_obstacle
         if kind == "wall" and "wall" in names:
             continue
         ob = _draw(rng, kind)
-        if not _blocks_ends(ob, n_links):
+        if not _blocks_ends(ob, n_links) and not _near_end_poses(ob, n_links):
             obs.append(ob)
             names.append(kind)
     return SceneSpec(seed, n_links, tuple(obs), tuple(names))
