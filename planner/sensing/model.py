@@ -107,6 +107,8 @@ class SensedModel:
         self.max_spheres = int(max_spheres)
         self.centres = np.zeros((0, 3))
         self.radii = np.zeros(0)
+        #: spheres forgotten as *passed* (not seen free): the obstacles are still there, the arm is past them
+        self.passed = np.zeros((0, 4))
         # the cone that produced each sphere: apex, axis, range (NaN range: merged, no single cone)
         self._gen = np.zeros((0, 7))
 
@@ -168,6 +170,8 @@ class SensedModel:
             d = segment_distances(chain_points[:-1], chain_points[1:], self.centres).min(axis=0) - self.radii
             gone = (behind - self.radii > self.forget_behind) & (d > self.forget_behind)
             passed = int(gone.sum())
+            if passed:
+                self.passed = np.vstack([self.passed, np.column_stack([self.centres[gone], self.radii[gone]])])
             self._keep(~gone)
             if len(self.radii) > self.max_spheres:
                 self._keep(np.argsort(d[~gone])[: self.max_spheres])

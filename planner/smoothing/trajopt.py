@@ -101,10 +101,12 @@ generated C code grow with one instant's expressions, not with ``K`` times
 them. With a C compiler (``$CC``, ``cc`` or ``gcc``) the NLP's functions and
 derivatives (``generate_dependencies``) are compiled into a shared library
 that IPOPT calls; without one (or when compiling fails) CasADi's virtual
-machine evaluates them. By default the first construction of a structure
-solves with the virtual machine and leaves the compiler to a detached
-background process, so that a first run does not wait for it; the next
-construction finds the library. Both persist across runs in
+machine evaluates them. By default a structure solves with the virtual
+machine, or with a compiled library already in the cache; with
+``POLYSHAPE_TRAJOPT_COMPILE=1`` the first construction leaves the compiler
+to a detached background process (minutes and many GB of compiler memory
+for the comparison's problem), so that the next construction finds the
+library. Both persist across runs in
 :func:`planner.cache.cache_dir` ``/trajopt`` (the compiled library, or the
 serialised solver), keyed by a digest of the structure, the kinematics and
 path graphs, the IPOPT options, the CasADi and Pinocchio versions, the
@@ -268,7 +270,8 @@ _PARAMETERS = ("h", "T", "vmax", "amax", "jmax", "r_link", "z_sh", "reach", "dir
 _VARIABLES = ("q", "v", "a", "j", "sig", "sub", "coef")
 #: blocks of the constraint vector ``g``, in order
 _CONSTRAINTS = ("q_step", "v_step", "a_step", "v_mid", "pos_b1", "pos_b2", "path", "monotone", "clearance")
-#: set to "0" to make the interpreted solver the default (``compiled=None``), e.g. in the test suite
+#: set to "1" to make ``compiled=None`` compile in the background (opt-in: compiling the comparison's problem
+#: took about 2 minutes and up to 19 GB of compiler memory on the 24 GB machine, measured); default interpreted
 COMPILE_ENV = "POLYSHAPE_TRAJOPT_COMPILE"
 #: flags of the C compiler for the generated derivatives
 CFLAGS = ("-O1",)
@@ -430,9 +433,9 @@ class TrajectoryOptimizer:
             CasADi's virtual machine when there is no compiler or compiling
             fails; False: the virtual machine; None (default): the compiled
             library from the cache directory when there is one, else the
-            virtual machine while a detached, niced compiler process builds
-            the library for the next construction (not when
-            ``$POLYSHAPE_TRAJOPT_COMPILE`` is ``0``).
+            virtual machine, and, only when ``$POLYSHAPE_TRAJOPT_COMPILE`` is
+            ``1``, a detached, niced compiler process builds the library for
+            the next construction.
         persist: read and write built solvers in :func:`planner.cache.cache_dir` ``/trajopt``.
         check_at: path parameters where the CasADi path must reproduce ``path.point``.
 
@@ -488,7 +491,7 @@ class TrajectoryOptimizer:
         self.compile_error: str | None = None
         self.compile_pending = False
         if compiled is None:  # auto: use a compiled library when there is one, else compile it in the background
-            mode = "auto" if cc is not None and os.environ.get(COMPILE_ENV, "1") != "0" else "interpreted"
+            mode = "auto" if cc is not None and os.environ.get(COMPILE_ENV, "0") == "1" else "interpreted"
         elif compiled:
             mode = "compiled" if cc is not None else "interpreted"
             if cc is None:
