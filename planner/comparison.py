@@ -119,42 +119,23 @@ def nominal_dt(scenario: sc.Scenario, n_waypoints: int, seconds_per_degree: floa
 TRAJOPT_OPTIONS = {"clearance_subsamples": 2}
 
 
-def sensed_obstacles(scenario: sc.Scenario, planned: sc.PlannedPath, n_max: int = 12, near: float = 0.25,
-                     growth: float = 0.03) -> list[tuple]:
-    """The planner's sensed model as at most ``n_max`` spheres ``(c, c, rho)`` for trajopt (the scene itself is
-    the scorer's, not the smoother's).
-
-    Every sensed sphere within ``near`` (m) of a planned arm pose is covered: greedily, the sphere nearest the
-    arm absorbs every other whose union with it grows its radius by at most ``growth`` (m), until the rest
-    are absorbed or ``n_max`` covers are made; spheres left over then enlarge their nearest cover. The covers
-    contain the sensed spheres, so trajopt's clearance to them is a clearance to everything the arm sensed.
-    """
+def sensed_obstacles(scenario: sc.Scenario, planned: sc.PlannedPath, n_max: int = 8) -> list[tuple]:
+    """The planner's sensed model as capsules ``(c, c, rho)`` for trajopt: the ``n_max`` spheres nearest the
+    planned arm poses (the scene itself is the scorer's, not the smoother's). Only these constrain trajopt:
+    its motion may leave them and meet other sensed spheres, which the scorer's clearance column shows."""
     sph = np.asarray(planned.sensed_spheres, dtype=float).reshape(-1, 4)
     if not len(sph):
         return []
     from planner.sensing.model import segment_distances
 
     arm = scenario.arm
-    d = np.full(len(sph), np.inf)
-    for q in planned.q[:: max(1, len(planned.q) // 90)]:
+    near = np.full(len(sph), np.inf)
+    for q in planned.q[:: max(1, len(planned.q) // 60)]:
         if np.all(np.isfinite(q)):
             pts = arm.chain_points(q)
-            d = np.minimum(d, segment_distances(pts[:-1], pts[1:], sph[:, :3]).min(axis=0) - sph[:, 3])
-    order = np.argsort(d)
-    left = [int(i) for i in order if d[i] <= near]
-    covers: list[list] = []
-    while left and len(covers) < n_max:
-        i = left.pop(0)
-        c, r = sph[i, :3], float(sph[i, 3])
-        grown = np.linalg.norm(sph[left, :3] - c, axis=1) + sph[left, 3] if left else np.zeros(0)
-        take = [j for j, g in zip(left, grown) if g <= r + growth]
-        r = max([r] + [float(g) for g, j in zip(grown, left) if j in take])
-        left = [j for j in left if j not in take]
-        covers.append([c, r])
-    for j in left:  # beyond n_max: the nearest cover grows to contain it
-        k = int(np.argmin([np.linalg.norm(sph[j, :3] - c) for c, _ in covers]))
-        covers[k][1] = max(covers[k][1], float(np.linalg.norm(sph[j, :3] - covers[k][0]) + sph[j, 3]))
-    return [(c, c, float(r)) for c, r in covers]
+            near = np.minimum(near, segment_distances(pts[:-1], pts[1:], sph[:, :3]).min(axis=0) - sph[:, 3])
+    idx = np.argsort(near)[:n_max]
+    return [(sph[i, :3], sph[i, :3], float(sph[i, 3])) for i in idx]
 
 
 def method_options(name: str, scenario: sc.Scenario, trajopt_options: dict | None = None,
