@@ -293,8 +293,8 @@ class PlannedPath(IKSummary):
         sensed_clearance: per waypoint, the smallest link clearance to the sensed model, m.
         jumps: every step larger than ``max_step``.
         max_step: the continuity bound, rad.
-        sensed_spheres: every sphere of the sensed model not seen free by the end of the run (those
-            still held and those the arm passed), (S, 4) rows ``(c, rho)``, m.
+        sensed_spheres: the sensed model at the end of the run, (S, 4) rows ``(c, rho)``, m (the spheres
+            the arm passed are in the model's ``passed`` archive, not here).
     """
 
     scenario_name: str
@@ -594,7 +594,7 @@ class PathPlanner:
                          n_sat, n_part, len(model), model.clearance(self._chain(r.q), arm.link_radius))
             q_prev = r.q
             k_prev = k
-        spheres = np.vstack([np.column_stack([model.centres, model.radii]), model.passed])
+        spheres = np.column_stack([model.centres, model.radii]) if len(model) else np.zeros((0, 4))
         return PlannedPath(
             scenario_name="", mode=mode, s=s, targets=targets, q=np.array(rec["q"]), status=tuple(rec["status"]),
             reasons=tuple(rec["reason"]), n_critical=np.array(rec["k"]), degrees=np.array(rec["deg"]),
