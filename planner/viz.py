@@ -434,7 +434,12 @@ def _close(vis) -> None:
             stream.close()
 
 
+#: colour of the curtain that hides the page until the replay is loaded (and seeked, with ``#t=``)
+CURTAIN_RGB = (1, 2, 3)
+
 _HUD = """
+<div id="replay-curtain" style="position:fixed;left:0;top:0;right:0;bottom:0;z-index:10;background:rgb(1,2,3);
+ color:#888;font:14px monospace;padding:12px">loading the replay&hellip;</div>
 <div id="replay-hud" style="position:absolute;left:8px;top:8px;font:13px/1.35 monospace;background:rgba(255,255,255,.85);
  padding:6px 8px;border-radius:4px;pointer-events:none;max-width:60vw"></div>
 <script>
@@ -467,6 +472,10 @@ _HUD = """
     if (/(?:^|[#&?])hud=0/.test(location.hash.slice(1) + "&" + location.search.slice(1))) hud.style.display = "none";
     if (seek) { viewer.animator.pause(); viewer.animator.seek(parseFloat(seek[1])); }
     draw();
+    // lift the curtain only after two frames have been drawn at the seeked time
+    requestAnimationFrame(function () { requestAnimationFrame(function () {
+      document.getElementById("replay-curtain").style.display = "none";
+    }); });
   }, 10);
 })();
 </script>
@@ -501,19 +510,24 @@ def find_chromium() -> str | None:
 
 def screenshot(html: Path | str, png: Path | str, *, t: float | None = None, hud: bool = True,
                width: int = 800, height: int = 600, budget_ms: int = 4000, chromium: str | None = None,
-               timeout_s: float = 120.0) -> Path:
+               timeout_s: float = 120.0, retries: int = 3) -> Path:
     """A PNG still of a replay at animation time ``t`` (s; ``None``: as it plays), by headless chromium.
 
     ``budget_ms`` is chromium's ``--virtual-time-budget`` (virtual ms the page runs before the
     still: loading the inline commands takes a few hundred). A fresh ``--user-data-dir`` in a
-    temporary folder is used and removed.
+    temporary folder is used and removed. The page hides itself behind a curtain until the replay
+    is loaded and seeked; a still of the curtain is retaken with twice the budget, up to
+    ``retries`` times, so a loaded machine never yields a still of the wrong time.
 
     Raises:
         FileNotFoundError: no chromium (install Debian's ``chromium``: ``make browser``).
-        RuntimeError: chromium failed or wrote no PNG (its stderr is in the message).
+        RuntimeError: chromium failed or wrote no PNG (its stderr is in the message), or the replay
+            was still loading after every retry.
     """
     import subprocess
     import tempfile
+
+    from PIL import Image
 
     exe = chromium or find_chromium()
     if exe is None:
@@ -524,15 +538,26 @@ def screenshot(html: Path | str, png: Path | str, *, t: float | None = None, hud
     png.parent.mkdir(parents=True, exist_ok=True)
     frag = "&".join(([f"t={float(t):g}"] if t is not None else []) + ([] if hud else ["hud=0"]))
     url = html.as_uri() + (f"#{frag}" if frag else "")
-    with tempfile.TemporaryDirectory(prefix="replay-chromium-") as profile:
-        cmd = [exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--window-size={int(width)},{int(height)}",
-               f"--virtual-time-budget={int(budget_ms)}", f"--screenshot={png}", url]
-        if png.exists():
-            png.unlink()
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
-    if proc.returncode != 0 or not png.exists():
-        raise RuntimeError(f"chromium failed (exit {proc.returncode}) on {url}: {proc.stderr.strip()[-2000:]}")
-    return png
+    budget = int(budget_ms)
+    for attempt in range(retries + 1):
+        with tempfile.TemporaryDirectory(prefix="replay-chromium-") as profile:
+            cmd = [exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--window-size={int(width)},{int(height)}",
+                   f"--virtual-time-budget={budget}", f"--screenshot={png}", url]
+            if png.exists():
+                png.unlink()
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+        if proc.returncode != 0 or not png.exists():
+            raise RuntimeError(f"chromium failed (exit {proc.returncode}) on {url}: {proc.stderr.strip()[-2000:]}")
+        with Image.open(png) as im:
+            px = np.asarray(im.convert("RGB"))
+        curtain = np.all(px == np.asarray(CURTAIN_RGB, dtype=px.dtype), axis=2).mean()
+        if curtain < 0.5:
+            return png
+        log.info("replay still loading after %d virtual ms (attempt %d); retrying with twice the budget",
+                 budget, attempt + 1)
+        budget *= 2
+    raise RuntimeError(f"the replay {html.name} was still loading after {budget // 2} virtual ms "
+                       f"({retries + 1} attempts); the still would not show the requested time")
 
 
 def find_replay(path: Path | str, name: str | None = None) -> Path:
