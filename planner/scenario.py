@@ -78,9 +78,10 @@ from planner.known import KnownGeometry
 from planner.obstacles import Column, Scene, Sphere
 from planner.paths import SemicirclePath
 from planner.sensing.echo import EchoSensorModel
-from planner.sensing.memory import ActivePoint, CriticalPointMemory
+from planner.sensing.memory import ActivePoint
 from planner.sensing.model import SensedModel
-from planner.sensing.readings import TripletObservation, TripletReading, TripletStatus, interpret
+from planner.sensing.pipeline import SensingPipeline
+from planner.sensing.readings import TripletReading
 from planner.sim import EchoSimulator
 from planner.tracking import IKSummary
 from robots.arm import Arm
@@ -514,11 +515,8 @@ class PathPlanner:
         sign = 1.0 if az[-1] >= az[0] else -1.0
         may_create_dir = "left" if sign > 0 else "right"
         max_step = float(np.min(arm.limits.velocity)) * nominal_dt(self.path, n_waypoints, st.seconds_per_degree)
-        model = SensedModel(self.sensor, model_range=st.model_range, known=self.known)
-        spacing = {f: arm.sensor_frames[f].spacing for f in arm.sensor_frames}
-        d_min = min(spacing.values()) if spacing else 0.02
-        u = 3 * math.sqrt(2) * self.sensor.noise_std * st.create_below / (2 * d_min) + self.sensor.resolution
-        memory = CriticalPointMemory(st.create_below, st.release_above, uncertainty=u, cluster_radius=st.cluster_radius)
+        pipeline = SensingPipeline.for_arm(arm, st, self.sensor, self.known)
+        model = pipeline.model
 
         def may_create(frame: str) -> bool:
             return arm.sensor_frames[frame].direction == may_create_dir
@@ -545,19 +543,9 @@ class PathPlanner:
             n_sat = n_part = 0
             freeze_reason = ""
             if mode != "free":
-                obs = [interpret(rd, arm.frame_placement(q_prev, rd.frame), spacing[rd.frame], self.sensor)
-                       for rd in sense(q_prev)]
-                chain = self._chain(q_prev)
-                model.update(obs, chain, float(q_prev[0]), sign)
-                active = memory.update(obs, may_create, chain, float(q_prev[0]), arm.link_radius, sign)
-                if len(active) > st.max_critical:
-                    active = sorted(active, key=lambda a: a.distance)[: st.max_critical]
-                    active.sort(key=lambda a: a.obstacle)
-                n_sat = sum(o.status is TripletStatus.SATURATED for o in obs)
-                n_part = sum(o.status is TripletStatus.PARTIAL for o in obs)
-                danger = [o for o in obs if o.status is TripletStatus.SATURATED and o.min_range < st.danger_distance]
-                if danger:
-                    freeze_reason = f"saturated triplet {danger[0].frame} at {danger[0].min_range:.3f} m"
+                per = pipeline.sense_arm(arm, q_prev, sense(q_prev), approach_sign=sign, may_create=may_create)
+                active = list(per.active)
+                n_sat, n_part, freeze_reason = per.n_saturated, per.n_partial, per.danger
             k = len(active)
             crit = np.array([a.critical_world for a in active]).reshape(k, 3)
             r = None

@@ -24,6 +24,16 @@ speaks for it:
   all the cluster's points, not at the last noisy one, so one noisy reading
   cannot release it early.
 
+Two more release rules serve other users of the same memory:
+
+* *no arm* (``chain_points=None``: a triplet on a bench, ``planner sense``):
+  the paper's rule, released when the triplet that holds it reports its
+  obstacle farther than ``release_above``, somewhere else, or nothing at all
+  (a partial or rejected reading holds it);
+* *stale* (``forget_after`` set, the reactive controller's moving world): a
+  located point older than ``forget_after`` seconds is dropped, and a cluster
+  left without points is released.
+
 ``u`` is the location uncertainty of a trilaterated point at the creation
 range (m): the lateral coordinates come from range differences over the
 baseline ``2d``, so ``u = 3 sqrt(2) sigma create_below / (2 d) + tick``.
@@ -58,6 +68,7 @@ class _Cluster:
     points: np.ndarray  # (n, 3) located points, m
     active: ActivePoint | None = None
     last_seen: int = 0
+    stamps: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n,) time of each point, s
 
 
 @dataclass
@@ -69,6 +80,7 @@ class CriticalPointMemory:
         uncertainty: ``u``, m.
         cluster_radius: m.
         max_points: points kept per cluster (the newest).
+        forget_after: seconds after which a located point is dropped (None: never).
     """
 
     create_below: float
@@ -76,15 +88,19 @@ class CriticalPointMemory:
     uncertainty: float = 0.0
     cluster_radius: float = 0.12
     max_points: int = 400
+    forget_after: float | None = None
     clusters: list[_Cluster] = field(default_factory=list)
     _next: int = 0
     _step: int = 0
+    _now: float = 0.0
 
     def __post_init__(self):
         if not (0 < self.create_below <= self.release_above and math.isfinite(self.release_above)):
             raise ValueError("need 0 < create_below <= release_above (finite)")
         if self.uncertainty < 0 or self.cluster_radius <= 0:
             raise ValueError("uncertainty must be >= 0 and cluster_radius > 0")
+        if self.forget_after is not None and not (math.isfinite(self.forget_after) and self.forget_after > 0):
+            raise ValueError(f"forget_after must be a positive number of seconds or None, got {self.forget_after!r}")
 
     def _assign(self, p: np.ndarray) -> _Cluster:
         best, best_d = None, math.inf
@@ -94,28 +110,41 @@ class CriticalPointMemory:
                 best, best_d = c, d
         if best is not None and best_d <= self.cluster_radius:
             best.points = np.vstack([best.points, p])[-self.max_points:]
+            best.stamps = np.append(best.stamps, self._now)[-self.max_points:]
             return best
-        c = _Cluster(self._next, p[None, :].copy())
+        c = _Cluster(self._next, p[None, :].copy(), stamps=np.array([self._now]))
         self._next += 1
         self.clusters.append(c)
         return c
 
-    def update(self, observations, may_create, chain_points: np.ndarray, q0: float, link_radius: float,
-               approach_sign: float = 1.0) -> list[ActivePoint]:
+    def update(self, observations, may_create, chain_points: np.ndarray | None, q0: float = 0.0,
+               link_radius: float = 0.0, approach_sign: float = 1.0, t: float | None = None) -> list[ActivePoint]:
         """Feed one sensing step.
 
         Args:
             observations: the step's :class:`TripletObservation` s.
             may_create: ``may_create(frame) -> bool``: does this triplet look along the motion?
-            chain_points: (N+1, 3) chain points of the pose the readings were taken at, m.
+            chain_points: (N+1, 3) chain points of the pose the readings were taken at, m (None: no arm,
+                the paper's release rule).
             q0: azimuth of that pose, rad.
             link_radius: m.
             approach_sign: +1 when the base angle increases along the path, -1 otherwise.
+            t: time of the step, s (stamps the located points; default the previous time).
 
         Returns:
             The active critical points, ordered by cluster id.
         """
         self._step += 1
+        if t is not None:
+            self._now = max(self._now, float(t))
+        if self.forget_after is not None:
+            kept = []
+            for c in self.clusters:
+                fresh = c.stamps >= self._now - self.forget_after
+                c.points, c.stamps = c.points[fresh], c.stamps[fresh]
+                if len(c.points):
+                    kept.append(c)
+            self.clusters = kept
         best: dict[int, TripletObservation] = {}
         for o in observations:
             if o.status not in (TripletStatus.LOCATED, TripletStatus.SATURATED) or o.p_world is None:
@@ -128,7 +157,9 @@ class CriticalPointMemory:
                 best[c.id] = o
         sign = 1.0 if approach_sign >= 0 else -1.0
         n_plane = np.array([-np.sin(q0), np.cos(q0), 0.0])
-        a, b = chain_points[:-1], chain_points[1:]
+        # frames whose reading this step says where their obstacle is, or that there is none
+        reporting = {o.frame for o in observations
+                     if o.status in (TripletStatus.NO_ECHO, TripletStatus.LOCATED, TripletStatus.SATURATED)}
         for c in self.clusters:
             o = best.get(c.id)
             if c.active is None:
@@ -138,6 +169,15 @@ class CriticalPointMemory:
             if o is not None and o.distance <= self.release_above:
                 c.active = ActivePoint(c.id, o.critical_world, o.p_world.copy(), o.distance, o.frame, True)
                 continue
+            if chain_points is None:
+                # no arm: the paper's rule (its triplet sees it beyond release_above, elsewhere, or nothing)
+                if c.active.frame in reporting:
+                    c.active = None
+                else:
+                    h = c.active
+                    c.active = ActivePoint(h.obstacle, h.critical_world, h.p_world, h.distance, h.frame, False)
+                continue
+            a, b = chain_points[:-1], chain_points[1:]
             behind = -sign * (c.points @ n_plane)
             near = float(np.min(segment_distances(a, b, c.points))) - link_radius
             if np.all(behind > self.uncertainty) and near > self.release_above + self.uncertainty:

@@ -35,7 +35,12 @@ one contains is replaced. This bounds the count for a slowly moving sensor.
   that absorbed others by merging is cleared only by the first rule);
 * *passed*: the sphere lies, with its radius, more than ``forget_behind``
   (m) behind the arm plane against the direction of motion and farther than
-  ``forget_behind`` from every link.
+  ``forget_behind`` from every link;
+* *stale* (a moving world only, ``forget_after`` set): no echo has fallen
+  inside the sphere for ``forget_after`` seconds. The quasi-static planner
+  assumes static obstacles and never forgets this way; the reactive
+  controller does, because a moving obstacle leaves spheres behind where it
+  no longer is and that no cone may look at again.
 
 No rule that a single noisy range can trigger removes a sphere.
 """
@@ -81,6 +86,7 @@ class ModelUpdate:
     explained: int
     seen_free: int
     passed: int
+    stale: int = 0
 
 
 class SensedModel:
@@ -93,12 +99,16 @@ class SensedModel:
         forget_behind: the *passed* distance, m.
         known: known geometry (anything with ``point_clearance(points) -> (n,)``, m) that explains echoes.
         max_spheres: hard bound on the count; beyond it the spheres farthest from the arm go first.
+        forget_after: seconds after which a sphere no echo has confirmed is forgotten (None: never).
     """
 
     def __init__(self, sensor: EchoSensorModel, *, model_range: float = 0.4, merge_growth: float = 0.004,
-                 forget_behind: float = 0.25, known=None, max_spheres: int = 5000):
+                 forget_behind: float = 0.25, known=None, max_spheres: int = 5000, forget_after: float | None = None):
         if not (model_range > 0 and merge_growth >= 0 and forget_behind > 0 and max_spheres > 0):
             raise ValueError("SensedModel needs model_range > 0, merge_growth >= 0, forget_behind > 0, max_spheres > 0")
+        if forget_after is not None and not (math.isfinite(forget_after) and forget_after > 0):
+            raise ValueError(f"SensedModel.forget_after must be a positive number of seconds or None, got {forget_after!r}")
+        self.forget_after = None if forget_after is None else float(forget_after)
         self.sensor = sensor
         self.model_range = float(model_range)
         self.merge_growth = float(merge_growth)
@@ -111,6 +121,9 @@ class SensedModel:
         self.passed = np.zeros((0, 4))
         # the cone that produced each sphere: apex, axis, range (NaN range: merged, no single cone)
         self._gen = np.zeros((0, 7))
+        #: time of the last echo inside each sphere, s
+        self.stamps = np.zeros(0)
+        self._now = 0.0
 
     def __len__(self) -> int:
         return len(self.radii)
@@ -143,11 +156,24 @@ class SensedModel:
 
     def _keep(self, keep: np.ndarray) -> None:
         self.centres, self.radii, self._gen = self.centres[keep], self.radii[keep], self._gen[keep]
+        self.stamps = self.stamps[keep]
 
     def update(self, observations, chain_points: np.ndarray | None = None, q0: float | None = None,
-               approach_sign: float = 1.0) -> ModelUpdate:
-        """Feed one sensing step (all triplets), taken with the arm at ``chain_points`` ((N+1, 3), m) and azimuth ``q0``."""
+               approach_sign: float = 1.0, t: float | None = None) -> ModelUpdate:
+        """Feed one sensing step (all triplets), taken with the arm at ``chain_points`` ((N+1, 3), m) and azimuth ``q0``.
+
+        ``t`` (s) stamps the step's echoes (default: the previous stamp); with ``forget_after`` set, the
+        spheres no echo has confirmed since ``t - forget_after`` are forgotten first.
+        """
         observations = list(observations)
+        if t is not None:
+            self._now = max(self._now, float(t))
+        stale = 0
+        if self.forget_after is not None and len(self.radii):
+            old = self.stamps < self._now - self.forget_after
+            stale = int(old.sum())
+            if stale:
+                self._keep(~old)
         mask = self._seen_free(observations)
         seen_free = int(mask.sum())
         if seen_free:
@@ -175,7 +201,7 @@ class SensedModel:
             self._keep(~gone)
             if len(self.radii) > self.max_spheres:
                 self._keep(np.argsort(d[~gone])[: self.max_spheres])
-        return ModelUpdate(added, merged, explained, seen_free, passed)
+        return ModelUpdate(added, merged, explained, seen_free, passed, stale)
 
     def _insert(self, c: np.ndarray, rho: float, gen: np.ndarray | None = None) -> tuple[int, int]:
         merged = np.concatenate([np.zeros(6), [np.nan]])
@@ -187,6 +213,7 @@ class SensedModel:
                 j = int(np.flatnonzero(inside)[np.argmin(self.radii[inside])])
                 self.radii[j] = max(self.radii[j], gap[j] + rho)
                 self._gen[j] = merged
+                self.stamps[j] = self._now
                 return 0, 1
             contains = gap + self.radii <= rho + self.merge_growth
             if np.any(contains):
@@ -196,10 +223,12 @@ class SensedModel:
                 self.centres = np.vstack([self.centres, c])
                 self.radii = np.append(self.radii, grown)
                 self._gen = np.vstack([self._gen, merged])
+                self.stamps = np.append(self.stamps, self._now)
                 return 0, 1
         self.centres = np.vstack([self.centres, c])
         self.radii = np.append(self.radii, rho)
         self._gen = np.vstack([self._gen, gen])
+        self.stamps = np.append(self.stamps, self._now)
         return 1, 0
 
     def add_sphere(self, centre, radius: float) -> None:
