@@ -194,6 +194,49 @@ class Box:
 
 
 @dataclass(frozen=True)
+class Capsule:
+    """A capsule of any orientation: the points within ``radius`` (m) of the segment ``a``-``b`` (m)."""
+
+    a: tuple[float, float, float]
+    b: tuple[float, float, float]
+    radius: float
+    name: str = "capsule"
+
+    def __post_init__(self):
+        if not (self.radius > 0 and np.all(np.isfinite(self.a)) and np.all(np.isfinite(self.b))):
+            raise ValueError("a capsule needs finite end points and radius > 0")
+
+    def coal_geometry(self):
+        a, b = np.asarray(self.a, float), np.asarray(self.b, float)
+        v = b - a
+        length = float(np.linalg.norm(v))
+        z = np.array([0.0, 0.0, 1.0])
+        if length < 1e-12:
+            R = np.eye(3)
+        else:
+            u = v / length
+            k = np.cross(z, u)
+            s, c = float(np.linalg.norm(k)), float(z @ u)
+            if s < 1e-12:
+                R = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+            else:
+                K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]]) / s
+                R = np.eye(3) + s * K + (1 - c) * K @ K
+        # coal's Capsule(radius, lz): the segment along z, lz its full length
+        return coal.Capsule(float(self.radius), length), _se3(0.5 * (a + b), R)
+
+    def capsule(self):
+        return np.asarray(self.a, float), np.asarray(self.b, float), float(self.radius)
+
+    def draw_top(self, ax):
+        a, b = np.asarray(self.a, float), np.asarray(self.b, float)
+        ax.plot([a[0], b[0]], [a[1], b[1]], "k-", lw=max(1.0, 200 * self.radius), alpha=0.8, solid_capstyle="round")
+
+    def draw_side(self, ax, q0, shoulder_height):
+        pass
+
+
+@dataclass(frozen=True)
 class Wall:
     """The half-space ``{w : n . (w - point) <= 0}`` (``normal`` points out of the wall, into free space)."""
 

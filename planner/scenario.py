@@ -551,22 +551,7 @@ class PathPlanner:
             r = None
             reconfig = None
             if not freeze_reason:
-                if mode in ("free", "paper"):
-                    solver = self.solvers.get(mode, k)
-                    r = solver.solve(target, crit if mode == "paper" else (), q_init=q_prev)
-                    if not r.success and mode == "paper":
-                        r2 = solver.solve(target, crit, q_init=initial_guess(arm, target, bulge=-1.0))
-                        r = r2 if r2.success else r
-                    if k == 0 and k_prev > 0:
-                        # leaving an obstacle region: back to the nominal branch (R3 mirrors R1, paper Fig. 6)
-                        rn = solver.solve(target, (), q_init=initial_guess(arm, target))
-                        r = rn if rn.success else r
-                    if not r.success:
-                        freeze_reason = f"IK failed: {r.message}"
-                    elif mode == "paper" and not self._known_ok(r.q, 0.0):
-                        freeze_reason = "the paper curve crosses the known geometry (floor or base)"
-                else:
-                    r, reconfig, freeze_reason = self._step_clearance(target, crit, q_prev, k, k_prev, model, max_step)
+                r, reconfig, freeze_reason = self.solve_waypoint(target, crit, q_prev, k_prev, model, max_step)
             if freeze_reason:
                 res = r if r is not None else failure(arm, 2 + k, "frozen", freeze_reason)
                 self._record(rec, res, q_prev.copy(), "frozen", freeze_reason, k, res.degree, crit,
@@ -590,6 +575,41 @@ class PathPlanner:
             n_saturated=np.array(rec["sat"]), n_partial=np.array(rec["part"]), model_size=np.array(rec["msize"]),
             sensed_clearance=np.array(rec["sclear"], dtype=float), jumps=tuple(jumps), max_step=max_step,
             sensed_spheres=spheres)
+
+    def solve_waypoint(self, target, crit: np.ndarray, q_prev: np.ndarray, k_prev: int, model: SensedModel,
+                       max_step: float) -> tuple[IKResult | None, float | None, str]:
+        """The IK of one waypoint (module docstring, steps 4-5) from the held configuration ``q_prev``.
+
+        Args:
+            target: the tip target, m.
+            crit: (k, 3) critical points in use, m.
+            q_prev: the configuration the arm holds (the continuity reference), rad.
+            k_prev: critical points used at the previous waypoint.
+            model: the sensed model.
+            max_step: the continuity bound, rad.
+
+        Returns:
+            ``(result, swept clearance of a reconfiguration or None, freeze reason or "")``.
+        """
+        arm, mode = self.arm, self.mode
+        k = len(crit)
+        freeze_reason = ""
+        if mode in ("clearance", "relaxed"):
+            return self._step_clearance(target, crit, q_prev, k, k_prev, model, max_step)
+        solver = self.solvers.get(mode, k)
+        r = solver.solve(target, crit if mode == "paper" else (), q_init=q_prev)
+        if not r.success and mode == "paper":
+            r2 = solver.solve(target, crit, q_init=initial_guess(arm, target, bulge=-1.0))
+            r = r2 if r2.success else r
+        if k == 0 and k_prev > 0:
+            # leaving an obstacle region: back to the nominal branch (R3 mirrors R1, paper Fig. 6)
+            rn = solver.solve(target, (), q_init=initial_guess(arm, target))
+            r = rn if rn.success else r
+        if not r.success:
+            freeze_reason = f"IK failed: {r.message}"
+        elif mode == "paper" and not self._known_ok(r.q, 0.0):
+            freeze_reason = "the paper curve crosses the known geometry (floor or base)"
+        return r, None, freeze_reason
 
     #: while frozen, the reconfiguration search is retried every this many waypoints
     RETRY_EVERY = 5

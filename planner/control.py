@@ -1,0 +1,575 @@
+"""The reactive controller: one sense-plan-move step, for a simulation clock or a real board.
+
+:class:`Controller` is what a real arm runs every control period ``dt``
+(default 10 ms). :meth:`Controller.step` takes the time ``t`` (s), the
+measured configuration ``q`` (rad) and the triplet readings that arrived since
+the previous step, and returns a :class:`Command`: the position, velocity and
+acceleration to command for the next period, and a status. Inside, in order:
+
+1. **Sensing** (:class:`planner.sensing.pipeline.SensingPipeline`, the one
+   pipeline the offline planner and ``planner sense`` use too): each reading
+   is interpreted at the placement its triplet had when its middle sensor
+   fired. The board's timing (:class:`planner.sim.FirmwareTiming`, a property
+   of the board, not of the world) says when that was: ``t_B = t_line -
+   line - sensor(C) - sensor(B)``; the pose then comes from the controller's
+   own history of measured configurations. The sensed model forgets what is
+   not re-sensed for ``forget_after`` seconds (obstacles move).
+2. **IK** every ``ik_period`` (default 50 ms, one degree of the path at the
+   nominal speed: the offline planner's waypoint spacing) for the path target
+   ``p(s)`` at the controller's own path parameter ``s``, from the previous IK
+   target, with the planner's trust region ``max_step = v_max ik_period``
+   (:meth:`planner.scenario.PathPlanner.solve_waypoint`, every mode).
+3. **Ruckig** from the current state to the IK target, with the target's
+   velocity as feed-forward (``(q_new - q_old) / ik_period``, within 90 % of the
+   velocity limit), under the velocity, acceleration and jerk limits. The
+   executed motion is Ruckig's trajectory sampled every period: it keeps the
+   limits at every sample, by construction.
+4. **Supervisor.** The new trajectory is sampled up to the next IK (``n_check``
+   poses) and accepted only if every pose keeps ``transit_margin`` from the
+   sensed model and the known geometry. Otherwise, or when the IK finds no
+   safe configuration, or a saturated triplet is closer than
+   ``danger_distance``, the arm **freezes**: Ruckig brakes to rest within the
+   limits (``freezing``), then holds (``frozen``). While frozen the IK is
+   retried every ``ik_period`` (the arm may *evade* an obstacle coming at it
+   when a safe configuration keeps the margin); after ``resume_after`` seconds
+   without a hazard the path ramps back up (``resuming``).
+5. **Path parameter.** ``s`` advances at ``alpha`` times the nominal rate,
+   ``alpha = clip((stop_error - e) / (stop_error - slow_error), 0, 1)`` with
+   ``e = |q_ik - q|_inf`` (rad): a large IK step (a region transition, a
+   reconfiguration) slows and stops the path until the arm has caught up.
+
+Status: ``moving`` (no critical point in use), ``avoiding`` (critical points
+or sensed spheres shape the IK), ``freezing``, ``frozen``, ``resuming``,
+``done`` (the end of the path reached and at rest).
+
+The controller is never given the world: only readings, its measured
+configuration and the declared known geometry.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import ruckig
+
+from planner.known import KnownGeometry
+from planner.scenario import PathPlanner, PlannerSettings, SolverCache
+from planner.sensing.echo import EchoSensorModel
+from planner.sensing.pipeline import Perception, SensingPipeline
+from planner.sensing.readings import TripletReading
+from planner.sim import FirmwareTiming
+from robots.arm import Arm
+
+STATUSES = ("moving", "avoiding", "freezing", "frozen", "resuming", "done")
+
+
+@dataclass(frozen=True)
+class ControlLimits:
+    """Joint limits the commanded motion keeps: velocity (rad/s), acceleration (rad/s^2), jerk (rad/s^3)."""
+
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+
+    @classmethod
+    def of(cls, arm: Arm, scale: float = 1.0) -> ControlLimits:
+        """The arm's own limits, times ``scale`` (0 < scale <= 1)."""
+        if not (0 < scale <= 1):
+            raise ValueError(f"scale must be in (0, 1], got {scale!r}")
+        lim = arm.limits
+        return cls(np.asarray(lim.velocity, float) * scale, np.asarray(lim.acceleration, float) * scale,
+                   np.asarray(lim.jerk, float) * scale)
+
+    def __post_init__(self):
+        for name in ("velocity", "acceleration", "jerk"):
+            v = np.asarray(getattr(self, name), float)
+            if v.ndim != 1 or not np.all(np.isfinite(v)) or np.any(v <= 0):
+                raise ValueError(f"ControlLimits.{name} must be positive finite numbers, got {v!r}")
+
+    def stopping(self, v: np.ndarray | float) -> tuple[float, np.ndarray]:
+        """Time (s) and joint angles (rad) to brake from speed ``|v|`` per joint with a jerk-limited ramp:
+        ``t = v / a + a / j`` and ``theta = v^2 / (2 a) + v a / (2 j)`` (an upper bound)."""
+        v = np.abs(np.broadcast_to(np.asarray(v, float), self.velocity.shape))
+        a, j = self.acceleration, self.jerk
+        t = v / a + a / j
+        return float(np.max(t)), v * v / (2 * a) + v * a / (2 * j)
+
+
+@dataclass(frozen=True)
+class ControlSettings:
+    """Timing and supervision of the controller (s, rad).
+
+    Attributes:
+        period: the control period.
+        ik_period: how often the IK is solved (and Ruckig re-targeted).
+        path_rate: nominal rate of the path parameter, rad/s (None: one degree per ``seconds_per_degree``).
+        forget_after: the sensed model forgets what was not re-sensed for this long.
+        slow_error, stop_error: the path slows from ``slow_error`` of IK-target error and stops at ``stop_error``.
+        resume_after: hazard-free time before the path resumes.
+        resume_ramp: time over which the path rate ramps back up.
+        rest_speed: below this joint speed (every joint) the arm is at rest.
+        n_check: poses of a new trajectory checked against the sensed model.
+        done_error: the end is reached within this error.
+    """
+
+    period: float = 0.01
+    ik_period: float = 0.05
+    path_rate: float | None = None
+    forget_after: float = 1.0
+    slow_error: float = 0.05
+    stop_error: float = 0.15
+    resume_after: float = 0.3
+    resume_ramp: float = 0.5
+    rest_speed: float = 1e-3
+    n_check: int = 12
+    done_error: float = 1e-3
+
+    def __post_init__(self):
+        for name in ("period", "ik_period", "forget_after", "slow_error", "stop_error", "resume_ramp",
+                     "rest_speed", "done_error"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"ControlSettings.{name} must be a positive finite number, got {v!r}")
+        if self.path_rate is not None and not (math.isfinite(self.path_rate) and self.path_rate > 0):
+            raise ValueError(f"ControlSettings.path_rate must be positive (rad/s) or None, got {self.path_rate!r}")
+        if not (math.isfinite(self.resume_after) and self.resume_after >= 0):
+            raise ValueError("ControlSettings.resume_after must be >= 0 s")
+        if self.stop_error <= self.slow_error:
+            raise ValueError("ControlSettings.stop_error must be > slow_error")
+        if self.ik_period < self.period:
+            raise ValueError("ControlSettings.ik_period must be >= period")
+        if int(self.n_check) != self.n_check or self.n_check < 2:
+            raise ValueError("ControlSettings.n_check must be an integer >= 2")
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the controller commands for the next period.
+
+    Attributes:
+        t: time the command is for (the end of the period), s.
+        q, dq, ddq: position (rad), velocity (rad/s), acceleration (rad/s^2).
+        status: one of :data:`STATUSES`.
+        s: the path parameter, rad.
+        reason: why the arm freezes or holds ("" otherwise).
+        n_critical: critical points in use.
+        sensed_clearance: clearance of ``q`` to the sensed model, m (inf when empty).
+        model_size: spheres in the sensed model.
+        ik_target: the IK target Ruckig is heading to, rad.
+        compute_s: wall time of the step, s.
+    """
+
+    t: float
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    status: str
+    s: float
+    reason: str = ""
+    n_critical: int = 0
+    sensed_clearance: float = math.inf
+    model_size: int = 0
+    ik_target: np.ndarray | None = None
+    compute_s: float = 0.0
+
+
+@dataclass
+class _State:
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+
+
+class Controller:
+    """The reactive controller of the module docstring.
+
+    Args:
+        arm: the arm (its triplet frames name the readings).
+        path: the task path (``point(s)``, ``start``, ``stop``).
+        mode: IK mode (:data:`planner.scenario.MODES`; default ``clearance``).
+        limits: :class:`ControlLimits` (default: the arm's).
+        settings: the planner's :class:`PlannerSettings` (thresholds, margins).
+        control: :class:`ControlSettings`.
+        known: the declared known geometry (default: the floor and the base).
+        sensor: the sensor model; timing: the board's :class:`FirmwareTiming`.
+        solvers: a :class:`SolverCache` to share between controllers.
+    """
+
+    def __init__(self, arm: Arm, path, *, mode: str = "clearance", limits: ControlLimits | None = None,
+                 settings: PlannerSettings | None = None, control: ControlSettings | None = None,
+                 known: KnownGeometry | None = None, sensor: EchoSensorModel | None = None,
+                 timing: FirmwareTiming | None = None, solvers: SolverCache | None = None):
+        self.arm, self.path, self.mode = arm, path, mode
+        self.settings = settings or PlannerSettings()
+        self.control = control or ControlSettings()
+        self.limits = limits or ControlLimits.of(arm)
+        if len(self.limits.velocity) != arm.nv:
+            raise ValueError(f"limits have {len(self.limits.velocity)} joints, the arm {arm.nv}")
+        self.known = known if known is not None else KnownGeometry()
+        self.sensor = sensor or EchoSensorModel()
+        self.timing = timing or FirmwareTiming()
+        self.planner = PathPlanner(arm, path, mode, settings=self.settings, known=self.known, sensor=self.sensor,
+                                   solvers=solvers)
+        self.pipeline = SensingPipeline.for_arm(arm, self.settings, self.sensor, self.known,
+                                                forget_after=self.control.forget_after) if arm.sensor_frames else None
+        c = self.control
+        span = float(path.stop - path.start)
+        self.direction = 1.0 if span >= 0 else -1.0
+        self.rate = c.path_rate if c.path_rate is not None else math.radians(1.0) / self.settings.seconds_per_degree
+        self.max_step = float(np.min(self.limits.velocity)) * c.ik_period
+        n = arm.nv
+        self._otg = ruckig.Ruckig(n)
+        self._inp = ruckig.InputParameter(n)
+        self._inp.max_velocity = self.limits.velocity.tolist()
+        self._inp.max_acceleration = self.limits.acceleration.tolist()
+        self._inp.max_jerk = self.limits.jerk.tolist()
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Back to the start of the path, nothing sensed."""
+        self.s = float(self.path.start)
+        self.status = "moving"
+        self.reason = ""
+        self._state: _State | None = None
+        self._traj: ruckig.Trajectory | None = None
+        self._traj_t0 = 0.0
+        self._goal: np.ndarray | None = None
+        self._t_ik = -math.inf
+        self._k_prev = 0
+        self._active = np.zeros((0, 3))
+        self._danger: dict[str, str] = {}
+        self._ik_hazard = ""
+        self._hazard_since: float | None = None
+        self._clear_since: float | None = None
+        self._resume_t: float | None = None
+        self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=400)
+        self._t_last: float | None = None
+        self.last_perception: Perception | None = None
+        if self.pipeline is not None:
+            self.pipeline.reset()
+
+    @property
+    def model(self):
+        """The sensed model (None without triplets)."""
+        return None if self.pipeline is None else self.pipeline.model
+
+    # ------------------------------------------------------------------ helpers
+    def _pose_at(self, t: float) -> np.ndarray:
+        """The measured configuration at time ``t`` (linear between measurements; clamped to the history)."""
+        h = self._history
+        ts = [x[0] for x in h]
+        i = bisect.bisect_left(ts, t)
+        if i <= 0:
+            return h[0][1]
+        if i >= len(h):
+            return h[-1][1]
+        (ta, qa), (tb, qb) = h[i - 1], h[i]
+        f = 0.0 if tb <= ta else (t - ta) / (tb - ta)
+        return (1 - f) * qa + f * qb
+
+    def _fire_time(self, r: TripletReading) -> float:
+        """When the middle sensor B of a reading fired (the board's timing), s."""
+        tm = self.timing
+        return r.t - (tm.line_us + tm.sensor_us(r.echo_us[2]) + tm.sensor_us(r.echo_us[1])) * 1e-6
+
+    def _sense(self, t: float, q: np.ndarray, readings: Sequence[TripletReading]) -> None:
+        if self.pipeline is None or self.mode == "free" or not readings:
+            return
+        placements = {}
+        for r in readings:
+            if r.frame not in self.arm.sensor_frames:
+                raise KeyError(f"a reading names {r.frame!r}, not a triplet frame of {self.arm.name}")
+            placements[r.frame] = self.arm.frame_placement(self._pose_at(self._fire_time(r)), r.frame)
+        may = "left" if self.direction > 0 else "right"
+        per = self.pipeline.sense_arm(self.arm, q, readings, approach_sign=self.direction, t=t,
+                                      placements=placements,
+                                      may_create=lambda f: self.arm.sensor_frames[f].direction == may)
+        self.last_perception = per
+        self._active = per.critical_points
+        for o in per.observations:
+            close = o.status.value == "saturated" and o.min_range < self.settings.danger_distance
+            if close:
+                self._danger[o.frame] = f"saturated triplet {o.frame} at {o.min_range:.3f} m"
+            else:
+                self._danger.pop(o.frame, None)
+
+    def _plan_to(self, st: _State, goal: np.ndarray, v_goal: np.ndarray) -> ruckig.Trajectory | None:
+        inp = self._inp
+        inp.control_interface = ruckig.ControlInterface.Position
+        inp.current_position, inp.current_velocity, inp.current_acceleration = st.q.tolist(), st.dq.tolist(), \
+            st.ddq.tolist()
+        inp.target_position = goal.tolist()
+        inp.target_velocity = v_goal.tolist()
+        inp.target_acceleration = [0.0] * len(goal)
+        traj = ruckig.Trajectory(len(goal))
+        try:
+            res = self._otg.calculate(inp, traj)
+        except (RuntimeError, ruckig.RuckigError):
+            return None
+        return traj if res in (ruckig.Result.Working, ruckig.Result.Finished) else None
+
+    def _brake(self, st: _State) -> ruckig.Trajectory:
+        inp = self._inp
+        inp.control_interface = ruckig.ControlInterface.Velocity
+        inp.current_position, inp.current_velocity, inp.current_acceleration = st.q.tolist(), st.dq.tolist(), \
+            st.ddq.tolist()
+        inp.target_velocity = [0.0] * len(st.q)
+        inp.target_acceleration = [0.0] * len(st.q)
+        traj = ruckig.Trajectory(len(st.q))
+        self._otg.calculate(inp, traj)
+        inp.control_interface = ruckig.ControlInterface.Position
+        return traj
+
+    def _clear(self, traj: ruckig.Trajectory, horizon: float) -> float:
+        """Smallest clearance (m) of the trajectory's poses up to ``horizon`` s to the sensed model and the known
+        geometry."""
+        arm = self.arm
+        worst = math.inf
+        for tt in np.linspace(0.0, max(horizon, 1e-9), self.control.n_check):
+            q = np.asarray(traj.at_time(float(tt))[0])
+            pts = arm.chain_points(q)
+            if self.model is not None:
+                worst = min(worst, self.model.clearance(pts, arm.link_radius))
+            worst = min(worst, self.known.min_clearance(pts, arm.link_radius, arm.shoulder_height))
+        return worst
+
+    def _sample(self, t: float) -> _State:
+        p, v, a = self._traj.at_time(max(0.0, t - self._traj_t0))
+        return _State(np.asarray(p, float), np.asarray(v, float), np.asarray(a, float))
+
+    def _at_rest(self, st: _State) -> bool:
+        return bool(np.max(np.abs(st.dq)) <= self.control.rest_speed)
+
+    # ------------------------------------------------------------------ the step
+    def step(self, t: float, q_measured: np.ndarray, readings: Sequence[TripletReading] = ()) -> Command:
+        """One control period (module docstring): the command for time ``t + period``."""
+        t0 = time.perf_counter()
+        c, arm = self.control, self.arm
+        q_measured = np.asarray(q_measured, float)
+        if q_measured.shape != (arm.nq,) or not np.all(np.isfinite(q_measured)):
+            raise ValueError(f"q_measured must be {arm.nq} finite joint angles in rad, got {q_measured!r}")
+        if self._t_last is not None and not t > self._t_last:
+            raise ValueError(f"time must increase: {t!r} after {self._t_last!r}")
+        self._t_last = float(t)
+        self._history.append((float(t), q_measured.copy()))
+        if self._state is None:  # the arm is taken at rest where it is measured
+            self._state = _State(q_measured.copy(), np.zeros(arm.nv), np.zeros(arm.nv))
+            self._traj = self._plan_to(self._state, q_measured, np.zeros(arm.nv))
+            self._traj_t0 = float(t)
+            self._goal = None
+        else:
+            # perfect tracking is assumed: the trajectory continues from the commanded state at t
+            self._state = self._sample(t)
+        st = self._state
+        self._sense(t, q_measured, readings)
+        end = float(self.path.stop)
+        at_end = (self.s - end) * self.direction >= -1e-12
+
+        due = t - self._t_ik >= c.ik_period - 1e-9
+        if self._danger:
+            hazard = next(iter(self._danger.values()))
+        elif due:
+            self._t_ik = float(t)
+            self._ik_hazard = self._replan(t, st, at_end)
+            hazard = self._ik_hazard
+        else:
+            hazard = self._ik_hazard
+        if hazard:
+            self.reason = hazard
+            self._clear_since = None
+            if self.status not in ("freezing", "frozen"):
+                self._freeze(t, st)
+        else:
+            if self._clear_since is None:
+                self._clear_since = float(t)
+            if self.status in ("freezing", "frozen"):
+                self.status, self._resume_t, self.reason = "resuming", float(t), ""
+        # the path parameter
+        if self.status in ("moving", "avoiding", "resuming") and not at_end and self._goal is not None:
+            e = float(np.max(np.abs(self._goal - st.q)))
+            alpha = min(1.0, max(0.0, (c.stop_error - e) / (c.stop_error - c.slow_error)))
+            if self.status == "resuming":
+                ramp = (t - self._resume_t - c.resume_after) / c.resume_ramp
+                alpha *= min(1.0, max(0.0, ramp))
+                if ramp >= 1.0:
+                    self.status = "avoiding" if len(self._active) else "moving"
+            self.s += self.direction * alpha * self.rate * c.period
+            if (self.s - end) * self.direction > 0:
+                self.s = end
+        nxt = self._sample(t + c.period)
+        if self.status == "freezing" and self._at_rest(nxt):
+            self.status = "frozen"
+        if at_end and self._goal is not None and self.status in ("moving", "avoiding") and \
+                float(np.max(np.abs(self._goal - nxt.q))) <= c.done_error and self._at_rest(nxt):
+            self.status = "done"
+        sc = self.model.clearance(arm.chain_points(nxt.q), arm.link_radius) if self.model is not None else math.inf
+        return Command(float(t + c.period), nxt.q, nxt.dq, nxt.ddq, self.status, self.s, self.reason,
+                       len(self._active), sc, 0 if self.model is None else len(self.model),
+                       None if self._goal is None else self._goal.copy(), time.perf_counter() - t0)
+
+    def _freeze(self, t: float, st: _State) -> None:
+        self._traj, self._traj_t0 = self._brake(st), float(t)
+        self.status = "frozen" if self._at_rest(st) else "freezing"
+        self._goal = st.q.copy() if self._goal is None else self._goal
+
+    def _replan(self, t: float, st: _State, at_end: bool) -> str:
+        """IK at the current path parameter and a checked Ruckig trajectory to it; the hazard or ""."""
+        c, arm = self.control, self.arm
+        target = np.asarray(self.path.point(self.s), float)
+        frozen = self.status in ("freezing", "frozen")
+        # continuity reference: the previous IK target while moving; the held pose while frozen
+        q_ref = st.q if (self._goal is None or frozen) else self._goal
+        model = self.model if self.model is not None else _EMPTY_MODEL
+        crit = self._active if self.mode != "free" else np.zeros((0, 3))
+        if self._goal is None and self.status == "moving":
+            r0 = self.planner._start(target)
+            r, reconfig, why = (r0, None, "") if r0 is not None else (None, None, "no safe start configuration")
+            if r is not None and float(np.max(np.abs(r.q - st.q))) > self.max_step:
+                reconfig = 0.0  # the move to the start is checked as a transition below
+        else:
+            r, reconfig, why = self.planner.solve_waypoint(target, crit, q_ref, self._k_prev, model, self.max_step)
+        if why or r is None:
+            return why or "no IK"
+        q_new = np.asarray(r.q, float)
+        big = float(np.max(np.abs(q_new - q_ref))) > self.max_step * (1 + 1e-6)
+        if big or frozen or at_end or self._goal is None:
+            v_goal = np.zeros(arm.nv)
+        else:
+            v_goal = (q_new - self._goal) / c.ik_period
+            cap = 0.9 * self.limits.velocity
+            v_goal = np.clip(v_goal, -cap, cap)
+        traj = self._plan_to(st, q_new, v_goal)
+        if traj is None:
+            return "Ruckig found no trajectory to the IK target"
+        horizon = max(2 * c.ik_period, traj.duration if (big or frozen or self._goal is None) else 2 * c.ik_period)
+        # every pose keeps transit_margin, or (an obstacle came closer than that) no less than the arm has now
+        pts = arm.chain_points(st.q)
+        now = min(model.clearance(pts, arm.link_radius),
+                  self.known.min_clearance(pts, arm.link_radius, arm.shoulder_height))
+        need = min(self.settings.transit_margin, now - 1e-4)
+        clear = self._clear(traj, horizon)
+        if clear < need:
+            return f"the motion to the IK target comes within {clear:.3f} m of the sensed model"
+        self._traj, self._traj_t0, self._goal = traj, float(t), q_new
+        self._k_prev = len(crit)
+        if self.status in ("moving", "avoiding"):
+            self.status = "avoiding" if len(crit) or (self.model is not None and
+                                                       self.model.clearance(arm.chain_points(q_new), arm.link_radius)
+                                                       < self.settings.model_range) else "moving"
+        return ""
+
+
+class _EmptyModel:
+    def clearance(self, chain_points, link_radius):
+        return math.inf
+
+    def nearest(self, chain_points, link_radius, k):
+        from planner.sensing.model import FAR_AWAY
+
+        out = np.zeros((4, k))
+        out[:3, :] = FAR_AWAY[:, None]
+        return out
+
+    def __len__(self):
+        return 0
+
+
+_EMPTY_MODEL = _EmptyModel()
+
+
+# --------------------------------------------------------------------------- closed loop in simulation
+@dataclass
+class ClosedLoopRun:
+    """A closed-loop simulation: one row per control period (perfect tracking: the arm is where commanded).
+
+    Attributes:
+        t: (T,) times, s; q, dq, ddq: (T, nq) executed trajectory; status: (T,) statuses;
+        s: (T,) path parameter; true_clearance: (T,) the world's true clearance (m; scorer only);
+        sensed_clearance, n_critical, model_size: per period; step_s: controller wall time per step, s;
+        readings: triplet readings delivered; reasons: freeze reasons per period.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    status: tuple[str, ...]
+    s: np.ndarray
+    true_clearance: np.ndarray
+    sensed_clearance: np.ndarray
+    n_critical: np.ndarray
+    model_size: np.ndarray
+    step_s: np.ndarray
+    reasons: tuple[str, ...]
+    targets: np.ndarray
+    n_readings: int = 0
+    info: dict = field(default_factory=dict)
+
+    @property
+    def done(self) -> bool:
+        return bool(len(self.status)) and self.status[-1] == "done"
+
+    @property
+    def freezes(self) -> int:
+        """Times the arm started freezing."""
+        f = np.array([s in ("freezing", "frozen") for s in self.status])
+        return int(np.sum(f[1:] & ~f[:-1]) + (1 if len(f) and f[0] else 0))
+
+    @property
+    def dt(self) -> float:
+        return float(self.t[1] - self.t[0]) if len(self.t) > 1 else float("nan")
+
+
+def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, duration: float,
+             progress: bool | str = False, score: bool = True) -> ClosedLoopRun:
+    """Run ``controller`` against ``simulator`` (a :class:`planner.sim.TimedEchoSimulator` of ``world``) from
+    ``q0`` at rest, for at most ``duration`` s (stops at ``done``). The world is read only by the simulator and,
+    with ``score``, by the scorer (true clearance at every period)."""
+    from tqdm.auto import tqdm
+
+    dt = controller.control.period
+    n = int(math.ceil(duration / dt))
+    q = np.asarray(q0, float).copy()
+    rows = {k: [] for k in ("t", "q", "dq", "ddq", "status", "s", "true", "sensed", "k", "msize", "step", "why",
+                            "target")}
+    n_read = 0
+    it = range(n)
+    if progress:
+        it = tqdm(it, desc=progress if isinstance(progress, str) else "closed loop", leave=False)
+    dq = np.zeros_like(q)
+    ddq = np.zeros_like(q)
+    for i in it:
+        t = i * dt
+        readings = simulator.poll(t, q) if simulator is not None else []
+        n_read += len(readings)
+        cmd = controller.step(t, q, readings)
+        rows["t"].append(t)
+        rows["q"].append(q.copy())
+        rows["dq"].append(dq.copy())
+        rows["ddq"].append(ddq.copy())
+        rows["status"].append(cmd.status)
+        rows["s"].append(cmd.s)
+        rows["true"].append(world.clearance(controller.arm, q, t) if score else np.nan)
+        rows["sensed"].append(cmd.sensed_clearance)
+        rows["k"].append(cmd.n_critical)
+        rows["msize"].append(cmd.model_size)
+        rows["step"].append(cmd.compute_s)
+        rows["why"].append(cmd.reason)
+        rows["target"].append(np.asarray(controller.path.point(cmd.s), float))
+        q, dq, ddq = cmd.q, cmd.dq, cmd.ddq  # perfect tracking
+        if cmd.status == "done":
+            break
+    return ClosedLoopRun(np.array(rows["t"]), np.array(rows["q"]), np.array(rows["dq"]), np.array(rows["ddq"]),
+                         tuple(rows["status"]), np.array(rows["s"]), np.array(rows["true"]),
+                         np.array(rows["sensed"]), np.array(rows["k"]), np.array(rows["msize"]),
+                         np.array(rows["step"]), tuple(rows["why"]), np.array(rows["target"]), n_read)
+
+
+__all__ = ["STATUSES", "ClosedLoopRun", "Command", "ControlLimits", "ControlSettings", "Controller", "simulate"]
