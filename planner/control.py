@@ -216,6 +216,7 @@ class Controller:
         self.timing = timing or FirmwareTiming()
         self.planner = PathPlanner(arm, path, mode, settings=self.settings, known=self.known, sensor=self.sensor,
                                    solvers=solvers)
+        self.planner.RETRY_EVERY = 2  # while frozen, the reconfiguration search every other IK period
         self.pipeline = SensingPipeline.for_arm(arm, self.settings, self.sensor, self.known,
                                                 forget_after=self.control.forget_after) if arm.sensor_frames else None
         c = self.control
@@ -246,6 +247,7 @@ class Controller:
         self._active = np.zeros((0, 3))
         self._danger: dict[str, str] = {}
         self._ik_hazard = ""
+        self._hold_until = -math.inf
         self._hazard_since: float | None = None
         self._clear_since: float | None = None
         self._resume_t: float | None = None
@@ -293,8 +295,11 @@ class Controller:
                                       may_create=lambda f: self.arm.sensor_frames[f].direction == may)
         self.last_perception = per
         self._active = per.critical_points
+        behind = "right" if self.direction > 0 else "left"
         for o in per.observations:
-            close = o.status.value == "saturated" and o.min_range < self.settings.danger_distance
+            # a large surface close in front of a triplet that does not look back along the path: freeze
+            close = o.status.value == "saturated" and o.min_range < self.settings.danger_distance and \
+                self.arm.sensor_frames[o.frame].direction != behind
             if close:
                 self._danger[o.frame] = f"saturated triplet {o.frame} at {o.min_range:.3f} m"
             else:
@@ -392,7 +397,8 @@ class Controller:
             if self.status in ("freezing", "frozen"):
                 self.status, self._resume_t, self.reason = "resuming", float(t), ""
         # the path parameter
-        if self.status in ("moving", "avoiding", "resuming") and not at_end and self._goal is not None:
+        if self.status in ("moving", "avoiding", "resuming") and not at_end and self._goal is not None and \
+                t >= self._hold_until:
             e = float(np.max(np.abs(self._goal - st.q)))
             alpha = min(1.0, max(0.0, (c.stop_error - e) / (c.stop_error - c.slow_error)))
             if self.status == "resuming":
@@ -436,6 +442,8 @@ class Controller:
         else:
             r, reconfig, why = self.planner.solve_waypoint(target, crit, q_ref, self._k_prev, model, self.max_step)
         if why or r is None:
+            if self._evade(t, st, model):
+                return ""
             return why or "no IK"
         q_new = np.asarray(r.q, float)
         big = float(np.max(np.abs(q_new - q_ref))) > self.max_step * (1 + 1e-6)
@@ -464,6 +472,45 @@ class Controller:
                                                        self.model.clearance(arm.chain_points(q_new), arm.link_radius)
                                                        < self.settings.model_range) else "moving"
         return ""
+
+
+    def _sensed(self, q: np.ndarray, model) -> float:
+        pts = self.arm.chain_points(q)
+        return min(model.clearance(pts, self.arm.link_radius),
+                   self.known.min_clearance(pts, self.arm.link_radius, self.arm.shoulder_height))
+
+    def _evade(self, t: float, st: _State, model) -> bool:
+        """No safe IK target and something sensed within the margin: move up the clearance gradient.
+
+        ``g = d clearance / dq`` by central differences (1 mm-rad steps); the arm heads for
+        ``q + max_step g / |g|_inf`` (within the joint limits) when that pose is clearer, along a checked
+        Ruckig trajectory, and the path holds. Returns whether it evades.
+        """
+        arm = self.arm
+        c0 = self._sensed(st.q, model)
+        if not (c0 < self.settings.margin):
+            return False
+        eps = 1e-3
+        g = np.zeros(arm.nq)
+        for j in range(arm.nq):
+            e = np.zeros(arm.nq)
+            e[j] = eps
+            g[j] = (self._sensed(st.q + e, model) - self._sensed(st.q - e, model)) / (2 * eps)
+        if not np.all(np.isfinite(g)) or np.max(np.abs(g)) < 1e-9:
+            return False
+        q_ev = np.clip(st.q + self.max_step * g / np.max(np.abs(g)), arm.limits.lower, arm.limits.upper)
+        if not self._sensed(q_ev, model) > c0 + 1e-4:
+            return False
+        traj = self._plan_to(st, q_ev, np.zeros(arm.nv))
+        if traj is None or self._clear(traj, max(traj.duration, 2 * self.control.ik_period)) < min(
+                self.settings.transit_margin, c0 - 1e-4):
+            return False
+        self._traj, self._traj_t0 = traj, float(t)
+        self._hold_until = float(t) + self.control.ik_period
+        if self.status in ("moving", "resuming"):
+            self.status = "avoiding"
+        self.reason = f"evading: sensed clearance {c0:.3f} m"
+        return True
 
 
 class _EmptyModel:

@@ -156,3 +156,90 @@ def random_scenario(seed: int, n_links_choices=(4, 8, 16), n_waypoints: int = 91
     spec = random_spec(seed, n_links_choices, kinds=kinds, max_obstacles=max_obstacles)
     return make_scenario(spec.obstacles, n_links=spec.n_links, reach=reach, name=f"random_{seed}",
                          n_waypoints=n_waypoints, **kw), spec
+
+
+# --------------------------------------------------------------------------- moving obstacles, in time
+MOVING_KINDS = ("sphere", "pendulum", "box")
+
+
+@dataclass(frozen=True)
+class MovingSpec:
+    """What :func:`random_moving` drew: seed, N, the moving obstacle, its speed and when it meets the path."""
+
+    seed: int
+    n_links: int
+    kind: str
+    speed: float
+    obstacle: object
+    meet_deg: float  # azimuth of the arm's nominal pose the obstacle crosses, deg
+    meet_t: float  # when the nominal arm is there, s
+
+
+def _nominal_chain(n_links: int, az: float) -> np.ndarray:
+    """Chain points (m) of the free-space arm (1 m reach) at the path point of azimuth ``az`` (rad)."""
+    import robots
+    from planner.ik import PolynomialIK
+    from planner.ik.polynomial import initial_guess
+
+    arm = robots.nlink_arm(n_links, total_length=1.0, triplets=[])
+    p = np.array([0.7 * np.cos(az), 0.7 * np.sin(az), 0.15])
+    r = PolynomialIK(arm).solve(p, q_init=initial_guess(arm, p))
+    return arm.chain_points(r.q)
+
+
+def random_moving(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_s: float = 20.0,
+                  start_deg: float = -90.0):
+    """A moving obstacle that crosses the arm's way on the paper's semicircle task (module docstring).
+
+    From ``seed``: the azimuth where it meets the arm's nominal (free-space) pose, in [-50, 50] deg, and the
+    moment it gets there (the nominal arrival of the arm, at ``rate_deg_s`` from ``start_deg``, +-1 s); a
+    point on the nominal arm (from 30 % of the chain out to the tip) it passes through, or next to:
+
+    * ``sphere`` (radius 4-8 cm) crossing the arm plane through that point, horizontally or at up to 30 deg
+      from the horizontal, starting 0.6 m before it;
+    * ``pendulum``: a rod (radius 2-4 cm) hanging from 1.3 m above the point, swinging across the arm plane
+      (amplitude 0.3-0.5 rad) with its fastest point at ``speed``;
+    * ``box`` (half extents 3-7 cm) sliding horizontally from 0.6 m away into the arm plane, stopping with its
+      centre at the point.
+
+    ``speed`` (m/s) is the obstacle's top speed. Returns ``(MovingSpec, World)``: the world holds the
+    obstacle alone (the floor is the known geometry).
+    """
+    from planner.sim import CrossingSphere, SlidingBox, SwingingColumn, World
+
+    if kind not in MOVING_KINDS:
+        raise ValueError(f"kind must be one of {MOVING_KINDS}, got {kind!r}")
+    if not (np.isfinite(speed) and speed > 0):
+        raise ValueError(f"speed must be a positive number of m/s, got {speed!r}")
+    rng = np.random.default_rng(seed)
+    meet_deg = float(rng.uniform(-50.0, 50.0))
+    az = np.radians(meet_deg)
+    meet_t = (meet_deg - start_deg) / rate_deg_s + float(rng.uniform(-1.0, 1.0))
+    pts = _nominal_chain(n_links, az)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    u = float(rng.uniform(0.3, 1.0)) * arc[-1]
+    p = np.array([np.interp(u, arc, pts[:, k]) for k in range(3)])
+    normal = np.array([-np.sin(az), np.cos(az), 0.0])  # the arm plane's normal (the motion's direction)
+    side = 1.0 if rng.uniform() < 0.5 else -1.0
+    if kind == "sphere":
+        radius = float(rng.uniform(0.04, 0.08))
+        tilt = np.radians(rng.uniform(-30.0, 30.0))
+        d = side * (np.cos(tilt) * normal + np.sin(tilt) * np.array([0.0, 0.0, 1.0]))
+        start = p - 0.6 * d
+        ob = CrossingSphere(tuple(start), tuple(speed * d), radius, t_start=meet_t - 0.6 / speed)
+    elif kind == "pendulum":
+        radius = float(rng.uniform(0.02, 0.04))
+        pivot = p + np.array([0.0, 0.0, 1.3])
+        length = 1.3 + float(rng.uniform(0.0, 0.1))
+        amp = float(rng.uniform(0.3, 0.5))
+        period = (length + radius) * amp * 2 * np.pi / speed
+        # at meet_t the rod passes the vertical through p (phase 0 or pi)
+        phase = -2 * np.pi * meet_t / period + (0.0 if side > 0 else np.pi)
+        ob = SwingingColumn(tuple(pivot), length, radius, amp, period, tuple(normal), phase)
+    else:
+        h = tuple(float(x) for x in rng.uniform(0.03, 0.07, 3))
+        d = side * normal
+        stop = p
+        start = p - 0.6 * d
+        ob = SlidingBox(tuple(start), tuple(stop), h, speed, t_start=meet_t - 0.6 / speed)
+    return MovingSpec(seed, n_links, kind, float(speed), ob, meet_deg, meet_t), World([], [ob])

@@ -93,7 +93,7 @@ def _geometry(obstacle: Any) -> tuple[Any, pin.SE3]:
 # per-primitive exact geometry, in the primitive's frame
 # ---------------------------------------------------------------------------
 
-_SUPPORTED = (coal.Sphere, coal.Cylinder, coal.Box, coal.Halfspace)
+_SUPPORTED = (coal.Sphere, coal.Cylinder, coal.Box, coal.Halfspace, coal.Capsule)
 
 
 def _ray_entry(geom: Any, p: np.ndarray, v: np.ndarray) -> float:
@@ -157,7 +157,13 @@ def _ray_entry(geom: Any, p: np.ndarray, v: np.ndarray) -> float:
             sq = math.sqrt(disc)
             t0, t1 = max(t0, (-qb - sq) / qa), min(t1, (-qb + sq) / qa)
         return t0 if t0 <= t1 else math.inf
-    raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__} (supported: Sphere, Cylinder, Box, Halfspace)")
+    if isinstance(geom, coal.Capsule):
+        # the union of the cylinder and the two end spheres: the first entry into any of them
+        r, hl = float(geom.radius), float(geom.halfLength)
+        cap = np.array([0.0, 0.0, hl])
+        return min(_ray_entry(coal.Cylinder(r, 2 * hl), p, v) if hl > 0 else math.inf,
+                   _ray_entry(coal.Sphere(r), p - cap, v), _ray_entry(coal.Sphere(r), p + cap, v))
+    raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__} (supported: Sphere, Cylinder, Box, Halfspace, Capsule)")
 
 
 def _ray_entries(geom: Any, p: np.ndarray, V: np.ndarray) -> np.ndarray:
@@ -216,7 +222,12 @@ def _ray_entries(geom: Any, p: np.ndarray, V: np.ndarray) -> np.ndarray:
             t0 = np.where(small, t0, np.maximum(t0, (-qb - sq) / qa))
             t1 = np.where(small, t1, np.minimum(t1, (-qb + sq) / qa))
             return np.where(miss | ~(t0 <= t1), np.inf, t0)
-    raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__} (supported: Sphere, Cylinder, Box, Halfspace)")
+    if isinstance(geom, coal.Capsule):
+        r, hl = float(geom.radius), float(geom.halfLength)
+        cap = np.array([0.0, 0.0, hl])
+        out = np.minimum(_ray_entries(coal.Sphere(r), p - cap, V), _ray_entries(coal.Sphere(r), p + cap, V))
+        return np.minimum(out, _ray_entries(coal.Cylinder(r, 2 * hl), p, V)) if hl > 0 else out
+    raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__} (supported: Sphere, Cylinder, Box, Halfspace, Capsule)")
 
 
 def _nearest_point(geom: Any, p: np.ndarray) -> np.ndarray:
@@ -240,6 +251,12 @@ def _nearest_point(geom: Any, p: np.ndarray) -> np.ndarray:
             q[0], q[1] = p[0] * r / rho, p[1] * r / rho
         q[2] = min(max(p[2], -hl), hl)
         return q
+    if isinstance(geom, coal.Capsule):
+        r, hl = float(geom.radius), float(geom.halfLength)
+        axis_pt = np.array([0.0, 0.0, min(max(p[2], -hl), hl)])
+        d = p - axis_pt
+        n = float(np.linalg.norm(d))
+        return p.copy() if n <= r else axis_pt + d * (r / n)
     raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__}")
 
 
