@@ -20,6 +20,28 @@
  * harness prints "PTY <path>" on stdout, then paces the simulation to the
  * wall clock so that a reader sees a board.
  *
+ * Live mode (--live FD_IN,FD_OUT, hardware in the loop): no script; the
+ * distance of every trigger is asked of a controlling process on a control
+ * channel, a pair of inherited file descriptors (text lines):
+ *
+ *   harness -> controller (FD_OUT)
+ *     Q <sensor> <t_us>   sensor 0/1/2 (A/B/C) was triggered, the trigger
+ *                         pulse ended at simulated time t_us (us, exact:
+ *                         4 decimals of a 62.5 ns cycle); the simulation is
+ *                         now blocked until the answer arrives
+ *     L <t_us>            the k-th line of the UART (up to its k-th '\n')
+ *                         has been sent completely: its last byte left the
+ *                         transmitter (TXC) at t_us
+ *   controller -> harness (FD_IN)
+ *     A <metres>          the distance the sensor measures now (finite, >= 0)
+ *     A -                 no echo
+ *
+ * The UART stays on stdout, byte for byte what the firmware sends. The
+ * simulation runs as fast as it can, in lock-step with the controller:
+ * simulated time stands still while a query waits for its answer. The
+ * harness ends (exit status 0) when FD_IN reaches end of file or FD_OUT is
+ * closed by the reader, on SIGTERM/SIGINT, or at --seconds/--lines.
+ *
  * Usage: echo_sim [options] firmware.elf
  *   --script FILE        distance script (default: --distances)
  *   --distances A,B,C    constant distances in m (default 0.5,0.5,0.5)
@@ -30,11 +52,16 @@
  *   --seconds S          stop after S simulated seconds
  *   --pty                expose the UART on a pty (implies --realtime)
  *   --realtime           pace simulated time to the wall clock
- *   --events FILE        log every echo pulse produced (sensor, row, width in cycles)
+ *   --events FILE        log every echo pulse produced (sensor, row, width in cycles;
+ *                        row -1 in live mode)
+ *   --live FD_IN,FD_OUT  live mode (see above); excludes --script, --distances,
+ *                        --loop, --pty and --realtime
  */
 #define _GNU_SOURCE
 #include <errno.h>
 #include <fcntl.h>
+#include <math.h>
+#include <poll.h>
 #include <signal.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -49,13 +76,18 @@
 #include "sim_avr.h"
 #include "sim_cycle_timers.h"
 #include "sim_elf.h"
+#include "sim_interrupts.h"
 #include "sim_irq.h"
 
 #define N_SENSORS 3
 #define FREQ 16000000UL
 #define NO_ECHO (-1.0)
 #define NO_ECHO_WIDTH_US 38000.0
-#define MIN_TRIGGER_CYCLES (10 * (FREQ / 1000000UL))
+#define CYCLES_PER_US (FREQ / 1000000UL)
+#define MIN_TRIGGER_CYCLES (10 * CYCLES_PER_US)
+/* "USART, Tx Complete" (USART_TX_vect_num) of the ATmega328P */
+#define UART_TX_COMPLETE_VECTOR 20
+#define CTL_LINE_MAX 128
 
 static const int TRIG_BIT[N_SENSORS] = {2, 4, 6};
 static const int ECHO_BIT[N_SENSORS] = {3, 5, 7};
@@ -86,6 +118,12 @@ static int pty_mode;
 static int realtime;
 static FILE *events;
 static volatile sig_atomic_t stop_requested;
+/* live mode: the control channel */
+static int live;
+static int ctl_in = -1, ctl_out = -1;
+static char ctl_buf[CTL_LINE_MAX];
+static size_t ctl_len;
+static int line_pending; /* a '\n' went to the UART, its TXC not yet seen */
 
 static void die(const char *msg)
 {
@@ -186,6 +224,147 @@ static avr_cycle_count_t echo_rise(avr_t *a, avr_cycle_count_t when, void *param
 	return 0;
 }
 
+/* ---- live mode: the control channel ---------------------------------- */
+
+/* A cycle count as microseconds with 4 decimals (exact at 16 cycles per us). */
+static void format_time_us(char *buf, size_t n, avr_cycle_count_t cycle)
+{
+	snprintf(buf, n, "%llu.%04u", (unsigned long long)(cycle / CYCLES_PER_US),
+		 (unsigned)((cycle % CYCLES_PER_US) * 10000 / CYCLES_PER_US));
+}
+
+/* Send one control line; a reader gone (EPIPE) or a stop request ends the run. 0 when sent. */
+static int ctl_send(const char *line)
+{
+	size_t n = strlen(line);
+	while (n > 0) {
+		ssize_t w = write(ctl_out, line, n);
+		if (w < 0) {
+			if (errno == EINTR && !stop_requested)
+				continue;
+			stop_requested = 1;
+			return -1;
+		}
+		line += w;
+		n -= (size_t)w;
+	}
+	return 0;
+}
+
+/* Block until a whole line arrives on FD_IN; it is copied (without '\n') to
+ * line[CTL_LINE_MAX]. Returns 0, or -1 at end of file or on SIGTERM/SIGINT
+ * (the run ends). The signals are blocked except inside ppoll, so none can
+ * slip in between the check of stop_requested and the wait. */
+static int ctl_read_line(char *line)
+{
+	sigset_t block, old;
+	sigemptyset(&block);
+	sigaddset(&block, SIGTERM);
+	sigaddset(&block, SIGINT);
+	sigprocmask(SIG_BLOCK, &block, &old);
+	int rc = -1;
+	while (!stop_requested) {
+		char *nl = memchr(ctl_buf, '\n', ctl_len);
+		if (nl) {
+			size_t len = (size_t)(nl - ctl_buf);
+			memcpy(line, ctl_buf, len);
+			line[len] = '\0';
+			ctl_len -= len + 1;
+			memmove(ctl_buf, nl + 1, ctl_len);
+			rc = 0;
+			break;
+		}
+		if (ctl_len == sizeof ctl_buf)
+			die("control line too long");
+		struct pollfd pfd = {.fd = ctl_in, .events = POLLIN};
+		if (ppoll(&pfd, 1, NULL, &old) < 0) {
+			if (errno == EINTR)
+				continue;
+			die("poll on the control channel failed");
+		}
+		ssize_t got = read(ctl_in, ctl_buf + ctl_len, sizeof ctl_buf - ctl_len);
+		if (got < 0) {
+			if (errno == EINTR || errno == EAGAIN)
+				continue;
+			die("cannot read the control channel");
+		}
+		if (got == 0) {
+			stop_requested = 1; /* end of file: the controller is gone */
+			break;
+		}
+		ctl_len += (size_t)got;
+	}
+	sigprocmask(SIG_SETMASK, &old, NULL);
+	return rc;
+}
+
+/* "A <metres>" (finite, >= 0) or "A -" (no echo); anything else is fatal. */
+static double parse_answer(const char *line)
+{
+	if (line[0] == 'A' && line[1] == ' ') {
+		const char *v = line + 2;
+		if (strcmp(v, "-") == 0)
+			return NO_ECHO;
+		char *end = NULL;
+		double d = strtod(v, &end);
+		if (end != v && *end == '\0' && isfinite(d) && d >= 0.0)
+			return d;
+	}
+	fprintf(stderr, "echo_sim: bad answer '%s' on the control channel (expected 'A <metres>' or 'A -')\n", line);
+	exit(2);
+}
+
+/* Ask the controller what sensor s measures now (simulated time stands
+ * still meanwhile). 0 with *dist set (a distance or NO_ECHO), or -1 when
+ * the run is to end. */
+static int live_query(const sensor_t *s, double *dist)
+{
+	char t[32], msg[64], line[CTL_LINE_MAX];
+	format_time_us(t, sizeof t, avr->cycle);
+	snprintf(msg, sizeof msg, "Q %d %s\n", s->index, t);
+	if (ctl_send(msg) != 0 || ctl_read_line(line) != 0)
+		return -1;
+	*dist = parse_answer(line);
+	return 0;
+}
+
+/* While the firmware runs nothing may arrive on FD_IN: end of file ends the
+ * run, anything else is a protocol error. */
+static void ctl_check_idle(void)
+{
+	struct pollfd pfd = {.fd = ctl_in, .events = POLLIN};
+	if (poll(&pfd, 1, 0) <= 0)
+		return;
+	if (pfd.revents & POLLIN) {
+		char c;
+		ssize_t got = read(ctl_in, &c, 1);
+		if (got == 0)
+			stop_requested = 1;
+		else if (got > 0)
+			die("unexpected input on the control channel (no query is pending)");
+	} else if (pfd.revents & (POLLHUP | POLLERR | POLLNVAL)) {
+		stop_requested = 1;
+	}
+}
+
+/* The TXC flag was raised: the byte in the transmitter is out. After a '\n'
+ * that completes the line: report it. */
+static void tx_complete(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	(void)param;
+	if (!value || !line_pending)
+		return;
+	line_pending = 0;
+	char t[32], msg[48];
+	format_time_us(t, sizeof t, avr->cycle);
+	snprintf(msg, sizeof msg, "L %s\n", t);
+	ctl_send(msg);
+	lines_out++;
+	if (max_lines >= 0 && lines_out >= max_lines)
+		stop_requested = 1;
+}
+
 static void trigger_changed(struct avr_irq_t *irq, uint32_t value, void *param)
 {
 	(void)irq;
@@ -200,9 +379,17 @@ static void trigger_changed(struct avr_irq_t *irq, uint32_t value, void *param)
 	s->trig_high = 0;
 	if (avr->cycle - s->trig_rise < MIN_TRIGGER_CYCLES || s->busy)
 		return; /* too short a trigger, or still ranging: an HC-SR04 ignores it */
-	long row = 0;
-	double dist = row_distance(s, &row);
+	long row = -1;
+	double dist;
+	if (live) {
+		if (live_query(s, &dist) != 0)
+			return; /* the controller is gone or a stop was requested: the run ends */
+	} else {
+		dist = row_distance(s, &row);
+	}
 	double width_s = dist == NO_ECHO ? NO_ECHO_WIDTH_US * 1e-6 : 2.0 * dist / sound_speed;
+	if (live && width_s > NO_ECHO_WIDTH_US * 1e-6)
+		width_s = NO_ECHO_WIDTH_US * 1e-6; /* an HC-SR04 gives up after 38 ms */
 	avr_cycle_count_t width = (avr_cycle_count_t)(width_s * (double)FREQ + 0.5);
 	if (width < 1)
 		width = 1;
@@ -222,7 +409,7 @@ static void write_all(const uint8_t *buf, size_t n)
 	while (n > 0) {
 		ssize_t w = write(out_fd, buf, n);
 		if (w < 0) {
-			if (errno == EINTR)
+			if (errno == EINTR && !stop_requested)
 				continue;
 			if (pty_mode && (errno == EAGAIN || errno == EIO))
 				return; /* nobody listening: a UART's bytes are lost, the board runs on */
@@ -240,7 +427,9 @@ static void uart_byte(struct avr_irq_t *irq, uint32_t value, void *param)
 	(void)param;
 	uint8_t c = (uint8_t)value;
 	write_all(&c, 1);
-	if (c == '\n') {
+	if (c == '\n' && live) {
+		line_pending = 1; /* counted and reported once sent (tx_complete) */
+	} else if (c == '\n') {
 		lines_out++;
 		if (max_lines >= 0 && lines_out >= max_lines)
 			stop_requested = 1;
@@ -282,6 +471,8 @@ static double now_s(void)
 int main(int argc, char **argv)
 {
 	const char *elf = NULL, *script_path = NULL, *distances = "0.5,0.5,0.5", *events_path = NULL;
+	const char *live_fds = NULL;
+	int distances_given = 0;
 	double temp_c = 20.0;
 	for (int i = 1; i < argc; i++) {
 		const char *a = argv[i];
@@ -295,7 +486,7 @@ int main(int argc, char **argv)
 		i++;                                                      \
 	} while (0)
 		if (!strcmp(a, "--script")) { NEED_VALUE(); script_path = v; }
-		else if (!strcmp(a, "--distances")) { NEED_VALUE(); distances = v; }
+		else if (!strcmp(a, "--distances")) { NEED_VALUE(); distances = v; distances_given = 1; }
 		else if (!strcmp(a, "--loop")) script_loop = 1;
 		else if (!strcmp(a, "--temp")) { NEED_VALUE(); temp_c = atof(v); }
 		else if (!strcmp(a, "--latency-us")) { NEED_VALUE(); latency_us = atof(v); }
@@ -304,10 +495,13 @@ int main(int argc, char **argv)
 		else if (!strcmp(a, "--pty")) { pty_mode = 1; realtime = 1; }
 		else if (!strcmp(a, "--realtime")) realtime = 1;
 		else if (!strcmp(a, "--events")) { NEED_VALUE(); events_path = v; }
+		else if (!strcmp(a, "--live")) { NEED_VALUE(); live_fds = v; }
 		else if (!strcmp(a, "--help") || !strcmp(a, "-h")) {
 			fprintf(stderr, "usage: echo_sim [--script FILE | --distances A,B,C] [--loop] [--temp C]\n"
 					"                [--latency-us US] [--lines N] [--seconds S] [--pty] [--realtime]\n"
-					"                [--events FILE] firmware.elf\n");
+					"                [--events FILE] firmware.elf\n"
+					"       echo_sim --live FD_IN,FD_OUT [--temp C] [--latency-us US] [--lines N]\n"
+					"                [--seconds S] [--events FILE] firmware.elf\n");
 			return 0;
 		}
 		else if (a[0] == '-') { fprintf(stderr, "echo_sim: unknown option %s\n", a); return 2; }
@@ -315,7 +509,26 @@ int main(int argc, char **argv)
 	}
 	if (!elf)
 		die("no firmware ELF given (see --help)");
-	if (script_path) {
+	if (live_fds) {
+		if (script_path || distances_given || script_loop || pty_mode || realtime)
+			die("--live excludes --script, --distances, --loop, --pty and --realtime");
+		char *end = NULL;
+		long in = strtol(live_fds, &end, 10), out = -1;
+		if (end != live_fds && *end == ',') {
+			const char *o = end + 1;
+			out = strtol(o, &end, 10);
+			if (end == o || *end != '\0')
+				out = -1;
+		}
+		if (in < 0 || out < 0 || in > 65535 || out > 65535)
+			die("--live needs two file descriptors FD_IN,FD_OUT");
+		ctl_in = (int)in;
+		ctl_out = (int)out;
+		if (fcntl(ctl_in, F_GETFD) < 0 || fcntl(ctl_out, F_GETFD) < 0)
+			die("--live: a control file descriptor is not open");
+		live = 1;
+		add_row(NO_ECHO, NO_ECHO, NO_ECHO); /* unused: every distance is asked for */
+	} else if (script_path) {
 		load_script(script_path);
 	} else {
 		char buf[256];
@@ -372,10 +585,22 @@ int main(int argc, char **argv)
 		avr_raise_irq(sensors[i].echo_irq, 0);
 	}
 
+	if (live) {
+		avr_irq_t *txc = avr_get_interrupt_irq(avr, UART_TX_COMPLETE_VECTOR);
+		if (!txc)
+			die("simavr has no UART TX-complete interrupt");
+		avr_irq_register_notify(txc + AVR_INT_IRQ_PENDING, tx_complete, NULL);
+	}
+
 	if (pty_mode)
 		open_pty();
-	signal(SIGINT, on_signal);
-	signal(SIGTERM, on_signal);
+	/* no SA_RESTART: a signal interrupts a blocking write or wait */
+	struct sigaction sa;
+	memset(&sa, 0, sizeof sa);
+	sa.sa_handler = on_signal;
+	sigemptyset(&sa.sa_mask);
+	sigaction(SIGINT, &sa, NULL);
+	sigaction(SIGTERM, &sa, NULL);
 	signal(SIGPIPE, SIG_IGN);
 
 	const double t_start = now_s();
@@ -387,6 +612,8 @@ int main(int argc, char **argv)
 			double sim_t = (double)avr->cycle / (double)FREQ;
 			if (max_seconds >= 0 && sim_t >= max_seconds)
 				break;
+			if (live)
+				ctl_check_idle();
 			if (realtime) {
 				double ahead = sim_t - (now_s() - t_start);
 				if (ahead > 0.002)
