@@ -554,6 +554,7 @@ int main(int argc, char **argv)
 	out_fd_console = dup(STDOUT_FILENO);
 	if (out_fd_console < 0 || dup2(STDERR_FILENO, STDOUT_FILENO) < 0)
 		die("cannot redirect stdout");
+	setvbuf(stdout, NULL, _IOLBF, 0); /* line by line: a killed harness keeps its last words */
 	out_fd = out_fd_console;
 
 	elf_firmware_t fw;
