@@ -173,6 +173,22 @@ class SlidingBox:
         return float(self.speed)
 
 
+@dataclass(frozen=True)
+class Present:
+    """A static obstacle that is there only from ``t_from`` until ``t_until`` (s): a wall put up, taken away."""
+
+    obstacle: object
+    t_from: float = -math.inf
+    t_until: float = math.inf
+
+    def at(self, t: float):
+        return self.obstacle if self.t_from <= t < self.t_until else None
+
+    @property
+    def max_speed(self) -> float:
+        return 0.0
+
+
 MOVING_KINDS = {"sphere": CrossingSphere, "pendulum": SwingingColumn, "box": SlidingBox}
 
 
@@ -197,14 +213,16 @@ class World:
         return max((m.max_speed for m in self.moving), default=0.0)
 
     def obstacles_at(self, t: float) -> list:
-        return self.static + [m.at(t) for m in self.moving]
+        """Where every obstacle is at time ``t`` (s); absent ones are left out."""
+        return self.static + [o for o in (m.at(t) for m in self.moving) if o is not None]
 
     def clearance(self, arm: Arm, q: np.ndarray, t: float) -> float:
         """True clearance (m, negative when penetrating) of the arm at ``q`` at time ``t``: coal against every
         obstacle where it is at ``t``, and the floor plane."""
         d = self._static_scene.min_distance(arm, q)
-        if self.moving:
-            d = min(d, Scene([m.at(t) for m in self.moving]).min_distance(arm, q))
+        now = [o for o in (m.at(t) for m in self.moving) if o is not None]
+        if now:
+            d = min(d, Scene(now).min_distance(arm, q))
         if self.floor_z is not None:
             d = min(d, float(np.min(arm.chain_points(q)[1:, 2]) - self.floor_z - arm.link_radius))
         return float(d)

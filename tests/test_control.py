@@ -1,0 +1,117 @@
+"""The reactive controller (planner.control) in closed loop against the timed echo simulator of a world."""
+
+from __future__ import annotations
+
+import inspect
+
+import numpy as np
+import pytest
+
+from planner.control import ControlLimits, Controller, reaction_budget, simulate
+from planner.obstacles import Column, Wall
+from planner.scenario import make_scenario, paper_column, solver_cache
+from planner.scenes import random_moving
+from planner.sim import Present, TimedEchoSimulator, World
+
+
+@pytest.fixture(scope="module")
+def column():
+    return paper_column()
+
+
+def _controller(sc, **kw):
+    return Controller(sc.arm, sc.path, settings=sc.settings, known=sc.known, sensor=sc.sensor,
+                      solvers=solver_cache(sc), **kw)
+
+
+def _run(sc, world, duration, seed=0, **kw):
+    ctl = _controller(sc, **kw)
+    sim = TimedEchoSimulator(world, sc.arm, sc.triplets, sc.sensor, np.random.default_rng(seed))
+    q0 = ctl.planner._start(sc.path.point(sc.path.start)).q
+    return ctl, simulate(ctl, world, sim, q0, duration=duration)
+
+
+def _assert_limits(run, limits: ControlLimits):
+    assert np.all(np.abs(run.dq) <= limits.velocity * (1 + 1e-6) + 1e-9)
+    assert np.all(np.abs(run.ddq) <= limits.acceleration * (1 + 1e-6) + 1e-9)
+    jerk = np.diff(run.ddq, axis=0) / run.dt
+    assert np.all(np.abs(jerk) <= limits.jerk * (1 + 1e-3) + 1e-6)
+    # the executed positions are the integral of the executed velocities (perfect tracking, no teleport)
+    dq_fd = np.diff(run.q, axis=0) / run.dt
+    mid = 0.5 * (run.dq[1:] + run.dq[:-1])
+    assert np.max(np.abs(dq_fd - mid)) < 0.02
+
+
+def test_the_controller_is_never_given_the_world():
+    for fn in (Controller.__init__, Controller.step):
+        names = set(inspect.signature(fn).parameters)
+        assert not names & {"world", "scene", "obstacles", "scenario", "simulator"}, names
+    src = inspect.getsource(Controller)
+    assert "obstacles" not in src and "World" not in src and "evaluation" not in src
+
+
+def test_column_closed_loop_completes_clear_within_limits(column):
+    world = World(column.obstacles)
+    ctl, run = _run(column, world, duration=20.0)
+    assert run.done, f"stopped at {np.degrees(run.s[-1]):.1f} deg: {run.reasons[-1]}"
+    assert np.nanmin(run.true_clearance) > 0.0
+    assert run.n_readings > 1000
+    assert "avoiding" in run.status
+    _assert_limits(run, ctl.limits)
+
+
+def test_wall_brakes_within_limits_stops_before_contact_and_resumes_when_removed():
+    sc = make_scenario(n_links=4)
+    az = np.radians(-45.0)
+    # a wall whose face is parallel to the radial line at -45 deg, 0.15 m beyond the base axis, facing the arm
+    # that comes from -90 deg
+    n = np.array([np.sin(az), -np.cos(az), 0.0])
+    wall = Wall(tuple(-0.15 * n), tuple(n))
+    world = World([], [Present(wall, t_until=4.0)])
+    ctl, run = _run(sc, world, duration=14.0)
+    assert np.nanmin(run.true_clearance) > 0.0
+    t = run.t
+    before = [s for s, ti in zip(run.status, t) if ti < 4.0]
+    assert "freezing" in before and "frozen" in before
+    i_frozen = before.index("frozen")
+    assert np.max(np.abs(run.dq[i_frozen + 1])) <= ctl.control.rest_speed  # the status is of the command for t + dt
+    # it stops for what it sensed of the wall (the sensed model or a saturated triplet), long before contact
+    frozen_why = {r for r, st in zip(run.reasons, run.status) if st == "frozen"}
+    assert frozen_why and all("sensed model" in r or "saturated" in r or "retry" in r for r in frozen_why), frozen_why
+    after = [s for s, ti in zip(run.status, t) if ti >= 4.0]
+    assert "resuming" in after and run.done
+    _assert_limits(run, ctl.limits)
+
+
+@pytest.mark.parametrize("kind", ["sphere", "pendulum"])
+def test_slow_moving_obstacle_is_avoided_or_stopped_for(kind):
+    sc = make_scenario(n_links=4)
+    spec, world = random_moving(2, kind, 0.05, 4)
+    ctl, run = _run(sc, world, duration=25.0, seed=2)
+    assert np.nanmin(run.true_clearance) > 0.0, f"{kind}: {np.nanmin(run.true_clearance):.3f} m"
+    assert run.done
+    _assert_limits(run, ctl.limits)
+
+
+def test_reaction_budget_terms(column):
+    ctl = _controller(column)
+    b = reaction_budget(ctl)
+    assert b.sensing_cycle_s == pytest.approx(ctl.timing.worst_cycle_s)
+    assert b.reaction_s > 2 * b.sensing_cycle_s
+    assert 0.1 < b.arm_speed < 1.0  # the tip at 0.7 m sweeping 20 deg/s is 0.24 m/s
+    v = b.max_obstacle_speed
+    assert v == pytest.approx((b.detection_range - b.margin - b.arm_speed * b.reaction_s - b.stop_distance)
+                              / (b.reaction_s + b.stop_s))
+    assert b.in_spec(0.5 * v) and not b.in_spec(1.5 * v)
+    assert "m/s are in spec" in str(b)
+
+
+def test_step_refuses_bad_input(column):
+    ctl = _controller(column)
+    with pytest.raises(ValueError, match="finite joint angles"):
+        ctl.step(0.0, np.full(column.arm.nq, np.nan))
+    ctl.step(0.0, np.zeros(column.arm.nq))
+    with pytest.raises(ValueError, match="time must increase"):
+        ctl.step(0.0, np.zeros(column.arm.nq))
+    with pytest.raises(ValueError, match="ControlLimits"):
+        ControlLimits(np.array([1.0, -1.0]), np.ones(2), np.ones(2))
