@@ -48,6 +48,7 @@ import numpy as np
 
 from planner.sensing.model import segment_distances
 from planner.sensing.readings import TripletObservation, TripletStatus
+from planner.validation import InvalidSetting, positive_real
 
 
 @dataclass(frozen=True)
@@ -95,8 +96,11 @@ class CriticalPointMemory:
     _now: float = 0.0
 
     def __post_init__(self):
-        if not (0 < self.create_below <= self.release_above and math.isfinite(self.release_above)):
-            raise ValueError("need 0 < create_below <= release_above (finite)")
+        self.create_below = positive_real("create_below", self.create_below, unit="m")
+        self.release_above = positive_real("release_above", self.release_above, unit="m")
+        if not self.release_above >= self.create_below:
+            raise InvalidSetting(f"release_above ({self.release_above:g} m) must be >= create_below "
+                                 f"({self.create_below:g} m): the hysteresis")
         if self.uncertainty < 0 or self.cluster_radius <= 0:
             raise ValueError("uncertainty must be >= 0 and cluster_radius > 0")
         if self.forget_after is not None and not (math.isfinite(self.forget_after) and self.forget_after > 0):

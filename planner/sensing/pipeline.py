@@ -33,6 +33,7 @@ from planner.sensing.echo import EchoSensorModel
 from planner.sensing.memory import ActivePoint, CriticalPointMemory
 from planner.sensing.model import ModelUpdate, SensedModel
 from planner.sensing.readings import TripletObservation, TripletReading, TripletStatus, interpret
+from planner.sensing.trilateration import check_resolution
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,8 @@ class SensingPipeline:
         max_critical: critical points used at once (the nearest).
         known: known geometry that explains echoes (the floor), or None.
         forget_after: a moving world: forget what was not re-sensed for this long, s (None: static world).
+        saturation_tolerance: three ranges this close are a saturated reading, m (None: the sensor's
+            :func:`~planner.sensing.readings.saturation_tolerance`, from its noise and tick).
     """
 
     sensor: EchoSensorModel
@@ -95,6 +98,7 @@ class SensingPipeline:
     max_critical: int = 3
     known: object | None = None
     forget_after: float | None = None
+    saturation_tolerance: float | None = None
     model: SensedModel = field(init=False)
     memory: CriticalPointMemory = field(init=False)
 
@@ -108,6 +112,8 @@ class SensingPipeline:
             raise ValueError(f"danger_distance must be a length >= 0 in m, got {self.danger_distance!r}")
         if int(self.max_critical) != self.max_critical or self.max_critical < 0:
             raise ValueError(f"max_critical must be an integer >= 0, got {self.max_critical!r}")
+        if self.saturation_tolerance is not None:
+            self.saturation_tolerance = check_resolution(self.saturation_tolerance, "saturation_tolerance")
         self.model = SensedModel(self.sensor, model_range=self.model_range, known=self.known,
                                  forget_after=self.forget_after)
         u = location_uncertainty(self.sensor, self.create_below, min(self.spacings.values()))
@@ -130,7 +136,8 @@ class SensingPipeline:
         """Interpret one reading at the placement its triplet had when it fired."""
         if reading.frame not in self.spacings:
             raise KeyError(f"no triplet frame {reading.frame!r} in this pipeline (has {sorted(self.spacings)})")
-        return interpret(reading, placement, self.spacings[reading.frame], self.sensor)
+        return interpret(reading, placement, self.spacings[reading.frame], self.sensor,
+                         tolerance=self.saturation_tolerance)
 
     def step(self, observations: Iterable[TripletObservation], *, chain_points: np.ndarray | None = None,
              q0: float = 0.0, link_radius: float = 0.0, approach_sign: float = 1.0,

@@ -21,7 +21,9 @@ configuration. :func:`interpret` turns it, with the frame's world placement
 Noise tolerance of saturation: each range carries Gaussian noise of standard
 deviation ``sigma`` (m) and a quantisation error below one timer tick
 (``resolution``, m), so two sensors at the same true range differ by at most
-``2 resolution + 3 sqrt(2) sigma`` (3 sigma) — the tolerance used here.
+``2 resolution + 3 sqrt(2) sigma`` (3 sigma) — the tolerance used here,
+unless a caller sets it by hand (``tolerance``, m; ``planner sense
+--resolution``), e.g. for a noise-free simulated board.
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ import numpy as np
 import pinocchio as pin
 
 from planner.sensing.echo import EchoSensorModel
-from planner.sensing.trilateration import TrilaterationError, sensor_positions, trilaterate
+from planner.sensing.trilateration import TrilaterationError, check_resolution, sensor_positions, trilaterate
 
 
 class TripletStatus(enum.Enum):
@@ -107,13 +109,23 @@ class TripletObservation:
         return np.asarray(self.placement.act(0.5 * self.p_local), dtype=float).copy()
 
 
-def saturation_tolerance(sensor: EchoSensorModel) -> float:
-    """Largest spread (m) of three ranges of one flat surface: ``2 resolution + 3 sqrt(2) sigma``."""
+def saturation_tolerance(sensor: EchoSensorModel, tolerance: float | None = None) -> float:
+    """Largest spread (m) of three ranges of one flat surface: ``2 resolution + 3 sqrt(2) sigma``.
+
+    ``tolerance`` (m), when given, overrides it (checked by
+    :func:`~planner.sensing.trilateration.check_resolution`: finite, >= 0).
+    """
+    if tolerance is not None:
+        return check_resolution(tolerance)
     return 2.0 * sensor.resolution + 3.0 * math.sqrt(2.0) * sensor.noise_std
 
 
-def interpret(reading: TripletReading, placement: pin.SE3, spacing: float, sensor: EchoSensorModel) -> TripletObservation:
-    """Interpret ``reading`` of a triplet with spacing ``spacing`` (m) at world placement ``placement``."""
+def interpret(reading: TripletReading, placement: pin.SE3, spacing: float, sensor: EchoSensorModel, *,
+              tolerance: float | None = None) -> TripletObservation:
+    """Interpret ``reading`` of a triplet with spacing ``spacing`` (m) at world placement ``placement``.
+
+    ``tolerance``: the saturation tolerance, m (default :func:`saturation_tolerance` of ``sensor``).
+    """
     if len(reading.echo_us) != 3:
         raise ValueError(f"a triplet reading has three echo times, got {reading.echo_us!r}")
     ranges = tuple(None if int(t) <= 0 else sensor.range_from_time(int(t)) for t in reading.echo_us)
@@ -128,7 +140,7 @@ def interpret(reading: TripletReading, placement: pin.SE3, spacing: float, senso
     if len(echoed) < 3:
         return TripletObservation(status=TripletStatus.PARTIAL, **base)
     ra, rb, rc = ranges  # type: ignore[misc]
-    if max(echoed) - min(echoed) <= saturation_tolerance(sensor):
+    if max(echoed) - min(echoed) <= saturation_tolerance(sensor, tolerance):
         r = float(np.mean(echoed))
         x = math.sqrt(max(r * r - 2.0 * spacing * spacing, 0.0))  # on the axis, |AP| = |BP| = |CP| = r
         p = np.array([x, 0.0, 0.0])

@@ -160,9 +160,12 @@ def check_spacing(d: float) -> float:
     return positive_real("spacing", d, unit="m")
 
 
-def check_resolution(resolution: float) -> float:
-    """The saturation tolerance (m) of :func:`is_saturated`; :class:`~planner.validation.InvalidSetting` unless finite and >= 0."""
-    return non_negative_real("resolution", resolution, unit="m")
+def check_resolution(resolution: float, name: str = "resolution") -> float:
+    """The saturation tolerance (m) of :func:`is_saturated`; :class:`~planner.validation.InvalidSetting` unless finite and >= 0.
+
+    ``name``: the argument's name in the message.
+    """
+    return non_negative_real(name, resolution, unit="m")
 
 
 def _median_squares(ra: float, rb: float, rc: float, d: float, unit: float = 1.0) -> tuple[float, float, float]:
