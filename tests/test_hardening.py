@@ -213,6 +213,8 @@ def test_ik_usage_errors(argv, word, capsys):
         (["--frame", "triplet_1", "--q", "0,0"], "--q"),
         (["--resolution", "-1"], "resolution"),
         (["--resolution", "nan"], "resolution"),
+        (["--danger", "-0.1"], "danger_distance"),
+        (["--danger", "inf"], "danger_distance"),
         (["--frame", "nosuch"], "nosuch"),
         (["--spacing", "0"], "spacing"),
         (["--temperature", "-300"], "absolute zero"),
@@ -389,11 +391,13 @@ def test_version_and_debug(capsys):
     assert code == 2 and "Traceback" in err and "n_links" in err
 
 
-@pytest.mark.parametrize("kw", [{"spacing": 0.0}, {"spacing": -0.02}, {"spacing": float("nan")},
-                                {"resolution": -1e-3}, {"resolution": float("nan")}])
-def test_triplet_pipeline_refuses_impossible_settings(kw):
-    from planner.sensing.critical import TripletPipeline
-    from planner.validation import InvalidSetting
+@pytest.mark.parametrize("kw", [{"spacings": {"t": 0.0}}, {"spacings": {"t": -0.02}}, {"spacings": {"t": float("nan")}},
+                                {"spacings": {}}, {"saturation_tolerance": -1e-3},
+                                {"saturation_tolerance": float("nan")}, {"create_below": float("inf")},
+                                {"danger_distance": float("nan")}])
+def test_sensing_pipeline_refuses_impossible_settings(kw):
+    from planner.sensing.pipeline import SensingPipeline
 
-    with pytest.raises((InvalidSetting, ValueError)):
-        TripletPipeline(**kw)
+    kw = {"spacings": {"t": 0.02}, **kw}
+    with pytest.raises(ValueError):
+        SensingPipeline(EchoSensorModel(), **kw)

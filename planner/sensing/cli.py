@@ -3,16 +3,24 @@
     planner sense --port /dev/ttyACM0 [--baud 115200] [--record run.log]
     planner sense --replay run.log [--realtime]
 
-For every valid frame it prints the three ranges, the trilaterated point
-``P`` (triplet frame, m), and the critical point when one is active (world
-frame when ``--frame``/``--q`` place the triplet on the N-link arm,
-otherwise the triplet frame). At the end it prints the reader's counters.
-Exit status: 0 when at least one valid frame was read, 1 otherwise, 2 on a
-usage error or an invalid setting (one line on stderr), decided before the
-source is opened or a recording touched: a port that cannot be opened, a
-missing recording, an impossible temperature, spacing or threshold. The
-checks are the library's own (sensor physics, trilateration, critical-point
-tracker, reader); this module only parses.
+Every valid frame goes through the one sensing pipeline
+(:class:`planner.sensing.pipeline.SensingPipeline`, the planner's own) as a
+:class:`~planner.sensing.readings.TripletReading` of a single triplet on a
+bench (no arm: the critical point is released when the triplet sees its
+obstacle beyond the release threshold, elsewhere, or nothing). For each frame
+it prints the three ranges, the reading's status (``no_echo``, ``partial``,
+``saturated``, ``located``, ``invalid``), the obstacle point ``P`` (triplet
+frame, m; trilaterated, or on the axis of a saturated reading), and the
+critical point when one is active (world frame when ``--frame``/``--q``
+place the triplet on the N-link arm, otherwise the triplet frame). A
+saturated reading (a large obstacle) is a freeze (with ``--danger``: only
+closer than that, as in the planner). At the end it prints the
+reader's counters. Exit status: 0 when at least one valid frame was read, 1
+otherwise, 2 on a usage error or an invalid setting (one line on stderr),
+decided before the source is opened or a recording touched: a port that
+cannot be opened, a missing recording, an impossible temperature, spacing or
+threshold. The checks are the library's own (sensor physics, trilateration,
+critical-point memory, reader); this module only parses.
 
 ``python -m planner.sensing.cli sense ...`` runs it alone (the ``sense`` word is optional).
 """
@@ -29,8 +37,10 @@ import numpy as np
 import pinocchio as pin
 
 from planner.sensing.arduino import ReplayReader, SerialReader, check_limits, check_record_path
-from planner.sensing.critical import CriticalEvent, SenseStatus, TripletPipeline
-from planner.sensing.echo import check_temperature
+from planner.sensing.echo import EchoSensorModel, check_temperature
+from planner.sensing.pipeline import Perception, SensingPipeline
+from planner.sensing.protocol import EchoReading
+from planner.sensing.readings import TripletObservation, TripletReading, TripletStatus
 from planner.sensing.trilateration import check_resolution, check_spacing
 from planner.validation import InvalidSetting
 
@@ -81,6 +91,76 @@ def _source_options(args: argparse.Namespace) -> None:
         raise InvalidSetting("--overwrite applies to --record")
 
 
+def _pipeline(args: argparse.Namespace, frame: str) -> SensingPipeline:
+    """The bench pipeline of one triplet ``frame`` (every setting checked by the library)."""
+    sensor = EchoSensorModel(temperature_c=args.temperature)
+    spacing = check_spacing(args.spacing if args.spacing is not None else 0.02)
+    release = 1.2 * args.threshold if args.release is None else args.release
+    danger = {} if args.danger is None else {"danger_distance": args.danger}
+    return SensingPipeline(sensor, {frame: spacing}, create_below=args.threshold, release_above=release,
+                           saturation_tolerance=args.resolution, **danger)
+
+
+def triplet_reading(reading: EchoReading, frame: str) -> TripletReading:
+    """The board's reading as the pipeline's: a timed-out sensor is a 0 us echo; ``t = millis / 1000`` s."""
+    echo = tuple(0 if to else int(t) for t, to in zip(reading.echo_us, reading.timed_out))
+    return TripletReading(frame, echo, t=reading.millis / 1000.0)  # type: ignore[arg-type]
+
+
+def critical_event(perception: Perception) -> tuple[str, np.ndarray | None]:
+    """What the step did to the (single) triplet's critical point, and the active point (world, m).
+
+    ``created`` (a new one, also when it replaces one released at the same step: the obstacle moved
+    elsewhere), ``updated`` (active and measured at this step), ``held`` (active, not measured: a
+    partial or rejected reading), ``removed``, ``none``.
+    """
+    active = {a.obstacle: a for a in perception.active}
+    new = [i for i in perception.created if i in active]
+    if new:
+        return "created", active[new[-1]].critical_world
+    if active:
+        a = min(active.values(), key=lambda a: a.distance)
+        return ("updated" if a.seen else "held"), a.critical_world
+    if perception.released:
+        return "removed", None
+    return "none", None
+
+
+def _record(reading: EchoReading, obs: TripletObservation, freeze: bool, event: str,
+            world: np.ndarray | None) -> dict[str, Any]:
+    return {
+        "seq": reading.seq,
+        "millis": reading.millis,
+        "echo_us": list(reading.echo_us),
+        "ranges": list(obs.ranges),
+        "status": obs.status.value,
+        "point": None if obs.p_local is None else obs.p_local.tolist(),
+        "reason": obs.reason,
+        "freeze": freeze,
+        "critical_event": event,
+        "critical_world": None if world is None else world.tolist(),
+    }
+
+
+def _line(reading: EchoReading, obs: TripletObservation, freeze: bool, event: str, world: np.ndarray | None,
+          where: str) -> str:
+    ra, rb, rc = obs.ranges
+    line = f"seq={reading.seq:<6d} t={reading.millis / 1000:9.3f}s  Ra={_fmt(ra)} Rb={_fmt(rb)} Rc={_fmt(rc)} m  "
+    if obs.status is TripletStatus.LOCATED:
+        line += f"P={_vec(obs.p_local)} |OP|={obs.distance:.4f} m"  # type: ignore[arg-type]
+    elif obs.status is TripletStatus.SATURATED:
+        line += f"SATURATED (large obstacle){': freeze' if freeze else ''}, |OP|={obs.distance:.4f} m on the axis"
+    elif obs.status is TripletStatus.INVALID:
+        line += f"rejected: {obs.reason}"
+    else:
+        line += obs.status.value.replace("_", " ")
+    if event != "none":
+        line += f"  critical {event}"
+        if world is not None:
+            line += f" at {_vec(world)} ({where})"
+    return line
+
+
 def run_sense(args: argparse.Namespace) -> int:
     """Body of ``planner sense``; returns the exit status.
 
@@ -96,15 +176,7 @@ def run_sense(args: argparse.Namespace) -> int:
     if args.resolution is not None:
         check_resolution(args.resolution)
     placement, frame = _placement(args)
-    pipe = TripletPipeline(
-        spacing=check_spacing(args.spacing if args.spacing is not None else 0.02),
-        create_below=args.threshold,
-        release_above=args.release,
-        temperature_c=args.temperature,
-        resolution=args.resolution,
-        frame=frame,
-        placement=placement,
-    )
+    pipe = _pipeline(args, frame)
     where = "world" if args.frame is not None else "triplet"
     if args.replay is not None:
         reader: Any = ReplayReader(args.replay, realtime=args.realtime)
@@ -123,39 +195,16 @@ def run_sense(args: argparse.Namespace) -> int:
     out = sys.stdout
     try:
         for reading in stream:
-            res = pipe.process(reading)
+            obs = pipe.observe(triplet_reading(reading, frame), placement)
+            perception = pipe.step([obs], t=reading.millis / 1000.0)  # no arm: the bench release rule
             n += 1
+            event, world = critical_event(perception)
+            # a large obstacle: at any range, or (--danger) closer than the planner's danger distance
+            freeze = obs.status is TripletStatus.SATURATED if args.danger is None else bool(perception.danger)
             if args.json:
-                rec: dict[str, Any] = {
-                    "seq": reading.seq,
-                    "millis": reading.millis,
-                    "echo_us": list(reading.echo_us),
-                    "ranges": list(res.ranges),
-                    "status": res.status.value,
-                    "point": None if res.point is None else res.point.tolist(),
-                    "reason": res.reason,
-                    "freeze": res.freeze,
-                    "critical_event": res.critical.event.value,
-                    "critical_world": None if res.critical.point is None else res.critical.point.point_world.tolist(),
-                }
-                out.write(json.dumps(rec) + "\n")
+                out.write(json.dumps(_record(reading, obs, freeze, event, world)) + "\n")
             else:
-                ra, rb, rc = res.ranges
-                line = f"seq={reading.seq:<6d} t={reading.millis / 1000:9.3f}s  Ra={_fmt(ra)} Rb={_fmt(rb)} Rc={_fmt(rc)} m  "
-                if res.status is SenseStatus.OK:
-                    line += f"P={_vec(res.point)} |OP|={np.linalg.norm(res.point):.4f} m"  # type: ignore[arg-type]
-                elif res.status is SenseStatus.SATURATED:
-                    line += "SATURATED (large obstacle): freeze"
-                elif res.status is SenseStatus.INVALID:
-                    line += f"rejected: {res.reason}"
-                else:
-                    line += res.status.value.replace("_", " ")
-                if res.critical.event is not CriticalEvent.NONE:
-                    cp = res.critical.point
-                    line += f"  critical {res.critical.event.value}"
-                    if cp is not None:
-                        line += f" at {_vec(cp.point_world)} ({where})"
-                out.write(line + "\n")
+                out.write(_line(reading, obs, freeze, event, world, where) + "\n")
             out.flush()
             if args.max_readings is not None and n >= args.max_readings:
                 break
@@ -181,9 +230,16 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--realtime", action="store_true", help="replay at the recorded pace")
     p.add_argument("--spacing", type=float, default=None, help="triplet spacing d in m (default 0.02, or the arm frame's)")
     p.add_argument("--threshold", type=float, default=0.3, help="create a critical point when |OP| < THRESHOLD m (default 0.3)")
-    p.add_argument("--release", type=float, default=None, help="remove it when |OP| > RELEASE m (default 1.2 x threshold)")
+    p.add_argument("--release", type=float, default=None,
+                   help="release it when the triplet sees its obstacle beyond RELEASE m, elsewhere, or nothing "
+                        "(default 1.2 x threshold)")
     p.add_argument("--temperature", type=float, default=20.0, help="air temperature in deg C (default 20)")
-    p.add_argument("--resolution", type=float, default=None, help="saturation tolerance in m (default two 4 us ticks, 1.37 mm)")
+    p.add_argument("--resolution", type=float, default=None,
+                   help="saturation tolerance in m: three ranges this close are a large obstacle (default the "
+                        "sensor model's: two 4 us ticks + 3 sqrt(2) x 2 mm noise, 9.9 mm at 20 C)")
+    p.add_argument("--danger", type=float, default=None,
+                   help="freeze only on a saturated reading closer than DANGER m (the planner's danger distance; "
+                        "default: every saturated reading)")
     p.add_argument("--frame", default=None, help="triplet frame of the N-link arm (e.g. triplet_2): report critical points in the world")
     p.add_argument("--n-links", type=int, default=4, help="links of the N-link arm for --frame (default 4)")
     p.add_argument("--q", default=None, help="arm configuration for --frame, comma-separated rad (default neutral)")

@@ -16,6 +16,10 @@ Tolerances, stated:
 * obstacle point: that range bound propagated to first order through the
   trilateration, |dP| <= sum_i |dP/dR_i| * 1.55 mm, plus 10 % for the
   second-order terms.
+
+The readings go through the planner's sensing pipeline with a noise-free
+sensor model (the simulated board has no range noise): its saturation
+tolerance is then two ticks of range, 1.37 mm.
 """
 
 from __future__ import annotations
@@ -26,11 +30,14 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from planner.sensing.arduino import SerialReader
-from planner.sensing.critical import SenseStatus, TripletPipeline
-from planner.sensing.echo import speed_of_sound
+from planner.sensing.cli import triplet_reading
+from planner.sensing.echo import EchoSensorModel, speed_of_sound
+from planner.sensing.pipeline import SensingPipeline
+from planner.sensing.readings import TripletStatus
 from planner.sensing.trilateration import ranges_to_point, trilaterate
 
 REPO = Path(__file__).resolve().parents[2]
@@ -90,7 +97,9 @@ def test_stdout_stream_is_pure_protocol(firmware_paths):
 def test_scripted_distances_recovered_through_pyserial(sim_board, tmp_path):
     script, rows = _script(tmp_path)
     board = sim_board(["--script", str(script), "--loop"])
-    pipe = TripletPipeline(spacing=D, create_below=0.35)
+    # danger_distance 0.5 m: the saturated row (a "wall" at 0.31 m) is a freeze
+    pipe = SensingPipeline(EchoSensorModel(noise_std=0.0), {"triplet": D}, create_below=0.35, release_above=0.42,
+                           danger_distance=0.5)
     reader = SerialReader(board.pty, 115200)
     seen_rows: set[int] = set()
     n_checked = 0
@@ -104,22 +113,26 @@ def test_scripted_distances_recovered_through_pyserial(sim_board, tmp_path):
                 else:
                     assert not reading.timed_out[i]
                     assert abs(reading.echo_us[i] - 2 * truth / C * 1e6) <= TIME_TOL_US, (reading, row)
-            res = pipe.process(reading)
+            obs = pipe.observe(triplet_reading(reading, "triplet"), pin.SE3.Identity())
+            per = pipe.step([obs], t=reading.millis / 1000.0)
             k = reading.seq % len(rows)
             if k < len(POINTS):
-                assert res.status is SenseStatus.OK, res
-                ranges = np.array([r for r in res.ranges])
+                assert obs.status is TripletStatus.LOCATED and not per.danger, obs
+                ranges = np.array([r for r in obs.ranges])
                 assert np.all(np.abs(ranges - np.array(row)) < RANGE_TOL)
                 tol = _point_tolerance(np.array(row))
-                err = float(np.linalg.norm(res.point - POINTS[k]))
+                err = float(np.linalg.norm(obs.p_local - POINTS[k]))
                 assert err <= tol, f"row {k}: |P - P_true| = {err * 1e3:.2f} mm > {tol * 1e3:.2f} mm"
                 n_checked += 1
             elif k == len(POINTS):
-                assert res.status is SenseStatus.SATURATED and res.freeze and res.point is None
+                # a point on the axis: taken on the axis at the common range, and a freeze
+                assert obs.status is TripletStatus.SATURATED and per.n_saturated == 1 and per.danger
+                r = row[0]
+                assert np.linalg.norm(obs.p_local - [0.3, 0.0, 0.0]) <= 1.1 * r / 0.3 * RANGE_TOL
             elif row == (None, None, None) or row[0] == 5.5:
-                assert res.status is SenseStatus.NO_ECHO
+                assert obs.status is TripletStatus.NO_ECHO and obs.p_local is None
             else:
-                assert res.status is SenseStatus.PARTIAL
+                assert obs.status is TripletStatus.PARTIAL and obs.p_local is None and per.n_partial == 1
     assert seen_rows == set(range(len(rows)))
     assert n_checked >= len(POINTS)
     st = reader.stats
@@ -142,13 +155,16 @@ def test_planner_sense_against_board_then_replay(sim_board, tmp_path):
     ra, rb, rc = ranges_to_point(p, 0.02)
     board = sim_board(["--distances", f"{ra:.9f},{rb:.9f},{rc:.9f}"])
     rec = tmp_path / "run.log"
-    live = _cli(["--port", board.pty, "--record", str(rec), "--max-readings", "6", "--duration", "30", "--json"])
+    # the simulated board is noise-free: saturation within two ticks of range (1.37 mm), not the 2 mm noise model's
+    two_ticks = f"{2 * EchoSensorModel(noise_std=0.0).resolution:.9f}"
+    live = _cli(["--port", board.pty, "--record", str(rec), "--max-readings", "6", "--duration", "30", "--json",
+                 "--resolution", two_ticks])
     assert live.returncode == 0, live.stderr
     out = [json.loads(ln) for ln in live.stdout.splitlines()]
     assert len(out) == 6
     assert out[0]["critical_event"] == "created" and out[1]["critical_event"] == "updated"
     for o in out:
-        assert o["status"] == "ok"
+        assert o["status"] == "located" and not o["freeze"]
         # at d = 2 cm the range bound (1.55 mm) becomes a few cm laterally
         tol = 1.1 * float(
             np.linalg.norm(
@@ -166,10 +182,14 @@ def test_planner_sense_against_board_then_replay(sim_board, tmp_path):
         assert np.linalg.norm(np.array(o["point"]) - p) <= tol
         np.testing.assert_allclose(o["critical_world"], np.array(o["point"]) / 2, atol=1e-12)
     # the recording replays to the same output
-    replay = _cli(["--replay", str(rec), "--json"])
+    replay = _cli(["--replay", str(rec), "--json", "--resolution", two_ticks])
     assert replay.returncode == 0, replay.stderr
     assert [json.loads(ln) for ln in replay.stdout.splitlines()] == out
-    human = _cli(["--replay", str(rec)])
+    # with the default sensor model (2 mm noise) ranges 4 mm apart are one surface: saturated, freeze
+    noisy = _cli(["--replay", str(rec), "--json"])
+    assert noisy.returncode == 0 and all(json.loads(ln)["status"] == "saturated" and json.loads(ln)["freeze"]
+                                         for ln in noisy.stdout.splitlines())
+    human = _cli(["--replay", str(rec), "--resolution", two_ticks])
     assert human.returncode == 0 and "critical created" in human.stdout and "good=6" in human.stdout
 
 
