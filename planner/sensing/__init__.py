@@ -1,22 +1,15 @@
-"""Obstacle sensing: echo-sensor model, trilateration, critical points, the Arduino link.
+"""Obstacle sensing: echo-sensor model, trilateration, the sensing pipeline, the Arduino link.
 
 Data flow: board (``firmware/echo_triplet``) -> serial line
 (:mod:`planner.sensing.protocol`) -> reader (:mod:`planner.sensing.arduino`)
--> ranges -> trilateration (:mod:`planner.sensing.trilateration`, paper
-eqs. 5-13) -> critical point (:mod:`planner.sensing.critical`). The sensor
-model (:mod:`planner.sensing.echo`) produces the same echo times in
-simulation.
+-> the one sensing pipeline (:mod:`planner.sensing.pipeline`): echo times ->
+ranges, saturation test and trilateration (:mod:`planner.sensing.readings`,
+:mod:`planner.sensing.trilateration`, paper eqs. 5-13) -> sensed model
+(:mod:`planner.sensing.model`) and critical points
+(:mod:`planner.sensing.memory`). The sensor model
+(:mod:`planner.sensing.echo`) produces the same echo times in simulation.
 """
 
-from planner.sensing.critical import (
-    CriticalEvent,
-    CriticalPoint,
-    CriticalPointTracker,
-    SenseResult,
-    SenseStatus,
-    TripletPipeline,
-    critical_point,
-)
 from planner.sensing.echo import (
     EchoSensorModel,
     SensorTriplet,
@@ -25,7 +18,9 @@ from planner.sensing.echo import (
     nearest_in_cone,
     speed_of_sound,
 )
+from planner.sensing.pipeline import Perception, SensingPipeline
 from planner.sensing.protocol import EchoReading, ParseError, crc8, format_line, parse_line, parse_line_detailed
+from planner.sensing.readings import TripletObservation, TripletReading, TripletStatus, interpret
 from planner.sensing.trilateration import (
     TrilaterationError,
     is_saturated,
@@ -36,22 +31,21 @@ from planner.sensing.trilateration import (
 )
 
 __all__ = [
-    "CriticalEvent",
-    "CriticalPoint",
-    "CriticalPointTracker",
     "EchoReading",
     "EchoSensorModel",
     "ParseError",
-    "SenseResult",
-    "SenseStatus",
+    "Perception",
+    "SensingPipeline",
     "SensorTriplet",
     "TrilaterationError",
     "TripletMeasurement",
-    "TripletPipeline",
+    "TripletObservation",
+    "TripletReading",
+    "TripletStatus",
     "crc8",
-    "critical_point",
     "first_echo_range",
     "format_line",
+    "interpret",
     "is_saturated",
     "medians",
     "nearest_in_cone",
