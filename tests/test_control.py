@@ -7,7 +7,8 @@ import inspect
 import numpy as np
 import pytest
 
-from planner.control import ControlLimits, Controller, reaction_budget, simulate
+from planner.closed_loop import simulate
+from planner.control import ControlLimits, Controller, reaction_budget
 from planner.obstacles import Column, Wall
 from planner.scenario import make_scenario, paper_column, solver_cache
 from planner.scenes import random_moving
