@@ -116,6 +116,9 @@ class ControlSettings:
         rest_speed: below this joint speed (every joint) the arm is at rest.
         n_check: poses of a new trajectory checked against the sensed model.
         done_error: the end is reached within this error.
+        obstacle_speed: the fastest obstacle the controller is declared for, m/s: every sensed sphere grows at
+            this rate from the time of its echo (plus one worst-case sensing cycle), so the margin holds against
+            where an obstacle that fast can have got to (0: a static world).
     """
 
     period: float = 0.01
@@ -129,6 +132,7 @@ class ControlSettings:
     rest_speed: float = 1e-3
     n_check: int = 12
     done_error: float = 1e-3
+    obstacle_speed: float = 0.1
 
     def __post_init__(self):
         for name in ("period", "ik_period", "forget_after", "slow_error", "stop_error", "resume_ramp",
@@ -138,6 +142,8 @@ class ControlSettings:
                 raise ValueError(f"ControlSettings.{name} must be a positive finite number, got {v!r}")
         if self.path_rate is not None and not (math.isfinite(self.path_rate) and self.path_rate > 0):
             raise ValueError(f"ControlSettings.path_rate must be positive (rad/s) or None, got {self.path_rate!r}")
+        if not (math.isfinite(self.obstacle_speed) and self.obstacle_speed >= 0):
+            raise ValueError(f"ControlSettings.obstacle_speed must be >= 0 m/s, got {self.obstacle_speed!r}")
         if not (math.isfinite(self.resume_after) and self.resume_after >= 0):
             raise ValueError("ControlSettings.resume_after must be >= 0 s")
         if self.stop_error <= self.slow_error:
@@ -216,9 +222,10 @@ class Controller:
         self.timing = timing or FirmwareTiming()
         self.planner = PathPlanner(arm, path, mode, settings=self.settings, known=self.known, sensor=self.sensor,
                                    solvers=solvers)
-        self.planner.RETRY_EVERY = 2  # while frozen, the reconfiguration search every other IK period
+        self.planner.RETRY_EVERY = 10  # while frozen, the reconfiguration search every tenth IK period (0.5 s)
         self.pipeline = SensingPipeline.for_arm(arm, self.settings, self.sensor, self.known,
                                                 forget_after=self.control.forget_after) if arm.sensor_frames else None
+        self._inflate()
         c = self.control
         span = float(path.stop - path.start)
         self.direction = 1.0 if span >= 0 else -1.0
@@ -256,6 +263,12 @@ class Controller:
         self.last_perception: Perception | None = None
         if self.pipeline is not None:
             self.pipeline.reset()
+            self._inflate()
+
+    def _inflate(self) -> None:
+        if self.pipeline is not None:
+            self.pipeline.model.inflation_rate = float(self.control.obstacle_speed)
+            self.pipeline.model.inflation_offset = float(self.timing.worst_cycle_s)
 
     @property
     def model(self):
@@ -373,6 +386,8 @@ class Controller:
             # perfect tracking is assumed: the trajectory continues from the commanded state at t
             self._state = self._sample(t)
         st = self._state
+        if self.model is not None:
+            self.model.advance(t)
         self._sense(t, q_measured, readings)
         end = float(self.path.stop)
         at_end = (self.s - end) * self.direction >= -1e-12
@@ -545,13 +560,15 @@ class ReactionBudget:
 
         v_max = (detection_range - margin - arm_speed reaction_s - stop_distance) / (reaction_s + stop_s)
 
-    Obstacles faster than ``v_max`` are *out of spec*. After the stop an obstacle that keeps coming at the
+    The controller is declared for obstacles up to ``declared_speed`` (its sensed spheres grow at that rate);
+    the bound is the smaller of the two. Obstacles faster are *out of spec*. After the stop an obstacle that keeps coming at the
     arm must be evaded: the arm's own speed bounds that (not a guarantee: joint limits, the floor and other
     obstacles can leave no way out), so the runs report contacts at rest separately.
     """
 
     detection_range: float
     margin: float
+    declared_speed: float
     sensing_cycle_s: float
     reaction_s: float
     arm_speed: float
@@ -559,23 +576,32 @@ class ReactionBudget:
     stop_distance: float
 
     @property
-    def max_obstacle_speed(self) -> float:
+    def stopping_speed(self) -> float:
+        """The formula's ``v_max``, m/s."""
         v = (self.detection_range - self.margin - self.arm_speed * self.reaction_s - self.stop_distance) / \
             (self.reaction_s + self.stop_s)
         return max(0.0, float(v))
+
+    @property
+    def max_obstacle_speed(self) -> float:
+        """The in-spec bound, m/s: the stopping speed, and no more than the speed the controller is declared for
+        (its sensed spheres grow at that rate)."""
+        return min(self.stopping_speed, float(self.declared_speed))
 
     def in_spec(self, obstacle_speed: float) -> bool:
         return obstacle_speed <= self.max_obstacle_speed
 
     def as_dict(self) -> dict:
-        d = {k: float(getattr(self, k)) for k in ("detection_range", "margin", "sensing_cycle_s", "reaction_s",
-                                                  "arm_speed", "stop_s", "stop_distance")}
+        d = {k: float(getattr(self, k)) for k in ("detection_range", "margin", "declared_speed", "sensing_cycle_s",
+                                                  "reaction_s", "arm_speed", "stop_s", "stop_distance")}
+        d["stopping_speed"] = self.stopping_speed
         d["max_obstacle_speed"] = self.max_obstacle_speed
         return d
 
     def __str__(self) -> str:
         return (f"reaction budget: obstacles up to {self.max_obstacle_speed:.3f} m/s are in spec "
-                f"(seen within {self.detection_range:.2f} m, worst sensing cycle {self.sensing_cycle_s * 1e3:.0f} ms, "
+                f"(stopping bound {self.stopping_speed:.3f} m/s, declared {self.declared_speed:.3f} m/s; "
+                f"seen within {self.detection_range:.2f} m, worst sensing cycle {self.sensing_cycle_s * 1e3:.0f} ms, "
                 f"reaction {self.reaction_s * 1e3:.0f} ms, arm at {self.arm_speed:.2f} m/s stops in "
                 f"{self.stop_s * 1e3:.0f} ms over {self.stop_distance * 100:.1f} cm, margin {self.margin * 100:.0f} cm)")
 
@@ -607,8 +633,8 @@ def reaction_budget(controller: Controller, n_samples: int = 61) -> ReactionBudg
     lever = np.array([arm.reach if j == 0 else float(np.sum(arm.link_lengths[j - 1:])) for j in range(arm.nv)])
     cycle = controller.timing.worst_cycle_s
     reaction = 2 * cycle + c.ik_period + c.period
-    return ReactionBudget(controller.settings.model_range, controller.settings.margin, cycle, reaction, arm_speed,
-                          stop_s, float(np.sum(theta * lever)))
+    return ReactionBudget(controller.settings.model_range, controller.settings.margin, c.obstacle_speed, cycle,
+                          reaction, arm_speed, stop_s, float(np.sum(theta * lever)))
 
 
 __all__ = ["STATUSES", "Command", "ControlLimits", "ControlSettings", "Controller", "ReactionBudget",

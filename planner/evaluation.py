@@ -70,3 +70,51 @@ def score(scenario, planned, runtime_s: float = float("nan")) -> dict:
         "max_critical": int(np.max(planned.n_critical)) if len(planned.n_critical) else 0,
         "runtime_s": float(runtime_s),
     }
+
+
+def score_closed_loop(run, arm, limits, *, obstacle_speed: float = 0.0, budget=None, path=None) -> dict:
+    """Scores of one closed-loop run (:class:`planner.closed_loop.ClosedLoopRun`); lengths in m, times in s.
+
+    * collisions: control periods with true clearance below 0 (coal against where every obstacle is at that
+      time, and the floor); ``contact_at_rest``: of those, periods with the arm at rest (every joint below
+      1e-3 rad/s): an obstacle that came at a stopped arm;
+    * limit violations: periods whose executed velocity or acceleration exceeds the limit (relative 1e-6), or
+      whose jerk (finite difference of the executed acceleration over one period) exceeds it (relative 1e-3);
+    * tracking error: distance of the tip from the path point of the controller's own path parameter;
+    * control-step time: the controller's wall time per step (median, p99, max; ms).
+    """
+    c = np.asarray(run.true_clearance, float)
+    collide = c < 0.0
+    rest = np.max(np.abs(run.dq), axis=1) <= 1e-3 if len(run.dq) else np.zeros(0, bool)
+    v_bad = np.any(np.abs(run.dq) > limits.velocity * (1 + 1e-6) + 1e-9, axis=1)
+    a_bad = np.any(np.abs(run.ddq) > limits.acceleration * (1 + 1e-6) + 1e-9, axis=1)
+    j = np.diff(run.ddq, axis=0) / run.dt if len(run.ddq) > 1 else np.zeros((0, arm.nv))
+    j_bad = np.concatenate([[False], np.any(np.abs(j) > limits.jerk * (1 + 1e-3) + 1e-6, axis=1)])
+    tips = np.array([arm.chain_points(q)[-1] for q in run.q])
+    err = np.linalg.norm(tips - run.targets, axis=1) if len(tips) else np.zeros(0)
+    st = np.asarray(run.step_s, float) * 1e3
+    done = run.done
+    return {
+        "periods": int(len(c)),
+        "duration_s": float(run.t[-1] + run.dt) if len(run.t) else 0.0,
+        "done": bool(done),
+        "time_to_complete_s": float(run.t[-1] + run.dt) if done else float("nan"),
+        "collided": bool(np.any(collide)),
+        "colliding_periods": int(np.sum(collide)),
+        "contact_at_rest_periods": int(np.sum(collide & rest)),
+        "min_true_clearance_m": float(np.min(c)) if len(c) else float("nan"),
+        "freezes": int(run.freezes),
+        "frozen_s": float(np.sum([s in ("freezing", "frozen") for s in run.status]) * run.dt),
+        "limit_violations": int(np.sum(v_bad | a_bad | j_bad)),
+        "max_velocity_ratio": float(np.max(np.abs(run.dq) / limits.velocity)) if len(run.dq) else 0.0,
+        "max_acceleration_ratio": float(np.max(np.abs(run.ddq) / limits.acceleration)) if len(run.ddq) else 0.0,
+        "max_jerk_ratio": float(np.max(np.abs(j) / limits.jerk)) if len(j) else 0.0,
+        "tracking_error_max_m": float(np.max(err)) if len(err) else float("nan"),
+        "tracking_error_median_m": float(np.median(err)) if len(err) else float("nan"),
+        "step_ms_median": float(np.median(st)) if len(st) else float("nan"),
+        "step_ms_p99": float(np.percentile(st, 99)) if len(st) else float("nan"),
+        "step_ms_max": float(np.max(st)) if len(st) else float("nan"),
+        "readings": int(run.n_readings),
+        "obstacle_speed": float(obstacle_speed),
+        "in_spec": bool(budget.in_spec(obstacle_speed)) if budget is not None else True,
+    }

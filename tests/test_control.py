@@ -100,9 +100,10 @@ def test_reaction_budget_terms(column):
     assert b.sensing_cycle_s == pytest.approx(ctl.timing.worst_cycle_s)
     assert b.reaction_s > 2 * b.sensing_cycle_s
     assert 0.1 < b.arm_speed < 1.0  # the tip at 0.7 m sweeping 20 deg/s is 0.24 m/s
+    assert b.stopping_speed == pytest.approx((b.detection_range - b.margin - b.arm_speed * b.reaction_s
+                                              - b.stop_distance) / (b.reaction_s + b.stop_s))
     v = b.max_obstacle_speed
-    assert v == pytest.approx((b.detection_range - b.margin - b.arm_speed * b.reaction_s - b.stop_distance)
-                              / (b.reaction_s + b.stop_s))
+    assert v == min(b.stopping_speed, ctl.control.obstacle_speed)
     assert b.in_spec(0.5 * v) and not b.in_spec(1.5 * v)
     assert "m/s are in spec" in str(b)
 

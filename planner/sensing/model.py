@@ -100,6 +100,9 @@ class SensedModel:
         known: known geometry (anything with ``point_clearance(points) -> (n,)``, m) that explains echoes.
         max_spheres: hard bound on the count; beyond it the spheres farthest from the arm go first.
         forget_after: seconds after which a sphere no echo has confirmed is forgotten (None: never).
+
+    Attributes set after construction: ``inflation_rate`` (m/s) and ``inflation_offset`` (s), see
+    :meth:`effective_radii`.
     """
 
     def __init__(self, sensor: EchoSensorModel, *, model_range: float = 0.4, merge_growth: float = 0.004,
@@ -109,6 +112,9 @@ class SensedModel:
         if forget_after is not None and not (math.isfinite(forget_after) and forget_after > 0):
             raise ValueError(f"SensedModel.forget_after must be a positive number of seconds or None, got {forget_after!r}")
         self.forget_after = None if forget_after is None else float(forget_after)
+        #: growth of every sphere with its age, m/s (a moving world; 0: static), and the latency added to the age, s
+        self.inflation_rate = 0.0
+        self.inflation_offset = 0.0
         self.sensor = sensor
         self.model_range = float(model_range)
         self.merge_growth = float(merge_growth)
@@ -236,12 +242,24 @@ class SensedModel:
         self._insert(np.asarray(centre, float).reshape(3), float(radius))
 
     # ------------------------------------------------------------------ queries
+    def advance(self, t: float) -> None:
+        """The model's clock (s): with an ``inflation_rate`` the spheres grow with the time since their echo."""
+        self._now = max(self._now, float(t))
+
+    def effective_radii(self) -> np.ndarray:
+        """Radii the queries use, m: ``rho + inflation_rate (now - stamp + inflation_offset)``. In a moving world
+        (``inflation_rate`` the fastest obstacle speed assumed, m/s; ``inflation_offset`` the sensing latency, s)
+        a sphere holds every place an obstacle point it saw can have reached since; 0 rate: the radii."""
+        if not self.inflation_rate:
+            return self.radii
+        return self.radii + self.inflation_rate * (self._now - self.stamps + self.inflation_offset)
+
     def link_clearances(self, chain_points: np.ndarray, link_radius: float) -> np.ndarray:
         """Clearance (m) of every link capsule to every sphere, (N, S): ``|c - seg| - rho - r_link``."""
         if not len(self.radii):
             return np.full((len(chain_points) - 1, 0), np.inf)
         d = segment_distances(chain_points[:-1], chain_points[1:], self.centres)
-        return d - self.radii[None, :] - float(link_radius)
+        return d - self.effective_radii()[None, :] - float(link_radius)
 
     def clearance(self, chain_points: np.ndarray, link_radius: float) -> float:
         """Smallest link-sphere clearance, m (+inf for an empty model)."""
@@ -256,7 +274,7 @@ class SensedModel:
             c = self.link_clearances(chain_points, link_radius).min(axis=0)
             idx = np.argsort(c)[:k]
             out[:3, : len(idx)] = self.centres[idx].T
-            out[3, : len(idx)] = self.radii[idx]
+            out[3, : len(idx)] = self.effective_radii()[idx]
         return out
 
     def swept_clearance(self, chain_points_seq, link_radius: float) -> float:
