@@ -1,4 +1,4 @@
-"""Command-line interface: ``planner ik``, ``planner experiment``, ``planner study``, ``planner view``, ``planner sense``.
+"""Command-line interface: ``planner ik``, ``experiment``, ``study``, ``view``, ``sense`` and ``run``.
 
 Degrees appear only here (and in plots); the library works in SI units.
 
@@ -246,6 +246,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time", type=float, default=None, help="animation time of the still, s")
     p.add_argument("--size", type=int, nargs=2, default=(800, 600), metavar=("W", "H"), help="still size, px")
     p.set_defaults(func=_cmd_view)
+
+    from planner.run_cli import add_run_parser
+
+    add_run_parser(sub)
 
     try:
         from planner.sensing.cli import add_sense_parser

@@ -86,3 +86,40 @@ def arm_views(arm: Arm, configurations: Sequence[np.ndarray], *, path_points: np
     side.legend(fontsize=7)
     fig.suptitle(title)
     return fig
+
+
+#: colours of the controller's statuses in the closed-loop figures (moving and done unshaded)
+CONTROL_SHADES = {"avoiding": "tab:blue", "freezing": "tab:orange", "frozen": "tab:red", "resuming": "tab:green"}
+
+
+def shade_statuses(ax, t: np.ndarray, status: Sequence[str]) -> None:
+    """Shade the time spans (s) of every status of :data:`CONTROL_SHADES` on ``ax``."""
+    st = np.asarray(status)
+    for name, color in CONTROL_SHADES.items():
+        on = np.concatenate([[0], (st == name).astype(int), [0]])
+        edges = np.flatnonzero(np.diff(on))
+        for a, b in zip(edges[::2], edges[1::2]):
+            ax.axvspan(t[a], t[min(b, len(t) - 1)], color=color, alpha=0.15, lw=0)
+
+
+def closed_loop(run, *, title: str = ""):
+    """A closed-loop run: true and sensed clearance (cm) and the joint angles (rad) against time (s), the
+    controller's statuses shaded (blue avoiding, orange freezing, red frozen, green resuming)."""
+    fig, (a, b) = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    a.plot(run.t, 100 * np.asarray(run.true_clearance), label="true clearance (scorer)", color="k")
+    sensed = np.where(np.isfinite(run.sensed_clearance), run.sensed_clearance, np.nan)
+    a.plot(run.t, 100 * sensed, label="clearance to the sensed model", color="tab:purple", lw=0.8)
+    a.axhline(0, color="k", lw=0.6)
+    a.set_ylabel("clearance [cm]")
+    a.set_ylim(-10, 40)
+    a.legend(fontsize=8)
+    for j in range(run.q.shape[1]):
+        b.plot(run.t, run.q[:, j], lw=1.0, label="base" if j == 0 else f"joint {j}")
+    b.set_ylabel("joint angle [rad]")
+    b.set_xlabel("t [s]")
+    b.legend(ncol=6, fontsize=7)
+    for ax in (a, b):
+        shade_statuses(ax, run.t, run.status)
+    a.set_title(title or "closed loop (shaded: blue avoiding, orange freezing, red frozen, green resuming)")
+    fig.tight_layout()
+    return fig
