@@ -10,6 +10,13 @@ simulator's and the scorer's); linearises the paper-mode profile by eqs. 3-4
 (:mod:`planner.reproduction`); writes ``results/paper_semicircle_column/``
 (metrics.json, profiles.npz, PNG figures).
 
+**Closed loop.** The same scenario is then run through the reactive
+controller (:class:`planner.control.Controller`, clearance mode, 10 ms
+period, the firmware's sensing timing) and compared with the offline
+clearance plan: ``metrics.json`` gains ``closed_loop`` (its scores) and
+``offline_vs_closed_loop`` (minimum true clearance, completion, freezes),
+and ``closed_loop.png`` is written.
+
 Run: ``python experiments/paper_semicircle_column.py [--quick]``.
 """
 
@@ -17,13 +24,48 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
+from planner import plotting
 from planner import scenario as sc
+from planner.closed_loop import simulate
+from planner.control import Controller, reaction_budget
+from planner.evaluation import score_closed_loop
 from planner.reproduction import reproduce
-from planner.results import experiment_args
+from planner.results import experiment_args, format_table, results_dir, write_metrics
+from planner.sim import TimedEchoSimulator, World
+
+
+def closed_loop(scen: sc.Scenario, seed: int = 0, duration: float = 30.0):
+    """The scenario through the reactive controller: ``(run, scores, budget)``."""
+    ctl = Controller(scen.arm, scen.path, settings=scen.settings, known=scen.known, sensor=scen.sensor,
+                     solvers=sc.solver_cache(scen))
+    world = World(scen.obstacles)
+    sim = TimedEchoSimulator(world, scen.arm, scen.triplets, scen.sensor, np.random.default_rng(seed))
+    q0 = ctl.planner._start(scen.path.point(scen.path.start)).q
+    run = simulate(ctl, world, sim, q0, duration=duration, progress="closed loop")
+    budget = reaction_budget(ctl)
+    return run, score_closed_loop(run, scen.arm, ctl.limits, budget=budget), budget
 
 
 def run(out_dir: Path | None = None, quick: bool = False) -> dict:
-    return reproduce(sc.paper_column(), out_dir, quick)
+    scen = sc.paper_column()
+    metrics = reproduce(scen, out_dir, quick)
+    out = results_dir(scen.name, out_dir)
+    loop, scores, budget = closed_loop(scen)
+    plotting.save(plotting.closed_loop(loop, title="paper column, closed loop (clearance mode)"),
+                  out / "closed_loop.png")
+    metrics["closed_loop"] = {**scores, "reaction_budget": budget.as_dict()}
+    rows = [{"run": "offline plan (clearance)", "min_true_clearance_m": metrics["min_clearance_m"]["clearance"],
+             "completed": metrics["completed_fraction"]["clearance"], "freezes": metrics["freezes"]["clearance"],
+             "limit_violations": "n/a (waypoints)"},
+            {"run": "closed loop (controller)", "min_true_clearance_m": scores["min_true_clearance_m"],
+             "completed": float(scores["done"]), "freezes": scores["freezes"],
+             "limit_violations": scores["limit_violations"]}]
+    metrics["offline_vs_closed_loop"] = rows
+    write_metrics(out, metrics)
+    print(format_table(rows))
+    return metrics
 
 
 if __name__ == "__main__":

@@ -30,6 +30,11 @@ def test_paper_semicircle_column_quick(tmp_path):
     if importlib.util.find_spec("meshcat"):  # the 3D replays (viewer extra): clearance and paper mode
         for f in ("replay.html", "replay_paper.html"):
             assert (tmp_path / f).stat().st_size > 500_000
+    # the closed-loop row: the controller completes the path clear of the column, within its limits
+    cl = on["closed_loop"]
+    assert cl["done"] and cl["min_true_clearance_m"] > 0 and cl["limit_violations"] == 0
+    assert [r["run"] for r in on["offline_vs_closed_loop"]] == ["offline plan (clearance)", "closed loop (controller)"]
+    assert (tmp_path / "closed_loop.png").stat().st_size > 10_000
 
 
 @pytest.mark.slow
