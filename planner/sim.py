@@ -45,6 +45,31 @@ def bounding_sphere(obstacle) -> tuple[np.ndarray, float] | None:
     return 0.5 * (A + B), 0.5 * float(np.linalg.norm(B - A)) + float(r)
 
 
+def true_range(obstacles: Sequence, apex: np.ndarray, axis: np.ndarray, sensor: EchoSensorModel,
+               bounds: Sequence | None = None) -> float:
+    """The noise-free range (m) sensor ``sensor`` at ``apex`` looking along the unit ``axis`` measures: the
+    nearest point of any of ``obstacles`` inside its cone (inf when none; any value above
+    ``sensor.max_range`` means no echo). ``bounds``: the obstacles' :func:`bounding_sphere` (computed when
+    None), for the exact pre-filter of the module docstring."""
+    if bounds is None:
+        bounds = [bounding_sphere(o) for o in obstacles]
+    apex = np.asarray(apex, float)
+    axis = np.asarray(axis, float)
+    best = math.inf
+    for ob, bs in zip(obstacles, bounds):
+        if bs is not None:
+            v = bs[0] - apex
+            dist = float(np.linalg.norm(v))
+            if dist - bs[1] > min(sensor.max_range, best):
+                continue
+            if dist > bs[1]:
+                ang = math.acos(max(-1.0, min(1.0, float(v @ axis) / dist)))
+                if ang - math.asin(min(1.0, bs[1] / dist)) > sensor.half_angle:
+                    continue
+        best = min(best, nearest_in_cone(ob, apex, axis, sensor.half_angle, max_range=sensor.max_range))
+    return best
+
+
 class EchoSimulator:
     """Fires an arm's triplets against a scene.
 
@@ -68,20 +93,7 @@ class EchoSimulator:
         self.n_fired = 0
 
     def _range(self, apex: np.ndarray, axis: np.ndarray) -> float:
-        s = self.sensor
-        best = math.inf
-        for ob, bs in zip(self.obstacles, self._bounds):
-            if bs is not None:
-                v = bs[0] - apex
-                dist = float(np.linalg.norm(v))
-                if dist - bs[1] > min(s.max_range, best):
-                    continue
-                if dist > bs[1]:
-                    ang = math.acos(max(-1.0, min(1.0, float(v @ axis) / dist)))
-                    if ang - math.asin(min(1.0, bs[1] / dist)) > s.half_angle:
-                        continue
-            best = min(best, nearest_in_cone(ob, apex, axis, s.half_angle, max_range=s.max_range))
-        return best
+        return true_range(self.obstacles, apex, axis, self.sensor, self._bounds)
 
     def fire(self, q: np.ndarray, t: float = 0.0) -> list[TripletReading]:
         """The readings of every triplet with the arm at ``q`` (each sensor fired in turn, no cross-talk)."""
@@ -284,20 +296,7 @@ class TimedEchoSimulator:
         self.n_fired = 0
 
     def _range(self, obstacles, bounds, apex, axis) -> float:
-        s = self.sensor
-        best = math.inf
-        for ob, bs in zip(obstacles, bounds):
-            if bs is not None:
-                v = bs[0] - apex
-                dist = float(np.linalg.norm(v))
-                if dist - bs[1] > min(s.max_range, best):
-                    continue
-                if dist > bs[1]:
-                    ang = math.acos(max(-1.0, min(1.0, float(v @ axis) / dist)))
-                    if ang - math.asin(min(1.0, bs[1] / dist)) > s.half_angle:
-                        continue
-            best = min(best, nearest_in_cone(ob, apex, axis, s.half_angle, max_range=s.max_range))
-        return best
+        return true_range(obstacles, apex, axis, self.sensor, bounds)
 
     def poll(self, t: float, q: np.ndarray) -> list[TripletReading]:
         """Advance the boards to time ``t`` (s) with the arm at ``q``; the readings whose line is complete."""
