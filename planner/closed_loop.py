@@ -6,11 +6,18 @@ period against a :class:`planner.sim.TimedEchoSimulator` of a
 commanded (position, velocity and acceleration), so the executed trajectory
 is the controller's. The world is read only by the simulator and the scorer
 (the true clearance at every period, coal plus the floor).
+
+:func:`simulate_hil` closes the same loop through the firmware itself: one
+simulated Uno per triplet (:class:`planner.sensing.hil.LiveBoards`, live
+lock-step mode) asks for every echo at its board time and the controller gets
+the boards' frames at the first control period after each line is out.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -105,4 +112,151 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
                          np.array(rows["step"]), tuple(rows["why"]), np.array(rows["target"]), n_read)
 
 
-__all__ = ["ClosedLoopRun", "simulate"]
+
+# --------------------------------------------------------------------------- the board in the loop
+class _Rows:
+    """The per-period rows of a :class:`ClosedLoopRun` (as :func:`simulate` records them)."""
+
+    def __init__(self):
+        self.rows = {k: [] for k in ("t", "q", "dq", "ddq", "status", "s", "true", "sensed", "k", "msize", "step",
+                                     "why", "target")}
+
+    def add(self, controller: Controller, t: float, q, dq, ddq, cmd, true_clearance: float) -> None:
+        r = self.rows
+        r["t"].append(t)
+        r["q"].append(q.copy())
+        r["dq"].append(dq.copy())
+        r["ddq"].append(ddq.copy())
+        r["status"].append(cmd.status)
+        r["s"].append(cmd.s)
+        r["true"].append(true_clearance)
+        r["sensed"].append(cmd.sensed_clearance)
+        r["k"].append(cmd.n_critical)
+        r["msize"].append(cmd.model_size)
+        r["step"].append(cmd.compute_s)
+        r["why"].append(cmd.reason)
+        r["target"].append(np.asarray(controller.path.point(cmd.s), float))
+
+    def run(self, n_readings: int, info: dict) -> ClosedLoopRun:
+        r = self.rows
+        return ClosedLoopRun(np.array(r["t"]), np.array(r["q"]), np.array(r["dq"]), np.array(r["ddq"]),
+                             tuple(r["status"]), np.array(r["s"]), np.array(r["true"]), np.array(r["sensed"]),
+                             np.array(r["k"]), np.array(r["msize"]), np.array(r["step"]), tuple(r["why"]),
+                             np.array(r["target"]), n_readings, info)
+
+
+def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: float,
+                 frames: Sequence[str] | None = None, temperature_c: float = 20.0, latency_us: float = 200.0,
+                 progress: bool | str = False, score: bool = True) -> ClosedLoopRun:
+    """Run ``controller`` from ``q0`` at rest with its triplets ``frames`` (default: all of the arm's) on
+    simulated boards (:class:`planner.sensing.hil.LiveBoards`, one unmodified firmware per triplet, in live
+    lock-step mode), for at most ``duration`` s of simulated time (stops at ``done``).
+
+    A co-simulation in simulated time, deterministic: the boards' clocks start at 0 with the controller's
+    and their events are taken in the merged board-time order. A query of sensor ``i`` (A, B, C = the
+    triplet's positions, :meth:`planner.sensing.echo.SensorTriplet.positions_world`) of board ``b`` at
+    time ``t`` first runs the control periods before ``t`` (period ``k`` at ``k dt``, perfect tracking
+    and scoring as in :func:`simulate`); it is answered with the noise-free range
+    (:func:`planner.sim.true_range`, the controller's sensor model: cone, ``max_range``; no echo beyond)
+    of that sensor with the arm at the current commanded pose (the one for the next period, as the
+    simulator of :func:`simulate` uses) among ``world.obstacles_at(t)``. The firmware times the echo at
+    ``temperature_c`` (deg C; the controller converts with its own sensor model's temperature) after
+    ``latency_us`` (us). A frame complete at board time ``t`` is delivered to the controller, as a
+    :class:`~planner.sensing.readings.TripletReading` stamped ``t``, at the first control period at or
+    after ``t`` (the serial reader's latency). The boards are closed in every case.
+
+    ``info`` of the run: ``frames`` (received), ``queries`` (answered), ``frames_per_board``,
+    ``latency_ms`` (``median``, ``p99``, ``max`` of delivery time minus the frame's board time, delivered
+    frames), ``reader_bad`` (lines the boards' line classifiers rejected), ``boards``; ``n_readings`` is
+    the frames delivered.
+    """
+    from tqdm.auto import tqdm
+
+    from planner.sensing.echo import SensorTriplet
+    from planner.sensing.hil import LiveBoards, Query
+    from planner.sensing.readings import TripletReading
+    from planner.sim import bounding_sphere, true_range
+
+    arm, sensor = controller.arm, controller.sensor
+    names = tuple(frames if frames is not None else arm.sensor_frames)
+    if not names:
+        raise ValueError("simulate_hil needs at least one triplet frame")
+    for f in names:
+        if f not in arm.sensor_frames:
+            raise KeyError(f"{f!r} is not a triplet frame of {arm.name}")
+    triplets = [SensorTriplet.from_arm(arm, f, sensor) for f in names]
+    dt = controller.control.period
+    n = int(math.ceil(duration / dt))
+    q = np.asarray(q0, float).copy()
+    dq, ddq = np.zeros_like(q), np.zeros_like(q)
+    rows = _Rows()
+    pending: deque = deque()  # (board, Frame) received, not yet delivered, in board-time order
+    latency: list[float] = []
+    per_board = [0] * len(names)
+    state = {"k": 0, "done": False, "queries": 0}
+    apexes: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # board -> (apexes, axis) at the current pose
+    bar = tqdm(total=n, desc=progress if isinstance(progress, str) else "closed loop (boards)",
+               leave=False) if progress else None
+
+    def run_periods_before(t: float) -> None:
+        nonlocal q, dq, ddq
+        while state["k"] < n and not state["done"] and state["k"] * dt < t:
+            tk = state["k"] * dt
+            readings = []
+            while pending and pending[0][1].t <= tk:
+                b, fr = pending.popleft()
+                readings.append(TripletReading(names[b], tuple(fr.reading.echo_us), fr.t))
+                latency.append(tk - fr.t)
+            cmd = controller.step(tk, q, readings)
+            rows.add(controller, tk, q, dq, ddq, cmd, world.clearance(arm, q, tk) if score else np.nan)
+            q, dq, ddq = cmd.q, cmd.dq, cmd.ddq  # perfect tracking
+            apexes.clear()
+            state["k"] += 1
+            state["done"] = cmd.status == "done"
+            if bar is not None:
+                bar.update(1)
+
+    def measured(b: int, sensor_index: int, t: float) -> float | None:
+        if b not in apexes:
+            pl = arm.frame_placement(q, names[b])
+            apexes[b] = (triplets[b].positions_world(pl), np.asarray(pl.rotation[:, 0], float))
+        pos, axis = apexes[b]
+        obstacles = world.obstacles_at(t)
+        r = true_range(obstacles, pos[sensor_index], axis, sensor, [bounding_sphere(o) for o in obstacles])
+        return r if math.isfinite(r) and r <= sensor.max_range else None
+
+    boards = None
+    try:
+        boards = LiveBoards(len(names), temperature_c=temperature_c, latency_us=latency_us)
+        while state["k"] < n and not state["done"]:
+            b, ev = boards.next_event()
+            if isinstance(ev, Query):
+                run_periods_before(ev.t)
+                if state["k"] >= n or state["done"]:
+                    break
+                boards.answer(measured(b, ev.sensor, ev.t))
+                state["queries"] += 1
+            else:
+                pending.append((b, ev))
+                per_board[b] += 1
+        stats = [bd.stats for bd in boards.boards]
+    finally:
+        if boards is not None:
+            boards.close()
+        if bar is not None:
+            bar.close()
+    lat = np.asarray(latency) * 1e3
+    info = {
+        "frames": int(sum(per_board)),
+        "queries": state["queries"],
+        "frames_per_board": per_board,
+        "latency_ms": {"median": float(np.median(lat)) if lat.size else math.nan,
+                       "p99": float(np.percentile(lat, 99)) if lat.size else math.nan,
+                       "max": float(np.max(lat)) if lat.size else math.nan},
+        "reader_bad": int(sum(s.bad for s in stats)),
+        "boards": len(names),
+    }
+    return rows.run(len(latency), info)
+
+
+__all__ = ["ClosedLoopRun", "simulate", "simulate_hil"]
