@@ -13,7 +13,8 @@ controller runs in real time against it, the arm is taken to follow the commands
 and the commands are written to ``--commands`` (CSV) or printed. Writes ``metrics.json`` and
 ``closed_loop.png`` in ``--out`` (default ``./results/run``) and prints the reaction budget.
 
-Exit status: 0 the path completed (``done``) or, with ``--port``, at least one frame read; 1 otherwise; 2 usage.
+Exit status: 0 the path completed (``done``) without collision, or, with ``--hil`` or ``--port``, frames
+were read (and, simulated, nothing collided); 1 otherwise; 2 usage.
 """
 
 from __future__ import annotations
@@ -190,7 +191,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"board in the loop: {i.get('frames')} frames from {i.get('boards')} board(s), latency "
               f"{i.get('latency_ms')} ms")
     print(f"results written to {out}")
-    return 0 if run.done else 1
+    if metrics["collided"]:
+        return 1
+    return 0 if (run.done or (args.hil and run.n_readings > 0)) else 1
 
 
 def add_run_parser(sub: Any) -> None:
