@@ -1,8 +1,12 @@
-"""Following a task path with the polynomial-shape IK, waypoint by waypoint.
+"""A solver sweep: any IK solver along a list of targets, warm-started waypoint by waypoint.
 
 For path parameters ``s_0 < s_1 < ...`` (the base angle on the paper's
-semicircle, rad) the IK is solved at every target ``p(s_i)``, warm-started
-from the previous waypoint's solution (continuity is the NLP's objective).
+semicircle, rad) the solver is called at every target ``p(s_i)``, warm-started
+from the previous waypoint's solution. This is how the free-space experiment
+compares the polynomial-shape IK with the reference IK on the same targets.
+It does not sense: the one sensing loop is :class:`planner.scenario.PathPlanner`
+(offline) and :class:`planner.control.Controller` (reactive), both on
+:class:`planner.sensing.pipeline.SensingPipeline`.
 """
 
 from __future__ import annotations
@@ -68,10 +72,9 @@ def track(
     targets: np.ndarray,
     *,
     q_start: np.ndarray | None = None,
-    critical_points: Callable[[int, np.ndarray | None], np.ndarray] | None = None,
     progress: bool | str = False,
 ) -> TrackedPath:
-    """Solve the IK at every target, each warm-started from the previous solution.
+    """Solve the IK (no critical points) at every target, each warm-started from the previous solution.
 
     Args:
         solve: ``solve(target, critical_points, q_init) -> IKResult`` (e.g. a
@@ -79,9 +82,6 @@ def track(
         s: path parameters (M,).
         targets: (M, 3) targets, m.
         q_start: initial guess for the first waypoint.
-        critical_points: ``f(i, q_prev) -> (k, 3)`` critical points for waypoint ``i``
-            given the previous configuration (sensing happens at the arm's
-            current pose); default none.
         progress: show a progress bar (a string sets its label).
     """
     s = np.asarray(s, dtype=float)
@@ -94,8 +94,7 @@ def track(
     if progress:
         it = tqdm(it, desc=progress if isinstance(progress, str) else "IK", leave=False)
     for i in it:
-        crit = critical_points(i, q_prev) if critical_points is not None else ()
-        r = solve(targets[i], crit, q_init=q_prev)
+        r = solve(targets[i], (), q_init=q_prev)
         results.append(r)
         if r.success:
             q_prev = r.q
