@@ -267,8 +267,12 @@ class Controller:
 
     def _inflate(self) -> None:
         if self.pipeline is not None:
-            self.pipeline.model.inflation_rate = float(self.control.obstacle_speed)
-            self.pipeline.model.inflation_offset = float(self.timing.worst_cycle_s)
+            m, c = self.pipeline.model, self.control
+            m.inflation_rate = float(c.obstacle_speed)
+            m.inflation_offset = float(self.timing.worst_cycle_s)
+            # a sphere grows for at most forget_after; one beside the arm is kept until seen free
+            m.inflation_cap = float(c.obstacle_speed) * (c.forget_after + self.timing.worst_cycle_s)
+            m.keep_near = float(self.settings.margin + m.inflation_cap)
 
     @property
     def model(self):
@@ -521,9 +525,9 @@ class Controller:
                 self.settings.transit_margin, c0 - 1e-4):
             return False
         self._traj, self._traj_t0 = traj, float(t)
-        self._hold_until = float(t) + self.control.ik_period
-        if self.status in ("moving", "resuming"):
-            self.status = "avoiding"
+        # the path holds while evading, and for resume_after after the last evasive move
+        self._hold_until = float(t) + max(self.control.ik_period, self.control.resume_after)
+        self.status = "avoiding"
         self.reason = f"evading: sensed clearance {c0:.3f} m"
         return True
 

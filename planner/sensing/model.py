@@ -37,7 +37,9 @@ one contains is replaced. This bounds the count for a slowly moving sensor.
   (m) behind the arm plane against the direction of motion and farther than
   ``forget_behind`` from every link;
 * *stale* (a moving world only, ``forget_after`` set): no echo has fallen
-  inside the sphere for ``forget_after`` seconds. The quasi-static planner
+  inside the sphere for ``forget_after`` seconds, and the sphere is farther
+  than ``keep_near`` from every link (beside the arm it may be an obstacle in
+  a blind spot of the cones: only seeing it free removes it). The quasi-static planner
   assumes static obstacles and never forgets this way; the reactive
   controller does, because a moving obstacle leaves spheres behind where it
   no longer is and that no cone may look at again.
@@ -101,8 +103,8 @@ class SensedModel:
         max_spheres: hard bound on the count; beyond it the spheres farthest from the arm go first.
         forget_after: seconds after which a sphere no echo has confirmed is forgotten (None: never).
 
-    Attributes set after construction: ``inflation_rate`` (m/s) and ``inflation_offset`` (s), see
-    :meth:`effective_radii`.
+    Attributes set after construction: ``inflation_rate`` (m/s), ``inflation_offset`` (s) and
+    ``inflation_cap`` (m), see :meth:`effective_radii`; ``keep_near`` (m), see *stale*.
     """
 
     def __init__(self, sensor: EchoSensorModel, *, model_range: float = 0.4, merge_growth: float = 0.004,
@@ -115,6 +117,9 @@ class SensedModel:
         #: growth of every sphere with its age, m/s (a moving world; 0: static), and the latency added to the age, s
         self.inflation_rate = 0.0
         self.inflation_offset = 0.0
+        #: the growth stops at this many m; stale spheres closer than ``keep_near`` (m) to the arm are kept
+        self.inflation_cap = math.inf
+        self.keep_near = 0.0
         self.sensor = sensor
         self.model_range = float(model_range)
         self.merge_growth = float(merge_growth)
@@ -177,6 +182,10 @@ class SensedModel:
         stale = 0
         if self.forget_after is not None and len(self.radii):
             old = self.stamps < self._now - self.forget_after
+            if chain_points is not None and self.keep_near > 0:
+                # a sphere beside the arm may be an obstacle in a blind spot of the cones: kept until seen free
+                d = segment_distances(chain_points[:-1], chain_points[1:], self.centres).min(axis=0) - self.radii
+                old &= d > self.keep_near
             stale = int(old.sum())
             if stale:
                 self._keep(~old)
@@ -252,7 +261,8 @@ class SensedModel:
         a sphere holds every place an obstacle point it saw can have reached since; 0 rate: the radii."""
         if not self.inflation_rate:
             return self.radii
-        return self.radii + self.inflation_rate * (self._now - self.stamps + self.inflation_offset)
+        grow = self.inflation_rate * (self._now - self.stamps + self.inflation_offset)
+        return self.radii + np.minimum(grow, self.inflation_cap)
 
     def link_clearances(self, chain_points: np.ndarray, link_radius: float) -> np.ndarray:
         """Clearance (m) of every link capsule to every sphere, (N, S): ``|c - seg| - rho - r_link``."""
