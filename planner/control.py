@@ -119,12 +119,14 @@ class ControlSettings:
         obstacle_speed: the fastest obstacle the controller is declared for, m/s: every sensed sphere grows at
             this rate from the time of its echo (plus one worst-case sensing cycle), so the margin holds against
             where an obstacle that fast can have got to (0: a static world).
+        max_point_speed: no point of the arm is commanded faster than this, m/s (transitions, evasions and the
+            way back to the path included); the reaction budget counts on it.
     """
 
     period: float = 0.01
     ik_period: float = 0.05
     path_rate: float | None = None
-    forget_after: float = 1.0
+    forget_after: float = 0.5
     slow_error: float = 0.05
     stop_error: float = 0.15
     resume_after: float = 0.3
@@ -133,10 +135,11 @@ class ControlSettings:
     n_check: int = 12
     done_error: float = 1e-3
     obstacle_speed: float = 0.1
+    max_point_speed: float = 0.35
 
     def __post_init__(self):
         for name in ("period", "ik_period", "forget_after", "slow_error", "stop_error", "resume_ramp",
-                     "rest_speed", "done_error"):
+                     "rest_speed", "done_error", "max_point_speed"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"ControlSettings.{name} must be a positive finite number, got {v!r}")
@@ -323,19 +326,54 @@ class Controller:
                 self._danger.pop(o.frame, None)
 
     def _plan_to(self, st: _State, goal: np.ndarray, v_goal: np.ndarray) -> ruckig.Trajectory | None:
+        """Ruckig from the current state to ``goal`` (rad) arriving at ``v_goal`` (rad/s), every chain point
+        kept below ``max_point_speed`` (m/s): planned under the joint limits, then, while a sampled chain point
+        is faster, re-planned with the velocity limits scaled down (at most four times)."""
         inp = self._inp
         inp.control_interface = ruckig.ControlInterface.Position
         inp.current_position, inp.current_velocity, inp.current_acceleration = st.q.tolist(), st.dq.tolist(), \
             st.ddq.tolist()
         inp.target_position = goal.tolist()
-        inp.target_velocity = v_goal.tolist()
         inp.target_acceleration = [0.0] * len(goal)
-        traj = ruckig.Trajectory(len(goal))
-        try:
-            res = self._otg.calculate(inp, traj)
-        except (RuntimeError, ruckig.RuckigError):
-            return None
-        return traj if res in (ruckig.Result.Working, ruckig.Result.Finished) else None
+        vmax = self.limits.velocity
+        floor = float(np.max(np.abs(st.dq) / vmax))  # never below the current speed: Ruckig starts from it
+        scale, traj = 1.0, None
+        for _ in range(5):
+            inp.max_velocity = (vmax * scale).tolist()
+            inp.target_velocity = np.clip(v_goal, -0.9 * vmax * scale, 0.9 * vmax * scale).tolist()
+            cand = ruckig.Trajectory(len(goal))
+            try:
+                res = self._otg.calculate(inp, cand)
+            except (RuntimeError, ruckig.RuckigError):
+                break
+            if res not in (ruckig.Result.Working, ruckig.Result.Finished):
+                break
+            traj = cand
+            fastest = self._point_speed(cand)
+            if fastest <= self.control.max_point_speed * 1.02 or scale <= floor + 1e-9:
+                break
+            scale = max(floor, scale * 0.95 * self.control.max_point_speed / fastest)
+        inp.max_velocity = vmax.tolist()
+        return traj
+
+    def _point_speed(self, traj: ruckig.Trajectory) -> float:
+        """Fastest chain point (m/s) of a trajectory, from chain points sampled every 20 ms."""
+        arm = self.arm
+        n = max(3, int(math.ceil(traj.duration / 0.02)) + 1)
+        ts = np.linspace(0.0, max(traj.duration, 1e-6), n)
+        pts = np.array([arm.chain_points(np.asarray(traj.at_time(float(x))[0])) for x in ts])
+        if len(ts) < 2:
+            return 0.0
+        v = np.linalg.norm(np.diff(pts, axis=0), axis=2) / (ts[1] - ts[0])
+        # beyond its duration the trajectory goes on at its final velocity
+        end = np.asarray(traj.at_time(float(traj.duration))[1])
+        tail = 0.0
+        if np.any(end):
+            dt = 0.02
+            q_end = np.asarray(traj.at_time(float(traj.duration))[0])
+            tail = float(np.max(np.linalg.norm(arm.chain_points(q_end + dt * end) - arm.chain_points(q_end),
+                                               axis=1)) / dt)
+        return max(float(np.max(v)), tail)
 
     def _brake(self, st: _State) -> ruckig.Trajectory:
         inp = self._inp
@@ -613,8 +651,8 @@ class ReactionBudget:
 def reaction_budget(controller: Controller, n_samples: int = 61) -> ReactionBudget:
     """The :class:`ReactionBudget` of ``controller`` on its path.
 
-    The nominal motion is the free-space IK along the path at the nominal rate: ``arm_speed`` is the fastest
-    chain point's speed and the stop is braking every joint from its fastest nominal speed
+    The nominal motion is the free-space IK along the path at the nominal rate. ``arm_speed`` is the larger of
+    its fastest chain point's speed and ``max_point_speed`` (every commanded motion keeps it); the stop is braking every joint from its fastest nominal speed
     (:meth:`ControlLimits.stopping`), its distance the sum over joints of braking angle times the joint's
     lever (its distance to the farthest chain point).
     """
@@ -631,7 +669,9 @@ def reaction_budget(controller: Controller, n_samples: int = 61) -> ReactionBudg
             qs.append(q)
     qs = np.array(qs)
     pts = np.array([arm.chain_points(x) for x in qs])
-    arm_speed = float(np.max(np.linalg.norm(np.diff(pts, axis=0), axis=2)) / dt)
+    nominal = float(np.max(np.linalg.norm(np.diff(pts, axis=0), axis=2)) / dt)
+    # every commanded motion keeps its chain points below max_point_speed (transitions and evasions too)
+    arm_speed = max(nominal, float(c.max_point_speed))
     qd = np.max(np.abs(np.diff(qs, axis=0)), axis=0) / dt
     stop_s, theta = controller.limits.stopping(qd)
     lever = np.array([arm.reach if j == 0 else float(np.sum(arm.link_lengths[j - 1:])) for j in range(arm.nv)])
