@@ -109,7 +109,9 @@ class ControlSettings:
         period: the control period.
         ik_period: how often the IK is solved (and Ruckig re-targeted).
         path_rate: nominal rate of the path parameter, rad/s (None: one degree per ``seconds_per_degree``).
-        forget_after: the sensed model forgets what was not re-sensed for this long.
+        forget_after: the sensed model forgets what was not re-sensed for this long (a moving world), wherever it
+            is: an obstacle that then sits in a blind spot of the cones beside the arm is not remembered (keeping
+            such spheres froze the arm for good once a wall was removed; measured, not solved).
         slow_error, stop_error: the path slows from ``slow_error`` of IK-target error and stops at ``stop_error``.
         resume_after: hazard-free time before the path resumes.
         resume_ramp: time over which the path rate ramps back up.
@@ -275,7 +277,7 @@ class Controller:
             m.inflation_offset = float(self.timing.worst_cycle_s)
             # a sphere grows for at most forget_after; one beside the arm is kept until seen free
             m.inflation_cap = float(c.obstacle_speed) * (c.forget_after + self.timing.worst_cycle_s)
-            m.keep_near = float(self.settings.margin + m.inflation_cap)
+            m.keep_near = 0.0  # stale spheres go after forget_after wherever they are (see ControlSettings)
 
     @property
     def model(self):
