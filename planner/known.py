@@ -42,6 +42,15 @@ def _segment_segment(a0, a1, b0, b1, samples: int = 17) -> float:
     return float(np.min(_point_segment(a0 + f * (a1 - a0), b0, b1)))
 
 
+def _links_segment(P: np.ndarray, b0, b1, samples: int = 17) -> float:
+    """:func:`_segment_segment` of every link ``P[j] -> P[j+1]`` against one segment at once (m)."""
+    if len(P) < 2:
+        return math.inf
+    f = np.linspace(0.0, 1.0, samples)[None, :, None]
+    pts = (P[:-1, None, :] + f * (P[1:] - P[:-1])[:, None, :]).reshape(-1, 3)
+    return float(np.min(_point_segment(pts, b0, b1)))
+
+
 @dataclass(frozen=True)
 class KnownGeometry:
     """Floor, base and mapped obstacles (module docstring). Lengths in m.
@@ -82,13 +91,12 @@ class KnownGeometry:
             out["floor"] = float(np.min(P[1:, 2]) - self.floor_z - link_radius)
         seg = self.base_segment(shoulder_height)
         if seg is not None and len(P) > 1:
-            d = [float(_point_segment(P[1:2], *seg)[0])]
-            d += [_segment_segment(P[j], P[j + 1], *seg) for j in range(1, len(P) - 1)]
-            out["base"] = min(d) - self.base_radius - link_radius
+            d = min(float(_point_segment(P[1:2], *seg)[0]), _links_segment(P[1:], *seg))
+            out["base"] = d - self.base_radius - link_radius
         caps = self.mapped_capsules()
         for o in range(caps.shape[1]):
             A, B, r = caps[0:3, o], caps[3:6, o], caps[6, o]
-            d = min(_segment_segment(P[j], P[j + 1], A, B) for j in range(len(P) - 1))
+            d = _links_segment(P, A, B)
             out["mapped"] = min(out["mapped"], d - r - link_radius)
         return out
 

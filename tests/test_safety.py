@@ -147,3 +147,24 @@ def test_planner_loop_never_sees_the_scene():
     p = planner.run(sim.fire, 61)
     assert sim.n_fired > 0 and p.model_size.max() > 0
     assert np.nanmin(true_clearance(world, p.q)) >= world.margin - 1e-3
+
+
+def test_known_geometry_links_at_once_equal_link_by_link():
+    """The vectorised base and mapped-obstacle clearances equal the per-link segment-segment distances."""
+    import robots
+    from planner.known import KnownGeometry, _point_segment, _segment_segment
+
+    k = KnownGeometry(mapped=((np.array([0.3, 0.0, 0.0]), np.array([0.3, 0.0, 1.0]), 0.05),))
+    rng = np.random.default_rng(1)
+    for n in (2, 5, 17):
+        arm = robots.nlink_arm(n, total_length=1.0, triplets=[])
+        for _ in range(20):
+            P = arm.chain_points(rng.uniform(-1.5, 1.5, arm.nq))
+            got = k.chain_clearance(P, arm.link_radius, arm.shoulder_height)
+            seg = k.base_segment(arm.shoulder_height)
+            base = min([float(_point_segment(P[1:2], *seg)[0])] +
+                       [_segment_segment(P[j], P[j + 1], *seg) for j in range(1, len(P) - 1)])
+            cap = k.mapped_capsules()[:, 0]
+            mapped = min(_segment_segment(P[j], P[j + 1], cap[0:3], cap[3:6]) for j in range(len(P) - 1))
+            assert got["base"] == pytest.approx(base - k.base_radius - arm.link_radius, abs=1e-12)
+            assert got["mapped"] == pytest.approx(mapped - cap[6] - arm.link_radius, abs=1e-12)
