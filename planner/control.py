@@ -109,9 +109,10 @@ class ControlSettings:
         period: the control period.
         ik_period: how often the IK is solved (and Ruckig re-targeted).
         path_rate: nominal rate of the path parameter, rad/s (None: one degree per ``seconds_per_degree``).
-        forget_after: the sensed model forgets what was not re-sensed for this long (a moving world), wherever it
-            is: an obstacle that then sits in a blind spot of the cones beside the arm is not remembered (keeping
-            such spheres froze the arm for good once a wall was removed; measured, not solved).
+        forget_after: the sensed model forgets what was not re-sensed for this long (a moving world).
+        keep_near_for: a sphere within the model range of the arm is kept this much longer (it may be an obstacle
+            in a blind spot of the cones beside a link, and the arm may move there); kept for good, it froze the
+            arm for good once a wall was taken away.
         slow_error, stop_error: the path slows from ``slow_error`` of IK-target error and stops at ``stop_error``.
         resume_after: hazard-free time before the path resumes.
         resume_ramp: time over which the path rate ramps back up.
@@ -138,10 +139,11 @@ class ControlSettings:
     done_error: float = 1e-3
     obstacle_speed: float = 0.1
     max_point_speed: float = 0.35
+    keep_near_for: float = 1.0
 
     def __post_init__(self):
         for name in ("period", "ik_period", "forget_after", "slow_error", "stop_error", "resume_ramp",
-                     "rest_speed", "done_error", "max_point_speed"):
+                     "rest_speed", "done_error", "max_point_speed", "keep_near_for"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"ControlSettings.{name} must be a positive finite number, got {v!r}")
@@ -260,6 +262,7 @@ class Controller:
         self._danger: dict[str, str] = {}
         self._ik_hazard = ""
         self._hold_until = -math.inf
+        self._evading_until = -math.inf
         self._hazard_since: float | None = None
         self._clear_since: float | None = None
         self._resume_t: float | None = None
@@ -277,7 +280,9 @@ class Controller:
             m.inflation_offset = float(self.timing.worst_cycle_s)
             # a sphere grows for at most forget_after; one beside the arm is kept until seen free
             m.inflation_cap = float(c.obstacle_speed) * (c.forget_after + self.timing.worst_cycle_s)
-            m.keep_near = 0.0  # stale spheres go after forget_after wherever they are (see ControlSettings)
+            # within the model range of the arm a stale sphere may be an obstacle in a blind spot of the cones
+            m.keep_near = float(self.settings.model_range)
+            m.keep_near_for = float(c.keep_near_for)
 
     @property
     def model(self):
@@ -437,8 +442,17 @@ class Controller:
         at_end = (self.s - end) * self.direction >= -1e-12
 
         due = t - self._t_ik >= c.ik_period - 1e-9
-        if self._danger:
+        evading = t < self._evading_until  # an evasive move runs until the next IK period
+        if self._danger and evading:
+            hazard = ""
+        elif self._danger:
             hazard = next(iter(self._danger.values()))
+            if due:
+                # a large surface close: no path motion, but the arm still moves away from what it senses
+                # (the surface may be coming at it)
+                self._t_ik = float(t)
+                if self._evade(t, st, self.model if self.model is not None else _EMPTY_MODEL):
+                    hazard = ""
         elif due:
             self._t_ik = float(t)
             self._ik_hazard = self._replan(t, st, at_end)
@@ -526,6 +540,7 @@ class Controller:
             return f"the motion to the IK target comes within {clear:.3f} m of the sensed model"
         self._traj, self._traj_t0, self._goal = traj, float(t), q_new
         self._k_prev = len(crit)
+        self.reason = ""
         if self.status in ("moving", "avoiding"):
             self.status = "avoiding" if len(crit) or (self.model is not None and
                                                        self.model.clearance(arm.chain_points(q_new), arm.link_radius)
@@ -567,6 +582,7 @@ class Controller:
         self._traj, self._traj_t0 = traj, float(t)
         # the path holds while evading, and for resume_after after the last evasive move
         self._hold_until = float(t) + max(self.control.ik_period, self.control.resume_after)
+        self._evading_until = float(t) + self.control.ik_period - 1e-9
         self.status = "avoiding"
         self.reason = f"evading: sensed clearance {c0:.3f} m"
         return True

@@ -39,7 +39,8 @@ one contains is replaced. This bounds the count for a slowly moving sensor.
 * *stale* (a moving world only, ``forget_after`` set): no echo has fallen
   inside the sphere for ``forget_after`` seconds, and the sphere is farther
   than ``keep_near`` from every link (beside the arm it may be an obstacle in
-  a blind spot of the cones: only seeing it free removes it). The quasi-static planner
+  a blind spot of the cones: it is kept ``keep_near_for`` seconds longer unless
+  seen free). The quasi-static planner
   assumes static obstacles and never forgets this way; the reactive
   controller does, because a moving obstacle leaves spheres behind where it
   no longer is and that no cone may look at again.
@@ -104,7 +105,7 @@ class SensedModel:
         forget_after: seconds after which a sphere no echo has confirmed is forgotten (None: never).
 
     Attributes set after construction: ``inflation_rate`` (m/s), ``inflation_offset`` (s) and
-    ``inflation_cap`` (m), see :meth:`effective_radii`; ``keep_near`` (m), see *stale*.
+    ``inflation_cap`` (m), see :meth:`effective_radii`; ``keep_near`` (m) and ``keep_near_for`` (s), see *stale*.
     """
 
     def __init__(self, sensor: EchoSensorModel, *, model_range: float = 0.4, merge_growth: float = 0.004,
@@ -120,6 +121,7 @@ class SensedModel:
         #: the growth stops at this many m; stale spheres closer than ``keep_near`` (m) to the arm are kept
         self.inflation_cap = math.inf
         self.keep_near = 0.0
+        self.keep_near_for = 0.0
         self.sensor = sensor
         self.model_range = float(model_range)
         self.merge_growth = float(merge_growth)
@@ -183,9 +185,11 @@ class SensedModel:
         if self.forget_after is not None and len(self.radii):
             old = self.stamps < self._now - self.forget_after
             if chain_points is not None and self.keep_near > 0:
-                # a sphere beside the arm may be an obstacle in a blind spot of the cones: kept until seen free
+                # a sphere beside the arm may be an obstacle in a blind spot of the cones: kept keep_near_for
+                # seconds longer, unless seen free
                 d = segment_distances(chain_points[:-1], chain_points[1:], self.centres).min(axis=0) - self.radii
-                old &= d > self.keep_near
+                near = (d <= self.keep_near) & (self.stamps >= self._now - self.forget_after - self.keep_near_for)
+                old &= ~near
             stale = int(old.sum())
             if stale:
                 self._keep(~old)
