@@ -147,7 +147,7 @@ class _Rows:
 
 def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: float,
                  frames: Sequence[str] | None = None, temperature_c: float = 20.0, latency_us: float = 200.0,
-                 progress: bool | str = False, score: bool = True) -> ClosedLoopRun:
+                 progress: bool | str = False, score: bool = True, simulator=None) -> ClosedLoopRun:
     """Run ``controller`` from ``q0`` at rest with its triplets ``frames`` (default: all of the arm's) on
     simulated boards (:class:`planner.sensing.hil.LiveBoards`, one unmodified firmware per triplet, in live
     lock-step mode), for at most ``duration`` s of simulated time (stops at ``done``).
@@ -163,7 +163,9 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
     ``temperature_c`` (deg C; the controller converts with its own sensor model's temperature) after
     ``latency_us`` (us). A frame complete at board time ``t`` is delivered to the controller, as a
     :class:`~planner.sensing.readings.TripletReading` stamped ``t``, at the first control period at or
-    after ``t`` (the serial reader's latency). The boards are closed in every case.
+    after ``t`` (the serial reader's latency). The boards are closed in every case. ``simulator`` (a
+    :class:`planner.sim.TimedEchoSimulator` of the *other* triplets, or None) adds their readings every
+    period, so that a few triplets on boards and the rest simulated sense the whole arm.
 
     ``info`` of the run: ``frames`` (received), ``queries`` (answered), ``frames_per_board``,
     ``latency_ms`` (``median``, ``p99``, ``max`` of delivery time minus the frame's board time, delivered
@@ -207,6 +209,10 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
                 b, fr = pending.popleft()
                 readings.append(TripletReading(names[b], tuple(fr.reading.echo_us), fr.t))
                 latency.append(tk - fr.t)
+            if simulator is not None:
+                extra = simulator.poll(tk, q)
+                state["simulated"] = state.get("simulated", 0) + len(extra)
+                readings.extend(extra)
             cmd = controller.step(tk, q, readings)
             rows.add(controller, tk, q, dq, ddq, cmd, world.clearance(arm, q, tk) if score else np.nan)
             q, dq, ddq = cmd.q, cmd.dq, cmd.ddq  # perfect tracking
@@ -254,6 +260,7 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
                        "p99": float(np.percentile(lat, 99)) if lat.size else math.nan,
                        "max": float(np.max(lat)) if lat.size else math.nan},
         "reader_bad": int(sum(s.bad for s in stats)),
+        "simulated_readings": int(state.get("simulated", 0)),
         "boards": len(names),
     }
     return rows.run(len(latency), info)

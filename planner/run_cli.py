@@ -7,8 +7,8 @@
 
 Simulated (default): :class:`planner.sim.TimedEchoSimulator` fires every triplet against the world.
 ``--hil``: the simulated Uno runs the unmodified firmware in lock-step for ``--hil-frames`` triplets
-(the ones nearest the middle of the chain looking along the motion) and the controller reads its serial
-stream through the reader a real port uses. ``--port``: a real board on one triplet (``--frame``); the
+(the ones nearest the middle of the chain looking along the motion; the other triplets are simulated, unless
+``--hil-only``) and the controller reads the boards' serial streams through the reader a real port uses. ``--port``: a real board on one triplet (``--frame``); the
 controller runs in real time against it, the arm is taken to follow the commands exactly (no robot driver),
 and the commands are written to ``--commands`` (CSV) or printed. Writes ``metrics.json`` and
 ``closed_loop.png`` in ``--out`` (default ``./results/run``) and prints the reaction budget.
@@ -169,7 +169,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         from planner.closed_loop import simulate_hil
 
         frames = hil_frames(scen.arm, args.hil_frames)
-        run = simulate_hil(ctl, world, q0, duration=args.duration, frames=frames, progress="board in the loop")
+        others = [f for f in scen.triplets if f not in frames]
+        sim = None if (args.hil_only or not others) else TimedEchoSimulator(
+            world, scen.arm, others, scen.sensor, np.random.default_rng(args.seed))
+        run = simulate_hil(ctl, world, q0, duration=args.duration, frames=frames, progress="board in the loop",
+                           simulator=sim)
     else:
         sim = TimedEchoSimulator(world, scen.arm, scen.triplets, scen.sensor, np.random.default_rng(args.seed))
         run = simulate(ctl, world, sim, q0, duration=args.duration, progress=label)
@@ -188,8 +192,11 @@ def cmd_run(args: argparse.Namespace) -> int:
           f"step {metrics['step_ms_median']:.2f} ms median / {metrics['step_ms_p99']:.1f} ms p99")
     if args.hil:
         i = run.info
-        print(f"board in the loop: {i.get('frames')} frames from {i.get('boards')} board(s), latency "
-              f"{i.get('latency_ms')} ms")
+        lat = i.get("latency_ms") or {}
+        print(f"board in the loop: {i.get('frames')} frames from {i.get('boards')} board(s), "
+              f"{i.get('reader_bad')} rejected line(s), latency median {lat.get('median', float('nan')):.2f} / "
+              f"p99 {lat.get('p99', float('nan')):.2f} / max {lat.get('max', float('nan')):.2f} ms; "
+              f"{i.get('simulated_readings')} readings of the other triplets simulated")
     print(f"results written to {out}")
     if metrics["collided"]:
         return 1
@@ -209,6 +216,8 @@ def add_run_parser(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     p.add_argument("--hil", action="store_true", help="the simulated board in the loop (firmware on simavr)")
     p.add_argument("--hil-frames", type=int, default=4, help="triplets on simulated boards with --hil")
+    p.add_argument("--hil-only", action="store_true",
+                   help="with --hil: sense with the boards' triplets only (default: the others simulated)")
     p.add_argument("--port", default=None, help="a real board's serial port (one triplet, --frame)")
     p.add_argument("--frame", default=None, help="the triplet frame the --port board is mounted as")
     p.add_argument("--baud", type=int, default=115200)

@@ -48,5 +48,6 @@ def test_run_with_the_board_in_the_loop_receives_frames(tmp_path, capsys):
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["hil"] and m["info"]["frames"] > 5 and m["info"]["boards"] == 2
     assert m["info"]["reader_bad"] == 0
+    assert m["info"]["simulated_readings"] > 0  # the other triplets, simulated
     assert 0 < m["info"]["latency_ms"]["max"] <= 10.0 + 1e-6
     assert "board in the loop:" in capsys.readouterr().out
