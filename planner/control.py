@@ -557,7 +557,8 @@ class Controller:
         """No safe IK target and something sensed within the margin: move up the clearance gradient.
 
         ``g = d clearance / dq`` by central differences (1 mm-rad steps); the arm heads for
-        ``q + max_step g / |g|_inf`` (within the joint limits) when that pose is clearer, along a checked
+        ``q + f max_step g / |g|_inf`` (f = 1, 1/2, 1/4, 1/8: the first that is clearer; within the joint
+        limits), along a checked
         Ruckig trajectory, and the path holds. Returns whether it evades.
         """
         arm = self.arm
@@ -572,8 +573,12 @@ class Controller:
             g[j] = (self._sensed(st.q + e, model) - self._sensed(st.q - e, model)) / (2 * eps)
         if not np.all(np.isfinite(g)) or np.max(np.abs(g)) < 1e-9:
             return False
-        q_ev = np.clip(st.q + self.max_step * g / np.max(np.abs(g)), arm.limits.lower, arm.limits.upper)
-        if not self._sensed(q_ev, model) > c0 + 1e-4:
+        # the clearance is a minimum over many spheres (not smooth): halve the step until it improves
+        for frac in (1.0, 0.5, 0.25, 0.125):
+            q_ev = np.clip(st.q + frac * self.max_step * g / np.max(np.abs(g)), arm.limits.lower, arm.limits.upper)
+            if self._sensed(q_ev, model) > c0 + 1e-4:
+                break
+        else:
             return False
         traj = self._plan_to(st, q_ev, np.zeros(arm.nv))
         if traj is None or self._clear(traj, max(traj.duration, 2 * self.control.ik_period)) < min(
