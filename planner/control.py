@@ -13,7 +13,10 @@ acceleration to command for the next period, and a status. Inside, in order:
    of the board, not of the world) says when that was: ``t_B = t_line -
    line - sensor(C) - sensor(B)``; the pose then comes from the controller's
    own history of measured configurations. The sensed model forgets what is
-   not re-sensed for ``forget_after`` seconds (obstacles move).
+   not re-sensed for ``forget_after`` seconds (obstacles move; ``keep_near_for``
+   longer within the model range of the arm), and every sphere grows at the
+   declared ``obstacle_speed`` from its echo (capped): the margin holds against
+   where an obstacle that fast can have got to.
 2. **IK** every ``ik_period`` (default 50 ms, one degree of the path at the
    nominal speed: the offline planner's waypoint spacing) for the path target
    ``p(s)`` at the controller's own path parameter ``s``, from the previous IK
@@ -21,18 +24,22 @@ acceleration to command for the next period, and a status. Inside, in order:
    (:meth:`planner.scenario.PathPlanner.solve_waypoint`, every mode).
 3. **Ruckig** from the current state to the IK target, with the target's
    velocity as feed-forward (``(q_new - q_old) / ik_period``, within 90 % of the
-   velocity limit), under the velocity, acceleration and jerk limits. The
-   executed motion is Ruckig's trajectory sampled every period: it keeps the
-   limits at every sample, by construction.
+   velocity limit), under the velocity, acceleration and jerk limits, and
+   re-planned with lower velocity limits while any chain point would move
+   faster than ``max_point_speed``. The executed motion is Ruckig's trajectory
+   sampled every period: it keeps the limits at every sample, by construction.
 4. **Supervisor.** The new trajectory is sampled up to the next IK (``n_check``
    poses) and accepted only if every pose keeps ``transit_margin`` from the
    sensed model and the known geometry. Otherwise, or when the IK finds no
    safe configuration, or a saturated triplet is closer than
    ``danger_distance``, the arm **freezes**: Ruckig brakes to rest within the
    limits (``freezing``), then holds (``frozen``). While frozen the IK is
-   retried every ``ik_period`` (the arm may *evade* an obstacle coming at it
-   when a safe configuration keeps the margin); after ``resume_after`` seconds
-   without a hazard the path ramps back up (``resuming``).
+   retried every ``ik_period`` (the reconfiguration search every tenth). When
+   there is no safe target and something sensed is inside the margin (or a
+   saturated surface is close), the arm *evades*: it moves up the gradient of
+   its sensed clearance (status ``avoiding``, the path held). After
+   ``resume_after`` seconds without a hazard the path ramps back up
+   (``resuming``).
 5. **Path parameter.** ``s`` advances at ``alpha`` times the nominal rate,
    ``alpha = clip((stop_error - e) / (stop_error - slow_error), 0, 1)`` with
    ``e = |q_ik - q|_inf`` (rad): a large IK step (a region transition, a
