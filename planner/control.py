@@ -401,18 +401,28 @@ class Controller:
         inp.control_interface = ruckig.ControlInterface.Position
         return traj
 
-    def _clear(self, traj: ruckig.Trajectory, horizon: float) -> float:
-        """Smallest clearance (m) of the trajectory's poses up to ``horizon`` s to the sensed model and the known
-        geometry."""
-        arm = self.arm
-        worst = math.inf
+    def _clear(self, traj: ruckig.Trajectory, horizon: float, model=None) -> tuple[float, float]:
+        """Smallest clearance (m) of the trajectory's poses up to ``horizon`` s to the sensed model and, apart,
+        to the known geometry."""
+        model = model if model is not None else (self.model if self.model is not None else _EMPTY_MODEL)
+        worst_m = worst_k = math.inf
         for tt in np.linspace(0.0, max(horizon, 1e-9), self.control.n_check):
-            q = np.asarray(traj.at_time(float(tt))[0])
-            pts = arm.chain_points(q)
-            if self.model is not None:
-                worst = min(worst, self.model.clearance(pts, arm.link_radius))
-            worst = min(worst, self.known.min_clearance(pts, arm.link_radius, arm.shoulder_height))
-        return worst
+            m, k = self._parts(np.asarray(traj.at_time(float(tt))[0]), model)
+            worst_m, worst_k = min(worst_m, m), min(worst_k, k)
+        return worst_m, worst_k
+
+    def _parts(self, q: np.ndarray, model) -> tuple[float, float]:
+        """Clearance (m) of the arm at ``q`` to the sensed model and to the known geometry."""
+        pts = self.arm.chain_points(q)
+        return (model.clearance(pts, self.arm.link_radius),
+                self.known.min_clearance(pts, self.arm.link_radius, self.arm.shoulder_height))
+
+    def _needs(self, q: np.ndarray, model) -> tuple[float, float]:
+        """What a motion from ``q`` must keep (m), to the sensed model and to the known geometry apart:
+        ``transit_margin``, or (closer than that already) no less than now."""
+        tm = self.settings.transit_margin
+        m, k = self._parts(q, model)
+        return min(tm, m - 1e-4), min(tm, k - 1e-4)
 
     def _sample(self, t: float) -> _State:
         p, v, a = self._traj.at_time(max(0.0, t - self._traj_t0))
@@ -537,14 +547,14 @@ class Controller:
         if traj is None:
             return "Ruckig found no trajectory to the IK target"
         horizon = max(2 * c.ik_period, traj.duration if (big or frozen or self._goal is None) else 2 * c.ik_period)
-        # every pose keeps transit_margin, or (an obstacle came closer than that) no less than the arm has now
-        pts = arm.chain_points(st.q)
-        now = min(model.clearance(pts, arm.link_radius),
-                  self.known.min_clearance(pts, arm.link_radius, arm.shoulder_height))
-        need = min(self.settings.transit_margin, now - 1e-4)
-        clear = self._clear(traj, horizon)
-        if clear < need:
-            return f"the motion to the IK target comes within {clear:.3f} m of the sensed model"
+        # every pose keeps transit_margin from the sensed model and from the known geometry, or (closer than
+        # that already) no less than the arm has now, each apart
+        need_m, need_k = self._needs(st.q, model)
+        clear_m, clear_k = self._clear(traj, horizon, model)
+        if clear_m < need_m:
+            return f"the motion to the IK target comes within {clear_m:.3f} m of the sensed model"
+        if clear_k < need_k:
+            return f"the motion to the IK target comes within {clear_k:.3f} m of the known geometry"
         self._traj, self._traj_t0, self._goal = traj, float(t), q_new
         self._k_prev = len(crit)
         self.reason = ""
@@ -555,48 +565,50 @@ class Controller:
         return ""
 
 
-    def _sensed(self, q: np.ndarray, model) -> float:
-        pts = self.arm.chain_points(q)
-        return min(model.clearance(pts, self.arm.link_radius),
-                   self.known.min_clearance(pts, self.arm.link_radius, self.arm.shoulder_height))
-
     def _evade(self, t: float, st: _State, model) -> bool:
-        """No safe IK target and something sensed within the margin: move up the clearance gradient.
+        """No safe IK target and something within the margin: move up the gradient of the binding clearance.
 
-        ``g = d clearance / dq`` by central differences (1 mm-rad steps); the arm heads for
-        ``q + f max_step g / |g|_inf`` (f = 1, 1/2, 1/4, 1/8: the first that is clearer; within the joint
-        limits), along a checked
-        Ruckig trajectory, and the path holds. Returns whether it evades.
+        The binding clearance is the smaller of the clearance to the sensed model and to the known geometry;
+        ``g`` is its gradient in q by central differences (1 mm-rad steps). The arm heads for
+        ``q + f max_step g / |g|_inf`` (f = 1, 1/2, 1/4, 1/8: the first that makes the binding clearance grow
+        and keeps the other one, each at least ``transit_margin`` or no less than now; within the joint limits)
+        along a Ruckig trajectory checked the same way, and the path holds. Returns whether it evades.
         """
         arm = self.arm
-        c0 = self._sensed(st.q, model)
-        if not (c0 < self.settings.margin):
+        cm, ck = self._parts(st.q, model)
+        if not (min(cm, ck) < self.settings.margin):
             return False
+        binding = 0 if cm <= ck else 1
+        c0 = (cm, ck)[binding]
+        need_m, need_k = self._needs(st.q, model)
         eps = 1e-3
         g = np.zeros(arm.nq)
         for j in range(arm.nq):
             e = np.zeros(arm.nq)
             e[j] = eps
-            g[j] = (self._sensed(st.q + e, model) - self._sensed(st.q - e, model)) / (2 * eps)
+            g[j] = (self._parts(st.q + e, model)[binding] - self._parts(st.q - e, model)[binding]) / (2 * eps)
         if not np.all(np.isfinite(g)) or np.max(np.abs(g)) < 1e-9:
             return False
         # the clearance is a minimum over many spheres (not smooth): halve the step until it improves
         for frac in (1.0, 0.5, 0.25, 0.125):
             q_ev = np.clip(st.q + frac * self.max_step * g / np.max(np.abs(g)), arm.limits.lower, arm.limits.upper)
-            if self._sensed(q_ev, model) > c0 + 1e-4:
+            m, k = self._parts(q_ev, model)
+            if (m, k)[binding] > c0 + 1e-4 and m >= need_m and k >= need_k:
                 break
         else:
             return False
         traj = self._plan_to(st, q_ev, np.zeros(arm.nv))
-        if traj is None or self._clear(traj, max(traj.duration, 2 * self.control.ik_period)) < min(
-                self.settings.transit_margin, c0 - 1e-4):
+        if traj is None:
+            return False
+        clear_m, clear_k = self._clear(traj, max(traj.duration, 2 * self.control.ik_period), model)
+        if clear_m < need_m or clear_k < need_k:
             return False
         self._traj, self._traj_t0 = traj, float(t)
         # the path holds while evading, and for resume_after after the last evasive move
         self._hold_until = float(t) + max(self.control.ik_period, self.control.resume_after)
         self._evading_until = float(t) + self.control.ik_period - 1e-9
         self.status = "avoiding"
-        self.reason = f"evading: sensed clearance {c0:.3f} m"
+        self.reason = f"evading: {'sensed' if binding == 0 else 'known-geometry'} clearance {c0:.3f} m"
         return True
 
 
