@@ -525,12 +525,12 @@ class Controller:
         model = self.model if self.model is not None else _EMPTY_MODEL
         crit = self._active if self.mode != "free" else np.zeros((0, 3))
         if self._goal is None and self.status == "moving":
-            r0 = self.planner._start(target)
-            r, reconfig, why = (r0, None, "") if r0 is not None else (None, None, "no safe start configuration")
-            if r is not None and float(np.max(np.abs(r.q - st.q))) > self.max_step:
-                reconfig = 0.0  # the move to the start is checked as a transition below
+            # the first target: a safe start configuration (the move there is checked like any transition)
+            r = self.planner._start(target)
+            why = "" if r is not None else "no safe start configuration"
         else:
-            r, reconfig, why = self.planner.solve_waypoint(target, crit, q_ref, self._k_prev, model, self.max_step)
+            # (the planner's reconfiguration flag is not needed: every new trajectory is checked below)
+            r, _, why = self.planner.solve_waypoint(target, crit, q_ref, self._k_prev, model, self.max_step)
         if why or r is None:
             if self._evade(t, st, model):
                 return ""
