@@ -67,53 +67,6 @@ class ClosedLoopRun:
         return float(self.t[1] - self.t[0]) if len(self.t) > 1 else float("nan")
 
 
-def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, duration: float,
-             progress: bool | str = False, score: bool = True) -> ClosedLoopRun:
-    """Run ``controller`` against ``simulator`` (a :class:`planner.sim.TimedEchoSimulator` of ``world``) from
-    ``q0`` at rest, for at most ``duration`` s (stops at ``done``). The world is read only by the simulator and,
-    with ``score``, by the scorer (true clearance at every period)."""
-    from tqdm.auto import tqdm
-
-    dt = controller.control.period
-    n = int(math.ceil(duration / dt))
-    q = np.asarray(q0, float).copy()
-    rows = {k: [] for k in ("t", "q", "dq", "ddq", "status", "s", "true", "sensed", "k", "msize", "step", "why",
-                            "target")}
-    n_read = 0
-    it = range(n)
-    if progress:
-        it = tqdm(it, desc=progress if isinstance(progress, str) else "closed loop", leave=False)
-    dq = np.zeros_like(q)
-    ddq = np.zeros_like(q)
-    for i in it:
-        t = i * dt
-        readings = simulator.poll(t, q) if simulator is not None else []
-        n_read += len(readings)
-        cmd = controller.step(t, q, readings)
-        rows["t"].append(t)
-        rows["q"].append(q.copy())
-        rows["dq"].append(dq.copy())
-        rows["ddq"].append(ddq.copy())
-        rows["status"].append(cmd.status)
-        rows["s"].append(cmd.s)
-        rows["true"].append(world.clearance(controller.arm, q, t) if score else np.nan)
-        rows["sensed"].append(cmd.sensed_clearance)
-        rows["k"].append(cmd.n_critical)
-        rows["msize"].append(cmd.model_size)
-        rows["step"].append(cmd.compute_s)
-        rows["why"].append(cmd.reason)
-        rows["target"].append(np.asarray(controller.path.point(cmd.s), float))
-        q, dq, ddq = cmd.q, cmd.dq, cmd.ddq  # perfect tracking
-        if cmd.status == "done":
-            break
-    return ClosedLoopRun(np.array(rows["t"]), np.array(rows["q"]), np.array(rows["dq"]), np.array(rows["ddq"]),
-                         tuple(rows["status"]), np.array(rows["s"]), np.array(rows["true"]),
-                         np.array(rows["sensed"]), np.array(rows["k"]), np.array(rows["msize"]),
-                         np.array(rows["step"]), tuple(rows["why"]), np.array(rows["target"]), n_read)
-
-
-
-# --------------------------------------------------------------------------- the board in the loop
 class _Rows:
     """The per-period rows of a :class:`ClosedLoopRun` (as :func:`simulate` records them)."""
 
@@ -145,6 +98,36 @@ class _Rows:
                              np.array(r["target"]), n_readings, info)
 
 
+def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, duration: float,
+             progress: bool | str = False, score: bool = True) -> ClosedLoopRun:
+    """Run ``controller`` against ``simulator`` (a :class:`planner.sim.TimedEchoSimulator` of ``world``) from
+    ``q0`` at rest, for at most ``duration`` s (stops at ``done``). The world is read only by the simulator and,
+    with ``score``, by the scorer (true clearance at every period)."""
+    from tqdm.auto import tqdm
+
+    dt = controller.control.period
+    n = int(math.ceil(duration / dt))
+    q = np.asarray(q0, float).copy()
+    rows = _Rows()
+    n_read = 0
+    it = range(n)
+    if progress:
+        it = tqdm(it, desc=progress if isinstance(progress, str) else "closed loop", leave=False)
+    dq = np.zeros_like(q)
+    ddq = np.zeros_like(q)
+    for i in it:
+        t = i * dt
+        readings = simulator.poll(t, q) if simulator is not None else []
+        n_read += len(readings)
+        cmd = controller.step(t, q, readings)
+        rows.add(controller, t, q, dq, ddq, cmd, world.clearance(controller.arm, q, t) if score else np.nan)
+        q, dq, ddq = cmd.q, cmd.dq, cmd.ddq  # perfect tracking
+        if cmd.status == "done":
+            break
+    return rows.run(n_read, {})
+
+
+# --------------------------------------------------------------------------- the board in the loop
 def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: float,
                  frames: Sequence[str] | None = None, temperature_c: float = 20.0, latency_us: float = 200.0,
                  progress: bool | str = False, score: bool = True, simulator=None) -> ClosedLoopRun:

@@ -13,6 +13,7 @@ from planner.obstacles import Column, Wall
 from planner.scenario import make_scenario, paper_column, solver_cache
 from planner.scenes import random_moving
 from planner.sim import Present, TimedEchoSimulator, World
+from tests.closed_loop_checks import assert_limits
 
 
 @pytest.fixture(scope="module")
@@ -32,17 +33,6 @@ def _run(sc, world, duration, seed=0, **kw):
     return ctl, simulate(ctl, world, sim, q0, duration=duration)
 
 
-def _assert_limits(run, limits: ControlLimits):
-    assert np.all(np.abs(run.dq) <= limits.velocity * (1 + 1e-6) + 1e-9)
-    assert np.all(np.abs(run.ddq) <= limits.acceleration * (1 + 1e-6) + 1e-9)
-    jerk = np.diff(run.ddq, axis=0) / run.dt
-    assert np.all(np.abs(jerk) <= limits.jerk * (1 + 1e-3) + 1e-6)
-    # the executed positions are the integral of the executed velocities (perfect tracking, no teleport)
-    dq_fd = np.diff(run.q, axis=0) / run.dt
-    mid = 0.5 * (run.dq[1:] + run.dq[:-1])
-    assert np.max(np.abs(dq_fd - mid)) < 0.02
-
-
 def test_the_controller_is_never_given_the_world():
     for fn in (Controller.__init__, Controller.step):
         names = set(inspect.signature(fn).parameters)
@@ -58,7 +48,7 @@ def test_column_closed_loop_completes_clear_within_limits(column):
     assert np.nanmin(run.true_clearance) > 0.0
     assert run.n_readings > 1000
     assert "avoiding" in run.status
-    _assert_limits(run, ctl.limits)
+    assert_limits(run, ctl.limits)
 
 
 def test_wall_brakes_within_limits_stops_before_contact_and_resumes_when_removed():
@@ -83,7 +73,7 @@ def test_wall_brakes_within_limits_stops_before_contact_and_resumes_when_removed
     assert why and all("sensed" in r or "saturated" in r or "retry" in r or "evading" in r for r in why), why
     after = [s for s, ti in zip(run.status, t) if ti >= 4.0]
     assert "resuming" in after and run.done
-    _assert_limits(run, ctl.limits)
+    assert_limits(run, ctl.limits)
 
 
 @pytest.mark.parametrize("kind", ["sphere", "pendulum"])
@@ -93,7 +83,7 @@ def test_slow_moving_obstacle_is_avoided_or_stopped_for(kind):
     ctl, run = _run(sc, world, duration=25.0, seed=2)
     assert np.nanmin(run.true_clearance) > 0.0, f"{kind}: {np.nanmin(run.true_clearance):.3f} m"
     assert run.done or run.freezes > 0  # it got past, or it stopped for it (and is still held, safely)
-    _assert_limits(run, ctl.limits)
+    assert_limits(run, ctl.limits)
 
 
 def test_reaction_budget_terms(column):

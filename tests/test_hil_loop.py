@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 
 from planner.closed_loop import simulate_hil
-from planner.control import ControlLimits, ControlSettings, Controller
+from planner.control import ControlSettings, Controller
 from planner.scenario import paper_column, solver_cache
-from planner.sensing.hil import FIRMWARE_ELF, HARNESS
 from planner.sensing.protocol import MICROS_TICK_US
 from planner.sim import TimedEchoSimulator, World
+from tests.closed_loop_checks import assert_limits, require_firmware
 
 pytestmark = pytest.mark.firmware
 
@@ -33,12 +33,7 @@ FACING = ("tri_2_125_left", "tri_2_208_left", "tri_3_42_left", "tri_3_125_left")
 
 @pytest.fixture(scope="module")
 def firmware():
-    missing = [str(p) for p in (FIRMWARE_ELF, HARNESS) if not Path(p).exists()]
-    if missing:
-        msg = f"firmware not built ({', '.join(missing)} missing): run `make firmware`"
-        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
-            pytest.fail(msg + " (CI=true: the firmware tests must run)")
-        pytest.skip(msg)
+    require_firmware()
 
 
 @pytest.fixture(scope="module")
@@ -86,16 +81,6 @@ def _echo_sim_children() -> list[int]:
     return out
 
 
-def _assert_limits(run, limits: ControlLimits):
-    assert np.all(np.abs(run.dq) <= limits.velocity * (1 + 1e-6) + 1e-9)
-    assert np.all(np.abs(run.ddq) <= limits.acceleration * (1 + 1e-6) + 1e-9)
-    jerk = np.diff(run.ddq, axis=0) / run.dt
-    assert np.all(np.abs(jerk) <= limits.jerk * (1 + 1e-3) + 1e-6)
-    dq_fd = np.diff(run.q, axis=0) / run.dt
-    mid = 0.5 * (run.dq[1:] + run.dq[:-1])
-    assert np.max(np.abs(dq_fd - mid)) < 0.02
-
-
 def test_column_closed_through_four_boards(firmware, column):
     world = World(column.obstacles)
     ctl, q0 = _controller(column, -35.0)
@@ -120,7 +105,7 @@ def test_column_closed_through_four_boards(firmware, column):
     assert np.all(run.model_size[:first] == 0) and run.model_size.max() > 0
     assert "avoiding" in run.status and np.nanmin(run.true_clearance) > 0.0
     assert run.s[-1] > run.s[0]
-    _assert_limits(run, ctl.limits)
+    assert_limits(run, ctl.limits)
     print(f"\n4 boards, 1.5 s: {info}")
 
 

@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import json
-import os
-from pathlib import Path
 
 import pytest
 
 from planner.cli import main
-from planner.sensing.hil import FIRMWARE_ELF, HARNESS
+from tests.closed_loop_checks import require_firmware
 
 
 def test_run_free_scenario_completes_and_writes_metrics(tmp_path, capsys):
@@ -36,12 +34,7 @@ def test_run_usage_errors_exit_2(argv, words, capsys):
 
 
 def test_run_with_the_board_in_the_loop_receives_frames(tmp_path, capsys):
-    missing = [str(p) for p in (FIRMWARE_ELF, HARNESS) if not Path(p).exists()]
-    if missing:
-        msg = f"firmware not built ({', '.join(missing)}): run `make firmware`"
-        if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
-            pytest.fail(msg + " (CI=true: the firmware tests must run)")
-        pytest.skip(msg)
+    require_firmware()
     rc = main(["run", "--scenario", "paper_column", "--hil", "--hil-frames", "2", "--duration", "1.0",
                "--out", str(tmp_path)])
     assert rc == 0
