@@ -19,15 +19,21 @@ alike. Every solver must reach a tip error below 1e-6 m:
   position and velocity limits, ``dt = 1`` s) iterated until ``|e| < 1e-6`` m
   (at most 100 steps). Needs the ``bench`` extra (``pip install -e '.[bench]'``).
 
-The solvers run in two interleaved passes over the same targets: the fast
-ones (structured, newton, DLS, pink) together, then the NLP solvers (IPOPT
-and, on request, IPOPT cold and the reference IK). Measured next to an IPOPT
-solve, every fast solver slows down by 50-100 us (IPOPT's memory traffic
-evicts their working set), which would compare the peers on IPOPT's terms.
+Every other solver is timed in its own pass over the same targets,
+interleaved target by target with the default (the order alternating), and
+its ``ratio`` is taken against the default's median in that pass; both
+start every pass from the same solution of the first target. A third solver
+in the same loop is not neutral: measured between pink steps (1-2 ms of
+Python and QP setup) or CasADi solves, every solver runs with its working
+set evicted, 15-30 us slower at N = 4 and up to 100 us next to IPOPT, which
+compresses every ratio toward 1 by an amount that depends on the third
+solver, not on the two compared. The default's own row (its median, p99
+and the growth with N) comes from a first pass where it runs alone; its
+success and accuracy are over every pass.
 
 The peers do not enforce the polynomial shape: they solve an easier problem.
 Prints medians and p99s (us), ``p99 / median``, and ``ratio`` = solver median
-/ default median (how many times slower than the default), with the
+/ the default's median in its pass (how many times slower than the default), with the
 acceptance checks of issue #10; writes JSON (``--json OUT``, default
 ``results/benchmarks/ik_latency.json``).
 
@@ -155,30 +161,42 @@ def run_links(n: int, steps: int, with_reference: bool, with_cold: bool) -> list
     first = PolynomialIK(arm).solve(targets[0]).raise_on_failure()
     solvers = make_solvers(arm, first.q, with_reference, with_cold)
     names = list(solvers)
-    for s in solvers.values():  # every solver starts from the same solution of the first target
-        if isinstance(s, Polyshape) and s.warm:
-            s.q = first.q
-    times = {k: np.empty(steps) for k in names}
-    ok = {k: np.zeros(steps, bool) for k in names}
-    err = {k: np.empty(steps) for k in names}
-    slow = {"ipopt", "ipopt (cold)", "reference"}
-    for group in ([k for k in names if k not in slow], [k for k in names if k in slow]):
+    times: dict[str, np.ndarray] = {}
+    ok = {k: [] for k in names}
+    err = {k: [] for k in names}
+    pass_default = {}
+    for other in [None] + names[1:]:  # the default alone, then one pass per solver interleaved with it
+        pair = [DEFAULT] if other is None else [DEFAULT, other]
+        for s in (solvers[k] for k in pair):  # every pass starts from the same solution of the first target
+            if isinstance(s, Polyshape) and s.warm:
+                s.q = first.q
+        t_pair = {k: np.empty(steps) for k in pair}
         gc.collect()
         for i, p in enumerate(targets):
-            for j in range(len(group)):  # rotate the order target by target
-                name = group[(i + j) % len(group)]
+            for j in range(len(pair)):  # alternate the order target by target
+                name = pair[(i + j) % len(pair)]
                 t0 = time.perf_counter()
-                ok[name][i], err[name][i] = solvers[name].step(p)
-                times[name][i] = time.perf_counter() - t0
-    base = float(np.median(times[DEFAULT]))
+                good, e = solvers[name].step(p)
+                t_pair[name][i] = time.perf_counter() - t0
+                ok[name].append(good)
+                err[name].append(e)
+        if other is None:
+            times[DEFAULT] = t_pair[DEFAULT]  # the default's own row: measured alone
+        else:
+            times[other] = t_pair[other]
+        pass_default[other] = float(np.median(t_pair[DEFAULT]))
     rows = []
     for name in names:
         us = 1e6 * times[name]
+        good = np.array(ok[name], bool)
+        e = np.array(err[name])
         med, p99 = float(np.median(us)), float(np.percentile(us, 99))
+        base = pass_default[None if name == DEFAULT else name]
         rows.append({"N": n, "solver": name, "median_us": med, "p99_us": p99, "p99/median": p99 / med,
-                     "ratio": med / (1e6 * base), "success": float(np.mean(ok[name])),
-                     "max_tip_error_m": float(np.max(err[name][ok[name]])) if ok[name].any() else float("inf"),
-                     "samples": steps})
+                     "ratio": med / (1e6 * base), "default_median_us_in_pass": 1e6 * base,
+                     "success": float(np.mean(good)),
+                     "max_tip_error_m": float(np.max(e[good])) if good.any() else float("inf"),
+                     "samples": len(us)})
     return rows
 
 
@@ -192,7 +210,7 @@ def acceptance(rows: list[dict]) -> list[str]:
             continue
         for peer, need in (("pinocchio DLS", 2.0), ("pink + daqp", 3.0)):
             if (n, peer) in by:
-                r = by[(n, peer)]["median_us"] / d["median_us"]
+                r = by[(n, peer)]["ratio"]  # against the default's median in the same interleaved pass
                 lines.append(f"N={n}: default {r:.2f}x faster than {peer} (need >= {need:g}): "
                              f"{'PASS' if r >= need else 'FAIL'}")
         lines.append(f"N={n}: default p99/median {d['p99/median']:.2f} (need <= 3): "
@@ -221,14 +239,16 @@ def main(argv=None) -> dict:
         rows += run_links(n, steps, args.reference, args.cold)
         print(f"N={n} done", flush=True)
     print()
-    print(format_table(rows, ["N", "solver", "median_us", "p99_us", "p99/median", "ratio", "success",
-                              "max_tip_error_m"], ".3g"))
+    print(format_table(rows, ["N", "solver", "median_us", "p99_us", "p99/median", "ratio",
+                              "default_median_us_in_pass", "success", "max_tip_error_m"], ".3g"))
     if args.markdown:
-        print("\n| N | solver | median us | p99 us | p99/median | ratio to default | success | max tip error m |")
-        print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+        print("\n| N | solver | median us | p99 us | p99/median | ratio to default | default median us in the pass "
+              "| success | max tip error m |")
+        print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
         for r in rows:
             print(f"| {r['N']} | {r['solver']} | {r['median_us']:.3g} | {r['p99_us']:.3g} | {r['p99/median']:.2f} "
-                  f"| {r['ratio']:.3g} | {r['success']:.3g} | {r['max_tip_error_m']:.2g} |")
+                  f"| {r['ratio']:.3g} | {r['default_median_us_in_pass']:.3g} | {r['success']:.3g} "
+                  f"| {r['max_tip_error_m']:.2g} |")
     checks = acceptance(rows)
     if checks:
         print("\nacceptance (issue #10):\n  " + "\n  ".join(checks))

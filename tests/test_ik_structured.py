@@ -147,3 +147,37 @@ def test_interpreted_kernels_give_the_compiled_answer(arm4, tmp_path):
     r = PolynomialIK(arm4, n_critical=1).solve([0.7, 0.1, 0.2], [[0.35, 0.05, 0.5]])
     assert r.success
     np.testing.assert_allclose(q_py, r.q, atol=1e-12)
+
+
+def test_fast_path_gives_the_validating_path_answer(arm4):
+    """Arrays take the compiled fast path, lists the validating one: the same answers, bit for bit,
+    along a path with critical points, and the same refusals of bad or unreachable inputs."""
+    rng = np.random.default_rng(5)
+    fast, slow = PolynomialIK(arm4, n_critical=1), PolynomialIK(arm4, n_critical=1)
+    q = None
+    for i in range(40):
+        t = np.array([0.55 + 0.1 * np.sin(i / 5), 0.2 * np.cos(i / 7), 0.25 + 0.05 * rng.standard_normal()])
+        c = np.array([[0.5 * t[0], 0.5 * t[1], 0.45 + 0.02 * rng.standard_normal()]])
+        a = fast.solve(t, c, q_init=q)
+        b = slow.solve(t.tolist(), c.tolist(), q_init=None if q is None else q.tolist())
+        assert a.success == b.success and a.reason == b.reason, (i, a.message, b.message)
+        np.testing.assert_array_equal(a.q, b.q)
+        np.testing.assert_array_equal(a.coefficients, b.coefficients)
+        assert a.iterations == b.iterations
+        q = a.q if a.success else q
+    ik = PolynomialIK(arm4)
+    q0 = ik.solve([0.6, 0.1, 0.2]).q
+    with pytest.raises(ValueError, match="target must be finite"):
+        ik.solve(np.array([np.nan, 0.1, 0.2]), q_init=q0)
+    with pytest.raises(ValueError, match="q_init must be finite"):
+        ik.solve(np.array([0.6, 0.1, 0.2]), q_init=np.full(arm4.nq, np.inf))
+    assert ik.solve(np.array([5.0, 0.0, 0.2]), q_init=q0).reason == "out_of_reach"
+    assert ik.solve(np.array([1e-3, 0.0, 0.2]), q_init=q0).reason == "too_close_to_base"
+    strided = np.zeros((3, 2))[:, 0] + [0.6, 0.12, 0.2]  # a copy, then a strided view below
+    view = np.stack([strided, strided], axis=1)[:, 0]
+    assert not view.flags.c_contiguous
+    r1, r2 = ik.solve(view, q_init=q0), ik.solve(np.ascontiguousarray(view), q_init=q0)
+    assert r1.success and np.array_equal(r1.q, r2.q)
+    with pytest.raises(ValueError, match="from the arm plane"):
+        PolynomialIK(arm4, n_critical=1).solve(np.array([0.6, 0.0, 0.2]), np.array([[0.3, 2.0, 0.3]]),
+                                               q_init=q0)

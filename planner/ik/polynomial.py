@@ -57,7 +57,8 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
-from planner.ik.result import IKResult, check_solution, failure, reachability, validate_inputs
+from planner.ik.result import (OFF_PLANE_TOLERANCE_REACHES, IKResult, check_solution, failure, reachability,
+                               validate_inputs)
 from planner.ik.structured import StructuredNewton
 from planner.kinematics import SymbolicKinematics, chain_points_function
 from planner.obstacles import capsule_parameters, link_clearances, segment_point_distance
@@ -188,6 +189,8 @@ class PolynomialIK:
         self.shape_tolerance = shape_tolerance
         self.delta = 1e-3 * float(np.min(arm.link_lengths)) if delta is None else float(delta)
         self._reach = arm.reach
+        self._off_plane_limit = OFF_PLANE_TOLERANCE_REACHES * arm.reach
+        self._no_critical = np.zeros((0, 3))
         self._structured: StructuredNewton | None = None
         if solver == "structured" or (solver is None and square):
             try:
@@ -331,6 +334,19 @@ class PolynomialIK:
         """
         arm = self.arm
         t_start = time.perf_counter()
+        st = self._structured
+        if st is not None and q_bounds is None and type(obstacles) is tuple and not obstacles:
+            # the fast path: admission checks, Newton and the Pinocchio check in compiled code; anything it
+            # does not accept (bad input, unreachable, rejected candidate) falls through to the path below
+            qs = q_init if q_init is not None else (self._last["x"][: arm.nq] if self._last is not None else None)
+            crit_in = self._no_critical if (type(critical_points) is tuple and not critical_points) else critical_points
+            fast = None if qs is None else st.solve_admitted(target, crit_in, qs, self._reach, self.min_radius,
+                                                              self._off_plane_limit)
+            if fast is not None:
+                x, ee, shape_res, crit_res, iterations = fast
+                self._remember(x)
+                return IKResult.success_of(x[: arm.nq], x[arm.nq:], self.degree, "structured Newton: converged",
+                                           ee, shape_res, crit_res, time.perf_counter() - t_start, iterations)
         target, crit, qi = validate_inputs(arm, target, critical_points, q_init, self.n_critical)
         obstacles = list(obstacles)
         if len(obstacles) != self.n_obstacles:
@@ -420,7 +436,7 @@ class PolynomialIK:
     def _remember(self, x_sol: np.ndarray) -> None:
         """Keep an accepted root as the next warm start (IPOPT's multipliers stay those of its last solve)."""
         if self._last is not None:
-            self._last = {**self._last, "x": x_sol}
+            self._last["x"] = x_sol  # the dict is this solver's own
         else:
             self._last = {"x": x_sol, "lam_x": np.zeros(len(x_sol)), "lam_g": np.zeros(len(self._lbg))}
 

@@ -79,7 +79,7 @@ try:  # pragma: no cover - exercised by whichever path the environment has
         numba.config.CACHE_DIR = str(_NUMBA_CACHE)  # compiled kernels persist across runs
 
     def _jit(f):
-        return numba.njit(cache=_NUMBA_CACHE is not None, nogil=True)(f)
+        return numba.njit(cache=_NUMBA_CACHE is not None, nogil=True, error_model="numpy")(f)
 
     COMPILED = True
 except ImportError:  # pragma: no cover
@@ -89,9 +89,10 @@ except ImportError:  # pragma: no cover
     COMPILED = False
 
 
-#: Status codes of :func:`newton_chain`.
-CONVERGED, SINGULAR, NO_CONVERGENCE, NOT_FINITE, BAD_NODES, LINE_SEARCH = 0, 1, 2, 3, 4, 5
+#: Status codes of :func:`newton_chain` (and ``NOT_ADMITTED`` of :func:`admit_and_solve`).
+CONVERGED, SINGULAR, NO_CONVERGENCE, NOT_FINITE, BAD_NODES, LINE_SEARCH, NOT_ADMITTED = 0, 1, 2, 3, 4, 5, 6
 STATUS_TEXT = {
+    NOT_ADMITTED: "inputs not admitted by the fast path (non-finite, unreachable or off-plane)",
     CONVERGED: "converged",
     SINGULAR: "singular Newton step (a link circle tangent to the curve)",
     NO_CONVERGENCE: "no convergence within the iteration limit",
@@ -323,15 +324,19 @@ def chain_start(q, L, xstar, xn, zn, X, Z, I, Nc, work):
     return num / den if den > 0.0 else 0.0
 
 
-def chain_angles(X, coef, q0, q):
-    """Joint angles (rad) of the chain ``(X_j, P(X_j))`` into ``q`` (N+1,); returns ``min_j (X_j - X_{j-1})`` (m)."""
+def chain_angles(X, P, q0, q):
+    """Joint angles (rad) of the chain ``(X_j, P_j)`` into ``q`` (N+1,); returns ``min_j (X_j - X_{j-1})`` (m).
+
+    ``P_j = P(X_j)`` (m) as the last residual evaluation of :func:`newton_chain` left them (the same
+    arithmetic as Horner on the returned coefficients, so bit for bit the curve's values).
+    """
     n = X.shape[0] - 1
     q[0] = q0
     phi_prev = 0.0
-    zp, _ = _horner(coef, X[0])
+    zp = P[0]
     dmin = math.inf
     for j in range(1, n + 1):
-        z, _ = _horner(coef, X[j])
+        z = P[j]
         dx = X[j] - X[j - 1]
         dmin = min(dmin, dx)
         phi = math.atan2(z - zp, dx)
@@ -516,7 +521,7 @@ def solve_kernel(q_start, target, crit, buf):
     dxmin = -math.inf
     buf[16] = 0.0
     if status == CONVERGED:
-        dxmin = chain_angles(X, coef, q0, x[:n + 1])
+        dxmin = chain_angles(X, P, q0, x[:n + 1])
         for j in range(n + 1):
             q_last[j] = x[j]
             Z[j] = P[j]
@@ -525,6 +530,43 @@ def solve_kernel(q_start, target, crit, buf):
     buf[6] = it
     buf[7] = res
     buf[8] = dxmin
+
+
+def admit_and_solve(q_start, target, crit, buf, reach, min_radius, off_plane_limit):
+    """:func:`solve_kernel` behind the admission checks of the validating path, in one compiled call.
+
+    Admitted when every entry of ``q_start`` (rad), ``target`` and ``crit``
+    (world, m) is finite, the target's horizontal distance is at least
+    ``max(min_radius, 1e-9)`` (m), its distance from the shoulder at most
+    ``reach (1 + 1e-12)`` (m), and every critical point within
+    ``off_plane_limit`` (m) of the target's arm plane: exactly the inputs
+    that :func:`planner.ik.result.validate_inputs` accepts and
+    :func:`planner.ik.result.reachability` passes. Anything else sets the
+    status ``NOT_ADMITTED`` and leaves the chain untouched, so that the
+    caller takes the validating path, which raises or explains.
+    """
+    buf[5] = NOT_ADMITTED
+    for j in range(q_start.shape[0]):
+        if not math.isfinite(q_start[j]):
+            return
+    for i in range(3):
+        if not math.isfinite(target[i]):
+            return
+    rho = math.hypot(target[0], target[1])
+    if rho < 1e-9 or rho < min_radius:
+        return
+    dz = target[2] - buf[0]
+    if math.sqrt(rho * rho + dz * dz) > reach * (1.0 + 1e-12):
+        return
+    c0 = target[0] / rho
+    s0 = target[1] / rho
+    for i in range(crit.shape[0]):
+        for j in range(3):
+            if not math.isfinite(crit[i, j]):
+                return
+        if abs(-s0 * crit[i, 0] + c0 * crit[i, 1]) > off_plane_limit:
+            return
+    solve_kernel(q_start, target, crit, buf)
 
 
 _horner = _jit(_horner)
@@ -536,6 +578,7 @@ chain_angles = _jit(chain_angles)
 offsets = _jit(offsets)
 pinocchio_check = _jit(pinocchio_check)
 solve_kernel = _jit(solve_kernel)
+admit_and_solve = _jit(admit_and_solve)
 
 
 # --------------------------------------------------------------------- model
@@ -611,6 +654,9 @@ class Candidate:
         return self.status == CONVERGED and not self.problems
 
 
+_NDARRAY, _F8, _S1, _S2 = np.ndarray, np.dtype(np.float64), (8,), (24, 8)
+
+
 class StructuredNewton:
     """Build once per ``(arm, k)``: the O(N) Newton solve of the module docstring and its Pinocchio check.
 
@@ -646,6 +692,7 @@ class StructuredNewton:
         buf[o_lo:o_hi] = arm.limits.lower
         buf[o_hi:o_ql] = arm.limits.upper
         self._x = buf[o_x:o_w]
+        self._q_shape, self._crit_shape = (self.nq,), (self.n_critical, 3)
         self._model = arm.model
         self._data = arm.model.createData()
         self._tip_id = arm.frame_id(arm.tip_frame)
@@ -668,6 +715,39 @@ class StructuredNewton:
             cand.problems = (f"structured Newton: X step {dxmin:.3g} m < delta {self.delta:.3g} m",)
             return cand
         return self.check(cand, target, crit)
+
+    def solve_admitted(self, target: np.ndarray, crit: np.ndarray, q_start: np.ndarray, reach: float,
+                       min_radius: float, off_plane_limit: float) -> tuple[np.ndarray, float, float, float, int] | None:
+        """The whole accepted solve in two compiled calls and one Pinocchio pass, or None.
+
+        For a control loop: ``target`` (3,), ``crit`` (k, 3) and ``q_start``
+        (N+1,) must be C-contiguous float64 arrays (else None, at once). The
+        inputs go through the admission checks of :func:`admit_and_solve`,
+        then the Newton solve and :func:`pinocchio_check`. Returns ``(x,
+        ee_error, shape_residual, critical_residual, iterations)`` with ``x =
+        (q, a)`` a fresh array, only when every check of :meth:`check` passes;
+        None whenever anything is not admitted or rejected (the caller then
+        takes the validating path, which solves again and explains).
+        """
+        # identity and tuple comparisons: a few hundred ns where dtype equality and flags cost microseconds
+        if not (type(target) is _NDARRAY and type(crit) is _NDARRAY and type(q_start) is _NDARRAY
+                and target.dtype is _F8 and crit.dtype is _F8 and q_start.dtype is _F8
+                and target.strides == _S1 and q_start.strides == _S1 and q_start.shape == self._q_shape
+                and crit.shape == self._crit_shape and (crit.strides == _S2 or not self.n_critical)):
+            return None
+        buf = self._buf
+        admit_and_solve(q_start, target, crit, buf, reach, min_radius, off_plane_limit)
+        if buf[5] != CONVERGED or buf[8] < self.delta:
+            return None
+        model, data, x = self._model, self._data, self._x
+        pin.computeJointJacobians(model, data, x[:self.nq])
+        pinocchio_check(data.J, pin.updateFramePlacement(model, data, self._tip_id).translation, target, crit, buf)
+        it, _, _, ee, shape, crit_res, plane, axis, bad, dxmin = buf[6:16].tolist()
+        tol = self.shape_tolerance
+        if (ee <= self.ee_tolerance and shape <= tol and crit_res <= tol and plane <= tol and axis <= 1e-9
+                and bad == 0 and dxmin >= self.delta - 1e-12):
+            return x.copy(), ee, shape, crit_res, int(it)
+        return None
 
     def check(self, cand: Candidate, target: np.ndarray, crit: np.ndarray) -> Candidate:
         """The honest check: one Pinocchio pass at ``cand.q``; fills the residuals and ``problems``."""
