@@ -271,10 +271,9 @@ def joint_grid(comp: ScenarioComparison):
     for c, run in enumerate(runs):
         for r, (ylabel, get, tget) in enumerate(rows):
             ax = axes[r, c]
-            y, t = get(run), tget(run)
-            step = max(1, len(t) // 3000)
+            t, y = plotting.envelope(tget(run), get(run), 500)
             for j in range(nq):
-                ax.plot(t[::step], y[::step, j], color=colors[j], lw=0.9, label="base" if j == 0 else f"joint {j}")
+                ax.plot(t, y[:, j], color=colors[j], lw=0.9, label="base" if j == 0 else f"joint {j}")
             ax.grid(alpha=0.3)
             ax.tick_params(labelsize=7)
             if c == 0:
@@ -285,7 +284,7 @@ def joint_grid(comp: ScenarioComparison):
                 ax.set_xlabel("t [s]", fontsize=8)
     axes[0, 0].legend(fontsize=6, loc="best")
     fig.suptitle(f"{comp.label}: joint profiles per smoothing method (each panel its own scale)", fontsize=10)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.06, top=0.93, wspace=0.3, hspace=0.15)  # fixed: 30 axes
     return fig
 
 
@@ -351,7 +350,7 @@ def metric_bars(comp: ScenarioComparison):
         for patch, r in zip(ax.patches, rows):
             if r["limits_violated"]:
                 patch.set_hatch("//")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.14, top=0.92, wspace=0.3, hspace=0.6)
     return fig
 
 

@@ -115,11 +115,12 @@ def torques(model: pin.Model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, qd
     k, nv = qd.shape
     tau = np.empty((k, nv))
     rate = np.empty((k, nv))
+    lower = np.tril_indices(nv, -1)
     for i in range(k):
         pin.computeRNEADerivatives(model, data, q[i], qd[i], qdd[i])
         tau[i] = data.tau
-        m = data.M.copy()
-        m = np.triu(m) + np.triu(m, 1).T  # computeRNEADerivatives fills the upper triangle of M
+        m = data.M  # a view of the data's M: computeRNEADerivatives fills its upper triangle, we mirror it
+        m[lower] = m.T[lower]
         rate[i] = data.dtau_dq @ qd[i] + data.dtau_dv @ qdd[i] + m @ qddd[i]
     return tau, rate
 

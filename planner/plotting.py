@@ -24,6 +24,36 @@ def save(fig, path: Path) -> Path:
     return path
 
 
+def envelope(t: np.ndarray, y: np.ndarray, n_buckets: int) -> tuple[np.ndarray, np.ndarray]:
+    """A decimated copy of the samples ``y`` (K, m) at times ``t`` (K,) that keeps every bucket's extremes.
+
+    Up to ``2 n_buckets`` samples: in each of ``n_buckets`` runs of consecutive samples, the first and
+    the last one by default, and for every column its minimum and maximum placed at those two times
+    (in the order they occur), so a one-sample spike survives the decimation. Returns ``(t, y)``
+    unchanged when there are fewer than ``2 n_buckets`` samples.
+    """
+    t = np.asarray(t)
+    y = np.asarray(y)
+    k = len(t)
+    if k < 2 * n_buckets:
+        return t, y
+    edges = np.linspace(0, k, n_buckets + 1).astype(int)
+    starts, size = edges[:-1], np.diff(edges)
+    width = int(size.max())
+    idx = np.minimum(starts[:, None] + np.arange(width)[None, :], (starts + size - 1)[:, None])  # (B, W)
+    blocks = y[idx]  # (B, W, m)
+    lo, hi = blocks.argmin(axis=1), blocks.argmax(axis=1)  # (B, m)
+    first = np.minimum(lo, hi)
+    second = np.maximum(lo, hi)
+    rows = np.arange(len(starts))[:, None]
+    cols = np.arange(y.shape[1])[None, :]
+    out = np.empty((len(starts), 2, y.shape[1]))
+    out[:, 0] = blocks[rows, first, cols]
+    out[:, 1] = blocks[rows, second, cols]
+    tt = np.stack([t[starts], t[starts + size - 1]], axis=1)
+    return tt.reshape(-1), out.reshape(-1, y.shape[1])
+
+
 def joint_profiles(s: np.ndarray, profiles: dict[str, np.ndarray], *, title: str = "",
                    regions: Sequence[tuple[float, float]] = (), xlabel: str = "base angle [deg]"):
     """Joint angles (deg) against the path parameter (rad, shown in deg); one line style per profile set."""

@@ -55,16 +55,19 @@ def true_range(obstacles: Sequence, apex: np.ndarray, axis: np.ndarray, sensor: 
         bounds = [bounding_sphere(o) for o in obstacles]
     apex = np.asarray(apex, float)
     axis = np.asarray(axis, float)
+    ax, ay, az = apex.tolist()
+    ux, uy, uz = axis.tolist()
     best = math.inf
     for ob, bs in zip(obstacles, bounds):
-        if bs is not None:
-            v = bs[0] - apex
-            dist = float(np.linalg.norm(v))
-            if dist - bs[1] > min(sensor.max_range, best):
+        if bs is not None:  # scalar arithmetic: this runs for every sensor and obstacle
+            (cx, cy, cz), rb = bs[0].tolist(), bs[1]
+            vx, vy, vz = cx - ax, cy - ay, cz - az
+            dist = math.sqrt(vx * vx + vy * vy + vz * vz)
+            if dist - rb > min(sensor.max_range, best):
                 continue
-            if dist > bs[1]:
-                ang = math.acos(max(-1.0, min(1.0, float(v @ axis) / dist)))
-                if ang - math.asin(min(1.0, bs[1] / dist)) > sensor.half_angle:
+            if dist > rb:
+                ang = math.acos(max(-1.0, min(1.0, (vx * ux + vy * uy + vz * uz) / dist)))
+                if ang - math.asin(min(1.0, rb / dist)) > sensor.half_angle:
                     continue
         best = min(best, nearest_in_cone(ob, apex, axis, sensor.half_angle, max_range=sensor.max_range))
     return best
@@ -98,8 +101,9 @@ class EchoSimulator:
     def fire(self, q: np.ndarray, t: float = 0.0) -> list[TripletReading]:
         """The readings of every triplet with the arm at ``q`` (each sensor fired in turn, no cross-talk)."""
         out = []
+        placements = self.arm.frame_placements(q, self.frames)
         for tri in self.triplets:
-            pl = self.arm.frame_placement(q, tri.frame)
+            pl = placements[tri.frame]
             axis = pl.rotation[:, 0]
             echo = tuple(self.sensor.echo_time_us(self._range(apex, axis), self.rng)
                          for apex in tri.positions_world(pl))

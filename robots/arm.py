@@ -144,9 +144,13 @@ class Arm:
         return float(np.sum(self.link_lengths))
 
     def frame_id(self, name: str) -> int:
-        if not self.model.existFrame(name):
-            raise KeyError(f"{self.name} has no frame {name!r}")
-        return self.model.getFrameId(name)
+        ids = self.__dict__.setdefault("_frame_ids", {})  # name -> id, filled on first use
+        fid = ids.get(name)
+        if fid is None:
+            if not self.model.existFrame(name):
+                raise KeyError(f"{self.name} has no frame {name!r}")
+            fid = ids[name] = self.model.getFrameId(name)
+        return fid
 
     def neutral(self) -> np.ndarray:
         return pin.neutral(self.model)
@@ -156,6 +160,13 @@ class Arm:
         fid = self.frame_id(name)
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         return self.data.oMf[fid].copy()
+
+    def frame_placements(self, q: np.ndarray, names) -> dict[str, pin.SE3]:
+        """World placements of the frames ``names`` at configuration ``q``, from one kinematics pass."""
+        ids = [(n, self.frame_id(n)) for n in names]
+        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        oMf = self.data.oMf
+        return {n: oMf[i].copy() for n, i in ids}
 
     def tip_position(self, q: np.ndarray) -> np.ndarray:
         return self.frame_placement(q, self.tip_frame).translation.copy()

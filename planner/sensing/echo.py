@@ -38,6 +38,7 @@ pin.SE3)`` (the planner's obstacle classes), or such a pair directly.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -260,13 +261,40 @@ def _nearest_point(geom: Any, p: np.ndarray) -> np.ndarray:
     raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__}")
 
 
+_COLLISION_REQUEST = coal.CollisionRequest()
+
+
 def _cone_broad_phase(geom: Any, placement: pin.SE3, apex: np.ndarray, axis: np.ndarray, half_angle: float, length: float) -> bool:
     """coal: does the obstacle touch the cone of axial length ``length``? (It contains the spherical sector.)"""
-    cone = coal.Cone(length * math.tan(half_angle), length)  # apex at local +z, base at -z
-    rot = _rotation_taking(np.array([0.0, 0.0, -1.0]), axis)
+    cone = _cone(length * math.tan(half_angle), length)  # apex at local +z, base at -z
+    rot = _rotation_taking_minus_z(axis)
     m_cone = pin.SE3(rot, apex + 0.5 * length * axis)
-    req, res = coal.CollisionRequest(), coal.CollisionResult()
-    return coal.collide(cone, m_cone, geom, placement, req, res) > 0
+    return coal.collide(cone, m_cone, geom, placement, _COLLISION_REQUEST, coal.CollisionResult()) > 0
+
+
+@functools.lru_cache(maxsize=64)
+def _cone(radius: float, length: float) -> "coal.Cone":
+    """The broad phase's cone (coal shapes are immutable here: one per sensor model)."""
+    return coal.Cone(radius, length)
+
+
+def _rotation_taking_minus_z(b: np.ndarray) -> np.ndarray:
+    """:func:`_rotation_taking` of ``a = (0, 0, -1)`` to the unit ``b``, in scalar arithmetic.
+
+    With ``v = a x b = (b_y, -b_x, 0)`` and ``c = a . b = -b_z``, Rodrigues' formula
+    ``R = I + [v]x + [v]x^2 / (1 + c)`` is ``c I + [v]x + v v^T / (1 + c)``.
+    """
+    bx, by, bz = float(b[0]), float(b[1]), float(b[2])
+    n = math.sqrt(bx * bx + by * by + bz * bz)
+    bx, by, bz = bx / n, by / n, bz / n
+    c = -bz
+    if c < -1.0 + 1e-12:  # b = +z: a half turn about x
+        return np.diag([1.0, -1.0, -1.0])
+    vx, vy = by, -bx
+    k = 1.0 / (1.0 + c)
+    return np.array([[c + vx * vx * k, vx * vy * k, vy],
+                     [vx * vy * k, c + vy * vy * k, -vx],
+                     [-vy, vx, c]])
 
 
 def _rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -344,18 +372,16 @@ def nearest_in_cone(
     best = float(np.min(vals))
     step = phis[1] - phis[0]
     big = 1e9
-    for i in range(n_fan):
-        vi = vals[i]
-        if not math.isfinite(vi):
-            continue
-        if vi <= vals[i - 1] and vi <= vals[(i + 1) % n_fan]:
-            res = minimize_scalar(
-                lambda f: min(entry(f), big),
-                bounds=(phis[i] - step, phis[i] + step),
-                method="bounded",
-                options={"xatol": 1e-12},
-            )
-            best = min(best, float(res.fun))
+    # the fan's local minima (cyclic neighbours), each refined below
+    minima = np.flatnonzero(np.isfinite(vals) & (vals <= np.roll(vals, 1)) & (vals <= np.roll(vals, -1)))
+    for i in minima.tolist():
+        res = minimize_scalar(
+            lambda f: min(entry(f), big),
+            bounds=(phis[i] - step, phis[i] + step),
+            method="bounded",
+            options={"xatol": 1e-12},
+        )
+        best = min(best, float(res.fun))
     return best
 
 
