@@ -27,7 +27,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from planner.validation import InvalidSetting, non_negative_real, positive_int, positive_real, real
+from planner.validation import InvalidSetting, positive_int, real
 from robots.arm import TRIPLET_DIRECTIONS, Arm, JointLimits, SensorTripletFrame
 
 GRAVITY = 9.81  # m/s^2
@@ -39,6 +39,71 @@ GRAVITY = 9.81  # m/s^2
 #: peak resident set of 1.2 GB (N = 128: 0.2 s, 0.25 GB); N = 1000 would
 #: need tens of GB and N = 5000 crashes Pinocchio.
 MAX_LINKS = 256
+
+#: Shortest link :func:`nlink_arm` builds, m. The planner's tolerances are
+#: absolute (``ee_tolerance`` 1e-6 m, IPOPT's 1e-12): a millimetre link keeps
+#: them at most 1e-3 of a link, and the rod inertias ``m L^2 / 12`` and the
+#: holding torques far from underflow (a length of 1e-300 m made the efforts 0).
+MIN_LINK_LENGTH = 1e-3
+
+#: Longest reach (sum of the link lengths) :func:`nlink_arm` builds, m: a
+#: 100 m boom is beyond any arm the planner is meant for, and keeps the
+#: inertias (at most 1e8 kg m^2) and efforts finite (a length of 1e200 m
+#: overflowed ``m L^2`` to inf, which the URDF parser refused).
+MAX_REACH = 100.0
+
+#: Inclusive ``(minimum, maximum, unit)`` of every other number of
+#: :func:`nlink_arm`. Every range is finite and keeps clear of denormals and
+#: of overflow in the products the builder forms (inertias ``m L^2 / 12`` and
+#: ``m r^2 / 2``, masses ``rho L``, efforts ``margin g m L``); the rates cover
+#: hobby servos to industrial drives.
+RANGES: dict[str, tuple[float, float, str]] = {
+    "shoulder_height": (0.0, MAX_REACH, "m"),
+    "link_radius": (1e-4, 1.0, "m"),
+    "link_mass_per_m": (1e-3, 1e3, "kg/m"),
+    "pitch_limit": (1e-3, float(np.pi), "rad"),
+    "base_limit": (1e-3, float(2.0 * np.pi), "rad"),
+    "velocity_limit": (1e-3, 1e3, "rad/s"),
+    "acceleration_limit": (1e-3, 1e5, "rad/s^2"),
+    "jerk_limit": (1e-3, 1e7, "rad/s^3"),
+    "effort_margin": (1e-3, 1e3, ""),
+    "triplet_spacing": (1e-3, 1.0, "m"),
+}
+
+
+def _in_range(name: str, value: object, key: str | None = None) -> float:
+    """``value`` checked against ``RANGES[key or name]``; the message names ``name``."""
+    lo, hi, unit = RANGES[key or name]
+    return real(name, value, unit=unit, minimum=lo, maximum=hi, why="robots.nlink.RANGES")
+
+
+def _link_lengths(n: int, link_lengths: float | Sequence[float] | None, total_length: float | None) -> np.ndarray:
+    """The N link lengths, each in ``[MIN_LINK_LENGTH, MAX_REACH]`` m, their sum at most ``MAX_REACH``."""
+    if link_lengths is None:
+        if total_length is None:
+            return np.full(n, 0.25)
+        total = real("total_length", total_length, unit="m", minimum=n * MIN_LINK_LENGTH,
+                     why=f"robots.nlink.MIN_LINK_LENGTH = {MIN_LINK_LENGTH:g} m for each of {n} links")
+        total = real("total_length", total, unit="m", maximum=MAX_REACH, why="robots.nlink.MAX_REACH")
+        return np.full(n, total / n)
+    if np.isscalar(link_lengths):
+        one = real("link_lengths", link_lengths, unit="m", minimum=MIN_LINK_LENGTH, why="robots.nlink.MIN_LINK_LENGTH")
+        one = real("link_lengths", one, unit="m", maximum=MAX_REACH / n,
+                   why=f"robots.nlink.MAX_REACH = {MAX_REACH:g} m over {n} links")
+        return np.full(n, one)
+    lengths = np.asarray(link_lengths, dtype=float)
+    if lengths.shape != (n,):
+        raise InvalidSetting(f"link_lengths must have {n} entries, got {lengths.shape}")
+    if not np.all(np.isfinite(lengths)) or np.any(lengths <= 0):
+        raise InvalidSetting(f"link lengths must be finite and positive, got {lengths.tolist()}")
+    for i, L in enumerate(lengths):
+        real(f"link_lengths[{i}]", float(L), unit="m", minimum=MIN_LINK_LENGTH, why="robots.nlink.MIN_LINK_LENGTH")
+        real(f"link_lengths[{i}]", float(L), unit="m", maximum=MAX_REACH, why="robots.nlink.MAX_REACH")
+    reach = float(np.sum(lengths))  # at most MAX_LINKS * MAX_REACH: no overflow
+    if reach > MAX_REACH:
+        raise InvalidSetting(f"the reach (sum of link_lengths) must be <= {MAX_REACH:g} m (robots.nlink.MAX_REACH), "
+                             f"got {reach:g} m")
+    return lengths
 
 
 def _fmt(x: float) -> str:
@@ -204,38 +269,53 @@ def nlink_arm(
             at the middle of every link.
         triplet_spacing: the paper's ``d`` for the default triplets, m.
 
+    Limits (inclusive; every number must also be finite):
+
+    ======================  =======================  ==================
+    argument                range                    constant
+    ======================  =======================  ==================
+    each link length        1 mm .. 100 m            ``MIN_LINK_LENGTH``
+    reach, total_length     N x 1 mm .. 100 m        ``MAX_REACH``
+    shoulder_height         0 .. 100 m               ``RANGES``
+    link_radius             0.1 mm .. 1 m            ``RANGES``
+    link_mass_per_m         1e-3 .. 1e3 kg/m         ``RANGES``
+    pitch_limit             1e-3 .. pi rad           ``RANGES``
+    base_limit              1e-3 .. 2 pi rad         ``RANGES``
+    velocity_limit          1e-3 .. 1e3 rad/s        ``RANGES``
+    acceleration_limit      1e-3 .. 1e5 rad/s^2      ``RANGES``
+    jerk_limit              1e-3 .. 1e7 rad/s^3      ``RANGES``
+    effort_margin           1e-3 .. 1e3              ``RANGES``
+    spacing of a triplet    1 mm .. 1 m              ``RANGES``
+    offset of a triplet     0 .. its link's length
+    ======================  =======================  ==================
+
+    Inside them every intermediate (masses, inertias, holding torques, URDF
+    numbers) is a normal, finite double; outside them the builder refuses
+    instead of letting Pinocchio or the URDF parser fail on an overflowed or
+    underflowed number (``total_length=1e308`` overflowed ``m L^2``,
+    ``1e-300`` made the efforts 0).
+
     Returns:
         The :class:`~robots.arm.Arm`.
 
     Raises:
         planner.validation.InvalidSetting: (a ``ValueError``) ``n_links``
-            not an integer in ``1..MAX_LINKS``, or a length, radius, mass,
-            limit or spacing that is not finite and positive (the shoulder
-            height may be 0, the pitch limit at most pi).
+            not an integer in ``1..MAX_LINKS``, or a number that is not
+            finite or outside its limit above; its message names the
+            argument, the bound and the value given.
     """
     n = positive_int("n_links", n_links, maximum=MAX_LINKS, why="robots.nlink.MAX_LINKS, bounded by Pinocchio's N^3 data")
-    if total_length is not None:
-        total_length = positive_real("total_length", total_length, unit="m")
-    shoulder_height = non_negative_real("shoulder_height", shoulder_height, unit="m")
-    link_radius = positive_real("link_radius", link_radius, unit="m")
-    link_mass_per_m = positive_real("link_mass_per_m", link_mass_per_m, unit="kg/m")
-    pitch_limit = real("pitch_limit", pitch_limit, unit="rad", above=0.0, maximum=np.pi)
-    base_limit = positive_real("base_limit", base_limit, unit="rad")
-    velocity_limit = positive_real("velocity_limit", velocity_limit, unit="rad/s")
-    acceleration_limit = positive_real("acceleration_limit", acceleration_limit, unit="rad/s^2")
-    jerk_limit = positive_real("jerk_limit", jerk_limit, unit="rad/s^3")
-    effort_margin = positive_real("effort_margin", effort_margin)
-    triplet_spacing = positive_real("triplet_spacing", triplet_spacing, unit="m")
-    if link_lengths is None:
-        lengths = np.full(n, (total_length / n) if total_length is not None else 0.25)
-    elif np.isscalar(link_lengths):
-        lengths = np.full(n, float(link_lengths))
-    else:
-        lengths = np.asarray(link_lengths, dtype=float)
-        if lengths.shape != (n,):
-            raise InvalidSetting(f"link_lengths must have {n} entries, got {lengths.shape}")
-    if not np.all(np.isfinite(lengths)) or np.any(lengths <= 0):
-        raise InvalidSetting(f"link lengths must be finite and positive, got {lengths.tolist()}")
+    lengths = _link_lengths(n, link_lengths, total_length)
+    shoulder_height = _in_range("shoulder_height", shoulder_height)
+    link_radius = _in_range("link_radius", link_radius)
+    link_mass_per_m = _in_range("link_mass_per_m", link_mass_per_m)
+    pitch_limit = _in_range("pitch_limit", pitch_limit)
+    base_limit = _in_range("base_limit", base_limit)
+    velocity_limit = _in_range("velocity_limit", velocity_limit)
+    acceleration_limit = _in_range("acceleration_limit", acceleration_limit)
+    jerk_limit = _in_range("jerk_limit", jerk_limit)
+    effort_margin = _in_range("effort_margin", effort_margin)
+    triplet_spacing = _in_range("triplet_spacing", triplet_spacing)
     masses = link_mass_per_m * lengths
     # static torque to hold the stretched arm horizontally, about each pitch joint
     starts = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
@@ -249,7 +329,9 @@ def nlink_arm(
             raise ValueError(f"triplet {t.name}: link {t.link} outside 1..{n}")
         if t.direction not in TRIPLET_DIRECTIONS:
             raise ValueError(f"triplet {t.name}: direction must be one of {sorted(TRIPLET_DIRECTIONS)}")
-        positive_real(f"triplet {t.name}: spacing", t.spacing, unit="m")
+        _in_range(f"triplet {t.name}: spacing", t.spacing, "triplet_spacing")
+        real(f"triplet {t.name}: offset", t.offset, unit="m", minimum=0.0, maximum=float(lengths[t.link - 1]),
+             why=f"along link {t.link}")
     name = name or f"nlink_{n}"
     urdf = nlink_urdf(
         lengths,

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -287,6 +289,68 @@ def test_same_words_in_library_and_cli(good_log, capsys):
         speed_of_sound(-300)
     err = _assert_usage_error(["sense", "--replay", str(good_log), "--temperature", "-300"], capsys)
     assert str(lib.value) in err
+
+
+ABSURD = [1e308, 1e200, 1e20, 1e-300, 5e-324, -0.0]
+
+
+@pytest.mark.parametrize("value", ABSURD)
+@pytest.mark.parametrize("name", ["total_length", "link_lengths", "shoulder_height", "link_radius", "link_mass_per_m",
+                                  "pitch_limit", "base_limit", "velocity_limit", "acceleration_limit", "jerk_limit",
+                                  "effort_margin", "triplet_spacing"])
+def test_absurd_arm_numbers_refused_by_the_builder(name, value):
+    if name == "shoulder_height" and value < 1.0:
+        pytest.skip("0 and tiny shoulder heights are valid")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # refused before any product overflows
+        with pytest.raises(InvalidSetting, match=rf"^{re.escape(name)} must be "):
+            robots.nlink_arm(4, **{name: value})
+
+
+def test_arm_lengths_and_triplets_refused_by_the_builder():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(InvalidSetting, match=r"link_lengths\[3\] must be <= 100 m"):
+            robots.nlink_arm(4, link_lengths=[0.5, 0.5, 0.5, 1e308])
+        with pytest.raises(InvalidSetting, match="reach .* must be <= 100 m"):
+            robots.nlink_arm(4, link_lengths=[60, 50, 1, 1])
+        with pytest.raises(InvalidSetting, match=r"link_lengths\[0\] must be >= 0.001 m"):
+            robots.nlink_arm(4, link_lengths=[1e-300, 1, 1, 1])
+        with pytest.raises(InvalidSetting, match=r"total_length must be >= 0.256 m .* for each of 256 links"):
+            robots.nlink_arm(256, total_length=0.1)  # refused before Pinocchio allocates anything
+        with pytest.raises(InvalidSetting, match="offset"):
+            robots.nlink_arm(2, triplets=[robots.SensorTripletFrame("x", 1, 1e308)])
+        with pytest.raises(InvalidSetting, match="spacing"):
+            robots.nlink_arm(2, triplets=[robots.SensorTripletFrame("x", 1, 0.1, spacing=5e-324)])
+    # the edges themselves build and solve
+    for length, target in ((robots.nlink.MAX_REACH, [60.0, 10.0, 5.0]), (4 * robots.nlink.MIN_LINK_LENGTH, [0.0025, 0.001, 0.3])):
+        arm = robots.nlink_arm(4, total_length=length)
+        assert PolynomialIK(arm).solve(np.array(target), np.zeros((0, 3))).success
+
+
+@pytest.mark.parametrize("length", ["1e308", "1e-300", "5e-324", "1e20"])
+def test_absurd_length_same_words_in_library_and_cli(length, capsys):
+    with pytest.raises(InvalidSetting) as lib:
+        robots.nlink_arm(4, total_length=float(length))
+    err = _assert_usage_error(["ik", "--length", length, "--target", "0.5", "0.2", "0"], capsys, "total_length")
+    assert err == f"planner: error: {lib.value}\n"
+
+
+@pytest.mark.parametrize("flags", [[], ["-W", "error"]])
+def test_cli_absurd_length_is_one_line_with_and_without_warnings_as_errors(flags):
+    """urdfdom's 'joint xml is not initialized correctly' and the overflow RuntimeWarning never show."""
+    out = subprocess.run([sys.executable, *flags, "-m", "planner.cli", "ik", "--length", "1e308", "--target", "0.5", "0.2", "0"],
+                         capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr == "planner: error: total_length must be <= 100 m (robots.nlink.MAX_REACH), got 1e+308 m\n"
+    assert out.stdout == ""
+
+
+def test_cli_valid_ik_leaks_no_warning():
+    out = subprocess.run([sys.executable, "-W", "error", "-m", "planner.cli", "ik", "--target", "0.5", "0.2", "0"],
+                         capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert out.returncode == 0 and out.stderr == "", out.stderr
+    assert "success: True" in out.stdout
 
 
 # -- 6. a limit on N ----------------------------------------------------------------------------------------------------
