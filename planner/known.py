@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.obstacles import capsule_parameters
+from planner.obstacles import capsule_parameters, check_extent
 
 
 def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -72,6 +72,11 @@ class KnownGeometry:
             raise ValueError("floor_z must be finite or None")
         if not (math.isfinite(self.base_radius) and self.base_radius >= 0):
             raise ValueError("base_radius must be a finite length >= 0")
+        if self.base_top is not None and not math.isfinite(self.base_top):
+            raise ValueError("base_top must be finite or None")
+        # the NLPs' smooth distances square these: refuse what would overflow (planner.obstacles.MAX_EXTENT)
+        check_extent([v for v in (self.floor_z, self.base_radius, self.base_top) if v is not None], "known geometry")
+        self.mapped_capsules()
 
     def base_segment(self, shoulder_height: float) -> tuple[np.ndarray, np.ndarray] | None:
         if self.base_radius <= 0:

@@ -17,7 +17,8 @@ every capsule ``(A, B, r)``,
     d(p) = | p - (A + t* (B - A)) | - r - r_link,   t* = clip((p - A).(B - A) / |B - A|^2, 0, 1),
 
 in m, written with CasADi operations so that it accepts symbolic and
-numeric points alike.
+numeric points alike (the root regularised, :func:`segment_point_distance`;
+capsule data finite and within :data:`MAX_EXTENT`, :func:`capsule_parameters`).
 
 :meth:`Scene.min_distance` is the minimum signed distance (m, negative when
 penetrating) between the arm's collision capsules and every obstacle.
@@ -33,20 +34,61 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from planner.validation import InvalidSetting
 from robots.arm import Arm
 
 
+#: Largest magnitude (m) of a coordinate or radius of an obstacle capsule or sensed sphere that the
+#: smooth clearance (:func:`segment_point_distance`) is given. It squares coordinate differences:
+#: beyond about 1e154 m the square overflows to inf, its derivative is inf / inf = NaN, and CasADi
+#: printed "Inf detected" / "NaN detected" at every evaluation of the solve (a sphere "parked" at
+#: 1e200 m, a column up to 1e200 m). 1e6 m keeps every square below 1e13 m^2 and is far beyond
+#: anything that matters to an arm of at most ``robots.nlink.MAX_REACH`` (100 m): leave such
+#: obstacles out, or park an unused slot at :data:`planner.sensing.model.FAR_AWAY`.
+MAX_EXTENT = 1e6
+
+
+def check_extent(values, what: str) -> np.ndarray:
+    """``values`` (m) as a float array, every entry finite and within ``MAX_EXTENT`` in magnitude.
+
+    Raises:
+        planner.validation.InvalidSetting: (a ``ValueError``) naming ``what`` and the values given.
+    """
+    v = np.asarray(values, dtype=float)
+    if not np.all(np.isfinite(v)) or np.any(np.abs(v) > MAX_EXTENT):
+        raise InvalidSetting(f"{what}: coordinates and radii must be finite and within {MAX_EXTENT:g} m "
+                             f"(planner.obstacles.MAX_EXTENT), got {np.round(v, 6).tolist()}")
+    return v
+
+
 def capsule_parameters(obstacles: Sequence) -> np.ndarray:
-    """Capsules of ``obstacles`` (objects with ``capsule()``, or ``(A, B, r)`` tuples) as columns ``(A, B, r)``, (7, n)."""
+    """Capsules of ``obstacles`` (objects with ``capsule()``, or ``(A, B, r)`` tuples) as columns ``(A, B, r)``, (7, n).
+
+    Raises:
+        planner.validation.InvalidSetting: (a ``ValueError``) a coordinate or radius that is not finite or
+            beyond :data:`MAX_EXTENT`, or a negative radius.
+    """
     cols = []
-    for ob in obstacles:
+    for i, ob in enumerate(obstacles):
         A, B, r = ob.capsule() if hasattr(ob, "capsule") else ob
-        cols.append(np.concatenate([np.asarray(A, float).ravel(), np.asarray(B, float).ravel(), [float(r)]]))
+        col = np.concatenate([np.asarray(A, float).ravel(), np.asarray(B, float).ravel(), [float(r)]])
+        what = f"obstacle {i} ({getattr(ob, 'name', 'capsule')})"
+        check_extent(col, what)
+        if col.shape != (7,) or col[6] < 0:
+            raise InvalidSetting(f"{what}: a capsule is two 3D end points and a radius >= 0, got {col.tolist()}")
+        cols.append(col)
     return np.array(cols).T.reshape(7, len(cols))
 
 
 def segment_point_distance(p, a, b):
-    """Distance (m) from point ``p`` to segment ``[a, b]`` (CasADi expression; 1e-12 m^2 regularises the root)."""
+    """Distance (m) from point ``p`` to segment ``[a, b]``, a CasADi expression smooth everywhere.
+
+    ``sqrt(|d|^2 + eps^2)`` with ``eps = 1e-6`` m (``1e-12`` m^2): the plain norm's derivative
+    ``d / |d|`` is 0/0 = NaN where the point touches the segment (an obstacle on a link, a sphere at
+    a joint); the regularised one is 0 there, and the distance is at most 1e-6 m too large. The
+    same ``1e-12`` m^2 keeps the projection defined for a point-like capsule (``a = b``). Inputs
+    beyond :data:`MAX_EXTENT` would overflow the squares: the callers refuse them.
+    """
     ab = b - a
     t = ca.dot(p - a, ab) / (ca.dot(ab, ab) + 1e-12)
     t = ca.fmin(1.0, ca.fmax(0.0, t))

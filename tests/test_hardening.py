@@ -437,6 +437,116 @@ def test_random_megabyte_then_good_frames(tmp_path, capsys, caplog):
     assert 1 <= len(warnings) <= 20  # thousands of bad lines; a summary every 5 s
 
 
+# -- 8b. no CasADi "NaN detected" / "Inf detected" lines (printed from C++: captured at the fd level) ------------------
+def _no_casadi_warning(capfd):
+    out, err = capfd.readouterr()
+    for text in ("NaN detected", "Inf detected"):
+        assert text not in out + err, out + err
+
+
+NAN_TARGET = np.array([0.6, 0.2, 0.35])
+# interpolation nodes that coincide in X: CasADi's Newton rootfinder stepped to NaN on these (singular everywhere)
+COINCIDENT_NODES = {
+    "at the shoulder": [[0.0, 0.0, 0.3]],
+    "on the base axis above the shoulder": [[0.0, 0.0, 0.5]],
+    "at the target": [NAN_TARGET.tolist()],
+    "two at one point": [[0.3, 0.1, 0.32], [0.3, 0.1, 0.32]],
+    "one at the shoulder, one free": [[0.3, 0.1, 0.32], [0.0, 0.0, 0.3]],
+}
+
+
+@pytest.fixture(scope="module")
+def arm1m():
+    return robots.nlink_arm(4, total_length=1.0)
+
+
+@pytest.mark.parametrize("name", list(COINCIDENT_NODES))
+def test_newton_on_coincident_nodes_prints_no_nan(name, arm1m, capfd):
+    crit = np.array(COINCIDENT_NODES[name])
+    capfd.readouterr()
+    newton = PolynomialIK(arm1m, n_critical=len(crit), solver="newton").solve(NAN_TARGET, crit)
+    ipopt = PolynomialIK(arm1m, n_critical=len(crit), solver="ipopt").solve(NAN_TARGET, crit)
+    _no_casadi_warning(capfd)
+    assert "interpolation nodes coincide" in newton.message  # skipped, straight to IPOPT: same answer
+    assert newton.success == ipopt.success
+    if ipopt.success:
+        np.testing.assert_allclose(newton.q, ipopt.q, atol=1e-9)
+
+
+def test_cli_newton_critical_point_on_the_base_axis():
+    out = subprocess.run([sys.executable, "-W", "error", "-m", "planner.cli", "ik", "--solver", "newton",
+                          "--target", "0.6", "0.2", "0.35", "--critical", "0", "0", "0.3"],
+                         capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert out.returncode == 0 and out.stderr == "", out.stderr
+    assert "NaN detected" not in out.stdout and "success: True" in out.stdout
+
+
+def test_singular_clearance_inputs_print_no_nan(arm1m, capfd):
+    """A sweep over the clearance NLP's non-differentiable points (distance 0 of a link to a point or segment,
+    the shoulder, the base axis, the reach boundary): the smooth distance keeps every derivative finite."""
+    from planner.ik.polynomial import initial_guess
+    from planner.known import KnownGeometry
+    from planner.obstacles import Column
+    from planner.sensing.model import FAR_AWAY
+
+    chain = arm1m.chain_points(initial_guess(arm1m, NAN_TARGET))
+    edge = np.array([1.0, 0.0, 0.3])  # stretched: |target - shoulder| = reach
+    obs = PolynomialIK(arm1m, n_obstacles=1, clearance=0.02)
+    sph = PolynomialIK(arm1m, n_critical=1, n_spheres=2, known=KnownGeometry(), clearance=0.02)
+
+    def slots(c, r):
+        s = np.zeros((4, 2))
+        s[:3] = FAR_AWAY[:, None]
+        s[:3, 0], s[3, 0] = c, r
+        return s
+
+    capfd.readouterr()
+    for j, p in enumerate(chain):
+        obs.reset()
+        obs.solve(NAN_TARGET, obstacles=((p, p, 0.0),))  # a point obstacle on a joint
+        sph.reset()
+        sph.solve(NAN_TARGET, [[0.3, 0.1, 0.32]], spheres=slots(p, 0.0))
+    for j in range(len(chain) - 1):
+        obs.reset()
+        obs.solve(NAN_TARGET, obstacles=((chain[j], chain[j + 1], 0.01),))  # a capsule along a link
+    obs.reset()
+    obs.solve(NAN_TARGET, obstacles=(Column(0.0, 0.0, 0.01, 0.0, 1.0),))  # on the base axis, through the shoulder
+    obs.reset()
+    obs.solve(edge, obstacles=((FAR_AWAY, FAR_AWAY, 0.0),))
+    sph.reset()
+    sph.solve(edge, [[0.5, 0.0, 0.3]], spheres=slots(FAR_AWAY, 0.0))
+    _no_casadi_warning(capfd)
+
+
+def test_far_or_non_finite_obstacle_data_is_refused(arm1m, capfd):
+    """Squares of coordinates beyond ~1e154 m overflowed in the smooth distance: IPOPT got inf and NaN."""
+    from planner.known import KnownGeometry
+    from planner.obstacles import MAX_EXTENT, Column, Sphere
+    from planner.smoothing import trajopt
+
+    obs = PolynomialIK(arm1m, n_obstacles=1, clearance=0.02)
+    sph = PolynomialIK(arm1m, n_spheres=1, clearance=0.02)
+    capfd.readouterr()
+    bad = [Sphere((1e200, 0.0, 0.0), 0.05), Sphere((math.nan, 0.0, 0.0), 0.05), Sphere((0.5, 0.0, 0.0), math.inf),
+           Column(0.3, 0.1, 0.05, 0.6, 1e200), Sphere((0.5, 0.0, 0.0), -0.1)]
+    for ob in bad:
+        with pytest.raises(InvalidSetting, match=r"obstacle 0 \((sphere|column)\)"):
+            obs.solve(NAN_TARGET, obstacles=(ob,))
+        with pytest.raises(InvalidSetting, match="obstacle 0"):
+            trajopt._capsules([ob])
+    with pytest.raises(InvalidSetting, match="sensed spheres: .* within 1e\\+06 m"):
+        sph.solve(NAN_TARGET, spheres=np.array([[1e200], [0.0], [0.0], [0.0]]))
+    with pytest.raises(ValueError, match="MAX_EXTENT"):
+        KnownGeometry(mapped=(Sphere((1e200, 0.0, 0.0), 0.1),))
+    with pytest.raises(ValueError, match="base_top"):
+        KnownGeometry(base_top=math.inf)
+    with pytest.raises(ValueError, match="MAX_EXTENT"):
+        KnownGeometry(floor_z=-1e300)
+    _no_casadi_warning(capfd)
+    # the edge itself is accepted
+    assert obs.solve(NAN_TARGET, obstacles=(Sphere((MAX_EXTENT, 0.0, 0.0), 0.05),)).success
+
+
 # -- 9. experiment names ------------------------------------------------------------------------------------------------
 def test_experiment_name_cannot_be_a_path(tmp_path, capsys):
     marker = tmp_path / "ran"

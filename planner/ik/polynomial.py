@@ -37,7 +37,8 @@ Solvers:
   system, compiled with numba, warm-started from the previous solution,
   then checked with one Pinocchio pass;
 * ``"newton"``: CasADi's generic Newton rootfinder on the square equality
-  system in ``(q, a)``;
+  system in ``(q, a)`` (skipped when interpolation nodes coincide: the
+  system is then singular everywhere, :func:`planner.ik.structured.nodes_coincide`);
 * ``"ipopt"``: the interior-point NLP above (the default in clearance mode).
 
 ``structured`` and ``newton`` only check the inequalities; whenever their
@@ -59,9 +60,9 @@ import numpy as np
 
 from planner.ik.result import (OFF_PLANE_TOLERANCE_REACHES, IKResult, check_solution, failure, reachability,
                                validate_inputs)
-from planner.ik.structured import StructuredNewton
+from planner.ik.structured import BAD_NODES, STATUS_TEXT, StructuredNewton, nodes_coincide
 from planner.kinematics import SymbolicKinematics, chain_points_function
-from planner.obstacles import capsule_parameters, link_clearances, segment_point_distance
+from planner.obstacles import capsule_parameters, check_extent, link_clearances, segment_point_distance
 from planner.shape import degree_for, to_plane
 from planner.validation import integer, non_negative_real, positive_int, positive_real
 from robots.arm import Arm
@@ -330,7 +331,8 @@ class PolynomialIK:
         configuration: the continuity bound of the planner), within the joint limits.
 
         Raises:
-            ValueError: malformed arguments (shapes, NaN, wrong counts).
+            ValueError: malformed arguments (shapes, NaN, wrong counts), obstacle or sphere data beyond
+                :data:`planner.obstacles.MAX_EXTENT`.
         """
         arm = self.arm
         t_start = time.perf_counter()
@@ -351,10 +353,12 @@ class PolynomialIK:
         obstacles = list(obstacles)
         if len(obstacles) != self.n_obstacles:
             raise ValueError(f"this solver was built for {self.n_obstacles} obstacle(s), got {len(obstacles)}")
+        capsule_parameters(obstacles)  # non-finite or overflowing obstacle data never reaches IPOPT
         if self.n_spheres:
             spheres = np.asarray(spheres, dtype=float) if spheres is not None else None
             if spheres is None or spheres.shape != (4, self.n_spheres) or not np.all(np.isfinite(spheres)):
                 raise ValueError(f"this solver needs spheres of shape (4, {self.n_spheres}), finite")
+            check_extent(spheres, "sensed spheres")
         lbx, ubx = self._lbx, self._ubx
         if q_bounds is not None:
             lo, hi = (np.asarray(b, dtype=float) for b in q_bounds)
@@ -391,7 +395,10 @@ class PolynomialIK:
             x0[: arm.nq] = np.clip(x0[: arm.nq], lbx[: arm.nq], ubx[: arm.nq])
         if use_warm:
             x0[arm.nq:] = self._last["x"][arm.nq:]
-        if self.solver_name == "newton":
+        if self.solver_name == "newton" and nodes_coincide(target, crit, arm.shoulder_height):
+            # a singular system everywhere: the rootfinder would only step to NaN (and print it)
+            notes.append(f"newton: {STATUS_TEXT[BAD_NODES]}")
+        elif self.solver_name == "newton":
             y0 = np.concatenate([x0[: arm.nq], x0[arm.nq + 1:]])
             y = np.asarray(self._root(y0, np.concatenate([target, crit.ravel()]))).ravel()
             cand = np.concatenate([y[: arm.nq], [0.0], y[arm.nq:]])

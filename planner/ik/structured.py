@@ -581,6 +581,27 @@ solve_kernel = _jit(solve_kernel)
 admit_and_solve = _jit(admit_and_solve)
 
 
+def nodes_coincide(target: np.ndarray, crit: np.ndarray, shoulder_height: float) -> bool:
+    """Whether two interpolation nodes of the family share their X (to the pivot threshold of :func:`_family`).
+
+    The nodes are the shoulder, ``target`` (3,) and the critical points
+    ``crit`` (k, 3) (world, m) in the arm plane of the target's azimuth. When
+    two coincide (a critical point on the base axis, ``X = 0`` like the
+    shoulder; two critical points, or one and the target, at the same ``X``)
+    the square system's equations for them are dependent, so its Jacobian is
+    singular at *every* configuration: no Newton step exists (CasADi's
+    rootfinder stepped to NaN and printed "NaN detected"; the structured
+    kernel reports ``BAD_NODES``).
+    """
+    crit = np.asarray(crit, dtype=float).reshape(-1, 3)
+    K = crit.shape[0] + 2
+    q0 = math.atan2(float(target[1]), float(target[0]))
+    c0, s0 = math.cos(q0), math.sin(q0)
+    xn = np.concatenate([[0.0, c0 * target[0] + s0 * target[1]], c0 * crit[:, 0] + s0 * crit[:, 1]])
+    zn = np.concatenate([[0.0, target[2] - shoulder_height], crit[:, 2] - shoulder_height])
+    return not _family(xn, zn, np.zeros(K + 1), np.zeros(K + 1), np.zeros((K, K + 1)))
+
+
 # --------------------------------------------------------------------- model
 def chain_lengths(arm: Arm) -> np.ndarray:
     """Link lengths (m) read from the Pinocchio model, after checking the structure the solver assumes.

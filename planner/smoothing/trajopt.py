@@ -147,7 +147,7 @@ from scipy.interpolate import PPoly
 
 from planner.cache import cache_dir
 from planner.ik.polynomial import fit_coefficients
-from planner.obstacles import link_clearances
+from planner.obstacles import capsule_parameters, link_clearances
 from planner.kinematics import SymbolicKinematics, chain_points_function
 from planner.paths import SemicirclePath
 from planner.smoothing.raw import check_inputs, reject_options
@@ -221,6 +221,7 @@ def symbolic_path_point(path, check_at: Sequence[float] = (0.0,)):
 
 
 def _capsules(obstacles) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """The obstacles' capsules, checked by :func:`planner.obstacles.capsule_parameters` (finite, within MAX_EXTENT)."""
     out = []
     for ob in obstacles:
         try:
@@ -228,6 +229,7 @@ def _capsules(obstacles) -> list[tuple[np.ndarray, np.ndarray, float]]:
         except NotImplementedError as e:
             raise ValueError(f"trajopt: obstacle {getattr(ob, 'name', ob)!r} has no capsule: {e}") from None
         out.append((np.asarray(A, float).reshape(3), np.asarray(B, float).reshape(3), float(r)))
+    capsule_parameters(out)
     return out
 
 
