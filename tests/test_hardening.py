@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -289,6 +291,68 @@ def test_same_words_in_library_and_cli(good_log, capsys):
     assert str(lib.value) in err
 
 
+ABSURD = [1e308, 1e200, 1e20, 1e-300, 5e-324, -0.0]
+
+
+@pytest.mark.parametrize("value", ABSURD)
+@pytest.mark.parametrize("name", ["total_length", "link_lengths", "shoulder_height", "link_radius", "link_mass_per_m",
+                                  "pitch_limit", "base_limit", "velocity_limit", "acceleration_limit", "jerk_limit",
+                                  "effort_margin", "triplet_spacing"])
+def test_absurd_arm_numbers_refused_by_the_builder(name, value):
+    if name == "shoulder_height" and value < 1.0:
+        pytest.skip("0 and tiny shoulder heights are valid")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # refused before any product overflows
+        with pytest.raises(InvalidSetting, match=rf"^{re.escape(name)} must be "):
+            robots.nlink_arm(4, **{name: value})
+
+
+def test_arm_lengths_and_triplets_refused_by_the_builder():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(InvalidSetting, match=r"link_lengths\[3\] must be <= 100 m"):
+            robots.nlink_arm(4, link_lengths=[0.5, 0.5, 0.5, 1e308])
+        with pytest.raises(InvalidSetting, match="reach .* must be <= 100 m"):
+            robots.nlink_arm(4, link_lengths=[60, 50, 1, 1])
+        with pytest.raises(InvalidSetting, match=r"link_lengths\[0\] must be >= 0.001 m"):
+            robots.nlink_arm(4, link_lengths=[1e-300, 1, 1, 1])
+        with pytest.raises(InvalidSetting, match=r"total_length must be >= 0.256 m .* for each of 256 links"):
+            robots.nlink_arm(256, total_length=0.1)  # refused before Pinocchio allocates anything
+        with pytest.raises(InvalidSetting, match="offset"):
+            robots.nlink_arm(2, triplets=[robots.SensorTripletFrame("x", 1, 1e308)])
+        with pytest.raises(InvalidSetting, match="spacing"):
+            robots.nlink_arm(2, triplets=[robots.SensorTripletFrame("x", 1, 0.1, spacing=5e-324)])
+    # the edges themselves build and solve
+    for length, target in ((robots.nlink.MAX_REACH, [60.0, 10.0, 5.0]), (4 * robots.nlink.MIN_LINK_LENGTH, [0.0025, 0.001, 0.3])):
+        arm = robots.nlink_arm(4, total_length=length)
+        assert PolynomialIK(arm).solve(np.array(target), np.zeros((0, 3))).success
+
+
+@pytest.mark.parametrize("length", ["1e308", "1e-300", "5e-324", "1e20"])
+def test_absurd_length_same_words_in_library_and_cli(length, capsys):
+    with pytest.raises(InvalidSetting) as lib:
+        robots.nlink_arm(4, total_length=float(length))
+    err = _assert_usage_error(["ik", "--length", length, "--target", "0.5", "0.2", "0"], capsys, "total_length")
+    assert err == f"planner: error: {lib.value}\n"
+
+
+@pytest.mark.parametrize("flags", [[], ["-W", "error"]])
+def test_cli_absurd_length_is_one_line_with_and_without_warnings_as_errors(flags):
+    """urdfdom's 'joint xml is not initialized correctly' and the overflow RuntimeWarning never show."""
+    out = subprocess.run([sys.executable, *flags, "-m", "planner.cli", "ik", "--length", "1e308", "--target", "0.5", "0.2", "0"],
+                         capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr == "planner: error: total_length must be <= 100 m (robots.nlink.MAX_REACH), got 1e+308 m\n"
+    assert out.stdout == ""
+
+
+def test_cli_valid_ik_leaks_no_warning():
+    out = subprocess.run([sys.executable, "-W", "error", "-m", "planner.cli", "ik", "--target", "0.5", "0.2", "0"],
+                         capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert out.returncode == 0 and out.stderr == "", out.stderr
+    assert "success: True" in out.stdout
+
+
 # -- 6. a limit on N ----------------------------------------------------------------------------------------------------
 def test_arm_size_limit():
     with pytest.raises(InvalidSetting, match="<= 256"):
@@ -371,6 +435,116 @@ def test_random_megabyte_then_good_frames(tmp_path, capsys, caplog):
     assert "readings=100 " in err and "good=100" in err
     warnings = [r for r in caplog.records if r.levelno >= logging.WARNING]
     assert 1 <= len(warnings) <= 20  # thousands of bad lines; a summary every 5 s
+
+
+# -- 8b. no CasADi "NaN detected" / "Inf detected" lines (printed from C++: captured at the fd level) ------------------
+def _no_casadi_warning(capfd):
+    out, err = capfd.readouterr()
+    for text in ("NaN detected", "Inf detected"):
+        assert text not in out + err, out + err
+
+
+NAN_TARGET = np.array([0.6, 0.2, 0.35])
+# interpolation nodes that coincide in X: CasADi's Newton rootfinder stepped to NaN on these (singular everywhere)
+COINCIDENT_NODES = {
+    "at the shoulder": [[0.0, 0.0, 0.3]],
+    "on the base axis above the shoulder": [[0.0, 0.0, 0.5]],
+    "at the target": [NAN_TARGET.tolist()],
+    "two at one point": [[0.3, 0.1, 0.32], [0.3, 0.1, 0.32]],
+    "one at the shoulder, one free": [[0.3, 0.1, 0.32], [0.0, 0.0, 0.3]],
+}
+
+
+@pytest.fixture(scope="module")
+def arm1m():
+    return robots.nlink_arm(4, total_length=1.0)
+
+
+@pytest.mark.parametrize("name", list(COINCIDENT_NODES))
+def test_newton_on_coincident_nodes_prints_no_nan(name, arm1m, capfd):
+    crit = np.array(COINCIDENT_NODES[name])
+    capfd.readouterr()
+    newton = PolynomialIK(arm1m, n_critical=len(crit), solver="newton").solve(NAN_TARGET, crit)
+    ipopt = PolynomialIK(arm1m, n_critical=len(crit), solver="ipopt").solve(NAN_TARGET, crit)
+    _no_casadi_warning(capfd)
+    assert "interpolation nodes coincide" in newton.message  # skipped, straight to IPOPT: same answer
+    assert newton.success == ipopt.success
+    if ipopt.success:
+        np.testing.assert_allclose(newton.q, ipopt.q, atol=1e-9)
+
+
+def test_cli_newton_critical_point_on_the_base_axis():
+    out = subprocess.run([sys.executable, "-W", "error", "-m", "planner.cli", "ik", "--solver", "newton",
+                          "--target", "0.6", "0.2", "0.35", "--critical", "0", "0", "0.3"],
+                         capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert out.returncode == 0 and out.stderr == "", out.stderr
+    assert "NaN detected" not in out.stdout and "success: True" in out.stdout
+
+
+def test_singular_clearance_inputs_print_no_nan(arm1m, capfd):
+    """A sweep over the clearance NLP's non-differentiable points (distance 0 of a link to a point or segment,
+    the shoulder, the base axis, the reach boundary): the smooth distance keeps every derivative finite."""
+    from planner.ik.polynomial import initial_guess
+    from planner.known import KnownGeometry
+    from planner.obstacles import Column
+    from planner.sensing.model import FAR_AWAY
+
+    chain = arm1m.chain_points(initial_guess(arm1m, NAN_TARGET))
+    edge = np.array([1.0, 0.0, 0.3])  # stretched: |target - shoulder| = reach
+    obs = PolynomialIK(arm1m, n_obstacles=1, clearance=0.02)
+    sph = PolynomialIK(arm1m, n_critical=1, n_spheres=2, known=KnownGeometry(), clearance=0.02)
+
+    def slots(c, r):
+        s = np.zeros((4, 2))
+        s[:3] = FAR_AWAY[:, None]
+        s[:3, 0], s[3, 0] = c, r
+        return s
+
+    capfd.readouterr()
+    for j, p in enumerate(chain):
+        obs.reset()
+        obs.solve(NAN_TARGET, obstacles=((p, p, 0.0),))  # a point obstacle on a joint
+        sph.reset()
+        sph.solve(NAN_TARGET, [[0.3, 0.1, 0.32]], spheres=slots(p, 0.0))
+    for j in range(len(chain) - 1):
+        obs.reset()
+        obs.solve(NAN_TARGET, obstacles=((chain[j], chain[j + 1], 0.01),))  # a capsule along a link
+    obs.reset()
+    obs.solve(NAN_TARGET, obstacles=(Column(0.0, 0.0, 0.01, 0.0, 1.0),))  # on the base axis, through the shoulder
+    obs.reset()
+    obs.solve(edge, obstacles=((FAR_AWAY, FAR_AWAY, 0.0),))
+    sph.reset()
+    sph.solve(edge, [[0.5, 0.0, 0.3]], spheres=slots(FAR_AWAY, 0.0))
+    _no_casadi_warning(capfd)
+
+
+def test_far_or_non_finite_obstacle_data_is_refused(arm1m, capfd):
+    """Squares of coordinates beyond ~1e154 m overflowed in the smooth distance: IPOPT got inf and NaN."""
+    from planner.known import KnownGeometry
+    from planner.obstacles import MAX_EXTENT, Column, Sphere
+    from planner.smoothing import trajopt
+
+    obs = PolynomialIK(arm1m, n_obstacles=1, clearance=0.02)
+    sph = PolynomialIK(arm1m, n_spheres=1, clearance=0.02)
+    capfd.readouterr()
+    bad = [Sphere((1e200, 0.0, 0.0), 0.05), Sphere((math.nan, 0.0, 0.0), 0.05), Sphere((0.5, 0.0, 0.0), math.inf),
+           Column(0.3, 0.1, 0.05, 0.6, 1e200), Sphere((0.5, 0.0, 0.0), -0.1)]
+    for ob in bad:
+        with pytest.raises(InvalidSetting, match=r"obstacle 0 \((sphere|column)\)"):
+            obs.solve(NAN_TARGET, obstacles=(ob,))
+        with pytest.raises(InvalidSetting, match="obstacle 0"):
+            trajopt._capsules([ob])
+    with pytest.raises(InvalidSetting, match="sensed spheres: .* within 1e\\+06 m"):
+        sph.solve(NAN_TARGET, spheres=np.array([[1e200], [0.0], [0.0], [0.0]]))
+    with pytest.raises(ValueError, match="MAX_EXTENT"):
+        KnownGeometry(mapped=(Sphere((1e200, 0.0, 0.0), 0.1),))
+    with pytest.raises(ValueError, match="base_top"):
+        KnownGeometry(base_top=math.inf)
+    with pytest.raises(ValueError, match="MAX_EXTENT"):
+        KnownGeometry(floor_z=-1e300)
+    _no_casadi_warning(capfd)
+    # the edge itself is accepted
+    assert obs.solve(NAN_TARGET, obstacles=(Sphere((MAX_EXTENT, 0.0, 0.0), 0.05),)).success
 
 
 # -- 9. experiment names ------------------------------------------------------------------------------------------------
