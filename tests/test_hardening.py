@@ -299,8 +299,11 @@ ABSURD = [1e308, 1e200, 1e20, 1e-300, 5e-324, -0.0]
                                   "pitch_limit", "base_limit", "velocity_limit", "acceleration_limit", "jerk_limit",
                                   "effort_margin", "triplet_spacing"])
 def test_absurd_arm_numbers_refused_by_the_builder(name, value):
-    if name == "shoulder_height" and value < 1.0:
-        pytest.skip("0 and tiny shoulder heights are valid")
+    if name == "shoulder_height" and value < 1.0:  # 0 and tiny shoulder heights are valid: the arm builds
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert robots.nlink_arm(4, shoulder_height=value).shoulder_height == value
+        return
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # refused before any product overflows
         with pytest.raises(InvalidSetting, match=rf"^{re.escape(name)} must be "):
