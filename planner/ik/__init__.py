@@ -2,6 +2,6 @@
 
 from planner.ik.polynomial import PolynomialIK, initial_guess
 from planner.ik.reference import ReferenceIK
-from planner.ik.result import IKError, IKResult
+from planner.ik.result import IKError, IKReason, IKResult
 
-__all__ = ["IKError", "IKResult", "PolynomialIK", "ReferenceIK", "initial_guess"]
+__all__ = ["IKError", "IKReason", "IKResult", "PolynomialIK", "ReferenceIK", "initial_guess"]

@@ -57,7 +57,7 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
-from planner.ik.result import (OFF_PLANE_TOLERANCE_REACHES, IKResult, check_solution, failure, reachability,
+from planner.ik.result import (OFF_PLANE_TOLERANCE_REACHES, IKReason, IKResult, check_solution, failure, reachability,
                                validate_inputs)
 from planner.ik.structured import StructuredNewton
 from planner.kinematics import SymbolicKinematics, chain_points_function
@@ -478,7 +478,8 @@ class PolynomialIK:
         if not solver_ok:
             violations = (f"solver: {status}",) + violations
         success = not violations
-        reason = "ok" if success else ("solver_failed" if not solver_ok else "constraint_violation")
+        reason = (IKReason.OK if success else
+                  IKReason.SOLVER_FAILED if not solver_ok else IKReason.CONSTRAINT_VIOLATION)
         message = f"{status}" if success else "; ".join(violations)
         return IKResult(
             q=q, coefficients=a, degree=self.degree, success=success, message=message, reason=reason,

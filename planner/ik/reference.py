@@ -30,7 +30,7 @@ import time
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
-from planner.ik.result import IKResult, check_solution, failure, reachability, validate_inputs
+from planner.ik.result import IKReason, IKResult, check_solution, failure, reachability, validate_inputs
 from planner.shape import PolynomialFamily, degree_for, to_plane
 from robots.arm import Arm
 
@@ -128,7 +128,7 @@ class ReferenceIK:
         try:
             family.interpolant()
         except (ValueError, np.linalg.LinAlgError) as exc:
-            return failure(arm, degree, "no_root", f"interpolation nodes are degenerate: {exc}",
+            return failure(arm, degree, IKReason.NO_ROOT, f"interpolation nodes are degenerate: {exc}",
                            solve_time=time.perf_counter() - t_start)
         self._evaluations = 0
         s0 = self._start_coefficient(family, qi)
@@ -136,7 +136,7 @@ class ReferenceIK:
             np.linspace(0, family.target[0], 17), family.null())))), 1e-12)
         roots = self._roots(family, s0, scale)
         if not roots:
-            return failure(arm, degree, "no_root",
+            return failure(arm, degree, IKReason.NO_ROOT,
                            "no free coefficient lands the tip on the target (root search found no bracket)",
                            solve_time=time.perf_counter() - t_start)
         candidates = []
@@ -155,7 +155,7 @@ class ReferenceIK:
         return IKResult(
             q=q, coefficients=poly.coefficients, degree=degree, success=success,
             message="root found" if success else "; ".join(violations),
-            reason="ok" if success else "constraint_violation",
+            reason=IKReason.OK if success else IKReason.CONSTRAINT_VIOLATION,
             ee_error=ee, shape_residual=shape_res, critical_residual=crit_res,
             solve_time=time.perf_counter() - t_start, iterations=self._evaluations, violations=violations,
         )

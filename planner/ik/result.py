@@ -28,8 +28,31 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.enums import StrEnum
 from planner.shape import ConfigurationPolynomial, out_of_plane, to_plane
 from robots.arm import Arm
+
+
+class IKReason(StrEnum):
+    """Why an IK answer is what it is (:attr:`IKResult.reason`); each member equals its string value."""
+
+    OK = "ok"
+    #: the target is farther from the shoulder than the chain's reach
+    OUT_OF_REACH = "out_of_reach"
+    #: the target is on the base axis: the arm plane is undefined
+    ABOVE_BASE = "above_base"
+    #: the target is closer to the base axis than the polynomial shape can follow
+    TOO_CLOSE_TO_BASE = "too_close_to_base"
+    #: the numerical solver did not converge
+    SOLVER_FAILED = "solver_failed"
+    #: the reference method found no root (degenerate interpolation nodes, no curve through them)
+    NO_ROOT = "no_root"
+    #: the solver converged but the independent check failed (``IKResult.violations`` says which)
+    CONSTRAINT_VIOLATION = "constraint_violation"
+    #: the planner found no safe start configuration (:class:`planner.scenario.PathPlanner`)
+    UNREACHABLE = "unreachable"
+    #: not solved: the planner froze the arm at this waypoint (:class:`planner.scenario.PathPlanner`)
+    FROZEN = "frozen"
 
 
 class IKError(RuntimeError):
@@ -50,9 +73,10 @@ class IKResult:
         degree: ``m``.
         success: every check of the module docstring holds.
         message: human-readable outcome.
-        reason: ``"ok"``, or the failure kind: ``"out_of_reach"``,
+        reason: an :class:`IKReason`: ``"ok"``, or the failure kind: ``"out_of_reach"``,
             ``"too_close_to_base"``, ``"above_base"``, ``"solver_failed"``,
-            ``"no_root"``, ``"constraint_violation"``.
+            ``"no_root"``, ``"constraint_violation"`` (the planner adds ``"unreachable"``
+            and ``"frozen"``). It equals its string value.
         ee_error: tip position error, m.
         shape_residual: max vertical distance of a joint origin/tip to the polynomial, m.
         critical_residual: max vertical distance of a critical point to the polynomial, m.
@@ -66,7 +90,7 @@ class IKResult:
     degree: int
     success: bool
     message: str
-    reason: str
+    reason: IKReason
     ee_error: float
     shape_residual: float
     critical_residual: float
@@ -84,13 +108,13 @@ class IKResult:
                    iterations: int) -> "IKResult":
         """A successful result, built without the frozen dataclass's per-field ``object.__setattr__``.
 
-        Equal to ``IKResult(..., success=True, reason="ok", violations=())``
+        Equal to ``IKResult(..., success=True, reason=IKReason.OK, violations=())``
         (the dataclass validates nothing); a control loop builds one per
         step, where the generated ``__init__`` costs a few microseconds.
         """
         r = object.__new__(cls)
-        r.__dict__.update(q=q, coefficients=coefficients, degree=degree, success=True, message=message, reason="ok",
-                          ee_error=ee_error, shape_residual=shape_residual, critical_residual=critical_residual,
+        r.__dict__.update(q=q, coefficients=coefficients, degree=degree, success=True, message=message,
+                          reason=IKReason.OK, ee_error=ee_error, shape_residual=shape_residual, critical_residual=critical_residual,
                           solve_time=solve_time, iterations=iterations, violations=())
         return r
 
@@ -100,9 +124,13 @@ class IKResult:
         return self
 
 
-def failure(arm: Arm, degree: int, reason: str, message: str, q: np.ndarray | None = None,
+def failure(arm: Arm, degree: int, reason: IKReason | str, message: str, q: np.ndarray | None = None,
             solve_time: float = 0.0) -> IKResult:
-    """An unsuccessful result that carries no configuration worth using."""
+    """An unsuccessful result that carries no configuration worth using.
+
+    ``reason``: an :class:`IKReason` or its value (ValueError for any other string).
+    """
+    reason = IKReason(reason)
     return IKResult(
         q=np.full(arm.nq, np.nan) if q is None else np.asarray(q, dtype=float),
         coefficients=np.full(degree + 1, np.nan),
@@ -179,7 +207,8 @@ def validate_inputs(arm: Arm, target, critical_points, q_init, n_critical: int |
     return t, c, qi
 
 
-def reachability(arm: Arm, target: np.ndarray, min_radius: float, reach: float | None = None) -> tuple[str, str] | None:
+def reachability(arm: Arm, target: np.ndarray, min_radius: float,
+                 reach: float | None = None) -> tuple[IKReason, str] | None:
     """``(reason, message)`` when the target cannot be reached by a polynomial shape, else None.
 
     * on the base axis (horizontal distance below 1e-9 m): the arm plane is undefined;
@@ -194,13 +223,13 @@ def reachability(arm: Arm, target: np.ndarray, min_radius: float, reach: float |
     dist = math.hypot(x, y, z - arm.shoulder_height)
     if rho < 1e-9:
         where = "above" if target[2] >= arm.shoulder_height else "below"
-        return "above_base", (f"target is straight {where} the base (horizontal distance {rho:.3g} m): "
+        return IKReason.ABOVE_BASE, (f"target is straight {where} the base (horizontal distance {rho:.3g} m): "
                               "the arm plane is undefined")
     reach = arm.reach if reach is None else reach
     if dist > reach * (1 + 1e-12):
-        return "out_of_reach", f"target is out of reach: {dist:.4f} m from the shoulder, reach {reach:.4f} m"
+        return IKReason.OUT_OF_REACH, f"target is out of reach: {dist:.4f} m from the shoulder, reach {reach:.4f} m"
     if rho < min_radius:
-        return "too_close_to_base", (f"target is too close to the base: horizontal distance {rho:.4f} m "
+        return IKReason.TOO_CLOSE_TO_BASE, (f"target is too close to the base: horizontal distance {rho:.4f} m "
                                      f"< minimum {min_radius:.4f} m")
     return None
 
