@@ -57,7 +57,9 @@ and knows only its readings and the known geometry.
    otherwise the arm freezes.
 6. *Status* per waypoint: ``ok`` (reached, every constraint the planner knows
    of holds), ``frozen`` (the arm holds its last safe configuration; finite)
-   or ``failed`` (no safe configuration yet: NaN). The reason is recorded.
+   or ``failed`` (no safe configuration yet: NaN), a :class:`WaypointStatus`. The reason is recorded: a
+   message for people, whose ``code`` (:class:`FreezeReason`) says which kind it is
+   (:attr:`PlannedPath.reason_codes`).
 """
 
 from __future__ import annotations
@@ -73,7 +75,8 @@ import robots
 from planner import regions as reg
 from planner.ik import PolynomialIK
 from planner.ik.polynomial import initial_guess
-from planner.ik.result import IKResult, failure
+from planner.enums import StrEnum
+from planner.ik.result import IKReason, IKResult, failure
 from planner.known import KnownGeometry
 from planner.obstacles import Column, Scene, Sphere
 from planner.paths import SemicirclePath
@@ -87,7 +90,67 @@ from planner.tracking import IKSummary
 from robots.arm import Arm
 
 MODES = ("free", "paper", "clearance", "relaxed")
-STATUSES = ("ok", "frozen", "failed")
+
+
+class WaypointStatus(StrEnum):
+    """What became of a waypoint (module docstring, step 6); each member equals its string value."""
+
+    #: reached, every constraint the planner knows of holds
+    OK = "ok"
+    #: the arm holds its last safe configuration
+    FROZEN = "frozen"
+    #: no safe configuration yet (the configuration is NaN)
+    FAILED = "failed"
+
+
+STATUSES = tuple(WaypointStatus)
+
+
+class FreezeReason(StrEnum):
+    """Why a waypoint is not ``ok``: the kind of :attr:`PlannedPath.reasons` (``""`` when it is ``ok``)."""
+
+    NONE = ""
+    #: a saturated triplet closer than ``danger_distance`` (a large surface facing it)
+    DANGER = "danger"
+    #: the IK of the free or paper curve failed (``free``/``paper`` modes)
+    IK_FAILED = "ik_failed"
+    #: the paper curve crosses the known geometry, floor or base (``paper`` mode)
+    CROSSES_KNOWN_GEOMETRY = "crosses_known_geometry"
+    #: frozen, between two retries of the reconfiguration search (:attr:`PathPlanner.RETRY_EVERY`)
+    WAITING_TO_RETRY = "waiting_to_retry"
+    #: no IK answer keeps the margin from the sensed model and the known geometry
+    NO_SAFE_IK = "no_safe_ik"
+    #: safe answers exist, but no reconfiguration to any of them keeps ``transit_margin`` on the way
+    NO_CLEAR_RECONFIGURATION = "no_clear_reconfiguration"
+    #: no safe start configuration (status ``failed``)
+    NO_SAFE_START = "no_safe_start"
+
+
+class Reason(str):
+    """A reason message (a plain ``str``, for people) that carries its :class:`FreezeReason` as ``code``."""
+
+    code: FreezeReason
+
+    def __new__(cls, code: FreezeReason | str, message: str) -> Reason:
+        self = super().__new__(cls, message)
+        self.code = FreezeReason(code)
+        return self
+
+    def __reduce__(self):
+        return (Reason, (self.code, str(self)))
+
+    def __repr__(self) -> str:
+        return f"Reason({self.code.name}, {str(self)!r})"
+
+
+def reason_code(reason: str) -> FreezeReason:
+    """The :class:`FreezeReason` of a reason message (``NONE`` for ``""``; a :class:`Reason` carries its own)."""
+    code = getattr(reason, "code", None)
+    if code is not None:
+        return code
+    if not reason:
+        return FreezeReason.NONE
+    raise ValueError(f"no reason code for the plain string {reason!r}")
 
 #: nominal execution speed of the comparison and of the continuity bound: s per degree of base angle
 SECONDS_PER_DEGREE = 0.05
@@ -281,8 +344,9 @@ class PlannedPath(IKSummary):
         s: base angles of the waypoints, (M,), rad.
         targets: end-effector targets, (M, 3), m.
         q: configurations, (M, nq), rad: the reached one (``ok``), the held one (``frozen``), NaN (``failed``).
-        status: ``ok`` / ``frozen`` / ``failed`` per waypoint.
-        reasons: why a waypoint is not ``ok`` ("" when it is).
+        status: ``ok`` / ``frozen`` / ``failed`` per waypoint (:class:`WaypointStatus`).
+        reasons: why a waypoint is not ``ok`` ("" when it is): :class:`Reason` messages, whose kinds are
+            :attr:`reason_codes`.
         n_critical: active critical points per waypoint, (M,).
         degrees: polynomial degree per waypoint, (M,).
         critical_points: per waypoint, the (k, 3) world critical points used, m.
@@ -303,7 +367,7 @@ class PlannedPath(IKSummary):
     s: np.ndarray
     targets: np.ndarray
     q: np.ndarray
-    status: tuple[str, ...]
+    status: tuple[WaypointStatus, ...]
     reasons: tuple[str, ...]
     n_critical: np.ndarray
     degrees: np.ndarray
@@ -321,11 +385,16 @@ class PlannedPath(IKSummary):
     @property
     def success(self) -> np.ndarray:
         """Waypoints reached with every known constraint held (status ``ok``)."""
-        return np.array([s == "ok" for s in self.status])
+        return np.array([s == WaypointStatus.OK for s in self.status])
 
     @property
     def frozen(self) -> np.ndarray:
-        return np.array([s == "frozen" for s in self.status])
+        return np.array([s == WaypointStatus.FROZEN for s in self.status])
+
+    @property
+    def reason_codes(self) -> tuple[FreezeReason, ...]:
+        """The kind of every waypoint's reason (:class:`FreezeReason`; ``NONE`` for an ``ok`` waypoint)."""
+        return tuple(reason_code(r) for r in self.reasons)
 
     @property
     def completed_fraction(self) -> float:
@@ -534,8 +603,9 @@ class PathPlanner:
             if q_prev is None:
                 r0 = self._start(target)
                 if r0 is None:
-                    self._record(rec, failure(arm, 2, "unreachable", "no safe start configuration"),
-                                 np.full(arm.nq, np.nan), "failed", "no safe start configuration", 0, 2,
+                    why = Reason(FreezeReason.NO_SAFE_START, "no safe start configuration")
+                    self._record(rec, failure(arm, 2, IKReason.UNREACHABLE, why),
+                                 np.full(arm.nq, np.nan), WaypointStatus.FAILED, why, 0, 2,
                                  np.zeros((0, 3)), (), 0, 0, len(model), np.nan)
                     continue
                 q_prev = r0.q
@@ -545,7 +615,8 @@ class PathPlanner:
             if mode != "free":
                 per = pipeline.sense_arm(arm, q_prev, sense(q_prev), approach_sign=sign, may_create=may_create)
                 active = list(per.active)
-                n_sat, n_part, freeze_reason = per.n_saturated, per.n_partial, per.danger
+                n_sat, n_part = per.n_saturated, per.n_partial
+                freeze_reason = Reason(FreezeReason.DANGER, per.danger) if per.danger else ""
             k = len(active)
             crit = np.array([a.critical_world for a in active]).reshape(k, 3)
             r = None
@@ -553,8 +624,8 @@ class PathPlanner:
             if not freeze_reason:
                 r, reconfig, freeze_reason = self.solve_waypoint(target, crit, q_prev, k_prev, model, max_step)
             if freeze_reason:
-                res = r if r is not None else failure(arm, 2 + k, "frozen", freeze_reason)
-                self._record(rec, res, q_prev.copy(), "frozen", freeze_reason, k, res.degree, crit,
+                res = r if r is not None else failure(arm, 2 + k, IKReason.FROZEN, freeze_reason)
+                self._record(rec, res, q_prev.copy(), WaypointStatus.FROZEN, freeze_reason, k, res.degree, crit,
                              tuple(a.obstacle for a in active), n_sat, n_part, len(model),
                              model.clearance(self._chain(q_prev), arm.link_radius))
                 k_prev = k
@@ -563,7 +634,7 @@ class PathPlanner:
             if step > max_step * (1 + 1e-6) + 1e-9:
                 jumps.append(Jump(len(rec["q"]), step, k != k_prev, reconfig is not None,
                                   np.nan if reconfig is None else reconfig))
-            self._record(rec, r, r.q.copy(), "ok", "", k, r.degree, crit, tuple(a.obstacle for a in active),
+            self._record(rec, r, r.q.copy(), WaypointStatus.OK, "", k, r.degree, crit, tuple(a.obstacle for a in active),
                          n_sat, n_part, len(model), model.clearance(self._chain(r.q), arm.link_radius))
             q_prev = r.q
             k_prev = k
@@ -589,7 +660,8 @@ class PathPlanner:
             max_step: the continuity bound, rad.
 
         Returns:
-            ``(result, swept clearance of a reconfiguration or None, freeze reason or "")``.
+            ``(result, swept clearance of a reconfiguration or None, freeze reason or "")``; a freeze reason
+            is a :class:`Reason` (its ``code`` a :class:`FreezeReason`).
         """
         arm, mode = self.arm, self.mode
         k = len(crit)
@@ -606,9 +678,10 @@ class PathPlanner:
             rn = solver.solve(target, (), q_init=initial_guess(arm, target))
             r = rn if rn.success else r
         if not r.success:
-            freeze_reason = f"IK failed: {r.message}"
+            freeze_reason = Reason(FreezeReason.IK_FAILED, f"IK failed: {r.message}")
         elif mode == "paper" and not self._known_ok(r.q, 0.0):
-            freeze_reason = "the paper curve crosses the known geometry (floor or base)"
+            freeze_reason = Reason(FreezeReason.CROSSES_KNOWN_GEOMETRY,
+                                   "the paper curve crosses the known geometry (floor or base)")
         return r, None, freeze_reason
 
     #: while frozen, the reconfiguration search is retried every this many waypoints
@@ -639,7 +712,7 @@ class PathPlanner:
         # expensive part of a step; in between the arm holds)
         if self._frozen_for and self._frozen_for % self.RETRY_EVERY:
             self._frozen_for += 1
-            return None, None, "frozen: waiting to retry the IK"
+            return None, None, Reason(FreezeReason.WAITING_TO_RETRY, "frozen: waiting to retry the IK")
         r = self._clearance_solve(target, crit, q_prev, model, box)
         if r is not None:
             self._frozen_for = 0
@@ -657,8 +730,10 @@ class PathPlanner:
                 return r, sw, ""
             best_sw = max(best_sw, sw)
         if not found:
-            return None, None, "no IK keeps the margin from the sensed model and the known geometry"
-        return None, None, f"no reconfiguration of the {found} found is clear (best {best_sw:.3f} m)"
+            return None, None, Reason(FreezeReason.NO_SAFE_IK,
+                                      "no IK keeps the margin from the sensed model and the known geometry")
+        return None, None, Reason(FreezeReason.NO_CLEAR_RECONFIGURATION,
+                                  f"no reconfiguration of the {found} found is clear (best {best_sw:.3f} m)")
 
     @staticmethod
     def _record(rec, res, q, status, reason, k, deg, crit, own, sat, part, msize, sclear):
