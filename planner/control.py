@@ -65,6 +65,7 @@ from dataclasses import dataclass
 import numpy as np
 import ruckig
 
+from planner.enums import StrEnum
 from planner.known import KnownGeometry
 from planner.scenario import PathPlanner, PlannerSettings, SolverCache
 from planner.sensing.echo import EchoSensorModel
@@ -73,7 +74,29 @@ from planner.sensing.readings import TripletReading
 from planner.sim import FirmwareTiming
 from robots.arm import Arm
 
-STATUSES = ("moving", "avoiding", "freezing", "frozen", "resuming", "done")
+
+
+class ControlStatus(StrEnum):
+    """The controller's state in a :class:`Command` (module docstring); each member equals its string value."""
+
+    #: following the path, nothing sensed near
+    MOVING = "moving"
+    #: following the path (or evading) with critical points or sensed spheres near
+    AVOIDING = "avoiding"
+    #: braking to a stop within the limits
+    FREEZING = "freezing"
+    #: holding, at rest
+    FROZEN = "frozen"
+    #: hazard-free again, the path ramping back up
+    RESUMING = "resuming"
+    #: at the end of the path, at rest
+    DONE = "done"
+
+
+STATUSES = tuple(ControlStatus)
+_HOLDING = (ControlStatus.FREEZING, ControlStatus.FROZEN)
+_FOLLOWING = (ControlStatus.MOVING, ControlStatus.AVOIDING)
+_ON_PATH = _FOLLOWING + (ControlStatus.RESUMING,)
 
 
 @dataclass(frozen=True)
@@ -189,7 +212,7 @@ class Command:
     q: np.ndarray
     dq: np.ndarray
     ddq: np.ndarray
-    status: str
+    status: ControlStatus
     s: float
     reason: str = ""
     n_critical: int = 0
@@ -257,7 +280,7 @@ class Controller:
     def reset(self) -> None:
         """Back to the start of the path, nothing sensed."""
         self.s = float(self.path.start)
-        self.status = "moving"
+        self.status = ControlStatus.MOVING
         self.reason = ""
         self._state: _State | None = None
         self._traj: ruckig.Trajectory | None = None
@@ -479,32 +502,32 @@ class Controller:
         if hazard:
             self.reason = hazard
             self._clear_since = None
-            if self.status not in ("freezing", "frozen"):
+            if self.status not in _HOLDING:
                 self._freeze(t, st)
         else:
             if self._clear_since is None:
                 self._clear_since = float(t)
-            if self.status in ("freezing", "frozen"):
-                self.status, self._resume_t, self.reason = "resuming", float(t), ""
+            if self.status in _HOLDING:
+                self.status, self._resume_t, self.reason = ControlStatus.RESUMING, float(t), ""
         # the path parameter
-        if self.status in ("moving", "avoiding", "resuming") and not at_end and self._goal is not None and \
+        if self.status in _ON_PATH and not at_end and self._goal is not None and \
                 t >= self._hold_until:
             e = float(np.max(np.abs(self._goal - st.q)))
             alpha = min(1.0, max(0.0, (c.stop_error - e) / (c.stop_error - c.slow_error)))
-            if self.status == "resuming":
+            if self.status == ControlStatus.RESUMING:
                 ramp = (t - self._resume_t - c.resume_after) / c.resume_ramp
                 alpha *= min(1.0, max(0.0, ramp))
                 if ramp >= 1.0:
-                    self.status = "avoiding" if len(self._active) else "moving"
+                    self.status = ControlStatus.AVOIDING if len(self._active) else ControlStatus.MOVING
             self.s += self.direction * alpha * self.rate * c.period
             if (self.s - end) * self.direction > 0:
                 self.s = end
         nxt = self._sample(t + c.period)
-        if self.status == "freezing" and self._at_rest(nxt):
-            self.status = "frozen"
-        if at_end and self._goal is not None and self.status in ("moving", "avoiding") and \
+        if self.status == ControlStatus.FREEZING and self._at_rest(nxt):
+            self.status = ControlStatus.FROZEN
+        if at_end and self._goal is not None and self.status in _FOLLOWING and \
                 float(np.max(np.abs(self._goal - nxt.q))) <= c.done_error and self._at_rest(nxt):
-            self.status = "done"
+            self.status = ControlStatus.DONE
         sc = self.model.clearance(arm.chain_points(nxt.q), arm.link_radius) if self.model is not None else math.inf
         return Command(float(t + c.period), nxt.q, nxt.dq, nxt.ddq, self.status, self.s, self.reason,
                        len(self._active), sc, 0 if self.model is None else len(self.model),
@@ -512,19 +535,19 @@ class Controller:
 
     def _freeze(self, t: float, st: _State) -> None:
         self._traj, self._traj_t0 = self._brake(st), float(t)
-        self.status = "frozen" if self._at_rest(st) else "freezing"
+        self.status = ControlStatus.FROZEN if self._at_rest(st) else ControlStatus.FREEZING
         self._goal = st.q.copy() if self._goal is None else self._goal
 
     def _replan(self, t: float, st: _State, at_end: bool) -> str:
         """IK at the current path parameter and a checked Ruckig trajectory to it; the hazard or ""."""
         c, arm = self.control, self.arm
         target = np.asarray(self.path.point(self.s), float)
-        frozen = self.status in ("freezing", "frozen")
+        frozen = self.status in _HOLDING
         # continuity reference: the previous IK target while moving; the held pose while frozen
         q_ref = st.q if (self._goal is None or frozen) else self._goal
         model = self.model if self.model is not None else _EMPTY_MODEL
         crit = self._active if self.mode != "free" else np.zeros((0, 3))
-        if self._goal is None and self.status == "moving":
+        if self._goal is None and self.status == ControlStatus.MOVING:
             # the first target: a safe start configuration (the move there is checked like any transition)
             r = self.planner._start(target)
             why = "" if r is not None else "no safe start configuration"
@@ -558,10 +581,10 @@ class Controller:
         self._traj, self._traj_t0, self._goal = traj, float(t), q_new
         self._k_prev = len(crit)
         self.reason = ""
-        if self.status in ("moving", "avoiding"):
-            self.status = "avoiding" if len(crit) or (self.model is not None and
-                                                       self.model.clearance(arm.chain_points(q_new), arm.link_radius)
-                                                       < self.settings.model_range) else "moving"
+        if self.status in _FOLLOWING:
+            near = len(crit) or (self.model is not None and self.model.clearance(
+                arm.chain_points(q_new), arm.link_radius) < self.settings.model_range)
+            self.status = ControlStatus.AVOIDING if near else ControlStatus.MOVING
         return ""
 
 
@@ -607,7 +630,7 @@ class Controller:
         # the path holds while evading, and for resume_after after the last evasive move
         self._hold_until = float(t) + max(self.control.ik_period, self.control.resume_after)
         self._evading_until = float(t) + self.control.ik_period - 1e-9
-        self.status = "avoiding"
+        self.status = ControlStatus.AVOIDING
         self.reason = f"evading: {'sensed' if binding == 0 else 'known-geometry'} clearance {c0:.3f} m"
         return True
 
@@ -723,5 +746,5 @@ def reaction_budget(controller: Controller, n_samples: int = 61) -> ReactionBudg
                           reaction, arm_speed, stop_s, float(np.sum(theta * lever)))
 
 
-__all__ = ["STATUSES", "Command", "ControlLimits", "ControlSettings", "Controller", "ReactionBudget",
+__all__ = ["STATUSES", "Command", "ControlLimits", "ControlSettings", "ControlStatus", "Controller", "ReactionBudget",
            "reaction_budget"]
