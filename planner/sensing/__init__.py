@@ -24,6 +24,7 @@ from planner.sensing.readings import TripletObservation, TripletReading, Triplet
 from planner.sensing.trilateration import (
     TrilaterationError,
     is_saturated,
+    TrilaterationReason,
     medians,
     ranges_to_point,
     sensor_positions,
@@ -40,6 +41,7 @@ __all__ = [
     "TrilaterationError",
     "TripletMeasurement",
     "TripletObservation",
+    "TrilaterationReason",
     "TripletReading",
     "TripletStatus",
     "crc8",

@@ -45,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.enums import StrEnum
 from planner.validation import non_negative_real, positive_real
 
 #: HC-SR04 span, m (datasheet: 2 cm to 4 m).
@@ -55,20 +56,31 @@ DEFAULT_SPAN: tuple[float, float] = (0.02, 4.0)
 _REL_TOL = 1e-12
 
 
+class TrilaterationReason(StrEnum):
+    """Why three ranges were rejected (:attr:`TrilaterationError.reason`); each member equals its string value."""
+
+    NON_FINITE = "non-finite"
+    OUT_OF_SPAN = "out-of-span"
+    BAD_SPACING = "bad-spacing"
+    TRIANGLE_INEQUALITY = "triangle-inequality"
+    NEGATIVE_RADICAND = "negative-radicand"
+
+
 class TrilaterationError(ValueError):
     """The three ranges do not describe a point in front of the triplet.
 
     Attributes:
-        reason: a short machine-readable code, one of ``"non-finite"``,
+        reason: a :class:`TrilaterationReason`, one of ``"non-finite"``,
             ``"out-of-span"``, ``"bad-spacing"``, ``"triangle-inequality"``,
             ``"negative-radicand"``.
     """
 
-    REASONS = ("non-finite", "out-of-span", "bad-spacing", "triangle-inequality", "negative-radicand")
+    REASONS = tuple(TrilaterationReason)
 
-    def __init__(self, reason: str, message: str) -> None:
+    def __init__(self, reason: TrilaterationReason | str, message: str) -> None:
         if reason not in self.REASONS:
             raise ValueError(f"unknown TrilaterationError reason {reason!r}")
+        reason = TrilaterationReason(reason)
         super().__init__(f"{reason}: {message}")
         self.reason = reason
 
