@@ -69,7 +69,7 @@ LIBRARY = sorted(p for top in ("planner", "robots") for p in (REPO / top).rglob(
 SIDE_EFFECTS = re.compile(r"^\s*(matplotlib\.use\(|logging\.getLogger\([^)]+\)\.(setLevel|disabled)|"
                           r"logging\.(basicConfig|disable)\(|warnings\.(filterwarnings|simplefilter)\()", re.M)
 #: known offenders, owned by another branch: strict xfail, so fixing them makes this list fail until updated
-KNOWN = {"planner/smoothing/toppra.py"}
+KNOWN: set[str] = set()
 
 
 @pytest.mark.parametrize("path", LIBRARY, ids=[str(p.relative_to(REPO)) for p in LIBRARY])
@@ -106,3 +106,21 @@ def test_view_serves_the_replay_on_localhost(tmp_path):
         proc.wait(timeout=30)
         proc.stdout.close()
         proc.stderr.close()
+
+
+def test_toppra_is_quiet_only_during_a_solve():
+    import logging
+
+    from planner.smoothing.toppra import quiet_toppra
+
+    lg = logging.getLogger("toppra")
+    assert lg.level == logging.NOTSET  # importing the smoothers left toppra's logger alone
+    with quiet_toppra():
+        assert lg.level == logging.ERROR
+    assert lg.level == logging.NOTSET
+    lg.setLevel(logging.INFO)  # an application that wants toppra's messages keeps them
+    try:
+        with quiet_toppra():
+            assert lg.level == logging.INFO
+    finally:
+        lg.setLevel(logging.NOTSET)

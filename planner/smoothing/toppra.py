@@ -27,6 +27,7 @@ as many gridpoints, up to ``max_attempts`` times (then RuntimeError).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 
@@ -40,10 +41,29 @@ from planner.smoothing.raw import check_inputs, reject_options
 from planner.trajectory import Trajectory, Waypoints
 from robots.arm import JointLimits
 
-logging.getLogger("toppra").setLevel(logging.ERROR)
-
 #: relative tolerance of the sample check
 LIMIT_RTOL = 1e-9
+
+
+@contextlib.contextmanager
+def quiet_toppra(level: int = logging.ERROR):
+    """Within the block, toppra logs only at ``level`` and above, unless the application set the level of
+    the ``toppra`` logger itself; the level is restored on exit.
+
+    toppra warns about every numerical hiccup of a solve (an uncontrollable grid point, a retried forward
+    pass) that :func:`smooth` handles itself (it re-solves, or raises with toppra's return code). Nothing is
+    changed at import: an application that wants toppra's messages sets ``logging.getLogger("toppra")``'s
+    level, and this leaves it alone.
+    """
+    logger = logging.getLogger("toppra")
+    if logger.level != logging.NOTSET:
+        yield
+        return
+    logger.setLevel(level)
+    try:
+        yield
+    finally:
+        logger.setLevel(logging.NOTSET)
 
 
 def path_parameter(q: np.ndarray, vmax: np.ndarray) -> np.ndarray:
@@ -109,8 +129,9 @@ def smooth(
             toppra.constraint.JointVelocityConstraint(np.column_stack([-factor * vmax, factor * vmax])),
             toppra.constraint.JointAccelerationConstraint(np.column_stack([-factor * amax, factor * amax])),
         ]
-        instance = toppra.algorithm.TOPPRA(constraints, path, gridpoints=grid, parametrizer="ParametrizeSpline")
-        out = instance.compute_trajectory(0.0, 0.0)
+        with quiet_toppra():
+            instance = toppra.algorithm.TOPPRA(constraints, path, gridpoints=grid, parametrizer="ParametrizeSpline")
+            out = instance.compute_trajectory(0.0, 0.0)
         if out is None:
             raise RuntimeError(f"toppra: parameterisation failed ({instance.problem_data.return_code})")
         pp = out.cspl
