@@ -296,7 +296,7 @@ def ee_paths(comp: ScenarioComparison):
     pts = s.path.point(np.linspace(s.path.start, s.path.stop, 400))
     top.plot(pts[:, 0], pts[:, 1], "k:", lw=1.2, label="task path")
     for ob in s.obstacles:
-        ob.draw_top(top)
+        plotting.draw_top(ob, top)
     for name, run in comp.runs.items():
         if not run.ok:
             continue

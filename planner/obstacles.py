@@ -1,14 +1,25 @@
 """Obstacles, scenes and exact arm-obstacle distances (coal).
 
-Every obstacle gives
+Every obstacle is an :class:`Obstacle` (the protocol a new shape implements):
 
 * ``coal_geometry()``: a coal shape and its world placement (``pin.SE3``),
-  for exact distances and for the echo-sensor model;
+  for exact distances (:class:`Scene`, the scorer :mod:`planner.evaluation`),
+  for the echo-sensor model (:func:`planner.sensing.echo.nearest_in_cone`,
+  which accepts the primitives of
+  :data:`planner.sensing.echo.SUPPORTED_GEOMETRIES`) and for the 3D replay
+  (:mod:`planner.viz`);
 * ``capsule()``: a capsule ``(A, B, radius)`` (segment end points in m,
   radius in m) that *contains* the obstacle, for the smooth clearance
   constraints of :class:`planner.ik.PolynomialIK` (the NLP needs a
-  differentiable distance; the reported clearance is always coal's exact one);
-* ``draw_top(ax)`` / ``draw_side(ax, q0, shoulder_height)`` for figures.
+  differentiable distance; the reported clearance is always coal's exact one)
+  and the simulator's pre-filter (:func:`planner.sim.bounding_sphere`);
+  ``NotImplementedError`` for an unbounded obstacle (a wall);
+* ``name``: a label for figures and the replay.
+
+Figures draw obstacles with :func:`planner.plotting.draw_top` and
+:func:`planner.plotting.draw_side` (one drawing per class, registered there);
+the obstacle classes hold no drawing code. A moving obstacle is a
+:class:`MovingObstacle` (``at(t)``, ``max_speed``; :class:`planner.sim.World`).
 
 :func:`link_clearances` is the smooth clearance the NLPs bound (IK and
 trajectory optimisation): for sample points ``p`` on every link segment and
@@ -25,15 +36,69 @@ penetrating) between the arm's collision capsules and every obstacle.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import casadi as ca
 import coal
 import numpy as np
 import pinocchio as pin
 
+from planner.sensing.echo import HasCoalGeometry
 from robots.arm import Arm
+
+
+@runtime_checkable
+class Obstacle(HasCoalGeometry, Protocol):
+    """What the planner needs from an obstacle shape (module docstring).
+
+    * ``coal_geometry() -> (coal.CollisionGeometry, pin.SE3)``: the shape in its own frame and the frame's
+      world placement. The scorer takes any coal geometry; the echo model one of
+      :data:`planner.sensing.echo.SUPPORTED_GEOMETRIES` (sphere, cylinder, box, capsule, half-space).
+    * ``capsule() -> (A, B, r)``: a capsule containing the shape (m), or ``NotImplementedError`` when it
+      is unbounded.
+    * ``name``: a label.
+
+    Figures draw a registered class with its own drawing and any other from its capsule
+    (:func:`planner.plotting.draw_top`).
+    """
+
+    name: str
+
+    def capsule(self) -> tuple[np.ndarray, np.ndarray, float]: ...
+
+
+@runtime_checkable
+class MovingObstacle(Protocol):
+    """An obstacle in time (:class:`planner.sim.World`): where it is at ``t`` (s; None when absent) and the
+    fastest speed of any of its points, m/s."""
+
+    @property
+    def max_speed(self) -> float: ...
+
+    def at(self, t: float) -> Obstacle | None: ...
+
+
+class _DrawnByPlotting:
+    """The former drawing methods, kept for callers of the old API: :mod:`planner.plotting` draws now."""
+
+    def draw_top(self, ax):
+        """Deprecated: :func:`planner.plotting.draw_top`."""
+        warnings.warn("Obstacle.draw_top(ax) is deprecated: use planner.plotting.draw_top(obstacle, ax)",
+                      DeprecationWarning, stacklevel=2)
+        from planner import plotting
+
+        plotting.draw_top(self, ax)
+
+    def draw_side(self, ax, q0: float, shoulder_height: float):
+        """Deprecated: :func:`planner.plotting.draw_side`."""
+        warnings.warn("Obstacle.draw_side(ax, ...) is deprecated: use planner.plotting.draw_side(obstacle, ax, ...)",
+                      DeprecationWarning, stacklevel=2)
+        from planner import plotting
+
+        plotting.draw_side(self, ax, q0, shoulder_height)
 
 
 def capsule_parameters(obstacles: Sequence) -> np.ndarray:
@@ -90,7 +155,7 @@ def _se3(translation, rotation=None) -> pin.SE3:
 
 
 @dataclass(frozen=True)
-class Sphere:
+class Sphere(_DrawnByPlotting):
     center: tuple[float, float, float]
     radius: float
     name: str = "sphere"
@@ -102,24 +167,9 @@ class Sphere:
         c = np.asarray(self.center, float)
         return c, c, float(self.radius)
 
-    def draw_top(self, ax):
-        import matplotlib.pyplot as plt
-
-        ax.add_patch(plt.Circle(self.center[:2], self.radius, color="k", alpha=0.8))
-
-    def draw_side(self, ax, q0: float, shoulder_height: float):
-        import matplotlib.pyplot as plt
-
-        c = np.asarray(self.center, float)
-        off = -np.sin(q0) * c[0] + np.cos(q0) * c[1]
-        if abs(off) < self.radius:
-            r = np.sqrt(self.radius**2 - off**2)
-            X = np.cos(q0) * c[0] + np.sin(q0) * c[1]
-            ax.add_patch(plt.Circle((X, c[2]), r, color="k", alpha=0.6))
-
 
 @dataclass(frozen=True)
-class Column:
+class Column(_DrawnByPlotting):
     """A vertical cylinder hanging from a ceiling: axis at ``(x, y)``, from ``bottom_z`` up to ``top_z`` (m)."""
 
     x: float
@@ -146,24 +196,9 @@ class Column:
     def azimuth(self) -> float:
         return float(np.arctan2(self.y, self.x))
 
-    def draw_top(self, ax):
-        import matplotlib.pyplot as plt
-
-        ax.add_patch(plt.Circle((self.x, self.y), self.radius, color="k", alpha=0.85))
-
-    def draw_side(self, ax, q0: float, shoulder_height: float):
-        import matplotlib.pyplot as plt
-
-        off = -np.sin(q0) * self.x + np.cos(q0) * self.y
-        if abs(off) < self.radius:  # the arm plane cuts the column
-            w = np.sqrt(self.radius**2 - off**2)
-            X = np.cos(q0) * self.x + np.sin(q0) * self.y
-            ax.add_patch(plt.Rectangle((X - w, self.bottom_z), 2 * w, self.top_z - self.bottom_z,
-                                       color="k", alpha=0.6))
-
 
 @dataclass(frozen=True)
-class Box:
+class Box(_DrawnByPlotting):
     """Axis-aligned box: ``center`` and ``half_extents`` in m."""
 
     center: tuple[float, float, float]
@@ -183,18 +218,9 @@ class Box:
         e[ax] = h[ax]
         return c - e, c + e, float(np.linalg.norm(other))
 
-    def draw_top(self, ax):
-        import matplotlib.pyplot as plt
-
-        c, h = np.asarray(self.center), np.asarray(self.half_extents)
-        ax.add_patch(plt.Rectangle(c[:2] - h[:2], 2 * h[0], 2 * h[1], color="k", alpha=0.7))
-
-    def draw_side(self, ax, q0, shoulder_height):
-        pass
-
 
 @dataclass(frozen=True)
-class Capsule:
+class Capsule(_DrawnByPlotting):
     """A capsule of any orientation: the points within ``radius`` (m) of the segment ``a``-``b`` (m)."""
 
     a: tuple[float, float, float]
@@ -228,16 +254,9 @@ class Capsule:
     def capsule(self):
         return np.asarray(self.a, float), np.asarray(self.b, float), float(self.radius)
 
-    def draw_top(self, ax):
-        a, b = np.asarray(self.a, float), np.asarray(self.b, float)
-        ax.plot([a[0], b[0]], [a[1], b[1]], "k-", lw=max(1.0, 200 * self.radius), alpha=0.8, solid_capstyle="round")
-
-    def draw_side(self, ax, q0, shoulder_height):
-        pass
-
 
 @dataclass(frozen=True)
-class Wall:
+class Wall(_DrawnByPlotting):
     """The half-space ``{w : n . (w - point) <= 0}`` (``normal`` points out of the wall, into free space)."""
 
     point: tuple[float, float, float]
@@ -252,15 +271,6 @@ class Wall:
 
     def capsule(self):
         raise NotImplementedError("a wall has no bounding capsule: saturated sensors freeze the arm instead")
-
-    def draw_top(self, ax):
-        p, n = np.asarray(self.point, float), np.asarray(self.normal, float)
-        t = np.array([-n[1], n[0]]) / max(np.hypot(n[0], n[1]), 1e-12)
-        seg = np.array([p[:2] - 2 * t, p[:2] + 2 * t])
-        ax.plot(seg[:, 0], seg[:, 1], "k-", lw=3)
-
-    def draw_side(self, ax, q0, shoulder_height):
-        pass
 
 
 @dataclass

@@ -6,14 +6,19 @@ where there is no display, and ``MPLBACKEND=Agg`` forces it.
 
 from __future__ import annotations
 
+import functools
+import logging
 from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 
+from planner.obstacles import Box, Capsule, Column, Sphere, Wall
 from planner.shape import ConfigurationPolynomial, to_plane
 from robots.arm import Arm
+
+log = logging.getLogger(__name__)
 
 
 def save(fig, path: Path) -> Path:
@@ -54,13 +59,13 @@ def arm_views(arm: Arm, configurations: Sequence[np.ndarray], *, path_points: np
     if path_points is not None:
         top.plot(path_points[:, 0], path_points[:, 1], "k:", lw=1, label="task path")
     for ob in obstacles:
-        ob.draw_top(top)
+        draw_top(ob, top)
     for i, q in enumerate(configurations):
         pts = arm.chain_points(q)
         top.plot(pts[:, 0], pts[:, 1], "o-", color=colors[i], ms=3)
         xz = to_plane(pts, q[0], arm.shoulder_height)
         for ob in obstacles:  # the obstacle's cross-section where this arm plane cuts it
-            ob.draw_side(side, q[0], arm.shoulder_height)
+            draw_side(ob, side, q[0], arm.shoulder_height)
         side.plot(xz[:, 0], xz[:, 1] + arm.shoulder_height, "o-", color=colors[i], ms=3,
                   label=f"base {np.rad2deg(q[0]):.0f} deg")
         if coefficients is not None and np.all(np.isfinite(coefficients[i])) and np.isfinite(xz[-1, 0]):
@@ -123,3 +128,83 @@ def closed_loop(run, *, title: str = ""):
     a.set_title(title or "closed loop (shaded: blue avoiding, orange freezing, red frozen, green resuming)")
     fig.tight_layout()
     return fig
+
+
+# --------------------------------------------------------------------------- obstacles
+# One drawing per obstacle class, registered here (the obstacle classes hold no drawing code). A new shape
+# registers its own with ``@draw_top.register`` / ``@draw_side.register``; without one, the top view draws
+# its bounding capsule (:meth:`planner.obstacles.Obstacle.capsule`) and the side view nothing.
+@functools.singledispatch
+def draw_top(obstacle, ax) -> None:
+    """Draw ``obstacle`` in a top view (x-y, m) on ``ax``: its registered drawing, else the outline of its
+    bounding capsule's projection (nothing for an unbounded obstacle with no drawing of its own)."""
+    try:
+        A, B, r = obstacle.capsule()
+    except (AttributeError, NotImplementedError):
+        log.debug("draw_top: %r has neither a drawing nor a bounding capsule; not drawn", obstacle)
+        return
+    a, b, r = np.asarray(A, float)[:2], np.asarray(B, float)[:2], float(r)
+    d = b - a
+    n = float(np.hypot(*d))
+    if n < 1e-12:
+        ax.add_patch(plt.Circle(tuple(a), r, color="k", alpha=0.8))
+        return
+    # the projection of a capsule is the stadium of the projected segment and the same radius
+    phi = np.arctan2(d[1], d[0]) + np.linspace(np.pi / 2, 3 * np.pi / 2, 24)
+    arc = np.stack([np.cos(phi), np.sin(phi)], axis=1) * r
+    ax.add_patch(plt.Polygon(np.vstack([a + arc, b - arc]), closed=True, color="k", alpha=0.8))
+
+
+@functools.singledispatch
+def draw_side(obstacle, ax, q0: float, shoulder_height: float) -> None:
+    """Draw the cross-section of ``obstacle`` with the arm plane of base angle ``q0`` (rad) on the side view
+    ``ax`` (in-plane X, z; m): its registered drawing, else nothing."""
+
+
+@draw_top.register
+def _(ob: Sphere, ax) -> None:
+    ax.add_patch(plt.Circle(ob.center[:2], ob.radius, color="k", alpha=0.8))
+
+
+@draw_side.register
+def _(ob: Sphere, ax, q0: float, shoulder_height: float) -> None:
+    c = np.asarray(ob.center, float)
+    off = -np.sin(q0) * c[0] + np.cos(q0) * c[1]
+    if abs(off) < ob.radius:
+        r = np.sqrt(ob.radius**2 - off**2)
+        X = np.cos(q0) * c[0] + np.sin(q0) * c[1]
+        ax.add_patch(plt.Circle((X, c[2]), r, color="k", alpha=0.6))
+
+
+@draw_top.register
+def _(ob: Column, ax) -> None:
+    ax.add_patch(plt.Circle((ob.x, ob.y), ob.radius, color="k", alpha=0.85))
+
+
+@draw_side.register
+def _(ob: Column, ax, q0: float, shoulder_height: float) -> None:
+    off = -np.sin(q0) * ob.x + np.cos(q0) * ob.y
+    if abs(off) < ob.radius:  # the arm plane cuts the column
+        w = np.sqrt(ob.radius**2 - off**2)
+        X = np.cos(q0) * ob.x + np.sin(q0) * ob.y
+        ax.add_patch(plt.Rectangle((X - w, ob.bottom_z), 2 * w, ob.top_z - ob.bottom_z, color="k", alpha=0.6))
+
+
+@draw_top.register
+def _(ob: Box, ax) -> None:
+    c, h = np.asarray(ob.center), np.asarray(ob.half_extents)
+    ax.add_patch(plt.Rectangle(c[:2] - h[:2], 2 * h[0], 2 * h[1], color="k", alpha=0.7))
+
+
+@draw_top.register
+def _(ob: Capsule, ax) -> None:
+    a, b = np.asarray(ob.a, float), np.asarray(ob.b, float)
+    ax.plot([a[0], b[0]], [a[1], b[1]], "k-", lw=max(1.0, 200 * ob.radius), alpha=0.8, solid_capstyle="round")
+
+
+@draw_top.register
+def _(ob: Wall, ax) -> None:
+    p, n = np.asarray(ob.point, float), np.asarray(ob.normal, float)
+    t = np.array([-n[1], n[0]]) / max(np.hypot(n[0], n[1]), 1e-12)
+    seg = np.array([p[:2] - 2 * t, p[:2] + 2 * t])
+    ax.plot(seg[:, 0], seg[:, 1], "k-", lw=3)

@@ -183,7 +183,7 @@ def figures(s, runs, clear, wp, q_lin, tips_ik, tips_lin, out: Path) -> None:
         ax.text(0.8 * R * np.cos(mid), 0.8 * R * np.sin(mid), f"{r.name}\nk={r.n_critical}", ha="center")
     ax.plot(paper.targets[:, 0], paper.targets[:, 1], "k:")
     for ob in obst:
-        ob.draw_top(ax)
+        plotting.draw_top(ob, ax)
     if len(cps):
         ax.plot(cps[:, 0], cps[:, 1], "r.", ms=3, label="critical points")
     ax.set_aspect("equal")
@@ -203,7 +203,7 @@ def figures(s, runs, clear, wp, q_lin, tips_ik, tips_lin, out: Path) -> None:
     a.plot(tips_ik[:, 0], tips_ik[:, 1], "k-", label="IK (on the semicircle)")
     a.plot(tips_lin[:, 0], tips_lin[:, 1], "r--", label="after linearisation")
     for ob in obst:
-        ob.draw_top(a)
+        plotting.draw_top(ob, a)
     a.set_aspect("equal")
     a.legend(loc="upper right", fontsize=8)
     a.set_title("end-effector path (cf. Fig. 8)")
@@ -218,7 +218,7 @@ def figures(s, runs, clear, wp, q_lin, tips_ik, tips_lin, out: Path) -> None:
     for ax, i in zip(axes, at):
         q0 = paper.s[i]
         for ob in obst:
-            ob.draw_side(ax, q0, arm.shoulder_height)
+            plotting.draw_side(ob, ax, q0, arm.shoulder_height)
         for m, style in (("free", "k:"), ("paper", "r-"), ("clearance", "b-")):
             q = runs[m].q[i]
             if np.all(np.isfinite(q)):

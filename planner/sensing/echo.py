@@ -33,7 +33,9 @@ as the span, which contains the sensor's whole spherical sector). The test
 suite checks this against brute-force sampling of the obstacle surfaces.
 
 **Obstacles.** Anything with ``coal_geometry() -> (coal.CollisionGeometry,
-pin.SE3)`` (the planner's obstacle classes), or such a pair directly.
+pin.SE3)`` (:class:`HasCoalGeometry`: the planner's obstacle classes,
+:class:`planner.obstacles.Obstacle`) whose geometry is one of
+:data:`SUPPORTED_GEOMETRIES`, or such a pair directly.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import coal
 import numpy as np
@@ -72,7 +74,11 @@ def speed_of_sound(temperature_c: float = 20.0) -> float:
     return 331.3 + 0.606 * check_temperature(temperature_c)
 
 
+@runtime_checkable
 class HasCoalGeometry(Protocol):
+    """What the echo model needs from an obstacle: its coal shape (one of :data:`SUPPORTED_GEOMETRIES`)
+    and the world placement of the shape's frame."""
+
     def coal_geometry(self) -> tuple[coal.CollisionGeometry, pin.SE3]: ...
 
 
@@ -94,6 +100,8 @@ def _geometry(obstacle: Any) -> tuple[Any, pin.SE3]:
 # ---------------------------------------------------------------------------
 
 _SUPPORTED = (coal.Sphere, coal.Cylinder, coal.Box, coal.Halfspace, coal.Capsule)
+#: the coal primitives the echo model computes exact ranges for (placed anywhere, in any orientation)
+SUPPORTED_GEOMETRIES: tuple[type, ...] = _SUPPORTED
 
 
 def _ray_entry(geom: Any, p: np.ndarray, v: np.ndarray) -> float:
