@@ -28,6 +28,7 @@ from typing import Protocol
 import numpy as np
 import pinocchio as pin
 
+from planner.paths import TaskPath
 from planner.trajectory import Trajectory, time_grid
 
 #: relative tolerance of the limit checks
@@ -36,11 +37,6 @@ LIMIT_RTOL = 1e-6
 
 class Scene(Protocol):
     def min_distance(self, arm, q: np.ndarray) -> float:  # pragma: no cover - protocol
-        ...
-
-
-class TaskPath(Protocol):
-    def deviation(self, points: np.ndarray) -> np.ndarray:  # pragma: no cover - protocol
         ...
 
 

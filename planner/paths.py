@@ -6,14 +6,86 @@ axis, swept by the base angle ``theta_0`` from -90 to +90 degrees:
     p(theta) = (R cos(theta), R sin(theta), z)        R in m, z in m, theta in rad.
 
 A path maps a scalar parameter ``s`` (here the base angle, rad) to a point
-and measures how far arbitrary points lie from it.
+and measures how far arbitrary points lie from it: :class:`TaskPath` is what
+the planner, the controller, the smoothers and the metrics need from one;
+:class:`ParametricPath` gives a new path its sampling and deviation from its
+``point`` alone.
 """
 
 from __future__ import annotations
 
+import abc
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import numpy as np
+
+
+@runtime_checkable
+class TaskPath(Protocol):
+    """A task path for the end effector: the protocol every user of a path relies on.
+
+    * ``start``, ``stop``: the parameter's range; the path runs from ``point(start)`` to ``point(stop)``.
+      The planner's nominal timing treats the parameter as the base angle in rad
+      (:func:`planner.scenario.nominal_dt`: ``seconds_per_degree`` per degree of ``s``).
+    * ``point(s)``: the point(s) at parameter(s) ``s``, m: shape (3,) for a scalar, (K, 3) for K values.
+      :mod:`planner.smoothing.trajopt` also calls it on a CasADi symbol (a semicircle it builds itself).
+    * ``samples(n)``: ``n`` parameters from ``start`` to ``stop`` and their points.
+    * ``deviation(points)``: distance (m) from each point (K, 3) to the path, (K,).
+    """
+
+    start: float
+    stop: float
+
+    def point(self, s: float | np.ndarray) -> np.ndarray: ...
+
+    def samples(self, n: int) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def deviation(self, points: np.ndarray) -> np.ndarray: ...
+
+
+class ParametricPath(abc.ABC):
+    """A :class:`TaskPath` from its ``point`` alone: a subclass defines ``start``, ``stop`` and ``point``.
+
+    :meth:`samples` spaces the parameter evenly; :meth:`deviation` measures the distance to the polyline
+    through ``resolution + 1`` evenly spaced points (exact up to the chord error of that polyline).
+    """
+
+    start: float
+    stop: float
+    #: segments of the polyline :meth:`deviation` measures against
+    resolution: int = 1000
+
+    @abc.abstractmethod
+    def point(self, s: float | np.ndarray) -> np.ndarray:
+        """Point(s) of the path at ``s``; shape (3,) or (K, 3), m."""
+
+    def samples(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` equally spaced parameters from start to stop and their points."""
+        if n < 2:
+            raise ValueError("need at least 2 samples")
+        s = np.linspace(self.start, self.stop, n)
+        return s, np.asarray(self.point(s), dtype=float)
+
+    def deviation(self, points: np.ndarray) -> np.ndarray:
+        """Distance (m) from each point (K, 3) to the path's polyline (class docstring)."""
+        return polyline_distance(points, np.asarray(self.point(np.linspace(self.start, self.stop,
+                                                                            int(self.resolution) + 1)), float))
+
+
+def polyline_distance(points: np.ndarray, vertices: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """Distance (m) from each point (K, 3) to the polyline through ``vertices`` (V, 3), (K,)."""
+    p = np.atleast_2d(np.asarray(points, dtype=float))
+    a, b = vertices[:-1], vertices[1:]
+    ab = b - a
+    L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    out = np.empty(len(p))
+    for i in range(0, len(p), chunk):
+        ap = p[i:i + chunk, None, :] - a[None, :, :]  # (k, V-1, 3)
+        t = np.clip(np.einsum("kij,ij->ki", ap, ab) / L2, 0.0, 1.0)
+        d = ap - t[..., None] * ab[None, :, :]
+        out[i:i + chunk] = np.sqrt(np.min(np.einsum("kij,kij->ki", d, d), axis=1))
+    return out
 
 
 @dataclass(frozen=True)

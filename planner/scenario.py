@@ -79,7 +79,7 @@ from planner.enums import StrEnum
 from planner.ik.result import IKReason, IKResult, failure
 from planner.known import KnownGeometry
 from planner.obstacles import Column, Scene, Sphere
-from planner.paths import SemicirclePath
+from planner.paths import SemicirclePath, TaskPath
 from planner.sensing.echo import EchoSensorModel
 from planner.sensing.memory import ActivePoint
 from planner.sensing.model import SensedModel
@@ -212,7 +212,7 @@ class Scenario:
     Attributes:
         name: label.
         arm: the arm, with the triplet frames named in ``triplets``.
-        path: the task path (parameter: base angle, rad).
+        path: the task path (a :class:`planner.paths.TaskPath`; parameter: base angle, rad).
         obstacles: the true scene's obstacles: for the simulator and the scorer only.
         triplets: names of the arm's sensor-triplet frames that are fired.
         sensor: echo-sensor model of every sensor.
@@ -224,7 +224,7 @@ class Scenario:
 
     name: str
     arm: Arm
-    path: SemicirclePath
+    path: TaskPath
     obstacles: tuple
     triplets: tuple[str, ...]
     sensor: EchoSensorModel = field(default_factory=EchoSensorModel)
