@@ -140,14 +140,17 @@ def sensed_obstacles(scenario: sc.Scenario, planned: sc.PlannedPath, n_max: int 
 
 def method_options(name: str, scenario: sc.Scenario, trajopt_options: dict | None = None,
                    planned: sc.PlannedPath | None = None) -> dict:
-    """Keyword options of method ``name`` on ``scenario`` (only ``trajopt`` needs any): arm, path,
-    the sensed obstacle spheres of ``planned`` (:func:`sensed_obstacles`), ``clearance = scenario.margin``,
-    then :data:`TRAJOPT_OPTIONS` and ``trajopt_options``."""
-    if name != "trajopt":
-        return {}
-    obstacles = sensed_obstacles(scenario, planned) if planned is not None else []
-    return dict(arm=scenario.arm, path=scenario.path, obstacles=obstacles, clearance=scenario.margin,
-                **{**TRAJOPT_OPTIONS, **(trajopt_options or {})})
+    """Keyword options of method ``name`` on ``scenario``: of the arm, the path, the sensed obstacle spheres
+    of ``planned`` (:func:`sensed_obstacles`) and ``clearance = scenario.margin``, those the method declares
+    (:func:`planner.smoothing.options_of`; of the built-in methods only ``trajopt``); for ``trajopt`` then
+    :data:`TRAJOPT_OPTIONS` and ``trajopt_options``."""
+    declared = smoothing.options_of(name)
+    context = {"arm": lambda: scenario.arm, "path": lambda: scenario.path, "clearance": lambda: scenario.margin,
+               "obstacles": lambda: sensed_obstacles(scenario, planned) if planned is not None else []}
+    out = {k: get() for k, get in context.items() if k in declared}
+    if name == "trajopt":
+        out.update({**TRAJOPT_OPTIONS, **(trajopt_options or {})})
+    return out
 
 
 def plan_waypoints(scenario: sc.Scenario, mode: str, n_waypoints: int, *, solvers: sc.SolverCache | None = None,
