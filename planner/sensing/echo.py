@@ -36,6 +36,9 @@ suite checks this against brute-force sampling of the obstacle surfaces.
 pin.SE3)`` (:class:`HasCoalGeometry`: the planner's obstacle classes,
 :class:`planner.obstacles.Obstacle`) whose geometry is one of
 :data:`SUPPORTED_GEOMETRIES`, or such a pair directly.
+
+**Sensor models.** The simulators and the sensing pipeline use a sensor
+through :class:`SensorModel`; :class:`EchoSensorModel` is the HC-SR04 one.
 """
 
 from __future__ import annotations
@@ -385,6 +388,36 @@ def first_echo_range(
 # ---------------------------------------------------------------------------
 # the sensor and the triplet
 # ---------------------------------------------------------------------------
+
+
+@runtime_checkable
+class SensorModel(Protocol):
+    """What the simulators (:class:`planner.sim.EchoSimulator`, :class:`planner.sim.TimedEchoSimulator`)
+    and the sensing pipeline (:class:`planner.sensing.pipeline.SensingPipeline`: interpretation,
+    trilateration, the sensed model) use of a sensor. Lengths in m, angles in rad, times in us.
+
+    * ``half_angle``: half of the cone's opening: the simulator hears the nearest surface inside the cone,
+      the sensed model places its spheres on the cone's cap, the default layout spaces its triplets by it;
+    * ``min_range``, ``max_range``: the span (trilateration refuses ranges outside it; the simulator skips
+      obstacles beyond ``max_range``, and the sensed model treats a sensor with no echo as free up to it);
+    * ``noise_std``, ``resolution``: the range noise (standard deviation) and one timer tick in m: the
+      sensed model inflates every echo by ``3 noise_std + resolution``;
+    * ``echo_time_us(true_range, rng)``: the echo time the board reports for the nearest surface at
+      ``true_range`` (inf: none), 0 for no echo; noise-free when ``rng`` is None;
+    * ``range_from_time(echo_us)``: the range of a reported echo time.
+    """
+
+    half_angle: float
+    min_range: float
+    max_range: float
+    noise_std: float
+
+    @property
+    def resolution(self) -> float: ...
+
+    def echo_time_us(self, true_range: float, rng: np.random.Generator | None = None) -> int: ...
+
+    def range_from_time(self, echo_us: float) -> float: ...
 
 
 @dataclass(frozen=True)

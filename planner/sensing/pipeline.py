@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from planner.sensing.echo import EchoSensorModel
+from planner.sensing.echo import SensorModel
 from planner.sensing.memory import ActivePoint, CriticalPointMemory
 from planner.sensing.model import ModelUpdate, SensedModel
 from planner.sensing.readings import TripletObservation, TripletReading, TripletStatus, interpret
@@ -64,7 +64,7 @@ class Perception:
         return np.array([a.critical_world for a in self.active]).reshape(len(self.active), 3)
 
 
-def location_uncertainty(sensor: EchoSensorModel, create_below: float, spacing: float) -> float:
+def location_uncertainty(sensor: SensorModel, create_below: float, spacing: float) -> float:
     """``u`` (m): 3-sigma lateral error of a point trilaterated at ``create_below`` with baseline ``2 spacing``,
     plus one tick: ``3 sqrt(2) sigma create_below / (2 d) + tick``."""
     return 3 * math.sqrt(2) * sensor.noise_std * create_below / (2 * spacing) + sensor.resolution
@@ -75,7 +75,8 @@ class SensingPipeline:
     """Readings -> observations -> sensed model + critical-point memory (module docstring).
 
     Attributes:
-        sensor: the echo-sensor model (interprets echo times).
+        sensor: the sensor model (interprets echo times): an :class:`~planner.sensing.echo.EchoSensorModel`
+            or any :class:`~planner.sensing.echo.SensorModel`.
         spacings: triplet spacing ``d`` (m) of every triplet frame the readings may name.
         create_below, release_above: critical-point thresholds on ``|OP|``, m.
         cluster_radius: located points this close belong to one sensed obstacle, m.
@@ -88,7 +89,7 @@ class SensingPipeline:
             :func:`~planner.sensing.readings.saturation_tolerance`, from its noise and tick).
     """
 
-    sensor: EchoSensorModel
+    sensor: SensorModel
     spacings: Mapping[str, float]
     create_below: float = 0.09
     release_above: float = 0.17
@@ -121,7 +122,7 @@ class SensingPipeline:
                                           cluster_radius=self.cluster_radius, forget_after=self.forget_after)
 
     @classmethod
-    def for_arm(cls, arm, settings, sensor: EchoSensorModel, known=None, *, forget_after: float | None = None,
+    def for_arm(cls, arm, settings, sensor: SensorModel, known=None, *, forget_after: float | None = None,
                 **kw) -> SensingPipeline:
         """The pipeline of ``arm``'s triplets with a :class:`planner.scenario.PlannerSettings`."""
         if not arm.sensor_frames:
