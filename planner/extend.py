@@ -1,0 +1,37 @@
+"""The named extension points, in one place (each is defined in the module of its concept).
+
+What a user adds, and the protocol it implements (README, "Extending"):
+
+* an obstacle shape: :class:`~planner.obstacles.Obstacle` (``coal_geometry()``, ``capsule()``,
+  ``name``), what the echo model (:class:`~planner.sensing.echo.HasCoalGeometry`, with a geometry of
+  :data:`~planner.sensing.echo.SUPPORTED_GEOMETRIES`), the scorer and the viewers use; figures draw it
+  with :func:`~planner.plotting.draw_top` / :func:`~planner.plotting.draw_side` (``.register`` a drawing
+  of its own). In time: :class:`~planner.obstacles.MovingObstacle`;
+* a task path: :class:`~planner.paths.TaskPath`, or a subclass of :class:`~planner.paths.ParametricPath`
+  that defines ``point`` only;
+* a smoothing method: :class:`~planner.smoothing.SmoothingMethod`, added with
+  :func:`~planner.smoothing.register`; its options are its keyword-only parameters
+  (:func:`~planner.smoothing.options_of`);
+* a sensor model: :class:`~planner.sensing.echo.SensorModel`.
+
+And the enums of the statuses and failure reasons (each member equals its string value):
+:class:`~planner.ik.result.IKReason`, :class:`~planner.scenario.WaypointStatus`,
+:class:`~planner.scenario.FreezeReason`, :class:`~planner.control.ControlStatus`,
+:class:`~planner.sensing.trilateration.TrilaterationReason`.
+"""
+
+from __future__ import annotations
+
+from planner.control import ControlStatus
+from planner.ik.result import IKReason
+from planner.obstacles import MovingObstacle, Obstacle
+from planner.paths import ParametricPath, TaskPath
+from planner.plotting import draw_side, draw_top
+from planner.scenario import FreezeReason, WaypointStatus
+from planner.sensing.echo import SUPPORTED_GEOMETRIES, HasCoalGeometry, SensorModel
+from planner.sensing.trilateration import TrilaterationReason
+from planner.smoothing import SmoothingMethod, options_of, register
+
+__all__ = ["ControlStatus", "FreezeReason", "HasCoalGeometry", "IKReason", "MovingObstacle", "Obstacle",
+           "ParametricPath", "SUPPORTED_GEOMETRIES", "SensorModel", "SmoothingMethod", "TaskPath",
+           "TrilaterationReason", "WaypointStatus", "draw_side", "draw_top", "options_of", "register"]
