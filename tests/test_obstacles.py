@@ -82,3 +82,29 @@ def test_link_clearances_symbolic_equals_numeric_and_bounds_coal():
         dense = link_clearances(pts, capsule_parameters([sphere]), ARM.link_radius, 401)
         assert np.min(num[: len(num) // 2]) >= exact - 1e-6
         assert abs(np.min(dense) - exact) < 1e-4
+
+
+def test_every_obstacle_is_an_obstacle_and_is_drawn_by_plotting():
+    import matplotlib.pyplot as plt
+
+    from planner import plotting
+    from planner.obstacles import Capsule, Obstacle
+
+    shapes = [Sphere((0.4, 0.0, 0.3), 0.05), Column(0.4, 0.0, 0.04, 0.2, 1.2), Box((0.5, 0.2, 0.3), (0.1, 0.05, 0.05)),
+              Capsule((0.3, -0.2, 0.2), (0.3, 0.2, 0.4), 0.02), Wall((0.6, 0.0, 0.0), (-1.0, 0.0, 0.0))]
+    # what the figures showed before the drawing moved out of the classes: (patches, lines) per view;
+    # the side view at base angle 0 cuts the sphere and the column only
+    drawn = {"Sphere": (1, 0, 1), "Column": (1, 0, 1), "Box": (1, 0, 0), "Capsule": (0, 1, 0), "Wall": (0, 1, 0)}
+    for ob in shapes:
+        assert isinstance(ob, Obstacle)
+        fig, (top, side) = plt.subplots(1, 2)
+        try:
+            plotting.draw_top(ob, top)
+            plotting.draw_side(ob, side, 0.0, 0.3)
+            assert (len(top.patches), len(top.lines), len(side.patches)) == drawn[type(ob).__name__], ob
+            assert "draw_top" not in vars(type(ob)) and "draw_side" not in vars(type(ob))  # none in the class
+            with pytest.warns(DeprecationWarning, match="planner.plotting.draw_top"):
+                ob.draw_top(top)  # the former method still draws, through plotting
+            assert len(top.patches) + len(top.lines) == 2 * sum(drawn[type(ob).__name__][:2])
+        finally:
+            plt.close(fig)
