@@ -105,6 +105,10 @@ def test_wall_stops_the_arm_before_contact(mode):
     assert np.nanmin(c) > 0
     assert p.frozen[-1] and p.freezes >= 1
     assert np.all(np.isfinite(p.q[p.frozen]))
+    # every frozen waypoint says why, as a message and as its kind
+    codes = {c for c, f in zip(p.reason_codes, p.frozen) if f}
+    assert codes and sc.FreezeReason.NONE not in codes
+    assert all(p.reasons[i] for i in np.flatnonzero(p.frozen))
 
 
 def test_floor_never_crossed_in_clearance_mode():

@@ -56,6 +56,11 @@ def test_statuses_finite_frozen_and_success_only_when_ok(runs):
         for st, q in zip(p.status, p.q):
             assert st == "failed" or np.all(np.isfinite(q))
         assert np.array_equal(p.success, np.array([st == "ok" for st in p.status]))
+        assert all(isinstance(st, sc.WaypointStatus) for st in p.status)
+        # a reason for every waypoint that is not ok, and its kind
+        for st, why, code in zip(p.status, p.reasons, p.reason_codes):
+            assert isinstance(code, sc.FreezeReason) and (code is sc.FreezeReason.NONE) == (st == "ok")
+            assert bool(why) == (st != "ok")
 
 
 def test_profiles_constant_outside_r2(runs):
