@@ -256,7 +256,15 @@ def save_trajectories(comp: ScenarioComparison, directory: Path) -> list[Path]:
 
 
 # --------------------------------------------------------------------------- figures
-_COLORS = dict(zip(smoothing.METHODS, plt.cm.tab10(np.arange(10))))
+class _MethodColors(dict):
+    """tab10 colours by method name; a method registered after this module's import gets the next one."""
+
+    def __missing__(self, name: str):
+        self[name] = plt.cm.tab10(len(self) % 10)
+        return self[name]
+
+
+_COLORS = _MethodColors(zip(smoothing.METHODS, plt.cm.tab10(np.arange(10))))
 
 
 def joint_grid(comp: ScenarioComparison):

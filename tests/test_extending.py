@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import planner.extend as ext
-from planner import plotting, smoothing
+from planner import comparison, plotting, smoothing
 from planner.sensing.echo import SensorModel
 from planner.sim import EchoSimulator, bounding_sphere
 
@@ -109,6 +109,9 @@ def test_smoothing_method_runs_through_the_comparison():
         assert raw["peak_acceleration"] / slow["peak_acceleration"] == pytest.approx(4.0, rel=1e-3)
         assert slow["duration_s"] == pytest.approx(2.0 * raw["duration_s"], rel=1e-3)
         assert result.runs["slow_spline"].trajectory.info == {"factor": 2.0}
+        # ... and into the comparison's figures
+        for figure in (comparison.ee_paths, comparison.metric_bars):
+            plt.close(figure(result))
         # the registry refuses a second method of that name and a callable of the wrong shape
         with pytest.raises(ValueError, match="already registered"):
             smoothing.register("slow_spline", ns["slow_spline"])
