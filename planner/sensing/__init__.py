@@ -12,6 +12,7 @@ ranges, saturation test and trilateration (:mod:`planner.sensing.readings`,
 
 from planner.sensing.echo import (
     EchoSensorModel,
+    SensorModel,
     SensorTriplet,
     TripletMeasurement,
     first_echo_range,
@@ -23,6 +24,7 @@ from planner.sensing.protocol import EchoReading, ParseError, crc8, format_line,
 from planner.sensing.readings import TripletObservation, TripletReading, TripletStatus, interpret
 from planner.sensing.trilateration import (
     TrilaterationError,
+    TrilaterationReason,
     is_saturated,
     medians,
     ranges_to_point,
@@ -36,8 +38,10 @@ __all__ = [
     "ParseError",
     "Perception",
     "SensingPipeline",
+    "SensorModel",
     "SensorTriplet",
     "TrilaterationError",
+    "TrilaterationReason",
     "TripletMeasurement",
     "TripletObservation",
     "TripletReading",

@@ -33,7 +33,12 @@ as the span, which contains the sensor's whole spherical sector). The test
 suite checks this against brute-force sampling of the obstacle surfaces.
 
 **Obstacles.** Anything with ``coal_geometry() -> (coal.CollisionGeometry,
-pin.SE3)`` (the planner's obstacle classes), or such a pair directly.
+pin.SE3)`` (:class:`HasCoalGeometry`: the planner's obstacle classes,
+:class:`planner.obstacles.Obstacle`) whose geometry is one of
+:data:`SUPPORTED_GEOMETRIES`, or such a pair directly.
+
+**Sensor models.** The simulators and the sensing pipeline use a sensor
+through :class:`SensorModel`; :class:`EchoSensorModel` is the HC-SR04 one.
 """
 
 from __future__ import annotations
@@ -42,7 +47,7 @@ import functools
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import coal
 import numpy as np
@@ -73,7 +78,11 @@ def speed_of_sound(temperature_c: float = 20.0) -> float:
     return 331.3 + 0.606 * check_temperature(temperature_c)
 
 
+@runtime_checkable
 class HasCoalGeometry(Protocol):
+    """What the echo model needs from an obstacle: its coal shape (one of :data:`SUPPORTED_GEOMETRIES`)
+    and the world placement of the shape's frame."""
+
     def coal_geometry(self) -> tuple[coal.CollisionGeometry, pin.SE3]: ...
 
 
@@ -95,6 +104,8 @@ def _geometry(obstacle: Any) -> tuple[Any, pin.SE3]:
 # ---------------------------------------------------------------------------
 
 _SUPPORTED = (coal.Sphere, coal.Cylinder, coal.Box, coal.Halfspace, coal.Capsule)
+#: the coal primitives the echo model computes exact ranges for (placed anywhere, in any orientation)
+SUPPORTED_GEOMETRIES: tuple[type, ...] = _SUPPORTED
 
 
 def _ray_entry(geom: Any, p: np.ndarray, v: np.ndarray) -> float:
@@ -403,6 +414,36 @@ def first_echo_range(
 # ---------------------------------------------------------------------------
 # the sensor and the triplet
 # ---------------------------------------------------------------------------
+
+
+@runtime_checkable
+class SensorModel(Protocol):
+    """What the simulators (:class:`planner.sim.EchoSimulator`, :class:`planner.sim.TimedEchoSimulator`)
+    and the sensing pipeline (:class:`planner.sensing.pipeline.SensingPipeline`: interpretation,
+    trilateration, the sensed model) use of a sensor. Lengths in m, angles in rad, times in us.
+
+    * ``half_angle``: half of the cone's opening: the simulator hears the nearest surface inside the cone,
+      the sensed model places its spheres on the cone's cap, the default layout spaces its triplets by it;
+    * ``min_range``, ``max_range``: the span (trilateration refuses ranges outside it; the simulator skips
+      obstacles beyond ``max_range``, and the sensed model treats a sensor with no echo as free up to it);
+    * ``noise_std``, ``resolution``: the range noise (standard deviation) and one timer tick in m: the
+      sensed model inflates every echo by ``3 noise_std + resolution``;
+    * ``echo_time_us(true_range, rng)``: the echo time the board reports for the nearest surface at
+      ``true_range`` (inf: none), 0 for no echo; noise-free when ``rng`` is None;
+    * ``range_from_time(echo_us)``: the range of a reported echo time.
+    """
+
+    half_angle: float
+    min_range: float
+    max_range: float
+    noise_std: float
+
+    @property
+    def resolution(self) -> float: ...
+
+    def echo_time_us(self, true_range: float, rng: np.random.Generator | None = None) -> int: ...
+
+    def range_from_time(self, echo_us: float) -> float: ...
 
 
 @dataclass(frozen=True)
