@@ -33,7 +33,10 @@ class ClosedLoopRun:
         t: (T,) times, s; q, dq, ddq: (T, nq) executed trajectory; status: (T,) statuses;
         s: (T,) path parameter; true_clearance: (T,) the world's true clearance (m; scorer only);
         sensed_clearance, n_critical, model_size: per period; step_s: controller wall time per step, s;
-        readings: triplet readings delivered; reasons: freeze reasons per period.
+        readings: triplet readings delivered; reasons: freeze reasons per period;
+        critical_points: per period, the (k, 3) critical points in use (m); sensed_spheres: per period, the
+        sensed model as (S, 4) rows ``(cx, cy, cz, rho)`` with the inflated radii the controller keeps clear
+        of (m). Both are what the controller believed, for the replay (:func:`planner.viz.replay_closed_loop`).
     """
 
     t: np.ndarray
@@ -51,6 +54,8 @@ class ClosedLoopRun:
     targets: np.ndarray
     n_readings: int = 0
     info: dict = field(default_factory=dict)
+    critical_points: tuple[np.ndarray, ...] = ()
+    sensed_spheres: tuple[np.ndarray, ...] = ()
 
     @property
     def done(self) -> bool:
@@ -72,7 +77,7 @@ class _Rows:
 
     def __init__(self):
         self.rows = {k: [] for k in ("t", "q", "dq", "ddq", "status", "s", "true", "sensed", "k", "msize", "step",
-                                     "why", "target")}
+                                     "why", "target", "crit", "spheres")}
 
     def add(self, controller: Controller, t: float, q, dq, ddq, cmd, true_clearance: float) -> None:
         r = self.rows
@@ -89,13 +94,17 @@ class _Rows:
         r["step"].append(cmd.compute_s)
         r["why"].append(cmd.reason)
         r["target"].append(np.asarray(controller.path.point(cmd.s), float))
+        r["crit"].append(np.array(controller.critical_points, float).reshape(-1, 3))
+        m = controller.model
+        has = m is not None and len(m) > 0
+        r["spheres"].append(np.column_stack([m.centres, m.effective_radii()]) if has else np.zeros((0, 4)))
 
     def run(self, n_readings: int, info: dict) -> ClosedLoopRun:
         r = self.rows
         return ClosedLoopRun(np.array(r["t"]), np.array(r["q"]), np.array(r["dq"]), np.array(r["ddq"]),
                              tuple(r["status"]), np.array(r["s"]), np.array(r["true"]), np.array(r["sensed"]),
                              np.array(r["k"]), np.array(r["msize"]), np.array(r["step"]), tuple(r["why"]),
-                             np.array(r["target"]), n_readings, info)
+                             np.array(r["target"]), n_readings, info, tuple(r["crit"]), tuple(r["spheres"]))
 
 
 def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, duration: float,

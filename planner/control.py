@@ -296,6 +296,11 @@ class Controller:
         """The sensed model (None without triplets)."""
         return None if self.pipeline is None else self.pipeline.model
 
+    @property
+    def critical_points(self) -> np.ndarray:
+        """The critical points in use, (k, 3), m."""
+        return self._active
+
     # ------------------------------------------------------------------ helpers
     def _pose_at(self, t: float) -> np.ndarray:
         """The measured configuration at time ``t`` (linear between measurements; clamped to the history)."""

@@ -16,11 +16,20 @@
   target path, and the sensed model at the end of the run (``PlannedPath``
   keeps only the final model: it is shown on the last frame);
 * a HUD line (time, base angle, status and reason, critical points, sensed
-  spheres) and a legend,
+  spheres, true clearance when given) and a legend.
 
-and writes it with :meth:`meshcat.Visualizer.static_html`: the page carries
-the meshcat viewer and every drawing command inline (about 1 MB, no network
-references) and plays offline. ``replay.html#t=2.5`` opens the animation
+:func:`replay_closed_loop` replays a run of the reactive controller
+(:class:`planner.closed_loop.ClosedLoopRun`, e.g. ``planner run`` and
+``experiments/moving_obstacles.py``): the arm in the colour of the
+controller's status (:data:`CLOSED_LOOP_COLORS`: moving, avoiding, freezing,
+frozen, resuming, done), the world's moving obstacles where they are at every
+frame's time (their ``at(t)``), the sensed model as it was at that moment
+(spheres with the inflated radii the controller keeps clear of) and the
+critical points in use.
+
+Both write the page with :meth:`meshcat.Visualizer.static_html`: it carries
+the meshcat viewer and every drawing command inline (1-5 MB, no network
+references) and plays offline; it seeks only once every command is handled. ``replay.html#t=2.5`` opens the animation
 paused at 2.5 s (``&hud=0`` hides the HUD); :func:`screenshot` takes a still
 of it with headless chromium (that is how the browser test and
 ``planner view --screenshot`` work).
@@ -49,6 +58,9 @@ log = logging.getLogger(__name__)
 
 #: RGB in [0, 1] of the arm for each waypoint status
 STATUS_COLORS = {"ok": (0.10, 0.65, 0.20), "frozen": (1.00, 0.55, 0.00), "failed": (0.85, 0.10, 0.10)}
+#: RGB in [0, 1] of the arm for each status of the reactive controller (:data:`planner.control.STATUSES`)
+CLOSED_LOOP_COLORS = {"moving": (0.10, 0.65, 0.20), "avoiding": (0.15, 0.35, 0.90), "freezing": (0.80, 0.10, 0.35),
+                      "frozen": (1.00, 0.55, 0.00), "resuming": (0.00, 0.65, 0.65), "done": (0.05, 0.40, 0.15)}
 OBSTACLE_COLOR = 0x5A4A6A
 FLOOR_COLOR = 0xB8B8B8
 CONE_COLOR = 0x30A0D0
@@ -160,13 +172,20 @@ def write_replay(
     dt: float,
     *,
     obstacles: Sequence = (),
+    moving: Sequence = (),
+    t0: float = 0.0,
     planned=None,
     status: Sequence[str] | None = None,
+    status_colors: dict | None = None,
     reasons: Sequence[str] | None = None,
     critical_points: Sequence[np.ndarray] | None = None,
     coefficients: Sequence[np.ndarray] | None = None,
     targets: np.ndarray | None = None,
     sensed_spheres: np.ndarray | None = None,
+    sensed_per_frame: Sequence[np.ndarray] | None = None,
+    model_size: Sequence[int] | None = None,
+    clearance: Sequence[float] | None = None,
+    times: Sequence[float] | None = None,
     triplets: Sequence[str] | None = None,
     cone_length: float = 0.25,
     cone_half_angle: float = math.radians(7.5),
@@ -184,14 +203,27 @@ def write_replay(
             one and drawn as ``failed``); ``None`` takes ``planned.q``.
         dt: time between frames, s (> 0).
         obstacles: objects with ``coal_geometry()`` (the planner's obstacle classes).
+        moving: moving obstacles (:class:`planner.sim.CrossingSphere`, :class:`~planner.sim.SwingingColumn`,
+            :class:`~planner.sim.SlidingBox`, :class:`~planner.sim.Present`: objects with ``at(t)`` giving an
+            obstacle, or None while absent), drawn where they are at every frame's time; each is a rigid
+            body (the shape of its first appearance, moved by the placement at each frame).
+        t0: time of frame 0, s (frame ``i`` is at ``t0 + i dt``, or ``times[i]``).
         planned: a :class:`planner.scenario.PlannedPath`: its status, reasons, critical points,
             polynomial coefficients, targets and final sensed model are drawn whenever it has one entry
             per frame (and the explicit arguments below are not given).
         status, reasons: per frame ``ok`` / ``frozen`` / ``failed`` and why; default all ``ok``.
+        status_colors: the arm's colour (RGB in [0, 1]) for each status (default :data:`STATUS_COLORS`;
+            :data:`CLOSED_LOOP_COLORS` for the reactive controller); with a palette of its own, only the
+            statuses that occur get an arm copy in the file.
         critical_points: per frame, the (k, 3) active critical points, m.
         coefficients: per frame, the configuration polynomial ``a0..am`` (planar N-link arms only).
         targets: (K, 3) task path drawn as a line, m.
         sensed_spheres: (S, 4) rows ``(cx, cy, cz, rho)`` in m, shown on the last frame.
+        sensed_per_frame: per frame, the (S_i, 4) sensed spheres ``(cx, cy, cz, rho)`` (m) of that moment
+            (the closed loop's sensed model as it grows, inflates and forgets).
+        model_size: per frame, spheres in the sensed model (HUD; default ``planned.model_size``).
+        clearance: per frame, the true clearance (m; HUD only).
+        times: per frame, its time (s; HUD only, default ``t0 + i dt``).
         triplets: names of the sensor-triplet frames whose cones are drawn (default: all of
             ``arm.sensor_frames``; ``()`` draws none).
         cone_length: drawn length of a sensor cone, m; cone_half_angle: its half-angle, rad.
@@ -219,11 +251,17 @@ def write_replay(
         raise ValueError(f"q_frames must have shape (F >= 1, {arm.nq}), got {q_raw.shape}")
     n = len(q_raw)
     q = held_configurations(q_raw)
-    status = list(status if status is not None else (_per_frame(planned, "status", n) or ["ok"] * n))
+    palette = dict(STATUS_COLORS if status_colors is None else status_colors)
     finite = np.all(np.isfinite(q_raw), axis=1)
+    if not finite.all():
+        palette.setdefault("failed", STATUS_COLORS["failed"])
+    default_status = next(iter(palette))
+    status = list(status if status is not None else (_per_frame(planned, "status", n) or [default_status] * n))
     status = [("failed" if not finite[i] else st) for i, st in enumerate(status)]
-    if len(status) != n or any(st not in STATUS_COLORS for st in status):
-        raise ValueError(f"status must be {n} entries of {sorted(STATUS_COLORS)}")
+    if len(status) != n or any(st not in palette for st in status):
+        raise ValueError(f"status must be {n} entries of {sorted(palette)}")
+    if status_colors is not None:  # a palette of its own: an arm copy for the statuses that occur only
+        palette = {st: rgb for st, rgb in palette.items() if st in set(status)}
     reasons = list(reasons if reasons is not None else (_per_frame(planned, "reasons", n) or [""] * n))
     if critical_points is None:
         critical_points = _per_frame(planned, "critical_points", n)
@@ -234,7 +272,13 @@ def write_replay(
         targets = planned.targets
     if sensed_spheres is None and planned is not None:
         sensed_spheres = getattr(planned, "sensed_spheres", None)
-    model_size = _per_frame(planned, "model_size", n)
+    if model_size is None:
+        model_size = _per_frame(planned, "model_size", n)
+    for name, v in (("sensed_per_frame", sensed_per_frame), ("model_size", model_size), ("clearance", clearance),
+                    ("times", times)):
+        if v is not None and len(v) != n:
+            raise ValueError(f"{name} must have one entry per frame ({n}), got {len(v)}")
+    frame_t = (np.asarray(times, float) if times is not None else t0 + dt * np.arange(n))
     if triplets is None:
         triplets = list(arm.sensor_frames)
 
@@ -254,7 +298,7 @@ def write_replay(
 
         # the arm: one copy per status colour, only the copy of the frame's status visible
         arm_nodes: dict[str, list[str]] = {}
-        for st, rgb in STATUS_COLORS.items():
+        for st, rgb in palette.items():
             mv = MeshcatVisualizer(arm.model, arm.collision_model, arm.collision_model)
             mv.initViewer(viewer=root)
             mv.loadViewerModel(rootNodeName=f"arm_{st}", collision_color=[*rgb, 1.0])
@@ -272,6 +316,14 @@ def write_replay(
             root["base"].set_transform(_translation([0.0, 0.0, arm.shoulder_height / 2]) @ _rot_x90())
         for k, ob in enumerate(obstacles):
             _draw_obstacle(root[f"obstacles/{k}_{getattr(ob, 'name', 'obstacle')}"], ob, mg, createCapsule)
+        # moving obstacles: drawn once (the shape of their first appearance), placed at every frame
+        moving_nodes = []  # (node name, the moving obstacle)
+        for k, mob in enumerate(moving):
+            first = next((o for o in (mob.at(float(t)) for t in frame_t) if o is not None), None)
+            label = getattr(mob, "name", None) or getattr(first, "name", None) or "moving"
+            name = f"moving/{k}_{_safe_name(label)}"
+            if first is not None and _draw_obstacle(root[name], first, mg, createCapsule):
+                moving_nodes.append((name, mob))
         if targets is not None and len(targets) > 1:
             root["target_path"].set_object(mg.Line(mg.PointsGeometry(np.asarray(targets, float).T),
                                                    mg.LineBasicMaterial(color=PATH_COLOR, linewidth=2)))
@@ -289,6 +341,13 @@ def write_replay(
         n_slots = max((len(c) for c in critical_points), default=0) if critical_points is not None else 0
         for k in range(n_slots):
             root[f"critical/{k}"].set_object(mg.Sphere(0.015), mg.MeshLambertMaterial(color=CRITICAL_COLOR))
+        # sensed-sphere slots (a unit sphere, scaled to the radius of the frame)
+        sensed = ([np.asarray(x, float).reshape(-1, 4) for x in sensed_per_frame]
+                  if sensed_per_frame is not None else None)
+        n_sensed = max((len(x) for x in sensed), default=0) if sensed is not None else 0
+        for k in range(n_sensed):
+            root[f"sensed/{k}"].set_object(mg.Sphere(1.0), mg.MeshLambertMaterial(
+                color=SENSED_COLOR, opacity=0.35, transparent=True))
         # the configuration polynomial in the arm plane, one line per frame
         shape_frames = []
         if coefficients is not None and arm.is_planar_chain:
@@ -330,11 +389,24 @@ def write_replay(
                 if visible:
                     f[f"critical/{k}"].set_transform(_translation(cps[k]))
             f["sensed_end"].set_property("visible", "boolean", i == n - 1)
+            for name, mob in moving_nodes:
+                ob = mob.at(float(frame_t[i]))
+                f[name].set_property("visible", "boolean", ob is not None)
+                if ob is not None:
+                    f[name].set_transform(_obstacle_shape(ob, mg, createCapsule)[1])
+            for k in range(n_sensed):
+                visible = k < len(sensed[i])
+                f[f"sensed/{k}"].set_property("visible", "boolean", visible)
+                if visible:
+                    sx, sy, sz, rho = (float(v) for v in sensed[i][k])
+                    f[f"sensed/{k}"].set_transform(_translation([sx, sy, sz]))
+                    f[f"sensed/{k}"].set_property("scale", "vector3", [max(rho, 1e-4)] * 3)
         for i in shape_frames:
             track = [(0, False), (i, True), (i + 1, False)] if i > 0 else [(0, True), (1, False)]
             for frame, visible in track:
                 if frame < n:
                     anim.at_frame(root, frame)[f"shape/{i}"].set_property("visible", "boolean", visible)
+        _fix_constant_tracks(anim, vis)
         vis.set_animation(anim, play=True, repetitions=1)
         html = vis.static_html()
     finally:
@@ -344,7 +416,10 @@ def write_replay(
            "base_deg": np.rad2deg(q[:, 0]).round(2).tolist(),
            "n_critical": [len(c) for c in critical_points] if critical_points is not None else [0] * n,
            "model_size": [int(m) for m in model_size] if model_size is not None else None,
-           "colors": {k: "#%06x" % _hex(v) for k, v in STATUS_COLORS.items()}}
+           "clearance_mm": ([None if not np.isfinite(c) else round(1e3 * float(c), 1) for c in clearance]
+                            if clearance is not None else None),
+           "t": [round(float(t), 3) for t in frame_t],
+           "colors": {k: "#%06x" % _hex(v) for k, v in palette.items()}}
     html = _add_hud(html, hud)
     path = out / filename
     path.write_text(html, encoding="utf-8")
@@ -384,40 +459,139 @@ def replay_trajectory(out_dir: Path | str, arm: Arm, trajectory, *, fps: float =
     return replay_or_skip(out_dir, arm, q, 1.0 / fps, **kwargs)
 
 
+def replay_closed_loop(out_dir: Path | str, arm: Arm, run, *, world=None, fps: float = 10.0,
+                       max_spheres: int = 60, **kwargs) -> Path | None:
+    """:func:`replay_or_skip` of a :class:`planner.closed_loop.ClosedLoopRun`, ``fps`` frames per second (1/s).
+
+    The run's periods are sampled every ``round(1 / (fps dt))`` periods (the last period always drawn).
+    Every frame shows the arm where it was at that period in the colour of the controller's status
+    (:data:`CLOSED_LOOP_COLORS`), the critical points in use, the sensed model as it was (at most the
+    ``max_spheres`` spheres nearest the arm, with the inflated radii the controller keeps clear of), and,
+    from ``world`` (a :class:`planner.sim.World`), its static obstacles and its moving ones where they are
+    at that time; the HUD adds the reason of a freeze and the true clearance. ``kwargs`` go to
+    :func:`write_replay` (``triplets``, ``targets``, ``cone_length``, ``title``, ``filename``...).
+    """
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be positive, got {fps}")
+    n = len(run.t)
+    if n == 0:
+        raise ValueError("the run has no period to draw")
+    period = run.dt if n > 1 else 1.0 / fps
+    step = max(1, int(round(1.0 / (fps * period))))
+    idx = list(range(0, n, step))
+    if idx[-1] != n - 1:
+        idx.append(n - 1)
+    sensed = None
+    if len(run.sensed_spheres) == n:
+        sensed = [_nearest_spheres(arm, run.q[i], run.sensed_spheres[i], max_spheres) for i in idx]
+    crit = [run.critical_points[i] for i in idx] if len(run.critical_points) == n else None
+    if world is not None:
+        kwargs.setdefault("obstacles", tuple(world.static))
+        kwargs.setdefault("moving", tuple(world.moving))
+    kwargs.setdefault("targets", np.asarray(run.targets, float))
+    return replay_or_skip(out_dir, arm, run.q[idx], step * period, t0=float(run.t[0]), times=run.t[idx],
+                          status=[run.status[i] for i in idx], reasons=[run.reasons[i] for i in idx],
+                          status_colors=CLOSED_LOOP_COLORS, critical_points=crit, sensed_per_frame=sensed,
+                          model_size=[int(run.model_size[i]) for i in idx],
+                          clearance=[float(run.true_clearance[i]) for i in idx], **kwargs)
+
+
+def _nearest_spheres(arm: Arm, q: np.ndarray, spheres: np.ndarray, k: int) -> np.ndarray:
+    """The ``k`` rows of ``spheres`` (S, 4) nearest the arm's chain at ``q`` (all of them when S <= k)."""
+    s = np.asarray(spheres, float).reshape(-1, 4)
+    if len(s) <= k:
+        return s
+    from planner.sensing.model import segment_distances
+
+    pts = arm.chain_points(q)
+    d = segment_distances(pts[:-1], pts[1:], s[:, :3]).min(axis=0) - s[:, 3]
+    return s[np.sort(np.argsort(d)[:k])]
+
+
 def _translation(p) -> np.ndarray:
     T = np.eye(4)
     T[:3, 3] = np.asarray(p, float)[:3]
     return T
 
 
-def _draw_obstacle(node, ob, mg, createCapsule) -> None:
-    """One obstacle from its coal geometry and placement; an unsupported shape is logged and skipped."""
+def _safe_name(name: str) -> str:
+    """``name`` as one meshcat path element (no ``/``)."""
+    return str(name).replace("/", "_").replace(" ", "_")
+
+
+def _obstacle_shape(ob, mg, createCapsule):
+    """``(meshcat geometry, 4x4 transform)`` of one obstacle from its coal geometry and placement;
+    ``(None, None)`` for a shape the replay cannot draw."""
     import coal
 
     geom, M = ob.coal_geometry()
     T = M.homogeneous
-    mat = mg.MeshLambertMaterial(color=OBSTACLE_COLOR, opacity=0.9, transparent=True)
     if isinstance(geom, coal.Sphere):
-        node.set_object(mg.Sphere(float(geom.radius)), mat)
+        shape = mg.Sphere(float(geom.radius))
     elif isinstance(geom, coal.Cylinder):
-        node.set_object(mg.Cylinder(2.0 * float(geom.halfLength), float(geom.radius)), mat)
+        shape = mg.Cylinder(2.0 * float(geom.halfLength), float(geom.radius))
         T = T @ _rot_x90()
     elif isinstance(geom, coal.Capsule):
-        node.set_object(createCapsule(2.0 * float(geom.halfLength), float(geom.radius)), mat)
+        shape = createCapsule(2.0 * float(geom.halfLength), float(geom.radius))
     elif isinstance(geom, coal.Box):
-        node.set_object(mg.Box((2.0 * np.asarray(geom.halfSide, float)).tolist()), mat)
+        shape = mg.Box((2.0 * np.asarray(geom.halfSide, float)).tolist())
     elif isinstance(geom, coal.Halfspace):
         nrm = np.asarray(geom.n, float)
         nrm /= np.linalg.norm(nrm)
         p = np.asarray(getattr(ob, "point", nrm * float(geom.d)), float)
         p = p - (nrm @ p - float(geom.d)) * nrm  # onto the plane
-        node.set_object(mg.Box([2 * WALL_HALF_SIZE, 2 * WALL_HALF_SIZE, WALL_THICKNESS]), mat)
+        shape = mg.Box([2 * WALL_HALF_SIZE, 2 * WALL_HALF_SIZE, WALL_THICKNESS])
         T = T @ _translation(p - nrm * WALL_THICKNESS / 2)
         T[:3, :3] = T[:3, :3] @ _rotation_z_to(nrm)
     else:
-        log.warning("replay: obstacle %r has a %s, which the replay cannot draw; skipped", ob, type(geom).__name__)
-        return
+        return None, None
+    return shape, T
+
+
+def _draw_obstacle(node, ob, mg, createCapsule) -> bool:
+    """One obstacle at ``node``; an unsupported shape is logged and skipped (returns False)."""
+    shape, T = _obstacle_shape(ob, mg, createCapsule)
+    if shape is None:
+        log.warning("replay: obstacle %r has a %s, which the replay cannot draw; skipped", ob,
+                    type(ob.coal_geometry()[0]).__name__)
+        return False
+    node.set_object(shape, mg.MeshLambertMaterial(color=OBSTACLE_COLOR, opacity=0.9, transparent=True))
     node.set_transform(T)
+    return True
+
+
+def _fix_constant_tracks(anim, vis) -> None:
+    """Take every track whose keys all hold one value out of ``anim`` and set that value on its node instead.
+
+    meshcat's viewer (meshcat 0.3.2, in headless chromium) draws a node whose placement tracks hold a single
+    value (an arm at rest, a sensed sphere seen on one frame) at its un-animated placement instead; a static
+    value is drawn the same at every time. Position, orientation and scale go into one static transform
+    (meshcat replays a node's properties before its transform, and a transform sets all three); a track
+    that varies keeps animating its part of it.
+    """
+    import meshcat
+    import meshcat.transformations as tf
+
+    for path in list(anim.clips):
+        clip = anim.clips[path]
+        node = meshcat.Visualizer.view_into(vis.window, path)
+        const = {name: t.values[0] for name, t in clip.tracks.items()
+                 if t.values and all(v == t.values[0] for v in t.values[1:])}
+        if not const:
+            continue
+        if const.keys() & {"position", "quaternion", "scale"}:
+            first = {name: t.values[0] for name, t in clip.tracks.items()}
+            x, y, z, w = first.get("quaternion", [0.0, 0.0, 0.0, 1.0])
+            T = tf.quaternion_matrix([w, x, y, z])
+            T[:3, :3] = T[:3, :3] * np.asarray(first.get("scale", [1.0, 1.0, 1.0]), float)[None, :]
+            T[:3, 3] = first.get("position", [0.0, 0.0, 0.0])
+            node.set_transform(T)
+        for name, value in const.items():
+            if name not in ("position", "quaternion", "scale"):
+                node.set_property(name, value)
+            del clip.tracks[name]
+        if not clip.tracks:
+            del anim.clips[path]
 
 
 def _close(vis) -> None:
@@ -457,20 +631,27 @@ _HUD = """
     return a.reduce(function (m, x) { return Math.max(m, x.time); }, 0);
   }
   function draw() {
-    var n = R.status.length, i = Math.min(n - 1, Math.max(0, Math.round(time() / R.dt)));
+    // the frame whose (discrete) visibility keys are in force: the last one at or before the time
+    var n = R.status.length, i = Math.min(n - 1, Math.max(0, Math.floor(time() / R.dt + 1e-3)));
     var st = R.status[i], why = R.reasons[i] ? " (" + R.reasons[i] + ")" : "";
-    hud.innerHTML = "<b>" + (R.title || "") + "</b><br>t = " + (i * R.dt).toFixed(2) + " s, frame " + i + "/" + (n - 1) +
+    var c = R.clearance_mm ? R.clearance_mm[i] : null;
+    hud.innerHTML = "<b>" + (R.title || "") + "</b><br>t = " + (R.t ? R.t[i] : i * R.dt).toFixed(2) + " s, frame " + i + "/" + (n - 1) +
       ", base " + R.base_deg[i].toFixed(1) + "&deg;<br>status: <span style='color:" + R.colors[st] + "'>" + st + "</span>" + why +
       "<br>critical points: " + R.n_critical[i] + (R.model_size ? ", sensed spheres: " + R.model_size[i] : "") +
+      (c !== null && c !== undefined ? "<br>true clearance: " + c.toFixed(1) + " mm" : "") +
       "<br>" + legend();
     requestAnimationFrame(draw);
   }
   var seek = /(?:^|[#&?])t=([0-9.]+)/.exec(location.hash.slice(1) + "&" + location.search.slice(1));
   var wait = setInterval(function () {
-    if (!window.viewer || !viewer.animator || viewer.animator.actions.length === 0) return;
+    // every drawing command handled (they arrive in any order; a node's placement coming after the seek would
+    // stand until the next update of the animation), then seek
+    if (!window.viewer || !viewer.animator || viewer.animator.actions.length === 0 ||
+        (window.__replayHandled || 0) < R.n_commands) return;
     clearInterval(wait);
     if (/(?:^|[#&?])hud=0/.test(location.hash.slice(1) + "&" + location.search.slice(1))) hud.style.display = "none";
-    if (seek) { viewer.animator.pause(); viewer.animator.seek(parseFloat(seek[1])); }
+    // 0.1 ms past the time asked for: key times are float32, a frame's own time must not fall just before its key
+    if (seek) { viewer.animator.pause(); viewer.animator.seek(parseFloat(seek[1]) + 1e-4); }
     draw();
     // lift the curtain only after two frames have been drawn at the seeked time
     requestAnimationFrame(function () { requestAnimationFrame(function () {
@@ -482,13 +663,24 @@ _HUD = """
 """
 
 
+#: where meshcat's static page creates its viewer, before it fetches the inline drawing commands
+_VIEWER_LINE = 'var viewer = new MeshCat.Viewer(document.getElementById("meshcat-pane"));'
+#: counts the drawing commands the viewer has handled (``window.__replayHandled``), installed before the first
+_COUNTER = ("window.__replayHandled = 0; (function (handle) { viewer.handle_command_bytearray = function (b) {"
+            " var r = handle.call(viewer, b); window.__replayHandled++; return r; }; })"
+            "(viewer.handle_command_bytearray);")
+
+
 def _add_hud(html: str, data: dict) -> str:
-    """Insert the HUD and the ``#t=`` seek handler before ``</body>``."""
+    """Insert the HUD and the ``#t=`` seek handler before ``</body>``, and the command counter it waits for."""
+    data = {**data, "n_commands": html.count('fetch("data:application/octet-binary;base64,')}
     snippet = _HUD.replace("__REPLAY__", json.dumps(data).replace("</", "<\\/"))
     i = html.rfind("</body>")
-    if i < 0:
-        raise RuntimeError("meshcat's static HTML has no </body>: unexpected meshcat version")
-    return html[:i] + snippet + html[i:]
+    j = html.find(_VIEWER_LINE)
+    if i < 0 or j < 0 or html.count(_VIEWER_LINE) != 1:
+        raise RuntimeError("meshcat's static HTML has no </body> or not one viewer: unexpected meshcat version")
+    j += len(_VIEWER_LINE)
+    return html[:j] + " " + _COUNTER + html[j:i] + snippet + html[i:]
 
 
 #: flags of a headless, offline, software-WebGL chromium (Debian's ``chromium`` package)

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import json
 import os
-import re
 
 import numpy as np
 import pytest
@@ -12,6 +10,7 @@ import pytest
 import robots
 from planner import viz
 from planner.obstacles import Box, Column, Sphere, Wall
+from tests.replay_checks import assert_self_contained, commands, hud, tracks
 
 
 def _in_ci() -> bool:
@@ -79,12 +78,8 @@ def test_replay_is_self_contained(meshcat, arm, tmp_path):
     assert path == tmp_path / "out" / "replay.html"
     html = path.read_text()
     assert 200_000 < len(html) < 20_000_000
-    # no network references: no external scripts, styles, images or fetches
-    assert not re.search(r"""(src|href)\s*=\s*["']?\s*(https?:)?//""", html, re.I)
-    assert not re.search(r"""<script[^>]*\bsrc\s*=""", html, re.I)
-    assert not re.search(r"""fetch\(\s*["']https?://""", html, re.I)
-    assert html.count('fetch("data:application/octet-binary;base64,') > 10  # the drawing commands, inline
-    data = json.loads(re.search(r"var R = (\{.*?\});\n", html).group(1))
+    assert_self_contained(html)  # no network references; the drawing commands inline
+    data = hud(html)
     assert data["status"] == ["ok", "frozen", "failed", "ok"]  # the NaN row is a failed frame
     assert data["n_critical"] == [0, 1, 0, 0]
     assert data["dt"] == 0.25
@@ -152,32 +147,24 @@ def test_browser_renders_the_arm_where_it_is(meshcat, chromium, arm, tmp_path):
     assert diff.sum() > 500
 
 
-def _commands(html: str) -> list[dict]:
-    import base64
-
-    import umsgpack
-
-    return [umsgpack.unpackb(base64.b64decode(b))
-            for b in re.findall(r'fetch\("data:application/octet-binary;base64,([^"]+)"\)', html)]
-
-
 def test_animation_places_links_and_cones_by_forward_kinematics(meshcat, arm, tmp_path):
     q = _frames(arm, 3)
     html = viz.write_replay(tmp_path, arm, q, 0.5).read_text()
-    anim = next(c for c in _commands(html) if c["type"] == "set_animation")
-    tracks = {a["path"]: {t["name"]: t for t in a["clip"]["tracks"]} for a in anim["animations"]}
+    anim = tracks(html)
     for name in arm.sensor_frames:
-        keys = tracks[f"/meshcat/replay/cones/{name}"][".position"]["keys"]
+        keys = anim[f"/meshcat/replay/cones/{name}"][".position"]["keys"]
         for i in range(len(q)):
             expected = arm.frame_placement(q[i], name).translation
             np.testing.assert_allclose(keys[i]["value"], expected, atol=1e-6, err_msg=f"cone {name} frame {i}")
     go = arm.collision_model.geometryObjects[2]
-    keys = tracks[f"/meshcat/replay/arm_ok/collisions/{go.name}"][".position"]["keys"]
+    keys = anim[f"/meshcat/replay/arm_ok/collisions/{go.name}"][".position"]["keys"]
     for i in range(len(q)):
         arm.update_collision(q[i])
         np.testing.assert_allclose(keys[i]["value"], arm.collision_data.oMg[2].translation, atol=1e-6)
-    visible = [k["value"] for k in tracks["/meshcat/replay/arm_frozen"][".visible"]["keys"]]
-    assert visible == [False, False, False]
+    # the frozen arm is never shown: a constant track, set on its node instead of animated
+    assert "/meshcat/replay/arm_frozen" not in anim
+    hidden = [c for c in commands(html) if c["type"] == "set_property" and c["path"] == "/meshcat/replay/arm_frozen"]
+    assert [(c["property"], c["value"]) for c in hidden] == [("visible", False)]
 
 
 def test_replay_is_skipped_with_a_reason_without_meshcat(arm, tmp_path, monkeypatch, capsys):
@@ -188,3 +175,114 @@ def test_replay_is_skipped_with_a_reason_without_meshcat(arm, tmp_path, monkeypa
     assert viz.replay_or_skip(tmp_path, arm, _frames(arm), 0.1) is None
     assert "3D replay skipped: the 3D replay needs meshcat" in capsys.readouterr().out
     assert not (tmp_path / "replay.html").exists()
+
+
+# --------------------------------------------------------------------------- the closed loop's replay
+def _closed_loop_run(arm, n=201, period=0.01):
+    """A synthetic :class:`ClosedLoopRun` (``n`` periods): the arm at rest, the controller's statuses in turn
+    (0.5 s each),
+    a sensed model that grows by one sphere every 0.5 s, a critical point while avoiding."""
+    from planner.closed_loop import ClosedLoopRun
+
+    t = period * np.arange(n)
+    q = np.tile(_frames(arm, 1)[0], (n, 1))
+    status = tuple(("moving", "avoiding", "freezing", "frozen")[min(3, i // 50)] for i in range(n))  # 0.5 s each
+    # sphere k from 0.5 k s on, its radius growing at 1 cm/s from 2 cm (the inflation of a moving world)
+    spheres = tuple(np.array([[0.5, 0.1 * k, 0.3, 0.02 + 0.01 * (ti - 0.5 * k)] for k in range(1, int(ti / 0.5) + 1)])
+                    .reshape(-1, 4) for ti in t)
+    crit = tuple(np.array([[0.4, 0.0, 0.4]]) if st == "avoiding" else np.zeros((0, 3)) for st in status)
+    z = np.zeros(n)
+    return ClosedLoopRun(t, q, np.zeros_like(q), np.zeros_like(q), status, z, np.full(n, 0.05), z,
+                         np.array([len(c) for c in crit]), np.array([len(s) for s in spheres]), z,
+                         tuple("stop: test" if st == "freezing" else "" for st in status), np.zeros((n, 3)),
+                         critical_points=crit, sensed_spheres=spheres)
+
+
+def _moving_world():
+    from planner.sim import CrossingSphere, Present, World
+
+    crossing = CrossingSphere((0.3, -0.6, 0.3), (0.0, 0.5, 0.0), 0.06, t_start=0.5)  # moves from 0.5 s on
+    late = Present(Sphere((-0.3, 0.4, 0.2), 0.05, "late sphere"), t_from=1.0)  # there from 1 s on
+    return World([Column(0.6, 0.5, 0.04, 0.5, 1.2)], [crossing, late]), crossing
+
+
+def test_closed_loop_replay_draws_moving_obstacles_and_status(meshcat, arm, tmp_path):
+    run = _closed_loop_run(arm)
+    world, crossing = _moving_world()
+    path = viz.replay_closed_loop(tmp_path / "out", arm, run, world=world, fps=10, triplets=(), title="moving")
+    assert path == tmp_path / "out" / "replay.html"
+    html = path.read_text()
+    assert_self_contained(html)
+    data = hud(html)
+    frames_t = np.arange(21) * 0.1  # every tenth period, the last included
+    np.testing.assert_allclose(data["t"], frames_t, atol=1e-9)
+    assert data["status"] == [run.status[10 * i] for i in range(21)]
+    assert list(data["colors"]) == ["moving", "avoiding", "freezing", "frozen"]  # the statuses that occur
+    assert data["reasons"][10] == "stop: test" and data["model_size"][-1] == 4
+    assert data["clearance_mm"] == [50.0] * 21
+    anim = tracks(html)
+    assert "/meshcat/replay/arm_done" not in anim and "/meshcat/replay/arm_frozen" in anim
+    # the crossing sphere where it is at every frame's time: at rest until 0.5 s, then 5 cm per frame
+    keys = anim["/meshcat/replay/moving/0_crossing_sphere"][".position"]["keys"]
+    assert [k["time"] for k in keys] == list(range(21))
+    for k, ti in zip(keys, frames_t):
+        np.testing.assert_allclose(k["value"], crossing.at(ti).center, atol=1e-9)
+    assert keys[0]["value"] == keys[5]["value"] and keys[-1]["value"][1] == pytest.approx(-0.6 + 0.5 * 1.5)
+    # the late sphere is drawn from 1 s on only
+    seen = [k["value"] for k in anim["/meshcat/replay/moving/1_late_sphere"][".visible"]["keys"]]
+    assert seen == [ti >= 1.0 - 1e-9 for ti in frames_t]
+    # the sensed model as it grows: one sphere slot per sphere, scaled to its radius, visible once it exists
+    assert [k["value"] for k in anim["/meshcat/replay/sensed/0"][".visible"]["keys"]] == [ti >= 0.5 - 1e-9
+                                                                                         for ti in frames_t]
+    scale = anim["/meshcat/replay/sensed/1"][".scale"]["keys"]  # the second sphere, from 1 s on
+    assert [k["time"] for k in scale] == list(range(10, 21))
+    for k in scale:
+        assert k["value"] == pytest.approx([0.02 + 0.01 * (0.1 * k["time"] - 1.0)] * 3)
+    # a track that would hold one value is set on its node instead (three.js misplaces it at the end otherwise)
+    assert set(anim["/meshcat/replay/sensed/3"]) == {".visible"}  # on the last frame only: one place, one size
+    static = [c for c in commands(html) if c["type"] == "set_transform" and c["path"] == "/meshcat/replay/sensed/3"]
+    np.testing.assert_allclose(np.reshape(static[-1]["matrix"], (4, 4)).T,
+                               [[0.02, 0, 0, 0.5], [0, 0.02, 0, 0.4], [0, 0, 0.02, 0.3], [0, 0, 0, 1]], atol=1e-6)
+    crit = [k["value"] for k in anim["/meshcat/replay/critical/0"][".visible"]["keys"]]
+    assert crit == [st == "avoiding" for st in data["status"]]
+
+
+def test_closed_loop_replay_keeps_the_spheres_nearest_the_arm(meshcat, arm, tmp_path):
+    run = _closed_loop_run(arm)
+    html = viz.replay_closed_loop(tmp_path, arm, run, fps=10, triplets=(), max_spheres=2).read_text()
+    anim = tracks(html)
+    assert "/meshcat/replay/sensed/1" in anim and "/meshcat/replay/sensed/2" not in anim
+    assert hud(html)["model_size"][-1] == 4  # the HUD counts the whole model
+
+
+def test_browser_shows_the_obstacle_moving(meshcat, chromium, arm, tmp_path):
+    from PIL import Image
+
+    from planner.sim import CrossingSphere, World
+
+    W, H = 640, 480
+    run = _closed_loop_run(arm, n=101)
+    run.sensed_spheres, run.critical_points = (), ()  # the arm at rest, in one colour, and the moving sphere only
+    run.status = ("moving",) * len(run.t)
+    crossing = CrossingSphere((0.45, -0.5, 0.15), (0.0, 1.0, 0.0), 0.08)  # 1 m/s along +Y, in front of the camera
+    html = viz.replay_closed_loop(tmp_path, arm, run, world=World([], [crossing]), fps=10, triplets=(),
+                                  targets=np.zeros((0, 3)))
+    shots = [np.asarray(Image.open(viz.screenshot(html, tmp_path / f"t{t}.png", t=t, hud=False, width=W, height=H,
+                                                  chromium=chromium)).convert("RGB")).astype(int) for t in (0.0, 1.0)]
+    diff = np.abs(shots[0] - shots[1]).max(axis=2) > 40
+    assert diff.sum() > 400, f"only {diff.sum()} pixels changed"
+    # what changed is where the sphere was and where it is (the arm is at rest)
+    boxes = []
+    for ti in (0.0, 1.0):
+        c = np.asarray(crossing.at(ti).center)
+        ring = c + 0.08 * np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
+        uv = viz.project(ring, W, H)
+        boxes.append((uv.min(axis=0) - 8, uv.max(axis=0) + 8))
+    vs, us = np.nonzero(diff)
+    inside = np.zeros(len(us), bool)
+    for lo, hi in boxes:
+        inside |= (us >= lo[0]) & (us <= hi[0]) & (vs >= lo[1]) & (vs <= hi[1])
+    assert inside.mean() > 0.97, f"{1 - inside.mean():.3f} of the changed pixels are away from the sphere"
+    for lo, hi in boxes:  # both positions changed
+        box = diff[int(lo[1]):int(hi[1]), int(lo[0]):int(hi[0])]
+        assert box.sum() > 100
