@@ -22,7 +22,11 @@ Writes ``results/moving_obstacles/metrics.json`` (``n_runs``, ``in_spec_runs``,
 and a table by kind, speed and N), ``runs.csv`` (one row per run, written as
 they finish), ``clearance.png`` (true clearance against time, every run) and
 ``joints.png`` (the joint trajectories of one run per kind with the statuses
-shaded).
+shaded) and the 3D replays of one in-spec run per kind, the closest call the controller survived (the
+smallest true clearance without a collision): ``replay.html`` (the first kind, a crossing sphere),
+``replay_<kind>.html`` for the others (:func:`planner.viz.replay_closed_loop`: the obstacle where it is at
+every moment, the sensed model, the critical points and the controller's status over time; needs the
+``viewer`` extra).
 
 Run: ``python experiments/moving_obstacles.py [--seeds 9] [--speeds 0.05 0.1 0.2 0.4] [--links 4 8]
 [--workers 2] [--quick] [--out DIR]`` (the default grid: 3 kinds x 4 speeds x 2 N x 9 seeds = 216 runs).
@@ -161,6 +165,33 @@ def figures(rows: list[dict], examples: dict, out: Path) -> None:
     plt.close(fig)
 
 
+def replays(picks: dict, out: Path) -> list[Path]:
+    """The 3D replays of ``picks`` (kind -> (row, run)): ``replay.html`` for the first, ``replay_<kind>.html``."""
+    from planner import viz
+
+    paths = []
+    for j, (kind, (row, r)) in enumerate(picks.items()):
+        sc, _ = _setup(row["n_links"])
+        _, world = random_moving(row["seed"], kind, row["speed"], row["n_links"])
+        kw = viz.scenario_kwargs(sc)
+        kw.pop("obstacles")  # the world's: the moving obstacle where it is at every frame
+        title = (f"moving {kind} at {row['speed']} m/s, N = {row['n_links']}, seed {row['seed']}: "
+                 f"min clearance {100 * row['min_true_clearance_m']:.1f} cm")
+        p = viz.replay_closed_loop(out, sc.arm, r, world=world, title=title,
+                                   filename="replay.html" if j == 0 else f"replay_{kind}.html", **kw)
+        if p is None:  # no meshcat
+            break
+        paths.append(p)
+    return paths
+
+
+def _closer_call(row: dict, best: dict | None) -> bool:
+    """``row`` is a better replay than ``best``: in spec, no collision, a smaller true clearance."""
+    if not row["in_spec"] or row["collided"]:
+        return False
+    return best is None or row["min_true_clearance_m"] < best["min_true_clearance_m"]
+
+
 def _task_row(task):
     row = run_one(task, keep_run=True)
     run = row.pop("_run")
@@ -182,6 +213,7 @@ def run(out_dir: Path | None = None, *, seeds: int = 9, speeds=(0.05, 0.1, 0.2, 
     csv_path.unlink(missing_ok=True)
     rows: list[dict] = []
     examples: dict = {}
+    picks: dict = {}  # kind -> (row, run) of its replay
     t0 = time.perf_counter()
 
     def keep(row, r):
@@ -195,6 +227,9 @@ def run(out_dir: Path | None = None, *, seeds: int = 9, speeds=(0.05, 0.1, 0.2, 
         rows.append(row)
         if row["kind"] not in examples and row["in_spec"]:
             examples[row["kind"]] = (row, r)
+        best = picks.get(row["kind"])
+        if _closer_call(row, best[0] if best else None):
+            picks[row["kind"]] = (row, r)
 
     if workers > 1:
         with ProcessPoolExecutor(workers) as ex:
@@ -209,6 +244,7 @@ def run(out_dir: Path | None = None, *, seeds: int = 9, speeds=(0.05, 0.1, 0.2, 
                              "seeds": seeds}})
     write_metrics(out, metrics)
     figures(rows, examples, out)
+    replays({k: picks[k] for k in MOVING_KINDS if k in picks}, out)
     print(format_table(metrics["by_group"]))
     print({k: metrics[k] for k in ("n_runs", "in_spec_runs", "collisions_in_spec", "collisions_out_of_spec",
                                    "contacts_at_rest_in_spec", "limit_violations", "freezes", "completion_rate")})

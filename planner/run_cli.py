@@ -10,8 +10,10 @@ Simulated (default): :class:`planner.sim.TimedEchoSimulator` fires every triplet
 (the ones nearest the middle of the chain looking along the motion; the other triplets are simulated, unless
 ``--hil-only``) and the controller reads the boards' serial streams through the reader a real port uses. ``--port``: a real board on one triplet (``--frame``); the
 controller runs in real time against it, the arm is taken to follow the commands exactly (no robot driver),
-and the commands are written to ``--commands`` (CSV) or printed. Writes ``metrics.json`` and
-``closed_loop.png`` in ``--out`` (default ``./results/run``) and prints the reaction budget.
+and the commands are written to ``--commands`` (CSV) or printed. Writes ``metrics.json``,
+``closed_loop.png`` and, simulated or with ``--hil``, the 3D replay ``replay.html`` (the moving obstacles where
+they are, the sensed model and the controller's status over time; needs the ``viewer`` extra) in ``--out``
+(default ``./results/run``) and prints the reaction budget.
 
 Exit status: 0 the path completed (``done``) without collision, or, with ``--hil`` or ``--port``, frames
 were read (and, simulated, nothing collided); 1 otherwise; 2 usage.
@@ -186,6 +188,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     from planner import plotting
 
     plotting.save(plotting.closed_loop(run, title=f"{label}: closed loop"), out / "closed_loop.png")
+    from planner import viz
+
+    replay = viz.scenario_kwargs(scen)
+    replay.pop("obstacles")  # the world's, static and moving, where they are at every frame
+    viz.replay_closed_loop(out, scen.arm, run, world=world, title=f"{label}: closed loop", **replay)
     print(f"{label}: {'done' if run.done else 'not done'} after {metrics['duration_s']:.2f} s, "
           f"min true clearance {metrics['min_true_clearance_m']:+.3f} m, {metrics['freezes']} freeze(s), "
           f"{metrics['limit_violations']} limit violation(s), {run.n_readings} readings, "

@@ -129,3 +129,12 @@ def test_moving_obstacles_experiment_writes_its_metrics_and_figures(tmp_path):
     assert len(rows) == 4
     for f in ("clearance.png", "joints.png"):
         assert (tmp_path / f).stat().st_size > 10_000
+    import importlib.util
+
+    if importlib.util.find_spec("meshcat"):  # the replays of one run per kind (viewer extra)
+        from tests.replay_checks import assert_self_contained, tracks
+
+        for f in ("replay.html", "replay_pendulum.html", "replay_box.html"):
+            html = (tmp_path / f).read_text()
+            assert_self_contained(html)
+            assert any(p.startswith("/meshcat/replay/moving/0_") for p in tracks(html)), f

@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
+import numpy as np
 import pytest
 
 from planner.cli import main
 from tests.closed_loop_checks import require_firmware
+from tests.replay_checks import assert_self_contained, hud, tracks
+
+HAVE_MESHCAT = importlib.util.find_spec("meshcat") is not None
 
 
 def test_run_free_scenario_completes_and_writes_metrics(tmp_path, capsys):
@@ -18,6 +23,35 @@ def test_run_free_scenario_completes_and_writes_metrics(tmp_path, capsys):
     assert m["done"] and not m["collided"] and m["limit_violations"] == 0
     assert m["reaction_budget"]["max_obstacle_speed"] > 0
     assert (tmp_path / "closed_loop.png").stat().st_size > 10_000
+    if HAVE_MESHCAT:  # the 3D replay (viewer extra)
+        html = (tmp_path / "replay.html").read_text()
+        assert_self_contained(html)
+        assert hud(html)["status"][-1] == "done"
+
+
+@pytest.mark.skipif(not HAVE_MESHCAT, reason="the replay needs the viewer extra (pip install '.[viewer]')")
+def test_run_with_a_moving_obstacle_replays_it_where_it_is(tmp_path):
+    from planner.scenes import random_moving
+
+    # a pendulum swings from t = 0: 3 s of it (the run does not finish: exit status 1)
+    assert main(["run", "--random", "0", "--kind", "pendulum", "--speed", "0.2", "--duration", "3",
+                 "--out", str(tmp_path)]) in (0, 1)
+    html = (tmp_path / "replay.html").read_text()
+    assert_self_contained(html)
+    data = hud(html)
+    assert len(data["t"]) == 31 and data["t"][-1] == pytest.approx(2.99, abs=1e-9)  # 10 frames/s, the last period
+    assert set(data["status"]) <= {"moving", "avoiding", "freezing", "frozen", "resuming", "done"}
+    _, world = random_moving(0, "pendulum", 0.2, 4)
+    rod = world.moving[0]
+    anim = tracks(html)
+    (path,) = [p for p in anim if p.startswith("/meshcat/replay/moving/0_")]
+    pos = anim[path][".position"]["keys"]
+    quat = anim[path][".quaternion"]["keys"]
+    assert len(pos) == len(quat) == 31
+    for k, ti in zip(pos, data["t"]):  # the rod's centre where the pendulum has it at that time
+        cap = rod.at(ti)
+        np.testing.assert_allclose(k["value"], 0.5 * (np.add(cap.a, cap.b)), atol=1e-9)
+    assert len({tuple(np.round(k["value"], 6)) for k in quat}) > 20  # it swings
 
 
 @pytest.mark.parametrize("argv, words", [
