@@ -379,27 +379,27 @@ def write_replay(
             for st, nodes in arm_nodes.items():
                 f[f"arm_{st}"].set_property("visible", "boolean", status[i] == st)
                 for j, node in enumerate(nodes):
-                    f[node].set_transform(arm.collision_data.oMg[j].homogeneous)
+                    _animate_pose(f[node], arm.collision_data.oMg[j].homogeneous)
             for name, fid in frame_ids.items():
-                f[f"cones/{name}"].set_transform(arm.data.oMf[fid].homogeneous)
+                _animate_pose(f[f"cones/{name}"], arm.data.oMf[fid].homogeneous)
             cps = np.asarray(critical_points[i], float).reshape(-1, 3) if critical_points is not None else ()
             for k in range(n_slots):
                 visible = k < len(cps)
                 f[f"critical/{k}"].set_property("visible", "boolean", visible)
                 if visible:
-                    f[f"critical/{k}"].set_transform(_translation(cps[k]))
+                    _animate_pose(f[f"critical/{k}"], _translation(cps[k]))
             f["sensed_end"].set_property("visible", "boolean", i == n - 1)
             for name, mob in moving_nodes:
                 ob = mob.at(float(frame_t[i]))
                 f[name].set_property("visible", "boolean", ob is not None)
                 if ob is not None:
-                    f[name].set_transform(_obstacle_shape(ob, mg, createCapsule)[1])
+                    _animate_pose(f[name], _obstacle_shape(ob, mg, createCapsule)[1])
             for k in range(n_sensed):
                 visible = k < len(sensed[i])
                 f[f"sensed/{k}"].set_property("visible", "boolean", visible)
                 if visible:
                     sx, sy, sz, rho = (float(v) for v in sensed[i][k])
-                    f[f"sensed/{k}"].set_transform(_translation([sx, sy, sz]))
+                    _animate_pose(f[f"sensed/{k}"], _translation([sx, sy, sz]))
                     f[f"sensed/{k}"].set_property("scale", "vector3", [max(rho, 1e-4)] * 3)
         for i in shape_frames:
             track = [(0, False), (i, True), (i + 1, False)] if i > 0 else [(0, True), (1, False)]
@@ -506,6 +506,42 @@ def _nearest_spheres(arm: Arm, q: np.ndarray, spheres: np.ndarray, k: int) -> np
     pts = arm.chain_points(q)
     d = segment_distances(pts[:-1], pts[1:], s[:, :3]).min(axis=0) - s[:, 3]
     return s[np.sort(np.argsort(d)[:k])]
+
+
+def quaternion_xyzw(M: np.ndarray) -> list[float]:
+    """The unit quaternion ``[x, y, z, w]`` (``w >= 0``) of the rotation block of the 4x4 ``M``.
+
+    Shepperd's method: from the largest of ``1 + trace`` and ``1 + 2 R_ii - trace`` (the squares of
+    ``2w`` and ``2x, 2y, 2z``), then the others from the off-diagonal sums and differences. The same
+    quaternion as meshcat's ``quaternion_from_matrix`` (an eigen-decomposition per call, which made it
+    the replay's largest cost).
+    """
+    r00, r01, r02 = float(M[0, 0]), float(M[0, 1]), float(M[0, 2])
+    r10, r11, r12 = float(M[1, 0]), float(M[1, 1]), float(M[1, 2])
+    r20, r21, r22 = float(M[2, 0]), float(M[2, 1]), float(M[2, 2])
+    tr = r00 + r11 + r22
+    if tr >= max(r00, r11, r22):
+        w = 0.5 * math.sqrt(max(1.0 + tr, 0.0))
+        x, y, z = (r21 - r12) / (4 * w), (r02 - r20) / (4 * w), (r10 - r01) / (4 * w)
+    elif r00 >= r11 and r00 >= r22:
+        x = 0.5 * math.sqrt(max(1.0 + 2 * r00 - tr, 0.0))
+        w, y, z = (r21 - r12) / (4 * x), (r01 + r10) / (4 * x), (r02 + r20) / (4 * x)
+    elif r11 >= r22:
+        y = 0.5 * math.sqrt(max(1.0 + 2 * r11 - tr, 0.0))
+        w, x, z = (r02 - r20) / (4 * y), (r01 + r10) / (4 * y), (r12 + r21) / (4 * y)
+    else:
+        z = 0.5 * math.sqrt(max(1.0 + 2 * r22 - tr, 0.0))
+        w, x, y = (r10 - r01) / (4 * z), (r02 + r20) / (4 * z), (r12 + r21) / (4 * z)
+    if w < 0:
+        w, x, y, z = -w, -x, -y, -z
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return [x / n, y / n, z / n, w / n]
+
+
+def _animate_pose(node, M: np.ndarray) -> None:
+    """``node.set_transform(M)`` on a meshcat animation frame, with :func:`quaternion_xyzw`."""
+    node.set_property("position", "vector3", [float(M[0, 3]), float(M[1, 3]), float(M[2, 3])])
+    node.set_property("quaternion", "quaternion", quaternion_xyzw(M))
 
 
 def _translation(p) -> np.ndarray:

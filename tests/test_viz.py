@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 import robots
@@ -286,3 +287,22 @@ def test_browser_shows_the_obstacle_moving(meshcat, chromium, arm, tmp_path):
     for lo, hi in boxes:  # both positions changed
         box = diff[int(lo[1]):int(hi[1]), int(lo[0]):int(hi[0])]
         assert box.sum() > 100
+
+
+def test_replay_quaternions_match_meshcat():
+    """The replay's own rotation-to-quaternion conversion gives meshcat's quaternion (its eigen-decomposition)."""
+    pytest.importorskip("meshcat")
+    from meshcat import transformations as tf
+
+    rng = np.random.default_rng(7)
+    mats = [pin.SE3.Random().homogeneous for _ in range(2000)]
+    mats += [np.diag([1.0, -1.0, -1.0, 1.0]), np.diag([-1.0, 1.0, -1.0, 1.0]), np.diag([-1.0, -1.0, 1.0, 1.0]),
+             np.eye(4)]
+    for k in range(200):  # rotations near the half turns, where the largest-component branches switch
+        axis = rng.standard_normal(3)
+        mats.append(pin.SE3(pin.exp3(np.pi * (1 - 1e-9 * k) * axis / np.linalg.norm(axis)), np.zeros(3)).homogeneous)
+    for M in mats:
+        w, x, y, z = tf.quaternion_from_matrix(M)
+        mine = np.array(viz.quaternion_xyzw(M))
+        ref = np.array([x, y, z, w])
+        assert np.allclose(mine, ref, atol=1e-9) or (abs(w) < 1e-6 and np.allclose(mine, -ref, atol=1e-9)), M
