@@ -128,10 +128,13 @@ def _cmd_experiment(args) -> int:
     names = DEMO if args.name == "demo" else (_experiment_names() if args.name == "all" else [args.name])
     for name in names:
         experiment_path(name)  # refuse an unknown name before running anything
-    for name in names:
-        # --out is the result folder of one experiment, the parent of one folder each for several
-        out = None if args.out is None else (args.out if len(names) == 1 else args.out / name)
-        run_experiment(name, quick=args.quick, out_dir=out)
+    from planner.reuse import reusing_plans
+
+    with reusing_plans():  # experiments that plan the same scenario in the same mode plan it once
+        for name in names:
+            # --out is the result folder of one experiment, the parent of one folder each for several
+            out = None if args.out is None else (args.out if len(names) == 1 else args.out / name)
+            run_experiment(name, quick=args.quick, out_dir=out)
     return 0
 
 

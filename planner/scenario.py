@@ -73,6 +73,7 @@ from tqdm.auto import tqdm
 
 import robots
 from planner import regions as reg
+from planner import reuse
 from planner.ik import PolynomialIK
 from planner.ik.polynomial import initial_guess
 from planner.enums import StrEnum
@@ -782,17 +783,25 @@ def plan(
 ) -> PlannedPath:
     """Simulate the scenario: its :class:`EchoSimulator` (the scene) feeds a :class:`PathPlanner` (no scene).
 
-    ``seed`` seeds the sensor noise (None: noise-free, ranges rounded to the tick).
+    ``seed`` seeds the sensor noise (None: noise-free, ranges rounded to the tick). Inside
+    :func:`planner.reuse.reusing_plans` an identical earlier plan (same scenario content, mode, waypoints
+    and seed, the default simulator) is returned as a copy instead of planned again.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    n = n_waypoints or scenario.n_waypoints
+    key = reuse.fingerprint("plan", scenario, mode, n, seed) if simulator is None else None
+    earlier = reuse.lookup(key)
+    if earlier is not None:
+        return earlier
     sim = simulator or EchoSimulator(scenario.scene, scenario.arm, scenario.triplets, scenario.sensor,
                                      None if seed is None else np.random.default_rng(seed))
     planner = PathPlanner(scenario.arm, scenario.path, mode, settings=scenario.settings, known=scenario.known,
                           sensor=scenario.sensor, solvers=solvers)
-    p = planner.run(sim.fire, n_waypoints or scenario.n_waypoints,
-                    progress=f"{scenario.name} [{mode}]" if progress else False)
-    return replace(p, scenario_name=scenario.name)
+    p = replace(planner.run(sim.fire, n, progress=f"{scenario.name} [{mode}]" if progress else False),
+                scenario_name=scenario.name)
+    reuse.store(key, p)
+    return p
 
 
 def solver_cache(scenario: Scenario) -> SolverCache:
