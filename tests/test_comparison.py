@@ -28,7 +28,7 @@ BOUNDED = ("ruckig", "toppra", "trajopt")  # methods that promise velocity and a
 def quick(tmp_path_factory):
     import compare_smoothing
 
-    out = tmp_path_factory.mktemp("compare_smoothing")
+    out = tmp_path_factory.mktemp("results") / "compare_smoothing"  # a results folder, for the notebook too
     metrics = compare_smoothing.run(out_dir=out, quick=True)
     return out, metrics, json.loads((out / "comparison.json").read_text())
 
@@ -152,11 +152,10 @@ def test_figures_exist(quick):
 
 
 @pytest.mark.slow
-def test_notebook_executes():
-    import nbformat
-    from nbclient import NotebookClient
+def test_notebook_executes(quick):
+    from tests.notebook_checks import run_notebook
 
-    nb = nbformat.read(ROOT / "notebooks" / "smoothing_comparison.ipynb", as_version=4)
-    NotebookClient(nb, kernel_name="python3", timeout=600, resources={"metadata": {"path": str(ROOT)}}).execute()
-    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    out, _, rows = quick
+    nb, text = run_notebook("smoothing_comparison.ipynb", {"PLANNER_RESULTS": str(out.parent)})
     assert "Recommendation" in text
+    assert f"(quick run: True); {len(rows)} rows" in text  # it read the session's quick comparison

@@ -317,16 +317,10 @@ def test_cli_summary(local_study, capsys):
 
 
 @pytest.mark.slow
-def test_notebook_executes(local_study, monkeypatch):
-    import nbformat
-    from nbclient import NotebookClient
+def test_notebook_executes(local_study):
+    from tests.notebook_checks import executor, run_notebook
 
     _, out, _ = local_study
-    monkeypatch.setenv("STUDY_RESULTS", str(out))
-    monkeypatch.setenv("PYTHONPATH", _env()["PYTHONPATH"])
-    nb = nbformat.read(ROOT / "notebooks" / "study.ipynb", as_version=4)
-    NotebookClient(nb, kernel_name="python3", timeout=600, resources={"metadata": {"path": str(ROOT)}}).execute()
-    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
-    text = "".join(o.get("text", "") for o in outputs)
+    nb, text = run_notebook("study.ipynb", {"STUDY_RESULTS": str(out)})
     assert "20 tasks" in text
-    assert sum("image/png" in o.get("data", {}) for o in outputs) >= 3
+    assert executor.images_of(nb) >= 3
