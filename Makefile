@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: demo test install firmware browser experiments bench clean
+.PHONY: demo test install firmware browser experiments notebooks bench clean
 
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
@@ -35,12 +35,29 @@ browser:
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y --no-install-recommends chromium; \
 	fi
 
-## The whole test suite (builds the firmware first: the simulated board is tested; chromium renders the replay).
+## The whole test suite (builds the firmware first: the simulated board is tested; chromium renders the replay);
+## it reports its 15 slowest tests.
 test: $(STAMP) firmware browser
-	MPLBACKEND=Agg $(PY) -m pytest $(PYTEST_ARGS)
+	MPLBACKEND=Agg $(PY) -m pytest --durations=15 $(PYTEST_ARGS)
 
 experiments: $(STAMP)
 	$(PY) -m planner.cli experiment all
+
+## The notebooks with their outputs: runs the experiments they read into $(NOTEBOOK_RESULTS)/ (full runs; the
+## study's first $(NOTEBOOK_STUDY_LIMIT) tasks, resumed when there), then executes notebooks/*.ipynb in place.
+NOTEBOOK_RESULTS     ?= results
+NOTEBOOK_STUDY_LIMIT ?= 64
+NOTEBOOK_EXPERIMENTS := paper_semicircle_column two_obstacles sensing_accuracy compare_smoothing
+NOTEBOOK_QUICK       ?=
+notebooks: $(STAMP)
+	@for e in $(NOTEBOOK_EXPERIMENTS); do \
+	  echo "notebooks: experiment $$e"; \
+	  MPLBACKEND=Agg $(PY) -m planner.cli experiment $$e $(NOTEBOOK_QUICK) --out $(NOTEBOOK_RESULTS)/$$e || exit 1; \
+	done
+	$(PY) -m planner.cli study run experiments/studies/n_noise_mode_quick.toml --workers 2 \
+	  --limit $(NOTEBOOK_STUDY_LIMIT) --out $(NOTEBOOK_RESULTS)/n_noise_mode_quick --no-progress || \
+	  echo "notebooks: some study tasks errored or timed out (notebooks/study.ipynb counts them)"
+	$(PY) notebooks/execute.py --results $(NOTEBOOK_RESULTS) --write
 
 ## The README's still of the 3D replay (after make demo): docs/replay.png
 docs/replay.png: $(STAMP) browser
