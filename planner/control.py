@@ -75,7 +75,6 @@ from planner.sim import FirmwareTiming
 from robots.arm import Arm
 
 
-
 class ControlStatus(StrEnum):
     """The controller's state in a :class:`Command` (module docstring); each member equals its string value."""
 
