@@ -308,8 +308,8 @@ class PolynomialIK:
         return ca.vertcat(*out) if out else ca.DM(0, 1)
 
     # ------------------------------------------------------------------ solve
-    def _params(self, target, crit, qref, obstacles, spheres=None) -> np.ndarray:
-        obs = capsule_parameters(obstacles)
+    def _params(self, target, crit, qref, obs: np.ndarray, spheres=None) -> np.ndarray:
+        """The NLP's parameter vector; ``obs`` the (7, n_obstacles) :func:`capsule_parameters`."""
         sph = np.zeros((4, 0)) if spheres is None else np.asarray(spheres, dtype=float).reshape(4, -1)
         return np.concatenate([target, crit.ravel(), qref, self.weights, obs.T.ravel(), sph.T.ravel()])
 
@@ -353,7 +353,7 @@ class PolynomialIK:
         obstacles = list(obstacles)
         if len(obstacles) != self.n_obstacles:
             raise ValueError(f"this solver was built for {self.n_obstacles} obstacle(s), got {len(obstacles)}")
-        capsule_parameters(obstacles)  # non-finite or overflowing obstacle data never reaches IPOPT
+        capsules = capsule_parameters(obstacles)  # non-finite or overflowing obstacle data never reaches IPOPT
         if self.n_spheres:
             spheres = np.asarray(spheres, dtype=float) if spheres is not None else None
             if spheres is None or spheres.shape != (4, self.n_spheres) or not np.all(np.isfinite(spheres)):
@@ -389,7 +389,7 @@ class PolynomialIK:
         az = float(np.arctan2(target[1], target[0]))
         q_guess = qi.copy()
         q_guess[0] = az
-        p = self._params(target, crit, qi, obstacles, spheres)
+        p = self._params(target, crit, qi, capsules, spheres)
         x0 = np.concatenate([q_guess, fit_coefficients(arm, q_guess, self.degree)])
         if q_bounds is not None:
             x0[: arm.nq] = np.clip(x0[: arm.nq], lbx[: arm.nq], ubx[: arm.nq])
