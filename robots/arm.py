@@ -157,9 +157,7 @@ class Arm:
 
     def frame_placement(self, q: np.ndarray, name: str) -> pin.SE3:
         """World placement of frame ``name`` at configuration ``q``."""
-        fid = self.frame_id(name)
-        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
-        return self.data.oMf[fid].copy()
+        return self.frame_placements(q, (name,))[name]
 
     def frame_placements(self, q: np.ndarray, names) -> dict[str, pin.SE3]:
         """World placements of the frames ``names`` at configuration ``q``, from one kinematics pass."""

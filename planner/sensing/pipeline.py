@@ -175,10 +175,10 @@ class SensingPipeline:
         """One step on an arm at ``q``: each reading interpreted at its frame's placement at ``q`` (or at
         ``placements[frame]``, the placement when it fired), then :meth:`step`."""
         readings = list(readings)
-        missing = [r.frame for r in readings if not (placements and r.frame in placements)]
-        at_q = arm.frame_placements(q, missing) if missing else {}
-        obs = [self.observe(r, placements[r.frame] if placements and r.frame in placements else at_q[r.frame])
-               for r in readings]
+        given = dict(placements or {})
+        missing = [r.frame for r in readings if r.frame not in given]
+        given.update(arm.frame_placements(q, missing) if missing else {})
+        obs = [self.observe(r, given[r.frame]) for r in readings]
         return self.step(obs, chain_points=arm.chain_points(q), q0=float(q[0]), link_radius=arm.link_radius,
                          approach_sign=approach_sign, may_create=may_create, t=t)
 
