@@ -1,16 +1,16 @@
 """Control-step latency of the reactive controller, beside the IK alone and one Ruckig update alone.
 
 For N = 4, 16, 64 links (1 m reach, the default sensor layout of
-:func:`planner.scenario.make_scenario`) and the column of
-:func:`planner.scenario.paper_column` (azimuth 0, 0.40 m out, radius 0.04 m,
+:func:`planner.world.scenario.make_scenario`) and the column of
+:func:`planner.world.scenario.paper_column` (azimuth 0, 0.40 m out, radius 0.04 m,
 from z = 0.48 m up) on the paper's semicircle:
 
-1. **Record.** The closed loop (:func:`planner.closed_loop.simulate`, a
-   :class:`planner.sim.TimedEchoSimulator` of the static world, seeded) runs
+1. **Record.** The closed loop (:func:`planner.runs.closed_loop.simulate`, a
+   :class:`planner.world.echoes.TimedEchoSimulator` of the static world, seeded) runs
    for ``--seconds`` and every control period's input to the controller,
    ``(t, q_measured, readings)``, is kept. The solvers this builds (CasADi
-   problems, numba) stay in the :class:`planner.scenario.SolverCache`.
-2. **Replay.** A fresh :class:`planner.control.Controller` sharing that cache
+   problems, numba) stay in the :class:`planner.planning.solvers.SolverCache`.
+2. **Replay.** A fresh :class:`planner.planning.controller.Controller` sharing that cache
    is fed exactly those inputs, ``--repeat`` times; only
    :meth:`Controller.step` is timed (the simulator is not run). Each replayed
    command is compared with the recorded next measurement (tracking is
@@ -61,11 +61,11 @@ from tqdm.auto import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from planner.closed_loop import simulate  # noqa: E402
-from planner.control import Controller  # noqa: E402
-from planner.obstacles import Column  # noqa: E402
-from planner.scenario import Scenario, make_scenario, solver_cache  # noqa: E402
-from planner.sim import TimedEchoSimulator, World  # noqa: E402
+from planner.runs.closed_loop import simulate  # noqa: E402
+from planner.planning.controller import Controller  # noqa: E402
+from planner.model.obstacles import Column  # noqa: E402
+from planner.planning.path_planner import Scenario, make_scenario, solver_cache  # noqa: E402
+from planner.world.echoes import TimedEchoSimulator, World  # noqa: E402
 
 #: summary columns (the markdown table's header, in order)
 COLUMNS = ("N", "step median ms", "step p99 ms", "step max ms", "IK-step median ms", "between median ms",
@@ -73,7 +73,7 @@ COLUMNS = ("N", "step median ms", "step p99 ms", "step max ms", "IK-step median 
 
 
 def column_scenario(n: int) -> Scenario:
-    """The N-link arm (1 m reach, default layout) and the column of :func:`planner.scenario.paper_column`."""
+    """The N-link arm (1 m reach, default layout) and the column of :func:`planner.world.scenario.paper_column`."""
     column = Column(0.40, 0.0, 0.04, 0.48, 1.2, name="column")
     return make_scenario((column,), n_links=n, name=f"column N={n}")
 

@@ -34,7 +34,7 @@ success and accuracy are over every pass.
 The peers do not enforce the polynomial shape: they solve an easier problem.
 Prints medians and p99s (us), ``p99 / median``, and ``ratio`` = solver median
 / the default's median in its pass (how many times slower than the default), with the
-acceptance checks of issue #10; writes JSON (``--json OUT``, default
+acceptance checks of the IK speed targets; writes JSON (``--json OUT``, default
 ``results/benchmarks/ik_latency.json``).
 
 Run: ``python benchmarks/ik_latency.py [--steps 600] [--links 4 8 16 32 64] [--quick] [--json OUT] [--markdown]``
@@ -53,7 +53,7 @@ import pinocchio as pin
 
 import robots
 from planner.ik import PolynomialIK, ReferenceIK
-from planner.results import format_table, results_dir
+from planner.runs.results import format_table, results_dir
 
 TOL = 1e-6  # m, tip error every solver must reach
 DEFAULT = "structured (default)"
@@ -201,7 +201,7 @@ def run_links(n: int, steps: int, with_reference: bool, with_cold: bool) -> list
 
 
 def acceptance(rows: list[dict]) -> list[str]:
-    """The speed criteria of issue #10, evaluated on this run's rows."""
+    """The speed criteria, evaluated on this run's rows."""
     by = {(r["N"], r["solver"]): r for r in rows}
     lines = []
     for n in (4, 16, 64):
@@ -251,7 +251,7 @@ def main(argv=None) -> dict:
                   f"| {r['max_tip_error_m']:.2g} |")
     checks = acceptance(rows)
     if checks:
-        print("\nacceptance (issue #10):\n  " + "\n  ".join(checks))
+        print("\nacceptance:\n  " + "\n  ".join(checks))
     out = Path(args.json) if args.json else results_dir("benchmarks", args.out) / "ik_latency.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     payload = {"steps": steps, "links": links, "tolerance_m": TOL, "rows": rows, "acceptance": checks}

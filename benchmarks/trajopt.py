@@ -37,8 +37,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "smoothing"))
 
 import robots  # noqa: E402
-from planner.obstacles import Sphere  # noqa: E402
-from planner.paths import SemicirclePath  # noqa: E402
+from planner.model.obstacles import Sphere  # noqa: E402
+from planner.model.paths import SemicirclePath  # noqa: E402
 from planner.smoothing import trajopt  # noqa: E402
 from smoothing_cases import paper_waypoints  # noqa: E402
 

@@ -1,4 +1,4 @@
-"""Every smoothing method on the paper's column scenario and on the two-obstacle scenario (issue 5).
+"""Every smoothing method on the paper's column scenario and on the two-obstacle scenario.
 
 Waypoints: the IK plan in mode ``clearance`` (through the critical points as
 in the paper, plus a hard link-obstacle margin), so the waypoints are
@@ -8,7 +8,7 @@ scenario is also compared on its paper-mode waypoints (label
 whatever the smoothing, because the IK path itself does. Nominal timing:
 0.05 s per degree of base angle (9 s for the semicircle). ``trajopt`` gets
 the arm, the path, the obstacle capsules and the scenario's margin. See
-:mod:`planner.comparison`.
+:mod:`planner.runs.comparison`.
 
 Writes ``results/compare_smoothing/``: ``comparison.json`` (one row per
 scenario and method), ``comparison.csv``, ``metrics.json`` (the raw/method
@@ -24,11 +24,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from planner import comparison as cmp
-from planner import scenario as sc
-from planner import viz
-from planner.results import experiment_args, results_dir, write_metrics
-from planner.trajectory import Trajectory
+from planner.runs import comparison as cmp
+from planner.world.scenario import paper_column, two_obstacles
+from planner.viz import replay as viz
+from planner.runs.results import experiment_args, results_dir, write_metrics
+from planner.model.trajectory import Trajectory
 
 # quick: 4 deg steps (the same 9 s nominal duration) and a coarse trajopt; full: the scenarios' 181 waypoints
 # (1 deg steps) and trajopt's default 60 knots
@@ -38,7 +38,7 @@ FULL = dict(n_waypoints=None, trajopt_options=None)
 
 def run(out_dir: Path | None = None, quick: bool = False) -> dict:
     out = results_dir("compare_smoothing", out_dir)
-    scenarios = [sc.paper_column(), sc.two_obstacles()]
+    scenarios = [paper_column(), two_obstacles()]
     metrics = cmp.run_comparison(scenarios, out, paper_ik=[scenarios[0].name], **(QUICK if quick else FULL))
     metrics["quick"] = quick
     write_metrics(out, metrics)

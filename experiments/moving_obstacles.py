@@ -1,17 +1,17 @@
 """Moving obstacles through the reactive controller: seeded runs, scored against the true moving geometry.
 
-Every run is one obstacle of :func:`planner.scenes.random_moving` (a sphere
+Every run is one obstacle of :func:`planner.world.scenes.random_moving` (a sphere
 crossing the arm's way, a rod swinging as a pendulum across it, a box sliding
 into it) at a top speed from ``--speeds``, for N in ``--links`` (1 m reach,
 the default sensor layout, the floor known), and the paper's semicircle task
-followed by :class:`planner.control.Controller` in ``clearance`` mode every
-10 ms, sensing through :class:`planner.sim.TimedEchoSimulator` (the
+followed by :class:`planner.planning.controller.Controller` in ``clearance`` mode every
+10 ms, sensing through :class:`planner.world.echoes.TimedEchoSimulator` (the
 firmware's timing: three sensors in turn, each waiting for its echo or its
 time-out). Tracking is perfect (the arm is where it is commanded). Scored by
-:func:`planner.evaluation.score_closed_loop` with coal at every control
+:func:`planner.evaluation.scoring.score_closed_loop` with coal at every control
 period.
 
-The reaction budget (:func:`planner.control.reaction_budget`) is printed and
+The reaction budget (:func:`planner.planning.reaction.reaction_budget`) is printed and
 splits the runs: an obstacle faster than it is *out of spec*, scored
 separately.
 
@@ -24,7 +24,7 @@ they finish), ``clearance.png`` (true clearance against time, every run) and
 ``joints.png`` (the joint trajectories of one run per kind with the statuses
 shaded) and the 3D replays of one in-spec run per kind, the closest call the controller survived (the
 smallest true clearance without a collision): ``replay.html`` (the first kind, a crossing sphere),
-``replay_<kind>.html`` for the others (:func:`planner.viz.replay_closed_loop`: the obstacle where it is at
+``replay_<kind>.html`` for the others (:func:`planner.viz.replay.replay_closed_loop`: the obstacle where it is at
 every moment, the sensed model, the critical points and the controller's status over time; needs the
 ``viewer`` extra).
 
@@ -44,13 +44,15 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.closed_loop import simulate
-from planner.control import Controller, reaction_budget
-from planner.evaluation import score_closed_loop
-from planner.results import format_table, results_dir, write_metrics
-from planner.scenario import make_scenario, solver_cache
-from planner.scenes import MOVING_KINDS, random_moving
-from planner.sim import TimedEchoSimulator
+from planner.runs.closed_loop import simulate
+from planner.planning.controller import Controller
+from planner.planning.reaction import reaction_budget
+from planner.evaluation.scoring import score_closed_loop
+from planner.runs.results import format_table, results_dir, write_metrics
+from planner.world.scenario import make_scenario
+from planner.runs.offline import solver_cache
+from planner.world.scenes import MOVING_KINDS, random_moving
+from planner.world.echoes import TimedEchoSimulator
 
 DURATION_S = 25.0
 _CACHE: dict = {}
@@ -167,7 +169,7 @@ def figures(rows: list[dict], examples: dict, out: Path) -> None:
 
 def replays(picks: dict, out: Path) -> list[Path]:
     """The 3D replays of ``picks`` (kind -> (row, run)): ``replay.html`` for the first, ``replay_<kind>.html``."""
-    from planner import viz
+    from planner.viz import replay as viz
 
     paths = []
     for j, (kind, (row, r)) in enumerate(picks.items()):

@@ -4,14 +4,14 @@ The 4-link arm follows the semicircle (radius 0.7 m, height 0.15 m, base
 angle -90 -> +90 deg) past a column at azimuth 0 that the free-space
 parabola would hit. The default sensor layout's triplets sense it;
 trilaterated critical points switch the IK from the parabola to the cubic
-(:mod:`planner.scenario`). Runs the modes ``free``, ``paper``, ``clearance``
+(:mod:`planner.planning.path_planner`). Runs the modes ``free``, ``paper``, ``clearance``
 and ``relaxed`` with echo sensing, from the sensors alone (the scene is the
 simulator's and the scorer's); linearises the paper-mode profile by eqs. 3-4
-(:mod:`planner.reproduction`); writes ``results/paper_semicircle_column/``
+(:mod:`planner.runs.reproduction`); writes ``results/paper_semicircle_column/``
 (metrics.json, profiles.npz, PNG figures).
 
 **Closed loop.** The same scenario is then run through the reactive
-controller (:class:`planner.control.Controller`, clearance mode, 10 ms
+controller (:class:`planner.planning.controller.Controller`, clearance mode, 10 ms
 period, the firmware's sensing timing) and compared with the offline
 clearance plan: ``metrics.json`` gains ``closed_loop`` (its scores) and
 ``offline_vs_closed_loop`` (minimum true clearance, completion, freezes),
@@ -26,20 +26,23 @@ from pathlib import Path
 
 import numpy as np
 
-from planner import plotting
-from planner import scenario as sc
-from planner.closed_loop import simulate
-from planner.control import Controller, reaction_budget
-from planner.evaluation import score_closed_loop
-from planner.reproduction import reproduce
-from planner.results import experiment_args, format_table, results_dir, write_metrics
-from planner.sim import TimedEchoSimulator, World
+from planner.viz import plotting
+from planner.world.scenario import Scenario, paper_column
+from planner.runs.offline import solver_cache
+from planner.runs.closed_loop import simulate
+from planner.planning.controller import Controller
+from planner.planning.reaction import reaction_budget
+from planner.evaluation.scoring import score_closed_loop
+from planner.runs.reproduction import reproduce
+from planner.runs.results import experiment_args, format_table, results_dir, write_metrics
+from planner.world.echoes import TimedEchoSimulator
+from planner.world.truth import World
 
 
-def closed_loop(scen: sc.Scenario, seed: int = 0, duration: float = 30.0):
+def closed_loop(scen: Scenario, seed: int = 0, duration: float = 30.0):
     """The scenario through the reactive controller: ``(run, scores, budget)``."""
     ctl = Controller(scen.arm, scen.path, settings=scen.settings, known=scen.known, sensor=scen.sensor,
-                     solvers=sc.solver_cache(scen))
+                     solvers=solver_cache(scen))
     world = World(scen.obstacles)
     sim = TimedEchoSimulator(world, scen.arm, scen.triplets, scen.sensor, np.random.default_rng(seed))
     q0 = ctl.planner._start(scen.path.point(scen.path.start)).q
@@ -49,7 +52,7 @@ def closed_loop(scen: sc.Scenario, seed: int = 0, duration: float = 30.0):
 
 
 def run(out_dir: Path | None = None, quick: bool = False) -> dict:
-    scen = sc.paper_column()
+    scen = paper_column()
     metrics = reproduce(scen, out_dir, quick)
     out = results_dir(scen.name, out_dir)
     loop, scores, budget = closed_loop(scen)

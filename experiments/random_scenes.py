@@ -1,10 +1,10 @@
 """Safety on scenes nobody tuned for: seeded random scenes, planned from the sensors alone, scored against the truth.
 
-Each scene of :func:`planner.scenes.random_scenario` (one to three columns,
+Each scene of :func:`planner.world.scenes.random_scenario` (one to three columns,
 spheres, boxes, hanging panels or walls; N in {4, 8, 16}, 1 m reach; the
 default sensor layout; the floor known) is planned in ``paper`` and
 ``clearance`` modes with echo sensing (noise seeded by the scene seed), then
-scored by :func:`planner.evaluation.score` with coal against the true scene
+scored by :func:`planner.evaluation.scoring.score` with coal against the true scene
 and the floor: colliding waypoints, *silent* collisions (``ok`` but truly
 colliding), minimum true clearance, freezes, completed fraction, runtime.
 
@@ -29,10 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-from planner import scenario as sc
-from planner.evaluation import score
-from planner.results import format_table, results_dir, write_metrics
-from planner.scenes import random_scenario
+from planner.runs.offline import plan, solver_cache
+from planner.evaluation.scoring import score
+from planner.runs.results import format_table, results_dir, write_metrics
+from planner.world.scenes import random_scenario
 
 MODES = ("paper", "clearance")
 
@@ -40,11 +40,11 @@ MODES = ("paper", "clearance")
 def run_scene(seed: int, n_waypoints: int = 61) -> list[dict]:
     """Plan and score one scene in every mode: one row per mode."""
     scen, spec = random_scenario(seed, n_waypoints=n_waypoints)  # plan() uses the scenario's n_waypoints
-    cache = sc.solver_cache(scen)
+    cache = solver_cache(scen)
     rows = []
     for mode in MODES:
         t0 = time.perf_counter()
-        p = sc.plan(scen, mode, seed=seed, solvers=cache)
+        p = plan(scen, mode, seed=seed, solvers=cache)
         rows.append({"seed": seed, "mode": mode, "n_links": spec.n_links, "kinds": "+".join(spec.kinds),
                      **score(scen, p, time.perf_counter() - t0)})
     return rows

@@ -15,12 +15,13 @@ from pathlib import Path
 import numpy as np
 
 import robots
-from planner import plotting, viz
+from planner.viz import plotting
+from planner.viz import replay as viz
 from planner.ik import PolynomialIK, ReferenceIK
-from planner.paths import SemicirclePath
-from planner.results import experiment_args, print_summary, results_dir, write_metrics
-from planner.scenario import nominal_dt
-from planner.tracking import track
+from planner.model.paths import SemicirclePath
+from planner.runs.results import experiment_args, print_summary, results_dir, write_metrics
+from planner.planning.settings import nominal_dt
+from planner.ik.tracking import track
 
 RADIUS = 0.7  # m, semicircle radius
 HEIGHT = 0.15  # m, semicircle height (the shoulder is at 0.3 m)

@@ -28,7 +28,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from planner.results import experiment_args, results_dir
+from planner.runs.results import experiment_args, results_dir
 from planner.sensing.echo import EchoSensorModel, SensorTriplet
 from planner.sensing.trilateration import TrilaterationError, is_saturated, trilaterate
 

@@ -1,6 +1,6 @@
 """Two obstacles seen at once (paper Fig. 3): the column and a hanging sphere, the quartic configuration.
 
-Same pipeline and metrics as ``experiments/paper_semicircle_column.py`` (:mod:`planner.reproduction`);
+Same pipeline and metrics as ``experiments/paper_semicircle_column.py`` (:mod:`planner.runs.reproduction`);
 writes ``results/two_obstacles/``.
 
 Run: ``python experiments/two_obstacles.py``.
@@ -10,13 +10,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from planner import scenario as sc
-from planner.reproduction import reproduce
-from planner.results import experiment_args
+from planner.world.scenario import two_obstacles
+from planner.runs.reproduction import reproduce
+from planner.runs.results import experiment_args
 
 
 def run(out_dir: Path | None = None, quick: bool = False) -> dict:
-    return reproduce(sc.two_obstacles(), out_dir, quick)
+    return reproduce(two_obstacles(), out_dir, quick)
 
 
 if __name__ == "__main__":

@@ -2,12 +2,12 @@
 
 What a user adds, and the protocol it implements (README, "Extending"):
 
-* an obstacle shape: :class:`~planner.obstacles.Obstacle` (``coal_geometry()``, ``capsule()``,
+* an obstacle shape: :class:`~planner.model.obstacles.Obstacle` (``coal_geometry()``, ``capsule()``,
   ``name``), what the echo model (:class:`~planner.sensing.echo.HasCoalGeometry`, with a geometry of
   :data:`~planner.sensing.echo.SUPPORTED_GEOMETRIES`), the scorer and the viewers use; figures draw it
-  with :func:`~planner.plotting.draw_top` / :func:`~planner.plotting.draw_side` (``.register`` a drawing
-  of its own). In time: :class:`~planner.obstacles.MovingObstacle`;
-* a task path: :class:`~planner.paths.TaskPath`, or a subclass of :class:`~planner.paths.ParametricPath`
+  with :func:`~planner.viz.plotting.draw_top` / :func:`~planner.viz.plotting.draw_side` (``.register`` a drawing
+  of its own). In time: :class:`~planner.model.obstacles.MovingObstacle`;
+* a task path: :class:`~planner.model.paths.TaskPath`, or a subclass of :class:`~planner.model.paths.ParametricPath`
   that defines ``point`` only;
 * a smoothing method: :class:`~planner.smoothing.SmoothingMethod`, added with
   :func:`~planner.smoothing.register`; its options are its keyword-only parameters
@@ -15,19 +15,19 @@ What a user adds, and the protocol it implements (README, "Extending"):
 * a sensor model: :class:`~planner.sensing.echo.SensorModel`.
 
 And the enums of the statuses and failure reasons (each member equals its string value):
-:class:`~planner.ik.result.IKReason`, :class:`~planner.scenario.WaypointStatus`,
-:class:`~planner.scenario.FreezeReason`, :class:`~planner.control.ControlStatus`,
+:class:`~planner.ik.result.IKReason`, :class:`~planner.planning.status.WaypointStatus`,
+:class:`~planner.planning.status.FreezeReason`, :class:`~planner.planning.status.ControlStatus`,
 :class:`~planner.sensing.trilateration.TrilaterationReason`.
 """
 
 from __future__ import annotations
 
-from planner.control import ControlStatus
+from planner.planning.status import ControlStatus
 from planner.ik.result import IKReason
-from planner.obstacles import MovingObstacle, Obstacle
-from planner.paths import ParametricPath, TaskPath
-from planner.plotting import draw_side, draw_top
-from planner.scenario import FreezeReason, WaypointStatus
+from planner.model.obstacles import MovingObstacle, Obstacle
+from planner.model.paths import ParametricPath, TaskPath
+from planner.viz.plotting import draw_side, draw_top
+from planner.planning.status import FreezeReason, WaypointStatus
 from planner.sensing.echo import SUPPORTED_GEOMETRIES, HasCoalGeometry, SensorModel
 from planner.sensing.trilateration import TrilaterationReason
 from planner.smoothing import SmoothingMethod, options_of, register

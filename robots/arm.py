@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
+from planner.core.errors import InvalidSetting, UnknownName
 
 
 @dataclass(frozen=True)
@@ -37,12 +38,12 @@ class JointLimits:
         n = len(self.velocity)
         for name in ("lower", "upper", "acceleration", "jerk", "effort"):
             if len(getattr(self, name)) != n:
-                raise ValueError(f"JointLimits.{name} has length {len(getattr(self, name))}, expected {n}")
+                raise InvalidSetting(f"JointLimits.{name} has length {len(getattr(self, name))}, expected {n}")
         if np.any(np.asarray(self.lower) > np.asarray(self.upper)):
-            raise ValueError("JointLimits: lower > upper for some joint")
+            raise InvalidSetting("JointLimits: lower > upper for some joint")
         for name in ("velocity", "acceleration", "jerk", "effort"):
             if np.any(np.asarray(getattr(self, name)) <= 0):
-                raise ValueError(f"JointLimits.{name} must be positive")
+                raise InvalidSetting(f"JointLimits.{name} must be positive")
 
     def contains(self, q: np.ndarray, tol: float = 1e-9) -> bool:
         """True when ``q`` (one coordinate per joint) lies inside the position limits."""
@@ -148,7 +149,7 @@ class Arm:
         fid = ids.get(name)
         if fid is None:
             if not self.model.existFrame(name):
-                raise KeyError(f"{self.name} has no frame {name!r}")
+                raise UnknownName(f"{self.name} has no frame {name!r}")
             fid = ids[name] = self.model.getFrameId(name)
         return fid
 

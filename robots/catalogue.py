@@ -14,6 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from robots.arm import Arm, JointLimits
+from planner.core.errors import UnknownName
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,7 @@ def load(name: str) -> Arm:
     try:
         entry = _ARMS[name]
     except KeyError:
-        raise KeyError(f"unknown arm {name!r}; known: {', '.join(available())}") from None
+        raise UnknownName(f"unknown arm {name!r}; known: {', '.join(available())}") from None
     import example_robot_data  # noqa: PLC0415 - heavy import, only when needed
 
     robot = example_robot_data.load(entry.erd_name)

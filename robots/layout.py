@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from robots.arm import TRIPLET_DIRECTIONS, SensorTripletFrame
+from planner.core.errors import InvalidSetting
 
 
 @dataclass(frozen=True)
@@ -62,12 +63,12 @@ def coverage_layout(
     """Triplets along the chain (module docstring) and the statement of what they cover."""
     lengths = np.asarray(link_lengths, dtype=float)
     if lengths.ndim != 1 or not len(lengths) or np.any(~np.isfinite(lengths)) or np.any(lengths <= 0):
-        raise ValueError("link_lengths must be positive finite lengths")
+        raise InvalidSetting("link_lengths must be positive finite lengths")
     if not (spacing > 0 and 0 < half_angle < math.pi / 2 and design_range > 0 and min_width >= 0):
-        raise ValueError("need spacing > 0, 0 < half_angle < pi/2, design_range > 0, min_width >= 0")
+        raise InvalidSetting("need spacing > 0, 0 < half_angle < pi/2, design_range > 0, min_width >= 0")
     bad = [d for d in directions if d not in TRIPLET_DIRECTIONS or d == "forward"]
     if bad or not directions:
-        raise ValueError(f"directions must be among left, right, up, down; got {list(directions)}")
+        raise InvalidSetting(f"directions must be among left, right, up, down; got {list(directions)}")
     reach = float(lengths.sum())
     pitch = 2.0 * (spacing + design_range * math.tan(half_angle)) + min_width
     n = max(1, int(math.ceil(reach / pitch)))

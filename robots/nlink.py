@@ -27,8 +27,9 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from planner.validation import InvalidSetting, positive_int, real
+from planner.core.validation import positive_int, real
 from robots.arm import TRIPLET_DIRECTIONS, Arm, JointLimits, SensorTripletFrame
+from planner.core.errors import InvalidSetting
 
 GRAVITY = 9.81  # m/s^2
 
@@ -299,7 +300,7 @@ def nlink_arm(
         The :class:`~robots.arm.Arm`.
 
     Raises:
-        planner.validation.InvalidSetting: (a ``ValueError``) ``n_links``
+        planner.core.validation.InvalidSetting: (a ``ValueError``) ``n_links``
             not an integer in ``1..MAX_LINKS``, or a number that is not
             finite or outside its limit above; its message names the
             argument, the bound and the value given.
@@ -326,9 +327,9 @@ def nlink_arm(
         triplets = default_triplets(lengths, triplet_spacing)
     for t in triplets:
         if not 1 <= t.link <= n:
-            raise ValueError(f"triplet {t.name}: link {t.link} outside 1..{n}")
+            raise InvalidSetting(f"triplet {t.name}: link {t.link} outside 1..{n}")
         if t.direction not in TRIPLET_DIRECTIONS:
-            raise ValueError(f"triplet {t.name}: direction must be one of {sorted(TRIPLET_DIRECTIONS)}")
+            raise InvalidSetting(f"triplet {t.name}: direction must be one of {sorted(TRIPLET_DIRECTIONS)}")
         _in_range(f"triplet {t.name}: spacing", t.spacing, "triplet_spacing")
         real(f"triplet {t.name}: offset", t.offset, unit="m", minimum=0.0, maximum=float(lengths[t.link - 1]),
              why=f"along link {t.link}")

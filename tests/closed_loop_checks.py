@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.sensing.hil import FIRMWARE_ELF, HARNESS
+from planner.world.board import FIRMWARE_ELF, HARNESS
 
 
 def assert_limits(run, limits) -> None:

@@ -20,7 +20,7 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 import robots  # noqa: E402
 from planner.ik import ReferenceIK  # noqa: E402
-from planner.shape import from_plane  # noqa: E402
+from planner.model.shape import from_plane  # noqa: E402
 
 
 @pytest.fixture(scope="session")

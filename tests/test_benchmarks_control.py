@@ -6,7 +6,7 @@ import importlib.util
 import json
 import math
 
-from planner.results import REPO_ROOT
+from planner.runs.results import REPO_ROOT
 
 
 def _load():

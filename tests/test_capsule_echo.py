@@ -4,7 +4,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.obstacles import Capsule, Column
+from planner.model.obstacles import Capsule, Column
 from planner.sensing.echo import nearest_in_cone
 
 

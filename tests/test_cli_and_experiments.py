@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from planner.cli import main, run_experiment
+from planner.cli.app import main, run_experiment
 
 
 def test_cli_ik_prints_solution(capsys):
@@ -55,7 +55,7 @@ def test_semicircle_free_experiment(tmp_path):
 def test_benchmark_script_runs_small(tmp_path, capsys):
     import importlib.util
 
-    from planner.results import REPO_ROOT
+    from planner.runs.results import REPO_ROOT
 
     spec = importlib.util.spec_from_file_location("ik_latency", REPO_ROOT / "benchmarks" / "ik_latency.py")
     mod = importlib.util.module_from_spec(spec)

@@ -1,6 +1,6 @@
 """Property-based fuzz of the CLI: any argument vector ends in exit 0, 1 or 2, never a traceback.
 
-Runs in-process (``planner.cli.main(argv)``, stdout/stderr captured) so that
+Runs in-process (``planner.cli.app.main(argv)``, stdout/stderr captured) so that
 2000 vectors stay fast. Generated values keep every call cheap: small arms
 (``--links`` at most 6 when valid), ports that fail to open at once, small
 recordings, experiment names that are never real experiments (``list``
@@ -17,7 +17,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planner.cli import main
+from planner.cli.app import main
 from planner.sensing.arduino import LineRecorder
 from planner.sensing.protocol import EchoReading, format_line
 

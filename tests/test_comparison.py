@@ -1,4 +1,4 @@
-"""The smoothing comparison (issue 5 items 4-6): the quick experiment, its rows, limits, spikes and figures."""
+"""The smoothing comparison: the quick experiment, its rows, limits, spikes and figures."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner import comparison as cmp
-from planner import scenario as sc
+from planner.runs import comparison as cmp
+from planner.world.scenario import paper_column, two_obstacles
 from planner import smoothing
-from planner.trajectory import Trajectory
+from planner.model.trajectory import Trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
@@ -39,7 +39,7 @@ def _row(rows, label, method):
 
 
 def _arm(label):
-    return (sc.two_obstacles() if label.startswith("two_obstacles") else sc.paper_column()).arm
+    return (two_obstacles() if label.startswith("two_obstacles") else paper_column()).arm
 
 
 def _trajectory(out, label, method) -> Trajectory:

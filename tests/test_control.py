@@ -1,4 +1,4 @@
-"""The reactive controller (planner.control) in closed loop against the timed echo simulator of a world."""
+"""The reactive controller (planner.planning.controller) in closed loop against the timed echo simulator of a world."""
 
 from __future__ import annotations
 
@@ -7,12 +7,17 @@ import inspect
 import numpy as np
 import pytest
 
-from planner.closed_loop import simulate
-from planner.control import ControlLimits, Controller, reaction_budget
-from planner.obstacles import Column, Wall
-from planner.scenario import make_scenario, paper_column, solver_cache
-from planner.scenes import random_moving
-from planner.sim import Present, TimedEchoSimulator, World
+from planner.runs.closed_loop import simulate
+from planner.planning.settings import ControlLimits
+from planner.planning.controller import Controller
+from planner.planning.reaction import reaction_budget
+from planner.model.obstacles import Wall
+from planner.world.scenario import make_scenario, paper_column
+from planner.runs.offline import solver_cache
+from planner.world.scenes import random_moving
+from planner.world.moving import Present
+from planner.world.echoes import TimedEchoSimulator
+from planner.world.truth import World
 from tests.closed_loop_checks import assert_limits
 
 

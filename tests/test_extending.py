@@ -13,9 +13,11 @@ import numpy as np
 import pytest
 
 import planner.extend as ext
-from planner import comparison, plotting, smoothing
+from planner import smoothing
+from planner.runs import comparison
+from planner.viz import plotting
 from planner.sensing.echo import SensorModel
-from planner.sim import EchoSimulator, bounding_sphere
+from planner.world.echoes import EchoSimulator, bounding_sphere
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -140,10 +142,10 @@ def test_sensor_model_drives_the_sensing_pipeline():
 
 
 def test_reasons_are_enums_that_read_as_strings():
-    from planner.control import STATUSES, ControlStatus
+    from planner.planning.status import CONTROL_STATUSES as STATUSES, ControlStatus
     from planner.ik.result import IKReason
-    from planner.scenario import STATUSES as WAYPOINT_STATUSES
-    from planner.scenario import FreezeReason, Reason, WaypointStatus, reason_code
+    from planner.planning.status import STATUSES as WAYPOINT_STATUSES
+    from planner.planning.status import FreezeReason, Reason, WaypointStatus, reason_code
 
     assert IKReason.OUT_OF_REACH == "out_of_reach" and IKReason("solver_failed") is IKReason.SOLVER_FAILED
     assert WAYPOINT_STATUSES == ("ok", "frozen", "failed") and STATUSES[-1] is ControlStatus.DONE

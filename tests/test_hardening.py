@@ -1,4 +1,4 @@
-"""Issue #12: every bad input a clear error, nothing lost, no hang (one section per numbered item)."""
+"""Every bad input a clear error, nothing lost, no hang (one section per numbered item)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import pytest
 import serial
 
 import robots
-from planner.cli import main
+from planner.cli.app import main
 from planner.ik import PolynomialIK
 from planner.ik.result import critical_off_plane, validate_inputs
 from planner.sensing.arduino import (
@@ -26,10 +26,11 @@ from planner.sensing.arduino import (
     WarningLimiter,
     read_recording,
 )
-from planner.sensing.echo import EchoSensorModel, speed_of_sound
+from planner.sensing.echo import EchoSensorModel
+from planner.sensing.sound import speed_of_sound
 from planner.sensing.protocol import EchoReading, format_line
 from planner.sensing.trilateration import TrilaterationError, medians, ranges_to_point, trilaterate
-from planner.validation import InvalidSetting
+from planner.core.errors import InvalidSetting
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -488,8 +489,8 @@ def test_singular_clearance_inputs_print_no_nan(arm1m, capfd):
     """A sweep over the clearance NLP's non-differentiable points (distance 0 of a link to a point or segment,
     the shoulder, the base axis, the reach boundary): the smooth distance keeps every derivative finite."""
     from planner.ik.polynomial import initial_guess
-    from planner.known import KnownGeometry
-    from planner.obstacles import Column
+    from planner.model.known import KnownGeometry
+    from planner.model.obstacles import Column
     from planner.sensing.model import FAR_AWAY
 
     chain = arm1m.chain_points(initial_guess(arm1m, NAN_TARGET))
@@ -523,8 +524,8 @@ def test_singular_clearance_inputs_print_no_nan(arm1m, capfd):
 
 def test_far_or_non_finite_obstacle_data_is_refused(arm1m, capfd):
     """Squares of coordinates beyond ~1e154 m overflowed in the smooth distance: IPOPT got inf and NaN."""
-    from planner.known import KnownGeometry
-    from planner.obstacles import MAX_EXTENT, Column, Sphere
+    from planner.model.known import KnownGeometry
+    from planner.model.obstacles import MAX_EXTENT, Column, Sphere
     from planner.smoothing import trajopt
 
     obs = PolynomialIK(arm1m, n_obstacles=1, clearance=0.02)

@@ -1,4 +1,4 @@
-"""The board in the loop: the controller closed through simulated Unos (planner.closed_loop.simulate_hil).
+"""The board in the loop: the controller closed through simulated Unos (planner.runs.closed_loop.simulate_hil).
 
 Every trigger of the unmodified firmware asks for the range its sensor measures at that board time; the
 controller gets the firmware's frames through the project's line classifier, at the first control period
@@ -15,11 +15,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from planner.closed_loop import simulate_hil
-from planner.control import ControlSettings, Controller
-from planner.scenario import paper_column, solver_cache
+from planner.runs.closed_loop import simulate_hil
+from planner.planning.settings import ControlSettings
+from planner.planning.controller import Controller
+from planner.world.scenario import paper_column
+from planner.runs.offline import solver_cache
 from planner.sensing.protocol import MICROS_TICK_US
-from planner.sim import TimedEchoSimulator, World
+from planner.world.echoes import TimedEchoSimulator
+from planner.world.truth import World
 from tests.closed_loop_checks import assert_limits, require_firmware
 
 pytestmark = pytest.mark.firmware

@@ -5,7 +5,7 @@ import pytest
 
 import robots
 from planner.ik import IKError, PolynomialIK, ReferenceIK
-from planner.shape import to_plane
+from planner.model.shape import to_plane
 from tests.conftest import random_polynomial_chain
 
 

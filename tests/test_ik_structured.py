@@ -12,7 +12,7 @@ import robots
 from planner.ik import PolynomialIK, ReferenceIK
 from planner.ik.result import check_solution
 from planner.ik.structured import CONVERGED, StructuredNewton, chain_lengths
-from planner.results import REPO_ROOT
+from planner.runs.results import REPO_ROOT
 from tests.conftest import random_polynomial_chain
 
 

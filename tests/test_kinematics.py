@@ -5,7 +5,7 @@ import pinocchio as pin
 import pytest
 
 import robots
-from planner.kinematics import SymbolicKinematics, chain_points_function
+from planner.model.kinematics import SymbolicKinematics, chain_points_function
 
 ARMS = [("nlink", n) for n in (2, 4, 16, 64)] + [("erd", n) for n in ("panda", "ur5", "kinova")]
 

@@ -1,4 +1,4 @@
-"""planner.metrics against independent computations."""
+"""planner.evaluation.metrics against independent computations."""
 
 from __future__ import annotations
 
@@ -10,9 +10,10 @@ import pinocchio as pin
 import pytest
 
 import robots
-from planner import metrics, smoothing
-from planner.paths import SemicirclePath
-from planner.trajectory import Trajectory, Waypoints
+from planner import smoothing
+from planner.evaluation import metrics
+from planner.model.paths import SemicirclePath
+from planner.model.trajectory import Trajectory, Waypoints
 from scipy.interpolate import CubicSpline
 
 ROW_KEYS = ["scenario", "method", "peak_velocity", "peak_acceleration", "peak_jerk", "peak_torque",

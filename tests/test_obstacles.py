@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import robots
-from planner.obstacles import Box, Column, Scene, Sphere, Wall
+from planner.model.obstacles import Box, Column, Scene, Sphere, Wall
 
 ARM = robots.nlink_arm(4)
 STRETCHED = np.zeros(5)  # horizontal along +x at z = 0.3, capsule radius 0.02, tip at x = 1
@@ -63,7 +63,7 @@ def test_link_clearances_symbolic_equals_numeric_and_bounds_coal():
     below coal's exact capsule distance, and close to it with dense samples."""
     import casadi as ca
 
-    from planner.obstacles import capsule_parameters, link_clearances
+    from planner.model.obstacles import capsule_parameters, link_clearances
 
     rng = np.random.default_rng(5)
     for _ in range(10):
@@ -87,8 +87,8 @@ def test_link_clearances_symbolic_equals_numeric_and_bounds_coal():
 def test_every_obstacle_is_an_obstacle_and_is_drawn_by_plotting():
     import matplotlib.pyplot as plt
 
-    from planner import plotting
-    from planner.obstacles import Capsule, Obstacle
+    from planner.viz import plotting
+    from planner.model.obstacles import Capsule, Obstacle
 
     shapes = [Sphere((0.4, 0.0, 0.3), 0.05), Column(0.4, 0.0, 0.04, 0.2, 1.2), Box((0.5, 0.2, 0.3), (0.1, 0.05, 0.05)),
               Capsule((0.3, -0.2, 0.2), (0.3, 0.2, 0.4), 0.02), Wall((0.6, 0.0, 0.0), (-1.0, 0.0, 0.0))]
@@ -103,8 +103,5 @@ def test_every_obstacle_is_an_obstacle_and_is_drawn_by_plotting():
             plotting.draw_side(ob, side, 0.0, 0.3)
             assert (len(top.patches), len(top.lines), len(side.patches)) == drawn[type(ob).__name__], ob
             assert "draw_top" not in vars(type(ob)) and "draw_side" not in vars(type(ob))  # none in the class
-            with pytest.warns(DeprecationWarning, match="planner.plotting.draw_top"):
-                ob.draw_top(top)  # the former method still draws, through plotting
-            assert len(top.patches) + len(top.lines) == 2 * sum(drawn[type(ob).__name__][:2])
         finally:
             plt.close(fig)

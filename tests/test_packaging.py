@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from planner import cli
-from planner.results import default_results_dir, experiment_args, results_dir
+from planner.cli import app as cli
+from planner.runs.results import default_results_dir, experiment_args, results_dir
 
 REPO = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((REPO / "pyproject.toml").read_text())

@@ -4,7 +4,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.plotting import envelope
+from planner.viz.plotting import envelope
 
 
 @settings(max_examples=60, deadline=None)

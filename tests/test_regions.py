@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from planner import regions as reg
+from planner.model import regions as reg
 
 
 def test_regions_transitions_and_on_off():

@@ -1,11 +1,13 @@
-"""Reusing identical plans within a process (planner.reuse): transparent, opt-in, exact keys."""
+"""Reusing identical plans within a process (planner.runs.reuse): transparent, opt-in, exact keys."""
 
 import dataclasses
 
 import numpy as np
 
-from planner import reuse
-from planner import scenario as sc
+from planner.runs import reuse
+from planner.planning.path_planner import PathPlanner
+from planner.world.scenario import paper_column, two_obstacles
+from planner.runs.offline import plan, solver_cache
 
 
 def _same(a, b):
@@ -16,39 +18,39 @@ def _same(a, b):
 
 def test_a_plan_does_not_depend_on_what_the_solvers_planned_before():
     """What makes reuse transparent: the same plan from fresh solvers and after other modes."""
-    s = sc.paper_column(n_waypoints=46)
-    solvers = sc.solver_cache(s)
-    sc.plan(s, "free", solvers=solvers)
-    after = sc.plan(s, "paper", solvers=solvers)
-    fresh = sc.plan(sc.paper_column(n_waypoints=46), "paper", solvers=sc.solver_cache(s))
+    s = paper_column(n_waypoints=46)
+    solvers = solver_cache(s)
+    plan(s, "free", solvers=solvers)
+    after = plan(s, "paper", solvers=solvers)
+    fresh = plan(paper_column(n_waypoints=46), "paper", solvers=solver_cache(s))
     _same(after, fresh)
 
 
 def test_reusing_plans_returns_copies_of_identical_plans_only(monkeypatch):
     calls = []
-    run = sc.PathPlanner.run
+    run = PathPlanner.run
 
     def counting(self, *a, **kw):
         calls.append(self.mode)
         return run(self, *a, **kw)
 
-    monkeypatch.setattr(sc.PathPlanner, "run", counting)
-    s = sc.paper_column(n_waypoints=46)
-    outside = sc.plan(s, "paper")
+    monkeypatch.setattr(PathPlanner, "run", counting)
+    s = paper_column(n_waypoints=46)
+    outside = plan(s, "paper")
     with reuse.reusing_plans() as memo:
-        first = sc.plan(s, "paper")
-        again = sc.plan(sc.paper_column(n_waypoints=46), "paper")  # an equal scenario built anew
+        first = plan(s, "paper")
+        again = plan(paper_column(n_waypoints=46), "paper")  # an equal scenario built anew
         assert len(calls) == 2 and len(memo) == 1
         _same(first, again)
         _same(first, outside)
         again.q[:] = 0.0  # a copy: the memo is not changed through it
-        _same(sc.plan(s, "paper"), first)
-        sc.plan(s, "paper", seed=1)  # another seed, another mode, another scene: planned
-        sc.plan(s, "free")
+        _same(plan(s, "paper"), first)
+        plan(s, "paper", seed=1)  # another seed, another mode, another scene: planned
+        plan(s, "free")
         moved = dataclasses.replace(s, obstacles=(dataclasses.replace(s.obstacles[0], radius=0.061),))
-        sc.plan(moved, "paper")
+        plan(moved, "paper")
         assert len(calls) == 5
-    sc.plan(s, "paper")  # outside the block nothing is kept
+    plan(s, "paper")  # outside the block nothing is kept
     assert len(calls) == 6
 
 
@@ -60,6 +62,6 @@ def test_fingerprint_is_exact_or_nothing():
     assert reuse.fingerprint(0.1 + 0.2) != reuse.fingerprint(0.3)
     assert reuse.fingerprint({"x": 1, "y": (2.0, "z")}) == reuse.fingerprint({"y": (2.0, "z"), "x": 1})
     assert reuse.fingerprint(object()) is None
-    s = sc.paper_column()
-    assert reuse.fingerprint(s) == reuse.fingerprint(sc.paper_column())
-    assert reuse.fingerprint(s) != reuse.fingerprint(sc.two_obstacles())
+    s = paper_column()
+    assert reuse.fingerprint(s) == reuse.fingerprint(paper_column())
+    assert reuse.fingerprint(s) != reuse.fingerprint(two_obstacles())

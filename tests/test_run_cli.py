@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from planner.cli import main
+from planner.cli.app import main
 from tests.closed_loop_checks import require_firmware
 from tests.replay_checks import assert_self_contained, hud, tracks
 
@@ -31,7 +31,7 @@ def test_run_free_scenario_completes_and_writes_metrics(tmp_path, capsys):
 
 @pytest.mark.skipif(not HAVE_MESHCAT, reason="the replay needs the viewer extra (pip install '.[viewer]')")
 def test_run_with_a_moving_obstacle_replays_it_where_it_is(tmp_path):
-    from planner.scenes import random_moving
+    from planner.world.scenes import random_moving
 
     # a pendulum swings from t = 0: 3 s of it (the run does not finish: exit status 1)
     assert main(["run", "--random", "0", "--kind", "pendulum", "--speed", "0.2", "--duration", "3",

@@ -1,18 +1,21 @@
-"""Safety from the sensors alone on scenes the planner was never tuned for (issue 8)."""
+"""Safety from the sensors alone on scenes the planner was never tuned for."""
 
 import numpy as np
 import pinocchio as pin
 import pytest
 
-from planner import scenario as sc
-from planner.evaluation import score, true_clearance
-from planner.known import KnownGeometry
-from planner.obstacles import Column, Wall
+from planner.planning.status import FreezeReason
+from planner.planning.path_planner import PathPlanner
+from planner.world.scenario import make_scenario
+from planner.runs.offline import plan
+from planner.evaluation.scoring import score, true_clearance
+from planner.model.known import KnownGeometry
+from planner.model.obstacles import Column, Wall
 from planner.sensing.echo import EchoSensorModel
 from planner.sensing.memory import CriticalPointMemory
 from planner.sensing.model import SensedModel, cap_sphere
 from planner.sensing.readings import TripletReading, TripletStatus, interpret
-from planner.sim import EchoSimulator
+from planner.world.echoes import EchoSimulator
 
 
 def _reading(ranges, sensor):
@@ -86,10 +89,10 @@ def test_thick_column_not_released_early():
 
 @pytest.mark.parametrize("radius,bottom", [(0.015, 0.45), (0.04, 0.56)], ids=["thin", "high"])
 def test_thin_and_high_columns_are_detected_and_avoided(radius, bottom):
-    scen = sc.make_scenario((Column(0.42, 0.0, radius, bottom, 1.5),), n_links=4, link_length=0.25)
-    free = sc.plan(scen, "free", n_waypoints=61)
+    scen = make_scenario((Column(0.42, 0.0, radius, bottom, 1.5),), n_links=4, link_length=0.25)
+    free = plan(scen, "free", n_waypoints=61)
     assert np.nanmin(true_clearance(scen, free.q)) < 0  # the column is in the way
-    p = sc.plan(scen, "clearance", n_waypoints=61)
+    p = plan(scen, "clearance", n_waypoints=61)
     assert p.model_size.max() > 0  # detected
     s = score(scen, p)
     assert s["colliding_waypoints"] == 0 and s["silent_collisions"] == 0
@@ -99,22 +102,22 @@ def test_thin_and_high_columns_are_detected_and_avoided(radius, bottom):
 def test_wall_stops_the_arm_before_contact(mode):
     az = np.deg2rad(10.0)
     n = np.array([np.sin(az), -np.cos(az), 0.0])
-    scen = sc.make_scenario((Wall(tuple(-0.15 * n), tuple(n)),), n_links=4, link_length=0.25)
-    p = sc.plan(scen, mode, n_waypoints=61)
+    scen = make_scenario((Wall(tuple(-0.15 * n), tuple(n)),), n_links=4, link_length=0.25)
+    p = plan(scen, mode, n_waypoints=61)
     c = true_clearance(scen, p.q)
     assert np.nanmin(c) > 0
     assert p.frozen[-1] and p.freezes >= 1
     assert np.all(np.isfinite(p.q[p.frozen]))
     # every frozen waypoint says why, as a message and as its kind
     codes = {c for c, f in zip(p.reason_codes, p.frozen) if f}
-    assert codes and sc.FreezeReason.NONE not in codes
+    assert codes and FreezeReason.NONE not in codes
     assert all(p.reasons[i] for i in np.flatnonzero(p.frozen))
 
 
 def test_floor_never_crossed_in_clearance_mode():
     # a low column pushes the arm down: the floor (known geometry) stops it
-    scen = sc.make_scenario((Column(0.45, 0.0, 0.06, 0.32, 1.5),), n_links=4, link_length=0.25)
-    p = sc.plan(scen, "clearance", n_waypoints=61)
+    scen = make_scenario((Column(0.45, 0.0, 0.06, 0.32, 1.5),), n_links=4, link_length=0.25)
+    p = plan(scen, "clearance", n_waypoints=61)
     for q in p.q[p.success]:
         z = scen.arm.chain_points(q)[1:, 2]
         assert z.min() - scen.arm.link_radius >= scen.margin - 1e-3
@@ -126,26 +129,26 @@ def test_floor_never_crossed_in_clearance_mode():
 @pytest.mark.slow
 @pytest.mark.parametrize("n_links", [8, 16, 32])
 def test_long_arms_complete_or_freeze_without_collision(n_links):
-    scen = sc.make_scenario((Column(0.40, 0.0, 0.04, 0.48, 1.2),), n_links=n_links, reach=1.0)
-    p = sc.plan(scen, "clearance", n_waypoints=46)
+    scen = make_scenario((Column(0.40, 0.0, 0.04, 0.48, 1.2),), n_links=n_links, reach=1.0)
+    p = plan(scen, "clearance", n_waypoints=46)
     s = score(scen, p)
     assert s["colliding_waypoints"] == 0 and s["silent_collisions"] == 0 and s["failed_waypoints"] == 0
     assert set(p.status) <= {"ok", "frozen"}
 
 
 def test_a_path_too_coarse_for_the_sensors_is_refused():
-    scen = sc.make_scenario((Column(0.40, 0.0, 0.04, 0.48, 1.2),), n_links=4, link_length=0.25)
+    scen = make_scenario((Column(0.40, 0.0, 0.04, 0.48, 1.2),), n_links=4, link_length=0.25)
     with pytest.raises(ValueError, match="at least 46 waypoints"):
-        sc.plan(scen, "clearance", n_waypoints=31)
-    sc.plan(scen, "free", n_waypoints=31)  # no sensing, nothing to cover
+        plan(scen, "clearance", n_waypoints=31)
+    plan(scen, "free", n_waypoints=31)  # no sensing, nothing to cover
 
 
 def test_planner_loop_never_sees_the_scene():
     """The loop is built from the arm, the path and the known geometry; the scene lives in the simulator."""
-    world = sc.make_scenario((Column(0.40, 0.0, 0.04, 0.48, 1.2),), n_links=4, link_length=0.25)
-    blind = sc.make_scenario((), n_links=4, link_length=0.25)  # the planner's scenario has no obstacles
+    world = make_scenario((Column(0.40, 0.0, 0.04, 0.48, 1.2),), n_links=4, link_length=0.25)
+    blind = make_scenario((), n_links=4, link_length=0.25)  # the planner's scenario has no obstacles
     sim = EchoSimulator(world.scene, blind.arm, blind.triplets, blind.sensor, np.random.default_rng(3))
-    planner = sc.PathPlanner(blind.arm, blind.path, "clearance", settings=blind.settings, known=blind.known,
+    planner = PathPlanner(blind.arm, blind.path, "clearance", settings=blind.settings, known=blind.known,
                              sensor=blind.sensor)
     assert not any(hasattr(planner, a) for a in ("scene", "obstacles", "scenario"))
     p = planner.run(sim.fire, 61)
@@ -156,7 +159,7 @@ def test_planner_loop_never_sees_the_scene():
 def test_known_geometry_links_at_once_equal_link_by_link():
     """The vectorised base and mapped-obstacle clearances equal the per-link segment-segment distances."""
     import robots
-    from planner.known import KnownGeometry, _point_segment, _segment_segment
+    from planner.model.known import KnownGeometry, _point_segment, _segment_segment
 
     k = KnownGeometry(mapped=((np.array([0.3, 0.0, 0.0]), np.array([0.3, 0.0, 1.0]), 0.05),))
     rng = np.random.default_rng(1)

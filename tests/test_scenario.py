@@ -1,23 +1,25 @@
-"""The paper's column scenario through the sensing-only loop (planner.scenario)."""
+"""The paper's column scenario through the sensing-only loop (planner.planning.path_planner)."""
 
 import numpy as np
 import pytest
 
-from planner import regions as reg
-from planner import scenario as sc
-from planner.evaluation import true_clearance
-from planner.reproduction import linearised, waypoints_of
+from planner.model import regions as reg
+from planner.planning.status import FreezeReason, STATUSES, WaypointStatus
+from planner.world.scenario import paper_column
+from planner.runs.offline import plan, solver_cache
+from planner.evaluation.scoring import true_clearance
+from planner.runs.reproduction import linearised, waypoints_of
 
 
 @pytest.fixture(scope="module")
 def scen():
-    return sc.paper_column()
+    return paper_column()
 
 
 @pytest.fixture(scope="module")
 def runs(scen):
-    cache = sc.solver_cache(scen)
-    return {m: sc.plan(scen, m, n_waypoints=91, solvers=cache) for m in ("free", "paper", "clearance")}, cache
+    cache = solver_cache(scen)
+    return {m: plan(scen, m, n_waypoints=91, solvers=cache) for m in ("free", "paper", "clearance")}, cache
 
 
 def test_default_layout_covers_the_chain(scen):
@@ -35,7 +37,7 @@ def test_degree_follows_critical_points_and_solvers_reused(runs):
     assert p.n_critical.max() == 1
     assert np.all(r["free"].degrees == 2)
     n = len(cache)
-    sc.plan(sc.paper_column(), "paper", n_waypoints=46, solvers=cache)
+    plan(paper_column(), "paper", n_waypoints=46, solvers=cache)
     assert len(cache) == n  # built once, reused
 
 
@@ -52,14 +54,14 @@ def test_free_collides_clearance_keeps_margin_paper_reported(scen, runs):
 
 def test_statuses_finite_frozen_and_success_only_when_ok(runs):
     for p in runs[0].values():
-        assert set(p.status) <= set(sc.STATUSES)
+        assert set(p.status) <= set(STATUSES)
         for st, q in zip(p.status, p.q):
             assert st == "failed" or np.all(np.isfinite(q))
         assert np.array_equal(p.success, np.array([st == "ok" for st in p.status]))
-        assert all(isinstance(st, sc.WaypointStatus) for st in p.status)
+        assert all(isinstance(st, WaypointStatus) for st in p.status)
         # a reason for every waypoint that is not ok, and its kind
         for st, why, code in zip(p.status, p.reasons, p.reason_codes):
-            assert isinstance(code, sc.FreezeReason) and (code is sc.FreezeReason.NONE) == (st == "ok")
+            assert isinstance(code, FreezeReason) and (code is FreezeReason.NONE) == (st == "ok")
             assert bool(why) == (st != "ok")
 
 
@@ -99,4 +101,4 @@ def test_linearised_profile_continuous_and_through_knots(scen, runs):
 
 def test_bad_mode(scen):
     with pytest.raises(ValueError):
-        sc.plan(scen, "nonsense")
+        plan(scen, "nonsense")

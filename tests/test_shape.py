@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.shape import ConfigurationPolynomial, PolynomialFamily, degree_for, from_plane, out_of_plane, to_plane
+from planner.model.shape import ConfigurationPolynomial, PolynomialFamily, degree_for, from_plane, out_of_plane, to_plane
 
 
 def test_degree_follows_critical_points():

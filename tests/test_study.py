@@ -1,4 +1,4 @@
-"""planner.study: specs, tasks, the Parquet table, Dask execution (local and a real scheduler), resume, CLI.
+"""planner.runs.study: specs, tasks, the Parquet table, Dask execution (local and a real scheduler), resume, CLI.
 
 The studies here are cheap (N in {4, 6}, 46 waypoints, columns only); every result goes to a temporary
 directory.
@@ -20,9 +20,9 @@ import pytest
 pytest.importorskip("distributed")
 pytest.importorskip("pyarrow")
 
-from planner import study  # noqa: E402
+from planner.runs import study  # noqa: E402
 from planner.cli import main  # noqa: E402
-from planner.validation import InvalidSetting  # noqa: E402
+from planner.core.validation import InvalidSetting  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -45,7 +45,7 @@ mode = ["paper", "clearance"]
 
 
 def small_spec(**study_kw) -> study.StudySpec:
-    from planner.study import tomllib
+    from planner.runs.study import tomllib
 
     data = tomllib.loads(SMALL_TOML)
     data["study"].update(study_kw)
@@ -113,9 +113,9 @@ def test_example_specs_parse():
 
 # --------------------------------------------------------------------------- one task
 def test_task_is_deterministic_and_scored_like_random_scenes():
-    from planner import scenario as sc
-    from planner.evaluation import score
-    from planner.scenes import random_scenario
+    from planner.runs.offline import plan
+    from planner.evaluation.scoring import score
+    from planner.world.scenes import random_scenario
 
     task = small_spec().tasks()[0]  # seed 0, N = 4, paper mode
     a, b = study.run_task(task), study.run_task(task)
@@ -124,7 +124,7 @@ def test_task_is_deterministic_and_scored_like_random_scenes():
         assert a[k] == b[k]
     # the same numbers as planning the scene directly with the library's defaults and the shared scorer
     scen, _ = random_scenario(0, n_links_choices=(4,), n_waypoints=46, kinds=("column",))
-    ref = score(scen, sc.plan(scen, "paper", seed=0))
+    ref = score(scen, plan(scen, "paper", seed=0))
     for k in ref:
         if k != "runtime_s":
             assert a[k] == ref[k], k

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.interpolate import CubicSpline
 
-from planner.trajectory import Trajectory, Waypoints, time_grid
+from planner.model.trajectory import Trajectory, Waypoints, time_grid
 
 
 def _wp(**over):

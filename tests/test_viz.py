@@ -1,4 +1,4 @@
-"""The 3D replay (planner.viz): a self-contained replay.html, and what headless chromium renders of it."""
+"""The 3D replay (planner.viz.replay): a self-contained replay.html, and what headless chromium renders of it."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pinocchio as pin
 import pytest
 
 import robots
-from planner import viz
-from planner.obstacles import Box, Column, Sphere, Wall
+from planner.viz import replay as viz
+from planner.model.obstacles import Box, Column, Sphere, Wall
 from tests.replay_checks import assert_self_contained, commands, hud, tracks
 
 
@@ -183,7 +183,7 @@ def _closed_loop_run(arm, n=201, period=0.01):
     """A synthetic :class:`ClosedLoopRun` (``n`` periods): the arm at rest, the controller's statuses in turn
     (0.5 s each),
     a sensed model that grows by one sphere every 0.5 s, a critical point while avoiding."""
-    from planner.closed_loop import ClosedLoopRun
+    from planner.runs.closed_loop import ClosedLoopRun
 
     t = period * np.arange(n)
     q = np.tile(_frames(arm, 1)[0], (n, 1))
@@ -200,7 +200,8 @@ def _closed_loop_run(arm, n=201, period=0.01):
 
 
 def _moving_world():
-    from planner.sim import CrossingSphere, Present, World
+    from planner.world.moving import CrossingSphere, Present
+    from planner.world.truth import World
 
     crossing = CrossingSphere((0.3, -0.6, 0.3), (0.0, 0.5, 0.0), 0.06, t_start=0.5)  # moves from 0.5 s on
     late = Present(Sphere((-0.3, 0.4, 0.2), 0.05, "late sphere"), t_from=1.0)  # there from 1 s on
@@ -259,7 +260,8 @@ def test_closed_loop_replay_keeps_the_spheres_nearest_the_arm(meshcat, arm, tmp_
 def test_browser_shows_the_obstacle_moving(meshcat, chromium, arm, tmp_path):
     from PIL import Image
 
-    from planner.sim import CrossingSphere, World
+    from planner.world.moving import CrossingSphere
+    from planner.world.truth import World
 
     W, H = 640, 480
     run = _closed_loop_run(arm, n=101)

@@ -7,7 +7,7 @@ ARDMK_DIR    ?= /usr/share/arduino
 AVR_TOOLS_DIR ?= /usr
 OBJDIR       ?= $(CURDIR)/../build-uno
 ARDUINO_LIBS  =
-# This Arduino core needs these flags (DESIGN.md section 4).
+# This Arduino core needs these flags (docs/design.md section 4).
 CXXFLAGS_STD  = -std=gnu++11 -fpermissive -DDECIMAL_DIG=17
 
 include $(ARDMK_DIR)/Arduino.mk

@@ -1,10 +1,10 @@
-"""Polynomial-shape IK as a CasADi nonlinear program (DESIGN.md section 2).
+"""Polynomial-shape IK as a CasADi nonlinear program (docs/design.md section 2).
 
 Unknowns: the joint angles ``q`` (rad, ``N + 1``) and the coefficients
 ``a = (a0, ..., am)`` of the configuration polynomial, ``m = 2 + k`` for
 ``k`` critical points. With ``p_j(q)`` the world positions of the shoulder,
 the pitch joints and the tip (forward kinematics from Pinocchio, see
-:mod:`planner.kinematics`) and ``(X_j, Z_j)`` their in-plane coordinates at
+:mod:`planner.model.kinematics`) and ``(X_j, Z_j)`` their in-plane coordinates at
 azimuth ``q0``::
 
     minimise    sum_i w_i (q_i - q_ref,i)^2                    (continuity)
@@ -61,11 +61,12 @@ import numpy as np
 from planner.ik.result import (OFF_PLANE_TOLERANCE_REACHES, IKReason, IKResult, check_solution, failure, reachability,
                                validate_inputs)
 from planner.ik.structured import BAD_NODES, STATUS_TEXT, StructuredNewton, nodes_coincide
-from planner.kinematics import SymbolicKinematics, chain_points_function
-from planner.obstacles import capsule_parameters, check_extent, link_clearances, segment_point_distance
-from planner.shape import degree_for, to_plane
-from planner.validation import integer, non_negative_real, positive_int, positive_real
+from planner.model.kinematics import SymbolicKinematics, chain_points_function
+from planner.model.obstacles import capsule_parameters, check_extent, link_clearances, segment_point_distance
+from planner.model.shape import degree_for, to_plane
+from planner.core.validation import integer, non_negative_real, positive_int, positive_real
 from robots.arm import Arm
+from planner.core.errors import InvalidSetting
 
 
 def initial_guess(arm: Arm, target: np.ndarray, bulge: float = 1.0) -> np.ndarray:
@@ -121,7 +122,7 @@ class PolynomialIK:
         n_spheres: number of sensed-sphere slots ``(c, rho)`` (:class:`planner.sensing.model.SensedModel`),
             each imposing the exact link-sphere clearance ``|c - link| - rho - r_link >= clearance``
             (an unused slot is a sphere of radius 0 far away).
-        known: :class:`planner.known.KnownGeometry` (floor, base, mapped obstacles) imposed as hard
+        known: :class:`planner.model.known.KnownGeometry` (floor, base, mapped obstacles) imposed as hard
             constraints with the same ``clearance`` (None: none).
         clearance: minimum link-obstacle distance in clearance mode, m.
         extra_degree: coefficients added beyond ``2 + k``; default 1 in
@@ -155,9 +156,9 @@ class PolynomialIK:
         solver_options: dict | None = None,
     ):
         if not arm.is_planar_chain:
-            raise ValueError(f"PolynomialIK needs an N-link planar arm, got {arm.name}")
+            raise InvalidSetting(f"PolynomialIK needs an N-link planar arm, got {arm.name}")
         if solver not in (None, "structured", "ipopt", "newton"):
-            raise ValueError(f"solver must be 'structured', 'ipopt' or 'newton', got {solver!r}")
+            raise InvalidSetting(f"solver must be 'structured', 'ipopt' or 'newton', got {solver!r}")
         n_critical = integer("n_critical", n_critical, minimum=0)
         n_obstacles = integer("n_obstacles", n_obstacles, minimum=0)
         clearance = non_negative_real("clearance", clearance, unit="m")
@@ -171,19 +172,19 @@ class PolynomialIK:
         self.n_critical = int(n_critical)
         self.n_obstacles = int(n_obstacles)
         if n_spheres < 0 or int(n_spheres) != n_spheres:
-            raise ValueError(f"n_spheres must be a non-negative integer, got {n_spheres!r}")
+            raise InvalidSetting(f"n_spheres must be a non-negative integer, got {n_spheres!r}")
         self.n_spheres = int(n_spheres)
         self.known = known
         self.clearance = float(clearance)
         self.samples_per_link = int(samples_per_link)
         self.extra_degree = (1 if (self.n_obstacles or self.n_spheres) else 0) if extra_degree is None else int(extra_degree)
         if self.extra_degree < 0:
-            raise ValueError("extra_degree must be >= 0")
+            raise InvalidSetting("extra_degree must be >= 0")
         square = self.extra_degree == 0 and self.n_obstacles == 0 and self.n_spheres == 0 and known is None
         if solver in ("newton", "structured") and self.extra_degree:
-            raise ValueError(f"the {solver} solver needs the square system: use extra_degree=0 or solver='ipopt'")
+            raise InvalidSetting(f"the {solver} solver needs the square system: use extra_degree=0 or solver='ipopt'")
         if solver == "structured" and (self.n_obstacles or self.n_spheres or known is not None):
-            raise ValueError("the structured solver has no clearance constraints: use solver='ipopt'")
+            raise InvalidSetting("the structured solver has no clearance constraints: use solver='ipopt'")
         self.degree = degree_for(self.n_critical) + self.extra_degree
         self.min_radius = 0.1 * arm.reach if min_radius is None else float(min_radius)
         self.ee_tolerance = ee_tolerance
@@ -204,7 +205,7 @@ class PolynomialIK:
         nq, m = arm.nq, self.degree
         self.weights = np.ones(nq) if weights is None else np.asarray(weights, dtype=float)
         if self.weights.shape != (nq,) or np.any(self.weights < 0):
-            raise ValueError(f"weights must be {nq} non-negative numbers")
+            raise InvalidSetting(f"weights must be {nq} non-negative numbers")
         self.kinematics = SymbolicKinematics(arm.model)
         self._chain = chain_points_function(self.kinematics, arm.tip_frame)
         self._build(nq, m, samples_per_link, solver_options or {})
@@ -332,7 +333,7 @@ class PolynomialIK:
 
         Raises:
             ValueError: malformed arguments (shapes, NaN, wrong counts), obstacle or sphere data beyond
-                :data:`planner.obstacles.MAX_EXTENT`.
+                :data:`planner.model.obstacles.MAX_EXTENT`.
         """
         arm = self.arm
         t_start = time.perf_counter()
@@ -352,18 +353,18 @@ class PolynomialIK:
         target, crit, qi = validate_inputs(arm, target, critical_points, q_init, self.n_critical)
         obstacles = list(obstacles)
         if len(obstacles) != self.n_obstacles:
-            raise ValueError(f"this solver was built for {self.n_obstacles} obstacle(s), got {len(obstacles)}")
+            raise InvalidSetting(f"this solver was built for {self.n_obstacles} obstacle(s), got {len(obstacles)}")
         capsules = capsule_parameters(obstacles)  # non-finite or overflowing obstacle data never reaches IPOPT
         if self.n_spheres:
             spheres = np.asarray(spheres, dtype=float) if spheres is not None else None
             if spheres is None or spheres.shape != (4, self.n_spheres) or not np.all(np.isfinite(spheres)):
-                raise ValueError(f"this solver needs spheres of shape (4, {self.n_spheres}), finite")
+                raise InvalidSetting(f"this solver needs spheres of shape (4, {self.n_spheres}), finite")
             check_extent(spheres, "sensed spheres")
         lbx, ubx = self._lbx, self._ubx
         if q_bounds is not None:
             lo, hi = (np.asarray(b, dtype=float) for b in q_bounds)
             if lo.shape != (arm.nq,) or hi.shape != (arm.nq,) or np.any(~(lo <= hi)):
-                raise ValueError(f"q_bounds must be two ({arm.nq},) arrays with lo <= hi")
+                raise InvalidSetting(f"q_bounds must be two ({arm.nq},) arrays with lo <= hi")
             lbx, ubx = lbx.copy(), ubx.copy()
             lbx[: arm.nq] = np.maximum(lbx[: arm.nq], lo)
             ubx[: arm.nq] = np.minimum(ubx[: arm.nq], hi)
@@ -464,7 +465,7 @@ class PolynomialIK:
         if self.n_spheres or self.known is not None:
             pts = arm.chain_points(q)
             if self.n_spheres:
-                from planner.sensing.model import segment_distances
+                from planner.model.geometry import segment_distances
 
                 d = segment_distances(pts[:-1], pts[1:], spheres[:3].T) - spheres[3][None, :] - arm.link_radius
                 if d.size and float(d.min()) < self.clearance - 1e-7:

@@ -3,7 +3,7 @@
 Independent of CasADi; it cross-checks :class:`planner.ik.PolynomialIK` and
 is its speed baseline. In the arm plane of azimuth ``q0 = atan2(y*, x*)``
 the curves through the shoulder, the target and the critical points form
-the one-parameter family ``Z_s(X) = I(X) + s N(X)`` (:mod:`planner.shape`).
+the one-parameter family ``Z_s(X) = I(X) + s N(X)`` (:mod:`planner.model.shape`).
 For a value of ``s``:
 
 1. start at the shoulder ``(X_0, Z_0) = (0, 0)``;
@@ -31,8 +31,9 @@ import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
 from planner.ik.result import IKReason, IKResult, check_solution, failure, reachability, validate_inputs
-from planner.shape import PolynomialFamily, degree_for, to_plane
+from planner.model.shape import PolynomialFamily, degree_for, to_plane
 from robots.arm import Arm
+from planner.core.errors import InvalidSetting
 
 
 class ReferenceIK:
@@ -48,7 +49,7 @@ class ReferenceIK:
     def __init__(self, arm: Arm, *, grid: int = 48, xtol: float = 1e-14, min_radius: float | None = None,
                  ee_tolerance: float = 1e-6, shape_tolerance: float = 1e-6):
         if not arm.is_planar_chain:
-            raise ValueError(f"ReferenceIK needs an N-link planar arm, got {arm.name}")
+            raise InvalidSetting(f"ReferenceIK needs an N-link planar arm, got {arm.name}")
         self.arm = arm
         self.grid = int(grid)
         self.xtol = float(xtol)

@@ -11,7 +11,7 @@ Pinocchio's forward kinematics before it is reported as a success:
 
 **Critical points off the arm plane.** The curve lives in the vertical arm
 plane of the target's azimuth; a critical point is used through its
-in-plane coordinates, i.e. projected into that plane (DESIGN.md section 2).
+in-plane coordinates, i.e. projected into that plane (docs/design.md section 2).
 Sensed points are off the plane by up to about 0.2 m on the paper's 1 m arm
 (the column seen from the side as the base turns). The projection is stated,
 not silent: :func:`critical_off_plane` gives the distances, ``planner ik``
@@ -28,9 +28,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.enums import StrEnum
-from planner.shape import ConfigurationPolynomial, out_of_plane, to_plane
+from planner.core.enums import StrEnum
+from planner.model.shape import ConfigurationPolynomial, out_of_plane, to_plane
 from robots.arm import Arm
+from planner.core.errors import InvalidSetting, SolverError
 
 
 class IKReason(StrEnum):
@@ -49,13 +50,13 @@ class IKReason(StrEnum):
     NO_ROOT = "no_root"
     #: the solver converged but the independent check failed (``IKResult.violations`` says which)
     CONSTRAINT_VIOLATION = "constraint_violation"
-    #: the planner found no safe start configuration (:class:`planner.scenario.PathPlanner`)
+    #: the planner found no safe start configuration (:class:`planner.planning.path_planner.PathPlanner`)
     UNREACHABLE = "unreachable"
-    #: not solved: the planner froze the arm at this waypoint (:class:`planner.scenario.PathPlanner`)
+    #: not solved: the planner froze the arm at this waypoint (:class:`planner.planning.path_planner.PathPlanner`)
     FROZEN = "frozen"
 
 
-class IKError(RuntimeError):
+class IKError(SolverError):
     """Raised by :meth:`IKResult.raise_on_failure` for a failed solve."""
 
     def __init__(self, result: "IKResult"):
@@ -173,37 +174,37 @@ def validate_inputs(arm: Arm, target, critical_points, q_init, n_critical: int |
             of the target (see the module docstring).
     """
     if not arm.is_planar_chain:
-        raise ValueError(f"polynomial-shape IK needs an N-link planar arm, got {arm.name}")
+        raise InvalidSetting(f"polynomial-shape IK needs an N-link planar arm, got {arm.name}")
     t = np.asarray(target, dtype=float)
     if t.shape != (3,):
-        raise ValueError(f"target must have shape (3,), got {t.shape}")
+        raise InvalidSetting(f"target must have shape (3,), got {t.shape}")
     if not _finite(t):
-        raise ValueError(f"target must be finite, got {t}")
+        raise InvalidSetting(f"target must be finite, got {t}")
     if critical_points is None or (isinstance(critical_points, (tuple, list)) and not critical_points):
         c = np.zeros((0, 3))
     else:
         c = np.asarray(critical_points, dtype=float)
         c = c.reshape(-1, 3) if c.size else np.zeros((0, 3))
         if c.ndim != 2 or c.shape[1] != 3:
-            raise ValueError(f"critical_points must have shape (k, 3), got {c.shape}")
+            raise InvalidSetting(f"critical_points must have shape (k, 3), got {c.shape}")
         if not _finite(c):
-            raise ValueError("critical points must be finite")
+            raise InvalidSetting("critical points must be finite")
     if n_critical is not None and c.shape[0] != n_critical:
-        raise ValueError(f"this solver was built for {n_critical} critical point(s), got {c.shape[0]}")
+        raise InvalidSetting(f"this solver was built for {n_critical} critical point(s), got {c.shape[0]}")
     if len(c) and np.hypot(t[0], t[1]) >= 1e-9:  # on the base axis the plane is undefined (reachability says so)
         off = np.abs(critical_off_plane(t, c))
         limit = OFF_PLANE_TOLERANCE_REACHES * arm.reach
         if np.max(off) > limit:
             i = int(np.argmax(off))
-            raise ValueError(f"critical point {i} {c[i].tolist()} is {off[i]:.4g} m from the arm plane of the target, "
+            raise InvalidSetting(f"critical point {i} {c[i].tolist()} is {off[i]:.4g} m from the arm plane of the target, "
                              f"more than the reach {limit:.4g} m: it cannot constrain the arm")
     qi = None
     if q_init is not None:
         qi = np.asarray(q_init, dtype=float)
         if qi.shape != (arm.nq,):
-            raise ValueError(f"q_init must have shape ({arm.nq},), got {qi.shape}")
+            raise InvalidSetting(f"q_init must have shape ({arm.nq},), got {qi.shape}")
         if not _finite(qi):
-            raise ValueError("q_init must be finite")
+            raise InvalidSetting("q_init must be finite")
     return t, c, qi
 
 

@@ -5,7 +5,7 @@ clearance obstacles) has a structure a generic rootfinder does not see. In
 the arm plane of azimuth ``q0 = atan2(y*, x*)`` (rad) the curves through the
 shoulder ``(0, 0)``, the target ``(X*, Z*)`` (m) and the ``k`` projected
 critical points ``(X_ci, Z_ci)`` (m) form the one-parameter family
-(:class:`planner.shape.PolynomialFamily`)::
+(:class:`planner.model.shape.PolynomialFamily`)::
 
     P_s(X) = I(X) + s N(X),     N(X) = X (X - X*) prod_i (X - X_ci),
 
@@ -53,7 +53,7 @@ inequality fails, or the Pinocchio check rejects the answer.
 
 The kernels are compiled with numba when it is importable (set
 ``POLYSHAPE_NO_NUMBA=1`` to force the interpreted path), and the machine
-code is cached in :func:`planner.cache.cache_dir` ``/numba``; otherwise the
+code is cached in :func:`planner.core.cache.cache_dir` ``/numba``; otherwise the
 same functions run as plain Python (identical results, slower).
 """
 
@@ -66,13 +66,14 @@ import numpy as np
 import pinocchio as pin
 
 from robots.arm import Arm
+from planner.core.errors import InvalidSetting
 
 try:  # pragma: no cover - exercised by whichever path the environment has
     if os.environ.get("POLYSHAPE_NO_NUMBA"):
         raise ImportError("disabled by POLYSHAPE_NO_NUMBA")
     import numba
 
-    from planner.cache import cache_dir
+    from planner.core.cache import cache_dir
 
     _NUMBA_CACHE = cache_dir("numba")
     if _NUMBA_CACHE is not None and not os.environ.get("NUMBA_CACHE_DIR"):
@@ -617,36 +618,36 @@ def chain_lengths(arm: Arm) -> np.ndarray:
     """
     model = arm.model
     if not arm.is_planar_chain or model.njoints < 3 or model.nq != model.nv:
-        raise ValueError(f"{arm.name} is not a planar N-link chain")
+        raise InvalidSetting(f"{arm.name} is not a planar N-link chain")
     kinds = [model.joints[i].shortname() for i in range(1, model.njoints)]
     if kinds[0] != "JointModelRZ" or any(k != "JointModelRY" for k in kinds[1:]):
-        raise ValueError(f"{arm.name}: joint types {kinds} are not RZ followed by RY")
+        raise InvalidSetting(f"{arm.name}: joint types {kinds} are not RZ followed by RY")
     eye = np.eye(3)
     M = model.jointPlacements[1]
     if not (np.allclose(M.rotation, eye, atol=1e-14) and np.allclose(M.translation, 0.0, atol=1e-14)):
-        raise ValueError("base joint is not at the world origin")
+        raise InvalidSetting("base joint is not at the world origin")
     M = model.jointPlacements[2]
     if not (np.allclose(M.rotation, eye, atol=1e-14)
             and np.allclose(M.translation, [0.0, 0.0, arm.shoulder_height], atol=1e-14)):
-        raise ValueError("shoulder is not on the base axis at shoulder_height")
+        raise InvalidSetting("shoulder is not on the base axis at shoulder_height")
     lengths = []
     for i in range(3, model.njoints):
         if model.parents[i] != i - 1:
-            raise ValueError("joints are not a serial chain")
+            raise InvalidSetting("joints are not a serial chain")
         M = model.jointPlacements[i]
         t = np.asarray(M.translation)
         if not (np.allclose(M.rotation, eye, atol=1e-14) and abs(t[1]) < 1e-14 and abs(t[2]) < 1e-14 and t[0] > 0):
-            raise ValueError(f"joint {i} is not placed along the previous link's +X")
+            raise InvalidSetting(f"joint {i} is not placed along the previous link's +X")
         lengths.append(float(t[0]))
     f = model.frames[arm.frame_id(arm.tip_frame)]
     t = np.asarray(f.placement.translation)
     if (f.parentJoint != model.njoints - 1 or not np.allclose(f.placement.rotation, eye, atol=1e-14)
             or abs(t[1]) > 1e-14 or abs(t[2]) > 1e-14 or t[0] <= 0):
-        raise ValueError("tip frame is not on the last link's +X")
+        raise InvalidSetting("tip frame is not on the last link's +X")
     lengths.append(float(t[0]))
     L = np.array(lengths)
     if arm.link_lengths is not None and not np.allclose(L, arm.link_lengths, rtol=0, atol=1e-12):
-        raise ValueError("arm.link_lengths disagree with the Pinocchio model")
+        raise InvalidSetting("arm.link_lengths disagree with the Pinocchio model")
     return L
 
 

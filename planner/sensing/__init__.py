@@ -17,8 +17,8 @@ from planner.sensing.echo import (
     TripletMeasurement,
     first_echo_range,
     nearest_in_cone,
-    speed_of_sound,
 )
+from planner.sensing.sound import speed_of_sound
 from planner.sensing.pipeline import Perception, SensingPipeline
 from planner.sensing.protocol import EchoReading, ParseError, crc8, format_line, parse_line, parse_line_detailed
 from planner.sensing.readings import TripletObservation, TripletReading, TripletStatus, interpret

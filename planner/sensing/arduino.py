@@ -56,7 +56,8 @@ from typing import Any, BinaryIO, TextIO
 import serial
 
 from planner.sensing.protocol import MAX_LINE_LENGTH, EchoReading, ParseError, parse_line, parse_line_detailed
-from planner.validation import InvalidSetting, positive_int, positive_real
+from planner.core.validation import positive_int, positive_real
+from planner.core.errors import InvalidSetting, PlannerError
 
 __all__ = [
     "LineClassifier",
@@ -84,7 +85,7 @@ RECORDING_TIME_RANGE = (0.0, 1e10)
 WARNING_INTERVAL = 5.0
 
 
-class PortError(OSError):
+class PortError(PlannerError, OSError):
     """The serial port cannot be opened (a permanent error: the device or URL is wrong)."""
 
 
@@ -103,7 +104,7 @@ def check_limits(
 def check_record_path(path: str | Path) -> Path:
     """A recording path that can be written: its folder exists and it is not a folder itself.
 
-    Raises :class:`~planner.validation.InvalidSetting`; nothing is created or truncated.
+    Raises :class:`~planner.core.validation.InvalidSetting`; nothing is created or truncated.
     """
     p = Path(path)
     parent = p.parent if str(p.parent) else Path(".")
@@ -297,7 +298,7 @@ def _parse_stamp(text: str) -> float:
     t = float(text)
     lo, hi = RECORDING_TIME_RANGE
     if not lo <= t <= hi:  # also refuses nan and inf
-        raise ValueError(f"receive time {text[:40]!r} outside {lo:g}..{hi:g} s")
+        raise InvalidSetting(f"receive time {text[:40]!r} outside {lo:g}..{hi:g} s")
     return t
 
 
@@ -420,7 +421,7 @@ class ReplayReader:
         """
         check_limits(max_lines, duration, max_readings)
         if self._f is None:
-            raise ValueError(f"replay of {self.path} is closed")
+            raise InvalidSetting(f"replay of {self.path} is closed")
         return self._readings(self._f, max_lines, duration, max_readings)
 
     def _readings(self, f: BinaryIO, max_lines, duration, max_readings) -> Iterator[EchoReading]:

@@ -34,7 +34,7 @@ suite checks this against brute-force sampling of the obstacle surfaces.
 
 **Obstacles.** Anything with ``coal_geometry() -> (coal.CollisionGeometry,
 pin.SE3)`` (:class:`HasCoalGeometry`: the planner's obstacle classes,
-:class:`planner.obstacles.Obstacle`) whose geometry is one of
+:class:`planner.model.obstacles.Obstacle`) whose geometry is one of
 :data:`SUPPORTED_GEOMETRIES`, or such a pair directly.
 
 **Sensor models.** The simulators and the sensing pipeline use a sensor
@@ -56,34 +56,12 @@ from scipy.optimize import minimize_scalar
 
 from planner.sensing.protocol import ECHO_TIMEOUT_US, MICROS_TICK_US, EchoReading
 from planner.sensing.trilateration import sensor_positions
-from planner.validation import InvalidSetting, integer, non_negative_real, positive_real, real
+from planner.core.validation import integer, non_negative_real, positive_real, real
+from planner.model.obstacles import SUPPORTED_GEOMETRIES, HasCoalGeometry
+from planner.sensing.sound import check_temperature, speed_of_sound
+from planner.core.errors import InvalidSetting, InvalidType
 
 
-#: Air temperatures the speed-of-sound law accepts, deg C: above absolute
-#: zero, and at most 200 deg C (far beyond an HC-SR04's -15..70 deg C
-#: operating range; the linear law is an approximation near room temperature).
-TEMPERATURE_RANGE_C: tuple[float, float] = (-273.15, 200.0)
-
-
-def check_temperature(temperature_c: float) -> float:
-    """``temperature_c`` (deg C) as a float, or :class:`~planner.validation.InvalidSetting`
-    when it is not finite, at or below absolute zero, or above 200 deg C."""
-    lo, hi = TEMPERATURE_RANGE_C
-    t = real("temperature", temperature_c, unit="deg C", above=lo, why="absolute zero is -273.15 deg C")
-    return real("temperature", t, unit="deg C", maximum=hi, why="beyond the speed-of-sound law")
-
-
-def speed_of_sound(temperature_c: float = 20.0) -> float:
-    """Speed of sound in dry air, m/s: ``c = 331.3 + 0.606 T`` (``T`` in deg C, checked by :func:`check_temperature`)."""
-    return 331.3 + 0.606 * check_temperature(temperature_c)
-
-
-@runtime_checkable
-class HasCoalGeometry(Protocol):
-    """What the echo model needs from an obstacle: its coal shape (one of :data:`SUPPORTED_GEOMETRIES`)
-    and the world placement of the shape's frame."""
-
-    def coal_geometry(self) -> tuple[coal.CollisionGeometry, pin.SE3]: ...
 
 
 Obstacle = HasCoalGeometry | tuple  # (coal geometry, pin.SE3)
@@ -103,9 +81,7 @@ def _geometry(obstacle: Any) -> tuple[Any, pin.SE3]:
 # per-primitive exact geometry, in the primitive's frame
 # ---------------------------------------------------------------------------
 
-_SUPPORTED = (coal.Sphere, coal.Cylinder, coal.Box, coal.Halfspace, coal.Capsule)
-#: the coal primitives the echo model computes exact ranges for (placed anywhere, in any orientation)
-SUPPORTED_GEOMETRIES: tuple[type, ...] = _SUPPORTED
+_SUPPORTED = SUPPORTED_GEOMETRIES
 
 
 def _ray_entry(geom: Any, p: np.ndarray, v: np.ndarray) -> float:
@@ -175,7 +151,7 @@ def _ray_entry(geom: Any, p: np.ndarray, v: np.ndarray) -> float:
         cap = np.array([0.0, 0.0, hl])
         return min(_ray_entry(coal.Cylinder(r, 2 * hl), p, v) if hl > 0 else math.inf,
                    _ray_entry(coal.Sphere(r), p - cap, v), _ray_entry(coal.Sphere(r), p + cap, v))
-    raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__} (supported: Sphere, Cylinder, Box, Halfspace, Capsule)")
+    raise InvalidType(f"echo model: unsupported coal geometry {type(geom).__name__} (supported: Sphere, Cylinder, Box, Halfspace, Capsule)")
 
 
 def _ray_entries(geom: Any, p: np.ndarray, V: np.ndarray) -> np.ndarray:
@@ -239,7 +215,7 @@ def _ray_entries(geom: Any, p: np.ndarray, V: np.ndarray) -> np.ndarray:
         cap = np.array([0.0, 0.0, hl])
         out = np.minimum(_ray_entries(coal.Sphere(r), p - cap, V), _ray_entries(coal.Sphere(r), p + cap, V))
         return np.minimum(out, _ray_entries(coal.Cylinder(r, 2 * hl), p, V)) if hl > 0 else out
-    raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__} (supported: Sphere, Cylinder, Box, Halfspace, Capsule)")
+    raise InvalidType(f"echo model: unsupported coal geometry {type(geom).__name__} (supported: Sphere, Cylinder, Box, Halfspace, Capsule)")
 
 
 def _nearest_point(geom: Any, p: np.ndarray) -> np.ndarray:
@@ -269,7 +245,7 @@ def _nearest_point(geom: Any, p: np.ndarray) -> np.ndarray:
         d = p - axis_pt
         n = float(np.linalg.norm(d))
         return p.copy() if n <= r else axis_pt + d * (r / n)
-    raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__}")
+    raise InvalidType(f"echo model: unsupported coal geometry {type(geom).__name__}")
 
 
 _COLLISION_REQUEST = coal.CollisionRequest()
@@ -348,7 +324,7 @@ def nearest_in_cone(
     """
     geom, placement = _geometry(obstacle)
     if not isinstance(geom, _SUPPORTED):
-        raise TypeError(f"echo model: unsupported coal geometry {type(geom).__name__}")
+        raise InvalidType(f"echo model: unsupported coal geometry {type(geom).__name__}")
     apex = np.asarray(apex, dtype=float).reshape(3)
     axis = np.asarray(axis, dtype=float).reshape(3)
     axis = axis / np.linalg.norm(axis)
@@ -418,7 +394,7 @@ def first_echo_range(
 
 @runtime_checkable
 class SensorModel(Protocol):
-    """What the simulators (:class:`planner.sim.EchoSimulator`, :class:`planner.sim.TimedEchoSimulator`)
+    """What the simulators (:class:`planner.world.echoes.EchoSimulator`, :class:`planner.world.echoes.TimedEchoSimulator`)
     and the sensing pipeline (:class:`planner.sensing.pipeline.SensingPipeline`: interpretation,
     trilateration, the sensed model) use of a sensor. Lengths in m, angles in rad, times in us.
 
@@ -468,7 +444,7 @@ class EchoSensorModel:
     timeout_us: int = ECHO_TIMEOUT_US
 
     def __post_init__(self) -> None:
-        """Refuse impossible physics (:class:`~planner.validation.InvalidSetting`)."""
+        """Refuse impossible physics (:class:`~planner.core.validation.InvalidSetting`)."""
         real("half_angle", self.half_angle, unit="rad", above=0.0, maximum=math.pi / 2)
         non_negative_real("min_range", self.min_range, unit="m")
         max_range = positive_real("max_range", self.max_range, unit="m")
@@ -593,5 +569,5 @@ class SensorTriplet:
         self, arm: Any, q: np.ndarray, obstacles: Sequence[Any], rng: np.random.Generator | None = None
     ) -> TripletMeasurement:
         if self.frame is None:
-            raise ValueError("this SensorTriplet has no frame; build it with SensorTriplet.from_arm")
+            raise InvalidSetting("this SensorTriplet has no frame; build it with SensorTriplet.from_arm")
         return self.measure(arm.frame_placement(q, self.frame), obstacles, rng)

@@ -46,9 +46,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from planner.sensing.model import segment_distances
+from planner.model.geometry import segment_distances
 from planner.sensing.readings import TripletObservation, TripletStatus
-from planner.validation import InvalidSetting, positive_real
+from planner.core.validation import positive_real
+from planner.core.errors import InvalidSetting
 
 
 @dataclass(frozen=True)
@@ -102,9 +103,9 @@ class CriticalPointMemory:
             raise InvalidSetting(f"release_above ({self.release_above:g} m) must be >= create_below "
                                  f"({self.create_below:g} m): the hysteresis")
         if self.uncertainty < 0 or self.cluster_radius <= 0:
-            raise ValueError("uncertainty must be >= 0 and cluster_radius > 0")
+            raise InvalidSetting("uncertainty must be >= 0 and cluster_radius > 0")
         if self.forget_after is not None and not (math.isfinite(self.forget_after) and self.forget_after > 0):
-            raise ValueError(f"forget_after must be a positive number of seconds or None, got {self.forget_after!r}")
+            raise InvalidSetting(f"forget_after must be a positive number of seconds or None, got {self.forget_after!r}")
 
     def _assign(self, p: np.ndarray) -> _Cluster:
         best, best_d = None, math.inf

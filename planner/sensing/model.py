@@ -55,21 +55,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.model.geometry import segment_distances
 from planner.sensing.echo import EchoSensorModel
-from planner.sensing.readings import TripletObservation
+from planner.core.errors import InvalidSetting
 
 #: centre of an unused sphere slot: far from every arm (m); its radius is 0
 FAR_AWAY = np.array([1.0e3, 1.0e3, 1.0e3])
-
-
-def segment_distances(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Distances (m) from points ``c`` (S, 3) to segments ``[a_l, b_l]`` ((L, 3) each): shape (L, S)."""
-    ab = b - a  # (L, 3)
-    ac = c[None, :, :] - a[:, None, :]  # (L, S, 3)
-    den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-24)
-    t = np.clip(np.einsum("lsj,lj->ls", ac, ab) / den[:, None], 0.0, 1.0)
-    d = ac - t[..., None] * ab[:, None, :]
-    return np.sqrt(np.einsum("lsj,lsj->ls", d, d))
 
 
 def cap_sphere(apex: np.ndarray, axis: np.ndarray, r: float, sensor: EchoSensorModel) -> tuple[np.ndarray, float]:
@@ -111,9 +102,9 @@ class SensedModel:
     def __init__(self, sensor: EchoSensorModel, *, model_range: float = 0.4, merge_growth: float = 0.004,
                  forget_behind: float = 0.25, known=None, max_spheres: int = 5000, forget_after: float | None = None):
         if not (model_range > 0 and merge_growth >= 0 and forget_behind > 0 and max_spheres > 0):
-            raise ValueError("SensedModel needs model_range > 0, merge_growth >= 0, forget_behind > 0, max_spheres > 0")
+            raise InvalidSetting("SensedModel needs model_range > 0, merge_growth >= 0, forget_behind > 0, max_spheres > 0")
         if forget_after is not None and not (math.isfinite(forget_after) and forget_after > 0):
-            raise ValueError(f"SensedModel.forget_after must be a positive number of seconds or None, got {forget_after!r}")
+            raise InvalidSetting(f"SensedModel.forget_after must be a positive number of seconds or None, got {forget_after!r}")
         self.forget_after = None if forget_after is None else float(forget_after)
         #: growth of every sphere with its age, m/s (a moving world; 0: static), and the latency added to the age, s
         self.inflation_rate = 0.0

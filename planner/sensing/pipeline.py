@@ -1,8 +1,8 @@
 """The one sensing pipeline: readings -> observations -> sensed model and critical points.
 
 Every user of the sensors goes through :class:`SensingPipeline`: the
-quasi-static planner (:class:`planner.scenario.PathPlanner`), the reactive
-controller (:class:`planner.control.Controller`) and the board reader
+quasi-static planner (:class:`planner.planning.path_planner.PathPlanner`), the reactive
+controller (:class:`planner.planning.controller.Controller`) and the board reader
 (``planner sense``). One sensing step is
 
 1. *observe*: each :class:`~planner.sensing.readings.TripletReading` (echo
@@ -34,6 +34,7 @@ from planner.sensing.memory import ActivePoint, CriticalPointMemory
 from planner.sensing.model import ModelUpdate, SensedModel
 from planner.sensing.readings import TripletObservation, TripletReading, TripletStatus, interpret
 from planner.sensing.trilateration import check_resolution
+from planner.core.errors import InvalidSetting, UnknownName
 
 
 @dataclass(frozen=True)
@@ -105,14 +106,14 @@ class SensingPipeline:
 
     def __post_init__(self) -> None:
         if not self.spacings:
-            raise ValueError("SensingPipeline needs the spacing of at least one triplet frame")
+            raise InvalidSetting("SensingPipeline needs the spacing of at least one triplet frame")
         for f, d in self.spacings.items():
             if not (math.isfinite(d) and d > 0):
-                raise ValueError(f"the spacing of triplet {f!r} must be a positive length in m, got {d!r}")
+                raise InvalidSetting(f"the spacing of triplet {f!r} must be a positive length in m, got {d!r}")
         if not (math.isfinite(self.danger_distance) and self.danger_distance >= 0):
-            raise ValueError(f"danger_distance must be a length >= 0 in m, got {self.danger_distance!r}")
+            raise InvalidSetting(f"danger_distance must be a length >= 0 in m, got {self.danger_distance!r}")
         if int(self.max_critical) != self.max_critical or self.max_critical < 0:
-            raise ValueError(f"max_critical must be an integer >= 0, got {self.max_critical!r}")
+            raise InvalidSetting(f"max_critical must be an integer >= 0, got {self.max_critical!r}")
         if self.saturation_tolerance is not None:
             self.saturation_tolerance = check_resolution(self.saturation_tolerance, "saturation_tolerance")
         self.model = SensedModel(self.sensor, model_range=self.model_range, known=self.known,
@@ -124,9 +125,9 @@ class SensingPipeline:
     @classmethod
     def for_arm(cls, arm, settings, sensor: SensorModel, known=None, *, forget_after: float | None = None,
                 **kw) -> SensingPipeline:
-        """The pipeline of ``arm``'s triplets with a :class:`planner.scenario.PlannerSettings`."""
+        """The pipeline of ``arm``'s triplets with a :class:`planner.planning.settings.PlannerSettings`."""
         if not arm.sensor_frames:
-            raise ValueError(f"{arm.name} has no triplet frames to sense with")
+            raise InvalidSetting(f"{arm.name} has no triplet frames to sense with")
         return cls(sensor, {f: arm.sensor_frames[f].spacing for f in arm.sensor_frames},
                    create_below=settings.create_below, release_above=settings.release_above,
                    cluster_radius=settings.cluster_radius, model_range=settings.model_range,
@@ -136,7 +137,7 @@ class SensingPipeline:
     def observe(self, reading: TripletReading, placement: pin.SE3) -> TripletObservation:
         """Interpret one reading at the placement its triplet had when it fired."""
         if reading.frame not in self.spacings:
-            raise KeyError(f"no triplet frame {reading.frame!r} in this pipeline (has {sorted(self.spacings)})")
+            raise UnknownName(f"no triplet frame {reading.frame!r} in this pipeline (has {sorted(self.spacings)})")
         return interpret(reading, placement, self.spacings[reading.frame], self.sensor,
                          tolerance=self.saturation_tolerance)
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from planner.sensing.sound import speed_of_sound
 
 HEADER = "ECHO"
 N_SENSORS = 3
@@ -95,7 +96,6 @@ class EchoReading:
 
     def ranges(self, temperature_c: float = 20.0) -> tuple[float | None, float | None, float | None]:
         """Ranges ``c t / 2`` in m (``None`` for a timed-out sensor); ``c`` from the air temperature."""
-        from planner.sensing.echo import speed_of_sound
 
         c = speed_of_sound(temperature_c)
         return tuple(None if to else 0.5 * c * t * 1e-6 for t, to in zip(self.echo_us, self.timed_out))  # type: ignore[return-value]

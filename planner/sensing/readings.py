@@ -37,6 +37,7 @@ import pinocchio as pin
 
 from planner.sensing.echo import EchoSensorModel
 from planner.sensing.trilateration import TrilaterationError, check_resolution, sensor_positions, trilaterate
+from planner.core.errors import InvalidSetting
 
 
 class TripletStatus(enum.Enum):
@@ -127,7 +128,7 @@ def interpret(reading: TripletReading, placement: pin.SE3, spacing: float, senso
     ``tolerance``: the saturation tolerance, m (default :func:`saturation_tolerance` of ``sensor``).
     """
     if len(reading.echo_us) != 3:
-        raise ValueError(f"a triplet reading has three echo times, got {reading.echo_us!r}")
+        raise InvalidSetting(f"a triplet reading has three echo times, got {reading.echo_us!r}")
     ranges = tuple(None if int(t) <= 0 else sensor.range_from_time(int(t)) for t in reading.echo_us)
     R = placement.rotation
     apexes = (R @ sensor_positions(spacing).T).T + placement.translation

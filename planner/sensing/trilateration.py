@@ -45,8 +45,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.enums import StrEnum
-from planner.validation import non_negative_real, positive_real
+from planner.core.enums import StrEnum
+from planner.core.validation import non_negative_real, positive_real
+from planner.core.errors import InvalidSetting
 
 #: HC-SR04 span, m (datasheet: 2 cm to 4 m).
 DEFAULT_SPAN: tuple[float, float] = (0.02, 4.0)
@@ -66,7 +67,7 @@ class TrilaterationReason(StrEnum):
     NEGATIVE_RADICAND = "negative-radicand"
 
 
-class TrilaterationError(ValueError):
+class TrilaterationError(InvalidSetting):
     """The three ranges do not describe a point in front of the triplet.
 
     Attributes:
@@ -79,7 +80,7 @@ class TrilaterationError(ValueError):
 
     def __init__(self, reason: TrilaterationReason | str, message: str) -> None:
         if reason not in self.REASONS:
-            raise ValueError(f"unknown TrilaterationError reason {reason!r}")
+            raise InvalidSetting(f"unknown TrilaterationError reason {reason!r}")
         reason = TrilaterationReason(reason)
         super().__init__(f"{reason}: {message}")
         self.reason = reason
@@ -163,7 +164,7 @@ def _check_triangles(ra: float, rb: float, rc: float, d: float, unit: float = 1.
 
 
 def check_spacing(d: float) -> float:
-    """The triplet spacing ``d`` (m) as a float; :class:`~planner.validation.InvalidSetting` unless finite and > 0.
+    """The triplet spacing ``d`` (m) as a float; :class:`~planner.core.validation.InvalidSetting` unless finite and > 0.
 
     The check a setting (CLI option, pipeline parameter) gets once; a
     per-measurement call of :func:`trilaterate` with a bad ``d`` raises
@@ -173,7 +174,7 @@ def check_spacing(d: float) -> float:
 
 
 def check_resolution(resolution: float, name: str = "resolution") -> float:
-    """The saturation tolerance (m) of :func:`is_saturated`; :class:`~planner.validation.InvalidSetting` unless finite and >= 0.
+    """The saturation tolerance (m) of :func:`is_saturated`; :class:`~planner.core.validation.InvalidSetting` unless finite and >= 0.
 
     ``name``: the argument's name in the message.
     """

@@ -16,7 +16,7 @@ Every method has the signature
 A method is a :class:`SmoothingMethod`. The **options it declares** are its
 keyword-only parameters after ``dt_sample``, with their defaults
 (:func:`options_of`); it refuses any other (``ValueError``). Of these,
-:func:`planner.comparison.method_options` fills ``arm``, ``path``,
+:func:`planner.runs.comparison.method_options` fills ``arm``, ``path``,
 ``obstacles`` and ``clearance`` from the scenario for every method that
 declares them. :func:`register` adds a method under a name, so that
 :func:`smooth` and the comparison (``methods=[name]``) run it.
@@ -29,13 +29,14 @@ from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
 from planner.smoothing import linearise, raw, ruckig, timestep, toppra, trajopt
-from planner.trajectory import Trajectory, Waypoints
+from planner.model.trajectory import Trajectory, Waypoints
 from robots.arm import JointLimits
+from planner.core.errors import InvalidSetting, InvalidType
 
 
 @runtime_checkable
 class SmoothingMethod(Protocol):
-    """A smoothing method: waypoints and joint limits in, a :class:`~planner.trajectory.Trajectory` out.
+    """A smoothing method: waypoints and joint limits in, a :class:`~planner.model.trajectory.Trajectory` out.
 
     ``waypoints``: the IK waypoints (time stamps, configurations); ``limits``: the arm's joint limits;
     ``dt_sample``: the sample step of the returned trajectory, s. The other keyword-only parameters are
@@ -61,7 +62,7 @@ def method(name: str) -> SmoothingMethod:
     try:
         return METHODS[name]
     except KeyError:
-        raise ValueError(f"unknown smoothing method {name!r}; available: {sorted(METHODS)}") from None
+        raise InvalidSetting(f"unknown smoothing method {name!r}; available: {sorted(METHODS)}") from None
 
 
 def smooth(name: str, waypoints: Waypoints, limits: JointLimits, **kw) -> Trajectory:
@@ -84,17 +85,17 @@ def register(name: str, smoother: Callable[..., Trajectory], *, replace: bool = 
     (:class:`SmoothingMethod`); ``replace=True`` lets it take the place of a method of that name.
     """
     if not isinstance(name, str) or not name:
-        raise ValueError(f"a smoothing method needs a non-empty name, got {name!r}")
+        raise InvalidSetting(f"a smoothing method needs a non-empty name, got {name!r}")
     if name in METHODS and not replace:
-        raise ValueError(f"a smoothing method {name!r} is already registered (replace=True to replace it)")
+        raise InvalidSetting(f"a smoothing method {name!r} is already registered (replace=True to replace it)")
     if not callable(smoother):
-        raise TypeError(f"smoothing method {name!r} is not callable: {smoother!r}")
+        raise InvalidType(f"smoothing method {name!r} is not callable: {smoother!r}")
     params = list(inspect.signature(smoother).parameters.values())
     positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
     takes_dt = any(p.name == "dt_sample" and p.kind is not p.POSITIONAL_ONLY for p in params) or \
         any(p.kind is p.VAR_KEYWORD for p in params)
     if len(positional) < 2 or not takes_dt:
-        raise TypeError(f"smoothing method {name!r} must be smooth(waypoints, limits, *, dt_sample=..., **options)")
+        raise InvalidType(f"smoothing method {name!r} must be smooth(waypoints, limits, *, dt_sample=..., **options)")
     METHODS[name] = smoother
     return smoother
 

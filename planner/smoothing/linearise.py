@@ -42,8 +42,9 @@ import time
 import numpy as np
 
 from planner.smoothing.raw import check_inputs, reject_options, servo_spline
-from planner.trajectory import Trajectory, Waypoints
+from planner.model.trajectory import Trajectory, Waypoints
 from robots.arm import JointLimits
+from planner.core.errors import InvalidSetting
 
 
 def region_knots(waypoints: Waypoints) -> list[tuple[int, int, int, tuple[int, ...]]]:
@@ -67,7 +68,7 @@ def linearise_profile(waypoints: Waypoints, *, base_joint: int = 0) -> np.ndarra
     knots (the interpolation in ``s`` would be ill-defined).
     """
     if not 0 <= base_joint < waypoints.nq:
-        raise ValueError(f"base_joint {base_joint} outside 0..{waypoints.nq - 1}")
+        raise InvalidSetting(f"base_joint {base_joint} outside 0..{waypoints.nq - 1}")
     q = np.array(waypoints.q, copy=True)
     s = waypoints.s
     joints = [j for j in range(waypoints.nq) if j != base_joint]
@@ -75,7 +76,7 @@ def linearise_profile(waypoints: Waypoints, *, base_joint: int = 0) -> np.ndarra
         lo, hi = knots[0], knots[-1]
         ds = np.diff(s[lo : hi + 1])
         if not (np.all(ds > 0) or np.all(ds < 0)):
-            raise ValueError(f"region {k} (waypoints {first}..{last}): path parameter is not strictly monotonic")
+            raise InvalidSetting(f"region {k} (waypoints {first}..{last}): path parameter is not strictly monotonic")
         if len(knots) == 1:
             continue  # a single waypoint forming the whole path: nothing to interpolate
         ks = np.asarray(knots)

@@ -22,25 +22,26 @@ import time
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from planner.trajectory import Trajectory, Waypoints
+from planner.model.trajectory import Trajectory, Waypoints
 from robots.arm import JointLimits
+from planner.core.errors import InvalidSetting
 
 
 def check_inputs(waypoints: Waypoints, limits: JointLimits, dt_sample: float) -> None:
     """Raise ValueError unless the waypoints, the limits and ``dt_sample`` fit together."""
     if not isinstance(waypoints, Waypoints):
-        raise ValueError(f"waypoints must be a planner.trajectory.Waypoints, got {type(waypoints).__name__}")
+        raise InvalidSetting(f"waypoints must be a planner.model.trajectory.Waypoints, got {type(waypoints).__name__}")
     if len(limits.velocity) != waypoints.nq:
-        raise ValueError(f"limits have {len(limits.velocity)} joints but the waypoints have {waypoints.nq}")
+        raise InvalidSetting(f"limits have {len(limits.velocity)} joints but the waypoints have {waypoints.nq}")
     if not (np.isfinite(dt_sample) and dt_sample > 0):
-        raise ValueError(f"dt_sample must be positive, got {dt_sample}")
+        raise InvalidSetting(f"dt_sample must be positive, got {dt_sample}")
     if dt_sample > waypoints.dt:
-        raise ValueError(f"dt_sample ({dt_sample} s) must not exceed the nominal step ({waypoints.dt} s)")
+        raise InvalidSetting(f"dt_sample ({dt_sample} s) must not exceed the nominal step ({waypoints.dt} s)")
 
 
 def reject_options(method: str, options: dict) -> None:
     if options:
-        raise ValueError(f"{method}: unknown option(s) {sorted(options)}")
+        raise InvalidSetting(f"{method}: unknown option(s) {sorted(options)}")
 
 
 #: end conditions of :func:`servo_spline`: at rest (clamped) or free (not-a-knot)
@@ -54,7 +55,7 @@ def servo_spline(times: np.ndarray, q: np.ndarray, ends: str = "rest") -> CubicS
     spike, but the stream then starts and stops at a non-zero velocity.
     """
     if ends not in ENDS:
-        raise ValueError(f"ends must be one of {sorted(ENDS)}, got {ends!r}")
+        raise InvalidSetting(f"ends must be one of {sorted(ENDS)}, got {ends!r}")
     return CubicSpline(np.asarray(times, dtype=float), np.asarray(q, dtype=float), axis=0,
                        bc_type=ENDS[ends], extrapolate=False)
 

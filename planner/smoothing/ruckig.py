@@ -57,8 +57,9 @@ import numpy as np
 import ruckig  # the Ruckig package (absolute import; this module is planner.smoothing.ruckig)
 
 from planner.smoothing.raw import check_inputs, reject_options
-from planner.trajectory import Trajectory, Waypoints
+from planner.model.trajectory import Trajectory, Waypoints
 from robots.arm import JointLimits
+from planner.core.errors import InvalidSetting, SolverError
 
 #: relative tolerance of the final limit check
 LIMIT_RTOL = 1e-9
@@ -160,7 +161,7 @@ def smooth(
     check_inputs(waypoints, limits, dt_sample)
     reject_options("ruckig", options)
     if synchronization not in _SYNC:
-        raise ValueError(f"synchronization must be one of {sorted(_SYNC)}, got {synchronization!r}")
+        raise InvalidSetting(f"synchronization must be one of {sorted(_SYNC)}, got {synchronization!r}")
     start = time.perf_counter()
     n = waypoints.nq
     q_wp = waypoints.q
@@ -213,7 +214,7 @@ def smooth(
             inp.synchronization = _SYNC[synchronization]
             fallback_cycles += 1
         if result not in (ruckig.Result.Working, ruckig.Result.Finished):
-            raise RuntimeError(f"ruckig: update failed at t = {tau:.6f} s with {result}")
+            raise SolverError(f"ruckig: update failed at t = {tau:.6f} s with {result}")
         pos.append(np.array(out.new_position))
         vel.append(np.array(out.new_velocity))
         acc.append(np.array(out.new_acceleration))
@@ -223,7 +224,7 @@ def smooth(
             finished = True
             break
     if not finished:
-        raise RuntimeError(f"ruckig: not finished after {max_cycles} cycles ({max_cycles * dt_sample:.3f} s)")
+        raise SolverError(f"ruckig: not finished after {max_cycles} cycles ({max_cycles * dt_sample:.3f} s)")
     q = np.array(pos)
     qd = np.array(vel)
     qdd = np.array(acc)
@@ -256,6 +257,6 @@ def _verify(q, qd, qdd, qddd, q_end, vmax, amax, jmax) -> None:
     for name, x, lim in (("velocity", qd, vmax), ("acceleration", qdd, amax), ("jerk", qddd, jmax)):
         ratio = np.max(np.abs(x) / lim)
         if ratio > 1 + LIMIT_RTOL:
-            raise RuntimeError(f"ruckig: sampled {name} reaches {ratio:.12g} x its limit")
+            raise SolverError(f"ruckig: sampled {name} reaches {ratio:.12g} x its limit")
     if np.max(np.abs(q[-1] - q_end)) > END_TOL or np.max(np.abs(qd[-1])) > END_TOL:
-        raise RuntimeError("ruckig: did not finish at rest at the last waypoint")
+        raise SolverError("ruckig: did not finish at rest at the last waypoint")

@@ -35,8 +35,9 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from planner.smoothing.raw import check_inputs, reject_options, servo_spline
-from planner.trajectory import Trajectory, Waypoints
+from planner.model.trajectory import Trajectory, Waypoints
 from robots.arm import JointLimits
+from planner.core.errors import InvalidSetting, SolverError
 
 
 def segment_peaks(cs: CubicSpline) -> tuple[np.ndarray, np.ndarray]:
@@ -84,7 +85,7 @@ def smooth(
     check_inputs(waypoints, limits, dt_sample)
     reject_options("timestep", options)
     if max_iter < 0 or growth < 0:
-        raise ValueError("max_iter and growth must be >= 0")
+        raise InvalidSetting("max_iter and growth must be >= 0")
     start = time.perf_counter()
     q = waypoints.q
     h_nominal = np.diff(waypoints.t)
@@ -112,7 +113,7 @@ def smooth(
     vr = float(np.max(np.abs(traj.qd) / limits.velocity))
     ar = float(np.max(np.abs(traj.qdd) / limits.acceleration))
     if vr > 1 + 1e-9 or ar > 1 + 1e-9:  # cannot happen if the closed-form peaks are right
-        raise RuntimeError(f"timestep: sampled trajectory exceeds the limits (velocity x{vr:.6g}, acceleration x{ar:.6g})")
+        raise SolverError(f"timestep: sampled trajectory exceeds the limits (velocity x{vr:.6g}, acceleration x{ar:.6g})")
     info = {
         "nominal_duration_s": nominal,
         "added_time_s": traj.duration - nominal,

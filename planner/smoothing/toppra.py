@@ -38,8 +38,9 @@ import toppra.algorithm
 import toppra.constraint
 
 from planner.smoothing.raw import check_inputs, reject_options
-from planner.trajectory import Trajectory, Waypoints
+from planner.model.trajectory import Trajectory, Waypoints
 from robots.arm import JointLimits
+from planner.core.errors import InvalidSetting, SolverError
 
 #: relative tolerance of the sample check
 LIMIT_RTOL = 1e-9
@@ -113,7 +114,7 @@ def smooth(
     check_inputs(waypoints, limits, dt_sample)
     reject_options("toppra", options)
     if not 0 < safety <= 1:
-        raise ValueError(f"safety must lie in (0, 1], got {safety}")
+        raise InvalidSetting(f"safety must lie in (0, 1], got {safety}")
     start = time.perf_counter()
     vmax = np.asarray(limits.velocity, dtype=float)
     amax = np.asarray(limits.acceleration, dtype=float)
@@ -121,7 +122,7 @@ def smooth(
     path = toppra.SplineInterpolator(ss, waypoints.q)
     n_grid = int(gridpoints) if gridpoints is not None else max(4 * waypoints.n, 200)
     if n_grid < 2:
-        raise ValueError("gridpoints must be >= 2")
+        raise InvalidSetting("gridpoints must be >= 2")
     factor = float(safety)
     for attempt in range(1, max_attempts + 1):
         grid = gridpoints_on(ss, n_grid)
@@ -133,7 +134,7 @@ def smooth(
             instance = toppra.algorithm.TOPPRA(constraints, path, gridpoints=grid, parametrizer="ParametrizeSpline")
             out = instance.compute_trajectory(0.0, 0.0)
         if out is None:
-            raise RuntimeError(f"toppra: parameterisation failed ({instance.problem_data.return_code})")
+            raise SolverError(f"toppra: parameterisation failed ({instance.problem_data.return_code})")
         pp = out.cspl
         traj = Trajectory.from_ppoly(pp, dt_sample, method="toppra")
         vr = float(np.max(np.abs(traj.qd) / vmax))
@@ -143,7 +144,7 @@ def smooth(
         factor *= 0.98 / max(vr, ar)
         n_grid = int(np.ceil(1.5 * n_grid))
     else:
-        raise RuntimeError(
+        raise SolverError(
             f"toppra: samples still exceed the limits after {max_attempts} attempts "
             f"(velocity x{vr:.4g}, acceleration x{ar:.4g})"
         )

@@ -11,7 +11,7 @@ constant jerk ``j_k`` (rad/s^3) per interval, integrated exactly:
 
 with the continuity equations ``(q, qd, qdd)(tau_k + h) = (q, qd, qdd)_{k+1}``.
 The result is therefore a C2 piecewise cubic whose ``PPoly`` is the exact
-representation of the returned :class:`~planner.trajectory.Trajectory`.
+representation of the returned :class:`~planner.model.trajectory.Trajectory`.
 (``qd, qdd, j`` are optimised in units of ``v_max, a_max, j_max`` for
 scaling; everything below is stated in physical units.)
 
@@ -39,7 +39,7 @@ Hard constraints (``lo, hi, v_max, a_max, j_max`` from ``limits``):
   deviation there is reported by the tests, not guaranteed;
 * clearance: at every knot and at ``clearance_subsamples`` (default 1)
   interior instants per interval, for every obstacle capsule ``(A, B, r)``
-  (:meth:`planner.obstacles.Sphere.capsule` etc.) and every link segment
+  (:meth:`planner.model.obstacles.Sphere.capsule` etc.) and every link segment
   (joint ``i`` to joint ``i+1``, capsule radius ``r_link``), at
   ``samples_per_link`` equally spaced points ``p`` of the segment:
   ``dist(p, [A, B]) - r - r_link >= clearance`` (m). This is a sampled,
@@ -55,7 +55,7 @@ Objective (dimensionless), minimised:
 
 where the first term is the exact integral of the squared jerk (it is
 piecewise constant); ``(X_i, Z_i)`` are the in-plane coordinates
-(:mod:`planner.shape`) of the pitch joints ``2..N`` and the tip at knot
+(:mod:`planner.model.shape`) of the pitch joints ``2..N`` and the tip at knot
 ``k``, ``L`` is the arm's reach, ``P_k`` is a configuration polynomial of
 the degree of the waypoint nearest to knot ``k`` in nominal time (``2 + 1``
 in an obstacle region, ``2`` in free space, or ``degrees`` per waypoint), and
@@ -107,7 +107,7 @@ machine, or with a compiled library already in the cache; with
 to a detached background process (minutes and many GB of compiler memory
 for the comparison's problem), so that the next construction finds the
 library. Both persist across runs in
-:func:`planner.cache.cache_dir` ``/trajopt`` (the compiled library, or the
+:func:`planner.core.cache.cache_dir` ``/trajopt`` (the compiled library, or the
 serialised solver), keyed by a digest of the structure, the kinematics and
 path graphs, the IPOPT options, the CasADi and Pinocchio versions, the
 compiler and :data:`FORMAT_VERSION`: a change to any of them builds anew.
@@ -120,7 +120,7 @@ Pinocchio, and a violation also raises. :func:`smooth` is the one-call form
 methods.
 
 Path genericity. ``path.point`` is called with a CasADi symbol; if it
-cannot take one (the project's :class:`~planner.paths.SemicirclePath` uses
+cannot take one (the project's :class:`~planner.model.paths.SemicirclePath` uses
 NumPy), a :class:`SemicirclePath` is written out explicitly
 (``(R cos s, R sin s, z)``); any other path must accept CasADi expressions
 or have a ``casadi_point(s)`` method.
@@ -145,14 +145,15 @@ import numpy as np
 import pinocchio as pin
 from scipy.interpolate import PPoly
 
-from planner.cache import cache_dir
+from planner.core.cache import cache_dir
 from planner.ik.polynomial import fit_coefficients
-from planner.obstacles import capsule_parameters, link_clearances
-from planner.kinematics import SymbolicKinematics, chain_points_function
-from planner.paths import SemicirclePath
+from planner.model.obstacles import capsule_parameters, link_clearances
+from planner.model.kinematics import SymbolicKinematics, chain_points_function
+from planner.model.paths import SemicirclePath
 from planner.smoothing.raw import check_inputs, reject_options
-from planner.trajectory import Trajectory, Waypoints
+from planner.model.trajectory import Trajectory, Waypoints
 from robots.arm import JointLimits
+from planner.core.errors import InvalidSetting, SolverError
 
 #: relative tolerance of the limit check on the sampled result
 LIMIT_RTOL = 1e-6
@@ -165,7 +166,7 @@ ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 DEFAULT_KNOTS = 60
 
 
-class TrajoptError(RuntimeError):
+class TrajoptError(SolverError):
     """The optimisation did not produce a feasible trajectory.
 
     Attributes:
@@ -183,7 +184,7 @@ def symbolic_path_point(path, check_at: Sequence[float] = (0.0,)):
     """``s (CasADi scalar) -> 3x1`` point of ``path`` (see the module docstring).
 
     Order: ``path.casadi_point``; the explicit formula of a
-    :class:`~planner.paths.SemicirclePath`; ``path.point`` called on a CasADi
+    :class:`~planner.model.paths.SemicirclePath`; ``path.point`` called on a CasADi
     symbol. Whatever is chosen must reproduce ``path.point`` (NumPy) at the
     parameters ``check_at`` to 1e-12 m, because NumPy can silently turn a
     symbol into NaN instead of failing.
@@ -199,7 +200,7 @@ def symbolic_path_point(path, check_at: Sequence[float] = (0.0,)):
             expr = path.point(s)
             expr = expr if isinstance(expr, (ca.SX, ca.MX)) else ca.SX(expr)
         except Exception as e:
-            raise ValueError(
+            raise InvalidSetting(
                 f"trajopt: {type(path).__name__}.point does not accept CasADi expressions ({e}); "
                 "give the path a casadi_point(s) method"
             ) from None
@@ -213,7 +214,7 @@ def symbolic_path_point(path, check_at: Sequence[float] = (0.0,)):
     except Exception:
         ok = False
     if not ok:
-        raise ValueError(
+        raise InvalidSetting(
             f"trajopt: the CasADi form of {type(path).__name__}.point does not reproduce path.point; "
             "give the path a casadi_point(s) method"
         )
@@ -221,13 +222,13 @@ def symbolic_path_point(path, check_at: Sequence[float] = (0.0,)):
 
 
 def _capsules(obstacles) -> list[tuple[np.ndarray, np.ndarray, float]]:
-    """The obstacles' capsules, checked by :func:`planner.obstacles.capsule_parameters` (finite, within MAX_EXTENT)."""
+    """The obstacles' capsules, checked by :func:`planner.model.obstacles.capsule_parameters` (finite, within MAX_EXTENT)."""
     out = []
     for ob in obstacles:
         try:
             A, B, r = ob.capsule() if hasattr(ob, "capsule") else ob
         except NotImplementedError as e:
-            raise ValueError(f"trajopt: obstacle {getattr(ob, 'name', ob)!r} has no capsule: {e}") from None
+            raise InvalidSetting(f"trajopt: obstacle {getattr(ob, 'name', ob)!r} has no capsule: {e}") from None
         out.append((np.asarray(A, float).reshape(3), np.asarray(B, float).reshape(3), float(r)))
     capsule_parameters(out)
     return out
@@ -246,19 +247,19 @@ def _polynomial_data(waypoints: Waypoints, coefficients, degrees) -> tuple[np.nd
     if coefficients is not None:
         coefs = [np.asarray(c, float).ravel() for c in coefficients]
         if len(coefs) != m_wp or any(c.size < 2 for c in coefs):
-            raise ValueError(f"trajopt: coefficients must hold {m_wp} vectors (a0, a1, ...) of length >= 2")
+            raise InvalidSetting(f"trajopt: coefficients must hold {m_wp} vectors (a0, a1, ...) of length >= 2")
         width = max(c.size for c in coefs)
         fixed = np.zeros((m_wp, width))
         for i, c in enumerate(coefs):
             fixed[i, : c.size] = c
         if not np.all(np.isfinite(fixed)):
-            raise ValueError("trajopt: coefficients must be finite")
+            raise InvalidSetting("trajopt: coefficients must be finite")
         return np.array([c.size - 1 for c in coefs]), fixed
     if degrees is None:
         return np.where(waypoints.region > 0, 3, 2), None
     deg = np.asarray(degrees, dtype=int).ravel()
     if deg.shape != (m_wp,) or np.any(deg < 1):
-        raise ValueError(f"trajopt: degrees must be {m_wp} integers >= 1")
+        raise InvalidSetting(f"trajopt: degrees must be {m_wp} integers >= 1")
     return deg, None
 
 
@@ -438,7 +439,7 @@ class TrajectoryOptimizer:
             virtual machine, and, only when ``$POLYSHAPE_TRAJOPT_COMPILE`` is
             ``1``, a detached, niced compiler process builds the library for
             the next construction.
-        persist: read and write built solvers in :func:`planner.cache.cache_dir` ``/trajopt``.
+        persist: read and write built solvers in :func:`planner.core.cache.cache_dir` ``/trajopt``.
         check_at: path parameters where the CasADi path must reproduce ``path.point``.
 
     Attributes:
@@ -456,15 +457,15 @@ class TrajectoryOptimizer:
                  compiled: bool | None = None, persist: bool = True, check_at: Sequence[float] = (0.0,)):
         start = time.perf_counter()
         if arm is None or path is None:
-            raise ValueError("TrajectoryOptimizer needs the arm (forward kinematics) and the task path")
+            raise InvalidSetting("TrajectoryOptimizer needs the arm (forward kinematics) and the task path")
         if not getattr(arm, "is_planar_chain", False):
-            raise ValueError("trajopt needs an N-link planar arm (robots.nlink_arm)")
+            raise InvalidSetting("trajopt needs an N-link planar arm (robots.nlink_arm)")
         if int(n_knots) < 4:
-            raise ValueError(f"n_knots must be >= 4, got {n_knots}")
+            raise InvalidSetting(f"n_knots must be >= 4, got {n_knots}")
         if int(path_subsamples) < 0 or int(clearance_subsamples) < 0:
-            raise ValueError("path_subsamples and clearance_subsamples must be >= 0")
+            raise InvalidSetting("path_subsamples and clearance_subsamples must be >= 0")
         if int(samples_per_link) < 2:
-            raise ValueError("samples_per_link must be >= 2")
+            raise InvalidSetting("samples_per_link must be >= 2")
         lo, hi = np.asarray(arm.limits.lower, float), np.asarray(arm.limits.upper, float)
         if finite_joints is None:
             finite_joints = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi))
@@ -668,11 +669,11 @@ class TrajectoryOptimizer:
         check_inputs(waypoints, limits, dt_sample)
         st, arm, path = self.structure, self.arm, self.path
         if arm.nq != waypoints.nq:
-            raise ValueError(f"arm has {arm.nq} joints, the waypoints {waypoints.nq}")
+            raise InvalidSetting(f"arm has {arm.nq} joints, the waypoints {waypoints.nq}")
         if polynomial_weight < 0 or reference_weight < 0:
-            raise ValueError("weights must be >= 0")
+            raise InvalidSetting("weights must be >= 0")
         if not np.isfinite(clearance):
-            raise ValueError("clearance must be finite")
+            raise InvalidSetting("clearance must be finite")
         start = time.perf_counter()
         K, nq, S = st.n_knots, st.nq, st.path_subsamples
         vmax = np.asarray(limits.velocity, float)
@@ -682,23 +683,23 @@ class TrajectoryOptimizer:
         hi = np.asarray(limits.upper, float)
         finite = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi))
         if tuple(int(j) for j in finite) != st.finite_joints:
-            raise ValueError(f"trajopt: joints with finite limits {finite.tolist()} differ from the built "
+            raise InvalidSetting(f"trajopt: joints with finite limits {finite.tolist()} differ from the built "
                              f"structure's {list(st.finite_joints)}")
         capsules = _capsules(obstacles)
         if len(capsules) != st.n_obstacles:
-            raise ValueError(f"trajopt: built for {st.n_obstacles} obstacle(s), got {len(capsules)}")
+            raise InvalidSetting(f"trajopt: built for {st.n_obstacles} obstacle(s), got {len(capsules)}")
         nominal = float(waypoints.t[-1] - waypoints.t[0])
         T = default_duration(waypoints, vmax) if duration is None else float(duration)
         if not (np.isfinite(T) and T > 0):
-            raise ValueError(f"duration must be positive, got {duration}")
+            raise InvalidSetting(f"duration must be positive, got {duration}")
         h = T / (K - 1)
         if dt_sample > h:
-            raise ValueError(f"dt_sample ({dt_sample} s) must not exceed the knot step ({h} s)")
+            raise InvalidSetting(f"dt_sample ({dt_sample} s) must not exceed the knot step ({h} s)")
         s_first, s_last = float(waypoints.s[0]), float(waypoints.s[-1])
         for label, q_end, s_end in (("first", waypoints.q[0], s_first), ("last", waypoints.q[-1], s_last)):
             gap = float(np.linalg.norm(arm.tip_position(q_end) - np.asarray(path.point(s_end), float)))
             if gap > ENDPOINT_TOL:
-                raise ValueError(f"trajopt: the {label} waypoint's tip is {gap:.3g} m from path.point(s) "
+                raise InvalidSetting(f"trajopt: the {label} waypoint's tip is {gap:.3g} m from path.point(s) "
                                  f"(> {ENDPOINT_TOL} m)")
         direction = 1.0 if s_last >= s_first else -1.0
         s_lo, s_hi = min(s_first, s_last), max(s_first, s_last)
@@ -712,7 +713,7 @@ class TrajectoryOptimizer:
         deg_k = deg_wp[nearest]
         m_deg = st.max_degree
         if int(np.max(deg_wp)) != m_deg:
-            raise ValueError(f"trajopt: the waypoints' highest polynomial degree {int(np.max(deg_wp))} differs "
+            raise InvalidSetting(f"trajopt: the waypoints' highest polynomial degree {int(np.max(deg_wp))} differs "
                              f"from the built structure's {m_deg}")
         a0_k = fixed_coef[nearest, 0] if fixed_coef is not None else np.zeros(K)
         cap_values = np.array([np.concatenate([A, B, [r]]) for A, B, r in capsules]).reshape(-1, 7).T
@@ -887,7 +888,7 @@ def smooth(
     Args:
         arm: the N-link planar arm (:func:`robots.nlink_arm`), required: its
             Pinocchio model gives the CasADi forward kinematics.
-        path: the task path (``point(s)``, e.g. :class:`~planner.paths.SemicirclePath`), required.
+        path: the task path (``point(s)``, e.g. :class:`~planner.model.paths.SemicirclePath`), required.
         obstacles: obstacles with ``capsule()`` or ``(A, B, r)`` tuples (m).
         clearance: minimum modelled link-obstacle distance, m.
         polynomial_weight, reference_weight: weights of the soft terms (dimensionless).
@@ -920,18 +921,18 @@ def smooth(
     reject_options("trajopt", options)
     if arm is None or path is None:
         missing = [n for n, v in (("arm", arm), ("path", path)) if v is None]
-        raise ValueError(f"trajopt needs the keyword option(s) {', '.join(missing)} (forward kinematics and task path)")
+        raise InvalidSetting(f"trajopt needs the keyword option(s) {', '.join(missing)} (forward kinematics and task path)")
     if not getattr(arm, "is_planar_chain", False):
-        raise ValueError("trajopt needs an N-link planar arm (robots.nlink_arm)")
+        raise InvalidSetting("trajopt needs an N-link planar arm (robots.nlink_arm)")
     if arm.nq != waypoints.nq:
-        raise ValueError(f"arm has {arm.nq} joints, the waypoints {waypoints.nq}")
+        raise InvalidSetting(f"arm has {arm.nq} joints, the waypoints {waypoints.nq}")
     K = DEFAULT_KNOTS if n_knots is None else int(n_knots)
     if K < 4:
-        raise ValueError(f"n_knots must be >= 4, got {n_knots}")
+        raise InvalidSetting(f"n_knots must be >= 4, got {n_knots}")
     if polynomial_weight < 0 or reference_weight < 0:
-        raise ValueError("weights must be >= 0")
+        raise InvalidSetting("weights must be >= 0")
     if not np.isfinite(clearance):
-        raise ValueError("clearance must be finite")
+        raise InvalidSetting("clearance must be finite")
     start = time.perf_counter()
     deg_wp, _ = _polynomial_data(waypoints, coefficients, degrees)
     lo, hi = np.asarray(limits.lower, float), np.asarray(limits.upper, float)

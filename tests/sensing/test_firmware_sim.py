@@ -34,7 +34,7 @@ import pinocchio as pin
 import pytest
 
 from planner.sensing.arduino import SerialReader
-from planner.sensing.cli import triplet_reading
+from planner.cli.sense import triplet_reading
 from planner.sensing.echo import EchoSensorModel, speed_of_sound
 from planner.sensing.pipeline import SensingPipeline
 from planner.sensing.readings import TripletStatus

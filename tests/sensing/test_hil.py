@@ -1,6 +1,6 @@
 """Hardware in the loop: the unmodified firmware on the simulated board in live mode.
 
-Every trigger of the board becomes a :class:`~planner.sensing.hil.Query`
+Every trigger of the board becomes a :class:`~planner.world.board.Query`
 answered by the test; the firmware times the echo and its lines come back as
 frames through the project's line classifier.
 
@@ -30,7 +30,7 @@ import subprocess
 import pytest
 
 from planner.sensing.echo import speed_of_sound
-from planner.sensing.hil import BoardEnded, Frame, LiveBoard, LiveBoards, Query
+from planner.world.board import BoardEnded, Frame, LiveBoard, LiveBoards, Query
 from planner.sensing.protocol import MICROS_TICK_US, format_line
 
 pytestmark = pytest.mark.firmware

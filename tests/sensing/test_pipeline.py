@@ -15,12 +15,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import robots
-from planner.sensing.cli import critical_event
+from planner.cli.sense import critical_event
 from planner.sensing.echo import EchoSensorModel
 from planner.sensing.pipeline import SensingPipeline
 from planner.sensing.readings import TripletReading, TripletStatus, saturation_tolerance
 from planner.sensing.trilateration import ranges_to_point
-from planner.validation import InvalidSetting
 
 EXACT = EchoSensorModel(noise_std=0.0)  # the echo time is only quantised (4 us)
 D = 0.05

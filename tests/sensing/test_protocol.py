@@ -8,7 +8,6 @@ import re
 import pytest
 
 from planner.sensing.protocol import (
-    ECHO_TIMEOUT_US,
     EchoReading,
     ParseError,
     crc8,

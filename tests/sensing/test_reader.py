@@ -125,14 +125,14 @@ def test_cli_replay(tmp_path):
     # empty recording: exit status 1
     empty = tmp_path / "e.log"
     empty.write_text("# planner-sense recording v1\n")
-    out = subprocess.run([sys.executable, "-m", "planner.sensing.cli", "--replay", str(empty)], capture_output=True, text=True, timeout=60, cwd=REPO)
+    out = subprocess.run([sys.executable, "-m", "planner.cli.sense", "--replay", str(empty)], capture_output=True, text=True, timeout=60, cwd=REPO)
     assert out.returncode == 1
 
 
 def test_add_sense_parser_registers_a_subcommand():
     import argparse
 
-    from planner.sensing.cli import add_sense_parser
+    from planner.cli.sense import add_sense_parser
 
     p = argparse.ArgumentParser(prog="planner")
     sub = p.add_subparsers(dest="cmd", required=True)

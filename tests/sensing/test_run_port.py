@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import csv
 
-from planner.cli import main
+from planner.cli.app import main
 
 
 def test_run_against_a_board_on_a_port_reads_frames_and_writes_commands(sim_board, tmp_path):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import robots
-from planner.cli import main
+from planner.cli.app import main
 from planner.sensing.arduino import LineRecorder
 from planner.sensing.echo import EchoSensorModel
 from planner.sensing.protocol import EchoReading, format_line

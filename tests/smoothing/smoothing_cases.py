@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from planner.trajectory import Waypoints
+from planner.model.trajectory import Waypoints
 
 Q_FREE = np.array([0.3, 0.4, 0.3, 0.2])
 Q_OBSTACLE = np.array([-0.1, 0.8, 0.1, 0.5])

@@ -7,7 +7,7 @@ import pytest
 from smoothing_cases import paper_waypoints
 
 from planner.smoothing.linearise import linearise_profile, region_knots
-from planner.trajectory import Waypoints
+from planner.model.trajectory import Waypoints
 
 
 def paper_eqs(theta_o_deg, th_m20, th_obs, th_20):

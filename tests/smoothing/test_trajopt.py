@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 from smoothing_cases import assert_trajectory_consistent
 
-from planner import metrics, smoothing
-from planner.obstacles import Column, Scene, Sphere
-from planner.paths import SemicirclePath
+from planner import smoothing
+from planner.evaluation import metrics
+from planner.model.obstacles import Column, Scene, Sphere
+from planner.model.paths import SemicirclePath
 from planner.smoothing import trajopt
 
 LIMIT_RTOL = 1e-6

@@ -1,0 +1,308 @@
+"""Command-line interface: ``planner ik``, ``experiment``, ``study``, ``view``, ``sense`` and ``run``.
+
+Degrees appear only here (and in plots); the library works in SI units.
+
+Exit status (the CLI's contract):
+
+* 0: success;
+* 1: the requested computation ran and failed (IK infeasible, no valid frame read);
+* 2: usage error or invalid setting (bad option, impossible physical value,
+  missing file, port that cannot be opened): one line on stderr, no traceback.
+
+``--debug`` (before the command) shows the traceback of any error instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import sys
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from planner.core.version import __version__
+from planner.runs.results import REPO_ROOT
+
+from planner.core.errors import InvalidSetting, MissingFile
+
+#: exit statuses of the contract above
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+PROG = "planner"
+
+
+
+def _experiments_package() -> str | None:
+    """``planner.experiments`` when installed (``experiments/`` is shipped as that subpackage), else None."""
+    try:
+        importlib.import_module("planner.experiments")
+    except ImportError:
+        return None
+    return "planner.experiments"
+
+
+_PACKAGE = _experiments_package()
+#: where the experiment scripts are: the installed subpackage, or ``experiments/`` of the source checkout
+EXPERIMENTS_DIR = (Path(importlib.import_module(_PACKAGE).__file__).parent if _PACKAGE
+                   else REPO_ROOT / "experiments")
+#: what `planner experiment demo` (and `make demo`) runs, in order
+DEMO = ["semicircle_free", "paper_semicircle_column", "two_obstacles", "compare_smoothing"]
+
+
+def _experiment_names() -> list[str]:
+    return sorted(p.stem for p in EXPERIMENTS_DIR.glob("*.py") if not p.stem.startswith("_"))
+
+
+def experiment_path(name: str) -> Path:
+    """``experiments/<name>.py`` for one of the names :func:`_experiment_names` lists.
+
+    Only those names are accepted (no paths, no ``..``): the CLI never runs a
+    file outside ``experiments/``.
+
+    Raises:
+        InvalidSetting: any other name.
+    """
+    names = _experiment_names()
+    if name not in names:
+        raise InvalidSetting(f"unknown experiment {name!r}; available: {', '.join(names)}")
+    return EXPERIMENTS_DIR / f"{name}.py"
+
+
+def run_experiment(name: str, quick: bool = False, out_dir: Path | None = None) -> dict:
+    """Import ``experiments/<name>.py`` and call its ``run``; ``SystemExit`` for an unknown name.
+
+    ``out_dir`` is the result folder (default ``./results/<name>``, relative to the working directory).
+    """
+    try:
+        path = experiment_path(name)
+    except InvalidSetting as exc:
+        raise SystemExit(str(exc)) from None
+    if _PACKAGE:
+        module = importlib.import_module(f"{_PACKAGE}.{name}")
+    else:
+        spec = importlib.util.spec_from_file_location(f"experiments.{name}", path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module  # picklable functions (process pools)
+        spec.loader.exec_module(module)
+    return module.run(out_dir=out_dir, quick=quick)
+
+
+def _cmd_ik(args) -> int:
+    import robots
+    from planner.ik import PolynomialIK, ReferenceIK
+
+    # every check lives in the library (arm builder, solvers, validate_inputs): a ValueError is exit 2
+    arm = robots.nlink_arm(args.links, total_length=args.length)
+    crit = np.asarray(args.critical, dtype=float).reshape(-1, 3) if args.critical else np.zeros((0, 3))
+    if args.solver == "reference":
+        solver = ReferenceIK(arm)
+    else:
+        solver = PolynomialIK(arm, n_critical=len(crit), solver=args.solver)
+    r = solver.solve(np.array(args.target, dtype=float), crit)
+    np.set_printoptions(precision=6, suppress=True)
+    print(f"arm: {arm.n_links} links, reach {arm.reach:.3f} m; solver: {args.solver}")
+    print(f"target: {np.array(args.target)} m; critical points: {len(crit)}")
+    print(f"success: {r.success} ({r.message})")
+    if np.all(np.isfinite(r.q)):
+        print(f"q [deg]: {np.rad2deg(r.q)}")
+        print(f"q [rad]: {r.q}")
+        print(f"polynomial (a0..a{r.degree}): {r.coefficients}")
+    print(f"end-effector error: {r.ee_error:.3e} m")
+    print(f"shape residual: {r.shape_residual:.3e} m")
+    if len(crit):
+        from planner.ik.result import critical_off_plane
+
+        print(f"critical-point residual: {r.critical_residual:.3e} m (in the arm plane)")
+        off = np.abs(critical_off_plane(args.target, crit))
+        print(f"critical points off the arm plane (projected into it): max {np.max(off):.3e} m")
+    print(f"solve time: {1e3 * r.solve_time:.3f} ms ({r.iterations} iterations)")
+    return 0 if r.success else 1
+
+
+def _cmd_experiment(args) -> int:
+    if args.name == "list":
+        print("\n".join(_experiment_names()))
+        return 0
+    names = DEMO if args.name == "demo" else (_experiment_names() if args.name == "all" else [args.name])
+    for name in names:
+        experiment_path(name)  # refuse an unknown name before running anything
+    from planner.runs.reuse import reusing_plans
+
+    with reusing_plans():  # experiments that plan the same scenario in the same mode plan it once
+        for name in names:
+            # --out is the result folder of one experiment, the parent of one folder each for several
+            out = None if args.out is None else (args.out if len(names) == 1 else args.out / name)
+            run_experiment(name, quick=args.quick, out_dir=out)
+    return 0
+
+
+def _cmd_study(args) -> int:
+    """``planner study run SPEC`` (exit 1 when a task errored or timed out) and ``planner study summary DIR``."""
+    from planner.runs import study
+
+    if args.study_command == "run":
+        path = Path(args.spec)
+        if not path.is_file():
+            raise MissingFile(f"study spec {str(path)!r} does not exist")
+        spec = study.load_spec(path)
+        rep = study.run_study(spec, args.out, scheduler=args.scheduler, workers=args.workers, limit=args.limit,
+                              retry_failed=args.retry_failed, flush_every=args.flush_every,
+                              progress=not args.no_progress)
+        print(f"study {spec.name}: ran {rep.n_run} task(s) ({rep.n_ok} ok, {rep.n_error} error, {rep.n_timeout} "
+              f"timeout), skipped {rep.n_skipped} already done, wall time {rep.wall_time_s:.1f} s "
+              f"on {rep.workers} worker(s); table in {rep.out_dir}")
+        if rep.n_error or rep.n_timeout:
+            print(f"{PROG}: {rep.n_error + rep.n_timeout} task(s) failed (recorded with their error in "
+                  f"{rep.out_dir})", file=sys.stderr)
+            return EXIT_FAILED
+        return EXIT_OK
+    df = study.load_results(args.dir)
+    by = [c for c in args.by.split(",") if c] if args.by is not None else None
+    table = study.summarise(df, by)
+    if args.markdown:
+        print(study.format_markdown(table))
+    else:
+        from planner.runs.results import format_table
+
+        print(format_table(table.to_dict("records"), floatfmt=".3g"))
+    return EXIT_OK
+
+
+def _add_study_parser(sub) -> None:
+    p = sub.add_parser("study", help="scene studies on Dask: 'run SPEC.toml' or 'summary DIR'")
+    ssub = p.add_subparsers(dest="study_command", required=True)
+    r = ssub.add_parser("run", help="run a study spec (TOML); a rerun skips the tasks already done")
+    r.add_argument("spec", help="study spec (TOML), e.g. experiments/studies/n_noise_mode.toml")
+    r.add_argument("--scheduler", default=None, metavar="ADDR",
+                   help="address of an existing Dask scheduler (tcp://HOST:8786); default: a local cluster")
+    r.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="local worker processes, one thread each (default: one per core)")
+    r.add_argument("--limit", type=int, default=None, metavar="N", help="run only the first N tasks of the spec")
+    r.add_argument("--out", type=Path, default=None, metavar="DIR", help="results directory (default results/<study>/)")
+    r.add_argument("--retry-failed", action="store_true", help="also rerun tasks recorded as error or timeout")
+    r.add_argument("--flush-every", type=int, default=8, metavar="K",
+                   help="finished tasks per Parquet part file (default 8; at most K tasks are redone after a kill)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s = ssub.add_parser("summary", help="rates and quantiles of a study table, grouped by parameters")
+    s.add_argument("dir", type=Path, help="the study's results directory")
+    s.add_argument("--by", default=None, metavar="P1,P2",
+                   help="comma-separated parameters to group by (default: those that vary; '' for none)")
+    s.add_argument("--markdown", action="store_true", help="print a Markdown table")
+    p.set_defaults(func=_cmd_study)
+
+
+def _cmd_view(args) -> int:
+    from planner.viz import replay as viz
+
+    html = viz.find_replay(args.path, args.file)
+    if args.screenshot is not None:
+        print(viz.screenshot(html, args.screenshot, t=args.time, width=args.size[0], height=args.size[1]))
+        return 0
+    if args.print_only:
+        print(html.resolve().as_uri())
+        return 0
+    if not 0 <= args.port <= 65535:
+        raise InvalidSetting(f"--port must be in 0..65535, got {args.port}")
+    return viz.serve(html, port=args.port, open_browser=not args.no_browser)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="planner",
+        description=__doc__.splitlines()[0],
+        epilog="exit status: 0 success; 1 the computation ran and failed (IK infeasible, no valid frame); "
+        "2 usage error or invalid setting (one line on stderr; --debug shows the traceback)",
+    )
+    parser.add_argument("--version", action="version", version=f"planner {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("ik", help="solve the polynomial-shape IK for one target")
+    p.add_argument("--links", type=int, default=4, help="number of links N (default 4)")
+    p.add_argument("--length", type=float, default=None, help="total arm length in m (default 0.25 m per link)")
+    p.add_argument("--target", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"), help="target in m")
+    p.add_argument("--critical", type=float, nargs=3, action="append", metavar=("X", "Y", "Z"),
+                   help="a critical point in m (repeatable)")
+    p.add_argument("--solver", choices=["structured", "ipopt", "newton", "reference"], default="structured")
+    p.set_defaults(func=_cmd_ik)
+
+    p = sub.add_parser("experiment", help="run an experiment script (NAME, 'demo', 'all' or 'list')")
+    p.add_argument("name")
+    p.add_argument("--quick", action="store_true", help="fewer waypoints/trials")
+    p.add_argument("--out", type=Path, default=None,
+                   help="result folder (default ./results/NAME; for demo/all: the parent of one folder each)")
+    p.set_defaults(func=_cmd_experiment)
+
+    _add_study_parser(sub)
+
+
+    p = sub.add_parser("view", help="open the 3D replay of a result folder (served on localhost)")
+    p.add_argument("path", type=Path, help="a result folder (results/NAME) or a replay .html file")
+    p.add_argument("--file", default=None, help="replay file in the folder (default replay.html)")
+    p.add_argument("--port", type=int, default=0, help="HTTP port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--no-browser", action="store_true", help="serve and print the URL, do not open a browser")
+    p.add_argument("--print-only", action="store_true", help="print the replay's file:// URL and exit")
+    p.add_argument("--screenshot", type=Path, default=None, metavar="PNG",
+                   help="write a still with headless chromium instead (see --time, --size)")
+    p.add_argument("--time", type=float, default=None, help="animation time of the still, s")
+    p.add_argument("--size", type=int, nargs=2, default=(800, 600), metavar=("W", "H"), help="still size, px")
+    p.set_defaults(func=_cmd_view)
+
+    from planner.cli.run import add_run_parser
+
+    add_run_parser(sub)
+
+    try:
+        from planner.cli.sense import add_sense_parser
+    except ImportError:  # pragma: no cover - sensing is part of the package
+        pass
+    else:
+        add_sense_parser(sub)
+    return parser
+
+
+def run(parser: argparse.ArgumentParser, argv: list[str] | None, debug: bool = False) -> int:
+    """Parse ``argv`` and run the chosen command under the exit-status contract of the module docstring.
+
+    Never raises (``KeyboardInterrupt`` aside): argparse's own exits become
+    their status, ``ValueError``/``OSError`` (invalid settings, missing
+    files, ports that cannot be opened) one ``prog: error:`` line and 2, any
+    other exception one ``internal error`` line and 1. With ``--debug`` the
+    traceback is printed too.
+    """
+    prog = parser.prog
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, usage errors
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
+    debug = debug or bool(getattr(args, "debug", False)) or bool(getattr(args, "sense_debug", False))
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return int(func(args) or 0)
+    except (ValueError, OSError) as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except SystemExit as exc:
+        if isinstance(exc.code, int) or exc.code is None:
+            return exc.code or 0
+        print(f"{prog}: error: {exc.code}", file=sys.stderr)
+        return EXIT_USAGE
+    except Exception as exc:  # noqa: BLE001 - the contract: no traceback without --debug
+        if debug:
+            traceback.print_exc()
+        print(f"{prog}: internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", file=sys.stderr)
+        return EXIT_FAILED
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``planner`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
+    return run(build_parser(), argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,236 @@
+"""``planner run``: the reactive controller on a scenario, simulated, with the board in the loop, or on a port.
+
+    planner run --scenario paper_column [--duration 30] [--out DIR]
+    planner run --random SEED [--kind sphere|pendulum|box] [--speed 0.1] [--links 4]
+    planner run --scenario paper_column --hil [--hil-frames 4]
+    planner run --port /dev/ttyACM0 --frame tri_2_208_left [--commands FILE] [--duration 10]
+
+Simulated (default): :class:`planner.world.echoes.TimedEchoSimulator` fires every triplet against the world.
+``--hil``: the simulated Uno runs the unmodified firmware in lock-step for ``--hil-frames`` triplets
+(the ones nearest the middle of the chain looking along the motion; the other triplets are simulated, unless
+``--hil-only``) and the controller reads the boards' serial streams through the reader a real port uses. ``--port``: a real board on one triplet (``--frame``); the
+controller runs in real time against it, the arm is taken to follow the commands exactly (no robot driver),
+and the commands are written to ``--commands`` (CSV) or printed. Writes ``metrics.json``,
+``closed_loop.png`` and, simulated or with ``--hil``, the 3D replay ``replay.html`` (the moving obstacles where
+they are, the sensed model and the controller's status over time; needs the ``viewer`` extra) in ``--out``
+(default ``./results/run``) and prints the reaction budget.
+
+Exit status: 0 the path completed (``done``) without collision, or, with ``--hil`` or ``--port``, frames
+were read (and, simulated, nothing collided); 1 otherwise; 2 usage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import queue
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from planner.core.errors import InvalidSetting
+
+SCENARIOS = ("paper_column", "two_obstacles", "free")
+
+
+def _scenario(args):
+    from planner.world.scenario import make_scenario, paper_column, two_obstacles
+
+    if args.random is not None:
+        from planner.world.scenes import random_moving
+        from planner.world.truth import World
+
+        scen = make_scenario(n_links=args.links, name=f"moving_{args.kind}_{args.random}")
+        spec, world = random_moving(args.random, args.kind, args.speed, args.links)
+        return scen, world, f"{args.kind} at {args.speed} m/s (seed {args.random}, N = {args.links})"
+    from planner.world.truth import World
+
+    if args.scenario == "paper_column":
+        scen = paper_column()
+    elif args.scenario == "two_obstacles":
+        scen = two_obstacles()
+    else:
+        scen = make_scenario(n_links=args.links, name="free")
+    return scen, World(scen.obstacles), scen.name
+
+
+def _check(args) -> None:
+    if args.random is None and args.scenario is None and args.port is None:
+        raise InvalidSetting("give --scenario NAME, --random SEED or --port PORT")
+    if args.random is not None and args.scenario is not None:
+        raise InvalidSetting("give one of --scenario and --random")
+    if args.hil and args.port is not None:
+        raise InvalidSetting("--hil simulates the board; --port reads a real one: give one")
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise InvalidSetting(f"--duration must be a positive number of seconds, got {args.duration}")
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise InvalidSetting(f"--speed must be a positive number of m/s, got {args.speed}")
+    if args.links < 2 or args.links > 64:
+        raise InvalidSetting(f"--links must be in 2..64, got {args.links}")
+    if args.hil_frames < 1:
+        raise InvalidSetting(f"--hil-frames must be >= 1, got {args.hil_frames}")
+
+
+def hil_frames(arm, n: int, direction: str = "left") -> list[str]:
+    """``n`` triplet frames for the board in the loop: those looking ``direction``, nearest the chain's middle."""
+    frames = [f for f, t in arm.sensor_frames.items() if t.direction == direction] or list(arm.sensor_frames)
+    mid = 0.5 * (arm.nv - 1)
+    frames.sort(key=lambda f: abs(arm.sensor_frames[f].link - mid - 0.5))
+    return sorted(frames[:n], key=lambda f: (arm.sensor_frames[f].link, arm.sensor_frames[f].offset))
+
+
+def _run_port(args, ctl, scen) -> int:
+    """The controller in real time against a real board on ``--port`` (one triplet, ``--frame``)."""
+    from planner.sensing.arduino import SerialReader
+    from planner.sensing.readings import TripletReading
+
+    if args.frame is None or args.frame not in scen.arm.sensor_frames:
+        raise InvalidSetting(f"--port needs --frame, one of {sorted(scen.arm.sensor_frames)}")
+    reader = SerialReader(args.port, args.baud)
+    inbox: queue.Queue = queue.Queue()
+    stop = threading.Event()
+    t_start = time.monotonic()
+
+    def pump():
+        try:
+            for r in reader.readings(duration=args.duration):
+                inbox.put(TripletReading(args.frame, tuple(r.echo_us), time.monotonic() - t_start))
+                if stop.is_set():
+                    break
+        finally:
+            inbox.put(None)
+
+    th = threading.Thread(target=pump, daemon=True)
+    th.start()
+    q = ctl.planner._start(scen.path.point(scen.path.start)).q
+    dt = ctl.control.period
+    n_frames, k = 0, 0
+    sink = open(args.commands, "w", newline="") if args.commands else sys.stdout
+    w = csv.writer(sink)
+    w.writerow(["t", "status", "s_deg", *[f"q{j}" for j in range(len(q))]])
+    try:
+        while True:
+            t = k * dt
+            now = time.monotonic() - t_start
+            if now > args.duration:
+                break
+            if t > now:
+                time.sleep(t - now)
+            got = []
+            while True:
+                try:
+                    x = inbox.get_nowait()
+                except queue.Empty:
+                    break
+                if x is None:
+                    stop.set()
+                else:
+                    got.append(x)
+            n_frames += len(got)
+            cmd = ctl.step(t, q, got)
+            q = cmd.q
+            w.writerow([f"{cmd.t:.3f}", cmd.status, f"{math.degrees(cmd.s):.3f}", *[f"{x:.6f}" for x in cmd.q]])
+            k += 1
+            if cmd.status == "done" or (stop.is_set() and inbox.empty() and not th.is_alive()):
+                break
+    finally:
+        stop.set()
+        reader.close()
+        if sink is not sys.stdout:
+            sink.close()
+    print(f"# frames={n_frames} steps={k} " + ", ".join(f"{a}={b}" for a, b in reader.stats.as_dict().items()),
+          file=sys.stderr)
+    return 0 if n_frames else 1
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from planner.runs.closed_loop import simulate
+    from planner.planning.settings import ControlSettings
+    from planner.planning.controller import Controller
+    from planner.planning.reaction import reaction_budget
+    from planner.evaluation.scoring import score_closed_loop
+    from planner.runs.results import results_dir, write_metrics
+    from planner.runs.offline import solver_cache
+    from planner.world.echoes import TimedEchoSimulator
+
+    _check(args)
+    if args.port is not None and args.scenario is None and args.random is None:
+        args.scenario = "paper_column"
+    scen, world, label = _scenario(args)
+    ctl = Controller(scen.arm, scen.path, settings=scen.settings, known=scen.known, sensor=scen.sensor,
+                     solvers=solver_cache(scen), control=ControlSettings(period=args.period))
+    budget = reaction_budget(ctl)
+    print(budget)
+    out = results_dir("run", args.out)
+    if args.port is not None:
+        return _run_port(args, ctl, scen)
+    q0 = ctl.planner._start(scen.path.point(scen.path.start)).q
+    t0 = time.perf_counter()
+    if args.hil:
+        from planner.runs.closed_loop import simulate_hil
+
+        frames = hil_frames(scen.arm, args.hil_frames)
+        others = [f for f in scen.triplets if f not in frames]
+        sim = None if (args.hil_only or not others) else TimedEchoSimulator(
+            world, scen.arm, others, scen.sensor, np.random.default_rng(args.seed))
+        run = simulate_hil(ctl, world, q0, duration=args.duration, frames=frames, progress="board in the loop",
+                           simulator=sim)
+    else:
+        sim = TimedEchoSimulator(world, scen.arm, scen.triplets, scen.sensor, np.random.default_rng(args.seed))
+        run = simulate(ctl, world, sim, q0, duration=args.duration, progress=label)
+    wall = time.perf_counter() - t0
+    metrics: dict[str, Any] = {"scenario": label, "hil": bool(args.hil), "wall_time_s": wall,
+                               **score_closed_loop(run, scen.arm, ctl.limits, obstacle_speed=world.max_speed,
+                                                   budget=budget),
+                               "reaction_budget": budget.as_dict(), "info": run.info}
+    write_metrics(out, metrics)
+    from planner.viz import plotting
+
+    plotting.save(plotting.closed_loop(run, title=f"{label}: closed loop"), out / "closed_loop.png")
+    from planner.viz import replay as viz
+
+    replay = viz.scenario_kwargs(scen)
+    replay.pop("obstacles")  # the world's, static and moving, where they are at every frame
+    viz.replay_closed_loop(out, scen.arm, run, world=world, title=f"{label}: closed loop", **replay)
+    print(f"{label}: {'done' if run.done else 'not done'} after {metrics['duration_s']:.2f} s, "
+          f"min true clearance {metrics['min_true_clearance_m']:+.3f} m, {metrics['freezes']} freeze(s), "
+          f"{metrics['limit_violations']} limit violation(s), {run.n_readings} readings, "
+          f"step {metrics['step_ms_median']:.2f} ms median / {metrics['step_ms_p99']:.1f} ms p99")
+    if args.hil:
+        i = run.info
+        lat = i.get("latency_ms") or {}
+        print(f"board in the loop: {i.get('frames')} frames from {i.get('boards')} board(s), "
+              f"{i.get('reader_bad')} rejected line(s), latency median {lat.get('median', float('nan')):.2f} / "
+              f"p99 {lat.get('p99', float('nan')):.2f} / max {lat.get('max', float('nan')):.2f} ms; "
+              f"{i.get('simulated_readings')} readings of the other triplets simulated")
+    print(f"results written to {out}")
+    if metrics["collided"]:
+        return 1
+    return 0 if (run.done or (args.hil and run.n_readings > 0)) else 1
+
+
+def add_run_parser(sub: Any) -> None:
+    p = sub.add_parser("run", help="run the reactive controller (simulated, board in the loop, or a port)",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenario", choices=SCENARIOS, default=None, help="a static scenario")
+    p.add_argument("--random", type=int, default=None, metavar="SEED", help="a seeded moving obstacle")
+    p.add_argument("--kind", choices=("sphere", "pendulum", "box"), default="sphere", help="with --random")
+    p.add_argument("--speed", type=float, default=0.1, help="the moving obstacle's top speed, m/s (--random)")
+    p.add_argument("--links", type=int, default=4, help="N (--random and free; 1 m reach)")
+    p.add_argument("--duration", type=float, default=30.0, help="simulated (or real, --port) seconds at most")
+    p.add_argument("--period", type=float, default=0.01, help="control period, s (default 0.01)")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    p.add_argument("--hil", action="store_true", help="the simulated board in the loop (firmware on simavr)")
+    p.add_argument("--hil-frames", type=int, default=4, help="triplets on simulated boards with --hil")
+    p.add_argument("--hil-only", action="store_true",
+                   help="with --hil: sense with the boards' triplets only (default: the others simulated)")
+    p.add_argument("--port", default=None, help="a real board's serial port (one triplet, --frame)")
+    p.add_argument("--frame", default=None, help="the triplet frame the --port board is mounted as")
+    p.add_argument("--baud", type=int, default=115200)
+    p.add_argument("--commands", type=Path, default=None, help="with --port: write the commands here (CSV)")
+    p.add_argument("--out", type=Path, default=None, help="result folder (default ./results/run)")
+    p.set_defaults(func=cmd_run)

@@ -1,0 +1,2 @@
+"""The base layer: string enums, argument checks, the error base, the on-disk cache.
+"""

@@ -1,0 +1,2 @@
+"""The evaluation layer: the scorer (true clearance) and the trajectory metrics.
+"""

@@ -1,0 +1,280 @@
+"""Metrics of a joint trajectory on a fine time grid: kinematics, torque, path deviation, clearance.
+
+For a trajectory resampled at ``t_k = t_0 + k grid_dt`` (see
+:func:`planner.model.trajectory.time_grid`):
+
+* peak ``|qd|`` (rad/s), ``|qdd|`` (rad/s^2), ``|qddd|`` (rad/s^3) per joint;
+* joint torques ``tau_k = RNEA(q_k, qd_k, qdd_k)`` (N m) with the model's
+  gravity (Pinocchio's default ``(0, 0, -9.81)`` m/s^2 unless the model
+  says otherwise) and their rates, by the chain rule on the same model
+
+      d tau / dt = (d tau / d q) qd + (d tau / d qd) qdd + M(q) qddd      (N m / s)
+
+  (``pin.computeRNEADerivatives``; exact for the sampled state, with no
+  differencing of the torque), peak per joint;
+* end-effector deviation ``path.deviation(tip(q_k))`` (m): max and RMS;
+* minimum clearance ``min_k scene.min_distance(arm, q_k)`` (m; negative =
+  penetration), see :func:`min_clearance`;
+* duration, compute time of the method, and every limit violated
+  (position, velocity, acceleration, jerk, effort) by more than a relative
+  ``LIMIT_RTOL``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import pinocchio as pin
+
+from planner.model.paths import TaskPath
+from planner.model.trajectory import Trajectory, time_grid
+from planner.core.errors import InvalidSetting
+
+#: relative tolerance of the limit checks
+LIMIT_RTOL = 1e-6
+
+
+class Scene(Protocol):
+    def min_distance(self, arm, q: np.ndarray) -> float:  # pragma: no cover - protocol
+        ...
+
+
+@dataclass(frozen=True, eq=False)
+class TrajectoryMetrics:
+    """Metrics of one trajectory (see module docstring). Arrays are per joint, (nq,), unless stated.
+
+    Attributes:
+        method: the trajectory's method name.
+        peak_velocity, peak_acceleration, peak_jerk: max over the grid of
+            ``|qd|``, ``|qdd|``, ``|qddd|`` per joint.
+        peak_torque, peak_torque_rate: max of ``|tau|`` (N m) and
+            ``|dtau/dt|`` (N m/s) per joint.
+        ee_deviation_max_m, ee_deviation_rms_m: tip distance from the task path.
+        min_clearance_m: minimum of ``scene.min_distance`` over the grid.
+        min_clearance_time_s: where that minimum occurs.
+        duration_s, compute_time_s: from the trajectory.
+        violations: one message per violated limit, e.g.
+            ``"velocity joint 2: 3.1 > 2"``; empty when none.
+        t: (K,) the evaluation grid, s.
+        torque, torque_rate: (K, nq) on the grid.
+        ee_deviation: (K,) on the grid, m.
+        clearance_evaluations: how many times ``scene.min_distance`` was called.
+    """
+
+    method: str
+    peak_velocity: np.ndarray
+    peak_acceleration: np.ndarray
+    peak_jerk: np.ndarray
+    peak_torque: np.ndarray
+    peak_torque_rate: np.ndarray
+    ee_deviation_max_m: float
+    ee_deviation_rms_m: float
+    min_clearance_m: float
+    min_clearance_time_s: float
+    duration_s: float
+    compute_time_s: float
+    violations: tuple[str, ...]
+    t: np.ndarray
+    torque: np.ndarray
+    torque_rate: np.ndarray
+    ee_deviation: np.ndarray
+    clearance_evaluations: int
+
+    @property
+    def limits_violated(self) -> bool:
+        return len(self.violations) > 0
+
+    def as_row(self, scenario: str) -> dict:
+        """The comparison-table row: plain floats/bools/strings, JSON serialisable."""
+        return {
+            "scenario": str(scenario),
+            "method": str(self.method),
+            "peak_velocity": float(np.max(self.peak_velocity)),
+            "peak_acceleration": float(np.max(self.peak_acceleration)),
+            "peak_jerk": float(np.max(self.peak_jerk)),
+            "peak_torque": float(np.max(self.peak_torque)),
+            "peak_torque_rate": float(np.max(self.peak_torque_rate)),
+            "ee_deviation_max_m": float(self.ee_deviation_max_m),
+            "ee_deviation_rms_m": float(self.ee_deviation_rms_m),
+            "min_clearance_m": float(self.min_clearance_m),
+            "duration_s": float(self.duration_s),
+            "compute_time_s": float(self.compute_time_s),
+            "limits_violated": bool(self.limits_violated),
+        }
+
+
+def torques(model: pin.Model, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray, qddd: np.ndarray,
+            data: pin.Data | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(tau, dtau/dt)``, each (K, nv), by RNEA and its derivatives (module docstring)."""
+    data = data if data is not None else model.createData()
+    k, nv = qd.shape
+    tau = np.empty((k, nv))
+    rate = np.empty((k, nv))
+    lower = np.tril_indices(nv, -1)
+    for i in range(k):
+        pin.computeRNEADerivatives(model, data, q[i], qd[i], qdd[i])
+        tau[i] = data.tau
+        m = data.M  # a view of the data's M: computeRNEADerivatives fills its upper triangle, we mirror it
+        m[lower] = m.T[lower]
+        rate[i] = data.dtau_dq @ qd[i] + data.dtau_dv @ qdd[i] + m @ qddd[i]
+    return tau, rate
+
+
+def tip_positions(arm, q: np.ndarray) -> np.ndarray:
+    """World tip positions, (K, 3) m."""
+    fid = arm.frame_id(arm.tip_frame)
+    data = arm.model.createData()
+    out = np.empty((len(q), 3))
+    for i, qi in enumerate(q):
+        pin.framesForwardKinematics(arm.model, data, qi)
+        out[i] = data.oMf[fid].translation
+    return out
+
+
+def lever_arms(arm) -> np.ndarray | None:
+    """Per velocity coordinate, an upper bound (m per rad, or 1 for prismatic) on the speed it gives any collision point.
+
+    For revolute joint ``j``, a point of geometry ``g`` carried by joint
+    ``i`` (downstream of ``j``) lies within ``sum |t(jointPlacement)|`` along
+    the chain from ``j`` to ``i``, plus ``|t(g.placement)|`` and ``g``'s
+    bounding radius, of the joint-``j`` origin, whatever the configuration
+    (triangle inequality). Returns None for models this does not cover
+    (multi-dof joints, or geometry attached to invalid joints).
+    """
+    model = arm.model
+    if model.nq != model.nv:
+        return None
+    gm = arm.collision_model
+    reach = np.zeros(model.njoints)  # max extent of geometry carried directly by joint i
+    for go in gm.geometryObjects:
+        i = int(go.parentJoint)
+        if not 0 < i < model.njoints:
+            return None
+        geom = go.geometry
+        geom.computeLocalAABB()
+        r = float(np.linalg.norm(go.placement.translation)) + float(geom.aabb_radius)
+        reach[i] = max(reach[i], r)
+    lever = np.zeros(model.nv)
+    for j in range(1, model.njoints):
+        if model.joints[j].nv != 1:
+            return None
+        name = model.joints[j].shortname()
+        if "Prismatic" in name or name.startswith("JointModelP"):
+            lever[model.joints[j].idx_v] = 1.0
+            continue
+        best = 0.0
+        for i in range(j, model.njoints):
+            # walk from i up to j, summing placement offsets
+            k, offset, ok = i, 0.0, False
+            while k > 0:
+                if k == j:
+                    ok = True
+                    break
+                offset += float(np.linalg.norm(model.jointPlacements[k].translation))
+                k = model.parents[k]
+            if ok and reach[i] > 0:
+                best = max(best, offset + reach[i])
+        lever[model.joints[j].idx_v] = best
+    return lever
+
+
+def min_clearance(arm, scene: Scene, t: np.ndarray, q: np.ndarray, qd: np.ndarray,
+                  *, stride: int = 16) -> tuple[float, float, int]:
+    """Exact minimum of ``scene.min_distance(arm, q_k)`` over all grid samples, with few evaluations.
+
+    Coarse pass on every ``stride``-th sample (and the last); then every
+    coarse interval ``[t_a, t_b]`` whose guaranteed lower bound
+
+        min(d_a, d_b) - V (t_b - t_a) / 2,    V = max_k sum_j |qd_kj| lever_j
+
+    (``V`` bounds the speed of every collision point, so bounds the rate of
+    the distance) lies below the best value found is evaluated sample by
+    sample. The result equals the brute-force minimum over the grid (up to
+    the bound's validity between samples). Without a lever bound
+    (:func:`lever_arms` returns None) every sample is evaluated.
+
+    Returns ``(min distance m, time of the minimum s, evaluations)``.
+    """
+    k = len(t)
+    lever = lever_arms(arm)
+    values = np.full(k, np.nan)
+
+    def ev(idx: np.ndarray) -> None:
+        for i in idx:
+            if np.isnan(values[i]):
+                values[i] = float(scene.min_distance(arm, q[i]))
+
+    if lever is None or k <= 2 * stride:
+        ev(np.arange(k))
+    else:
+        coarse = np.unique(np.append(np.arange(0, k, stride), k - 1))
+        ev(coarse)
+        speed = np.abs(qd) @ lever  # (K,) bound on collision-point speed, m/s
+        a, b = coarse[:-1], coarse[1:]
+        vmax = np.array([speed[i : j + 1].max() for i, j in zip(a, b)])
+        lower = np.minimum(values[a], values[b]) - vmax * (t[b] - t[a]) / 2
+        best = np.nanmin(values)
+        for idx in np.argsort(lower):
+            if lower[idx] >= best:
+                break
+            ev(np.arange(a[idx] + 1, b[idx]))
+            best = np.nanmin(values)
+    i_min = int(np.nanargmin(values))
+    return float(values[i_min]), float(t[i_min]), int(np.sum(~np.isnan(values)))
+
+
+def limit_violations(traj: Trajectory, limits, tau: np.ndarray | None = None, rtol: float = LIMIT_RTOL) -> list[str]:
+    """Messages for every limit exceeded by more than ``rtol`` (relative; absolute for position)."""
+    out: list[str] = []
+    nq = traj.nq
+    lower, upper = np.asarray(limits.lower, float), np.asarray(limits.upper, float)
+    for j in range(nq):
+        lo, hi = traj.q[:, j].min(), traj.q[:, j].max()
+        span = max(1.0, abs(lower[j]), abs(upper[j])) if np.isfinite(lower[j]) and np.isfinite(upper[j]) else 1.0
+        if lo < lower[j] - rtol * span:
+            out.append(f"position joint {j}: {lo:.6g} < {lower[j]:.6g}")
+        if hi > upper[j] + rtol * span:
+            out.append(f"position joint {j}: {hi:.6g} > {upper[j]:.6g}")
+    checks = [("velocity", traj.qd, limits.velocity), ("acceleration", traj.qdd, limits.acceleration),
+              ("jerk", traj.qddd, limits.jerk)]
+    if tau is not None:
+        checks.append(("effort", tau, limits.effort))
+    for name, x, lim in checks:
+        peak = np.max(np.abs(x), axis=0)
+        lim = np.asarray(lim, float)
+        for j in np.flatnonzero(peak > lim * (1 + rtol)):
+            out.append(f"{name} joint {j}: {peak[j]:.6g} > {lim[j]:.6g}")
+    return out
+
+
+def evaluate(traj: Trajectory, arm, path: TaskPath, scene: Scene, *, grid_dt: float = 1e-3) -> TrajectoryMetrics:
+    """All metrics of ``traj`` after resampling it on the ``grid_dt`` grid (see module docstring)."""
+    if traj.nq != arm.model.nq or arm.model.nq != arm.model.nv:
+        raise InvalidSetting(f"trajectory has {traj.nq} joints, arm {arm.name} has nq={arm.model.nq}, nv={arm.model.nv}")
+    grid = time_grid(float(traj.t[0]), float(traj.t[-1]), grid_dt)
+    fine = traj.resample(times=grid)
+    tau, rate = torques(arm.model, fine.q, fine.qd, fine.qdd, fine.qddd)
+    dev = np.asarray(path.deviation(tip_positions(arm, fine.q)), dtype=float)
+    clear, t_clear, n_eval = min_clearance(arm, scene, fine.t, fine.q, fine.qd)
+    return TrajectoryMetrics(
+        method=traj.method,
+        peak_velocity=np.max(np.abs(fine.qd), axis=0),
+        peak_acceleration=np.max(np.abs(fine.qdd), axis=0),
+        peak_jerk=np.max(np.abs(fine.qddd), axis=0),
+        peak_torque=np.max(np.abs(tau), axis=0),
+        peak_torque_rate=np.max(np.abs(rate), axis=0),
+        ee_deviation_max_m=float(np.max(dev)),
+        ee_deviation_rms_m=float(np.sqrt(np.mean(dev**2))),
+        min_clearance_m=clear,
+        min_clearance_time_s=t_clear,
+        duration_s=traj.duration,
+        compute_time_s=traj.compute_time_s,
+        violations=tuple(limit_violations(fine, arm.limits, tau)),
+        t=fine.t,
+        torque=tau,
+        torque_rate=rate,
+        ee_deviation=dev,
+        clearance_evaluations=n_eval,
+    )

@@ -1,0 +1,132 @@
+"""The scorer: what really happened, measured against the true scene (the planner never sees it).
+
+For every waypoint the **true clearance** is the smallest signed distance
+(m, negative when penetrating) between the arm's collision capsules and
+
+* every obstacle of the scene (coal, exact), and
+* the floor plane ``z = floor_z`` of the scenario's known geometry
+  (``min_j z_j - r_link`` over the joints and the tip: the links are
+  straight capsules).
+
+A waypoint **collides** when its true clearance is below 0; a collision is
+**silent** when the planner called that waypoint ``ok``. The joint-space
+segments of the planner's reconfigurations are scored too, sampled every
+``max_step / 4`` (``colliding_transits``). :func:`score` is the
+one scoring function of every evaluation (the random-scene experiment and the
+studies).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from planner.world.scenario import Scenario
+
+
+def true_clearance(scenario, q: np.ndarray) -> np.ndarray:
+    """True clearance per configuration row of ``q`` (m); NaN for NaN rows."""
+    scene, arm = scenario.scene, scenario.arm
+    floor = scenario.known.floor_z if scenario.known is not None else None
+    out = np.full(len(q), np.nan)
+    for i, qi in enumerate(np.atleast_2d(q)):
+        if not np.all(np.isfinite(qi)):
+            continue
+        d = scene.min_distance(arm, qi)
+        if floor is not None:
+            d = min(d, float(np.min(arm.chain_points(qi)[1:, 2]) - floor - arm.link_radius))
+        out[i] = d
+    return out
+
+
+def score(scenario, planned, runtime_s: float = float("nan")) -> dict:
+    """Scores of one planned run (module docstring); lengths in m."""
+    c = true_clearance(scenario, planned.q)
+    ok = planned.success
+    collide = np.nan_to_num(c, nan=np.inf) < 0.0
+    fin = np.isfinite(c)
+    transit = [np.inf]
+    for j in planned.jumps:
+        if j.reconfiguration:
+            qa, qb = planned.q[j.index - 1], planned.q[j.index]
+            back = j.index - 1
+            while back > 0 and planned.status[back] != "ok":
+                back -= 1
+            qa = planned.q[back]
+            n = max(2, int(np.ceil(np.max(np.abs(qb - qa)) / (0.25 * planned.max_step))) + 1)
+            f = np.linspace(0.0, 1.0, n)[:, None]
+            transit.append(float(np.nanmin(true_clearance(scenario, (1 - f) * qa + f * qb))))
+    return {
+        "n_waypoints": int(len(c)),
+        "colliding_waypoints": int(np.sum(collide)),
+        "silent_collisions": int(np.sum(collide & ok)),
+        "min_true_clearance_m": float(np.min(c[fin])) if np.any(fin) else float("nan"),
+        "min_true_clearance_ok_m": float(np.min(c[fin & ok])) if np.any(fin & ok) else float("nan"),
+        "completed_fraction": float(np.mean(ok)),
+        "frozen_waypoints": int(np.sum(planned.frozen)),
+        "freezes": int(planned.freezes),
+        "failed_waypoints": int(sum(s == "failed" for s in planned.status)),
+        "jumps": len(planned.jumps),
+        "reconfigurations": int(sum(j.reconfiguration for j in planned.jumps)),
+        "colliding_transits": int(sum(t < 0 for t in transit)),
+        "min_transit_clearance_m": float(min(transit)),
+        "max_critical": int(np.max(planned.n_critical)) if len(planned.n_critical) else 0,
+        "runtime_s": float(runtime_s),
+    }
+
+
+def score_closed_loop(run, arm, limits, *, obstacle_speed: float = 0.0, budget=None, path=None) -> dict:
+    """Scores of one closed-loop run (:class:`planner.runs.closed_loop.ClosedLoopRun`); lengths in m, times in s.
+
+    * collisions: control periods with true clearance below 0 (coal against where every obstacle is at that
+      time, and the floor); ``contact_at_rest``: of those, periods with the arm at rest (every joint below
+      1e-3 rad/s): an obstacle that came at a stopped arm;
+    * limit violations: periods whose executed velocity or acceleration exceeds the limit (relative 1e-6), or
+      whose jerk (finite difference of the executed acceleration over one period) exceeds it (relative 1e-3);
+    * tracking error: distance of the tip from the path point of the controller's own path parameter;
+    * control-step time: the controller's wall time per step (median, p99, max; ms).
+    """
+    c = np.asarray(run.true_clearance, float)
+    collide = c < 0.0
+    rest = np.max(np.abs(run.dq), axis=1) <= 1e-3 if len(run.dq) else np.zeros(0, bool)
+    v_bad = np.any(np.abs(run.dq) > limits.velocity * (1 + 1e-6) + 1e-9, axis=1)
+    a_bad = np.any(np.abs(run.ddq) > limits.acceleration * (1 + 1e-6) + 1e-9, axis=1)
+    j = np.diff(run.ddq, axis=0) / run.dt if len(run.ddq) > 1 else np.zeros((0, arm.nv))
+    j_bad = np.concatenate([[False], np.any(np.abs(j) > limits.jerk * (1 + 1e-3) + 1e-6, axis=1)])
+    tips = np.array([arm.chain_points(q)[-1] for q in run.q])
+    err = np.linalg.norm(tips - run.targets, axis=1) if len(tips) else np.zeros(0)
+    st = np.asarray(run.step_s, float) * 1e3
+    done = run.done
+    return {
+        "periods": int(len(c)),
+        "duration_s": float(run.t[-1] + run.dt) if len(run.t) else 0.0,
+        "done": bool(done),
+        "time_to_complete_s": float(run.t[-1] + run.dt) if done else float("nan"),
+        "collided": bool(np.any(collide)),
+        "colliding_periods": int(np.sum(collide)),
+        "contact_at_rest_periods": int(np.sum(collide & rest)),
+        "min_true_clearance_m": float(np.min(c)) if len(c) else float("nan"),
+        "freezes": int(run.freezes),
+        "frozen_s": float(np.sum([s in ("freezing", "frozen") for s in run.status]) * run.dt),
+        "limit_violations": int(np.sum(v_bad | a_bad | j_bad)),
+        "max_velocity_ratio": float(np.max(np.abs(run.dq) / limits.velocity)) if len(run.dq) else 0.0,
+        "max_acceleration_ratio": float(np.max(np.abs(run.ddq) / limits.acceleration)) if len(run.ddq) else 0.0,
+        "max_jerk_ratio": float(np.max(np.abs(j) / limits.jerk)) if len(j) else 0.0,
+        "tracking_error_max_m": float(np.max(err)) if len(err) else float("nan"),
+        "tracking_error_median_m": float(np.median(err)) if len(err) else float("nan"),
+        "step_ms_median": float(np.median(st)) if len(st) else float("nan"),
+        "step_ms_p99": float(np.percentile(st, 99)) if len(st) else float("nan"),
+        "step_ms_max": float(np.max(st)) if len(st) else float("nan"),
+        "readings": int(run.n_readings),
+        "obstacle_speed": float(obstacle_speed),
+        "in_spec": bool(budget.in_spec(obstacle_speed)) if budget is not None else True,
+    }
+
+
+def clearance_along(scenario: Scenario, q: np.ndarray) -> np.ndarray:
+    """The scorer's true clearance per waypoint (m): coal against the scene's obstacles and the floor plane.
+
+    NaN where ``q`` is NaN.
+    """
+    from planner.evaluation.scoring import true_clearance
+
+    return true_clearance(scenario, q)

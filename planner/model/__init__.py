@@ -1,0 +1,3 @@
+"""The model layer: kinematics, configuration polynomials, task paths, obstacles, known geometry,
+trajectories and regions.
+"""

@@ -1,0 +1,487 @@
+"""Scenarios and the sense -> sensed model -> critical points -> IK loop along a path, from the sensors alone.
+
+**Who knows what** (docs/design.md section 2b). A :class:`Scenario` bundles the
+arm with its sensor layout, the task path, the planner's settings, the
+*known geometry* (the floor the base stands on, the base body, any mapped
+obstacle) and the true scene. The scene belongs to the simulator
+(:class:`planner.world.echoes.EchoSimulator`, which turns the arm's pose into echoes)
+and to the scorer (:mod:`planner.evaluation.scoring`). :class:`PathPlanner`, the loop,
+is built without the scene: it is handed a ``sense(q) -> readings`` callable
+and knows only its readings and the known geometry.
+
+**Loop** (:meth:`PathPlanner.run`), waypoints ``i = 0..M-1`` with targets
+``p(s_i)`` (``s`` the base angle, rad):
+
+1. *Sense* at the pose the arm holds, ``q_{i-1}``: every triplet's reading is
+   interpreted (:func:`planner.sensing.readings.interpret`): proximity from every
+   echo, ``P`` from trilateration or saturation.
+2. *Sensed model* (:class:`planner.sensing.model.SensedModel`): a sphere
+   around every echo within ``model_range``, forgotten only when seen free or
+   passed. *Critical points* (:class:`planner.sensing.memory.CriticalPointMemory`):
+   one per sensed obstacle (a cluster of located points), released only when
+   the arm is past it.
+3. *Freeze on saturation*: a saturated triplet whose range is below
+   ``danger_distance`` (a large obstacle close ahead, the paper's wall case)
+   freezes the arm in every sensing mode. A saturated triplet farther away
+   only feeds the model.
+4. *IK* (one solver per ``(mode, k)``, built once):
+
+   * ``free``: no sensing, the parabola everywhere (degree 2);
+   * ``paper``: the curve passes through every critical point, degree ``2 + k``
+     (paper eqs. 1-2); the answer is ``ok`` when the IK holds and the known
+     geometry is not crossed;
+   * ``clearance``: the curve through the critical points with one more
+     coefficient, and hard constraints: every link at least ``margin`` from
+     every sensed sphere (the ``n_slots`` nearest the arm enter the NLP; the
+     answer is checked against *all* of them, and re-solved with the nearest
+     of the answer when one is violated), the known geometry cleared by the
+     margin, and a trust region ``|q - q_{i-1}| <= max_step`` per joint. Where
+     no such curve exists the curve is freed (``relaxed``'s problem); where
+     the trust region admits none, the step is solved without it and becomes
+     a *reconfiguration* (below). Free of sensed obstacles nearby, the paper's
+     parabola is used as long as it keeps the margin;
+   * ``relaxed``: as ``clearance`` but the curve never has to pass through the
+     critical points.
+
+5. *Continuity*. ``max_step`` (rad) is the largest joint step the arm executes
+   in one waypoint interval at the nominal speed: ``v_max * dt`` with ``dt``
+   the nominal time per waypoint (``seconds_per_degree`` times the base-angle
+   step in degrees); 0.1 rad for 2 rad/s and 0.05 s per degree. Any larger
+   step is a **jump**, and every jump is reported (:class:`Jump`). In
+   ``clearance`` and ``relaxed`` a jump is executed only as a reconfiguration:
+   the joint-space segment between the two configurations is checked densely
+   (steps of ``max_step / 4``) against the sensed model and the known
+   geometry; if it keeps ``transit_margin`` (0.015 m; its end points keep the
+   full margin) the arm stops, moves along it and resumes
+   (the smoothers are given the segment, :func:`planner.runs.reproduction.waypoints_of`),
+   otherwise the arm freezes.
+6. *Status* per waypoint: ``ok`` (reached, every constraint the planner knows
+   of holds), ``frozen`` (the arm holds its last safe configuration; finite)
+   or ``failed`` (no safe configuration yet: NaN), a :class:`WaypointStatus`. The reason is recorded: a
+   message for people, whose ``code`` (:class:`FreezeReason`) says which kind it is
+   (:attr:`PlannedPath.reason_codes`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from planner.ik.polynomial import initial_guess
+from planner.ik.result import IKReason, IKResult, failure
+from planner.ik.tracking import IKSummary
+from planner.model import regions as reg
+from planner.model.known import KnownGeometry
+from planner.planning.settings import DEFAULT_MODE, Mode, PlannerSettings, check_mode, nominal_dt
+from planner.planning.solvers import SolverCache
+from planner.planning.status import FreezeReason, Reason, WaypointStatus, reason_code
+from planner.sensing.echo import EchoSensorModel
+from planner.sensing.memory import ActivePoint
+from planner.sensing.model import SensedModel
+from planner.sensing.pipeline import SensingPipeline
+from planner.sensing.readings import TripletReading
+from robots.arm import Arm
+from planner.core.errors import InvalidSetting
+
+
+@dataclass(frozen=True)
+class Jump:
+    """A joint step between consecutive waypoints larger than ``max_step``.
+
+    Attributes:
+        index: the waypoint reached by the step.
+        max_abs: largest |dq| over the joints, rad.
+        at_boundary: the number of critical points changed at this step (a region transition).
+        reconfiguration: executed as a planned stop / joint-space move / resume (clearance modes).
+        swept_clearance: smallest sensed-model and known-geometry clearance along the move, m (NaN: not checked).
+    """
+
+    index: int
+    max_abs: float
+    at_boundary: bool
+    reconfiguration: bool
+    swept_clearance: float
+
+
+@dataclass(frozen=True)
+class PlannedPath(IKSummary):
+    """The outcome of a run (``solve_times`` from :class:`IKSummary`).
+
+    Attributes:
+        scenario_name, mode: what was run.
+        s: base angles of the waypoints, (M,), rad.
+        targets: end-effector targets, (M, 3), m.
+        q: configurations, (M, nq), rad: the reached one (``ok``), the held one (``frozen``), NaN (``failed``).
+        status: ``ok`` / ``frozen`` / ``failed`` per waypoint (:class:`WaypointStatus`).
+        reasons: why a waypoint is not ``ok`` ("" when it is): :class:`Reason` messages, whose kinds are
+            :attr:`reason_codes`.
+        n_critical: active critical points per waypoint, (M,).
+        degrees: polynomial degree per waypoint, (M,).
+        critical_points: per waypoint, the (k, 3) world critical points used, m.
+        sensed_obstacles: per waypoint, the cluster ids of the active critical points.
+        results: per waypoint, the last IK result.
+        n_saturated: per waypoint, saturated triplets.
+        n_partial: per waypoint, triplets with one or two echoes (proximity only).
+        model_size: per waypoint, spheres in the sensed model.
+        sensed_clearance: per waypoint, the smallest link clearance to the sensed model, m.
+        jumps: every step larger than ``max_step``.
+        max_step: the continuity bound, rad.
+        sensed_spheres: the sensed model at the end of the run, (S, 4) rows ``(c, rho)``, m (the spheres
+            the arm passed are in the model's ``passed`` archive, not here).
+    """
+
+    scenario_name: str
+    mode: str
+    s: np.ndarray
+    targets: np.ndarray
+    q: np.ndarray
+    status: tuple[WaypointStatus, ...]
+    reasons: tuple[str, ...]
+    n_critical: np.ndarray
+    degrees: np.ndarray
+    critical_points: tuple[np.ndarray, ...]
+    sensed_obstacles: tuple[tuple[int, ...], ...]
+    results: tuple[IKResult, ...]
+    n_saturated: np.ndarray
+    n_partial: np.ndarray
+    model_size: np.ndarray
+    sensed_clearance: np.ndarray
+    jumps: tuple[Jump, ...]
+    max_step: float
+    sensed_spheres: np.ndarray
+
+    @property
+    def success(self) -> np.ndarray:
+        """Waypoints reached with every known constraint held (status ``ok``)."""
+        return np.array([s == WaypointStatus.OK for s in self.status])
+
+    @property
+    def frozen(self) -> np.ndarray:
+        return np.array([s == WaypointStatus.FROZEN for s in self.status])
+
+    @property
+    def reason_codes(self) -> tuple[FreezeReason, ...]:
+        """The kind of every waypoint's reason (:class:`FreezeReason`; ``NONE`` for an ``ok`` waypoint)."""
+        return tuple(reason_code(r) for r in self.reasons)
+
+    @property
+    def completed_fraction(self) -> float:
+        return float(np.mean(self.success))
+
+    @property
+    def freezes(self) -> int:
+        """Number of maximal runs of frozen waypoints."""
+        f = self.frozen.astype(int)
+        return int(np.sum(np.diff(np.concatenate([[0], f])) == 1))
+
+    @property
+    def regions(self) -> list[reg.Region]:
+        return reg.find_regions(self.s, self.n_critical)
+
+    @property
+    def transitions(self) -> list[reg.Transition]:
+        return reg.transitions(self.s, self.n_critical, self.q)
+
+    def on_off_deg(self) -> list[tuple[float, float | None]]:
+        return [(np.rad2deg(a), None if b is None else np.rad2deg(b)) for a, b in reg.on_off(self.s, self.n_critical)]
+
+    def jump_report(self) -> list[dict]:
+        return [{"base_angle_deg": float(np.rad2deg(self.s[j.index])), "index": j.index,
+                 "max_abs_rad": j.max_abs, "at_boundary": j.at_boundary, "reconfiguration": j.reconfiguration,
+                 "swept_clearance_m": j.swept_clearance} for j in self.jumps]
+
+
+class PathPlanner:
+    """The sensing-only planning loop of the module docstring. It is never given the scene.
+
+    Args:
+        arm: the arm (its triplet frames are the ones the readings name).
+        path: the task path.
+        mode: one of :data:`MODES`.
+        settings: :class:`PlannerSettings`.
+        known: the known geometry.
+        sensor: the sensor model (to interpret echo times).
+        solvers: a :class:`SolverCache` to share between runs.
+    """
+
+    def __init__(self, arm: Arm, path, mode: Mode | str = DEFAULT_MODE, *, settings: PlannerSettings | None = None,
+                 known: KnownGeometry | None = None, sensor: EchoSensorModel | None = None,
+                 solvers: SolverCache | None = None):
+        mode = check_mode(mode)
+        self.arm, self.path, self.mode = arm, path, mode
+        self.settings = settings or PlannerSettings()
+        self.known = known if known is not None else KnownGeometry()
+        self.sensor = sensor or EchoSensorModel()
+        st = self.settings
+        self.solvers = solvers if solvers is not None else SolverCache(
+            arm, st.margin + st.nlp_buffer, n_slots=st.n_slots, known=self.known)
+
+    # ------------------------------------------------------------------ helpers
+    def _chain(self, q):
+        return self.arm.chain_points(q)
+
+    def _known_ok(self, q, need: float) -> float:
+        return self.known.min_clearance(self._chain(q), self.arm.link_radius, self.arm.shoulder_height) >= need
+
+    def _safe(self, q, model: SensedModel) -> bool:
+        """Every link keeps the margin from the sensed model and the known geometry."""
+        m = self.settings.margin - 1e-6
+        pts = self._chain(q)
+        return model.clearance(pts, self.arm.link_radius) >= m and \
+            self.known.min_clearance(pts, self.arm.link_radius, self.arm.shoulder_height) >= m - 2e-3
+
+    def _swept(self, qa, qb, model: SensedModel, max_step: float) -> float:
+        """Smallest clearance (m) along the joint-space segment qa -> qb, sampled every ``max_step / 4``."""
+        n = max(2, int(math.ceil(np.max(np.abs(qb - qa)) / (0.25 * max_step))) + 1)
+        worst = math.inf
+        for f in np.linspace(0.0, 1.0, n):
+            pts = self._chain((1 - f) * qa + f * qb)
+            worst = min(worst, model.clearance(pts, self.arm.link_radius),
+                        self.known.min_clearance(pts, self.arm.link_radius, self.arm.shoulder_height))
+        return worst
+
+    def _start(self, target) -> IKResult | None:
+        free = self.solvers.get("free", 0)
+        for bulge in (1.0, -1.0):
+            r = free.solve(target, (), q_init=initial_guess(self.arm, target, bulge=bulge))
+            if r.success and self._known_ok(r.q, 0.0 if self.mode in ("free", "paper") else self.settings.margin):
+                return r
+        return None
+
+    def _clearance_solve(self, target, crit: np.ndarray, q_prev, model: SensedModel, box,
+                         starts: Sequence[np.ndarray] = ()) -> IKResult | None:
+        """Clearance/relaxed IK with the sensed-sphere slots, checked against the whole model.
+
+        Solved from ``q_prev`` and then from every configuration in ``starts`` (the continuity reference
+        stays ``q_prev`` only for the first); the first answer that keeps the margin from the whole model
+        and the known geometry is returned.
+        """
+        for r in self._clearance_candidates(target, crit, q_prev, model, box, starts):
+            return r
+        return None
+
+    def _clearance_candidates(self, target, crit, q_prev, model: SensedModel, box, starts=()):
+        """Every answer of the clearance/relaxed problems (from ``q_prev``, then from each of ``starts``) that
+        keeps the margin from the whole sensed model and the known geometry, lazily, in that order."""
+        st, k = self.settings, len(crit)
+        problems = [("clearance", k)] if (self.mode == "clearance" and k) else []
+        problems.append(("relaxed", k))
+        for q0 in (q_prev, *starts):
+            for kind, kk in problems:
+                solver = self.solvers.get(kind, kk)
+                spheres = model.nearest(self._chain(q_prev), self.arm.link_radius, st.n_slots)
+                for _ in range(3):
+                    r = solver.solve(target, crit if kind == "clearance" else (), q_init=q0, spheres=spheres,
+                                     q_bounds=box)
+                    if not r.success:
+                        break
+                    if self._safe(r.q, model):
+                        yield r
+                        break
+                    spheres = model.nearest(self._chain(r.q), self.arm.link_radius, st.n_slots)
+
+    # ------------------------------------------------------------------ run
+    def run(self, sense: Callable[[np.ndarray], Sequence[TripletReading]], n_waypoints: int = 181, *,
+            progress: bool | str = False) -> PlannedPath:
+        """Follow the path, sensing with ``sense(q)`` at the pose the arm holds before every waypoint."""
+        arm, st, mode = self.arm, self.settings, self.mode
+        s, targets = self.path.samples(n_waypoints)
+        az = np.unwrap(np.arctan2(targets[:, 1], targets[:, 0]))
+        if mode != "free" and len(az) > 1:
+            sweep = arm.reach * float(np.max(np.abs(np.diff(az))))
+            if sweep > st.max_sweep:
+                need = int(np.ceil(arm.reach * abs(az[-1] - az[0]) / st.max_sweep)) + 1
+                raise InvalidSetting(f"{n_waypoints} waypoints move the arm up to {sweep:.3f} m between two sensing "
+                                 f"steps, more than max_sweep = {st.max_sweep:.3f} m that the sensors cover: use at "
+                                 f"least {need} waypoints")
+        sign = 1.0 if az[-1] >= az[0] else -1.0
+        may_create_dir = "left" if sign > 0 else "right"
+        max_step = float(np.min(arm.limits.velocity)) * nominal_dt(self.path, n_waypoints, st.seconds_per_degree)
+        pipeline = SensingPipeline.for_arm(arm, st, self.sensor, self.known)
+        model = pipeline.model
+
+        def may_create(frame: str) -> bool:
+            return arm.sensor_frames[frame].direction == may_create_dir
+
+        rec = {k: [] for k in ("results", "q", "status", "reason", "k", "deg", "cps", "own", "sat", "part",
+                               "msize", "sclear")}
+        jumps: list[Jump] = []
+        q_prev = None
+        k_prev = 0
+        it = range(len(s))
+        if progress:
+            it = tqdm(it, desc=progress if isinstance(progress, str) else f"{mode}", leave=False)
+        for i in it:
+            target = targets[i]
+            if q_prev is None:
+                r0 = self._start(target)
+                if r0 is None:
+                    why = Reason(FreezeReason.NO_SAFE_START, "no safe start configuration")
+                    self._record(rec, failure(arm, 2, IKReason.UNREACHABLE, why),
+                                 np.full(arm.nq, np.nan), WaypointStatus.FAILED, why, 0, 2,
+                                 np.zeros((0, 3)), (), 0, 0, len(model), np.nan)
+                    continue
+                q_prev = r0.q
+            active: list[ActivePoint] = []
+            n_sat = n_part = 0
+            freeze_reason = ""
+            if mode != "free":
+                per = pipeline.sense_arm(arm, q_prev, sense(q_prev), approach_sign=sign, may_create=may_create)
+                active = list(per.active)
+                n_sat, n_part = per.n_saturated, per.n_partial
+                freeze_reason = Reason(FreezeReason.DANGER, per.danger) if per.danger else ""
+            k = len(active)
+            crit = np.array([a.critical_world for a in active]).reshape(k, 3)
+            r = None
+            reconfig = None
+            if not freeze_reason:
+                r, reconfig, freeze_reason = self.solve_waypoint(target, crit, q_prev, k_prev, model, max_step)
+            if freeze_reason:
+                res = r if r is not None else failure(arm, 2 + k, IKReason.FROZEN, freeze_reason)
+                self._record(rec, res, q_prev.copy(), WaypointStatus.FROZEN, freeze_reason, k, res.degree, crit,
+                             tuple(a.obstacle for a in active), n_sat, n_part, len(model),
+                             model.clearance(self._chain(q_prev), arm.link_radius))
+                k_prev = k
+                continue
+            step = float(np.max(np.abs(r.q - q_prev)))
+            if step > max_step * (1 + 1e-6) + 1e-9:
+                jumps.append(Jump(len(rec["q"]), step, k != k_prev, reconfig is not None,
+                                  np.nan if reconfig is None else reconfig))
+            self._record(rec, r, r.q.copy(), WaypointStatus.OK, "", k, r.degree, crit, tuple(a.obstacle for a in active),
+                         n_sat, n_part, len(model), model.clearance(self._chain(r.q), arm.link_radius))
+            q_prev = r.q
+            k_prev = k
+        spheres = np.column_stack([model.centres, model.radii]) if len(model) else np.zeros((0, 4))
+        return PlannedPath(
+            scenario_name="", mode=mode, s=s, targets=targets, q=np.array(rec["q"]), status=tuple(rec["status"]),
+            reasons=tuple(rec["reason"]), n_critical=np.array(rec["k"]), degrees=np.array(rec["deg"]),
+            critical_points=tuple(rec["cps"]), sensed_obstacles=tuple(rec["own"]), results=tuple(rec["results"]),
+            n_saturated=np.array(rec["sat"]), n_partial=np.array(rec["part"]), model_size=np.array(rec["msize"]),
+            sensed_clearance=np.array(rec["sclear"], dtype=float), jumps=tuple(jumps), max_step=max_step,
+            sensed_spheres=spheres)
+
+    def solve_waypoint(self, target, crit: np.ndarray, q_prev: np.ndarray, k_prev: int, model: SensedModel,
+                       max_step: float) -> tuple[IKResult | None, float | None, str]:
+        """The IK of one waypoint (module docstring, steps 4-5) from the held configuration ``q_prev``.
+
+        Args:
+            target: the tip target, m.
+            crit: (k, 3) critical points in use, m.
+            q_prev: the configuration the arm holds (the continuity reference), rad.
+            k_prev: critical points used at the previous waypoint.
+            model: the sensed model.
+            max_step: the continuity bound, rad.
+
+        Returns:
+            ``(result, swept clearance of a reconfiguration or None, freeze reason or "")``; a freeze reason
+            is a :class:`Reason` (its ``code`` a :class:`FreezeReason`).
+        """
+        arm, mode = self.arm, self.mode
+        k = len(crit)
+        freeze_reason = ""
+        if mode in ("clearance", "relaxed"):
+            return self._step_clearance(target, crit, q_prev, k, k_prev, model, max_step)
+        solver = self.solvers.get(mode, k)
+        r = solver.solve(target, crit if mode == "paper" else (), q_init=q_prev)
+        if not r.success and mode == "paper":
+            r2 = solver.solve(target, crit, q_init=initial_guess(arm, target, bulge=-1.0))
+            r = r2 if r2.success else r
+        if k == 0 and k_prev > 0:
+            # leaving an obstacle region: back to the nominal branch (R3 mirrors R1, paper Fig. 6)
+            rn = solver.solve(target, (), q_init=initial_guess(arm, target))
+            r = rn if rn.success else r
+        if not r.success:
+            freeze_reason = Reason(FreezeReason.IK_FAILED, f"IK failed: {r.message}")
+        elif mode == "paper" and not self._known_ok(r.q, 0.0):
+            freeze_reason = Reason(FreezeReason.CROSSES_KNOWN_GEOMETRY,
+                                   "the paper curve crosses the known geometry (floor or base)")
+        return r, None, freeze_reason
+
+    #: while frozen, the reconfiguration search is retried every this many waypoints
+    RETRY_EVERY = 5
+    _frozen_for = 0
+
+    def _step_clearance(self, target, crit, q_prev, k, k_prev, model, max_step):
+        """One clearance/relaxed waypoint: ``(result, reconfiguration swept clearance or None, freeze reason)``."""
+        arm, st = self.arm, self.settings
+        box = (q_prev - max_step, q_prev + max_step)
+        if k == 0:
+            # free of critical points: the paper's parabola while it keeps the margin
+            free = self.solvers.get("free", 0)
+            cands = [q_prev]
+            if k_prev > 0:
+                cands.insert(0, initial_guess(arm, target))  # leaving a region: try the nominal branch first
+            for q0 in cands:
+                r = free.solve(target, (), q_init=q0)
+                if r.success and self._safe(r.q, model):
+                    if np.max(np.abs(r.q - q_prev)) <= max_step:
+                        self._frozen_for = 0
+                        return r, None, ""
+                    sw = self._swept(q_prev, r.q, model, max_step)
+                    if sw >= st.transit_margin:
+                        self._frozen_for = 0
+                        return r, sw, ""
+        # while frozen, the search is retried every RETRY_EVERY waypoints only (a failing search is the
+        # expensive part of a step; in between the arm holds)
+        if self._frozen_for and self._frozen_for % self.RETRY_EVERY:
+            self._frozen_for += 1
+            return None, None, Reason(FreezeReason.WAITING_TO_RETRY, "frozen: waiting to retry the IK")
+        r = self._clearance_solve(target, crit, q_prev, model, box)
+        if r is not None:
+            self._frozen_for = 0
+            return r, None, ""
+        # no configuration within the trust region: a reconfiguration, if its motion is safe
+        self._frozen_for += 1
+        # the safe answers from each start in turn: the first whose joint-space segment is clear
+        found, best_sw = 0, -math.inf
+        for r in self._clearance_candidates(target, crit, q_prev, model, None,
+                                            starts=reconfiguration_starts(arm, target)):
+            found += 1
+            sw = self._swept(q_prev, r.q, model, max_step)
+            if sw >= st.transit_margin:
+                self._frozen_for = 0
+                return r, sw, ""
+            best_sw = max(best_sw, sw)
+        if not found:
+            return None, None, Reason(FreezeReason.NO_SAFE_IK,
+                                      "no IK keeps the margin from the sensed model and the known geometry")
+        return None, None, Reason(FreezeReason.NO_CLEAR_RECONFIGURATION,
+                                  f"no reconfiguration of the {found} found is clear (best {best_sw:.3f} m)")
+
+    @staticmethod
+    def _record(rec, res, q, status, reason, k, deg, crit, own, sat, part, msize, sclear):
+        rec["results"].append(res)
+        rec["q"].append(q)
+        rec["status"].append(status)
+        rec["reason"].append(reason)
+        rec["k"].append(k)
+        rec["deg"].append(deg)
+        rec["cps"].append(crit)
+        rec["own"].append(own)
+        rec["sat"].append(sat)
+        rec["part"].append(part)
+        rec["msize"].append(msize)
+        rec["sclear"].append(sclear)
+
+
+def reconfiguration_starts(arm: Arm, target: np.ndarray) -> list[np.ndarray]:
+    """Cold starts for a reconfiguration: the arcs bulging up and down, and S-shapes rising near the base
+    and falling towards the target (elevation ``phi(s) = phi_t + A cos(pi s)`` along the arc length ``s``
+    in [0, 1], amplitudes ``A`` = 0.6 and 1.0 rad), clipped to the joint limits."""
+    out = [initial_guess(arm, target, 1.0), initial_guess(arm, target, -1.0)]
+    q0 = float(np.arctan2(target[1], target[0]))
+    rho = float(np.hypot(target[0], target[1]))
+    phi_t = float(np.arctan2(target[2] - arm.shoulder_height, rho))
+    L = np.asarray(arm.link_lengths)
+    mid = (np.cumsum(L) - 0.5 * L) / L.sum()
+    for A in (0.6, 1.0):
+        phis = phi_t + A * np.cos(np.pi * mid)
+        q = np.zeros(arm.nq)
+        q[0] = q0
+        q[1:] = -np.diff(np.concatenate([[0.0], phis]))
+        out.append(np.clip(q, arm.limits.lower, arm.limits.upper))
+    return out

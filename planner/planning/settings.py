@@ -1,0 +1,195 @@
+"""What the planner and the controller are told besides their readings: settings, modes, limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from planner.core.enums import StrEnum
+
+import numpy as np
+
+from robots.arm import Arm
+from planner.core.errors import InvalidSetting
+
+class Mode(StrEnum):
+    """The IK problem the planner solves at a waypoint (:mod:`planner.planning.path_planner`, step 4).
+
+    Each member equals its string value, so ``"paper"`` and ``Mode.PAPER`` are interchangeable.
+    """
+
+    #: no sensing: the free parabola (degree 2) everywhere
+    FREE = "free"
+    #: the paper's method: the curve through every critical point, degree ``2 + k``
+    PAPER = "paper"
+    #: the curve through the critical points plus one coefficient, every link ``margin`` from the sensed
+    #: model and the known geometry, within the continuity bound
+    CLEARANCE = "clearance"
+    #: as ``clearance``, but the curve need not pass through the critical points
+    RELAXED = "relaxed"
+
+
+MODES = tuple(Mode)
+
+#: the mode of :func:`planner.runs.offline.plan`, :class:`planner.planning.path_planner.PathPlanner` and
+#: :class:`planner.planning.controller.Controller` when none is given: the one that keeps clearance
+DEFAULT_MODE = Mode.CLEARANCE
+
+
+def check_mode(mode: Mode | str) -> Mode:
+    """``mode`` as a :class:`Mode`; :class:`~planner.core.errors.InvalidSetting` naming the modes otherwise."""
+    try:
+        return Mode(mode)
+    except ValueError:
+        raise InvalidSetting(f"mode must be one of {', '.join(MODES)}, got {mode!r}") from None
+
+
+#: nominal execution speed of the comparison and of the continuity bound: s per degree of base angle
+SECONDS_PER_DEGREE = 0.05
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """What the planner is told besides its readings. Lengths in m, angles in rad, times in s.
+
+    Attributes:
+        create_below, release_above: critical-point thresholds on ``|OP|``.
+        margin: minimum link clearance to sensed spheres and known geometry (clearance modes).
+        nlp_buffer: added to ``margin`` inside the NLP so the checked clearance meets ``margin``.
+        danger_distance: a saturated triplet closer than this freezes the arm.
+        model_range: echoes farther than this are not stored in the sensed model.
+        n_slots: sensed spheres imposed in the NLP at once (the nearest to the arm).
+        max_critical: critical points used by the polynomial at once (the nearest).
+        cluster_radius: located points this close belong to one sensed obstacle.
+        seconds_per_degree: nominal execution speed (sets ``max_step``).
+        transit_margin: clearance a reconfiguration's joint-space segment must keep from the sensed model
+            and the known geometry (its end points keep ``margin``).
+        max_sweep: the farthest any point of the arm may move between two sensing steps: the reach times
+            the base-angle step. The default layout sees an obstacle 1.7 cm wide from 10 cm on, so a step
+            must stay below that range less the margin (0.07 m); a coarser path is refused.
+    """
+
+    create_below: float = 0.09
+    release_above: float = 0.17
+    margin: float = 0.03
+    nlp_buffer: float = 2e-3
+    danger_distance: float = 0.06
+    model_range: float = 0.25
+    n_slots: int = 8
+    max_critical: int = 3
+    cluster_radius: float = 0.12
+    seconds_per_degree: float = SECONDS_PER_DEGREE
+    transit_margin: float = 0.015
+    max_sweep: float = 0.07
+
+    def __post_init__(self):
+        for name in ("create_below", "release_above", "margin", "danger_distance", "model_range",
+                     "cluster_radius", "seconds_per_degree", "transit_margin", "max_sweep"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise InvalidSetting(f"PlannerSettings.{name} must be a positive finite number, got {v!r}")
+        if self.release_above < self.create_below:
+            raise InvalidSetting("PlannerSettings.release_above must be >= create_below")
+        if self.transit_margin > self.margin:
+            raise InvalidSetting("PlannerSettings.transit_margin must be <= margin")
+        if self.n_slots < 1 or self.max_critical < 0:
+            raise InvalidSetting("PlannerSettings needs n_slots >= 1 and max_critical >= 0")
+
+
+def nominal_dt(path, n_waypoints: int, seconds_per_degree: float = SECONDS_PER_DEGREE) -> float:
+    """Nominal time between waypoints, s: ``seconds_per_degree`` times the base-angle step in degrees."""
+    span_deg = abs(np.rad2deg(path.stop - path.start))
+    return float(seconds_per_degree * span_deg / (n_waypoints - 1))
+
+
+@dataclass(frozen=True)
+class ControlLimits:
+    """Joint limits the commanded motion keeps: velocity (rad/s), acceleration (rad/s^2), jerk (rad/s^3)."""
+
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+
+    @classmethod
+    def of(cls, arm: Arm, scale: float = 1.0) -> ControlLimits:
+        """The arm's own limits, times ``scale`` (0 < scale <= 1)."""
+        if not (0 < scale <= 1):
+            raise InvalidSetting(f"scale must be in (0, 1], got {scale!r}")
+        lim = arm.limits
+        return cls(np.asarray(lim.velocity, float) * scale, np.asarray(lim.acceleration, float) * scale,
+                   np.asarray(lim.jerk, float) * scale)
+
+    def __post_init__(self):
+        for name in ("velocity", "acceleration", "jerk"):
+            v = np.asarray(getattr(self, name), float)
+            if v.ndim != 1 or not np.all(np.isfinite(v)) or np.any(v <= 0):
+                raise InvalidSetting(f"ControlLimits.{name} must be positive finite numbers, got {v!r}")
+
+    def stopping(self, v: np.ndarray | float) -> tuple[float, np.ndarray]:
+        """Time (s) and joint angles (rad) to brake from speed ``|v|`` per joint with a jerk-limited ramp:
+        ``t = v / a + a / j`` and ``theta = v^2 / (2 a) + v a / (2 j)`` (an upper bound)."""
+        v = np.abs(np.broadcast_to(np.asarray(v, float), self.velocity.shape))
+        a, j = self.acceleration, self.jerk
+        t = v / a + a / j
+        return float(np.max(t)), v * v / (2 * a) + v * a / (2 * j)
+
+
+@dataclass(frozen=True)
+class ControlSettings:
+    """Timing and supervision of the controller (s, rad).
+
+    Attributes:
+        period: the control period.
+        ik_period: how often the IK is solved (and Ruckig re-targeted).
+        path_rate: nominal rate of the path parameter, rad/s (None: one degree per ``seconds_per_degree``).
+        forget_after: the sensed model forgets what was not re-sensed for this long (a moving world).
+        keep_near_for: a sphere within the model range of the arm is kept this much longer (it may be an obstacle
+            in a blind spot of the cones beside a link, and the arm may move there); kept for good, it froze the
+            arm for good once a wall was taken away.
+        slow_error, stop_error: the path slows from ``slow_error`` of IK-target error and stops at ``stop_error``.
+        resume_after: hazard-free time before the path resumes.
+        resume_ramp: time over which the path rate ramps back up.
+        rest_speed: below this joint speed (every joint) the arm is at rest.
+        n_check: poses of a new trajectory checked against the sensed model.
+        done_error: the end is reached within this error.
+        obstacle_speed: the fastest obstacle the controller is declared for, m/s: every sensed sphere grows at
+            this rate from the time of its echo (plus one worst-case sensing cycle), so the margin holds against
+            where an obstacle that fast can have got to (0: a static world).
+        max_point_speed: no point of the arm is commanded faster than this, m/s (transitions, evasions and the
+            way back to the path included); the reaction budget counts on it.
+    """
+
+    period: float = 0.01
+    ik_period: float = 0.05
+    path_rate: float | None = None
+    forget_after: float = 0.5
+    slow_error: float = 0.05
+    stop_error: float = 0.15
+    resume_after: float = 0.3
+    resume_ramp: float = 0.5
+    rest_speed: float = 1e-3
+    n_check: int = 12
+    done_error: float = 1e-3
+    obstacle_speed: float = 0.1
+    max_point_speed: float = 0.35
+    keep_near_for: float = 1.0
+
+    def __post_init__(self):
+        for name in ("period", "ik_period", "forget_after", "slow_error", "stop_error", "resume_ramp",
+                     "rest_speed", "done_error", "max_point_speed", "keep_near_for"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise InvalidSetting(f"ControlSettings.{name} must be a positive finite number, got {v!r}")
+        if self.path_rate is not None and not (math.isfinite(self.path_rate) and self.path_rate > 0):
+            raise InvalidSetting(f"ControlSettings.path_rate must be positive (rad/s) or None, got {self.path_rate!r}")
+        if not (math.isfinite(self.obstacle_speed) and self.obstacle_speed >= 0):
+            raise InvalidSetting(f"ControlSettings.obstacle_speed must be >= 0 m/s, got {self.obstacle_speed!r}")
+        if not (math.isfinite(self.resume_after) and self.resume_after >= 0):
+            raise InvalidSetting("ControlSettings.resume_after must be >= 0 s")
+        if self.stop_error <= self.slow_error:
+            raise InvalidSetting("ControlSettings.stop_error must be > slow_error")
+        if self.ik_period < self.period:
+            raise InvalidSetting("ControlSettings.ik_period must be >= period")
+        if int(self.n_check) != self.n_check or self.n_check < 2:
+            raise InvalidSetting("ControlSettings.n_check must be an integer >= 2")

@@ -1,0 +1,2 @@
+"""Runs: closed loops, the offline run, the smoothing comparison, the paper reproduction, studies.
+"""

@@ -1,0 +1,448 @@
+"""Comparing the smoothing methods on the obstacle scenarios: run, measure, tabulate, draw.
+
+For a scenario (:mod:`planner.planning.path_planner`) the comparison
+
+1. plans the IK waypoints along the task path (:func:`planner.runs.offline.plan`),
+   by default in mode ``"clearance"``: the curve passes through the critical
+   points as in the paper *and* every link keeps the hard margin from the
+   sensed obstacles, so the waypoints themselves are collision-free and the
+   comparison measures what each *smoothing* does to a feasible plan. (In
+   mode ``"paper"`` the IK path itself collides with the column, so every
+   smoothing of it collides too, whatever it does to the spikes; those rows
+   can be added under a distinct label, see :data:`PAPER_IK_SUFFIX`);
+2. times them at a realistic nominal step: :data:`SECONDS_PER_DEGREE` s per
+   degree of base angle (0.05 s/deg: 9 s for the 180 deg semicircle, whatever
+   the number of waypoints), see :func:`nominal_dt`;
+3. runs every method of :data:`planner.smoothing.METHODS` on the same
+   waypoints and the arm's limits; ``trajopt`` also gets the arm, the task
+   path, the obstacle capsules and ``clearance = scenario.margin``;
+4. evaluates every trajectory with :func:`planner.evaluation.metrics.evaluate` on a
+   1 ms grid (peak velocity/acceleration/jerk, RNEA torque and torque rate,
+   end-effector deviation from the path, coal clearance, duration, compute
+   time, limit violations) and turns it into the comparison row
+   (:meth:`planner.evaluation.metrics.TrajectoryMetrics.as_row`);
+5. computes the ratios ``raw / method`` of the peak acceleration and the peak
+   torque rate (:func:`spike_ratios`), and draws per scenario the joint
+   position/velocity/acceleration/jerk/torque grid, the end-effector paths
+   (top view with the obstacles) and a bar chart of the key metrics.
+
+``limits_violated`` counts every limit of the arm (position, velocity,
+acceleration, jerk, effort): ``toppra`` bounds only velocity and
+acceleration, so its jerk shows up there; ``raw``, ``linearise`` and (with a
+fixed sequence) ``timestep`` are not bound by any limit.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+from tqdm.auto import tqdm
+
+from planner.evaluation import metrics as mt
+from planner.viz import plotting
+from planner.planning.path_planner import PlannedPath
+from planner.world.scenario import Scenario
+from planner.planning.solvers import SolverCache
+from planner.evaluation.scoring import clearance_along
+from planner.runs.offline import plan, solver_cache
+from planner import smoothing
+from planner.runs.reproduction import waypoints_of
+from planner.runs.results import format_table
+from planner.model.trajectory import Trajectory, Waypoints
+from planner.core.errors import SolverError
+
+#: nominal time per degree of base angle along the path, s/deg (0.05: 9 s for the semicircle)
+SECONDS_PER_DEGREE = 0.05
+#: the IK mode of the compared waypoints (collision-free, through the critical points, hard clearance)
+WAYPOINT_MODE = "clearance"
+#: label suffix of the rows computed on paper-mode (colliding) IK waypoints
+PAPER_IK_SUFFIX = "/paper-ik"
+#: the keys of a comparison row, in table order
+ROW_KEYS = ("scenario", "method", "peak_velocity", "peak_acceleration", "peak_jerk", "peak_torque",
+            "peak_torque_rate", "ee_deviation_max_m", "ee_deviation_rms_m", "min_clearance_m", "duration_s",
+            "compute_time_s", "limits_violated")
+#: the metrics of the spike ratios raw / method
+RATIO_KEYS = ("peak_acceleration", "peak_torque_rate")
+
+
+@dataclass(frozen=True, eq=False)
+class MethodRun:
+    """One smoothing method on one set of waypoints: its trajectory and metrics, or why it failed."""
+
+    method: str
+    trajectory: Trajectory | None
+    metrics: mt.TrajectoryMetrics | None
+    error: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+@dataclass(frozen=True, eq=False)
+class ScenarioComparison:
+    """Every method on the waypoints of one scenario.
+
+    Attributes:
+        label: the rows' ``scenario`` value (the scenario name, plus :data:`PAPER_IK_SUFFIX` for paper waypoints).
+        scenario: the scenario (arm, path, obstacles, margin).
+        mode: the IK mode of the waypoints.
+        planned: the IK plan.
+        waypoints: the smoothers' input.
+        runs: by method name, in :data:`planner.smoothing.METHODS` order.
+        waypoint_clearance_m: minimum coal clearance of the IK waypoints themselves, m.
+    """
+
+    label: str
+    scenario: Scenario
+    mode: str
+    planned: PlannedPath
+    waypoints: Waypoints
+    runs: dict[str, MethodRun] = field(default_factory=dict)
+    waypoint_clearance_m: float = float("nan")
+
+    def rows(self) -> list[dict]:
+        """The comparison rows of the methods that produced a trajectory."""
+        return [r.metrics.as_row(self.label) for r in self.runs.values() if r.ok]
+
+
+def nominal_dt(scenario: Scenario, n_waypoints: int, seconds_per_degree: float = SECONDS_PER_DEGREE) -> float:
+    """Nominal step between waypoints, s: ``seconds_per_degree`` times the base-angle step in degrees."""
+    span_deg = abs(np.rad2deg(scenario.path.stop - scenario.path.start))
+    return float(seconds_per_degree * span_deg / (n_waypoints - 1))
+
+
+#: trajopt settings of the comparison: clearance constraints at 2 interior instants per knot interval
+#: (with 1, the optimiser slips the arm past the thin column between constrained instants)
+TRAJOPT_OPTIONS = {"clearance_subsamples": 2}
+
+
+def sensed_obstacles(scenario: Scenario, planned: PlannedPath, n_max: int = 8) -> list[tuple]:
+    """The planner's sensed model as capsules ``(c, c, rho)`` for trajopt: the ``n_max`` spheres nearest the
+    planned arm poses (the scene itself is the scorer's, not the smoother's). Only these constrain trajopt:
+    its motion may leave them and meet other sensed spheres, which the scorer's clearance column shows."""
+    sph = np.asarray(planned.sensed_spheres, dtype=float).reshape(-1, 4)
+    if not len(sph):
+        return []
+    from planner.model.geometry import segment_distances
+
+    arm = scenario.arm
+    near = np.full(len(sph), np.inf)
+    for q in planned.q[:: max(1, len(planned.q) // 60)]:
+        if np.all(np.isfinite(q)):
+            pts = arm.chain_points(q)
+            near = np.minimum(near, segment_distances(pts[:-1], pts[1:], sph[:, :3]).min(axis=0) - sph[:, 3])
+    idx = np.argsort(near)[:n_max]
+    return [(sph[i, :3], sph[i, :3], float(sph[i, 3])) for i in idx]
+
+
+def method_options(name: str, scenario: Scenario, trajopt_options: dict | None = None,
+                   planned: PlannedPath | None = None) -> dict:
+    """Keyword options of method ``name`` on ``scenario``: of the arm, the path, the sensed obstacle spheres
+    of ``planned`` (:func:`sensed_obstacles`) and ``clearance = scenario.margin``, those the method declares
+    (:func:`planner.smoothing.options_of`; of the built-in methods only ``trajopt``); for ``trajopt`` then
+    :data:`TRAJOPT_OPTIONS` and ``trajopt_options``."""
+    declared = smoothing.options_of(name)
+    context = {"arm": lambda: scenario.arm, "path": lambda: scenario.path, "clearance": lambda: scenario.margin,
+               "obstacles": lambda: sensed_obstacles(scenario, planned) if planned is not None else []}
+    out = {k: get() for k, get in context.items() if k in declared}
+    if name == "trajopt":
+        out.update({**TRAJOPT_OPTIONS, **(trajopt_options or {})})
+    return out
+
+
+def plan_waypoints(scenario: Scenario, mode: str, n_waypoints: int, *, solvers: SolverCache | None = None,
+                   seconds_per_degree: float = SECONDS_PER_DEGREE) -> tuple[PlannedPath, Waypoints]:
+    """The IK plan of ``scenario`` in ``mode`` and its waypoints at :func:`nominal_dt`.
+
+    Raises ``RuntimeError`` when an IK waypoint failed (the smoothers need every waypoint).
+    """
+    planned = plan(scenario, mode, n_waypoints=n_waypoints, solvers=solvers)
+    failed = [i for i, st in enumerate(planned.status) if st == "failed"]
+    if failed:
+        raise SolverError(f"{scenario.name} [{mode}]: no configuration at waypoints {failed}")
+    return planned, waypoints_of(scenario, planned, nominal_dt(scenario, n_waypoints, seconds_per_degree))
+
+
+def compare(scenario: Scenario, planned: PlannedPath, waypoints: Waypoints, *, label: str | None = None,
+            methods: Sequence[str] | None = None, trajopt_options: dict | None = None, grid_dt: float = 1e-3,
+            progress: bool = True) -> ScenarioComparison:
+    """Run every method on ``waypoints`` and evaluate it (module docstring, steps 3-4).
+
+    A method that raises is recorded with its error (and has no row); nothing is retried.
+    """
+    label = label or scenario.name
+    methods = list(methods or smoothing.METHODS)
+    scene = scenario.scene
+    runs: dict[str, MethodRun] = {}
+    it = tqdm(methods, desc=f"{label}: methods", leave=False) if progress else methods
+    for name in it:
+        if progress:
+            it.set_postfix_str(name)
+        try:
+            traj = smoothing.smooth(name, waypoints, scenario.arm.limits,
+                                    **method_options(name, scenario, trajopt_options, planned))
+        except Exception as exc:  # a failed method is a result to report, not a crash of the comparison
+            runs[name] = MethodRun(name, None, None, f"{type(exc).__name__}: {exc}")
+            continue
+        runs[name] = MethodRun(name, traj, mt.evaluate(traj, scenario.arm, scenario.path, scene, grid_dt=grid_dt))
+    clear = float(np.nanmin(clearance_along(scenario, planned.q)))
+    return ScenarioComparison(label=label, scenario=scenario, mode=planned.mode, planned=planned,
+                              waypoints=waypoints, runs=runs, waypoint_clearance_m=clear)
+
+
+def spike_ratios(rows: Sequence[dict], keys: Sequence[str] = RATIO_KEYS) -> dict[str, dict[str, dict[str, float]]]:
+    """``{scenario: {method: {key: raw[key] / method[key]}}}`` for every smoothed method (> 1: raw spikes higher)."""
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for label in dict.fromkeys(r["scenario"] for r in rows):
+        group = {r["method"]: r for r in rows if r["scenario"] == label}
+        if "raw" not in group:
+            continue
+        raw = group["raw"]
+        out[label] = {m: {k: float(raw[k] / r[k]) if r[k] > 0 else float("inf") for k in keys}
+                      for m, r in group.items() if m != "raw"}
+    return out
+
+
+def ratio_rows(ratios: dict) -> list[dict]:
+    """:func:`spike_ratios` flattened for :func:`planner.runs.results.format_table`."""
+    return [{"scenario": label, "method": m, **{f"raw/{k}": v for k, v in r.items()}}
+            for label, by_method in ratios.items() for m, r in by_method.items()]
+
+
+def write_rows(rows: Sequence[dict], directory: Path, stem: str = "comparison") -> tuple[Path, Path]:
+    """``<stem>.json`` (a list of rows) and ``<stem>.csv`` (the same table, columns :data:`ROW_KEYS`)."""
+    directory = Path(directory)
+    rows = [{k: r[k] for k in ROW_KEYS} for r in rows]
+    jpath = directory / f"{stem}.json"
+    jpath.write_text(json.dumps(rows, indent=2, allow_nan=False) + "\n")
+    cpath = directory / f"{stem}.csv"
+    with open(cpath, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(ROW_KEYS))
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in r.items()})
+    return jpath, cpath
+
+
+def read_csv_rows(path: Path) -> list[dict]:
+    """The rows of a :func:`write_rows` CSV with their types back (floats, bools, strings)."""
+    out = []
+    with open(path, newline="") as f:
+        for r in csv.DictReader(f):
+            out.append({k: (r[k] if k in ("scenario", "method") else (r[k] == "True") if k == "limits_violated"
+                            else float(r[k])) for k in ROW_KEYS})
+    return out
+
+
+def file_label(label: str) -> str:
+    """``label`` usable in a file name."""
+    return label.replace("/", "__")
+
+
+def save_trajectories(comp: ScenarioComparison, directory: Path) -> list[Path]:
+    """Every trajectory as ``trajectories/<label>__<method>.npz`` (with its exact ``pp`` where it has one)."""
+    d = Path(directory) / "trajectories"
+    d.mkdir(parents=True, exist_ok=True)
+    out = []
+    for name, run in comp.runs.items():
+        if run.ok:
+            p = d / f"{file_label(comp.label)}__{name}.npz"
+            run.trajectory.to_npz(p)
+            out.append(p)
+    return out
+
+
+# --------------------------------------------------------------------------- figures
+class _MethodColors(dict):
+    """tab10 colours by method name; a method registered after this module's import gets the next one."""
+
+    def __missing__(self, name: str):
+        self[name] = plt.cm.tab10(len(self) % 10)
+        return self[name]
+
+
+_COLORS = _MethodColors(zip(smoothing.METHODS, plt.cm.tab10(np.arange(10))))
+
+
+def joint_grid(comp: ScenarioComparison):
+    """Rows: position (deg), velocity, acceleration, jerk (rad/s^k), torque (N m); columns: methods."""
+    runs = [r for r in comp.runs.values() if r.ok]
+    nq = comp.scenario.arm.nq
+    colors = plt.cm.viridis(np.linspace(0, 0.9, nq))
+    rows = [("q [deg]", lambda r: np.rad2deg(r.trajectory.q), lambda r: r.trajectory.t),
+            ("qd [rad/s]", lambda r: r.trajectory.qd, lambda r: r.trajectory.t),
+            ("qdd [rad/s²]", lambda r: r.trajectory.qdd, lambda r: r.trajectory.t),
+            ("jerk [rad/s³]", lambda r: r.trajectory.qddd, lambda r: r.trajectory.t),
+            ("torque [N m]", lambda r: r.metrics.torque, lambda r: r.metrics.t)]
+    fig, axes = plt.subplots(len(rows), len(runs), figsize=(3.1 * len(runs), 2.1 * len(rows)), squeeze=False,
+                             sharex="col")
+    for c, run in enumerate(runs):
+        for r, (ylabel, get, tget) in enumerate(rows):
+            ax = axes[r, c]
+            t, y = plotting.envelope(tget(run), get(run), 500)
+            for j in range(nq):
+                ax.plot(t, y[:, j], color=colors[j], lw=0.9, label="base" if j == 0 else f"joint {j}")
+            ax.grid(alpha=0.3)
+            ax.tick_params(labelsize=7)
+            if c == 0:
+                ax.set_ylabel(ylabel, fontsize=8)
+            if r == 0:
+                ax.set_title(run.method, fontsize=9)
+            if r == len(rows) - 1:
+                ax.set_xlabel("t [s]", fontsize=8)
+    axes[0, 0].legend(fontsize=6, loc="best")
+    fig.suptitle(f"{comp.label}: joint profiles per smoothing method (each panel its own scale)", fontsize=10)
+    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.06, top=0.93, wspace=0.3, hspace=0.15)  # fixed: 30 axes
+    return fig
+
+
+def ee_paths(comp: ScenarioComparison):
+    """Top view of every method's tip path with the obstacles, and the deviation from the path (mm)."""
+    s = comp.scenario
+    fig, (top, dev) = plt.subplots(1, 2, figsize=(13, 5))
+    pts = s.path.point(np.linspace(s.path.start, s.path.stop, 400))
+    top.plot(pts[:, 0], pts[:, 1], "k:", lw=1.2, label="task path")
+    for ob in s.obstacles:
+        plotting.draw_top(ob, top)
+    for name, run in comp.runs.items():
+        if not run.ok:
+            continue
+        tr = run.trajectory
+        step = max(1, len(tr.t) // 2000)
+        tips = mt.tip_positions(s.arm, tr.q[::step])
+        top.plot(tips[:, 0], tips[:, 1], color=_COLORS[name], lw=1.1, label=name)
+        m = run.metrics
+        dev.plot(m.t / m.t[-1], 1e3 * m.ee_deviation, color=_COLORS[name], lw=1.0,
+                 label=f"{name} (max {1e3 * m.ee_deviation_max_m:.3g} mm)")
+    top.set_aspect("equal")
+    top.set_xlabel("x [m]")
+    top.set_ylabel("y [m]")
+    top.set_title(f"{comp.label}: end-effector paths (top view)")
+    top.legend(fontsize=7)
+    dev.set_yscale("symlog", linthresh=0.1)
+    dev.set_xlabel("normalised time t / T")
+    dev.set_ylabel("tip distance from the task path [mm]")
+    dev.grid(alpha=0.3)
+    dev.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def metric_bars(comp: ScenarioComparison):
+    """Bars of the key metrics per method; log scales where the raw spikes dwarf the rest."""
+    rows = comp.rows()
+    names = [r["method"] for r in rows]
+    panels = [("peak_acceleration", "peak |qdd| [rad/s²]", 1.0, True),
+              ("peak_jerk", "peak |jerk| [rad/s³]", 1.0, True),
+              ("peak_torque_rate", "peak |dτ/dt| [N m/s]", 1.0, True),
+              ("peak_torque", "peak |τ| [N m]", 1.0, False),
+              ("ee_deviation_max_m", "max tip deviation [mm]", 1e3, True),
+              ("min_clearance_m", "min clearance (coal) [mm]", 1e3, False),
+              ("duration_s", "duration [s]", 1.0, False),
+              ("compute_time_s", "compute time [s]", 1.0, True)]
+    fig, axes = plt.subplots(2, 4, figsize=(16, 6.5))
+    for ax, (key, title, scale, log) in zip(axes.ravel(), panels):
+        vals = np.array([scale * r[key] for r in rows])
+        ax.bar(names, vals, color=[_COLORS[n] for n in names])
+        if log and np.all(vals > 0):
+            ax.set_yscale("log")
+        if key == "min_clearance_m":
+            ax.axhline(1e3 * comp.scenario.margin, color="b", ls="--", lw=0.8, label="margin")
+            ax.axhline(0, color="k", lw=0.8)
+            ax.legend(fontsize=7)
+        ax.set_title(title, fontsize=9)
+        ax.tick_params(axis="x", rotation=45, labelsize=8)
+        ax.grid(alpha=0.3, axis="y")
+    fig.suptitle(f"{comp.label}: key metrics (hatched bars: some limit violated)", fontsize=10)
+    for ax in axes.ravel():
+        for patch, r in zip(ax.patches, rows):
+            if r["limits_violated"]:
+                patch.set_hatch("//")
+    fig.subplots_adjust(left=0.05, right=0.99, bottom=0.14, top=0.92, wspace=0.3, hspace=0.6)
+    return fig
+
+
+def figures(comp: ScenarioComparison, directory: Path) -> list[Path]:
+    """``joints_<label>.png``, ``ee_paths_<label>.png``, ``metrics_<label>.png`` in ``directory``."""
+    lab = file_label(comp.label)
+    return [plotting.save(joint_grid(comp), Path(directory) / f"joints_{lab}.png"),
+            plotting.save(ee_paths(comp), Path(directory) / f"ee_paths_{lab}.png"),
+            plotting.save(metric_bars(comp), Path(directory) / f"metrics_{lab}.png")]
+
+
+# --------------------------------------------------------------------------- the whole comparison
+def run_comparison(scenarios: Sequence[Scenario], directory: Path, *, n_waypoints: int | None = None,
+                   trajopt_options: dict | None = None, paper_ik: Sequence[str] = (), progress: bool = True,
+                   seconds_per_degree: float = SECONDS_PER_DEGREE) -> dict:
+    """Compare every method on every scenario; write rows, trajectories and figures into ``directory``.
+
+    ``paper_ik``: names of scenarios whose paper-mode waypoints are also compared (label
+    ``<name>/paper-ik``). Returns the metrics dict (also the content of ``metrics.json`` of the caller).
+    """
+    directory = Path(directory)
+    t_start = time.perf_counter()
+    comps: list[ScenarioComparison] = []
+    for s in scenarios:
+        n = n_waypoints or s.n_waypoints
+        solvers = solver_cache(s)
+        modes = [(WAYPOINT_MODE, s.name)] + ([("paper", s.name + PAPER_IK_SUFFIX)] if s.name in paper_ik else [])
+        for mode, label in modes:
+            planned, wp = plan_waypoints(s, mode, n, solvers=solvers, seconds_per_degree=seconds_per_degree)
+            comp = compare(s, planned, wp, label=label, trajopt_options=trajopt_options, progress=progress)
+            save_trajectories(comp, directory)
+            figures(comp, directory)
+            comps.append(comp)
+    rows = [r for c in comps for r in c.rows()]
+    write_rows(rows, directory)
+    ratios = spike_ratios(rows)
+    failures = {f"{c.label}/{m}": r.error for c in comps for m, r in c.runs.items() if not r.ok}
+    out = {
+        "waypoint_mode": WAYPOINT_MODE,
+        "seconds_per_degree": seconds_per_degree,
+        "scenarios": {c.label: {
+            "ik_mode": c.mode,
+            "n_waypoints": c.waypoints.n,
+            "nominal_dt_s": c.waypoints.dt,
+            "nominal_duration_s": float(c.waypoints.t[-1] - c.waypoints.t[0]),
+            "completed_fraction": c.planned.completed_fraction,
+            "reconfigurations": int(sum(j.reconfiguration for j in c.planned.jumps)),
+            "margin_m": c.scenario.margin,
+            "waypoint_min_clearance_m": c.waypoint_clearance_m,
+            "regions": [[k, float(np.rad2deg(c.waypoints.s[a])), float(np.rad2deg(c.waypoints.s[b]))]
+                        for k, a, b in c.waypoints.runs()],
+            "violations": {m: list(r.metrics.violations) for m, r in c.runs.items() if r.ok},
+            "trajopt": _trajopt_info(c),
+        } for c in comps},
+        "trajopt_options": {**TRAJOPT_OPTIONS, **(trajopt_options or {})},
+        "ratios_raw_over_method": ratios,
+        "failures": failures,
+        "n_rows": len(rows),
+        "wall_time_s": time.perf_counter() - t_start,
+    }
+    return out
+
+
+def _trajopt_info(comp: ScenarioComparison) -> dict | None:
+    """The scalar facts of the trajopt run (build vs solve time, reuse, iterations, ...)."""
+    run = comp.runs.get("trajopt")
+    if run is None or not run.ok:
+        return None
+    return {k: v for k, v in run.trajectory.info.items() if isinstance(v, (int, float, str, bool))}
+
+
+def print_report(rows: Sequence[dict], ratios: dict, failures: dict | None = None) -> None:
+    """The comparison table and the spike ratios (:func:`planner.runs.results.format_table`)."""
+    print("\n== smoothing comparison (results/compare_smoothing/comparison.json) ==")
+    print(format_table(list(rows), list(ROW_KEYS)))
+    print("\n== spikes: raw / method (> 1: raw is higher) ==")
+    print(format_table(ratio_rows(ratios), floatfmt=".3g"))
+    for k, v in (failures or {}).items():
+        print(f"FAILED {k}: {v}")

@@ -1,0 +1,2 @@
+"""Figures (matplotlib) and the 3D replay (meshcat).
+"""

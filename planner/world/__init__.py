@@ -1,0 +1,3 @@
+"""The world layer: the truth (obstacles, moving obstacles, the floor), simulators, the board in the loop,
+scenarios and random scenes.
+"""

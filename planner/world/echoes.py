@@ -1,0 +1,172 @@
+"""The world side of a run: the true scene and the echoes it sends back to the arm.
+
+The planner never sees the scene (docs/design.md section 2b). :class:`EchoSimulator`
+holds it and turns the arm's configuration into the readings its triplets
+would report (:class:`planner.sensing.readings.TripletReading`), with the
+HC-SR04 model of :mod:`planner.sensing.echo` (cone, noise, quantised echo
+time, time-outs). The scorer (:mod:`planner.evaluation.scoring`) uses the same scene
+to measure true clearance afterwards.
+
+In time (the reactive controller, :mod:`planner.planning.controller`), a :class:`World`
+holds static obstacles and moving ones (:class:`CrossingSphere`,
+:class:`SwingingColumn`, :class:`SlidingBox`), each with its known
+trajectory, and :class:`TimedEchoSimulator` fires the triplets as the
+firmware does: three sensors in turn, each waiting for its echo or its
+time-out, the reading delivered when its line is out
+(:class:`FirmwareTiming`).
+
+A cheap, exact pre-filter skips the echo model for a sensor whose cone sector
+(apex, axis, half-angle, out to the sensor's span) cannot reach an obstacle's
+bounding sphere; it changes no reading.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from planner.model.obstacles import Scene
+from planner.sensing.echo import EchoSensorModel, SensorTriplet, nearest_in_cone
+from planner.sensing.readings import TripletReading
+from planner.sensing.timing import FirmwareTiming
+from planner.world.truth import World
+from robots.arm import Arm
+
+
+def bounding_sphere(obstacle) -> tuple[np.ndarray, float] | None:
+    """A sphere (centre, radius; m) containing ``obstacle`` (None when unbounded, e.g. a wall)."""
+    try:
+        A, B, r = obstacle.capsule()
+    except (NotImplementedError, AttributeError):
+        return None
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    return 0.5 * (A + B), 0.5 * float(np.linalg.norm(B - A)) + float(r)
+
+
+def true_range(obstacles: Sequence, apex: np.ndarray, axis: np.ndarray, sensor: EchoSensorModel,
+               bounds: Sequence | None = None) -> float:
+    """The noise-free range (m) sensor ``sensor`` at ``apex`` looking along the unit ``axis`` measures: the
+    nearest point of any of ``obstacles`` inside its cone (inf when none; any value above
+    ``sensor.max_range`` means no echo). ``bounds``: the obstacles' :func:`bounding_sphere` (computed when
+    None), for the exact pre-filter of the module docstring."""
+    if bounds is None:
+        bounds = [bounding_sphere(o) for o in obstacles]
+    apex = np.asarray(apex, float)
+    axis = np.asarray(axis, float)
+    ax, ay, az = apex.tolist()
+    ux, uy, uz = axis.tolist()
+    best = math.inf
+    for ob, bs in zip(obstacles, bounds):
+        if bs is not None:  # scalar arithmetic: this runs for every sensor and obstacle
+            (cx, cy, cz), rb = bs[0].tolist(), bs[1]
+            vx, vy, vz = cx - ax, cy - ay, cz - az
+            dist = math.sqrt(vx * vx + vy * vy + vz * vz)
+            if dist - rb > min(sensor.max_range, best):
+                continue
+            if dist > rb:
+                ang = math.acos(max(-1.0, min(1.0, (vx * ux + vy * uy + vz * uz) / dist)))
+                if ang - math.asin(min(1.0, rb / dist)) > sensor.half_angle:
+                    continue
+        best = min(best, nearest_in_cone(ob, apex, axis, sensor.half_angle, max_range=sensor.max_range))
+    return best
+
+
+class EchoSimulator:
+    """Fires an arm's triplets against a scene.
+
+    Args:
+        scene: a :class:`planner.model.obstacles.Scene` or a sequence of obstacles.
+        arm: the arm carrying the triplet frames.
+        frames: names of the triplet frames to fire (default: all of the arm's).
+        sensor: the sensor model of every sensor.
+        rng: noise source (None: noise-free, ranges rounded to the tick).
+    """
+
+    def __init__(self, scene, arm: Arm, frames: Sequence[str] | None = None, sensor: EchoSensorModel | None = None,
+                 rng: np.random.Generator | None = None):
+        self.obstacles = list(scene.obstacles if isinstance(scene, Scene) else scene)
+        self.arm = arm
+        self.sensor = sensor or EchoSensorModel()
+        self.frames = tuple(frames if frames is not None else arm.sensor_frames)
+        self.rng = rng
+        self.triplets = [SensorTriplet.from_arm(arm, f, self.sensor) for f in self.frames]
+        self._bounds = [bounding_sphere(o) for o in self.obstacles]
+        self.n_fired = 0
+
+    def _range(self, apex: np.ndarray, axis: np.ndarray) -> float:
+        return true_range(self.obstacles, apex, axis, self.sensor, self._bounds)
+
+    def fire(self, q: np.ndarray, t: float = 0.0) -> list[TripletReading]:
+        """The readings of every triplet with the arm at ``q`` (each sensor fired in turn, no cross-talk)."""
+        out = []
+        placements = self.arm.frame_placements(q, self.frames)
+        for tri in self.triplets:
+            pl = placements[tri.frame]
+            axis = pl.rotation[:, 0]
+            echo = tuple(self.sensor.echo_time_us(self._range(apex, axis), self.rng)
+                         for apex in tri.positions_world(pl))
+            out.append(TripletReading(tri.frame, echo, t))  # type: ignore[arg-type]
+            self.n_fired += 3
+        return out
+
+
+class TimedEchoSimulator:
+    """Fires every triplet as its board does, in time, against a :class:`World`.
+
+    Each triplet has a board of its own (started at a random phase of its cycle when ``rng`` is given):
+    sensors A, B, C in turn, each taking :meth:`FirmwareTiming.sensor_us` for the echo it gets; the
+    reading is delivered when its line has been sent, stamped with that time. A sensor's range is
+    computed at its trigger time from the world at that time and the arm pose the caller gives for the
+    poll in which the trigger falls (a control period: the pose is at most one period old).
+    """
+
+    def __init__(self, world: World, arm: Arm, frames: Sequence[str] | None = None,
+                 sensor: EchoSensorModel | None = None, rng: np.random.Generator | None = None,
+                 timing: FirmwareTiming | None = None, t0: float = 0.0):
+        self.world, self.arm = world, arm
+        self.sensor = sensor or EchoSensorModel()
+        self.frames = tuple(frames if frames is not None else arm.sensor_frames)
+        self.rng = rng
+        self.timing = timing or FirmwareTiming()
+        self.triplets = {f: SensorTriplet.from_arm(arm, f, self.sensor) for f in self.frames}
+        cycle = self.timing.worst_cycle_s
+        phase = (rng.uniform(0.0, cycle, len(self.frames)) if rng is not None else np.zeros(len(self.frames)))
+        # per board: next trigger time (s), index of the next sensor, echo times so far
+        self._next = {f: t0 + float(ph) for f, ph in zip(self.frames, phase)}
+        self._sensor = dict.fromkeys(self.frames, 0)
+        self._echo: dict[str, list[int]] = {f: [] for f in self.frames}
+        self._pending: list[TripletReading] = []
+        self.n_fired = 0
+
+    def _range(self, obstacles, bounds, apex, axis) -> float:
+        return true_range(obstacles, apex, axis, self.sensor, bounds)
+
+    def poll(self, t: float, q: np.ndarray) -> list[TripletReading]:
+        """Advance the boards to time ``t`` (s) with the arm at ``q``; the readings whose line is complete."""
+        tm = self.timing
+        world_cache: dict[float, tuple[list, list]] = {}
+        for f in self.frames:
+            while self._next[f] <= t:
+                tt = self._next[f]
+                if tt not in world_cache:
+                    obs = self.world.obstacles_at(tt)
+                    world_cache[tt] = (obs, [bounding_sphere(o) for o in obs])
+                obstacles, bounds = world_cache[tt]
+                i = self._sensor[f]
+                pl = self.arm.frame_placement(q, f)
+                apex = self.triplets[f].positions_world(pl)[i]
+                echo = self.sensor.echo_time_us(self._range(obstacles, bounds, apex, pl.rotation[:, 0]), self.rng)
+                self.n_fired += 1
+                self._echo[f].append(echo)
+                done = tt + tm.sensor_us(echo) * 1e-6
+                if i == 2:
+                    done += tm.line_us * 1e-6
+                    self._pending.append(TripletReading(f, tuple(self._echo[f]), done))  # type: ignore[arg-type]
+                    self._echo[f] = []
+                self._sensor[f] = (i + 1) % 3
+                self._next[f] = done
+        ready = [r for r in self._pending if r.t <= t]
+        self._pending = [r for r in self._pending if r.t > t]
+        return sorted(ready, key=lambda r: r.t)
