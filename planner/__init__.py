@@ -12,44 +12,77 @@ Layers (each imports only the ones before it): :mod:`planner.core`, :mod:`planne
 :mod:`planner.ik`, :mod:`planner.sensing`, :mod:`planner.planning`, :mod:`planner.smoothing`,
 :mod:`planner.world`, :mod:`planner.evaluation`, :mod:`planner.viz`, :mod:`planner.runs`,
 :mod:`planner.cli`. Extension points are in :mod:`planner.extend`.
+
+The names are loaded on first use (PEP 562), so that ``import planner.core.errors`` or
+``planner --help`` does not load CasADi, Pinocchio and the solvers, and so that the ``robots``
+package may use :mod:`planner.core` while :mod:`planner.model` uses ``robots``.
 """
 
-from planner.core.errors import (
-    InvalidSetting,
-    InvalidType,
-    MissingFile,
-    PlannerError,
-    SolverError,
-    UnknownName,
-)
-from planner.core.version import __version__
-from planner.evaluation.scoring import score, score_closed_loop, true_clearance
-from planner.ik.polynomial import PolynomialIK
-from planner.ik.reference import ReferenceIK
-from planner.ik.result import IKError, IKReason, IKResult
-from planner.model.known import KnownGeometry
-from planner.model.obstacles import Box, Capsule, Column, Obstacle, Sphere, Wall
-from planner.model.paths import ParametricPath, SemicirclePath, TaskPath
-from planner.planning.controller import Command, Controller
-from planner.planning.path_planner import PathPlanner, PlannedPath
-from planner.planning.settings import (
-    DEFAULT_MODE,
-    ControlLimits,
-    ControlSettings,
-    Mode,
-    PlannerSettings,
-)
-from planner.planning.solvers import SolverCache
-from planner.planning.status import ControlStatus, FreezeReason, WaypointStatus
-from planner.runs.closed_loop import ClosedLoopRun, simulate
-from planner.runs.offline import plan
-from planner.sensing.echo import EchoSensorModel
-from planner.sensing.trilateration import TrilaterationError, TrilaterationReason, trilaterate
-from planner.smoothing import smooth
-from planner.world.echoes import EchoSimulator, TimedEchoSimulator
-from planner.world.moving import CrossingSphere, Present, SlidingBox, SwingingColumn
-from planner.world.scenario import Scenario, make_scenario, paper_column, two_obstacles
-from planner.world.truth import World
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+#: where each name of the front door is defined
+_SOURCES = {
+    "Box": "planner.model.obstacles",
+    "Capsule": "planner.model.obstacles",
+    "ClosedLoopRun": "planner.runs.closed_loop",
+    "Column": "planner.model.obstacles",
+    "Command": "planner.planning.controller",
+    "ControlLimits": "planner.planning.settings",
+    "ControlSettings": "planner.planning.settings",
+    "ControlStatus": "planner.planning.status",
+    "Controller": "planner.planning.controller",
+    "CrossingSphere": "planner.world.moving",
+    "DEFAULT_MODE": "planner.planning.settings",
+    "EchoSensorModel": "planner.sensing.echo",
+    "EchoSimulator": "planner.world.echoes",
+    "FreezeReason": "planner.planning.status",
+    "IKError": "planner.ik.result",
+    "IKReason": "planner.ik.result",
+    "IKResult": "planner.ik.result",
+    "InvalidSetting": "planner.core.errors",
+    "InvalidType": "planner.core.errors",
+    "KnownGeometry": "planner.model.known",
+    "MissingFile": "planner.core.errors",
+    "Mode": "planner.planning.settings",
+    "Obstacle": "planner.model.obstacles",
+    "ParametricPath": "planner.model.paths",
+    "PathPlanner": "planner.planning.path_planner",
+    "PlannedPath": "planner.planning.path_planner",
+    "PlannerError": "planner.core.errors",
+    "PlannerSettings": "planner.planning.settings",
+    "PolynomialIK": "planner.ik.polynomial",
+    "Present": "planner.world.moving",
+    "ReferenceIK": "planner.ik.reference",
+    "Scenario": "planner.world.scenario",
+    "SemicirclePath": "planner.model.paths",
+    "SlidingBox": "planner.world.moving",
+    "SolverCache": "planner.planning.solvers",
+    "SolverError": "planner.core.errors",
+    "Sphere": "planner.model.obstacles",
+    "SwingingColumn": "planner.world.moving",
+    "TaskPath": "planner.model.paths",
+    "TimedEchoSimulator": "planner.world.echoes",
+    "TrilaterationError": "planner.sensing.trilateration",
+    "TrilaterationReason": "planner.sensing.trilateration",
+    "UnknownName": "planner.core.errors",
+    "Wall": "planner.model.obstacles",
+    "WaypointStatus": "planner.planning.status",
+    "World": "planner.world.truth",
+    "__version__": "planner.core.version",
+    "make_scenario": "planner.world.scenario",
+    "paper_column": "planner.world.scenario",
+    "plan": "planner.runs.offline",
+    "score": "planner.evaluation.scoring",
+    "score_closed_loop": "planner.evaluation.scoring",
+    "simulate": "planner.runs.closed_loop",
+    "smooth": "planner.smoothing",
+    "trilaterate": "planner.sensing.trilateration",
+    "true_clearance": "planner.evaluation.scoring",
+    "two_obstacles": "planner.world.scenario",
+}
 
 __all__ = [
     "DEFAULT_MODE", "Box", "Capsule", "ClosedLoopRun", "Column", "Command", "ControlLimits", "ControlSettings",
@@ -62,3 +95,56 @@ __all__ = [
     "paper_column", "plan", "score", "score_closed_loop", "simulate", "smooth", "trilaterate", "true_clearance",
     "two_obstacles",
 ]
+
+
+def __getattr__(name: str):
+    try:
+        module = _SOURCES[name]
+    except KeyError:
+        raise AttributeError(f"module 'planner' has no attribute {name!r}") from None
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # loaded once
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
+
+if TYPE_CHECKING:  # what static tools see: the same names, imported eagerly
+    from planner.core.errors import (
+        InvalidSetting,
+        InvalidType,
+        MissingFile,
+        PlannerError,
+        SolverError,
+        UnknownName,
+    )
+    from planner.core.version import __version__
+    from planner.evaluation.scoring import score, score_closed_loop, true_clearance
+    from planner.ik.polynomial import PolynomialIK
+    from planner.ik.reference import ReferenceIK
+    from planner.ik.result import IKError, IKReason, IKResult
+    from planner.model.known import KnownGeometry
+    from planner.model.obstacles import Box, Capsule, Column, Obstacle, Sphere, Wall
+    from planner.model.paths import ParametricPath, SemicirclePath, TaskPath
+    from planner.planning.controller import Command, Controller
+    from planner.planning.path_planner import PathPlanner, PlannedPath
+    from planner.planning.settings import (
+        DEFAULT_MODE,
+        ControlLimits,
+        ControlSettings,
+        Mode,
+        PlannerSettings,
+    )
+    from planner.planning.solvers import SolverCache
+    from planner.planning.status import ControlStatus, FreezeReason, WaypointStatus
+    from planner.runs.closed_loop import ClosedLoopRun, simulate
+    from planner.runs.offline import plan
+    from planner.sensing.echo import EchoSensorModel
+    from planner.sensing.trilateration import TrilaterationError, TrilaterationReason, trilaterate
+    from planner.smoothing import smooth
+    from planner.world.echoes import EchoSimulator, TimedEchoSimulator
+    from planner.world.moving import CrossingSphere, Present, SlidingBox, SwingingColumn
+    from planner.world.scenario import Scenario, make_scenario, paper_column, two_obstacles
+    from planner.world.truth import World
