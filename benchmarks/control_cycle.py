@@ -64,8 +64,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from planner.runs.closed_loop import simulate  # noqa: E402
 from planner.planning.controller import Controller  # noqa: E402
 from planner.model.obstacles import Column  # noqa: E402
-from planner.planning.path_planner import Scenario, make_scenario, solver_cache  # noqa: E402
-from planner.world.echoes import TimedEchoSimulator, World  # noqa: E402
+from planner.runs.offline import solver_cache  # noqa: E402
+from planner.world.scenario import Scenario, make_scenario  # noqa: E402
+from planner.world.echoes import TimedEchoSimulator  # noqa: E402
+from planner.world.truth import World  # noqa: E402
 
 #: summary columns (the markdown table's header, in order)
 COLUMNS = ("N", "step median ms", "step p99 ms", "step max ms", "IK-step median ms", "between median ms",

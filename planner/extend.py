@@ -28,7 +28,8 @@ from planner.model.obstacles import MovingObstacle, Obstacle
 from planner.model.paths import ParametricPath, TaskPath
 from planner.viz.plotting import draw_side, draw_top
 from planner.planning.status import FreezeReason, WaypointStatus
-from planner.sensing.echo import SUPPORTED_GEOMETRIES, HasCoalGeometry, SensorModel
+from planner.model.obstacles import SUPPORTED_GEOMETRIES, HasCoalGeometry
+from planner.sensing.echo import SensorModel
 from planner.sensing.trilateration import TrilaterationReason
 from planner.smoothing import SmoothingMethod, options_of, register
 

@@ -22,7 +22,7 @@ pytest.importorskip("pyarrow")
 
 from planner.runs import study  # noqa: E402
 from planner.cli import main  # noqa: E402
-from planner.core.validation import InvalidSetting  # noqa: E402
+from planner.core.errors import InvalidSetting  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable

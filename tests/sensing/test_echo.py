@@ -10,7 +10,8 @@ import pinocchio as pin
 import pytest
 
 import robots
-from planner.sensing.echo import EchoSensorModel, SensorTriplet, nearest_in_cone, speed_of_sound
+from planner.sensing.echo import EchoSensorModel, SensorTriplet, nearest_in_cone
+from planner.sensing.sound import speed_of_sound
 from planner.sensing.trilateration import sensor_positions
 
 ALPHA = math.radians(7.5)

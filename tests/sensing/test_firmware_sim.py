@@ -35,7 +35,8 @@ import pytest
 
 from planner.sensing.arduino import SerialReader
 from planner.cli.sense import triplet_reading
-from planner.sensing.echo import EchoSensorModel, speed_of_sound
+from planner.sensing.echo import EchoSensorModel
+from planner.sensing.sound import speed_of_sound
 from planner.sensing.pipeline import SensingPipeline
 from planner.sensing.readings import TripletStatus
 from planner.sensing.trilateration import ranges_to_point, trilaterate

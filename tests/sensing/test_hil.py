@@ -29,7 +29,7 @@ import subprocess
 
 import pytest
 
-from planner.sensing.echo import speed_of_sound
+from planner.sensing.sound import speed_of_sound
 from planner.world.board import BoardEnded, Frame, LiveBoard, LiveBoards, Query
 from planner.sensing.protocol import MICROS_TICK_US, format_line
 

@@ -1,0 +1,75 @@
+"""Wall time of the whole test suite as ``make test`` runs it, with empty caches and the machine's load.
+
+``make test`` (once the virtualenv exists and the firmware is built) is ``python -m pytest`` with the
+options of ``pyproject.toml`` (pytest-xdist on every core). This script builds the firmware
+(``make -C firmware all``, not timed), runs the suite in this checkout with this interpreter and with
+empty planner and matplotlib caches (as on a machine just set up), and prints:
+
+* the wall time of the run and pytest's closing line (passed, failed, skipped);
+* the commit and whether the work tree has uncommitted changes;
+* the load average (1 min) before and after, and the number of cores: a figure measured under load
+  is not the quiet-machine figure, and is said to be so;
+* the 15 slowest tests (pytest's ``--durations``).
+
+The target of the redesign: the whole suite within 240 s on the quiet 2-core machine.
+
+Run: ``python benchmarks/test_time.py [--json OUT] [-- PYTEST_ARGS...]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+TARGET_S = 240.0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures as JSON here")
+    ap.add_argument("pytest_args", nargs="*", help="extra pytest arguments (after --)")
+    args = ap.parse_args(argv)
+
+    tmp = Path(tempfile.mkdtemp(prefix="test-time-"))
+    subprocess.run(["make", "-s", "-C", str(REPO / "firmware"), "all"], check=True, stdout=subprocess.DEVNULL)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True,
+                            text=True).stdout.strip()
+    dirty = bool(subprocess.run(["git", "status", "--porcelain"], cwd=REPO, capture_output=True,
+                                text=True).stdout.strip())
+    env = dict(os.environ, MPLBACKEND="Agg", POLYSHAPE_CACHE_DIR=str(tmp / "cache"),
+               MPLCONFIGDIR=str(tmp / "mpl"))
+    load0 = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "--durations=15",
+                           *args.pytest_args], cwd=REPO, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    load1 = os.getloadavg()[0]
+    lines = proc.stdout.strip().splitlines()
+    closing = next((ln for ln in reversed(lines) if re.search(r"\d+ (passed|failed)", ln)), "(no closing line)")
+    slow_start = next((i for i, ln in enumerate(lines) if "slowest" in ln), None)
+    slowest = lines[slow_start + 1: slow_start + 16] if slow_start is not None else []
+    print(f"commit {commit}{' (with uncommitted changes)' if dirty else ''}")
+    print(f"cores {os.cpu_count()}, load average (1 min) {load0:.2f} before, {load1:.2f} after")
+    print(f"whole suite: {wall:.1f} s  (target {TARGET_S:.0f} s on the quiet 2-core machine: "
+          f"{'PASS' if wall <= TARGET_S else 'FAIL'}{'' if max(load0, load1) < 1.5 else ', measured under load'})")
+    print(closing)
+    if slowest:
+        print("slowest:\n  " + "\n  ".join(slowest))
+    if args.json:
+        args.json.write_text(json.dumps({"wall_s": wall, "target_s": TARGET_S, "load_before": load0,
+                                         "load_after": load1, "cores": os.cpu_count(), "commit": commit, "dirty": dirty, "closing": closing,
+                                         "returncode": proc.returncode, "slowest": slowest}, indent=2))
+    subprocess.run(["rm", "-rf", str(tmp)], check=False)
+    return proc.returncode
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
