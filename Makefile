@@ -36,9 +36,9 @@ browser:
 	fi
 
 ## The whole test suite (builds the firmware first: the simulated board is tested; chromium renders the replay);
-## it reports its 15 slowest tests.
+## it runs on every core (pytest-xdist) and reports its 15 slowest tests.
 test: $(STAMP) firmware browser
-	MPLBACKEND=Agg $(PY) -m pytest --durations=15 $(PYTEST_ARGS)
+	MPLBACKEND=Agg $(PY) -m pytest -n auto --durations=15 $(PYTEST_ARGS)
 
 experiments: $(STAMP)
 	$(PY) -m planner.cli experiment all
