@@ -4,6 +4,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+import robots
+from planner.model.geometry import point_segment_distances, segment_segment_distance
 from planner.planning.status import FreezeReason
 from planner.planning.path_planner import PathPlanner
 from planner.world.scenario import make_scenario
@@ -158,9 +160,6 @@ def test_planner_loop_never_sees_the_scene():
 
 def test_known_geometry_links_at_once_equal_link_by_link():
     """The vectorised base and mapped-obstacle clearances equal the per-link segment-segment distances."""
-    import robots
-    from planner.model.known import KnownGeometry, _point_segment, _segment_segment
-
     k = KnownGeometry(mapped=((np.array([0.3, 0.0, 0.0]), np.array([0.3, 0.0, 1.0]), 0.05),))
     rng = np.random.default_rng(1)
     for n in (2, 5, 17):
@@ -169,9 +168,9 @@ def test_known_geometry_links_at_once_equal_link_by_link():
             P = arm.chain_points(rng.uniform(-1.5, 1.5, arm.nq))
             got = k.chain_clearance(P, arm.link_radius, arm.shoulder_height)
             seg = k.base_segment(arm.shoulder_height)
-            base = min([float(_point_segment(P[1:2], *seg)[0])] +
-                       [_segment_segment(P[j], P[j + 1], *seg) for j in range(1, len(P) - 1)])
+            base = min([float(point_segment_distances(P[1:2], *seg)[0])] +
+                       [segment_segment_distance(P[j], P[j + 1], *seg) for j in range(1, len(P) - 1)])
             cap = k.mapped_capsules()[:, 0]
-            mapped = min(_segment_segment(P[j], P[j + 1], cap[0:3], cap[3:6]) for j in range(len(P) - 1))
+            mapped = min(segment_segment_distance(P[j], P[j + 1], cap[0:3], cap[3:6]) for j in range(len(P) - 1))
             assert got["base"] == pytest.approx(base - k.base_radius - arm.link_radius, abs=1e-12)
             assert got["mapped"] == pytest.approx(mapped - cap[6] - arm.link_radius, abs=1e-12)

@@ -1,9 +1,22 @@
-"""Distances between the arm's links and points, numerically (m).
+"""Distances between the arm's links, segments and points, numerically (m).
+
+One point-to-segment distance serves every numeric user (the sensed model, the critical-point memory, the
+known geometry): for a segment ``[a, b]`` and a point ``c``,
+
+    t* = clip((c - a) . (b - a) / |b - a|^2, 0, 1),    d = |c - a - t* (b - a)|      (m)
+
+(a degenerate segment, ``a = b``, is the point ``a``). The symbolic (CasADi) twin of this formula, for the
+NLPs, is :func:`planner.model.obstacles.segment_point_distance`.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+#: points taken along a segment by the sampled segment-to-segment distance
+SEGMENT_SAMPLES = 17
 
 
 def segment_distances(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -14,3 +27,31 @@ def segment_distances(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray
     t = np.clip(np.einsum("lsj,lj->ls", ac, ab) / den[:, None], 0.0, 1.0)
     d = ac - t[..., None] * ab[:, None, :]
     return np.sqrt(np.einsum("lsj,lsj->ls", d, d))
+
+
+def point_segment_distances(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances (m) from points ``p`` (n, 3) to the one segment ``[a, b]``: shape (n,)."""
+    a = np.asarray(a, float).reshape(1, 3)
+    b = np.asarray(b, float).reshape(1, 3)
+    return segment_distances(a, b, np.atleast_2d(np.asarray(p, float)))[0]
+
+
+def links_segment_distance(chain_points: np.ndarray, a: np.ndarray, b: np.ndarray,
+                           samples: int = SEGMENT_SAMPLES) -> float:
+    """Smallest distance (m) between the links ``P[j] -> P[j+1]`` of a chain ``P`` (N+1, 3) and the segment
+    ``[a, b]``: every link sampled at ``samples`` evenly spaced points (both ends included), each projected on
+    the segment. The sampled value is an upper bound of the exact distance, by at most half a sample spacing
+    of the longest link; inf for a chain of one point."""
+    P = np.asarray(chain_points, float)
+    if len(P) < 2:
+        return math.inf
+    f = np.linspace(0.0, 1.0, samples)[None, :, None]
+    pts = (P[:-1, None, :] + f * (P[1:] - P[:-1])[:, None, :]).reshape(-1, 3)
+    return float(np.min(point_segment_distances(pts, a, b)))
+
+
+def segment_segment_distance(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
+                             samples: int = SEGMENT_SAMPLES) -> float:
+    """Distance (m) between the segments ``[a0, a1]`` and ``[b0, b1]``, the first sampled as in
+    :func:`links_segment_distance` (a chain of one link)."""
+    return links_segment_distance(np.array([a0, a1], float), b0, b1, samples)

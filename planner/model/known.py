@@ -21,35 +21,13 @@ is explained by known geometry (the floor seen by a downward sensor).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from planner.model.geometry import links_segment_distance, point_segment_distances
 from planner.model.obstacles import capsule_parameters, check_extent
 from planner.core.errors import InvalidSetting
-
-
-def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distances (m) from points p (n, 3) to one segment [a, b]."""
-    ab = b - a
-    t = np.clip(((p - a) @ ab) / max(float(ab @ ab), 1e-24), 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
-
-
-def _segment_segment(a0, a1, b0, b1, samples: int = 17) -> float:
-    """Distance (m) between two segments, by sampling the first densely and projecting on the second."""
-    f = np.linspace(0.0, 1.0, samples)[:, None]
-    return float(np.min(_point_segment(a0 + f * (a1 - a0), b0, b1)))
-
-
-def _links_segment(P: np.ndarray, b0, b1, samples: int = 17) -> float:
-    """:func:`_segment_segment` of every link ``P[j] -> P[j+1]`` against one segment at once (m)."""
-    if len(P) < 2:
-        return math.inf
-    f = np.linspace(0.0, 1.0, samples)[None, :, None]
-    pts = (P[:-1, None, :] + f * (P[1:] - P[:-1])[:, None, :]).reshape(-1, 3)
-    return float(np.min(_point_segment(pts, b0, b1)))
 
 
 @dataclass(frozen=True)
@@ -97,12 +75,12 @@ class KnownGeometry:
             out["floor"] = float(np.min(P[1:, 2]) - self.floor_z - link_radius)
         seg = self.base_segment(shoulder_height)
         if seg is not None and len(P) > 1:
-            d = min(float(_point_segment(P[1:2], *seg)[0]), _links_segment(P[1:], *seg))
+            d = min(float(point_segment_distances(P[1:2], *seg)[0]), links_segment_distance(P[1:], *seg))
             out["base"] = d - self.base_radius - link_radius
         caps = self.mapped_capsules()
         for o in range(caps.shape[1]):
             A, B, r = caps[0:3, o], caps[3:6, o], caps[6, o]
-            d = _links_segment(P, A, B)
+            d = links_segment_distance(P, A, B)
             out["mapped"] = min(out["mapped"], d - r - link_radius)
         return out
 
@@ -117,13 +95,6 @@ class KnownGeometry:
             d = np.minimum(d, P[:, 2] - self.floor_z)
         caps = self.mapped_capsules()
         for o in range(caps.shape[1]):
-            d = np.minimum(d, _point_segment(P, caps[0:3, o], caps[3:6, o]) - caps[6, o])
+            d = np.minimum(d, point_segment_distances(P, caps[0:3, o], caps[3:6, o]) - caps[6, o])
         return d
 
-
-def as_known(known: KnownGeometry | None, mapped: Sequence = ()) -> KnownGeometry:
-    """``known`` (default: the floor at z = 0 and the base), with extra mapped obstacles."""
-    k = known or KnownGeometry()
-    if mapped:
-        k = KnownGeometry(k.floor_z, k.base_radius, k.base_top, tuple(k.mapped) + tuple(mapped))
-    return k
