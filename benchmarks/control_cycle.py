@@ -79,7 +79,7 @@ def column_scenario(n: int) -> Scenario:
 
 
 def make_controller(sc: Scenario, cache) -> Controller:
-    return Controller(sc.arm, sc.path, settings=sc.settings, known=sc.known, sensor=sc.sensor, solvers=cache)
+    return Controller.for_scenario(sc, solvers=cache)
 
 
 class RecordingSimulator:
@@ -98,7 +98,7 @@ class RecordingSimulator:
 def record(sc: Scenario, cache, seconds: float, seed: int):
     """Run the closed loop for ``seconds`` and return its per-period inputs, the run and the start configuration."""
     ctl = make_controller(sc, cache)
-    q0 = ctl.planner._start(sc.path.point(sc.path.start)).q
+    q0 = ctl.planner.start(sc.path.point(sc.path.start)).q
     world = World(sc.obstacles)
     sim = RecordingSimulator(TimedEchoSimulator(world, sc.arm, sc.triplets, sc.sensor, np.random.default_rng(seed)))
     run = simulate(ctl, world, sim, q0, duration=seconds, progress=f"record N={sc.arm.nv - 1}", score=False)

@@ -68,7 +68,7 @@ def _setup(n_links: int):
 
 def controller_for(n_links: int) -> Controller:
     sc, cache = _setup(n_links)
-    return Controller(sc.arm, sc.path, settings=sc.settings, known=sc.known, sensor=sc.sensor, solvers=cache)
+    return Controller.for_scenario(sc, solvers=cache)
 
 
 def run_one(task: tuple[str, float, int, int], keep_run: bool = False) -> dict:
@@ -79,7 +79,7 @@ def run_one(task: tuple[str, float, int, int], keep_run: bool = False) -> dict:
     budget = reaction_budget(ctl)
     spec, world = random_moving(seed, kind, speed, n_links)
     sim = TimedEchoSimulator(world, sc.arm, sc.triplets, sc.sensor, np.random.default_rng(seed))
-    q0 = ctl.planner._start(sc.path.point(sc.path.start)).q
+    q0 = ctl.planner.start(sc.path.point(sc.path.start)).q
     t0 = time.perf_counter()
     run = simulate(ctl, world, sim, q0, duration=DURATION_S)
     row = {"kind": kind, "speed": speed, "n_links": n_links, "seed": seed, "meet_deg": round(spec.meet_deg, 2),

@@ -41,11 +41,10 @@ from planner.world.truth import World
 
 def closed_loop(scen: Scenario, seed: int = 0, duration: float = 30.0):
     """The scenario through the reactive controller: ``(run, scores, budget)``."""
-    ctl = Controller(scen.arm, scen.path, settings=scen.settings, known=scen.known, sensor=scen.sensor,
-                     solvers=solver_cache(scen))
+    ctl = Controller.for_scenario(scen, solvers=solver_cache(scen))
     world = World(scen.obstacles)
     sim = TimedEchoSimulator(world, scen.arm, scen.triplets, scen.sensor, np.random.default_rng(seed))
-    q0 = ctl.planner._start(scen.path.point(scen.path.start)).q
+    q0 = ctl.planner.start(scen.path.point(scen.path.start)).q
     run = simulate(ctl, world, sim, q0, duration=duration, progress="closed loop")
     budget = reaction_budget(ctl)
     return run, score_closed_loop(run, scen.arm, ctl.limits, budget=budget), budget

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
 import inspect
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +22,10 @@ from planner.world.moving import Present
 from planner.world.echoes import TimedEchoSimulator
 from planner.world.truth import World
 from tests.closed_loop_checks import assert_limits
+from tests.replay_checks import assert_self_contained, tracks
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+import moving_obstacles  # noqa: E402  (the experiment script, run as a file)
 
 
 @pytest.fixture(scope="module")
@@ -27,14 +34,13 @@ def column():
 
 
 def _controller(sc, **kw):
-    return Controller(sc.arm, sc.path, settings=sc.settings, known=sc.known, sensor=sc.sensor,
-                      solvers=solver_cache(sc), **kw)
+    return Controller.for_scenario(sc, solvers=solver_cache(sc), **kw)
 
 
 def _run(sc, world, duration, seed=0, **kw):
     ctl = _controller(sc, **kw)
     sim = TimedEchoSimulator(world, sc.arm, sc.triplets, sc.sensor, np.random.default_rng(seed))
-    q0 = ctl.planner._start(sc.path.point(sc.path.start)).q
+    q0 = ctl.planner.start(sc.path.point(sc.path.start)).q
     return ctl, simulate(ctl, world, sim, q0, duration=duration)
 
 
@@ -117,12 +123,6 @@ def test_step_refuses_bad_input(column):
 
 
 def test_moving_obstacles_experiment_writes_its_metrics_and_figures(tmp_path):
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-    import moving_obstacles
-
     m = moving_obstacles.run(tmp_path, seeds=1, speeds=(0.05,), links=(4,), workers=1)
     for key in ("n_runs", "in_spec_runs", "collisions_in_spec", "collisions_out_of_spec", "limit_violations",
                 "freezes", "completion_rate", "step_time_ms", "reaction_budget", "by_group"):
@@ -134,11 +134,7 @@ def test_moving_obstacles_experiment_writes_its_metrics_and_figures(tmp_path):
     assert len(rows) == 4
     for f in ("clearance.png", "joints.png"):
         assert (tmp_path / f).stat().st_size > 10_000
-    import importlib.util
-
     if importlib.util.find_spec("meshcat"):  # the replays of one run per kind (viewer extra)
-        from tests.replay_checks import assert_self_contained, tracks
-
         for f in ("replay.html", "replay_pendulum.html", "replay_box.html"):
             html = (tmp_path / f).read_text()
             assert_self_contained(html)

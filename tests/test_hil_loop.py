@@ -46,10 +46,9 @@ def column():
 
 def _controller(sc, azimuth_deg: float, **control):
     """A controller of ``sc`` whose path starts at ``azimuth_deg``, and the start configuration there."""
-    ctl = Controller(sc.arm, sc.path, settings=sc.settings, known=sc.known, sensor=sc.sensor,
-                     solvers=solver_cache(sc), control=ControlSettings(**control) if control else None)
+    ctl = Controller.for_scenario(sc, solvers=solver_cache(sc), control=ControlSettings(**control) if control else None)
     ctl.s = math.radians(azimuth_deg)
-    return ctl, ctl.planner._start(sc.path.point(ctl.s)).q
+    return ctl, ctl.planner.start(sc.path.point(ctl.s)).q
 
 
 def _spy(ctl, fail_at: int | None = None):

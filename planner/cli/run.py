@@ -106,7 +106,7 @@ def _run_port(args, ctl, scen) -> int:
 
     th = threading.Thread(target=pump, daemon=True)
     th.start()
-    q = ctl.planner._start(scen.path.point(scen.path.start)).q
+    q = ctl.planner.start(scen.path.point(scen.path.start)).q
     dt = ctl.control.period
     n_frames, k = 0, 0
     sink = open(args.commands, "w", newline="") if args.commands else sys.stdout
@@ -161,14 +161,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.port is not None and args.scenario is None and args.random is None:
         args.scenario = "paper_column"
     scen, world, label = _scenario(args)
-    ctl = Controller(scen.arm, scen.path, settings=scen.settings, known=scen.known, sensor=scen.sensor,
-                     solvers=solver_cache(scen), control=ControlSettings(period=args.period))
+    ctl = Controller.for_scenario(scen, solvers=solver_cache(scen), control=ControlSettings(period=args.period))
     budget = reaction_budget(ctl)
     print(budget)
     out = results_dir("run", args.out)
     if args.port is not None:
         return _run_port(args, ctl, scen)
-    q0 = ctl.planner._start(scen.path.point(scen.path.start)).q
+    q0 = ctl.planner.start(scen.path.point(scen.path.start)).q
     t0 = time.perf_counter()
     if args.hil:
         from planner.runs.closed_loop import simulate_hil

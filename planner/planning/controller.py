@@ -28,11 +28,15 @@ acceleration to command for the next period, and a status. Inside, in order:
    re-planned with lower velocity limits while any chain point would move
    faster than ``max_point_speed``. The executed motion is Ruckig's trajectory
    sampled every period: it keeps the limits at every sample, by construction.
-4. **Supervisor.** The new trajectory is sampled up to the next IK (``n_check``
-   poses) and accepted only if every pose keeps ``transit_margin`` from the
-   sensed model and the known geometry. Otherwise, or when the IK finds no
-   safe configuration, or a saturated triplet is closer than
-   ``danger_distance``, the arm **freezes**: Ruckig brakes to rest within the
+4. **Supervisor** (the rules of :mod:`planner.planning.rules`, the planner's own).
+   The new trajectory is sampled up to the next IK (at least ``n_check`` poses,
+   and no joint moving more than ``max_step / 4`` between two: a bound from the
+   velocity limits) and accepted only if it is a safe segment: every pose keeps
+   ``transit_margin`` from the sensed model and, apart, the known geometry (or,
+   closer than that already, no less than now). Otherwise, or when the IK finds
+   no safe configuration, or a triplet is in danger (a saturated reading closer
+   than ``danger_distance``, whichever way the triplet looks, until its next
+   reading), the arm **freezes**: Ruckig brakes to rest within the
    limits (``freezing``), then holds (``frozen``). While frozen the IK is
    retried every ``ik_period`` (the reconfiguration search every tenth). When
    there is no safe target and something sensed is inside the margin (or a
@@ -65,17 +69,22 @@ from dataclasses import dataclass
 import numpy as np
 import ruckig
 
+from planner.core.errors import InvalidSetting, UnknownName
 from planner.model.known import KnownGeometry
 from planner.planning.path_planner import PathPlanner
+from planner.planning.rules import DangerWatch, PoseClearance, segment_samples
 from planner.planning.settings import DEFAULT_MODE, ControlLimits, ControlSettings, Mode, PlannerSettings, check_mode
 from planner.planning.solvers import SolverCache
 from planner.planning.status import ControlStatus
 from planner.sensing.echo import EchoSensorModel
+from planner.sensing.model import SensedModel
 from planner.sensing.pipeline import Perception, SensingPipeline
 from planner.sensing.readings import TripletReading
 from planner.sensing.timing import FirmwareTiming
 from robots.arm import Arm
-from planner.core.errors import InvalidSetting, UnknownName
+
+#: while frozen, the controller retries the reconfiguration search every this many IK periods (0.5 s)
+RETRY_EVERY = 10
 
 _HOLDING = (ControlStatus.FREEZING, ControlStatus.FROZEN)
 
@@ -153,8 +162,10 @@ class Controller:
         self.sensor = sensor or EchoSensorModel()
         self.timing = timing or FirmwareTiming()
         self.planner = PathPlanner(arm, path, mode, settings=self.settings, known=self.known, sensor=self.sensor,
-                                   solvers=solvers)
-        self.planner.RETRY_EVERY = 10  # while frozen, the reconfiguration search every tenth IK period (0.5 s)
+                                   solvers=solvers, retry_every=RETRY_EVERY)
+        self.rules = self.planner.rules
+        #: what the controller keeps clear of without triplets: an empty sensed model
+        self._no_model = SensedModel(self.sensor)
         self.pipeline = SensingPipeline.for_arm(arm, self.settings, self.sensor, self.known,
                                                 forget_after=self.control.forget_after) if arm.sensor_frames else None
         self._inflate()
@@ -198,7 +209,7 @@ class Controller:
         self._t_ik = -math.inf
         self._k_prev = 0
         self._active = np.zeros((0, 3))
-        self._danger: dict[str, str] = {}
+        self._danger = DangerWatch(self.rules)
         self._ik_hazard = ""
         self._hold_until = -math.inf
         self._evading_until = -math.inf
@@ -227,6 +238,10 @@ class Controller:
     def model(self):
         """The sensed model (None without triplets)."""
         return None if self.pipeline is None else self.pipeline.model
+
+    def _sensed(self) -> SensedModel:
+        """The sensed model, or (no triplets) an empty one."""
+        return self.model if self.model is not None else self._no_model
 
     @property
     def critical_points(self) -> np.ndarray:
@@ -260,21 +275,11 @@ class Controller:
             if r.frame not in self.arm.sensor_frames:
                 raise UnknownName(f"a reading names {r.frame!r}, not a triplet frame of {self.arm.name}")
             placements[r.frame] = self.arm.frame_placement(self._pose_at(self._fire_time(r)), r.frame)
-        may = "left" if self.direction > 0 else "right"
         per = self.pipeline.sense_arm(self.arm, q, readings, approach_sign=self.direction, t=t,
-                                      placements=placements,
-                                      may_create=lambda f: self.arm.sensor_frames[f].direction == may)
+                                      placements=placements, may_create=self.rules.creator(self.direction))
         self.last_perception = per
         self._active = per.critical_points
-        behind = "right" if self.direction > 0 else "left"
-        for o in per.observations:
-            # a large surface close in front of a triplet that does not look back along the path: freeze
-            close = o.status.value == "saturated" and o.min_range < self.settings.danger_distance and \
-                self.arm.sensor_frames[o.frame].direction != behind
-            if close:
-                self._danger[o.frame] = f"saturated triplet {o.frame} at {o.min_range:.3f} m"
-            else:
-                self._danger.pop(o.frame, None)
+        self._danger.update(per.observations)
 
     def _plan_to(self, st: _State, goal: np.ndarray, v_goal: np.ndarray) -> ruckig.Trajectory | None:
         """Ruckig from the current state to ``goal`` (rad) arriving at ``v_goal`` (rad/s), every chain point
@@ -338,28 +343,15 @@ class Controller:
         inp.control_interface = ruckig.ControlInterface.Position
         return traj
 
-    def _clear(self, traj: ruckig.Trajectory, horizon: float, model=None) -> tuple[float, float]:
+    def _clear(self, traj: ruckig.Trajectory, horizon: float, model: SensedModel) -> PoseClearance:
         """Smallest clearance (m) of the trajectory's poses up to ``horizon`` s to the sensed model and, apart,
-        to the known geometry."""
-        model = model if model is not None else (self.model if self.model is not None else _EMPTY_MODEL)
-        worst_m = worst_k = math.inf
-        for tt in np.linspace(0.0, max(horizon, 1e-9), self.control.n_check):
-            m, k = self._parts(np.asarray(traj.at_time(float(tt))[0]), model)
-            worst_m, worst_k = min(worst_m, m), min(worst_k, k)
-        return worst_m, worst_k
-
-    def _parts(self, q: np.ndarray, model) -> tuple[float, float]:
-        """Clearance (m) of the arm at ``q`` to the sensed model and to the known geometry."""
-        pts = self.arm.chain_points(q)
-        return (model.clearance(pts, self.arm.link_radius),
-                self.known.min_clearance(pts, self.arm.link_radius, self.arm.shoulder_height))
-
-    def _needs(self, q: np.ndarray, model) -> tuple[float, float]:
-        """What a motion from ``q`` must keep (m), to the sensed model and to the known geometry apart:
-        ``transit_margin``, or (closer than that already) no less than now."""
-        tm = self.settings.transit_margin
-        m, k = self._parts(q, model)
-        return min(tm, m - 1e-4), min(tm, k - 1e-4)
+        to the known geometry (:meth:`planner.planning.rules.Rules.segment_clearance`). Sampled evenly in time,
+        at least ``n_check`` poses and no joint moving more than ``max_step / 4`` between two: every joint is
+        slower than the largest velocity limit, so it travels at most ``horizon`` times that."""
+        horizon = max(horizon, 1e-9)
+        n = segment_samples(horizon * float(np.max(self.limits.velocity)), self.max_step, self.control.n_check)
+        poses = (np.asarray(traj.at_time(float(tt))[0]) for tt in np.linspace(0.0, horizon, n))
+        return self.rules.segment_clearance(poses, model)
 
     def _sample(self, t: float) -> _State:
         p, v, a = self._traj.at_time(max(0.0, t - self._traj_t0))
@@ -400,12 +392,12 @@ class Controller:
         if self._danger and evading:
             hazard = ""
         elif self._danger:
-            hazard = next(iter(self._danger.values()))
+            hazard = self._danger.reason
             if due:
                 # a large surface close: no path motion, but the arm still moves away from what it senses
                 # (the surface may be coming at it)
                 self._t_ik = float(t)
-                if self._evade(t, st, self.model if self.model is not None else _EMPTY_MODEL):
+                if self._evade(t, st, self._sensed()):
                     hazard = ""
         elif due:
             self._t_ik = float(t)
@@ -459,11 +451,11 @@ class Controller:
         frozen = self.status in _HOLDING
         # continuity reference: the previous IK target while moving; the held pose while frozen
         q_ref = st.q if (self._goal is None or frozen) else self._goal
-        model = self.model if self.model is not None else _EMPTY_MODEL
+        model = self._sensed()
         crit = self._active if self.mode != "free" else np.zeros((0, 3))
         if self._goal is None and self.status == ControlStatus.MOVING:
             # the first target: a safe start configuration (the move there is checked like any transition)
-            r = self.planner._start(target)
+            r = self.planner.start(target)
             why = "" if r is not None else "no safe start configuration"
         else:
             # (the planner's reconfiguration flag is not needed: every new trajectory is checked below)
@@ -486,12 +478,12 @@ class Controller:
         horizon = max(2 * c.ik_period, traj.duration if (big or frozen or self._goal is None) else 2 * c.ik_period)
         # every pose keeps transit_margin from the sensed model and from the known geometry, or (closer than
         # that already) no less than the arm has now, each apart
-        need_m, need_k = self._needs(st.q, model)
-        clear_m, clear_k = self._clear(traj, horizon, model)
-        if clear_m < need_m:
-            return f"the motion to the IK target comes within {clear_m:.3f} m of the sensed model"
-        if clear_k < need_k:
-            return f"the motion to the IK target comes within {clear_k:.3f} m of the known geometry"
+        need = self.rules.segment_need(st.q, model)
+        clear = self._clear(traj, horizon, model)
+        if clear.sensed < need.sensed:
+            return f"the motion to the IK target comes within {clear.sensed:.3f} m of the sensed model"
+        if clear.known < need.known:
+            return f"the motion to the IK target comes within {clear.known:.3f} m of the known geometry"
         self._traj, self._traj_t0, self._goal = traj, float(t), q_new
         self._k_prev = len(crit)
         self.reason = ""
@@ -500,7 +492,6 @@ class Controller:
                 arm.chain_points(q_new), arm.link_radius) < self.settings.model_range)
             self.status = ControlStatus.AVOIDING if near else ControlStatus.MOVING
         return ""
-
 
     def _evade(self, t: float, st: _State, model) -> bool:
         """No safe IK target and something within the margin: move up the gradient of the binding clearance.
@@ -511,34 +502,38 @@ class Controller:
         and keeps the other one, each at least ``transit_margin`` or no less than now; within the joint limits)
         along a Ruckig trajectory checked the same way, and the path holds. Returns whether it evades.
         """
-        arm = self.arm
-        cm, ck = self._parts(st.q, model)
-        if not (min(cm, ck) < self.settings.margin):
+        arm, rules = self.arm, self.rules
+
+        def part(q: np.ndarray) -> float:
+            c = rules.pose_clearance(q, model)
+            return c.sensed if binding == 0 else c.known
+
+        now = rules.pose_clearance(st.q, model)
+        if not (now.least < self.settings.margin):
             return False
-        binding = 0 if cm <= ck else 1
-        c0 = (cm, ck)[binding]
-        need_m, need_k = self._needs(st.q, model)
+        binding = 0 if now.sensed <= now.known else 1
+        c0 = part(st.q)
+        need = rules.segment_need(st.q, model)
         eps = 1e-3
         g = np.zeros(arm.nq)
         for j in range(arm.nq):
             e = np.zeros(arm.nq)
             e[j] = eps
-            g[j] = (self._parts(st.q + e, model)[binding] - self._parts(st.q - e, model)[binding]) / (2 * eps)
+            g[j] = (part(st.q + e) - part(st.q - e)) / (2 * eps)
         if not np.all(np.isfinite(g)) or np.max(np.abs(g)) < 1e-9:
             return False
         # the clearance is a minimum over many spheres (not smooth): halve the step until it improves
         for frac in (1.0, 0.5, 0.25, 0.125):
             q_ev = np.clip(st.q + frac * self.max_step * g / np.max(np.abs(g)), arm.limits.lower, arm.limits.upper)
-            m, k = self._parts(q_ev, model)
-            if (m, k)[binding] > c0 + 1e-4 and m >= need_m and k >= need_k:
+            c = rules.pose_clearance(q_ev, model)
+            if (c.sensed, c.known)[binding] > c0 + 1e-4 and c.holds(need):
                 break
         else:
             return False
         traj = self._plan_to(st, q_ev, np.zeros(arm.nv))
         if traj is None:
             return False
-        clear_m, clear_k = self._clear(traj, max(traj.duration, 2 * self.control.ik_period), model)
-        if clear_m < need_m or clear_k < need_k:
+        if not self._clear(traj, max(traj.duration, 2 * self.control.ik_period), model).holds(need):
             return False
         self._traj, self._traj_t0 = traj, float(t)
         # the path holds while evading, and for resume_after after the last evasive move
@@ -549,23 +544,4 @@ class Controller:
         return True
 
 
-class _EmptyModel:
-    def clearance(self, chain_points, link_radius):
-        return math.inf
-
-    def nearest(self, chain_points, link_radius, k):
-        from planner.sensing.model import FAR_AWAY
-
-        out = np.zeros((4, k))
-        out[:3, :] = FAR_AWAY[:, None]
-        return out
-
-    def __len__(self):
-        return 0
-
-
-_EMPTY_MODEL = _EmptyModel()
-
-
-__all__ = ["STATUSES", "Command", "ControlLimits", "ControlSettings", "ControlStatus", "Controller", "ReactionBudget",
-           "reaction_budget"]
+__all__ = ["RETRY_EVERY", "Command", "Controller"]

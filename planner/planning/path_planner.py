@@ -76,6 +76,7 @@ from planner.ik.result import IKReason, IKResult, failure
 from planner.ik.tracking import IKSummary
 from planner.model import regions as reg
 from planner.model.known import KnownGeometry
+from planner.planning.rules import DangerWatch, Rules, linear_segment
 from planner.planning.settings import DEFAULT_MODE, Mode, PlannerSettings, check_mode, nominal_dt
 from planner.planning.solvers import SolverCache
 from planner.planning.status import FreezeReason, Reason, WaypointStatus, reason_code
@@ -86,6 +87,13 @@ from planner.sensing.pipeline import SensingPipeline
 from planner.sensing.readings import TripletReading
 from robots.arm import Arm
 from planner.core.errors import InvalidSetting
+
+
+#: while frozen, the reconfiguration search is retried every this many waypoints (default)
+RETRY_EVERY = 5
+
+#: what :meth:`PathPlanner.run` records per waypoint, in :meth:`PathPlanner._record`'s order
+_RECORD = ("results", "q", "status", "reason", "k", "deg", "cps", "own", "sat", "part", "msize", "sclear")
 
 
 @dataclass(frozen=True)
@@ -206,16 +214,23 @@ class PathPlanner:
         known: the known geometry.
         sensor: the sensor model (to interpret echo times).
         solvers: a :class:`SolverCache` to share between runs.
+        retry_every: while frozen, the reconfiguration search is retried every this many waypoints (the
+            controller: IK periods).
     """
 
     def __init__(self, arm: Arm, path, mode: Mode | str = DEFAULT_MODE, *, settings: PlannerSettings | None = None,
                  known: KnownGeometry | None = None, sensor: EchoSensorModel | None = None,
-                 solvers: SolverCache | None = None):
+                 solvers: SolverCache | None = None, retry_every: int = RETRY_EVERY):
         mode = check_mode(mode)
+        if int(retry_every) != retry_every or retry_every < 1:
+            raise InvalidSetting(f"retry_every must be an integer >= 1, got {retry_every!r}")
         self.arm, self.path, self.mode = arm, path, mode
         self.settings = settings or PlannerSettings()
         self.known = known if known is not None else KnownGeometry()
         self.sensor = sensor or EchoSensorModel()
+        self.retry_every = int(retry_every)
+        self.rules = Rules(arm, self.settings, self.known)
+        self._frozen_for = 0
         st = self.settings
         self.solvers = solvers if solvers is not None else SolverCache(
             arm, st.margin + st.nlp_buffer, n_slots=st.n_slots, known=self.known)
@@ -224,31 +239,22 @@ class PathPlanner:
     def _chain(self, q):
         return self.arm.chain_points(q)
 
-    def _known_ok(self, q, need: float) -> float:
-        return self.known.min_clearance(self._chain(q), self.arm.link_radius, self.arm.shoulder_height) >= need
+    def _reconfiguration(self, qa, qb, model: SensedModel, max_step: float) -> tuple[bool, float]:
+        """Is the joint-space segment ``qa -> qb`` a safe segment (:meth:`Rules.safe_segment`, sampled every
+        ``max_step / 4``)? And its smallest clearance (m)."""
+        rules = self.rules
+        c = rules.segment_clearance(linear_segment(qa, qb, max_step), model)
+        return c.holds(rules.segment_need(qa, model)), c.least
 
-    def _safe(self, q, model: SensedModel) -> bool:
-        """Every link keeps the margin from the sensed model and the known geometry."""
-        m = self.settings.margin - 1e-6
-        pts = self._chain(q)
-        return model.clearance(pts, self.arm.link_radius) >= m and \
-            self.known.min_clearance(pts, self.arm.link_radius, self.arm.shoulder_height) >= m - 2e-3
-
-    def _swept(self, qa, qb, model: SensedModel, max_step: float) -> float:
-        """Smallest clearance (m) along the joint-space segment qa -> qb, sampled every ``max_step / 4``."""
-        n = max(2, int(math.ceil(np.max(np.abs(qb - qa)) / (0.25 * max_step))) + 1)
-        worst = math.inf
-        for f in np.linspace(0.0, 1.0, n):
-            pts = self._chain((1 - f) * qa + f * qb)
-            worst = min(worst, model.clearance(pts, self.arm.link_radius),
-                        self.known.min_clearance(pts, self.arm.link_radius, self.arm.shoulder_height))
-        return worst
-
-    def _start(self, target) -> IKResult | None:
+    def start(self, target) -> IKResult | None:
+        """A start configuration for the tip target ``target`` (m): the free parabola bulging up, else down,
+        whose pose keeps the known geometry (by ``margin`` in the clearance modes, not crossed in ``free`` and
+        ``paper``); None when neither does."""
         free = self.solvers.get("free", 0)
+        need = 0.0 if self.mode in ("free", "paper") else self.settings.margin
         for bulge in (1.0, -1.0):
             r = free.solve(target, (), q_init=initial_guess(self.arm, target, bulge=bulge))
-            if r.success and self._known_ok(r.q, 0.0 if self.mode in ("free", "paper") else self.settings.margin):
+            if r.success and self.rules.known_clearance(r.q) >= need:
                 return r
         return None
 
@@ -279,7 +285,7 @@ class PathPlanner:
                                      q_bounds=box)
                     if not r.success:
                         break
-                    if self._safe(r.q, model):
+                    if self.rules.safe_pose(r.q, model):
                         yield r
                         break
                     spheres = model.nearest(self._chain(r.q), self.arm.link_radius, st.n_slots)
@@ -299,16 +305,14 @@ class PathPlanner:
                                  f"steps, more than max_sweep = {st.max_sweep:.3f} m that the sensors cover: use at "
                                  f"least {need} waypoints")
         sign = 1.0 if az[-1] >= az[0] else -1.0
-        may_create_dir = "left" if sign > 0 else "right"
         max_step = float(np.min(arm.limits.velocity)) * nominal_dt(self.path, n_waypoints, st.seconds_per_degree)
         pipeline = SensingPipeline.for_arm(arm, st, self.sensor, self.known)
         model = pipeline.model
+        may_create = self.rules.creator(sign)
+        danger = DangerWatch(self.rules)
+        self._frozen_for = 0
 
-        def may_create(frame: str) -> bool:
-            return arm.sensor_frames[frame].direction == may_create_dir
-
-        rec = {k: [] for k in ("results", "q", "status", "reason", "k", "deg", "cps", "own", "sat", "part",
-                               "msize", "sclear")}
+        rec = {k: [] for k in _RECORD}
         jumps: list[Jump] = []
         q_prev = None
         k_prev = 0
@@ -318,7 +322,7 @@ class PathPlanner:
         for i in it:
             target = targets[i]
             if q_prev is None:
-                r0 = self._start(target)
+                r0 = self.start(target)
                 if r0 is None:
                     why = Reason(FreezeReason.NO_SAFE_START, "no safe start configuration")
                     self._record(rec, failure(arm, 2, IKReason.UNREACHABLE, why),
@@ -333,7 +337,8 @@ class PathPlanner:
                 per = pipeline.sense_arm(arm, q_prev, sense(q_prev), approach_sign=sign, may_create=may_create)
                 active = list(per.active)
                 n_sat, n_part = per.n_saturated, per.n_partial
-                freeze_reason = Reason(FreezeReason.DANGER, per.danger) if per.danger else ""
+                why = danger.update(per.observations)
+                freeze_reason = Reason(FreezeReason.DANGER, why) if why else ""
             k = len(active)
             crit = np.array([a.critical_world for a in active]).reshape(k, 3)
             r = None
@@ -396,14 +401,10 @@ class PathPlanner:
             r = rn if rn.success else r
         if not r.success:
             freeze_reason = Reason(FreezeReason.IK_FAILED, f"IK failed: {r.message}")
-        elif mode == "paper" and not self._known_ok(r.q, 0.0):
+        elif mode == "paper" and not self.rules.known_clearance(r.q) >= 0.0:
             freeze_reason = Reason(FreezeReason.CROSSES_KNOWN_GEOMETRY,
                                    "the paper curve crosses the known geometry (floor or base)")
         return r, None, freeze_reason
-
-    #: while frozen, the reconfiguration search is retried every this many waypoints
-    RETRY_EVERY = 5
-    _frozen_for = 0
 
     def _step_clearance(self, target, crit, q_prev, k, k_prev, model, max_step):
         """One clearance/relaxed waypoint: ``(result, reconfiguration swept clearance or None, freeze reason)``."""
@@ -417,17 +418,17 @@ class PathPlanner:
                 cands.insert(0, initial_guess(arm, target))  # leaving a region: try the nominal branch first
             for q0 in cands:
                 r = free.solve(target, (), q_init=q0)
-                if r.success and self._safe(r.q, model):
+                if r.success and self.rules.safe_pose(r.q, model):
                     if np.max(np.abs(r.q - q_prev)) <= max_step:
                         self._frozen_for = 0
                         return r, None, ""
-                    sw = self._swept(q_prev, r.q, model, max_step)
-                    if sw >= st.transit_margin:
+                    clear, sw = self._reconfiguration(q_prev, r.q, model, max_step)
+                    if clear:
                         self._frozen_for = 0
                         return r, sw, ""
-        # while frozen, the search is retried every RETRY_EVERY waypoints only (a failing search is the
+        # while frozen, the search is retried every retry_every waypoints only (a failing search is the
         # expensive part of a step; in between the arm holds)
-        if self._frozen_for and self._frozen_for % self.RETRY_EVERY:
+        if self._frozen_for and self._frozen_for % self.retry_every:
             self._frozen_for += 1
             return None, None, Reason(FreezeReason.WAITING_TO_RETRY, "frozen: waiting to retry the IK")
         r = self._clearance_solve(target, crit, q_prev, model, box)
@@ -441,8 +442,8 @@ class PathPlanner:
         for r in self._clearance_candidates(target, crit, q_prev, model, None,
                                             starts=reconfiguration_starts(arm, target)):
             found += 1
-            sw = self._swept(q_prev, r.q, model, max_step)
-            if sw >= st.transit_margin:
+            clear, sw = self._reconfiguration(q_prev, r.q, model, max_step)
+            if clear:
                 self._frozen_for = 0
                 return r, sw, ""
             best_sw = max(best_sw, sw)
@@ -453,19 +454,10 @@ class PathPlanner:
                                   f"no reconfiguration of the {found} found is clear (best {best_sw:.3f} m)")
 
     @staticmethod
-    def _record(rec, res, q, status, reason, k, deg, crit, own, sat, part, msize, sclear):
-        rec["results"].append(res)
-        rec["q"].append(q)
-        rec["status"].append(status)
-        rec["reason"].append(reason)
-        rec["k"].append(k)
-        rec["deg"].append(deg)
-        rec["cps"].append(crit)
-        rec["own"].append(own)
-        rec["sat"].append(sat)
-        rec["part"].append(part)
-        rec["msize"].append(msize)
-        rec["sclear"].append(sclear)
+    def _record(rec, *values):
+        """Append one waypoint's values to the record, in the order of :data:`_RECORD`."""
+        for key, v in zip(_RECORD, values, strict=True):
+            rec[key].append(v)
 
 
 def reconfiguration_starts(arm: Arm, target: np.ndarray) -> list[np.ndarray]:

@@ -84,7 +84,7 @@ def reaction_budget(controller: Controller, n_samples: int = 61) -> ReactionBudg
     qs, q = [], None
     for si in s:
         target = np.asarray(path.point(si), float)
-        r = free.solve(target, (), q_init=q if q is not None else controller.planner._start(target).q)
+        r = free.solve(target, (), q_init=q if q is not None else controller.planner.start(target).q)
         if r.success:
             q = r.q
             qs.append(q)

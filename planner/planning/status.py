@@ -31,7 +31,7 @@ class FreezeReason(StrEnum):
     IK_FAILED = "ik_failed"
     #: the paper curve crosses the known geometry, floor or base (``paper`` mode)
     CROSSES_KNOWN_GEOMETRY = "crosses_known_geometry"
-    #: frozen, between two retries of the reconfiguration search (:attr:`PathPlanner.RETRY_EVERY`)
+    #: frozen, between two retries of the reconfiguration search (``retry_every`` of :class:`PathPlanner`)
     WAITING_TO_RETRY = "waiting_to_retry"
     #: no IK answer keeps the margin from the sensed model and the known geometry
     NO_SAFE_IK = "no_safe_ik"

@@ -65,6 +65,15 @@ class Perception:
         return np.array([a.critical_world for a in self.active]).reshape(len(self.active), 3)
 
 
+def danger_reason(observation: TripletObservation, distance: float) -> str:
+    """Why ``observation`` is a danger: saturated (a large surface facing the triplet) and nearer than
+    ``distance`` (m); "" otherwise. The one test of the danger flag here and of the planner's and the
+    controller's danger rule (:meth:`planner.planning.rules.Rules.danger`)."""
+    if observation.status is TripletStatus.SATURATED and observation.min_range < distance:
+        return f"saturated triplet {observation.frame} at {observation.min_range:.3f} m"
+    return ""
+
+
 def location_uncertainty(sensor: SensorModel, create_below: float, spacing: float) -> float:
     """``u`` (m): 3-sigma lateral error of a point trilaterated at ``create_below`` with baseline ``2 spacing``,
     plus one tick: ``3 sqrt(2) sigma create_below / (2 d) + tick``."""
@@ -165,8 +174,7 @@ class SensingPipeline:
             active = sorted(active, key=lambda a: a.distance)[: self.max_critical]
             active.sort(key=lambda a: a.obstacle)
         sat = [o for o in obs if o.status is TripletStatus.SATURATED]
-        danger = [o for o in sat if o.min_range < self.danger_distance]
-        why = f"saturated triplet {danger[0].frame} at {danger[0].min_range:.3f} m" if danger else ""
+        why = next((w for w in (danger_reason(o, self.danger_distance) for o in sat) if w), "")
         return Perception(obs, tuple(active), tuple(sorted(after - before)), tuple(sorted(before - after)),
                           len(sat), sum(o.status is TripletStatus.PARTIAL for o in obs), why, upd)
 
