@@ -14,10 +14,10 @@ For a trajectory resampled at ``t_k = t_0 + k grid_dt`` (see
   differencing of the torque), peak per joint;
 * end-effector deviation ``path.deviation(tip(q_k))`` (m): max and RMS;
 * minimum clearance ``min_k scene.min_distance(arm, q_k)`` (m; negative =
-  penetration), see :func:`min_clearance`;
+  penetration), and the floor's when one is given, see :func:`min_clearance`;
 * duration, compute time of the method, and every limit violated
   (position, velocity, acceleration, jerk, effort) by more than a relative
-  ``LIMIT_RTOL``.
+  ``LIMIT_RTOL`` (:func:`planner.evaluation.limits.limit_violations`).
 """
 
 from __future__ import annotations
@@ -28,12 +28,14 @@ from typing import Protocol
 import numpy as np
 import pinocchio as pin
 
+from planner.core.errors import InvalidSetting
+from planner.evaluation.limits import LIMIT_RTOL, limit_violations
 from planner.model.paths import TaskPath
 from planner.model.trajectory import Trajectory, time_grid
-from planner.core.errors import InvalidSetting
+from planner.world.truth import true_clearance
 
-#: relative tolerance of the limit checks
-LIMIT_RTOL = 1e-6
+__all__ = ["LIMIT_RTOL", "Scene", "TrajectoryMetrics", "evaluate", "lever_arms", "limit_violations", "min_clearance",
+           "tip_positions", "torques"]
 
 
 class Scene(Protocol):
@@ -181,8 +183,12 @@ def lever_arms(arm) -> np.ndarray | None:
 
 
 def min_clearance(arm, scene: Scene, t: np.ndarray, q: np.ndarray, qd: np.ndarray,
-                  *, stride: int = 16) -> tuple[float, float, int]:
-    """Exact minimum of ``scene.min_distance(arm, q_k)`` over all grid samples, with few evaluations.
+                  *, stride: int = 16, floor_z: float | None = None) -> tuple[float, float, int]:
+    """Exact minimum of the true clearance ``d_k`` over all grid samples, with few evaluations.
+
+    ``d_k`` is :func:`planner.world.truth.true_clearance` (the scorer's): ``scene.min_distance(arm, q_k)``
+    and, given a floor ``floor_z`` (m), the floor plane's clearance (the chain points are collision points, so
+    the bound below holds for it too).
 
     Coarse pass on every ``stride``-th sample (and the last); then every
     coarse interval ``[t_a, t_b]`` whose guaranteed lower bound
@@ -204,7 +210,7 @@ def min_clearance(arm, scene: Scene, t: np.ndarray, q: np.ndarray, qd: np.ndarra
     def ev(idx: np.ndarray) -> None:
         for i in idx:
             if np.isnan(values[i]):
-                values[i] = float(scene.min_distance(arm, q[i]))
+                values[i] = true_clearance(arm, q[i], scene, floor_z)
 
     if lever is None or k <= 2 * stride:
         ev(np.arange(k))
@@ -225,39 +231,17 @@ def min_clearance(arm, scene: Scene, t: np.ndarray, q: np.ndarray, qd: np.ndarra
     return float(values[i_min]), float(t[i_min]), int(np.sum(~np.isnan(values)))
 
 
-def limit_violations(traj: Trajectory, limits, tau: np.ndarray | None = None, rtol: float = LIMIT_RTOL) -> list[str]:
-    """Messages for every limit exceeded by more than ``rtol`` (relative; absolute for position)."""
-    out: list[str] = []
-    nq = traj.nq
-    lower, upper = np.asarray(limits.lower, float), np.asarray(limits.upper, float)
-    for j in range(nq):
-        lo, hi = traj.q[:, j].min(), traj.q[:, j].max()
-        span = max(1.0, abs(lower[j]), abs(upper[j])) if np.isfinite(lower[j]) and np.isfinite(upper[j]) else 1.0
-        if lo < lower[j] - rtol * span:
-            out.append(f"position joint {j}: {lo:.6g} < {lower[j]:.6g}")
-        if hi > upper[j] + rtol * span:
-            out.append(f"position joint {j}: {hi:.6g} > {upper[j]:.6g}")
-    checks = [("velocity", traj.qd, limits.velocity), ("acceleration", traj.qdd, limits.acceleration),
-              ("jerk", traj.qddd, limits.jerk)]
-    if tau is not None:
-        checks.append(("effort", tau, limits.effort))
-    for name, x, lim in checks:
-        peak = np.max(np.abs(x), axis=0)
-        lim = np.asarray(lim, float)
-        for j in np.flatnonzero(peak > lim * (1 + rtol)):
-            out.append(f"{name} joint {j}: {peak[j]:.6g} > {lim[j]:.6g}")
-    return out
-
-
-def evaluate(traj: Trajectory, arm, path: TaskPath, scene: Scene, *, grid_dt: float = 1e-3) -> TrajectoryMetrics:
-    """All metrics of ``traj`` after resampling it on the ``grid_dt`` grid (see module docstring)."""
+def evaluate(traj: Trajectory, arm, path: TaskPath, scene: Scene, *, grid_dt: float = 1e-3,
+             floor_z: float | None = None) -> TrajectoryMetrics:
+    """All metrics of ``traj`` after resampling it on the ``grid_dt`` grid (see module docstring); the clearance
+    includes the floor plane ``z = floor_z`` (m) when one is given (:func:`min_clearance`)."""
     if traj.nq != arm.model.nq or arm.model.nq != arm.model.nv:
         raise InvalidSetting(f"trajectory has {traj.nq} joints, arm {arm.name} has nq={arm.model.nq}, nv={arm.model.nv}")
     grid = time_grid(float(traj.t[0]), float(traj.t[-1]), grid_dt)
     fine = traj.resample(times=grid)
     tau, rate = torques(arm.model, fine.q, fine.qd, fine.qdd, fine.qddd)
     dev = np.asarray(path.deviation(tip_positions(arm, fine.q)), dtype=float)
-    clear, t_clear, n_eval = min_clearance(arm, scene, fine.t, fine.q, fine.qd)
+    clear, t_clear, n_eval = min_clearance(arm, scene, fine.t, fine.q, fine.qd, floor_z=floor_z)
     return TrajectoryMetrics(
         method=traj.method,
         peak_velocity=np.max(np.abs(fine.qd), axis=0),

@@ -2,16 +2,21 @@
 
 For every waypoint the **true clearance** is the smallest signed distance
 (m, negative when penetrating) between the arm's collision capsules and
+the truth (:func:`planner.world.truth.true_clearance`, the one
+implementation):
 
 * every obstacle of the scene (coal, exact), and
-* the floor plane ``z = floor_z`` of the scenario's known geometry
+* the floor plane ``z = floor_z`` of the *scene* (``Scenario.floor_z``, or a
+  :class:`~planner.world.truth.World`'s own floor), not of the planner's known
+  geometry: a planner told there is no floor is scored against the real one
   (``min_j z_j - r_link`` over the joints and the tip: the links are
   straight capsules).
 
 A waypoint **collides** when its true clearance is below 0; a collision is
 **silent** when the planner called that waypoint ``ok``. The joint-space
-segments of the planner's reconfigurations are scored too, sampled every
-``max_step / 4`` (``colliding_transits``). :func:`score` is the
+segments of the planner's reconfigurations are scored too, sampled as the
+planner checks them (:func:`planner.planning.rules.linear_segment`, every
+``max_step / 4``; ``colliding_transits``). :func:`score` is the
 one scoring function of every evaluation (the random-scene experiment and the
 studies).
 """
@@ -20,22 +25,27 @@ from __future__ import annotations
 
 import numpy as np
 
+from planner.evaluation.limits import period_limits
+from planner.planning.rules import linear_segment
 from planner.world.scenario import Scenario
+from planner.world.truth import World
 
 
-def true_clearance(scenario, q: np.ndarray) -> np.ndarray:
-    """True clearance per configuration row of ``q`` (m); NaN for NaN rows."""
-    scene, arm = scenario.scene, scenario.arm
-    floor = scenario.known.floor_z if scenario.known is not None else None
+def true_clearance(scenario: Scenario, q: np.ndarray, *, world: World | None = None, t: float = 0.0) -> np.ndarray:
+    """True clearance (m) per configuration row of ``q`` (rad) of ``scenario.arm`` against ``world`` at time
+    ``t`` (s), by default the scenario's own truth (:attr:`Scenario.world`: its obstacles and its floor); NaN
+    for NaN rows."""
+    world = world if world is not None else scenario.world
+    q = np.atleast_2d(q)
     out = np.full(len(q), np.nan)
-    for i, qi in enumerate(np.atleast_2d(q)):
-        if not np.all(np.isfinite(qi)):
-            continue
-        d = scene.min_distance(arm, qi)
-        if floor is not None:
-            d = min(d, float(np.min(arm.chain_points(qi)[1:, 2]) - floor - arm.link_radius))
-        out[i] = d
+    for i, qi in enumerate(q):
+        if np.all(np.isfinite(qi)):
+            out[i] = world.clearance(scenario.arm, qi, t)
     return out
+
+
+#: the scorer's true clearance per waypoint (the name the comparison and the reproduction use)
+clearance_along = true_clearance
 
 
 def score(scenario, planned, runtime_s: float = float("nan")) -> dict:
@@ -52,9 +62,7 @@ def score(scenario, planned, runtime_s: float = float("nan")) -> dict:
             while back > 0 and planned.status[back] != "ok":
                 back -= 1
             qa = planned.q[back]
-            n = max(2, int(np.ceil(np.max(np.abs(qb - qa)) / (0.25 * planned.max_step))) + 1)
-            f = np.linspace(0.0, 1.0, n)[:, None]
-            transit.append(float(np.nanmin(true_clearance(scenario, (1 - f) * qa + f * qb))))
+            transit.append(float(np.nanmin(true_clearance(scenario, linear_segment(qa, qb, planned.max_step)))))
     return {
         "n_waypoints": int(len(c)),
         "colliding_waypoints": int(np.sum(collide)),
@@ -81,17 +89,15 @@ def score_closed_loop(run, arm, limits, *, obstacle_speed: float = 0.0, budget=N
       time, and the floor); ``contact_at_rest``: of those, periods with the arm at rest (every joint below
       1e-3 rad/s): an obstacle that came at a stopped arm;
     * limit violations: periods whose executed velocity or acceleration exceeds the limit (relative 1e-6), or
-      whose jerk (finite difference of the executed acceleration over one period) exceeds it (relative 1e-3);
+      whose jerk (finite difference of the executed acceleration over one period) exceeds it (relative 1e-3):
+      :func:`planner.evaluation.limits.period_limits`;
     * tracking error: distance of the tip from the path point of the controller's own path parameter;
     * control-step time: the controller's wall time per step (median, p99, max; ms).
     """
     c = np.asarray(run.true_clearance, float)
     collide = c < 0.0
     rest = np.max(np.abs(run.dq), axis=1) <= 1e-3 if len(run.dq) else np.zeros(0, bool)
-    v_bad = np.any(np.abs(run.dq) > limits.velocity * (1 + 1e-6) + 1e-9, axis=1)
-    a_bad = np.any(np.abs(run.ddq) > limits.acceleration * (1 + 1e-6) + 1e-9, axis=1)
-    j = np.diff(run.ddq, axis=0) / run.dt if len(run.ddq) > 1 else np.zeros((0, arm.nv))
-    j_bad = np.concatenate([[False], np.any(np.abs(j) > limits.jerk * (1 + 1e-3) + 1e-6, axis=1)])
+    lim = period_limits(np.reshape(run.dq, (-1, arm.nv)), np.reshape(run.ddq, (-1, arm.nv)), run.dt, limits)
     tips = np.array([arm.chain_points(q)[-1] for q in run.q])
     err = np.linalg.norm(tips - run.targets, axis=1) if len(tips) else np.zeros(0)
     st = np.asarray(run.step_s, float) * 1e3
@@ -107,10 +113,10 @@ def score_closed_loop(run, arm, limits, *, obstacle_speed: float = 0.0, budget=N
         "min_true_clearance_m": float(np.min(c)) if len(c) else float("nan"),
         "freezes": int(run.freezes),
         "frozen_s": float(np.sum([s in ("freezing", "frozen") for s in run.status]) * run.dt),
-        "limit_violations": int(np.sum(v_bad | a_bad | j_bad)),
-        "max_velocity_ratio": float(np.max(np.abs(run.dq) / limits.velocity)) if len(run.dq) else 0.0,
-        "max_acceleration_ratio": float(np.max(np.abs(run.ddq) / limits.acceleration)) if len(run.ddq) else 0.0,
-        "max_jerk_ratio": float(np.max(np.abs(j) / limits.jerk)) if len(j) else 0.0,
+        "limit_violations": int(np.sum(lim.violated)),
+        "max_velocity_ratio": lim.velocity_ratio,
+        "max_acceleration_ratio": lim.acceleration_ratio,
+        "max_jerk_ratio": lim.jerk_ratio,
         "tracking_error_max_m": float(np.max(err)) if len(err) else float("nan"),
         "tracking_error_median_m": float(np.median(err)) if len(err) else float("nan"),
         "step_ms_median": float(np.median(st)) if len(st) else float("nan"),
@@ -121,12 +127,3 @@ def score_closed_loop(run, arm, limits, *, obstacle_speed: float = 0.0, budget=N
         "in_spec": bool(budget.in_spec(obstacle_speed)) if budget is not None else True,
     }
 
-
-def clearance_along(scenario: Scenario, q: np.ndarray) -> np.ndarray:
-    """The scorer's true clearance per waypoint (m): coal against the scene's obstacles and the floor plane.
-
-    NaN where ``q`` is NaN.
-    """
-    from planner.evaluation.scoring import true_clearance
-
-    return true_clearance(scenario, q)

@@ -25,7 +25,8 @@ def plan(
     progress: bool = False,
     simulator: EchoSimulator | None = None,
 ) -> PlannedPath:
-    """Simulate the scenario: its :class:`EchoSimulator` (the scene) feeds a :class:`PathPlanner` (no scene).
+    """Simulate the scenario: its :class:`EchoSimulator` (the truth, :attr:`Scenario.world`) feeds a
+    :class:`PathPlanner` (no scene).
 
     ``seed`` seeds the sensor noise (None: noise-free, ranges rounded to the tick). Inside
     :func:`planner.runs.reuse.reusing_plans` an identical earlier plan (same scenario content, mode, waypoints
@@ -37,7 +38,7 @@ def plan(
     earlier = reuse.lookup(key)
     if earlier is not None:
         return earlier
-    sim = simulator or EchoSimulator(scenario.scene, scenario.arm, scenario.triplets, scenario.sensor,
+    sim = simulator or EchoSimulator(scenario.world, scenario.arm, scenario.triplets, scenario.sensor,
                                      None if seed is None else np.random.default_rng(seed))
     planner = PathPlanner(scenario.arm, scenario.path, mode, settings=scenario.settings, known=scenario.known,
                           sensor=scenario.sensor, solvers=solvers)

@@ -1,11 +1,12 @@
-"""The world side of a run: the true scene and the echoes it sends back to the arm.
+"""The world side of a run: the truth and the echoes it sends back to the arm.
 
-The planner never sees the scene (docs/design.md section 2b). :class:`EchoSimulator`
-holds it and turns the arm's configuration into the readings its triplets
-would report (:class:`planner.sensing.readings.TripletReading`), with the
-HC-SR04 model of :mod:`planner.sensing.echo` (cone, noise, quantised echo
-time, time-outs). The scorer (:mod:`planner.evaluation.scoring`) uses the same scene
-to measure true clearance afterwards.
+The planner never sees the truth (docs/design.md section 2b). :class:`EchoSimulator`
+holds it (a :class:`planner.world.truth.World`, or its obstacles) and turns the arm's
+configuration into the readings its triplets would report
+(:class:`planner.sensing.readings.TripletReading`), with the HC-SR04 model of
+:mod:`planner.sensing.echo` (cone, noise, quantised echo time, time-outs). The scorer (:mod:`planner.evaluation.scoring`) uses the same truth
+to measure true clearance afterwards. The floor is not echoed: the simulated sensors see the
+obstacles only.
 
 In time (the reactive controller, :mod:`planner.planning.controller`), a :class:`World`
 holds static obstacles and moving ones (:class:`CrossingSphere`,
@@ -77,7 +78,8 @@ class EchoSimulator:
     """Fires an arm's triplets against a scene.
 
     Args:
-        scene: a :class:`planner.model.obstacles.Scene` or a sequence of obstacles.
+        scene: the truth: a :class:`planner.world.truth.World` (its static obstacles: this simulator has no
+            clock), a :class:`planner.model.obstacles.Scene` or a sequence of obstacles.
         arm: the arm carrying the triplet frames.
         frames: names of the triplet frames to fire (default: all of the arm's).
         sensor: the sensor model of every sensor.
@@ -86,6 +88,8 @@ class EchoSimulator:
 
     def __init__(self, scene, arm: Arm, frames: Sequence[str] | None = None, sensor: EchoSensorModel | None = None,
                  rng: np.random.Generator | None = None):
+        if isinstance(scene, World):
+            scene = scene.static
         self.obstacles = list(scene.obstacles if isinstance(scene, Scene) else scene)
         self.arm = arm
         self.sensor = sensor or EchoSensorModel()

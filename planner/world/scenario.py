@@ -1,5 +1,5 @@
 """Scenarios: the arm with its sensor layout, the task path, the settings, the known geometry and
-the true scene (which only the simulator and the scorer read).
+the true scene with its own floor (which only the simulator and the scorer read).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from planner.model.obstacles import Column, Scene, Sphere
 from planner.model.paths import SemicirclePath, TaskPath
 from planner.planning.settings import PlannerSettings
 from planner.sensing.echo import EchoSensorModel
+from planner.world.truth import World, check_floor
 from robots.arm import Arm
 
 
@@ -33,6 +34,8 @@ class Scenario:
         known: :class:`planner.model.known.KnownGeometry` (floor, base, mapped obstacles).
         n_waypoints: waypoints along the path (full run).
         coverage: what the sensor layout covers (:class:`robots.Coverage`), when known.
+        floor_z: the height of the true scene's floor, m (None: no floor); the scorer's floor, whatever
+            ``known`` tells the planner.
     """
 
     name: str
@@ -45,26 +48,25 @@ class Scenario:
     known: KnownGeometry = field(default_factory=KnownGeometry)
     n_waypoints: int = 181
     coverage: object = None
+    floor_z: float | None = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "floor_z", check_floor(self.floor_z))
 
     @property
     def scene(self) -> Scene:
+        """The true scene's obstacles (simulator and scorer only)."""
         return Scene(list(self.obstacles))
+
+    @property
+    def world(self) -> World:
+        """The truth (:class:`planner.world.truth.World`): the scene's obstacles and its own floor, no moving
+        obstacle (simulator and scorer only)."""
+        return World(self.obstacles, (), self.floor_z)
 
     @property
     def margin(self) -> float:
         return self.settings.margin
-
-    @property
-    def nlp_buffer(self) -> float:
-        return self.settings.nlp_buffer
-
-    @property
-    def create_below(self) -> float:
-        return self.settings.create_below
-
-    @property
-    def release_above(self) -> float:
-        return self.settings.release_above
 
 
 def make_scenario(
@@ -81,6 +83,7 @@ def make_scenario(
     directions: Sequence[str] = ("left", "right", "up", "down"),
     spacing: float = 0.02,
     n_waypoints: int = 181,
+    floor_z: float | None = 0.0,
 ) -> Scenario:
     """A scenario on any scene: the N-link arm with the default sensor layout (:func:`robots.coverage_layout`).
 
@@ -93,6 +96,7 @@ def make_scenario(
         known: known geometry (default: the floor at z = 0 and the base).
         directions: the layout's viewing directions.
         spacing: the triplets' sensor spacing ``d``, m (:func:`robots.coverage_layout`).
+        floor_z: the true scene's floor, m (None: none); default z = 0, where the default known floor is.
     """
     if reach is None and link_length is None:
         reach = 1.0
@@ -103,7 +107,7 @@ def make_scenario(
     arm = robots.nlink_arm(n_links, lengths, triplets=triplets)
     return Scenario(name=name, arm=arm, path=path or SemicirclePath(0.7, 0.15), obstacles=tuple(obstacles),
                     triplets=tuple(arm.sensor_frames), sensor=sensor, settings=settings or PlannerSettings(),
-                    known=known or KnownGeometry(), n_waypoints=n_waypoints, coverage=cov)
+                    known=known or KnownGeometry(), n_waypoints=n_waypoints, coverage=cov, floor_z=floor_z)
 
 
 def paper_column(n_waypoints: int = 181, **kw) -> Scenario:

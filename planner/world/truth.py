@@ -1,21 +1,63 @@
-"""The truth of a closed-loop run: the obstacles, the moving obstacles and the world's own floor.
+"""The truth of a run: the obstacles, the moving obstacles and the world's own floor.
+
+The truth is read by the simulators (:mod:`planner.world.echoes`) and the scorer
+(:mod:`planner.evaluation.scoring`), never by the planner or the controller (docs/design.md section 2b).
+Its floor is the scene's, not what the planner is told (:class:`planner.model.known.KnownGeometry`): a
+planner told there is no floor is still scored against the real one.
+
+**True clearance** (:func:`true_clearance`, the one implementation): the smallest signed distance (m,
+negative when penetrating) between the arm's collision capsules and
+
+* every obstacle, exactly (coal, :meth:`planner.model.obstacles.Scene.min_distance`), and
+* the floor plane ``z = floor_z``: ``min_j z_j - r_link`` over the joints and the tip (the links are
+  straight capsules of radius ``r_link`` between them, so their lowest point is at a joint).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
 
+from planner.core.errors import InvalidSetting, InvalidType
 from planner.model.obstacles import Scene
 from robots.arm import Arm
-from planner.core.errors import InvalidType
+
+
+def floor_clearance(arm: Arm, q: np.ndarray, floor_z: float | None) -> float:
+    """Signed clearance (m) of the arm at ``q`` (rad) to the floor plane ``z = floor_z`` (m): ``min_j z_j -
+    floor_z - r_link`` over the chain points after the base (inf without a floor)."""
+    if floor_z is None:
+        return math.inf
+    return float(np.min(arm.chain_points(q)[1:, 2]) - floor_z - arm.link_radius)
+
+
+def true_clearance(arm: Arm, q: np.ndarray, scene, floor_z: float | None) -> float:
+    """True clearance (m) of the arm at ``q`` (rad): the smaller of ``scene.min_distance(arm, q)`` (any object
+    with that method, e.g. a :class:`planner.model.obstacles.Scene`; None: no obstacle) and
+    :func:`floor_clearance` (module docstring)."""
+    d = math.inf if scene is None else float(scene.min_distance(arm, q))
+    return min(d, floor_clearance(arm, q, floor_z))
+
+
+def check_floor(floor_z: float | None) -> float | None:
+    """``floor_z`` as a float (m), or None (no floor); :class:`InvalidSetting` when not finite."""
+    if floor_z is None:
+        return None
+    if not (isinstance(floor_z, (int, float)) and math.isfinite(floor_z)):
+        raise InvalidSetting(f"the true floor's height must be a finite number of m or None, got {floor_z!r}")
+    return float(floor_z)
 
 
 class World:
-    """The truth of a run in time: static obstacles and moving ones, each with its known trajectory.
+    """The truth of a run in time: static obstacles, moving ones (each with its known trajectory) and the floor.
 
-    Only the simulator (:class:`TimedEchoSimulator`) and the scorer read it; a controller never does.
+    Args:
+        static: obstacles (or a :class:`Scene`) that stay where they are.
+        moving: objects with ``at(t)`` (the obstacle at time ``t`` s, or None when absent) and ``max_speed``
+            (m/s), e.g. :mod:`planner.world.moving`.
+        floor_z: the height of the world's floor plane, m (None: no floor); default z = 0.
     """
 
     def __init__(self, static: Sequence = (), moving: Sequence = (), floor_z: float | None = 0.0):
@@ -24,7 +66,7 @@ class World:
         for m in self.moving:
             if not (hasattr(m, "at") and hasattr(m, "max_speed")):
                 raise InvalidType(f"a moving obstacle needs at(t) and max_speed, got {m!r}")
-        self.floor_z = floor_z
+        self.floor_z = check_floor(floor_z)
         self._static_scene = Scene(self.static)
 
     @property
@@ -34,15 +76,14 @@ class World:
 
     def obstacles_at(self, t: float) -> list:
         """Where every obstacle is at time ``t`` (s); absent ones are left out."""
-        return self.static + [o for o in (m.at(t) for m in self.moving) if o is not None]
+        return self.static + self._moving_at(t)
 
-    def clearance(self, arm: Arm, q: np.ndarray, t: float) -> float:
-        """True clearance (m, negative when penetrating) of the arm at ``q`` at time ``t``: coal against every
-        obstacle where it is at ``t``, and the floor plane."""
-        d = self._static_scene.min_distance(arm, q)
-        now = [o for o in (m.at(t) for m in self.moving) if o is not None]
-        if now:
-            d = min(d, Scene(now).min_distance(arm, q))
-        if self.floor_z is not None:
-            d = min(d, float(np.min(arm.chain_points(q)[1:, 2]) - self.floor_z - arm.link_radius))
-        return float(d)
+    def _moving_at(self, t: float) -> list:
+        return [o for o in (m.at(t) for m in self.moving) if o is not None]
+
+    def clearance(self, arm: Arm, q: np.ndarray, t: float = 0.0) -> float:
+        """:func:`true_clearance` (m) of the arm at ``q`` at time ``t`` (s): every obstacle where it is at ``t``,
+        and the floor."""
+        d = true_clearance(arm, q, self._static_scene, self.floor_z)
+        now = self._moving_at(t)
+        return min(d, Scene(now).min_distance(arm, q)) if now else d
