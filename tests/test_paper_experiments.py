@@ -5,8 +5,13 @@ from pathlib import Path
 
 import pytest
 
+from tests.notebook_checks import run_notebook
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
+
+import paper_semicircle_column  # noqa: E402  (the experiment scripts, run as files)
+import two_obstacles  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -17,15 +22,11 @@ def results(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def paper_quick(results):
-    import paper_semicircle_column
-
     return paper_semicircle_column.run(out_dir=results / "paper_semicircle_column", quick=True)
 
 
 @pytest.fixture(scope="module")
 def two_quick(results):
-    import two_obstacles
-
     return two_obstacles.run(out_dir=results / "two_obstacles", quick=True)
 
 
@@ -67,8 +68,6 @@ def test_two_obstacles_quick_reaches_quartic(two_quick):
 
 @pytest.mark.slow
 def test_notebook_executes(results, paper_quick, two_quick):
-    from tests.notebook_checks import run_notebook
-
     nb, text = run_notebook("paper_reproduction.ipynb", {"PLANNER_RESULTS": str(results)}, timeout=300)
     assert "midpoint construction keeps the arm clear?" in text
     saved = {name: json.loads((results / name / "metrics.json").read_text())

@@ -9,6 +9,7 @@ from planner.world.scenario import paper_column
 from planner.runs.offline import plan, solver_cache
 from planner.evaluation.scoring import true_clearance
 from planner.runs.reproduction import linearised, waypoints_of
+from planner.smoothing.linearise import region_knots
 
 
 @pytest.fixture(scope="module")
@@ -90,8 +91,6 @@ def test_clearance_jumps_are_reconfigurations_and_smoothers_get_them(scen, runs)
 
 
 def test_linearised_profile_continuous_and_through_knots(scen, runs):
-    from planner.smoothing.linearise import region_knots
-
     p = runs[0]["paper"]
     wp, q_lin = linearised(scen, p)
     (_, first, last, knots), = region_knots(wp)

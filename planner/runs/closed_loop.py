@@ -21,9 +21,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from tqdm.auto import tqdm
 
-from planner.planning.controller import Controller
 from planner.core.errors import InvalidSetting, UnknownName
+from planner.planning.controller import Controller
+from planner.sensing.echo import SensorTriplet
+from planner.sensing.readings import TripletReading
+from planner.world.board import LiveBoards, Query
+from planner.world.echoes import bounding_sphere, true_range
 
 
 @dataclass
@@ -113,8 +118,6 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
     """Run ``controller`` against ``simulator`` (a :class:`planner.world.echoes.TimedEchoSimulator` of ``world``) from
     ``q0`` at rest, for at most ``duration`` s (stops at ``done``). The world is read only by the simulator and,
     with ``score``, by the scorer (true clearance at every period)."""
-    from tqdm.auto import tqdm
-
     dt = controller.control.period
     n = int(math.ceil(duration / dt))
     q = np.asarray(q0, float).copy()
@@ -165,13 +168,6 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
     frames), ``reader_bad`` (lines the boards' line classifiers rejected), ``boards``; ``n_readings`` is
     the frames delivered.
     """
-    from tqdm.auto import tqdm
-
-    from planner.sensing.echo import SensorTriplet
-    from planner.world.board import LiveBoards, Query
-    from planner.sensing.readings import TripletReading
-    from planner.world.echoes import bounding_sphere, true_range
-
     arm, sensor = controller.arm, controller.sensor
     names = tuple(frames if frames is not None else arm.sensor_frames)
     if not names:

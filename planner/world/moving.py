@@ -4,27 +4,49 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from planner.model.obstacles import Box, Capsule, Sphere
 
 
+@dataclass(frozen=True, kw_only=True)
+class _Translating:
+    """A body at rest at ``start`` (m) until ``t_start`` (s), then translating at the constant velocity ``v``
+    (m/s) for ``duration`` s (inf: for ever), then at rest again: its centre at time ``t`` is
+
+        c(t) = start + v min(max(0, t - t_start), duration)                                  (m)
+    """
+
+    t_start: float = 0.0
+    name: str = ""
+
+    def _motion(self) -> tuple[np.ndarray, float]:
+        """``(v, duration)``: m/s, s."""
+        raise NotImplementedError
+
+    def centre(self, t: float) -> np.ndarray:
+        """Where the body's centre is at time ``t`` (s), m."""
+        v, duration = self._motion()
+        return np.asarray(self.start, float) + v * min(max(0.0, t - self.t_start), duration)
+
+
 @dataclass(frozen=True)
-class CrossingSphere:
+class CrossingSphere(_Translating):
     """A sphere moving in a straight line: centre ``start + velocity (t - t_start)`` for ``t >= t_start``
     (m, m/s, s); at rest at ``start`` before."""
 
     start: tuple[float, float, float]
     velocity: tuple[float, float, float]
     radius: float
-    t_start: float = 0.0
-    name: str = "crossing sphere"
+    name: str = field(default="crossing sphere", kw_only=True)
+
+    def _motion(self) -> tuple[np.ndarray, float]:
+        return np.asarray(self.velocity, float), math.inf
 
     def at(self, t: float) -> Sphere:
-        c = np.asarray(self.start, float) + np.asarray(self.velocity, float) * max(0.0, t - self.t_start)
-        return Sphere(tuple(c), self.radius, self.name)
+        return Sphere(tuple(self.centre(t)), self.radius, self.name)
 
     @property
     def max_speed(self) -> float:
@@ -65,22 +87,25 @@ class SwingingColumn:
 
 
 @dataclass(frozen=True)
-class SlidingBox:
+class SlidingBox(_Translating):
     """An axis-aligned box sliding from ``start`` towards ``stop`` (centres, m) at ``speed`` (m/s) from
-    ``t_start`` (s), at rest at ``stop`` once it gets there."""
+    ``t_start`` (s), at rest at ``stop`` once it gets there (after ``|stop - start| / speed`` s)."""
 
     start: tuple[float, float, float]
     stop: tuple[float, float, float]
     half_extents: tuple[float, float, float]
     speed: float
-    t_start: float = 0.0
-    name: str = "sliding box"
+    name: str = field(default="sliding box", kw_only=True)
+
+    def _motion(self) -> tuple[np.ndarray, float]:
+        d = np.asarray(self.stop, float) - np.asarray(self.start, float)
+        span = float(np.linalg.norm(d))
+        if span == 0 or self.speed == 0:
+            return np.zeros(3), 0.0
+        return d * (self.speed / span), span / self.speed
 
     def at(self, t: float) -> Box:
-        a, b = np.asarray(self.start, float), np.asarray(self.stop, float)
-        span = float(np.linalg.norm(b - a))
-        f = 1.0 if span == 0 else min(1.0, self.speed * max(0.0, t - self.t_start) / span)
-        return Box(tuple(a + f * (b - a)), self.half_extents, self.name)
+        return Box(tuple(self.centre(t)), self.half_extents, self.name)
 
     @property
     def max_speed(self) -> float:
