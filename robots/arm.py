@@ -64,6 +64,14 @@ TRIPLET_DIRECTIONS: dict[str, tuple[float, float, float]] = {
 }
 
 
+def triplet_name(link: int, offset: float, direction: str) -> str:
+    """The frame name of the triplet on link ``link`` (1-based), ``offset`` m from its proximal joint, looking
+    ``direction``: ``tri_<link>_<offset in mm, rounded>_<direction>``, e.g. ``tri_2_125_up`` (link 2, 0.125 m,
+    looking up). Every layout of the project names its triplets this way (the CLI's ``--frame`` takes them).
+    """
+    return f"tri_{int(link)}_{int(round(float(offset) * 1000.0))}_{direction}"
+
+
 @dataclass(frozen=True)
 class SensorTripletFrame:
     """Where a triplet of echo sensors sits on the arm.
@@ -73,7 +81,8 @@ class SensorTripletFrame:
     the sensors sit at A(0, d, -d), B(0, -d, -d), C(0, d, d) in it).
 
     Attributes:
-        name: Pinocchio frame name.
+        name: Pinocchio frame name (the project's layouts use :func:`triplet_name`; build them with
+            :meth:`on_link`).
         link: 1-based index of the link carrying the triplet.
         offset: distance from the link's proximal joint along the link, m.
         direction: key of :data:`TRIPLET_DIRECTIONS`.
@@ -85,6 +94,11 @@ class SensorTripletFrame:
     offset: float
     direction: str = "up"
     spacing: float = 0.02
+
+    @classmethod
+    def on_link(cls, link: int, offset: float, direction: str = "up", spacing: float = 0.02) -> SensorTripletFrame:
+        """The triplet at ``offset`` m along link ``link`` looking ``direction``, named by :func:`triplet_name`."""
+        return cls(triplet_name(link, offset, direction), link, offset, direction, spacing)
 
 
 @dataclass

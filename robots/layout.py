@@ -18,7 +18,9 @@ obstacle at least ``w_min`` wide is seen by some triplet at every range
 
 for the default ``r_design = 0.10 m`` and ``w_min = 0.02 m`` (a 1 cm radius
 rod): ``pitch = 0.086 m`` with ``d = 0.02 m`` and ``alpha = 7.5 deg``, 12 sites
-on a 1 m chain. :class:`Coverage` states this for the layout built.
+on a 1 m chain. :class:`Coverage` states this for the layout built. The
+triplets are named by :func:`robots.arm.triplet_name` (``tri_2_208_left``:
+link 2, 208 mm from its proximal joint, looking left), like every layout's.
 """
 
 from __future__ import annotations
@@ -80,7 +82,7 @@ def coverage_layout(
         j = int(min(np.searchsorted(starts, s, side="right") - 1, len(lengths) - 1))
         off = float(s - starts[j])
         for d in directions:
-            out.append(SensorTripletFrame(f"tri_{j + 1}_{int(round(off * 1000))}_{d}", j + 1, off, d, spacing))
+            out.append(SensorTripletFrame.on_link(j + 1, off, d, spacing))
     cov = Coverage(pitch=step, sites=sites, directions=tuple(directions), design_range=design_range,
                    min_width=max(0.0, step - 2.0 * (spacing + design_range * math.tan(half_angle))),
                    half_angle=half_angle, spacing=spacing)

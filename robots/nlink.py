@@ -128,11 +128,8 @@ def _rpy(rotation: np.ndarray) -> tuple[float, float, float]:
 
 
 def default_triplets(link_lengths: Sequence[float], spacing: float = 0.02) -> list[SensorTripletFrame]:
-    """One upward-looking triplet at the middle of every link."""
-    return [
-        SensorTripletFrame(name=f"triplet_{j}", link=j, offset=0.5 * float(L), direction="up", spacing=spacing)
-        for j, L in enumerate(link_lengths, start=1)
-    ]
+    """One upward-looking triplet at the middle of every link (``tri_<j>_<L_j / 2 in mm>_up``)."""
+    return [SensorTripletFrame.on_link(j, 0.5 * float(L), "up", spacing) for j, L in enumerate(link_lengths, start=1)]
 
 
 def nlink_urdf(
@@ -150,7 +147,7 @@ def nlink_urdf(
 ) -> str:
     """URDF text of the N-link arm; see the module docstring for the geometry."""
     n = len(link_lengths)
-    out = [f'<?xml version="1.0"?>', f'<robot name="{name}">', '  <link name="world_base"/>']
+    out = ['<?xml version="1.0"?>', f'<robot name="{name}">', '  <link name="world_base"/>']
     # base turret: a light link so the base joint has a child with inertia
     out += [
         '  <joint name="base_yaw" type="revolute">',
@@ -266,8 +263,8 @@ def nlink_arm(
             rad/s, rad/s^2, rad/s^3.
         effort_margin: effort limit of each joint as a multiple of the
             static torque it needs to hold the stretched, horizontal arm.
-        triplets: sensor-triplet frames; default one upward-looking triplet
-            at the middle of every link.
+        triplets: sensor-triplet frames (unique names); default one upward-looking
+            triplet at the middle of every link (:func:`default_triplets`).
         triplet_spacing: the paper's ``d`` for the default triplets, m.
 
     Limits (inclusive; every number must also be finite):
@@ -325,6 +322,9 @@ def nlink_arm(
     efforts = np.concatenate([[max(hold[0], 1.0)], hold]) * effort_margin
     if triplets is None:
         triplets = default_triplets(lengths, triplet_spacing)
+    names = [t.name for t in triplets]
+    if len(set(names)) != len(names):
+        raise InvalidSetting(f"triplet frame names must be unique, got {sorted(n for n in names if names.count(n) > 1)}")
     for t in triplets:
         if not 1 <= t.link <= n:
             raise InvalidSetting(f"triplet {t.name}: link {t.link} outside 1..{n}")

@@ -85,7 +85,7 @@ def _sense_vectors(files: dict[str, Path]) -> st.SearchStrategy:
             _opt("--temperature", _value(NUMBERS)),
             _opt("--resolution", _value(NUMBERS)),
             _opt("--danger", _value(NUMBERS)),
-            _opt("--frame", _value(["triplet_1", "triplet_2", "nosuch", ""])),
+            _opt("--frame", _value(["tri_1_125_up", "tri_2_125_up", "nosuch", ""])),
             _opt("--n-links", _value(SMALL_INTS)),
             _opt("--q", _value(["0,0,0,0,0", "0,0,0", "a,b", "nan,0,0,0,0", "0.1,0.2,0.1,0,0", ""])),
             _opt("--max-lines", _value(SMALL_INTS)),

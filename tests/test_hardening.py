@@ -212,8 +212,8 @@ def test_ik_usage_errors(argv, word, capsys):
         (["--threshold", "-1"], "create_below"),
         (["--threshold", "nan"], "create_below"),
         (["--threshold", "0.3", "--release", "0.2"], "release_above"),
-        (["--frame", "triplet_1", "--q", "0,1,x"], "--q"),
-        (["--frame", "triplet_1", "--q", "0,0"], "--q"),
+        (["--frame", "tri_1_125_up", "--q", "0,1,x"], "--q"),
+        (["--frame", "tri_1_125_up", "--q", "0,0"], "--q"),
         (["--resolution", "-1"], "resolution"),
         (["--resolution", "nan"], "resolution"),
         (["--danger", "-0.1"], "danger_distance"),
@@ -224,7 +224,7 @@ def test_ik_usage_errors(argv, word, capsys):
         (["--temperature", "nan"], "temperature"),
         (["--max-readings", "0"], "max_readings"),
         (["--duration", "-1"], "duration"),
-        (["--n-links", "0", "--frame", "triplet_1"], "n_links"),
+        (["--n-links", "0", "--frame", "tri_1_125_up"], "n_links"),
     ],
 )
 def test_sense_usage_errors(extra, word, good_log, capsys):

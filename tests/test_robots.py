@@ -66,6 +66,18 @@ def test_sensor_triplet_frames_look_along_their_direction():
     np.testing.assert_allclose(M.rotation[:, 0], [0, 1, 0], atol=1e-12)
 
 
+def test_every_layout_names_its_triplets_one_way():
+    """tri_<link>_<offset in mm>_<direction>, for the default layout and the coverage layout alike."""
+    default = robots.nlink_arm(4)
+    assert sorted(default.sensor_frames) == ["tri_1_125_up", "tri_2_125_up", "tri_3_125_up", "tri_4_125_up"]
+    layout, _ = robots.coverage_layout([0.25] * 4)
+    assert "tri_2_208_left" in {t.name for t in layout}
+    for t in [*default.sensor_frames.values(), *layout]:
+        assert t.name == robots.triplet_name(t.link, t.offset, t.direction) == f"tri_{t.link}_{round(t.offset * 1000)}_{t.direction}"
+    with pytest.raises(ValueError, match="unique"):
+        robots.nlink_arm(2, triplets=[robots.SensorTripletFrame.on_link(1, 0.1), robots.SensorTripletFrame.on_link(1, 0.1)])
+
+
 @pytest.mark.parametrize("kwargs, match", [
     (dict(n_links=0), "n_links"),
     (dict(n_links=3, link_lengths=[0.1, 0.2]), "3 entries"),

@@ -241,7 +241,7 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--danger", type=float, default=None,
                    help="freeze only on a saturated reading closer than DANGER m (the planner's danger distance; "
                         "default: every saturated reading)")
-    p.add_argument("--frame", default=None, help="triplet frame of the N-link arm (e.g. triplet_2): report critical points in the world")
+    p.add_argument("--frame", default=None, help="triplet frame of the N-link arm (e.g. tri_2_125_up: link 2, 125 mm along it, looking up): report critical points in the world")
     p.add_argument("--n-links", type=int, default=4, help="links of the N-link arm for --frame (default 4)")
     p.add_argument("--q", default=None, help="arm configuration for --frame, comma-separated rad (default neutral)")
     p.add_argument("--max-lines", type=int, default=None, help="stop after this many raw lines")

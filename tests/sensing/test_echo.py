@@ -174,7 +174,7 @@ def test_speed_and_timing():
 
 def test_triplet_on_an_arm_frame():
     arm = robots.nlink_arm(n_links=4)
-    frame = "triplet_2"
+    frame = "tri_2_125_up"
     q = np.array([0.3, -0.4, 0.2, 0.1, -0.3])
     M = arm.frame_placement(q, frame)
     trip = SensorTriplet.from_arm(arm, frame, EchoSensorModel(noise_std=0.0))

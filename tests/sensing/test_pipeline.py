@@ -117,7 +117,7 @@ def test_an_obstacle_elsewhere_releases_the_old_point():
 @settings(max_examples=60, deadline=None)
 @given(
     q=st.lists(st.floats(-1.5, 1.5), min_size=5, max_size=5),
-    frame=st.sampled_from(["triplet_1", "triplet_2", "triplet_3", "triplet_4"]),
+    frame=st.sampled_from(["tri_1_125_up", "tri_2_125_up", "tri_3_125_up", "tri_4_125_up"]),
     p=st.tuples(st.floats(0.05, 0.5), st.floats(-0.1, 0.1), st.floats(-0.1, 0.1)),
 )
 def test_placement_carries_points_into_the_world(q, frame, p):

@@ -110,9 +110,9 @@ def test_text_lines(recording, capsys):
 def test_frame_places_the_critical_point_in_the_world(recording, capsys):
     q = "0.2,-0.3,0.4,0.1,0.0"
     out, _ = _sense(["--replay", str(recording), "--json", "--resolution", f"{TWO_TICKS:.9f}",
-                     "--frame", "triplet_3", "--q", q], capsys)
+                     "--frame", "tri_3_125_up", "--q", q], capsys)
     recs = [json.loads(ln) for ln in out.splitlines()]
-    M = robots.nlink_arm(n_links=4).frame_placement(np.array([float(x) for x in q.split(",")]), "triplet_3")
+    M = robots.nlink_arm(n_links=4).frame_placement(np.array([float(x) for x in q.split(",")]), "tri_3_125_up")
     r = recs[1]
     assert r["critical_event"] == "created"
     np.testing.assert_allclose(r["critical_world"], M.act(np.array(r["point"]) / 2), atol=1e-12)
