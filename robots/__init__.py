@@ -1,6 +1,6 @@
 """Robot models: the paper's N-link arm and standard arms from example-robot-data."""
 
-from robots.arm import TRIPLET_DIRECTIONS, Arm, JointLimits, SensorTripletFrame, triplet_name
+from robots.arm import TRIPLET_DIRECTIONS, Arm, JointLimits, NotAPlanarChain, SensorTripletFrame, triplet_name
 from robots.catalogue import available, load
 from robots.layout import Coverage, coverage_layout
 from robots.nlink import default_triplets, nlink_arm
@@ -8,6 +8,7 @@ from robots.nlink import default_triplets, nlink_arm
 __all__ = [
     "Arm",
     "JointLimits",
+    "NotAPlanarChain",
     "SensorTripletFrame",
     "TRIPLET_DIRECTIONS",
     "available",

@@ -13,7 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
-from planner.core.errors import InvalidSetting, UnknownName
+from planner.core.errors import InvalidSetting, PlannerError, UnknownName
+
+
+class NotAPlanarChain(PlannerError, AttributeError):
+    """An N-link-chain fact (link lengths, reach, chain points) asked of an arm that is not one."""
 
 
 @dataclass(frozen=True)
@@ -145,18 +149,20 @@ class Arm:
         """True for the generated N-link arm (base yaw + pitch chain)."""
         return self.link_lengths is not None
 
+    def _chain_lengths(self) -> np.ndarray:
+        """The link lengths, m; :class:`NotAPlanarChain` for an arm that is not the N-link chain."""
+        if self.link_lengths is None:
+            raise NotAPlanarChain(f"{self.name} is not an N-link planar chain")
+        return self.link_lengths
+
     @property
     def n_links(self) -> int:
-        if self.link_lengths is None:
-            raise AttributeError(f"{self.name} is not an N-link planar chain")
-        return len(self.link_lengths)
+        return len(self._chain_lengths())
 
     @property
     def reach(self) -> float:
         """Total link length from the shoulder to the tip, m."""
-        if self.link_lengths is None:
-            raise AttributeError(f"{self.name} is not an N-link planar chain")
-        return float(np.sum(self.link_lengths))
+        return float(np.sum(self._chain_lengths()))
 
     def frame_id(self, name: str) -> int:
         ids = self.__dict__.setdefault("_frame_ids", {})  # name -> id, filled on first use
@@ -190,8 +196,7 @@ class Arm:
         Row 0 is the shoulder (first pitch joint), row N the tip. Planar
         N-link arms only.
         """
-        if not self.is_planar_chain:
-            raise AttributeError(f"{self.name} is not an N-link planar chain")
+        self._chain_lengths()
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         pts = [self.data.oMi[j].translation.copy() for j in range(2, self.model.njoints)]
         pts.append(self.data.oMf[self.frame_id(self.tip_frame)].translation.copy())

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import example_robot_data
 import numpy as np
 import pinocchio as pin
 
@@ -42,14 +43,12 @@ def load(name: str) -> Arm:
     """Load an example-robot-data arm as an :class:`Arm`.
 
     Raises:
-        KeyError: unknown name (the message lists the known ones).
+        UnknownName: (a ``KeyError``) unknown name (the message lists the known ones).
     """
     try:
         entry = _ARMS[name]
     except KeyError:
         raise UnknownName(f"unknown arm {name!r}; known: {', '.join(available())}") from None
-    import example_robot_data  # noqa: PLC0415 - heavy import, only when needed
-
     robot = example_robot_data.load(entry.erd_name)
     model = robot.model
     urdf_path = Path(robot.urdf) if isinstance(robot.urdf, str) else None

@@ -14,11 +14,10 @@ from planner.sensing.echo import (
     EchoSensorModel,
     SensorModel,
     SensorTriplet,
-    TripletMeasurement,
     first_echo_range,
     nearest_in_cone,
 )
-from planner.sensing.sound import speed_of_sound
+from planner.sensing.sound import echo_from_range, range_from_echo, speed_of_sound
 from planner.sensing.pipeline import Perception, SensingPipeline
 from planner.sensing.protocol import EchoReading, ParseError, crc8, format_line, parse_line, parse_line_detailed
 from planner.sensing.readings import TripletObservation, TripletReading, TripletStatus, interpret
@@ -42,11 +41,11 @@ __all__ = [
     "SensorTriplet",
     "TrilaterationError",
     "TrilaterationReason",
-    "TripletMeasurement",
     "TripletObservation",
     "TripletReading",
     "TripletStatus",
     "crc8",
+    "echo_from_range",
     "first_echo_range",
     "format_line",
     "interpret",
@@ -55,6 +54,7 @@ __all__ = [
     "nearest_in_cone",
     "parse_line",
     "parse_line_detailed",
+    "range_from_echo",
     "ranges_to_point",
     "sensor_positions",
     "speed_of_sound",

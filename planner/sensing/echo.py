@@ -8,7 +8,8 @@ effectual angle). Its range is
     r* = min { |x - s| : x in K, x in obstacle }          [m]
 
 The echo pulse is ``t = 2 r* / c`` with the speed of sound
-``c = 331.3 + 0.606 T`` (m/s, ``T`` in deg C). The model adds Gaussian noise
+``c = 331.3 + 0.606 T`` (m/s, ``T`` in deg C; the one conversion is
+:mod:`planner.sensing.sound`). The model adds Gaussian noise
 of standard deviation ``noise_std`` (m, converted to time) and quantises
 ``t`` as the Uno measures it: the difference of two ``micros()`` readings,
 each a multiple of 4 us, with the pulse starting at a random phase of the
@@ -58,11 +59,8 @@ from planner.sensing.protocol import ECHO_TIMEOUT_US, MICROS_TICK_US, EchoReadin
 from planner.sensing.trilateration import sensor_positions
 from planner.core.validation import integer, non_negative_real, positive_real, real
 from planner.model.obstacles import SUPPORTED_GEOMETRIES, HasCoalGeometry
-from planner.sensing.sound import check_temperature, speed_of_sound
+from planner.sensing.sound import check_temperature, echo_from_range, range_from_echo, speed_of_sound
 from planner.core.errors import InvalidSetting, InvalidType
-
-
-
 
 Obstacle = HasCoalGeometry | tuple  # (coal geometry, pin.SE3)
 
@@ -462,7 +460,7 @@ class EchoSensorModel:
     @property
     def resolution(self) -> float:
         """Range resolution of one timer tick, m: ``c tick / 2`` (0.69 mm at 20 C)."""
-        return 0.5 * self.speed_of_sound * self.tick_us * 1e-6
+        return range_from_echo(self.tick_us, self.speed_of_sound)
 
     def echo_time_us(self, true_range: float, rng: np.random.Generator | None = None) -> int:
         """Echo time the board reports for a surface at ``true_range`` m, us; 0 means timeout.
@@ -472,9 +470,9 @@ class EchoSensorModel:
         if not math.isfinite(true_range) or true_range > self.max_range:
             return 0
         c = self.speed_of_sound
-        t = 2.0 * true_range / c * 1e6
+        t = echo_from_range(true_range, c)
         if rng is not None:
-            t += rng.normal(0.0, 2.0 * self.noise_std / c * 1e6) if self.noise_std > 0 else 0.0
+            t += rng.normal(0.0, echo_from_range(self.noise_std, c)) if self.noise_std > 0 else 0.0
             phase = rng.uniform(0.0, self.tick_us)
             ticks = math.floor((phase + max(t, 0.0)) / self.tick_us) - math.floor(phase / self.tick_us)
         else:
@@ -485,40 +483,8 @@ class EchoSensorModel:
         return t_us
 
     def range_from_time(self, echo_us: float) -> float:
-        """``r = c t / 2``, m."""
-        return 0.5 * self.speed_of_sound * float(echo_us) * 1e-6
-
-
-@dataclass(frozen=True)
-class TripletMeasurement:
-    """Echo times and ranges of the sensors A, B, C of one triplet.
-
-    Attributes:
-        echo_us: reported echo times, us (0 when timed out).
-        true_ranges: exact nearest-surface-in-cone distances, m (inf when none).
-        sensor: the sensor model that produced them.
-    """
-
-    echo_us: tuple[int, int, int]
-    true_ranges: tuple[float, float, float]
-    sensor: EchoSensorModel = field(default_factory=EchoSensorModel)
-
-    @property
-    def timed_out(self) -> tuple[bool, bool, bool]:
-        return tuple(t == 0 for t in self.echo_us)  # type: ignore[return-value]
-
-    @property
-    def status(self) -> int:
-        return sum(1 << i for i, to in enumerate(self.timed_out) if to)
-
-    @property
-    def ranges(self) -> tuple[float | None, float | None, float | None]:
-        """Measured ranges, m (``None`` for a timed-out sensor)."""
-        return tuple(None if t == 0 else self.sensor.range_from_time(t) for t in self.echo_us)  # type: ignore[return-value]
-
-    def to_reading(self, seq: int = 0, millis: int = 0) -> EchoReading:
-        """The protocol frame a board would send for this measurement."""
-        return EchoReading(seq=seq, millis=millis, echo_us=self.echo_us, status=self.status)
+        """``r = c t / 2``, m (:func:`~planner.sensing.sound.range_from_echo`)."""
+        return range_from_echo(echo_us, self.speed_of_sound)
 
 
 @dataclass(frozen=True)
@@ -559,15 +525,16 @@ class SensorTriplet:
 
     def measure(
         self, placement: pin.SE3, obstacles: Sequence[Any], rng: np.random.Generator | None = None
-    ) -> TripletMeasurement:
-        """Fire A, B, C one after another (no cross-talk: each hears only its own echo)."""
+    ) -> EchoReading:
+        """Fire A, B, C one after another (no cross-talk: each hears only its own echo): the frame a board
+        would send (``seq = millis = 0``; its ranges at the sensor's temperature are
+        ``reading.ranges(sensor.temperature_c)``)."""
         truth = self.true_ranges(placement, obstacles)
-        echo = tuple(self.sensor.echo_time_us(r, rng) for r in truth)
-        return TripletMeasurement(echo_us=echo, true_ranges=truth, sensor=self.sensor)  # type: ignore[arg-type]
+        return EchoReading.of_echo_times(tuple(self.sensor.echo_time_us(r, rng) for r in truth))  # type: ignore[arg-type]
 
     def measure_on_arm(
         self, arm: Any, q: np.ndarray, obstacles: Sequence[Any], rng: np.random.Generator | None = None
-    ) -> TripletMeasurement:
+    ) -> EchoReading:
         if self.frame is None:
             raise InvalidSetting("this SensorTriplet has no frame; build it with SensorTriplet.from_arm")
         return self.measure(arm.frame_placement(q, self.frame), obstacles, rng)

@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from planner.sensing.sound import speed_of_sound
+
+from planner.sensing.sound import range_from_echo, speed_of_sound
 
 HEADER = "ECHO"
 N_SENSORS = 3
@@ -95,10 +96,15 @@ class EchoReading:
         return self.status == 0
 
     def ranges(self, temperature_c: float = 20.0) -> tuple[float | None, float | None, float | None]:
-        """Ranges ``c t / 2`` in m (``None`` for a timed-out sensor); ``c`` from the air temperature."""
-
+        """Ranges ``c t / 2`` in m (``None`` for a timed-out sensor); ``c`` from the air temperature, deg C."""
         c = speed_of_sound(temperature_c)
-        return tuple(None if to else 0.5 * c * t * 1e-6 for t, to in zip(self.echo_us, self.timed_out))  # type: ignore[return-value]
+        return tuple(None if to else range_from_echo(t, c) for t, to in zip(self.echo_us, self.timed_out))  # type: ignore[return-value]
+
+    @classmethod
+    def of_echo_times(cls, echo_us: tuple[int, int, int], seq: int = 0, millis: int = 0) -> EchoReading:
+        """The frame a board sends for the echo times ``echo_us`` (us, 0 = timed out): the status bits from the zeros."""
+        status = sum(1 << i for i, t in enumerate(echo_us) if t == 0)
+        return cls(seq=seq, millis=millis, echo_us=tuple(int(t) for t in echo_us), status=status)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,14 @@
-"""The speed of sound: what turns an echo time into a range (``r = c t / 2``).
+"""The speed of sound and the one conversion between an echo time and a range.
+
+An echo pulse of ``t`` us is the sound's way out and back, so the range is
+
+    r = c t / 2            [m],  t in us (times 1e-6 s/us),  c in m/s,
+
+and conversely ``t = 2 r / c``. The speed of sound in dry air is
+``c = 331.3 + 0.606 T`` m/s (``T`` in deg C). Every echo time the project
+turns into a range (the sensor model, the protocol's readings, the
+simulated board's answers) goes through :func:`range_from_echo` and
+:func:`echo_from_range`.
 """
 
 from __future__ import annotations
@@ -23,3 +33,13 @@ def check_temperature(temperature_c: float) -> float:
 def speed_of_sound(temperature_c: float = 20.0) -> float:
     """Speed of sound in dry air, m/s: ``c = 331.3 + 0.606 T`` (``T`` in deg C, checked by :func:`check_temperature`)."""
     return 331.3 + 0.606 * check_temperature(temperature_c)
+
+
+def range_from_echo(echo_us: float, speed: float) -> float:
+    """Range of an echo of ``echo_us`` us at the speed of sound ``speed`` (m/s): ``r = c t / 2``, m."""
+    return 0.5 * speed * float(echo_us) * 1e-6
+
+
+def echo_from_range(range_m: float, speed: float) -> float:
+    """Echo time of a surface at ``range_m`` m at the speed of sound ``speed`` (m/s): ``t = 2 r / c``, us."""
+    return 2.0 * float(range_m) / speed * 1e6

@@ -10,7 +10,10 @@ import pinocchio as pin
 import pytest
 
 import robots
+from planner.sensing import echo
 from planner.sensing.echo import EchoSensorModel, SensorTriplet, nearest_in_cone, speed_of_sound
+from planner.sensing.protocol import EchoReading
+from planner.sensing.sound import echo_from_range, range_from_echo
 from planner.sensing.trilateration import sensor_positions
 
 ALPHA = math.radians(7.5)
@@ -182,23 +185,31 @@ def test_triplet_on_an_arm_frame():
     np.testing.assert_allclose(trip.positions_world(M), [M.act(p) for p in sensor_positions(trip.spacing)], atol=1e-12)
     # a small ball 0.4 m along the frame's +X: every sensor sees it
     ball = _Obstacle(coal.Sphere(0.01), pin.SE3(np.eye(3), M.act(np.array([0.4, 0.0, 0.0]))))
-    meas = trip.measure_on_arm(arm, q, [ball])
+    meas = trip.measure_on_arm(arm, q, [ball])  # the frame a board would send
     assert meas.status == 0
     truth = [np.linalg.norm(M.act(np.array([0.4, 0, 0])) - s) - 0.01 for s in trip.positions_world(M)]
-    np.testing.assert_allclose(meas.true_ranges, truth, atol=1e-9)
-    assert all(abs(r - t) <= trip.sensor.resolution for r, t in zip(meas.ranges, truth))
-    reading = meas.to_reading(seq=5, millis=100)
-    assert reading.echo_us == meas.echo_us and reading.status == 0
+    np.testing.assert_allclose(trip.true_ranges(M, [ball]), truth, atol=1e-9)
+    assert all(abs(r - t) <= trip.sensor.resolution for r, t in zip(meas.ranges(trip.sensor.temperature_c), truth))
+    reading = EchoReading.of_echo_times(meas.echo_us, seq=5, millis=100)
+    assert reading.echo_us == meas.echo_us and reading.status == 0 and (reading.seq, reading.millis) == (5, 100)
     nothing = trip.measure_on_arm(arm, q, [])
-    assert nothing.status == 7 and nothing.ranges == (None, None, None)
+    assert nothing.status == 7 and nothing.ranges(trip.sensor.temperature_c) == (None, None, None)
+
+
+def test_echo_time_and_range_are_one_conversion():
+    """r = c t / 2 both ways, and the protocol's ranges are the sensor model's."""
+    c = speed_of_sound(25.0)
+    assert range_from_echo(echo_from_range(0.731, c), c) == pytest.approx(0.731, abs=1e-15)
+    assert range_from_echo(1000.0, c) == pytest.approx(0.5 * c * 1e-3)
+    s = EchoSensorModel(temperature_c=25.0)
+    reading = EchoReading.of_echo_times((1744, 0, 2900))
+    assert reading.timed_out == (False, True, False)
+    assert reading.ranges(25.0) == (s.range_from_time(1744), None, s.range_from_time(2900))
+    assert s.resolution == range_from_echo(s.tick_us, c)
 
 
 def test_vectorised_ray_fan_matches_the_scalar_ray_entry():
     """nearest_in_cone's fan is evaluated with NumPy over the rays: same hits, same distances."""
-    import coal
-
-    from planner.sensing import echo
-
     rng = np.random.default_rng(0)
     geoms = [coal.Sphere(0.3), coal.Box(0.2, 0.5, 0.3), coal.Cylinder(0.2, 0.8),
              coal.Halfspace(np.array([0.0, 0.0, 1.0]), 0.1)]
