@@ -25,6 +25,7 @@ import math
 import pathlib
 
 import coal
+import matplotlib.pyplot as plt
 import numpy as np
 import pinocchio as pin
 
@@ -43,24 +44,29 @@ def _target(distance: float) -> tuple[tuple, np.ndarray]:
     return ball, centre - BALL_RADIUS * u
 
 
+def _noisy_point(sensor: EchoSensorModel, truth, spacing: float, sat_tol: float, rng) -> np.ndarray | str:
+    """One noisy firing of a triplet whose sensors' true ranges are ``truth`` (m): the trilaterated point
+    ``P`` (m, triplet frame), or why there is none (``timeout``, ``saturated``, ``rejected``)."""
+    t = [sensor.echo_time_us(r, rng) for r in truth]
+    if 0 in t:
+        return "timeout"
+    r = [sensor.range_from_time(x) for x in t]
+    if is_saturated(*r, sat_tol):
+        return "saturated"
+    try:
+        return trilaterate(*r, spacing)
+    except TrilaterationError:
+        return "rejected"
+
+
 def _trials(triplet: SensorTriplet, truth: tuple[float, float, float], ref: np.ndarray, n: int, rng, sat_tol: float) -> dict:
     errors, lost = [], {"saturated": 0, "timeout": 0, "rejected": 0}
-    s = triplet.sensor
     for _ in range(n):
-        t = [s.echo_time_us(r, rng) for r in truth]
-        if 0 in t:
-            lost["timeout"] += 1
-            continue
-        r = [s.range_from_time(x) for x in t]
-        if is_saturated(*r, sat_tol):
-            lost["saturated"] += 1
-            continue
-        try:
-            p = trilaterate(*r, triplet.spacing)
-        except TrilaterationError:
-            lost["rejected"] += 1
-            continue
-        errors.append(float(np.linalg.norm(p - ref)))
+        p = _noisy_point(triplet.sensor, truth, triplet.spacing, sat_tol, rng)
+        if isinstance(p, str):
+            lost[p] += 1
+        else:
+            errors.append(float(np.linalg.norm(p - ref)))
     e = np.array(errors)
     return {
         "n": n,
@@ -106,16 +112,9 @@ def _wall_sweep(tilts_deg, distances, spacing, n_trials, rng, sigma) -> list[dic
             sat = valid = 0
             miss = []
             for _ in range(n_trials):
-                t = [sensor.echo_time_us(r, rng) for r in truth]
-                if 0 in t:
-                    continue
-                r = [sensor.range_from_time(x) for x in t]
-                if is_saturated(*r, 2 * sensor.resolution):
-                    sat += 1
-                    continue
-                try:
-                    p = trilaterate(*r, spacing)
-                except TrilaterationError:
+                p = _noisy_point(sensor, truth, spacing, 2 * sensor.resolution, rng)
+                if isinstance(p, str):
+                    sat += p == "saturated"
                     continue
                 valid += 1
                 miss.append(abs(float(n @ p) + D))  # distance of P from the wall plane
@@ -140,57 +139,44 @@ def _write_csv(path: pathlib.Path, rows: list[dict]) -> None:
         w.writerows(rows)
 
 
+def _save(fig, ax, path: pathlib.Path, xlabel: str, ylabel: str, title: str, **grid) -> str:
+    """Label, grid and legend ``ax``, write ``fig`` to ``path`` (120 dpi) and close it; the file's name."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3, **grid)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path.name
+
+
 def _figures(out: pathlib.Path, acc: list[dict], wall: list[dict], noises, spacings, distances) -> list[str]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     names = []
     sigma_ref = 0.002 if 0.002 in noises else noises[len(noises) // 2]
     fig, ax = plt.subplots(figsize=(6, 4))
     for d in spacings:
         pts = [(r["distance"], r["rmse"]) for r in acc if r["spacing"] == d and r["noise_std"] == sigma_ref]
         ax.semilogy(*zip(*pts), "o-", label=f"d = {d * 100:.0f} cm")
-    ax.set_xlabel("distance to obstacle (m)")
-    ax.set_ylabel("RMS position error (m)")
-    ax.set_title(f"Trilateration error, noise {sigma_ref * 1e3:.0f} mm + 4 us quantisation")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "error_vs_distance.png", dpi=120)
-    plt.close(fig)
-    names.append("error_vs_distance.png")
+    names.append(_save(fig, ax, out / "error_vs_distance.png", "distance to obstacle (m)", "RMS position error (m)",
+                       f"Trilateration error, noise {sigma_ref * 1e3:.0f} mm + 4 us quantisation", which="both"))
 
     d_ref = 0.02 if 0.02 in spacings else spacings[0]
     fig, ax = plt.subplots(figsize=(6, 4))
     for D in distances[:: max(1, len(distances) // 4)]:
         pts = [(r["noise_std"] * 1e3, r["rmse"]) for r in acc if r["spacing"] == d_ref and r["distance"] == D]
         ax.semilogy(*zip(*pts), "o-", label=f"D = {D:.2f} m")
-    ax.set_xlabel("range noise sigma (mm)")
-    ax.set_ylabel("RMS position error (m)")
-    ax.set_title(f"Trilateration error vs noise, d = {d_ref * 100:.0f} cm")
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "error_vs_noise.png", dpi=120)
-    plt.close(fig)
-    names.append("error_vs_noise.png")
+    names.append(_save(fig, ax, out / "error_vs_noise.png", "range noise sigma (mm)", "RMS position error (m)",
+                       f"Trilateration error vs noise, d = {d_ref * 100:.0f} cm", which="both"))
 
     fig, ax = plt.subplots(figsize=(6, 4))
     for sigma, style in ((0.0, "o-"), (0.002, "s--")):
         for D in sorted({r["distance"] for r in wall}):
             pts = [(r["tilt_deg"], r["saturated_fraction"]) for r in wall if r["distance"] == D and r["noise_std"] == sigma]
             ax.plot(*zip(*pts), style, label=f"wall at {D:.1f} m, noise {sigma * 1e3:.0f} mm")
-    ax.set_xlabel("wall tilt (deg)")
-    ax.set_ylabel("fraction of readings saturated")
-    ax.set_title("Saturation against a wall (freeze case)")
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out / "wall_saturation.png", dpi=120)
-    plt.close(fig)
-    names.append("wall_saturation.png")
+    names.append(_save(fig, ax, out / "wall_saturation.png", "wall tilt (deg)", "fraction of readings saturated",
+                       "Saturation against a wall (freeze case)"))
     return names
 
 

@@ -138,10 +138,12 @@ class Arm:
 
     @property
     def nq(self) -> int:
+        """Configuration coordinates (Pinocchio's ``model.nq``: N + 1 for the N-link arm)."""
         return self.model.nq
 
     @property
     def nv(self) -> int:
+        """Velocity coordinates, one per joint degree of freedom (``model.nv``)."""
         return self.model.nv
 
     @property
@@ -157,6 +159,7 @@ class Arm:
 
     @property
     def n_links(self) -> int:
+        """Links N of the pitch chain."""
         return len(self._chain_lengths())
 
     @property

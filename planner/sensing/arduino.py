@@ -60,6 +60,7 @@ from planner.core.validation import positive_int, positive_real
 from planner.core.errors import InvalidSetting, PlannerError
 
 __all__ = [
+    "BAD_INPUT",
     "LineClassifier",
     "LineRecorder",
     "PortError",
@@ -117,25 +118,29 @@ def check_record_path(path: str | Path) -> Path:
     return p
 
 
+#: The counters of :class:`ReaderStats` that count bad input (module docstring).
+BAD_INPUT = ("garbage", "partial", "resync", "checksum", "out_of_range", "unreadable")
+
+
 @dataclass
 class ReaderStats:
     """Counters of a reader (lines are raw lines as received, fragments included); see the module docstring."""
 
-    lines: int = 0
-    good: int = 0
-    garbage: int = 0
-    partial: int = 0
-    resync: int = 0
-    checksum: int = 0
-    out_of_range: int = 0
-    unreadable: int = 0
-    disconnects: int = 0
-    reconnects: int = 0
+    lines: int = 0  # raw lines received (or read from a recording)
+    good: int = 0  # lines that were a valid frame
+    garbage: int = 0  # not a frame
+    partial: int = 0  # a fragment: before the first newline after (re)connecting, or an unterminated tail
+    resync: int = 0  # bytes before a '$' dropped
+    checksum: int = 0  # a frame whose CRC does not match
+    out_of_range: int = 0  # a frame with impossible values
+    unreadable: int = 0  # a recording line that is not '<time> <escaped bytes>'
+    disconnects: int = 0  # the port failed
+    reconnects: int = 0  # the port was opened again
 
     @property
     def bad(self) -> int:
-        """Raw or recording lines that were (wholly or partly) not a frame."""
-        return self.garbage + self.partial + self.resync + self.checksum + self.out_of_range + self.unreadable
+        """Raw or recording lines that were (wholly or partly) not a frame: the sum of :data:`BAD_INPUT`."""
+        return sum(getattr(self, kind) for kind in BAD_INPUT)
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)

@@ -47,7 +47,9 @@ from planner.core.errors import InvalidSetting, MissingFile, PlannerError, Solve
 __all__ = [
     "FIRMWARE_ELF",
     "HARNESS",
+    "BoardDied",
     "BoardEnded",
+    "BoardTimeout",
     "BoardEvent",
     "Frame",
     "LiveBoard",
@@ -96,6 +98,23 @@ class BoardEvent(NamedTuple):
 
 class BoardEnded(PlannerError, EOFError):
     """The board stopped normally (its ``seconds`` limit) and all its events have been handed out."""
+
+
+class BoardDied(SolverError):
+    """The simulated board's harness died or sent what it never sends (a ``RuntimeError``)."""
+
+
+class BoardTimeout(PlannerError, TimeoutError):
+    """The simulated board sent nothing within the wall-clock timeout (it stays usable)."""
+
+
+def _until_ended(next_event: Callable[[float | None], object], timeout: float | None) -> Iterator:
+    """``next_event(timeout)`` again and again until the board (or every board) has ended."""
+    while True:
+        try:
+            yield next_event(timeout)
+        except BoardEnded:
+            return
 
 
 def _check_paths(elf: str | Path | None, harness: str | Path | None) -> tuple[Path, Path]:
@@ -154,7 +173,7 @@ class LiveBoard:
         self._ctl_eof = False
         self._uart_eof = False
         self._finished = False  # the harness has exited and its output is consumed
-        self._error: RuntimeError | None = None
+        self._error: BoardDied | None = None
         self._closed = False
 
         to_sim_r, to_sim_w = os.pipe()
@@ -213,9 +232,9 @@ class LiveBoard:
             timeout: longest wall-clock wait, s (``None``: no limit).
 
         Raises:
-            RuntimeError: a query handed out is not answered yet, or the
-                harness died (its stderr tail in the message).
-            TimeoutError: nothing came within ``timeout``; the board stays usable.
+            SolverError: (a ``RuntimeError``) a query handed out is not answered yet;
+                :class:`BoardDied` (one too) the harness died (its stderr tail in the message).
+            BoardTimeout: (a ``TimeoutError``) nothing came within ``timeout``; the board stays usable.
             BoardEnded: the board stopped at its ``seconds`` limit and every
                 event has been handed out.
         """
@@ -231,11 +250,7 @@ class LiveBoard:
 
     def events(self, timeout: float | None = DEFAULT_TIMEOUT) -> Iterator[Query | Frame]:
         """:meth:`next_event` until the board ends (a query must be answered before the next ``next``)."""
-        while True:
-            try:
-                yield self.next_event(timeout)
-            except BoardEnded:
-                return
+        return _until_ended(self.next_event, timeout)
 
     def answer(self, distance_m: float | None) -> None:
         """Answer the pending query: the distance the sensor measures, m (``None``: no echo).
@@ -246,7 +261,7 @@ class LiveBoard:
         Raises:
             ValueError: ``distance_m`` is not a finite number >= 0 (the query
                 stays pending: answer it again).
-            RuntimeError: no query is pending, or the harness died.
+            SolverError: (a ``RuntimeError``) no query is pending; :class:`BoardDied` the harness died.
         """
         if self._handed is None:
             raise SolverError("no query is pending")
@@ -300,7 +315,7 @@ class LiveBoard:
     def _pump(self, deadline: float | None, done: Callable[[], bool]) -> None:
         """Read the harness's output until ``done()`` or the harness has finished.
 
-        Raises TimeoutError at ``deadline`` (a ``time.monotonic()`` value).
+        Raises :class:`BoardTimeout` at ``deadline`` (a ``time.monotonic()`` value).
         """
         if self._closed:
             raise SolverError("the board is closed")
@@ -321,7 +336,7 @@ class LiveBoard:
                 left = deadline - time.monotonic()
                 ready = poller.poll(max(0.0, left) * 1e3) if left > 0 else poller.poll(0)
                 if not ready and left <= 0:
-                    raise TimeoutError(f"echo_sim (pid {self._proc.pid}) sent nothing in time")
+                    raise BoardTimeout(f"echo_sim (pid {self._proc.pid}) sent nothing in time")
             for fd, _ in ready:
                 self._read(fd)
 
@@ -381,7 +396,7 @@ class LiveBoard:
                 else:
                     raise InvalidSetting("unknown line")
             except ValueError as exc:
-                raise SolverError(
+                raise BoardDied(
                     f"echo_sim sent a bad control line {bytes(self._ctl_buf[:nl])[:80]!r}: {exc}"
                 ) from None
             del self._ctl_buf[: nl + 1]
@@ -409,12 +424,12 @@ class LiveBoard:
             self._proc.kill()
             self._proc.wait()
 
-    def _died(self, why: str) -> RuntimeError:
+    def _died(self, why: str) -> BoardDied:
         self._stderr.flush()
         size = self._stderr.seek(0, os.SEEK_END)
         self._stderr.seek(max(0, size - STDERR_TAIL))
         tail = self._stderr.read().decode("utf-8", "replace").strip()
-        return RuntimeError(f"echo_sim (pid {self._proc.pid}) {why}; stderr: {tail or '(empty)'}")
+        return BoardDied(f"echo_sim (pid {self._proc.pid}) {why}; stderr: {tail or '(empty)'}")
 
     def _end_error(self) -> Exception:
         if self._error is not None:
@@ -481,9 +496,9 @@ class LiveBoards:
             timeout: longest wall-clock wait, s (``None``: no limit).
 
         Raises:
-            RuntimeError: the query handed out last is not answered yet, or a
-                board died (once its earlier events have been handed out).
-            TimeoutError: a board gave nothing within ``timeout``.
+            SolverError: (a ``RuntimeError``) the query handed out last is not answered yet;
+                :class:`BoardDied` a board died (once its earlier events have been handed out).
+            BoardTimeout: (a ``TimeoutError``) a board gave nothing within ``timeout``.
             BoardEnded: every board ended and all events have been handed out.
         """
         if self._pending is not None:
@@ -509,11 +524,7 @@ class LiveBoards:
 
     def events(self, timeout: float | None = DEFAULT_TIMEOUT) -> Iterator[BoardEvent]:
         """:meth:`next_event` until every board ended (answer each query before the next ``next``)."""
-        while True:
-            try:
-                yield self.next_event(timeout)
-            except BoardEnded:
-                return
+        return _until_ended(self.next_event, timeout)
 
     def answer(self, distance_m: float | None) -> None:
         """Answer the query handed out last (see :meth:`LiveBoard.answer`; distance in m, ``None``: no echo)."""
