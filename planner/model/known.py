@@ -21,7 +21,6 @@ is explained by known geometry (the floor seen by a downward sensor).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,11 +118,3 @@ class KnownGeometry:
         for o in range(caps.shape[1]):
             d = np.minimum(d, _point_segment(P, caps[0:3, o], caps[3:6, o]) - caps[6, o])
         return d
-
-
-def as_known(known: KnownGeometry | None, mapped: Sequence = ()) -> KnownGeometry:
-    """``known`` (default: the floor at z = 0 and the base), with extra mapped obstacles."""
-    k = known or KnownGeometry()
-    if mapped:
-        k = KnownGeometry(k.floor_z, k.base_radius, k.base_top, tuple(k.mapped) + tuple(mapped))
-    return k
