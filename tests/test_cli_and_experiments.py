@@ -5,10 +5,13 @@ import numpy as np
 import pytest
 
 from planner.cli.app import main, run_experiment
+from planner.ik import PolynomialIK
+from planner.runs.results import REPO_ROOT
+from robots import nlink_arm
 
 
 def test_cli_ik_prints_solution(capsys):
-    assert main(["ik", "--links", "6", "--target", "0.8", "0.3", "0.2"]) == 0
+    assert main(["ik", "--n-links", "6", "--target", "0.8", "0.3", "0.2"]) == 0
     out = capsys.readouterr().out
     assert "success: True" in out and "shape residual" in out
 
@@ -19,13 +22,10 @@ def test_cli_ik_unreachable_exits_nonzero(capsys):
 
 
 def test_cli_ik_with_critical_point_and_reference(capsys):
-    from robots import nlink_arm
-    from planner.ik import PolynomialIK
-
     arm = nlink_arm(4)
     r = PolynomialIK(arm).solve([0.7, 0.0, 0.2])
     mid = arm.chain_points(r.q)[2] + [0, 0, 0.005]
-    args = ["ik", "--target", "0.7", "0", "0.2", "--critical", *map(str, mid)]
+    args = ["ik", "--target", "0.7", "0", "0.2", "--critical-point", *map(str, mid)]
     assert main(args + ["--solver", "reference"]) == 0
     assert main(args) == 0
 
@@ -53,10 +53,6 @@ def test_semicircle_free_experiment(tmp_path):
 
 
 def test_benchmark_script_runs_small(tmp_path, capsys):
-    import importlib.util
-
-    from planner.runs.results import REPO_ROOT
-
     spec = importlib.util.spec_from_file_location("ik_latency", REPO_ROOT / "benchmarks" / "ik_latency.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

@@ -2,7 +2,7 @@
 
 Runs in-process (``planner.cli.app.main(argv)``, stdout/stderr captured) so that
 2000 vectors stay fast. Generated values keep every call cheap: small arms
-(``--links`` at most 6 when valid), ports that fail to open at once, small
+(``--n-links`` at most 6 when valid), ports that fail to open at once, small
 recordings, experiment names that are never real experiments (``list``
 aside).
 """
@@ -56,10 +56,10 @@ def _ik_vectors() -> st.SearchStrategy:
     coord = _value(["0.5", "0.6", "0.2", "0", "-0.3", "0.1", "5", "nan", "x"])
     opts = st.lists(
         st.one_of(
-            _opt("--links", _value(SMALL_INTS)),
-            _opt("--length", _value(NUMBERS)),
+            _opt("--n-links", _value(SMALL_INTS)),
+            _opt("--total-length", _value(NUMBERS)),
             _opt("--solver", _value(["ipopt", "newton", "reference", "nosuch"])),
-            st.tuples(st.just("--critical"), coord, coord, coord).map(list),
+            st.tuples(st.just("--critical-point"), coord, coord, coord).map(list),
             st.tuples(st.just("--target"), coord, coord, coord).map(list),
             st.just(["--target", "0.5"]),  # too few values
             st.just(["--bogus"]),
@@ -80,11 +80,11 @@ def _sense_vectors(files: dict[str, Path]) -> st.SearchStrategy:
             _opt("--record", _value(records)),
             _opt("--baud", _value(["115200", "0", "-5", "x", "1e12", "9600"])),
             _opt("--spacing", _value(NUMBERS)),
-            _opt("--threshold", _value(NUMBERS)),
-            _opt("--release", _value(NUMBERS)),
-            _opt("--temperature", _value(NUMBERS)),
-            _opt("--resolution", _value(NUMBERS)),
-            _opt("--danger", _value(NUMBERS)),
+            _opt("--create-below", _value(NUMBERS)),
+            _opt("--release-above", _value(NUMBERS)),
+            _opt("--temperature-c", _value(NUMBERS)),
+            _opt("--saturation-tolerance", _value(NUMBERS)),
+            _opt("--danger-distance", _value(NUMBERS)),
             _opt("--frame", _value(["tri_1_125_up", "tri_2_125_up", "nosuch", ""])),
             _opt("--n-links", _value(SMALL_INTS)),
             _opt("--q", _value(["0,0,0,0,0", "0,0,0", "a,b", "nan,0,0,0,0", "0.1,0.2,0.1,0,0", ""])),

@@ -18,6 +18,12 @@ import robots
 from planner.cli.app import main
 from planner.ik import PolynomialIK
 from planner.ik.result import critical_off_plane, validate_inputs
+from planner.ik.polynomial import initial_guess
+from planner.model.known import KnownGeometry
+from planner.model.obstacles import MAX_EXTENT, Column, Sphere
+from planner.sensing.model import FAR_AWAY
+from planner.sensing.pipeline import SensingPipeline
+from planner.smoothing import trajopt
 from planner.sensing.arduino import (
     LineRecorder,
     PortError,
@@ -194,12 +200,12 @@ def good_log(tmp_path):
 @pytest.mark.parametrize(
     "argv,word",
     [
-        (["ik", "--links", "0", "--target", "0.5", "0", "0.2"], "n_links"),
-        (["ik", "--length", "0", "--target", "0.5", "0", "0.2"], "total_length"),
-        (["ik", "--length", "-1", "--target", "0.5", "0", "0.2"], "total_length"),
-        (["ik", "--length", "nan", "--target", "0.5", "0", "0.2"], "total_length"),
+        (["ik", "--n-links", "0", "--target", "0.5", "0", "0.2"], "n_links"),
+        (["ik", "--total-length", "0", "--target", "0.5", "0", "0.2"], "total_length"),
+        (["ik", "--total-length", "-1", "--target", "0.5", "0", "0.2"], "total_length"),
+        (["ik", "--total-length", "nan", "--target", "0.5", "0", "0.2"], "total_length"),
         (["ik", "--target", "nan", "0", "0.2"], "target"),
-        (["ik", "--links", "500", "--target", "0.5", "0", "0.2"], "n_links"),
+        (["ik", "--n-links", "500", "--target", "0.5", "0", "0.2"], "n_links"),
     ],
 )
 def test_ik_usage_errors(argv, word, capsys):
@@ -209,19 +215,19 @@ def test_ik_usage_errors(argv, word, capsys):
 @pytest.mark.parametrize(
     "extra,word",
     [
-        (["--threshold", "-1"], "create_below"),
-        (["--threshold", "nan"], "create_below"),
-        (["--threshold", "0.3", "--release", "0.2"], "release_above"),
+        (["--create-below", "-1"], "create_below"),
+        (["--create-below", "nan"], "create_below"),
+        (["--create-below", "0.3", "--release-above", "0.2"], "release_above"),
         (["--frame", "tri_1_125_up", "--q", "0,1,x"], "--q"),
         (["--frame", "tri_1_125_up", "--q", "0,0"], "--q"),
-        (["--resolution", "-1"], "resolution"),
-        (["--resolution", "nan"], "resolution"),
-        (["--danger", "-0.1"], "danger_distance"),
-        (["--danger", "inf"], "danger_distance"),
+        (["--saturation-tolerance", "-1"], "saturation_tolerance"),
+        (["--saturation-tolerance", "nan"], "saturation_tolerance"),
+        (["--danger-distance", "-0.1"], "danger_distance"),
+        (["--danger-distance", "inf"], "danger_distance"),
         (["--frame", "nosuch"], "nosuch"),
         (["--spacing", "0"], "spacing"),
-        (["--temperature", "-300"], "absolute zero"),
-        (["--temperature", "nan"], "temperature"),
+        (["--temperature-c", "-300"], "absolute zero"),
+        (["--temperature-c", "nan"], "temperature"),
         (["--max-readings", "0"], "max_readings"),
         (["--duration", "-1"], "duration"),
         (["--n-links", "0", "--frame", "tri_1_125_up"], "n_links"),
@@ -288,7 +294,7 @@ def test_arm_and_ik_arguments_refused():
 def test_same_words_in_library_and_cli(good_log, capsys):
     with pytest.raises(InvalidSetting) as lib:
         speed_of_sound(-300)
-    err = _assert_usage_error(["sense", "--replay", str(good_log), "--temperature", "-300"], capsys)
+    err = _assert_usage_error(["sense", "--replay", str(good_log), "--temperature-c", "-300"], capsys)
     assert str(lib.value) in err
 
 
@@ -336,14 +342,14 @@ def test_arm_lengths_and_triplets_refused_by_the_builder():
 def test_absurd_length_same_words_in_library_and_cli(length, capsys):
     with pytest.raises(InvalidSetting) as lib:
         robots.nlink_arm(4, total_length=float(length))
-    err = _assert_usage_error(["ik", "--length", length, "--target", "0.5", "0.2", "0"], capsys, "total_length")
+    err = _assert_usage_error(["ik", "--total-length", length, "--target", "0.5", "0.2", "0"], capsys, "total_length")
     assert err == f"planner: error: {lib.value}\n"
 
 
 @pytest.mark.parametrize("flags", [[], ["-W", "error"]])
 def test_cli_absurd_length_is_one_line_with_and_without_warnings_as_errors(flags):
     """urdfdom's 'joint xml is not initialized correctly' and the overflow RuntimeWarning never show."""
-    out = subprocess.run([sys.executable, *flags, "-m", "planner.cli", "ik", "--length", "1e308", "--target", "0.5", "0.2", "0"],
+    out = subprocess.run([sys.executable, *flags, "-m", "planner.cli", "ik", "--total-length", "1e308", "--target", "0.5", "0.2", "0"],
                          capture_output=True, text=True, timeout=120, cwd=REPO)
     assert out.returncode == 2, out.stderr
     assert out.stderr == "planner: error: total_length must be <= 100 m (robots.nlink.MAX_REACH), got 1e+308 m\n"
@@ -403,7 +409,7 @@ def test_off_plane_critical_point_is_refused_or_reported():
 
 
 def test_cli_ik_reports_the_projection(capsys):
-    code, out, _ = _run(["ik", "--target", "0.7", "0", "0.2", "--critical", "0.35", "0.1", "0.5"], capsys)
+    code, out, _ = _run(["ik", "--target", "0.7", "0", "0.2", "--critical-point", "0.35", "0.1", "0.5"], capsys)
     assert code in (0, 1) and "off the arm plane" in out and "1.000e-01 m" in out
 
 
@@ -479,7 +485,7 @@ def test_newton_on_coincident_nodes_prints_no_nan(name, arm1m, capfd):
 
 def test_cli_newton_critical_point_on_the_base_axis():
     out = subprocess.run([sys.executable, "-W", "error", "-m", "planner.cli", "ik", "--solver", "newton",
-                          "--target", "0.6", "0.2", "0.35", "--critical", "0", "0", "0.3"],
+                          "--target", "0.6", "0.2", "0.35", "--critical-point", "0", "0", "0.3"],
                          capture_output=True, text=True, timeout=300, cwd=REPO)
     assert out.returncode == 0 and out.stderr == "", out.stderr
     assert "NaN detected" not in out.stdout and "success: True" in out.stdout
@@ -488,11 +494,6 @@ def test_cli_newton_critical_point_on_the_base_axis():
 def test_singular_clearance_inputs_print_no_nan(arm1m, capfd):
     """A sweep over the clearance NLP's non-differentiable points (distance 0 of a link to a point or segment,
     the shoulder, the base axis, the reach boundary): the smooth distance keeps every derivative finite."""
-    from planner.ik.polynomial import initial_guess
-    from planner.model.known import KnownGeometry
-    from planner.model.obstacles import Column
-    from planner.sensing.model import FAR_AWAY
-
     chain = arm1m.chain_points(initial_guess(arm1m, NAN_TARGET))
     edge = np.array([1.0, 0.0, 0.3])  # stretched: |target - shoulder| = reach
     obs = PolynomialIK(arm1m, n_obstacles=1, clearance=0.02)
@@ -524,10 +525,6 @@ def test_singular_clearance_inputs_print_no_nan(arm1m, capfd):
 
 def test_far_or_non_finite_obstacle_data_is_refused(arm1m, capfd):
     """Squares of coordinates beyond ~1e154 m overflowed in the smooth distance: IPOPT got inf and NaN."""
-    from planner.model.known import KnownGeometry
-    from planner.model.obstacles import MAX_EXTENT, Column, Sphere
-    from planner.smoothing import trajopt
-
     obs = PolynomialIK(arm1m, n_obstacles=1, clearance=0.02)
     sph = PolynomialIK(arm1m, n_spheres=1, clearance=0.02)
     capfd.readouterr()
@@ -565,7 +562,7 @@ def test_experiment_name_cannot_be_a_path(tmp_path, capsys):
 def test_version_and_debug(capsys):
     code, out, _ = _run(["--version"], capsys)
     assert code == 0 and out.startswith("planner ")
-    code, _, err = _run(["--debug", "ik", "--links", "0", "--target", "0.5", "0", "0.2"], capsys)
+    code, _, err = _run(["--debug", "ik", "--n-links", "0", "--target", "0.5", "0", "0.2"], capsys)
     assert code == 2 and "Traceback" in err and "n_links" in err
 
 
@@ -574,8 +571,6 @@ def test_version_and_debug(capsys):
                                 {"saturation_tolerance": float("nan")}, {"create_below": float("inf")},
                                 {"danger_distance": float("nan")}])
 def test_sensing_pipeline_refuses_impossible_settings(kw):
-    from planner.sensing.pipeline import SensingPipeline
-
     kw = {"spacings": {"t": 0.02}, **kw}
     with pytest.raises(ValueError):
         SensingPipeline(EchoSensorModel(), **kw)

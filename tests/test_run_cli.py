@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from planner.cli.app import main
+from planner.world.scenes import random_moving
 from tests.closed_loop_checks import require_firmware
 from tests.replay_checks import assert_self_contained, hud, tracks
 
@@ -31,8 +32,6 @@ def test_run_free_scenario_completes_and_writes_metrics(tmp_path, capsys):
 
 @pytest.mark.skipif(not HAVE_MESHCAT, reason="the replay needs the viewer extra (pip install '.[viewer]')")
 def test_run_with_a_moving_obstacle_replays_it_where_it_is(tmp_path):
-    from planner.world.scenes import random_moving
-
     # a pendulum swings from t = 0: 3 s of it (the run does not finish: exit status 1)
     assert main(["run", "--random", "0", "--kind", "pendulum", "--speed", "0.2", "--duration", "3",
                  "--out", str(tmp_path)]) in (0, 1)
@@ -59,7 +58,7 @@ def test_run_with_a_moving_obstacle_replays_it_where_it_is(tmp_path):
     (["run", "--scenario", "free", "--random", "1"], "one of --scenario and --random"),
     (["run", "--random", "1", "--speed", "0"], "--speed must be a positive"),
     (["run", "--scenario", "free", "--duration", "nan"], "--duration must be a positive"),
-    (["run", "--scenario", "free", "--links", "1"], "--links must be in 2..64"),
+    (["run", "--scenario", "free", "--n-links", "1"], "--n-links must be in 2..64"),
     (["run", "--scenario", "free", "--hil", "--port", "/dev/null"], "--hil simulates the board"),
 ])
 def test_run_usage_errors_exit_2(argv, words, capsys):
@@ -69,7 +68,7 @@ def test_run_usage_errors_exit_2(argv, words, capsys):
 
 def test_run_with_the_board_in_the_loop_receives_frames(tmp_path, capsys):
     require_firmware()
-    rc = main(["run", "--scenario", "paper_column", "--hil", "--hil-frames", "2", "--duration", "1.0",
+    rc = main(["run", "--scenario", "paper_semicircle_column", "--hil", "--hil-frames", "2", "--duration", "1.0",
                "--out", str(tmp_path)])
     assert rc == 0
     m = json.loads((tmp_path / "metrics.json").read_text())

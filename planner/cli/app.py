@@ -1,8 +1,10 @@
 """Command-line interface: ``planner ik``, ``experiment``, ``study``, ``view``, ``sense`` and ``run``.
 
-Degrees appear only here (and in plots); the library works in SI units.
+Degrees appear only here (and in plots); the library works in SI units. Options are spelled as the library
+names what they set (``--n-links`` is ``robots.nlink_arm(n_links=...)``); ``--port`` is always a serial
+device (``planner view`` serves on ``--http-port``).
 
-Exit status (the CLI's contract):
+Exit status (the CLI's contract, :mod:`planner.cli.contract`):
 
 * 0: success;
 * 1: the requested computation ran and failed (IK infeasible, no valid frame read);
@@ -18,21 +20,24 @@ import argparse
 import importlib
 import importlib.util
 import sys
-import traceback
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from planner.core.version import __version__
-from planner.runs.results import REPO_ROOT
-
+import robots
+from planner.cli.contract import EXIT_FAILED, EXIT_OK, PROG, CliParser, renamed, run
+from planner.cli.run import add_run_parser
+from planner.cli.sense import add_sense_parser
 from planner.core.errors import InvalidSetting, MissingFile
+from planner.core.version import __version__
+from planner.ik import PolynomialIK, ReferenceIK
+from planner.ik.result import critical_off_plane
+from planner.runs import study
+from planner.runs.results import REPO_ROOT, format_table
+from planner.runs.reuse import reusing_plans
+from planner.viz import replay as viz
 
-#: exit statuses of the contract above
-EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
-PROG = "planner"
-
+__all__ = ["DEMO", "EXPERIMENTS_DIR", "build_parser", "experiment_path", "main", "run", "run_experiment"]
 
 
 def _experiments_package() -> str | None:
@@ -91,12 +96,9 @@ def run_experiment(name: str, quick: bool = False, out_dir: Path | None = None) 
 
 
 def _cmd_ik(args) -> int:
-    import robots
-    from planner.ik import PolynomialIK, ReferenceIK
-
     # every check lives in the library (arm builder, solvers, validate_inputs): a ValueError is exit 2
-    arm = robots.nlink_arm(args.links, total_length=args.length)
-    crit = np.asarray(args.critical, dtype=float).reshape(-1, 3) if args.critical else np.zeros((0, 3))
+    arm = robots.nlink_arm(args.n_links, total_length=args.total_length)
+    crit = np.asarray(args.critical_point, dtype=float).reshape(-1, 3) if args.critical_point else np.zeros((0, 3))
     if args.solver == "reference":
         solver = ReferenceIK(arm)
     else:
@@ -113,8 +115,6 @@ def _cmd_ik(args) -> int:
     print(f"end-effector error: {r.ee_error:.3e} m")
     print(f"shape residual: {r.shape_residual:.3e} m")
     if len(crit):
-        from planner.ik.result import critical_off_plane
-
         print(f"critical-point residual: {r.critical_residual:.3e} m (in the arm plane)")
         off = np.abs(critical_off_plane(args.target, crit))
         print(f"critical points off the arm plane (projected into it): max {np.max(off):.3e} m")
@@ -129,8 +129,6 @@ def _cmd_experiment(args) -> int:
     names = DEMO if args.name == "demo" else (_experiment_names() if args.name == "all" else [args.name])
     for name in names:
         experiment_path(name)  # refuse an unknown name before running anything
-    from planner.runs.reuse import reusing_plans
-
     with reusing_plans():  # experiments that plan the same scenario in the same mode plan it once
         for name in names:
             # --out is the result folder of one experiment, the parent of one folder each for several
@@ -141,8 +139,6 @@ def _cmd_experiment(args) -> int:
 
 def _cmd_study(args) -> int:
     """``planner study run SPEC`` (exit 1 when a task errored or timed out) and ``planner study summary DIR``."""
-    from planner.runs import study
-
     if args.study_command == "run":
         path = Path(args.spec)
         if not path.is_file():
@@ -165,8 +161,6 @@ def _cmd_study(args) -> int:
     if args.markdown:
         print(study.format_markdown(table))
     else:
-        from planner.runs.results import format_table
-
         print(format_table(table.to_dict("records"), floatfmt=".3g"))
     return EXIT_OK
 
@@ -195,8 +189,6 @@ def _add_study_parser(sub) -> None:
 
 
 def _cmd_view(args) -> int:
-    from planner.viz import replay as viz
-
     html = viz.find_replay(args.path, args.file)
     if args.screenshot is not None:
         print(viz.screenshot(html, args.screenshot, t=args.time, width=args.size[0], height=args.size[1]))
@@ -204,14 +196,14 @@ def _cmd_view(args) -> int:
     if args.print_only:
         print(html.resolve().as_uri())
         return 0
-    if not 0 <= args.port <= 65535:
-        raise InvalidSetting(f"--port must be in 0..65535, got {args.port}")
-    return viz.serve(html, port=args.port, open_browser=not args.no_browser)
+    if not 0 <= args.http_port <= 65535:
+        raise InvalidSetting(f"--http-port must be in 0..65535, got {args.http_port}")
+    return viz.serve(html, port=args.http_port, open_browser=not args.no_browser)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="planner",
+    parser = CliParser(
+        prog=PROG,
         description=__doc__.splitlines()[0],
         epilog="exit status: 0 success; 1 the computation ran and failed (IK infeasible, no valid frame); "
         "2 usage error or invalid setting (one line on stderr; --debug shows the traceback)",
@@ -221,12 +213,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("ik", help="solve the polynomial-shape IK for one target")
-    p.add_argument("--links", type=int, default=4, help="number of links N (default 4)")
-    p.add_argument("--length", type=float, default=None, help="total arm length in m (default 0.25 m per link)")
+    p.add_argument("--n-links", type=int, default=4, help="number of links N (default 4)")
+    p.add_argument("--total-length", type=float, default=None, help="the arm's reach in m (default 0.25 m per link)")
     p.add_argument("--target", type=float, nargs=3, required=True, metavar=("X", "Y", "Z"), help="target in m")
-    p.add_argument("--critical", type=float, nargs=3, action="append", metavar=("X", "Y", "Z"),
-                   help="a critical point in m (repeatable)")
+    p.add_argument("--critical-point", type=float, nargs=3, action="append", metavar=("X", "Y", "Z"),
+                   help="a critical point in m (repeatable: the solver's critical_points)")
     p.add_argument("--solver", choices=["structured", "ipopt", "newton", "reference"], default="structured")
+    renamed(p, {"--links": "--n-links", "--length": "--total-length", "--critical": "--critical-point"})
     p.set_defaults(func=_cmd_ik)
 
     p = sub.add_parser("experiment", help="run an experiment script (NAME, 'demo', 'all' or 'list')")
@@ -238,65 +231,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_study_parser(sub)
 
-
     p = sub.add_parser("view", help="open the 3D replay of a result folder (served on localhost)")
     p.add_argument("path", type=Path, help="a result folder (results/NAME) or a replay .html file")
     p.add_argument("--file", default=None, help="replay file in the folder (default replay.html)")
-    p.add_argument("--port", type=int, default=0, help="HTTP port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--http-port", type=int, default=0, help="HTTP port on 127.0.0.1 (default: a free one)")
     p.add_argument("--no-browser", action="store_true", help="serve and print the URL, do not open a browser")
     p.add_argument("--print-only", action="store_true", help="print the replay's file:// URL and exit")
     p.add_argument("--screenshot", type=Path, default=None, metavar="PNG",
                    help="write a still with headless chromium instead (see --time, --size)")
     p.add_argument("--time", type=float, default=None, help="animation time of the still, s")
     p.add_argument("--size", type=int, nargs=2, default=(800, 600), metavar=("W", "H"), help="still size, px")
+    renamed(p, {"--port": "--http-port"})  # --port is a serial device everywhere
     p.set_defaults(func=_cmd_view)
 
-    from planner.cli.run import add_run_parser
-
     add_run_parser(sub)
-
-    try:
-        from planner.cli.sense import add_sense_parser
-    except ImportError:  # pragma: no cover - sensing is part of the package
-        pass
-    else:
-        add_sense_parser(sub)
+    add_sense_parser(sub)
     return parser
-
-
-def run(parser: argparse.ArgumentParser, argv: list[str] | None, debug: bool = False) -> int:
-    """Parse ``argv`` and run the chosen command under the exit-status contract of the module docstring.
-
-    Never raises (``KeyboardInterrupt`` aside): argparse's own exits become
-    their status, ``ValueError``/``OSError`` (invalid settings, missing
-    files, ports that cannot be opened) one ``prog: error:`` line and 2, any
-    other exception one ``internal error`` line and 1. With ``--debug`` the
-    traceback is printed too.
-    """
-    prog = parser.prog
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as exc:  # --help, --version, usage errors
-        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
-    debug = debug or bool(getattr(args, "debug", False)) or bool(getattr(args, "sense_debug", False))
-    func: Callable[[argparse.Namespace], int] = args.func
-    try:
-        return int(func(args) or 0)
-    except (ValueError, OSError) as exc:
-        if debug:
-            traceback.print_exc()
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except SystemExit as exc:
-        if isinstance(exc.code, int) or exc.code is None:
-            return exc.code or 0
-        print(f"{prog}: error: {exc.code}", file=sys.stderr)
-        return EXIT_USAGE
-    except Exception as exc:  # noqa: BLE001 - the contract: no traceback without --debug
-        if debug:
-            traceback.print_exc()
-        print(f"{prog}: internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)", file=sys.stderr)
-        return EXIT_FAILED
 
 
 def main(argv: list[str] | None = None) -> int:

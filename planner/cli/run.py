@@ -1,8 +1,8 @@
 """``planner run``: the reactive controller on a scenario, simulated, with the board in the loop, or on a port.
 
-    planner run --scenario paper_column [--duration 30] [--out DIR]
-    planner run --random SEED [--kind sphere|pendulum|box] [--speed 0.1] [--links 4]
-    planner run --scenario paper_column --hil [--hil-frames 4]
+    planner run --scenario paper_semicircle_column [--duration 30] [--mode clearance] [--out DIR]
+    planner run --random SEED [--kind sphere|pendulum|box] [--speed 0.1] [--n-links 4]
+    planner run --scenario paper_semicircle_column --hil [--hil-frames 4]
     planner run --port /dev/ttyACM0 --frame tri_2_208_left [--commands FILE] [--duration 10]
 
 Simulated (default): :class:`planner.world.echoes.TimedEchoSimulator` fires every triplet against the world.
@@ -13,7 +13,8 @@ controller runs in real time against it, the arm is taken to follow the commands
 and the commands are written to ``--commands`` (CSV) or printed. Writes ``metrics.json``,
 ``closed_loop.png`` and, simulated or with ``--hil``, the 3D replay ``replay.html`` (the moving obstacles where
 they are, the sensed model and the controller's status over time; needs the ``viewer`` extra) in ``--out``
-(default ``./results/run``) and prints the reaction budget.
+(default ``./results/run``) and prints the reaction budget. A scenario is named by its own name
+(``Scenario.name``); ``--mode`` is the controller's IK mode (:data:`planner.planning.settings.MODES`).
 
 Exit status: 0 the path completed (``done``) without collision, or, with ``--hil`` or ``--port``, frames
 were read (and, simulated, nothing collided); 1 otherwise; 2 usage.
@@ -28,33 +29,51 @@ import queue
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from planner.cli.contract import renamed
 from planner.core.errors import InvalidSetting
+from planner.evaluation.scoring import score_closed_loop
+from planner.planning.controller import Controller
+from planner.planning.reaction import reaction_budget
+from planner.planning.settings import DEFAULT_MODE, MODES, ControlSettings
+from planner.runs.closed_loop import simulate, simulate_hil
+from planner.runs.offline import solver_cache
+from planner.runs.results import results_dir, write_metrics
+from planner.sensing.arduino import SerialReader
+from planner.sensing.readings import TripletReading
+from planner.viz import plotting
+from planner.viz import replay as viz
+from planner.world.echoes import TimedEchoSimulator
+from planner.world.scenario import Scenario, make_scenario, paper_column, two_obstacles
+from planner.world.scenes import MOVING_KINDS, random_moving
+from planner.world.truth import World
 
-SCENARIOS = ("paper_column", "two_obstacles", "free")
+
+def _free(n_links: int) -> Scenario:
+    return make_scenario(n_links=n_links, name="free")
 
 
-def _scenario(args):
-    from planner.world.scenario import make_scenario, paper_column, two_obstacles
+#: the static scenarios by their own names (``Scenario.name``); each builder takes N (used by ``free`` only)
+SCENARIOS: dict[str, Callable[[int], Scenario]] = {
+    "paper_semicircle_column": lambda n_links: paper_column(),
+    "two_obstacles": lambda n_links: two_obstacles(),
+    "free": _free,
+}
+#: the scenario of ``--port`` when none is given
+PORT_SCENARIO = "paper_semicircle_column"
 
+
+def _scenario(args) -> tuple[Scenario, World, str]:
     if args.random is not None:
-        from planner.world.scenes import random_moving
-        from planner.world.truth import World
-
-        scen = make_scenario(n_links=args.links, name=f"moving_{args.kind}_{args.random}")
-        spec, world = random_moving(args.random, args.kind, args.speed, args.links)
-        return scen, world, f"{args.kind} at {args.speed} m/s (seed {args.random}, N = {args.links})"
-    from planner.world.truth import World
-
-    if args.scenario == "paper_column":
-        scen = paper_column()
-    elif args.scenario == "two_obstacles":
-        scen = two_obstacles()
-    else:
-        scen = make_scenario(n_links=args.links, name="free")
+        scen = make_scenario(n_links=args.n_links, name=f"moving_{args.kind}_{args.random}")
+        _, world = random_moving(args.random, args.kind, args.speed, args.n_links)
+        return scen, world, f"{args.kind} at {args.speed} m/s (seed {args.random}, N = {args.n_links})"
+    scen = SCENARIOS[args.scenario](args.n_links)
     return scen, World(scen.obstacles), scen.name
 
 
@@ -69,8 +88,8 @@ def _check(args) -> None:
         raise InvalidSetting(f"--duration must be a positive number of seconds, got {args.duration}")
     if not (math.isfinite(args.speed) and args.speed > 0):
         raise InvalidSetting(f"--speed must be a positive number of m/s, got {args.speed}")
-    if args.links < 2 or args.links > 64:
-        raise InvalidSetting(f"--links must be in 2..64, got {args.links}")
+    if args.n_links < 2 or args.n_links > 64:
+        raise InvalidSetting(f"--n-links must be in 2..64, got {args.n_links}")
     if args.hil_frames < 1:
         raise InvalidSetting(f"--hil-frames must be >= 1, got {args.hil_frames}")
 
@@ -85,9 +104,6 @@ def hil_frames(arm, n: int, direction: str = "left") -> list[str]:
 
 def _run_port(args, ctl, scen) -> int:
     """The controller in real time against a real board on ``--port`` (one triplet, ``--frame``)."""
-    from planner.sensing.arduino import SerialReader
-    from planner.sensing.readings import TripletReading
-
     if args.frame is None or args.frame not in scen.arm.sensor_frames:
         raise InvalidSetting(f"--port needs --frame, one of {sorted(scen.arm.sensor_frames)}")
     reader = SerialReader(args.port, args.baud)
@@ -148,21 +164,12 @@ def _run_port(args, ctl, scen) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from planner.runs.closed_loop import simulate
-    from planner.planning.settings import ControlSettings
-    from planner.planning.controller import Controller
-    from planner.planning.reaction import reaction_budget
-    from planner.evaluation.scoring import score_closed_loop
-    from planner.runs.results import results_dir, write_metrics
-    from planner.runs.offline import solver_cache
-    from planner.world.echoes import TimedEchoSimulator
-
     _check(args)
     if args.port is not None and args.scenario is None and args.random is None:
-        args.scenario = "paper_column"
+        args.scenario = PORT_SCENARIO
     scen, world, label = _scenario(args)
-    ctl = Controller(scen.arm, scen.path, settings=scen.settings, known=scen.known, sensor=scen.sensor,
-                     solvers=solver_cache(scen), control=ControlSettings(period=args.period))
+    ctl = Controller.for_scenario(scen, mode=args.mode, control=ControlSettings(period=args.period),
+                                  solvers=solver_cache(scen))
     budget = reaction_budget(ctl)
     print(budget)
     out = results_dir("run", args.out)
@@ -171,8 +178,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     q0 = ctl.planner._start(scen.path.point(scen.path.start)).q
     t0 = time.perf_counter()
     if args.hil:
-        from planner.runs.closed_loop import simulate_hil
-
         frames = hil_frames(scen.arm, args.hil_frames)
         others = [f for f in scen.triplets if f not in frames]
         sim = None if (args.hil_only or not others) else TimedEchoSimulator(
@@ -188,11 +193,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                                                    budget=budget),
                                "reaction_budget": budget.as_dict(), "info": run.info}
     write_metrics(out, metrics)
-    from planner.viz import plotting
-
     plotting.save(plotting.closed_loop(run, title=f"{label}: closed loop"), out / "closed_loop.png")
-    from planner.viz import replay as viz
-
     replay = viz.scenario_kwargs(scen)
     replay.pop("obstacles")  # the world's, static and moving, where they are at every frame
     viz.replay_closed_loop(out, scen.arm, run, world=world, title=f"{label}: closed loop", **replay)
@@ -216,11 +217,14 @@ def cmd_run(args: argparse.Namespace) -> int:
 def add_run_parser(sub: Any) -> None:
     p = sub.add_parser("run", help="run the reactive controller (simulated, board in the loop, or a port)",
                        description=__doc__.split("\n\n")[0])
-    p.add_argument("--scenario", choices=SCENARIOS, default=None, help="a static scenario")
+    p.add_argument("--scenario", choices=tuple(SCENARIOS), default=None,
+                   help=f"a static scenario by its name (with --port: default {PORT_SCENARIO})")
     p.add_argument("--random", type=int, default=None, metavar="SEED", help="a seeded moving obstacle")
-    p.add_argument("--kind", choices=("sphere", "pendulum", "box"), default="sphere", help="with --random")
+    p.add_argument("--kind", choices=MOVING_KINDS, default="sphere", help="with --random")
     p.add_argument("--speed", type=float, default=0.1, help="the moving obstacle's top speed, m/s (--random)")
-    p.add_argument("--links", type=int, default=4, help="N (--random and free; 1 m reach)")
+    p.add_argument("--n-links", type=int, default=4, help="N (--random and free; 1 m reach)")
+    p.add_argument("--mode", choices=[m.value for m in MODES], default=DEFAULT_MODE.value,
+                   help=f"the controller's IK mode (default {DEFAULT_MODE.value})")
     p.add_argument("--duration", type=float, default=30.0, help="simulated (or real, --port) seconds at most")
     p.add_argument("--period", type=float, default=0.01, help="control period, s (default 0.01)")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
@@ -233,4 +237,5 @@ def add_run_parser(sub: Any) -> None:
     p.add_argument("--baud", type=int, default=115200)
     p.add_argument("--commands", type=Path, default=None, help="with --port: write the commands here (CSV)")
     p.add_argument("--out", type=Path, default=None, help="result folder (default ./results/run)")
+    renamed(p, {"--links": "--n-links", "paper_column": "paper_semicircle_column"})
     p.set_defaults(func=cmd_run)

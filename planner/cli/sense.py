@@ -6,21 +6,24 @@
 Every valid frame goes through the one sensing pipeline
 (:class:`planner.sensing.pipeline.SensingPipeline`, the planner's own) as a
 :class:`~planner.sensing.readings.TripletReading` of a single triplet on a
-bench (no arm: the critical point is released when the triplet sees its
-obstacle beyond the release threshold, elsewhere, or nothing). For each frame
+bench (no arm: the critical point is created when ``|OP| < --create-below`` and released when the triplet sees its
+obstacle beyond ``--release-above``, elsewhere, or nothing). For each frame
 it prints the three ranges, the reading's status (``no_echo``, ``partial``,
 ``saturated``, ``located``, ``invalid``), the obstacle point ``P`` (triplet
 frame, m; trilaterated, or on the axis of a saturated reading), and the
 critical point when one is active (world frame when ``--frame``/``--q``
 place the triplet on the N-link arm, otherwise the triplet frame). A
-saturated reading (a large obstacle) is a freeze (with ``--danger``: only
+saturated reading (a large obstacle) is a freeze (with ``--danger-distance``: only
 closer than that, as in the planner). At the end it prints the
 reader's counters. Exit status: 0 when at least one valid frame was read, 1
 otherwise, 2 on a usage error or an invalid setting (one line on stderr),
 decided before the source is opened or a recording touched: a port that
 cannot be opened, a missing recording, an impossible temperature, spacing or
 threshold. The checks are the library's own (sensor physics, trilateration,
-critical-point memory, reader); this module only parses.
+critical-point memory, reader); this module only parses. The options are the
+library's names: ``--create-below``, ``--release-above``, ``--danger-distance``
+and ``--saturation-tolerance`` are :class:`~planner.sensing.pipeline.SensingPipeline`'s
+fields, ``--temperature-c`` the sensor model's, ``--spacing`` the triplet's.
 
 ``python -m planner.cli.sense sense ...`` runs it alone (the ``sense`` word is optional).
 """
@@ -36,14 +39,24 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+import robots
+from planner.cli.contract import CliParser, renamed, run
+from planner.core.errors import InvalidSetting
 from planner.sensing.arduino import ReplayReader, SerialReader, check_limits, check_record_path
 from planner.sensing.echo import EchoSensorModel
-from planner.sensing.sound import check_temperature
 from planner.sensing.pipeline import Perception, SensingPipeline
 from planner.sensing.protocol import EchoReading
 from planner.sensing.readings import TripletObservation, TripletReading, TripletStatus
+from planner.sensing.sound import check_temperature
 from planner.sensing.trilateration import check_resolution, check_spacing
-from planner.core.errors import InvalidSetting
+
+#: the bench triplet's spacing ``d`` without ``--spacing`` or ``--frame``, m
+BENCH_SPACING = 0.02
+#: ``--release-above`` without the option: this times ``--create-below``
+RELEASE_FACTOR = 1.2
+#: the options renamed to the library's names (old -> new)
+RENAMED = {"--threshold": "--create-below", "--release": "--release-above", "--danger": "--danger-distance",
+           "--resolution": "--saturation-tolerance", "--temperature": "--temperature-c"}
 
 
 def _fmt(v: float | None) -> str:
@@ -70,8 +83,6 @@ def _placement(args: argparse.Namespace) -> tuple[pin.SE3, str]:
         if args.q is not None:
             raise InvalidSetting("--q needs --frame")
         return pin.SE3.Identity(), "triplet"
-    import robots
-
     arm = robots.nlink_arm(n_links=args.n_links)
     if args.frame not in arm.sensor_frames:
         raise InvalidSetting(f"{arm.name} has no triplet frame {args.frame!r} (has {sorted(arm.sensor_frames)})")
@@ -94,12 +105,12 @@ def _source_options(args: argparse.Namespace) -> None:
 
 def _pipeline(args: argparse.Namespace, frame: str) -> SensingPipeline:
     """The bench pipeline of one triplet ``frame`` (every setting checked by the library)."""
-    sensor = EchoSensorModel(temperature_c=args.temperature)
-    spacing = check_spacing(args.spacing if args.spacing is not None else 0.02)
-    release = 1.2 * args.threshold if args.release is None else args.release
-    danger = {} if args.danger is None else {"danger_distance": args.danger}
-    return SensingPipeline(sensor, {frame: spacing}, create_below=args.threshold, release_above=release,
-                           saturation_tolerance=args.resolution, **danger)
+    sensor = EchoSensorModel(temperature_c=args.temperature_c)
+    spacing = check_spacing(args.spacing if args.spacing is not None else BENCH_SPACING)
+    release = RELEASE_FACTOR * args.create_below if args.release_above is None else args.release_above
+    danger = {} if args.danger_distance is None else {"danger_distance": args.danger_distance}
+    return SensingPipeline(sensor, {frame: spacing}, create_below=args.create_below, release_above=release,
+                           saturation_tolerance=args.saturation_tolerance, **danger)
 
 
 def triplet_reading(reading: EchoReading, frame: str) -> TripletReading:
@@ -168,14 +179,14 @@ def run_sense(args: argparse.Namespace) -> int:
     Raises:
         ValueError, OSError: an invalid setting, a recording that cannot be
             read or written, a port that cannot be opened (exit status 2 in
-            :func:`planner.cli.run`), all before anything is read or written.
+            :func:`planner.cli.contract.run`), all before anything is read or written.
     """
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     _source_options(args)
     check_limits(args.max_lines, args.duration, args.max_readings)
-    check_temperature(args.temperature)
-    if args.resolution is not None:
-        check_resolution(args.resolution)
+    check_temperature(args.temperature_c)
+    if args.saturation_tolerance is not None:
+        check_resolution(args.saturation_tolerance, "saturation_tolerance")
     placement, frame = _placement(args)
     pipe = _pipeline(args, frame)
     where = "world" if args.frame is not None else "triplet"
@@ -200,8 +211,8 @@ def run_sense(args: argparse.Namespace) -> int:
             perception = pipe.step([obs], t=reading.millis / 1000.0)  # no arm: the bench release rule
             n += 1
             event, world = critical_event(perception)
-            # a large obstacle: at any range, or (--danger) closer than the planner's danger distance
-            freeze = obs.status is TripletStatus.SATURATED if args.danger is None else bool(perception.danger)
+            # a large obstacle: at any range, or (--danger-distance) closer than the planner's danger distance
+            freeze = obs.status is TripletStatus.SATURATED if args.danger_distance is None else bool(perception.danger)
             if args.json:
                 out.write(json.dumps(_record(reading, obs, freeze, event, world)) + "\n")
             else:
@@ -229,17 +240,19 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
                    help="append every raw line received to FILE (with --port; opened once the port is)")
     p.add_argument("--overwrite", action="store_true", help="truncate the --record FILE instead of appending")
     p.add_argument("--realtime", action="store_true", help="replay at the recorded pace")
-    p.add_argument("--spacing", type=float, default=None, help="triplet spacing d in m (default 0.02, or the arm frame's)")
-    p.add_argument("--threshold", type=float, default=0.3, help="create a critical point when |OP| < THRESHOLD m (default 0.3)")
-    p.add_argument("--release", type=float, default=None,
-                   help="release it when the triplet sees its obstacle beyond RELEASE m, elsewhere, or nothing "
-                        "(default 1.2 x threshold)")
-    p.add_argument("--temperature", type=float, default=20.0, help="air temperature in deg C (default 20)")
-    p.add_argument("--resolution", type=float, default=None,
-                   help="saturation tolerance in m: three ranges this close are a large obstacle (default the "
-                        "sensor model's: two 4 us ticks + 3 sqrt(2) x 2 mm noise, 9.9 mm at 20 C)")
-    p.add_argument("--danger", type=float, default=None,
-                   help="freeze only on a saturated reading closer than DANGER m (the planner's danger distance; "
+    p.add_argument("--spacing", type=float, default=None,
+                   help=f"triplet spacing d in m (default {BENCH_SPACING}, or the arm frame's)")
+    p.add_argument("--create-below", type=float, default=0.3,
+                   help="create a critical point when |OP| < CREATE_BELOW m (default 0.3)")
+    p.add_argument("--release-above", type=float, default=None,
+                   help="release it when the triplet sees its obstacle beyond RELEASE_ABOVE m, elsewhere, or nothing "
+                        f"(default {RELEASE_FACTOR} x create-below)")
+    p.add_argument("--temperature-c", type=float, default=20.0, help="air temperature in deg C (default 20)")
+    p.add_argument("--saturation-tolerance", type=float, default=None,
+                   help="three ranges this close (m) are a large obstacle (default the sensor model's: "
+                        "two 4 us ticks + 3 sqrt(2) x 2 mm noise, 9.9 mm at 20 C)")
+    p.add_argument("--danger-distance", type=float, default=None,
+                   help="freeze only on a saturated reading closer than DANGER_DISTANCE m (the planner's; "
                         "default: every saturated reading)")
     p.add_argument("--frame", default=None, help="triplet frame of the N-link arm (e.g. tri_2_125_up: link 2, 125 mm along it, looking up): report critical points in the world")
     p.add_argument("--n-links", type=int, default=4, help="links of the N-link arm for --frame (default 4)")
@@ -250,7 +263,12 @@ def configure_parser(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="one JSON object per reading")
     p.add_argument("-v", "--verbose", action="store_true", help="log every rejected line (else a summary every 5 s)")
     p.add_argument("--debug", dest="sense_debug", action="store_true", help="show the traceback of an error")
+    renamed(p, RENAMED)
     p.set_defaults(func=run_sense)
+
+
+_EPILOG = ("exit status: 0 at least one valid frame read; 1 none; 2 usage error or invalid setting "
+           "(missing recording, port that cannot be opened, impossible value), before anything is read or written")
 
 
 def add_sense_parser(subparsers: Any) -> None:
@@ -260,18 +278,12 @@ def add_sense_parser(subparsers: Any) -> None:
     configure_parser(p)
 
 
-_EPILOG = ("exit status: 0 at least one valid frame read; 1 none; 2 usage error or invalid setting "
-           "(missing recording, port that cannot be opened, impossible value), before anything is read or written")
-
-
 def main(argv: list[str] | None = None) -> int:
-    """``planner sense`` alone, under the exit-status contract of :func:`planner.cli.run`."""
-    from planner.cli.app import run
-
+    """``planner sense`` alone, under the exit-status contract of :func:`planner.cli.contract.run`."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "sense":
         argv = argv[1:]
-    p = argparse.ArgumentParser(prog="planner sense", description=__doc__.split("\n\n")[0], epilog=_EPILOG)
+    p = CliParser(prog="planner sense", description=__doc__.split("\n\n")[0], epilog=_EPILOG)
     configure_parser(p)
     return run(p, argv)
 

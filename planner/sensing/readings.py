@@ -23,7 +23,7 @@ deviation ``sigma`` (m) and a quantisation error below one timer tick
 (``resolution``, m), so two sensors at the same true range differ by at most
 ``2 resolution + 3 sqrt(2) sigma`` (3 sigma) — the tolerance used here,
 unless a caller sets it by hand (``tolerance``, m; ``planner sense
---resolution``), e.g. for a noise-free simulated board.
+--saturation-tolerance``), e.g. for a noise-free simulated board.
 """
 
 from __future__ import annotations

@@ -158,7 +158,7 @@ def test_planner_sense_against_board_then_replay(sim_board, tmp_path):
     # the simulated board is noise-free: saturation within two ticks of range (1.37 mm), not the 2 mm noise model's
     two_ticks = f"{2 * EchoSensorModel(noise_std=0.0).resolution:.9f}"
     live = _cli(["--port", board.pty, "--record", str(rec), "--max-readings", "6", "--duration", "30", "--json",
-                 "--resolution", two_ticks])
+                 "--saturation-tolerance", two_ticks])
     assert live.returncode == 0, live.stderr
     out = [json.loads(ln) for ln in live.stdout.splitlines()]
     assert len(out) == 6
@@ -182,14 +182,14 @@ def test_planner_sense_against_board_then_replay(sim_board, tmp_path):
         assert np.linalg.norm(np.array(o["point"]) - p) <= tol
         np.testing.assert_allclose(o["critical_world"], np.array(o["point"]) / 2, atol=1e-12)
     # the recording replays to the same output
-    replay = _cli(["--replay", str(rec), "--json", "--resolution", two_ticks])
+    replay = _cli(["--replay", str(rec), "--json", "--saturation-tolerance", two_ticks])
     assert replay.returncode == 0, replay.stderr
     assert [json.loads(ln) for ln in replay.stdout.splitlines()] == out
     # with the default sensor model (2 mm noise) ranges 4 mm apart are one surface: saturated, freeze
     noisy = _cli(["--replay", str(rec), "--json"])
     assert noisy.returncode == 0 and all(json.loads(ln)["status"] == "saturated" and json.loads(ln)["freeze"]
                                          for ln in noisy.stdout.splitlines())
-    human = _cli(["--replay", str(rec), "--resolution", two_ticks])
+    human = _cli(["--replay", str(rec), "--saturation-tolerance", two_ticks])
     assert human.returncode == 0 and "critical created" in human.stdout and "good=6" in human.stdout
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -9,6 +10,7 @@ from pathlib import Path
 
 import serial
 
+from planner.cli.sense import add_sense_parser
 from planner.sensing.arduino import LineRecorder, ReplayReader, SerialReader, read_recording
 from planner.sensing.protocol import EchoReading, format_line
 
@@ -130,12 +132,8 @@ def test_cli_replay(tmp_path):
 
 
 def test_add_sense_parser_registers_a_subcommand():
-    import argparse
-
-    from planner.cli.sense import add_sense_parser
-
     p = argparse.ArgumentParser(prog="planner")
     sub = p.add_subparsers(dest="cmd", required=True)
     add_sense_parser(sub)
-    args = p.parse_args(["sense", "--replay", "x.log", "--threshold", "0.25"])
-    assert args.func.__name__ == "run_sense" and args.threshold == 0.25 and args.baud == 115200
+    args = p.parse_args(["sense", "--replay", "x.log", "--create-below", "0.25"])
+    assert args.func.__name__ == "run_sense" and args.create_below == 0.25 and args.baud == 115200

@@ -23,7 +23,7 @@ def _times(p, d=0.02):
     return tuple(EXACT.echo_time_us(r) for r in ranges_to_point(np.asarray(p, float), d))
 
 
-# (echo times, status, critical event, freeze) with --resolution TWO_TICKS and the default thresholds (0.3, 0.36)
+# (echo times, status, critical event, freeze) with --saturation-tolerance TWO_TICKS and the default thresholds (0.3, 0.36)
 SCRIPT = [
     (_times((0.4, 0.03, 0.03)), "located", "none", False),
     (_times((0.25, 0.03, 0.03)), "located", "created", False),
@@ -55,7 +55,7 @@ def _sense(argv, capsys):
 
 
 def test_json_records(recording, capsys):
-    out, err = _sense(["--replay", str(recording), "--json", "--resolution", f"{TWO_TICKS:.9f}"], capsys)
+    out, err = _sense(["--replay", str(recording), "--json", "--saturation-tolerance", f"{TWO_TICKS:.9f}"], capsys)
     recs = [json.loads(ln) for ln in out.splitlines()]
     assert len(recs) == len(SCRIPT) and "readings=9 " in err
     assert all(set(r) == KEYS for r in recs)
@@ -78,7 +78,7 @@ def test_json_records(recording, capsys):
 
 
 def test_default_tolerance_is_the_sensor_models(recording, capsys):
-    """Without --resolution, ranges a few mm apart are one surface within the 2 mm noise: saturated, freeze."""
+    """Without --saturation-tolerance, ranges a few mm apart are one surface within the 2 mm noise: saturated, freeze."""
     out, _ = _sense(["--replay", str(recording), "--json"], capsys)
     recs = [json.loads(ln) for ln in out.splitlines()]
     assert recs[2]["status"] == "saturated" and recs[2]["freeze"]  # 6 mm spread < 9.9 mm
@@ -86,7 +86,7 @@ def test_default_tolerance_is_the_sensor_models(recording, capsys):
 
 
 def test_danger_freezes_only_close_saturated_readings(recording, capsys):
-    out, _ = _sense(["--replay", str(recording), "--json", "--danger", "0.3"], capsys)
+    out, _ = _sense(["--replay", str(recording), "--json", "--danger-distance", "0.3"], capsys)
     recs = [json.loads(ln) for ln in out.splitlines()]
     sat = [r for r in recs if r["status"] == "saturated"]
     assert sat and all(r["freeze"] == (min(r["ranges"]) < 0.3) for r in sat)
@@ -95,7 +95,7 @@ def test_danger_freezes_only_close_saturated_readings(recording, capsys):
 
 
 def test_text_lines(recording, capsys):
-    out, _ = _sense(["--replay", str(recording), "--resolution", f"{TWO_TICKS:.9f}"], capsys)
+    out, _ = _sense(["--replay", str(recording), "--saturation-tolerance", f"{TWO_TICKS:.9f}"], capsys)
     lines = out.splitlines()
     assert len(lines) == len(SCRIPT) + 1 and lines[-1].startswith("# readings=9 ")
     assert "P=(" in lines[0] and "critical" not in lines[0]
@@ -109,7 +109,7 @@ def test_text_lines(recording, capsys):
 
 def test_frame_places_the_critical_point_in_the_world(recording, capsys):
     q = "0.2,-0.3,0.4,0.1,0.0"
-    out, _ = _sense(["--replay", str(recording), "--json", "--resolution", f"{TWO_TICKS:.9f}",
+    out, _ = _sense(["--replay", str(recording), "--json", "--saturation-tolerance", f"{TWO_TICKS:.9f}",
                      "--frame", "tri_3_125_up", "--q", q], capsys)
     recs = [json.loads(ln) for ln in out.splitlines()]
     M = robots.nlink_arm(n_links=4).frame_placement(np.array([float(x) for x in q.split(",")]), "tri_3_125_up")
