@@ -13,7 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
-from planner.core.errors import InvalidSetting, UnknownName
+from planner.core.errors import InvalidSetting, PlannerError, UnknownName
+
+
+class NotAPlanarChain(PlannerError, AttributeError):
+    """An N-link-chain fact (link lengths, reach, chain points) asked of an arm that is not one."""
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,14 @@ TRIPLET_DIRECTIONS: dict[str, tuple[float, float, float]] = {
 }
 
 
+def triplet_name(link: int, offset: float, direction: str) -> str:
+    """The frame name of the triplet on link ``link`` (1-based), ``offset`` m from its proximal joint, looking
+    ``direction``: ``tri_<link>_<offset in mm, rounded>_<direction>``, e.g. ``tri_2_125_up`` (link 2, 0.125 m,
+    looking up). Every layout of the project names its triplets this way (the CLI's ``--frame`` takes them).
+    """
+    return f"tri_{int(link)}_{int(round(float(offset) * 1000.0))}_{direction}"
+
+
 @dataclass(frozen=True)
 class SensorTripletFrame:
     """Where a triplet of echo sensors sits on the arm.
@@ -73,7 +85,8 @@ class SensorTripletFrame:
     the sensors sit at A(0, d, -d), B(0, -d, -d), C(0, d, d) in it).
 
     Attributes:
-        name: Pinocchio frame name.
+        name: Pinocchio frame name (the project's layouts use :func:`triplet_name`; build them with
+            :meth:`on_link`).
         link: 1-based index of the link carrying the triplet.
         offset: distance from the link's proximal joint along the link, m.
         direction: key of :data:`TRIPLET_DIRECTIONS`.
@@ -85,6 +98,11 @@ class SensorTripletFrame:
     offset: float
     direction: str = "up"
     spacing: float = 0.02
+
+    @classmethod
+    def on_link(cls, link: int, offset: float, direction: str = "up", spacing: float = 0.02) -> SensorTripletFrame:
+        """The triplet at ``offset`` m along link ``link`` looking ``direction``, named by :func:`triplet_name`."""
+        return cls(triplet_name(link, offset, direction), link, offset, direction, spacing)
 
 
 @dataclass
@@ -120,10 +138,12 @@ class Arm:
 
     @property
     def nq(self) -> int:
+        """Configuration coordinates (Pinocchio's ``model.nq``: N + 1 for the N-link arm)."""
         return self.model.nq
 
     @property
     def nv(self) -> int:
+        """Velocity coordinates, one per joint degree of freedom (``model.nv``)."""
         return self.model.nv
 
     @property
@@ -131,18 +151,21 @@ class Arm:
         """True for the generated N-link arm (base yaw + pitch chain)."""
         return self.link_lengths is not None
 
+    def _chain_lengths(self) -> np.ndarray:
+        """The link lengths, m; :class:`NotAPlanarChain` for an arm that is not the N-link chain."""
+        if self.link_lengths is None:
+            raise NotAPlanarChain(f"{self.name} is not an N-link planar chain")
+        return self.link_lengths
+
     @property
     def n_links(self) -> int:
-        if self.link_lengths is None:
-            raise AttributeError(f"{self.name} is not an N-link planar chain")
-        return len(self.link_lengths)
+        """Links N of the pitch chain."""
+        return len(self._chain_lengths())
 
     @property
     def reach(self) -> float:
         """Total link length from the shoulder to the tip, m."""
-        if self.link_lengths is None:
-            raise AttributeError(f"{self.name} is not an N-link planar chain")
-        return float(np.sum(self.link_lengths))
+        return float(np.sum(self._chain_lengths()))
 
     def frame_id(self, name: str) -> int:
         ids = self.__dict__.setdefault("_frame_ids", {})  # name -> id, filled on first use
@@ -176,8 +199,7 @@ class Arm:
         Row 0 is the shoulder (first pitch joint), row N the tip. Planar
         N-link arms only.
         """
-        if not self.is_planar_chain:
-            raise AttributeError(f"{self.name} is not an N-link planar chain")
+        self._chain_lengths()
         pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
         pts = [self.data.oMi[j].translation.copy() for j in range(2, self.model.njoints)]
         pts.append(self.data.oMf[self.frame_id(self.tip_frame)].translation.copy())
