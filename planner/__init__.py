@@ -2,16 +2,16 @@
 
 Everything a user needs is importable from here::
 
-    from planner import make_scenario, plan, score, Column
+    from planner import Column, make_scenario, plan, score
 
-    scenario = make_scenario([Column(0.4, 0.0, 0.04, 0.48, 1.2)], n_links=8)
+    scenario = make_scenario([Column(0.4, 0.0, 0.04, 0.48, 1.2)], n_links=8, n_waypoints=61)
     path = plan(scenario)                     # clearance mode, from the sensors alone
-    print(score(scenario, path).min_clearance)
+    print(score(scenario, path)["min_true_clearance_m"])   # true clearance, m (the scorer sees the column)
 
 Layers (each imports only the ones before it): :mod:`planner.core`, :mod:`planner.model`,
 :mod:`planner.ik`, :mod:`planner.sensing`, :mod:`planner.planning`, :mod:`planner.smoothing`,
 :mod:`planner.world`, :mod:`planner.evaluation`, :mod:`planner.viz`, :mod:`planner.runs`,
-:mod:`planner.cli`. Extension points are in :mod:`planner.extend`.
+:mod:`planner.cli` (``docs/design.md`` section 3). Extension points are in :mod:`planner.extend`.
 
 The names are loaded on first use (PEP 562), so that ``import planner.core.errors`` or
 ``planner --help`` does not load CasADi, Pinocchio and the solvers, and so that the ``robots``
@@ -36,6 +36,7 @@ _SOURCES = {
     "Controller": "planner.planning.controller",
     "CrossingSphere": "planner.world.moving",
     "DEFAULT_MODE": "planner.planning.settings",
+    "EchoReading": "planner.sensing.protocol",
     "EchoSensorModel": "planner.sensing.echo",
     "EchoSimulator": "planner.world.echoes",
     "FreezeReason": "planner.planning.status",
@@ -45,6 +46,7 @@ _SOURCES = {
     "InvalidSetting": "planner.core.errors",
     "InvalidType": "planner.core.errors",
     "KnownGeometry": "planner.model.known",
+    "LineRecorder": "planner.sensing.arduino",
     "MissingFile": "planner.core.errors",
     "Mode": "planner.planning.settings",
     "Obstacle": "planner.model.obstacles",
@@ -56,8 +58,10 @@ _SOURCES = {
     "PolynomialIK": "planner.ik.polynomial",
     "Present": "planner.world.moving",
     "ReferenceIK": "planner.ik.reference",
+    "ReplayReader": "planner.sensing.arduino",
     "Scenario": "planner.world.scenario",
     "SemicirclePath": "planner.model.paths",
+    "SensingPipeline": "planner.sensing.pipeline",
     "SlidingBox": "planner.world.moving",
     "SolverCache": "planner.planning.solvers",
     "SolverError": "planner.core.errors",
@@ -65,16 +69,23 @@ _SOURCES = {
     "SwingingColumn": "planner.world.moving",
     "TaskPath": "planner.model.paths",
     "TimedEchoSimulator": "planner.world.echoes",
+    "Trajectory": "planner.model.trajectory",
     "TrilaterationError": "planner.sensing.trilateration",
     "TrilaterationReason": "planner.sensing.trilateration",
+    "TripletReading": "planner.sensing.readings",
     "UnknownName": "planner.core.errors",
     "Wall": "planner.model.obstacles",
     "WaypointStatus": "planner.planning.status",
     "World": "planner.world.truth",
     "__version__": "planner.core.version",
+    "compare": "planner.runs.comparison",
+    "format_line": "planner.sensing.protocol",
     "make_scenario": "planner.world.scenario",
+    "nearest_in_cone": "planner.sensing.echo",
     "paper_column": "planner.world.scenario",
     "plan": "planner.runs.offline",
+    "plan_waypoints": "planner.runs.comparison",
+    "register": "planner.smoothing",
     "score": "planner.evaluation.scoring",
     "score_closed_loop": "planner.evaluation.scoring",
     "simulate": "planner.runs.closed_loop",
@@ -86,14 +97,15 @@ _SOURCES = {
 
 __all__ = [
     "DEFAULT_MODE", "Box", "Capsule", "ClosedLoopRun", "Column", "Command", "ControlLimits", "ControlSettings",
-    "ControlStatus", "Controller", "CrossingSphere", "EchoSensorModel", "EchoSimulator", "FreezeReason",
-    "IKError", "IKReason", "IKResult", "InvalidSetting", "InvalidType", "KnownGeometry", "MissingFile", "Mode",
-    "Obstacle", "ParametricPath", "PathPlanner", "PlannedPath", "PlannerError", "PlannerSettings",
-    "PolynomialIK", "Present", "ReferenceIK", "Scenario", "SemicirclePath", "SlidingBox", "SolverCache",
-    "SolverError", "Sphere", "SwingingColumn", "TaskPath", "TimedEchoSimulator", "TrilaterationError",
-    "TrilaterationReason", "UnknownName", "Wall", "WaypointStatus", "World", "__version__", "make_scenario",
-    "paper_column", "plan", "score", "score_closed_loop", "simulate", "smooth", "trilaterate", "true_clearance",
-    "two_obstacles",
+    "ControlStatus", "Controller", "CrossingSphere", "EchoReading", "EchoSensorModel", "EchoSimulator",
+    "FreezeReason", "IKError", "IKReason", "IKResult", "InvalidSetting", "InvalidType", "KnownGeometry",
+    "LineRecorder", "MissingFile", "Mode", "Obstacle", "ParametricPath", "PathPlanner", "PlannedPath",
+    "PlannerError", "PlannerSettings", "PolynomialIK", "Present", "ReferenceIK", "ReplayReader", "Scenario",
+    "SemicirclePath", "SensingPipeline", "SlidingBox", "SolverCache", "SolverError", "Sphere", "SwingingColumn",
+    "TaskPath", "TimedEchoSimulator", "Trajectory", "TrilaterationError", "TrilaterationReason", "TripletReading",
+    "UnknownName", "Wall", "WaypointStatus", "World", "__version__", "compare", "format_line", "make_scenario",
+    "nearest_in_cone", "paper_column", "plan", "plan_waypoints", "register", "score", "score_closed_loop",
+    "simulate", "smooth", "trilaterate", "true_clearance", "two_obstacles",
 ]
 
 
@@ -128,6 +140,7 @@ if TYPE_CHECKING:  # what static tools see: the same names, imported eagerly
     from planner.model.known import KnownGeometry
     from planner.model.obstacles import Box, Capsule, Column, Obstacle, Sphere, Wall
     from planner.model.paths import ParametricPath, SemicirclePath, TaskPath
+    from planner.model.trajectory import Trajectory
     from planner.planning.controller import Command, Controller
     from planner.planning.path_planner import PathPlanner, PlannedPath
     from planner.planning.settings import (
@@ -140,10 +153,15 @@ if TYPE_CHECKING:  # what static tools see: the same names, imported eagerly
     from planner.planning.solvers import SolverCache
     from planner.planning.status import ControlStatus, FreezeReason, WaypointStatus
     from planner.runs.closed_loop import ClosedLoopRun, simulate
+    from planner.runs.comparison import compare, plan_waypoints
     from planner.runs.offline import plan
-    from planner.sensing.echo import EchoSensorModel
+    from planner.sensing.arduino import LineRecorder, ReplayReader
+    from planner.sensing.echo import EchoSensorModel, nearest_in_cone
+    from planner.sensing.pipeline import SensingPipeline
+    from planner.sensing.protocol import EchoReading, format_line
+    from planner.sensing.readings import TripletReading
     from planner.sensing.trilateration import TrilaterationError, TrilaterationReason, trilaterate
-    from planner.smoothing import smooth
+    from planner.smoothing import register, smooth
     from planner.world.echoes import EchoSimulator, TimedEchoSimulator
     from planner.world.moving import CrossingSphere, Present, SlidingBox, SwingingColumn
     from planner.world.scenario import Scenario, make_scenario, paper_column, two_obstacles
