@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 PYTEST_ARGS ?=
 
-.PHONY: demo test install firmware browser experiments notebooks bench clean
+.PHONY: demo test install firmware browser experiments notebooks bench docs clean
 
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
@@ -59,7 +59,12 @@ notebooks: $(STAMP)
 	  echo "notebooks: some study tasks errored or timed out (notebooks/study.ipynb counts them)"
 	$(PY) notebooks/execute.py --results $(NOTEBOOK_RESULTS) --write
 
-## The README's still of the 3D replay (after make demo): docs/replay.png
+## The measured tables of docs/results.md, from the JSON in $(RESULTS)/ (after make demo; see docs/generate.py).
+RESULTS ?= results
+docs: $(STAMP)
+	$(PY) docs/generate.py --results $(RESULTS)
+
+## The still of the 3D replay in docs/replay.md (after make demo): docs/replay.png
 docs/replay.png: $(STAMP) browser
 	$(VENV)/bin/planner view results/paper_semicircle_column --screenshot $@ --time 4.6 --size 800 500
 
