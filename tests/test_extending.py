@@ -1,11 +1,9 @@
-"""The README's "Extending" examples run as written and do what the README says they do."""
+"""The "Extending" examples (``docs/extending.md``) run as written and do what the page says they do."""
 
 from __future__ import annotations
 
 import json
-import re
-import sys
-import types
+import pickle
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -14,34 +12,29 @@ import pytest
 
 import planner.extend as ext
 from planner import smoothing
+from planner.ik.result import IKReason
+from planner.planning.status import CONTROL_STATUSES as STATUSES
+from planner.planning.status import STATUSES as WAYPOINT_STATUSES
+from planner.planning.status import ControlStatus, FreezeReason, Reason, WaypointStatus, reason_code
 from planner.runs import comparison
-from planner.viz import plotting
 from planner.sensing.echo import SensorModel
+from planner.viz import plotting
 from planner.world.echoes import EchoSimulator, bounding_sphere
+from tests.test_examples import python_blocks, run_block as run_code
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+EXTENDING = Path(__file__).resolve().parents[1] / "docs" / "extending.md"
 
 
 def extending_blocks() -> list[str]:
-    """The fenced python blocks of the README's "Extending" section, in order."""
-    text = README.read_text()
-    section = re.search(r"^## Extending\n(.*?)(?=^## )", text, re.M | re.S)
-    assert section, "README.md has no '## Extending' section"
-    return re.findall(r"^```python\n(.*?)^```", section.group(1), re.M | re.S)
+    """The fenced python blocks of ``docs/extending.md``, in order."""
+    return python_blocks(EXTENDING)
 
 
 def run_block(index: int) -> dict:
     """Run block ``index`` as a module of its own (as a reader would paste it); its namespace."""
     blocks = extending_blocks()
-    assert len(blocks) == 4, "the Extending section shows an obstacle, a path, a smoothing method and a sensor"
-    module = types.ModuleType(f"readme_extending_{index}")
-    sys.modules[module.__name__] = module
-    try:
-        code = compile(blocks[index], f"README.md (Extending, block {index + 1})", "exec", dont_inherit=True)
-        exec(code, module.__dict__)
-    finally:
-        del sys.modules[module.__name__]
-    return module.__dict__
+    assert len(blocks) == 4, "the Extending page shows an obstacle, a path, a smoothing method and a sensor"
+    return run_code(blocks[index], f"docs/extending.md (block {index + 1})")
 
 
 def _segment_distance(p, a, b):
@@ -142,11 +135,6 @@ def test_sensor_model_drives_the_sensing_pipeline():
 
 
 def test_reasons_are_enums_that_read_as_strings():
-    from planner.planning.status import CONTROL_STATUSES as STATUSES, ControlStatus
-    from planner.ik.result import IKReason
-    from planner.planning.status import STATUSES as WAYPOINT_STATUSES
-    from planner.planning.status import FreezeReason, Reason, WaypointStatus, reason_code
-
     assert IKReason.OUT_OF_REACH == "out_of_reach" and IKReason("solver_failed") is IKReason.SOLVER_FAILED
     assert WAYPOINT_STATUSES == ("ok", "frozen", "failed") and STATUSES[-1] is ControlStatus.DONE
     assert json.dumps({"s": WaypointStatus.FROZEN, "r": IKReason.NO_ROOT}) == '{"s": "frozen", "r": "no_root"}'
@@ -155,7 +143,5 @@ def test_reasons_are_enums_that_read_as_strings():
     why = Reason(FreezeReason.DANGER, "saturated triplet t3 at 0.050 m")
     assert why == "saturated triplet t3 at 0.050 m" and why.code is FreezeReason.DANGER
     assert reason_code(why) is FreezeReason.DANGER and reason_code("") is FreezeReason.NONE
-    import pickle
-
     back = pickle.loads(pickle.dumps(why))
     assert back == why and back.code is FreezeReason.DANGER
