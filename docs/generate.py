@@ -105,13 +105,24 @@ def rows_at(key: str, title: str):
     return part
 
 
-def keyed_at(key: str, label: str, title: str):
-    """The dict of records at ``key``: one row per entry, its key in column ``label``."""
+def _records(found: dict, labels: tuple[str, ...], head: dict) -> list[dict]:
+    """One row per leaf record of a dict nested ``len(labels)`` deep, its keys in the columns ``labels``."""
+    rows = []
+    for k, v in found.items():
+        if not isinstance(v, dict):
+            continue
+        row = {**head, labels[0]: k}
+        rows += _records(v, labels[1:], row) if len(labels) > 1 else [{**row, **flatten(v)}]
+    return rows
+
+
+def keyed_at(key: str, labels: str | tuple[str, ...], title: str):
+    """The dict of records at ``key`` (nested one level per label): one row per record, keyed by ``labels``."""
     def part(doc):
         found = doc.get(key)
         if not isinstance(found, dict) or not found:
             return [], {key}
-        rows = tuple({label: k, **flatten(v)} for k, v in found.items() if isinstance(v, dict))
+        rows = tuple(_records(found, (labels,) if isinstance(labels, str) else labels, {}))
         return [Table(title, _columns(rows), rows)], {key}
     return part
 
@@ -155,7 +166,8 @@ SECTIONS = (
     Section("compare_smoothing", "compare_smoothing/comparison.json", _EXPERIMENT.format("compare_smoothing"),
             (rows_at("", "every smoothing method on every scenario (SI units: rad, s, N m, m)"),)),
     Section("compare_smoothing_ratios", "compare_smoothing/metrics.json", _EXPERIMENT.format("compare_smoothing"),
-            (keyed_at("ratios_raw_over_method", "scenario", "spikes: raw / method (> 1: raw is higher)"),),
+            (keyed_at("ratios_raw_over_method", ("scenario", "method"),
+                      "spikes: raw / method (> 1: raw is higher)"),),
             rest="settings of the comparison"),
     Section("random_scenes", "random_scenes/metrics.json",
             "python experiments/random_scenes.py --scenes 300 --workers 2",

@@ -241,7 +241,7 @@ def test_generator_writes_the_tables(results):
     assert "| ik_solve_time_ms.median | 0.0213 |" in free and "link_lengths_m" not in free
     smooth = _block(text, "compare_smoothing_ratios")
     assert "`planner experiment compare_smoothing --quick`" in smooth
-    assert "| paper_semicircle_column | 6.855 |" in smooth and "| wall_time_s | 12.5 |" in smooth
+    assert "| scenario | method | peak_acceleration |" in smooth and "| paper_semicircle_column | ruckig | 6.855 |" in smooth and "| wall_time_s | 12.5 |" in smooth
     assert "| paper_semicircle_column | ruckig | 10 |" in _block(text, "compare_smoothing")
     demo = _block(text, "demo_time")
     assert "Machine conditions: commit abc1234, load_average_before 0.5 / 0.4 / 0.3." in demo
