@@ -1,6 +1,7 @@
 """The named extension points, in one place (each is defined in the module of its concept).
 
-What a user adds, and the protocol it implements (README, "Extending"):
+What a user adds, and the protocol it implements (``docs/extending.md``, whose examples import the
+same names from the front door, :mod:`planner`):
 
 * an obstacle shape: :class:`~planner.model.obstacles.Obstacle` (``coal_geometry()``, ``capsule()``,
   ``name``), what the echo model (:class:`~planner.sensing.echo.HasCoalGeometry`, with a geometry of
@@ -22,15 +23,14 @@ And the enums of the statuses and failure reasons (each member equals its string
 
 from __future__ import annotations
 
-from planner.planning.status import ControlStatus
 from planner.ik.result import IKReason
 from planner.model.obstacles import MovingObstacle, Obstacle
 from planner.model.paths import ParametricPath, TaskPath
-from planner.viz.plotting import draw_side, draw_top
-from planner.planning.status import FreezeReason, WaypointStatus
+from planner.planning.status import ControlStatus, FreezeReason, WaypointStatus
 from planner.sensing.echo import SUPPORTED_GEOMETRIES, HasCoalGeometry, SensorModel
 from planner.sensing.trilateration import TrilaterationReason
 from planner.smoothing import SmoothingMethod, options_of, register
+from planner.viz.plotting import draw_side, draw_top
 
 __all__ = ["ControlStatus", "FreezeReason", "HasCoalGeometry", "IKReason", "MovingObstacle", "Obstacle",
            "ParametricPath", "SUPPORTED_GEOMETRIES", "SensorModel", "SmoothingMethod", "TaskPath",
