@@ -64,7 +64,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from planner.runs.closed_loop import simulate  # noqa: E402
 from planner.planning.controller import Controller  # noqa: E402
 from planner.model.obstacles import Column  # noqa: E402
-from planner.planning.path_planner import Scenario, make_scenario, solver_cache  # noqa: E402
+from planner.planning.solvers import SolverCache  # noqa: E402
+from planner.world.scenario import Scenario, make_scenario  # noqa: E402
 from planner.world.echoes import TimedEchoSimulator, World  # noqa: E402
 
 #: summary columns (the markdown table's header, in order)
@@ -219,12 +220,12 @@ def profile_replay(sc: Scenario, cache, log, top: int = 25) -> str:
 def run_links(n: int, seconds: float, repeat: int, seed: int, profile: int = 0) -> dict:
     t_setup = time.perf_counter()
     sc = column_scenario(n)
-    cache = solver_cache(sc)
+    cache = SolverCache.for_scenario(sc)
     log, run, q0 = record(sc, cache, seconds, seed)
     t_record = time.perf_counter() - t_setup
     # the baselines get solvers of their own: the structured solver reuses its last chain when started from its
     # last answer, so sharing the controller's would change the controller's solves (by rounding, and their cost)
-    probe = make_controller(sc, solver_cache(sc))
+    probe = make_controller(sc, SolverCache.for_scenario(sc, private=True))
     s_path, q_path = free_path(probe, q0)
     ik = IKAlone(probe, s_path, q_path[0])
     rk = RuckigAlone(probe, q_path)
@@ -280,7 +281,7 @@ def run_links(n: int, seconds: float, repeat: int, seed: int, profile: int = 0) 
         "readings": int(sum(len(r) for _, _, r in log)), "replay_max_dq": max_dq,
         "step": all_s, "ik_steps": ik_s, "between_steps": between, "ik_alone": ik_alone, "ruckig_alone": rk_alone,
         "ik_alone_failures": ik.failures, "ruckig_failures": rk.failures,
-        "solvers": [f"{kind} k={k}" for kind, k in cache._solvers], "solvers_built_in_replay": built - n_built,
+        "solvers": [f"{kind} k={k}" for kind, k in cache.problems], "solvers_built_in_replay": built - n_built,
         "profile": prof,
         "ratios": {"step/IK": all_s["median_ms"] / ik_alone["median_ms"],
                    "step/Ruckig": all_s["median_ms"] / rk_alone["median_ms"],

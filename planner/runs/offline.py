@@ -48,6 +48,5 @@ def plan(
 
 
 def solver_cache(scenario: Scenario) -> SolverCache:
-    """A :class:`SolverCache` matching the scenario's settings and known geometry."""
-    st = scenario.settings
-    return SolverCache(scenario.arm, st.margin + st.nlp_buffer, n_slots=st.n_slots, known=scenario.known)
+    """The shared :class:`SolverCache` of the scenario's structure (:meth:`SolverCache.for_scenario`)."""
+    return SolverCache.for_scenario(scenario)
