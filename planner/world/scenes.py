@@ -26,10 +26,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
+import coal
 import numpy as np
 
-from planner.model.obstacles import Box, Column, Sphere, Wall
+import robots
 from planner.core.errors import InvalidSetting
+from planner.ik.polynomial import initial_guess
+from planner.model.obstacles import Box, Column, Scene, Sphere, Wall
+from planner.planning.solvers import SolverCache
+from planner.world.moving import CrossingSphere, SlidingBox, SwingingColumn
+from planner.world.scenario import Scenario, make_scenario
+from planner.world.truth import World
+from robots.arm import Arm
 
 KINDS = ("column", "sphere", "box", "panel", "wall")
 
@@ -76,12 +84,7 @@ def _draw(rng: np.random.Generator, kind: str):
 
 def _blocks_ends(ob, n_links: int) -> bool:
     """Does the obstacle sit on the base, or within 0.12 m of the path's end points?"""
-    from planner.model.obstacles import Scene
-
-    import coal
-
-    scene = Scene([ob])
-    geom, M = scene._geoms[0]
+    geom, M = ob.coal_geometry()
     probes = [np.array([0.0, 0.0, 0.15]), np.array([0.0, 0.0, 0.3]),
               np.array([0.0, -0.7, 0.15]), np.array([0.0, 0.7, 0.15]), np.array([0.0, -0.35, 0.35])]
     req = coal.DistanceRequest()
@@ -95,26 +98,27 @@ def _blocks_ends(ob, n_links: int) -> bool:
 
 
 @lru_cache(maxsize=8)
+def _free_arm(n_links: int) -> Arm:
+    """The N-link arm of 1 m reach without triplets: the arm the generator places obstacles around."""
+    return robots.nlink_arm(n_links, total_length=1.0, triplets=[])
+
+
+def _free_pose(n_links: int, p: np.ndarray):
+    """The free-space IK (:class:`planner.planning.solvers.SolverCache`) of :func:`_free_arm` for the tip at
+    ``p`` (m), started from the arc guess."""
+    arm = _free_arm(n_links)
+    return SolverCache.shared(arm, 0.0).get("free", 0).solve(p, q_init=initial_guess(arm, p))
+
+
+@lru_cache(maxsize=8)
 def _end_poses(n_links: int):
     """The arm (1 m reach, no triplets) and its free-space configurations at the path's two ends."""
-    import robots
-    from planner.ik import PolynomialIK
-    from planner.ik.polynomial import initial_guess
-
-    arm = robots.nlink_arm(n_links, total_length=1.0, triplets=[])
-    ik = PolynomialIK(arm)
-    qs = []
-    for p in (np.array([0.0, -0.7, 0.15]), np.array([0.0, 0.7, 0.15])):
-        r = ik.solve(p, q_init=initial_guess(arm, p))
-        if r.success:
-            qs.append(r.q)
-    return arm, qs
+    qs = [r.q for r in (_free_pose(n_links, np.array([0.0, y, 0.15])) for y in (-0.7, 0.7)) if r.success]
+    return _free_arm(n_links), qs
 
 
 def _near_end_poses(ob, n_links: int, clearance: float = 0.06) -> bool:
     """Does the obstacle come within ``clearance`` (m) of the arm at the start or the end of the path?"""
-    from planner.model.obstacles import Scene
-
     arm, qs = _end_poses(n_links)
     scene = Scene([ob])
     return any(scene.min_distance(arm, q) < clearance for q in qs)
@@ -152,8 +156,6 @@ def random_scenario(seed: int, n_links_choices=(4, 8, 16), n_waypoints: int = 91
     ``kinds`` and ``max_obstacles`` go to :func:`random_spec`; ``reach`` (m) and ``kw`` to
     :func:`planner.world.scenario.make_scenario`.
     """
-    from planner.world.scenario import make_scenario
-
     spec = random_spec(seed, n_links_choices, kinds=kinds, max_obstacles=max_obstacles)
     return make_scenario(spec.obstacles, n_links=spec.n_links, reach=reach, name=f"random_{seed}",
                          n_waypoints=n_waypoints, **kw), spec
@@ -178,14 +180,8 @@ class MovingSpec:
 
 def _nominal_chain(n_links: int, az: float) -> np.ndarray:
     """Chain points (m) of the free-space arm (1 m reach) at the path point of azimuth ``az`` (rad)."""
-    import robots
-    from planner.ik import PolynomialIK
-    from planner.ik.polynomial import initial_guess
-
-    arm = robots.nlink_arm(n_links, total_length=1.0, triplets=[])
-    p = np.array([0.7 * np.cos(az), 0.7 * np.sin(az), 0.15])
-    r = PolynomialIK(arm).solve(p, q_init=initial_guess(arm, p))
-    return arm.chain_points(r.q)
+    r = _free_pose(n_links, np.array([0.7 * np.cos(az), 0.7 * np.sin(az), 0.15]))
+    return _free_arm(n_links).chain_points(r.q)
 
 
 def random_moving(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_s: float = 20.0,
@@ -206,9 +202,6 @@ def random_moving(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_
     ``speed`` (m/s) is the obstacle's top speed. Returns ``(MovingSpec, World)``: the world holds the
     obstacle alone (the floor is the known geometry).
     """
-    from planner.world.moving import CrossingSphere, SlidingBox, SwingingColumn
-    from planner.world.truth import World
-
     if kind not in MOVING_KINDS:
         raise InvalidSetting(f"kind must be one of {MOVING_KINDS}, got {kind!r}")
     if not (np.isfinite(speed) and speed > 0):
@@ -245,3 +238,12 @@ def random_moving(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_
         start = p - 0.6 * d
         ob = SlidingBox(tuple(start), tuple(stop), h, speed, t_start=meet_t - 0.6 / speed)
     return MovingSpec(seed, n_links, kind, float(speed), ob, meet_deg, meet_t), World([], [ob])
+
+
+def random_moving_scenario(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_s: float = 20.0,
+                           start_deg: float = -90.0, **kw) -> tuple[Scenario, MovingSpec, World]:
+    """A closed-loop scene: the controller's scenario (N links, 1 m reach, the default sensor layout, the floor
+    known, no static obstacle; ``kw`` to :func:`planner.world.scenario.make_scenario`) and the world of
+    :func:`random_moving` (the moving obstacle of ``seed``, ``kind`` and top speed ``speed`` m/s)."""
+    spec, world = random_moving(seed, kind, speed, n_links, rate_deg_s=rate_deg_s, start_deg=start_deg)
+    return make_scenario(n_links=n_links, name=f"moving_{kind}_{seed}", **kw), spec, world
