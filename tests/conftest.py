@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import tempfile
 
@@ -26,6 +27,20 @@ from planner.model.shape import from_plane  # noqa: E402
 @pytest.fixture(scope="session")
 def arm4():
     return robots.nlink_arm(4)
+
+
+@pytest.fixture(scope="session")
+def dask_scheduler():
+    """The address of the test run's one Dask cluster: two single-threaded worker processes on 127.0.0.1,
+    started by the first test that asks for it and closed at the end of the session (the study engine and
+    the experiments on it reach it with ``scheduler=``)."""
+    distributed = pytest.importorskip("distributed")
+    cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                       dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+    try:
+        yield cluster.scheduler_address
+    finally:
+        cluster.close()
 
 
 def random_polynomial_chain(arm, n_critical, rng, max_slope=1.3, lateral=0.03):

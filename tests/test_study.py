@@ -1,12 +1,13 @@
-"""planner.runs.study: specs, tasks, the Parquet table, Dask execution (local and a real scheduler), resume, CLI.
+"""planner.runs.study: specs, tasks, the Parquet table, Dask execution (its own local cluster and a running
+scheduler), resume, CLI.
 
-The studies here are cheap (N in {4, 6}, 46 waypoints, columns only); every result goes to a temporary
-directory.
+The studies here are cheap (N in {4, 6}, 46 waypoints, the fewest the planner accepts; columns only); every
+result goes to a temporary directory. One test starts the engine's own local cluster; the others run on the
+test session's cluster (``dask_scheduler`` in ``tests/conftest.py``).
 """
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -18,9 +19,15 @@ import numpy as np
 import pytest
 
 pytest.importorskip("distributed")
-pytest.importorskip("pyarrow")
+pq = pytest.importorskip("pyarrow.parquet")
+
+from distributed import Client  # noqa: E402
 
 from planner.runs import study  # noqa: E402
+from planner.runs.offline import plan  # noqa: E402
+from planner.runs.study.spec import tomllib  # noqa: E402
+from planner.evaluation.scoring import score  # noqa: E402
+from planner.world.scenes import random_scenario  # noqa: E402
 from planner.cli import main  # noqa: E402
 from planner.core.validation import InvalidSetting  # noqa: E402
 
@@ -45,8 +52,6 @@ mode = ["paper", "clearance"]
 
 
 def small_spec(**study_kw) -> study.StudySpec:
-    from planner.runs.study import tomllib
-
     data = tomllib.loads(SMALL_TOML)
     data["study"].update(study_kw)
     return study.parse_spec(data)
@@ -113,10 +118,6 @@ def test_example_specs_parse():
 
 # --------------------------------------------------------------------------- one task
 def test_task_is_deterministic_and_scored_like_random_scenes():
-    from planner.runs.offline import plan
-    from planner.evaluation.scoring import score
-    from planner.world.scenes import random_scenario
-
     task = small_spec().tasks()[0]  # seed 0, N = 4, paper mode
     a, b = study.run_task(task), study.run_task(task)
     assert a["status"] == "ok", a["error"]
@@ -143,7 +144,7 @@ def test_failing_and_timed_out_tasks_are_rows():
 # --------------------------------------------------------------------------- studies on Dask
 @pytest.fixture(scope="module")
 def local_study(tmp_path_factory):
-    """The 20-task study on a LocalCluster of 2 workers."""
+    """The 20-task study on the engine's own LocalCluster of 2 workers (the one test of its start-up)."""
     out = tmp_path_factory.mktemp("local_study")
     spec = small_spec()
     rep = study.run_study(spec, out, workers=2, limit=20, progress=False, flush_every=5)
@@ -172,45 +173,15 @@ def test_local_cluster_study(local_study):
 
 
 @pytest.fixture()
-def dask_cluster(tmp_path):
-    """A real ``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1 (free ports), killed after."""
-    sched_file = tmp_path / "scheduler.json"
-    dask = str(Path(PY).with_name("dask"))
-    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--dashboard-address", "127.0.0.1:0",
-                               "--scheduler-file", str(sched_file)], env=_env(), cwd=tmp_path,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)]
-    try:
-        deadline = time.monotonic() + 60
-        while not sched_file.exists() or not sched_file.read_text().strip():
-            assert time.monotonic() < deadline, "the dask scheduler did not start"
-            assert procs[0].poll() is None, "the dask scheduler exited"
-            time.sleep(0.2)
-        address = json.loads(sched_file.read_text())["address"]
-        assert address.startswith("tcp://127.0.0.1:")
-        for i in range(2):
-            procs.append(subprocess.Popen(
-                [dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1",
-                 "--nworkers", "1", "--no-dashboard", "--name", f"w{i}", "--local-directory", str(tmp_path)],
-                env=_env(), cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                start_new_session=True))
-        from distributed import Client
-
-        with Client(address, timeout="30s") as c:
-            c.wait_for_workers(2, timeout=120)
-            # the workers import this worktree's planner
-            files = set(c.run(lambda: __import__("planner").__file__).values())
-        assert files == {str(ROOT / "planner" / "__init__.py")}
-        yield address
-    finally:
-        for p in reversed(procs):
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGTERM)
-        for p in reversed(procs):
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
+def dask_cluster(dask_scheduler):
+    """The test session's running cluster (a scheduler and two single-threaded workers on 127.0.0.1), reached
+    by its address; its workers import this worktree's planner."""
+    assert dask_scheduler.startswith("tcp://127.0.0.1:")
+    with Client(dask_scheduler, timeout="30s") as c:
+        c.wait_for_workers(2, timeout=120)
+        files = set(c.run(lambda: __import__("planner").__file__).values())
+    assert files == {str(ROOT / "planner" / "__init__.py")}
+    return dask_scheduler
 
 
 def test_scheduler_study_matches_local_cluster(local_study, dask_cluster, tmp_path):
@@ -234,12 +205,12 @@ def test_workers_with_scheduler_is_a_usage_error(tmp_path):
         study.run_study(small_spec(), tmp_path, scheduler="tcp://127.0.0.1:1", workers=2)
 
 
-def test_failing_and_timed_out_tasks_do_not_stop_the_study(tmp_path):
+def test_failing_and_timed_out_tasks_do_not_stop_the_study(tmp_path, dask_cluster):
     spec = small_spec()
     good = spec.tasks(2)
     bad = study.Task(1, {**good[0].params, "mode": "teleport"}, 60.0, 2)
     slow = study.Task(2, good[0].params, 1e-6, 3)
-    rep = study.run_study(spec, tmp_path, workers=1, tasks=[*good, bad, slow], progress=False)
+    rep = study.run_study(spec, tmp_path, scheduler=dask_cluster, tasks=[*good, bad, slow], progress=False)
     assert (rep.n_ok, rep.n_error, rep.n_timeout) == (2, 1, 1)
     df = study.load_results(tmp_path).set_index("index")
     assert list(df["status"]) == ["ok", "ok", "error", "timeout"]
@@ -248,15 +219,15 @@ def test_failing_and_timed_out_tasks_do_not_stop_the_study(tmp_path):
     summ = study.summarise(df.reset_index(), [])
     assert (summ.loc[0, "errors"], summ.loc[0, "timeouts"], summ.loc[0, "tasks"]) == (1, 1, 4)
     # the failed rows are done (skipped by a rerun) unless asked to retry them
-    assert study.run_study(spec, tmp_path, workers=1, tasks=[*good, bad, slow], progress=False).n_run == 0
+    assert study.run_study(spec, tmp_path, scheduler=dask_cluster, tasks=[*good, bad, slow], progress=False).n_run == 0
 
 
-def test_interrupted_study_reruns_only_missing_tasks(tmp_path):
+def test_interrupted_study_reruns_only_missing_tasks(tmp_path, dask_cluster):
     spec_path = tmp_path / "small.toml"
     spec_path.write_text(SMALL_TOML.replace('mode = ["paper", "clearance"]', 'mode = ["paper"]'))
     spec = study.load_spec(spec_path)
     out = tmp_path / "out"
-    proc = subprocess.Popen([PY, "-m", "planner.cli", "study", "run", str(spec_path), "--workers", "1", "--out",
+    proc = subprocess.Popen([PY, "-m", "planner.cli", "study", "run", str(spec_path), "--scheduler", dask_cluster, "--out",
                              str(out), "--flush-every", "2", "--no-progress"], env=_env(), cwd=tmp_path,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     try:
@@ -266,17 +237,15 @@ def test_interrupted_study_reruns_only_missing_tasks(tmp_path):
             assert time.monotonic() < deadline
             time.sleep(0.1)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)  # the client, its scheduler and its workers
+        os.killpg(proc.pid, signal.SIGKILL)  # the client (the cluster drops its tasks)
         proc.wait()
     done = study.load_results(out)
     k = len(done)
     assert 4 <= k < spec.n_tasks
-    rep = study.run_study(spec, out, workers=1, progress=False)
+    rep = study.run_study(spec, out, scheduler=dask_cluster, progress=False)
     assert (rep.n_skipped, rep.n_run, rep.n_ok) == (k, spec.n_tasks - k, spec.n_tasks - k)
     df = study.load_results(out)
     assert sorted(df["index"]) == list(range(spec.n_tasks))
-    import pyarrow.parquet as pq
-
     raw = [tid for p in out.glob("part-*.parquet") for tid in pq.read_table(p, columns=["task_id"])["task_id"].to_pylist()]
     assert len(raw) == len(set(raw)) == spec.n_tasks  # no task ran twice
     assert not list(out.glob(".*.tmp"))
