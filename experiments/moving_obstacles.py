@@ -1,93 +1,106 @@
 """Moving obstacles through the reactive controller: seeded runs, scored against the true moving geometry.
 
-Every run is one obstacle of :func:`planner.world.scenes.random_moving` (a sphere
-crossing the arm's way, a rod swinging as a pendulum across it, a box sliding
-into it) at a top speed from ``--speeds``, for N in ``--links`` (1 m reach,
-the default sensor layout, the floor known), and the paper's semicircle task
-followed by :class:`planner.planning.controller.Controller` in ``clearance`` mode every
-10 ms, sensing through :class:`planner.world.echoes.TimedEchoSimulator` (the
-firmware's timing: three sensors in turn, each waiting for its echo or its
-time-out). Tracking is perfect (the arm is where it is commanded). Scored by
-:func:`planner.evaluation.scoring.score_closed_loop` with coal at every control
-period.
+The study ``experiments/studies/moving_obstacles.toml`` (closed-loop tasks) on the study engine
+(:func:`planner.runs.study.run_study`, Dask). Every run is one obstacle of
+:func:`planner.world.scenes.random_moving` (a sphere crossing the arm's way, a rod swinging as a
+pendulum across it, a box sliding into it) at a top speed from ``--speeds``, for N in ``--links``
+(1 m reach, the default sensor layout, the floor known), and the paper's semicircle task followed by
+:class:`planner.planning.controller.Controller` in ``clearance`` mode every 10 ms, sensing through
+:class:`planner.world.echoes.TimedEchoSimulator` (the firmware's timing: three sensors in turn, each
+waiting for its echo or its time-out). Tracking is perfect (the arm is where it is commanded). Scored
+by :func:`planner.evaluation.scoring.score_closed_loop` with coal at every control period.
 
-The reaction budget (:func:`planner.planning.reaction.reaction_budget`) is printed and
-splits the runs: an obstacle faster than it is *out of spec*, scored
-separately.
+The reaction budget (:func:`planner.planning.reaction.reaction_budget`) is printed and splits the runs:
+an obstacle faster than it is *out of spec*, scored separately.
 
-Writes ``results/moving_obstacles/metrics.json`` (``n_runs``, ``in_spec_runs``,
-``collisions_in_spec``, ``collisions_out_of_spec`` (runs that collided),
-``contacts_at_rest_in_spec``, ``limit_violations``, ``freezes``,
-``completion_rate``, ``step_time_ms`` (``median``, ``p99``, ``max``), the budget,
-and a table by kind, speed and N), ``runs.csv`` (one row per run, written as
-they finish), ``clearance.png`` (true clearance against time, every run) and
-``joints.png`` (the joint trajectories of one run per kind with the statuses
-shaded) and the 3D replays of one in-spec run per kind, the closest call the controller survived (the
-smallest true clearance without a collision): ``replay.html`` (the first kind, a crossing sphere),
-``replay_<kind>.html`` for the others (:func:`planner.viz.replay.replay_closed_loop`: the obstacle where it is at
-every moment, the sensed model, the critical points and the controller's status over time; needs the
-``viewer`` extra).
+Writes ``results/moving_obstacles/metrics.json`` (``n_runs``, ``in_spec_runs``, ``collisions_in_spec``,
+``collisions_out_of_spec`` (runs that collided), ``contacts_at_rest_in_spec``, ``limit_violations``,
+``freezes``, ``completion_rate``, ``step_time_ms`` (``median``, ``p99``, ``max``), the budget, and a
+table by kind, speed and N), the study's table (``part-*.parquet``, written as runs finish),
+``runs.csv`` (one row per run), ``clearance.png`` (true clearance against time, every run) and
+``joints.png`` (the joint trajectories of one run per kind with the statuses shaded) and the 3D replays
+of one in-spec run per kind, the closest call the controller survived (the smallest true clearance
+without a collision): ``replay.html`` (the first kind, a crossing sphere), ``replay_<kind>.html`` for
+the others (:func:`planner.viz.replay.replay_closed_loop`: the obstacle where it is at every moment,
+the sensed model, the critical points and the controller's status over time; needs the ``viewer``
+extra).
 
 Run: ``python experiments/moving_obstacles.py [--seeds 9] [--speeds 0.05 0.1 0.2 0.4] [--links 4 8]
-[--workers 2] [--quick] [--out DIR]`` (the default grid: 3 kinds x 4 speeds x 2 N x 9 seeds = 216 runs).
+[--workers 2] [--scheduler ADDRESS] [--quick] [--out DIR]`` (the default grid: 3 kinds x 4 speeds x 2 N x
+9 seeds = 216 runs).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import itertools
 import sys
-import time
-from concurrent.futures import ProcessPoolExecutor
+from dataclasses import fields, replace
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 
-from planner.runs.closed_loop import simulate
-from planner.planning.controller import Controller
-from planner.planning.reaction import reaction_budget
-from planner.evaluation.scoring import score_closed_loop
+from planner.planning.reaction import ReactionBudget
+from planner.runs import study
 from planner.runs.results import format_table, results_dir, write_metrics
-from planner.world.scenario import make_scenario
-from planner.runs.offline import solver_cache
-from planner.world.scenes import MOVING_KINDS, random_moving
-from planner.world.echoes import TimedEchoSimulator
+from planner.viz import replay as viz
+from planner.world.scenes import MOVING_KINDS, random_moving_scenario
 
-DURATION_S = 25.0
-_CACHE: dict = {}
-
-
-def _setup(n_links: int):
-    """The scenario and its solvers, built once per worker and N."""
-    if n_links not in _CACHE:
-        sc = make_scenario(n_links=n_links)
-        _CACHE[n_links] = (sc, solver_cache(sc))
-    return _CACHE[n_links]
+#: the study this experiment runs
+SPEC_FILE = Path(__file__).resolve().parent / "studies" / "moving_obstacles.toml"
+#: the quick setting: one seed, a slow and a fast obstacle of every kind, N = 4
+QUICK = {"seeds": 1, "speeds": (0.05, 0.4), "links": (4,)}
+STATUS_SHADES = {"avoiding": "tab:blue", "freezing": "tab:orange", "frozen": "tab:red", "resuming": "tab:green"}
 
 
-def controller_for(n_links: int) -> Controller:
-    sc, cache = _setup(n_links)
-    return Controller(sc.arm, sc.path, settings=sc.settings, known=sc.known, sensor=sc.sensor, solvers=cache)
+def spec_for(seeds: int = 9, speeds=(0.05, 0.1, 0.2, 0.4), links=(4, 8)) -> study.StudySpec:
+    """The study of ``SPEC_FILE`` over seeds ``0 .. seeds - 1``, every kind, ``speeds`` (m/s) and ``links``."""
+    base = study.load_spec(SPEC_FILE)
+    return replace(base, seeds=tuple(range(seeds)),
+                   grid={**base.grid, "speed": [float(v) for v in speeds], "n_links": [int(n) for n in links]})
 
 
-def run_one(task: tuple[str, float, int, int], keep_run: bool = False) -> dict:
-    """One seeded run ``(kind, speed, N, seed)``: the score row (and the run itself with ``keep_run``)."""
-    kind, speed, n_links, seed = task
-    sc, _ = _setup(n_links)
-    ctl = controller_for(n_links)
-    budget = reaction_budget(ctl)
-    spec, world = random_moving(seed, kind, speed, n_links)
-    sim = TimedEchoSimulator(world, sc.arm, sc.triplets, sc.sensor, np.random.default_rng(seed))
-    q0 = ctl.planner._start(sc.path.point(sc.path.start)).q
-    t0 = time.perf_counter()
-    run = simulate(ctl, world, sim, q0, duration=DURATION_S)
-    row = {"kind": kind, "speed": speed, "n_links": n_links, "seed": seed, "meet_deg": round(spec.meet_deg, 2),
-           **score_closed_loop(run, sc.arm, ctl.limits, obstacle_speed=world.max_speed, budget=budget),
-           "wall_s": time.perf_counter() - t0}
-    if keep_run:
-        row["_run"] = run
-    return row
+class _Runs:
+    """What the figures and the replays need of the runs, kept as they arrive (the table keeps only rows):
+    every run's clearance trace (every fifth period), the first in-spec run of each kind in the grid's order
+    (``joints.png``) and the closest call of each kind (the replays; ties: the first in that order)."""
+
+    def __init__(self, speeds, links):
+        self.speeds, self.links = [float(v) for v in speeds], [int(n) for n in links]
+        self.traces: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._first: dict[str, tuple] = {}
+        self._closest: dict[str, tuple] = {}
+
+    def _order(self, row: dict) -> tuple:
+        return self.links.index(int(row["n_links"])), self.speeds.index(float(row["speed"])), int(row["seed"])
+
+    def __call__(self, outcome: study.TaskOutcome) -> None:
+        row, run = outcome.row, outcome.artifact
+        if run is None:
+            return
+        self.traces[row["task_id"]] = (run.t[::5].copy(), run.true_clearance[::5].copy())
+        if not row["in_spec"]:
+            return
+        kind, order = row["obstacle"], self._order(row)
+        if kind not in self._first or order < self._first[kind][0]:
+            self._first[kind] = (order, row, run)
+        key = (row["min_true_clearance_m"], order)
+        if not row["collided"] and (kind not in self._closest or key < self._closest[kind][0]):
+            self._closest[kind] = (key, row, run)
+
+    def examples(self) -> dict:
+        """kind -> (row, run): the first in-spec run of each kind, in :data:`MOVING_KINDS` order."""
+        return {k: self._first[k][1:] for k in MOVING_KINDS if k in self._first}
+
+    def picks(self) -> dict:
+        """kind -> (row, run): the closest call of each kind, in :data:`MOVING_KINDS` order."""
+        return {k: self._closest[k][1:] for k in MOVING_KINDS if k in self._closest}
+
+
+def budget_of(row: dict) -> ReactionBudget:
+    """The reaction budget a closed-loop row was scored with (its ``budget_*`` columns)."""
+    return ReactionBudget(**{f.name: float(row[f"budget_{f.name}"]) for f in fields(ReactionBudget)})
 
 
 def summarise(rows: list[dict], budget) -> dict:
@@ -124,12 +137,7 @@ def summarise(rows: list[dict], budget) -> dict:
     }
 
 
-STATUS_SHADES = {"avoiding": "tab:blue", "freezing": "tab:orange", "frozen": "tab:red", "resuming": "tab:green"}
-
-
 def figures(rows: list[dict], examples: dict, out: Path) -> None:
-    import matplotlib.pyplot as plt
-
     fig, axes = plt.subplots(1, len(MOVING_KINDS), figsize=(14, 4), sharey=True)
     for ax, kind in zip(axes, MOVING_KINDS):
         for r in rows:
@@ -169,12 +177,9 @@ def figures(rows: list[dict], examples: dict, out: Path) -> None:
 
 def replays(picks: dict, out: Path) -> list[Path]:
     """The 3D replays of ``picks`` (kind -> (row, run)): ``replay.html`` for the first, ``replay_<kind>.html``."""
-    from planner.viz import replay as viz
-
     paths = []
     for j, (kind, (row, r)) in enumerate(picks.items()):
-        sc, _ = _setup(row["n_links"])
-        _, world = random_moving(row["seed"], kind, row["speed"], row["n_links"])
+        sc, _, world = random_moving_scenario(int(row["seed"]), kind, float(row["speed"]), int(row["n_links"]))
         kw = viz.scenario_kwargs(sc)
         kw.pop("obstacles")  # the world's: the moving obstacle where it is at every frame
         title = (f"moving {kind} at {row['speed']} m/s, N = {row['n_links']}, seed {row['seed']}: "
@@ -187,66 +192,39 @@ def replays(picks: dict, out: Path) -> list[Path]:
     return paths
 
 
-def _closer_call(row: dict, best: dict | None) -> bool:
-    """``row`` is a better replay than ``best``: in spec, no collision, a smaller true clearance."""
-    if not row["in_spec"] or row["collided"]:
-        return False
-    return best is None or row["min_true_clearance_m"] < best["min_true_clearance_m"]
-
-
-def _task_row(task):
-    row = run_one(task, keep_run=True)
-    run = row.pop("_run")
-    row["_trace"] = (run.t[::5].copy(), run.true_clearance[::5].copy())
-    return row, run
+def _write_runs(df, out: Path) -> list[dict]:
+    """``runs.csv`` (one row per run: kind, speed, N, seed, status, the scores) and the rows as dicts."""
+    df = df.rename(columns={"obstacle": "kind"})
+    first = ["kind", "speed", "n_links", "seed", "status", "error"]
+    scores = [c for c in study.score_columns(df) if c != "kind" and not c.startswith("budget_")]
+    df[[*first, *scores, "wall_s"]].to_csv(out / "runs.csv", index=False)
+    return df.to_dict("records")
 
 
 def run(out_dir: Path | None = None, *, seeds: int = 9, speeds=(0.05, 0.1, 0.2, 0.4), links=(4, 8),
-        workers: int = 2, quick: bool = False) -> dict:
+        workers: int = 2, quick: bool = False, scheduler: str | None = None) -> dict:
+    """Run the study afresh (``quick``: :data:`QUICK`) on a local cluster of ``workers`` processes or on the
+    cluster of ``scheduler``; write the metrics, the table, ``runs.csv``, the figures and the replays."""
     if quick:
-        seeds, speeds, links = 1, (0.05, 0.4), (4,)
+        seeds, speeds, links = QUICK["seeds"], QUICK["speeds"], QUICK["links"]
+    spec = spec_for(seeds, speeds, links)
     out = results_dir("moving_obstacles", out_dir)
-    tasks = [(k, float(v), int(n), int(s)) for n in links for k in MOVING_KINDS for v in speeds for s in range(seeds)]
-    budget = reaction_budget(controller_for(int(links[0])))
+    keep = _Runs(speeds, links)
+    rep = study.run_study(spec, out, scheduler=scheduler, workers=None if scheduler else workers, fresh=True,
+                          on_result=keep)
+    table = study.load_results(out)
+    ok = table[table["status"] == "ok"]
+    rows = [{**r, "_trace": keep.traces[r["task_id"]]} for r in _write_runs(ok, out)]
+    budget = budget_of(next(r for r in rows if r["n_links"] == int(links[0])))
     print(budget, flush=True)
-    from tqdm.auto import tqdm
-
-    csv_path = out / "runs.csv"
-    csv_path.unlink(missing_ok=True)
-    rows: list[dict] = []
-    examples: dict = {}
-    picks: dict = {}  # kind -> (row, run) of its replay
-    t0 = time.perf_counter()
-
-    def keep(row, r):
-        plain = {k: v for k, v in row.items() if not k.startswith("_")}
-        new = not csv_path.exists()
-        with open(csv_path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(plain))
-            if new:
-                w.writeheader()
-            w.writerow(plain)
-        rows.append(row)
-        if row["kind"] not in examples and row["in_spec"]:
-            examples[row["kind"]] = (row, r)
-        best = picks.get(row["kind"])
-        if _closer_call(row, best[0] if best else None):
-            picks[row["kind"]] = (row, r)
-
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as ex:
-            for row, r in tqdm(ex.map(_task_row, tasks), total=len(tasks), desc="moving obstacles"):
-                keep(row, r)
-    else:
-        for task in tqdm(tasks, desc="moving obstacles"):
-            keep(*_task_row(task))
     metrics = summarise(rows, budget)
-    metrics.update({"wall_time_s": time.perf_counter() - t0, "workers": workers, "duration_limit_s": DURATION_S,
+    metrics.update({"wall_time_s": rep.wall_time_s, "workers": rep.workers,
+                    "duration_limit_s": float(spec.fixed["duration_limit_s"]), "failed_runs": len(table) - len(ok),
                     "grid": {"kinds": list(MOVING_KINDS), "speeds": list(speeds), "links": list(links),
                              "seeds": seeds}})
     write_metrics(out, metrics)
-    figures(rows, examples, out)
-    replays({k: picks[k] for k in MOVING_KINDS if k in picks}, out)
+    figures(rows, keep.examples(), out)
+    replays(keep.picks(), out)
     print(format_table(metrics["by_group"]))
     print({k: metrics[k] for k in ("n_runs", "in_spec_runs", "collisions_in_spec", "collisions_out_of_spec",
                                    "contacts_at_rest_in_spec", "limit_violations", "freezes", "completion_rate")})
@@ -259,9 +237,11 @@ if __name__ == "__main__":
     ap.add_argument("--seeds", type=int, default=9)
     ap.add_argument("--speeds", type=float, nargs="+", default=[0.05, 0.1, 0.2, 0.4])
     ap.add_argument("--links", type=int, nargs="+", default=[4, 8])
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=2, help="local Dask worker processes")
+    ap.add_argument("--scheduler", default=None, help="address of a running Dask scheduler instead")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
-    run(a.out, seeds=a.seeds, speeds=tuple(a.speeds), links=tuple(a.links), workers=a.workers, quick=a.quick)
+    run(a.out, seeds=a.seeds, speeds=tuple(a.speeds), links=tuple(a.links), workers=a.workers, quick=a.quick,
+        scheduler=a.scheduler)
     sys.exit(0)

@@ -1,59 +1,58 @@
 """Safety on scenes nobody tuned for: seeded random scenes, planned from the sensors alone, scored against the truth.
 
-Each scene of :func:`planner.world.scenes.random_scenario` (one to three columns,
-spheres, boxes, hanging panels or walls; N in {4, 8, 16}, 1 m reach; the
-default sensor layout; the floor known) is planned in ``paper`` and
+The study ``experiments/studies/random_scenes.toml`` on the study engine
+(:func:`planner.runs.study.run_study`, Dask): each scene of
+:func:`planner.world.scenes.random_scenario` (one to three columns, spheres,
+boxes, hanging panels or walls; N drawn per scene from {4, 8, 16}, 1 m reach;
+the default sensor layout; the floor known) is planned in ``paper`` and
 ``clearance`` modes with echo sensing (noise seeded by the scene seed), then
-scored by :func:`planner.evaluation.scoring.score` with coal against the true scene
-and the floor: colliding waypoints, *silent* collisions (``ok`` but truly
-colliding), minimum true clearance, freezes, completed fraction, runtime.
+scored by :func:`planner.evaluation.scoring.score` with coal against the true
+scene and its floor: colliding waypoints, *silent* collisions (``ok`` but truly
+colliding), minimum true clearance, freezes, completed fraction, runtime. A
+scene seed gives the same scene here as in any other study of the engine.
 
 Writes ``results/random_scenes/metrics.json`` (per mode: ``n_scenes``,
 ``colliding_waypoints``, ``silent_collisions``, ``completed_fraction`` mean and
-10th percentile, ``freezes``, ...), ``runs.csv`` (one row per scene and mode)
-and ``random_scenes.png``.
+10th percentile, ``freezes``, ...), the study's table (``part-*.parquet``),
+``runs.csv`` (one row per scene and mode) and ``random_scenes.png``.
 
-Run: ``python experiments/random_scenes.py [--scenes 300] [--workers 2] [--waypoints 61] [--quick]``
-(61 waypoints: 3 degree steps, so the continuity bound is 0.3 rad at 2 rad/s and 0.05 s per degree).
+Run: ``python experiments/random_scenes.py [--scenes 300] [--workers 2] [--scheduler ADDRESS] [--waypoints 61]
+[--quick]`` (61 waypoints: 3 degree steps, so the continuity bound is 0.3 rad at 2 rad/s and 0.05 s per degree).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
-import time
-from concurrent.futures import ProcessPoolExecutor
-from functools import partial
+from dataclasses import replace
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 
-from planner.runs.offline import plan, solver_cache
-from planner.evaluation.scoring import score
+from planner.runs import study
 from planner.runs.results import format_table, results_dir, write_metrics
-from planner.world.scenes import random_scenario
 
 MODES = ("paper", "clearance")
+#: the study this experiment runs
+SPEC_FILE = Path(__file__).resolve().parent / "studies" / "random_scenes.toml"
 
 
-def run_scene(seed: int, n_waypoints: int = 61) -> list[dict]:
-    """Plan and score one scene in every mode: one row per mode."""
-    scen, spec = random_scenario(seed, n_waypoints=n_waypoints)  # plan() uses the scenario's n_waypoints
-    cache = solver_cache(scen)
-    rows = []
-    for mode in MODES:
-        t0 = time.perf_counter()
-        p = plan(scen, mode, seed=seed, solvers=cache)
-        rows.append({"seed": seed, "mode": mode, "n_links": spec.n_links, "kinds": "+".join(spec.kinds),
-                     **score(scen, p, time.perf_counter() - t0)})
-    return rows
+def spec_for(n_scenes: int = 300, first_seed: int = 0, n_waypoints: int = 61) -> study.StudySpec:
+    """The study of ``SPEC_FILE`` over the seeds ``first_seed .. first_seed + n_scenes - 1``."""
+    base = study.load_spec(SPEC_FILE)
+    return replace(base, seeds=tuple(range(first_seed, first_seed + n_scenes)),
+                   fixed={**base.fixed, "n_waypoints": n_waypoints})
 
 
 def summarise(rows: list[dict]) -> dict:
+    """Per mode, over the scenes planned without error: counts, sums, the clearance minimum (m), runtimes (s)."""
     out = {}
     for mode in MODES:
-        r = [x for x in rows if x["mode"] == mode]
+        r = [x for x in rows if x["mode"] == mode and x["status"] == "ok"]
+        if not r:
+            out[mode] = {"n_scenes": 0}
+            continue
         cf = np.array([x["completed_fraction"] for x in r])
         out[mode] = {
             "n_scenes": len(r),
@@ -74,11 +73,9 @@ def summarise(rows: list[dict]) -> dict:
 
 
 def figure(rows: list[dict], out: Path) -> None:
-    import matplotlib.pyplot as plt
-
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
     for mode, color in zip(MODES, ("tab:red", "tab:blue")):
-        r = [x for x in rows if x["mode"] == mode]
+        r = [x for x in rows if x["mode"] == mode and x["status"] == "ok"]
         a.hist([1e3 * x["min_true_clearance_m"] for x in r], bins=40, alpha=0.5, color=color, label=mode)
         b.hist([x["completed_fraction"] for x in r], bins=20, alpha=0.5, color=color, label=mode)
     a.axvline(0, color="k", lw=0.8)
@@ -94,39 +91,19 @@ def figure(rows: list[dict], out: Path) -> None:
 
 
 def run(out_dir: Path | None = None, quick: bool = False, n_scenes: int = 300, workers: int = 2,
-        first_seed: int = 0, n_waypoints: int = 61) -> dict:
+        first_seed: int = 0, n_waypoints: int = 61, scheduler: str | None = None) -> dict:
+    """Run the study afresh (``quick``: 6 scenes) on a local cluster of ``workers`` processes or on the cluster
+    of ``scheduler``; write the metrics, the table, ``runs.csv`` and the figure into ``out_dir``."""
     n = 6 if quick else n_scenes
+    spec = spec_for(n, first_seed, n_waypoints)
     out = results_dir("random_scenes", out_dir)
-    seeds = list(range(first_seed, first_seed + n))
-    rows: list[dict] = []
-    t0 = time.perf_counter()
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:  # pragma: no cover
-        tqdm = None
-    csv_path = out / "runs.csv"
-    csv_path.unlink(missing_ok=True)
-
-    def keep(r: list[dict]) -> None:  # rows are written as they arrive: an interrupted run keeps its scenes
-        new = not csv_path.exists()
-        with open(csv_path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(r[0]))
-            if new:
-                w.writeheader()
-            w.writerows(r)
-        rows.extend(r)
-
-    job = partial(run_scene, n_waypoints=n_waypoints)
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as ex:
-            it = ex.map(job, seeds)
-            for r in (tqdm(it, total=n, desc="random scenes") if tqdm else it):
-                keep(r)
-    else:
-        for s in (tqdm(seeds, desc="random scenes") if tqdm else seeds):
-            keep(job(s))
-    metrics = {"n_scenes": n, "seeds": [seeds[0], seeds[-1]], "n_waypoints": n_waypoints, "workers": workers,
-               "wall_time_s": time.perf_counter() - t0,
+    rep = study.run_study(spec, out, scheduler=scheduler, workers=None if scheduler else workers, fresh=True)
+    df = study.load_results(out)
+    keep = [c for c in ("seed", "mode", "n_links", "obstacles", "status", "error") if c in df.columns]
+    df[keep + [c for c in study.score_columns(df) if c not in keep]].to_csv(out / "runs.csv", index=False)
+    rows = df.to_dict("records")
+    metrics = {"n_scenes": n, "seeds": [spec.seeds[0], spec.seeds[-1]], "n_waypoints": n_waypoints,
+               "workers": rep.workers, "wall_time_s": rep.wall_time_s, "failed_tasks": rep.n_error + rep.n_timeout,
                "by_mode": summarise(rows)}
     write_metrics(out, metrics)
     figure(rows, out)
@@ -140,11 +117,12 @@ def run(out_dir: Path | None = None, quick: bool = False, n_scenes: int = 300, w
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=300)
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=2, help="local Dask worker processes")
+    ap.add_argument("--scheduler", default=None, help="address of a running Dask scheduler instead")
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--waypoints", type=int, default=61, help="waypoints along the semicircle (61: 3 deg steps)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
-    run(a.out, a.quick, a.scenes, a.workers, a.first_seed, a.waypoints)
+    run(a.out, a.quick, a.scenes, a.workers, a.first_seed, a.waypoints, a.scheduler)
     sys.exit(0)

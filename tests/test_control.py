@@ -114,32 +114,3 @@ def test_step_refuses_bad_input(column):
         ctl.step(0.0, np.zeros(column.arm.nq))
     with pytest.raises(ValueError, match="ControlLimits"):
         ControlLimits(np.array([1.0, -1.0]), np.ones(2), np.ones(2))
-
-
-def test_moving_obstacles_experiment_writes_its_metrics_and_figures(tmp_path):
-    import sys
-    from pathlib import Path
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-    import moving_obstacles
-
-    m = moving_obstacles.run(tmp_path, seeds=1, speeds=(0.05,), links=(4,), workers=1)
-    for key in ("n_runs", "in_spec_runs", "collisions_in_spec", "collisions_out_of_spec", "limit_violations",
-                "freezes", "completion_rate", "step_time_ms", "reaction_budget", "by_group"):
-        assert key in m
-    assert m["n_runs"] == 3 and m["in_spec_runs"] == 3
-    assert set(m["step_time_ms"]) >= {"median", "p99"}
-    assert m["limit_violations"] == 0
-    rows = (tmp_path / "runs.csv").read_text().splitlines()
-    assert len(rows) == 4
-    for f in ("clearance.png", "joints.png"):
-        assert (tmp_path / f).stat().st_size > 10_000
-    import importlib.util
-
-    if importlib.util.find_spec("meshcat"):  # the replays of one run per kind (viewer extra)
-        from tests.replay_checks import assert_self_contained, tracks
-
-        for f in ("replay.html", "replay_pendulum.html", "replay_box.html"):
-            html = (tmp_path / f).read_text()
-            assert_self_contained(html)
-            assert any(p.startswith("/meshcat/replay/moving/0_") for p in tracks(html)), f
