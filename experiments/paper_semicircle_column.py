@@ -28,7 +28,6 @@ import numpy as np
 
 from planner.viz import plotting
 from planner.world.scenario import Scenario, paper_column
-from planner.runs.offline import solver_cache
 from planner.runs.closed_loop import simulate
 from planner.planning.controller import Controller
 from planner.planning.reaction import reaction_budget
@@ -37,11 +36,12 @@ from planner.runs.reproduction import reproduce
 from planner.runs.results import experiment_args, format_table, results_dir, write_metrics
 from planner.world.echoes import TimedEchoSimulator
 from planner.world.truth import World
+from planner.planning.solvers import SolverCache
 
 
 def closed_loop(scen: Scenario, seed: int = 0, duration: float = 30.0):
     """The scenario through the reactive controller: ``(run, scores, budget)``."""
-    ctl = Controller.for_scenario(scen, solvers=solver_cache(scen))
+    ctl = Controller.for_scenario(scen, solvers=SolverCache.for_scenario(scen))
     world = World(scen.obstacles)
     sim = TimedEchoSimulator(world, scen.arm, scen.triplets, scen.sensor, np.random.default_rng(seed))
     q0 = ctl.planner.start(scen.path.point(scen.path.start)).q

@@ -19,11 +19,11 @@ from planner.runs.closed_loop import simulate_hil
 from planner.planning.settings import ControlSettings
 from planner.planning.controller import Controller
 from planner.world.scenario import paper_column
-from planner.runs.offline import solver_cache
 from planner.sensing.protocol import MICROS_TICK_US
 from planner.world.echoes import TimedEchoSimulator
 from planner.world.truth import World
 from tests.closed_loop_checks import assert_limits, require_firmware
+from planner.planning.solvers import SolverCache
 
 pytestmark = pytest.mark.firmware
 
@@ -46,7 +46,7 @@ def column():
 
 def _controller(sc, azimuth_deg: float, **control):
     """A controller of ``sc`` whose path starts at ``azimuth_deg``, and the start configuration there."""
-    ctl = Controller.for_scenario(sc, solvers=solver_cache(sc), control=ControlSettings(**control) if control else None)
+    ctl = Controller.for_scenario(sc, solvers=SolverCache.for_scenario(sc), control=ControlSettings(**control) if control else None)
     ctl.s = math.radians(azimuth_deg)
     return ctl, ctl.planner.start(sc.path.point(ctl.s)).q
 

@@ -7,7 +7,8 @@ import numpy as np
 from planner.runs import reuse
 from planner.planning.path_planner import PathPlanner
 from planner.world.scenario import paper_column, two_obstacles
-from planner.runs.offline import plan, solver_cache
+from planner.runs.offline import plan
+from planner.planning.solvers import SolverCache
 
 
 def _same(a, b):
@@ -19,10 +20,10 @@ def _same(a, b):
 def test_a_plan_does_not_depend_on_what_the_solvers_planned_before():
     """What makes reuse transparent: the same plan from fresh solvers and after other modes."""
     s = paper_column(n_waypoints=46)
-    solvers = solver_cache(s)
+    solvers = SolverCache.for_scenario(s)
     plan(s, "free", solvers=solvers)
     after = plan(s, "paper", solvers=solvers)
-    fresh = plan(paper_column(n_waypoints=46), "paper", solvers=solver_cache(s))
+    fresh = plan(paper_column(n_waypoints=46), "paper", solvers=SolverCache.for_scenario(s))
     _same(after, fresh)
 
 

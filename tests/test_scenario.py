@@ -6,10 +6,11 @@ import pytest
 from planner.model import regions as reg
 from planner.planning.status import FreezeReason, STATUSES, WaypointStatus
 from planner.world.scenario import paper_column
-from planner.runs.offline import plan, solver_cache
+from planner.runs.offline import plan
 from planner.evaluation.scoring import true_clearance
 from planner.runs.reproduction import linearised, waypoints_of
 from planner.smoothing.linearise import region_knots
+from planner.planning.solvers import SolverCache
 
 
 @pytest.fixture(scope="module")
@@ -19,7 +20,7 @@ def scen():
 
 @pytest.fixture(scope="module")
 def runs(scen):
-    cache = solver_cache(scen)
+    cache = SolverCache.for_scenario(scen)
     return {m: plan(scen, m, n_waypoints=91, solvers=cache) for m in ("free", "paper", "clearance")}, cache
 
 

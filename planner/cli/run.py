@@ -42,7 +42,6 @@ from planner.planning.controller import Controller
 from planner.planning.reaction import reaction_budget
 from planner.planning.settings import DEFAULT_MODE, MODES, ControlSettings
 from planner.runs.closed_loop import simulate, simulate_hil
-from planner.runs.offline import solver_cache
 from planner.runs.results import results_dir, write_metrics
 from planner.sensing.arduino import SerialReader
 from planner.sensing.readings import TripletReading
@@ -52,6 +51,7 @@ from planner.world.echoes import TimedEchoSimulator
 from planner.world.scenario import Scenario, make_scenario, paper_column, two_obstacles
 from planner.world.scenes import MOVING_KINDS, random_moving
 from planner.world.truth import World
+from planner.planning.solvers import SolverCache
 
 
 def _free(n_links: int) -> Scenario:
@@ -169,7 +169,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         args.scenario = PORT_SCENARIO
     scen, world, label = _scenario(args)
     ctl = Controller.for_scenario(scen, mode=args.mode, control=ControlSettings(period=args.period),
-                                  solvers=solver_cache(scen))
+                                  solvers=SolverCache.for_scenario(scen))
     budget = reaction_budget(ctl)
     print(budget)
     out = results_dir("run", args.out)

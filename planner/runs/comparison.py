@@ -51,7 +51,7 @@ from planner.planning.path_planner import PlannedPath
 from planner.world.scenario import Scenario
 from planner.planning.solvers import SolverCache
 from planner.evaluation.scoring import clearance_along
-from planner.runs.offline import plan, solver_cache
+from planner.runs.offline import plan
 from planner import smoothing
 from planner.runs.reproduction import waypoints_of
 from planner.runs.results import format_table
@@ -392,7 +392,7 @@ def run_comparison(scenarios: Sequence[Scenario], directory: Path, *, n_waypoint
     comps: list[ScenarioComparison] = []
     for s in scenarios:
         n = n_waypoints or s.n_waypoints
-        solvers = solver_cache(s)
+        solvers = SolverCache.for_scenario(s)
         modes = [(WAYPOINT_MODE, s.name)] + ([("paper", s.name + PAPER_IK_SUFFIX)] if s.name in paper_ik else [])
         for mode, label in modes:
             planned, wp = plan_waypoints(s, mode, n, solvers=solvers, seconds_per_degree=seconds_per_degree)

@@ -47,8 +47,3 @@ def plan(
     reuse.store(key, p)
     return p
 
-
-def solver_cache(scenario: Scenario) -> SolverCache:
-    """A :class:`SolverCache` matching the scenario's settings and known geometry."""
-    st = scenario.settings
-    return SolverCache(scenario.arm, st.margin + st.nlp_buffer, n_slots=st.n_slots, known=scenario.known)

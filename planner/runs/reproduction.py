@@ -27,12 +27,13 @@ from planner.planning.status import STATUSES
 from planner.world.scenario import Scenario
 from planner.evaluation.scoring import clearance_along
 from planner.planning.settings import MODES, nominal_dt
-from planner.runs.offline import plan, solver_cache
+from planner.runs.offline import plan
 from planner.runs.results import print_summary, results_dir, write_metrics
 from planner.model.shape import to_plane
 from planner.smoothing.linearise import linearise_profile, region_knots
 from planner.model.trajectory import Waypoints
 from planner.core.errors import InvalidSetting
+from planner.planning.solvers import SolverCache
 
 
 
@@ -103,7 +104,7 @@ def arm_to_critical_distance(arm, p: PlannedPath) -> float:
 def analyse(s: Scenario, out: Path, quick: bool) -> dict:
     """Plan every mode along the scenario's path, measure, draw the paper's figures into ``out``; the metrics."""
     n = 91 if quick else s.n_waypoints
-    solvers = solver_cache(s)
+    solvers = SolverCache.for_scenario(s)
     runs = {m: plan(s, m, n_waypoints=n, solvers=solvers, progress=True) for m in MODES}
     clear = {m: clearance_along(s, p.q) for m, p in runs.items()}
     paper = runs["paper"]
