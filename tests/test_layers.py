@@ -26,7 +26,7 @@ DOORS = ("planner", "planner.extend")
 #: optional extras, imported where they are used (an import inside a function is allowed for these only)
 OPTIONAL = ("meshcat", "dask", "distributed", "pandas", "pyarrow", "pink", "daqp", "qpsolvers", "proxsuite",
             "nbclient", "nbformat", "mujoco", "ompl", "tomllib", "tomli", "IPython", "serial.tools",
-            "webbrowser", "http.server", "PIL")
+            "webbrowser", "http.server", "PIL", "pinocchio.visualize")
 
 
 def _modules() -> dict[str, Path]:

@@ -27,6 +27,8 @@ from contextvars import ContextVar
 
 import numpy as np
 
+from robots.arm import Arm
+
 _MEMO: ContextVar[dict | None] = ContextVar("planner_reuse_memo", default=None)
 
 
@@ -36,8 +38,6 @@ class _NotDescribable(Exception):
 
 def _describe(obj, out: list) -> None:
     """Append an exact, canonical description of ``obj`` (raises :class:`_NotDescribable` when there is none)."""
-    from robots.arm import Arm
-
     if obj is None or isinstance(obj, (bool, int, str)):
         out.append(f"{type(obj).__name__}:{obj!r}")
     elif isinstance(obj, float):

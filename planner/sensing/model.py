@@ -241,6 +241,10 @@ class SensedModel:
         self.stamps = np.append(self.stamps, self._now)
         return 1, 0
 
+    def add_sphere(self, centre, radius: float) -> None:
+        """Store a sphere directly (centre in m, radius in m), e.g. from a replayed model or a test."""
+        self._insert(np.asarray(centre, float).reshape(3), float(radius))
+
     # ------------------------------------------------------------------ queries
     def advance(self, t: float) -> None:
         """The model's clock (s): with an ``inflation_rate`` the spheres grow with the time since their echo."""
