@@ -102,7 +102,7 @@ class Command:
     Attributes:
         t: time the command is for (the end of the period), s.
         q, dq, ddq: position (rad), velocity (rad/s), acceleration (rad/s^2).
-        status: one of :data:`STATUSES`.
+        status: a :class:`ControlStatus`.
         s: the path parameter, rad.
         reason: why the arm freezes or holds ("" otherwise).
         n_critical: critical points in use.
@@ -139,7 +139,7 @@ class Controller:
     Args:
         arm: the arm (its triplet frames name the readings).
         path: the task path (``point(s)``, ``start``, ``stop``).
-        mode: IK mode (:data:`planner.planning.settings.MODES`; default ``clearance``).
+        mode: IK mode (:class:`planner.planning.settings.Mode`; default ``clearance``).
         limits: :class:`ControlLimits` (default: the arm's).
         settings: the planner's :class:`PlannerSettings` (thresholds, margins).
         control: :class:`ControlSettings`.
