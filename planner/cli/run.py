@@ -66,6 +66,8 @@ SCENARIOS: dict[str, Callable[[int], Scenario]] = {
 }
 #: the scenario of ``--port`` when none is given
 PORT_SCENARIO = "paper_semicircle_column"
+#: how long ``--port`` waits for the reading thread to stop and close the port, s
+PUMP_JOIN_S = 1.0
 
 
 def _scenario(args) -> tuple[Scenario, World, str]:
@@ -118,6 +120,7 @@ def _run_port(args, ctl, scen) -> int:
                 if stop.is_set():
                     break
         finally:
+            reader.close()  # by the thread that reads it: never closed under a read in progress
             inbox.put(None)
 
     th = threading.Thread(target=pump, daemon=True)
@@ -155,7 +158,7 @@ def _run_port(args, ctl, scen) -> int:
                 break
     finally:
         stop.set()
-        reader.close()
+        th.join(timeout=PUMP_JOIN_S)  # the pump stops at its next frame (a board sends one every 0.15 s at most)
         if sink is not sys.stdout:
             sink.close()
     print(f"# frames={n_frames} steps={k} " + ", ".join(f"{a}={b}" for a, b in reader.stats.as_dict().items()),
