@@ -196,7 +196,7 @@ def _closed_loop(task: Task, deadline: Deadline) -> tuple[dict, ClosedLoopRun]:
     budget = reaction_budget(ctl)
     sim = _Guarded(TimedEchoSimulator(world, scen.arm, scen.triplets, scen.sensor,
                                       np.random.default_rng(int(task.seed))), deadline)
-    q0 = ctl.planner._start(scen.path.point(scen.path.start)).q
+    q0 = ctl.planner.start(scen.path.point(scen.path.start)).q
     t1 = time.perf_counter()
     run = simulate(ctl, world, sim, q0, duration=p["duration_limit_s"])
     row = {"meet_deg": round(spec.meet_deg, 2), "meet_t": float(spec.meet_t),
