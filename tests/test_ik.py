@@ -6,7 +6,7 @@ import pytest
 import robots
 from planner.ik import IKError, PolynomialIK, ReferenceIK
 from planner.model.shape import to_plane
-from tests.conftest import random_polynomial_chain
+from tests.ik_cases import warm_cases
 
 
 @pytest.fixture(scope="module")
@@ -18,13 +18,10 @@ def arms():
 @pytest.mark.parametrize("k", [0, 1, 2])
 def test_nlp_and_reference_reach_the_same_configuration(arms, n_links, k):
     arm = arms[n_links]
-    rng = np.random.default_rng(100 * n_links + k)
     nlp = PolynomialIK(arm, n_critical=k)
     newton = PolynomialIK(arm, n_critical=k, solver="newton")
     ref = ReferenceIK(arm)
-    for _ in range(6):
-        q_true, a_true, target, crit = random_polynomial_chain(arm, k, rng)
-        q_init = q_true + rng.normal(0, 0.002, arm.nq)  # started near the same solution
+    for q_true, a_true, target, crit, q_init in warm_cases(arm, k, 100 * n_links + k, 6):  # near the same solution
         results = [s.solve(target, crit, q_init=q_init) for s in (nlp, newton, ref)]
         for r in results:
             assert r.success, r.message

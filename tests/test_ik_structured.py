@@ -1,5 +1,6 @@
 """The structured O(N) Newton solver: against IPOPT, the reference IK and Pinocchio; fallback and iteration counts."""
 
+import importlib.util
 import os
 import subprocess
 import sys
@@ -11,9 +12,16 @@ import pytest
 import robots
 from planner.ik import PolynomialIK, ReferenceIK
 from planner.ik.result import check_solution
-from planner.ik.structured import CONVERGED, StructuredNewton, chain_lengths
+from planner.ik.chain_check import chain_lengths
+from planner.ik.chain_newton import CONVERGED
+from planner.ik.structured import StructuredNewton
 from planner.runs.results import REPO_ROOT
 from tests.conftest import random_polynomial_chain
+from tests.ik_cases import warm_cases
+
+_spec = importlib.util.spec_from_file_location("critical_sweep", REPO_ROOT / "benchmarks" / "critical_sweep.py")
+critical_sweep = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(critical_sweep)
 
 
 @pytest.fixture(scope="module")
@@ -45,13 +53,10 @@ def test_chain_lengths_come_from_the_pinocchio_model(arms):
 @pytest.mark.parametrize("k", [0, 1, 2])
 def test_structured_matches_ipopt_and_reference(arms, n_links, k):
     arm = arms[n_links]
-    rng = np.random.default_rng(7 * n_links + k)
     st = PolynomialIK(arm, n_critical=k)
     ip = PolynomialIK(arm, n_critical=k, solver="ipopt")
     ref = ReferenceIK(arm)
-    for _ in range(3):
-        q_true, a_true, target, crit = random_polynomial_chain(arm, k, rng)
-        q_init = q_true + rng.normal(0, 0.002, arm.nq)
+    for q_true, a_true, target, crit, q_init in warm_cases(arm, k, 7 * n_links + k, 3):
         r = st.solve(target, crit, q_init=q_init)
         assert r.success and r.message == "structured Newton: converged", r.message
         assert r.ee_error < 1e-6 and r.shape_residual < 1e-6 and r.critical_residual < 1e-6
@@ -118,11 +123,6 @@ def test_a_rejected_candidate_goes_to_ipopt(arm4):
 
 def test_critical_point_sweep_default_succeeds_wherever_ipopt_does(arm4):
     """300 cold-started random critical-point cases (benchmarks/critical_sweep.py runs 2000)."""
-    sys.path.insert(0, str(REPO_ROOT / "benchmarks"))
-    try:
-        import critical_sweep
-    finally:
-        sys.path.pop(0)
     out = critical_sweep.sweep(arm4, 300, seed=11)
     assert out["ipopt_only"] == 0, out["ipopt_only_cases"][:5]
     assert out["ipopt"] > 250
@@ -134,10 +134,10 @@ def test_interpreted_kernels_give_the_compiled_answer(arm4, tmp_path):
     code = (
         "import numpy as np, robots\n"
         "from planner.ik import PolynomialIK\n"
-        "from planner.ik import structured\n"
+        "from planner.ik import jit\n"
         "arm = robots.nlink_arm(4)\n"
         "r = PolynomialIK(arm, n_critical=1).solve([0.7, 0.1, 0.2], [[0.35, 0.05, 0.5]])\n"
-        "print(structured.COMPILED, r.success, repr(r.q.tolist()))\n"
+        "print(jit.COMPILED, r.success, repr(r.q.tolist()))\n"
     )
     env = {**os.environ, "POLYSHAPE_NO_NUMBA": "1", "PYTHONPATH": str(REPO_ROOT)}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,

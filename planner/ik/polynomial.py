@@ -38,7 +38,7 @@ Solvers:
   then checked with one Pinocchio pass;
 * ``"newton"``: CasADi's generic Newton rootfinder on the square equality
   system in ``(q, a)`` (skipped when interpolation nodes coincide: the
-  system is then singular everywhere, :func:`planner.ik.structured.nodes_coincide`);
+  system is then singular everywhere, :func:`planner.ik.chain_newton.nodes_coincide`);
 * ``"ipopt"``: the interior-point NLP above (the default in clearance mode).
 
 ``structured`` and ``newton`` only check the inequalities; whenever their
@@ -60,7 +60,9 @@ import numpy as np
 
 from planner.ik.result import (OFF_PLANE_TOLERANCE_REACHES, IKReason, IKResult, check_solution, failure, reachability,
                                validate_inputs)
-from planner.ik.structured import BAD_NODES, STATUS_TEXT, StructuredNewton, nodes_coincide
+from planner.ik.chain_newton import BAD_NODES, STATUS_TEXT, nodes_coincide
+from planner.ik.structured import StructuredNewton
+from planner.model.geometry import segment_distances
 from planner.model.kinematics import SymbolicKinematics, chain_points_function
 from planner.model.obstacles import capsule_parameters, check_extent, link_clearances, segment_point_distance
 from planner.model.shape import degree_for, to_plane
@@ -465,8 +467,6 @@ class PolynomialIK:
         if self.n_spheres or self.known is not None:
             pts = arm.chain_points(q)
             if self.n_spheres:
-                from planner.model.geometry import segment_distances
-
                 d = segment_distances(pts[:-1], pts[1:], spheres[:3].T) - spheres[3][None, :] - arm.link_radius
                 if d.size and float(d.min()) < self.clearance - 1e-7:
                     violations = violations + (f"sensed clearance {float(d.min()):.4f} m < required "
