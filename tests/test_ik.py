@@ -6,7 +6,7 @@ import pytest
 import robots
 from planner.ik import IKError, PolynomialIK, ReferenceIK
 from planner.model.shape import to_plane
-from tests.ik_cases import warm_cases
+from tests.ik_cases import solved_warm_cases
 
 
 @pytest.fixture(scope="module")
@@ -18,11 +18,9 @@ def arms():
 @pytest.mark.parametrize("k", [0, 1, 2])
 def test_nlp_and_reference_reach_the_same_configuration(arms, n_links, k):
     arm = arms[n_links]
-    nlp = PolynomialIK(arm, n_critical=k)
-    newton = PolynomialIK(arm, n_critical=k, solver="newton")
-    ref = ReferenceIK(arm)
-    for q_true, a_true, target, crit, q_init in warm_cases(arm, k, 100 * n_links + k, 6):  # near the same solution
-        results = [s.solve(target, crit, q_init=q_init) for s in (nlp, newton, ref)]
+    # the default (structured), CasADi's rootfinder and the reference method, started near the same solution
+    for q_true, a_true, target, crit, results in solved_warm_cases(arm, k, (None, "newton", "reference"),
+                                                                   100 * n_links + k, 6):
         for r in results:
             assert r.success, r.message
             assert r.degree == 2 + k and len(r.coefficients) == 3 + k

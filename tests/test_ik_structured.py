@@ -10,14 +10,14 @@ import pinocchio as pin
 import pytest
 
 import robots
-from planner.ik import PolynomialIK, ReferenceIK
+from planner.ik import PolynomialIK
 from planner.ik.result import check_solution
 from planner.ik.chain_check import chain_lengths
 from planner.ik.chain_newton import CONVERGED
 from planner.ik.structured import StructuredNewton
 from planner.runs.results import REPO_ROOT
 from tests.conftest import random_polynomial_chain
-from tests.ik_cases import warm_cases
+from tests.ik_cases import solved_warm_cases
 
 _spec = importlib.util.spec_from_file_location("critical_sweep", REPO_ROOT / "benchmarks" / "critical_sweep.py")
 critical_sweep = importlib.util.module_from_spec(_spec)
@@ -53,14 +53,11 @@ def test_chain_lengths_come_from_the_pinocchio_model(arms):
 @pytest.mark.parametrize("k", [0, 1, 2])
 def test_structured_matches_ipopt_and_reference(arms, n_links, k):
     arm = arms[n_links]
-    st = PolynomialIK(arm, n_critical=k)
-    ip = PolynomialIK(arm, n_critical=k, solver="ipopt")
-    ref = ReferenceIK(arm)
-    for q_true, a_true, target, crit, q_init in warm_cases(arm, k, 7 * n_links + k, 3):
-        r = st.solve(target, crit, q_init=q_init)
+    for q_true, a_true, target, crit, (r, *others) in solved_warm_cases(arm, k, (None, "ipopt", "reference"),
+                                                                        7 * n_links + k, 3):
         assert r.success and r.message == "structured Newton: converged", r.message
         assert r.ee_error < 1e-6 and r.shape_residual < 1e-6 and r.critical_residual < 1e-6
-        for other in (ip.solve(target, crit, q_init=q_init), ref.solve(target, crit, q_init=q_init)):
+        for other in others:
             assert other.success, other.message
             np.testing.assert_allclose(r.q, other.q, atol=1e-6)
             np.testing.assert_allclose(r.coefficients, other.coefficients, atol=1e-5)
