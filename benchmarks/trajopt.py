@@ -40,6 +40,7 @@ import robots  # noqa: E402
 from planner.model.obstacles import Sphere  # noqa: E402
 from planner.model.paths import SemicirclePath  # noqa: E402
 from planner.smoothing import trajopt  # noqa: E402
+from planner.smoothing.trajopt_cache import c_compiler  # noqa: E402
 from smoothing_cases import paper_waypoints  # noqa: E402
 
 
@@ -87,7 +88,7 @@ def main(argv=None) -> dict:
     with tempfile.TemporaryDirectory(prefix="trajopt-bench-cache-") as cache:
         os.environ["POLYSHAPE_CACHE_DIR"] = cache  # real builds, not an earlier run's cache
         for compiled in (False, True):
-            if compiled and trajopt.c_compiler() is None:
+            if compiled and c_compiler() is None:
                 print("no C compiler: compiled mode skipped")
                 continue
             rows.append(measure(compiled, args.knots, args.repeats))

@@ -526,7 +526,7 @@ def test_far_or_non_finite_obstacle_data_is_refused(arm1m, capfd):
     """Squares of coordinates beyond ~1e154 m overflowed in the smooth distance: IPOPT got inf and NaN."""
     from planner.model.known import KnownGeometry
     from planner.model.obstacles import MAX_EXTENT, Column, Sphere
-    from planner.smoothing import trajopt
+    from planner.smoothing import trajopt_nlp
 
     obs = PolynomialIK(arm1m, n_obstacles=1, clearance=0.02)
     sph = PolynomialIK(arm1m, n_spheres=1, clearance=0.02)
@@ -537,7 +537,7 @@ def test_far_or_non_finite_obstacle_data_is_refused(arm1m, capfd):
         with pytest.raises(InvalidSetting, match=r"obstacle 0 \((sphere|column)\)"):
             obs.solve(NAN_TARGET, obstacles=(ob,))
         with pytest.raises(InvalidSetting, match="obstacle 0"):
-            trajopt._capsules([ob])
+            trajopt_nlp.capsules([ob])
     with pytest.raises(InvalidSetting, match="sensed spheres: .* within 1e\\+06 m"):
         sph.solve(NAN_TARGET, spheres=np.array([[1e200], [0.0], [0.0], [0.0]]))
     with pytest.raises(ValueError, match="MAX_EXTENT"):

@@ -6,6 +6,7 @@ import pytest
 from smoothing_cases import paper_waypoints
 
 import robots
+from planner import smoothing
 
 
 @pytest.fixture(scope="session")
@@ -20,7 +21,5 @@ def waypoints():
 
 @pytest.fixture(scope="session")
 def trajectories(waypoints, arm):
-    from planner import smoothing
-
     # trajopt needs the arm and the task path: tests/smoothing/test_trajopt.py covers it
     return {name: smoothing.smooth(name, waypoints, arm.limits) for name in smoothing.METHODS if name != "trajopt"}

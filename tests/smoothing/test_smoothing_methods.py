@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 from smoothing_cases import assert_trajectory_consistent, paper_waypoints
 
+import robots
 from planner import smoothing
 from planner.smoothing.linearise import linearise_profile
 from planner.smoothing.raw import servo_spline
+from planner.smoothing.ruckig import keyframes, stream_velocity
 from planner.smoothing.timestep import segment_peaks
 
 RTOL = 1e-9  # limit check: ruckig/toppra/timestep are exact up to rounding
@@ -156,14 +158,10 @@ def test_bad_inputs(arm, waypoints):
 
 
 def robots_limits_of(n_links):
-    import robots
-
     return robots.nlink_arm(n_links).limits
 
 
 def test_ruckig_region_aware_stream_velocity(waypoints):
-    from planner.smoothing.ruckig import stream_velocity
-
     v = stream_velocity(waypoints)
     # the base: constant sweep speed everywhere (central or one-sided, both exact here)
     np.testing.assert_allclose(v[:, 0], np.pi / 90 / 0.05, rtol=1e-9)
@@ -197,8 +195,6 @@ def test_free_ends_remove_the_start_spike(name, arm, waypoints):
 
 
 def test_ruckig_keyframes_simplify_the_stream(waypoints):
-    from planner.smoothing.ruckig import keyframes
-
     n = waypoints.n
     assert list(keyframes(waypoints, 0.0)) == list(range(n))  # tol 0: every waypoint
     keys = keyframes(waypoints, 1e-3)

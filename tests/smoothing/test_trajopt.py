@@ -7,6 +7,8 @@ has to reshape the arm there, not just retime it.
 
 from __future__ import annotations
 
+import subprocess
+
 import numpy as np
 import pytest
 from smoothing_cases import assert_trajectory_consistent
@@ -15,7 +17,7 @@ from planner import smoothing
 from planner.evaluation import metrics
 from planner.model.obstacles import Column, Scene, Sphere
 from planner.model.paths import SemicirclePath
-from planner.smoothing import trajopt
+from planner.smoothing import trajopt, trajopt_cache, trajopt_solver
 
 LIMIT_RTOL = 1e-6
 KNOT_DEVIATION_M = 1e-6  # tip vs path at the knots (equality constraints; measured ~4e-16 m)
@@ -123,7 +125,7 @@ def test_column_clearance_holds(free, arm, waypoints, path):
     scene = Scene([column])
     clearance = 0.04
     tr = trajopt.smooth(waypoints, arm.limits, arm=arm, path=path, obstacles=[column], clearance=clearance,
-                        n_knots=45)
+                        n_knots=30)
     m = metrics.evaluate(tr, arm, path, scene)
     assert m.min_clearance_m >= clearance - CLEARANCE_TOL_M
     assert not m.limits_violated, m.violations
@@ -161,11 +163,13 @@ def test_ipopt_failure_raises_named_error(arm, waypoints, path):
 def test_nlp_is_built_once_per_structure_and_reused(free, arm, waypoints, path):
     """DESIGN section 4: one TrajectoryOptimizer, solved twice with other numbers (duration, obstacle,
     clearance), gives what a freshly built one gives; a second optimizer of the structure loads it from
-    the cache directory."""
+    the cache directory. The smallest structure with an obstacle (16 knots, clearance at the knots only,
+    3 points per link): reuse is a matter of the structure, not of its size."""
     assert free.info["build_time_s"] >= 0 and free.info["solve_time_s"] > 0
     sphere, _ = _obstacle_near_the_arm(arm, free, 0.10)
     moved, _ = _obstacle_near_the_arm(arm, free, 0.12)
-    structure = dict(n_knots=30, n_obstacles=1, max_degree=3, check_at=(waypoints.s[0],))
+    structure = dict(n_knots=16, n_obstacles=1, max_degree=3, clearance_subsamples=0, samples_per_link=3,
+                     check_at=(waypoints.s[0],))
     kw = dict(duration=1.1 * free.info["duration_s"])
     opt = trajopt.TrajectoryOptimizer(arm, path, persist=False, **structure)
     assert not opt.loaded
@@ -193,33 +197,57 @@ def test_cache_key_follows_structure_and_versions(arm, waypoints, path, monkeypa
     a = trajopt.TrajectoryOptimizer(arm, path, n_knots=8, persist=False, compiled=False)
     b = trajopt.TrajectoryOptimizer(arm, path, n_knots=9, persist=False, compiled=False)
     assert a.key != b.key
-    monkeypatch.setattr(trajopt.ca, "__version__", "0.0-other")
+    monkeypatch.setattr(trajopt_cache.ca, "__version__", "0.0-other")
     c = trajopt.TrajectoryOptimizer(arm, path, n_knots=8, persist=False, compiled=False)
     assert c.key != a.key
     monkeypatch.undo()
-    monkeypatch.setattr(trajopt, "FORMAT_VERSION", trajopt.FORMAT_VERSION + 1)
+    monkeypatch.setattr(trajopt_cache, "FORMAT_VERSION", trajopt_cache.FORMAT_VERSION + 1)
     assert trajopt.TrajectoryOptimizer(arm, path, n_knots=8, persist=False, compiled=False).key != a.key
 
 
 def test_without_a_working_compiler_it_falls_back_to_the_interpreter(arm, waypoints, path, monkeypatch):
-    monkeypatch.setattr(trajopt, "c_compiler", lambda: None)
+    monkeypatch.setattr(trajopt_solver, "c_compiler", lambda: None)
     opt = trajopt.TrajectoryOptimizer(arm, path, n_knots=10, persist=False, compiled=None)
     assert not opt.compiled
-    monkeypatch.setattr(trajopt, "c_compiler", lambda: "/bin/false")  # a "compiler" that always fails
+    monkeypatch.setattr(trajopt_solver, "c_compiler", lambda: "/bin/false")  # a "compiler" that always fails
     opt = trajopt.TrajectoryOptimizer(arm, path, n_knots=10, persist=False, compiled=True)
     assert not opt.compiled and opt.compile_error
     tr = opt.solve(waypoints, arm.limits)
     assert tr.info["status"] in trajopt.ACCEPTED and tr.info["compiled"] is False
 
 
-@pytest.mark.skipif(trajopt.c_compiler() is None, reason="no C compiler")
+def test_a_library_call_starts_no_compiler_process(arm, waypoints, path, monkeypatch):
+    """Without ``compiled=True`` (or compile_trajopt) no compiler runs: the only process started is
+    ``cc --version`` (waited for, in the caller's session), the optimiser is interpreted, and smooth() solves."""
+    started = []
+
+    class Recording(subprocess.Popen):
+        def __init__(self, args, *rest, **kwargs):
+            started.append((list(args), bool(kwargs.get("start_new_session"))))
+            super().__init__(args, *rest, **kwargs)
+
+    monkeypatch.setattr(subprocess, "Popen", Recording)
+    opt = trajopt.TrajectoryOptimizer(arm, path, n_knots=6, check_at=(waypoints.s[0],))
+    tr = trajopt.smooth(waypoints, arm.limits, arm=arm, path=path, n_knots=6)
+    assert not opt.compiled and tr.info["compiled"] is False
+    assert all(cmd[1:] == ["--version"] and not detached for cmd, detached in started), started
+
+
+@pytest.mark.skipif(trajopt_cache.c_compiler() is None, reason="no C compiler")
 def test_compiled_derivatives_give_the_interpreted_result(arm, waypoints, path):
-    kw = dict(n_knots=20, persist=False, check_at=(waypoints.s[0],))
-    compiled = trajopt.TrajectoryOptimizer(arm, path, compiled=True, **kw)
-    assert compiled.compiled, compiled.compile_error
-    interpreted = trajopt.TrajectoryOptimizer(arm, path, compiled=False, **kw)
+    """The one compiled build of the suite, at the smallest size (5 knots, no obstacle): compile_trajopt
+    compiles into the cache in the foreground; a default construction of that structure then loads the
+    library, and solves as the interpreter does."""
+    kw = dict(n_knots=5, check_at=(waypoints.s[0],))
+    built = trajopt.compile_trajopt(arm, path, **kw)
+    assert built.compiled and not built.loaded, built.compile_error
+    compiled = trajopt.TrajectoryOptimizer(arm, path, **kw)
+    assert compiled.compiled and compiled.loaded and compiled.key == built.key
+    interpreted = trajopt.TrajectoryOptimizer(arm, path, compiled=False, persist=False, **kw)
     a = compiled.solve(waypoints, arm.limits)
     b = interpreted.solve(waypoints, arm.limits)
     assert a.info["compiled"] and not b.info["compiled"]
     np.testing.assert_allclose(a.q, b.q, atol=1e-7)
     assert a.info["objective"] == pytest.approx(b.info["objective"], rel=1e-8)
+    with pytest.raises(ValueError, match="persist"):
+        trajopt.compile_trajopt(arm, path, persist=False, **kw)

@@ -1,0 +1,319 @@
+"""The NLP of ``trajopt`` (whole-trajectory optimisation, end effector on the task path): its structure and graph.
+
+Representation. A uniform time grid of ``K`` knots ``tau_k = t_0 + k h``,
+``h = T / (K - 1)`` over the duration ``T`` (s). The decision variables are
+the knot states ``(q_k, qd_k, qdd_k)`` (rad, rad/s, rad/s^2) and one
+constant jerk ``j_k`` (rad/s^3) per interval, integrated exactly:
+
+    qdd(tau_k + u) = qdd_k + j_k u
+    qd(tau_k + u)  = qd_k + qdd_k u + j_k u^2 / 2
+    q(tau_k + u)   = q_k + qd_k u + qdd_k u^2 / 2 + j_k u^3 / 6,     0 <= u <= h,
+
+with the continuity equations ``(q, qd, qdd)(tau_k + h) = (q, qd, qdd)_{k+1}``.
+The result is therefore a C2 piecewise cubic whose ``PPoly`` is the exact
+representation of the returned :class:`~planner.model.trajectory.Trajectory`.
+(``qd, qdd, j`` are optimised in units of ``v_max, a_max, j_max`` for
+scaling; everything below is stated in physical units.)
+
+Hard constraints (``lo, hi, v_max, a_max, j_max`` from ``limits``):
+
+* rest to rest: ``q_0 = q_first``, ``q_{K-1} = q_last`` (the first and last
+  waypoints), ``qd = qdd = 0`` at both ends;
+* jerk: ``|j_k| <= j_max`` (exact: the jerk is piecewise constant);
+* acceleration: ``|qdd_k| <= a_max`` at the knots (exact: it is linear);
+* velocity: the quadratic ``qd`` on each interval lies in the convex hull of
+  its Bernstein coefficients ``qd_k, qd_k + qdd_k h / 2, qd_{k+1}``, so
+  bounding those three by ``v_max`` bounds ``qd`` at *every* instant
+  (sufficient, slightly conservative: the middle coefficient is a control
+  point, not a value);
+* position: likewise the cubic ``q`` on each interval lies in the hull of
+  ``q_k, q_k + qd_k h / 3, q_k + 2 qd_k h / 3 + qdd_k h^2 / 6, q_{k+1}``,
+  each bounded by ``[lo, hi]`` (for joints with finite limits);
+* end effector on the task path: ``tip(q(tau_k)) = path.point(sigma_k)`` at
+  every knot, with one path parameter ``sigma_k`` per knot (a decision
+  variable), monotone along the trajectory and pinned to ``s_first`` and
+  ``s_last`` at the ends; optionally also at ``path_subsamples`` interior
+  instants per interval (default 0: interior path equalities leave about one
+  degree of freedom per interval and IPOPT then converges very slowly).
+  Between the constrained instants the tip is not constrained: the measured
+  deviation there is reported by the tests, not guaranteed;
+* clearance: at every knot and at ``clearance_subsamples`` (default 1)
+  interior instants per interval, for every obstacle capsule ``(A, B, r)``
+  (:meth:`planner.model.obstacles.Sphere.capsule` etc.) and every link segment
+  (joint ``i`` to joint ``i+1``, capsule radius ``r_link``), at
+  ``samples_per_link`` equally spaced points ``p`` of the segment:
+  ``dist(p, [A, B]) - r - r_link >= clearance`` (m). This is a sampled,
+  smooth model of the exact (coal) distance; the obstacle capsules contain
+  the obstacles, so the model is conservative for a column, and sampling
+  (in time and along the link) can miss a little.
+
+Objective (dimensionless), minimised:
+
+    J = (1 / (T nq)) sum_k h sum_j (j_kj / j_max,j)^2                  (mean squared normalised jerk)
+      + polynomial_weight * mean_{k, i} ((Z_i(q_k) - P_k(X_i(q_k))) / L)^2   (configuration polynomial, soft)
+      + reference_weight  * mean_{k, j} (q_kj - q_ref,kj)^2               (rad^2, soft)
+
+where the first term is the exact integral of the squared jerk (it is
+piecewise constant); ``(X_i, Z_i)`` are the in-plane coordinates
+(:mod:`planner.model.shape`) of the pitch joints ``2..N`` and the tip at knot
+``k``, ``L`` is the arm's reach, ``P_k`` is a configuration polynomial of
+the degree of the waypoint nearest to knot ``k`` in nominal time (``2 + 1``
+in an obstacle region, ``2`` in free space, or ``degrees`` per waypoint), and
+``q_ref,k`` is the waypoint configuration linearly interpolated at knot
+``k``'s nominal time (a weak regulariser that keeps the redundancy near
+the IK solution). ``P_k`` is *not* fixed to the waypoint's fit: its
+coefficients ``a_1..a_m`` (``a_0 = 0``) are decision variables per knot, so
+the term is the least-squares residual of the arm against the best
+polynomial of the waypoint's degree (a fixed polynomial whose tip is off
+the path, as with synthetic waypoints, made IPOPT stall). When IK
+``coefficients`` are given, they are fixed instead. The polynomial term is
+what makes the arm keep a polynomial shape; it is soft, so the shape
+changes smoothly across a transition instead of jumping.
+
+Timing. The knot time ``tau`` maps to the waypoints' nominal time
+``t_0 + tau (t_last - t_0) / T`` for the references. Default ``T``: the
+nominal duration, or, when longer, the time the waypoint sequence takes at
+the velocity limits, ``sum_i max_j |q_{i+1,j} - q_ij| / v_max,j``
+(a heuristic: the optimiser may cut corners). Default ``K = 60``.
+
+Warm start: the waypoints interpolated to the knots; ``qd, qdd, j`` from
+finite differences of that, clipped to the limits; ``sigma`` interpolated
+from the waypoints' ``s``.
+
+Structure. :class:`planner.smoothing.trajopt_solver.TrajectoryOptimizer` builds the NLP once per problem
+structure (:class:`TrajoptStructure`) and solves it many times with new numbers (DESIGN section 4). The
+structure is what shapes the expression graph: ``n_knots``, ``nq``, the
+number of obstacle capsules, ``path_subsamples``, ``clearance_subsamples``,
+``samples_per_link``, the highest polynomial degree, which joints have
+finite position limits, the arm's symbolic kinematics and the path's CasADi
+form. Everything that depends on the waypoints is a parameter or a bound:
+the knot step ``h`` and the duration ``T``, the velocity/acceleration/jerk
+limits, the reference configurations ``q_ref``, the fixed ``a_0`` of given
+coefficients, the obstacle capsules ``(A, B, r)``, the link radius,
+shoulder height and reach, the weights and the direction of the path
+parameter (parameters ``p``); the start and end states, position limits and
+clearance (bounds); the warm start (``x0``).
+
+The graph (:func:`build_nlp`) is an MX graph over small SX functions of one instant (tip,
+sampled clearances, polynomial residual of one configuration) mapped over
+the knots and sub-samples, so its size, its exact derivatives and their
+generated C code grow with one instant's expressions, not with ``K`` times
+them.
+
+Path genericity. ``path.point`` is called with a CasADi symbol; if it
+cannot take one (the project's :class:`~planner.model.paths.SemicirclePath` uses
+NumPy), a :class:`SemicirclePath` is written out explicitly
+(``(R cos s, R sin s, z)``); any other path must accept CasADi expressions
+or have a ``casadi_point(s)`` method.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from planner.core.errors import InvalidSetting
+from planner.model.obstacles import capsule_parameters, link_clearances
+from planner.model.paths import SemicirclePath
+from planner.model.trajectory import Waypoints
+
+#: blocks of the parameter vector ``p``, in order
+PARAMETERS = ("h", "T", "vmax", "amax", "jmax", "r_link", "z_sh", "reach", "direction",
+              "w_poly", "w_ref", "q_ref", "a0", "capsules")
+#: blocks of the decision vector ``x``, in order: knot states (scaled), jerks (scaled), path parameters, coefficients
+VARIABLES = ("q", "v", "a", "j", "sig", "sub", "coef")
+#: blocks of the constraint vector ``g``, in order
+CONSTRAINTS = ("q_step", "v_step", "a_step", "v_mid", "pos_b1", "pos_b2", "path", "monotone", "clearance")
+#: the auxiliary functions :func:`build_nlp` returns besides the NLP (named packing, constraint blocks, objective parts)
+AUX = ("pack_x", "unpack_x", "pack_p", "pack_g", "g_blocks", "parts")
+
+
+@dataclass(frozen=True)
+class TrajoptStructure:
+    """What fixes the NLP's shape (and so its CasADi graph); see the module docstring."""
+
+    n_knots: int
+    nq: int
+    n_obstacles: int
+    path_subsamples: int
+    clearance_subsamples: int
+    samples_per_link: int
+    max_degree: int
+    finite_joints: tuple[int, ...]
+
+
+def symbolic_path_point(path, check_at: Sequence[float] = (0.0,)):
+    """``s (CasADi scalar) -> 3x1`` point of ``path`` (see the module docstring).
+
+    Order: ``path.casadi_point``; the explicit formula of a
+    :class:`~planner.model.paths.SemicirclePath`; ``path.point`` called on a CasADi
+    symbol. Whatever is chosen must reproduce ``path.point`` (NumPy) at the
+    parameters ``check_at`` to 1e-12 m, because NumPy can silently turn a
+    symbol into NaN instead of failing.
+    """
+    s = ca.SX.sym("s")
+    if hasattr(path, "casadi_point"):
+        expr = path.casadi_point(s)
+    elif isinstance(path, SemicirclePath):
+        R, z = float(path.radius), float(path.height)
+        expr = ca.vertcat(R * ca.cos(s), R * ca.sin(s), z)
+    else:
+        try:
+            expr = path.point(s)
+            expr = expr if isinstance(expr, (ca.SX, ca.MX)) else ca.SX(expr)
+        except Exception as e:
+            raise InvalidSetting(
+                f"trajopt: {type(path).__name__}.point does not accept CasADi expressions ({e}); "
+                "give the path a casadi_point(s) method"
+            ) from None
+    try:
+        f = ca.Function("path_point", [s], [ca.reshape(expr, 3, 1)])
+        ok = all(
+            np.allclose(np.asarray(f(float(v))).ravel(), np.asarray(path.point(float(v)), float).ravel(),
+                        rtol=0.0, atol=1e-12)
+            for v in check_at
+        )
+    except Exception:
+        ok = False
+    if not ok:
+        raise InvalidSetting(
+            f"trajopt: the CasADi form of {type(path).__name__}.point does not reproduce path.point; "
+            "give the path a casadi_point(s) method"
+        )
+    return f
+
+
+def capsules(obstacles) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """The obstacles' capsules, checked by :func:`planner.model.obstacles.capsule_parameters` (finite, within MAX_EXTENT)."""
+    out = []
+    for ob in obstacles:
+        try:
+            A, B, r = ob.capsule() if hasattr(ob, "capsule") else ob
+        except NotImplementedError as e:
+            raise InvalidSetting(f"trajopt: obstacle {getattr(ob, 'name', ob)!r} has no capsule: {e}") from None
+        out.append((np.asarray(A, float).reshape(3), np.asarray(B, float).reshape(3), float(r)))
+    capsule_parameters(out)
+    return out
+
+
+def default_duration(waypoints: Waypoints, vmax: np.ndarray) -> float:
+    """``max(nominal, sum_i max_j |dq_ij| / v_max_j)`` (s), see the module docstring."""
+    nominal = float(waypoints.t[-1] - waypoints.t[0])
+    at_limits = float(np.sum(np.max(np.abs(np.diff(waypoints.q, axis=0)) / vmax[None, :], axis=1)))
+    return max(nominal, at_limits)
+
+
+def polynomial_data(waypoints: Waypoints, coefficients, degrees) -> tuple[np.ndarray, np.ndarray | None]:
+    """Per waypoint: the polynomial degree (M,), and the given coefficients (M, m+1) or None."""
+    m_wp = waypoints.n
+    if coefficients is not None:
+        coefs = [np.asarray(c, float).ravel() for c in coefficients]
+        if len(coefs) != m_wp or any(c.size < 2 for c in coefs):
+            raise InvalidSetting(f"trajopt: coefficients must hold {m_wp} vectors (a0, a1, ...) of length >= 2")
+        width = max(c.size for c in coefs)
+        fixed = np.zeros((m_wp, width))
+        for i, c in enumerate(coefs):
+            fixed[i, : c.size] = c
+        if not np.all(np.isfinite(fixed)):
+            raise InvalidSetting("trajopt: coefficients must be finite")
+        return np.array([c.size - 1 for c in coefs]), fixed
+    if degrees is None:
+        return np.where(waypoints.region > 0, 3, 2), None
+    deg = np.asarray(degrees, dtype=int).ravel()
+    if deg.shape != (m_wp,) or np.any(deg < 1):
+        raise InvalidSetting(f"trajopt: degrees must be {m_wp} integers >= 1")
+    return deg, None
+
+
+
+def build_nlp(chain: ca.Function, point_of: ca.Function, st: TrajoptStructure) -> tuple[dict, dict]:
+    """The NLP of the module docstring as an MX graph over mapped one-instant SX functions.
+
+    Returns ``(nlp, aux)``: ``nlp = {x, p, f, g}`` and the auxiliary functions
+    of :data:`AUX` (named packing and unpacking of ``x``, ``p`` and ``g``,
+    the constraint blocks and the objective's parts).
+    """
+    K, nq, S, Sc = st.n_knots, st.nq, st.path_subsamples, st.clearance_subsamples
+    m_deg, n_obs, spl = st.max_degree, st.n_obstacles, int(st.samples_per_link)
+    p_sizes = {"h": 1, "T": 1, "vmax": nq, "amax": nq, "jmax": nq, "r_link": 1, "z_sh": 1, "reach": 1,
+               "direction": 1, "w_poly": 1, "w_ref": 1, "q_ref": nq * K, "a0": K, "capsules": 7 * n_obs}
+    par = {name: ca.MX.sym(name, p_sizes[name]) for name in PARAMETERS}
+    p = ca.vertcat(*(par[n] for n in PARAMETERS))
+    shapes = {"q": (nq, K), "v": (nq, K), "a": (nq, K), "j": (nq, K - 1), "sig": (1, K), "sub": (S, K - 1),
+              "coef": (m_deg, K)}
+    x = ca.MX.sym("x", sum(r * c for r, c in shapes.values()))
+    offs = np.cumsum([0] + [r * c for r, c in shapes.values()]).tolist()
+    blocks = {n: ca.reshape(b, *shapes[n]) for n, b in zip(VARIABLES, ca.vertsplit(x, offs))}
+    Q, V, A, J, SIG, SUB, COEF = (blocks[n] for n in VARIABLES)
+    h, T, r_link, z_sh, reach = par["h"], par["T"], par["r_link"], par["z_sh"], par["reach"]
+    q_ref = ca.reshape(par["q_ref"], nq, K)  # column k = knot k (the values are passed as q_ref.T)
+    caps = ca.reshape(par["capsules"], 7, n_obs) if n_obs else ca.MX(7, 0)  # rows: A (3), B (3), r
+    vm, am, jm = par["vmax"], par["amax"], par["jmax"]
+    qd, qdd, jk = ca.diag(vm) @ V, ca.diag(am) @ A, ca.diag(jm) @ J
+
+    # one instant, as small SX functions mapped below
+    qs = ca.SX.sym("q", nq)
+    pts = chain(qs)
+    tip_f = ca.Function("tip", [qs], [pts[:, -1]])
+    caps_s, rl_s = ca.SX.sym("caps", 7, n_obs), ca.SX.sym("r_link")
+    clear_f = ca.Function("clear", [qs, caps_s, rl_s], [link_clearances(pts, caps_s, rl_s, spl)]) if n_obs else None
+    coef_s, a0_s, z_s, reach_s = ca.SX.sym("coef", m_deg), ca.SX.sym("a0"), ca.SX.sym("z_sh"), ca.SX.sym("reach")
+    Xp = ca.cos(qs[0]) * pts[0, 1:] + ca.sin(qs[0]) * pts[1, 1:]
+    Zp = pts[2, 1:] - z_s
+    Pz = a0_s + sum(coef_s[i - 1] * Xp**i for i in range(1, m_deg + 1))
+    poly_f = ca.Function("poly_res", [qs, coef_s, a0_s, z_s, reach_s], [ca.vec(Zp - Pz) / reach_s])
+
+    def at(u: float):
+        """Configurations at ``tau_k + u h`` (0 < u < 1) on every interval, (nq, K-1)."""
+        return Q[:, :-1] + qd[:, :-1] * (u * h) + qdd[:, :-1] * (u * h) ** 2 / 2 + jk * (u * h) ** 3 / 6
+
+    G = {}
+    q0_, v0_, a0_ = Q[:, :-1], qd[:, :-1], qdd[:, :-1]
+    # exact integration of the constant jerk (linear equalities), scaled per joint
+    G["q_step"] = q0_ + v0_ * h + a0_ * h**2 / 2 + jk * h**3 / 6 - Q[:, 1:]
+    G["v_step"] = ca.diag(1.0 / vm) @ (v0_ + a0_ * h + jk * h**2 / 2 - qd[:, 1:])
+    G["a_step"] = ca.diag(1.0 / am) @ (a0_ + jk * h - qdd[:, 1:])
+    # velocity: middle Bernstein coefficient of the quadratic qd on every interval
+    G["v_mid"] = ca.diag(1.0 / vm) @ (v0_ + a0_ * h / 2)
+    # position: inner Bernstein coefficients of the cubic q (joints with finite limits)
+    fin = list(st.finite_joints)
+    G["pos_b1"] = (q0_ + v0_ * h / 3)[fin, :] if fin else ca.MX(0, 1)
+    G["pos_b2"] = (q0_ + 2 * v0_ * h / 3 + a0_ * h**2 / 6)[fin, :] if fin else ca.MX(0, 1)
+    # the tip on the path at the interior knots and at the path sub-samples (the end knots are fixed by bounds)
+    inner = Q[:, 1:-1]
+    path = [tip_f.map(K - 2)(inner) - point_of.map(K - 2)(SIG[:, 1:-1])]
+    path += [tip_f.map(K - 1)(at((i + 1) / (S + 1))) - point_of.map(K - 1)(SUB[i, :]) for i in range(S)]
+    G["path"] = ca.vertcat(*(ca.vec(r) for r in path))
+    # monotone path parameter along the trajectory: sig_0, sub_0.., sig_1, ...
+    seq = ca.vertcat(ca.vec(ca.vertcat(SIG[:, :-1], SUB)), SIG[:, -1])
+    G["monotone"] = par["direction"] * (seq[1:] - seq[:-1])
+    if n_obs:
+        clear = [clear_f.map(K - 2)(inner, caps, r_link)]
+        clear += [clear_f.map(K - 1)(at((i + 1) / (Sc + 1)), caps, r_link) for i in range(Sc)]
+        G["clearance"] = ca.vertcat(*(ca.vec(c) for c in clear))
+    else:
+        G["clearance"] = ca.MX(0, 1)
+    G = {n: ca.vec(G[n]) for n in CONSTRAINTS}
+    g = ca.vertcat(*G.values())
+
+    f_jerk = ca.sumsqr(J) * h / (T * nq)
+    res = poly_f.map(K)(Q, COEF, ca.reshape(par["a0"], 1, K), z_sh, reach)
+    f_poly = ca.sumsqr(res) / (res.shape[0] * K)
+    f_ref = ca.sumsqr(Q - q_ref) / (K * nq)
+    f = f_jerk + par["w_poly"] * f_poly + par["w_ref"] * f_ref
+
+    xb = {n: ca.MX.sym(n, *shapes[n]) for n in VARIABLES}
+    gb = {n: ca.MX.sym(n, G[n].shape[0]) for n in CONSTRAINTS}
+    aux = {
+        "pack_x": ca.Function("pack_x", list(xb.values()), [ca.vertcat(*(ca.vec(b) for b in xb.values()))],
+                              list(VARIABLES), ["x"]),
+        "unpack_x": ca.Function("unpack_x", [x], [blocks[n] for n in VARIABLES], ["x"], list(VARIABLES)),
+        "pack_p": ca.Function("pack_p", [par[n] for n in PARAMETERS], [p], list(PARAMETERS), ["p"]),
+        "pack_g": ca.Function("pack_g", list(gb.values()), [ca.vertcat(*gb.values())], list(CONSTRAINTS), ["g"]),
+        "g_blocks": ca.Function("g_blocks", [x, p], list(G.values()), ["x", "p"], list(CONSTRAINTS)),
+        "parts": ca.Function("parts", [x, p], [f_jerk, f_poly, f_ref], ["x", "p"], ["jerk", "polynomial", "reference"]),
+    }
+    return {"x": x, "p": p, "f": f, "g": g}, aux

@@ -1,0 +1,442 @@
+"""The ``trajopt`` optimiser: build (or load) the NLP once per structure, then solve it with IPOPT many times.
+
+:class:`TrajectoryOptimizer` builds the NLP of :mod:`planner.smoothing.trajopt_nlp`
+for one :class:`~planner.smoothing.trajopt_nlp.TrajoptStructure` (or reads it
+back from the cache of :mod:`planner.smoothing.trajopt_cache`) and solves it
+for new waypoints, limits, obstacles and weights (parameters and bounds, no
+rebuild). The solve is by IPOPT. Anything but ``Solve_Succeeded`` or
+``Solved_To_Acceptable_Level`` raises :class:`TrajoptError`; after a success
+the limits are re-checked on the ``dt_sample`` grid (relative
+:data:`LIMIT_RTOL`) and the knot deviation from the path is measured with
+Pinocchio (at most :data:`KNOT_DEVIATION_TOL` m), and a violation also raises.
+
+Compiled derivatives. The NLP's functions and derivatives are evaluated by
+CasADi's virtual machine, or by a shared library the system C compiler made
+of their generated C code (faster solves; building it takes a minute or two
+and several GB of compiler memory for the comparison's problem). A library
+call never starts a compiler on its own: with ``compiled=None`` (the
+default) an optimiser uses a compiled library already in the cache, else the
+interpreter; it compiles, in the foreground and waiting for the compiler,
+only when asked: ``compiled=True`` or :func:`compile_trajopt`, whose library
+later default constructions of the structure load.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import asdict
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+from scipy.interpolate import PPoly
+
+from planner.core.cache import cache_dir
+from planner.core.errors import InvalidSetting, SolverError
+from planner.ik.polynomial import fit_coefficients
+from planner.model.kinematics import SymbolicKinematics, chain_points_function
+from planner.model.trajectory import Trajectory, Waypoints
+from planner.smoothing.raw import check_inputs
+from planner.smoothing.trajopt_cache import (FORMAT_VERSION, CacheEntry, cache_key, c_compiler, compile_library,
+                                             compiler_id)
+from planner.smoothing.trajopt_nlp import (CONSTRAINTS, TrajoptStructure, build_nlp, capsules, default_duration,
+                                           polynomial_data, symbolic_path_point)
+from robots.arm import JointLimits
+
+#: relative tolerance of the limit check on the sampled result
+LIMIT_RTOL = 1e-6
+#: the first/last waypoint's tip must lie this close to the path (m)
+ENDPOINT_TOL = 1e-6
+#: knot deviation from the path above which a "successful" solve is rejected (m)
+KNOT_DEVIATION_TOL = 1e-6
+#: IPOPT statuses accepted as a solution
+ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+DEFAULT_KNOTS = 60
+
+
+class TrajoptError(SolverError):
+    """The optimisation did not produce a feasible trajectory.
+
+    Attributes:
+        status: IPOPT's return status (or ``"check_failed"``).
+        info: solver facts (iterations, objective, ...).
+    """
+
+    def __init__(self, message: str, status: str, info: dict | None = None):
+        super().__init__(message)
+        self.status = status
+        self.info = dict(info or {})
+
+
+def check_problem(arm, waypoints: Waypoints, *, polynomial_weight: float, reference_weight: float,
+                  clearance: float) -> None:
+    """The checks every solve makes before any work: the arm's joints match the waypoints', weights >= 0,
+    a finite clearance (m).
+
+    Raises:
+        ValueError: one of them fails.
+    """
+    if arm.nq != waypoints.nq:
+        raise InvalidSetting(f"arm has {arm.nq} joints, the waypoints {waypoints.nq}")
+    if polynomial_weight < 0 or reference_weight < 0:
+        raise InvalidSetting("weights must be >= 0")
+    if not np.isfinite(clearance):
+        raise InvalidSetting("clearance must be finite")
+
+
+def check_arm_and_knots(arm, n_knots: int) -> None:
+    """An N-link planar arm (:func:`robots.nlink_arm`) and at least 4 knots, or ValueError."""
+    if not getattr(arm, "is_planar_chain", False):
+        raise InvalidSetting("trajopt needs an N-link planar arm (robots.nlink_arm)")
+    if int(n_knots) < 4:
+        raise InvalidSetting(f"n_knots must be >= 4, got {n_knots}")
+
+
+class TrajectoryOptimizer:
+    """Build once per problem structure, solve many times: the whole-trajectory NLP of :mod:`planner.smoothing.trajopt_nlp`.
+
+    Args:
+        arm: the N-link planar arm (:func:`robots.nlink_arm`); its Pinocchio
+            model gives the CasADi forward kinematics.
+        path: the task path (``point(s)``, see :func:`~planner.smoothing.trajopt_nlp.symbolic_path_point`).
+        n_knots: ``K`` (at least 4).
+        n_obstacles: number of obstacle capsules the solves will pass.
+        path_subsamples, clearance_subsamples, samples_per_link: as for :func:`planner.smoothing.trajopt.smooth`.
+        max_degree: highest configuration-polynomial degree of the waypoints (3: one critical point).
+        finite_joints: joints with finite position limits (default: those of ``arm.limits``).
+        max_iter, solver_options: IPOPT settings (``solver_options`` are passed as ``ipopt.*``).
+        compiled: None (default): the compiled library of this structure from
+            the cache directory when there is one, else CasADi's virtual
+            machine; never starts a compiler. True: compile the NLP's
+            functions and derivatives with the C compiler now, in the
+            foreground (a minute or two of ``cc -O1``; the library is kept in
+            the cache when ``persist``), falling back to the virtual machine
+            when there is no compiler or compiling fails (``compile_error``
+            says why). False: the virtual machine.
+        persist: read and write built solvers in :func:`planner.core.cache.cache_dir` ``/trajopt``.
+        check_at: path parameters where the CasADi path must reproduce ``path.point``.
+
+    Attributes:
+        structure: the :class:`~planner.smoothing.trajopt_nlp.TrajoptStructure`.
+        compiled: whether IPOPT calls compiled code.
+        compile_error: why a requested compile did not happen, or None.
+        loaded: whether the solver came from the cache directory.
+        key: the cache key of the solver in use.
+        build_time_s: wall time of the construction (build or load), s.
+        uses: solves so far.
+    """
+
+    def __init__(self, arm, path, *, n_knots: int = DEFAULT_KNOTS, n_obstacles: int = 0, path_subsamples: int = 0,
+                 clearance_subsamples: int = 1, samples_per_link: int = 9, max_degree: int = 3,
+                 finite_joints: Sequence[int] | None = None, max_iter: int = 1000, solver_options: dict | None = None,
+                 compiled: bool | None = None, persist: bool = True, check_at: Sequence[float] = (0.0,)):
+        start = time.perf_counter()
+        if arm is None or path is None:
+            raise InvalidSetting("TrajectoryOptimizer needs the arm (forward kinematics) and the task path")
+        check_arm_and_knots(arm, n_knots)
+        if int(path_subsamples) < 0 or int(clearance_subsamples) < 0:
+            raise InvalidSetting("path_subsamples and clearance_subsamples must be >= 0")
+        if int(samples_per_link) < 2:
+            raise InvalidSetting("samples_per_link must be >= 2")
+        lo, hi = np.asarray(arm.limits.lower, float), np.asarray(arm.limits.upper, float)
+        if finite_joints is None:
+            finite_joints = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi))
+        self.arm, self.path = arm, path
+        self.structure = TrajoptStructure(
+            n_knots=int(n_knots), nq=int(arm.nq), n_obstacles=int(n_obstacles), path_subsamples=int(path_subsamples),
+            clearance_subsamples=int(clearance_subsamples), samples_per_link=int(samples_per_link),
+            max_degree=int(max_degree), finite_joints=tuple(int(j) for j in finite_joints))
+        self.options = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": int(max_iter),
+            "ipopt.tol": 1e-6,
+            "ipopt.constr_viol_tol": 1e-9,
+            "ipopt.acceptable_tol": 1e-4,
+            "ipopt.acceptable_constr_viol_tol": 1e-8,
+            "ipopt.acceptable_iter": 10,
+            "error_on_fail": False,
+        }
+        self.options.update({(k if k.startswith("ipopt.") else f"ipopt.{k}"): v
+                             for k, v in (solver_options or {}).items()})
+        self.point_of = symbolic_path_point(path, check_at)
+        self._chain = chain_points_function(SymbolicKinematics(arm.model), arm.tip_frame)
+        cc = c_compiler()
+        self.compile_error: str | None = None
+        if compiled and cc is None:
+            self.compile_error = "no C compiler ($CC, cc, gcc) found"
+        folder = cache_dir("trajopt") if persist else None
+        key_c = self._key(compiler_id(cc)) if cc is not None else None
+        key_i = self._key(None)
+        self.loaded = False
+        self.compiled = False
+        if (compiled is not False and key_c is not None and folder is not None
+                and self._load(CacheEntry(folder, key_c, True))):
+            self.key, self.loaded = key_c, True
+        elif compiled and cc is not None:
+            self.key = key_c
+            self._build(folder, key_c, cc)
+        else:
+            self.key = key_i
+            self.loaded = folder is not None and self._load(CacheEntry(folder, key_i, False))
+            if not self.loaded:
+                self._build(folder, key_i, None)
+        self.uses = 0
+        self.build_time_s = time.perf_counter() - start
+
+    # ------------------------------------------------------------------ build / load
+    def _key(self, compiler: str | None) -> str:
+        return cache_key(self.structure, self._chain, self.point_of, self.options, compiler)
+
+    def _load(self, entry: CacheEntry) -> bool:
+        got = entry.load(self.options)
+        if got is None:
+            return False
+        self._set(got.solver, got.aux, got.meta["n_variables"], got.meta["n_constraints"], entry.compiled)
+        self.original_build_time_s = float(got.meta.get("build_time_s", float("nan")))
+        return True
+
+    def _build(self, folder, key: str, cc: str | None) -> None:
+        """Build the NLP; with a compiler ``cc``, compile it in the foreground (interpreted if that fails)."""
+        start = time.perf_counter()
+        nlp, aux = build_nlp(self._chain, self.point_of, self.structure)
+        solver = ca.nlpsol("trajopt", "ipopt", nlp, self.options)
+        n_x, n_g = int(nlp["x"].numel()), int(nlp["g"].numel())
+        compiled = cc is not None
+        if compiled:
+            try:
+                solver = ca.nlpsol("trajopt", "ipopt", str(compile_library(solver, cc, folder, key)), self.options)
+            except Exception as e:  # noqa: BLE001 - any compiler trouble: interpreted fallback
+                self.compile_error = f"{type(e).__name__}: {e}"[:500]
+                compiled = False
+        self._set(solver, aux, n_x, n_g, compiled)
+        self.original_build_time_s = time.perf_counter() - start
+        if folder is not None:
+            meta = {"structure": asdict(self.structure), "n_variables": n_x, "n_constraints": n_g,
+                    "build_time_s": self.original_build_time_s, "compiled": compiled,
+                    "casadi": ca.__version__, "pinocchio": pin.__version__, "format": FORMAT_VERSION}
+            CacheEntry(folder, key, compiled).save(solver, aux, meta)
+
+    def _set(self, solver, aux, n_x, n_g, compiled) -> None:
+        self.solver, self.n_variables, self.n_constraints, self.compiled = solver, n_x, n_g, compiled
+        self._pack_x, self._unpack_x, self._pack_p = aux["pack_x"], aux["unpack_x"], aux["pack_p"]
+        self._pack_g, self._g_blocks, self._parts = aux["pack_g"], aux["g_blocks"], aux["parts"]
+        self._g_sizes = {n: self._pack_g.size1_in(i) for i, n in enumerate(CONSTRAINTS)}
+
+    # ------------------------------------------------------------------ solve
+    def solve(self, waypoints: Waypoints, limits: JointLimits, *, dt_sample: float = 1e-3, obstacles: Sequence = (),
+              clearance: float = 0.0, polynomial_weight: float = 1e3, reference_weight: float = 1e-2,
+              duration: float | None = None, coefficients: Sequence | None = None,
+              degrees: Sequence[int] | None = None) -> Trajectory:
+        """Solve for ``waypoints`` within ``limits`` (see :func:`planner.smoothing.trajopt.smooth` for the arguments and ``info``).
+
+        Raises:
+            ValueError: inputs that do not fit the built structure, end waypoints off the path.
+            TrajoptError: IPOPT failed, or the result fails the independent checks.
+        """
+        check_inputs(waypoints, limits, dt_sample)
+        st, arm, path = self.structure, self.arm, self.path
+        check_problem(arm, waypoints, polynomial_weight=polynomial_weight, reference_weight=reference_weight,
+                      clearance=clearance)
+        start = time.perf_counter()
+        K, nq, S = st.n_knots, st.nq, st.path_subsamples
+        vmax = np.asarray(limits.velocity, float)
+        amax = np.asarray(limits.acceleration, float)
+        jmax = np.asarray(limits.jerk, float)
+        lo = np.asarray(limits.lower, float)
+        hi = np.asarray(limits.upper, float)
+        finite = np.flatnonzero(np.isfinite(lo) & np.isfinite(hi))
+        if tuple(int(j) for j in finite) != st.finite_joints:
+            raise InvalidSetting(f"trajopt: joints with finite limits {finite.tolist()} differ from the built "
+                             f"structure's {list(st.finite_joints)}")
+        caps = capsules(obstacles)
+        if len(caps) != st.n_obstacles:
+            raise InvalidSetting(f"trajopt: built for {st.n_obstacles} obstacle(s), got {len(caps)}")
+        nominal = float(waypoints.t[-1] - waypoints.t[0])
+        T = default_duration(waypoints, vmax) if duration is None else float(duration)
+        if not (np.isfinite(T) and T > 0):
+            raise InvalidSetting(f"duration must be positive, got {duration}")
+        h = T / (K - 1)
+        if dt_sample > h:
+            raise InvalidSetting(f"dt_sample ({dt_sample} s) must not exceed the knot step ({h} s)")
+        s_first, s_last = float(waypoints.s[0]), float(waypoints.s[-1])
+        for label, q_end, s_end in (("first", waypoints.q[0], s_first), ("last", waypoints.q[-1], s_last)):
+            gap = float(np.linalg.norm(arm.tip_position(q_end) - np.asarray(path.point(s_end), float)))
+            if gap > ENDPOINT_TOL:
+                raise InvalidSetting(f"trajopt: the {label} waypoint's tip is {gap:.3g} m from path.point(s) "
+                                 f"(> {ENDPOINT_TOL} m)")
+        direction = 1.0 if s_last >= s_first else -1.0
+        s_lo, s_hi = min(s_first, s_last), max(s_first, s_last)
+
+        # references at the knots (nominal time of each knot)
+        tau = np.arange(K) * h
+        t_nom = waypoints.t[0] + tau * (nominal / T)
+        q_ref = np.column_stack([np.interp(t_nom, waypoints.t, waypoints.q[:, j]) for j in range(nq)])
+        nearest = np.clip(np.rint((t_nom - waypoints.t[0]) / waypoints.dt).astype(int), 0, waypoints.n - 1)
+        deg_wp, fixed_coef = polynomial_data(waypoints, coefficients, degrees)
+        deg_k = deg_wp[nearest]
+        m_deg = st.max_degree
+        if int(np.max(deg_wp)) != m_deg:
+            raise InvalidSetting(f"trajopt: the waypoints' highest polynomial degree {int(np.max(deg_wp))} differs "
+                             f"from the built structure's {m_deg}")
+        a0_k = fixed_coef[nearest, 0] if fixed_coef is not None else np.zeros(K)
+        cap_values = np.array([np.concatenate([A, B, [r]]) for A, B, r in caps]).reshape(-1, 7).T
+        p_val = self._pack_p(
+            h=h, T=T, vmax=vmax, amax=amax, jmax=jmax, r_link=float(arm.link_radius),
+            z_sh=float(arm.shoulder_height), reach=float(arm.reach), direction=direction,
+            w_poly=float(polynomial_weight), w_ref=float(reference_weight), q_ref=q_ref.ravel(), a0=a0_k,
+            capsules=cap_values.ravel(order="F"))["p"]
+
+        # constraint bounds by block
+        zeros = {n: np.zeros(self._g_sizes[n]) for n in CONSTRAINTS}
+        lb_pos, ub_pos = np.tile(lo[finite], K - 1), np.tile(hi[finite], K - 1)
+        lbg = self._pack_g(**{**zeros, "v_mid": -1.0 + zeros["v_mid"], "pos_b1": lb_pos, "pos_b2": lb_pos,
+                              "clearance": float(clearance) + zeros["clearance"]})["g"]
+        ubg = self._pack_g(**{**zeros, "v_mid": 1.0 + zeros["v_mid"], "pos_b1": ub_pos, "pos_b2": ub_pos,
+                              "monotone": np.inf + zeros["monotone"], "clearance": np.inf + zeros["clearance"]})["g"]
+        # variable bounds by block (columns = knots)
+        q_lo = np.tile(np.where(np.isfinite(lo), lo, -np.inf)[:, None], (1, K))
+        q_hi = np.tile(np.where(np.isfinite(hi), hi, np.inf)[:, None], (1, K))
+        q_lo[:, 0] = q_hi[:, 0] = waypoints.q[0]
+        q_lo[:, -1] = q_hi[:, -1] = waypoints.q[-1]
+        rest_lo, rest_hi = -np.ones((nq, K)), np.ones((nq, K))
+        rest_lo[:, [0, -1]] = rest_hi[:, [0, -1]] = 0.0
+        sig_lo, sig_hi = np.full((1, K), s_lo), np.full((1, K), s_hi)
+        sig_lo[0, 0] = sig_hi[0, 0] = s_first
+        sig_lo[0, -1] = sig_hi[0, -1] = s_last
+        # polynomial coefficients: free up to each knot's degree (zero above it), or fixed to the given ones
+        if fixed_coef is not None:
+            width = fixed_coef.shape[1]
+            c_fix = np.zeros((m_deg, K))
+            c_fix[: width - 1, :] = fixed_coef[nearest, 1:].T
+            c_lo = c_hi = c_ws = c_fix
+        else:
+            free = np.arange(m_deg)[:, None] < deg_k[None, :]  # (m, K)
+            c_lo, c_hi = np.where(free, -np.inf, 0.0), np.where(free, np.inf, 0.0)
+            c_ws = np.zeros((m_deg, K))
+            for k in range(K):
+                c_ws[: deg_k[k], k] = fit_coefficients(arm, q_ref[k], int(deg_k[k]))[1:]
+        lbx = self._pack_x(q=q_lo, v=rest_lo, a=rest_lo, j=-np.ones((nq, K - 1)), sig=sig_lo,
+                           sub=np.full((S, K - 1), s_lo), coef=c_lo)["x"]
+        ubx = self._pack_x(q=q_hi, v=rest_hi, a=rest_hi, j=np.ones((nq, K - 1)), sig=sig_hi,
+                           sub=np.full((S, K - 1), s_hi), coef=c_hi)["x"]
+
+        # warm start: waypoints at the knots, finite differences clipped to the limits
+        qd_ws = np.clip(np.gradient(q_ref, h, axis=0) / vmax, -1, 1)
+        qd_ws[[0, -1]] = 0.0
+        qdd_ws = np.clip(np.gradient(qd_ws * vmax, h, axis=0) / amax, -1, 1)
+        qdd_ws[[0, -1]] = 0.0
+        j_ws = np.clip(np.diff(qdd_ws * amax, axis=0) / h / jmax, -1, 1)
+        s_knots = np.interp(t_nom, waypoints.t, waypoints.s)
+        t_sub = waypoints.t[0] + (tau[:-1, None] + h * np.arange(1, S + 1)[None, :] / (S + 1)) * (nominal / T)
+        s_sub = np.interp(t_sub, waypoints.t, waypoints.s).T  # (S, K-1)
+        x0 = self._pack_x(q=q_ref.T, v=qd_ws.T, a=qdd_ws.T, j=j_ws.T, sig=s_knots[None, :], sub=s_sub,
+                          coef=c_ws)["x"]
+        x0 = np.clip(np.asarray(x0).ravel(), np.asarray(lbx).ravel(), np.asarray(ubx).ravel())
+
+        # ---------------------------------------------------------------- solve
+        t_solve = time.perf_counter()
+        sol = self.solver(x0=x0, p=p_val, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        solve_time = time.perf_counter() - t_solve
+        self.uses += 1
+        stats = self.solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        xs = sol["x"]
+        info = {
+            "status": status,
+            "iterations": int(stats.get("iter_count", 0)),
+            "objective": float(sol["f"]),
+            "n_knots": K,
+            "path_subsamples": S,
+            "clearance_subsamples": st.clearance_subsamples,
+            "duration_s": T,
+            "nominal_duration_s": nominal,
+            "solve_time_s": solve_time,
+            "compiled": self.compiled,
+            "solver_loaded": self.loaded,
+            "solver_build_time_s": self.build_time_s,
+            "solver_uses": self.uses,
+            "n_variables": self.n_variables,
+            "n_constraints": self.n_constraints,
+        }
+        if self.compile_error:
+            info["compile_error"] = self.compile_error
+        parts = self._parts(x=xs, p=p_val)
+        info.update(objective_jerk=float(parts["jerk"]),
+                    objective_polynomial=float(polynomial_weight) * float(parts["polynomial"]),
+                    objective_reference=float(reference_weight) * float(parts["reference"]))
+        if status not in ACCEPTED:
+            raise TrajoptError(f"trajopt: IPOPT did not converge ({status}, {info['iterations']} iterations); "
+                               "try a longer duration, more knots or a smaller clearance", status,
+                               {**info, "x": np.asarray(xs).ravel()})
+
+        # ---------------------------------------------------------------- result
+        var = {k: np.asarray(v) for k, v in self._unpack_x(x=xs).items()}  # (rows, knots) each
+        q_k = var["q"].T.copy()
+        qd_k = var["v"].T * vmax
+        qdd_k = var["a"].T * amax
+        j_k = var["j"].T * jmax
+        sig_k = var["sig"].ravel()
+        # the knot values come from the solver; the polynomial pieces are rebuilt from
+        # (q_k, qd_k, qdd_k, j_k) so that the samples are continuous to rounding
+        q_k[0], q_k[-1] = waypoints.q[0], waypoints.q[-1]
+        c = np.stack([j_k / 6, qdd_k[:-1] / 2, qd_k[:-1], q_k[:-1]])  # (4, K-1, nq), descending powers
+        breaks = waypoints.t[0] + tau
+        breaks[-1] = waypoints.t[0] + T
+        pp = PPoly(c, breaks, extrapolate=False)
+        traj = Trajectory.from_ppoly(pp, dt_sample, method="trajopt")
+        gb = {k: np.asarray(v).ravel() for k, v in self._g_blocks(x=xs, p=p_val).items()}
+        knot_dev = max(float(np.linalg.norm(arm.tip_position(q_k[k]) - np.asarray(path.point(sig_k[k]), float)))
+                       for k in range(K))
+        ratios = {
+            "peak_velocity_ratio": float(np.max(np.abs(traj.qd) / vmax)),
+            "peak_acceleration_ratio": float(np.max(np.abs(traj.qdd) / amax)),
+            "peak_jerk_ratio": float(np.max(np.abs(traj.qddd) / jmax)),
+        }
+        info.update(ratios)
+        info["knot_path_deviation_max_m"] = knot_dev
+        info["model_clearance_min_m"] = float(np.min(gb["clearance"])) if gb["clearance"].size else float("inf")
+        info["path_residual_max_m"] = float(np.max(np.abs(gb["path"]))) if gb["path"].size else 0.0
+        # landing: the pieces integrate to the next knot up to the equality tolerance
+        end_gap = float(np.max(np.abs(pp(breaks[-1]) - waypoints.q[-1])))
+        info["end_gap_rad"] = end_gap
+        problems = [f"{k} {v:.9g} > 1" for k, v in ratios.items() if v > 1 + LIMIT_RTOL]
+        qs = traj.q
+        fin = np.isfinite(lo) & np.isfinite(hi)
+        if np.any(qs[:, fin] < lo[fin] - LIMIT_RTOL) or np.any(qs[:, fin] > hi[fin] + LIMIT_RTOL):
+            problems.append("position limits")
+        if knot_dev > KNOT_DEVIATION_TOL:
+            problems.append(f"knot path deviation {knot_dev:.3g} m > {KNOT_DEVIATION_TOL} m")
+        if gb["clearance"].size and info["model_clearance_min_m"] < clearance - 1e-7:
+            problems.append(f"model clearance {info['model_clearance_min_m']:.6g} m < {clearance} m")
+        if end_gap > 1e-7:
+            problems.append(f"end gap {end_gap:.3g} rad")
+        if problems:
+            raise TrajoptError(f"trajopt: IPOPT reported {status} but the result fails its checks: "
+                               f"{'; '.join(problems)}", "check_failed", info)
+        info["compute_s"] = time.perf_counter() - start
+        return Trajectory(t=traj.t, q=traj.q, qd=traj.qd, qdd=traj.qdd, qddd=traj.qddd, method="trajopt",
+                          compute_time_s=info["compute_s"], info=info, pp=pp)
+
+
+def compile_trajopt(arm, path, **structure) -> TrajectoryOptimizer:
+    """Compile the ``trajopt`` NLP of one structure now, in the foreground, into the cache; returns its optimiser.
+
+    ``structure``: the keyword arguments of :class:`TrajectoryOptimizer` (``n_knots``, ``n_obstacles``,
+    ``max_degree``, ...; not ``compiled`` or ``persist``). Waits for the C compiler (a minute or two of
+    ``cc -O1`` and several GB of compiler memory for the comparison's problem); afterwards every
+    construction of the structure with ``compiled=None`` (the default, also of
+    :func:`planner.smoothing.trajopt.smooth`) loads the library from the cache.
+
+    Raises:
+        SolverError: no C compiler, or compiling failed (the message says why).
+    """
+    for name in ("compiled", "persist"):
+        if name in structure:
+            raise InvalidSetting(f"compile_trajopt compiles into the cache: do not pass {name}")
+    opt = TrajectoryOptimizer(arm, path, compiled=True, persist=True, **structure)
+    if not opt.compiled:
+        raise SolverError(f"trajopt: the NLP was not compiled: {opt.compile_error}")
+    return opt
