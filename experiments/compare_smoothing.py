@@ -46,7 +46,7 @@ def run(out_dir: Path | None = None, quick: bool = False) -> dict:
     traj = out / "trajectories" / f"{cmp.file_label(s0.name)}__{method}.npz"
     if traj.exists():
         viz.replay_trajectory(out, s0.arm, Trajectory.from_npz(traj), title=f"{s0.name}: {method}",
-                              **viz.scenario_kwargs(s0))
+                              scene=viz.ReplayScene.of_scenario(s0))
     rows = json.loads((out / "comparison.json").read_text())
     cmp.print_report(rows, metrics["ratios_raw_over_method"], metrics["failures"])
     print(f"results written to {out}")

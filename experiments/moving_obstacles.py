@@ -175,12 +175,11 @@ def replays(picks: dict, out: Path) -> list[Path]:
     for j, (kind, (row, r)) in enumerate(picks.items()):
         sc, _ = _setup(row["n_links"])
         _, world = random_moving(row["seed"], kind, row["speed"], row["n_links"])
-        kw = viz.scenario_kwargs(sc)
-        kw.pop("obstacles")  # the world's: the moving obstacle where it is at every frame
         title = (f"moving {kind} at {row['speed']} m/s, N = {row['n_links']}, seed {row['seed']}: "
                  f"min clearance {100 * row['min_true_clearance_m']:.1f} cm")
-        p = viz.replay_closed_loop(out, sc.arm, r, world=world, title=title,
-                                   filename="replay.html" if j == 0 else f"replay_{kind}.html", **kw)
+        # the world's obstacles: the moving obstacle where it is at every frame
+        p = viz.replay_closed_loop(out, sc.arm, r, world=world, scene=viz.ReplayScene.of_scenario(sc), title=title,
+                                   filename="replay.html" if j == 0 else f"replay_{kind}.html")
         if p is None:  # no meshcat
             break
         paths.append(p)

@@ -63,8 +63,9 @@ def run(out_dir: Path | None = None, quick: bool = False) -> dict:
                              coefficients=[nlp.results[i].coefficients for i in picks],
                              title="4-link arm on the free semicircle")
     plotting.save(fig, out / "arm_views.png")
-    viz.replay_or_skip(out, arm, nlp.q, nominal_dt(path, len(s)), targets=targets,
-                       coefficients=[r.coefficients for r in nlp.results], title="semicircle_free: NLP IK, free space")
+    frames = viz.ReplayFrames(nlp.q, nominal_dt(path, len(s)), coefficients=[r.coefficients for r in nlp.results])
+    viz.replay_or_skip(out, viz.Replay(arm, frames, viz.ReplayScene(targets=targets),
+                                       title="semicircle_free: NLP IK, free space"))
     write_metrics(out, metrics)
     print_summary("semicircle_free", metrics)
     print(f"results written to {out}")

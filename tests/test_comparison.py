@@ -14,9 +14,11 @@ from planner.runs import comparison as cmp
 from planner.world.scenario import paper_column, two_obstacles
 from planner import smoothing
 from planner.model.trajectory import Trajectory
+from tests.notebook_checks import run_notebook
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
+import compare_smoothing  # noqa: E402  (experiments/, on the path above)
 
 LIMIT_RTOL = 1e-6
 SCENARIOS = ("paper_semicircle_column", "two_obstacles")
@@ -26,8 +28,6 @@ BOUNDED = ("ruckig", "toppra", "trajopt")  # methods that promise velocity and a
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
-    import compare_smoothing
-
     out = tmp_path_factory.mktemp("results") / "compare_smoothing"  # a results folder, for the notebook too
     metrics = compare_smoothing.run(out_dir=out, quick=True)
     return out, metrics, json.loads((out / "comparison.json").read_text())
@@ -153,8 +153,6 @@ def test_figures_exist(quick):
 
 @pytest.mark.slow
 def test_notebook_executes(quick):
-    from tests.notebook_checks import run_notebook
-
     out, _, rows = quick
     nb, text = run_notebook("smoothing_comparison.ipynb", {"PLANNER_RESULTS": str(out.parent)})
     assert "Recommendation" in text

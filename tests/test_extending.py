@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 import re
 import sys
 import types
@@ -14,6 +15,10 @@ import pytest
 
 import planner.extend as ext
 from planner import smoothing
+from planner.ik.result import IKReason
+from planner.planning.status import CONTROL_STATUSES as STATUSES
+from planner.planning.status import STATUSES as WAYPOINT_STATUSES
+from planner.planning.status import ControlStatus, FreezeReason, Reason, WaypointStatus, reason_code
 from planner.runs import comparison
 from planner.viz import plotting
 from planner.sensing.echo import SensorModel
@@ -142,11 +147,6 @@ def test_sensor_model_drives_the_sensing_pipeline():
 
 
 def test_reasons_are_enums_that_read_as_strings():
-    from planner.planning.status import CONTROL_STATUSES as STATUSES, ControlStatus
-    from planner.ik.result import IKReason
-    from planner.planning.status import STATUSES as WAYPOINT_STATUSES
-    from planner.planning.status import FreezeReason, Reason, WaypointStatus, reason_code
-
     assert IKReason.OUT_OF_REACH == "out_of_reach" and IKReason("solver_failed") is IKReason.SOLVER_FAILED
     assert WAYPOINT_STATUSES == ("ok", "frozen", "failed") and STATUSES[-1] is ControlStatus.DONE
     assert json.dumps({"s": WaypointStatus.FROZEN, "r": IKReason.NO_ROOT}) == '{"s": "frozen", "r": "no_root"}'
@@ -155,7 +155,5 @@ def test_reasons_are_enums_that_read_as_strings():
     why = Reason(FreezeReason.DANGER, "saturated triplet t3 at 0.050 m")
     assert why == "saturated triplet t3 at 0.050 m" and why.code is FreezeReason.DANGER
     assert reason_code(why) is FreezeReason.DANGER and reason_code("") is FreezeReason.NONE
-    import pickle
-
     back = pickle.loads(pickle.dumps(why))
     assert back == why and back.code is FreezeReason.DANGER

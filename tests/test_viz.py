@@ -8,10 +8,20 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from PIL import Image
+
 import robots
-from planner.viz import replay as viz
 from planner.model.obstacles import Box, Column, Sphere, Wall
+from planner.runs.closed_loop import ClosedLoopRun
+from planner.viz import meshcat_writer
+from planner.viz import replay as viz
+from planner.world.moving import CrossingSphere, Present
+from planner.world.truth import World
 from tests.replay_checks import assert_self_contained, commands, hud, tracks
+
+
+#: a replay scene without sensor cones
+NO_CONES = viz.ReplayScene(triplets=())
 
 
 def _in_ci() -> bool:
@@ -73,9 +83,10 @@ def test_replay_is_self_contained(meshcat, arm, tmp_path):
     obstacles = [Column(0.4, 0.0, 0.04, 0.48, 1.2), Sphere((0.3, 0.4, 0.5), 0.05),
                  Box((0.5, -0.4, 0.2), (0.05, 0.05, 0.1)), Wall((-0.8, 0.0, 0.0), (1.0, 0.0, 0.0))]
     crit = [np.zeros((0, 3)), np.array([[0.3, 0.0, 0.5]]), np.zeros((0, 3)), np.zeros((0, 3))]
-    path = viz.write_replay(tmp_path / "out", arm, q, 0.25, obstacles=obstacles, critical_points=crit,
-                            status=["ok", "frozen", "ok", "ok"], coefficients=[np.array([0.0, 0.1, -0.2])] * 4,
-                            targets=np.array([[0.7, -0.7, 0.15], [0.7, 0.7, 0.15]]), title="unit")
+    frames = viz.ReplayFrames(q, 0.25, critical_points=crit, status=["ok", "frozen", "ok", "ok"],
+                              coefficients=[np.array([0.0, 0.1, -0.2])] * 4)
+    scene = viz.ReplayScene(obstacles=tuple(obstacles), targets=np.array([[0.7, -0.7, 0.15], [0.7, 0.7, 0.15]]))
+    path = viz.write_replay(tmp_path / "out", viz.Replay(arm, frames, scene, title="unit"))
     assert path == tmp_path / "out" / "replay.html"
     html = path.read_text()
     assert 200_000 < len(html) < 20_000_000
@@ -88,13 +99,14 @@ def test_replay_is_self_contained(meshcat, arm, tmp_path):
 
 def test_replay_refuses_bad_input(meshcat, arm, tmp_path):
     with pytest.raises(ValueError, match="dt"):
-        viz.write_replay(tmp_path, arm, _frames(arm), 0.0)
+        viz.write_replay(tmp_path, viz.Replay(arm, viz.ReplayFrames(_frames(arm), 0.0)))
     with pytest.raises(ValueError, match="shape"):
-        viz.write_replay(tmp_path, arm, np.zeros((3, arm.nq + 1)), 0.1)
+        viz.write_replay(tmp_path, viz.Replay(arm, viz.ReplayFrames(np.zeros((3, arm.nq + 1)), 0.1)))
     with pytest.raises(ValueError, match="status"):
-        viz.write_replay(tmp_path, arm, _frames(arm), 0.1, status=["ok", "moving", "ok"])
+        viz.write_replay(tmp_path, viz.Replay(arm, viz.ReplayFrames(_frames(arm), 0.1, status=["ok", "moving", "ok"])))
     with pytest.raises(KeyError, match="no_such_triplet"):
-        viz.write_replay(tmp_path, arm, _frames(arm), 0.1, triplets=["no_such_triplet"])
+        viz.write_replay(tmp_path, viz.Replay(arm, viz.ReplayFrames(_frames(arm), 0.1),
+                                              viz.ReplayScene(triplets=("no_such_triplet",))))
 
 
 def _mask(img: np.ndarray, rgb) -> np.ndarray:
@@ -117,12 +129,11 @@ def _arm_samples(arm, q, n_per_link=20) -> np.ndarray:
 
 
 def test_browser_renders_the_arm_where_it_is(meshcat, chromium, arm, tmp_path):
-    from PIL import Image
-
     W, H = 640, 480
     q = _frames(arm, 3)
     status = ["ok", "ok", "frozen"]
-    html = viz.write_replay(tmp_path, arm, q, 0.5, status=status, triplets=(), title="browser test")
+    html = viz.write_replay(tmp_path, viz.Replay(arm, viz.ReplayFrames(q, 0.5, status=status), NO_CONES,
+                                                 title="browser test"))
     shots = {}
     for i, t in ((0, 0.0), (2, 1.0)):
         png = viz.screenshot(html, tmp_path / f"t{i}.png", t=t, hud=False, width=W, height=H, chromium=chromium)
@@ -150,7 +161,7 @@ def test_browser_renders_the_arm_where_it_is(meshcat, chromium, arm, tmp_path):
 
 def test_animation_places_links_and_cones_by_forward_kinematics(meshcat, arm, tmp_path):
     q = _frames(arm, 3)
-    html = viz.write_replay(tmp_path, arm, q, 0.5).read_text()
+    html = viz.write_replay(tmp_path, viz.Replay(arm, viz.ReplayFrames(q, 0.5))).read_text()
     anim = tracks(html)
     for name in arm.sensor_frames:
         keys = anim[f"/meshcat/replay/cones/{name}"][".position"]["keys"]
@@ -172,8 +183,8 @@ def test_replay_is_skipped_with_a_reason_without_meshcat(arm, tmp_path, monkeypa
     def missing():
         raise viz.ViewerUnavailable("the 3D replay needs meshcat (No module named 'meshcat'); install it with: ...")
 
-    monkeypatch.setattr(viz, "_import_meshcat", missing)
-    assert viz.replay_or_skip(tmp_path, arm, _frames(arm), 0.1) is None
+    monkeypatch.setattr(meshcat_writer, "import_meshcat", missing)
+    assert viz.replay_or_skip(tmp_path, viz.Replay(arm, viz.ReplayFrames(_frames(arm), 0.1))) is None
     assert "3D replay skipped: the 3D replay needs meshcat" in capsys.readouterr().out
     assert not (tmp_path / "replay.html").exists()
 
@@ -183,8 +194,6 @@ def _closed_loop_run(arm, n=201, period=0.01):
     """A synthetic :class:`ClosedLoopRun` (``n`` periods): the arm at rest, the controller's statuses in turn
     (0.5 s each),
     a sensed model that grows by one sphere every 0.5 s, a critical point while avoiding."""
-    from planner.runs.closed_loop import ClosedLoopRun
-
     t = period * np.arange(n)
     q = np.tile(_frames(arm, 1)[0], (n, 1))
     status = tuple(("moving", "avoiding", "freezing", "frozen")[min(3, i // 50)] for i in range(n))  # 0.5 s each
@@ -200,9 +209,6 @@ def _closed_loop_run(arm, n=201, period=0.01):
 
 
 def _moving_world():
-    from planner.world.moving import CrossingSphere, Present
-    from planner.world.truth import World
-
     crossing = CrossingSphere((0.3, -0.6, 0.3), (0.0, 0.5, 0.0), 0.06, t_start=0.5)  # moves from 0.5 s on
     late = Present(Sphere((-0.3, 0.4, 0.2), 0.05, "late sphere"), t_from=1.0)  # there from 1 s on
     return World([Column(0.6, 0.5, 0.04, 0.5, 1.2)], [crossing, late]), crossing
@@ -211,7 +217,7 @@ def _moving_world():
 def test_closed_loop_replay_draws_moving_obstacles_and_status(meshcat, arm, tmp_path):
     run = _closed_loop_run(arm)
     world, crossing = _moving_world()
-    path = viz.replay_closed_loop(tmp_path / "out", arm, run, world=world, fps=10, triplets=(), title="moving")
+    path = viz.replay_closed_loop(tmp_path / "out", arm, run, world=world, fps=10, scene=NO_CONES, title="moving")
     assert path == tmp_path / "out" / "replay.html"
     html = path.read_text()
     assert_self_contained(html)
@@ -251,25 +257,20 @@ def test_closed_loop_replay_draws_moving_obstacles_and_status(meshcat, arm, tmp_
 
 def test_closed_loop_replay_keeps_the_spheres_nearest_the_arm(meshcat, arm, tmp_path):
     run = _closed_loop_run(arm)
-    html = viz.replay_closed_loop(tmp_path, arm, run, fps=10, triplets=(), max_spheres=2).read_text()
+    html = viz.replay_closed_loop(tmp_path, arm, run, fps=10, scene=NO_CONES, max_spheres=2).read_text()
     anim = tracks(html)
     assert "/meshcat/replay/sensed/1" in anim and "/meshcat/replay/sensed/2" not in anim
     assert hud(html)["model_size"][-1] == 4  # the HUD counts the whole model
 
 
 def test_browser_shows_the_obstacle_moving(meshcat, chromium, arm, tmp_path):
-    from PIL import Image
-
-    from planner.world.moving import CrossingSphere
-    from planner.world.truth import World
-
     W, H = 640, 480
     run = _closed_loop_run(arm, n=101)
     run.sensed_spheres, run.critical_points = (), ()  # the arm at rest, in one colour, and the moving sphere only
     run.status = ("moving",) * len(run.t)
     crossing = CrossingSphere((0.45, -0.5, 0.15), (0.0, 1.0, 0.0), 0.08)  # 1 m/s along +Y, in front of the camera
-    html = viz.replay_closed_loop(tmp_path, arm, run, world=World([], [crossing]), fps=10, triplets=(),
-                                  targets=np.zeros((0, 3)))
+    html = viz.replay_closed_loop(tmp_path, arm, run, world=World([], [crossing]), fps=10,
+                                  scene=viz.ReplayScene(triplets=(), targets=np.zeros((0, 3))))
     shots = [np.asarray(Image.open(viz.screenshot(html, tmp_path / f"t{t}.png", t=t, hud=False, width=W, height=H,
                                                   chromium=chromium)).convert("RGB")).astype(int) for t in (0.0, 1.0)]
     diff = np.abs(shots[0] - shots[1]).max(axis=2) > 40

@@ -193,9 +193,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     plotting.save(plotting.closed_loop(run, title=f"{label}: closed loop"), out / "closed_loop.png")
     from planner.viz import replay as viz
 
-    replay = viz.scenario_kwargs(scen)
-    replay.pop("obstacles")  # the world's, static and moving, where they are at every frame
-    viz.replay_closed_loop(out, scen.arm, run, world=world, title=f"{label}: closed loop", **replay)
+    # the world's obstacles, static and moving, where they are at every frame
+    viz.replay_closed_loop(out, scen.arm, run, world=world, scene=viz.ReplayScene.of_scenario(scen),
+                           title=f"{label}: closed loop")
     print(f"{label}: {'done' if run.done else 'not done'} after {metrics['duration_s']:.2f} s, "
           f"min true clearance {metrics['min_true_clearance_m']:+.3f} m, {metrics['freezes']} freeze(s), "
           f"{metrics['limit_violations']} limit violation(s), {run.n_readings} readings, "

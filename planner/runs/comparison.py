@@ -46,6 +46,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from planner.evaluation import metrics as mt
+from planner.model.geometry import segment_distances
 from planner.viz import plotting
 from planner.planning.path_planner import PlannedPath
 from planner.world.scenario import Scenario
@@ -131,8 +132,6 @@ def sensed_obstacles(scenario: Scenario, planned: PlannedPath, n_max: int = 8) -
     sph = np.asarray(planned.sensed_spheres, dtype=float).reshape(-1, 4)
     if not len(sph):
         return []
-    from planner.model.geometry import segment_distances
-
     arm = scenario.arm
     near = np.full(len(sph), np.inf)
     for q in planned.q[:: max(1, len(planned.q) // 60)]:

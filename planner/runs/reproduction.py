@@ -14,6 +14,7 @@ beside the obstacles. Units: m, rad (degrees in figures and in the
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -160,8 +161,9 @@ def analyse(s: Scenario, out: Path, quick: bool) -> dict:
                                                                  for m, c in clear.items()})
     figures(s, runs, clear, wp, q_lin, tips_ik, tips_lin, out)
     for mode, name in (("clearance", "replay.html"), ("paper", "replay_paper.html")):
-        viz.replay_or_skip(out, s.arm, None, nominal_dt(s.path, n), planned=runs[mode], filename=name,
-                           title=f"{s.name}: {mode} mode", **{**viz.scenario_kwargs(s), "targets": None})
+        scene = dataclasses.replace(viz.ReplayScene.of_scenario(s), targets=runs[mode].targets)
+        viz.replay_or_skip(out, viz.Replay(s.arm, viz.ReplayFrames.of_planned(runs[mode], nominal_dt(s.path, n)),
+                                           scene, title=f"{s.name}: {mode} mode"), filename=name)
     return metrics
 
 

@@ -106,19 +106,14 @@ def arm_views(arm: Arm, configurations: Sequence[np.ndarray], *, path_points: np
         cp = np.asarray(critical_points)
         top.plot(cp[:, 0], cp[:, 1], "rx", ms=7, label="critical points")
     top.plot(0, 0, "ks", ms=8)
-    top.set_aspect("equal")
-    top.set_xlabel("x [m]")
-    top.set_ylabel("y [m]")
-    top.set_title("top view")
-    top.grid(alpha=0.3)
-    top.legend(fontsize=7)
     side.plot([0, 0], [0, arm.shoulder_height], "k-", lw=4)
-    side.set_aspect("equal")
-    side.set_xlabel("in-plane X [m]")
-    side.set_ylabel("z [m]")
-    side.set_title("side view (arm plane; dashed: configuration polynomial)")
-    side.grid(alpha=0.3)
-    side.legend(fontsize=7)
+    for ax, (xlabel, ylabel, name) in ((top, ("x [m]", "y [m]", "top view")),
+                                       (side, ("in-plane X [m]", "z [m]",
+                                               "side view (arm plane; dashed: configuration polynomial)"))):
+        ax.set_aspect("equal")
+        ax.set(xlabel=xlabel, ylabel=ylabel, title=name)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
     fig.suptitle(title)
     return fig
 
