@@ -7,6 +7,8 @@ Offsets from the start::
     5..8   info = (status, iterations, residual, dx_min)     of the last solve (m for the last two)
     9..15  checks of the last :func:`planner.ik.chain_check.pinocchio_check`
     16     1.0 when the work area holds the chain of the last converged q
+    17..18 (ee_tolerance, shape_tolerance) of the acceptance (m)
+    19     1.0 when the last :func:`~planner.ik.chain_check.pinocchio_check` accepted the candidate
     then   L (N) | lower limits (N+1) | upper limits (N+1) | last q (N+1) | x = (q, a) (N+1+K+1)
            | xn, zn (K) | I, Nc (K+1) | work (K (K+1)) | X, Z, P, dP, Nv, Xt (N+1) | c, alpha, beta (N)
 
@@ -17,7 +19,7 @@ from __future__ import annotations
 
 from planner.ik.jit import jit
 
-HEADER = 17
+HEADER = 20
 
 
 @jit

@@ -43,7 +43,10 @@ def pinocchio_check(J, tip, target, crit, buf):
     tip (m); the same over the critical points projected into the plane (m);
     the tip's distance from the plane (m); the largest deviation of a pitch
     axis from the plane normal (1); the number of joints outside ``[lower -
-    tol, upper + tol]`` (rad); the smallest ``X_j - X_{j-1}`` (m).
+    tol, upper + tol]`` (rad); the smallest ``X_j - X_{j-1}`` (m). Then the
+    acceptance flag (slot 19): 1.0 when ``ee_error <= ee_tolerance``, the shape,
+    critical and plane errors ``<= shape_tolerance`` (m), the axis error ``<=
+    1e-9``, no joint outside its limits and ``dx_min >= delta - 1e-12`` (m).
     """
     nq = J.shape[1]
     n = nq - 1
@@ -90,6 +93,10 @@ def pinocchio_check(J, tip, target, crit, buf):
     buf[13] = axis
     buf[14] = bad
     buf[15] = dxmin
+    tol = buf[18]
+    accepted = (ee <= buf[17] and shape <= tol and crit_res <= tol and plane <= tol and axis <= 1e-9 and bad == 0
+                and dxmin >= buf[3] - 1e-12)
+    buf[19] = 1.0 if accepted else 0.0
 
 
 def chain_lengths(arm: Arm) -> np.ndarray:

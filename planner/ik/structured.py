@@ -199,13 +199,14 @@ class StructuredNewton:
         self.L = chain_lengths(arm)
         self.n_critical = int(n_critical)
         self.delta, self.tol, self.max_iter = float(delta), float(tol), int(max_iter)
-        self.ee_tolerance, self.shape_tolerance, self.limit_tolerance = ee_tolerance, shape_tolerance, limit_tolerance
+        self.limit_tolerance = limit_tolerance
         self.h = float(arm.shoulder_height)
         self.nq = len(self.L) + 1
         n = len(self.L)
         o_L, o_lo, o_hi, o_ql, o_x, o_w, total = offsets(n, self.n_critical)
         self._buf = buf = np.zeros(total)
         buf[:5] = (self.h, self.tol, self.max_iter, self.delta, self.limit_tolerance)
+        self.ee_tolerance, self.shape_tolerance = ee_tolerance, shape_tolerance
         buf[o_L:o_lo] = self.L
         buf[o_lo:o_hi] = arm.limits.lower
         buf[o_hi:o_ql] = arm.limits.upper
@@ -260,21 +261,28 @@ class StructuredNewton:
         model, data, x = self._model, self._data, self._x
         pin.computeJointJacobians(model, data, x[:self.nq])
         pinocchio_check(data.J, pin.updateFramePlacement(model, data, self._tip_id).translation, target, crit, buf)
-        checks = buf[9:16].tolist()
-        if self.passes(*checks):
-            return x.copy(), checks[0], checks[1], checks[2], int(buf[6])
+        if buf[19] == 1.0:  # accepted (the thresholds of :func:`pinocchio_check`)
+            it, _, _, ee, shape, crit_res = buf[6:12].tolist()
+            return x.copy(), ee, shape, crit_res, int(it)
         return None
 
-    def passes(self, ee: float, shape: float, crit_res: float, plane: float, axis: float, bad: float,
-               dxmin: float) -> bool:
-        """Whether the values of :func:`pinocchio_check` accept an answer (the thresholds of the constructor).
+    @property
+    def ee_tolerance(self) -> float:
+        """Largest accepted tip error of the Pinocchio check, m (kept in the kernels' buffer)."""
+        return float(self._buf[17])
 
-        ``ee <= ee_tolerance``, ``shape, crit_res, plane <= shape_tolerance`` (m), ``axis <= 1e-9``, no joint
-        outside its limits, ``dxmin >= delta - 1e-12`` (m).
-        """
-        tol = self.shape_tolerance
-        return (ee <= self.ee_tolerance and shape <= tol and crit_res <= tol and plane <= tol and axis <= 1e-9
-                and bad == 0 and dxmin >= self.delta - 1e-12)
+    @ee_tolerance.setter
+    def ee_tolerance(self, value: float) -> None:
+        self._buf[17] = float(value)
+
+    @property
+    def shape_tolerance(self) -> float:
+        """Largest accepted shape, critical-point and plane error of the Pinocchio check, m (in the buffer)."""
+        return float(self._buf[18])
+
+    @shape_tolerance.setter
+    def shape_tolerance(self, value: float) -> None:
+        self._buf[18] = float(value)
 
     def check(self, cand: Candidate, target: np.ndarray, crit: np.ndarray) -> Candidate:
         """The honest check: one Pinocchio pass at ``cand.q``; fills the residuals and ``problems``."""
@@ -283,10 +291,9 @@ class StructuredNewton:
         tip = pin.updateFramePlacement(model, data, self._tip_id).translation
         self._x[:] = cand.x
         pinocchio_check(data.J, tip, target, crit, self._buf)
-        checks = self._buf[9:16].tolist()
-        ee, shape, crit_res, plane, axis, bad, dxmin = checks
+        ee, shape, crit_res, plane, axis, bad, dxmin = self._buf[9:16].tolist()
         cand.ee_error, cand.shape_residual, cand.critical_residual = ee, shape, crit_res
-        if self.passes(*checks):
+        if self._buf[19] == 1.0:  # accepted
             return cand
         v = []
         if ee > self.ee_tolerance:
