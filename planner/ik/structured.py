@@ -172,6 +172,20 @@ class Candidate:
         return self.status == CONVERGED and not self.problems
 
 
+class BufferSlot:
+    """A float attribute of :class:`StructuredNewton` kept in slot ``index`` of its buffer, where the kernels
+    read it."""
+
+    def __init__(self, index: int, doc: str):
+        self.index, self.__doc__ = index, doc
+
+    def __get__(self, obj, objtype=None):
+        return self if obj is None else float(obj._buf[self.index])
+
+    def __set__(self, obj, value: float) -> None:
+        obj._buf[self.index] = float(value)
+
+
 _NDARRAY, _F8, _S1, _S2 = np.ndarray, np.dtype(np.float64), (8,), (24, 8)
 
 
@@ -266,23 +280,8 @@ class StructuredNewton:
             return x.copy(), ee, shape, crit_res, int(it)
         return None
 
-    @property
-    def ee_tolerance(self) -> float:
-        """Largest accepted tip error of the Pinocchio check, m (kept in the kernels' buffer)."""
-        return float(self._buf[17])
-
-    @ee_tolerance.setter
-    def ee_tolerance(self, value: float) -> None:
-        self._buf[17] = float(value)
-
-    @property
-    def shape_tolerance(self) -> float:
-        """Largest accepted shape, critical-point and plane error of the Pinocchio check, m (in the buffer)."""
-        return float(self._buf[18])
-
-    @shape_tolerance.setter
-    def shape_tolerance(self, value: float) -> None:
-        self._buf[18] = float(value)
+    ee_tolerance = BufferSlot(17, "Largest accepted tip error of the Pinocchio check, m.")
+    shape_tolerance = BufferSlot(18, "Largest accepted shape, critical-point and plane error of the Pinocchio check, m.")
 
     def check(self, cand: Candidate, target: np.ndarray, crit: np.ndarray) -> Candidate:
         """The honest check: one Pinocchio pass at ``cand.q``; fills the residuals and ``problems``."""
