@@ -8,9 +8,6 @@ import tempfile
 
 # built solvers and compiled kernels are cached across runs; the tests keep theirs in a temp dir
 os.environ["POLYSHAPE_CACHE_DIR"] = tempfile.mkdtemp(prefix="polyshape-test-cache-")
-# trajopt's compiled derivatives take a minute of C compiling per structure: the suite solves with the
-# interpreter and tests the compiled path on its own (tests/smoothing/test_trajopt.py)
-os.environ["POLYSHAPE_TRAJOPT_COMPILE"] = "0"
 
 import matplotlib  # noqa: E402
 import numpy as np  # noqa: E402
