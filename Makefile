@@ -38,7 +38,7 @@ browser:
 ## The whole test suite (builds the firmware first: the simulated board is tested; chromium renders the replay);
 ## it runs on every core (pytest-xdist) and reports its 15 slowest tests.
 test: $(STAMP) firmware browser
-	MPLBACKEND=Agg $(PY) -m pytest -n auto --durations=15 $(PYTEST_ARGS)
+	MPLBACKEND=Agg $(PY) -m pytest -n auto --dist loadfile --durations=15 $(PYTEST_ARGS)
 
 experiments: $(STAMP)
 	$(PY) -m planner.cli experiment all

@@ -1,7 +1,7 @@
 """Wall time of the whole test suite as ``make test`` runs it, with empty caches and the machine's load.
 
 ``make test`` (once the virtualenv exists and the firmware is built) is ``python -m pytest`` with the
-options of ``pyproject.toml`` and ``-n auto`` (pytest-xdist on every core), as the Makefile runs it. This script builds the firmware
+options of ``pyproject.toml`` and ``-n auto --dist loadfile`` (pytest-xdist on every core, a test file on one worker so that its module fixtures are built once), as the Makefile runs it. This script builds the firmware
 (``make -C firmware all``, not timed), runs the suite in this checkout with this interpreter and with
 empty planner and matplotlib caches (as on a machine just set up), and prints:
 
@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
                MPLCONFIGDIR=str(tmp / "mpl"))
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "pytest", "-n", "auto", "-p", "no:cacheprovider", "--durations=15",
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-n", "auto", "--dist", "loadfile", "-p", "no:cacheprovider", "--durations=15",
                            *args.pytest_args], cwd=REPO, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     load1 = os.getloadavg()[0]
