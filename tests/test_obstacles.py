@@ -6,6 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import robots
+from planner.core.errors import InvalidSetting
 from planner.model.obstacles import Box, Column, Scene, Sphere, Wall
 
 ARM = robots.nlink_arm(4)
@@ -105,3 +106,12 @@ def test_every_obstacle_is_an_obstacle_and_is_drawn_by_plotting():
             assert "draw_top" not in vars(type(ob)) and "draw_side" not in vars(type(ob))  # none in the class
         finally:
             plt.close(fig)
+
+
+@pytest.mark.parametrize("point, normal", [((0, 0, 0), (0, 0, 0)), ((0, 0, 0), (float("nan"), 0, 1)),
+                                           ((float("inf"), 0, 0), (1, 0, 0)), ((0, 0), (1, 0, 0))])
+def test_a_wall_without_a_finite_nonzero_normal_is_refused(point, normal):
+    """A zero normal used to become a NaN half-space silently (coal_geometry divided by its norm)."""
+    with pytest.raises(InvalidSetting, match="a wall needs"):
+        Wall(point, normal)
+    assert Wall((0.5, 0, 0), (-2.0, 0, 0)).coal_geometry()[0].n[0] == pytest.approx(-1.0)

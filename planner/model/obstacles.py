@@ -296,6 +296,15 @@ class Wall:
     normal: tuple[float, float, float]
     name: str = "wall"
 
+    def __post_init__(self):
+        n = np.asarray(self.normal, float)
+        if n.shape != (3,) or np.asarray(self.point, float).shape != (3,):
+            raise InvalidSetting(f"a wall needs a point and a normal of 3 coordinates each, got {self.point!r}, "
+                                 f"{self.normal!r}")
+        if not (np.all(np.isfinite(n)) and np.all(np.isfinite(self.point)) and np.linalg.norm(n) > 1e-12):
+            raise InvalidSetting(f"a wall needs a finite point and a finite, non-zero normal, got {self.point!r}, "
+                                 f"{self.normal!r}")
+
     def coal_geometry(self):
         n = np.asarray(self.normal, float)
         n = n / np.linalg.norm(n)
