@@ -64,7 +64,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import ruckig
@@ -110,6 +110,9 @@ class Command:
         model_size: spheres in the sensed model.
         ik_target: the IK target Ruckig is heading to, rad.
         compute_s: wall time of the step, s.
+        trajectory: the trajectory the drive follows from now until the next command (absolute time): a drive
+            whose next command is late keeps following it.
+        planner_latency_s: age of the planner answer adopted in this step (request to adoption, s; nan if none).
     """
 
     t: float
@@ -124,6 +127,48 @@ class Command:
     model_size: int = 0
     ik_target: np.ndarray | None = None
     compute_s: float = 0.0
+    trajectory: FollowedTrajectory | None = None
+    planner_latency_s: float = math.nan
+
+
+class FollowedTrajectory:
+    """A Ruckig trajectory started at the absolute time ``t0`` (s): :meth:`at` samples it at absolute time ``t``
+    (before ``t0``: its start; after its duration: at rest at its end, or going on at its final velocity, as
+    Ruckig extrapolates)."""
+
+    __slots__ = ("_traj", "t0")
+
+    def __init__(self, traj: ruckig.Trajectory, t0: float):
+        self._traj, self.t0 = traj, float(t0)
+
+    @property
+    def duration(self) -> float:
+        """Duration of the motion from ``t0``, s."""
+        return float(self._traj.duration)
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position (rad), velocity (rad/s), acceleration (rad/s^2) at absolute time ``t`` (s)."""
+        p, v, a = self._traj.at_time(max(0.0, float(t) - self.t0))
+        return np.asarray(p, float), np.asarray(v, float), np.asarray(a, float)
+
+
+@dataclass
+class ControlStats:
+    """What the controller's planning did over a run (cumulative since :meth:`Controller.reset`).
+
+    Attributes:
+        requests: planning requests made by the fast loop.
+        adopted: answers the fast loop adopted (they passed its check against the latest sensed model).
+        stale: answers dropped because they came too late or were planned from a state no longer followed.
+        rejected: answers that failed the fast loop's check against the latest sensed model.
+        planner_latency_s: for every answer received, the time from its request to its arrival, s.
+    """
+
+    requests: int = 0
+    adopted: int = 0
+    stale: int = 0
+    rejected: int = 0
+    planner_latency_s: list[float] = field(default_factory=list)
 
 
 @dataclass
@@ -219,6 +264,7 @@ class Controller:
         self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=400)
         self._t_last: float | None = None
         self.last_perception: Perception | None = None
+        self.stats = ControlStats()
         if self.pipeline is not None:
             self.pipeline.reset()
             self._inflate()
@@ -247,6 +293,15 @@ class Controller:
     def critical_points(self) -> np.ndarray:
         """The critical points in use, (k, 3), m."""
         return self._active
+
+    def close(self) -> None:
+        """Stop the controller's planning (a background worker, once there is one); idempotent."""
+
+    def __enter__(self) -> Controller:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     # ------------------------------------------------------------------ helpers
     def _pose_at(self, t: float) -> np.ndarray:
@@ -361,8 +416,14 @@ class Controller:
         return bool(np.max(np.abs(st.dq)) <= self.control.rest_speed)
 
     # ------------------------------------------------------------------ the step
-    def step(self, t: float, q_measured: np.ndarray, readings: Sequence[TripletReading] = ()) -> Command:
-        """One control period (module docstring): the command for time ``t + period``."""
+    def step(self, t: float, q_measured: np.ndarray, readings: Sequence[TripletReading] = (), *,
+             wait: bool = False) -> Command:
+        """One control period (module docstring): the command for time ``t + period``.
+
+        ``wait``: the planning this step asks for is done before the step returns and used in it (a simulation
+        whose clock stands still while the controller thinks: deterministic, for tests). Today the planning
+        always runs inside the step (``wait`` has no effect yet).
+        """
         t0 = time.perf_counter()
         c, arm = self.control, self.arm
         q_measured = np.asarray(q_measured, float)
@@ -437,7 +498,8 @@ class Controller:
         sc = self.model.clearance(arm.chain_points(nxt.q), arm.link_radius) if self.model is not None else math.inf
         return Command(float(t + c.period), nxt.q, nxt.dq, nxt.ddq, self.status, self.s, self.reason,
                        len(self._active), sc, 0 if self.model is None else len(self.model),
-                       None if self._goal is None else self._goal.copy(), time.perf_counter() - t0)
+                       None if self._goal is None else self._goal.copy(), time.perf_counter() - t0,
+                       FollowedTrajectory(self._traj, self._traj_t0))
 
     def _freeze(self, t: float, st: _State) -> None:
         self._traj, self._traj_t0 = self._brake(st), float(t)
@@ -544,4 +606,4 @@ class Controller:
         return True
 
 
-__all__ = ["RETRY_EVERY", "Command", "Controller"]
+__all__ = ["RETRY_EVERY", "Command", "ControlStats", "Controller", "FollowedTrajectory"]
