@@ -6,8 +6,12 @@ import logging
 import os
 import tempfile
 
-# built solvers and compiled kernels are cached across runs; the tests keep theirs in a temp dir
-os.environ["POLYSHAPE_CACHE_DIR"] = tempfile.mkdtemp(prefix="polyshape-test-cache-")
+# built solvers and compiled kernels are cached across runs; a test run keeps its own in a temp dir, empty when
+# the run starts and shared by its pytest-xdist workers (they inherit the environment of the process that starts
+# them, which loads this file first): a kernel is compiled once per run, not once per worker
+if not (os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get("POLYSHAPE_TEST_RUN_CACHE")):
+    os.environ["POLYSHAPE_TEST_RUN_CACHE"] = tempfile.mkdtemp(prefix="polyshape-test-cache-")
+os.environ["POLYSHAPE_CACHE_DIR"] = os.environ["POLYSHAPE_TEST_RUN_CACHE"]
 
 import matplotlib  # noqa: E402
 import numpy as np  # noqa: E402

@@ -107,10 +107,16 @@ def _other_vectors() -> st.SearchStrategy:
     )
 
 
+@pytest.fixture(scope="module")
+def argv_vectors(files) -> st.SearchStrategy:
+    """Every argument vector the fuzz draws from (built once: building a strategy costs more than a CLI call)."""
+    return st.one_of(_ik_vectors(), _sense_vectors(files), _other_vectors())
+
+
 @given(data=st.data())
 @settings(max_examples=2000, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-def test_cli_exit_codes_and_no_traceback(files, data):
-    argv = data.draw(st.one_of(_ik_vectors(), _sense_vectors(files), _other_vectors()), label="argv")
+def test_cli_exit_codes_and_no_traceback(files, argv_vectors, data):
+    argv = data.draw(argv_vectors, label="argv")
     before = files["existing"].read_bytes()
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):

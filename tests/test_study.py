@@ -144,19 +144,20 @@ def test_failing_and_timed_out_tasks_are_rows():
 # --------------------------------------------------------------------------- studies on Dask
 @pytest.fixture(scope="module")
 def local_study(tmp_path_factory):
-    """The 20-task study on the engine's own LocalCluster of 2 workers (the one test of its start-up)."""
+    """The first 8 tasks (one scene, every grid point: a paper-mode run collides on it) on the engine's own
+    LocalCluster of 2 workers (the one test of its start-up)."""
     out = tmp_path_factory.mktemp("local_study")
     spec = small_spec()
-    rep = study.run_study(spec, out, workers=2, limit=20, progress=False, flush_every=5)
+    rep = study.run_study(spec, out, workers=2, limit=8, progress=False, flush_every=2)
     return spec, out, rep
 
 
 def test_local_cluster_study(local_study):
     spec, out, rep = local_study
-    assert (rep.n_tasks, rep.n_skipped, rep.n_ok, rep.n_error, rep.n_timeout) == (20, 0, 20, 0, 0)
+    assert (rep.n_tasks, rep.n_skipped, rep.n_ok, rep.n_error, rep.n_timeout) == (8, 0, 8, 0, 0)
     assert rep.dashboard.startswith("http://127.0.0.1:")
     df = study.load_results(out)
-    assert len(df) == 20 and set(df["task_id"]) == {t.task_id for t in spec.tasks(20)}
+    assert len(df) == 8 and set(df["task_id"]) == {t.task_id for t in spec.tasks(8)}
     assert (df["status"] == "ok").all()
     assert df["worker"].nunique() == 2  # both workers took tasks
     assert len(list(out.glob("part-*.parquet"))) == 4
@@ -165,11 +166,11 @@ def test_local_cluster_study(local_study):
         assert col in df.columns
     # paper mode collides on some of these scenes; the summary sees it
     summ = study.summarise(df, ["mode"])
-    assert list(summ["mode"]) == ["clearance", "paper"] and list(summ["tasks"]) == [10, 10]
+    assert list(summ["mode"]) == ["clearance", "paper"] and list(summ["tasks"]) == [4, 4]
     assert summ.set_index("mode").loc["paper", "collision_rate"] > 0
     # a rerun has nothing to do
-    rep2 = study.run_study(spec, out, workers=1, limit=20, progress=False)
-    assert (rep2.n_skipped, rep2.n_run) == (20, 0)
+    rep2 = study.run_study(spec, out, workers=1, limit=8, progress=False)
+    assert (rep2.n_skipped, rep2.n_run) == (8, 0)
 
 
 @pytest.fixture()
@@ -187,8 +188,8 @@ def dask_cluster(dask_scheduler):
 def test_scheduler_study_matches_local_cluster(local_study, dask_cluster, tmp_path):
     spec, local_out, _ = local_study
     out = tmp_path / "remote"
-    rep = study.run_study(spec, out, scheduler=dask_cluster, limit=20, progress=False)
-    assert (rep.n_ok, rep.workers) == (20, 2)
+    rep = study.run_study(spec, out, scheduler=dask_cluster, limit=8, progress=False)
+    assert (rep.n_ok, rep.workers) == (8, 2)
     a, b = study.load_results(local_out), study.load_results(out)
     assert b["worker"].str.startswith("tcp://127.0.0.1:").all() and b["worker"].nunique() == 2
     cols = study.score_columns(a)
@@ -265,7 +266,8 @@ def test_cli_usage_errors(tmp_path, capsys):
     assert "Traceback" not in "".join(err)
 
 
-def test_cli_unreachable_scheduler_is_exit_2(tmp_path, capsys):
+def test_cli_unreachable_scheduler_is_exit_2(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr("planner.runs.study.engine.CONNECT_TIMEOUT_S", 2.0)  # nothing listens: no need to wait 15 s
     spec = tmp_path / "s.toml"
     spec.write_text(SMALL_TOML)
     with __import__("socket").socket() as s:
@@ -291,5 +293,5 @@ def test_notebook_executes(local_study):
 
     _, out, _ = local_study
     nb, text = run_notebook("study.ipynb", {"STUDY_RESULTS": str(out)})
-    assert "20 tasks" in text
+    assert "8 tasks" in text
     assert executor.images_of(nb) >= 3

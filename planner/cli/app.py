@@ -17,6 +17,7 @@ Exit status (the CLI's contract, :mod:`planner.cli.contract`):
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import importlib.util
 import sys
@@ -249,9 +250,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@functools.lru_cache(maxsize=1)
+def _parser() -> argparse.ArgumentParser:
+    """The parser, built once per process (parsing does not change it; building it costs ~5 ms)."""
+    return build_parser()
+
+
 def main(argv: list[str] | None = None) -> int:
     """``planner`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
-    return run(build_parser(), argv)
+    return run(_parser(), argv)
 
 
 if __name__ == "__main__":

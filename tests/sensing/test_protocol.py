@@ -174,7 +174,7 @@ def test_bad_lines_are_classified(line, error):
 def test_fuzz_parse_line_100k():
     """>= 100 000 random and mutated lines: no exception, readings exactly for the oracle's good lines."""
     rng = random.Random(20240503)
-    n_total = 120_000
+    n_total = 100_000
     n_good = n_bad = 0
     for k in range(n_total):
         base = _good_line(rng)

@@ -74,6 +74,10 @@ def _check_options(scheduler, workers, limit, flush_every) -> None:
             raise InvalidSetting(f"{name} must be a positive integer, got {v!r}")
 
 
+#: how long a study waits for a scheduler given by address before it says it cannot reach it, s
+CONNECT_TIMEOUT_S = 15.0
+
+
 def _connect(scheduler: str | None, workers: int | None):
     """``(client, cluster)``: a client of the scheduler at ``scheduler``, or of a new local cluster."""
     from distributed import Client, LocalCluster
@@ -83,7 +87,7 @@ def _connect(scheduler: str | None, workers: int | None):
                                host="127.0.0.1", dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
         return Client(cluster), cluster
     try:
-        return Client(scheduler, timeout="15s"), None
+        return Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s"), None
     except (OSError, ValueError) as exc:
         raise SchedulerUnreachable(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
 
