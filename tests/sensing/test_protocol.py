@@ -36,6 +36,25 @@ def _crc_bitwise(data: bytes) -> int:
     return crc
 
 
+# the eight shifts after ``crc ^= b`` depend on ``crc ^ b`` only: tabulated from the bitwise definition above, for the
+# fuzz's 100 000 lines (test_oracle_crc_table_is_the_bitwise_crc checks the two agree)
+_CRC_STEP = [_crc_bitwise(bytes([v])) for v in range(256)]
+
+
+def _crc_oracle(data: bytes) -> int:
+    crc = 0
+    for b in data:
+        crc = _CRC_STEP[crc ^ b]
+    return crc
+
+
+def test_oracle_crc_table_is_the_bitwise_crc():
+    rng = random.Random(7)
+    for _ in range(2000):
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 40)))
+        assert _crc_oracle(data) == _crc_bitwise(data)
+
+
 def oracle(line) -> tuple | None:
     """Expected (seq, millis, (ta, tb, tc), status) of a valid line, else None."""
     if isinstance(line, str):
@@ -47,7 +66,7 @@ def oracle(line) -> tuple | None:
     m = _FRAME.match(bytes(line))
     if not m:
         return None
-    if _crc_bitwise(m.group(1)) != int(m.group(8), 16):
+    if _crc_oracle(m.group(1)) != int(m.group(8), 16):
         return None
     seq, millis, ta, tb, tc, status = (int(m.group(i)) for i in range(2, 8))
     if seq >= 2**32 or millis >= 2**32 or status > 7:
@@ -68,11 +87,11 @@ def _good_line(rng: random.Random) -> bytes:
     millis = rng.choice([rng.randint(0, 2**32 - 1), rng.randint(0, 10**6), 0])
     payload = f"ECHO,{seq},{millis},{times[0]},{times[1]},{times[2]},{status}".encode()
     term = rng.choice([b"\r\n", b"\r\n", b"\n", b""])
-    return b"$" + payload + b"*" + f"{_crc_bitwise(payload):02X}".encode() + term
+    return b"$" + payload + b"*" + f"{_crc_oracle(payload):02X}".encode() + term
 
 
 def _with_good_crc(payload: bytes) -> bytes:
-    return b"$" + payload + b"*" + f"{_crc_bitwise(payload):02X}".encode() + b"\r\n"
+    return b"$" + payload + b"*" + f"{_crc_oracle(payload):02X}".encode() + b"\r\n"
 
 
 def _mutate(line: bytes, rng: random.Random) -> bytes:
