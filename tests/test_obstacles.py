@@ -115,3 +115,12 @@ def test_a_wall_without_a_finite_nonzero_normal_is_refused(point, normal):
     with pytest.raises(InvalidSetting, match="a wall needs"):
         Wall(point, normal)
     assert Wall((0.5, 0, 0), (-2.0, 0, 0)).coal_geometry()[0].n[0] == pytest.approx(-1.0)
+
+
+@pytest.mark.parametrize("center, half", [((0, 0, 0), (0.1, 0.0, 0.1)), ((0, 0, 0), (0.1, -0.1, 0.1)),
+                                          ((0, 0, float("nan")), (0.1, 0.1, 0.1)), ((0, 0), (0.1, 0.1, 0.1)),
+                                          ((0, 0, 0), (0.1, 0.1, float("inf")))])
+def test_a_box_without_three_positive_finite_half_extents_is_refused(center, half):
+    with pytest.raises(InvalidSetting, match="a box needs"):
+        Box(center, half)
+    assert Box((0.5, 0, 0.2), (0.1, 0.2, 0.05)).capsule()[2] == pytest.approx(np.hypot(0.1, 0.05))

@@ -232,11 +232,21 @@ class Column:
 
 @dataclass(frozen=True)
 class Box:
-    """Axis-aligned box: ``center`` and ``half_extents`` in m."""
+    """Axis-aligned box: the points ``w`` with ``|w_i - center_i| <= half_extents_i`` for i = x, y, z (m).
+
+    Its capsule (:meth:`capsule`) runs along the longest axis with the radius of the cross-section's corners.
+    """
 
     center: tuple[float, float, float]
     half_extents: tuple[float, float, float]
     name: str = "box"
+
+    def __post_init__(self):
+        c, h = np.asarray(self.center, float), np.asarray(self.half_extents, float)
+        if c.shape != (3,) or h.shape != (3,) or not (np.all(np.isfinite(c)) and np.all(np.isfinite(h)) and
+                                                      np.all(h > 0)):
+            raise InvalidSetting(f"a box needs a finite centre and three positive half extents (m), got "
+                                 f"{self.center!r}, {self.half_extents!r}")
 
     def coal_geometry(self):
         return coal.Box(*(2.0 * np.asarray(self.half_extents, float))), _se3(self.center)
