@@ -5,7 +5,8 @@ import pytest
 
 from planner.model import regions as reg
 from planner.planning.status import FreezeReason, STATUSES, WaypointStatus
-from planner.world.scenario import paper_column
+from planner.core.errors import PlannerError
+from planner.world.scenario import make_scenario, paper_column
 from planner.runs.offline import plan
 from planner.evaluation.scoring import true_clearance
 from planner.runs.reproduction import linearised, waypoints_of
@@ -102,3 +103,10 @@ def test_linearised_profile_continuous_and_through_knots(scen, runs):
 def test_bad_mode(scen):
     with pytest.raises(ValueError):
         plan(scen, "nonsense")
+
+
+def test_make_scenario_refuses_what_is_not_a_sequence_of_obstacles():
+    """A scene's name used to be taken as a sequence of one-letter obstacles and failed deep inside coal."""
+    for bad in ("paper_semicircle_column", [object()], [(0.4, 0.0, 0.3)]):
+        with pytest.raises(PlannerError, match="sequence of obstacles"):
+            make_scenario(bad)

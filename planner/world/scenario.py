@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import robots
+from planner.core.errors import InvalidType
 from planner.model.known import KnownGeometry
 from planner.model.obstacles import Column, Scene, Sphere
 from planner.model.paths import SemicirclePath, TaskPath
@@ -98,6 +99,9 @@ def make_scenario(
         spacing: the triplets' sensor spacing ``d``, m (:func:`robots.coverage_layout`).
         floor_z: the true scene's floor, m (None: none); default z = 0, where the default known floor is.
     """
+    if isinstance(obstacles, (str, bytes)) or not all(hasattr(o, "coal_geometry") for o in obstacles):
+        raise InvalidType(f"make_scenario takes a sequence of obstacles (Sphere, Column, Box, Capsule, Wall), got "
+                          f"{obstacles!r}; the paper's scenes are paper_column() and two_obstacles()")
     if reach is None and link_length is None:
         reach = 1.0
     lengths = [float(link_length)] * n_links if link_length is not None else [float(reach) / n_links] * n_links
