@@ -1,4 +1,4 @@
-"""The reactive controller: one sense-plan-move step, for a simulation clock or a real board.
+"""The reactive controller: a fast loop that holds its period, and planning beside it.
 
 :class:`Controller` is what a real arm runs every control period ``dt``
 (default 10 ms). :meth:`Controller.step` takes the time ``t`` (s), the
@@ -53,6 +53,23 @@ Status: ``moving`` (no critical point in use), ``avoiding`` (critical points
 or sensed spheres shape the IK), ``freezing``, ``frozen``, ``resuming``,
 ``done`` (the end of the path reached and at rest).
 
+**Two loops** (docs/design.md section 2c). Steps 1, 4 (its check) and 5 are the *fast loop*: they run inside
+:meth:`Controller.step` at a bounded cost. Steps 2-3 and the evasion search are the *planning*
+(:class:`planner.planning.worker.Planning`): every ``ik_period`` the step sends a request, planned from the state
+the followed trajectory will have at the request's due time ``t_due = t + ik_period``, to the worker
+(:attr:`ControlSettings.worker`: ``thread`` or ``process``, or ``inline``) and goes on. When an answer arrives the
+step rebuilds its trajectory (one Ruckig ``calculate``), checks it over the reaction horizon against the latest
+sensed model and the known geometry, and splices it in at ``t_due``; an answer for a trajectory no longer
+followed, or arriving after ``t_due``, is *stale* and dropped; one failing the check is *rejected*
+(:class:`ControlStats`). ``step(..., wait=True)`` is the lock-step clock: the request is due now, the step waits
+for its answer and uses it at once, exactly as a single loop would (the deterministic runs of the tests).
+
+**The fast loop's own check.** Every step, while the arm follows a trajectory, the next ``H`` seconds of it
+(:mod:`planner.planning.horizon`: the braking time from the current speed plus three periods; at most 24
+poses for the default arms) must keep the safe-segment rule against the latest sensed model and the known
+geometry, and the trajectory must still be within the horizon its planner checked; otherwise the arm brakes
+(a Ruckig stop within the limits), whatever the planner is doing.
+
 The controller is never given the world: only readings, its measured
 configuration and the declared known geometry.
 """
@@ -60,10 +77,11 @@ configuration and the declared known geometry.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,11 +89,15 @@ import ruckig
 
 from planner.core.errors import InvalidSetting, UnknownName
 from planner.model.known import KnownGeometry
+from planner.planning.executors import make_executor
+from planner.planning.horizon import HorizonCheck
 from planner.planning.path_planner import PathPlanner
-from planner.planning.rules import DangerWatch, PoseClearance, segment_samples
+from planner.planning.rules import DangerWatch
 from planner.planning.settings import DEFAULT_MODE, ControlLimits, ControlSettings, Mode, PlannerSettings, check_mode
 from planner.planning.solvers import SolverCache
 from planner.planning.status import ControlStatus
+from planner.planning.worker import (EVADE, FOLLOWING, HOLDING, REPLAN, PlanAnswer, Planning, PlanRequest, brake,
+                                     new_ruckig, ruckig_to, snapshot)
 from planner.sensing.echo import EchoSensorModel
 from planner.sensing.model import SensedModel
 from planner.sensing.pipeline import Perception, SensingPipeline
@@ -86,10 +108,10 @@ from robots.arm import Arm
 #: while frozen, the controller retries the reconfiguration search every this many IK periods (0.5 s)
 RETRY_EVERY = 10
 
-_HOLDING = (ControlStatus.FREEZING, ControlStatus.FROZEN)
+_HOLDING = HOLDING
 
 
-_FOLLOWING = (ControlStatus.MOVING, ControlStatus.AVOIDING)
+_FOLLOWING = FOLLOWING
 
 
 _ON_PATH = _FOLLOWING + (ControlStatus.RESUMING,)
@@ -109,10 +131,11 @@ class Command:
         sensed_clearance: clearance of ``q`` to the sensed model, m (inf when empty).
         model_size: spheres in the sensed model.
         ik_target: the IK target Ruckig is heading to, rad.
-        compute_s: wall time of the step, s.
+        compute_s: wall time of the fast step, s (the planning a ``wait=True`` step waited for excluded).
         trajectory: the trajectory the drive follows from now until the next command (absolute time): a drive
             whose next command is late keeps following it.
         planner_latency_s: age of the planner answer adopted in this step (request to adoption, s; nan if none).
+        planner_s: wall time this step waited for planning (``wait=True``), s.
     """
 
     t: float
@@ -129,17 +152,19 @@ class Command:
     compute_s: float = 0.0
     trajectory: FollowedTrajectory | None = None
     planner_latency_s: float = math.nan
+    planner_s: float = 0.0
 
 
 class FollowedTrajectory:
     """A Ruckig trajectory started at the absolute time ``t0`` (s): :meth:`at` samples it at absolute time ``t``
-    (before ``t0``: its start; after its duration: at rest at its end, or going on at its final velocity, as
-    Ruckig extrapolates)."""
+    (before ``t0``: the trajectory ``before`` it when there is one, else its start; after its duration: at rest at
+    its end, or going on at its final velocity, as Ruckig extrapolates). A planner's answer is spliced in at its
+    due time: ``before`` is what the arm follows until then (the answer starts from its state at ``t0``)."""
 
-    __slots__ = ("_traj", "t0")
+    __slots__ = ("_traj", "t0", "before")
 
-    def __init__(self, traj: ruckig.Trajectory, t0: float):
-        self._traj, self.t0 = traj, float(t0)
+    def __init__(self, traj: ruckig.Trajectory, t0: float, before: FollowedTrajectory | None = None):
+        self._traj, self.t0, self.before = traj, float(t0), before
 
     @property
     def duration(self) -> float:
@@ -148,8 +173,16 @@ class FollowedTrajectory:
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Position (rad), velocity (rad/s), acceleration (rad/s^2) at absolute time ``t`` (s)."""
+        if self.before is not None and t < self.t0:
+            return self.before.at(t)
         p, v, a = self._traj.at_time(max(0.0, float(t) - self.t0))
         return np.asarray(p, float), np.asarray(v, float), np.asarray(a, float)
+
+    def settled(self, t: float) -> FollowedTrajectory:
+        """The same motion from ``t`` on, without what it no longer needs (the part before ``t0`` once passed)."""
+        if self.before is not None and t >= self.t0:
+            return FollowedTrajectory(self._traj, self.t0)
+        return self
 
 
 @dataclass
@@ -159,9 +192,12 @@ class ControlStats:
     Attributes:
         requests: planning requests made by the fast loop.
         adopted: answers the fast loop adopted (they passed its check against the latest sensed model).
-        stale: answers dropped because they came too late or were planned from a state no longer followed.
+        stale: answers dropped because they came too late or were planned from a state no longer followed (and
+            requests the worker skipped for a newer one).
         rejected: answers that failed the fast loop's check against the latest sensed model.
         planner_latency_s: for every answer received, the time from its request to its arrival, s.
+        hazards: valid answers that found no safe trajectory (the arm holds).
+        brakes: times the fast loop braked on its own (its horizon check failed, or the planner was overdue).
     """
 
     requests: int = 0
@@ -169,6 +205,8 @@ class ControlStats:
     stale: int = 0
     rejected: int = 0
     planner_latency_s: list[float] = field(default_factory=list)
+    hazards: int = 0
+    brakes: int = 0
 
 
 @dataclass
@@ -191,12 +229,17 @@ class Controller:
         known: the declared known geometry (default: the floor and the base).
         sensor: the sensor model; timing: the board's :class:`FirmwareTiming`.
         solvers: a :class:`SolverCache` to share between controllers.
+        executor: ``f(planning) -> executor`` (:mod:`planner.planning.executors`) to run the planning elsewhere
+            than ``control.worker`` says (a test double).
+
+    With a thread worker, the planner (:attr:`planner`) is the worker's while steps run: do not call it meanwhile.
     """
 
     def __init__(self, arm: Arm, path, *, mode: Mode | str = DEFAULT_MODE, limits: ControlLimits | None = None,
                  settings: PlannerSettings | None = None, control: ControlSettings | None = None,
                  known: KnownGeometry | None = None, sensor: EchoSensorModel | None = None,
-                 timing: FirmwareTiming | None = None, solvers: SolverCache | None = None):
+                 timing: FirmwareTiming | None = None, solvers: SolverCache | None = None,
+                 executor: Callable[[Planning], object] | None = None):
         self.arm, self.path, self.mode = arm, path, check_mode(mode)
         self.settings = settings or PlannerSettings()
         self.control = control or ControlSettings()
@@ -209,6 +252,8 @@ class Controller:
         self.planner = PathPlanner(arm, path, mode, settings=self.settings, known=self.known, sensor=self.sensor,
                                    solvers=solvers, retry_every=RETRY_EVERY)
         self.rules = self.planner.rules
+        #: the fast loop's own copy of the arm (its own Pinocchio data: a planner thread uses the other)
+        self._arm = dataclasses.replace(arm, data=arm.model.createData())
         #: what the controller keeps clear of without triplets: an empty sensed model
         self._no_model = SensedModel(self.sensor)
         self.pipeline = SensingPipeline.for_arm(arm, self.settings, self.sensor, self.known,
@@ -219,18 +264,18 @@ class Controller:
         self.direction = 1.0 if span >= 0 else -1.0
         self.rate = c.path_rate if c.path_rate is not None else math.radians(1.0) / self.settings.seconds_per_degree
         self.max_step = float(np.min(self.limits.velocity)) * c.ik_period
-        n = arm.nv
-        self._otg = ruckig.Ruckig(n)
-        self._inp = ruckig.InputParameter(n)
-        self._inp.max_velocity = self.limits.velocity.tolist()
-        self._inp.max_acceleration = self.limits.acceleration.tolist()
-        self._inp.max_jerk = self.limits.jerk.tolist()
+        #: a request is due this long after it is made (one IK period, in whole control periods), s
+        self.deadline = max(1, round(c.ik_period / c.period)) * c.period
+        self.planning = Planning(self.planner, self.limits, c)
+        self.executor = (executor or (lambda p: make_executor(c.worker, p)))(self.planning)
+        self.horizon = HorizonCheck(self._arm, self.settings, self.known, self.limits, c.period, self.max_step)
+        self._otg, self._inp = new_ruckig(self.limits)
         self.reset()
 
     @classmethod
     def for_scenario(cls, scenario, *, mode: Mode | str = DEFAULT_MODE, control: ControlSettings | None = None,
                      limits: ControlLimits | None = None, timing: FirmwareTiming | None = None,
-                     solvers: SolverCache | None = None) -> Controller:
+                     solvers: SolverCache | None = None, executor=None) -> Controller:
         """A controller for ``scenario``: its arm, path, settings, known geometry and sensor model.
 
         The scenario's true scene is not handed over (the controller knows only its readings and the
@@ -239,17 +284,20 @@ class Controller:
         """
         return cls(scenario.arm, scenario.path, mode=mode, limits=limits, settings=scenario.settings,
                    control=control, known=scenario.known, sensor=scenario.sensor, timing=timing,
-                   solvers=solvers)
+                   solvers=solvers, executor=executor)
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
-        """Back to the start of the path, nothing sensed."""
+        """Back to the start of the path, nothing sensed (answers still in flight will be ignored)."""
         self.s = float(self.path.start)
         self.status = ControlStatus.MOVING
         self.reason = ""
         self._state: _State | None = None
-        self._traj: ruckig.Trajectory | None = None
-        self._traj_t0 = 0.0
+        self._traj: FollowedTrajectory | None = None
+        self._version = 0
+        self._valid_until = math.inf
+        self._pending: dict[int, tuple[PlanRequest, float]] = {}
+        self._next_id = getattr(self, "_next_id", 0)
         self._goal: np.ndarray | None = None
         self._t_ik = -math.inf
         self._k_prev = 0
@@ -264,6 +312,7 @@ class Controller:
         self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=400)
         self._t_last: float | None = None
         self.last_perception: Perception | None = None
+        self.last_check = None
         self.stats = ControlStats()
         if self.pipeline is not None:
             self.pipeline.reset()
@@ -295,7 +344,8 @@ class Controller:
         return self._active
 
     def close(self) -> None:
-        """Stop the controller's planning (a background worker, once there is one); idempotent."""
+        """Stop the planner worker (thread or process); idempotent."""
+        self.executor.close()
 
     def __enter__(self) -> Controller:
         return self
@@ -325,95 +375,106 @@ class Controller:
     def _sense(self, t: float, q: np.ndarray, readings: Sequence[TripletReading]) -> None:
         if self.pipeline is None or self.mode == "free" or not readings:
             return
+        arm = self._arm
         placements = {}
         for r in readings:
-            if r.frame not in self.arm.sensor_frames:
-                raise UnknownName(f"a reading names {r.frame!r}, not a triplet frame of {self.arm.name}")
-            placements[r.frame] = self.arm.frame_placement(self._pose_at(self._fire_time(r)), r.frame)
-        per = self.pipeline.sense_arm(self.arm, q, readings, approach_sign=self.direction, t=t,
+            if r.frame not in arm.sensor_frames:
+                raise UnknownName(f"a reading names {r.frame!r}, not a triplet frame of {arm.name}")
+            placements[r.frame] = arm.frame_placement(self._pose_at(self._fire_time(r)), r.frame)
+        per = self.pipeline.sense_arm(arm, q, readings, approach_sign=self.direction, t=t,
                                       placements=placements, may_create=self.rules.creator(self.direction))
         self.last_perception = per
         self._active = per.critical_points
         self._danger.update(per.observations)
 
-    def _plan_to(self, st: _State, goal: np.ndarray, v_goal: np.ndarray) -> ruckig.Trajectory | None:
-        """Ruckig from the current state to ``goal`` (rad) arriving at ``v_goal`` (rad/s), every chain point
-        kept below ``max_point_speed`` (m/s): planned under the joint limits, then, while a sampled chain point
-        is faster, re-planned with the velocity limits scaled down (at most four times)."""
-        inp = self._inp
-        inp.control_interface = ruckig.ControlInterface.Position
-        inp.current_position, inp.current_velocity, inp.current_acceleration = st.q.tolist(), st.dq.tolist(), \
-            st.ddq.tolist()
-        inp.target_position = goal.tolist()
-        inp.target_acceleration = [0.0] * len(goal)
-        vmax = self.limits.velocity
-        floor = float(np.max(np.abs(st.dq) / vmax))  # never below the current speed: Ruckig starts from it
-        scale, traj = 1.0, None
-        for _ in range(5):
-            inp.max_velocity = (vmax * scale).tolist()
-            inp.target_velocity = np.clip(v_goal, -0.9 * vmax * scale, 0.9 * vmax * scale).tolist()
-            cand = ruckig.Trajectory(len(goal))
-            try:
-                res = self._otg.calculate(inp, cand)
-            except (RuntimeError, ruckig.RuckigError):
-                break
-            if res not in (ruckig.Result.Working, ruckig.Result.Finished):
-                break
-            traj = cand
-            fastest = self._point_speed(cand)
-            if fastest <= self.control.max_point_speed * 1.02 or scale <= floor + 1e-9:
-                break
-            scale = max(floor, scale * 0.95 * self.control.max_point_speed / fastest)
-        inp.max_velocity = vmax.tolist()
-        return traj
-
-    def _point_speed(self, traj: ruckig.Trajectory) -> float:
-        """Fastest chain point (m/s) of a trajectory, from chain points sampled every 20 ms."""
-        arm = self.arm
-        n = max(3, int(math.ceil(traj.duration / 0.02)) + 1)
-        ts = np.linspace(0.0, max(traj.duration, 1e-6), n)
-        pts = np.array([arm.chain_points(np.asarray(traj.at_time(float(x))[0])) for x in ts])
-        if len(ts) < 2:
-            return 0.0
-        v = np.linalg.norm(np.diff(pts, axis=0), axis=2) / (ts[1] - ts[0])
-        # beyond its duration the trajectory goes on at its final velocity
-        end = np.asarray(traj.at_time(float(traj.duration))[1])
-        tail = 0.0
-        if np.any(end):
-            dt = 0.02
-            q_end = np.asarray(traj.at_time(float(traj.duration))[0])
-            tail = float(np.max(np.linalg.norm(arm.chain_points(q_end + dt * end) - arm.chain_points(q_end),
-                                               axis=1)) / dt)
-        return max(float(np.max(v)), tail)
-
-    def _brake(self, st: _State) -> ruckig.Trajectory:
-        inp = self._inp
-        inp.control_interface = ruckig.ControlInterface.Velocity
-        inp.current_position, inp.current_velocity, inp.current_acceleration = st.q.tolist(), st.dq.tolist(), \
-            st.ddq.tolist()
-        inp.target_velocity = [0.0] * len(st.q)
-        inp.target_acceleration = [0.0] * len(st.q)
-        traj = ruckig.Trajectory(len(st.q))
-        self._otg.calculate(inp, traj)
-        inp.control_interface = ruckig.ControlInterface.Position
-        return traj
-
-    def _clear(self, traj: ruckig.Trajectory, horizon: float, model: SensedModel) -> PoseClearance:
-        """Smallest clearance (m) of the trajectory's poses up to ``horizon`` s to the sensed model and, apart,
-        to the known geometry (:meth:`planner.planning.rules.Rules.segment_clearance`). Sampled evenly in time,
-        at least ``n_check`` poses and no joint moving more than ``max_step / 4`` between two: every joint is
-        slower than the largest velocity limit, so it travels at most ``horizon`` times that."""
-        horizon = max(horizon, 1e-9)
-        n = segment_samples(horizon * float(np.max(self.limits.velocity)), self.max_step, self.control.n_check)
-        poses = (np.asarray(traj.at_time(float(tt))[0]) for tt in np.linspace(0.0, horizon, n))
-        return self.rules.segment_clearance(poses, model)
-
     def _sample(self, t: float) -> _State:
-        p, v, a = self._traj.at_time(max(0.0, t - self._traj_t0))
-        return _State(np.asarray(p, float), np.asarray(v, float), np.asarray(a, float))
+        return _State(*self._traj.at(t))
 
     def _at_rest(self, st: _State) -> bool:
         return bool(np.max(np.abs(st.dq)) <= self.control.rest_speed)
+
+    # ------------------------------------------------------------------ planning requests and answers
+    def _may_request(self, t: float, wait: bool) -> bool:
+        """A new request may go out: the clock waits, or no request is in flight that can still be used."""
+        return wait or all(r.t_due < t - 1e-9 for r, _ in self._pending.values())
+
+    def _ask(self, kind: str, t: float, st: _State, at_end: bool, wait: bool) -> PlanAnswer | None:
+        """Send a request (module docstring); with ``wait``, the answer (planned from now, with the live model).
+
+        A waited request is planned in this thread by :attr:`planning` (with a thread worker, by the worker, which
+        shares it); with a process worker the child's planner and this one then keep states of their own (the
+        frozen-retry count, the solvers' warm starts), each deterministic."""
+        t_due = float(t) if wait else float(t) + self.deadline
+        due = st if wait else self._sample(t_due)
+        model = self.model if wait else snapshot(self.model, t_due)
+        self._next_id += 1
+        req = PlanRequest(self._next_id, kind, float(t), t_due, due.q.copy(), due.dq.copy(), due.ddq.copy(),
+                          self._version, float(self.s), bool(at_end), self.status,
+                          None if self._goal is None else self._goal.copy(), int(self._k_prev),
+                          np.array(self._active, float).reshape(-1, 3), model)
+        self._pending[req.id] = (req, time.perf_counter())
+        self.stats.requests += 1
+        if not wait:
+            self.executor.submit(req)
+            return None
+        if getattr(self.executor, "kind", "") != "thread":
+            # planned here (a forked worker has a copy of the planner of its own; the inline one is this one)
+            return self.planning.plan(req)
+        # a thread worker shares this planner: it plans, and the step waits
+        self.executor.submit(req)
+        ans, others = self.executor.wait(req.id)
+        for a in others:
+            self._receive(a, t, check=True)
+        return ans
+
+    def _receive(self, a: PlanAnswer, t: float, *, check: bool) -> bool:
+        """Take one answer at time ``t``: drop it if stale, keep its hazard, or rebuild, check (``check``: against
+        the latest sensed model over the reaction horizon) and adopt its trajectory. Returns whether adopted."""
+        pend = self._pending.pop(a.id, None)
+        if pend is None:  # an answer to a request from before a reset
+            return False
+        req, sent = pend
+        age = time.perf_counter() - sent
+        self.stats.planner_latency_s.append(age)
+        if a.skipped or a.version != self._version or a.t_due < t - 1e-9:
+            self.stats.stale += 1
+            return False
+        if not a.has_trajectory:
+            self.stats.hazards += 1
+            if req.kind == REPLAN:
+                self._ik_hazard = a.hazard
+            return False
+        traj = ruckig_to(self._otg, self._inp, req, a.goal, a.v_goal, a.scale, self.limits.velocity)
+        if traj is None:
+            self.stats.rejected += 1
+            return False
+        new = FollowedTrajectory(traj, a.t_due, self._traj if a.t_due > t else None)
+        if check:
+            h = min((a.t_due - t) + self.horizon.horizon(req.dq), a.t_due - t + a.horizon)
+            res = self.horizon.check(new, None, t, self.model, horizon=h)
+            self.last_check = res
+            if not res.ok:
+                self.stats.rejected += 1
+                return False
+        self.stats.adopted += 1
+        self._adopted_age = age
+        self._traj = new
+        self._version += 1
+        self._valid_until = a.t_due + a.horizon
+        if a.evasion:
+            # the path holds while evading, and for resume_after after the last evasive move
+            self._hold_until = a.t_due + max(self.control.ik_period, self.control.resume_after)
+            self._evading_until = a.t_due + self.control.ik_period - 1e-9
+            self.status = ControlStatus.AVOIDING
+            self.reason = a.reason
+        else:
+            self._goal, self._k_prev = a.goal, a.k
+            self.reason = ""
+            if a.status is not None and self.status in _FOLLOWING:
+                self.status = a.status
+        if req.kind == REPLAN:
+            self._ik_hazard = ""
+        return True
 
     # ------------------------------------------------------------------ the step
     def step(self, t: float, q_measured: np.ndarray, readings: Sequence[TripletReading] = (), *,
@@ -421,11 +482,13 @@ class Controller:
         """One control period (module docstring): the command for time ``t + period``.
 
         ``wait``: the planning this step asks for is done before the step returns and used in it (a simulation
-        whose clock stands still while the controller thinks: deterministic, for tests). Today the planning
-        always runs inside the step (``wait`` has no effect yet).
+        whose clock stands still while the controller thinks: deterministic, for tests). Otherwise it goes to the
+        worker, and its answer is used in a later step (with ``worker="inline"`` every step waits).
         """
         t0 = time.perf_counter()
-        c, arm = self.control, self.arm
+        waited = 0.0
+        wait = bool(wait) or getattr(self.executor, "kind", "") == "inline"
+        c, arm = self.control, self._arm
         q_measured = np.asarray(q_measured, float)
         if q_measured.shape != (arm.nq,) or not np.all(np.isfinite(q_measured)):
             raise InvalidSetting(f"q_measured must be {arm.nq} finite joint angles in rad, got {q_measured!r}")
@@ -435,11 +498,15 @@ class Controller:
         self._history.append((float(t), q_measured.copy()))
         if self._state is None:  # the arm is taken at rest where it is measured
             self._state = _State(q_measured.copy(), np.zeros(arm.nv), np.zeros(arm.nv))
-            self._traj = self._plan_to(self._state, q_measured, np.zeros(arm.nv))
-            self._traj_t0 = float(t)
+            rest = ruckig_to(self._otg, self._inp, self._state, q_measured, np.zeros(arm.nv), 1.0,
+                             self.limits.velocity)
+            self._traj = FollowedTrajectory(rest, t)
+            self._version += 1
+            self._valid_until = math.inf
             self._goal = None
         else:
             # perfect tracking is assumed: the trajectory continues from the commanded state at t
+            self._traj = self._traj.settled(t)
             self._state = self._sample(t)
         st = self._state
         if self.model is not None:
@@ -447,6 +514,10 @@ class Controller:
         self._sense(t, q_measured, readings)
         end = float(self.path.stop)
         at_end = (self.s - end) * self.direction >= -1e-12
+        self._adopted_age = math.nan
+        if not wait:
+            for a in self.executor.poll():
+                self._receive(a, t, check=True)
 
         due = t - self._t_ik >= c.ik_period - 1e-9
         evading = t < self._evading_until  # an evasive move runs until the next IK period
@@ -454,18 +525,39 @@ class Controller:
             hazard = ""
         elif self._danger:
             hazard = self._danger.reason
-            if due:
+            if due and self._may_request(t, wait):
                 # a large surface close: no path motion, but the arm still moves away from what it senses
                 # (the surface may be coming at it)
                 self._t_ik = float(t)
-                if self._evade(t, st, self._sensed()):
+                w0 = time.perf_counter()
+                a = self._ask(EVADE, t, st, at_end, wait)
+                waited += time.perf_counter() - w0
+                if a is not None and self._receive(a, t, check=False) and a.evasion:
                     hazard = ""
-        elif due:
+        elif due and self._may_request(t, wait):
             self._t_ik = float(t)
-            self._ik_hazard = self._replan(t, st, at_end)
+            w0 = time.perf_counter()
+            a = self._ask(REPLAN, t, st, at_end, wait)
+            waited += time.perf_counter() - w0
+            if a is not None:
+                self._receive(a, t, check=False)
             hazard = self._ik_hazard
         else:
             hazard = self._ik_hazard
+        if not hazard and self.status not in _HOLDING:
+            # the fast loop's own check of what it follows (module docstring)
+            if t + c.period > self._valid_until + 1e-9 and not self._at_rest(st):
+                hazard = "the planner's answer is overdue"
+            else:
+                # over the reaction horizon, but not past what the planner checked (the arm brakes there)
+                h = min(self.horizon.horizon(st.dq), max(c.period, self._valid_until - t))
+                res = self.horizon.check(self._traj, self._version, t, self.model, horizon=h)
+                self.last_check = res
+                if not res.ok:
+                    hazard = res.reason
+            if hazard:
+                self._ik_hazard = hazard
+                self.stats.brakes += 1
         if hazard:
             self.reason = hazard
             self._clear_since = None
@@ -498,112 +590,15 @@ class Controller:
         sc = self.model.clearance(arm.chain_points(nxt.q), arm.link_radius) if self.model is not None else math.inf
         return Command(float(t + c.period), nxt.q, nxt.dq, nxt.ddq, self.status, self.s, self.reason,
                        len(self._active), sc, 0 if self.model is None else len(self.model),
-                       None if self._goal is None else self._goal.copy(), time.perf_counter() - t0,
-                       FollowedTrajectory(self._traj, self._traj_t0))
+                       None if self._goal is None else self._goal.copy(), time.perf_counter() - t0 - waited,
+                       self._traj, self._adopted_age, waited)
 
     def _freeze(self, t: float, st: _State) -> None:
-        self._traj, self._traj_t0 = self._brake(st), float(t)
+        self._traj = FollowedTrajectory(brake(self._otg, self._inp, st), t)
+        self._version += 1
+        self._valid_until = math.inf
         self.status = ControlStatus.FROZEN if self._at_rest(st) else ControlStatus.FREEZING
         self._goal = st.q.copy() if self._goal is None else self._goal
-
-    def _replan(self, t: float, st: _State, at_end: bool) -> str:
-        """IK at the current path parameter and a checked Ruckig trajectory to it; the hazard or ""."""
-        c, arm = self.control, self.arm
-        target = np.asarray(self.path.point(self.s), float)
-        frozen = self.status in _HOLDING
-        # continuity reference: the previous IK target while moving; the held pose while frozen
-        q_ref = st.q if (self._goal is None or frozen) else self._goal
-        model = self._sensed()
-        crit = self._active if self.mode != "free" else np.zeros((0, 3))
-        if self._goal is None and self.status == ControlStatus.MOVING:
-            # the first target: a safe start configuration (the move there is checked like any transition)
-            r = self.planner.start(target)
-            why = "" if r is not None else "no safe start configuration"
-        else:
-            # (the planner's reconfiguration flag is not needed: every new trajectory is checked below)
-            r, _, why = self.planner.solve_waypoint(target, crit, q_ref, self._k_prev, model, self.max_step)
-        if why or r is None:
-            if self._evade(t, st, model):
-                return ""
-            return why or "no IK"
-        q_new = np.asarray(r.q, float)
-        big = float(np.max(np.abs(q_new - q_ref))) > self.max_step * (1 + 1e-6)
-        if big or frozen or at_end or self._goal is None:
-            v_goal = np.zeros(arm.nv)
-        else:
-            v_goal = (q_new - self._goal) / c.ik_period
-            cap = 0.9 * self.limits.velocity
-            v_goal = np.clip(v_goal, -cap, cap)
-        traj = self._plan_to(st, q_new, v_goal)
-        if traj is None:
-            return "Ruckig found no trajectory to the IK target"
-        horizon = max(2 * c.ik_period, traj.duration if (big or frozen or self._goal is None) else 2 * c.ik_period)
-        # every pose keeps transit_margin from the sensed model and from the known geometry, or (closer than
-        # that already) no less than the arm has now, each apart
-        need = self.rules.segment_need(st.q, model)
-        clear = self._clear(traj, horizon, model)
-        if clear.sensed < need.sensed:
-            return f"the motion to the IK target comes within {clear.sensed:.3f} m of the sensed model"
-        if clear.known < need.known:
-            return f"the motion to the IK target comes within {clear.known:.3f} m of the known geometry"
-        self._traj, self._traj_t0, self._goal = traj, float(t), q_new
-        self._k_prev = len(crit)
-        self.reason = ""
-        if self.status in _FOLLOWING:
-            near = len(crit) or (self.model is not None and self.model.clearance(
-                arm.chain_points(q_new), arm.link_radius) < self.settings.model_range)
-            self.status = ControlStatus.AVOIDING if near else ControlStatus.MOVING
-        return ""
-
-    def _evade(self, t: float, st: _State, model) -> bool:
-        """No safe IK target and something within the margin: move up the gradient of the binding clearance.
-
-        The binding clearance is the smaller of the clearance to the sensed model and to the known geometry;
-        ``g`` is its gradient in q by central differences (1 mm-rad steps). The arm heads for
-        ``q + f max_step g / |g|_inf`` (f = 1, 1/2, 1/4, 1/8: the first that makes the binding clearance grow
-        and keeps the other one, each at least ``transit_margin`` or no less than now; within the joint limits)
-        along a Ruckig trajectory checked the same way, and the path holds. Returns whether it evades.
-        """
-        arm, rules = self.arm, self.rules
-
-        def part(q: np.ndarray) -> float:
-            c = rules.pose_clearance(q, model)
-            return c.sensed if binding == 0 else c.known
-
-        now = rules.pose_clearance(st.q, model)
-        if not (now.least < self.settings.margin):
-            return False
-        binding = 0 if now.sensed <= now.known else 1
-        c0 = part(st.q)
-        need = rules.segment_need(st.q, model)
-        eps = 1e-3
-        g = np.zeros(arm.nq)
-        for j in range(arm.nq):
-            e = np.zeros(arm.nq)
-            e[j] = eps
-            g[j] = (part(st.q + e) - part(st.q - e)) / (2 * eps)
-        if not np.all(np.isfinite(g)) or np.max(np.abs(g)) < 1e-9:
-            return False
-        # the clearance is a minimum over many spheres (not smooth): halve the step until it improves
-        for frac in (1.0, 0.5, 0.25, 0.125):
-            q_ev = np.clip(st.q + frac * self.max_step * g / np.max(np.abs(g)), arm.limits.lower, arm.limits.upper)
-            c = rules.pose_clearance(q_ev, model)
-            if (c.sensed, c.known)[binding] > c0 + 1e-4 and c.holds(need):
-                break
-        else:
-            return False
-        traj = self._plan_to(st, q_ev, np.zeros(arm.nv))
-        if traj is None:
-            return False
-        if not self._clear(traj, max(traj.duration, 2 * self.control.ik_period), model).holds(need):
-            return False
-        self._traj, self._traj_t0 = traj, float(t)
-        # the path holds while evading, and for resume_after after the last evasive move
-        self._hold_until = float(t) + max(self.control.ik_period, self.control.resume_after)
-        self._evading_until = float(t) + self.control.ik_period - 1e-9
-        self.status = ControlStatus.AVOIDING
-        self.reason = f"evading: {'sensed' if binding == 0 else 'known-geometry'} clearance {c0:.3f} m"
-        return True
 
 
 __all__ = ["RETRY_EVERY", "Command", "ControlStats", "Controller", "FollowedTrajectory"]

@@ -135,6 +135,10 @@ class ControlLimits:
         return float(np.max(t)), v * v / (2 * a) + v * a / (2 * j)
 
 
+#: where the controller's planning may run (:attr:`ControlSettings.worker`)
+WORKERS = ("inline", "thread", "process")
+
+
 @dataclass(frozen=True)
 class ControlSettings:
     """Timing and supervision of the controller (s, rad).
@@ -158,6 +162,10 @@ class ControlSettings:
             where an obstacle that fast can have got to (0: a static world).
         max_point_speed: no point of the arm is commanded faster than this, m/s (transitions, evasions and the
             way back to the path included); the reaction budget counts on it.
+        worker: where the planning (IK, fallbacks, reconfiguration and evasion searches) runs when a step does
+            not wait for it (:mod:`planner.planning.executors`): ``"inline"`` (inside the step that asks, as if
+            every step waited), ``"thread"`` (a daemon thread sharing the interpreter lock with the fast loop) or
+            ``"process"`` (a forked daemon process). Default ``"process"`` (measured: benchmarks/control_cycle.py).
     """
 
     period: float = 0.01
@@ -174,8 +182,11 @@ class ControlSettings:
     obstacle_speed: float = 0.1
     max_point_speed: float = 0.35
     keep_near_for: float = 1.0
+    worker: str = "process"
 
     def __post_init__(self):
+        if self.worker not in WORKERS:
+            raise InvalidSetting(f"ControlSettings.worker must be one of {', '.join(WORKERS)}, got {self.worker!r}")
         for name in ("period", "ik_period", "forget_after", "slow_error", "stop_error", "resume_ramp",
                      "rest_speed", "done_error", "max_point_speed", "keep_near_for"):
             v = getattr(self, name)

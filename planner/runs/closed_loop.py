@@ -132,7 +132,7 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
         t = i * dt
         readings = simulator.poll(t, q) if simulator is not None else []
         n_read += len(readings)
-        cmd = controller.step(t, q, readings)
+        cmd = controller.step(t, q, readings, wait=True)
         rows.add(controller, t, q, dq, ddq, cmd, world.clearance(controller.arm, q, t) if score else np.nan)
         q, dq, ddq = cmd.q, cmd.dq, cmd.ddq  # perfect tracking
         if cmd.status == "done":
@@ -202,7 +202,7 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
                 extra = simulator.poll(tk, q)
                 state["simulated"] = state.get("simulated", 0) + len(extra)
                 readings.extend(extra)
-            cmd = controller.step(tk, q, readings)
+            cmd = controller.step(tk, q, readings, wait=True)
             rows.add(controller, tk, q, dq, ddq, cmd, world.clearance(arm, q, tk) if score else np.nan)
             q, dq, ddq = cmd.q, cmd.dq, cmd.ddq  # perfect tracking
             apexes.clear()

@@ -1,0 +1,267 @@
+"""Where the controller's planning runs: inline, in a thread, or in a forked process.
+
+Every executor takes :class:`~planner.planning.worker.PlanRequest` s with :meth:`submit` and hands back
+:class:`~planner.planning.worker.PlanAnswer` s with :meth:`poll` (never blocking) or :meth:`wait` (blocking for
+one request's answer: the lock-step clock). A worker plans the newest request it holds: requests queued behind a
+newer one are answered ``skipped`` unplanned (the fast loop counts them stale), so a slow planner never builds a
+backlog. :meth:`close` stops the worker (idempotent).
+
+* :class:`InlineExecutor`: the planning runs inside :meth:`submit` (the step that asks waits for it).
+* :class:`ThreadExecutor`: a daemon thread. The fast loop and the planner share one interpreter lock: the
+  planner's Python (the path planner's bookkeeping, the clearance checks) competes with the fast loop for it,
+  and the interpreter hands it over every ``sys.getswitchinterval()`` s (5 ms by default) at best.
+* :class:`ProcessExecutor`: a daemon child made with ``fork``, which inherits the built planner (solvers, numba
+  kernels, the arm): nothing but requests and answers is pickled, through one pipe each way. Its own
+  interpreter lock: the fast loop only pays for pickling a request (the sensed model's arrays) and an answer.
+"""
+
+from __future__ import annotations
+
+import atexit
+import multiprocessing as mp
+import queue
+import threading
+import time
+import weakref
+from collections import deque
+
+from planner.core.errors import PlannerError
+from planner.planning.worker import PlanAnswer, PlanRequest, Planning
+
+
+class WorkerFailed(PlannerError, RuntimeError):
+    """The planner worker died or did not answer in time."""
+
+
+def _skipped(req: PlanRequest) -> PlanAnswer:
+    return PlanAnswer(req.id, req.version, req.t_due, skipped=True)
+
+
+class InlineExecutor:
+    """Planning in the caller's thread, when asked (:meth:`submit` returns once the answer is ready)."""
+
+    kind = "inline"
+
+    def __init__(self, planning: Planning):
+        self.planning = planning
+        self._ready: deque[PlanAnswer] = deque()
+
+    def submit(self, req: PlanRequest) -> None:
+        self._ready.append(self.planning.plan(req))
+
+    def poll(self) -> list[PlanAnswer]:
+        out = list(self._ready)
+        self._ready.clear()
+        return out
+
+    def wait(self, req_id: int, timeout: float | None = None) -> tuple[PlanAnswer, list[PlanAnswer]]:
+        """The answer to request ``req_id`` and every other answer that arrived meanwhile."""
+        got = self.poll()
+        return _split(got, req_id)
+
+    def close(self) -> None:
+        self._ready.clear()
+
+
+def _split(got: list[PlanAnswer], req_id: int) -> tuple[PlanAnswer, list[PlanAnswer]]:
+    mine = [a for a in got if a.id == req_id]
+    if not mine:
+        raise WorkerFailed(f"no answer to planning request {req_id}")
+    return mine[0], [a for a in got if a.id != req_id]
+
+
+class ThreadExecutor:
+    """Planning in a daemon thread (module docstring)."""
+
+    kind = "thread"
+
+    def __init__(self, planning: Planning):
+        self.planning = planning
+        self._in: queue.Queue = queue.Queue()
+        self._out: queue.Queue = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._closed = False
+
+    def _start(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._loop, name="planner-worker", daemon=True)
+            self._thread.start()
+
+    def _loop(self) -> None:
+        while True:
+            req = self._in.get()
+            while req is not None:  # the newest request wins
+                try:
+                    nxt = self._in.get_nowait()
+                except queue.Empty:
+                    break
+                self._out.put(_skipped(req))
+                req = nxt
+            if req is None:
+                return
+            try:
+                self._out.put(self.planning.plan(req))
+            except Exception as exc:  # noqa: BLE001 - a planner bug must not kill the worker silently
+                self._out.put(PlanAnswer(req.id, req.version, req.t_due, hazard=f"planner failed: {exc!r}"))
+
+    def submit(self, req: PlanRequest) -> None:
+        if self._closed:
+            raise WorkerFailed("the planner worker is closed")
+        self._start()
+        self._in.put(req)
+
+    def poll(self) -> list[PlanAnswer]:
+        out = []
+        while True:
+            try:
+                out.append(self._out.get_nowait())
+            except queue.Empty:
+                return out
+
+    def wait(self, req_id: int, timeout: float | None = None) -> tuple[PlanAnswer, list[PlanAnswer]]:
+        others = []
+        end = None if timeout is None else time.monotonic() + timeout
+        while True:
+            try:
+                a = self._out.get(timeout=None if end is None else max(0.0, end - time.monotonic()))
+            except queue.Empty:
+                raise WorkerFailed(f"no answer to planning request {req_id} within {timeout} s") from None
+            if a.id == req_id:
+                return a, others + self.poll()
+            others.append(a)
+
+    @property
+    def alive(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def close(self) -> None:
+        self._closed = True
+        if self._thread is not None and self._thread.is_alive():
+            self._in.put(None)
+            self._thread.join(timeout=60.0)
+
+
+def _child(planning: Planning, conn) -> None:
+    """The forked worker's loop: plan the newest request, answer, until told to stop (None) or orphaned."""
+    while True:
+        try:
+            req = conn.recv()
+        except (EOFError, OSError):
+            return
+        while req is not None and conn.poll():
+            nxt = conn.recv()
+            conn.send(_skipped(req))
+            req = nxt
+        if req is None:
+            return
+        try:
+            ans = planning.plan(req)
+        except Exception as exc:  # noqa: BLE001
+            ans = PlanAnswer(req.id, req.version, req.t_due, hazard=f"planner failed: {exc!r}")
+        try:
+            conn.send(ans)
+        except (BrokenPipeError, OSError):
+            return
+
+
+_LIVE: weakref.WeakSet = weakref.WeakSet()
+
+
+@atexit.register
+def _close_all() -> None:
+    for ex in list(_LIVE):
+        ex.close()
+
+
+class ProcessExecutor:
+    """Planning in a forked daemon process (module docstring). The child is forked at the first request, so it
+    inherits whatever the planner has built by then."""
+
+    kind = "process"
+
+    def __init__(self, planning: Planning):
+        self.planning = planning
+        self._proc = None
+        self._conn = None
+        self._closed = False
+        _LIVE.add(self)
+
+    def _start(self) -> None:
+        if self._proc is None:
+            ctx = mp.get_context("fork")
+            parent, child = ctx.Pipe(duplex=True)
+            self._proc = ctx.Process(target=_child, args=(self.planning, child), name="planner-worker",
+                                     daemon=True)
+            self._proc.start()
+            child.close()
+            self._conn = parent
+
+    def submit(self, req: PlanRequest) -> None:
+        if self._closed:
+            raise WorkerFailed("the planner worker is closed")
+        self._start()
+        try:
+            self._conn.send(req)
+        except (BrokenPipeError, OSError) as exc:
+            raise WorkerFailed(f"the planner process is gone: {exc}") from exc
+
+    def poll(self) -> list[PlanAnswer]:
+        out = []
+        if self._conn is None:
+            return out
+        try:
+            while self._conn.poll():
+                out.append(self._conn.recv())
+        except (EOFError, OSError):
+            pass
+        return out
+
+    def wait(self, req_id: int, timeout: float | None = None) -> tuple[PlanAnswer, list[PlanAnswer]]:
+        others = []
+        end = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if end is None else max(0.0, end - time.monotonic())
+            try:
+                if not self._conn.poll(left):
+                    raise WorkerFailed(f"no answer to planning request {req_id} within {timeout} s")
+                a = self._conn.recv()
+            except (EOFError, OSError) as exc:
+                raise WorkerFailed(f"the planner process is gone: {exc}") from exc
+            if a.id == req_id:
+                return a, others + self.poll()
+            others.append(a)
+
+    @property
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self._proc is not None:
+            try:
+                self._conn.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+            self._proc.join(timeout=5.0)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join(timeout=5.0)
+            self._conn.close()
+        _LIVE.discard(self)
+
+
+EXECUTORS = {"inline": InlineExecutor, "thread": ThreadExecutor, "process": ProcessExecutor}
+
+
+def make_executor(kind: str, planning: Planning):
+    """The executor named ``kind`` (``inline``, ``thread`` or ``process``) for ``planning``."""
+    return EXECUTORS[kind](planning)
+
+
+__all__ = ["EXECUTORS", "InlineExecutor", "ProcessExecutor", "ThreadExecutor", "WorkerFailed", "make_executor"]

@@ -1,0 +1,227 @@
+"""The fast loop's check of the trajectory it follows, over its reaction horizon, at a bounded cost.
+
+At time ``t`` (s), with the followed trajectory's velocity ``v`` (rad/s), the **reaction horizon** is
+
+    H = T_stop(v) + n_extra * period,    T_stop(v) = max_j (|v_j| / a_j + a_j / j_j)
+
+(:meth:`planner.planning.settings.ControlLimits.stopping`: an upper bound of the jerk-limited braking time) plus
+``n_extra = 3`` control periods (the step that sees a hazard, the step that brakes, one for rounding). The
+trajectory is sampled at ``t`` and at the absolute times ``k delta`` inside ``(t, t + H]``, where
+
+    delta = SEGMENT_RESOLUTION max_step / max_j v_max_j
+
+so that no joint (none faster than its velocity limit) moves more than ``max_step / 4`` between two samples, the
+planner's safe-segment rule (:func:`planner.planning.rules.segment_samples`). The count is bounded by
+``ceil(H_max / delta) + 2`` with ``H_max = T_stop(v_max) + n_extra period`` (24 for the default arms: 0.28 s at
+12.5 ms), whatever the planner does. The samples sit on an absolute grid, so a step reuses the poses, chain points
+and known-geometry clearances of the previous step's samples (same trajectory version) and only computes the
+newly entered ones; the sensed clearance is recomputed for every sample (the model changes every step), in one
+vectorised segment-to-sphere distance over the samples' links and the spheres that can be within
+``transit_margin`` of the swept chain's bounding box.
+
+The check (:meth:`HorizonCheck.check`) passes when every sample keeps :meth:`planner.planning.rules.Rules.segment_need`
+(``transit_margin`` from the sensed model and from the known geometry, or no closer than now) and stays within
+the joint limits. Chain points come from the planar chain's closed form (:class:`PlanarChain`, checked against
+Pinocchio at construction), the known-geometry clearance from the same formulas as
+:meth:`planner.model.known.KnownGeometry.chain_clearance`, batched.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.core.errors import InvalidSetting
+from planner.model.geometry import SEGMENT_SAMPLES, segment_distances
+from planner.model.known import KnownGeometry
+from planner.planning.rules import CLOSER_SLACK, SEGMENT_RESOLUTION
+from planner.planning.settings import ControlLimits, PlannerSettings
+from planner.sensing.model import SensedModel
+from robots.arm import Arm
+
+#: control periods added to the braking time in the reaction horizon
+EXTRA_PERIODS = 3
+
+
+class PlanarChain:
+    """Chain points of the N-link arm (base yaw ``q0``, pitch joints ``q1..qN``) for many poses at once.
+
+    With ``phi_i = q1 + .. + qi`` (rad, the pitch joints turn about the local y axis, so a positive angle lowers
+    the link), ``x_i = sum_{l<=i} L_l cos(phi_l)`` and ``z_i = h - sum_{l<=i} L_l sin(phi_l)`` in the arm plane
+    (m; ``h`` the shoulder height), and the world point ``(x_i cos q0, x_i sin q0, z_i)``. Row 0 is the shoulder,
+    row N the tip, as :meth:`robots.arm.Arm.chain_points`; the constructor checks the two agree (1e-9 m).
+    """
+
+    def __init__(self, arm: Arm):
+        if arm.link_lengths is None or arm.shoulder_height is None:
+            raise InvalidSetting(f"{arm.name} is not an N-link planar chain")
+        self.lengths = np.asarray(arm.link_lengths, float)
+        self.h = float(arm.shoulder_height)
+        rng = np.random.default_rng(0)
+        for _ in range(3):
+            q = rng.uniform(-1.0, 1.0, arm.nq)
+            if not np.allclose(self.points(q[None])[0], arm.chain_points(q), atol=1e-9, rtol=0):
+                raise InvalidSetting(f"{arm.name}: the planar chain's closed form disagrees with Pinocchio")
+
+    def points(self, Q: np.ndarray) -> np.ndarray:
+        """Chain points (S, N+1, 3), m, of the poses ``Q`` (S, N+1), rad."""
+        Q = np.atleast_2d(Q)
+        phi = np.cumsum(Q[:, 1:], axis=1)
+        S, n = len(Q), len(self.lengths)
+        x = np.zeros((S, n + 1))
+        z = np.full((S, n + 1), self.h)
+        x[:, 1:] = np.cumsum(self.lengths * np.cos(phi), axis=1)
+        z[:, 1:] -= np.cumsum(self.lengths * np.sin(phi), axis=1)
+        c0, s0 = np.cos(Q[:, :1]), np.sin(Q[:, :1])
+        return np.stack([x * c0, x * s0, z], axis=2)
+
+
+def known_clearances(known: KnownGeometry, P: np.ndarray, link_radius: float, shoulder_height: float) -> np.ndarray:
+    """:meth:`KnownGeometry.min_clearance` (m) of every chain ``P[s]`` of ``P`` (S, N+1, 3), batched: the floor
+    (joints 1..N), the base capsule (joint 1, and links 1..N sampled at ``SEGMENT_SAMPLES`` points each), the
+    mapped capsules (every link sampled)."""
+    S = len(P)
+    out = np.full(S, np.inf)
+    if known.floor_z is not None:
+        out = np.minimum(out, P[:, 1:, 2].min(axis=1) - known.floor_z - link_radius)
+    f = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)[None, None, :, None]
+
+    def sampled(Q):  # (S, M, 3) chain -> (S, (M-1) SEGMENT_SAMPLES, 3) points along its links
+        return (Q[:, :-1, None, :] + f * (Q[:, 1:] - Q[:, :-1])[:, :, None, :]).reshape(S, -1, 3)
+
+    def to_segment(pts, a, b):  # (S, K, 3) -> (S,) smallest distance to the segment [a, b]
+        return segment_distances(a[None], b[None], pts.reshape(-1, 3))[0].reshape(S, -1).min(axis=1)
+
+    seg = known.base_segment(shoulder_height)
+    if seg is not None and P.shape[1] > 1:
+        a, b = seg
+        d = to_segment(P[:, 1:2], a, b)
+        if P.shape[1] > 2:
+            d = np.minimum(d, to_segment(sampled(P[:, 1:]), a, b))
+        out = np.minimum(out, d - known.base_radius - link_radius)
+    caps = known.mapped_capsules()
+    if caps.shape[1] and P.shape[1] > 1:
+        pts = sampled(P)
+        for o in range(caps.shape[1]):
+            out = np.minimum(out, to_segment(pts, caps[0:3, o], caps[3:6, o]) - caps[6, o] - link_radius)
+    return out
+
+
+def sensed_clearances(model: SensedModel, P: np.ndarray, link_radius: float, reach: float) -> np.ndarray:
+    """Smallest link-sphere clearance (m) of every chain ``P[s]`` (S, N+1, 3) to ``model`` (+inf when empty), as
+    :meth:`SensedModel.clearance`, batched over the poses. Only spheres that can be within ``reach`` (m) of a link
+    are measured (the others are farther than that from the bounding box of every chain point); a pose whose
+    clearance exceeds ``reach`` may be reported as +inf."""
+    out = np.full(len(P), np.inf)
+    if not len(model):
+        return out
+    r = model.effective_radii()
+    lo, hi = P.reshape(-1, 3).min(axis=0), P.reshape(-1, 3).max(axis=0)
+    box = np.linalg.norm(np.maximum(0.0, np.maximum(lo - model.centres, model.centres - hi)), axis=1)
+    near = box - r - link_radius <= reach
+    if not np.any(near):
+        return out
+    c, rn = model.centres[near], r[near]
+    a, b = P[:, :-1].reshape(-1, 3), P[:, 1:].reshape(-1, 3)
+    d = segment_distances(a, b, c) - rn[None, :] - float(link_radius)  # (S N, M)
+    return d.min(axis=1).reshape(len(P), -1).min(axis=1)
+
+
+@dataclass(frozen=True)
+class HorizonResult:
+    """The fast loop's check of the followed trajectory (module docstring).
+
+    Attributes:
+        ok: every sample keeps the need and the joint limits.
+        horizon: H, s; samples: poses checked.
+        sensed, known: the smallest clearance over the samples (m; +inf beyond the reach of the check).
+        need_sensed, need_known: what they had to keep, m.
+        reason: why not ("" when ok).
+    """
+
+    ok: bool
+    horizon: float
+    samples: int
+    sensed: float
+    known: float
+    need_sensed: float
+    need_known: float
+    reason: str = ""
+
+
+class HorizonCheck:
+    """The reaction-horizon check of one arm (module docstring).
+
+    Args:
+        arm, settings, known: the controller's; limits: its Ruckig limits; period: its control period, s;
+        max_step: the planner's trust region, rad.
+    """
+
+    def __init__(self, arm: Arm, settings: PlannerSettings, known: KnownGeometry, limits: ControlLimits,
+                 period: float, max_step: float):
+        self.arm, self.settings, self.known, self.limits = arm, settings, known, limits
+        self.chain = PlanarChain(arm)
+        self.period = float(period)
+        self.delta = SEGMENT_RESOLUTION * float(max_step) / float(np.max(limits.velocity))
+        self.h_max = limits.stopping(limits.velocity)[0] + EXTRA_PERIODS * self.period
+        #: the most poses one check samples
+        self.max_samples = int(math.ceil(self.h_max / self.delta)) + 2
+        self.lower = np.asarray(arm.limits.lower, float)
+        self.upper = np.asarray(arm.limits.upper, float)
+        self._key = None
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
+
+    def horizon(self, dq: np.ndarray) -> float:
+        """H (s) from the velocity ``dq`` (rad/s)."""
+        return min(self.h_max, self.limits.stopping(dq)[0] + EXTRA_PERIODS * self.period)
+
+    def _poses(self, traj, version, t: float, horizon: float):
+        """Sampled poses (S, nq), chain points (S, N+1, 3) and known clearances (S,) of ``traj`` (``at(t)``) at
+        ``t`` and on the grid inside ``(t, t + horizon]``; grid samples are cached per trajectory version."""
+        if self._key != version:
+            self._key, self._cache = version, {}
+        k0 = int(math.floor(t / self.delta)) + 1
+        k1 = int(math.floor((t + horizon) / self.delta))
+        ks = list(range(k0, max(k0, k1 + 1)))
+        missing = [k for k in ks if k not in self._cache]
+        for k in list(self._cache):
+            if k < k0:
+                del self._cache[k]
+        times = [t] + [k * self.delta for k in missing]
+        Q = np.array([traj.at(x)[0] for x in times])
+        P = self.chain.points(Q)
+        K = known_clearances(self.known, P, self.arm.link_radius, self.arm.shoulder_height)
+        for i, k in enumerate(missing, start=1):
+            self._cache[k] = (Q[i], P[i], K[i])
+        rows = [self._cache[k] for k in ks]
+        Qs = np.vstack([Q[:1]] + [r[0][None] for r in rows])
+        Ps = np.concatenate([P[:1]] + [r[1][None] for r in rows])
+        Ks = np.concatenate([K[:1], np.array([r[2] for r in rows])])
+        return Qs, Ps, Ks
+
+    def check(self, traj, version, t: float, model: SensedModel | None, horizon: float | None = None) -> HorizonResult:
+        """Check ``traj`` (anything with ``at(t) -> (q, dq, ddq)`` in absolute time) from ``t`` over ``horizon``
+        (default: H from its velocity at ``t``) against ``model`` and the known geometry (module docstring)."""
+        if horizon is None:
+            horizon = self.horizon(traj.at(t)[1])
+        horizon = min(float(horizon), self.h_max + self.period)
+        Q, P, K = self._poses(traj, version, t, horizon)
+        tm = self.settings.transit_margin
+        reach = self.settings.margin  # only what is within the margin can matter (need <= transit_margin)
+        S = sensed_clearances(model, P, self.arm.link_radius, reach) if model is not None else np.full(len(P), np.inf)
+        need_s = tm if S[0] >= tm else S[0] - CLOSER_SLACK
+        need_k = tm if K[0] >= tm else K[0] - CLOSER_SLACK
+        s_min, k_min = float(S.min()), float(K.min())
+        reason = ""
+        if s_min < need_s:
+            reason = f"the followed trajectory comes within {s_min:.3f} m of the sensed model within {horizon:.2f} s"
+        elif k_min < need_k:
+            reason = f"the followed trajectory comes within {k_min:.3f} m of the known geometry within {horizon:.2f} s"
+        elif np.any(Q < self.lower - 1e-9) or np.any(Q > self.upper + 1e-9):
+            reason = f"the followed trajectory leaves the joint limits within {horizon:.2f} s"
+        return HorizonResult(not reason, horizon, len(Q), s_min, k_min, float(need_s), float(need_k), reason)
+
+
+__all__ = ["EXTRA_PERIODS", "HorizonCheck", "HorizonResult", "PlanarChain", "known_clearances", "sensed_clearances"]

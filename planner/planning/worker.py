@@ -1,0 +1,374 @@
+"""The controller's planning half: what the fast loop asks for, what it gets back, and the object that answers.
+
+The fast loop (:class:`planner.planning.controller.Controller`) never plans. Every ``ik_period`` it sends a
+:class:`PlanRequest` (plain data: arrays, floats, a snapshot of the sensed model) and goes on following the
+trajectory it has; :class:`Planning` answers it with a :class:`PlanAnswer`, in the same thread when the clock
+stands still, or in a worker (:mod:`planner.planning.executors`) while the fast loop keeps its period.
+
+A request is planned from the state the followed trajectory will have at its due time ``t_due`` (s): the
+answer's trajectory starts there, from that state, so the fast loop can splice it in at ``t_due`` without a
+jump. What :class:`Planning` does for a request (the controller's step 2-4 of its module docstring):
+
+* ``replan``: the IK at the path target ``p(s)`` (the first target: a safe start configuration;
+  :meth:`planner.planning.path_planner.PathPlanner.solve_waypoint` otherwise, with its IPOPT fallback and its
+  reconfiguration search), then the Ruckig trajectory to it from the request's state with the feed-forward
+  velocity ``(q_new - q_goal_prev) / ik_period`` (within 90 % of the limit; zero after a large step, while
+  frozen or at the end), re-planned with scaled velocity limits while a chain point would be faster than
+  ``max_point_speed`` (:func:`point_limited`), then the safe-segment check over the horizon
+  ``max(2 ik_period, duration)`` (the duration counts after a large step, while frozen and for the first
+  target). No safe target and something within the margin: an evasion instead (below). Otherwise a hazard.
+* ``evade``: the binding clearance's gradient step (:meth:`Planning.evade`), checked the same way.
+
+An answer carries what the fast loop needs to rebuild the very same trajectory with one Ruckig ``calculate``
+(the goal, its feed-forward velocity and the velocity scale the point-speed search settled on), never a Ruckig
+object, so it crosses a process boundary as plain data.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import ruckig
+
+from planner.planning.path_planner import PathPlanner
+from planner.planning.rules import PoseClearance, segment_samples
+from planner.planning.settings import ControlLimits, ControlSettings, Mode
+from planner.planning.status import ControlStatus
+from planner.sensing.model import SensedModel
+from robots.arm import Arm
+
+#: the statuses in which the arm holds (brakes or stands)
+HOLDING = (ControlStatus.FREEZING, ControlStatus.FROZEN)
+#: the statuses in which the arm follows the path
+FOLLOWING = (ControlStatus.MOVING, ControlStatus.AVOIDING)
+
+#: kinds of request
+REPLAN, EVADE = "replan", "evade"
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """What the fast loop asks the planner (plain data: it crosses a process boundary).
+
+    Attributes:
+        id: the request's number (increasing).
+        kind: :data:`REPLAN` or :data:`EVADE`.
+        t_request: the controller time of the request, s; t_due: when the answer's trajectory starts, s.
+        q, dq, ddq: the followed trajectory's state at ``t_due`` (rad, rad/s, rad/s^2).
+        version: the followed trajectory's version the state was taken from (an answer for an older version is
+            stale).
+        s: the path parameter, rad; at_end: the path's end reached.
+        status: the controller's status at the request.
+        goal: the previous IK target (rad; None before the first).
+        k_prev: critical points the previous IK target used.
+        critical: the critical points in use, (k, 3), m.
+        model: the sensed model (a snapshot at ``t_due`` when the request goes to a worker; None: no triplets).
+    """
+
+    id: int
+    kind: str
+    t_request: float
+    t_due: float
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    version: int
+    s: float
+    at_end: bool
+    status: ControlStatus
+    goal: np.ndarray | None
+    k_prev: int
+    critical: np.ndarray
+    model: SensedModel | None
+
+
+@dataclass(frozen=True)
+class PlanAnswer:
+    """The planner's answer to one :class:`PlanRequest`.
+
+    Attributes:
+        id, version, t_due: the request's.
+        hazard: why there is no safe trajectory ("" when there is one).
+        goal: the Ruckig target, rad; v_goal: its velocity, rad/s (already within ``0.9 scale`` of the limits);
+        scale: the velocity limits' scale of the trajectory (0 < scale <= 1).
+        horizon: the time from ``t_due`` over which the trajectory was checked, s.
+        evasion: the trajectory is an evasive move (the path holds), not a move to a path target.
+        reason: the evasion's reason ("" otherwise).
+        status: the status a path target sets while following (moving or avoiding; None for an evasion).
+        k: critical points the new target used.
+        planner_s: wall time the planning took, s.
+        skipped: the worker dropped the request for a newer one, unplanned.
+    """
+
+    id: int
+    version: int
+    t_due: float
+    hazard: str = ""
+    goal: np.ndarray | None = None
+    v_goal: np.ndarray | None = None
+    scale: float = 1.0
+    horizon: float = 0.0
+    evasion: bool = False
+    reason: str = ""
+    status: ControlStatus | None = None
+    k: int = 0
+    planner_s: float = 0.0
+    skipped: bool = False
+
+    @property
+    def has_trajectory(self) -> bool:
+        return self.goal is not None and not self.hazard and not self.skipped
+
+
+def snapshot(model: SensedModel | None, t: float) -> SensedModel | None:
+    """A copy of ``model`` (every array copied) advanced to ``t`` (s): the fast loop goes on updating its own."""
+    if model is None:
+        return None
+    m = copy.copy(model)
+    for k, v in vars(model).items():
+        if isinstance(v, np.ndarray):
+            setattr(m, k, v.copy())
+    m.advance(t)
+    return m
+
+
+@dataclass
+class _State:
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+
+
+def ruckig_to(otg: ruckig.Ruckig, inp: ruckig.InputParameter, st, goal: np.ndarray, v_goal: np.ndarray,
+              scale: float, vmax: np.ndarray) -> ruckig.Trajectory | None:
+    """One Ruckig ``calculate`` from the state ``st`` (``q, dq, ddq``) to ``goal`` (rad) arriving at ``v_goal``
+    (rad/s, clipped to ``0.9 scale vmax``) under the velocity limits ``scale vmax`` (rad/s) and the input's
+    acceleration and jerk limits; None when Ruckig finds no trajectory. Deterministic: the fast loop rebuilds
+    the planner's trajectory with it. The input's velocity limits are restored to ``vmax`` afterwards."""
+    inp.control_interface = ruckig.ControlInterface.Position
+    inp.current_position, inp.current_velocity, inp.current_acceleration = st.q.tolist(), st.dq.tolist(), \
+        st.ddq.tolist()
+    inp.target_position = goal.tolist()
+    inp.target_acceleration = [0.0] * len(goal)
+    inp.max_velocity = (vmax * scale).tolist()
+    inp.target_velocity = np.clip(v_goal, -0.9 * vmax * scale, 0.9 * vmax * scale).tolist()
+    cand = ruckig.Trajectory(len(goal))
+    try:
+        res = otg.calculate(inp, cand)
+    except (RuntimeError, ruckig.RuckigError):
+        res = None
+    inp.max_velocity = vmax.tolist()
+    return cand if res in (ruckig.Result.Working, ruckig.Result.Finished) else None
+
+
+def brake(otg: ruckig.Ruckig, inp: ruckig.InputParameter, st) -> ruckig.Trajectory:
+    """The Ruckig stop from ``st``: velocity interface to zero velocity and acceleration within the limits."""
+    inp.control_interface = ruckig.ControlInterface.Velocity
+    inp.current_position, inp.current_velocity, inp.current_acceleration = st.q.tolist(), st.dq.tolist(), \
+        st.ddq.tolist()
+    inp.target_velocity = [0.0] * len(st.q)
+    inp.target_acceleration = [0.0] * len(st.q)
+    traj = ruckig.Trajectory(len(st.q))
+    otg.calculate(inp, traj)
+    inp.control_interface = ruckig.ControlInterface.Position
+    return traj
+
+
+def new_ruckig(limits: ControlLimits) -> tuple[ruckig.Ruckig, ruckig.InputParameter]:
+    """A Ruckig instance (offline ``calculate``) and its input with ``limits``."""
+    n = len(limits.velocity)
+    otg, inp = ruckig.Ruckig(n), ruckig.InputParameter(n)
+    inp.max_velocity = limits.velocity.tolist()
+    inp.max_acceleration = limits.acceleration.tolist()
+    inp.max_jerk = limits.jerk.tolist()
+    return otg, inp
+
+
+class Planning:
+    """Answers :class:`PlanRequest` s (module docstring). It owns the :class:`PathPlanner` (and so its solvers and
+    its own state, e.g. how long it has been frozen): one planning object per controller, used by one thread
+    at a time.
+
+    Args:
+        planner: the path planner; limits: the Ruckig limits; control: the controller's settings;
+        rate_sign: +1 when the base angle increases along the path.
+    """
+
+    def __init__(self, planner: PathPlanner, limits: ControlLimits, control: ControlSettings):
+        self.planner, self.limits, self.control = planner, limits, control
+        self.arm: Arm = planner.arm
+        self.path, self.mode, self.settings = planner.path, planner.mode, planner.settings
+        self.rules = planner.rules
+        self.max_step = float(np.min(limits.velocity)) * control.ik_period
+        self._otg, self._inp = new_ruckig(limits)
+        self._empty = SensedModel(planner.sensor)
+
+    # ------------------------------------------------------------------ trajectories
+    def point_limited(self, st, goal: np.ndarray, v_goal: np.ndarray) -> tuple[ruckig.Trajectory | None, float]:
+        """Ruckig from ``st`` to ``goal`` (rad) arriving at ``v_goal`` (rad/s), every chain point kept below
+        ``max_point_speed`` (m/s): planned under the joint limits, then, while a sampled chain point is faster,
+        re-planned with the velocity limits scaled down (at most four times), never below the current speed
+        (Ruckig starts from it). Returns the trajectory (None: none found) and its velocity scale."""
+        vmax = self.limits.velocity
+        floor = float(np.max(np.abs(st.dq) / vmax))
+        scale, traj, used = 1.0, None, 1.0
+        for _ in range(5):
+            cand = ruckig_to(self._otg, self._inp, st, goal, v_goal, scale, vmax)
+            if cand is None:
+                break
+            traj, used = cand, scale
+            fastest = self.point_speed(cand)
+            if fastest <= self.control.max_point_speed * 1.02 or scale <= floor + 1e-9:
+                break
+            scale = max(floor, scale * 0.95 * self.control.max_point_speed / fastest)
+        return traj, used
+
+    def point_speed(self, traj: ruckig.Trajectory) -> float:
+        """Fastest chain point (m/s) of a trajectory, from chain points sampled every 20 ms (and, beyond its
+        duration, where it goes on at its final velocity)."""
+        arm = self.arm
+        n = max(3, int(math.ceil(traj.duration / 0.02)) + 1)
+        ts = np.linspace(0.0, max(traj.duration, 1e-6), n)
+        pts = np.array([arm.chain_points(np.asarray(traj.at_time(float(x))[0])) for x in ts])
+        v = np.linalg.norm(np.diff(pts, axis=0), axis=2) / (ts[1] - ts[0])
+        end = np.asarray(traj.at_time(float(traj.duration))[1])
+        tail = 0.0
+        if np.any(end):
+            dt = 0.02
+            q_end = np.asarray(traj.at_time(float(traj.duration))[0])
+            tail = float(np.max(np.linalg.norm(arm.chain_points(q_end + dt * end) - arm.chain_points(q_end),
+                                               axis=1)) / dt)
+        return max(float(np.max(v)), tail)
+
+    def clear(self, traj: ruckig.Trajectory, horizon: float, model: SensedModel) -> PoseClearance:
+        """Smallest clearance (m) of the trajectory's poses up to ``horizon`` s to the sensed model and, apart,
+        to the known geometry (:meth:`planner.planning.rules.Rules.segment_clearance`). Sampled evenly in time,
+        at least ``n_check`` poses and no joint moving more than ``max_step / 4`` between two: every joint is
+        slower than the largest velocity limit, so it travels at most ``horizon`` times that."""
+        horizon = max(horizon, 1e-9)
+        n = segment_samples(horizon * float(np.max(self.limits.velocity)), self.max_step, self.control.n_check)
+        poses = (np.asarray(traj.at_time(float(tt))[0]) for tt in np.linspace(0.0, horizon, n))
+        return self.rules.segment_clearance(poses, model)
+
+    # ------------------------------------------------------------------ answers
+    def plan(self, req: PlanRequest) -> PlanAnswer:
+        """The answer to ``req`` (module docstring), with the wall time it took."""
+        t0 = time.perf_counter()
+        st = _State(np.asarray(req.q, float), np.asarray(req.dq, float), np.asarray(req.ddq, float))
+        model = req.model if req.model is not None else self._empty
+        if req.kind == EVADE:
+            ans = self.evade(req, st, model)
+            if ans is None:
+                ans = PlanAnswer(req.id, req.version, req.t_due, hazard="no evasive move")
+        else:
+            ans = self.replan(req, st, model)
+        return _with(ans, planner_s=time.perf_counter() - t0)
+
+    def replan(self, req: PlanRequest, st, model: SensedModel) -> PlanAnswer:
+        """IK at the path parameter and a checked Ruckig trajectory to it; else an evasion; else a hazard."""
+        c, arm = self.control, self.arm
+        target = np.asarray(self.path.point(req.s), float)
+        frozen = req.status in HOLDING
+        goal = req.goal
+        # continuity reference: the previous IK target while moving; the held pose while frozen
+        q_ref = st.q if (goal is None or frozen) else goal
+        crit = req.critical if self.mode != Mode.FREE else np.zeros((0, 3))
+        hazard = PlanAnswer(req.id, req.version, req.t_due)
+        if goal is None and req.status == ControlStatus.MOVING:
+            # the first target: a safe start configuration (the move there is checked like any transition)
+            r = self.planner.start(target)
+            why = "" if r is not None else "no safe start configuration"
+        else:
+            # (the planner's reconfiguration flag is not needed: every new trajectory is checked below)
+            r, _, why = self.planner.solve_waypoint(target, crit, q_ref, req.k_prev, model, self.max_step)
+        if why or r is None:
+            ev = self.evade(req, st, model)
+            return ev if ev is not None else _with(hazard, hazard=why or "no IK")
+        q_new = np.asarray(r.q, float)
+        big = float(np.max(np.abs(q_new - q_ref))) > self.max_step * (1 + 1e-6)
+        if big or frozen or req.at_end or goal is None:
+            v_goal = np.zeros(arm.nv)
+        else:
+            cap = 0.9 * self.limits.velocity
+            v_goal = np.clip((q_new - goal) / c.ik_period, -cap, cap)
+        traj, scale = self.point_limited(st, q_new, v_goal)
+        if traj is None:
+            return _with(hazard, hazard="Ruckig found no trajectory to the IK target")
+        horizon = max(2 * c.ik_period, traj.duration if (big or frozen or goal is None) else 2 * c.ik_period)
+        # every pose keeps transit_margin from the sensed model and from the known geometry, or (closer than
+        # that already) no less than the arm has now, each apart
+        need = self.rules.segment_need(st.q, model)
+        clear = self.clear(traj, horizon, model)
+        if clear.sensed < need.sensed:
+            return _with(hazard, hazard=f"the motion to the IK target comes within {clear.sensed:.3f} m of the "
+                                        "sensed model")
+        if clear.known < need.known:
+            return _with(hazard, hazard=f"the motion to the IK target comes within {clear.known:.3f} m of the "
+                                        "known geometry")
+        status = None
+        if req.status in FOLLOWING:
+            near = len(crit) or (req.model is not None and req.model.clearance(
+                arm.chain_points(q_new), arm.link_radius) < self.settings.model_range)
+            status = ControlStatus.AVOIDING if near else ControlStatus.MOVING
+        return PlanAnswer(req.id, req.version, req.t_due, goal=q_new, v_goal=v_goal, scale=scale, horizon=horizon,
+                          status=status, k=len(crit))
+
+    def evade(self, req: PlanRequest, st, model: SensedModel) -> PlanAnswer | None:
+        """No safe IK target and something within the margin: move up the gradient of the binding clearance.
+
+        The binding clearance is the smaller of the clearance to the sensed model and to the known geometry;
+        ``g`` is its gradient in q by central differences (1 mm-rad steps). The arm heads for
+        ``q + f max_step g / |g|_inf`` (f = 1, 1/2, 1/4, 1/8: the first that makes the binding clearance grow
+        and keeps the other one, each at least ``transit_margin`` or no less than now; within the joint limits)
+        along a Ruckig trajectory checked the same way, and the path holds. None: no evasive move.
+        """
+        arm, rules = self.arm, self.rules
+        now = rules.pose_clearance(st.q, model)
+        if not (now.least < self.settings.margin):
+            return None
+        binding = 0 if now.sensed <= now.known else 1
+
+        def part(q: np.ndarray) -> float:
+            c = rules.pose_clearance(q, model)
+            return c.sensed if binding == 0 else c.known
+
+        c0 = part(st.q)
+        need = rules.segment_need(st.q, model)
+        eps = 1e-3
+        g = np.zeros(arm.nq)
+        for j in range(arm.nq):
+            e = np.zeros(arm.nq)
+            e[j] = eps
+            g[j] = (part(st.q + e) - part(st.q - e)) / (2 * eps)
+        if not np.all(np.isfinite(g)) or np.max(np.abs(g)) < 1e-9:
+            return None
+        # the clearance is a minimum over many spheres (not smooth): halve the step until it improves
+        for frac in (1.0, 0.5, 0.25, 0.125):
+            q_ev = np.clip(st.q + frac * self.max_step * g / np.max(np.abs(g)), arm.limits.lower, arm.limits.upper)
+            c = rules.pose_clearance(q_ev, model)
+            if (c.sensed, c.known)[binding] > c0 + 1e-4 and c.holds(need):
+                break
+        else:
+            return None
+        v0 = np.zeros(arm.nv)
+        traj, scale = self.point_limited(st, q_ev, v0)
+        if traj is None:
+            return None
+        horizon = max(traj.duration, 2 * self.control.ik_period)
+        if not self.clear(traj, horizon, model).holds(need):
+            return None
+        return PlanAnswer(req.id, req.version, req.t_due, goal=q_ev, v_goal=v0, scale=scale, horizon=horizon,
+                          evasion=True,
+                          reason=f"evading: {'sensed' if binding == 0 else 'known-geometry'} clearance {c0:.3f} m")
+
+
+def _with(ans: PlanAnswer, **kw) -> PlanAnswer:
+    return PlanAnswer(**{**vars(ans), **kw})
+
+
+__all__ = ["EVADE", "FOLLOWING", "HOLDING", "REPLAN", "PlanAnswer", "PlanRequest", "Planning", "brake",
+           "new_ruckig", "ruckig_to", "snapshot"]
