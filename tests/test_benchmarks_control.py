@@ -1,4 +1,5 @@
-"""Smoke test of benchmarks/control_cycle.py: N = 4, a short recording, one replay (no wall-clock assertions)."""
+"""Smoke test of benchmarks/control_cycle.py: N = 4, a short warm-up, a short wall-clock run per worker (no
+wall-clock assertions)."""
 
 from __future__ import annotations
 
@@ -18,19 +19,17 @@ def _load():
 
 def test_control_cycle_benchmark_runs_small(tmp_path, capsys):
     mod = _load()
-    out = mod.main(["--n", "4", "--seconds", "0.3", "--repeat", "1", "--json", str(tmp_path / "cc.json")])
+    out = mod.main(["--n", "4", "--seconds", "0.5", "--warmup", "0.2", "--json", str(tmp_path / "cc.json")])
     text = capsys.readouterr().out
     header = next(line for line in text.splitlines() if line.startswith("| N |"))
     assert [c.strip() for c in header.strip("|").split("|")] == list(mod.COLUMNS)
-    (row,) = out["rows"]
-    assert row["N"] == 4
-    for col in mod.COLUMNS[1:]:
-        assert math.isfinite(row[col]) and row[col] > 0, col
-    (run,) = out["runs"]
-    assert run["steps_per_repeat"] == 30
-    assert run["ik_steps"]["samples"] > 0 and run["between_steps"]["samples"] > 0
-    assert run["ik_steps"]["samples"] + run["between_steps"]["samples"] == run["step"]["samples"]
-    assert run["replay_max_dq"] < 1e-9  # the replayed commands are the recorded ones
-    assert run["ik_alone_failures"] == 0 and run["ruckig_failures"] == 0
+    assert [r["worker"] for r in out["rows"]] == ["thread", "process"]
+    for row, run in zip(out["rows"], out["runs"]):
+        assert row["N"] == 4
+        for col in ("step median ms", "step p99 ms", "step p99.9 ms", "step max ms"):
+            assert math.isfinite(row[col]) and row[col] > 0, col
+        assert run["steps"] == 50 and run["step"]["samples"] == 50
+        assert run["requests"] > 0
+        assert run["adopted"] + run["stale"] + run["rejected"] + run["hazards"] <= run["requests"]
     saved = json.loads((tmp_path / "cc.json").read_text())
-    assert saved["rows"][0]["N"] == 4
+    assert saved["rows"][0]["N"] == 4 and len(saved["load_average_before"]) == 3

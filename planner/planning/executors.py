@@ -13,12 +13,16 @@ backlog. :meth:`close` stops the worker (idempotent).
 * :class:`ProcessExecutor`: a daemon child made with ``fork``, which inherits the built planner (solvers, numba
   kernels, the arm): nothing but requests and answers is pickled, through one pipe each way. Its own
   interpreter lock: the fast loop only pays for pickling a request (the sensed model's arrays) and an answer.
+
+Either worker runs :data:`WORKER_NICENESS` nicer than the fast loop (Linux), as a servo loop runs above its
+planner: on a machine whose cores are busy the scheduler gives the fast loop the core first.
 """
 
 from __future__ import annotations
 
 import atexit
 import multiprocessing as mp
+import os
 import queue
 import threading
 import time
@@ -27,6 +31,19 @@ from collections import deque
 
 from planner.core.errors import PlannerError
 from planner.planning.worker import PlanAnswer, PlanRequest, Planning
+
+#: the worker runs this much nicer than the fast loop (Linux niceness, per thread or process): on a loaded
+#: machine the scheduler then hands the core to the fast loop first
+WORKER_NICENESS = 10
+
+
+def _lower_priority() -> None:
+    """Make the calling thread (on Linux, a thread is a schedulable task of its own) nicer by WORKER_NICENESS."""
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + WORKER_NICENESS))
+    except (AttributeError, OSError):  # not Linux, or not allowed: same priority
+        pass
 
 
 class WorkerFailed(PlannerError, RuntimeError):
@@ -88,6 +105,7 @@ class ThreadExecutor:
             self._thread.start()
 
     def _loop(self) -> None:
+        _lower_priority()
         while True:
             req = self._in.get()
             while req is not None:  # the newest request wins
@@ -143,6 +161,7 @@ class ThreadExecutor:
 
 def _child(planning: Planning, conn) -> None:
     """The forked worker's loop: plan the newest request, answer, until told to stop (None) or orphaned."""
+    _lower_priority()
     while True:
         try:
             req = conn.recv()

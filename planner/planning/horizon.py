@@ -170,12 +170,14 @@ class HorizonCheck:
         self.max_samples = int(math.ceil(self.h_max / self.delta)) + 2
         self.lower = np.asarray(arm.limits.lower, float)
         self.upper = np.asarray(arm.limits.upper, float)
+        self._a, self._aj = np.asarray(limits.acceleration, float), np.asarray(limits.acceleration / limits.jerk, float)
         self._key = None
         self._cache: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
 
     def horizon(self, dq: np.ndarray) -> float:
         """H (s) from the velocity ``dq`` (rad/s)."""
-        return min(self.h_max, self.limits.stopping(dq)[0] + EXTRA_PERIODS * self.period)
+        # ControlLimits.stopping's time, t = max_j |v_j| / a_j + a_j / j_j, without its angles
+        return min(self.h_max, float(np.max(np.abs(dq) / self._a + self._aj)) + EXTRA_PERIODS * self.period)
 
     def _poses(self, traj, version, t: float, horizon: float):
         """Sampled poses (S, nq), chain points (S, N+1, 3) and known clearances (S,) of ``traj`` (``at(t)``) at

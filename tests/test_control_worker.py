@@ -1,0 +1,241 @@
+"""The controller's two loops: lock-step determinism, stale and rejected answers, the fast loop braking on its own,
+the thread and process workers, and the fast loop's batched geometry against the per-pose rules."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from planner.core.errors import InvalidSetting
+from planner.planning.controller import Controller
+from planner.planning.horizon import PlanarChain, known_clearances, sensed_clearances
+from planner.planning.settings import ControlSettings
+from planner.planning.solvers import SolverCache
+from planner.planning.status import ControlStatus
+from planner.runs.closed_loop import simulate
+from planner.world.echoes import TimedEchoSimulator
+from planner.world.scenario import make_scenario, paper_column
+from planner.world.truth import World
+from tests.closed_loop_checks import assert_limits
+
+
+@pytest.fixture(scope="module")
+def column():
+    return paper_column()
+
+
+@pytest.fixture(scope="module")
+def cache(column):
+    return SolverCache.for_scenario(column)
+
+
+class DelayedExecutor:
+    """A test double: plans each request at once but delivers its answer only after ``delay`` polls (None: never)."""
+
+    kind = "delayed"
+
+    def __init__(self, planning, delay):
+        self.planning, self.delay = planning, delay
+        self.held: list[list] = []
+        self.closed = False
+
+    def submit(self, req):
+        self.held.append([self.planning.plan(req), self.delay])
+
+    def poll(self):
+        out, keep = [], []
+        for item in self.held:
+            if item[1] is not None:
+                item[1] -= 1
+                if item[1] <= 0:
+                    out.append(item[0])
+                    continue
+            keep.append(item)
+        self.held = keep
+        return out
+
+    def wait(self, req_id, timeout=None):  # pragma: no cover - the tests below never wait on it
+        raise AssertionError("not a lock-step executor")
+
+    def close(self):
+        self.closed = True
+
+
+def _loop(ctl, sc, world, q0, steps, *, wait, seed=0, before_step=None, pace=0.0):
+    """Step ``ctl`` ``steps`` periods against the echo simulator of ``world``; the commands."""
+    sim = TimedEchoSimulator(world, sc.arm, sc.triplets, sc.sensor, np.random.default_rng(seed))
+    q = np.asarray(q0, float).copy()
+    cmds = []
+    for i in range(steps):
+        t = i * ctl.control.period
+        readings = sim.poll(t, q)
+        if before_step is not None:
+            before_step(i, t)
+        cmd = ctl.step(t, q, readings, wait=wait)
+        cmds.append(cmd)
+        q = cmd.q
+        if pace:
+            time.sleep(pace)
+    return cmds
+
+
+def test_worker_setting_is_validated():
+    with pytest.raises(InvalidSetting, match="worker must be one of inline, thread, process"):
+        ControlSettings(worker="gpu")
+
+
+def test_lock_step_runs_are_deterministic(column, cache):
+    world = World(column.obstacles)
+    runs = []
+    for _ in range(2):
+        with Controller.for_scenario(column, solvers=cache) as ctl:
+            q0 = ctl.planner.start(column.path.point(column.path.start)).q
+            sim = TimedEchoSimulator(world, column.arm, column.triplets, column.sensor, np.random.default_rng(0))
+            runs.append(simulate(ctl, world, sim, q0, duration=1.5, score=False))
+    a, b = runs
+    assert np.array_equal(a.q, b.q) and np.array_equal(a.dq, b.dq) and np.array_equal(a.s, b.s)
+    assert a.status == b.status and a.reasons == b.reasons
+    assert np.max(np.abs(a.q[-1] - a.q[0])) > 0.01  # it moved
+
+
+def test_late_answers_are_stale_and_the_arm_keeps_its_safe_trajectory(column, cache):
+    ctl = Controller.for_scenario(column, solvers=cache, executor=lambda p: DelayedExecutor(p, 8))
+    q0 = ctl.planner.start(column.path.point(column.path.start)).q
+    cmds = _loop(ctl, column, World(column.obstacles), q0, 40, wait=False)
+    st = ctl.stats
+    # the deadline is 5 periods, every answer arrives after 8: dropped and counted, never used
+    assert st.requests >= 3 and st.stale >= 3 and st.adopted == 0 and st.rejected == 0
+    assert all(np.array_equal(c.q, q0) for c in cmds)  # it holds the rest trajectory it had
+    assert all(np.isnan(c.planner_latency_s) for c in cmds)
+
+
+def test_prompt_answers_are_adopted_at_their_due_time(column, cache):
+    ctl = Controller.for_scenario(column, solvers=cache, executor=lambda p: DelayedExecutor(p, 2))
+    q0 = ctl.planner.start(column.path.point(column.path.start)).q
+    world = World(column.obstacles)
+    cmds = _loop(ctl, column, world, q0, 80, wait=False)
+    st = ctl.stats
+    assert st.adopted >= 5 and st.stale == 0 and st.rejected == 0
+    assert np.max(np.abs(cmds[-1].q - q0)) > 0.01
+    # a spliced answer continues the followed trajectory without a jump at its due time
+    assert any(c.trajectory.before is not None for c in cmds)
+    assert sum(np.isfinite(c.planner_latency_s) for c in cmds) == st.adopted
+
+
+def _sphere_ahead(ctl, t):
+    """A sphere 16 mm (effective) ahead of the tip in its direction of motion: clear now, not along the motion."""
+    arm, m = ctl.arm, ctl.model
+    p_now = arm.chain_points(ctl._traj.at(t)[0])[-1]
+    p_later = arm.chain_points(ctl._traj.at(t + 0.1)[0])[-1]
+    d = p_later - p_now
+    assert np.linalg.norm(d) > 1e-3, "the arm must be moving"
+    rho = 0.03
+    m.add_sphere(p_now + d / np.linalg.norm(d) * (rho + arm.link_radius + 0.016), rho)
+    m.radii[-1] -= m.effective_radii()[-1] - m.radii[-1]  # its inflation included, the effective radius is rho
+
+
+def test_an_answer_failing_the_latest_model_is_rejected_and_the_arm_brakes(column, cache):
+    ctl = Controller.for_scenario(column, solvers=cache, executor=lambda p: DelayedExecutor(p, 2))
+    q0 = ctl.planner.start(column.path.point(column.path.start)).q
+    state = {}
+
+    def before(i, t):
+        ex = ctl.executor
+        # moving, an answer due at the next poll: the sphere arrives before it does
+        if "at" not in state and i > 40 and ex.held and ex.held[0][1] == 1 and ctl.status == "moving":
+            state["at"], state["adopted"] = i, ctl.stats.adopted
+            _sphere_ahead(ctl, t)
+
+    cmds = _loop(ctl, column, World([]), q0, 70, wait=False, before_step=before)
+    i = state["at"]
+    assert ctl.stats.rejected >= 1
+    assert cmds[i].status == ControlStatus.FREEZING and "followed trajectory" in cmds[i].reason
+    assert ctl.stats.brakes >= 1
+
+
+def test_the_fast_loop_brakes_on_its_own_while_the_planner_is_slow(column, cache):
+    holder = {}
+
+    def make(p):
+        holder["ex"] = DelayedExecutor(p, 2)
+        return holder["ex"]
+
+    ctl = Controller.for_scenario(column, solvers=cache, executor=make)
+    q0 = ctl.planner.start(column.path.point(column.path.start)).q
+    state = {}
+
+    def before(i, t):
+        if i == 45:
+            holder["ex"].delay = None  # from now on the planner never answers
+        if i == 52:
+            state["adopted"], state["brakes"] = ctl.stats.adopted, ctl.stats.brakes
+            _sphere_ahead(ctl, t)
+
+    cmds = _loop(ctl, column, World([]), q0, 90, wait=False, before_step=before)
+    assert cmds[51].status == ControlStatus.MOVING
+    assert cmds[52].status == ControlStatus.FREEZING and "sensed model" in cmds[52].reason
+    assert ctl.stats.brakes == state["brakes"] + 1 and ctl.stats.adopted == state["adopted"]
+    assert cmds[-1].status == ControlStatus.FROZEN
+    lim = ctl.limits
+    dq = np.array([c.dq for c in cmds])
+    ddq = np.array([c.ddq for c in cmds])
+    assert np.all(np.abs(dq) <= lim.velocity * (1 + 1e-6)) and np.all(np.abs(ddq) <= lim.acceleration * (1 + 1e-6))
+
+
+@pytest.mark.parametrize("worker", ["thread", "process"])
+def test_workers_make_valid_runs_and_close(column, cache, worker):
+    world = World(column.obstacles)
+    ctl = Controller.for_scenario(column, solvers=cache, control=ControlSettings(worker=worker))
+    q0 = ctl.planner.start(column.path.point(column.path.start)).q
+    # paced at half the real rate, so a loaded machine's worker still meets most deadlines
+    cmds = _loop(ctl, column, world, q0, 150, wait=False, pace=0.02)
+    assert ctl.executor.alive
+    st = ctl.stats
+    assert st.requests > 5 and st.adopted > 0
+    assert st.adopted + st.stale + st.rejected + st.hazards <= st.requests
+    true = [world.clearance(column.arm, c.q, c.t) for c in cmds]
+    assert min(true) > 0.0
+    lim = ctl.limits
+    assert np.all(np.abs(np.array([c.dq for c in cmds])) <= lim.velocity * (1 + 1e-6))
+    assert np.all(np.abs(np.array([c.ddq for c in cmds])) <= lim.acceleration * (1 + 1e-6))
+    q = np.array([c.q for c in cmds])
+    dq = np.array([c.dq for c in cmds])
+    # perfect tracking of a continuous trajectory: positions are the integral of the velocities
+    assert np.max(np.abs(np.diff(q, axis=0) / 0.01 - 0.5 * (dq[1:] + dq[:-1]))) < 0.02
+    ctl.close()
+    assert not ctl.executor.alive
+    ctl.close()  # idempotent
+
+
+def test_lock_step_with_a_process_worker_plans_in_the_step(column, cache):
+    with Controller.for_scenario(column, solvers=cache, control=ControlSettings(worker="process")) as ctl:
+        q0 = ctl.planner.start(column.path.point(column.path.start)).q
+        world = World(column.obstacles)
+        sim = TimedEchoSimulator(world, column.arm, column.triplets, column.sensor, np.random.default_rng(0))
+        run = simulate(ctl, world, sim, q0, duration=1.0, score=False)
+        assert not ctl.executor.alive  # nothing was sent to a worker: no process was forked
+        assert ctl.stats.requests == ctl.stats.adopted + ctl.stats.hazards > 0
+    assert_limits(run, ctl.limits)
+
+
+@pytest.mark.parametrize("n", [4, 16])
+def test_batched_geometry_matches_the_rules(n):
+    sc = make_scenario(n_links=n)
+    arm = sc.arm
+    rng = np.random.default_rng(n)
+    Q = rng.uniform(-0.8, 0.8, (7, arm.nq))
+    P = PlanarChain(arm).points(Q)
+    for q, p in zip(Q, P):
+        assert np.allclose(p, arm.chain_points(q), atol=1e-12, rtol=0)
+    K = known_clearances(sc.known, P, arm.link_radius, arm.shoulder_height)
+    for p, k in zip(P, K):
+        assert k == pytest.approx(sc.known.min_clearance(p, arm.link_radius, arm.shoulder_height), abs=1e-12)
+    ctl = Controller.for_scenario(sc, control=ControlSettings(worker="inline"))
+    m = ctl.model
+    for c in rng.uniform(-0.6, 0.6, (5, 3)):
+        m.add_sphere(c + np.array([0, 0, 0.4]), 0.05)
+    S = sensed_clearances(m, P, arm.link_radius, reach=10.0)
+    for p, s in zip(P, S):
+        assert s == pytest.approx(m.clearance(p, arm.link_radius), abs=1e-12)
