@@ -165,7 +165,12 @@ class ControlSettings:
         worker: where the planning (IK, fallbacks, reconfiguration and evasion searches) runs when a step does
             not wait for it (:mod:`planner.planning.executors`): ``"inline"`` (inside the step that asks, as if
             every step waited), ``"thread"`` (a daemon thread sharing the interpreter lock with the fast loop) or
-            ``"process"`` (a forked daemon process). Default ``"process"`` (measured: benchmarks/control_cycle.py).
+            ``"process"`` (a forked daemon process). Default ``"process"``: it holds the fast step's latency
+            better. Measured with ``nice -n 10 python benchmarks/control_cycle.py --seconds 6 --warmup 2`` on the
+            2-core machine under load (load average 4.8 rising to 7.6, other jobs running), fast step p99.9 / max
+            in ms, thread vs process: N=4 17.6 / 18.3 vs 15.5 / 18.1; N=16 30.8 / 44.4 vs 17.3 / 19.3; N=64
+            49.9 / 73.7 vs 18.7 / 20.9 (the thread's planner competes for the interpreter lock; N=128: 82.7 / 88.6
+            vs 268 / 363, both far off).
     """
 
     period: float = 0.01
