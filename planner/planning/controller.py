@@ -65,7 +65,7 @@ followed, or arriving after ``t_due``, is *stale* and dropped; one failing the c
 for its answer and uses it at once, exactly as a single loop would (the deterministic runs of the tests).
 
 **The fast loop's own check.** Every step, while the arm follows a trajectory, the next ``H`` seconds of it
-(:mod:`planner.planning.horizon`: the braking time from the current speed plus three periods; at most 24
+(:mod:`planner.planning.horizon`: the braking time from the current speed plus three periods; at most 25
 poses for the default arms) must keep the safe-segment rule against the latest sensed model and the known
 geometry, and the trajectory must still be within the horizon its planner checked; otherwise the arm brakes
 (a Ruckig stop within the limits), whatever the planner is doing.

@@ -12,7 +12,7 @@ trajectory is sampled at ``t`` and at the absolute times ``k delta`` inside ``(t
 
 so that no joint (none faster than its velocity limit) moves more than ``max_step / 4`` between two samples, the
 planner's safe-segment rule (:func:`planner.planning.rules.segment_samples`). The count is bounded by
-``ceil(H_max / delta) + 2`` with ``H_max = T_stop(v_max) + n_extra period`` (24 for the default arms: 0.28 s at
+``ceil(H_max / delta) + 2`` with ``H_max = T_stop(v_max) + n_extra period`` (25 for the default arms: 0.28 s at
 12.5 ms), whatever the planner does. The samples sit on an absolute grid, so a step reuses the poses, chain points
 and known-geometry clearances of the previous step's samples (same trajectory version) and only computes the
 newly entered ones; the sensed clearance is recomputed for every sample (the model changes every step), in one
