@@ -5,7 +5,7 @@ For N = 4, 16, 64 links (1 m reach, the default sensor layout of
 :func:`planner.world.scenario.paper_column` (azimuth 0, 0.40 m out, radius 0.04 m,
 from z = 0.48 m up) on the paper's semicircle:
 
-1. **Record.** The closed loop (:func:`planner.runs.closed_loop.simulate`, a
+1. **Record.** The closed loop (:func:`planner.runs.closed_loop.simulate`, lock-step, a
    :class:`planner.world.echoes.TimedEchoSimulator` of the static world, seeded) runs
    for ``--seconds`` and every control period's input to the controller,
    ``(t, q_measured, readings)``, is kept. The solvers this builds (CasADi
@@ -103,7 +103,8 @@ def record(sc: Scenario, cache, seconds: float, seed: int):
     q0 = ctl.planner.start(sc.path.point(sc.path.start)).q
     world = World(sc.obstacles)
     sim = RecordingSimulator(TimedEchoSimulator(world, sc.arm, sc.triplets, sc.sensor, np.random.default_rng(seed)))
-    run = simulate(ctl, world, sim, q0, duration=seconds, progress=f"record N={sc.arm.nv - 1}", score=False)
+    run = simulate(ctl, world, sim, q0, duration=seconds, clock="lockstep", progress=f"record N={sc.arm.nv - 1}",
+                   score=False)
     return sim.log, run, q0
 
 

@@ -15,7 +15,11 @@ controller (:class:`planner.planning.controller.Controller`, clearance mode, 10 
 period, the firmware's sensing timing) and compared with the offline
 clearance plan: ``metrics.json`` gains ``closed_loop`` (its scores) and
 ``offline_vs_closed_loop`` (minimum true clearance, completion, freezes),
-and ``closed_loop.png`` is written.
+and ``closed_loop.png`` is written. The loop runs **lock-step**
+(:func:`planner.runs.closed_loop.simulate` with ``clock="lockstep"``: the
+clock stands still while the controller computes), so its documented
+numbers reproduce on any machine; ``planner run`` shows the same scenario on
+the wall clock.
 
 Run: ``python experiments/paper_semicircle_column.py [--quick]``.
 """
@@ -45,7 +49,7 @@ def closed_loop(scen: Scenario, seed: int = 0, duration: float = 30.0):
     world = World(scen.obstacles)
     sim = TimedEchoSimulator(world, scen.arm, scen.triplets, scen.sensor, np.random.default_rng(seed))
     q0 = ctl.planner.start(scen.path.point(scen.path.start)).q
-    run = simulate(ctl, world, sim, q0, duration=duration, progress="closed loop")
+    run = simulate(ctl, world, sim, q0, duration=duration, clock="lockstep", progress="closed loop")
     budget = reaction_budget(ctl)
     return run, score_closed_loop(run, scen.arm, ctl.limits, budget=budget), budget
 

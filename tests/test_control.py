@@ -38,7 +38,7 @@ def _run(sc, world, duration, seed=0, **kw):
     ctl = _controller(sc, **kw)
     sim = TimedEchoSimulator(world, sc.arm, sc.triplets, sc.sensor, np.random.default_rng(seed))
     q0 = ctl.planner.start(sc.path.point(sc.path.start)).q
-    return ctl, simulate(ctl, world, sim, q0, duration=duration)
+    return ctl, simulate(ctl, world, sim, q0, duration=duration, clock="lockstep")
 
 
 def test_the_controller_is_never_given_the_world():

@@ -18,6 +18,9 @@ For a trajectory resampled at ``t_k = t_0 + k grid_dt`` (see
 * duration, compute time of the method, and every limit violated
   (position, velocity, acceleration, jerk, effort) by more than a relative
   ``LIMIT_RTOL`` (:func:`planner.evaluation.limits.limit_violations`).
+
+And of a closed-loop run (:func:`realtime_metrics`): how the controller kept its clock (deadline
+misses, step latency, the planner's answers, the scheduler's jitter).
 """
 
 from __future__ import annotations
@@ -34,8 +37,8 @@ from planner.model.paths import TaskPath
 from planner.model.trajectory import Trajectory, time_grid
 from planner.world.truth import true_clearance
 
-__all__ = ["LIMIT_RTOL", "Scene", "TrajectoryMetrics", "evaluate", "lever_arms", "limit_violations", "min_clearance",
-           "tip_positions", "torques"]
+__all__ = ["LIMIT_RTOL", "Scene", "TrajectoryMetrics", "evaluate", "latency_summary", "lever_arms", "limit_violations",
+           "min_clearance", "realtime_metrics", "tip_positions", "torques"]
 
 
 class Scene(Protocol):
@@ -262,3 +265,49 @@ def evaluate(traj: Trajectory, arm, path: TaskPath, scene: Scene, *, grid_dt: fl
         ee_deviation=dev,
         clearance_evaluations=n_eval,
     )
+
+
+def latency_summary(seconds, quantiles: tuple[float, ...] = (50.0, 99.0)) -> dict:
+    """``{"median", "p99", ..., "max"}`` in ms of the finite values of ``seconds`` (s): the percentiles
+    ``quantiles`` (50 is named ``median``, 99.9 ``p99.9``; linear interpolation) and the maximum; every value
+    ``nan`` when there is none."""
+    x = np.asarray(seconds, float).ravel()
+    x = x[np.isfinite(x)] * 1e3
+    out = {}
+    for p in quantiles:
+        key = "median" if p == 50.0 else f"p{p:g}"
+        out[key] = float(np.percentile(x, p)) if x.size else float("nan")
+    out["max"] = float(np.max(x)) if x.size else float("nan")
+    return out
+
+
+def realtime_metrics(run) -> dict:
+    """How a closed-loop run (:class:`planner.runs.closed_loop.ClosedLoopRun`) kept its clock; times in ms.
+
+    * ``clock``: ``"wall"`` or ``"lockstep"``;
+    * ``deadline_misses``: steps whose command came after the next period boundary ``t_k + dt`` (wall clock:
+      measured; lock-step: steps whose wall time exceeded ``dt``, the deadline they would have missed);
+      ``skipped_periods``: boundaries at which no step ran (a late step was still computing; wall clock only);
+      ``steps``: steps that ran;
+    * ``step_time_ms``: the fast step's wall time (``Command.compute_s``) over the steps: ``median``, ``p99``,
+      ``p99.9``, ``max``;
+    * ``planner_latency_ms``: every planner answer's request-to-arrival time: ``median``, ``p99``, ``max``;
+    * ``planner_requests``, ``adopted_answers``, ``stale_answers``, ``rejected_answers``: the planner's answers;
+    * ``scheduler_jitter_ms``: how late the real-time scheduler woke for a step (``median``, ``p99``, ``max``;
+      ``nan`` in lock-step, where there is no scheduler).
+    """
+    stepped = np.asarray(run.stepped, bool)
+    step_s = np.asarray(run.step_s, float)[stepped]
+    return {
+        "clock": str(run.clock),
+        "deadline_misses": int(np.sum(np.asarray(run.late, bool))),
+        "skipped_periods": int(np.sum(~stepped)),
+        "steps": int(np.sum(stepped)),
+        "step_time_ms": latency_summary(step_s, (50.0, 99.0, 99.9)),
+        "planner_latency_ms": latency_summary(run.planner_latency_s),
+        "planner_requests": int(run.planner_requests),
+        "adopted_answers": int(run.adopted_answers),
+        "stale_answers": int(run.stale_answers),
+        "rejected_answers": int(run.rejected_answers),
+        "scheduler_jitter_ms": latency_summary(run.jitter_s),
+    }

@@ -92,7 +92,7 @@ def score_closed_loop(run, arm, limits, *, obstacle_speed: float = 0.0, budget=N
       whose jerk (finite difference of the executed acceleration over one period) exceeds it (relative 1e-3):
       :func:`planner.evaluation.limits.period_limits`;
     * tracking error: distance of the tip from the path point of the controller's own path parameter;
-    * control-step time: the controller's wall time per step (median, p99, max; ms).
+    * control-step time: the controller's wall time per step that ran (median, p99, max; ms).
     """
     c = np.asarray(run.true_clearance, float)
     collide = c < 0.0
@@ -101,6 +101,7 @@ def score_closed_loop(run, arm, limits, *, obstacle_speed: float = 0.0, budget=N
     tips = np.array([arm.chain_points(q)[-1] for q in run.q])
     err = np.linalg.norm(tips - run.targets, axis=1) if len(tips) else np.zeros(0)
     st = np.asarray(run.step_s, float) * 1e3
+    st = st[np.isfinite(st)]  # no step at a period a late step overran (wall clock)
     done = run.done
     return {
         "periods": int(len(c)),

@@ -1,48 +1,146 @@
 """Closed loops: the controller against a simulated world, with simulated or board-in-the-loop sensing.
 
 :func:`simulate` runs a :class:`planner.planning.controller.Controller` every control
-period against a :class:`planner.world.echoes.TimedEchoSimulator` of a
-:class:`planner.world.truth.World`. Tracking is perfect: the arm is where it was
-commanded (position, velocity and acceleration), so the executed trajectory
-is the controller's. The world is read only by the simulator and the scorer
-(the true clearance at every period, coal plus the floor).
+period ``dt`` against a :class:`planner.world.echoes.TimedEchoSimulator` of a
+:class:`planner.world.truth.World` (or any source of readings with ``poll(t, q)``,
+a real board's among them). Tracking is perfect: the arm is where the drive's
+last command puts it (position, velocity and acceleration). The world is read
+only by the simulator and the scorer (the true clearance at every period, coal
+plus the floor, scored after the run).
+
+Two clocks (:class:`Clock`):
+
+* ``wall`` (the default): a real-time scheduler (:class:`RealTimeScheduler`).
+  Period ``k`` starts at the wall time ``T0 + k dt``; the world and the
+  obstacles move with the wall clock while the controller computes. The plant
+  at ``t_k = k dt`` is the last command received *before* ``t_k``, sampled
+  there: ``q(t_k) = traj.at(t_k)`` (:attr:`planner.planning.controller.Command.trajectory`,
+  what a drive follows until its next command). A step that returns after
+  ``t_{k+1}`` is a **deadline miss**: the periods it overran are skipped (no
+  step; the drive goes on following the older trajectory, and the recorded
+  rows there are that trajectory), its command is adopted from its arrival
+  on, and the next step is called at the first period boundary after it.
+* ``lockstep``: the clock stands still while the controller computes
+  (``step(..., wait=True)``: the planning a step asks for is done before it
+  returns); deterministic, for tests and the paper's numbers. Nothing is ever
+  late; a step whose wall time exceeds ``dt`` is counted as a deadline miss it
+  would have been on a real clock.
+
+Every run records, per period, whether a step ran there (``stepped``) and
+whether it was late (``late``), the step's wall time, the scheduler's lateness
+in starting it (``jitter_s``, wall clock), and the planner's answers over the
+run; :func:`planner.evaluation.metrics.realtime_metrics` turns these into the
+numbers of ``run.info`` (deadline misses, step latency median / p99 / p99.9 /
+max, planner latency, stale and rejected answers, scheduler jitter).
 
 :func:`simulate_hil` closes the same loop through the firmware itself: one
 simulated Uno per triplet (:class:`planner.world.board.LiveBoards`, live
 lock-step mode) asks for every echo at its board time and the controller gets
-the boards' frames at the first control period after each line is out.
+the boards' frames at the first control period after each line is out. It is
+lock-step only.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from planner.core.errors import InvalidSetting, UnknownName
-from planner.planning.controller import Controller
+from planner.evaluation.metrics import realtime_metrics
+from planner.planning.controller import Command, Controller
 from planner.sensing.echo import SensorTriplet
 from planner.sensing.readings import TripletReading
 from planner.world.board import LiveBoards, Query
 from planner.world.echoes import bounding_sphere, true_range
 
 
+class Clock(StrEnum):
+    """The clock of a closed loop (module docstring); each member equals its string value."""
+
+    #: the world moves with the wall clock while the controller computes; a real-time scheduler calls it
+    WALL = "wall"
+    #: the clock stands still while the controller computes (deterministic)
+    LOCKSTEP = "lockstep"
+
+
+#: the clocks, by name
+CLOCKS = tuple(c.value for c in Clock)
+
+
+def check_clock(clock: Clock | str) -> Clock:
+    """``clock`` as a :class:`Clock`; :class:`~planner.core.errors.InvalidSetting` naming the clocks otherwise."""
+    try:
+        return Clock(clock)
+    except ValueError:
+        raise InvalidSetting(f"clock must be one of {', '.join(CLOCKS)}, got {clock!r}") from None
+
+
+class RealTimeScheduler:
+    """Wakes a loop at the wall times ``T0 + t`` (s), on :func:`time.perf_counter`.
+
+    :meth:`wait_until` sleeps (:func:`time.sleep`) until ``lead`` s before the boundary (the OS may
+    oversleep by a fraction of a millisecond), then yields (``time.sleep(0)``) until the boundary has passed;
+    it returns how late it woke (wall time of waking minus the boundary, s, >= 0): the scheduler's jitter.
+    """
+
+    def __init__(self, lead: float = 5e-4):
+        if not (math.isfinite(lead) and lead >= 0):
+            raise InvalidSetting(f"lead must be a non-negative time in s, got {lead}")
+        self.lead = float(lead)
+        self.t0 = time.perf_counter()
+
+    def start(self) -> None:
+        """The loop's time 0 is now."""
+        self.t0 = time.perf_counter()
+
+    def now(self) -> float:
+        """Seconds since :meth:`start` (wall clock)."""
+        return time.perf_counter() - self.t0
+
+    def wait_until(self, t: float) -> float:
+        """Return at the loop time ``t`` (s) or just after; how late, s (0 when ``t`` is already past: the
+        caller asked for a boundary it had overrun, which :func:`simulate` never does)."""
+        target = self.t0 + float(t)
+        now = time.perf_counter()
+        if now >= target:
+            return 0.0
+        if target - now > self.lead:
+            time.sleep(target - now - self.lead)
+        while time.perf_counter() < target:
+            time.sleep(0)
+        return time.perf_counter() - target
+
+
 @dataclass
 class ClosedLoopRun:
-    """A closed-loop simulation: one row per control period (perfect tracking: the arm is where commanded).
+    """A closed-loop simulation: one row per control period boundary ``t_k = k dt`` (perfect tracking: the arm is
+    where the drive's last command puts it).
 
     Attributes:
-        t: (T,) times, s; q, dq, ddq: (T, nq) executed trajectory; status: (T,) statuses;
+        t: (T,) times, s; q, dq, ddq: (T, nq) executed trajectory at the boundaries; status: (T,) statuses;
         s: (T,) path parameter; true_clearance: (T,) the world's true clearance (m; scorer only);
-        sensed_clearance, n_critical, model_size: per period; step_s: controller wall time per step, s;
+        sensed_clearance, n_critical, model_size: per period; step_s: controller wall time per step, s (nan
+        where no step ran);
         readings: triplet readings delivered; reasons: freeze reasons per period;
         critical_points: per period, the (k, 3) critical points in use (m); sensed_spheres: per period, the
         sensed model as (S, 4) rows ``(cx, cy, cz, rho)`` with the inflated radii the controller keeps clear
         of (m). Both are what the controller believed, for the replay (:func:`planner.viz.replay.replay_closed_loop`).
+        clock: ``"wall"`` or ``"lockstep"`` (:class:`Clock`).
+        stepped: (T,) a step ran at that boundary (False: skipped, a late step was still computing; the row's
+            status, path parameter, sensed values and model are the last step's, its pose the drive's).
+        late: (T,) that step's command came after the next boundary (wall clock: it returned late; lock-step:
+            its wall time exceeded ``dt``, a deadline it would have missed).
+        jitter_s: per step, how late the scheduler woke for it, s (wall clock; empty in lock-step).
+        planner_latency_s: every planner answer received during the run, request to arrival, s.
+        planner_requests, adopted_answers, stale_answers, rejected_answers: the controller's planning over the
+            run (:class:`planner.planning.controller.ControlStats`, the run's share).
     """
 
     t: np.ndarray
@@ -62,6 +160,22 @@ class ClosedLoopRun:
     info: dict = field(default_factory=dict)
     critical_points: tuple[np.ndarray, ...] = ()
     sensed_spheres: tuple[np.ndarray, ...] = ()
+    clock: str = Clock.LOCKSTEP.value
+    stepped: np.ndarray | None = None
+    late: np.ndarray | None = None
+    jitter_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    planner_latency_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    planner_requests: int = 0
+    adopted_answers: int = 0
+    stale_answers: int = 0
+    rejected_answers: int = 0
+
+    def __post_init__(self):
+        n = len(self.t)
+        if self.stepped is None:
+            self.stepped = np.ones(n, bool)
+        if self.late is None:
+            self.late = np.zeros(n, bool)
 
     @property
     def done(self) -> bool:
@@ -77,23 +191,32 @@ class ClosedLoopRun:
     def dt(self) -> float:
         return float(self.t[1] - self.t[0]) if len(self.t) > 1 else float("nan")
 
+    @property
+    def deadline_misses(self) -> int:
+        """Steps whose command came after the next period boundary (see ``late``)."""
+        return int(np.sum(self.late))
+
 
 class _Rows:
     """The per-period rows of a :class:`ClosedLoopRun` (as :func:`simulate` records them)."""
 
-    def __init__(self):
-        self.rows = {k: [] for k in ("t", "q", "dq", "ddq", "status", "s", "true", "sensed", "k", "msize", "step",
-                                     "why", "target", "crit", "spheres")}
+    KEYS = ("t", "q", "dq", "ddq", "status", "s", "sensed", "k", "msize", "step", "why", "target", "crit",
+            "spheres", "stepped", "late")
 
-    def add(self, controller: Controller, t: float, q, dq, ddq, cmd, true_clearance: float) -> None:
+    def __init__(self):
+        self.rows = {k: [] for k in self.KEYS}
+        self.true: list[float] = []
+
+    def add(self, controller: Controller, t: float, q, dq, ddq, cmd, true_clearance: float = math.nan, *,
+            late: bool = False) -> None:
         r = self.rows
         r["t"].append(t)
-        r["q"].append(q.copy())
-        r["dq"].append(dq.copy())
-        r["ddq"].append(ddq.copy())
+        r["q"].append(np.array(q, float))
+        r["dq"].append(np.array(dq, float))
+        r["ddq"].append(np.array(ddq, float))
         r["status"].append(cmd.status)
         r["s"].append(cmd.s)
-        r["true"].append(true_clearance)
+        self.true.append(true_clearance)
         r["sensed"].append(cmd.sensed_clearance)
         r["k"].append(cmd.n_critical)
         r["msize"].append(cmd.model_size)
@@ -104,40 +227,187 @@ class _Rows:
         m = controller.model
         has = m is not None and len(m) > 0
         r["spheres"].append(np.column_stack([m.centres, m.effective_radii()]) if has else np.zeros((0, 4)))
+        r["stepped"].append(True)
+        r["late"].append(bool(late))
 
-    def run(self, n_readings: int, info: dict) -> ClosedLoopRun:
+    def hold(self, t: float, q, dq, ddq) -> None:
+        """A boundary with no step (a late step still computing): the drive's pose, the last step's values."""
+        r = self.rows
+        for k in self.KEYS:
+            if k not in ("t", "q", "dq", "ddq", "step", "stepped", "late"):
+                r[k].append(r[k][-1])
+        r["t"].append(t)
+        r["q"].append(np.array(q, float))
+        r["dq"].append(np.array(dq, float))
+        r["ddq"].append(np.array(ddq, float))
+        r["step"].append(math.nan)
+        r["stepped"].append(False)
+        r["late"].append(False)
+        self.true.append(math.nan)
+
+    def __len__(self) -> int:
+        return len(self.rows["t"])
+
+    def score(self, world, arm) -> None:
+        """The true clearance of every row (after the run: scoring never takes the controller's time)."""
+        r = self.rows
+        self.true = [world.clearance(arm, q, t) for t, q in zip(r["t"], r["q"])]
+
+    def run(self, n_readings: int, info: dict, **extra) -> ClosedLoopRun:
         r = self.rows
         return ClosedLoopRun(np.array(r["t"]), np.array(r["q"]), np.array(r["dq"]), np.array(r["ddq"]),
-                             tuple(r["status"]), np.array(r["s"]), np.array(r["true"]), np.array(r["sensed"]),
-                             np.array(r["k"]), np.array(r["msize"]), np.array(r["step"]), tuple(r["why"]),
-                             np.array(r["target"]), n_readings, info, tuple(r["crit"]), tuple(r["spheres"]))
+                             tuple(r["status"]), np.array(r["s"]), np.array(self.true, float), np.array(r["sensed"]),
+                             np.array(r["k"]), np.array(r["msize"]), np.array(r["step"], float), tuple(r["why"]),
+                             np.array(r["target"]), n_readings, info, tuple(r["crit"]), tuple(r["spheres"]),
+                             stepped=np.array(r["stepped"], bool), late=np.array(r["late"], bool), **extra)
+
+
+class _StatsShare:
+    """The share of a run in a controller's cumulative :class:`~planner.planning.controller.ControlStats`."""
+
+    def __init__(self, controller: Controller):
+        st = controller.stats
+        self.controller = controller
+        self.base = (st.requests, st.adopted, st.stale, st.rejected, len(st.planner_latency_s))
+
+    def fields(self) -> dict:
+        st = self.controller.stats
+        r0, a0, s0, j0, n0 = self.base
+        return {"planner_requests": st.requests - r0, "adopted_answers": st.adopted - a0,
+                "stale_answers": st.stale - s0, "rejected_answers": st.rejected - j0,
+                "planner_latency_s": np.asarray(st.planner_latency_s[n0:], float)}
+
+
+def _finish(rows: _Rows, controller: Controller, world, score: bool, n_read: int, info: dict, share: _StatsShare,
+            **extra) -> ClosedLoopRun:
+    if score and world is not None and len(rows):
+        rows.score(world, controller.arm)
+    run = rows.run(n_read, info, **share.fields(), **extra)
+    run.info.update(realtime_metrics(run))
+    return run
 
 
 def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, duration: float,
-             progress: bool | str = False, score: bool = True) -> ClosedLoopRun:
-    """Run ``controller`` against ``simulator`` (a :class:`planner.world.echoes.TimedEchoSimulator` of ``world``) from
-    ``q0`` at rest, for at most ``duration`` s (stops at ``done``). The world is read only by the simulator and,
-    with ``score``, by the scorer (true clearance at every period)."""
+             clock: Clock | str = Clock.WALL, progress: bool | str = False, score: bool = True,
+             scheduler: RealTimeScheduler | None = None,
+             on_command: Callable[[float, Command], None] | None = None) -> ClosedLoopRun:
+    """Run ``controller`` against ``simulator`` from ``q0`` at rest, for at most ``duration`` s (stops at
+    ``done``) on ``clock`` (:class:`Clock`, module docstring: ``"wall"`` by default, ``"lockstep"`` for
+    deterministic runs).
+
+    ``simulator``: a :class:`planner.world.echoes.TimedEchoSimulator` of ``world``, or any source of readings
+    with ``poll(t, q) -> list[TripletReading]`` (the readings complete by the loop time ``t`` s with the arm at
+    ``q`` rad), or None. Optionally it has ``start(now)``, called once as the wall clock starts with a function
+    giving the loop's time (s; a real board stamps its frames with it), and ``exhausted`` (true: no reading will
+    come any more; the run stops).
+
+    Wall clock: period ``k`` starts at ``T0 + k dt`` (``dt`` = ``controller.control.period``, s;
+    :class:`RealTimeScheduler`); the plant is sampled there from the trajectory of the last command received
+    before (``q0`` at rest before the first); ``simulator.poll(t_k, q)``, then ``controller.step(t_k, q, readings,
+    wait=False)``. A step returning after ``t_{k+1}`` is a deadline miss: the boundaries it overran get rows of
+    the older trajectory (and the simulator is polled there with that pose, after the step returned: the echoes
+    fired meanwhile), its command is followed from its arrival, and the next step runs at the first boundary
+    after it. Lock-step: ``step(t_k, q, readings, wait=True)`` with ``q`` the previous command's, every period.
+
+    The world is read only by the simulator and, with ``score`` (and a ``world``), by the scorer, after the run:
+    the true clearance at every recorded row. ``on_command(t_k, command)`` (optional) is called after every
+    step (on the wall clock its time counts in the period). The caller owns (and closes) the controller.
+
+    ``info`` of the run: :func:`planner.evaluation.metrics.realtime_metrics` of it (``clock``,
+    ``deadline_misses``, ``skipped_periods``, ``step_time_ms``, ``planner_latency_ms``, ``stale_answers``,
+    ``rejected_answers``, ``scheduler_jitter_ms``, ...).
+
+    Raises:
+        InvalidSetting: an unknown ``clock``; a non-positive or non-finite ``duration``; on the wall clock, a
+            command without a trajectory to follow.
+    """
+    clock = check_clock(clock)
+    if not (math.isfinite(duration) and duration > 0):
+        raise InvalidSetting(f"duration must be a positive number of seconds, got {duration}")
     dt = controller.control.period
     n = int(math.ceil(duration / dt))
+    share = _StatsShare(controller)
+    bar = tqdm(total=n, desc=progress if isinstance(progress, str) else "closed loop", leave=False) \
+        if progress else None
+    try:
+        if clock == Clock.LOCKSTEP:
+            rows, n_read = _lockstep(controller, simulator, q0, dt, n, bar, on_command)
+            extra = {}
+        else:
+            rows, n_read, jitter = _wall(controller, simulator, q0, dt, n, bar, on_command,
+                                         scheduler or RealTimeScheduler())
+            extra = {"jitter_s": np.asarray(jitter, float)}
+    finally:
+        if bar is not None:
+            bar.close()
+    return _finish(rows, controller, world, score, n_read, {}, share, clock=clock.value, **extra)
+
+
+def _lockstep(controller, simulator, q0, dt, n, bar, on_command) -> tuple[_Rows, int]:
     q = np.asarray(q0, float).copy()
-    rows = _Rows()
-    n_read = 0
-    it = range(n)
-    if progress:
-        it = tqdm(it, desc=progress if isinstance(progress, str) else "closed loop", leave=False)
-    dq = np.zeros_like(q)
-    ddq = np.zeros_like(q)
-    for i in it:
+    dq, ddq = np.zeros_like(q), np.zeros_like(q)
+    rows, n_read = _Rows(), 0
+    for i in range(n):
         t = i * dt
         readings = simulator.poll(t, q) if simulator is not None else []
         n_read += len(readings)
-        cmd = controller.step(t, q, readings)
-        rows.add(controller, t, q, dq, ddq, cmd, world.clearance(controller.arm, q, t) if score else np.nan)
+        cmd = controller.step(t, q, readings, wait=True)
+        rows.add(controller, t, q, dq, ddq, cmd, late=cmd.compute_s > dt)
+        if on_command is not None:
+            on_command(t, cmd)
+        if bar is not None:
+            bar.update(1)
         q, dq, ddq = cmd.q, cmd.dq, cmd.ddq  # perfect tracking
-        if cmd.status == "done":
+        if cmd.status == "done" or getattr(simulator, "exhausted", False):
             break
-    return rows.run(n_read, {})
+    return rows, n_read
+
+
+def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeScheduler
+          ) -> tuple[_Rows, int, list[float]]:
+    q_rest = np.asarray(q0, float).copy()
+    zero = np.zeros_like(q_rest)
+    follow = None  # the trajectory the drive follows (None: at rest at q0)
+
+    def plant(t: float):
+        return (q_rest, zero, zero) if follow is None else follow.at(t)
+
+    rows, n_read, jitter = _Rows(), 0, []
+    readings: list = []
+    start = getattr(simulator, "start", None)
+    sched.start()
+    if start is not None:
+        start(sched.now)
+    k = 0
+    while k < n:
+        t = k * dt
+        jitter.append(sched.wait_until(t))
+        q, dq, ddq = plant(t)
+        if simulator is not None:
+            readings.extend(simulator.poll(t, q))
+        n_read += len(readings)
+        cmd = controller.step(t, q, readings, wait=False)
+        arrived = sched.now()
+        readings = []
+        if cmd.trajectory is None:
+            raise InvalidSetting("on the wall clock every command needs a trajectory to follow (Command.trajectory)")
+        nxt = k + 1 if arrived <= (k + 1) * dt else int(math.floor(arrived / dt)) + 1
+        rows.add(controller, t, q, dq, ddq, cmd, late=nxt > k + 1)
+        # the boundaries the step overran: the drive was still following the older trajectory
+        for j in range(k + 1, min(nxt, n)):
+            qj, dqj, ddqj = plant(j * dt)
+            rows.hold(j * dt, qj, dqj, ddqj)
+            if simulator is not None:
+                readings.extend(simulator.poll(j * dt, qj))
+        follow = cmd.trajectory  # adopted from its arrival on
+        if on_command is not None:
+            on_command(t, cmd)
+        if bar is not None:
+            bar.update(min(nxt, n) - k)
+        k = nxt
+        if cmd.status == "done" or getattr(simulator, "exhausted", False):
+            break
+    return rows, n_read, jitter
 
 
 # --------------------------------------------------------------------------- the board in the loop
@@ -181,6 +451,7 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
     q = np.asarray(q0, float).copy()
     dq, ddq = np.zeros_like(q), np.zeros_like(q)
     rows = _Rows()
+    share = _StatsShare(controller)
     pending: deque = deque()  # (board, Frame) received, not yet delivered, in board-time order
     latency: list[float] = []
     per_board = [0] * len(names)
@@ -202,8 +473,9 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
                 extra = simulator.poll(tk, q)
                 state["simulated"] = state.get("simulated", 0) + len(extra)
                 readings.extend(extra)
-            cmd = controller.step(tk, q, readings)
-            rows.add(controller, tk, q, dq, ddq, cmd, world.clearance(arm, q, tk) if score else np.nan)
+            cmd = controller.step(tk, q, readings, wait=True)
+            rows.add(controller, tk, q, dq, ddq, cmd, world.clearance(arm, q, tk) if score else np.nan,
+                     late=cmd.compute_s > dt)
             q, dq, ddq = cmd.q, cmd.dq, cmd.ddq  # perfect tracking
             apexes.clear()
             state["k"] += 1
@@ -252,7 +524,9 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
         "simulated_readings": int(state.get("simulated", 0)),
         "boards": len(names),
     }
-    return rows.run(len(latency), info)
+    run = rows.run(len(latency), info, **share.fields(), clock=Clock.LOCKSTEP.value)
+    run.info.update(realtime_metrics(run))
+    return run
 
 
-__all__ = ["ClosedLoopRun", "simulate", "simulate_hil"]
+__all__ = ["CLOCKS", "ClosedLoopRun", "Clock", "RealTimeScheduler", "check_clock", "simulate", "simulate_hil"]
