@@ -198,3 +198,37 @@ def test_evaluate_long_trajectory_and_checks_sizes(arm, path):
     other = robots.nlink_arm(3)
     with pytest.raises(ValueError, match="joints"):
         metrics.evaluate(tr, other, path, SphereScene([1, 0, 0], 0.1))
+
+
+def _timed_run(**kw):
+    """A stand-in for a closed-loop run with the fields realtime_metrics reads."""
+    from types import SimpleNamespace
+
+    base = dict(clock="wall", stepped=np.array([True, True, False, False, True]),
+                late=np.array([False, True, False, False, False]),
+                step_s=np.array([0.001, 0.025, np.nan, np.nan, 0.003]), jitter_s=np.array([0.0, 1e-4, 2e-4]),
+                planner_latency_s=[0.04, 0.06], planner_requests=3, adopted_answers=1, stale_answers=1,
+                rejected_answers=1)
+    return SimpleNamespace(**{**base, **kw})
+
+
+def test_realtime_metrics_of_a_run_with_a_late_step():
+    m = metrics.realtime_metrics(_timed_run())
+    assert m["clock"] == "wall" and m["deadline_misses"] == 1 and m["skipped_periods"] == 2 and m["steps"] == 3
+    st = m["step_time_ms"]
+    assert set(st) == {"median", "p99", "p99.9", "max"}
+    assert st["median"] == pytest.approx(3.0) and st["max"] == pytest.approx(25.0)
+    assert st["p99"] == pytest.approx(np.percentile([1.0, 25.0, 3.0], 99))  # the skipped rows left out
+    assert st["median"] <= st["p99"] <= st["p99.9"] <= st["max"]
+    assert m["planner_latency_ms"] == pytest.approx({"median": 50.0, "p99": 59.8, "max": 60.0})
+    assert (m["planner_requests"], m["adopted_answers"], m["stale_answers"], m["rejected_answers"]) == (3, 1, 1, 1)
+    assert m["scheduler_jitter_ms"]["max"] == pytest.approx(0.2)
+    json.dumps(m)  # plain numbers
+
+
+def test_realtime_metrics_without_answers_or_scheduler_are_nan():
+    m = metrics.realtime_metrics(_timed_run(clock="lockstep", jitter_s=np.zeros(0), planner_latency_s=[]))
+    assert m["clock"] == "lockstep"
+    assert all(np.isnan(v) for v in m["planner_latency_ms"].values())
+    assert all(np.isnan(v) for v in m["scheduler_jitter_ms"].values())
+    assert metrics.latency_summary([np.nan, 0.002], (50.0,)) == {"median": 2.0, "max": 2.0}
