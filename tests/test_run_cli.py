@@ -16,24 +16,49 @@ from tests.replay_checks import assert_self_contained, hud, tracks
 HAVE_MESHCAT = importlib.util.find_spec("meshcat") is not None
 
 
+#: the timing fields metrics.json has at its top level (planner.evaluation.metrics.realtime_metrics)
+TIMING = ("clock", "deadline_misses", "skipped_periods", "step_time_ms", "planner_latency_ms", "stale_answers",
+          "rejected_answers", "scheduler_jitter_ms")
+
+
 def test_run_free_scenario_completes_and_writes_metrics(tmp_path, capsys):
-    assert main(["run", "--scenario", "free", "--duration", "20", "--out", str(tmp_path)]) == 0
+    assert main(["run", "--scenario", "free", "--duration", "20", "--lockstep", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "reaction budget: obstacles up to" in out and "done after" in out
+    assert "reaction budget: obstacles up to" in out and "done after" in out and "lockstep clock:" in out
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["done"] and not m["collided"] and m["limit_violations"] == 0
+    assert set(TIMING) <= set(m) and m["clock"] == "lockstep" and m["skipped_periods"] == 0
+    assert set(m["step_time_ms"]) == {"median", "p99", "p99.9", "max"} and m["step_time_ms"]["max"] > 0
+    assert m["scheduler_jitter_ms"]["max"] is None  # no scheduler in lock-step (NaN is written as null)
+    assert m["info"]["clock"] == "lockstep"
     assert m["reaction_budget"]["max_obstacle_speed"] > 0
     assert (tmp_path / "closed_loop.png").stat().st_size > 10_000
     if HAVE_MESHCAT:  # the 3D replay (viewer extra)
         html = (tmp_path / "replay.html").read_text()
         assert_self_contained(html)
-        assert hud(html)["status"][-1] == "done"
+        data = hud(html)
+        assert data["status"][-1] == "done"
+        assert data["clock"] == "lockstep" and data["deadline_misses"][-1] == m["deadline_misses"]
+
+
+def test_run_on_the_wall_clock_by_default_reports_its_timing(tmp_path, capsys):
+    rc = main(["run", "--scenario", "free", "--duration", "1", "--out", str(tmp_path)])
+    assert rc == 1  # not done in 1 s
+    out = capsys.readouterr().out
+    assert "wall clock:" in out and "deadline miss(es)" in out
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(TIMING) <= set(m) and m["clock"] == "wall" and m["periods"] == 100
+    assert m["deadline_misses"] >= 0 and m["skipped_periods"] >= 0
+    assert m["scheduler_jitter_ms"]["max"] >= 0 and m["step_time_ms"]["median"] > 0
+    if HAVE_MESHCAT:
+        data = hud((tmp_path / "replay.html").read_text())
+        assert data["clock"] == "wall" and data["deadline_misses"][-1] == m["deadline_misses"]
 
 
 @pytest.mark.skipif(not HAVE_MESHCAT, reason="the replay needs the viewer extra (pip install '.[viewer]')")
 def test_run_with_a_moving_obstacle_replays_it_where_it_is(tmp_path):
     # a pendulum swings from t = 0: 3 s of it (the run does not finish: exit status 1)
-    assert main(["run", "--random", "0", "--kind", "pendulum", "--speed", "0.2", "--duration", "3",
+    assert main(["run", "--random", "0", "--kind", "pendulum", "--speed", "0.2", "--duration", "3", "--lockstep",
                  "--out", str(tmp_path)]) in (0, 1)
     html = (tmp_path / "replay.html").read_text()
     assert_self_contained(html)
@@ -60,6 +85,7 @@ def test_run_with_a_moving_obstacle_replays_it_where_it_is(tmp_path):
     (["run", "--scenario", "free", "--duration", "nan"], "--duration must be a positive"),
     (["run", "--scenario", "free", "--n-links", "1"], "--n-links must be in 2..64"),
     (["run", "--scenario", "free", "--hil", "--port", "/dev/null"], "--hil simulates the board"),
+    (["run", "--port", "/dev/null", "--lockstep"], "always on the wall clock"),
 ])
 def test_run_usage_errors_exit_2(argv, words, capsys):
     assert main(argv) == 2
@@ -76,4 +102,7 @@ def test_run_with_the_board_in_the_loop_receives_frames(tmp_path, capsys):
     assert m["info"]["reader_bad"] == 0
     assert m["info"]["simulated_readings"] > 0  # the other triplets, simulated
     assert 0 < m["info"]["latency_ms"]["max"] <= 10.0 + 1e-6
-    assert "board in the loop:" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "board in the loop:" in out
+    assert "--hil runs the simulated boards lock-step" in out and "lockstep clock:" in out
+    assert m["clock"] == "lockstep" and m["info"]["clock"] == "lockstep"

@@ -208,6 +208,24 @@ def _closed_loop_run(arm, n=201, period=0.01):
                          critical_points=crit, sensed_spheres=spheres)
 
 
+def test_closed_loop_replay_hud_shows_the_clock_step_time_and_deadline_misses(meshcat, arm, tmp_path):
+    import dataclasses
+
+    run = _closed_loop_run(arm)
+    n = len(run.t)
+    step = np.full(n, 0.002)
+    step[13], step[14:16] = 0.031, np.nan  # a late step at period 13; 14 and 15 skipped while it computed
+    late = np.zeros(n, bool)
+    late[13] = late[150] = True
+    stepped = np.isfinite(step)
+    run = dataclasses.replace(run, step_s=step, late=late, stepped=stepped, clock="wall")
+    data = hud(viz.replay_closed_loop(tmp_path, arm, run, fps=10, scene=NO_CONES).read_text())
+    assert data["clock"] == "wall"
+    assert data["deadline_misses"] == [0, 0] + [1] * 13 + [2] * 6  # frames every 10 periods: 0, 10, 20, ...
+    assert data["step_ms"][1] == 2.0 and data["step_ms"][2] == 31.0  # the longest step since the frame before
+    assert set(data["step_ms"][3:]) == {2.0}
+
+
 def _moving_world():
     crossing = CrossingSphere((0.3, -0.6, 0.3), (0.0, 0.5, 0.0), 0.06, t_start=0.5)  # moves from 0.5 s on
     late = Present(Sphere((-0.3, 0.4, 0.2), 0.05, "late sphere"), t_from=1.0)  # there from 1 s on

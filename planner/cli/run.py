@@ -1,20 +1,27 @@
 """``planner run``: the reactive controller on a scenario, simulated, with the board in the loop, or on a port.
 
-    planner run --scenario paper_semicircle_column [--duration 30] [--mode clearance] [--out DIR]
+    planner run --scenario paper_semicircle_column [--duration 30] [--mode clearance] [--lockstep] [--out DIR]
     planner run --random SEED [--kind sphere|pendulum|box] [--speed 0.1] [--n-links 4]
     planner run --scenario paper_semicircle_column --hil [--hil-frames 4]
     planner run --port /dev/ttyACM0 --frame tri_2_208_left [--commands FILE] [--duration 10]
 
-Simulated (default): :class:`planner.world.echoes.TimedEchoSimulator` fires every triplet against the world.
-``--hil``: the simulated Uno runs the unmodified firmware in lock-step for ``--hil-frames`` triplets
-(the ones nearest the middle of the chain looking along the motion; the other triplets are simulated, unless
-``--hil-only``) and the controller reads the boards' serial streams through the reader a real port uses. ``--port``: a real board on one triplet (``--frame``); the
-controller runs in real time against it, the arm is taken to follow the commands exactly (no robot driver),
-and the commands are written to ``--commands`` (CSV) or printed. Writes ``metrics.json``,
-``closed_loop.png`` and, simulated or with ``--hil``, the 3D replay ``replay.html`` (the moving obstacles where
-they are, the sensed model and the controller's status over time; needs the ``viewer`` extra) in ``--out``
-(default ``./results/run``) and prints the reaction budget. A scenario is named by its own name
-(``Scenario.name``); ``--mode`` is the controller's IK mode (:data:`planner.planning.settings.MODES`).
+Simulated (default): :class:`planner.world.echoes.TimedEchoSimulator` fires every triplet against the world, on
+the **wall clock** (:func:`planner.runs.closed_loop.simulate`, ``clock="wall"``): the obstacles move while the
+controller computes, a real-time scheduler calls it every ``--period``, and a step that finishes after the next
+period boundary is a deadline miss (the arm keeps following the last trajectory it was given). ``--lockstep``:
+the clock stands still while the controller computes (deterministic). ``--hil``: the simulated Uno runs the
+unmodified firmware in lock-step for ``--hil-frames`` triplets (the ones nearest the middle of the chain looking
+along the motion; the other triplets are simulated, unless ``--hil-only``) and the controller reads the boards'
+serial streams through the reader a real port uses; the boards run lock-step whatever the clock (until the
+real-time boards land). ``--port``: a real board on one triplet (``--frame``), always on the wall clock, through
+the same scheduler; the arm is taken to follow the commands exactly (no robot driver), and the commands are
+written to ``--commands`` (CSV) or printed. Writes ``metrics.json`` (the scores, and how the controller kept the
+clock: ``clock``, ``deadline_misses``, ``step_time_ms``, ``planner_latency_ms``, ``stale_answers``,
+``rejected_answers``, ``scheduler_jitter_ms``), ``closed_loop.png`` and, simulated or with ``--hil``, the 3D
+replay ``replay.html`` (the moving obstacles where they are, the sensed model, the controller's status, its
+step time and deadline misses over time; needs the ``viewer`` extra) in ``--out`` (default ``./results/run``) and
+prints the reaction budget. A scenario is named by its own name (``Scenario.name``); ``--mode`` is the
+controller's IK mode (:data:`planner.planning.settings.MODES`).
 
 Exit status: 0 the path completed (``done``) without collision, or, with ``--hil`` or ``--port``, frames
 were read (and, simulated, nothing collided); 1 otherwise; 2 usage.
@@ -41,7 +48,8 @@ from planner.evaluation.scoring import score_closed_loop
 from planner.planning.controller import Controller
 from planner.planning.reaction import reaction_budget
 from planner.planning.settings import DEFAULT_MODE, MODES, ControlSettings
-from planner.runs.closed_loop import simulate, simulate_hil
+from planner.evaluation.metrics import realtime_metrics
+from planner.runs.closed_loop import Clock, simulate, simulate_hil
 from planner.runs.results import results_dir, write_metrics
 from planner.sensing.arduino import SerialReader
 from planner.sensing.readings import TripletReading
@@ -68,6 +76,12 @@ SCENARIOS: dict[str, Callable[[int], Scenario]] = {
 PORT_SCENARIO = "paper_semicircle_column"
 #: how long ``--port`` waits for the reading thread to stop and close the port, s
 PUMP_JOIN_S = 1.0
+#: the fields of :func:`planner.evaluation.metrics.realtime_metrics` that ``metrics.json`` has at its top level
+TIMING_FIELDS = ("clock", "deadline_misses", "skipped_periods", "step_time_ms", "planner_latency_ms",
+                 "planner_requests", "adopted_answers", "stale_answers", "rejected_answers", "scheduler_jitter_ms")
+#: what ``--hil`` without ``--lockstep`` says
+HIL_LOCKSTEP_NOTE = ("note: --hil runs the simulated boards lock-step (the clock stands still while the controller "
+                     "computes) until the real-time boards land; --lockstep makes that explicit")
 
 
 def _scenario(args) -> tuple[Scenario, World, str]:
@@ -86,6 +100,8 @@ def _check(args) -> None:
         raise InvalidSetting("give one of --scenario and --random")
     if args.hil and args.port is not None:
         raise InvalidSetting("--hil simulates the board; --port reads a real one: give one")
+    if args.lockstep and args.port is not None:
+        raise InvalidSetting("--port reads a real board, always on the wall clock: --lockstep does not apply")
     if not (math.isfinite(args.duration) and args.duration > 0):
         raise InvalidSetting(f"--duration must be a positive number of seconds, got {args.duration}")
     if not (math.isfinite(args.speed) and args.speed > 0):
@@ -104,66 +120,97 @@ def hil_frames(arm, n: int, direction: str = "left") -> list[str]:
     return sorted(frames[:n], key=lambda f: (arm.sensor_frames[f].link, arm.sensor_frames[f].offset))
 
 
-def _run_port(args, ctl, scen) -> int:
-    """The controller in real time against a real board on ``--port`` (one triplet, ``--frame``)."""
+class SerialSource:
+    """A real board on a serial port as a source of readings for :func:`planner.runs.closed_loop.simulate` (wall
+    clock): a thread reads its frames from :meth:`start` on and stamps each with the loop's time at its arrival
+    (s); :meth:`poll` hands over those that arrived; :attr:`exhausted` once the reader has ended (``duration``
+    s of reading, or the port lost for good) and everything was handed over; :meth:`close` stops the thread
+    (it closes the port itself, so never under a read in progress)."""
+
+    def __init__(self, reader: SerialReader, frame: str, duration: float):
+        self.reader, self.frame, self.duration = reader, frame, float(duration)
+        self._inbox: queue.Queue = queue.Queue()
+        self._stop = threading.Event()
+        self._ended = False
+        self._thread: threading.Thread | None = None
+
+    def start(self, now: Callable[[], float]) -> None:
+        def pump():
+            try:
+                for r in self.reader.readings(duration=self.duration):
+                    self._inbox.put(TripletReading(self.frame, tuple(r.echo_us), now()))
+                    if self._stop.is_set():
+                        break
+            finally:
+                self.reader.close()  # by the thread that reads it: never closed under a read in progress
+                self._inbox.put(None)
+
+        self._thread = threading.Thread(target=pump, daemon=True)
+        self._thread.start()
+
+    def poll(self, t: float, q: np.ndarray) -> list[TripletReading]:
+        got = []
+        while True:
+            try:
+                x = self._inbox.get_nowait()
+            except queue.Empty:
+                return got
+            if x is None:
+                self._ended = True
+            else:
+                got.append(x)
+
+    @property
+    def exhausted(self) -> bool:
+        return self._ended
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:  # the pump stops at its next frame (a board sends one every 0.15 s at most)
+            self._thread.join(timeout=PUMP_JOIN_S)
+
+
+def _run_port(args, ctl, scen, out: Path) -> int:
+    """The controller on the wall clock (the scheduler of :func:`planner.runs.closed_loop.simulate`) against a
+    real board on ``--port`` (one triplet, ``--frame``)."""
     if args.frame is None or args.frame not in scen.arm.sensor_frames:
         raise InvalidSetting(f"--port needs --frame, one of {sorted(scen.arm.sensor_frames)}")
-    reader = SerialReader(args.port, args.baud)
-    inbox: queue.Queue = queue.Queue()
-    stop = threading.Event()
-    t_start = time.monotonic()
-
-    def pump():
-        try:
-            for r in reader.readings(duration=args.duration):
-                inbox.put(TripletReading(args.frame, tuple(r.echo_us), time.monotonic() - t_start))
-                if stop.is_set():
-                    break
-        finally:
-            reader.close()  # by the thread that reads it: never closed under a read in progress
-            inbox.put(None)
-
-    th = threading.Thread(target=pump, daemon=True)
-    th.start()
-    q = ctl.planner.start(scen.path.point(scen.path.start)).q
-    dt = ctl.control.period
-    n_frames, k = 0, 0
+    source = SerialSource(SerialReader(args.port, args.baud), args.frame, args.duration)
+    q0 = ctl.planner.start(scen.path.point(scen.path.start)).q
     sink = open(args.commands, "w", newline="") if args.commands else sys.stdout
     w = csv.writer(sink)
-    w.writerow(["t", "status", "s_deg", *[f"q{j}" for j in range(len(q))]])
+    w.writerow(["t", "status", "s_deg", *[f"q{j}" for j in range(len(q0))]])
+
+    def write(t: float, cmd) -> None:
+        w.writerow([f"{cmd.t:.3f}", cmd.status, f"{math.degrees(cmd.s):.3f}", *[f"{x:.6f}" for x in cmd.q]])
+
     try:
-        while True:
-            t = k * dt
-            now = time.monotonic() - t_start
-            if now > args.duration:
-                break
-            if t > now:
-                time.sleep(t - now)
-            got = []
-            while True:
-                try:
-                    x = inbox.get_nowait()
-                except queue.Empty:
-                    break
-                if x is None:
-                    stop.set()
-                else:
-                    got.append(x)
-            n_frames += len(got)
-            cmd = ctl.step(t, q, got)
-            q = cmd.q
-            w.writerow([f"{cmd.t:.3f}", cmd.status, f"{math.degrees(cmd.s):.3f}", *[f"{x:.6f}" for x in cmd.q]])
-            k += 1
-            if cmd.status == "done" or (stop.is_set() and inbox.empty() and not th.is_alive()):
-                break
+        run = simulate(ctl, None, source, q0, duration=args.duration, clock=Clock.WALL, score=False,
+                       on_command=write)
     finally:
-        stop.set()
-        th.join(timeout=PUMP_JOIN_S)  # the pump stops at its next frame (a board sends one every 0.15 s at most)
+        source.close()
         if sink is not sys.stdout:
             sink.close()
-    print(f"# frames={n_frames} steps={k} " + ", ".join(f"{a}={b}" for a, b in reader.stats.as_dict().items()),
-          file=sys.stderr)
-    return 0 if n_frames else 1
+    timing = realtime_metrics(run)
+    write_metrics(out, {"port": args.port, "frame": args.frame, "frames": run.n_readings,
+                        "reader": source.reader.stats.as_dict(), **{k: timing[k] for k in TIMING_FIELDS},
+                        "info": run.info})
+    print(f"# frames={run.n_readings} steps={timing['steps']} deadline_misses={timing['deadline_misses']} "
+          + ", ".join(f"{a}={b}" for a, b in source.reader.stats.as_dict().items()), file=sys.stderr)
+    return 0 if run.n_readings else 1
+
+
+def _timing_line(t: dict) -> str:
+    st, pl = t["step_time_ms"], t["planner_latency_ms"]
+    line = (f"{t['clock']} clock: {t['deadline_misses']} deadline miss(es) in {t['steps']} steps"
+            f" ({t['skipped_periods']} period(s) skipped), step {st['median']:.2f} ms median / {st['p99']:.1f} p99 /"
+            f" {st['p99.9']:.1f} p99.9 / {st['max']:.1f} max")
+    if t["planner_requests"] or math.isfinite(pl["median"]):
+        line += (f"; planner {pl['median']:.1f} ms median / {pl['max']:.1f} max, {t['stale_answers']} stale, "
+                 f"{t['rejected_answers']} rejected")
+    if math.isfinite(t["scheduler_jitter_ms"]["max"]):
+        line += f"; scheduler jitter {t['scheduler_jitter_ms']['p99']:.2f} ms p99"
+    return line
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -171,16 +218,22 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.port is not None and args.scenario is None and args.random is None:
         args.scenario = PORT_SCENARIO
     scen, world, label = _scenario(args)
-    ctl = Controller.for_scenario(scen, mode=args.mode, control=ControlSettings(period=args.period),
-                                  solvers=SolverCache.for_scenario(scen))
-    budget = reaction_budget(ctl)
-    print(budget)
-    out = results_dir("run", args.out)
-    if args.port is not None:
-        return _run_port(args, ctl, scen)
+    with Controller.for_scenario(scen, mode=args.mode, control=ControlSettings(period=args.period),
+                                 solvers=SolverCache.for_scenario(scen)) as ctl:
+        budget = reaction_budget(ctl)
+        print(budget)
+        out = results_dir("run", args.out)
+        if args.port is not None:
+            return _run_port(args, ctl, scen, out)
+        return _simulated(args, ctl, scen, world, label, budget, out)
+
+
+def _simulated(args, ctl, scen, world, label, budget, out: Path) -> int:
     q0 = ctl.planner.start(scen.path.point(scen.path.start)).q
     t0 = time.perf_counter()
     if args.hil:
+        if not args.lockstep:
+            print(HIL_LOCKSTEP_NOTE)
         frames = hil_frames(scen.arm, args.hil_frames)
         others = [f for f in scen.triplets if f not in frames]
         sim = None if (args.hil_only or not others) else TimedEchoSimulator(
@@ -189,9 +242,12 @@ def cmd_run(args: argparse.Namespace) -> int:
                            simulator=sim)
     else:
         sim = TimedEchoSimulator(world, scen.arm, scen.triplets, scen.sensor, np.random.default_rng(args.seed))
-        run = simulate(ctl, world, sim, q0, duration=args.duration, progress=label)
+        run = simulate(ctl, world, sim, q0, duration=args.duration, progress=label,
+                       clock=Clock.LOCKSTEP if args.lockstep else Clock.WALL)
     wall = time.perf_counter() - t0
+    timing = realtime_metrics(run)
     metrics: dict[str, Any] = {"scenario": label, "hil": bool(args.hil), "wall_time_s": wall,
+                               **{k: timing[k] for k in TIMING_FIELDS},
                                **score_closed_loop(run, scen.arm, ctl.limits, obstacle_speed=world.max_speed,
                                                    budget=budget),
                                "reaction_budget": budget.as_dict(), "info": run.info}
@@ -202,8 +258,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                            title=f"{label}: closed loop")
     print(f"{label}: {'done' if run.done else 'not done'} after {metrics['duration_s']:.2f} s, "
           f"min true clearance {metrics['min_true_clearance_m']:+.3f} m, {metrics['freezes']} freeze(s), "
-          f"{metrics['limit_violations']} limit violation(s), {run.n_readings} readings, "
-          f"step {metrics['step_ms_median']:.2f} ms median / {metrics['step_ms_p99']:.1f} ms p99")
+          f"{metrics['limit_violations']} limit violation(s), {run.n_readings} readings")
+    print(_timing_line(timing))
     if args.hil:
         i = run.info
         lat = i.get("latency_ms") or {}
@@ -228,9 +284,12 @@ def add_run_parser(sub: Any) -> None:
     p.add_argument("--n-links", type=int, default=4, help="N (--random and free; 1 m reach)")
     p.add_argument("--mode", choices=[m.value for m in MODES], default=DEFAULT_MODE.value,
                    help=f"the controller's IK mode (default {DEFAULT_MODE.value})")
-    p.add_argument("--duration", type=float, default=30.0, help="simulated (or real, --port) seconds at most")
+    p.add_argument("--duration", type=float, default=30.0,
+                   help="seconds at most (of the wall clock by default; simulated with --lockstep or --hil)")
     p.add_argument("--period", type=float, default=0.01, help="control period, s (default 0.01)")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    p.add_argument("--lockstep", action="store_true",
+                   help="stop the clock while the controller computes (deterministic; default: the wall clock)")
     p.add_argument("--hil", action="store_true", help="the simulated board in the loop (firmware on simavr)")
     p.add_argument("--hil-frames", type=int, default=4, help="triplets on simulated boards with --hil")
     p.add_argument("--hil-only", action="store_true",

@@ -2,7 +2,9 @@
 
 The HUD line shows, per frame, the time, the base angle, the status (in its
 colour) and reason, the critical points, the sensed spheres and the true
-clearance when given, and a legend of the status colours. ``replay.html#t=2.5``
+clearance when given, for a closed loop its clock, the longest control step
+since the previous frame and the deadline misses so far, and a legend of the
+status colours. ``replay.html#t=2.5``
 opens the animation paused at 2.5 s (``&hud=0`` hides the HUD). The page hides
 behind a curtain of colour :data:`CURTAIN_RGB` until every drawing command is
 handled and the seek is drawn, so a still (:func:`planner.viz.browser.screenshot`)
@@ -27,7 +29,9 @@ def hex_color(rgb) -> int:
 
 def hud_data(prep: PreparedReplay) -> dict:
     """The HUD's per-frame data (JSON-ready): title, dt (s), statuses and reasons, base angles (deg), critical
-    points, sensed-model sizes, true clearances (mm, None where not finite), frame times (s), colours."""
+    points, sensed-model sizes, true clearances (mm, None where not finite), frame times (s), colours; for a
+    closed loop, the clock, per frame the longest step since the previous frame (ms, None where none ran) and the
+    deadline misses so far (None when not given)."""
     n, fr = prep.n, prep.replay.frames
     crit, model_size, clearance = prep.critical_points, prep.model_size, prep.clearance
     return {"title": prep.replay.title, "dt": fr.dt, "status": prep.status, "reasons": prep.reasons,
@@ -37,6 +41,10 @@ def hud_data(prep: PreparedReplay) -> dict:
             "clearance_mm": ([None if not np.isfinite(c) else round(1e3 * float(c), 1) for c in clearance]
                              if clearance is not None else None),
             "t": [round(float(t), 3) for t in prep.times],
+            "clock": fr.clock or None,
+            "step_ms": ([None if m is None or not np.isfinite(m) else round(float(m), 2) for m in fr.step_ms]
+                        if fr.step_ms is not None else None),
+            "deadline_misses": [int(m) for m in fr.deadline_misses] if fr.deadline_misses is not None else None,
             "colors": {k: "#%06x" % hex_color(v) for k, v in prep.palette.items()}}
 
 
@@ -71,6 +79,8 @@ _HUD = """
       ", base " + R.base_deg[i].toFixed(1) + "&deg;<br>status: <span style='color:" + R.colors[st] + "'>" + st + "</span>" + why +
       "<br>critical points: " + R.n_critical[i] + (R.model_size ? ", sensed spheres: " + R.model_size[i] : "") +
       (c !== null && c !== undefined ? "<br>true clearance: " + c.toFixed(1) + " mm" : "") +
+      (R.deadline_misses ? "<br>" + (R.clock ? R.clock + " clock: " : "") + "deadline misses " + R.deadline_misses[i] +
+        (R.step_ms && R.step_ms[i] !== null ? ", step " + R.step_ms[i].toFixed(2) + " ms" : "") : "") +
       "<br>" + legend();
     requestAnimationFrame(draw);
   }

@@ -88,8 +88,10 @@ def replay_closed_loop(out_dir: Path | str, arm: Arm, run, *, world=None, scene:
     (:data:`CLOSED_LOOP_COLORS`), the critical points in use, the sensed model as it was (at most the
     ``max_spheres`` spheres nearest the arm, with the inflated radii the controller keeps clear of), and,
     from ``world`` (a :class:`planner.world.truth.World`), its static obstacles and its moving ones where they
-    are at that time (they take the place of ``scene``'s obstacles); the HUD adds the reason of a freeze and
-    the true clearance. ``scene`` gives the cones and the task path (default: the run's targets).
+    are at that time (they take the place of ``scene``'s obstacles); the HUD adds the reason of a freeze,
+    the true clearance, the run's clock, the longest control step (ms) since the previous frame and the deadline
+    misses so far (:attr:`~planner.runs.closed_loop.ClosedLoopRun.late`). ``scene`` gives the cones and the task
+    path (default: the run's targets).
     """
     _positive_fps(fps)
     n = len(run.t)
@@ -112,9 +114,26 @@ def replay_closed_loop(out_dir: Path | str, arm: Arm, run, *, world=None, scene:
     frames = ReplayFrames(run.q[idx], step * period, t0=float(run.t[0]), times=run.t[idx],
                           status=[run.status[i] for i in idx], reasons=[run.reasons[i] for i in idx],
                           critical_points=crit, sensed=sensed, model_size=[int(run.model_size[i]) for i in idx],
-                          clearance=[float(run.true_clearance[i]) for i in idx])
+                          clearance=[float(run.true_clearance[i]) for i in idx], **_timing(run, idx))
     return replay_or_skip(out_dir, Replay(arm, frames, scene, status_colors=CLOSED_LOOP_COLORS, title=title),
                           filename=filename)
+
+
+def _timing(run, idx: list[int]) -> dict:
+    """The HUD's timing of the frames ``idx`` of a run: per frame the longest step (ms) over the periods since the
+    previous frame (None when no step ran there) and the deadline misses so far; the run's clock."""
+    step = np.asarray(getattr(run, "step_s", np.zeros(0)), float) * 1e3
+    late = getattr(run, "late", None)
+    if len(step) != len(run.t) or late is None or len(late) != len(run.t):
+        return {}
+    misses = np.cumsum(np.asarray(late, bool))
+    longest, prev = [], -1
+    for i in idx:
+        seg = step[prev + 1 : i + 1]
+        seg = seg[np.isfinite(seg)]
+        longest.append(float(seg.max()) if seg.size else None)
+        prev = i
+    return {"step_ms": longest, "deadline_misses": [int(misses[i]) for i in idx], "clock": str(getattr(run, "clock", ""))}
 
 
 def _nearest_spheres(arm: Arm, q: np.ndarray, spheres: np.ndarray, k: int) -> np.ndarray:

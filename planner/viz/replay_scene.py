@@ -47,6 +47,8 @@ class ReplayFrames:
         sensed_final: (S, 4) sensed spheres ``(cx, cy, cz, rho)`` in m, shown on the last frame.
         model_size: per frame, spheres in the sensed model (HUD).
         clearance: per frame, the true clearance (m; HUD).
+        step_ms: per frame, the longest control step since the previous frame (ms; HUD; None: none ran).
+        deadline_misses: per frame, the deadline misses so far (HUD); clock: the loop's clock (HUD).
     """
 
     q: np.ndarray
@@ -61,6 +63,9 @@ class ReplayFrames:
     sensed_final: np.ndarray | None = None
     model_size: Sequence[int] | None = None
     clearance: Sequence[float] | None = None
+    step_ms: Sequence[float | None] | None = None
+    deadline_misses: Sequence[int] | None = None
+    clock: str = ""
 
     @classmethod
     def of_planned(cls, planned, dt: float) -> ReplayFrames:
@@ -214,7 +219,7 @@ def prepare(replay: Replay) -> PreparedReplay:
         raise InvalidSetting(f"status must be {n} entries of {sorted(palette)}")
     if replay.status_colors is not None:  # a palette of its own: an arm copy for the statuses that occur only
         palette = {st: rgb for st, rgb in palette.items() if st in set(status)}
-    for name in ("sensed", "model_size", "clearance", "times"):
+    for name in ("sensed", "model_size", "clearance", "times", "step_ms", "deadline_misses"):
         v = getattr(fr, name)
         if v is not None and len(v) != n:
             raise InvalidSetting(f"{name} must have one entry per frame ({n}), got {len(v)}")
