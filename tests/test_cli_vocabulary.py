@@ -83,7 +83,8 @@ NAMES: dict[str, dict[str, tuple[object, str]]] = {
 SPELLED_APART: dict[str, dict[str, tuple[object, str, str]]] = {
     "experiment": {"--out": (run_experiment, "out_dir", "every command and experiment script spells its result folder --out")},
     "study run": {"--out": (study.run_study, "out_dir", "every command spells its result folder --out")},
-    "run": {"--out": (run_cmd.results_dir, "out_dir", "every command spells its result folder --out")},
+    "run": {"--out": (run_cmd.results_dir, "out_dir", "every command spells its result folder --out"),
+            "--lockstep": (simulate, "clock", "a switch for clock='lockstep': the wall clock is the default")},
     "view": {"--http-port": (run_cmd.viz.serve, "port", "--port is a serial device in every command")},
 }
 

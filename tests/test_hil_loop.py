@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from planner.evaluation.metrics import realtime_metrics
 from planner.runs.closed_loop import simulate_hil
 from planner.planning.settings import ControlSettings
 from planner.planning.controller import Controller
@@ -56,12 +57,13 @@ def _spy(ctl, fail_at: int | None = None):
     log = {"readings": [], "children": set()}
     step = ctl.step
 
-    def spied(t, q, readings=()):
+    def spied(t, q, readings=(), *, wait=False):
         if fail_at is not None and len(log["readings"]) == fail_at:
             raise RuntimeError("a failure inside the loop")
         log["readings"].append((t, list(readings)))
         log["children"] |= set(_echo_sim_children())
-        return step(t, q, readings)
+        log.setdefault("waits", []).append(wait)
+        return step(t, q, readings, wait=wait)
 
     ctl.step = spied
     return log
@@ -90,6 +92,7 @@ def test_column_closed_through_four_boards(firmware, column):
     run = simulate_hil(ctl, world, q0, duration=1.5, frames=FACING)
     info = run.info
     assert len(run.t) == 150 and info["boards"] == 4
+    assert all(log["waits"]) and info["clock"] == "lockstep" and run.stepped.all()  # co-simulation: lock-step
     assert all(n > 0 for n in info["frames_per_board"]), info
     assert info["frames"] == sum(info["frames_per_board"]) and info["reader_bad"] == 0
     # three queries a frame (the last cycle of each board may be cut by the end of the run)
@@ -156,9 +159,11 @@ def test_boards_closed_after_a_run_and_after_an_exception(firmware, column):
         runs.append(simulate_hil(ctl, world, q0, duration=0.3, frames=FACING[1:3]))
         assert len(log["children"]) == 2  # one board a triplet, running during the loop
         assert _echo_sim_children() == [] and not any(os.path.exists(f"/proc/{p}") for p in log["children"])
-    # deterministic: the same co-simulation twice, the same run
+    # deterministic: the same co-simulation twice, the same run (but for the wall times of its steps)
     a, b = runs
-    assert a.info == b.info and a.status == b.status
+    timing = set(realtime_metrics(a))
+    assert {k: v for k, v in a.info.items() if k not in timing} == {k: v for k, v in b.info.items() if k not in timing}
+    assert a.status == b.status and a.info["skipped_periods"] == b.info["skipped_periods"] == 0
     assert np.array_equal(a.q, b.q) and np.array_equal(a.model_size, b.model_size)
 
     ctl, q0 = _controller(column, -30.0)

@@ -418,7 +418,8 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
     simulated boards (:class:`planner.world.board.LiveBoards`, one unmodified firmware per triplet, in live
     lock-step mode), for at most ``duration`` s of simulated time (stops at ``done``).
 
-    A co-simulation in simulated time, deterministic: the boards' clocks start at 0 with the controller's
+    A co-simulation in simulated time, deterministic (lock-step: ``controller.step(..., wait=True)``, the clock
+    stands still while the controller computes): the boards' clocks start at 0 with the controller's
     and their events are taken in the merged board-time order. A query of sensor ``i`` (A, B, C = the
     triplet's positions, :meth:`planner.sensing.echo.SensorTriplet.positions_world`) of board ``b`` at
     time ``t`` first runs the control periods before ``t`` (period ``k`` at ``k dt``, perfect tracking
@@ -435,8 +436,9 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
 
     ``info`` of the run: ``frames`` (received), ``queries`` (answered), ``frames_per_board``,
     ``latency_ms`` (``median``, ``p99``, ``max`` of delivery time minus the frame's board time, delivered
-    frames), ``reader_bad`` (lines the boards' line classifiers rejected), ``boards``; ``n_readings`` is
-    the frames delivered.
+    frames), ``reader_bad`` (lines the boards' line classifiers rejected), ``boards``, and
+    :func:`planner.evaluation.metrics.realtime_metrics` of the run (``clock`` ``"lockstep"``; a deadline miss is
+    a step slower than ``dt``); ``n_readings`` is the frames delivered.
     """
     arm, sensor = controller.arm, controller.sensor
     names = tuple(frames if frames is not None else arm.sensor_frames)
