@@ -126,6 +126,9 @@ def test_controller_loop(tmp_path):
     assert statuses[0] == "moving" and "avoiding" in statuses  # it sensed the column
     assert all(float(c) > 0.0 for _, _, c in rows)
     assert float(rows[-1][0]) >= 5.0
+    # two seconds on the wall clock: how the controller kept it (any machine: no number asserted but the count)
+    wall = re.search(r"^wall clock: (\d+) deadline miss\(es\) in (\d+) steps", out, re.M)
+    assert wall and 0 < int(wall.group(2)) <= 200 and int(wall.group(1)) <= int(wall.group(2))
 
 
 def test_replay_sensor_log(tmp_path):
