@@ -86,8 +86,11 @@ class RealTimeScheduler:
     """Wakes a loop at the wall times ``T0 + t`` (s), on :func:`time.perf_counter`.
 
     :meth:`wait_until` sleeps (:func:`time.sleep`) until ``lead`` s before the boundary (the OS may
-    oversleep by a fraction of a millisecond), then yields (``time.sleep(0)``) until the boundary has passed;
-    it returns how late it woke (wall time of waking minus the boundary, s, >= 0): the scheduler's jitter.
+    oversleep by a fraction of a millisecond), then spins on the clock until the boundary has passed (at most
+    ``lead`` of a core per period: 5 % at 10 ms; yielding instead, ``time.sleep(0)``, woke about 1 ms late in
+    the median on a loaded machine, spinning on time); it returns how late it woke (wall time of waking minus
+    the boundary, s, >= 0): the scheduler's jitter. Its tail is the OS's: a process preempted on a busy machine
+    wakes milliseconds late whatever it does.
     """
 
     def __init__(self, lead: float = 5e-4):
@@ -113,9 +116,9 @@ class RealTimeScheduler:
             return 0.0
         if target - now > self.lead:
             time.sleep(target - now - self.lead)
-        while time.perf_counter() < target:
-            time.sleep(0)
-        return time.perf_counter() - target
+        while (now := time.perf_counter()) < target:
+            pass
+        return now - target
 
 
 @dataclass

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 
 from planner.cli.app import main
 
@@ -17,6 +18,11 @@ def test_run_against_a_board_on_a_port_reads_frames_and_writes_commands(sim_boar
     assert rows[0][:3] == ["t", "status", "s_deg"]
     assert len(rows) > 50  # one command per 10 ms period
     assert {r[1] for r in rows[1:]} <= {"moving", "avoiding", "freezing", "frozen", "resuming", "done"}
+    # a real board is on the wall clock, through simulate's real-time scheduler
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["clock"] == "wall" and m["frames"] > 5 and m["frame"] == "tri_2_208_left"
+    assert m["info"]["steps"] == len(rows) - 1  # one command a step
+    assert set(m["step_time_ms"]) == {"median", "p99", "p99.9", "max"} and m["deadline_misses"] >= 0
 
 
 def test_run_port_needs_a_triplet_frame(sim_board, tmp_path, capsys):
