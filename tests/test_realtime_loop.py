@@ -86,7 +86,7 @@ def test_a_late_step_is_a_deadline_miss_and_the_drive_follows_the_older_trajecto
         if src is None:
             np.testing.assert_array_equal(run.q[j], q0)
             continue
-        q, dq, ddq = ctl.commands[round(float(run.t[src]), 6)].trajectory.at(tj)
+        q, dq, _ = ctl.commands[round(float(run.t[src]), 6)].trajectory.at(tj)
         np.testing.assert_allclose(run.q[j], q, atol=1e-12)
         np.testing.assert_allclose(run.dq[j], dq, atol=1e-12)
     # the late step's command is followed after it arrived
@@ -125,7 +125,7 @@ def test_lockstep_is_deterministic_and_waits_for_the_planning(column):
 
 
 def test_lockstep_counts_a_slow_step_without_skipping(column):
-    ctl, _, run = _loop(column, 0.3, "lockstep", slow_at=0.1, extra=0.015)
+    _, _, run = _loop(column, 0.3, "lockstep", slow_at=0.1, extra=0.015)
     assert run.stepped.all() and run.info["skipped_periods"] == 0 and len(run.t) == 30
     assert run.late[10] and run.info["deadline_misses"] >= 1
 
@@ -150,3 +150,25 @@ def test_the_scheduler_wakes_at_or_after_the_boundary():
     assert sched.wait_until(0.0) == 0.0  # a boundary already past: no wait
     with pytest.raises(InvalidSetting):
         RealTimeScheduler(lead=-1.0)
+
+
+def test_an_exception_in_a_wall_clock_step_propagates_and_leaves_no_thread(column):
+    import threading
+
+    sc, world, cache = column
+
+    class Failing(Controller):
+        def step(self, t, q_measured, readings=(), *, wait=False):
+            if t >= 0.05:
+                raise RuntimeError("a failure inside the loop")
+            return super().step(t, q_measured, readings, wait=wait)
+
+    def threads():  # tqdm's own monitor thread (one per process, started by the first bar) aside
+        return {t for t in threading.enumerate() if type(t).__name__ != "TMonitor"}
+
+    before = threads()
+    with Failing.for_scenario(sc, solvers=cache) as ctl:
+        q0 = ctl.planner.start(sc.path.point(sc.path.start)).q
+        with pytest.raises(RuntimeError, match="a failure inside the loop"):
+            simulate(ctl, world, None, q0, duration=0.2, clock="wall", progress="wall")
+    assert threads() == before

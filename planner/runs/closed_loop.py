@@ -534,4 +534,4 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
     return run
 
 
-__all__ = ["CLOCKS", "ClosedLoopRun", "Clock", "RealTimeScheduler", "check_clock", "simulate", "simulate_hil"]
+__all__ = ["CLOCKS", "Clock", "ClosedLoopRun", "RealTimeScheduler", "check_clock", "simulate", "simulate_hil"]
