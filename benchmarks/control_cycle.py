@@ -80,7 +80,7 @@ def warm_up(sc: Scenario, cache, seconds: float, seed: int) -> np.ndarray:
         world = World(sc.obstacles)
         sim = TimedEchoSimulator(world, sc.arm, sc.triplets, sc.sensor, np.random.default_rng(seed))
         if seconds > 0:
-            simulate(ctl, world, sim, q0, duration=seconds, score=False)
+            simulate(ctl, world, sim, q0, duration=seconds, score=False, clock="lockstep")
     return q0
 
 
