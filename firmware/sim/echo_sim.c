@@ -42,6 +42,21 @@
  * harness ends (exit status 0) when FD_IN reaches end of file or FD_OUT is
  * closed by the reader, on SIGTERM/SIGINT, or at --seconds/--lines.
  *
+ * Real-time live mode (--live FD_IN,FD_OUT --realtime): the same channel,
+ * but simulated time is paced to the wall clock since the run's start
+ * (times --time-scale): the simulation sleeps whenever it is ahead (checked
+ * every 1024 instructions and before every Q and L line is sent, so no line
+ * leaves before its board time has come on the wall clock) and runs flat out
+ * when behind, catching up. A query still freezes simulated time, only for
+ * as long as its answer takes; that time is lag to catch up. Every
+ * --report-ms of simulated time, and once at the end, the harness sends
+ *
+ *     T <t_us> <lag_us> <max_lag_us> <max_wait_us>
+ *
+ * board time, how far board time is behind the paced wall clock now and at
+ * most so far (us of board time, >= 0), and the longest wall time a query
+ * waited for its answer (us); a summary goes to stderr at the end.
+ *
  * Usage: echo_sim [options] firmware.elf
  *   --script FILE        distance script (default: --distances)
  *   --distances A,B,C    constant distances in m (default 0.5,0.5,0.5)
@@ -52,10 +67,13 @@
  *   --seconds S          stop after S simulated seconds
  *   --pty                expose the UART on a pty (implies --realtime)
  *   --realtime           pace simulated time to the wall clock
+ *   --time-scale S       with --realtime: board time runs at S times the wall clock (default 1;
+ *                        S < 1 is slow motion)
+ *   --report-ms MS       with --live --realtime: board time between two T lines (default 100)
  *   --events FILE        log every echo pulse produced (sensor, row, width in cycles;
  *                        row -1 in live mode)
  *   --live FD_IN,FD_OUT  live mode (see above); excludes --script, --distances,
- *                        --loop, --pty and --realtime
+ *                        --loop and --pty (with --realtime: real-time live mode)
  */
 #define _GNU_SOURCE
 #include <errno.h>
@@ -124,6 +142,57 @@ static int ctl_in = -1, ctl_out = -1;
 static char ctl_buf[CTL_LINE_MAX];
 static size_t ctl_len;
 static int line_pending; /* a '\n' went to the UART, its TXC not yet seen */
+/* real-time pacing (--realtime): board time may not run ahead of time_scale * (wall - t_start) */
+static double time_scale = 1.0;
+static double t_start;         /* wall clock (CLOCK_MONOTONIC) at the start of the run, s */
+static double lag_now;         /* board time behind the paced wall clock at the last check, s */
+static double lag_max;         /* ... the largest so far, s */
+static double wait_max;        /* longest wall time a query waited for its answer, s */
+static double wait_total;      /* wall time all queries waited, s */
+static long n_queries;
+static double report_s = 0.1;  /* board time between two T lines, s */
+static avr_cycle_count_t next_report; /* cycle of the next T line */
+
+static double now_s(void)
+{
+	struct timespec ts;
+	clock_gettime(CLOCK_MONOTONIC, &ts);
+	return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* Sleep until the wall clock reads `when` (CLOCK_MONOTONIC, s); a signal cuts it short. */
+static void sleep_until(double when)
+{
+	struct timespec ts;
+	ts.tv_sec = (time_t)when;
+	ts.tv_nsec = (long)((when - (double)ts.tv_sec) * 1e9);
+	if (ts.tv_nsec >= 1000000000L) {
+		ts.tv_sec++;
+		ts.tv_nsec -= 1000000000L;
+	}
+	while (!stop_requested && clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL) == EINTR)
+		;
+}
+
+/* Real-time pacing: when board time is ahead of the (scaled) wall clock since
+ * the start, sleep until the wall clock has caught up; then note how far
+ * board time is behind (the lag; the simulation runs flat out until it has
+ * caught up). */
+static void pace(void)
+{
+	double sim_t = (double)avr->cycle / (double)FREQ;
+	double due = t_start + sim_t / time_scale; /* wall time at which board time sim_t is due */
+	double now = now_s();
+	if (now < due) {
+		sleep_until(due);
+		now = now_s();
+	}
+	lag_now = (now - t_start) * time_scale - sim_t;
+	if (lag_now < 0.0)
+		lag_now = 0.0; /* only when a signal cut the sleep short: the run ends */
+	if (lag_now > lag_max)
+		lag_max = lag_now;
+}
 
 static void die(const char *msg)
 {
@@ -320,12 +389,31 @@ static double parse_answer(const char *line)
 static int live_query(const sensor_t *s, double *dist)
 {
 	char t[32], msg[64], line[CTL_LINE_MAX];
+	if (realtime)
+		pace(); /* not before its time */
 	format_time_us(t, sizeof t, avr->cycle);
 	snprintf(msg, sizeof msg, "Q %d %s\n", s->index, t);
+	double asked = realtime ? now_s() : 0.0;
 	if (ctl_send(msg) != 0 || ctl_read_line(line) != 0)
 		return -1;
+	if (realtime) {
+		double waited = now_s() - asked;
+		wait_total += waited;
+		if (waited > wait_max)
+			wait_max = waited;
+	}
+	n_queries++;
 	*dist = parse_answer(line);
 	return 0;
+}
+
+/* Real-time live mode: "T <t_us> <lag_us> <max_lag_us> <max_wait_us>" (see the top). */
+static void send_report(void)
+{
+	char t[32], msg[128];
+	format_time_us(t, sizeof t, avr->cycle);
+	snprintf(msg, sizeof msg, "T %s %.1f %.1f %.1f\n", t, lag_now * 1e6, lag_max * 1e6, wait_max * 1e6);
+	ctl_send(msg);
 }
 
 /* While the firmware runs nothing may arrive on FD_IN: end of file ends the
@@ -357,6 +445,8 @@ static void tx_complete(struct avr_irq_t *irq, uint32_t value, void *param)
 		return;
 	line_pending = 0;
 	char t[32], msg[48];
+	if (realtime)
+		pace(); /* the line is not out before its time */
 	format_time_us(t, sizeof t, avr->cycle);
 	snprintf(msg, sizeof msg, "L %s\n", t);
 	ctl_send(msg);
@@ -461,18 +551,11 @@ static void open_pty(void)
 	dprintf(out_fd_console, "PTY %s\n", name);
 }
 
-static double now_s(void)
-{
-	struct timespec ts;
-	clock_gettime(CLOCK_MONOTONIC, &ts);
-	return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
-}
-
 int main(int argc, char **argv)
 {
 	const char *elf = NULL, *script_path = NULL, *distances = "0.5,0.5,0.5", *events_path = NULL;
 	const char *live_fds = NULL;
-	int distances_given = 0;
+	int distances_given = 0, scale_given = 0, report_given = 0;
 	double temp_c = 20.0;
 	for (int i = 1; i < argc; i++) {
 		const char *a = argv[i];
@@ -494,14 +577,17 @@ int main(int argc, char **argv)
 		else if (!strcmp(a, "--seconds")) { NEED_VALUE(); max_seconds = atof(v); }
 		else if (!strcmp(a, "--pty")) { pty_mode = 1; realtime = 1; }
 		else if (!strcmp(a, "--realtime")) realtime = 1;
+		else if (!strcmp(a, "--time-scale")) { NEED_VALUE(); time_scale = atof(v); scale_given = 1; }
+		else if (!strcmp(a, "--report-ms")) { NEED_VALUE(); report_s = atof(v) * 1e-3; report_given = 1; }
 		else if (!strcmp(a, "--events")) { NEED_VALUE(); events_path = v; }
 		else if (!strcmp(a, "--live")) { NEED_VALUE(); live_fds = v; }
 		else if (!strcmp(a, "--help") || !strcmp(a, "-h")) {
 			fprintf(stderr, "usage: echo_sim [--script FILE | --distances A,B,C] [--loop] [--temp C]\n"
 					"                [--latency-us US] [--lines N] [--seconds S] [--pty] [--realtime]\n"
 					"                [--events FILE] firmware.elf\n"
-					"       echo_sim --live FD_IN,FD_OUT [--temp C] [--latency-us US] [--lines N]\n"
-					"                [--seconds S] [--events FILE] firmware.elf\n");
+					"       echo_sim --live FD_IN,FD_OUT [--realtime [--time-scale S] [--report-ms MS]]\n"
+					"                [--temp C] [--latency-us US] [--lines N] [--seconds S] [--events FILE]\n"
+					"                firmware.elf\n");
 			return 0;
 		}
 		else if (a[0] == '-') { fprintf(stderr, "echo_sim: unknown option %s\n", a); return 2; }
@@ -509,9 +595,13 @@ int main(int argc, char **argv)
 	}
 	if (!elf)
 		die("no firmware ELF given (see --help)");
+	if (scale_given && (!realtime || !(time_scale > 0.0) || !isfinite(time_scale)))
+		die("--time-scale needs --realtime and a positive factor");
+	if (report_given && (!live_fds || !realtime || !(report_s > 0.0) || !isfinite(report_s)))
+		die("--report-ms needs --live, --realtime and a positive interval");
 	if (live_fds) {
-		if (script_path || distances_given || script_loop || pty_mode || realtime)
-			die("--live excludes --script, --distances, --loop, --pty and --realtime");
+		if (script_path || distances_given || script_loop || pty_mode)
+			die("--live excludes --script, --distances, --loop and --pty");
 		char *end = NULL;
 		long in = strtol(live_fds, &end, 10), out = -1;
 		if (end != live_fds && *end == ',') {
@@ -604,23 +694,38 @@ int main(int argc, char **argv)
 	sigaction(SIGTERM, &sa, NULL);
 	signal(SIGPIPE, SIG_IGN);
 
-	const double t_start = now_s();
+	t_start = now_s();
+	next_report = (avr_cycle_count_t)(report_s * (double)FREQ);
 	int state = cpu_Running;
 	unsigned long steps = 0;
 	while (!stop_requested && state != cpu_Done && state != cpu_Crashed) {
 		state = avr_run(avr);
-		if ((++steps & 0x3FFF) == 0) {
+		++steps;
+		if (realtime && (steps & 0x3FF) == 0) {
+			pace();
+			if (live && avr->cycle >= next_report) {
+				send_report();
+				next_report += (avr_cycle_count_t)(report_s * (double)FREQ);
+			}
+		}
+		if ((steps & 0x3FFF) == 0) {
 			double sim_t = (double)avr->cycle / (double)FREQ;
 			if (max_seconds >= 0 && sim_t >= max_seconds)
 				break;
 			if (live)
 				ctl_check_idle();
-			if (realtime) {
-				double ahead = sim_t - (now_s() - t_start);
-				if (ahead > 0.002)
-					usleep((useconds_t)(ahead * 1e6));
-			}
 		}
+	}
+	if (realtime && live) {
+		double wall = now_s() - t_start;
+		if (!stop_requested)
+			pace();
+		send_report(); /* the last word; lost when the reader is gone */
+		fprintf(stderr,
+			"echo_sim: real time: board %.3f s in %.3f s of wall time (scale %g), lag max %.3f ms "
+			"(at the end %.3f ms); %ld queries waited %.3f ms at most, %.3f ms in all\n",
+			(double)avr->cycle / (double)FREQ, wall, time_scale, lag_max * 1e3, lag_now * 1e3, n_queries,
+			wait_max * 1e3, wait_total * 1e3);
 	}
 	if (state == cpu_Crashed) {
 		fprintf(stderr, "echo_sim: the firmware crashed\n");
