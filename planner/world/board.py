@@ -23,6 +23,13 @@ co-simulation deterministic.
 The control channel (see ``firmware/README.md``, "Live mode") is a pair of
 pipes: the harness writes ``Q <sensor> <t_us>`` and ``L <t_us>`` lines, and
 reads ``A <metres>`` or ``A -``; the UART bytes come on the harness's stdout.
+
+With ``realtime=True`` the harness paces board time to the wall clock instead
+(``--realtime``, the README's "Real time"): a query then freezes board time
+only for as long as its answer takes, and :attr:`LiveBoard.pacing` holds the
+harness's latest lag report. :meth:`LiveBoard.feed` reads without blocking,
+for a caller that watches many boards' :attr:`LiveBoard.channels` with one
+selector (:mod:`planner.world.realtime_boards`).
 """
 
 from __future__ import annotations
@@ -54,6 +61,7 @@ __all__ = [
     "Frame",
     "LiveBoard",
     "LiveBoards",
+    "Pacing",
     "Query",
 ]
 
@@ -87,6 +95,17 @@ class Frame:
 
     reading: EchoReading
     t: float
+
+
+class Pacing(NamedTuple):
+    """A real-time harness's report (its ``T`` line): at board time ``t`` (s), board time was ``lag`` s behind
+    the paced wall clock (``max_lag`` the largest so far, s of board time); the longest wall time a query
+    waited for its answer so far was ``max_wait`` s."""
+
+    t: float
+    lag: float
+    max_lag: float
+    max_wait: float
 
 
 class BoardEvent(NamedTuple):
@@ -144,6 +163,8 @@ class LiveBoard:
             left, then raises :class:`BoardEnded`.
         elf: the firmware ELF (default :data:`FIRMWARE_ELF`).
         harness: the ``echo_sim`` program (default :data:`HARNESS`).
+        realtime: pace board time to the wall clock (``--realtime``) instead of lock-step.
+        time_scale: with ``realtime``, board time runs at this multiple of the wall clock (< 1: slow motion).
 
     Raises:
         FileNotFoundError: the ELF or the harness is not built.
@@ -158,8 +179,16 @@ class LiveBoard:
         seconds: float | None = None,
         elf: str | Path | None = None,
         harness: str | Path | None = None,
+        realtime: bool = False,
+        time_scale: float = 1.0,
     ) -> None:
         self.temperature_c = check_temperature(temperature_c)
+        self.realtime = bool(realtime)
+        self.time_scale = positive_real("time_scale", time_scale)
+        if self.time_scale != 1.0 and not self.realtime:
+            raise InvalidSetting("time_scale needs realtime=True")
+        #: the harness's latest pacing report (``realtime`` only; None before the first)
+        self.pacing: Pacing | None = None
         self.latency_us = non_negative_real("latency_us", latency_us, unit="us")
         self.seconds = None if seconds is None else positive_real("seconds", seconds, unit="s")
         self.elf, self.harness = _check_paths(elf, harness)
@@ -187,6 +216,8 @@ class LiveBoard:
         ]
         if self.seconds is not None:
             cmd += ["--seconds", repr(self.seconds)]
+        if self.realtime:
+            cmd += ["--realtime", "--time-scale", repr(self.time_scale)]
         cmd.append(str(self.elf))
         try:
             self._proc = subprocess.Popen(
@@ -277,6 +308,50 @@ class LiveBoard:
             raise self._died(f"could not answer ({exc})") from exc
         self._handed = None
         self._blocked = None
+
+    @property
+    def running(self) -> bool:
+        """The harness process has not exited (nor been reaped)."""
+        return self._proc.poll() is None
+
+    @property
+    def channels(self) -> tuple[int, ...]:
+        """The harness's file descriptors still open for reading (control channel, UART), for a selector."""
+        return tuple(fd for fd, eof in ((self._ctl_fd, self._ctl_eof), (self._uart_fd, self._uart_eof)) if not eof)
+
+    def feed(self, fd: int | None = None) -> list[Query | Frame]:
+        """Without blocking: read once from ``fd`` (one of :attr:`channels` that is ready; None: read nothing),
+        then hand out every event now complete, in board-time order. A query the board waits on comes last;
+        answer it (:meth:`answer`), then ``feed()`` again for what followed it.
+
+        Raises:
+            SolverError: a query handed out is not answered yet, or the board is closed;
+                :class:`BoardDied` the harness died (its stderr tail in the message).
+            BoardEnded: the harness stopped normally and every event has been handed out.
+        """
+        if self._closed:
+            raise SolverError("the board is closed")
+        if self._handed is not None:
+            raise SolverError(f"answer the pending query {self._handed} first")
+        if fd is not None:
+            self._read(fd)
+        self._process()
+        if not self._events and self._ctl_eof and not self._finished:
+            self._finish()
+        out = list(self._events)
+        self._events.clear()
+        if out and isinstance(out[-1], Query):
+            self._handed = out[-1]
+        if not out and self._finished:
+            raise self._end_error()
+        return out
+
+    def stderr_tail(self) -> str:
+        """The last :data:`STDERR_TAIL` bytes the harness wrote to stderr (its messages), as text."""
+        self._stderr.flush()
+        size = self._stderr.seek(0, os.SEEK_END)
+        self._stderr.seek(max(0, size - STDERR_TAIL))
+        return self._stderr.read().decode("utf-8", "replace").strip()
 
     def close(self) -> None:
         """Stop the harness (SIGTERM, then SIGKILL after 5 s), reap it and close every pipe."""
@@ -385,6 +460,9 @@ class LiveBoard:
                     reading = self._classifier.classify(raw)
                     if reading is not None:
                         self._events.append(Frame(reading, t))
+                elif kind == b"T" and len(words) == 5:
+                    t, lag, max_lag, max_wait = (float(w) / 1e6 for w in words[1:])
+                    self.pacing = Pacing(t, lag, max_lag, max_wait)
                 elif kind == b"Q" and len(words) == 3:
                     sensor, t = int(words[1]), float(words[2]) / 1e6
                     if not 0 <= sensor < N_SENSORS:
@@ -425,10 +503,7 @@ class LiveBoard:
             self._proc.wait()
 
     def _died(self, why: str) -> BoardDied:
-        self._stderr.flush()
-        size = self._stderr.seek(0, os.SEEK_END)
-        self._stderr.seek(max(0, size - STDERR_TAIL))
-        tail = self._stderr.read().decode("utf-8", "replace").strip()
+        tail = self.stderr_tail()
         return BoardDied(f"echo_sim (pid {self._proc.pid}) {why}; stderr: {tail or '(empty)'}")
 
     def _end_error(self) -> Exception:
