@@ -1,0 +1,133 @@
+"""The paper column's boards in real time: frame rates against the firmware's, board lag, answer latency.
+
+The boards ``planner run --scenario paper_column --hil`` puts in the loop (``--boards`` of them, default 4,
+chosen by :func:`planner.cli.run.hil_frames`) run the unmodified firmware on simavr paced to the wall clock
+(:class:`planner.world.realtime_boards.RealTimeBoards`, ``echo_sim --live --realtime``) for ``--seconds`` of
+wall time. A fixed pose sequence stands in for the controller: the free-IK configurations of the paper's
+semicircle from -90 to +90 deg of azimuth, one every 5 deg, swept linearly in joint space over the run;
+every control period (``--period``, 10 ms) the main thread polls the boards with the pose of that moment, on
+the wall clock, and sleeps until the next period (``--busy MS`` burns that much Python time each period
+first, as a controller would, to show what the GIL does to the answers).
+
+Prints, per board: frames received, frames per second of wall time, the firmware's nominal rate for those
+frames (:class:`planner.sensing.timing.FirmwareTiming` of their echo times), their ratio (1.00 = the board
+keeps real time), the board time reached and the largest board lag (how far board time fell behind the
+wall clock, ms); then the answer latency (a query's control line read to its answer written, median / p99 /
+max in ms), the longest a query waited inside a harness, the polls that missed their period, and the load
+average before and after. With ``--json FILE`` writes every number.
+
+Run: ``python benchmarks/hil_realtime.py [--seconds 10] [--boards 4] [--period 0.01] [--busy 0] [--scale 1]
+[--json FILE]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+from planner.cli.run import hil_frames
+from planner.planning.controller import Controller
+from planner.planning.solvers import SolverCache
+from planner.world.realtime_boards import RealTimeBoards
+from planner.world.scenario import paper_column
+from planner.world.truth import World
+
+
+def pose_sequence(sc) -> np.ndarray:
+    """(37, nq) free-IK configurations of the paper's semicircle, -90 to +90 deg of azimuth every 5 deg, rad."""
+    ctl = Controller.for_scenario(sc, solvers=SolverCache.for_scenario(sc))
+    return np.array([ctl.planner.start(sc.path.point(math.radians(a))).q for a in range(-90, 91, 5)])
+
+
+def pose_at(poses: np.ndarray, u: float) -> np.ndarray:
+    """The sequence swept linearly in joint space: ``u`` in [0, 1] from the first pose to the last, rad."""
+    x = min(max(u, 0.0), 1.0) * (len(poses) - 1)
+    i = min(int(x), len(poses) - 2)
+    return poses[i] + (x - i) * (poses[i + 1] - poses[i])
+
+
+def burn(seconds: float) -> None:
+    """Busy Python for ``seconds`` of wall time (holds the GIL as a controller's step would)."""
+    end = time.perf_counter() + seconds
+    x = 0
+    while time.perf_counter() < end:
+        x += 1
+
+
+def run(seconds: float, n_boards: int, period: float, busy_s: float, scale: float) -> dict:
+    sc = paper_column()
+    world = World(sc.obstacles)
+    frames = hil_frames(sc.arm, n_boards)
+    poses = pose_sequence(sc)
+    load_before = os.getloadavg()
+    misses, polls, received = 0, 0, 0
+    with RealTimeBoards(sc.arm, world, sc.sensor, frames, time_scale=scale) as boards:
+        t0 = time.perf_counter()
+        boards.start(t0, q=poses[0])
+        k = 0
+        while True:
+            tk = k * period
+            if tk > seconds:
+                break
+            now = time.perf_counter() - t0
+            if now < tk:
+                time.sleep(tk - now)
+            elif now > tk + period:
+                misses += 1  # this poll comes a whole period late
+            received += len(boards.poll(tk, pose_at(poses, tk / seconds)))
+            polls += 1
+            if busy_s > 0:
+                burn(busy_s)
+            k += 1
+        wall = time.perf_counter() - t0
+        info = boards.info()
+    return {"frames": frames, "seconds": seconds, "wall_s": wall, "period_s": period, "busy_ms": busy_s * 1e3,
+            "polls": polls, "deadline_misses": misses, "readings": received, "load_before": load_before,
+            "load_after": os.getloadavg(), "cores": os.cpu_count(), **info}
+
+
+def report(r: dict) -> str:
+    lines = [f"paper column, {r['boards']} board(s) in real time (scale {r['time_scale']:g}) for {r['wall_s']:.2f} s "
+             f"of wall time; {r['polls']} polls every {r['period_s'] * 1e3:.0f} ms ({r['busy_ms']:.0f} ms busy), "
+             f"{r['deadline_misses']} missed a period; {r['readings']} frames delivered",
+             f"load average before {r['load_before'][0]:.2f}, after {r['load_after'][0]:.2f} "
+             f"({r['cores']} cores)", "",
+             "| board | frames | fps | nominal fps | ratio | board time s | lag max ms | lag end ms |",
+             "|---|---|---|---|---|---|---|---|"]
+    for i, f in enumerate(r["frames"]):
+        lines.append(f"| {f} | {r['frames_per_board'][i]} | {r['fps_per_board'][i]:.2f} | "
+                     f"{r['nominal_fps_per_board'][i]:.2f} | {r['rate_ratio'][i]:.2f} | "
+                     f"{r['board_time_s'][i]:.2f} | {r['max_lag_ms'][i]:.1f} | {r['lag_ms'][i]:.1f} |")
+    lat = r["latency_ms"]
+    lines += ["", f"answer latency (query read -> answer written): median {lat['median']:.3f} ms, "
+                  f"p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms over {r['queries']} queries; "
+                  f"longest wait inside a harness {max(r['max_wait_ms']):.3f} ms; "
+                  f"{r['reader_bad']} rejected line(s)"]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=10.0, help="wall time of the run, s")
+    p.add_argument("--boards", type=int, default=4, help="boards (the CLI's --hil-frames)")
+    p.add_argument("--period", type=float, default=0.01, help="poll period, s")
+    p.add_argument("--busy", type=float, default=0.0, help="Python time burnt after every poll, ms")
+    p.add_argument("--scale", type=float, default=1.0, help="board time per wall time (1: real time)")
+    p.add_argument("--json", default=None, help="write every number to this file")
+    a = p.parse_args(argv)
+    r = run(a.seconds, a.boards, a.period, a.busy * 1e-3, a.scale)
+    print(report(r))
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(r, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
