@@ -7,17 +7,18 @@ wall time. A fixed pose sequence stands in for the controller: the free-IK confi
 semicircle from -90 to +90 deg of azimuth, one every 5 deg, swept linearly in joint space over the run;
 every control period (``--period``, 10 ms) the main thread polls the boards with the pose of that moment, on
 the wall clock, and sleeps until the next period (``--busy MS`` burns that much Python time each period
-first, as a controller would, to show what the GIL does to the answers).
+first, as a controller would, to show what the GIL does to the answers; ``--switch-interval`` sets
+``sys.setswitchinterval``, how long the answerer may wait for the GIL at most).
 
 Prints, per board: frames received, frames per second of wall time, the firmware's nominal rate for those
 frames (:class:`planner.sensing.timing.FirmwareTiming` of their echo times), their ratio (1.00 = the board
-keeps real time), the board time reached and the largest board lag (how far board time fell behind the
+keeps real time), the real-time factor (board time reached over the wall time it took), the board time reached and the largest board lag (how far board time fell behind the
 wall clock, ms); then the answer latency (a query's control line read to its answer written, median / p99 /
 max in ms), the longest a query waited inside a harness, the polls that missed their period, and the load
 average before and after. With ``--json FILE`` writes every number.
 
 Run: ``python benchmarks/hil_realtime.py [--seconds 10] [--boards 4] [--period 0.01] [--busy 0] [--scale 1]
-[--json FILE]``
+[--switch-interval S] [--json FILE]``
 """
 
 from __future__ import annotations
@@ -88,7 +89,7 @@ def run(seconds: float, n_boards: int, period: float, busy_s: float, scale: floa
         wall = time.perf_counter() - t0
         info = boards.info()
     return {"frames": frames, "seconds": seconds, "wall_s": wall, "period_s": period, "busy_ms": busy_s * 1e3,
-            "polls": polls, "deadline_misses": misses, "readings": received, "load_before": load_before,
+            "switch_interval_s": sys.getswitchinterval(), "polls": polls, "deadline_misses": misses, "readings": received, "load_before": load_before,
             "load_after": os.getloadavg(), "cores": os.cpu_count(), **info}
 
 
@@ -97,12 +98,13 @@ def report(r: dict) -> str:
              f"of wall time; {r['polls']} polls every {r['period_s'] * 1e3:.0f} ms ({r['busy_ms']:.0f} ms busy), "
              f"{r['deadline_misses']} missed a period; {r['readings']} frames delivered",
              f"load average before {r['load_before'][0]:.2f}, after {r['load_after'][0]:.2f} "
-             f"({r['cores']} cores)", "",
-             "| board | frames | fps | nominal fps | ratio | board time s | lag max ms | lag end ms |",
-             "|---|---|---|---|---|---|---|---|"]
+             f"({r['cores']} cores); GIL switch interval {r['switch_interval_s'] * 1e3:g} ms", "",
+             "| board | frames | fps | nominal fps | ratio | real-time factor | board time s | lag max ms "
+             "| lag end ms |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for i, f in enumerate(r["frames"]):
         lines.append(f"| {f} | {r['frames_per_board'][i]} | {r['fps_per_board'][i]:.2f} | "
-                     f"{r['nominal_fps_per_board'][i]:.2f} | {r['rate_ratio'][i]:.2f} | "
+                     f"{r['nominal_fps_per_board'][i]:.2f} | {r['rate_ratio'][i]:.2f} | {r['realtime_factor'][i]:.3f} | "
                      f"{r['board_time_s'][i]:.2f} | {r['max_lag_ms'][i]:.1f} | {r['lag_ms'][i]:.1f} |")
     lat = r["latency_ms"]
     lines += ["", f"answer latency (query read -> answer written): median {lat['median']:.3f} ms, "
@@ -119,8 +121,12 @@ def main(argv=None) -> int:
     p.add_argument("--period", type=float, default=0.01, help="poll period, s")
     p.add_argument("--busy", type=float, default=0.0, help="Python time burnt after every poll, ms")
     p.add_argument("--scale", type=float, default=1.0, help="board time per wall time (1: real time)")
+    p.add_argument("--switch-interval", type=float, default=None,
+                   help="sys.setswitchinterval for the run, s (default: Python's, 0.005)")
     p.add_argument("--json", default=None, help="write every number to this file")
     a = p.parse_args(argv)
+    if a.switch_interval is not None:
+        sys.setswitchinterval(a.switch_interval)
     r = run(a.seconds, a.boards, a.period, a.busy * 1e-3, a.scale)
     print(report(r))
     if a.json:

@@ -116,6 +116,7 @@ def test_frames_follow_the_firmware_cycle_and_the_pose(setup):
     cycles = sum(_cycle_s(timing, a.frame) for a in arrivals)
     assert arrivals[-1].frame.t - CYCLE_TOL_S * len(arrivals) - 0.1 < cycles <= arrivals[-1].frame.t + 1e-3
     assert info["board_time_s"][0] >= arrivals[-1].frame.t - 0.1 - 1e-6
+    assert 0 < info["realtime_factor"][0] <= 1.0  # paced: never ahead of the wall clock
     print(f"\nreal time, one board: {info}")
 
 
@@ -137,6 +138,7 @@ def test_board_time_never_runs_ahead_of_the_wall_clock(setup):
     for a in arrivals:
         assert a.frame.t <= scale * (a.t - started), a  # the harness started after `started`
     assert info["board_time_s"][0] <= scale * (info["elapsed_s"] - started)
+    assert 0 < info["realtime_factor"][0] <= 1.0
     assert info["max_lag_ms"][0] >= info["lag_ms"][0] >= 0.0
     # in board time the firmware's cycle is the same as in real time
     for a, b in zip(arrivals, arrivals[1:]):

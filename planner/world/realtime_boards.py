@@ -117,6 +117,7 @@ class RealTimeBoards:
         self._per_board = [0] * len(names)
         self._nominal_s = [0.0] * len(names)  # sum of the nominal cycles of the frames received, s
         self._last_seen = [0.0] * len(names)  # run time of each board's latest output, s
+        self._paced: list = [None] * len(names)  # (run time it arrived, s; the harness's latest Pacing)
         self._queries = 0
         self._blind = 0  # queries answered "no echo" before any pose was given
         self._error: PlannerError | None = None
@@ -206,7 +207,10 @@ class RealTimeBoards:
         ``elapsed_s``: run time since the start, s; ``frames_per_board``; ``fps_per_board``: frames per second of
         run time since each board started; ``nominal_fps_per_board``: the rate the firmware's own timing
         (:class:`~planner.sensing.timing.FirmwareTiming`, each frame's cycle from its echo times and line
-        length) gives for the frames received, frames/s; ``rate_ratio``: the two's ratio (1 in real time);
+        length) gives for the frames received, frames/s; ``rate_ratio``: the two's ratio (1 in real time; low by
+        up to a cycle's share of the run: the cycle in progress); ``realtime_factor``: board time reached over
+        ``time_scale`` times the wall time it took, at each board's latest pacing report (1: the board keeps real
+        time; below: the machine simulates it slower than real time);
         ``board_time_s``, ``lag_ms``, ``max_lag_ms``, ``max_wait_ms``: each harness's latest pacing report
         (board time reached, s; how far board time is behind the wall clock now and at most, ms; the longest
         wall time a query waited in the harness, ms); ``latency_ms``: ``median``, ``p99``, ``max`` of the
@@ -218,10 +222,14 @@ class RealTimeBoards:
             nominal = list(self._nominal_s)
             lat = np.asarray(self._latency, float) * 1e3
             queries, blind = self._queries, self._blind
+            paced = list(self._paced)
         now = self._now() if self._t0 is not None else 0.0
         fps = [n / (now - s0) if now > s0 else math.nan for n, s0 in zip(per, self._started_at or [now] * len(per))]
         nom = [n / s if s > 0 else math.nan for n, s in zip(per, nominal)]
-        pacing = [b.pacing for b in self.boards]
+        pacing = [p[1] if p else None for p in paced]
+        starts = self._started_at or [0.0] * len(per)
+        factor = [p[1].t / (self.time_scale * (p[0] - s0)) if p and p[0] > s0 else math.nan
+                  for p, s0 in zip(paced, starts)]
         return {
             "boards": len(self.frames),
             "time_scale": self.time_scale,
@@ -230,6 +238,7 @@ class RealTimeBoards:
             "fps_per_board": fps,
             "nominal_fps_per_board": nom,
             "rate_ratio": [f / (self.time_scale * n) if n > 0 else math.nan for f, n in zip(fps, nom)],
+            "realtime_factor": factor,
             "board_time_s": [p.t if p else math.nan for p in pacing],
             "lag_ms": [p.lag * 1e3 if p else math.nan for p in pacing],
             "max_lag_ms": [p.max_lag * 1e3 if p else math.nan for p in pacing],
@@ -351,6 +360,8 @@ class RealTimeBoards:
                                 f"stderr: {b.stderr_tail() or '(empty)'}") from None
         with self._lock:
             self._last_seen[i] = t_read - self._t0  # type: ignore[operator]
+            if b.pacing is not None and (self._paced[i] is None or self._paced[i][1] is not b.pacing):
+                self._paced[i] = (t_read - self._t0, b.pacing)  # type: ignore[operator]
 
     def _file(self, i: int, fr: Frame) -> None:
         """Frame ``fr`` of board ``i`` has arrived now: for the next poll, the history and the statistics."""
