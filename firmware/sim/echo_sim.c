@@ -89,6 +89,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "avr_extint.h"
 #include "avr_ioport.h"
 #include "avr_uart.h"
 #include "sim_avr.h"
@@ -661,6 +662,13 @@ int main(int argc, char **argv)
 	avr->log = 1; /* errors only */
 	avr_load_firmware(avr, &fw);
 	avr->frequency = FREQ;
+	/* INT0/INT1 share PD2/PD3 (trigger and echo of sensor A). Out of reset their sense
+	 * control selects "low level", and simavr then polls both pins every cycle while they
+	 * are low, enabled or not (half of the simulation's time). The firmware never enables
+	 * an external interrupt (EIMSK stays 0), so the polls change nothing it can see:
+	 * turn them off (the simulated board runs about twice as fast). */
+	avr_extint_set_strict_lvl_trig(avr, 0, 0);
+	avr_extint_set_strict_lvl_trig(avr, 1, 0);
 
 	uint32_t uflags = 0;
 	avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &uflags);
