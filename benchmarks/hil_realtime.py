@@ -14,7 +14,7 @@ Prints, per board: frames received, frames per second of wall time, the firmware
 frames (:class:`planner.sensing.timing.FirmwareTiming` of their echo times), their ratio (1.00 = the board
 keeps real time), the real-time factor (board time reached over the wall time it took), the board time reached and the largest board lag (how far board time fell behind the
 wall clock, ms); then the answer latency (a query's control line read to its answer written, median / p99 /
-max in ms), the longest a query waited inside a harness, the polls that missed their period, and the load
+max in ms), the longest a query waited inside a harness, the periods missed (skipped: the poll came a whole period late), and the load
 average before and after. With ``--json FILE`` writes every number.
 
 Run: ``python benchmarks/hil_realtime.py [--seconds 10] [--boards 4] [--period 0.01] [--busy 0] [--scale 1]
@@ -79,8 +79,13 @@ def run(seconds: float, n_boards: int, period: float, busy_s: float, scale: floa
             now = time.perf_counter() - t0
             if now < tk:
                 time.sleep(tk - now)
-            elif now > tk + period:
-                misses += 1  # this poll comes a whole period late
+            elif now >= tk + period:  # a whole period late: the periods missed are skipped, as a controller would
+                late = int((now - tk) / period)
+                misses += late
+                k += late
+                tk = k * period
+                if tk > seconds:
+                    break
             received += len(boards.poll(tk, pose_at(poses, tk / seconds)))
             polls += 1
             if busy_s > 0:
@@ -96,7 +101,7 @@ def run(seconds: float, n_boards: int, period: float, busy_s: float, scale: floa
 def report(r: dict) -> str:
     lines = [f"paper column, {r['boards']} board(s) in real time (scale {r['time_scale']:g}) for {r['wall_s']:.2f} s "
              f"of wall time; {r['polls']} polls every {r['period_s'] * 1e3:.0f} ms ({r['busy_ms']:.0f} ms busy), "
-             f"{r['deadline_misses']} missed a period; {r['readings']} frames delivered",
+             f"{r['deadline_misses']} period(s) missed; {r['readings']} frames delivered",
              f"load average before {r['load_before'][0]:.2f}, after {r['load_after'][0]:.2f} "
              f"({r['cores']} cores); GIL switch interval {r['switch_interval_s'] * 1e3:g} ms", "",
              "| board | frames | fps | nominal fps | ratio | real-time factor | board time s | lag max ms "

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import subprocess
 import time
 
 import numpy as np
@@ -22,7 +23,7 @@ from planner.sensing.echo import SensorTriplet
 from planner.sensing.protocol import MICROS_TICK_US, format_line
 from planner.sensing.sound import speed_of_sound
 from planner.sensing.timing import FirmwareTiming
-from planner.world.board import BoardDied, BoardTimeout
+from planner.world.board import FIRMWARE_ELF, HARNESS, BoardDied, BoardTimeout
 from planner.world.echoes import true_range
 from planner.world.realtime_boards import RealTimeBoards
 from planner.world.scenario import paper_column
@@ -182,3 +183,32 @@ def test_bad_frames_are_refused_before_any_board_starts(setup):
         RealTimeBoards(sc.arm, world, sc.sensor, [])
     RealTimeBoards(sc.arm, world, sc.sensor, [FRAME]).close()  # never started: nothing to stop
     assert _echo_sim_children() == []
+
+
+@pytest.mark.parametrize("how, status", [("eof-before-go", 0), ("answer-before-go", 2), ("scale-without-realtime", 2)])
+def test_harness_start_protocol(setup, how, status):
+    """``echo_sim --live --realtime`` waits for ``G``: end of file before it ends the harness (status 0), any
+    other line is a protocol error (status 2); ``--time-scale`` needs ``--realtime``."""
+    r_in, w_in = os.pipe()
+    r_out, w_out = os.pipe()
+    flags = ["--time-scale", "0.5"] if how == "scale-without-realtime" else ["--realtime"]
+    proc = subprocess.Popen([str(HARNESS), "--live", f"{r_in},{w_out}", *flags, str(FIRMWARE_ELF)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, pass_fds=(r_in, w_out))
+    os.close(r_in)
+    os.close(w_out)
+    try:
+        if how == "answer-before-go":
+            os.write(w_in, b"A 0.3\n")
+        os.close(w_in)
+        assert proc.wait(timeout=10) == status
+        err = proc.stderr.read().decode()
+        if how == "answer-before-go":
+            assert "expected 'G'" in err
+        elif how == "scale-without-realtime":
+            assert "--time-scale needs --realtime" in err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        os.close(r_out)
+        proc.stderr.close()

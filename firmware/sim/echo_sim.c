@@ -43,7 +43,9 @@
  * closed by the reader, on SIGTERM/SIGINT, or at --seconds/--lines.
  *
  * Real-time live mode (--live FD_IN,FD_OUT --realtime): the same channel,
- * but simulated time is paced to the wall clock since the run's start
+ * except that the harness first waits for a line "G" on FD_IN (go: board
+ * time 0, the reset, is when it arrives), and that simulated time is paced
+ * to the wall clock since then
  * (times --time-scale): the simulation sleeps whenever it is ahead (checked
  * every 1024 instructions and before every Q and L line is sent, so no line
  * leaves before its board time has come on the wall clock) and runs flat out
@@ -702,6 +704,17 @@ int main(int argc, char **argv)
 	sigaction(SIGTERM, &sa, NULL);
 	signal(SIGPIPE, SIG_IGN);
 
+	if (realtime && live) {
+		/* board time 0 is when the controller says go: the harnesses of several boards are
+		 * started beforehand and set off together */
+		char line[CTL_LINE_MAX];
+		if (ctl_read_line(line) != 0)
+			return 0; /* the controller is gone (or a stop was requested) before the start */
+		if (strcmp(line, "G") != 0) {
+			fprintf(stderr, "echo_sim: expected 'G' to start on the control channel, got '%s'\n", line);
+			return 2;
+		}
+	}
 	t_start = now_s();
 	next_report = (avr_cycle_count_t)(report_s * (double)FREQ);
 	int state = cpu_Running;

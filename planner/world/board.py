@@ -163,7 +163,8 @@ class LiveBoard:
             left, then raises :class:`BoardEnded`.
         elf: the firmware ELF (default :data:`FIRMWARE_ELF`).
         harness: the ``echo_sim`` program (default :data:`HARNESS`).
-        realtime: pace board time to the wall clock (``--realtime``) instead of lock-step.
+        realtime: pace board time to the wall clock (``--realtime``) instead of lock-step; the board
+            starts (its reset, board time 0) at :meth:`go`.
         time_scale: with ``realtime``, board time runs at this multiple of the wall clock (< 1: slow motion).
 
     Raises:
@@ -204,6 +205,7 @@ class LiveBoard:
         self._finished = False  # the harness has exited and its output is consumed
         self._error: BoardDied | None = None
         self._closed = False
+        self._gone = False  # a realtime board was told to go
 
         to_sim_r, to_sim_w = os.pipe()
         from_sim_r, from_sim_w = os.pipe()
@@ -308,6 +310,22 @@ class LiveBoard:
             raise self._died(f"could not answer ({exc})") from exc
         self._handed = None
         self._blocked = None
+
+    def go(self) -> None:
+        """Start a ``realtime`` board: its harness waits for this (board time 0, the reset, is now).
+
+        Raises:
+            SolverError: not a ``realtime`` board, already started, or closed; :class:`BoardDied` the harness
+                died.
+        """
+        if not self.realtime or self._closed or self._gone:
+            raise SolverError("go() starts a realtime board once" + (" (it is closed)" if self._closed else ""))
+        try:
+            _write_all(self._answer_fd, b"G\n")
+        except OSError as exc:
+            self._reap()
+            raise self._died(f"could not start ({exc})") from exc
+        self._gone = True
 
     @property
     def running(self) -> bool:

@@ -71,6 +71,9 @@ class FrameArrival(NamedTuple):
 class RealTimeBoards:
     """Simulated boards in real time for the triplets ``frames`` of ``arm`` (default: all of them).
 
+    The harnesses start (and load the firmware) at construction and wait; :meth:`start`, or the first
+    :meth:`poll`, sets them off together. Always :meth:`close` (or use ``with``).
+
     Args:
         arm: the arm carrying the triplets (:attr:`robots.arm.Arm.sensor_frames`).
         world: the truth (:class:`planner.world.truth.World`): ``obstacles_at(t)`` for run time ``t`` (s).
@@ -107,7 +110,6 @@ class RealTimeBoards:
         self.time_scale = positive_real("time_scale", time_scale)
         self.timing = FirmwareTiming(latency_us=float(latency_us))
         self._clock = clock
-        self._elf, self._harness = elf, harness
         self._triplets = [SensorTriplet.from_arm(arm, f, sensor) for f in names]
         self._lock = threading.Lock()  # guards everything below that both threads touch
         self._pose: tuple[np.ndarray, np.ndarray] | None = None  # (B, 3, 3) apexes, (B, 3) axes, m
@@ -121,17 +123,28 @@ class RealTimeBoards:
         self._queries = 0
         self._blind = 0  # queries answered "no echo" before any pose was given
         self._error: PlannerError | None = None
-        self.boards: tuple[LiveBoard, ...] = ()
-        self._started_at: list[float] = []  # run time just before each harness started, s
+        self._started_at: list[float] = []  # run time just before each board was told to go, s
         self._t0: float | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._wake_r = self._wake_w = -1
         self._closed = False
+        # the harnesses load the firmware now and wait for the go of start(): the boards set off together
+        boards: list[LiveBoard] = []
+        try:
+            for _ in names:
+                boards.append(LiveBoard(temperature_c=temperature_c, latency_us=latency_us, realtime=True,
+                                        time_scale=self.time_scale, elf=elf, harness=harness))
+        except BaseException:
+            for b in boards:
+                b.close()
+            raise
+        self.boards: tuple[LiveBoard, ...] = tuple(boards)
 
     # -- public ---------------------------------------------------------------
     def start(self, t0_wall: float | None = None, q: np.ndarray | None = None) -> None:
-        """Start every board and the answerer; run time 0 is ``t0_wall`` on ``clock`` (default: now).
+        """Set every board off (board time 0) and start the answerer; run time 0 is ``t0_wall`` on ``clock``
+        (default: now).
 
         ``q``: the arm's configuration (rad) the first queries are answered at; without it, queries before the
         first :meth:`poll` are answered "no echo" (counted as ``queries_before_pose`` in :meth:`info`).
@@ -146,20 +159,10 @@ class RealTimeBoards:
         self._t0 = self._clock() if t0_wall is None else float(t0_wall)
         if q is not None:
             self._set_pose(q)
-        boards: list[LiveBoard] = []
-        try:
-            for _ in self.frames:
-                self._started_at.append(self._now())
-                boards.append(LiveBoard(temperature_c=self.temperature_c, latency_us=self.latency_us,
-                                        realtime=True, time_scale=self.time_scale, elf=self._elf,
-                                        harness=self._harness))
-        except BaseException:
-            for b in boards:
-                b.close()
-            raise
-        self.boards = tuple(boards)
-        now = self._now()
-        self._last_seen = [now] * len(boards)
+        for b in self.boards:  # board time 0 of each (the first query comes after the firmware's setup)
+            self._started_at.append(self._now())
+            b.go()
+        self._last_seen = [self._now()] * len(self.boards)
         self._wake_r, self._wake_w = os.pipe()
         self._thread = threading.Thread(target=self._answer_loop, name="RealTimeBoards answerer", daemon=True)
         self._thread.start()
@@ -253,7 +256,7 @@ class RealTimeBoards:
 
     @property
     def pids(self) -> tuple[int, ...]:
-        """Process ids of the harnesses (empty before the start)."""
+        """Process ids of the harnesses."""
         return tuple(b.pid for b in self.boards)
 
     def close(self) -> None:
