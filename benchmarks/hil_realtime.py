@@ -8,7 +8,10 @@ semicircle from -90 to +90 deg of azimuth, one every 5 deg, swept linearly in jo
 every control period (``--period``, 10 ms) the main thread polls the boards with the pose of that moment, on
 the wall clock, and sleeps until the next period (``--busy MS`` burns that much Python time each period
 first, as a controller would, to show what the GIL does to the answers; ``--switch-interval`` sets
-``sys.setswitchinterval``, how long the answerer may wait for the GIL at most).
+``sys.setswitchinterval``, how long the answerer may wait for the GIL at most). ``--controller`` replaces the sweep
+by the reactive controller itself (:class:`planner.planning.controller.Controller` of the scenario, stepped every
+period on the wall clock with the boards' frames, perfect tracking; it stops at ``done``): a preview of the
+wall-clock HIL run, not :func:`planner.runs.closed_loop.simulate`.
 
 Prints, per board: frames received, frames per second of wall time, the firmware's nominal rate for those
 frames (:class:`planner.sensing.timing.FirmwareTiming` of their echo times), their ratio (1.00 = the board
@@ -18,7 +21,7 @@ max in ms), the longest a query waited inside a harness, the periods missed (ski
 average before and after. With ``--json FILE`` writes every number.
 
 Run: ``python benchmarks/hil_realtime.py [--seconds 10] [--boards 4] [--period 0.01] [--busy 0] [--scale 1]
-[--switch-interval S] [--json FILE]``
+[--switch-interval S] [--controller] [--json FILE]``
 """
 
 from __future__ import annotations
@@ -61,11 +64,22 @@ def burn(seconds: float) -> None:
         x += 1
 
 
-def run(seconds: float, n_boards: int, period: float, busy_s: float, scale: float) -> dict:
+def run(seconds: float, n_boards: int, period: float, busy_s: float, scale: float, controller: bool = False) -> dict:
     sc = paper_column()
     world = World(sc.obstacles)
     frames = hil_frames(sc.arm, n_boards)
     poses = pose_sequence(sc)
+    ctl = None
+    if controller:  # warmed up first (compilations, first solves) by a controller sharing the solvers
+        cache = SolverCache.for_scenario(sc)
+        warm = Controller.for_scenario(sc, solvers=cache)
+        qw = poses[0]
+        for i in range(50):
+            qw = warm.step(i * period, qw, ()).q
+        ctl = Controller.for_scenario(sc, solvers=cache)
+    q = poses[0]
+    steps: list[float] = []
+    status = None
     load_before = os.getloadavg()
     misses, polls, received = 0, 0, 0
     with RealTimeBoards(sc.arm, world, sc.sensor, frames, time_scale=scale) as boards:
@@ -86,16 +100,28 @@ def run(seconds: float, n_boards: int, period: float, busy_s: float, scale: floa
                 tk = k * period
                 if tk > seconds:
                     break
-            received += len(boards.poll(tk, pose_at(poses, tk / seconds)))
+            if ctl is None:
+                received += len(boards.poll(tk, pose_at(poses, tk / seconds)))
+            else:  # the controller on the wall clock, perfect tracking: the arm is where it was commanded
+                readings = boards.poll(tk, q)
+                received += len(readings)
+                t_step = time.perf_counter()
+                cmd = ctl.step(tk, q, readings)
+                steps.append(time.perf_counter() - t_step)
+                q, status = cmd.q, cmd.status
             polls += 1
             if busy_s > 0:
                 burn(busy_s)
             k += 1
+            if status == "done":
+                break
         wall = time.perf_counter() - t0
         info = boards.info()
     return {"frames": frames, "seconds": seconds, "wall_s": wall, "period_s": period, "busy_ms": busy_s * 1e3,
             "switch_interval_s": sys.getswitchinterval(), "polls": polls, "deadline_misses": misses, "readings": received, "load_before": load_before,
-            "load_after": os.getloadavg(), "cores": os.cpu_count(), **info}
+            "load_after": os.getloadavg(), "cores": os.cpu_count(), "controller": controller, "status": status,
+            "step_ms": {"median": float(np.median(steps)) * 1e3, "p99": float(np.percentile(steps, 99)) * 1e3,
+                        "max": float(np.max(steps)) * 1e3} if steps else None, **info}
 
 
 def report(r: dict) -> str:
@@ -116,6 +142,10 @@ def report(r: dict) -> str:
                   f"p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms over {r['queries']} queries; "
                   f"longest wait inside a harness {max(r['max_wait_ms']):.3f} ms; "
                   f"{r['reader_bad']} rejected line(s)"]
+    if r["step_ms"]:
+        st = r["step_ms"]
+        lines.append(f"controller step: median {st['median']:.2f} ms, p99 {st['p99']:.2f} ms, max {st['max']:.2f} ms; "
+                     f"last status {r['status']}")
     return "\n".join(lines)
 
 
@@ -126,13 +156,15 @@ def main(argv=None) -> int:
     p.add_argument("--period", type=float, default=0.01, help="poll period, s")
     p.add_argument("--busy", type=float, default=0.0, help="Python time burnt after every poll, ms")
     p.add_argument("--scale", type=float, default=1.0, help="board time per wall time (1: real time)")
+    p.add_argument("--controller", action="store_true",
+                   help="the poses are the reactive controller's commands (stepped every period) instead of the sweep")
     p.add_argument("--switch-interval", type=float, default=None,
                    help="sys.setswitchinterval for the run, s (default: Python's, 0.005)")
     p.add_argument("--json", default=None, help="write every number to this file")
     a = p.parse_args(argv)
     if a.switch_interval is not None:
         sys.setswitchinterval(a.switch_interval)
-    r = run(a.seconds, a.boards, a.period, a.busy * 1e-3, a.scale)
+    r = run(a.seconds, a.boards, a.period, a.busy * 1e-3, a.scale, a.controller)
     print(report(r))
     if a.json:
         with open(a.json, "w") as fh:
