@@ -118,30 +118,31 @@ def run(seconds: float, n_boards: int, period: float, busy_s: float, scale: floa
         wall = time.perf_counter() - t0
         info = boards.info()
     return {"frames": frames, "seconds": seconds, "wall_s": wall, "period_s": period, "busy_ms": busy_s * 1e3,
-            "switch_interval_s": sys.getswitchinterval(), "polls": polls, "deadline_misses": misses, "readings": received, "load_before": load_before,
+            "switch_interval_s": sys.getswitchinterval(), "polls": polls, "deadline_misses": misses,
+            "readings": received, "load_before": load_before,
             "load_after": os.getloadavg(), "cores": os.cpu_count(), "controller": controller, "status": status,
             "step_ms": {"median": float(np.median(steps)) * 1e3, "p99": float(np.percentile(steps, 99)) * 1e3,
                         "max": float(np.max(steps)) * 1e3} if steps else None, **info}
 
 
 def report(r: dict) -> str:
-    lines = [f"paper column, {r['boards']} board(s) in real time (scale {r['time_scale']:g}) for {r['wall_s']:.2f} s "
-             f"of wall time; {r['polls']} polls every {r['period_s'] * 1e3:.0f} ms ({r['busy_ms']:.0f} ms busy), "
-             f"{r['deadline_misses']} period(s) missed; {r['readings']} frames delivered",
-             f"load average before {r['load_before'][0]:.2f}, after {r['load_after'][0]:.2f} "
-             f"({r['cores']} cores); GIL switch interval {r['switch_interval_s'] * 1e3:g} ms", "",
-             "| board | frames | fps | nominal fps | ratio | real-time factor | board time s | lag max ms "
-             "| lag end ms |",
+    head = (f"paper column, {r['boards']} board(s) in real time (scale {r['time_scale']:g}) for {r['wall_s']:.2f} s "
+            f"of wall time; {r['polls']} polls every {r['period_s'] * 1e3:.0f} ms ({r['busy_ms']:.0f} ms busy), "
+            f"{r['deadline_misses']} period(s) missed; {r['readings']} frames delivered")
+    load = (f"load average before {r['load_before'][0]:.2f}, after {r['load_after'][0]:.2f} "
+            f"({r['cores']} cores); GIL switch interval {r['switch_interval_s'] * 1e3:g} ms")
+    lines = [head, load, "",
+             "| board | frames | fps | nominal fps | ratio | real-time factor | board time s | lag max ms | lag end ms |",
              "|---|---|---|---|---|---|---|---|---|"]
     for i, f in enumerate(r["frames"]):
         lines.append(f"| {f} | {r['frames_per_board'][i]} | {r['fps_per_board'][i]:.2f} | "
                      f"{r['nominal_fps_per_board'][i]:.2f} | {r['rate_ratio'][i]:.2f} | {r['realtime_factor'][i]:.3f} | "
                      f"{r['board_time_s'][i]:.2f} | {r['max_lag_ms'][i]:.1f} | {r['lag_ms'][i]:.1f} |")
     lat = r["latency_ms"]
-    lines += ["", f"answer latency (query read -> answer written): median {lat['median']:.3f} ms, "
-                  f"p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms over {r['queries']} queries; "
-                  f"longest wait inside a harness {max(r['max_wait_ms']):.3f} ms; "
-                  f"{r['reader_bad']} rejected line(s)"]
+    lines += ["", (f"answer latency (query read -> answer written): median {lat['median']:.3f} ms, "
+                   f"p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms over {r['queries']} queries; "
+                   f"longest wait inside a harness {max(r['max_wait_ms']):.3f} ms; "
+                   f"{r['reader_bad']} rejected line(s)")]
     if r["step_ms"]:
         st = r["step_ms"]
         lines.append(f"controller step: median {st['median']:.2f} ms, p99 {st['p99']:.2f} ms, max {st['max']:.2f} ms; "

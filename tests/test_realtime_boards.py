@@ -9,6 +9,7 @@ except with ``CI=true``, where that fails.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import signal
@@ -100,14 +101,14 @@ def test_frames_follow_the_firmware_cycle_and_the_pose(setup):
     assert switched is not None and len(got) >= n_before + 3, info
     assert info["frames_per_board"] == [len(got)] == [len(arrivals)] and info["reader_bad"] == 0
     assert [a.t for a in arrivals] == [r.t for r in got] and all(r.frame == FRAME for r in got)
-    assert all(0 < a.t <= b.t for a, b in zip(got, got[1:]))
+    assert all(0 < a.t <= b.t for a, b in itertools.pairwise(got))
     # at the pose of the polls: the sphere before the switch, nothing once a whole cycle was run after it
     for r in got[:n_before]:
         assert all(abs(us - ref) <= ECHO_TOL_US for us, ref in zip(r.echo_us, echo_ref)), (r, echo_ref)
     assert all(r.echo_us == (0, 0, 0) for r in got[n_before + 1:]), got[n_before:]
     # board time: each frame's period is the firmware's cycle for what it measured; the queries were answered
     timing = boards.timing
-    for a, b in zip(arrivals, arrivals[1:]):
+    for a, b in itertools.pairwise(arrivals):
         assert abs((b.frame.t - a.frame.t) - _cycle_s(timing, b.frame)) < CYCLE_TOL_S, (a, b)
     assert arrivals[0].frame.t < _cycle_s(timing, arrivals[0].frame) + 0.1  # the first after the board's setup
     assert info["queries"] >= 3 * len(got) and info["queries_before_pose"] == 0
@@ -142,7 +143,7 @@ def test_board_time_never_runs_ahead_of_the_wall_clock(setup):
     assert 0 < info["realtime_factor"][0] <= 1.0
     assert info["max_lag_ms"][0] >= info["lag_ms"][0] >= 0.0
     # in board time the firmware's cycle is the same as in real time
-    for a, b in zip(arrivals, arrivals[1:]):
+    for a, b in itertools.pairwise(arrivals):
         assert abs((b.frame.t - a.frame.t) - _cycle_s(boards.timing, b.frame)) < CYCLE_TOL_S
 
 

@@ -334,7 +334,7 @@ class RealTimeBoards:
         except PlannerError as exc:
             with self._lock:
                 self._error = exc
-        except BaseException as exc:  # the caller must hear of it: poll raises it
+        except Exception as exc:  # the caller must hear of it: poll raises it
             with self._lock:
                 self._error = SolverError(f"the boards' answerer failed: {exc!r}")
         finally:
