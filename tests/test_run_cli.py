@@ -93,9 +93,11 @@ def test_run_usage_errors_exit_2(argv, words, capsys):
 
 
 def test_run_with_the_board_in_the_loop_receives_frames(tmp_path, capsys):
+    """Lock-step: the boards co-simulated in board time (deterministic: a frame reaches the controller at the
+    first control period after its last byte, within 10 ms of board time)."""
     require_firmware()
     rc = main(["run", "--scenario", "paper_semicircle_column", "--hil", "--hil-frames", "2", "--duration", "1.0",
-               "--out", str(tmp_path)])
+               "--lockstep", "--out", str(tmp_path)])
     assert rc == 0
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["hil"] and m["info"]["frames"] > 5 and m["info"]["boards"] == 2
@@ -103,6 +105,19 @@ def test_run_with_the_board_in_the_loop_receives_frames(tmp_path, capsys):
     assert m["info"]["simulated_readings"] > 0  # the other triplets, simulated
     assert 0 < m["info"]["latency_ms"]["max"] <= 10.0 + 1e-6
     out = capsys.readouterr().out
-    assert "board in the loop:" in out
-    assert "--hil runs the simulated boards lock-step" in out and "lockstep clock:" in out
+    assert "board in the loop:" in out and "lockstep clock:" in out
     assert m["clock"] == "lockstep" and m["info"]["clock"] == "lockstep"
+
+
+def test_run_with_real_time_boards_on_the_wall_clock(tmp_path, capsys):
+    """The default clock: the boards run at the firmware's speed beside the controller (what they deliver in
+    a second depends on the machine; that they deliver, cleanly, does not)."""
+    require_firmware()
+    rc = main(["run", "--scenario", "paper_semicircle_column", "--hil", "--hil-frames", "2", "--duration", "1.0",
+               "--out", str(tmp_path)])
+    assert rc == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["hil"] and m["clock"] == "wall" and m["info"]["boards"] == 2
+    assert m["info"]["frames"] >= 1 and m["info"]["reader_bad"] == 0
+    assert len(m["info"]["rate_ratio"]) == 2 and m["info"]["simulated_readings"] > 0
+    assert "board in the loop:" in capsys.readouterr().out

@@ -9,11 +9,13 @@ Simulated (default): :class:`planner.world.echoes.TimedEchoSimulator` fires ever
 the **wall clock** (:func:`planner.runs.closed_loop.simulate`, ``clock="wall"``): the obstacles move while the
 controller computes, a real-time scheduler calls it every ``--period``, and a step that finishes after the next
 period boundary is a deadline miss (the arm keeps following the last trajectory it was given). ``--lockstep``:
-the clock stands still while the controller computes (deterministic). ``--hil``: the simulated Uno runs the
-unmodified firmware in lock-step for ``--hil-frames`` triplets (the ones nearest the middle of the chain looking
-along the motion; the other triplets are simulated, unless ``--hil-only``) and the controller reads the boards'
-serial streams through the reader a real port uses; the boards run lock-step whatever the clock (until the
-real-time boards land). ``--port``: a real board on one triplet (``--frame``), always on the wall clock, through
+the clock stands still while the controller computes (deterministic). ``--hil``: simulated Unos run the
+unmodified firmware for ``--hil-frames`` triplets (the ones nearest the middle of the chain looking along the
+motion; the other triplets are simulated, unless ``--hil-only``) and the controller reads the boards' serial
+streams through the reader a real port uses; on the wall clock the boards run at the firmware's own speed
+(:class:`planner.world.realtime_boards.RealTimeBoards`: simavr paced to the wall clock, every echo answered at
+once at the arm's latest pose), with ``--lockstep`` as a deterministic co-simulation in board time
+(:func:`planner.runs.closed_loop.simulate_hil`). ``--port``: a real board on one triplet (``--frame``), always on the wall clock, through
 the same scheduler; the arm is taken to follow the commands exactly (no robot driver), and the commands are
 written to ``--commands`` (CSV) or printed. Writes ``metrics.json`` (the scores, and how the controller kept the
 clock: ``clock``, ``deadline_misses``, ``step_time_ms``, ``planner_latency_ms``, ``stale_answers``,
@@ -49,12 +51,13 @@ from planner.planning.controller import Controller
 from planner.planning.reaction import reaction_budget
 from planner.planning.settings import DEFAULT_MODE, MODES, ControlSettings
 from planner.evaluation.metrics import realtime_metrics
-from planner.runs.closed_loop import Clock, simulate, simulate_hil
+from planner.runs.closed_loop import Clock, ReadingSources, simulate, simulate_hil
 from planner.runs.results import results_dir, write_metrics
 from planner.sensing.arduino import SerialReader
 from planner.sensing.readings import TripletReading
 from planner.viz import plotting
 from planner.viz import replay as viz
+from planner.world.realtime_boards import RealTimeBoards
 from planner.world.echoes import TimedEchoSimulator
 from planner.world.scenario import Scenario, make_scenario, paper_column, two_obstacles
 from planner.world.scenes import MOVING_KINDS, random_moving
@@ -79,9 +82,19 @@ PUMP_JOIN_S = 1.0
 #: the fields of :func:`planner.evaluation.metrics.realtime_metrics` that ``metrics.json`` has at its top level
 TIMING_FIELDS = ("clock", "deadline_misses", "skipped_periods", "step_time_ms", "planner_latency_ms",
                  "planner_requests", "adopted_answers", "stale_answers", "rejected_answers", "scheduler_jitter_ms")
-#: what ``--hil`` without ``--lockstep`` says
-HIL_LOCKSTEP_NOTE = ("note: --hil runs the simulated boards lock-step (the clock stands still while the controller "
-                     "computes) until the real-time boards land; --lockstep makes that explicit")
+#: the interpreter's switch interval while real-time boards run beside the controller, s (Python's default 5 ms
+#: held the boards' answers up to 33 ms behind a busy main thread; 0.2 ms: 6.6 ms, benchmarks/hil_realtime.py)
+HIL_SWITCH_INTERVAL_S = 2e-4
+
+
+def _board_info(info: dict, run, simulated: bool) -> dict:
+    """What ``planner run --hil`` reports of real-time boards (``RealTimeBoards.info``) beside the run."""
+    return {"frames": int(sum(info["frames_per_board"])), "boards": info["boards"],
+            "frames_per_board": info["frames_per_board"], "fps_per_board": info["fps_per_board"],
+            "nominal_fps_per_board": info["nominal_fps_per_board"], "rate_ratio": info["rate_ratio"],
+            "realtime_factor": info["realtime_factor"], "max_lag_ms": info["max_lag_ms"],
+            "latency_ms": info["latency_ms"], "reader_bad": info["reader_bad"],
+            "simulated_readings": (run.n_readings - int(sum(info["frames_per_board"]))) if simulated else 0}
 
 
 def _scenario(args) -> tuple[Scenario, World, str]:
@@ -232,14 +245,25 @@ def _simulated(args, ctl, scen, world, label, budget, out: Path) -> int:
     q0 = ctl.planner.start(scen.path.point(scen.path.start)).q
     t0 = time.perf_counter()
     if args.hil:
-        if not args.lockstep:
-            print(HIL_LOCKSTEP_NOTE)
         frames = hil_frames(scen.arm, args.hil_frames)
         others = [f for f in scen.triplets if f not in frames]
         sim = None if (args.hil_only or not others) else TimedEchoSimulator(
             world, scen.arm, others, scen.sensor, np.random.default_rng(args.seed))
-        run = simulate_hil(ctl, world, q0, duration=args.duration, frames=frames, progress="board in the loop",
-                           simulator=sim)
+        if args.lockstep:
+            run = simulate_hil(ctl, world, q0, duration=args.duration, frames=frames,
+                               progress="board in the loop", simulator=sim)
+        else:
+            # the boards run the firmware at its own speed (simavr paced to the wall clock) beside the controller;
+            # their answerer thread must get the interpreter within a fraction of a millisecond
+            switch = sys.getswitchinterval()
+            sys.setswitchinterval(HIL_SWITCH_INTERVAL_S)
+            try:
+                with RealTimeBoards(scen.arm, world, scen.sensor, frames) as boards:
+                    run = simulate(ctl, world, ReadingSources(boards, sim), q0, duration=args.duration,
+                                   progress="board in the loop (real time)", clock=Clock.WALL)
+                    run.info.update(_board_info(boards.info(), run, sim is not None))
+            finally:
+                sys.setswitchinterval(switch)
     else:
         sim = TimedEchoSimulator(world, scen.arm, scen.triplets, scen.sensor, np.random.default_rng(args.seed))
         run = simulate(ctl, world, sim, q0, duration=args.duration, progress=label,

@@ -290,6 +290,26 @@ def _finish(rows: _Rows, controller: Controller, world, score: bool, n_read: int
     return run
 
 
+class ReadingSources:
+    """Several sources of readings (each with ``poll(t, q)``, as :func:`simulate` takes one) as one: every poll
+    returns their readings in the order the sources were given; exhausted when any is. Sources that start
+    themselves at their first poll (:class:`planner.world.realtime_boards.RealTimeBoards`) are not started
+    again (no ``start``)."""
+
+    def __init__(self, *sources):
+        self.sources = [s for s in sources if s is not None]
+
+    def poll(self, t: float, q: np.ndarray) -> list:
+        out: list = []
+        for s in self.sources:
+            out.extend(s.poll(t, q))
+        return out
+
+    @property
+    def exhausted(self) -> bool:
+        return any(getattr(s, "exhausted", False) for s in self.sources)
+
+
 def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, duration: float,
              clock: Clock | str = Clock.WALL, progress: bool | str = False, score: bool = True,
              scheduler: RealTimeScheduler | None = None,
@@ -534,4 +554,4 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
     return run
 
 
-__all__ = ["CLOCKS", "Clock", "ClosedLoopRun", "RealTimeScheduler", "check_clock", "simulate", "simulate_hil"]
+__all__ = ["CLOCKS", "Clock", "ClosedLoopRun", "ReadingSources", "RealTimeScheduler", "check_clock", "simulate", "simulate_hil"]
