@@ -1,4 +1,10 @@
-"""Moving obstacles: where each obstacle of a moving world is at time ``t``.
+"""Moving obstacles: where each obstacle of a moving world is at time ``t`` (m, s, m/s).
+
+Each has ``at(t)`` (the obstacle at time ``t``, or None when absent) and ``max_speed``: the fastest motion of
+any of its points (m/s), what a world's speed (:attr:`planner.world.truth.World.max_speed`) and the reaction
+budget's in-spec test read. Bodies that translate (:class:`CrossingSphere`, :class:`SlidingBox`,
+:class:`SlidingSphere`, :class:`FallingSphere`, :class:`FallingBox`) move every point at the centre's
+velocity; the pendulum (:class:`SwingingColumn`) is fastest at the far end of its cap.
 """
 
 from __future__ import annotations
@@ -8,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.core.errors import InvalidSetting
 from planner.model.obstacles import Box, Capsule, Sphere
 
 
@@ -113,6 +120,121 @@ class SlidingBox(_Translating):
 
 
 @dataclass(frozen=True)
+class SlidingSphere(_Translating):
+    """A sphere sliding in a straight line from ``start`` towards ``stop`` (centres, m) at ``speed`` (m/s) from
+    ``t_start`` (s), at rest at ``stop`` once it gets there (after ``|stop - start| / speed`` s): the centre is
+
+        c(t) = start + speed (stop - start) / |stop - start| min(max(0, t - t_start), |stop - start| / speed)   (m)
+    """
+
+    start: tuple[float, float, float]
+    stop: tuple[float, float, float]
+    radius: float
+    speed: float
+    name: str = field(default="sliding sphere", kw_only=True)
+
+    def _motion(self) -> tuple[np.ndarray, float]:
+        d = np.asarray(self.stop, float) - np.asarray(self.start, float)
+        span = float(np.linalg.norm(d))
+        if span == 0 or self.speed == 0:
+            return np.zeros(3), 0.0
+        return d * (self.speed / span), span / self.speed
+
+    def at(self, t: float) -> Sphere:
+        return Sphere(tuple(self.centre(t)), self.radius, self.name)
+
+    @property
+    def max_speed(self) -> float:
+        return float(self.speed)
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Falling:
+    """A body hanging at ``start`` (its centre, m) until ``t_start`` (s), then falling straight down (-z) until its
+    centre is at ``rest_z`` (m; it lands there and stays). Released from rest, it speeds up at ``gravity``
+    (m/s^2) until it reaches ``speed`` (m/s) and keeps that speed (a drag-capped fall); ``gravity = inf`` falls
+    at ``speed`` from the start. The distance fallen ``tau = t - t_start`` s after the release:
+
+        d(tau) = gravity tau^2 / 2                                   for tau <= speed / gravity
+        d(tau) = speed^2 / (2 gravity) + speed (tau - speed / gravity) after,
+        capped at start_z - rest_z                                                           (m)
+
+    so no point of the body is ever faster than ``speed``.
+    """
+
+    start: tuple[float, float, float]
+    rest_z: float
+    speed: float
+    gravity: float = 9.81
+    t_start: float = 0.0
+    name: str = ""
+
+    def __post_init__(self):
+        if not (math.isfinite(self.speed) and self.speed > 0):
+            raise InvalidSetting(f"a falling body needs a positive finite speed (m/s), got {self.speed!r}")
+        if not self.gravity > 0:
+            raise InvalidSetting(f"a falling body needs gravity > 0 m/s^2 (inf: constant speed), got {self.gravity!r}")
+        if not (math.isfinite(self.rest_z) and self.rest_z <= float(self.start[2])):
+            raise InvalidSetting(f"a falling body comes to rest below its start: rest_z {self.rest_z!r} m, "
+                                 f"start z {self.start[2]!r} m")
+
+    def _free_fall(self) -> tuple[float, float]:
+        """``(t_c, d_c)``: the time (s) and the distance (m) of the speed-up phase."""
+        if not math.isfinite(self.gravity):
+            return 0.0, 0.0
+        t_c = self.speed / self.gravity
+        return t_c, 0.5 * self.gravity * t_c * t_c
+
+    def fallen(self, t: float) -> float:
+        """``d(t - t_start)``: how far (m) the body has fallen at time ``t`` (s)."""
+        tau = max(0.0, t - self.t_start)
+        t_c, d_c = self._free_fall()
+        d = 0.5 * self.gravity * tau * tau if tau <= t_c else d_c + self.speed * (tau - t_c)
+        return min(d, max(0.0, float(self.start[2]) - self.rest_z))
+
+    def time_to_fall(self, height: float) -> float:
+        """How long (s) after the release the body has fallen ``height`` m (before it lands): the inverse of
+        ``d``."""
+        t_c, d_c = self._free_fall()
+        if height <= d_c:
+            return math.sqrt(2.0 * height / self.gravity)
+        return t_c + (height - d_c) / self.speed
+
+    def centre(self, t: float) -> np.ndarray:
+        """Where the body's centre is at time ``t`` (s), m."""
+        c = np.asarray(self.start, float).copy()
+        c[2] -= self.fallen(t)
+        return c
+
+    @property
+    def max_speed(self) -> float:
+        """Fastest motion of any point of the body, m/s (it translates): ``speed``."""
+        return float(self.speed)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FallingSphere(_Falling):
+    """A sphere of ``radius`` (m) falling as :class:`_Falling` describes."""
+
+    radius: float
+    name: str = "falling sphere"
+
+    def at(self, t: float) -> Sphere:
+        return Sphere(tuple(self.centre(t)), self.radius, self.name)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FallingBox(_Falling):
+    """An axis-aligned box of ``half_extents`` (m) falling as :class:`_Falling` describes."""
+
+    half_extents: tuple[float, float, float]
+    name: str = "falling box"
+
+    def at(self, t: float) -> Box:
+        return Box(tuple(self.centre(t)), self.half_extents, self.name)
+
+
+@dataclass(frozen=True)
 class Present:
     """A static obstacle that is there only from ``t_from`` until ``t_until`` (s): a wall put up, taken away."""
 
@@ -128,4 +250,6 @@ class Present:
         return 0.0
 
 
-MOVING_KINDS = {"sphere": CrossingSphere, "pendulum": SwingingColumn, "box": SlidingBox}
+#: the motion of each kind of :func:`planner.world.scenes.random_moving` (``pair``: two of the first three)
+MOVING_KINDS = {"sphere": CrossingSphere, "pendulum": SwingingColumn, "box": SlidingBox, "between": SlidingSphere,
+                "drop": (FallingSphere, FallingBox)}
