@@ -293,3 +293,50 @@ def test_notebook_executes(local_study):
     nb, text = run_notebook("study.ipynb", {"STUDY_RESULTS": str(out)})
     assert "20 tasks" in text
     assert executor.images_of(nb) >= 3
+
+
+def _moving_row(kind, n, speed, *, in_spec=True, collided=False, done=True, misses=None, p999=2.0, smax=5.0,
+                lat=None, limit=0, position=0):
+    nan = float("nan")
+    return {"obstacle": kind, "n_links": n, "speed": speed, "in_spec": in_spec, "collided": collided, "done": done,
+            "contact_at_rest_periods": 0, "min_true_clearance_m": -0.01 if collided else 0.04, "freezes": 1,
+            "time_to_complete_s": 10.0 if done else nan, "limit_violations": limit, "position_violations": position,
+            "deadline_misses": nan if misses is None else misses, "step_time_ms_p999": p999, "step_time_ms_max": smax,
+            "planner_latency_ms_median": nan if lat is None else lat[0],
+            "planner_latency_ms_p99": nan if lat is None else lat[1], "planner_latency_ms_max": nan if lat is None else lat[2],
+            "stale_answers": nan if misses is None else 0, "rejected_answers": nan if misses is None else 1}
+
+
+def test_moving_obstacle_metrics_keep_in_spec_collisions_apart():
+    from planner.runs.study.report import closed_loop_groups, closed_loop_metrics
+
+    rows = [_moving_row("drop", 4, 0.1, misses=0, lat=(20.0, 40.0, 50.0)),
+            _moving_row("drop", 8, 0.1, misses=2, lat=(30.0, 45.0, 80.0), smax=12.0, limit=1, position=2),
+            _moving_row("pair", 4, 0.2, in_spec=False, collided=True, done=False, misses=1, lat=(10.0, 20.0, 30.0)),
+            _moving_row("pair", 8, 0.1, collided=True, misses=0, lat=(25.0, 35.0, 40.0), p999=7.0)]
+    m = closed_loop_metrics(rows)
+    assert (m["runs"], m["in_spec_runs"], m["collisions_in_spec"], m["collisions_out_of_spec"]) == (4, 3, 1, 1)
+    assert m["deadline_misses"] == 3 and m["limit_violations"] == 3 and m["position_violations"] == 2
+    assert m["step_time_ms"] == {"p99.9": 7.0, "max": 12.0}
+    assert m["planner_latency_ms"] == {"median": 22.5, "p99": 45.0, "max": 80.0}
+    assert (m["stale_answers"], m["rejected_answers"], m["completion"]) == (0, 4, 0.75)
+    assert m["min_true_clearance_in_spec_m"] == -0.01
+    assert m["by_kind"]["pair"]["collisions_in_spec"] == 1 and m["by_kind"]["drop"]["collisions_in_spec"] == 0
+    assert m["by_n_links"]["8"]["deadline_misses"] == 2 and m["by_n_links"]["4"]["in_spec_runs"] == 1
+    assert [(g["obstacle"], g["n_links"]) for g in m["by_kind_and_n_links"]] == [("drop", 4), ("drop", 8),
+                                                                                 ("pair", 4), ("pair", 8)]
+    # lock-step rows report no deadlines and no planner latency: None, not 0
+    lock = closed_loop_metrics([_moving_row("between", 4, 0.05)])
+    assert lock["deadline_misses"] is None and lock["planner_latency_ms"]["max"] is None
+    assert lock["step_time_ms"]["max"] == 5.0
+    groups = closed_loop_groups(rows)
+    assert [(g["obstacle"], g["speed"], g["n_links"], g["in_spec"]) for g in groups] == [
+        ("drop", 0.1, 4, True), ("drop", 0.1, 8, True), ("pair", 0.1, 8, True), ("pair", 0.2, 4, False)]
+    # the study summary: a rate over the runs that report it (lock-step NaN dropped), the worst step time
+    import pandas as pd
+
+    df = pd.DataFrame([{**r, "status": "ok", "task": "closed_loop", "wall_s": 1.0, "freezes": 0, "step_ms_p99": 1.0}
+                       for r in rows + [_moving_row("drop", 4, 0.1)]])
+    summ = study.summarise(df, ["obstacle"]).set_index("obstacle")
+    assert summ.loc["drop", "deadline_miss_rate"] == 0.5 and summ.loc["pair", "deadline_miss_rate"] == 0.5
+    assert summ.loc["drop", "step_time_ms_max"] == 12.0 and summ.loc["pair", "in_spec_rate"] == 0.5

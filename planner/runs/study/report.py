@@ -3,8 +3,15 @@
 Each task kind has its statistics (:data:`SUMMARIES`), computed over the tasks
 with status ``ok`` of a group: a *rate* is the fraction of those whose score is
 > 0 (or true), a *mean* the mean of a score, a number ``p`` the ``p``-quantile of
-a score (NaN dropped). Every group also counts its ``tasks``, ``errors`` and
-``timeouts``. Lengths in m, times in s.
+a score (NaN dropped), ``max`` its largest (NaN dropped); a rate drops NaN too
+(a lock-step run has no deadline to miss). Every group also counts its
+``tasks``, ``errors`` and ``timeouts``. Lengths in m, times in s (``_ms``: ms).
+
+:func:`closed_loop_metrics` is the summary of a closed-loop study's runs that
+``experiments/moving_obstacles.py`` writes as ``metrics.json``: collisions in
+and out of spec apart, the real clock's deadline misses, step times and planner
+latencies, limit violations and completion, overall, per obstacle kind, per N
+and per kind, speed and N.
 """
 
 from __future__ import annotations
@@ -16,7 +23,7 @@ import numpy as np
 from planner.core.errors import InvalidSetting
 from planner.runs.study.spec import ALL_PARAMETERS
 
-#: per task kind: ``(summary column, statistic, score column)``; statistic ``rate``, ``mean`` or a quantile
+#: per task kind: ``(summary column, statistic, score column)``; statistic ``rate``, ``mean``, ``max`` or a quantile
 SUMMARIES: dict[str, tuple[tuple[str, str | float, str], ...]] = {
     "offline": (
         ("collision_rate", "rate", "colliding_waypoints"),  # tasks with a colliding waypoint
@@ -38,6 +45,12 @@ SUMMARIES: dict[str, tuple[tuple[str, str | float, str], ...]] = {
         ("clearance_median_m", 0.5, "min_true_clearance_m"),
         ("step_ms_p99_median", 0.5, "step_ms_p99"),
         ("runtime_median_s", 0.5, "wall_s"),
+        ("in_spec_rate", "rate", "in_spec"),
+        ("position_violation_rate", "rate", "position_violations"),
+        ("deadline_miss_rate", "rate", "deadline_misses"),  # runs with a missed deadline (wall clock)
+        ("step_time_ms_p999_max", "max", "step_time_ms_p999"),
+        ("step_time_ms_max", "max", "step_time_ms_max"),
+        ("planner_latency_ms_p99_max", "max", "planner_latency_ms_p99"),
     ),
 }
 
@@ -57,9 +70,13 @@ def _statistics(g, stats) -> dict:
            "timeouts": int((g["status"] == "timeout").sum())}
     for name, stat, col in stats:
         if stat == "rate":
-            out[name] = float((ok[col] > 0).sum() / n) if n else float("nan")
+            v = ok[col].dropna()
+            out[name] = float((v > 0).sum() / len(v)) if len(v) else float("nan")
         elif stat == "mean":
             out[name] = float(ok[col].mean()) if n else float("nan")
+        elif stat == "max":
+            v = ok[col].dropna()
+            out[name] = float(v.max()) if len(v) else float("nan")
         else:
             v = ok[col].dropna()
             out[name] = float(np.quantile(v, stat)) if len(v) else float("nan")
@@ -103,3 +120,95 @@ def format_markdown(table) -> str:
     lines = ["| " + " | ".join(cols) + " |", "|" + "|".join("---" for _ in cols) + "|"]
     lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in table.itertuples(index=False)]
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- a closed-loop study's metrics
+def _values(rows: list[dict], key: str) -> np.ndarray:
+    """The finite values of ``key`` over ``rows`` (missing, None and NaN dropped)."""
+    v = np.array([float(r[key]) for r in rows if r.get(key) is not None], float)
+    return v[np.isfinite(v)]
+
+
+def _total(rows: list[dict], key: str) -> int | None:
+    """The sum of ``key`` over the rows that report it (None when none does)."""
+    v = _values(rows, key)
+    return int(v.sum()) if v.size else None
+
+
+def _largest(rows: list[dict], key: str) -> float | None:
+    v = _values(rows, key)
+    return float(v.max()) if v.size else None
+
+
+def _clock_summary(rows: list[dict]) -> dict:
+    """The summary of some closed-loop rows (status ``ok``): :func:`closed_loop_metrics`."""
+    ins = [r for r in rows if r["in_spec"]]
+    outs = [r for r in rows if not r["in_spec"]]
+    med = _values(rows, "planner_latency_ms_median")
+    clear = _values(ins, "min_true_clearance_m")
+    return {
+        "runs": len(rows),
+        "in_spec_runs": len(ins),
+        "collisions_in_spec": int(sum(bool(r["collided"]) for r in ins)),
+        "collisions_out_of_spec": int(sum(bool(r["collided"]) for r in outs)),
+        "contacts_at_rest_in_spec": int(sum(r["contact_at_rest_periods"] > 0 for r in ins)),
+        "min_true_clearance_in_spec_m": float(clear.min()) if clear.size else None,
+        "deadline_misses": _total(rows, "deadline_misses"),
+        "step_time_ms": {"p99.9": _largest(rows, "step_time_ms_p999"), "max": _largest(rows, "step_time_ms_max")},
+        "planner_latency_ms": {"median": float(np.median(med)) if med.size else None,
+                               "p99": _largest(rows, "planner_latency_ms_p99"),
+                               "max": _largest(rows, "planner_latency_ms_max")},
+        "stale_answers": _total(rows, "stale_answers"),
+        "rejected_answers": _total(rows, "rejected_answers"),
+        "limit_violations": int(sum(int(r["limit_violations"]) + int(r.get("position_violations", 0) or 0)
+                                    for r in rows)),
+        "position_violations": _total(rows, "position_violations"),
+        "freezes": int(sum(int(r["freezes"]) for r in rows)),
+        "completion": float(np.mean([bool(r["done"]) for r in rows])) if rows else None,
+    }
+
+
+def closed_loop_metrics(rows, kind: str = "obstacle") -> dict:
+    """The metrics of a closed-loop study's runs (rows with status ``ok``: dicts or a ``pandas.DataFrame``).
+
+    Overall, then ``by_kind`` (``kind`` column), ``by_n_links`` and ``by_kind_and_n_links`` (a list), each
+    with: ``runs``, ``in_spec_runs``, ``collisions_in_spec`` and ``collisions_out_of_spec`` (runs with a period
+    of true clearance < 0), ``contacts_at_rest_in_spec``, ``min_true_clearance_in_spec_m`` (m),
+    ``deadline_misses`` (periods, summed over the runs), ``step_time_ms`` (``p99.9`` and ``max``: the largest
+    of the runs', ms), ``planner_latency_ms`` (``median`` of the runs' medians, ``p99`` and ``max``: the
+    largest, ms), ``stale_answers`` and ``rejected_answers`` (summed), ``limit_violations`` (periods over a
+    velocity, acceleration or jerk limit plus periods outside a position limit, summed),
+    ``position_violations``, ``freezes`` and ``completion`` (the fraction of runs done). A field no run reports
+    (a lock-step run has no deadlines or planner latency) is None.
+    """
+    rows = rows.to_dict("records") if hasattr(rows, "to_dict") else list(rows)
+    out = _clock_summary(rows)
+    kinds = sorted({r[kind] for r in rows})
+    links = sorted({int(r["n_links"]) for r in rows})
+    out["by_kind"] = {k: _clock_summary([r for r in rows if r[kind] == k]) for k in kinds}
+    out["by_n_links"] = {str(n): _clock_summary([r for r in rows if int(r["n_links"]) == n]) for n in links}
+    out["by_kind_and_n_links"] = [
+        {kind: k, "n_links": n, **_clock_summary(g)}
+        for k in kinds for n in links if (g := [r for r in rows if r[kind] == k and int(r["n_links"]) == n])]
+    return out
+
+
+def closed_loop_groups(rows, kind: str = "obstacle") -> list[dict]:
+    """One line per obstacle kind, speed (m/s) and N of a closed-loop study's runs (status ``ok``): ``runs``,
+    ``collided``, ``at_rest`` (runs with a contact at rest), ``min_clearance_m``, ``completed``, ``freezes``,
+    ``median_time_s`` (of the completed runs, s), ``deadline_misses``, ``step_ms_max``, ``limit_violations``."""
+    rows = rows.to_dict("records") if hasattr(rows, "to_dict") else list(rows)
+    out = []
+    for key in sorted({(r[kind], float(r["speed"]), int(r["n_links"])) for r in rows}):
+        g = [r for r in rows if (r[kind], float(r["speed"]), int(r["n_links"])) == key]
+        s = _clock_summary(g)
+        times = _values([r for r in g if r["done"]], "time_to_complete_s")
+        out.append({kind: key[0], "speed": key[1], "n_links": key[2], "in_spec": all(bool(r["in_spec"]) for r in g),
+                    "runs": len(g), "collided": s["collisions_in_spec"] + s["collisions_out_of_spec"],
+                    "at_rest": int(sum(r["contact_at_rest_periods"] > 0 for r in g)),
+                    "min_clearance_m": round(float(_values(g, "min_true_clearance_m").min()), 4),
+                    "completed": int(sum(bool(r["done"]) for r in g)), "freezes": s["freezes"],
+                    "median_time_s": round(float(np.median(times)), 2) if times.size else float("nan"),
+                    "deadline_misses": s["deadline_misses"], "step_ms_max": s["step_time_ms"]["max"],
+                    "limit_violations": s["limit_violations"]})
+    return out

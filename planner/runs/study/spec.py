@@ -15,8 +15,8 @@ SI units), a parameter left out takes its default:
   planner ``mode``, ``n_waypoints`` and an optional ``smoothing`` method;
 * ``closed_loop`` (:data:`CLOSED_LOOP_PARAMETERS`): the moving obstacle of
   :func:`planner.world.scenes.random_moving` (``obstacle`` kind, top ``speed`` m/s),
-  ``n_links``, the run's ``duration_limit_s`` (s), the same sensing, layout and threshold
-  parameters and the controller's ``mode``.
+  ``n_links``, the run's ``duration_limit_s`` (s) and ``clock`` (``lockstep``, the default, or
+  ``wall``), the same sensing, layout and threshold parameters and the controller's ``mode``.
 
 The tasks are seed-major: every combination of the first seed, then the next.
 """
@@ -33,7 +33,7 @@ import numpy as np
 
 from planner.core.errors import InvalidSetting
 from planner.planning.settings import MODES, PlannerSettings
-from planner.runs.study.tasks import Task, planner_settings
+from planner.runs.study.tasks import CLOCKS, Task, planner_settings
 from planner.sensing.echo import EchoSensorModel
 from planner.smoothing import METHODS
 from planner.world.scenes import KINDS, MOVING_KINDS
@@ -142,6 +142,8 @@ CLOSED_LOOP_PARAMETERS: dict[str, Parameter] = _table(
     *_SENSING,
     Parameter("duration_limit_s", float, 25.0, "s", "the run's longest duration (it stops when the path is done)",
               positive=True),
+    Parameter("clock", str, "lockstep", "", "the closed loop's clock: lockstep (it waits for the controller) or "
+              "wall (real time: needs cores of its own, planner.runs.study.tasks.CORES_PER_RUN)", CLOCKS),
 )
 
 #: the parameters of each task kind

@@ -18,10 +18,16 @@ parameters, the scores); :func:`execute` also hands back what the run produced
   seeded by the scene seed), scored by
   :func:`planner.evaluation.scoring.score_closed_loop` (collisions, minimum true
   clearance, completion, freezes, limit violations, step times) against the
-  reaction budget (:func:`planner.planning.reaction.reaction_budget`, ``budget_*``).
+  reaction budget (:func:`planner.planning.reaction.reaction_budget`, ``budget_*``),
+  on the task's ``clock`` (:data:`CLOCKS`); plus the arm's position-limit
+  violations, the real clock's columns (:func:`clock_scores`) and ``in_spec``:
+  every obstacle no faster than the budget's bound and no smaller than
+  :data:`planner.world.scenes.DETECTABLE_SIZE`. The controller is closed at the end.
 
 A task is deterministic in its seed and parameters: its scores do not depend on
-the worker, on what the worker ran before or on the order of tasks. Each thread
+the worker, on what the worker ran before or on the order of tasks (a closed
+loop on the ``wall`` clock excepted: its timing, and so what the controller
+does when, is the machine's; it needs :data:`CORES_PER_RUN` cores to itself). Each thread
 takes its IK solvers from the structure-keyed cache
 (:meth:`planner.planning.solvers.SolverCache.for_scenario`; warm starts reset).
 
@@ -45,7 +51,8 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.core.errors import PlannerError, UnknownName
+from planner.core.errors import InvalidSetting, PlannerError, UnknownName
+from planner.evaluation.limits import outside
 from planner.evaluation.metrics import evaluate
 from planner.evaluation.scoring import score, score_closed_loop
 from planner.planning.controller import Controller
@@ -188,20 +195,86 @@ def _offline(task: Task, deadline: Deadline) -> tuple[dict, None]:
     return row, None
 
 
+#: the closed loop's clocks (:func:`planner.runs.closed_loop.simulate`): ``lockstep`` stops while the controller
+#: computes; ``wall`` is real time (the fast control loop keeps its period, the planner answers when it can)
+CLOCKS = ("lockstep", "wall")
+#: the cores one closed-loop task needs to itself on each clock: a wall-clock run has its fast control loop and
+#: its planner worker, and neither may wait for a core (a shared core is a deadline miss that is not the
+#: controller's); a lock-step run waits for whatever it computes
+CORES_PER_RUN = {"lockstep": 1, "wall": 2}
+#: a world's top speed within this (relative) of the reaction budget's bound is at it: ``|speed d|`` of a unit
+#: direction ``d`` rounds to 0.1 + 2e-17
+SPEED_RTOL = 1e-9
+
+
+def workers_for(clock: str, cores: int | None = None) -> int:
+    """How many closed-loop tasks on ``clock`` may run at once on ``cores`` cores (default: this machine's):
+    ``cores // CORES_PER_RUN[clock]``, at least 1 (2 cores, wall clock: 1)."""
+    if clock not in CORES_PER_RUN:
+        raise UnknownName(f"unknown clock {clock!r}; known: {', '.join(CORES_PER_RUN)}")
+    return max(1, int(cores or os.cpu_count() or 1) // CORES_PER_RUN[clock])
+
+
+def _nan_or(value, kind=float):
+    return float("nan") if value is None else kind(value)
+
+
+def clock_scores(info: dict, step_s) -> dict:
+    """The real-clock columns of a closed-loop row from the run's ``info`` (what
+    :func:`planner.runs.closed_loop.simulate` reports of its clock: ``deadline_misses``, ``step_time_ms``
+    ``{median, p99, p99.9, max}``, ``planner_latency_ms`` ``{median, p99, max}``, ``stale_answers``,
+    ``rejected_answers``; ms): ``deadline_misses``, ``step_time_ms_p999``, ``step_time_ms_max``,
+    ``planner_latency_ms_median``, ``_p99``, ``_max``, ``stale_answers``, ``rejected_answers``. A field the
+    run does not report is NaN, but for the step time: without it, the quantiles of ``step_s`` (the
+    controller's time per step, s; what a lock-step run measures)."""
+    st = info.get("step_time_ms") or {}
+    lat = info.get("planner_latency_ms") or {}
+    ms = np.asarray(step_s, float) * 1e3
+    ms = ms[np.isfinite(ms)]
+    own = {"p99.9": float(np.percentile(ms, 99.9)) if ms.size else None, "max": float(np.max(ms)) if ms.size else None}
+    return {"deadline_misses": _nan_or(info.get("deadline_misses"), int),
+            "step_time_ms_p999": _nan_or(st.get("p99.9", own["p99.9"])),
+            "step_time_ms_max": _nan_or(st.get("max", own["max"])),
+            "planner_latency_ms_median": _nan_or(lat.get("median")),
+            "planner_latency_ms_p99": _nan_or(lat.get("p99")),
+            "planner_latency_ms_max": _nan_or(lat.get("max")),
+            "stale_answers": _nan_or(info.get("stale_answers"), int),
+            "rejected_answers": _nan_or(info.get("rejected_answers"), int)}
+
+
 def _closed_loop(task: Task, deadline: Deadline) -> tuple[dict, ClosedLoopRun]:
     p = task.params
+    clock = p.get("clock", "lockstep")
+    if clock not in CLOCKS:
+        raise UnknownName(f"unknown clock {clock!r}; known: {', '.join(CLOCKS)}")
     scen, spec, world = random_moving_scenario(int(task.seed), p["obstacle"], p["speed"], p["n_links"],
                                                **_scenario_options(p))
     ctl = Controller.for_scenario(scen, mode=p["mode"], solvers=SolverCache.for_scenario(scen))
-    budget = reaction_budget(ctl)
-    sim = _Guarded(TimedEchoSimulator(world, scen.arm, scen.triplets, scen.sensor,
-                                      np.random.default_rng(int(task.seed))), deadline)
-    q0 = ctl.planner.start(scen.path.point(scen.path.start)).q
-    t1 = time.perf_counter()
-    run = simulate(ctl, world, sim, q0, duration=p["duration_limit_s"])
-    row = {"meet_deg": round(spec.meet_deg, 2), "meet_t": float(spec.meet_t),
-           **score_closed_loop(run, scen.arm, ctl.limits, obstacle_speed=world.max_speed, budget=budget),
-           "wall_s": time.perf_counter() - t1, **{f"budget_{k}": v for k, v in budget.as_dict().items()}}
+    try:
+        budget = reaction_budget(ctl)
+        sim = _Guarded(TimedEchoSimulator(world, scen.arm, scen.triplets, scen.sensor,
+                                          np.random.default_rng(int(task.seed))), deadline)
+        q0 = ctl.planner.start(scen.path.point(scen.path.start)).q
+        t1 = time.perf_counter()
+        # SHIM until simulate(clock=) is merged (H2): always pass clock=clock
+        run = simulate(ctl, world, sim, q0, duration=p["duration_limit_s"], **({} if clock == "lockstep" else {"clock": clock}))
+        wall = time.perf_counter() - t1
+    finally:
+        ctl.close()
+    ran_on = run.info.get("clock", "lockstep")
+    if ran_on != clock:
+        raise InvalidSetting(f"the closed loop ran on the {ran_on} clock, the task asked for {clock}")
+    lim = scen.arm.limits
+    below, above = outside(np.reshape(run.q, (-1, scen.arm.nq)), lim.lower, lim.upper)
+    row = {"meet_deg": round(spec.meet_deg, 2), "meet_t": float(spec.meet_t), "n_obstacles": len(spec.obstacles),
+           "min_size_m": float(spec.min_size), "frames": "+".join(spec.frames),
+           # velocity, acceleration and jerk against the arm's own limits (the controller's are no larger)
+           **score_closed_loop(run, scen.arm, lim, obstacle_speed=world.max_speed, budget=budget),
+           "position_violations": int(np.sum(np.any(below | above, axis=1))),
+           **clock_scores(run.info, run.step_s),
+           "wall_s": wall, **{f"budget_{k}": v for k, v in budget.as_dict().items()}}
+    # in spec: no faster than the budget's bound (to rounding) and no smaller than the detection limit
+    row["in_spec"] = bool(budget.in_spec(world.max_speed * (1.0 - SPEED_RTOL)) and spec.in_spec_size)
     return row, run
 
 
