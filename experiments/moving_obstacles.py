@@ -1,39 +1,47 @@
-"""Moving obstacles through the reactive controller: seeded runs, scored against the true moving geometry.
+"""Moving obstacles through the reactive controller on the real clock: seeded runs, scored against the true
+moving geometry.
 
 The study ``experiments/studies/moving_obstacles.toml`` (closed-loop tasks) on the study engine
-(:func:`planner.runs.study.run_study`, Dask). Every run is one obstacle of
-:func:`planner.world.scenes.random_moving` (a sphere crossing the arm's way, a rod swinging as a
-pendulum across it, a box sliding into it) at a top speed from ``--speeds``, for N in ``--links``
-(1 m reach, the default sensor layout, the floor known), and the paper's semicircle task followed by
-:class:`planner.planning.controller.Controller` in ``clearance`` mode every 10 ms, sensing through
-:class:`planner.world.echoes.TimedEchoSimulator` (the firmware's timing: three sensors in turn, each
-waiting for its echo or its time-out). Tracking is perfect (the arm is where it is commanded). Scored
-by :func:`planner.evaluation.scoring.score_closed_loop` with coal at every control period.
+(:func:`planner.runs.study.run_study`, Dask). Every run is the obstacles of
+:func:`planner.world.scenes.random_moving` of one kind (a sphere crossing the arm's way, a rod swinging as a
+pendulum across it, a box sliding into it, a sphere coming in between two triplets' look directions, a sphere
+or box dropping onto it from above, two of the first three at once) at a top speed from ``--speeds``, for N in
+``--links`` (1 m reach, the default sensor layout, the floor known), and the paper's semicircle task followed by
+:class:`planner.planning.controller.Controller` in ``clearance`` mode every 10 ms on the ``--clock`` (``wall``:
+real time; ``lockstep``: the clock waits while the controller computes), sensing through
+:class:`planner.world.echoes.TimedEchoSimulator` (the firmware's timing: three sensors in turn, each waiting for
+its echo or its time-out). Tracking is perfect (the arm is where it is commanded). Scored by
+:func:`planner.evaluation.scoring.score_closed_loop` with coal at every control period.
 
-The reaction budget (:func:`planner.planning.reaction.reaction_budget`) is printed and splits the runs:
-an obstacle faster than it is *out of spec*, scored separately.
+The reaction budget (:func:`planner.planning.reaction.reaction_budget`) is printed and, with the detection
+limit (:data:`planner.world.scenes.DETECTABLE_SIZE`), splits the runs: an obstacle faster or smaller is *out of
+spec*, scored separately.
 
-Writes ``results/moving_obstacles/metrics.json`` (``n_runs``, ``in_spec_runs``, ``collisions_in_spec``,
-``collisions_out_of_spec`` (runs that collided), ``contacts_at_rest_in_spec``, ``limit_violations``,
-``freezes``, ``completion_rate``, ``step_time_ms`` (``median``, ``p99``, ``max``), the budget, and a
-table by kind, speed and N), the study's table (``part-*.parquet``, written as runs finish),
-``runs.csv`` (one row per run), ``clearance.png`` (true clearance against time, every run) and
-``joints.png`` (the joint trajectories of one run per kind with the statuses shaded) and the 3D replays
-of one in-spec run per kind, the closest call the controller survived (the smallest true clearance
-without a collision): ``replay.html`` (the first kind, a crossing sphere), ``replay_<kind>.html`` for
-the others (:func:`planner.viz.replay.replay_closed_loop`: the obstacle where it is at every moment,
-the sensed model, the critical points and the controller's status over time; needs the ``viewer``
-extra).
+Writes ``results/moving_obstacles/metrics.json`` (:func:`planner.runs.study.report.closed_loop_metrics`:
+``n_runs``, ``in_spec_runs``, ``collisions_in_spec``, ``collisions_out_of_spec`` (runs that collided),
+``contacts_at_rest_in_spec``, ``deadline_misses``, ``step_time_ms`` (``p99.9``, ``max``),
+``planner_latency_ms`` (``median``, ``p99``, ``max``), ``limit_violations``, ``freezes``, ``completion``, overall,
+``by_kind``, ``by_n_links`` and ``by_kind_and_n_links``; the budget, the clock and a table by kind, speed and N),
+the study's table (``part-*.parquet``, written as runs finish), ``runs.csv`` (one row per run), ``clearance.png``
+(true clearance against time, every run) and ``joints.png`` (the joint trajectories of one run per kind with the
+statuses shaded) and the 3D replays of one in-spec run per kind, the closest call the controller survived (the
+smallest true clearance without a collision): ``replay.html`` (the first kind, a crossing sphere),
+``replay_<kind>.html`` for the others (:func:`planner.viz.replay.replay_closed_loop`: the obstacles where they
+are at every moment, the sensed model, the critical points and the controller's status over time; needs the
+``viewer`` extra).
 
-Run: ``python experiments/moving_obstacles.py [--seeds 9] [--speeds 0.05 0.1 0.2 0.4] [--links 4 8]
-[--workers 2] [--scheduler ADDRESS] [--quick] [--out DIR]`` (the default grid: 3 kinds x 4 speeds x 2 N x
-9 seeds = 216 runs).
+A wall-clock run needs two cores to itself (its fast loop and its planner worker): the local cluster has
+``cores / 2`` workers by default (:func:`planner.runs.study.tasks.workers_for`; ``--workers 1`` on 2 cores).
+
+Run: ``python experiments/moving_obstacles.py [--clock wall|lockstep] [--seeds 6] [--speeds 0.05 0.1 0.2]
+[--links 4 8 16] [--kinds ...] [--workers N] [--scheduler ADDRESS] [--quick] [--out DIR]`` (the default grid,
+the spec's: 6 kinds x 3 speeds x 3 N x 6 seeds = 324 runs, 216 in spec). ``--quick``: one seed, every kind at
+0.1 m/s, N = 4, 12 s runs, on the lock-step clock unless ``--clock`` says otherwise.
 """
 
 from __future__ import annotations
 
 import argparse
-import itertools
 import sys
 from dataclasses import fields, replace
 from pathlib import Path
@@ -44,21 +52,36 @@ import numpy as np
 from planner.planning.reaction import ReactionBudget
 from planner.runs import study
 from planner.runs.results import format_table, results_dir, write_metrics
+from planner.runs.study.report import closed_loop_groups, closed_loop_metrics
+from planner.runs.study.tasks import CLOCKS, workers_for
 from planner.viz import replay as viz
 from planner.world.scenes import MOVING_KINDS, random_moving_scenario
 
 #: the study this experiment runs
 SPEC_FILE = Path(__file__).resolve().parent / "studies" / "moving_obstacles.toml"
-#: the quick setting: one seed, a slow and a fast obstacle of every kind, N = 4
-QUICK = {"seeds": 1, "speeds": (0.05, 0.4), "links": (4,)}
+#: the quick setting: one seed, every kind at 0.1 m/s (in spec), N = 4, runs of 12 s (the obstacles meet the
+#: arm within 1-8.5 s), lock-step
+QUICK = {"seeds": 1, "speeds": (0.1,), "links": (4,), "duration_limit_s": 12.0, "clock": "lockstep"}
 STATUS_SHADES = {"avoiding": "tab:blue", "freezing": "tab:orange", "frozen": "tab:red", "resuming": "tab:green"}
 
 
-def spec_for(seeds: int = 9, speeds=(0.05, 0.1, 0.2, 0.4), links=(4, 8)) -> study.StudySpec:
-    """The study of ``SPEC_FILE`` over seeds ``0 .. seeds - 1``, every kind, ``speeds`` (m/s) and ``links``."""
+def spec_for(seeds=None, speeds=None, links=None, *, kinds=None, clock: str | None = None,
+             duration_limit_s: float | None = None) -> study.StudySpec:
+    """The study of ``SPEC_FILE`` over ``seeds`` (a count: ``0 .. seeds - 1``; or the seeds), ``kinds``,
+    ``speeds`` (m/s) and ``links`` on ``clock`` with runs of at most ``duration_limit_s`` (s); None: the spec's."""
     base = study.load_spec(SPEC_FILE)
-    return replace(base, seeds=tuple(range(seeds)),
-                   grid={**base.grid, "speed": [float(v) for v in speeds], "n_links": [int(n) for n in links]})
+    grid = dict(base.grid)
+    for name, values, kind in (("obstacle", kinds, str), ("speed", speeds, float), ("n_links", links, int)):
+        if values is not None:
+            grid[name] = [kind(v) for v in values]
+    fixed = dict(base.fixed)
+    if clock is not None:
+        fixed["clock"] = clock
+    if duration_limit_s is not None:
+        fixed["duration_limit_s"] = float(duration_limit_s)
+    if seeds is not None:
+        seeds = tuple(range(seeds)) if isinstance(seeds, int) else tuple(int(x) for x in seeds)
+    return replace(base, seeds=base.seeds if seeds is None else seeds, grid=grid, fixed=fixed)
 
 
 class _Runs:
@@ -66,7 +89,8 @@ class _Runs:
     every run's clearance trace (every fifth period), the first in-spec run of each kind in the grid's order
     (``joints.png``) and the closest call of each kind (the replays; ties: the first in that order)."""
 
-    def __init__(self, speeds, links):
+    def __init__(self, kinds, speeds, links):
+        self.kinds = list(kinds)
         self.speeds, self.links = [float(v) for v in speeds], [int(n) for n in links]
         self.traces: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._first: dict[str, tuple] = {}
@@ -90,12 +114,12 @@ class _Runs:
             self._closest[kind] = (key, row, run)
 
     def examples(self) -> dict:
-        """kind -> (row, run): the first in-spec run of each kind, in :data:`MOVING_KINDS` order."""
-        return {k: self._first[k][1:] for k in MOVING_KINDS if k in self._first}
+        """kind -> (row, run): the first in-spec run of each kind, in the grid's order of kinds."""
+        return {k: self._first[k][1:] for k in self.kinds if k in self._first}
 
     def picks(self) -> dict:
-        """kind -> (row, run): the closest call of each kind, in :data:`MOVING_KINDS` order."""
-        return {k: self._closest[k][1:] for k in MOVING_KINDS if k in self._closest}
+        """kind -> (row, run): the closest call of each kind, in the grid's order of kinds."""
+        return {k: self._closest[k][1:] for k in self.kinds if k in self._closest}
 
 
 def budget_of(row: dict) -> ReactionBudget:
@@ -103,52 +127,23 @@ def budget_of(row: dict) -> ReactionBudget:
     return ReactionBudget(**{f.name: float(row[f"budget_{f.name}"]) for f in fields(ReactionBudget)})
 
 
-def summarise(rows: list[dict], budget) -> dict:
-    ins = [r for r in rows if r["in_spec"]]
-    outs = [r for r in rows if not r["in_spec"]]
-    groups = []
-    for (kind, speed, n), g in itertools.groupby(sorted(rows, key=lambda r: (r["kind"], r["speed"], r["n_links"])),
-                                                 key=lambda r: (r["kind"], r["speed"], r["n_links"])):
-        g = list(g)
-        groups.append({"kind": kind, "speed": speed, "n_links": n, "in_spec": g[0]["in_spec"], "runs": len(g),
-                       "collided": sum(r["collided"] for r in g),
-                       "at_rest": sum(r["contact_at_rest_periods"] > 0 for r in g),
-                       "min_clearance_m": round(min(r["min_true_clearance_m"] for r in g), 4),
-                       "completed": sum(r["done"] for r in g),
-                       "freezes": sum(r["freezes"] for r in g),
-                       "median_time_s": round(float(np.nanmedian([r["time_to_complete_s"] for r in g]))
-                                              if any(r["done"] for r in g) else float("nan"), 2)})
-    return {
-        "n_runs": len(rows),
-        "in_spec_runs": len(ins),
-        "collisions_in_spec": int(sum(r["collided"] for r in ins)),
-        "collisions_out_of_spec": int(sum(r["collided"] for r in outs)),
-        "contacts_at_rest_in_spec": int(sum(r["contact_at_rest_periods"] > 0 for r in ins)),
-        "limit_violations": int(sum(r["limit_violations"] for r in rows)),
-        "freezes": int(sum(r["freezes"] for r in rows)),
-        "completion_rate": float(np.mean([r["done"] for r in rows])) if rows else float("nan"),
-        "min_true_clearance_in_spec_m": float(min((r["min_true_clearance_m"] for r in ins), default=float("nan"))),
-        "tracking_error_max_m": float(max((r["tracking_error_max_m"] for r in rows), default=float("nan"))),
-        "step_time_ms": {"median": float(np.median([r["step_ms_median"] for r in rows])) if rows else float("nan"),
-                         "p99": float(np.max([r["step_ms_p99"] for r in rows])) if rows else float("nan"),
-                         "max": float(np.max([r["step_ms_max"] for r in rows])) if rows else float("nan")},
-        "reaction_budget": budget.as_dict(),
-        "by_group": groups,
-    }
-
-
-def figures(rows: list[dict], examples: dict, out: Path) -> None:
-    fig, axes = plt.subplots(1, len(MOVING_KINDS), figsize=(14, 4), sharey=True)
-    for ax, kind in zip(axes, MOVING_KINDS):
+def figures(rows: list[dict], examples: dict, kinds, out: Path) -> None:
+    ncol = min(3, len(kinds))
+    nrow = -(-len(kinds) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(14, 4 * nrow), sharey=True, squeeze=False)
+    for ax in axes.flat[len(kinds):]:
+        ax.set_visible(False)
+    for ax, kind in zip(axes.flat, kinds):
         for r in rows:
-            if r["kind"] == kind and "_trace" in r:
+            if r["obstacle"] == kind and "_trace" in r:
                 t, c = r["_trace"]
                 ax.plot(t, 100 * c, lw=0.6, color="tab:blue" if r["in_spec"] else "tab:red", alpha=0.5)
         ax.axhline(0, color="k", lw=0.8)
         ax.set_title(f"{kind} (blue: in spec, red: out of spec)")
         ax.set_xlabel("t [s]")
-    axes[0].set_ylabel("true clearance [cm]")
-    axes[0].set_ylim(-10, 30)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("true clearance [cm]")
+        ax.set_ylim(-10, 30)
     fig.tight_layout()
     fig.savefig(out / "clearance.png", dpi=110)
     plt.close(fig)
@@ -192,55 +187,73 @@ def replays(picks: dict, out: Path) -> list[Path]:
 
 
 def _write_runs(df, out: Path) -> list[dict]:
-    """``runs.csv`` (one row per run: kind, speed, N, seed, status, the scores) and the rows as dicts."""
-    df = df.rename(columns={"obstacle": "kind"})
-    first = ["kind", "speed", "n_links", "seed", "status", "error"]
-    scores = [c for c in study.score_columns(df) if c != "kind" and not c.startswith("budget_")]
-    df[[*first, *scores, "wall_s"]].to_csv(out / "runs.csv", index=False)
+    """``runs.csv`` (one row per run: kind, speed, N, seed, clock, status, the scores) and the rows as dicts."""
+    first = ["obstacle", "speed", "n_links", "seed", "clock", "status", "error"]
+    scores = [c for c in study.score_columns(df) if not c.startswith("budget_")]
+    df[[*first, *scores, "wall_s"]].rename(columns={"obstacle": "kind"}).to_csv(out / "runs.csv", index=False)
     return df.to_dict("records")
 
 
-def run(out_dir: Path | None = None, *, seeds: int = 9, speeds=(0.05, 0.1, 0.2, 0.4), links=(4, 8),
-        workers: int = 2, quick: bool = False, scheduler: str | None = None) -> dict:
-    """Run the study afresh (``quick``: :data:`QUICK`) on a local cluster of ``workers`` processes or on the
-    cluster of ``scheduler``; write the metrics, the table, ``runs.csv``, the figures and the replays."""
+def run(out_dir: Path | None = None, *, seeds=None, speeds=None, links=None, kinds=None,
+        clock: str | None = None, workers: int | None = None, quick: bool = False, scheduler: str | None = None,
+        duration_limit_s: float | None = None) -> dict:
+    """Run the study afresh (None: the spec's seeds, speeds, N, kinds and clock; ``quick``: :data:`QUICK`, on
+    the lock-step clock unless ``clock`` is given) on a local cluster of ``workers`` processes (default:
+    :func:`planner.runs.study.tasks.workers_for` the clock) or on the cluster of ``scheduler``; write the
+    metrics, the table, ``runs.csv``, the figures and the replays."""
     if quick:
         seeds, speeds, links = QUICK["seeds"], QUICK["speeds"], QUICK["links"]
-    spec = spec_for(seeds, speeds, links)
+        duration_limit_s = QUICK["duration_limit_s"] if duration_limit_s is None else duration_limit_s
+        clock = QUICK["clock"] if clock is None else clock
+    spec = spec_for(seeds, speeds, links, kinds=kinds, clock=clock, duration_limit_s=duration_limit_s)
+    kinds, speeds, links = spec.grid["obstacle"], spec.grid["speed"], spec.grid["n_links"]
+    clock = spec.fixed["clock"]
+    if scheduler is None and workers is None:
+        workers = workers_for(clock)
     out = results_dir("moving_obstacles", out_dir)
-    keep = _Runs(speeds, links)
+    keep = _Runs(kinds, speeds, links)
+    print(f"{spec.n_tasks} runs on the {clock} clock"
+          + ("" if scheduler else f", {workers} local worker{'s' * (workers != 1)}"), flush=True)
     rep = study.run_study(spec, out, scheduler=scheduler, workers=None if scheduler else workers, fresh=True,
                           on_result=keep)
     table = study.load_results(out)
     ok = table[table["status"] == "ok"]
     rows = [{**r, "_trace": keep.traces[r["task_id"]]} for r in _write_runs(ok, out)]
-    budget = budget_of(next(r for r in rows if r["n_links"] == int(links[0])))
+    first = next((r for r in rows if r["n_links"] == int(links[0])), rows[0] if rows else None)
+    budget = budget_of(first) if first is not None else None
     print(budget, flush=True)
-    metrics = summarise(rows, budget)
+    metrics = {"n_runs": len(rows), **closed_loop_metrics(rows), "clock": clock,
+               "reaction_budget": budget.as_dict() if budget is not None else None,
+               "by_group": closed_loop_groups(rows)}
     metrics.update({"wall_time_s": rep.wall_time_s, "workers": rep.workers,
                     "duration_limit_s": float(spec.fixed["duration_limit_s"]), "failed_runs": len(table) - len(ok),
-                    "grid": {"kinds": list(MOVING_KINDS), "speeds": list(speeds), "links": list(links),
-                             "seeds": seeds}})
+                    "grid": {"kinds": list(kinds), "speeds": list(speeds), "links": list(links),
+                             "seeds": list(spec.seeds)}})
     write_metrics(out, metrics)
-    figures(rows, keep.examples(), out)
+    figures(rows, keep.examples(), kinds, out)
     replays(keep.picks(), out)
     print(format_table(metrics["by_group"]))
     print({k: metrics[k] for k in ("n_runs", "in_spec_runs", "collisions_in_spec", "collisions_out_of_spec",
-                                   "contacts_at_rest_in_spec", "limit_violations", "freezes", "completion_rate")})
+                                   "contacts_at_rest_in_spec", "deadline_misses", "step_time_ms", "limit_violations",
+                                   "freezes", "completion")})
     print(f"results written to {out}")
     return metrics
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, default=9)
-    ap.add_argument("--speeds", type=float, nargs="+", default=[0.05, 0.1, 0.2, 0.4])
-    ap.add_argument("--links", type=int, nargs="+", default=[4, 8])
-    ap.add_argument("--workers", type=int, default=2, help="local Dask worker processes")
+    ap.add_argument("--clock", choices=CLOCKS, default=None, help="the closed loop's clock (default: wall; "
+                    "--quick: lockstep)")
+    ap.add_argument("--seeds", type=int, default=None, help="seeds 0 .. SEEDS - 1 (default: the spec's)")
+    ap.add_argument("--speeds", type=float, nargs="+", default=None, help="m/s (default: the spec's)")
+    ap.add_argument("--links", type=int, nargs="+", default=None, help="N (default: the spec's)")
+    ap.add_argument("--kinds", nargs="+", choices=MOVING_KINDS, default=None, help="default: the spec's")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="local Dask worker processes (default: cores / 2 on the wall clock, cores on lockstep)")
     ap.add_argument("--scheduler", default=None, help="address of a running Dask scheduler instead")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
-    run(a.out, seeds=a.seeds, speeds=tuple(a.speeds), links=tuple(a.links), workers=a.workers, quick=a.quick,
-        scheduler=a.scheduler)
+    run(a.out, seeds=a.seeds, speeds=a.speeds, links=a.links, kinds=a.kinds, clock=a.clock, workers=a.workers,
+        quick=a.quick, scheduler=a.scheduler)
     sys.exit(0)
