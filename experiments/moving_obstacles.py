@@ -1,5 +1,4 @@
-"""Moving obstacles through the reactive controller on the real clock: seeded runs, scored against the true
-moving geometry.
+"""Moving obstacles through the reactive controller on the real clock, scored against the true moving geometry.
 
 The study ``experiments/studies/moving_obstacles.toml`` (closed-loop tasks) on the study engine
 (:func:`planner.runs.study.run_study`, Dask). Every run is the obstacles of
@@ -225,7 +224,7 @@ def run(out_dir: Path | None = None, *, seeds=None, speeds=None, links=None, kin
     metrics = {"n_runs": len(rows), **closed_loop_metrics(rows), "clock": clock,
                "reaction_budget": budget.as_dict() if budget is not None else None,
                "by_group": closed_loop_groups(rows)}
-    metrics.update({"wall_time_s": rep.wall_time_s, "workers": rep.workers,
+    metrics.update({"quick": bool(quick), "wall_time_s": rep.wall_time_s, "workers": rep.workers,
                     "duration_limit_s": float(spec.fixed["duration_limit_s"]), "failed_runs": len(table) - len(ok),
                     "grid": {"kinds": list(kinds), "speeds": list(speeds), "links": list(links),
                              "seeds": list(spec.seeds)}})
