@@ -256,8 +256,8 @@ def _closed_loop(task: Task, deadline: Deadline) -> tuple[dict, ClosedLoopRun]:
                                           np.random.default_rng(int(task.seed))), deadline)
         q0 = ctl.planner.start(scen.path.point(scen.path.start)).q
         t1 = time.perf_counter()
-        # SHIM until simulate(clock=) is merged (H2): always pass clock=clock
-        run = simulate(ctl, world, sim, q0, duration=p["duration_limit_s"], **({} if clock == "lockstep" else {"clock": clock}))
+        kw = {} if clock == "lockstep" else {"clock": clock}  # SHIM until H2's simulate(clock=): kw = {"clock": clock}
+        run = simulate(ctl, world, sim, q0, duration=p["duration_limit_s"], **kw)
         wall = time.perf_counter() - t1
     finally:
         ctl.close()
