@@ -256,12 +256,11 @@ def _closed_loop(task: Task, deadline: Deadline) -> tuple[dict, ClosedLoopRun]:
                                           np.random.default_rng(int(task.seed))), deadline)
         q0 = ctl.planner.start(scen.path.point(scen.path.start)).q
         t1 = time.perf_counter()
-        kw = {} if clock == "lockstep" else {"clock": clock}  # SHIM until H2's simulate(clock=): kw = {"clock": clock}
-        run = simulate(ctl, world, sim, q0, duration=p["duration_limit_s"], **kw)
+        run = simulate(ctl, world, sim, q0, duration=p["duration_limit_s"], clock=clock)
         wall = time.perf_counter() - t1
     finally:
         ctl.close()
-    ran_on = run.info.get("clock", "lockstep")
+    ran_on = run.info["clock"]
     if ran_on != clock:
         raise InvalidSetting(f"the closed loop ran on the {ran_on} clock, the task asked for {clock}")
     lim = scen.arm.limits
