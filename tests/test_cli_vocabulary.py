@@ -53,6 +53,7 @@ NAMES: dict[str, dict[str, tuple[object, str]]] = {
         "--speed": (random_moving, "speed"),
         "--mode": (Controller, "mode"),
         "--duration": (simulate, "duration"),
+        "--plant": (simulate, "plant"),
         "--period": (ControlSettings, "period"),
         "--port": (SerialReader, "port"),
         "--baud": (SerialReader, "baud"),

@@ -9,7 +9,12 @@ import pytest
 import robots
 from planner.core.errors import InvalidSetting
 from planner.model.obstacles import Box, Capsule, Column, Sphere, Wall
+from planner.planning.controller import Controller
+from planner.planning.settings import ControlSettings
+from planner.runs.closed_loop import simulate
+from planner.world.echoes import TimedEchoSimulator
 from planner.world.moving import CrossingSphere
+from planner.world.scenario import paper_column
 from planner.world.truth import World
 
 mujoco = pytest.importorskip("mujoco")
@@ -139,3 +144,23 @@ def test_bad_settings_are_refused(arm):
             MujocoPlant(arm, World([], (), None), **kw)
     with pytest.raises(InvalidSetting, match="before reset"):
         MujocoPlant(arm, World([], (), None)).advance(0.1, _hold(Q0))
+
+
+def test_closed_loops_drive_a_plant():
+    """simulate(plant=): a PerfectPlant gives the rows of perfect tracking exactly; the MuJoCo arm tracks the
+    same commands within a few mrad, touches nothing, and the run says so."""
+    sc = paper_column()
+    world = World(sc.obstacles)
+    runs = {}
+    for name in ("none", "perfect", "mujoco"):
+        with Controller.for_scenario(sc, control=ControlSettings(worker="inline")) as ctl:
+            q0 = ctl.planner.start(sc.path.point(sc.path.start)).q
+            sim = TimedEchoSimulator(world, sc.arm, sc.triplets, sc.sensor, np.random.default_rng(0))
+            plant = {"none": None, "perfect": PerfectPlant(sc.arm), "mujoco": MujocoPlant(sc.arm, world)}[name]
+            runs[name] = simulate(ctl, world, sim, q0, duration=1.0, clock="lockstep", plant=plant)
+    np.testing.assert_array_equal(runs["none"].q, runs["perfect"].q)
+    assert runs["none"].status == runs["perfect"].status
+    m = runs["mujoco"]
+    assert m.info["plant"] == "mujoco" and m.plant == "mujoco" and runs["none"].info["plant"] == "perfect"
+    assert 0 < m.info["tracking_error_rad"]["max"] < 5e-3 and m.info["plant_contact_periods"] == 0
+    assert np.max(np.abs(m.q[-1] - m.q[0])) > 0.01  # it moved, on its own dynamics

@@ -86,6 +86,7 @@ def test_run_with_a_moving_obstacle_replays_it_where_it_is(tmp_path):
     (["run", "--scenario", "free", "--n-links", "1"], "--n-links must be in 2..64"),
     (["run", "--scenario", "free", "--hil", "--port", "/dev/null"], "--hil simulates the board"),
     (["run", "--port", "/dev/null", "--lockstep"], "always on the wall clock"),
+    (["run", "--scenario", "free", "--hil", "--plant", "mujoco"], "--plant drives a simulated arm"),
 ])
 def test_run_usage_errors_exit_2(argv, words, capsys):
     assert main(argv) == 2
@@ -121,3 +122,14 @@ def test_run_with_real_time_boards_on_the_wall_clock(tmp_path, capsys):
     assert m["info"]["frames"] >= 1 and m["info"]["reader_bad"] == 0
     assert len(m["info"]["rate_ratio"]) == 2 and m["info"]["simulated_readings"] > 0
     assert "board in the loop:" in capsys.readouterr().out
+
+
+def test_run_on_the_mujoco_arm_reports_its_tracking(tmp_path, capsys):
+    pytest.importorskip("mujoco")
+    rc = main(["run", "--scenario", "paper_semicircle_column", "--plant", "mujoco", "--lockstep", "--duration", "1.0",
+               "--out", str(tmp_path)])
+    assert rc in (0, 1)  # 1 s is not the whole path
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["plant"] == "mujoco" and 0 < m["tracking_error_rad"]["max"] < 5e-3
+    assert m["plant_contact_periods"] == 0 and m["min_true_clearance_m"] > 0
+    assert "plant mujoco: tracking error" in capsys.readouterr().out

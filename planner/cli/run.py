@@ -3,6 +3,7 @@
     planner run --scenario paper_semicircle_column [--duration 30] [--mode clearance] [--lockstep] [--out DIR]
     planner run --random SEED [--kind sphere|pendulum|box] [--speed 0.1] [--n-links 4]
     planner run --scenario paper_semicircle_column --hil [--hil-frames 4]
+    planner run --scenario paper_semicircle_column --plant mujoco
     planner run --port /dev/ttyACM0 --frame tri_2_208_left [--commands FILE] [--duration 10]
 
 Simulated (default): :class:`planner.world.echoes.TimedEchoSimulator` fires every triplet against the world, on
@@ -16,7 +17,10 @@ streams through the reader a real port uses; on the wall clock the boards run at
 (:class:`planner.world.realtime_boards.RealTimeBoards`: simavr paced to the wall clock, every echo answered at
 once at the arm's latest pose), with ``--lockstep`` as a deterministic co-simulation in board time
 (:func:`planner.runs.closed_loop.simulate_hil`). ``--port``: a real board on one triplet (``--frame``), always on the wall clock, through
-the same scheduler; the arm is taken to follow the commands exactly (no robot driver), and the commands are
+the same scheduler; the arm is taken to follow the commands exactly (no robot driver). ``--plant mujoco``: the
+simulated arm is a MuJoCo arm of the same URDF (gravity, inertia, torque-limited drives, the world's geoms:
+:class:`planner.world.plant.MujocoPlant`) instead of perfect tracking, and ``metrics.json`` reports its
+tracking error and its own contacts, and the commands are
 written to ``--commands`` (CSV) or printed. Writes ``metrics.json`` (the scores, and how the controller kept the
 clock: ``clock``, ``deadline_misses``, ``step_time_ms``, ``planner_latency_ms``, ``stale_answers``,
 ``rejected_answers``, ``scheduler_jitter_ms``), ``closed_loop.png`` and, simulated or with ``--hil``, the 3D
@@ -57,6 +61,7 @@ from planner.sensing.arduino import SerialReader
 from planner.sensing.readings import TripletReading
 from planner.viz import plotting
 from planner.viz import replay as viz
+from planner.world.plant import MujocoPlant
 from planner.world.realtime_boards import RealTimeBoards
 from planner.world.echoes import TimedEchoSimulator
 from planner.world.scenario import Scenario, make_scenario, paper_column, two_obstacles
@@ -82,6 +87,10 @@ PUMP_JOIN_S = 1.0
 #: the fields of :func:`planner.evaluation.metrics.realtime_metrics` that ``metrics.json`` has at its top level
 TIMING_FIELDS = ("clock", "deadline_misses", "skipped_periods", "step_time_ms", "planner_latency_ms",
                  "planner_requests", "adopted_answers", "stale_answers", "rejected_answers", "scheduler_jitter_ms")
+#: what metrics.json says of the arm beside its commands (planner.evaluation.metrics.plant_metrics)
+PLANT_FIELDS = ("plant", "tracking_error_rad", "plant_contact_periods", "plant_max_penetration_m")
+#: the plants ``--plant`` names
+PLANTS = ("perfect", "mujoco")
 #: the interpreter's switch interval while real-time boards run beside the controller, s (Python's default 5 ms
 #: held the boards' answers up to 33 ms behind a busy main thread; 0.2 ms: 6.6 ms, benchmarks/hil_realtime.py)
 HIL_SWITCH_INTERVAL_S = 2e-4
@@ -111,6 +120,8 @@ def _check(args) -> None:
         raise InvalidSetting("give --scenario NAME, --random SEED or --port PORT")
     if args.random is not None and args.scenario is not None:
         raise InvalidSetting("give one of --scenario and --random")
+    if args.plant != "perfect" and (args.hil or args.port is not None):
+        raise InvalidSetting("--plant drives a simulated arm: not with --hil or --port")
     if args.hil and args.port is not None:
         raise InvalidSetting("--hil simulates the board; --port reads a real one: give one")
     if args.lockstep and args.port is not None:
@@ -266,12 +277,14 @@ def _simulated(args, ctl, scen, world, label, budget, out: Path) -> int:
                 sys.setswitchinterval(switch)
     else:
         sim = TimedEchoSimulator(world, scen.arm, scen.triplets, scen.sensor, np.random.default_rng(args.seed))
+        plant = MujocoPlant(scen.arm, world) if args.plant == "mujoco" else None
         run = simulate(ctl, world, sim, q0, duration=args.duration, progress=label,
-                       clock=Clock.LOCKSTEP if args.lockstep else Clock.WALL)
+                       clock=Clock.LOCKSTEP if args.lockstep else Clock.WALL, plant=plant)
     wall = time.perf_counter() - t0
     timing = realtime_metrics(run)
     metrics: dict[str, Any] = {"scenario": label, "hil": bool(args.hil), "wall_time_s": wall,
                                **{k: timing[k] for k in TIMING_FIELDS},
+                               **{k: run.info[k] for k in PLANT_FIELDS},
                                **score_closed_loop(run, scen.arm, ctl.limits, obstacle_speed=world.max_speed,
                                                    budget=budget),
                                "reaction_budget": budget.as_dict(), "info": run.info}
@@ -284,6 +297,11 @@ def _simulated(args, ctl, scen, world, label, budget, out: Path) -> int:
           f"min true clearance {metrics['min_true_clearance_m']:+.3f} m, {metrics['freezes']} freeze(s), "
           f"{metrics['limit_violations']} limit violation(s), {run.n_readings} readings")
     print(_timing_line(timing))
+    if run.plant != "perfect":
+        te = run.info["tracking_error_rad"]
+        print(f"plant {run.plant}: tracking error {te['median']:.2e} rad median / {te['max']:.2e} max, "
+              f"{run.info['plant_contact_periods']} period(s) with a contact "
+              f"(deepest {run.info['plant_max_penetration_m'] * 1e3:.1f} mm)")
     if args.hil:
         i = run.info
         lat = i.get("latency_ms") or {}
@@ -312,6 +330,9 @@ def add_run_parser(sub: Any) -> None:
                    help="seconds at most (of the wall clock by default; simulated with --lockstep or --hil)")
     p.add_argument("--period", type=float, default=0.01, help="control period, s (default 0.01)")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    p.add_argument("--plant", choices=PLANTS, default="perfect",
+                   help="the arm the commands drive: perfect tracking (default) or a MuJoCo arm with gravity, inertia "
+                        "and torque limits (the 'plant' extra)")
     p.add_argument("--lockstep", action="store_true",
                    help="stop the clock while the controller computes (deterministic; default: the wall clock)")
     p.add_argument("--hil", action="store_true", help="the simulated board in the loop (firmware on simavr)")

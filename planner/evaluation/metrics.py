@@ -25,6 +25,7 @@ misses, step latency, the planner's answers, the scheduler's jitter).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -37,7 +38,7 @@ from planner.model.paths import TaskPath
 from planner.model.trajectory import Trajectory, time_grid
 from planner.world.truth import true_clearance
 
-__all__ = ["LIMIT_RTOL", "Scene", "TrajectoryMetrics", "evaluate", "latency_summary", "lever_arms", "limit_violations",
+__all__ = ["LIMIT_RTOL", "Scene", "TrajectoryMetrics", "evaluate", "latency_summary", "lever_arms", "limit_violations", "plant_metrics",
            "min_clearance", "realtime_metrics", "tip_positions", "torques"]
 
 
@@ -311,3 +312,24 @@ def realtime_metrics(run) -> dict:
         "rejected_answers": int(run.rejected_answers),
         "scheduler_jitter_ms": latency_summary(run.jitter_s),
     }
+
+
+def plant_metrics(run) -> dict:
+    """What the arm did beside what it was told, over a closed-loop run
+    (:class:`planner.runs.closed_loop.ClosedLoopRun`; :mod:`planner.world.plant`):
+
+    * ``plant``: ``"perfect"`` or the plant's name (``"mujoco"``);
+    * ``tracking_error_rad``: ``max_j |q_j - q_ref_j|`` at the period boundaries: ``median``, ``p99``, ``max``
+      (rad; 0 with perfect tracking);
+    * ``plant_contact_periods``: boundaries at which the plant itself reported an arm-to-world contact (MuJoCo's
+      collision check, independent of the scorer's coal distances), and ``plant_max_penetration_m`` (m).
+    """
+    err = np.asarray(run.tracking_error, float)
+    finite = err[np.isfinite(err)]
+    summary = {k: float(np.percentile(finite, p)) if finite.size else math.nan
+               for k, p in (("median", 50.0), ("p99", 99.0), ("max", 100.0))}
+    contacts = np.asarray(run.plant_contacts, int)
+    depth = np.asarray(run.plant_penetration, float)
+    return {"plant": str(run.plant), "tracking_error_rad": summary,
+            "plant_contact_periods": int(np.sum(contacts > 0)),
+            "plant_max_penetration_m": float(np.max(depth)) if depth.size else 0.0}

@@ -53,7 +53,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from planner.core.errors import InvalidSetting, UnknownName
-from planner.evaluation.metrics import realtime_metrics
+from planner.evaluation.metrics import plant_metrics, realtime_metrics
 from planner.planning.controller import Command, Controller
 from planner.sensing.echo import SensorTriplet
 from planner.sensing.readings import TripletReading
@@ -144,6 +144,10 @@ class ClosedLoopRun:
         planner_latency_s: every planner answer received during the run, request to arrival, s.
         planner_requests, adopted_answers, stale_answers, rejected_answers: the controller's planning over the
             run (:class:`planner.planning.controller.ControlStats`, the run's share).
+        plant: ``"perfect"`` (the arm where commanded) or the plant's name (:mod:`planner.world.plant`).
+        tracking_error: (T,) ``max_j |q_j - q_ref_j|`` at each boundary, rad (zeros with perfect tracking).
+        plant_contacts, plant_penetration: (T,) the plant's own arm-to-world contacts in its last physics step
+            and the deepest, m (a MuJoCo plant's collision check, independent of the scorer's; zeros otherwise).
     """
 
     t: np.ndarray
@@ -172,9 +176,16 @@ class ClosedLoopRun:
     adopted_answers: int = 0
     stale_answers: int = 0
     rejected_answers: int = 0
+    plant: str = "perfect"
+    tracking_error: np.ndarray | None = None
+    plant_contacts: np.ndarray | None = None
+    plant_penetration: np.ndarray | None = None
 
     def __post_init__(self):
         n = len(self.t)
+        for name, kind in (("tracking_error", float), ("plant_contacts", int), ("plant_penetration", float)):
+            if getattr(self, name) is None:
+                setattr(self, name, np.zeros(n, kind))
         if self.stepped is None:
             self.stepped = np.ones(n, bool)
         if self.late is None:
@@ -204,15 +215,16 @@ class _Rows:
     """The per-period rows of a :class:`ClosedLoopRun` (as :func:`simulate` records them)."""
 
     KEYS = ("t", "q", "dq", "ddq", "status", "s", "sensed", "k", "msize", "step", "why", "target", "crit",
-            "spheres", "stepped", "late")
+            "spheres", "stepped", "late", "track", "contacts", "depth")
 
     def __init__(self):
         self.rows = {k: [] for k in self.KEYS}
         self.true: list[float] = []
 
     def add(self, controller: Controller, t: float, q, dq, ddq, cmd, true_clearance: float = math.nan, *,
-            late: bool = False) -> None:
+            late: bool = False, state=None) -> None:
         r = self.rows
+        self._plant(state)
         r["t"].append(t)
         r["q"].append(np.array(q, float))
         r["dq"].append(np.array(dq, float))
@@ -233,11 +245,19 @@ class _Rows:
         r["stepped"].append(True)
         r["late"].append(bool(late))
 
-    def hold(self, t: float, q, dq, ddq) -> None:
+    def _plant(self, state) -> None:
+        """The plant's columns of a row (a :class:`planner.world.plant.PlantState`, or None: perfect tracking)."""
+        r = self.rows
+        r["track"].append(0.0 if state is None else state.tracking_error)
+        r["contacts"].append(0 if state is None else int(state.contacts))
+        r["depth"].append(0.0 if state is None else float(state.penetration))
+
+    def hold(self, t: float, q, dq, ddq, state=None) -> None:
         """A boundary with no step (a late step still computing): the drive's pose, the last step's values."""
         r = self.rows
+        self._plant(state)
         for k in self.KEYS:
-            if k not in ("t", "q", "dq", "ddq", "step", "stepped", "late"):
+            if k not in ("t", "q", "dq", "ddq", "step", "stepped", "late", "track", "contacts", "depth"):
                 r[k].append(r[k][-1])
         r["t"].append(t)
         r["q"].append(np.array(q, float))
@@ -262,7 +282,9 @@ class _Rows:
                              tuple(r["status"]), np.array(r["s"]), np.array(self.true, float), np.array(r["sensed"]),
                              np.array(r["k"]), np.array(r["msize"]), np.array(r["step"], float), tuple(r["why"]),
                              np.array(r["target"]), n_readings, info, tuple(r["crit"]), tuple(r["spheres"]),
-                             stepped=np.array(r["stepped"], bool), late=np.array(r["late"], bool), **extra)
+                             stepped=np.array(r["stepped"], bool), late=np.array(r["late"], bool),
+                             tracking_error=np.array(r["track"], float), plant_contacts=np.array(r["contacts"], int),
+                             plant_penetration=np.array(r["depth"], float), **extra)
 
 
 class _StatsShare:
@@ -287,6 +309,7 @@ def _finish(rows: _Rows, controller: Controller, world, score: bool, n_read: int
         rows.score(world, controller.arm)
     run = rows.run(n_read, info, **share.fields(), **extra)
     run.info.update(realtime_metrics(run))
+    run.info.update(plant_metrics(run))
     return run
 
 
@@ -313,7 +336,7 @@ class ReadingSources:
 def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, duration: float,
              clock: Clock | str = Clock.WALL, progress: bool | str = False, score: bool = True,
              scheduler: RealTimeScheduler | None = None,
-             on_command: Callable[[float, Command], None] | None = None) -> ClosedLoopRun:
+             on_command: Callable[[float, Command], None] | None = None, plant=None) -> ClosedLoopRun:
     """Run ``controller`` against ``simulator`` from ``q0`` at rest, for at most ``duration`` s (stops at
     ``done``) on ``clock`` (:class:`Clock`, module docstring: ``"wall"`` by default, ``"lockstep"`` for
     deterministic runs).
@@ -331,6 +354,13 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
     the older trajectory (and the simulator is polled there with that pose, after the step returned: the echoes
     fired meanwhile), its command is followed from its arrival, and the next step runs at the first boundary
     after it. Lock-step: ``step(t_k, q, readings, wait=True)`` with ``q`` the previous command's, every period.
+
+    ``plant``: the arm the commands drive (:class:`planner.world.plant.PerfectPlant`,
+    :class:`planner.world.plant.MujocoPlant`, or any object with ``reset(q0, t0)`` and ``advance(t, reference)``
+    returning a :class:`planner.world.plant.PlantState`); None: perfect tracking, the arm where its last command
+    puts it (the same rows as a :class:`~planner.world.plant.PerfectPlant`). With a plant the controller is given
+    the plant's measured ``q`` at every boundary, the drive following the last command's trajectory between
+    them, and the run records the tracking error and the plant's own contacts.
 
     The world is read only by the simulator and, with ``score`` (and a ``world``), by the scorer, after the run:
     the true clearance at every recorded row. ``on_command(t_k, command)`` (optional) is called after every
@@ -354,46 +384,61 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
         if progress else None
     try:
         if clock == Clock.LOCKSTEP:
-            rows, n_read = _lockstep(controller, simulator, q0, dt, n, bar, on_command)
+            rows, n_read = _lockstep(controller, simulator, q0, dt, n, bar, on_command, plant)
             extra = {}
         else:
             rows, n_read, jitter = _wall(controller, simulator, q0, dt, n, bar, on_command,
-                                         scheduler or RealTimeScheduler())
+                                         scheduler or RealTimeScheduler(), plant)
             extra = {"jitter_s": np.asarray(jitter, float)}
+        if plant is not None:
+            extra["plant"] = str(getattr(plant, "name", type(plant).__name__))
     finally:
         if bar is not None:
             bar.close()
     return _finish(rows, controller, world, score, n_read, {}, share, clock=clock.value, **extra)
 
 
-def _lockstep(controller, simulator, q0, dt, n, bar, on_command) -> tuple[_Rows, int]:
+def _lockstep(controller, simulator, q0, dt, n, bar, on_command, plant=None) -> tuple[_Rows, int]:
     q = np.asarray(q0, float).copy()
     dq, ddq = np.zeros_like(q), np.zeros_like(q)
     rows, n_read = _Rows(), 0
+    state = plant.reset(q, 0.0) if plant is not None else None
     for i in range(n):
         t = i * dt
         readings = simulator.poll(t, q) if simulator is not None else []
         n_read += len(readings)
         cmd = controller.step(t, q, readings, wait=True)
-        rows.add(controller, t, q, dq, ddq, cmd, late=cmd.compute_s > dt)
+        rows.add(controller, t, q, dq, ddq, cmd, late=cmd.compute_s > dt, state=state)
         if on_command is not None:
             on_command(t, cmd)
         if bar is not None:
             bar.update(1)
-        q, dq, ddq = cmd.q, cmd.dq, cmd.ddq  # perfect tracking
+        if plant is None:
+            q, dq, ddq = cmd.q, cmd.dq, cmd.ddq  # perfect tracking
+        else:  # the drive follows the command's trajectory for one period
+            state = plant.advance(t + dt, cmd.trajectory.at)
+            q, dq, ddq = state.q, state.dq, state.ddq
         if cmd.status == "done" or getattr(simulator, "exhausted", False):
             break
     return rows, n_read
 
 
-def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeScheduler
+def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeScheduler, arm=None
           ) -> tuple[_Rows, int, list[float]]:
     q_rest = np.asarray(q0, float).copy()
     zero = np.zeros_like(q_rest)
     follow = None  # the trajectory the drive follows (None: at rest at q0)
+    state = arm.reset(q_rest, 0.0) if arm is not None else None
+
+    def reference(t: float):
+        return (q_rest, zero, zero) if follow is None else follow.at(t)
 
     def plant(t: float):
-        return (q_rest, zero, zero) if follow is None else follow.at(t)
+        nonlocal state
+        if arm is None:
+            return reference(t)
+        state = arm.advance(t, reference)
+        return state.q, state.dq, state.ddq
 
     rows, n_read, jitter = _Rows(), 0, []
     readings: list = []
@@ -415,11 +460,11 @@ def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeSche
         if cmd.trajectory is None:
             raise InvalidSetting("on the wall clock every command needs a trajectory to follow (Command.trajectory)")
         nxt = k + 1 if arrived <= (k + 1) * dt else int(math.floor(arrived / dt)) + 1
-        rows.add(controller, t, q, dq, ddq, cmd, late=nxt > k + 1)
+        rows.add(controller, t, q, dq, ddq, cmd, late=nxt > k + 1, state=state)
         # the boundaries the step overran: the drive was still following the older trajectory
         for j in range(k + 1, min(nxt, n)):
             qj, dqj, ddqj = plant(j * dt)
-            rows.hold(j * dt, qj, dqj, ddqj)
+            rows.hold(j * dt, qj, dqj, ddqj, state)
             if simulator is not None:
                 readings.extend(simulator.poll(j * dt, qj))
         follow = cmd.trajectory  # adopted from its arrival on
@@ -551,6 +596,7 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
     }
     run = rows.run(len(latency), info, **share.fields(), clock=Clock.LOCKSTEP.value)
     run.info.update(realtime_metrics(run))
+    run.info.update(plant_metrics(run))
     return run
 
 

@@ -62,6 +62,7 @@ class PlantState:
         contacts: arm-to-world contacts in the last physics step (0 for a perfect plant).
         penetration: the deepest of them, m (0 without contact).
         saturated: joints whose torque was at its limit in the last physics step.
+        ddq: measured acceleration, rad/s^2 (the reference's for a perfect plant).
     """
 
     t: float
@@ -72,6 +73,11 @@ class PlantState:
     contacts: int = 0
     penetration: float = 0.0
     saturated: int = 0
+    ddq: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.ddq is None:
+            object.__setattr__(self, "ddq", np.zeros_like(self.dq))
 
     @property
     def tracking_error(self) -> float:
@@ -91,6 +97,8 @@ class PerfectPlant:
     """The arm exactly on its reference: ``q(t) = q_ref(t)``, ``dq(t) = dq_ref(t)``; the torque is the
     reference's inverse dynamics (RNEA, N m)."""
 
+    name = "perfect"
+
     def __init__(self, arm: Arm):
         self.arm = arm
         self.state: PlantState | None = None
@@ -103,7 +111,7 @@ class PerfectPlant:
 
     def advance(self, t: float, reference: Reference) -> PlantState:
         q, dq, ddq = (np.asarray(x, float) for x in reference(float(t)))
-        self.state = PlantState(float(t), q.copy(), dq.copy(), _rnea(self.arm, q, dq, ddq), q.copy())
+        self.state = PlantState(float(t), q.copy(), dq.copy(), _rnea(self.arm, q, dq, ddq), q.copy(), ddq=ddq.copy())
         return self.state
 
 
@@ -121,6 +129,8 @@ class MujocoPlant:
         bandwidth: servo bandwidth ``w``, rad/s; damping: ``zeta``.
         torque_limit: per-joint torque limits, N m (default: the URDF's efforts).
     """
+
+    name = "mujoco"
 
     def __init__(self, arm: Arm, world, *, timestep: float = 1e-3, bandwidth: float = 2 * math.pi * 8.0,
                  damping: float = 1.0, torque_limit: np.ndarray | None = None):
@@ -173,7 +183,7 @@ class MujocoPlant:
         self.dt = float(self.model.opt.timestep)
         self.kp = float(bandwidth) ** 2
         self.kd = 2.0 * float(damping) * float(bandwidth)
-        self._arm_geoms = {g for g in range(self.model.ngeom) if self.model.geom_contype[g] == 1}
+        self._is_arm = np.asarray(self.model.geom_contype) == 1  # per geom: a link of the arm
         self.state: PlantState | None = None
         self._t = 0.0
 
@@ -211,7 +221,7 @@ class MujocoPlant:
             contacts, depth = self._contacts()
         q_ref = np.asarray(reference(self._t)[0], float)
         self.state = PlantState(self._t, d.qpos.copy(), d.qvel.copy(), np.asarray(tau, float).copy(), q_ref.copy(),
-                                contacts, depth, sat)
+                                contacts, depth, sat, d.qacc.copy())
         return self.state
 
     def _place_moving(self, t: float) -> None:
@@ -225,12 +235,16 @@ class MujocoPlant:
             self.data.mocap_quat[k] = _quat(placement.rotation)
 
     def _contacts(self) -> tuple[int, float]:
-        n, depth = 0, 0.0
-        for c in self.data.contact[: self.data.ncon]:
-            if (c.geom1 in self._arm_geoms) != (c.geom2 in self._arm_geoms) and c.dist < 0:
-                n += 1
-                depth = max(depth, -float(c.dist))
-        return n, depth
+        """Arm-to-world contacts of the last physics step that penetrate, and the deepest (m)."""
+        d = self.data
+        n = int(d.ncon)
+        if n == 0:
+            return 0, 0.0
+        geom = np.asarray(d.contact.geom)[:n]
+        dist = np.asarray(d.contact.dist)[:n]
+        arm = self._is_arm[geom]
+        hit = (arm[:, 0] != arm[:, 1]) & (dist < 0)
+        return int(np.sum(hit)), float(-np.min(dist[hit])) if np.any(hit) else 0.0
 
 
 def _quat(R: np.ndarray) -> np.ndarray:
