@@ -52,7 +52,7 @@ from planner.planning.reaction import ReactionBudget
 from planner.runs import study
 from planner.runs.results import format_table, results_dir, write_metrics
 from planner.runs.study.report import closed_loop_groups, closed_loop_metrics
-from planner.runs.study.tasks import CLOCKS, workers_for
+from planner.runs.study.tasks import CLOCKS, PLANTS, workers_for
 from planner.viz import replay as viz
 from planner.world.scenes import MOVING_KINDS, random_moving_scenario
 
@@ -65,7 +65,7 @@ STATUS_SHADES = {"avoiding": "tab:blue", "freezing": "tab:orange", "frozen": "ta
 
 
 def spec_for(seeds=None, speeds=None, links=None, *, kinds=None, clock: str | None = None,
-             duration_limit_s: float | None = None) -> study.StudySpec:
+             duration_limit_s: float | None = None, plant: str | None = None) -> study.StudySpec:
     """The study of ``SPEC_FILE`` over ``seeds`` (a count: ``0 .. seeds - 1``; or the seeds), ``kinds``,
     ``speeds`` (m/s) and ``links`` on ``clock`` with runs of at most ``duration_limit_s`` (s); None: the spec's."""
     base = study.load_spec(SPEC_FILE)
@@ -76,6 +76,8 @@ def spec_for(seeds=None, speeds=None, links=None, *, kinds=None, clock: str | No
     fixed = dict(base.fixed)
     if clock is not None:
         fixed["clock"] = clock
+    if plant is not None:
+        fixed["plant"] = plant
     if duration_limit_s is not None:
         fixed["duration_limit_s"] = float(duration_limit_s)
     if seeds is not None:
@@ -195,7 +197,7 @@ def _write_runs(df, out: Path) -> list[dict]:
 
 def run(out_dir: Path | None = None, *, seeds=None, speeds=None, links=None, kinds=None,
         clock: str | None = None, workers: int | None = None, quick: bool = False, scheduler: str | None = None,
-        duration_limit_s: float | None = None) -> dict:
+        duration_limit_s: float | None = None, plant: str | None = None) -> dict:
     """Run the study afresh (None: the spec's seeds, speeds, N, kinds and clock; ``quick``: :data:`QUICK`, on
     the lock-step clock unless ``clock`` is given) on a local cluster of ``workers`` processes (default:
     :func:`planner.runs.study.tasks.workers_for` the clock) or on the cluster of ``scheduler``; write the
@@ -204,7 +206,7 @@ def run(out_dir: Path | None = None, *, seeds=None, speeds=None, links=None, kin
         seeds, speeds, links = QUICK["seeds"], QUICK["speeds"], QUICK["links"]
         duration_limit_s = QUICK["duration_limit_s"] if duration_limit_s is None else duration_limit_s
         clock = QUICK["clock"] if clock is None else clock
-    spec = spec_for(seeds, speeds, links, kinds=kinds, clock=clock, duration_limit_s=duration_limit_s)
+    spec = spec_for(seeds, speeds, links, kinds=kinds, clock=clock, duration_limit_s=duration_limit_s, plant=plant)
     kinds, speeds, links = spec.grid["obstacle"], spec.grid["speed"], spec.grid["n_links"]
     clock = spec.fixed["clock"]
     if scheduler is None and workers is None:
@@ -222,6 +224,9 @@ def run(out_dir: Path | None = None, *, seeds=None, speeds=None, links=None, kin
     budget = budget_of(first) if first is not None else None
     print(budget, flush=True)
     metrics = {"n_runs": len(rows), **closed_loop_metrics(rows), "clock": clock,
+               "plant": spec.fixed.get("plant", "perfect"),
+               "tracking_error_max_rad": max((float(r.get("tracking_error_max_rad", 0.0)) for r in rows), default=0.0),
+               "plant_contact_periods": int(sum(int(r.get("plant_contact_periods", 0)) for r in rows)),
                "reaction_budget": budget.as_dict() if budget is not None else None,
                "by_group": closed_loop_groups(rows)}
     metrics.update({"quick": bool(quick), "wall_time_s": rep.wall_time_s, "workers": rep.workers,
@@ -250,9 +255,11 @@ if __name__ == "__main__":
     ap.add_argument("--workers", type=int, default=None,
                     help="local Dask worker processes (default: cores / 2 on the wall clock, cores on lockstep)")
     ap.add_argument("--scheduler", default=None, help="address of a running Dask scheduler instead")
+    ap.add_argument("--plant", choices=PLANTS, default=None,
+                    help="the arm the commands drive: perfect (default) or mujoco (gravity, inertia, torque limits)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
     run(a.out, seeds=a.seeds, speeds=a.speeds, links=a.links, kinds=a.kinds, clock=a.clock, workers=a.workers,
-        quick=a.quick, scheduler=a.scheduler)
+        quick=a.quick, scheduler=a.scheduler, plant=a.plant)
     sys.exit(0)

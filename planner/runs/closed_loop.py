@@ -127,7 +127,8 @@ class ClosedLoopRun:
     where the drive's last command puts it).
 
     Attributes:
-        t: (T,) times, s; q, dq, ddq: (T, nq) executed trajectory at the boundaries; status: (T,) statuses;
+        t: (T,) times, s; q, dq, ddq: (T, nq) executed trajectory at the boundaries (with a plant: the arm's
+            measured ``q`` and the drive's commanded ``dq``, ``ddq``, which the limits bind); status: (T,) statuses;
         s: (T,) path parameter; true_clearance: (T,) the world's true clearance (m; scorer only);
         sensed_clearance, n_critical, model_size: per period; step_s: controller wall time per step, s (nan
         where no step ran);
@@ -415,9 +416,9 @@ def _lockstep(controller, simulator, q0, dt, n, bar, on_command, plant=None) -> 
             bar.update(1)
         if plant is None:
             q, dq, ddq = cmd.q, cmd.dq, cmd.ddq  # perfect tracking
-        else:  # the drive follows the command's trajectory for one period
+        else:  # the drive follows the command's trajectory for one period: the arm's q, the commanded dq, ddq
             state = plant.advance(t + dt, cmd.trajectory.at)
-            q, dq, ddq = state.q, state.dq, state.ddq
+            q, dq, ddq = state.q, cmd.dq, cmd.ddq
         if cmd.status == "done" or getattr(simulator, "exhausted", False):
             break
     return rows, n_read
@@ -438,7 +439,8 @@ def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeSche
         if arm is None:
             return reference(t)
         state = arm.advance(t, reference)
-        return state.q, state.dq, state.ddq
+        _, dq_ref, ddq_ref = reference(t)
+        return state.q, dq_ref, ddq_ref  # the arm's position, the drive's commanded velocity and acceleration
 
     rows, n_read, jitter = _Rows(), 0, []
     readings: list = []

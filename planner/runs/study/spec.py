@@ -33,7 +33,7 @@ import numpy as np
 
 from planner.core.errors import InvalidSetting
 from planner.planning.settings import MODES, PlannerSettings
-from planner.runs.study.tasks import CLOCKS, Task, planner_settings
+from planner.runs.study.tasks import CLOCKS, PLANTS, Task, planner_settings
 from planner.sensing.echo import EchoSensorModel
 from planner.smoothing import METHODS
 from planner.world.scenes import KINDS, MOVING_KINDS
@@ -144,6 +144,8 @@ CLOSED_LOOP_PARAMETERS: dict[str, Parameter] = _table(
               positive=True),
     Parameter("clock", str, "lockstep", "", "the closed loop's clock: lockstep (it waits for the controller) or "
               "wall (real time: needs cores of its own, planner.runs.study.tasks.CORES_PER_RUN)", CLOCKS),
+    Parameter("plant", str, "perfect", "", "the arm the commands drive: perfect tracking, or a MuJoCo arm "
+              "(planner.world.plant.MujocoPlant: gravity, inertia, torque limits; the plant extra)", PLANTS),
 )
 
 #: the parameters of each task kind

@@ -19,7 +19,9 @@ parameters, the scores); :func:`execute` also hands back what the run produced
   :func:`planner.evaluation.scoring.score_closed_loop` (collisions, minimum true
   clearance, completion, freezes, limit violations, step times) against the
   reaction budget (:func:`planner.planning.reaction.reaction_budget`, ``budget_*``),
-  on the task's ``clock`` (:data:`CLOCKS`); plus the arm's position-limit
+  on the task's ``clock`` (:data:`CLOCKS`), driving the task's ``plant`` (:data:`PLANTS`: perfect tracking, or
+  :class:`planner.world.plant.MujocoPlant`: then ``tracking_error_max_rad`` and MuJoCo's own
+  ``plant_contact_periods``); plus the arm's position-limit
   violations, the real clock's columns (:func:`clock_scores`) and ``in_spec``:
   every obstacle no faster than the budget's bound and no smaller than
   :data:`planner.world.scenes.DETECTABLE_SIZE`. The controller is closed at the end.
@@ -66,6 +68,7 @@ from planner.runs.reproduction import waypoints_of
 from planner.sensing.echo import EchoSensorModel
 from planner.smoothing import smooth
 from planner.world.echoes import EchoSimulator, TimedEchoSimulator
+from planner.world.plant import MujocoPlant
 from planner.world.scenario import Scenario
 from planner.world.scenes import SceneSpec, random_moving_scenario, random_scenario
 
@@ -198,6 +201,8 @@ def _offline(task: Task, deadline: Deadline) -> tuple[dict, None]:
 #: the closed loop's clocks (:func:`planner.runs.closed_loop.simulate`): ``lockstep`` stops while the controller
 #: computes; ``wall`` is real time (the fast control loop keeps its period, the planner answers when it can)
 CLOCKS = ("lockstep", "wall")
+#: the arms a closed-loop task may drive (:mod:`planner.world.plant`)
+PLANTS = ("perfect", "mujoco")
 #: the cores one closed-loop task needs to itself on each clock: a wall-clock run has its fast control loop and
 #: its planner worker, and neither may wait for a core (a shared core is a deadline miss that is not the
 #: controller's); a lock-step run waits for whatever it computes
@@ -256,7 +261,8 @@ def _closed_loop(task: Task, deadline: Deadline) -> tuple[dict, ClosedLoopRun]:
                                           np.random.default_rng(int(task.seed))), deadline)
         q0 = ctl.planner.start(scen.path.point(scen.path.start)).q
         t1 = time.perf_counter()
-        run = simulate(ctl, world, sim, q0, duration=p["duration_limit_s"], clock=clock)
+        plant = MujocoPlant(scen.arm, world) if p.get("plant", "perfect") == "mujoco" else None
+        run = simulate(ctl, world, sim, q0, duration=p["duration_limit_s"], clock=clock, plant=plant)
         wall = time.perf_counter() - t1
     finally:
         ctl.close()
@@ -271,6 +277,9 @@ def _closed_loop(task: Task, deadline: Deadline) -> tuple[dict, ClosedLoopRun]:
            **score_closed_loop(run, scen.arm, lim, obstacle_speed=world.max_speed, budget=budget),
            "position_violations": int(np.sum(np.any(below | above, axis=1))),
            **clock_scores(run.info, run.step_s),
+           # the arm beside its commands: how far it lagged them, and MuJoCo's own collision check
+           "tracking_error_max_rad": float(run.info["tracking_error_rad"]["max"]),
+           "plant_contact_periods": int(run.info["plant_contact_periods"]),
            "wall_s": wall, **{f"budget_{k}": v for k, v in budget.as_dict().items()}}
     # in spec: no faster than the budget's bound (to rounding) and no smaller than the detection limit
     row["in_spec"] = bool(budget.in_spec(world.max_speed * (1.0 - SPEED_RTOL)) and spec.in_spec_size)
