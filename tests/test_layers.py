@@ -24,7 +24,7 @@ LAYERS = ("core", "model", "ik", "sensing", "planning", "smoothing", "world", "e
 #: the doors above every layer: the front door and the extension points
 DOORS = ("planner", "planner.extend")
 #: optional extras, imported where they are used (an import inside a function is allowed for these only)
-OPTIONAL = ("meshcat", "dask", "distributed", "pandas", "pyarrow", "pink", "daqp", "qpsolvers", "proxsuite",
+OPTIONAL = ("meshcat", "dask", "distributed", "pandas", "pyarrow", "pink", "qpsolvers", "proxsuite",
             "nbclient", "nbformat", "mujoco", "ompl", "tomllib", "tomli", "IPython", "serial.tools",
             "webbrowser", "http.server", "PIL", "pinocchio.visualize")
 

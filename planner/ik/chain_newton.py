@@ -183,9 +183,18 @@ def newton_chain(L, xstar, xn, zn, X, s0, tol, max_iter, I, Nc, work, P, dP, Nv,
     Returns ``(status, iterations, s, residual)``; ``out`` (k+3,) receives the
     coefficients ``I + s Nc`` of the polynomial on success.
     """
-    n = L.shape[0]
     if not interpolation_family(xn, zn, I, Nc, work):
         return BAD_NODES, 0, s0, math.inf
+    return newton_core(L, xstar, X, s0, tol, max_iter, I, Nc, P, dP, Nv, c, alpha, beta, Xt, out)
+
+
+@jit
+def newton_core(L, xstar, X, s0, tol, max_iter, I, Nc, P, dP, Nv, c, alpha, beta, Xt, out):
+    """The damped Newton iteration of :func:`newton_chain` on the family ``P_s = I + s Nc`` given as coefficient
+    arrays ``I, Nc`` (lowest order first, equal lengths; any ``I`` whose curve passes through the shoulder and
+    the target, ``Nc`` vanishing at both): the chain of ``X`` (N+1,) m, updated in place, and ``s`` from
+    ``s0``. Returns ``(status, iterations, s, residual)``; ``out`` (len(I),) receives ``I + s Nc``."""
+    n = L.shape[0]
     s = s0
     res = link_residuals(L, I, Nc, s, X, P, dP, Nv, c)
     it = 0

@@ -61,6 +61,7 @@ import numpy as np
 from planner.ik.result import (OFF_PLANE_TOLERANCE_REACHES, IKReason, IKResult, check_solution, failure, reachability,
                                validate_inputs)
 from planner.ik.chain_newton import BAD_NODES, STATUS_TEXT, nodes_coincide
+from planner.ik.clearance import SQP_CONVERGED, StructuredClearance
 from planner.ik.structured import StructuredNewton
 from planner.model.geometry import segment_distances
 from planner.model.kinematics import SymbolicKinematics, chain_points_function
@@ -102,6 +103,15 @@ def initial_guess(arm: Arm, target: np.ndarray, bulge: float = 1.0) -> np.ndarra
     return np.clip(q, arm.limits.lower, arm.limits.upper)
 
 
+def neutral_starts(arm: Arm, target: np.ndarray) -> list[np.ndarray]:
+    """The starts of a retry (rad): the arcs of :func:`initial_guess` bulging up and down (the free
+    parabola's cold starts), and the straight arm on the target's azimuth."""
+    straight = np.zeros(arm.nq)
+    straight[0] = float(np.arctan2(target[1], target[0]))
+    return [initial_guess(arm, target, 1.0), initial_guess(arm, target, -1.0),
+            np.clip(straight, arm.limits.lower, arm.limits.upper)]
+
+
 def fit_coefficients(arm: Arm, q: np.ndarray, degree: int) -> np.ndarray:
     """Least-squares polynomial through the chain of ``q`` with ``a0 = 0`` (a warm start for ``a``)."""
     xz = to_plane(arm.chain_points(q), float(q[0]), arm.shoulder_height)
@@ -136,6 +146,8 @@ class PolynomialIK:
         ee_tolerance, shape_tolerance: success thresholds of the independent check, m.
         delta: minimum X step between consecutive joints, m.
         solver_options: extra IPOPT options.
+        neutral_retry: before reporting a failure, solve again from the neutral starts
+            (:meth:`solve`); the planner, which has starts of its own, turns it off.
     """
 
     def __init__(
@@ -156,6 +168,7 @@ class PolynomialIK:
         shape_tolerance: float = 1e-6,
         delta: float | None = None,
         solver_options: dict | None = None,
+        neutral_retry: bool = True,
     ):
         if not arm.is_planar_chain:
             raise InvalidSetting(f"PolynomialIK needs an N-link planar arm, got {arm.name}")
@@ -171,6 +184,7 @@ class PolynomialIK:
         shape_tolerance = positive_real("shape_tolerance", shape_tolerance, unit="m")
         delta = None if delta is None else positive_real("delta", delta, unit="m")
         self.arm = arm
+        self.neutral_retry = bool(neutral_retry)
         self.n_critical = int(n_critical)
         self.n_obstacles = int(n_obstacles)
         if n_spheres < 0 or int(n_spheres) != n_spheres:
@@ -203,7 +217,17 @@ class PolynomialIK:
             except ValueError:
                 if solver == "structured":
                     raise
-        self.solver_name = solver or ("structured" if self._structured is not None else "ipopt")
+        self._sqp: StructuredClearance | None = None
+        if solver is None and not self.n_obstacles and self.extra_degree and (self.n_spheres or known is not None):
+            try:
+                self._sqp = StructuredClearance(
+                    arm, self.n_critical, self.extra_degree, n_spheres=self.n_spheres, known=known,
+                    clearance=self.clearance, delta=self.delta, samples_per_link=self.samples_per_link,
+                    weights=np.ones(arm.nq) if weights is None else np.asarray(weights, dtype=float))
+            except ValueError:
+                pass
+        self.solver_name = solver or ("structured" if self._structured is not None else
+                                      "structured SQP" if self._sqp is not None else "ipopt")
         nq, m = arm.nq, self.degree
         self.weights = np.ones(nq) if weights is None else np.asarray(weights, dtype=float)
         if self.weights.shape != (nq,) or np.any(self.weights < 0):
@@ -319,9 +343,41 @@ class PolynomialIK:
     def reset(self) -> None:
         """Forget the warm start."""
         self._last = None
+        if self._sqp is not None:
+            self._sqp.reset()
 
     def solve(self, target, critical_points=(), q_init=None, *, obstacles=(), spheres=None,
               q_bounds: tuple[np.ndarray, np.ndarray] | None = None) -> IKResult:
+        """Solve for ``target`` (world, m) through ``critical_points`` ((k, 3), world, m); see :meth:`_solve_once`
+        for the arguments.
+
+        **No failure that a restart solves** (issue 19). A start is a basin: a warm start left by an unrelated
+        answer can lead every solver (Newton, the SQP, IPOPT) astray where the same problem from a neutral
+        start is easy. When the solve from ``q_init`` (or the warm start) fails and ``neutral_retry`` is set,
+        it is solved again from each neutral start (:func:`neutral_starts`: the arcs bulging up and down, the
+        free parabola's cold starts) with the continuity reference unchanged, before the failure is reported;
+        the first success is returned (its message says it was a retry), else the first failure.
+        """
+        first = self._solve_once(target, critical_points, q_init, obstacles=obstacles, spheres=spheres,
+                                 q_bounds=q_bounds)
+        if first.success or not self.neutral_retry or first.reason not in (IKReason.SOLVER_FAILED,
+                                                                           IKReason.CONSTRAINT_VIOLATION):
+            return first
+        ref = None if q_init is None else np.asarray(q_init, dtype=float)
+        if ref is None and self._last is not None:
+            ref = self._last["x"][: self.arm.nq].copy()
+        for q_n in neutral_starts(self.arm, np.asarray(target, dtype=float)):
+            if ref is not None and np.array_equal(q_n, ref):
+                continue
+            r = self._solve_once(target, critical_points, q_n, obstacles=obstacles, spheres=spheres,
+                                 q_bounds=q_bounds, reference=ref)
+            if r.success:
+                return dataclasses.replace(r, message=f"{r.message} (retried from a neutral start)",
+                                           solve_time=r.solve_time + first.solve_time)
+        return first
+
+    def _solve_once(self, target, critical_points=(), q_init=None, *, obstacles=(), spheres=None,
+                    q_bounds: tuple[np.ndarray, np.ndarray] | None = None, reference=None) -> IKResult:
         """Solve for ``target`` (world, m) through ``critical_points`` ((k, 3), world, m).
 
         ``q_init`` is both the initial guess and the continuity reference
@@ -331,7 +387,8 @@ class PolynomialIK:
         ``capsule()`` method (clearance mode). ``spheres`` is the (4, n_spheres) array of sensed
         spheres ``(c, rho)`` (see :meth:`planner.sensing.model.SensedModel.nearest`). ``q_bounds``
         ``(lo, hi)`` narrows the joint box for this solve (a trust region around the previous
-        configuration: the continuity bound of the planner), within the joint limits.
+        configuration: the continuity bound of the planner), within the joint limits. ``reference``
+        (rad), when given, is the continuity reference instead of ``q_init`` (which is then the start only).
 
         Raises:
             ValueError: malformed arguments (shapes, NaN, wrong counts), obstacle or sphere data beyond
@@ -340,7 +397,7 @@ class PolynomialIK:
         arm = self.arm
         t_start = time.perf_counter()
         st = self._structured
-        if st is not None and q_bounds is None and type(obstacles) is tuple and not obstacles:
+        if st is not None and q_bounds is None and reference is None and type(obstacles) is tuple and not obstacles:
             # the fast path: admission checks, Newton and the Pinocchio check in compiled code; anything it
             # does not accept (bad input, unreachable, rejected candidate) falls through to the path below
             qs = q_init if q_init is not None else (self._last["x"][: arm.nq] if self._last is not None else None)
@@ -388,11 +445,31 @@ class PolynomialIK:
                     cand.q, cand.coefficients, self.degree, "structured Newton: converged", cand.ee_error,
                     cand.shape_residual, cand.critical_residual, time.perf_counter() - t_start, iterations)
             notes.append("; ".join(cand.problems))
+        if self._sqp is not None:
+            # the structured clearance SQP (planner.ik.clearance) from the same start; IPOPT is the last resort
+            # from the start, then (a local solver stuck at a point of least violation) from the neutral starts
+            sph = np.zeros((0, 4)) if not self.n_spheres else spheres.T
+            ref = qi if reference is None else np.asarray(reference, dtype=float)
+            for q_s in [qi] + neutral_starts(arm, target)[:2]:
+                ans = self._sqp.solve(target, crit, q_s, sph, lbx[: arm.nq], ubx[: arm.nq], q_ref=ref)
+                iterations += ans.iterations
+                if ans.ok:
+                    break
+            if ans.ok:
+                result = self._finish(ans.x, target, crit, obstacles, SQP_CONVERGED, iterations, t_start, spheres,
+                                      (lbx, ubx))
+                if result.success:
+                    self._remember(ans.x.copy())
+                    return result
+                notes.append("structured SQP: " + result.message)
+            else:
+                notes.append("structured SQP: " + ans.message)
         # keep the base angle on the target's azimuth branch nearest the guess
         az = float(np.arctan2(target[1], target[0]))
         q_guess = qi.copy()
         q_guess[0] = az
-        p = self._params(target, crit, qi, capsules, spheres)
+        q_ref = qi if reference is None else np.asarray(reference, dtype=float)
+        p = self._params(target, crit, q_ref, capsules, spheres)
         x0 = np.concatenate([q_guess, fit_coefficients(arm, q_guess, self.degree)])
         if q_bounds is not None:
             x0[: arm.nq] = np.clip(x0[: arm.nq], lbx[: arm.nq], ubx[: arm.nq])
@@ -482,7 +559,7 @@ class PolynomialIK:
             lo, hi = bounds[0][: arm.nq], bounds[1][: arm.nq]
             if np.any(q < lo - 1e-7) or np.any(q > hi + 1e-7):
                 violations = violations + ("outside the requested joint box (continuity bound)",)
-        solver_ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "newton: converged")
+        solver_ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "newton: converged", SQP_CONVERGED)
         if not solver_ok:
             violations = (f"solver: {status}",) + violations
         success = not violations

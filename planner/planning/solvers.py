@@ -155,16 +155,18 @@ class SolverCache:
             key = (mode, k)
         if key not in self._solvers:
             kind, kk = key
+            # the planner has starts of its own (the held pose, the arcs, the reconfiguration starts): no retry
             if kind == "free":
-                s = PolynomialIK(self.arm)
+                s = PolynomialIK(self.arm, neutral_retry=False)
             elif kind == "paper":
-                s = PolynomialIK(self.arm, n_critical=kk)
+                s = PolynomialIK(self.arm, n_critical=kk, neutral_retry=False)
             elif kind == "relaxed":
                 s = PolynomialIK(self.arm, n_critical=0, n_spheres=self.n_slots, known=self.known,
-                                 clearance=self.margin, extra_degree=kk + 2, solver_options=CLEARANCE_IPOPT)
+                                 clearance=self.margin, extra_degree=kk + 2, solver_options=CLEARANCE_IPOPT,
+                                 neutral_retry=False)
             else:
                 s = PolynomialIK(self.arm, n_critical=kk, n_spheres=self.n_slots, known=self.known,
-                                 clearance=self.margin, solver_options=CLEARANCE_IPOPT)
+                                 clearance=self.margin, solver_options=CLEARANCE_IPOPT, neutral_retry=False)
             self._solvers[key] = s
         return self._solvers[key]
 
