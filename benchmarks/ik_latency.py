@@ -37,6 +37,17 @@ Prints medians and p99s (us), ``p99 / median``, and ``ratio`` = solver median
 acceptance checks of the IK speed targets; writes JSON (``--json OUT``, default
 ``results/benchmarks/ik_latency.json``).
 
+**Clearance section** (``--no-clearance`` skips it): the clearance problem of the planner (the curve
+through one critical point plus one free coefficient, 8 sensed-sphere slots, the floor and base, margin
+0.032 m) along the same targets. At every target the critical point lies 0-1 cm above the free parabola's
+chain at 40 % of its X and three spheres of radius 3 cm lie 7-8 cm above it at 60-80 %, so the free shape
+breaks the margin and the constraints bind. The default (:mod:`planner.ik.clearance`, the structured
+SQP, IPOPT its last resort) and IPOPT alone solve the same cases, each warm-started from its own previous
+answer (the chain of the free parabola where it has none), interleaved target by target. Every answer
+is checked (tip 1e-6 m, every sphere and floor clearance >= margin - 1e-7 m, the joint limits): a
+success is a checked answer. Prints medians and p99 (us), success, and ``ratio`` = IPOPT's median / the
+default's; the rows go to the JSON's ``clearance_rows``.
+
 Run: ``python benchmarks/ik_latency.py [--steps 600] [--links 4 8 16 32 64] [--quick] [--json OUT] [--markdown]``
 """
 
@@ -53,6 +64,8 @@ import pinocchio as pin
 
 import robots
 from planner.ik import PolynomialIK, ReferenceIK
+from planner.model.geometry import segment_distances
+from planner.model.known import KnownGeometry
 from planner.runs.results import format_table, results_dir
 
 TOL = 1e-6  # m, tip error every solver must reach
@@ -200,6 +213,101 @@ def run_links(n: int, steps: int, with_reference: bool, with_cold: bool) -> list
     return rows
 
 
+CLEARANCE_MARGIN = 0.032  # m, the planner's margin + nlp_buffer
+
+
+def clearance_cases(arm, targets: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per target: ``(target, critical point (1, 3), spheres (4, 8))`` (module docstring), m."""
+    free = PolynomialIK(arm)
+    cases, q = [], None
+    for p in targets:
+        r = free.solve(p, (), q_init=q)
+        q = r.q
+        pts = arm.chain_points(r.q)
+        az = float(np.arctan2(p[1], p[0]))
+        c, s = np.cos(az), np.sin(az)
+        X = c * pts[:, 0] + s * pts[:, 1]
+
+        def at(xf, dz):
+            return np.array([c * xf * X[-1], s * xf * X[-1], np.interp(xf * X[-1], X, pts[:, 2]) + dz])
+
+        crit = at(0.4, 0.005)[None, :]
+        sph = np.zeros((4, 8))
+        sph[:3] = 1e3
+        for m, (xf, dz) in enumerate(((0.6, 0.07), (0.7, 0.075), (0.8, 0.08))):
+            sph[:3, m] = at(xf, dz)
+            sph[3, m] = 0.03
+        cases.append((p, crit, sph))
+    return cases
+
+
+def checked(arm, known, r, target, sph) -> bool:
+    """A success whose answer holds every constraint of the clearance problem (module docstring)."""
+    if not r.success or np.linalg.norm(arm.chain_points(r.q)[-1] - target) > TOL:
+        return False
+    pts = arm.chain_points(r.q)
+    d = segment_distances(pts[:-1], pts[1:], sph[:3].T) - sph[3][None, :] - arm.link_radius
+    floor = known.chain_clearance(pts, arm.link_radius, arm.shoulder_height)["floor"]
+    return (d.min() >= CLEARANCE_MARGIN - 1e-7 and floor >= CLEARANCE_MARGIN - 1e-7
+            and np.all(r.q >= arm.limits.lower - 1e-9) and np.all(r.q <= arm.limits.upper + 1e-9))
+
+
+def run_clearance(n: int, steps: int) -> list[dict]:
+    """The clearance section for N = n (module docstring)."""
+    arm = robots.nlink_arm(n, total_length=1.0)
+    known = KnownGeometry()
+    kw = dict(n_critical=1, n_spheres=8, known=known, clearance=CLEARANCE_MARGIN,
+              solver_options={"ipopt.max_iter": 60})
+    solvers = {"clearance: structured SQP (default)": PolynomialIK(arm, **kw),
+               "clearance: ipopt": PolynomialIK(arm, solver="ipopt", **kw)}
+    cases = clearance_cases(arm, targets_for(arm, steps))
+    start = PolynomialIK(arm).solve(cases[0][0]).q
+    q = {k: start for k in solvers}
+    t = {k: np.empty(len(cases)) for k in solvers}
+    ok = {k: np.zeros(len(cases), bool) for k in solvers}
+    fallbacks = 0
+    names = list(solvers)
+    gc.collect()
+    for i, (p, crit, sph) in enumerate(cases):
+        for j in range(2):
+            name = names[(i + j) % 2]
+            t0 = time.perf_counter()
+            r = solvers[name].solve(p, crit, q_init=q[name], spheres=sph)
+            t[name][i] = time.perf_counter() - t0
+            ok[name][i] = checked(arm, known, r, p, sph)
+            if ok[name][i]:
+                q[name] = r.q
+            if name == names[0]:
+                fallbacks += "IPOPT fallback" in r.message
+    base = float(np.median(t[names[0]]))
+    rows = []
+    for name in names:
+        us = 1e6 * t[name]
+        rows.append({"N": n, "solver": name, "median_us": float(np.median(us)),
+                     "p99_us": float(np.percentile(us, 99)), "ratio_to_default": float(np.median(t[name])) / base,
+                     "success": float(np.mean(ok[name])), "ipopt_fallbacks": fallbacks if name == names[0] else 0,
+                     "solved_by_ipopt_not_default": int(np.sum(ok[names[1]] & ~ok[names[0]])),
+                     "samples": len(us)})
+    return rows
+
+
+def clearance_acceptance(rows: list[dict]) -> list[str]:
+    """The clearance criteria of issue 19 on this run's rows."""
+    by = {(r["N"], r["solver"]): r for r in rows}
+    lines = []
+    for n in sorted({r["N"] for r in rows}):
+        d, i = by[(n, "clearance: structured SQP (default)")], by[(n, "clearance: ipopt")]
+        lines.append(f"N={n}: clearance default median {d['median_us']:.0f} us (need <= 1000), p99 "
+                     f"{d['p99_us']:.0f} us (need <= 5000): "
+                     f"{'PASS' if d['median_us'] <= 1000 and d['p99_us'] <= 5000 else 'FAIL'}")
+        lines.append(f"N={n}: clearance default {i['ratio_to_default']:.1f}x faster than IPOPT (need >= 20): "
+                     f"{'PASS' if i['ratio_to_default'] >= 20 else 'FAIL'}")
+        lines.append(f"N={n}: clearance success default {d['success']:.3f} vs IPOPT {i['success']:.3f}, "
+                     f"cases only IPOPT solved {d['solved_by_ipopt_not_default']} (need 0): "
+                     f"{'PASS' if d['solved_by_ipopt_not_default'] == 0 else 'FAIL'}")
+    return lines
+
+
 def acceptance(rows: list[dict]) -> list[str]:
     """The speed criteria, evaluated on this run's rows."""
     by = {(r["N"], r["solver"]): r for r in rows}
@@ -231,16 +339,26 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", default=None, help="output JSON file (default results/benchmarks/ik_latency.json)")
     ap.add_argument("--out", default=None, help="output folder for ik_latency.json (alternative to --json)")
     ap.add_argument("--markdown", action="store_true", help="also print the table as Markdown (the README's)")
+    ap.add_argument("--no-clearance", action="store_true", help="skip the clearance section")
+    ap.add_argument("--clearance-only", action="store_true", help="only the clearance section")
     args = ap.parse_args(argv)
     links = args.links or ([4, 16, 64] if args.quick else [4, 8, 16, 32, 64])
     steps = args.steps or (100 if args.quick else 600)
-    rows = []
+    rows, crows = [], []
     for n in links:
-        rows += run_links(n, steps, args.reference, args.cold)
+        if not args.clearance_only:
+            rows += run_links(n, steps, args.reference, args.cold)
+        if not args.no_clearance:
+            crows += run_clearance(n, steps)
         print(f"N={n} done", flush=True)
     print()
-    print(format_table(rows, ["N", "solver", "median_us", "p99_us", "p99/median", "ratio",
-                              "default_median_us_in_pass", "success", "max_tip_error_m"], ".3g"))
+    if rows:
+        print(format_table(rows, ["N", "solver", "median_us", "p99_us", "p99/median", "ratio",
+                                  "default_median_us_in_pass", "success", "max_tip_error_m"], ".3g"))
+    if crows:
+        print("\nclearance problem (same cases, each warm from its own answer):")
+        print(format_table(crows, ["N", "solver", "median_us", "p99_us", "ratio_to_default", "success",
+                                   "ipopt_fallbacks", "solved_by_ipopt_not_default"], ".3g"))
     if args.markdown:
         print("\n| N | solver | median us | p99 us | p99/median | ratio to default | default median us in the pass "
               "| success | max tip error m |")
@@ -249,12 +367,13 @@ def main(argv=None) -> dict:
             print(f"| {r['N']} | {r['solver']} | {r['median_us']:.3g} | {r['p99_us']:.3g} | {r['p99/median']:.2f} "
                   f"| {r['ratio']:.3g} | {r['default_median_us_in_pass']:.3g} | {r['success']:.3g} "
                   f"| {r['max_tip_error_m']:.2g} |")
-    checks = acceptance(rows)
+    checks = acceptance(rows) + clearance_acceptance(crows)
     if checks:
         print("\nacceptance:\n  " + "\n  ".join(checks))
     out = Path(args.json) if args.json else results_dir("benchmarks", args.out) / "ik_latency.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    payload = {"steps": steps, "links": links, "tolerance_m": TOL, "rows": rows, "acceptance": checks}
+    payload = {"steps": steps, "links": links, "tolerance_m": TOL, "rows": rows, "clearance_rows": crows,
+               "acceptance": checks}
     out.write_text(json.dumps(payload, indent=2))
     print(f"\nwritten to {out}")
     return payload
