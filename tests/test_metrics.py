@@ -150,6 +150,19 @@ def test_min_clearance_is_the_grid_minimum_with_few_evaluations(arm, path, evalu
     assert inside.min_clearance_m < -0.05
 
 
+def test_min_clearance_counts_the_floor(arm, path, evaluated):
+    """The smoothed trajectory is scored against the floor too (the comparison and the studies pass the true
+    scene's floor): the minimum equals the brute-force minimum of the floor clearance where the floor binds."""
+    tr, m = evaluated["ruckig"]
+    fine = tr.resample(times=m.t)
+    far = SphereScene([0.0, 0.0, 10.0], 0.05)  # nothing near: the floor binds
+    lowest = np.array([np.min(arm.chain_points(q)[1:, 2]) for q in fine.q]) - arm.link_radius
+    for floor_z in (0.0, float(np.min(lowest)) + 0.05):
+        with_floor = metrics.evaluate(tr, arm, path, far, floor_z=floor_z)
+        assert with_floor.min_clearance_m == pytest.approx(float(np.min(lowest)) - floor_z, abs=1e-6)
+    assert metrics.evaluate(tr, arm, path, far).min_clearance_m > 9.0  # without a floor only the sphere counts
+
+
 def test_lever_arm_bound_holds(arm):
     lever = metrics.lever_arms(arm)
     assert lever is not None and np.all(lever > 0)

@@ -18,7 +18,7 @@ For a scenario (:mod:`planner.planning.path_planner`) the comparison
    path, the obstacle capsules and ``clearance = scenario.margin``;
 4. evaluates every trajectory with :func:`planner.evaluation.metrics.evaluate` on a
    1 ms grid (peak velocity/acceleration/jerk, RNEA torque and torque rate,
-   end-effector deviation from the path, coal clearance, duration, compute
+   end-effector deviation from the path, coal clearance to the true scene and its floor, duration, compute
    time, limit violations) and turns it into the comparison row
    (:meth:`planner.evaluation.metrics.TrajectoryMetrics.as_row`);
 5. computes the ratios ``raw / method`` of the peak acceleration and the peak
@@ -191,7 +191,8 @@ def compare(scenario: Scenario, planned: PlannedPath, waypoints: Waypoints, *, l
         except Exception as exc:  # a failed method is a result to report, not a crash of the comparison
             runs[name] = MethodRun(name, None, None, f"{type(exc).__name__}: {exc}")
             continue
-        runs[name] = MethodRun(name, traj, mt.evaluate(traj, scenario.arm, scenario.path, scene, grid_dt=grid_dt))
+        runs[name] = MethodRun(name, traj, mt.evaluate(traj, scenario.arm, scenario.path, scene, grid_dt=grid_dt,
+                                                          floor_z=scenario.floor_z))
     clear = float(np.nanmin(clearance_along(scenario, planned.q)))
     return ScenarioComparison(label=label, scenario=scenario, mode=planned.mode, planned=planned,
                               waypoints=waypoints, runs=runs, waypoint_clearance_m=clear)
