@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 from smoothing_cases import assert_trajectory_consistent, paper_waypoints
 
@@ -141,6 +142,25 @@ def test_toppra_passes_through_the_waypoints(trajectories, waypoints):
         assert np.min(np.max(np.abs(at_breaks - qi), axis=1)) < 1e-9
     assert tr.info["gridpoints"] >= 200
     assert 0 < tr.info["safety_factor"] <= 0.98
+
+
+def test_toppra_keeps_a_torque_bound_from_pinocchio(arm, waypoints, trajectories):
+    """With the arm, toppra bounds the RNEA torques too: a tight bound on the base joint (no gravity there)
+    slows the motion and holds at every sample; without it the same path needs more torque there."""
+    free = trajectories["toppra"]
+    data = arm.model.createData()
+    tau_free = np.array([pin.rnea(arm.model, data, q, qd, qdd) for q, qd, qdd in zip(free.q, free.qd, free.qdd)])
+    lim = np.array(arm.model.effortLimit, float)
+    lim[0] = 0.5 * float(np.max(np.abs(tau_free[:, 0])))
+    tr = smoothing.smooth("toppra", waypoints, arm.limits, arm=arm, torque_limit=lim)
+    tau = np.array([pin.rnea(arm.model, data, q, qd, qdd) for q, qd, qdd in zip(tr.q, tr.qd, tr.qdd)])
+    assert np.all(np.abs(tau) <= lim * (1 + 1e-6))
+    assert tr.info["torque_limited"] and tr.info["peak_torque_ratio"] <= 1 + 1e-9
+    assert tr.duration > free.duration
+    with pytest.raises(ValueError, match="torque_limit needs the arm"):
+        smoothing.smooth("toppra", waypoints, arm.limits, torque_limit=lim)
+    with pytest.raises(ValueError, match="positive finite"):
+        smoothing.smooth("toppra", waypoints, arm.limits, arm=arm, torque_limit=-lim)
 
 
 def test_bad_inputs(arm, waypoints):
