@@ -6,6 +6,8 @@ import pytest
 
 import robots
 from planner.model.geometry import point_segment_distances, segment_segment_distance
+from planner.core.errors import InvalidSetting
+from planner.planning.settings import PlannerSettings
 from planner.planning.status import FreezeReason
 from planner.planning.path_planner import PathPlanner
 from planner.world.scenario import make_scenario
@@ -174,3 +176,24 @@ def test_known_geometry_links_at_once_equal_link_by_link():
             mapped = min(segment_segment_distance(P[j], P[j + 1], cap[0:3], cap[3:6]) for j in range(len(P) - 1))
             assert got["base"] == pytest.approx(base - k.base_radius - arm.link_radius, abs=1e-12)
             assert got["mapped"] == pytest.approx(mapped - cap[6] - arm.link_radius, abs=1e-12)
+
+
+def test_the_reconfiguration_search_keeps_its_budget_and_says_so():
+    """The wall freezes the arm, so it searches for a reconfiguration: within its default budget (the search's own
+    bound) the plan is the unbudgeted one; with one solve it stops at once, holds, and the reason says why."""
+    az = np.deg2rad(10.0)
+    n = np.array([np.sin(az), -np.cos(az), 0.0])
+    wall = (Wall(tuple(-0.15 * n), tuple(n)),)
+    plans = {}
+    for solves in (30, 1000, 1):
+        scen = make_scenario(wall, n_links=4, link_length=0.25, settings=PlannerSettings(search_solves=solves))
+        plans[solves] = plan(scen, "clearance", n_waypoints=61)
+    np.testing.assert_array_equal(plans[30].q, plans[1000].q)
+    tight = plans[1]
+    assert FreezeReason.SEARCH_BUDGET in set(tight.reason_codes)
+    assert any("ran out of its budget (1 solves" in r for r in tight.reasons)
+    assert np.nanmin(true_clearance(make_scenario(wall, n_links=4, link_length=0.25), tight.q)) > 0
+    with pytest.raises(InvalidSetting):
+        PlannerSettings(search_solves=0)
+    with pytest.raises(InvalidSetting):
+        PlannerSettings(search_seconds=-1.0)

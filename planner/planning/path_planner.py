@@ -65,6 +65,7 @@ and knows only its readings and the known geometry.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -231,6 +232,8 @@ class PathPlanner:
         self.retry_every = int(retry_every)
         self.rules = Rules(arm, self.settings, self.known)
         self._frozen_for = 0
+        #: the budget of the last reconfiguration search (what it spent; None before the first)
+        self.last_search: SearchBudget | None = None
         st = self.settings
         self.solvers = solvers if solvers is not None else SolverCache(
             arm, st.margin + st.nlp_buffer, n_slots=st.n_slots, known=self.known)
@@ -270,9 +273,11 @@ class PathPlanner:
             return r
         return None
 
-    def _clearance_candidates(self, target, crit, q_prev, model: SensedModel, box, starts=()):
+    def _clearance_candidates(self, target, crit, q_prev, model: SensedModel, box, starts=(),
+                              budget: SearchBudget | None = None):
         """Every answer of the clearance/relaxed problems (from ``q_prev``, then from each of ``starts``) that
-        keeps the margin from the whole sensed model and the known geometry, lazily, in that order."""
+        keeps the margin from the whole sensed model and the known geometry, lazily, in that order; with a
+        ``budget``, until it is spent (every solve counts)."""
         st, k = self.settings, len(crit)
         problems = [("clearance", k)] if (self.mode == "clearance" and k) else []
         problems.append(("relaxed", k))
@@ -281,6 +286,8 @@ class PathPlanner:
                 solver = self.solvers.get(kind, kk)
                 spheres = model.nearest(self._chain(q_prev), self.arm.link_radius, st.n_slots)
                 for _ in range(3):
+                    if budget is not None and not budget.take():
+                        return
                     r = solver.solve(target, crit if kind == "clearance" else (), q_init=q0, spheres=spheres,
                                      q_bounds=box)
                     if not r.success:
@@ -439,14 +446,20 @@ class PathPlanner:
         self._frozen_for += 1
         # the safe answers from each start in turn: the first whose joint-space segment is clear
         found, best_sw = 0, -math.inf
+        budget = SearchBudget(st.search_solves, st.search_seconds)
+        self.last_search = budget
         for r in self._clearance_candidates(target, crit, q_prev, model, None,
-                                            starts=reconfiguration_starts(arm, target)):
+                                            starts=reconfiguration_starts(arm, target), budget=budget):
             found += 1
             clear, sw = self._reconfiguration(q_prev, r.q, model, max_step)
             if clear:
                 self._frozen_for = 0
                 return r, sw, ""
             best_sw = max(best_sw, sw)
+        if budget.exhausted:
+            return None, None, Reason(FreezeReason.SEARCH_BUDGET,
+                                      f"the reconfiguration search ran out of its budget ({budget}) with "
+                                      f"{found} safe answer(s), none clear")
         if not found:
             return None, None, Reason(FreezeReason.NO_SAFE_IK,
                                       "no IK keeps the margin from the sensed model and the known geometry")
@@ -458,6 +471,33 @@ class PathPlanner:
         """Append one waypoint's values to the record, in the order of :data:`_RECORD`."""
         for key, v in zip(_RECORD, values, strict=True):
             rec[key].append(v)
+
+
+class SearchBudget:
+    """What one search may spend: at most ``solves`` IK solves and (when not None) ``seconds`` of wall time
+    from its creation. :meth:`take` asks for one more solve; ``exhausted`` says whether it was refused."""
+
+    def __init__(self, solves: int, seconds: float | None = None):
+        self.solves, self.seconds = int(solves), seconds
+        self.used = 0
+        self.exhausted = False
+        self._t0 = time.perf_counter()
+
+    @property
+    def elapsed_s(self) -> float:
+        return time.perf_counter() - self._t0
+
+    def take(self) -> bool:
+        """One more solve, if the budget has it (else it is ``exhausted`` from now on)."""
+        if self.used >= self.solves or (self.seconds is not None and self.elapsed_s >= self.seconds):
+            self.exhausted = True
+            return False
+        self.used += 1
+        return True
+
+    def __str__(self) -> str:
+        limit = f"{self.solves} solves" + ("" if self.seconds is None else f", {self.seconds:g} s")
+        return f"{self.used} solves in {self.elapsed_s:.3f} s of {limit}"
 
 
 def reconfiguration_starts(arm: Arm, target: np.ndarray) -> list[np.ndarray]:

@@ -68,6 +68,11 @@ class PlannerSettings:
         max_sweep: the farthest any point of the arm may move between two sensing steps: the reach times
             the base-angle step. The default layout sees an obstacle 1.7 cm wide from 10 cm on, so a step
             must stay below that range less the margin (0.07 m); a coarser path is refused.
+        search_solves: the most IK solves one reconfiguration search may spend (its own bound is 30: five
+            starts, two problems, three model refreshes each, so the default never cuts it short).
+        search_seconds: the most wall time one reconfiguration search may spend, s (None: no time limit; a
+            time limit makes a plan depend on the machine's speed, so the offline planner has none by
+            default).
     """
 
     create_below: float = 0.09
@@ -82,6 +87,8 @@ class PlannerSettings:
     seconds_per_degree: float = SECONDS_PER_DEGREE
     transit_margin: float = 0.015
     max_sweep: float = 0.07
+    search_solves: int = 30
+    search_seconds: float | None = None
 
     def __post_init__(self):
         for name in ("create_below", "release_above", "margin", "danger_distance", "model_range",
@@ -95,6 +102,12 @@ class PlannerSettings:
             raise InvalidSetting("PlannerSettings.transit_margin must be <= margin")
         if self.n_slots < 1 or self.max_critical < 0:
             raise InvalidSetting("PlannerSettings needs n_slots >= 1 and max_critical >= 0")
+        if not (isinstance(self.search_solves, int) and self.search_solves >= 1):
+            raise InvalidSetting(f"PlannerSettings.search_solves must be an integer >= 1, got {self.search_solves!r}")
+        if self.search_seconds is not None and not (isinstance(self.search_seconds, (int, float))
+                                                    and math.isfinite(self.search_seconds) and self.search_seconds > 0):
+            raise InvalidSetting(f"PlannerSettings.search_seconds must be a positive number of seconds or None, "
+                                 f"got {self.search_seconds!r}")
 
 
 def nominal_dt(path, n_waypoints: int, seconds_per_degree: float = SECONDS_PER_DEGREE) -> float:

@@ -39,6 +39,9 @@ class FreezeReason(StrEnum):
     NO_CLEAR_RECONFIGURATION = "no_clear_reconfiguration"
     #: no safe start configuration (status ``failed``)
     NO_SAFE_START = "no_safe_start"
+    #: the reconfiguration search ran out of its budget (``PlannerSettings.search_solves``/``search_seconds``)
+    #: before it found a clear reconfiguration
+    SEARCH_BUDGET = "search_budget"
 
 
 class Reason(str):
