@@ -186,9 +186,9 @@ class Arm:
     def frame_placements(self, q: np.ndarray, names) -> dict[str, pin.SE3]:
         """World placements of the frames ``names`` at configuration ``q``, from one kinematics pass."""
         ids = [(n, self.frame_id(n)) for n in names]
-        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
-        oMf = self.data.oMf
-        return {n: oMf[i].copy() for n, i in ids}
+        # the joint placements, then only the frames asked for (the same numbers as framesForwardKinematics)
+        pin.forwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return {n: pin.updateFramePlacement(self.model, self.data, i).copy() for n, i in ids}
 
     def tip_position(self, q: np.ndarray) -> np.ndarray:
         return self.frame_placement(q, self.tip_frame).translation.copy()
@@ -200,9 +200,12 @@ class Arm:
         N-link arms only.
         """
         self._chain_lengths()
-        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
-        pts = [self.data.oMi[j].translation.copy() for j in range(2, self.model.njoints)]
-        pts.append(self.data.oMf[self.frame_id(self.tip_frame)].translation.copy())
+        # the joint placements and the tip's alone (framesForwardKinematics would place every frame: the same
+        # numbers, more work); one bulk copy of the placements (indexing data.oMi copies one at a time)
+        pin.forwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        tip = pin.updateFramePlacement(self.model, self.data, self.frame_id(self.tip_frame))
+        pts = [m.translation for m in self.data.oMi.tolist()[2:]]
+        pts.append(tip.translation)
         return np.array(pts)
 
     def update_collision(self, q: np.ndarray) -> None:

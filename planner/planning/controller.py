@@ -76,11 +76,9 @@ configuration and the declared known geometry.
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
 import math
 import time
-from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -90,6 +88,7 @@ import ruckig
 from planner.core.errors import InvalidSetting, UnknownName
 from planner.model.known import KnownGeometry
 from planner.planning.executors import make_executor
+from planner.planning.history import PoseHistory
 from planner.planning.horizon import HorizonCheck
 from planner.planning.path_planner import PathPlanner
 from planner.planning.rules import DangerWatch
@@ -104,6 +103,9 @@ from planner.sensing.pipeline import Perception, SensingPipeline
 from planner.sensing.readings import TripletReading
 from planner.sensing.timing import FirmwareTiming
 from robots.arm import Arm
+
+#: measured configurations the controller remembers (its pose history: 4 s at the default 10 ms period)
+HISTORY_LENGTH = 400
 
 #: while frozen, the controller retries the reconfiguration search every this many IK periods (0.5 s)
 RETRY_EVERY = 10
@@ -309,7 +311,9 @@ class Controller:
         self._hazard_since: float | None = None
         self._clear_since: float | None = None
         self._resume_t: float | None = None
-        self._history: deque[tuple[float, np.ndarray]] = deque(maxlen=400)
+        self._history = PoseHistory(self.arm.nq, HISTORY_LENGTH)
+        self._chain_key: bytes | None = None
+        self._chain_pts: np.ndarray | None = None
         self._t_last: float | None = None
         self.last_perception: Perception | None = None
         self.last_check = None
@@ -354,38 +358,39 @@ class Controller:
         self.close()
 
     # ------------------------------------------------------------------ helpers
-    def _pose_at(self, t: float) -> np.ndarray:
-        """The measured configuration at time ``t`` (linear between measurements; clamped to the history)."""
-        h = self._history
-        ts = [x[0] for x in h]
-        i = bisect.bisect_left(ts, t)
-        if i <= 0:
-            return h[0][1]
-        if i >= len(h):
-            return h[-1][1]
-        (ta, qa), (tb, qb) = h[i - 1], h[i]
-        f = 0.0 if tb <= ta else (t - ta) / (tb - ta)
-        return (1 - f) * qa + f * qb
-
-    def _fire_time(self, r: TripletReading) -> float:
-        """When the middle sensor B of a reading fired (the board's timing), s."""
+    def _fire_times(self, readings: Sequence[TripletReading]) -> np.ndarray:
+        """When the middle sensor B of each reading fired (the board's timing: ``t_B = t_line - line - sensor(C) -
+        sensor(B)``), s."""
         tm = self.timing
-        return r.t - (tm.line_us + tm.sensor_us(r.echo_us[2]) + tm.sensor_us(r.echo_us[1])) * 1e-6
+        return np.array([r.t - (tm.line_us + tm.sensor_us(r.echo_us[2]) + tm.sensor_us(r.echo_us[1])) * 1e-6
+                         for r in readings])
 
     def _sense(self, t: float, q: np.ndarray, readings: Sequence[TripletReading]) -> None:
         if self.pipeline is None or self.mode == "free" or not readings:
             return
         arm = self._arm
-        placements = {}
         for r in readings:
             if r.frame not in arm.sensor_frames:
                 raise UnknownName(f"a reading names {r.frame!r}, not a triplet frame of {arm.name}")
-            placements[r.frame] = arm.frame_placement(self._pose_at(self._fire_time(r)), r.frame)
+        # a frame's readings of this step are interpreted at the placement of its last one (the last wins)
+        last = {r.frame: i for i, r in enumerate(readings)}
+        frames = list(last)
+        poses = self._history.at(self._fire_times([readings[last[f]] for f in frames]))
+        placements = {f: arm.frame_placements(poses[k], (f,))[f] for k, f in enumerate(frames)}
         per = self.pipeline.sense_arm(arm, q, readings, approach_sign=self.direction, t=t,
-                                      placements=placements, may_create=self.rules.creator(self.direction))
+                                      placements=placements, may_create=self.rules.creator(self.direction),
+                                      chain_points=self._chain_points(q))
         self.last_perception = per
         self._active = per.critical_points
         self._danger.update(per.observations)
+
+    def _chain_points(self, q: np.ndarray) -> np.ndarray:
+        """:meth:`Arm.chain_points` of ``q`` (rad), remembered for the last configuration asked (the next step's
+        measured configuration is, with perfect tracking, this step's command)."""
+        key = q.tobytes()
+        if self._chain_key != key:
+            self._chain_key, self._chain_pts = key, self._arm.chain_points(q)
+        return self._chain_pts
 
     def _sample(self, t: float) -> _State:
         return _State(*self._traj.at(t))
@@ -495,7 +500,7 @@ class Controller:
         if self._t_last is not None and not t > self._t_last:
             raise InvalidSetting(f"time must increase: {t!r} after {self._t_last!r}")
         self._t_last = float(t)
-        self._history.append((float(t), q_measured.copy()))
+        self._history.append(float(t), q_measured)
         if self._state is None:  # the arm is taken at rest where it is measured
             self._state = _State(q_measured.copy(), np.zeros(arm.nv), np.zeros(arm.nv))
             rest = ruckig_to(self._otg, self._inp, self._state, q_measured, np.zeros(arm.nv), 1.0,
@@ -587,7 +592,7 @@ class Controller:
         if at_end and self._goal is not None and self.status in _FOLLOWING and \
                 float(np.max(np.abs(self._goal - nxt.q))) <= c.done_error and self._at_rest(nxt):
             self.status = ControlStatus.DONE
-        sc = self.model.clearance(arm.chain_points(nxt.q), arm.link_radius) if self.model is not None else math.inf
+        sc = self.model.clearance(self._chain_points(nxt.q), arm.link_radius) if self.model is not None else math.inf
         return Command(float(t + c.period), nxt.q, nxt.dq, nxt.ddq, self.status, self.s, self.reason,
                        len(self._active), sc, 0 if self.model is None else len(self.model),
                        None if self._goal is None else self._goal.copy(), time.perf_counter() - t0 - waited,

@@ -180,15 +180,19 @@ class SensingPipeline:
 
     def sense_arm(self, arm, q: np.ndarray, readings: Iterable[TripletReading], *, approach_sign: float = 1.0,
                   may_create: Callable[[str], bool] | None = None, t: float | None = None,
-                  placements: Mapping[str, pin.SE3] | None = None) -> Perception:
+                  placements: Mapping[str, pin.SE3] | None = None,
+                  chain_points: np.ndarray | None = None) -> Perception:
         """One step on an arm at ``q``: each reading interpreted at its frame's placement at ``q`` (or at
-        ``placements[frame]``, the placement when it fired), then :meth:`step`."""
+        ``placements[frame]``, the placement when it fired), then :meth:`step` (``chain_points``: the arm's at
+        ``q``, (N+1, 3) m, when the caller has them already)."""
         readings = list(readings)
         given = dict(placements or {})
         missing = [r.frame for r in readings if r.frame not in given]
         given.update(arm.frame_placements(q, missing) if missing else {})
         obs = [self.observe(r, given[r.frame]) for r in readings]
-        return self.step(obs, chain_points=arm.chain_points(q), q0=float(q[0]), link_radius=arm.link_radius,
+        if chain_points is None:
+            chain_points = arm.chain_points(q)
+        return self.step(obs, chain_points=chain_points, q0=float(q[0]), link_radius=arm.link_radius,
                          approach_sign=approach_sign, may_create=may_create, t=t)
 
     def reset(self) -> None:
