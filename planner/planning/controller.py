@@ -77,6 +77,7 @@ configuration and the declared known geometry.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -157,16 +158,23 @@ class Command:
     planner_s: float = 0.0
 
 
+_KEYS = itertools.count(1)
+
+
 class FollowedTrajectory:
     """A Ruckig trajectory started at the absolute time ``t0`` (s): :meth:`at` samples it at absolute time ``t``
     (before ``t0``: the trajectory ``before`` it when there is one, else its start; after its duration: at rest at
     its end, or going on at its final velocity, as Ruckig extrapolates). A planner's answer is spliced in at its
     due time: ``before`` is what the arm follows until then (the answer starts from its state at ``t0``)."""
 
-    __slots__ = ("_traj", "t0", "before")
+    __slots__ = ("_traj", "t0", "before", "key")
 
-    def __init__(self, traj: ruckig.Trajectory, t0: float, before: FollowedTrajectory | None = None):
+    def __init__(self, traj: ruckig.Trajectory, t0: float, before: FollowedTrajectory | None = None,
+                 key: int | None = None):
         self._traj, self.t0, self.before = traj, float(t0), before
+        #: names the motion (the reaction-horizon check caches its samples under it): a new number for a new
+        #: trajectory, the same for :meth:`settled` (the same motion from then on)
+        self.key = next(_KEYS) if key is None else key
 
     @property
     def duration(self) -> float:
@@ -183,7 +191,7 @@ class FollowedTrajectory:
     def settled(self, t: float) -> FollowedTrajectory:
         """The same motion from ``t`` on, without what it no longer needs (the part before ``t0`` once passed)."""
         if self.before is not None and t >= self.t0:
-            return FollowedTrajectory(self._traj, self.t0)
+            return FollowedTrajectory(self._traj, self.t0, key=self.key)
         return self
 
 
@@ -456,7 +464,7 @@ class Controller:
         new = FollowedTrajectory(traj, a.t_due, self._traj if a.t_due > t else None)
         if check:
             h = min((a.t_due - t) + self.horizon.horizon(req.dq), a.t_due - t + a.horizon)
-            res = self.horizon.check(new, None, t, self.model, horizon=h)
+            res = self.horizon.check(new, new.key, t, self.model, horizon=h)
             self.last_check = res
             if not res.ok:
                 self.stats.rejected += 1
@@ -556,7 +564,7 @@ class Controller:
             else:
                 # over the reaction horizon, but not past what the planner checked (the arm brakes there)
                 h = min(self.horizon.horizon(st.dq), max(c.period, self._valid_until - t))
-                res = self.horizon.check(self._traj, self._version, t, self.model, horizon=h)
+                res = self.horizon.check(self._traj, self._traj.key, t, self.model, horizon=h)
                 self.last_check = res
                 if not res.ok:
                     hazard = res.reason

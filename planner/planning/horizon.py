@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.core.errors import InvalidSetting
+from planner.ik.jit import jit
 from planner.model.geometry import SEGMENT_SAMPLES, segment_distances
 from planner.model.known import KnownGeometry
 from planner.planning.rules import CLOSER_SLACK, SEGMENT_RESOLUTION
@@ -78,55 +79,111 @@ class PlanarChain:
         return np.stack([x * c0, x * s0, z], axis=2)
 
 
+@jit
+def _point_segment(cx, cy, cz, ax, ay, az, bx, by, bz):  # pragma: no cover - numba
+    """Distance (m) of the point ``c`` to the segment ``[a, b]``, with the floating-point operations of
+    :func:`planner.model.geometry.segment_distances` in their order, so the very same number (NumPy's
+    ``einsum`` adds a 3-term dot product as ``(x0 y0 + x2 y2) + x1 y1``)."""
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    den = max((abx * abx + abz * abz) + aby * aby, 1e-24)
+    acx, acy, acz = cx - ax, cy - ay, cz - az
+    t = ((acx * abx + acz * abz) + acy * aby) / den
+    t = min(max(t, 0.0), 1.0)
+    dx, dy, dz = acx - t * abx, acy - t * aby, acz - t * abz
+    return math.sqrt((dx * dx + dz * dz) + dy * dy)
+
+
+@jit
+def _sampled_to_segment(P, first, f, ax, ay, az, bx, by, bz):  # pragma: no cover - numba
+    """Smallest distance (m) to ``[a, b]`` of the points ``P[l] + f_k (P[l+1] - P[l])`` of the links from row
+    ``first`` of the chain ``P`` (M, 3) on, ``f`` the sample fractions."""
+    best = math.inf
+    for l in range(first, P.shape[0] - 1):
+        for k in range(f.shape[0]):
+            fk = f[k]
+            px = P[l, 0] + fk * (P[l + 1, 0] - P[l, 0])
+            py = P[l, 1] + fk * (P[l + 1, 1] - P[l, 1])
+            pz = P[l, 2] + fk * (P[l + 1, 2] - P[l, 2])
+            best = min(best, _point_segment(px, py, pz, ax, ay, az, bx, by, bz))
+    return best
+
+
+@jit
+def _known_kernel(P, f, floor_z, has_floor, base, base_radius, caps, link_radius, out):  # pragma: no cover
+    """:func:`known_clearances` of the chains ``P`` (S, M, 3) into ``out`` (S,); ``base`` (6,) the base segment
+    (NaN: none), ``caps`` (7, K) the mapped capsules."""
+    for s in range(P.shape[0]):
+        Q = P[s]
+        o = math.inf
+        if has_floor:
+            m = math.inf
+            for i in range(1, Q.shape[0]):
+                m = min(m, Q[i, 2])
+            o = min(o, m - floor_z - link_radius)
+        if not math.isnan(base[0]) and Q.shape[0] > 1:
+            d = _point_segment(Q[1, 0], Q[1, 1], Q[1, 2], base[0], base[1], base[2], base[3], base[4], base[5])
+            if Q.shape[0] > 2:
+                d = min(d, _sampled_to_segment(Q, 1, f, base[0], base[1], base[2], base[3], base[4], base[5]))
+            o = min(o, d - base_radius - link_radius)
+        if Q.shape[0] > 1:
+            for c in range(caps.shape[1]):
+                d = _sampled_to_segment(Q, 0, f, caps[0, c], caps[1, c], caps[2, c], caps[3, c], caps[4, c],
+                                        caps[5, c])
+                o = min(o, d - caps[6, c] - link_radius)
+        out[s] = o
+
+
+_FRACTIONS = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
+
+
 def known_clearances(known: KnownGeometry, P: np.ndarray, link_radius: float, shoulder_height: float) -> np.ndarray:
     """:meth:`KnownGeometry.min_clearance` (m) of every chain ``P[s]`` of ``P`` (S, N+1, 3), batched: the floor
     (joints 1..N), the base capsule (joint 1, and links 1..N sampled at ``SEGMENT_SAMPLES`` points each), the
-    mapped capsules (every link sampled)."""
-    S = len(P)
-    out = np.full(S, np.inf)
-    if known.floor_z is not None:
-        out = np.minimum(out, P[:, 1:, 2].min(axis=1) - known.floor_z - link_radius)
-    f = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)[None, None, :, None]
-
-    def sampled(Q):  # (S, M, 3) chain -> (S, (M-1) SEGMENT_SAMPLES, 3) points along its links
-        return (Q[:, :-1, None, :] + f * (Q[:, 1:] - Q[:, :-1])[:, :, None, :]).reshape(S, -1, 3)
-
-    def to_segment(pts, a, b):  # (S, K, 3) -> (S,) smallest distance to the segment [a, b]
-        return segment_distances(a[None], b[None], pts.reshape(-1, 3))[0].reshape(S, -1).min(axis=1)
-
+    mapped capsules (every link sampled). One compiled pass over the samples (no arrays of them), with the
+    arithmetic of :func:`planner.model.geometry.segment_distances`."""
+    P = np.ascontiguousarray(P, float)
+    out = np.empty(len(P))
     seg = known.base_segment(shoulder_height)
-    if seg is not None and P.shape[1] > 1:
-        a, b = seg
-        d = to_segment(P[:, 1:2], a, b)
-        if P.shape[1] > 2:
-            d = np.minimum(d, to_segment(sampled(P[:, 1:]), a, b))
-        out = np.minimum(out, d - known.base_radius - link_radius)
-    caps = known.mapped_capsules()
-    if caps.shape[1] and P.shape[1] > 1:
-        pts = sampled(P)
-        for o in range(caps.shape[1]):
-            out = np.minimum(out, to_segment(pts, caps[0:3, o], caps[3:6, o]) - caps[6, o] - link_radius)
+    base = np.full(6, np.nan) if seg is None else np.concatenate(seg).astype(float)
+    caps = np.ascontiguousarray(known.mapped_capsules(), float)
+    floor = known.floor_z
+    _known_kernel(P, _FRACTIONS, 0.0 if floor is None else float(floor), floor is not None, base,
+                  float(known.base_radius), caps, float(link_radius), out)
     return out
+
+
+@jit
+def _sensed_kernel(P, c, r, link_radius, out):  # pragma: no cover - numba
+    """Per chain ``P[s]`` (S, M, 3): the smallest ``|c_j - link| - r_j - link_radius`` (m) into ``out`` (S,)."""
+    for s in range(P.shape[0]):
+        o = math.inf
+        for l in range(P.shape[1] - 1):
+            for j in range(c.shape[0]):
+                d = _point_segment(c[j, 0], c[j, 1], c[j, 2], P[s, l, 0], P[s, l, 1], P[s, l, 2],
+                                   P[s, l + 1, 0], P[s, l + 1, 1], P[s, l + 1, 2])
+                o = min(o, d - r[j] - link_radius)
+        out[s] = o
 
 
 def sensed_clearances(model: SensedModel, P: np.ndarray, link_radius: float, reach: float) -> np.ndarray:
     """Smallest link-sphere clearance (m) of every chain ``P[s]`` (S, N+1, 3) to ``model`` (+inf when empty), as
     :meth:`SensedModel.clearance`, batched over the poses. Only spheres that can be within ``reach`` (m) of a link
     are measured (the others are farther than that from the bounding box of every chain point); a pose whose
-    clearance exceeds ``reach`` may be reported as +inf."""
+    clearance exceeds ``reach`` may be reported as +inf. One compiled pass, the arithmetic of
+    :func:`planner.model.geometry.segment_distances`."""
     out = np.full(len(P), np.inf)
     if not len(model):
         return out
     r = model.effective_radii()
-    lo, hi = P.reshape(-1, 3).min(axis=0), P.reshape(-1, 3).max(axis=0)
+    flat = P.reshape(-1, 3)
+    lo, hi = flat.min(axis=0), flat.max(axis=0)
     box = np.linalg.norm(np.maximum(0.0, np.maximum(lo - model.centres, model.centres - hi)), axis=1)
     near = box - r - link_radius <= reach
     if not np.any(near):
         return out
-    c, rn = model.centres[near], r[near]
-    a, b = P[:, :-1].reshape(-1, 3), P[:, 1:].reshape(-1, 3)
-    d = segment_distances(a, b, c) - rn[None, :] - float(link_radius)  # (S N, M)
-    return d.min(axis=1).reshape(len(P), -1).min(axis=1)
+    _sensed_kernel(np.ascontiguousarray(P, float), np.ascontiguousarray(model.centres[near]),
+                   np.ascontiguousarray(r[near], float), float(link_radius), out)
+    return out
 
 
 @dataclass(frozen=True)
@@ -181,8 +238,9 @@ class HorizonCheck:
 
     def _poses(self, traj, version, t: float, horizon: float):
         """Sampled poses (S, nq), chain points (S, N+1, 3) and known clearances (S,) of ``traj`` (``at(t)``) at
-        ``t`` and on the grid inside ``(t, t + horizon]``; grid samples are cached per trajectory version."""
-        if self._key != version:
+        ``t`` and on the grid inside ``(t, t + horizon]``; grid samples are cached per trajectory ``version`` (any
+        key that names one motion; None: no cache)."""
+        if version is None or self._key != version:
             self._key, self._cache = version, {}
         k0 = int(math.floor(t / self.delta)) + 1
         k1 = int(math.floor((t + horizon) / self.delta))

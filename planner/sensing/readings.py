@@ -36,6 +36,7 @@ import numpy as np
 import pinocchio as pin
 
 from planner.sensing.echo import EchoSensorModel
+from planner.sensing.sound import range_from_echo
 from planner.sensing.trilateration import TrilaterationError, check_resolution, sensor_positions, trilaterate
 from planner.core.errors import InvalidSetting
 
@@ -121,6 +122,34 @@ def saturation_tolerance(sensor: EchoSensorModel, tolerance: float | None = None
     return 2.0 * sensor.resolution + 3.0 * math.sqrt(2.0) * sensor.noise_std
 
 
+_CONSTANTS: dict[tuple, tuple] = {}
+
+
+def _constants(sensor: EchoSensorModel, spacing: float, tolerance: float | None):
+    """What :func:`interpret` takes from the sensor model and the spacing, computed once per (sensor, spacing,
+    tolerance): ``echo_us -> range`` (m), the sensor positions (3, 3) and the saturation tolerance
+    (m). The same numbers as asking the sensor each time (an :class:`EchoSensorModel` validates its
+    temperature whenever it is asked for the speed of sound); a sensor model that cannot be a dictionary key,
+    or that is not an :class:`EchoSensorModel`, is asked each time."""
+    try:
+        key = (sensor, float(spacing), tolerance)
+        got = _CONSTANTS.get(key)
+    except TypeError:  # not hashable
+        key, got = None, None
+    if got is not None:
+        return got
+    to_range = sensor.range_from_time
+    if type(sensor) is EchoSensorModel:
+        c = sensor.speed_of_sound
+        to_range = lambda t: range_from_echo(t, c)  # noqa: E731 - EchoSensorModel.range_from_time with c known
+    got = (to_range, sensor_positions(spacing), saturation_tolerance(sensor, tolerance))
+    if key is not None and type(sensor) is EchoSensorModel:
+        if len(_CONSTANTS) > 64:
+            _CONSTANTS.clear()
+        _CONSTANTS[key] = got
+    return got
+
+
 def interpret(reading: TripletReading, placement: pin.SE3, spacing: float, sensor: EchoSensorModel, *,
               tolerance: float | None = None) -> TripletObservation:
     """Interpret ``reading`` of a triplet with spacing ``spacing`` (m) at world placement ``placement``.
@@ -129,9 +158,10 @@ def interpret(reading: TripletReading, placement: pin.SE3, spacing: float, senso
     """
     if len(reading.echo_us) != 3:
         raise InvalidSetting(f"a triplet reading has three echo times, got {reading.echo_us!r}")
-    ranges = tuple(None if int(t) <= 0 else sensor.range_from_time(int(t)) for t in reading.echo_us)
+    to_range, positions, tol = _constants(sensor, spacing, tolerance)
+    ranges = tuple(None if int(t) <= 0 else to_range(int(t)) for t in reading.echo_us)
     R = placement.rotation
-    apexes = (R @ sensor_positions(spacing).T).T + placement.translation
+    apexes = (R @ positions.T).T + placement.translation
     axis = R[:, 0].copy()
     base = dict(frame=reading.frame, ranges=ranges, apexes=apexes, axis=axis,
                 origin=placement.translation.copy(), placement=placement)
@@ -141,8 +171,8 @@ def interpret(reading: TripletReading, placement: pin.SE3, spacing: float, senso
     if len(echoed) < 3:
         return TripletObservation(status=TripletStatus.PARTIAL, **base)
     ra, rb, rc = ranges  # type: ignore[misc]
-    if max(echoed) - min(echoed) <= saturation_tolerance(sensor, tolerance):
-        r = float(np.mean(echoed))
+    if max(echoed) - min(echoed) <= tol:
+        r = (echoed[0] + echoed[1] + echoed[2]) / 3.0  # the mean, summed in order as NumPy's for three
         x = math.sqrt(max(r * r - 2.0 * spacing * spacing, 0.0))  # on the axis, |AP| = |BP| = |CP| = r
         p = np.array([x, 0.0, 0.0])
         return TripletObservation(status=TripletStatus.SATURATED, p_local=p,

@@ -1,0 +1,106 @@
+"""The fast step's cheaper parts give the numbers of the plain formulas they replace.
+
+* :class:`planner.planning.history.PoseHistory` against the scalar bisection and interpolation of the
+  controller's old pose history (a list of ``(t, q)``), exactly: the same operations row by row;
+* the compiled known-geometry and sensed clearances of :mod:`planner.planning.horizon` against the batched
+  :func:`planner.model.geometry.segment_distances` formulas (within 1e-12 m: the kernels add in NumPy's order,
+  bitwise equal on this machine, but another NumPy build may sum a dot product otherwise).
+"""
+
+from __future__ import annotations
+
+import bisect
+
+import numpy as np
+import pytest
+
+from planner.core.errors import InvalidSetting
+from planner.model.geometry import SEGMENT_SAMPLES, segment_distances
+from planner.model.known import KnownGeometry
+from planner.model.obstacles import Column
+from planner.planning.history import PoseHistory
+from planner.planning.horizon import PlanarChain, known_clearances, sensed_clearances
+from planner.sensing.echo import EchoSensorModel
+from planner.sensing.model import SensedModel
+from planner.world.scenario import make_scenario
+
+
+def _scalar_pose_at(h, t):
+    ts = [x[0] for x in h]
+    i = bisect.bisect_left(ts, t)
+    if i <= 0:
+        return h[0][1]
+    if i >= len(h):
+        return h[-1][1]
+    (ta, qa), (tb, qb) = h[i - 1], h[i]
+    f = 0.0 if tb <= ta else (t - ta) / (tb - ta)
+    return (1 - f) * qa + f * qb
+
+
+def test_pose_history_is_the_scalar_interpolation_and_keeps_its_capacity():
+    rng = np.random.default_rng(0)
+    hist, ref = PoseHistory(5, capacity=7), []
+    t = 0.0
+    for _ in range(40):  # wraps the buffer several times
+        t += float(rng.uniform(1e-4, 0.02))
+        q = rng.normal(size=5)
+        hist.append(t, q)
+        ref = (ref + [(t, q.copy())])[-7:]
+        assert len(hist) == len(ref) and hist.oldest == ref[0][0] and hist.newest == ref[-1][0]
+        times = np.concatenate([rng.uniform(ref[0][0] - 0.01, t + 0.01, 6), [x[0] for x in ref]])
+        got = hist.at(times)
+        for x, row in zip(times, got):
+            assert np.array_equal(row, _scalar_pose_at(ref, float(x)))
+
+
+def test_pose_history_refuses_an_empty_lookup():
+    with pytest.raises(InvalidSetting):
+        PoseHistory(3).at([0.0])
+    with pytest.raises(InvalidSetting):
+        PoseHistory(3, capacity=0)
+
+
+def _known_reference(known, P, link_radius, h):
+    S = len(P)
+    out = np.full(S, np.inf)
+    if known.floor_z is not None:
+        out = np.minimum(out, P[:, 1:, 2].min(axis=1) - known.floor_z - link_radius)
+    f = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)[None, None, :, None]
+
+    def sampled(Q):
+        return (Q[:, :-1, None, :] + f * (Q[:, 1:] - Q[:, :-1])[:, :, None, :]).reshape(S, -1, 3)
+
+    def to_segment(pts, a, b):
+        return segment_distances(a[None], b[None], pts.reshape(-1, 3))[0].reshape(S, -1).min(axis=1)
+
+    seg = known.base_segment(h)
+    if seg is not None:
+        d = np.minimum(to_segment(P[:, 1:2], *seg), to_segment(sampled(P[:, 1:]), *seg))
+        out = np.minimum(out, d - known.base_radius - link_radius)
+    caps = known.mapped_capsules()
+    for o in range(caps.shape[1]):
+        out = np.minimum(out, to_segment(sampled(P), caps[0:3, o], caps[3:6, o]) - caps[6, o] - link_radius)
+    return out
+
+
+@pytest.mark.parametrize("n", [4, 16])
+def test_compiled_clearances_match_the_batched_formulas(n):
+    sc = make_scenario(n_links=n)
+    arm, rng = sc.arm, np.random.default_rng(n)
+    chain = PlanarChain(arm)
+    knowns = [sc.known, KnownGeometry(mapped=(Column(0.4, 0.0, 0.04, 0.1, 1.2),))]
+    for _ in range(10):
+        P = chain.points(rng.uniform(-1.5, 1.5, (12, arm.nq)))
+        for known in knowns:
+            np.testing.assert_allclose(known_clearances(known, P, arm.link_radius, arm.shoulder_height),
+                                       _known_reference(known, P, arm.link_radius, arm.shoulder_height),
+                                       atol=1e-12, rtol=0)
+        m = SensedModel(EchoSensorModel())
+        for _ in range(int(rng.integers(1, 30))):
+            m.add_sphere(rng.uniform(-1, 1, 3) * [1, 1, 0.5] + [0, 0, 0.5], float(rng.uniform(0.01, 0.1)))
+        m.inflation_rate = 0.1
+        m.advance(0.3)
+        ref = np.array([m.clearance(p, arm.link_radius) for p in P])
+        np.testing.assert_allclose(sensed_clearances(m, P, arm.link_radius, 10.0), ref, atol=1e-12, rtol=0)
+        got = sensed_clearances(m, P, arm.link_radius, 0.03)  # within the reach exact; beyond, beyond it
+        assert np.all(np.where(ref <= 0.03, np.abs(got - ref) <= 1e-12, got > 0.03))
