@@ -13,14 +13,17 @@ from z = 0.48 m up) on the paper's semicircle, and for each ``--workers`` kind:
    against a :class:`planner.world.echoes.TimedEchoSimulator` of the static world (seeded), at the real time
    ``t`` since the start, each step ``wait=False``: the planning goes to the worker and its answers are adopted
    when they arrive. Tracking is perfect (the next measured configuration is the command). Only
-   :meth:`Controller.step` is timed (``Command.compute_s``, the fast step); the simulator's poll and the sleep
-   to the next period are not. A step that starts later than its period is a *late* step.
+   :meth:`Controller.step` is timed (``Command.compute_s``, the fast step's wall time; and its CPU time,
+   ``time.thread_time()`` around the call, which preemption by other processes does not inflate: on a busy
+   machine the CPU time is what the step costs, the wall time what it got); the simulator's poll and the sleep
+   to the next period are not. A step that starts later than its period is a *late* step. The garbage
+   collector's CPU time inside the steps (``gc.callbacks``) is reported as its share of the steps' CPU time.
 3. **The worker's latency**: for every answer, request to arrival (``Controller.stats.planner_latency_s``; its
    resolution is the control period, the fast loop looks every step) and the planning's own wall time
    (``PlanAnswer.planner_s``, measured in the worker). ``busy`` is the fraction of steps with a request in
    flight.
 
-Prints a markdown table (median, p99, p99.9 and max of the fast step in ms; the worker's latency median, p99
+Prints a markdown table (median, p99, p99.9 and max of the fast step in ms, wall and CPU; the GC's share; the worker's latency median, p99
 and max in ms; the answers adopted, stale and rejected; the fast loop's own brakes) and, with ``--json FILE``,
 writes every number with the machine's load average before and after.
 
@@ -54,8 +57,9 @@ from planner.world.echoes import TimedEchoSimulator  # noqa: E402
 from planner.world.truth import World  # noqa: E402
 
 #: summary columns (the markdown table's header, in order)
-COLUMNS = ("N", "worker", "step median ms", "step p99 ms", "step p99.9 ms", "step max ms", "planner median ms",
-           "planner p99 ms", "planner max ms", "adopted", "stale", "rejected", "brakes")
+COLUMNS = ("N", "worker", "step median ms", "step p99 ms", "step p99.9 ms", "step max ms", "cpu median ms",
+           "cpu p99 ms", "cpu p99.9 ms", "cpu max ms", "gc share", "planner median ms", "planner p99 ms",
+           "planner max ms", "adopted", "stale", "rejected", "brakes")
 
 
 def column_scenario(n: int) -> Scenario:
@@ -91,7 +95,17 @@ def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float,
     with Controller.for_scenario(sc, solvers=cache, control=ControlSettings(worker=worker)) as ctl:
         dt = ctl.control.period
         n = int(math.ceil(seconds / dt))
-        step_s, late, busy = np.empty(n), 0, 0
+        step_s, cpu_s, gc_s, late, busy = np.empty(n), np.empty(n), np.zeros(n), 0, 0
+        gc_log: list[float] = []
+        gc_start = [0.0]
+
+        def on_gc(phase, info):  # CPU time of every collection, s
+            if phase == "start":
+                gc_start[0] = time.thread_time()
+            else:
+                gc_log.append(time.thread_time() - gc_start[0])
+
+        gc.callbacks.append(on_gc)
         statuses: Counter = Counter()
         planner_s = []
         q = np.asarray(q0, float).copy()
@@ -108,15 +122,21 @@ def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float,
             t_prev = t
             readings = sim.poll(t, q)
             busy += bool(ctl._pending)
+            k = len(gc_log)
+            c0 = time.thread_time()
             cmd = ctl.step(t, q, readings)
+            cpu_s[i] = time.thread_time() - c0
+            gc_s[i] = sum(gc_log[k:])
             step_s[i] = cmd.compute_s
             statuses[str(cmd.status)] += 1
             q = cmd.q
         elapsed = time.perf_counter() - start
+        gc.callbacks.remove(on_gc)
         st = ctl.stats
         planner_s = [a for a in st.planner_latency_s]
         out = {"worker": worker, "steps": n, "late_steps": late, "elapsed_s": elapsed,
-               "step": stats(step_s), "planner_latency": stats(planner_s),
+               "step": stats(step_s), "step_cpu": stats(cpu_s), "gc_in_steps": stats(gc_s[gc_s > 0]),
+               "gc_share": float(gc_s.sum() / max(cpu_s.sum(), 1e-12)), "planner_latency": stats(planner_s),
                "requests": st.requests, "adopted": st.adopted, "stale": st.stale, "rejected": st.rejected,
                "hazards": st.hazards, "brakes": st.brakes, "busy_fraction": busy / n,
                "path_deg_reached": float(np.degrees(ctl.s)), "statuses": dict(statuses),
@@ -141,7 +161,9 @@ def run_links(n: int, workers, seconds: float, warmup: float, seed: int) -> list
 def summary_row(r: dict) -> dict:
     return {"N": r["N"], "worker": r["worker"], "step median ms": r["step"]["median_ms"],
             "step p99 ms": r["step"]["p99_ms"], "step p99.9 ms": r["step"]["p999_ms"],
-            "step max ms": r["step"]["max_ms"], "planner median ms": r["planner_latency"]["median_ms"],
+            "step max ms": r["step"]["max_ms"], "cpu median ms": r["step_cpu"]["median_ms"],
+            "cpu p99 ms": r["step_cpu"]["p99_ms"], "cpu p99.9 ms": r["step_cpu"]["p999_ms"],
+            "cpu max ms": r["step_cpu"]["max_ms"], "gc share": r["gc_share"], "planner median ms": r["planner_latency"]["median_ms"],
             "planner p99 ms": r["planner_latency"]["p99_ms"], "planner max ms": r["planner_latency"]["max_ms"],
             "adopted": r["adopted"], "stale": r["stale"], "rejected": r["rejected"], "brakes": r["brakes"]}
 

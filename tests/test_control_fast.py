@@ -48,9 +48,9 @@ def test_pose_history_is_the_scalar_interpolation_and_keeps_its_capacity():
         ref = (ref + [(t, q.copy())])[-7:]
         assert len(hist) == len(ref) and hist.oldest == ref[0][0] and hist.newest == ref[-1][0]
         times = np.concatenate([rng.uniform(ref[0][0] - 0.01, t + 0.01, 6), [x[0] for x in ref]])
-        got = hist.at(times)
-        for x, row in zip(times, got):
-            assert np.array_equal(row, _scalar_pose_at(ref, float(x)))
+        for got in (hist.at(times), np.vstack([hist.at(times[k:k + 2]) for k in range(0, len(times), 2)])):
+            for x, row in zip(times, got):  # many at once (vectorised) and a few (row by row)
+                assert np.array_equal(row, _scalar_pose_at(ref, float(x)))
 
 
 def test_pose_history_refuses_an_empty_lookup():

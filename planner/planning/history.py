@@ -71,6 +71,17 @@ class PoseHistory:
         x = np.asarray(times, float).reshape(-1)
         i = np.searchsorted(ts, x, side="left")
         out = np.empty((len(x), qs.shape[1]))
+        if len(x) <= 4:  # a few readings (the usual step): row by row is cheaper than the masks below
+            for r, (xr, ir) in enumerate(zip(x.tolist(), i.tolist())):
+                if ir <= 0:
+                    out[r] = qs[0]
+                elif ir >= n:
+                    out[r] = qs[-1]
+                else:
+                    ta, tb = float(ts[ir - 1]), float(ts[ir])
+                    f = 0.0 if tb <= ta else (xr - ta) / (tb - ta)
+                    out[r] = (1 - f) * qs[ir - 1] + f * qs[ir]
+            return out
         first, last = i <= 0, i >= n
         out[first] = qs[0]
         out[last] = qs[-1]
