@@ -93,7 +93,7 @@ def test_lock_step_runs_are_deterministic(column, cache):
         with Controller.for_scenario(column, solvers=cache) as ctl:
             q0 = ctl.planner.start(column.path.point(column.path.start)).q
             sim = TimedEchoSimulator(world, column.arm, column.triplets, column.sensor, np.random.default_rng(0))
-            runs.append(simulate(ctl, world, sim, q0, duration=1.5, score=False))
+            runs.append(simulate(ctl, world, sim, q0, duration=1.5, score=False, clock="lockstep"))
     a, b = runs
     assert np.array_equal(a.q, b.q) and np.array_equal(a.dq, b.dq) and np.array_equal(a.s, b.s)
     assert a.status == b.status and a.reasons == b.reasons
@@ -214,7 +214,7 @@ def test_lock_step_with_a_process_worker_plans_in_the_step(column, cache):
         q0 = ctl.planner.start(column.path.point(column.path.start)).q
         world = World(column.obstacles)
         sim = TimedEchoSimulator(world, column.arm, column.triplets, column.sensor, np.random.default_rng(0))
-        run = simulate(ctl, world, sim, q0, duration=1.0, score=False)
+        run = simulate(ctl, world, sim, q0, duration=1.0, score=False, clock="lockstep")
         assert not ctl.executor.alive  # nothing was sent to a worker: no process was forked
         assert ctl.stats.requests == ctl.stats.adopted + ctl.stats.hazards > 0
     assert_limits(run, ctl.limits)

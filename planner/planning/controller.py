@@ -79,7 +79,9 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import numbers
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -95,14 +97,16 @@ from planner.planning.path_planner import PathPlanner
 from planner.planning.rules import DangerWatch
 from planner.planning.settings import DEFAULT_MODE, ControlLimits, ControlSettings, Mode, PlannerSettings, check_mode
 from planner.planning.solvers import SolverCache
-from planner.planning.status import ControlStatus
+from planner.planning.status import ControlStatus, FreezeReason, Reason
 from planner.planning.worker import (EVADE, FOLLOWING, HOLDING, REPLAN, PlanAnswer, Planning, PlanRequest, brake,
                                      new_ruckig, ruckig_to, snapshot)
+from planner.sensing.admission import ReadingGate
 from planner.sensing.echo import EchoSensorModel
 from planner.sensing.model import SensedModel
 from planner.sensing.pipeline import Perception, SensingPipeline
 from planner.sensing.readings import TripletReading
 from planner.sensing.timing import FirmwareTiming
+from planner.sensing.watchdog import TripletWatchdog
 from robots.arm import Arm
 
 #: measured configurations the controller remembers (its pose history: 4 s at the default 10 ms period)
@@ -139,6 +143,12 @@ class Command:
             whose next command is late keeps following it.
         planner_latency_s: age of the planner answer adopted in this step (request to adoption, s; nan if none).
         planner_s: wall time this step waited for planning (``wait=True``), s.
+        rejected_readings: this step's readings turned away at the door, by reason
+            (:class:`planner.sensing.admission.RejectReason` values).
+        silent_triplets: the triplets the watchdog finds silent at this step.
+        tracking_error: ``|q_measured - q_commanded|_inf`` at this step, rad (0 at the first step and after a gap).
+        resync: why the followed trajectory was re-initialised at the measured configuration in this step ("" if
+            it was not): a gap between steps, or the tracking error.
     """
 
     t: float
@@ -156,6 +166,10 @@ class Command:
     trajectory: FollowedTrajectory | None = None
     planner_latency_s: float = math.nan
     planner_s: float = 0.0
+    rejected_readings: dict[str, int] = field(default_factory=dict)
+    silent_triplets: tuple[str, ...] = ()
+    tracking_error: float = 0.0
+    resync: str = ""
 
 
 _KEYS = itertools.count(1)
@@ -208,6 +222,10 @@ class ControlStats:
         planner_latency_s: for every answer received, the time from its request to its arrival, s.
         hazards: valid answers that found no safe trajectory (the arm holds).
         brakes: times the fast loop braked on its own (its horizon check failed, or the planner was overdue).
+        rejected_readings: readings turned away at the door, by reason.
+        gaps: steps that came more than ``max_gap_periods`` periods after the previous one.
+        resyncs: re-initialisations at the measured configuration for the tracking error.
+        silent: steps with a silent triplet.
     """
 
     requests: int = 0
@@ -217,6 +235,10 @@ class ControlStats:
     planner_latency_s: list[float] = field(default_factory=list)
     hazards: int = 0
     brakes: int = 0
+    rejected_readings: dict[str, int] = field(default_factory=dict)
+    gaps: int = 0
+    resyncs: int = 0
+    silent: int = 0
 
 
 @dataclass
@@ -280,7 +302,26 @@ class Controller:
         self.executor = (executor or (lambda p: make_executor(c.worker, p)))(self.planning)
         self.horizon = HorizonCheck(self._arm, self.settings, self.known, self.limits, c.period, self.max_step)
         self._otg, self._inp = new_ruckig(self.limits)
+        self._lower = np.asarray(arm.limits.lower, float)
+        self._upper = np.asarray(arm.limits.upper, float)
+        #: the door of the readings (module docstring): older than the pose history they cannot be placed
+        #: (a short echo, nearer than the sensor's minimum range, is kept as measured: the nearer, the safer)
+        self.gate = ReadingGate(arm.sensor_frames, self.sensor, horizon_s=(HISTORY_LENGTH - 1) * c.period,
+                                raise_short=False)
+        self.watch(arm.sensor_frames)
         self.reset()
+
+    def watch(self, frames) -> None:
+        """Watch the triplets ``frames`` (default: all of the arm's; :attr:`ControlSettings.watchdog_cycles`): one
+        of them not heard for the watchdog's timeout brakes and holds the arm until it is heard again. A run with
+        only some triplets fitted (the others never read) watches those. Restarts the watchdog's clock."""
+        frames = tuple(frames)
+        for f in frames:
+            if f not in self.arm.sensor_frames:
+                raise UnknownName(f"{f!r} is not a triplet frame of {self.arm.name}")
+        c = self.control
+        on = c.watchdog_cycles is not None and self.pipeline is not None and self.mode != "free" and frames
+        self.watchdog = TripletWatchdog(frames, self.timing, missed_cycles=c.watchdog_cycles) if on else None
 
     @classmethod
     def for_scenario(cls, scenario, *, mode: Mode | str = DEFAULT_MODE, control: ControlSettings | None = None,
@@ -326,6 +367,11 @@ class Controller:
         self.last_perception: Perception | None = None
         self.last_check = None
         self.stats = ControlStats()
+        self._last_cmd: _State | None = None
+        self._resync_times: deque[float] = deque()
+        if getattr(self, "watchdog", None) is not None:
+            self.watchdog = TripletWatchdog(self.watchdog.frames, self.timing,
+                                            missed_cycles=self.control.watchdog_cycles)
         if self.pipeline is not None:
             self.pipeline.reset()
             self._inflate()
@@ -377,10 +423,7 @@ class Controller:
         if self.pipeline is None or self.mode == "free" or not readings:
             return
         arm = self._arm
-        for r in readings:
-            if r.frame not in arm.sensor_frames:
-                raise UnknownName(f"a reading names {r.frame!r}, not a triplet frame of {arm.name}")
-        # a frame's readings of this step are interpreted at the placement of its last one (the last wins)
+        # (every reading names one of the arm's triplets: the gate let it in); a frame's readings of this step are interpreted at the placement of its last one (the last wins)
         last = {r.frame: i for i, r in enumerate(readings)}
         frames = list(last)
         poses = self._history.at(self._fire_times([readings[last[f]] for f in frames]))
@@ -502,13 +545,32 @@ class Controller:
         waited = 0.0
         wait = bool(wait) or getattr(self.executor, "kind", "") == "inline"
         c, arm = self.control, self._arm
-        q_measured = np.asarray(q_measured, float)
+        try:
+            q_measured = np.asarray(q_measured, float)
+        except (TypeError, ValueError):
+            raise InvalidSetting(f"q_measured must be {arm.nq} finite joint angles in rad, got {q_measured!r}") \
+                from None
         if q_measured.shape != (arm.nq,) or not np.all(np.isfinite(q_measured)):
             raise InvalidSetting(f"q_measured must be {arm.nq} finite joint angles in rad, got {q_measured!r}")
+        if isinstance(t, bool) or not isinstance(t, numbers.Real) or not math.isfinite(float(t)):
+            raise InvalidSetting(f"time must be a finite number of seconds, got {t!r}")
         if self._t_last is not None and not t > self._t_last:
             raise InvalidSetting(f"time must increase: {t!r} after {self._t_last!r}")
-        self._t_last = float(t)
-        self._history.append(float(t), q_measured)
+        t = float(t)
+        gap = self._t_last is not None and t - self._t_last > c.max_gap_periods * c.period + 1e-9
+        gap_s = 0.0 if self._t_last is None else t - self._t_last
+        self._t_last = t
+        self._history.append(t, q_measured)
+        # the door: every reading checked, the rejected counted (never raises)
+        admitted, bad = self.gate.admit(() if readings is None else readings, t)
+        rejected = {str(k.value): int(v) for k, v in bad.items()}
+        for k, v in rejected.items():
+            self.stats.rejected_readings[k] = self.stats.rejected_readings.get(k, 0) + v
+        silent: tuple[str, ...] = ()
+        if self.watchdog is not None:
+            self.watchdog.heard([r.frame for r in admitted if r.frame in self.watchdog.frames], t)
+            silent = self.watchdog.silent(t)
+        resync, tracking = "", 0.0
         if self._state is None:  # the arm is taken at rest where it is measured
             self._state = _State(q_measured.copy(), np.zeros(arm.nv), np.zeros(arm.nv))
             rest = ruckig_to(self._otg, self._inp, self._state, q_measured, np.zeros(arm.nv), 1.0,
@@ -517,14 +579,29 @@ class Controller:
             self._version += 1
             self._valid_until = math.inf
             self._goal = None
+        elif gap:
+            # the drive followed the last command's trajectory unsupervised: brake from the last command's velocity
+            # and acceleration, starting where the arm is measured, and plan again from there
+            last = self._last_cmd or self._sample(t)
+            self._state = _State(np.clip(q_measured, self._lower, self._upper), last.dq.copy(), last.ddq.copy())
+            self._freeze(t, self._state)
+            self._goal = self._state.q.copy()
+            self.stats.gaps += 1
+            resync = (f"a gap of {gap_s:.3f} s between steps (more than {c.max_gap_periods:g} periods): braking from "
+                      "the measured configuration")
         else:
-            # perfect tracking is assumed: the trajectory continues from the commanded state at t
+            # the trajectory continues from the commanded state at t, if the arm follows it
             self._traj = self._traj.settled(t)
             self._state = self._sample(t)
+            tracking = float(np.max(np.abs(q_measured - self._state.q)))
+            if tracking > c.tracking_tolerance:
+                resync = self._resync(t, q_measured, tracking)
         st = self._state
+        while self._resync_times and self._resync_times[0] < t - c.tracking_window:
+            self._resync_times.popleft()
         if self.model is not None:
             self.model.advance(t)
-        self._sense(t, q_measured, readings)
+        self._sense(t, q_measured, admitted)
         end = float(self.path.stop)
         at_end = (self.s - end) * self.direction >= -1e-12
         self._adopted_age = math.nan
@@ -534,7 +611,23 @@ class Controller:
 
         due = t - self._t_ik >= c.ik_period - 1e-9
         evading = t < self._evading_until  # an evasive move runs until the next IK period
-        if self._danger and evading:
+        forced = ""
+        if silent:
+            self.stats.silent += 1
+            forced = Reason(FreezeReason.SILENT_TRIPLETS,
+                            f"silent triplets {', '.join(silent)}: not heard for more than "
+                            f"{self.watchdog.timeout_s:.2f} s, their cones unknown")
+        elif len(self._resync_times) >= c.tracking_resyncs:
+            forced = Reason(FreezeReason.TRACKING_LOST,
+                            f"tracking lost: {len(self._resync_times)} re-initialisations at the measured "
+                            f"configuration within {c.tracking_window:g} s (error {tracking:.4f} rad, tolerance "
+                            f"{c.tracking_tolerance:g} rad)")
+        elif gap:
+            forced = Reason(FreezeReason.STEP_GAP, resync)
+        if forced:
+            # the arm brakes and holds, and nothing is planned, until the cause is gone
+            hazard = forced
+        elif self._danger and evading:
             hazard = ""
         elif self._danger:
             hazard = self._danger.reason
@@ -601,10 +694,28 @@ class Controller:
                 float(np.max(np.abs(self._goal - nxt.q))) <= c.done_error and self._at_rest(nxt):
             self.status = ControlStatus.DONE
         sc = self.model.clearance(self._chain_points(nxt.q), arm.link_radius) if self.model is not None else math.inf
+        self._last_cmd = nxt
         return Command(float(t + c.period), nxt.q, nxt.dq, nxt.ddq, self.status, self.s, self.reason,
                        len(self._active), sc, 0 if self.model is None else len(self.model),
                        None if self._goal is None else self._goal.copy(), time.perf_counter() - t0 - waited,
-                       self._traj, self._adopted_age, waited)
+                       self._traj, self._adopted_age, waited, rejected, silent, tracking, resync)
+
+    def _resync(self, t: float, q_measured: np.ndarray, error: float) -> str:
+        """The arm is ``error`` rad (inf-norm) off its command: re-initialise the followed trajectory at the measured
+        configuration (within the joint limits) with the commanded velocity and acceleration (a Ruckig stop from
+        there, within the limits), and plan from it at once. Returns the report."""
+        st = self._state
+        self._state = _State(np.clip(q_measured, self._lower, self._upper), st.dq.copy(), st.ddq.copy())
+        self._traj = FollowedTrajectory(brake(self._otg, self._inp, self._state), t)
+        self._version += 1
+        self._valid_until = math.inf
+        self._t_ik = -math.inf  # a request now, from the measured state
+        if self._goal is not None and self.status in _HOLDING:
+            self._goal = self._state.q.copy()
+        self._resync_times.append(t)
+        self.stats.resyncs += 1
+        return (f"tracking error {error:.4f} rad > {self.control.tracking_tolerance:g} rad: re-planned from the "
+                "measured configuration")
 
     def _freeze(self, t: float, st: _State) -> None:
         self._traj = FollowedTrajectory(brake(self._otg, self._inp, st), t)

@@ -162,6 +162,18 @@ class ControlSettings:
             where an obstacle that fast can have got to (0: a static world).
         max_point_speed: no point of the arm is commanded faster than this, m/s (transitions, evasions and the
             way back to the path included); the reaction budget counts on it.
+        watchdog_cycles: a triplet not heard (no admitted reading) for this many of the board's worst-case cycles
+            (:class:`planner.sensing.watchdog.TripletWatchdog`; about 0.15 s each) is *silent*: the arm brakes and
+            holds until it is heard again (None: no watchdog).
+        max_gap_periods: a step more than this many control periods after the previous one is a *gap*: the
+            controller brakes from its last command, starting at the measured configuration, and re-plans from
+            there (5: one IK period of the default settings).
+        tracking_tolerance: ``|q_measured - q_commanded|_inf`` above this (rad) re-initialises the followed
+            trajectory at the measured configuration (velocity and acceleration kept: the commanded ones are the
+            best estimate) and re-plans; ``tracking_resyncs`` such re-initialisations within ``tracking_window``
+            seconds mean the arm does not follow: it brakes and holds (reason ``tracking_lost``) until the error
+            has stayed below the tolerance for ``resume_after``. 0.01 rad moves a point 1 m out by 1 cm: below
+            the transit margin.
         worker: where the planning (IK, fallbacks, reconfiguration and evasion searches) runs when a step does
             not wait for it (:mod:`planner.planning.executors`): ``"inline"`` (inside the step that asks, as if
             every step waited), ``"thread"`` (a daemon thread sharing the interpreter lock with the fast loop) or
@@ -187,16 +199,29 @@ class ControlSettings:
     obstacle_speed: float = 0.1
     max_point_speed: float = 0.35
     keep_near_for: float = 1.0
+    watchdog_cycles: float | None = 3.0
+    max_gap_periods: float = 5.0
+    tracking_tolerance: float = 0.01
+    tracking_resyncs: int = 3
+    tracking_window: float = 1.0
     worker: str = "process"
 
     def __post_init__(self):
         if self.worker not in WORKERS:
             raise InvalidSetting(f"ControlSettings.worker must be one of {', '.join(WORKERS)}, got {self.worker!r}")
         for name in ("period", "ik_period", "forget_after", "slow_error", "stop_error", "resume_ramp",
-                     "rest_speed", "done_error", "max_point_speed", "keep_near_for"):
+                     "rest_speed", "done_error", "max_point_speed", "keep_near_for", "max_gap_periods",
+                     "tracking_tolerance", "tracking_window"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise InvalidSetting(f"ControlSettings.{name} must be a positive finite number, got {v!r}")
+        if self.watchdog_cycles is not None and not (isinstance(self.watchdog_cycles, (int, float))
+                                                     and math.isfinite(self.watchdog_cycles)
+                                                     and self.watchdog_cycles > 0):
+            raise InvalidSetting(f"ControlSettings.watchdog_cycles must be a positive number or None, got "
+                                 f"{self.watchdog_cycles!r}")
+        if int(self.tracking_resyncs) != self.tracking_resyncs or self.tracking_resyncs < 1:
+            raise InvalidSetting("ControlSettings.tracking_resyncs must be an integer >= 1")
         if self.path_rate is not None and not (math.isfinite(self.path_rate) and self.path_rate > 0):
             raise InvalidSetting(f"ControlSettings.path_rate must be positive (rad/s) or None, got {self.path_rate!r}")
         if not (math.isfinite(self.obstacle_speed) and self.obstacle_speed >= 0):

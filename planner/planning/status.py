@@ -39,6 +39,12 @@ class FreezeReason(StrEnum):
     NO_CLEAR_RECONFIGURATION = "no_clear_reconfiguration"
     #: no safe start configuration (status ``failed``)
     NO_SAFE_START = "no_safe_start"
+    #: the controller: triplets not heard within their watchdog's timeout (their cones are unknown)
+    SILENT_TRIPLETS = "silent_triplets"
+    #: the controller: a gap between two steps longer than ``ControlSettings.max_gap_periods`` periods
+    STEP_GAP = "step_gap"
+    #: the controller: the measured configuration kept leaving the commanded one (``tracking_tolerance``)
+    TRACKING_LOST = "tracking_lost"
 
 
 class Reason(str):

@@ -471,6 +471,8 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
         if f not in arm.sensor_frames:
             raise UnknownName(f"{f!r} is not a triplet frame of {arm.name}")
     triplets = [SensorTriplet.from_arm(arm, f, sensor) for f in names]
+    # the controller's watchdog watches the triplets this run reads (on boards, or simulated), not the others
+    controller.watch(tuple(names) + tuple(f for f in getattr(simulator, "frames", ()) if f not in names))
     dt = controller.control.period
     n = int(math.ceil(duration / dt))
     q = np.asarray(q0, float).copy()

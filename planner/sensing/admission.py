@@ -17,7 +17,9 @@ Two normalisations keep a plausible reading and stay on the safe side:
 
 * an echo time below the sensor's minimum range ``min_range`` (an HC-SR04 reports a short pulse when
   something is very near) is raised to the echo time of ``min_range``: the obstacle is then taken *at* the
-  nearest distance the sensor can tell, never farther than it was;
+  nearest distance the sensor can tell, never farther than it was (unless ``raise_short=False``: the echo is
+  kept as measured, nearer still, which the sensed model takes as an obstacle nearer than ``min_range``: the
+  reactive controller's choice, the safe side whatever the sensor);
 * an echo time beyond ``max_range`` but within the time-out is a time-out (0): the cone is free up to the
   span, which is all the sensed model takes from a time-out.
 
@@ -81,10 +83,11 @@ class ReadingGate:
         horizon_s: readings older than ``now - horizon_s`` are too old, s.
         future_tolerance_s: readings later than ``now + future_tolerance_s`` are from the future, s (a clock
             that rounds may stamp a reading a little ahead).
+        raise_short: raise an echo time below ``min_range``'s to it (module docstring; False: keep it).
     """
 
     def __init__(self, frames: Collection[str], sensor: EchoSensorModel | None = None, *, horizon_s: float,
-                 future_tolerance_s: float = 1e-3):
+                 future_tolerance_s: float = 1e-3, raise_short: bool = True):
         self.frames = frozenset(frames)
         self.sensor = sensor or EchoSensorModel()
         if not (isinstance(horizon_s, numbers.Real) and math.isfinite(horizon_s) and horizon_s > 0):
@@ -93,6 +96,7 @@ class ReadingGate:
                 and future_tolerance_s >= 0):
             raise InvalidSetting(f"future_tolerance_s must be >= 0 s, got {future_tolerance_s!r}")
         self.horizon_s, self.future_tolerance_s = float(horizon_s), float(future_tolerance_s)
+        self.raise_short = bool(raise_short)
         c = self.sensor.speed_of_sound
         self.min_echo_us = int(math.ceil(echo_from_range(self.sensor.min_range, c)))
         self.max_echo_us = int(math.floor(echo_from_range(self.sensor.max_range, c)))
@@ -154,7 +158,9 @@ class ReadingGate:
         if t < now - self.horizon_s:
             return Admission(None, RejectReason.TOO_OLD,
                              f"stamped {t:.6g} s, more than {self.horizon_s:g} s before now ({now:.6g} s)")
-        norm = tuple(0 if v == 0 or v > self.max_echo_us else max(v, self.min_echo_us) for v in us)
+        # only an echo time of exactly 0 is a time-out: a short one that rounds to 0 us is an echo (1 us at least)
+        low = self.min_echo_us if self.raise_short else 1
+        norm = tuple(0 if float(o) == 0 or v > self.max_echo_us else max(v, low) for o, v in zip(values, us))
         return Admission(TripletReading(frame, norm, t))
 
 

@@ -62,7 +62,18 @@ def test_good_readings_pass_unchanged_and_edges_are_normalised_to_the_safe_side(
     # beyond the span but within the time-out: a time-out
     far = int(echo_from_range(SENSOR.max_range, c)) + 50
     assert g.check(TripletReading(FRAMES[0], (far, 1180, 0), 5.0), now=5.0).reading.echo_us == (0, 1180, 0)
+    # an echo that rounds to 0 us is an echo, not a time-out
+    assert g.check(TripletReading(FRAMES[0], (0.3, 1180, 0), 5.0), now=5.0).reading.echo_us[0] == \
+        math.ceil(echo_from_range(SENSOR.min_range, c))
     assert not g.rejected
+
+
+def test_a_gate_that_keeps_short_echoes_keeps_them_as_measured():
+    g = gate(raise_short=False)
+    assert g.check(TripletReading(FRAMES[0], (30, 1180, 0), 5.0), now=5.0).reading.echo_us == (30, 1180, 0)
+    assert g.check(TripletReading(FRAMES[0], (0.3, 1180, 0), 5.0), now=5.0).reading.echo_us == (1, 1180, 0)
+    far = int(echo_from_range(SENSOR.max_range, SENSOR.speed_of_sound)) + 50
+    assert g.check(TripletReading(FRAMES[0], (far, 1180, 0), 5.0), now=5.0).reading.echo_us == (0, 1180, 0)
 
 
 def test_admit_keeps_the_order_and_counts_per_call():
