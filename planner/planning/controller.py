@@ -70,6 +70,31 @@ poses for the default arms) must keep the safe-segment rule against the latest s
 geometry, and the trajectory must still be within the horizon its planner checked; otherwise the arm brakes
 (a Ruckig stop within the limits), whatever the planner is doing.
 
+**When the world misbehaves** (every constant a :class:`ControlSettings` field):
+
+* *At the door.* Every reading goes through a :class:`planner.sensing.admission.ReadingGate` first: a known
+  triplet, three finite echo times within the time-out, a finite time stamp not in the future (1 ms of
+  rounding allowed) and not older than the pose history (``HISTORY_LENGTH - 1`` periods: older, nobody knows
+  where its triplet was). A rejected reading is counted by reason (``Command.rejected_readings``,
+  ``ControlStats.rejected_readings``), never raised; an echo beyond the span is a time-out, a short echo (nearer
+  than the sensor's minimum range) is kept as measured. A malformed ``q_measured`` or time raises
+  :class:`InvalidSetting`, as always.
+* *A watchdog per triplet* (:class:`planner.sensing.watchdog.TripletWatchdog`, ``watchdog_cycles`` = 3 worst
+  board cycles, about 0.45 s): a watched triplet with no admitted reading for that long is *silent*, its cone
+  unknown; the arm brakes and holds (reason code ``silent_triplets``, naming them; no planning) while any is
+  silent, whichever way it looks (the conservative rule: a cone the next motion may sweep is not worked out),
+  and resumes as after any hazard once all are heard again. :meth:`Controller.watch` says which triplets are
+  fitted (default all).
+* *A gap* of more than ``max_gap_periods`` (5) periods between two steps: the drive followed the last
+  command's trajectory unsupervised; the controller brakes (a Ruckig stop within the limits) from the last
+  command's velocity and acceleration, starting at the measured configuration (within the joint limits), and
+  plans again from there once the brake is done (reason code ``step_gap``, ``Command.resync``).
+* *Tracking.* ``e = |q_measured - q_commanded(t)|_inf`` (rad, ``Command.tracking_error``) above
+  ``tracking_tolerance`` (0.01 rad) re-initialises the followed trajectory at the measured configuration with
+  the commanded velocity and acceleration (a Ruckig stop from there) and asks the planner at once
+  (``Command.resync``); ``tracking_resyncs`` (3) of them within ``tracking_window`` (1 s) mean the arm does not
+  follow: it brakes and holds (reason code ``tracking_lost``) until the window holds fewer.
+
 The controller is never given the world: only readings, its measured
 configuration and the declared known geometry.
 """
@@ -540,6 +565,13 @@ class Controller:
         ``wait``: the planning this step asks for is done before the step returns and used in it (a simulation
         whose clock stands still while the controller thinks: deterministic, for tests). Otherwise it goes to the
         worker, and its answer is used in a later step (with ``worker="inline"`` every step waits).
+
+        ``readings`` may hold anything: what is not an admissible reading is counted and dropped (module
+        docstring, *at the door*; None: no readings).
+
+        Raises:
+            InvalidSetting: ``q_measured`` not ``nq`` finite angles; ``t`` not a finite number of seconds, or not
+                later than the previous step's.
         """
         t0 = time.perf_counter()
         waited = 0.0
