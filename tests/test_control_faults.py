@@ -114,14 +114,19 @@ def test_a_bump_replans_from_the_measured_state_and_a_drifting_arm_brakes(small)
     assert cmd.status in HOLD and reason_code(cmd.reason) == FreezeReason.TRACKING_LOST
 
 
-def _within_limits(cmds, limits, arm):
+def _within_limits(cmds, limits, arm, period):
     lo, hi = np.asarray(arm.limits.lower), np.asarray(arm.limits.upper)
     v, a, j = limits.velocity, limits.acceleration, limits.jerk
     for c in cmds:
         assert np.all(c.q >= lo - 1e-9) and np.all(c.q <= hi + 1e-9)
         assert np.all(np.abs(c.dq) <= v * (1 + 1e-6) + 1e-9) and np.all(np.abs(c.ddq) <= a * (1 + 1e-6) + 1e-9)
     for c0, c1 in zip(cmds, cmds[1:]):
-        jerk = np.abs(c1.ddq - c0.ddq) / (c1.t - c0.t)
+        # the motion is continuous and jerk-limited: c1 comes from a trajectory that leaves c0's at c1's step time
+        # t1 = c1.t - period; a step earlier than c0.t (jitter) may leave it before c0.t was reached, so
+        # |ddq1 - ddq0| <= j ((c1.t - t1) + (c0.t - t1)) then, and j (c1.t - c0.t) otherwise
+        t1 = c1.t - period
+        span = (c1.t - c0.t) + 2 * max(0.0, c0.t - t1)
+        jerk = np.abs(c1.ddq - c0.ddq) / span
         assert np.all(jerk <= j * (1 + 1e-3) + 1e-6), (jerk, j)
 
 
@@ -160,4 +165,4 @@ def test_fuzzed_steps_keep_every_command_within_the_limits(small, data):
         cmd = ctl.step(t, q, readings, wait=True)
         cmds.append(cmd)
         q = cmd.q
-    _within_limits(cmds, ctl.limits, arm)
+    _within_limits(cmds, ctl.limits, arm, dt)

@@ -189,6 +189,7 @@ def _run_port(args, ctl, scen, out: Path) -> int:
     if args.frame is None or args.frame not in scen.arm.sensor_frames:
         raise InvalidSetting(f"--port needs --frame, one of {sorted(scen.arm.sensor_frames)}")
     source = SerialSource(SerialReader(args.port, args.baud), args.frame, args.duration)
+    ctl.watch((args.frame,))  # the one triplet on the port is the one the watchdog can hear
     q0 = ctl.planner.start(scen.path.point(scen.path.start)).q
     sink = open(args.commands, "w", newline="") if args.commands else sys.stdout
     w = csv.writer(sink)

@@ -230,6 +230,10 @@ class HorizonCheck:
         self._a, self._aj = np.asarray(limits.acceleration, float), np.asarray(limits.acceleration / limits.jerk, float)
         self._key = None
         self._cache: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
+        # compile the kernels now (numba, or load them from its disk cache), not in the first step
+        P = self.chain.points(np.zeros((1, arm.nq)))
+        known_clearances(known, P, arm.link_radius, arm.shoulder_height)
+        _sensed_kernel(P, np.zeros((1, 3)), np.zeros(1), 0.0, np.empty(1))
 
     def horizon(self, dq: np.ndarray) -> float:
         """H (s) from the velocity ``dq`` (rad/s)."""
