@@ -42,6 +42,12 @@ class FreezeReason(StrEnum):
     #: the reconfiguration search ran out of its budget (``PlannerSettings.search_solves``/``search_seconds``)
     #: before it found a clear reconfiguration
     SEARCH_BUDGET = "search_budget"
+    #: the controller: triplets not heard within their watchdog's timeout (their cones are unknown)
+    SILENT_TRIPLETS = "silent_triplets"
+    #: the controller: a gap between two steps longer than ``ControlSettings.max_gap_periods`` periods
+    STEP_GAP = "step_gap"
+    #: the controller: the measured configuration kept leaving the commanded one (``tracking_tolerance``)
+    TRACKING_LOST = "tracking_lost"
 
 
 class Reason(str):
