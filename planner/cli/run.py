@@ -270,6 +270,8 @@ def _simulated(args, ctl, scen, world, label, budget, out: Path) -> int:
             switch = sys.getswitchinterval()
             sys.setswitchinterval(HIL_SWITCH_INTERVAL_S)
             try:
+                # the watchdog listens to what is fitted: the boards' triplets, and the simulated others
+                ctl.watch(tuple(frames) + (tuple(others) if sim is not None else ()))
                 with RealTimeBoards(scen.arm, world, scen.sensor, frames) as boards:
                     run = simulate(ctl, world, ReadingSources(boards, sim), q0, duration=args.duration,
                                    progress="board in the loop (real time)", clock=Clock.WALL)
