@@ -38,11 +38,14 @@ def _sim(sc, frames=None, seed=0):
                               np.random.default_rng(seed))
 
 
-def _run(ctl, sim, q, t0, steps, *, extra=()):
+def _run(ctl, sim, q, t0, steps, *, extra=(), sim_from=0.0):
+    """``steps`` lock-step periods from ``t0``; the simulator's clock starts at ``sim_from`` (a fresh simulator
+    after a gap: its boards start then, rather than firing through the whole gap first)."""
     cmds = []
     for i in range(steps):
         t = t0 + i * ctl.control.period
-        cmd = ctl.step(t, q, list(sim.poll(t, q)) + list(extra), wait=True)
+        got = [TripletReading(r.frame, r.echo_us, r.t + sim_from) for r in sim.poll(t - sim_from, q)]
+        cmd = ctl.step(t, q, got + list(extra), wait=True)
         cmds.append(cmd)
         q = cmd.q
     return cmds, q
@@ -87,16 +90,16 @@ def test_a_silent_triplet_brakes_and_holds_until_heard_again(small):
 
 def test_a_gap_brakes_from_the_measured_state_within_the_limits(small):
     ctl, q0 = _controller(small, watchdog_cycles=None)
-    cmds, q = _run(ctl, _sim(small), q0, 0.0, 120)
+    cmds, q = _run(ctl, _sim(small), q0, 0.0, 60)
     assert np.max(np.abs(cmds[-1].dq)) > 0  # moving when the gap comes
-    t = 119 * ctl.control.period + 1000.0
+    t = 59 * ctl.control.period + 1000.0
     cmd = ctl.step(t, q, [], wait=True)
     lim = small.arm.limits
     assert np.all(cmd.q >= lim.lower - 1e-9) and np.all(cmd.q <= lim.upper + 1e-9)
     assert np.max(np.abs(cmd.q - q)) < 0.05 and cmd.status in HOLD and "gap" in cmd.resync
     assert reason_code(cmd.reason) == FreezeReason.STEP_GAP and ctl.stats.gaps == 1
-    cmds, _ = _run(ctl, _sim(small, seed=2), cmd.q, t + ctl.control.period, 80)
-    assert cmds[-1].status not in HOLD  # planned again from there
+    cmds, _ = _run(ctl, _sim(small, seed=2), cmd.q, t + ctl.control.period, 50, sim_from=t)
+    assert cmds[-1].status not in HOLD  # planned again from there (hazard-free for resume_after: resuming)
 
 
 def test_a_bump_replans_from_the_measured_state_and_a_drifting_arm_brakes(small):

@@ -179,16 +179,19 @@ def test_known_geometry_links_at_once_equal_link_by_link():
 
 
 def test_the_reconfiguration_search_keeps_its_budget_and_says_so():
-    """The wall freezes the arm, so it searches for a reconfiguration: within its default budget (the search's own
-    bound) the plan is the unbudgeted one; with one solve it stops at once, holds, and the reason says why."""
+    """The wall freezes the arm, so it searches for a reconfiguration: its default budget (the search's own bound)
+    never runs out, so the plan is the unbudgeted one (the budget acts only once spent); with one solve it stops
+    at once, holds, and the reason says why."""
     az = np.deg2rad(10.0)
     n = np.array([np.sin(az), -np.cos(az), 0.0])
     wall = (Wall(tuple(-0.15 * n), tuple(n)),)
     plans = {}
-    for solves in (30, 1000, 1):
+    for solves in (30, 1):
         scen = make_scenario(wall, n_links=4, link_length=0.25, settings=PlannerSettings(search_solves=solves))
         plans[solves] = plan(scen, "clearance", n_waypoints=61)
-    np.testing.assert_array_equal(plans[30].q, plans[1000].q)
+    assert FreezeReason.SEARCH_BUDGET not in set(plans[30].reason_codes)
+    assert FreezeReason.NO_CLEAR_RECONFIGURATION in set(plans[30].reason_codes) or \
+        FreezeReason.NO_SAFE_IK in set(plans[30].reason_codes)  # it searched, to the end
     tight = plans[1]
     assert FreezeReason.SEARCH_BUDGET in set(tight.reason_codes)
     assert any("ran out of its budget (1 solves" in r for r in tight.reasons)

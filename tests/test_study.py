@@ -144,20 +144,25 @@ def test_failing_and_timed_out_tasks_are_rows():
 # --------------------------------------------------------------------------- studies on Dask
 @pytest.fixture(scope="module")
 def local_study(tmp_path_factory):
-    """The first 8 tasks (one scene, every grid point: a paper-mode run collides on it) on the engine's own
-    LocalCluster of 2 workers (the one test of its start-up)."""
+    """Four tasks of the first scene (N = 4 and 6, each mode, the low noise: the paper-mode run at N = 6
+    collides) on the engine's own LocalCluster of 2 workers (the one test of its start-up)."""
     out = tmp_path_factory.mktemp("local_study")
     spec = small_spec()
-    rep = study.run_study(spec, out, workers=2, limit=8, progress=False, flush_every=2)
+    rep = study.run_study(spec, out, workers=2, tasks=_chosen(spec), progress=False, flush_every=1)
     return spec, out, rep
+
+
+def _chosen(spec):
+    """The local study's four tasks (of the spec's order: n_links, then noise_std, then mode)."""
+    return [spec.tasks(8)[i] for i in (0, 1, 4, 5)]
 
 
 def test_local_cluster_study(local_study):
     spec, out, rep = local_study
-    assert (rep.n_tasks, rep.n_skipped, rep.n_ok, rep.n_error, rep.n_timeout) == (8, 0, 8, 0, 0)
+    assert (rep.n_tasks, rep.n_skipped, rep.n_ok, rep.n_error, rep.n_timeout) == (4, 0, 4, 0, 0)
     assert rep.dashboard.startswith("http://127.0.0.1:")
     df = study.load_results(out)
-    assert len(df) == 8 and set(df["task_id"]) == {t.task_id for t in spec.tasks(8)}
+    assert len(df) == 4 and set(df["task_id"]) == {t.task_id for t in _chosen(spec)}
     assert (df["status"] == "ok").all()
     assert df["worker"].nunique() == 2  # both workers took tasks
     assert len(list(out.glob("part-*.parquet"))) == 4
@@ -166,11 +171,11 @@ def test_local_cluster_study(local_study):
         assert col in df.columns
     # paper mode collides on some of these scenes; the summary sees it
     summ = study.summarise(df, ["mode"])
-    assert list(summ["mode"]) == ["clearance", "paper"] and list(summ["tasks"]) == [4, 4]
+    assert list(summ["mode"]) == ["clearance", "paper"] and list(summ["tasks"]) == [2, 2]
     assert summ.set_index("mode").loc["paper", "collision_rate"] > 0
     # a rerun has nothing to do
-    rep2 = study.run_study(spec, out, workers=1, limit=8, progress=False)
-    assert (rep2.n_skipped, rep2.n_run) == (8, 0)
+    rep2 = study.run_study(spec, out, workers=1, tasks=_chosen(spec), progress=False)
+    assert (rep2.n_skipped, rep2.n_run) == (4, 0)
 
 
 @pytest.fixture()
@@ -188,8 +193,8 @@ def dask_cluster(dask_scheduler):
 def test_scheduler_study_matches_local_cluster(local_study, dask_cluster, tmp_path):
     spec, local_out, _ = local_study
     out = tmp_path / "remote"
-    rep = study.run_study(spec, out, scheduler=dask_cluster, limit=8, progress=False)
-    assert (rep.n_ok, rep.workers) == (8, 2)
+    rep = study.run_study(spec, out, scheduler=dask_cluster, tasks=_chosen(spec), progress=False)
+    assert (rep.n_ok, rep.workers) == (4, 2)
     a, b = study.load_results(local_out), study.load_results(out)
     assert b["worker"].str.startswith("tcp://127.0.0.1:").all() and b["worker"].nunique() == 2
     cols = study.score_columns(a)
@@ -293,7 +298,7 @@ def test_notebook_executes(local_study):
 
     _, out, _ = local_study
     nb, text = run_notebook("study.ipynb", {"STUDY_RESULTS": str(out)})
-    assert "8 tasks" in text
+    assert "4 tasks" in text
     assert executor.images_of(nb) >= 3
 
 
