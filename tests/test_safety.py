@@ -1,5 +1,7 @@
 """Safety from the sensors alone on scenes the planner was never tuned for."""
 
+import functools
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -102,12 +104,23 @@ def test_thin_and_high_columns_are_detected_and_avoided(radius, bottom):
     assert s["colliding_waypoints"] == 0 and s["silent_collisions"] == 0
 
 
-@pytest.mark.parametrize("mode", ["paper", "clearance", "relaxed"])
-def test_wall_stops_the_arm_before_contact(mode):
+def _wall() -> tuple:
+    """A wall 15 cm beside the base, across the path at azimuth 10 deg: it freezes the arm."""
     az = np.deg2rad(10.0)
     n = np.array([np.sin(az), -np.cos(az), 0.0])
-    scen = make_scenario((Wall(tuple(-0.15 * n), tuple(n)),), n_links=4, link_length=0.25)
-    p = plan(scen, mode, n_waypoints=61)
+    return (Wall(tuple(-0.15 * n), tuple(n)),)
+
+
+@functools.lru_cache(maxsize=None)
+def _wall_plan(mode: str, search_solves: int = PlannerSettings().search_solves):
+    """The wall scene planned in ``mode`` (61 waypoints), once per module (two tests read the clearance plan)."""
+    scen = make_scenario(_wall(), n_links=4, link_length=0.25, settings=PlannerSettings(search_solves=search_solves))
+    return scen, plan(scen, mode, n_waypoints=61)
+
+
+@pytest.mark.parametrize("mode", ["paper", "clearance", "relaxed"])
+def test_wall_stops_the_arm_before_contact(mode):
+    scen, p = _wall_plan(mode)
     c = true_clearance(scen, p.q)
     assert np.nanmin(c) > 0
     assert p.frozen[-1] and p.freezes >= 1
@@ -182,20 +195,15 @@ def test_the_reconfiguration_search_keeps_its_budget_and_says_so():
     """The wall freezes the arm, so it searches for a reconfiguration: its default budget (the search's own bound)
     never runs out, so the plan is the unbudgeted one (the budget acts only once spent); with one solve it stops
     at once, holds, and the reason says why."""
-    az = np.deg2rad(10.0)
-    n = np.array([np.sin(az), -np.cos(az), 0.0])
-    wall = (Wall(tuple(-0.15 * n), tuple(n)),)
-    plans = {}
-    for solves in (30, 1):
-        scen = make_scenario(wall, n_links=4, link_length=0.25, settings=PlannerSettings(search_solves=solves))
-        plans[solves] = plan(scen, "clearance", n_waypoints=61)
+    plans = {solves: _wall_plan("clearance", solves)[1] for solves in (PlannerSettings().search_solves, 1)}
+    assert plans.keys() == {30, 1}
     assert FreezeReason.SEARCH_BUDGET not in set(plans[30].reason_codes)
     assert FreezeReason.NO_CLEAR_RECONFIGURATION in set(plans[30].reason_codes) or \
         FreezeReason.NO_SAFE_IK in set(plans[30].reason_codes)  # it searched, to the end
     tight = plans[1]
     assert FreezeReason.SEARCH_BUDGET in set(tight.reason_codes)
     assert any("ran out of its budget (1 solves" in r for r in tight.reasons)
-    assert np.nanmin(true_clearance(make_scenario(wall, n_links=4, link_length=0.25), tight.q)) > 0
+    assert np.nanmin(true_clearance(_wall_plan("clearance", 1)[0], tight.q)) > 0
     with pytest.raises(InvalidSetting):
         PlannerSettings(search_solves=0)
     with pytest.raises(InvalidSetting):
