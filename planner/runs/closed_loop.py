@@ -52,12 +52,12 @@ from enum import StrEnum
 import numpy as np
 from tqdm.auto import tqdm
 
-from planner.core.errors import InvalidSetting, UnknownName
+from planner.core.errors import InvalidSetting
 from planner.evaluation.metrics import plant_metrics, realtime_metrics
 from planner.planning.controller import Command, Controller
 from planner.sensing.echo import SensorTriplet
 from planner.sensing.readings import TripletReading
-from planner.world.board import LiveBoards, Query
+from planner.world.board import LiveBoards, Query, board_frames
 from planner.world.echoes import bounding_sphere, true_range
 
 
@@ -511,12 +511,7 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
     a step slower than ``dt``); ``n_readings`` is the frames delivered.
     """
     arm, sensor = controller.arm, controller.sensor
-    names = tuple(frames if frames is not None else arm.sensor_frames)
-    if not names:
-        raise InvalidSetting("simulate_hil needs at least one triplet frame")
-    for f in names:
-        if f not in arm.sensor_frames:
-            raise UnknownName(f"{f!r} is not a triplet frame of {arm.name}")
+    names = board_frames(arm, frames, "simulate_hil")
     triplets = [SensorTriplet.from_arm(arm, f, sensor) for f in names]
     # the controller's watchdog watches the triplets this run reads (on boards, or simulated), not the others
     controller.watch(tuple(names) + tuple(f for f in getattr(simulator, "frames", ()) if f not in names))

@@ -49,10 +49,11 @@ from planner.sensing.arduino import LineClassifier, ReaderStats
 from planner.sensing.sound import check_temperature
 from planner.sensing.protocol import MAX_LINE_LENGTH, N_SENSORS, EchoReading
 from planner.core.validation import non_negative_real, positive_int, positive_real
-from planner.core.errors import InvalidSetting, MissingFile, PlannerError, SolverError
+from planner.core.errors import InvalidSetting, MissingFile, PlannerError, SolverError, UnknownName
 
 __all__ = [
     "FIRMWARE_ELF",
+    "board_frames",
     "HARNESS",
     "BoardDied",
     "BoardEnded",
@@ -76,6 +77,18 @@ DEFAULT_TIMEOUT = 10.0
 #: Bytes of the harness's stderr quoted when it dies.
 STDERR_TAIL = 2000
 _EXIT_WAIT_S = 5.0  # wall time the harness gets to exit after its channel closed or SIGTERM, s
+
+
+def board_frames(arm, frames, who: str) -> tuple[str, ...]:
+    """The triplet frames ``frames`` of ``arm`` put on boards (None: all of the arm's), checked: at least one,
+    each a triplet frame of the arm (``who`` names the caller in the errors)."""
+    names = tuple(frames if frames is not None else arm.sensor_frames)
+    if not names:
+        raise InvalidSetting(f"{who} needs at least one triplet frame")
+    for f in names:
+        if f not in arm.sensor_frames:
+            raise UnknownName(f"{f!r} is not a triplet frame of {arm.name}")
+    return names
 
 
 @dataclass(frozen=True)

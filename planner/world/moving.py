@@ -94,7 +94,25 @@ class SwingingColumn:
 
 
 @dataclass(frozen=True)
-class SlidingBox(_Translating):
+class _Sliding(_Translating):
+    """A translating body going from ``start`` towards ``stop`` (m) at ``speed`` (m/s), at rest at ``stop`` once
+    there: ``v = speed (stop - start) / |stop - start|`` for ``|stop - start| / speed`` s (the subclasses declare
+    ``start``, ``stop`` and ``speed``)."""
+
+    def _motion(self) -> tuple[np.ndarray, float]:
+        d = np.asarray(self.stop, float) - np.asarray(self.start, float)
+        span = float(np.linalg.norm(d))
+        if span == 0 or self.speed == 0:
+            return np.zeros(3), 0.0
+        return d * (self.speed / span), span / self.speed
+
+    @property
+    def max_speed(self) -> float:
+        return float(self.speed)
+
+
+@dataclass(frozen=True)
+class SlidingBox(_Sliding):
     """An axis-aligned box sliding from ``start`` towards ``stop`` (centres, m) at ``speed`` (m/s) from
     ``t_start`` (s), at rest at ``stop`` once it gets there (after ``|stop - start| / speed`` s)."""
 
@@ -104,23 +122,12 @@ class SlidingBox(_Translating):
     speed: float
     name: str = field(default="sliding box", kw_only=True)
 
-    def _motion(self) -> tuple[np.ndarray, float]:
-        d = np.asarray(self.stop, float) - np.asarray(self.start, float)
-        span = float(np.linalg.norm(d))
-        if span == 0 or self.speed == 0:
-            return np.zeros(3), 0.0
-        return d * (self.speed / span), span / self.speed
-
     def at(self, t: float) -> Box:
         return Box(tuple(self.centre(t)), self.half_extents, self.name)
 
-    @property
-    def max_speed(self) -> float:
-        return float(self.speed)
-
 
 @dataclass(frozen=True)
-class SlidingSphere(_Translating):
+class SlidingSphere(_Sliding):
     """A sphere sliding in a straight line from ``start`` towards ``stop`` (centres, m) at ``speed`` (m/s) from
     ``t_start`` (s), at rest at ``stop`` once it gets there (after ``|stop - start| / speed`` s): the centre is
 
@@ -133,19 +140,8 @@ class SlidingSphere(_Translating):
     speed: float
     name: str = field(default="sliding sphere", kw_only=True)
 
-    def _motion(self) -> tuple[np.ndarray, float]:
-        d = np.asarray(self.stop, float) - np.asarray(self.start, float)
-        span = float(np.linalg.norm(d))
-        if span == 0 or self.speed == 0:
-            return np.zeros(3), 0.0
-        return d * (self.speed / span), span / self.speed
-
     def at(self, t: float) -> Sphere:
         return Sphere(tuple(self.centre(t)), self.radius, self.name)
-
-    @property
-    def max_speed(self) -> float:
-        return float(self.speed)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -40,13 +40,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from planner.core.errors import InvalidSetting, PlannerError, SolverError, UnknownName
+from planner.core.errors import PlannerError, SolverError
 from planner.core.validation import positive_real
 from planner.sensing.echo import EchoSensorModel, SensorTriplet
 from planner.sensing.protocol import format_line
 from planner.sensing.readings import TripletReading
 from planner.sensing.timing import FirmwareTiming
-from planner.world.board import BoardDied, BoardEnded, BoardTimeout, Frame, LiveBoard, Query
+from planner.world.board import BoardDied, BoardEnded, BoardTimeout, Frame, LiveBoard, Query, board_frames
 from planner.world.echoes import bounding_sphere, true_range
 
 __all__ = ["FrameArrival", "RealTimeBoards"]
@@ -98,12 +98,7 @@ class RealTimeBoards:
                  clock: Callable[[], float] = time.perf_counter, timeout: float = DEFAULT_HANG_S,
                  time_scale: float = 1.0, elf: str | Path | None = None,
                  harness: str | Path | None = None) -> None:
-        names = tuple(frames if frames is not None else arm.sensor_frames)
-        if not names:
-            raise InvalidSetting("RealTimeBoards needs at least one triplet frame")
-        for f in names:
-            if f not in arm.sensor_frames:
-                raise UnknownName(f"{f!r} is not a triplet frame of {arm.name}")
+        names = board_frames(arm, frames, "RealTimeBoards")
         self.arm, self.world, self.sensor, self.frames = arm, world, sensor, names
         self.temperature_c, self.latency_us = temperature_c, latency_us
         self.timeout = positive_real("timeout", timeout, unit="s")
