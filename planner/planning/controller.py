@@ -669,14 +669,16 @@ class Controller:
                 self._t_ik = float(t)
                 w0 = time.perf_counter()
                 a = self._ask(EVADE, t, st, at_end, wait)
-                waited += time.perf_counter() - w0
+                if wait:  # the planning a waiting step did is not the fast step's; sending a request is
+                    waited += time.perf_counter() - w0
                 if a is not None and self._receive(a, t, check=False) and a.evasion:
                     hazard = ""
         elif due and self._may_request(t, wait):
             self._t_ik = float(t)
             w0 = time.perf_counter()
             a = self._ask(REPLAN, t, st, at_end, wait)
-            waited += time.perf_counter() - w0
+            if wait:  # the planning a waiting step did is not the fast step's; sending a request is
+                waited += time.perf_counter() - w0
             if a is not None:
                 self._receive(a, t, check=False)
             hazard = self._ik_hazard
