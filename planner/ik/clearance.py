@@ -63,6 +63,12 @@ BOX = 1e4
 RIDGE = 0.05
 
 
+def _stationary(violation: float, why: str) -> tuple[bool, str]:
+    """The SQP can move no further: ``(True, SQP_CONVERGED)`` when its iterate is feasible (the worst constraint
+    violation, m, within :data:`FEAS_TOL`), else ``(False, why)``."""
+    return (True, SQP_CONVERGED) if violation <= FEAS_TOL else (False, why)
+
+
 @dataclass(frozen=True)
 class ClearanceAnswer:
     """What :meth:`StructuredClearance.solve` found.
@@ -311,10 +317,7 @@ class StructuredClearance:
             d, sigma = sol[:e], float(sol[e])
             step = float(np.max(np.abs(T @ d), initial=0.0))  # m of chain motion
             if step <= STEP_TOL:
-                if v <= FEAS_TOL:
-                    ok, msg = True, SQP_CONVERGED
-                else:
-                    msg = f"locally infeasible (violation {v:.3g}, slack {sigma:.3g})"
+                ok, msg = _stationary(v, f"locally infeasible (violation {v:.3g}, slack {sigma:.3g})")
                 break
             phi = f + RHO * v
             alpha = 1.0
@@ -332,10 +335,7 @@ class StructuredClearance:
             if not accepted:
                 Delta = 0.25 * min(Delta, step)
                 if Delta <= STEP_TOL:
-                    if v <= FEAS_TOL:
-                        ok, msg = True, SQP_CONVERGED
-                    else:
-                        msg = f"no descent (violation {v:.3g})"
+                    ok, msg = _stationary(v, f"no descent (violation {v:.3g})")
                     break
                 continue
             t, s = tt, s_t

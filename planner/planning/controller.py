@@ -373,6 +373,7 @@ class Controller:
         self._version = 0
         self._valid_until = math.inf
         self._pending: dict[int, tuple[PlanRequest, float]] = {}
+        self._waited_s = 0.0  # the planning the current step waited for (wait=True), s
         self._next_id = getattr(self, "_next_id", 0)
         self._goal: np.ndarray | None = None
         self._t_ik = -math.inf
@@ -480,6 +481,16 @@ class Controller:
         return wait or all(r.t_due < t - 1e-9 for r, _ in self._pending.values())
 
     def _ask(self, kind: str, t: float, st: _State, at_end: bool, wait: bool) -> PlanAnswer | None:
+        """:meth:`_send`; with ``wait`` the time it took is the planning the step waited for (``_waited_s``, left
+        out of the fast step's time). Sending a request without waiting is the fast step's own work."""
+        w0 = time.perf_counter()
+        try:
+            return self._send(kind, t, st, at_end, wait)
+        finally:
+            if wait:
+                self._waited_s += time.perf_counter() - w0
+
+    def _send(self, kind: str, t: float, st: _State, at_end: bool, wait: bool) -> PlanAnswer | None:
         """Send a request (module docstring); with ``wait``, the answer (planned from now, with the live model).
 
         A waited request is planned in this thread by :attr:`planning` (with a thread worker, by the worker, which
@@ -574,7 +585,7 @@ class Controller:
                 later than the previous step's.
         """
         t0 = time.perf_counter()
-        waited = 0.0
+        self._waited_s = 0.0
         wait = bool(wait) or getattr(self.executor, "kind", "") == "inline"
         c, arm = self.control, self._arm
         try:
@@ -667,18 +678,12 @@ class Controller:
                 # a large surface close: no path motion, but the arm still moves away from what it senses
                 # (the surface may be coming at it)
                 self._t_ik = float(t)
-                w0 = time.perf_counter()
                 a = self._ask(EVADE, t, st, at_end, wait)
-                if wait:  # the planning a waiting step did is not the fast step's; sending a request is
-                    waited += time.perf_counter() - w0
                 if a is not None and self._receive(a, t, check=False) and a.evasion:
                     hazard = ""
         elif due and self._may_request(t, wait):
             self._t_ik = float(t)
-            w0 = time.perf_counter()
             a = self._ask(REPLAN, t, st, at_end, wait)
-            if wait:  # the planning a waiting step did is not the fast step's; sending a request is
-                waited += time.perf_counter() - w0
             if a is not None:
                 self._receive(a, t, check=False)
             hazard = self._ik_hazard
@@ -731,8 +736,8 @@ class Controller:
         self._last_cmd = nxt
         return Command(float(t + c.period), nxt.q, nxt.dq, nxt.ddq, self.status, self.s, self.reason,
                        len(self._active), sc, 0 if self.model is None else len(self.model),
-                       None if self._goal is None else self._goal.copy(), time.perf_counter() - t0 - waited,
-                       self._traj, self._adopted_age, waited, rejected, silent, tracking, resync)
+                       None if self._goal is None else self._goal.copy(), time.perf_counter() - t0 - self._waited_s,
+                       self._traj, self._adopted_age, self._waited_s, rejected, silent, tracking, resync)
 
     def _resync(self, t: float, q_measured: np.ndarray, error: float) -> str:
         """The arm is ``error`` rad (inf-norm) off its command: re-initialise the followed trajectory at the measured
