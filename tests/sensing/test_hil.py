@@ -108,7 +108,9 @@ def test_constant_distance(live_board):
         _check_cycle(frame, asked)
         assert all(abs(rng - 0.4) <= RANGE_TOL for rng in frame.reading.ranges(TEMP_C))
     assert [f.reading.seq for f, _ in cycles] == list(range(5))
-    assert board.n_queries == 15
+    assert sum(len(asked) for _, asked in cycles) == 15  # three queries a cycle, each answered
+    # the board runs on while the test checks: it may already have asked the next cycle's first sensor
+    assert board.n_queries in (15, 16)
     st = board.stats
     assert st.good == 5 and st.bad == 0
 
