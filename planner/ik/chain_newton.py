@@ -170,6 +170,44 @@ def link_residuals(L, I, Nc, s, X, P, dP, Nv, c):
 
 
 @jit
+def pivot_sweep(X, P, dP, Nv, r, alpha, beta):
+    """Solve ``J (dX_1..dX_{N-1}, ds) = -r`` for the Jacobian ``J`` of the link equations ``c(X, s)`` (module
+    docstring) at the chain ``X`` (N+1,) m on the curve (``P, dP, Nv`` at the joints, from
+    :func:`link_residuals`), ``r`` (N,) m, in one O(N) forward sweep.
+
+    With ``u_j`` the unit vector of link ``j``, row ``j`` reads ``a_j dX_j + b_j dX_{j-1} + g_j ds = -r_j``
+    (``a_j = u_jx + u_jz P'(X_j)``, ``b_j = -(u_jx + u_jz P'(X_{j-1}))``, ``g_j = u_jz (N(X_j) - N(X_{j-1}))``);
+    eliminating forwards gives ``dX_j = alpha_j + beta_j ds`` (written into ``alpha, beta``) and the last row
+    ``ds``. Returns ``ds``, or NaN when a pivot vanishes (the chain is singular there).
+    """
+    n = X.shape[0] - 1
+    ap = 0.0
+    bp = 0.0
+    for j in range(1, n + 1):
+        dx = X[j] - X[j - 1]
+        dz = P[j] - P[j - 1]
+        d = math.sqrt(dx * dx + dz * dz)
+        ux = dx / d
+        uz = dz / d
+        b = -(ux + uz * dP[j - 1]) if j > 1 else 0.0
+        g = uz * (Nv[j] - Nv[j - 1])
+        if j < n:
+            a = ux + uz * dP[j]
+            if abs(a) < 1e-12:
+                return math.nan
+            ap = (-r[j - 1] - b * ap) / a
+            bp = (-g - b * bp) / a
+            alpha[j] = ap
+            beta[j] = bp
+        else:
+            den = g + b * bp
+            if abs(den) < 1e-14:
+                return math.nan
+            return (-r[j - 1] - b * ap) / den
+    return math.nan
+
+
+@jit
 def newton_chain(L, xstar, xn, zn, X, s0, tol, max_iter, I, Nc, work, P, dP, Nv, c, alpha, beta, Xt, out):
     """Solve ``c(X, s) = 0`` (module docstring) from ``(X, s0)``; ``X`` (N+1,) is updated in place.
 
@@ -210,34 +248,8 @@ def newton_core(L, xstar, X, s0, tol, max_iter, I, Nc, P, dP, Nv, c, alpha, beta
             status = NO_CONVERGENCE
             break
         it += 1
-        # forward sweep: dX_j = alpha_j + beta_j ds
-        ap = 0.0
-        bp = 0.0
-        singular = False
-        for j in range(1, n + 1):
-            dx = X[j] - X[j - 1]
-            dz = P[j] - P[j - 1]
-            d = c[j - 1] + L[j - 1]  # the link's current length
-            ux = dx / d
-            uz = dz / d
-            b = -(ux + uz * dP[j - 1]) if j > 1 else 0.0
-            g = uz * (Nv[j] - Nv[j - 1])
-            if j < n:
-                a = ux + uz * dP[j]
-                if abs(a) < 1e-12:
-                    singular = True
-                    break
-                ap = (-c[j - 1] - b * ap) / a
-                bp = (-g - b * bp) / a
-                alpha[j] = ap
-                beta[j] = bp
-            else:
-                den = g + b * bp
-                if abs(den) < 1e-14:
-                    singular = True
-                    break
-                ds = (-c[j - 1] - b * ap) / den
-        if singular:
+        ds = pivot_sweep(X, P, dP, Nv, c, alpha, beta)  # the Newton step: J (dX, ds) = -c
+        if not (ds == ds):
             status = SINGULAR
             break
         # damped step: halve until the residual decreases

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import math
 
-from planner.ik.chain_newton import CONVERGED, SINGULAR, newton_core
+from planner.ik.chain_newton import CONVERGED, SINGULAR, newton_core, pivot_sweep
 from planner.ik.jit import jit
 
 
@@ -103,33 +103,16 @@ def family_chain(L, xstar, X, s, tol, max_iter, I, Nc, t, Bc, h, q0, lo, hi,
     excess = 0.0
     for j in range(n + 1):
         excess = max(excess, lo[j] - q[j], q[j] - hi[j])
-    # the sweep's pivots at the solution: dX_j = alpha_j + beta_j ds per right-hand side
+    # the sweep at the solution, one right-hand side dc/dt_i per free parameter (c is free work by now)
     for i in range(e):
-        ap = 0.0
-        bp = 0.0
-        ds = 0.0
         for j in range(1, n + 1):
             lx = X[j] - X[j - 1]
             lz = P[j] - P[j - 1]
-            d = math.sqrt(lx * lx + lz * lz)
-            ux = lx / d
-            uz = lz / d
-            b = -(ux + uz * dP[j - 1]) if j > 1 else 0.0
-            g = uz * (Nv[j] - Nv[j - 1])
-            rhs = -uz * (Nv[j] * _basis(Bc, i, X[j]) - Nv[j - 1] * _basis(Bc, i, X[j - 1]))
-            if j < n:
-                a = ux + uz * dP[j]
-                if abs(a) < 1e-12:
-                    return SINGULAR, s, dmin, excess
-                ap = (rhs - b * ap) / a
-                bp = (-g - b * bp) / a
-                alpha[j] = ap
-                beta[j] = bp
-            else:
-                den = g + b * bp
-                if abs(den) < 1e-14:
-                    return SINGULAR, s, dmin, excess
-                ds = (rhs - b * ap) / den
+            c[j - 1] = lz / math.sqrt(lx * lx + lz * lz) * (Nv[j] * _basis(Bc, i, X[j])
+                                                            - Nv[j - 1] * _basis(Bc, i, X[j - 1]))
+        ds = pivot_sweep(X, P, dP, Nv, c, alpha, beta)
+        if not (ds == ds):
+            return SINGULAR, s, dmin, excess
         dX[i, 0] = 0.0
         dX[i, n] = 0.0
         for j in range(1, n):

@@ -87,7 +87,31 @@ def _split(got: list[PlanAnswer], req_id: int) -> tuple[PlanAnswer, list[PlanAns
     return mine[0], [a for a in got if a.id != req_id]
 
 
-class ThreadExecutor:
+class _Background:
+    """What the two background workers share: :meth:`wait` on top of their ``_next`` (the next answer within
+    ``timeout`` s, ``None`` for ever; ``None`` when none came) and ``poll``."""
+
+    def _next(self, timeout: float | None) -> PlanAnswer | None:
+        raise NotImplementedError
+
+    def poll(self) -> list[PlanAnswer]:
+        raise NotImplementedError
+
+    def wait(self, req_id: int, timeout: float | None = None) -> tuple[PlanAnswer, list[PlanAnswer]]:
+        """The answer to request ``req_id`` (within ``timeout`` s, else :class:`WorkerFailed`) and every other
+        answer that arrived meanwhile."""
+        others = []
+        end = None if timeout is None else time.monotonic() + timeout
+        while True:
+            a = self._next(None if end is None else max(0.0, end - time.monotonic()))
+            if a is None:
+                raise WorkerFailed(f"no answer to planning request {req_id} within {timeout} s")
+            if a.id == req_id:
+                return a, others + self.poll()
+            others.append(a)
+
+
+class ThreadExecutor(_Background):
     """Planning in a daemon thread (module docstring)."""
 
     kind = "thread"
@@ -136,17 +160,11 @@ class ThreadExecutor:
             except queue.Empty:
                 return out
 
-    def wait(self, req_id: int, timeout: float | None = None) -> tuple[PlanAnswer, list[PlanAnswer]]:
-        others = []
-        end = None if timeout is None else time.monotonic() + timeout
-        while True:
-            try:
-                a = self._out.get(timeout=None if end is None else max(0.0, end - time.monotonic()))
-            except queue.Empty:
-                raise WorkerFailed(f"no answer to planning request {req_id} within {timeout} s") from None
-            if a.id == req_id:
-                return a, others + self.poll()
-            others.append(a)
+    def _next(self, timeout: float | None) -> PlanAnswer | None:
+        try:
+            return self._out.get(timeout=timeout)
+        except queue.Empty:
+            return None
 
     @property
     def alive(self) -> bool:
@@ -192,7 +210,7 @@ def _close_all() -> None:
         ex.close()
 
 
-class ProcessExecutor:
+class ProcessExecutor(_Background):
     """Planning in a forked daemon process (module docstring). The child is forked at the first request, so it
     inherits whatever the planner has built by then."""
 
@@ -235,20 +253,11 @@ class ProcessExecutor:
             pass
         return out
 
-    def wait(self, req_id: int, timeout: float | None = None) -> tuple[PlanAnswer, list[PlanAnswer]]:
-        others = []
-        end = None if timeout is None else time.monotonic() + timeout
-        while True:
-            left = None if end is None else max(0.0, end - time.monotonic())
-            try:
-                if not self._conn.poll(left):
-                    raise WorkerFailed(f"no answer to planning request {req_id} within {timeout} s")
-                a = self._conn.recv()
-            except (EOFError, OSError) as exc:
-                raise WorkerFailed(f"the planner process is gone: {exc}") from exc
-            if a.id == req_id:
-                return a, others + self.poll()
-            others.append(a)
+    def _next(self, timeout: float | None) -> PlanAnswer | None:
+        try:
+            return self._conn.recv() if self._conn.poll(timeout) else None
+        except (EOFError, OSError) as exc:
+            raise WorkerFailed(f"the planner process is gone: {exc}") from exc
 
     @property
     def alive(self) -> bool:
