@@ -1,7 +1,7 @@
 """The examples run and import only from the front door; the README is a front page; the docs generator.
 
-* every ``examples/*.py`` runs as a script (a subprocess in a temporary working directory) and prints
-  what its docstring says;
+* every ``examples/*.py`` runs as a script (``__main__``, in this interpreter, from a temporary working
+  directory) and prints what its docstring says;
 * every Python block of the README and of ``docs/extending.md``, and the front door's docstring example,
   imports only from ``planner`` (``import planner`` or ``from planner import NAME`` with ``NAME`` in
   ``planner.__all__``) and runs;
@@ -14,9 +14,8 @@ from __future__ import annotations
 import ast
 import importlib.util
 import json
-import os
 import re
-import subprocess
+import runpy
 import sys
 import textwrap
 import types
@@ -26,6 +25,7 @@ import numpy as np
 import pytest
 
 import planner
+from planner.cli import main as cli_main
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -102,25 +102,28 @@ def test_every_example_is_listed():
                                           "custom_obstacle.py"}
 
 
-def run_example(name: str, tmp_path: Path) -> str:
-    env = {**os.environ, "MPLBACKEND": "Agg"}
-    proc = subprocess.run([sys.executable, str(ROOT / "examples" / name)], cwd=tmp_path, env=env,
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+def run_example(name: str, tmp_path: Path, monkeypatch, capsys) -> str:
+    """Run ``examples/<name>`` as ``python examples/<name>`` would (``__main__``, its own ``sys.argv``, the
+    working directory ``tmp_path``), in this interpreter: what it prints."""
+    path = ROOT / "examples" / name
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", [str(path)])
+    capsys.readouterr()
+    runpy.run_path(str(path), run_name="__main__")
     assert list(tmp_path.iterdir()) == [], "an example leaves nothing in its working directory"
-    return proc.stdout
+    return capsys.readouterr().out
 
 
-def test_plan_around_column(tmp_path):
-    out = run_example("plan_around_column.py", tmp_path)
+def test_plan_around_column(tmp_path, monkeypatch, capsys):
+    out = run_example("plan_around_column.py", tmp_path, monkeypatch, capsys)
     scores = dict(re.findall(r"^  (\w+) +(\S+)$", out, re.M))
     assert scores["colliding_waypoints"] == "0" and scores["silent_collisions"] == "0"
     assert float(scores["min_true_clearance_m"]) > 0.03  # the margin, against the true column
     assert "completed fraction 1.00" in out
 
 
-def test_controller_loop(tmp_path):
-    out = run_example("controller_loop.py", tmp_path)
+def test_controller_loop(tmp_path, monkeypatch, capsys):
+    out = run_example("controller_loop.py", tmp_path, monkeypatch, capsys)
     rows = re.findall(r"^t = +([\d.]+) s  (\w+) .* true clearance ([+-][\d.]+) m", out, re.M)
     statuses = [s for _, s, _ in rows]
     assert statuses[0] == "moving" and "avoiding" in statuses  # it sensed the column
@@ -131,8 +134,8 @@ def test_controller_loop(tmp_path):
     assert wall and 0 < int(wall.group(2)) <= 200 and int(wall.group(1)) <= int(wall.group(2))
 
 
-def test_replay_sensor_log(tmp_path):
-    out = run_example("replay_sensor_log.py", tmp_path)
+def test_replay_sensor_log(tmp_path, monkeypatch, capsys):
+    out = run_example("replay_sensor_log.py", tmp_path, monkeypatch, capsys)
     assert re.search(r"first line: b'\$ECHO,0,0,\d+,\d+,\d+,0\*[0-9A-F]{2}\\r\\n'", out)
     points = re.findall(r"^seq +(\d+)  (\w+) +critical points \(world, m\): (.*)$", out, re.M)
     assert len(points) == 20
@@ -142,8 +145,8 @@ def test_replay_sensor_log(tmp_path):
     assert "'good': 20" in out and "'garbage': 0" in out
 
 
-def test_custom_obstacle(tmp_path):
-    out = run_example("custom_obstacle.py", tmp_path)
+def test_custom_obstacle(tmp_path, monkeypatch, capsys):
+    out = run_example("custom_obstacle.py", tmp_path, monkeypatch, capsys)
     rows = re.findall(r"^(\w+) +sensed: (\d+) spheres.*true clearance ([+-][\d.]+) m", out, re.M)
     found = {mode: (int(n), float(c)) for mode, n, c in rows}
     assert set(found) == {"paper", "clearance"}
@@ -173,13 +176,14 @@ def test_front_door_docstring_example_runs(capsys):
     assert float(capsys.readouterr().out.strip().splitlines()[-1]) > 0.0
 
 
-def _subcommands() -> set[str]:
-    out = subprocess.run([sys.executable, "-m", "planner.cli", "--help"], capture_output=True, text=True,
-                         check=True).stdout
+def _subcommands(capsys) -> set[str]:
+    capsys.readouterr()
+    assert cli_main(["--help"]) == 0
+    out = capsys.readouterr().out
     return set(re.search(r"\{([\w,-]+)\}", out).group(1).split(","))
 
 
-def test_readme_is_a_front_page():
+def test_readme_is_a_front_page(capsys):
     text = README.read_text()
     assert len(text.splitlines()) <= 200
     fences = re.findall(r"^```(\w*)\n(.*?)^```", text, re.M | re.S)
@@ -188,7 +192,7 @@ def test_readme_is_a_front_page():
     assert not re.search(r"\b(?=[0-9a-f]*[a-f])(?=[0-9a-f]*\d)[0-9a-f]{7,40}\b", text), "no commit hashes"
     assert "load average" not in text
     listed = set(re.findall(r"^\| `planner (\w+)", text, re.M))
-    assert listed == _subcommands(), "the CLI table lists every subcommand"
+    assert listed == _subcommands(capsys), "the CLI table lists every subcommand"
     for target in re.findall(r"\]\(([^)#]+)", text):
         if "://" not in target:
             assert (ROOT / target).exists(), target

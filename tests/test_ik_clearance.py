@@ -6,7 +6,7 @@ import pytest
 import robots
 from planner.ik import PolynomialIK
 from planner.ik.clearance import SQP_CONVERGED, StructuredClearance
-from planner.ik.clearance_kernels import clearance_rows, family_chain
+from planner.ik.clearance_kernels import clearance_rows
 from planner.ik.chain_newton import CONVERGED, interpolation_family
 from planner.ik.polynomial import neutral_starts
 from planner.model.geometry import segment_distances
@@ -154,3 +154,26 @@ def test_neutral_starts_are_the_arcs_and_the_straight_arm():
     assert len(starts) == 3
     assert np.allclose(starts[2][1:], 0.0) and np.isclose(starts[2][0], np.arctan2(0.3, 0.4))
     assert all(np.isclose(s[0], np.arctan2(0.3, 0.4)) for s in starts)
+
+
+def test_retry_does_not_repeat_a_failed_sqp_solve(monkeypatch):
+    """An infeasible case (a sphere around the target): the SQP fails from every start, the neutral retry runs,
+    and no (start, continuity reference) pair is solved twice within one call."""
+    arm = robots.nlink_arm(4, total_length=1.0)
+    ik = PolynomialIK(arm, n_critical=1, n_spheres=8, known=KnownGeometry(), clearance=MARGIN,
+                      solver_options={"ipopt.max_iter": 50})
+    free = PolynomialIK(arm)
+    target, crit, sph, q0 = _case(arm, np.random.default_rng(11), free)
+    sph[:, 3] = [*target, 0.05]  # the tip must be inside it
+    calls = []
+    real = StructuredClearance.solve
+
+    def recording(self, target, crit, q_start, sph, lo, hi, q_ref=None):
+        calls.append(np.asarray(q_start, float).tobytes() + np.asarray(q_ref, float).tobytes())
+        return real(self, target, crit, q_start, sph, lo, hi, q_ref=q_ref)
+
+    monkeypatch.setattr(StructuredClearance, "solve", recording)
+    r = ik.solve(target, crit, q0, spheres=sph)
+    assert not r.success
+    assert len(calls) >= 3  # the retry ran
+    assert len(calls) == len(set(calls))

@@ -358,8 +358,10 @@ class PolynomialIK:
         free parabola's cold starts) with the continuity reference unchanged, before the failure is reported;
         the first success is returned (its message says it was a retry), else the first failure.
         """
+        tried: set[bytes] = set()  # the SQP's (start, reference) pairs of this call: a deterministic solve that
+        # failed from one fails again from it, so a retry does not repeat it
         first = self._solve_once(target, critical_points, q_init, obstacles=obstacles, spheres=spheres,
-                                 q_bounds=q_bounds)
+                                 q_bounds=q_bounds, tried=tried)
         if first.success or not self.neutral_retry or first.reason not in (IKReason.SOLVER_FAILED,
                                                                            IKReason.CONSTRAINT_VIOLATION):
             return first
@@ -370,14 +372,15 @@ class PolynomialIK:
             if ref is not None and np.array_equal(q_n, ref):
                 continue
             r = self._solve_once(target, critical_points, q_n, obstacles=obstacles, spheres=spheres,
-                                 q_bounds=q_bounds, reference=ref)
+                                 q_bounds=q_bounds, reference=ref, tried=tried)
             if r.success:
                 return dataclasses.replace(r, message=f"{r.message} (retried from a neutral start)",
                                            solve_time=r.solve_time + first.solve_time)
         return first
 
     def _solve_once(self, target, critical_points=(), q_init=None, *, obstacles=(), spheres=None,
-                    q_bounds: tuple[np.ndarray, np.ndarray] | None = None, reference=None) -> IKResult:
+                    q_bounds: tuple[np.ndarray, np.ndarray] | None = None, reference=None,
+                    tried: set[bytes] | None = None) -> IKResult:
         """Solve for ``target`` (world, m) through ``critical_points`` ((k, 3), world, m).
 
         ``q_init`` is both the initial guess and the continuity reference
@@ -389,6 +392,8 @@ class PolynomialIK:
         ``(lo, hi)`` narrows the joint box for this solve (a trust region around the previous
         configuration: the continuity bound of the planner), within the joint limits. ``reference``
         (rad), when given, is the continuity reference instead of ``q_init`` (which is then the start only).
+        ``tried`` (of :meth:`solve`, the same target, points, spheres and bounds): the clearance SQP's
+        ``(start, reference)`` pairs that already failed; they are skipped, and this call's failures are added.
 
         Raises:
             ValueError: malformed arguments (shapes, NaN, wrong counts), obstacle or sphere data beyond
@@ -450,12 +455,20 @@ class PolynomialIK:
             # from the start, then (a local solver stuck at a point of least violation) from the neutral starts
             sph = np.zeros((0, 4)) if not self.n_spheres else spheres.T
             ref = qi if reference is None else np.asarray(reference, dtype=float)
+            ans = None
             for q_s in [qi] + neutral_starts(arm, target)[:2]:
+                key = q_s.tobytes() + ref.tobytes()
+                if tried is not None and key in tried:
+                    continue
                 ans = self._sqp.solve(target, crit, q_s, sph, lbx[: arm.nq], ubx[: arm.nq], q_ref=ref)
                 iterations += ans.iterations
                 if ans.ok:
                     break
-            if ans.ok:
+                if tried is not None:
+                    tried.add(key)
+            if ans is None:
+                notes.append("structured SQP: every start already failed")
+            elif ans.ok:
                 result = self._finish(ans.x, target, crit, obstacles, SQP_CONVERGED, iterations, t_start, spheres,
                                       (lbx, ubx))
                 if result.success:

@@ -35,7 +35,7 @@ import numpy as np
 
 from planner.core.errors import InvalidSetting
 from planner.ik.jit import jit
-from planner.model.geometry import SEGMENT_SAMPLES, segment_distances
+from planner.model.geometry import SEGMENT_SAMPLES
 from planner.model.known import KnownGeometry
 from planner.planning.rules import CLOSER_SLACK, SEGMENT_RESOLUTION
 from planner.planning.settings import ControlLimits, PlannerSettings

@@ -373,9 +373,9 @@ def metric_bars(comp: ScenarioComparison):
 def figures(comp: ScenarioComparison, directory: Path) -> list[Path]:
     """``joints_<label>.png``, ``ee_paths_<label>.png``, ``metrics_<label>.png`` in ``directory``."""
     lab = file_label(comp.label)
-    return [plotting.save(joint_grid(comp), Path(directory) / f"joints_{lab}.png"),
+    return [plotting.save(joint_grid(comp), Path(directory) / f"joints_{lab}.png", tight=False),
             plotting.save(ee_paths(comp), Path(directory) / f"ee_paths_{lab}.png"),
-            plotting.save(metric_bars(comp), Path(directory) / f"metrics_{lab}.png")]
+            plotting.save(metric_bars(comp), Path(directory) / f"metrics_{lab}.png", tight=False)]
 
 
 # --------------------------------------------------------------------------- the whole comparison

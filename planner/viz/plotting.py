@@ -21,10 +21,13 @@ from robots.arm import Arm
 log = logging.getLogger(__name__)
 
 
-def save(fig, path: Path) -> Path:
+def save(fig, path: Path, *, tight: bool = True) -> Path:
+    """``fig`` as a 130 dpi PNG at ``path`` (folders made), then closed. ``tight``: crop to the drawn
+    content (matplotlib draws the figure twice for it); a figure that lays itself out with
+    ``subplots_adjust`` passes ``False`` and is drawn once."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130, bbox_inches="tight")
+    fig.savefig(path, dpi=130, **({"bbox_inches": "tight"} if tight else {}))
     plt.close(fig)
     return path
 

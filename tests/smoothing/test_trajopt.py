@@ -109,9 +109,12 @@ def test_sphere_clearance_holds(free, arm, waypoints, path):
     clearance = 0.04
     before = metrics.min_clearance(arm, scene, free.t, free.q, free.qd)[0]
     assert before < clearance - 0.02  # the obstacle-free optimum violates it: the constraint has work to do
-    tr = trajopt.smooth(waypoints, arm.limits, arm=arm, path=path, obstacles=[sphere], clearance=clearance)
+    # five points per link (the default is nine): the constraint binds at the optimum (measured 0.0400006 m),
+    # where nine points let IPOPT wander to a far optimum (0.21 m) in three times the time
+    tr = trajopt.smooth(waypoints, arm.limits, arm=arm, path=path, obstacles=[sphere], clearance=clearance,
+                        samples_per_link=5)
     assert tr.info["status"] in trajopt.ACCEPTED
-    assert tr.info["model_clearance_min_m"] >= clearance - 1e-7
+    assert clearance - 1e-7 <= tr.info["model_clearance_min_m"] < clearance + 0.01  # held, and it binds
     m = metrics.evaluate(tr, arm, path, scene)
     assert m.min_clearance_m >= clearance - CLEARANCE_TOL_M
     assert not m.limits_violated, m.violations
