@@ -9,7 +9,8 @@ empty planner and matplotlib caches (as on a machine just set up), and prints:
 * the commit and whether the work tree has uncommitted changes;
 * the load average (1 min) before and after, and the number of cores: a figure measured under load
   is not the quiet-machine figure, and is said to be so;
-* the 15 slowest tests (pytest's ``--durations``).
+* the 15 slowest tests and the 12 slowest test files (pytest's ``--durations=0``, setup, call and teardown
+  summed per file: with ``--dist loadfile`` a file runs on one worker, so the slowest file bounds the wall time).
 
 The target of the redesign: the whole suite within 240 s on the quiet 2-core machine.
 
@@ -30,6 +31,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 TARGET_S = 240.0
+DURATION = re.compile(r"^\s*([\d.]+)s (?:setup|call|teardown)\s+([^:\s]+)::")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,14 +50,20 @@ def main(argv: list[str] | None = None) -> int:
                MPLCONFIGDIR=str(tmp / "mpl"))
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "pytest", "-n", "auto", "--dist", "loadfile", "-p", "no:cacheprovider", "--durations=15",
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-n", "auto", "--dist", "loadfile", "-p", "no:cacheprovider",
+                           "--durations=0", "--durations-min=0",
                            *args.pytest_args], cwd=REPO, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     load1 = os.getloadavg()[0]
     lines = proc.stdout.strip().splitlines()
     closing = next((ln for ln in reversed(lines) if re.search(r"\d+ (passed|failed)", ln)), "(no closing line)")
-    slow_start = next((i for i, ln in enumerate(lines) if "slowest" in ln), None)
-    slowest = lines[slow_start + 1: slow_start + 16] if slow_start is not None else []
+    timed = [(float(m.group(1)), m.string.strip()) for m in map(DURATION.match, lines) if m]
+    slowest = [ln for _, ln in sorted(timed, reverse=True)[:15]]
+    per_file: dict[str, float] = {}
+    for sec, ln in timed:
+        f = DURATION.match(ln).group(2)
+        per_file[f] = per_file.get(f, 0.0) + sec
+    files = sorted(per_file.items(), key=lambda kv: -kv[1])
     print(f"commit {commit}{' (with uncommitted changes)' if dirty else ''}")
     print(f"cores {os.cpu_count()}, load average (1 min) {load0:.2f} before, {load1:.2f} after")
     print(f"whole suite: {wall:.1f} s  (target {TARGET_S:.0f} s on the quiet 2-core machine: "
@@ -63,10 +71,14 @@ def main(argv: list[str] | None = None) -> int:
     print(closing)
     if slowest:
         print("slowest:\n  " + "\n  ".join(slowest))
+    if files:
+        print(f"test time {sum(per_file.values()):.0f} s in {len(files)} files; slowest files:")
+        print("\n".join(f"  {sec:7.1f} s  {f}" for f, sec in files[:12]))
     if args.json:
         args.json.write_text(json.dumps({"wall_s": wall, "target_s": TARGET_S, "load_before": load0,
                                          "load_after": load1, "cores": os.cpu_count(), "commit": commit, "dirty": dirty, "closing": closing,
-                                         "returncode": proc.returncode, "slowest": slowest}, indent=2))
+                                         "returncode": proc.returncode, "slowest": slowest,
+                                         "per_file_s": dict(files)}, indent=2))
     subprocess.run(["rm", "-rf", str(tmp)], check=False)
     return proc.returncode
 

@@ -28,10 +28,12 @@ boundary: ``r*`` is the smallest ray-entry distance over the boundary rays
 model samples ``phi`` on a fan of rays, then refines every sampled local
 minimum with a bounded Brent search (to 1e-12 rad). Ray entry distances
 and nearest points are analytic per coal primitive (``Sphere``, ``Cylinder``,
-``Box``, ``Halfspace``) in the primitive's own frame; coal itself does the
-broad phase (``coal.collide`` of the obstacle with a ``coal.Cone`` as long
-as the span, which contains the sensor's whole spherical sector). The test
-suite checks this against brute-force sampling of the obstacle surfaces.
+``Box``, ``Halfspace``, ``Capsule``) in the primitive's own frame, and the whole
+computation is one compiled call (:mod:`planner.sensing.cone_kernel`). A nearest
+point beyond the span is reported as none; coal does the broad phase
+(``coal.collide`` of the obstacle with a ``coal.Cone`` as long as the span, which
+contains the sensor's whole spherical sector). The test suite checks this against
+brute-force sampling of the obstacle surfaces.
 
 **Obstacles.** Anything with ``coal_geometry() -> (coal.CollisionGeometry,
 pin.SE3)`` (:class:`HasCoalGeometry`: the planner's obstacle classes,
@@ -53,12 +55,12 @@ from typing import Any, Protocol, runtime_checkable
 import coal
 import numpy as np
 import pinocchio as pin
-from scipy.optimize import minimize_scalar
 
+from planner.sensing import cone_kernel
 from planner.sensing.protocol import ECHO_TIMEOUT_US, MICROS_TICK_US, EchoReading
 from planner.sensing.trilateration import sensor_positions
 from planner.core.validation import integer, non_negative_real, positive_real, real
-from planner.model.obstacles import SUPPORTED_GEOMETRIES, HasCoalGeometry
+from planner.model.obstacles import HasCoalGeometry
 from planner.sensing.sound import check_temperature, echo_from_range, range_from_echo, speed_of_sound
 from planner.core.errors import InvalidSetting, InvalidType
 
@@ -76,174 +78,36 @@ def _geometry(obstacle: Any) -> tuple[Any, pin.SE3]:
 
 
 # ---------------------------------------------------------------------------
-# per-primitive exact geometry, in the primitive's frame
+# the exact nearest surface inside the cone (planner.sensing.cone_kernel)
 # ---------------------------------------------------------------------------
 
-_SUPPORTED = SUPPORTED_GEOMETRIES
+def primitive(geom: Any) -> tuple[int, np.ndarray]:
+    """``(kind, prm)`` of a supported coal primitive for :mod:`planner.sensing.cone_kernel` (m)."""
+    prm = np.zeros(4)
+    if isinstance(geom, coal.Sphere):
+        prm[0] = geom.radius
+        return cone_kernel.SPHERE, prm
+    if isinstance(geom, coal.Halfspace):
+        prm[:3], prm[3] = np.asarray(geom.n, dtype=float), geom.d
+        return cone_kernel.HALFSPACE, prm
+    if isinstance(geom, coal.Box):
+        prm[:3] = np.asarray(geom.halfSide, dtype=float)
+        return cone_kernel.BOX, prm
+    if isinstance(geom, coal.Cylinder):
+        prm[0], prm[1] = geom.radius, geom.halfLength
+        return cone_kernel.CYLINDER, prm
+    if isinstance(geom, coal.Capsule):
+        prm[0], prm[1] = geom.radius, geom.halfLength
+        return cone_kernel.CAPSULE, prm
+    raise InvalidType(f"echo model: unsupported coal geometry {type(geom).__name__} "
+                      "(supported: Sphere, Cylinder, Box, Halfspace, Capsule)")
 
 
 def _ray_entry(geom: Any, p: np.ndarray, v: np.ndarray) -> float:
-    """Distance along the unit ray ``p + t v`` (t >= 0) to its entry into ``geom``; inf if it misses; 0 if p is inside."""
-    if isinstance(geom, coal.Sphere):
-        r = float(geom.radius)
-        b = float(p @ v)
-        c = float(p @ p) - r * r
-        if c <= 0.0:
-            return 0.0
-        disc = b * b - c
-        if disc < 0.0 or b > 0.0:
-            return math.inf
-        return -b - math.sqrt(disc)
-    if isinstance(geom, coal.Halfspace):
-        n = np.asarray(geom.n, dtype=float)
-        depth = float(n @ p) - float(geom.d)
-        if depth <= 0.0:
-            return 0.0
-        nv = float(n @ v)
-        return depth / -nv if nv < 0.0 else math.inf
-    if isinstance(geom, coal.Box):
-        h = np.asarray(geom.halfSide, dtype=float)
-        t0, t1 = 0.0, math.inf
-        for k in range(3):
-            if abs(v[k]) < 1e-300:
-                if abs(p[k]) > h[k]:
-                    return math.inf
-                continue
-            a = (-h[k] - p[k]) / v[k]
-            b = (h[k] - p[k]) / v[k]
-            if a > b:
-                a, b = b, a
-            t0, t1 = max(t0, a), min(t1, b)
-            if t0 > t1:
-                return math.inf
-        return t0
-    if isinstance(geom, coal.Cylinder):
-        r, hl = float(geom.radius), float(geom.halfLength)
-        t0, t1 = 0.0, math.inf
-        # slab |z| <= hl
-        if abs(v[2]) < 1e-300:
-            if abs(p[2]) > hl:
-                return math.inf
-        else:
-            a, b = (-hl - p[2]) / v[2], (hl - p[2]) / v[2]
-            if a > b:
-                a, b = b, a
-            t0, t1 = max(t0, a), min(t1, b)
-        # infinite cylinder x^2 + y^2 <= r^2
-        qa = v[0] * v[0] + v[1] * v[1]
-        qb = p[0] * v[0] + p[1] * v[1]
-        qc = p[0] * p[0] + p[1] * p[1] - r * r
-        if qa < 1e-300:
-            if qc > 0.0:
-                return math.inf
-        else:
-            disc = qb * qb - qa * qc
-            if disc < 0.0:
-                return math.inf
-            sq = math.sqrt(disc)
-            t0, t1 = max(t0, (-qb - sq) / qa), min(t1, (-qb + sq) / qa)
-        return t0 if t0 <= t1 else math.inf
-    if isinstance(geom, coal.Capsule):
-        # the union of the cylinder and the two end spheres: the first entry into any of them
-        r, hl = float(geom.radius), float(geom.halfLength)
-        cap = np.array([0.0, 0.0, hl])
-        return min(_ray_entry(coal.Cylinder(r, 2 * hl), p, v) if hl > 0 else math.inf,
-                   _ray_entry(coal.Sphere(r), p - cap, v), _ray_entry(coal.Sphere(r), p + cap, v))
-    raise InvalidType(f"echo model: unsupported coal geometry {type(geom).__name__} (supported: Sphere, Cylinder, Box, Halfspace, Capsule)")
-
-
-def _ray_entries(geom: Any, p: np.ndarray, V: np.ndarray) -> np.ndarray:
-    """:func:`_ray_entry` for a fan of unit rays ``p + t V[i]`` at once (NumPy over the rays), m.
-
-    The same formulas element by element: slab intersections for boxes and
-    cylinder caps, the quadratic for spheres and the cylinder's side, the
-    plane for half-spaces; inf where a ray misses, 0 everywhere when ``p``
-    is inside.
-    """
-    n = V.shape[0]
-    vx, vy, vz = V[:, 0], V[:, 1], V[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        if isinstance(geom, coal.Sphere):
-            r = float(geom.radius)
-            b = vx * p[0] + vy * p[1] + vz * p[2]
-            c = float(p @ p) - r * r
-            if c <= 0.0:
-                return np.zeros(n)
-            disc = b * b - c
-            return np.where((disc < 0.0) | (b > 0.0), np.inf, -b - np.sqrt(np.maximum(disc, 0.0)))
-        if isinstance(geom, coal.Halfspace):
-            nn = np.asarray(geom.n, dtype=float)
-            depth = float(nn @ p) - float(geom.d)
-            if depth <= 0.0:
-                return np.zeros(n)
-            nv = vx * nn[0] + vy * nn[1] + vz * nn[2]
-            return np.where(nv < 0.0, depth / -nv, np.inf)
-        t0, t1 = np.zeros(n), np.full(n, np.inf)
-        miss = np.zeros(n, dtype=bool)
-
-        def slab(vk, pk, half):
-            nonlocal t0, t1, miss
-            small = np.abs(vk) < 1e-300
-            miss |= small & (abs(pk) > half)
-            a, b = (-half - pk) / vk, (half - pk) / vk
-            t0 = np.where(small, t0, np.maximum(t0, np.minimum(a, b)))
-            t1 = np.where(small, t1, np.minimum(t1, np.maximum(a, b)))
-
-        if isinstance(geom, coal.Box):
-            h = np.asarray(geom.halfSide, dtype=float)
-            for k in range(3):
-                slab(V[:, k], p[k], h[k])
-            return np.where(miss | (t0 > t1), np.inf, t0)
-        if isinstance(geom, coal.Cylinder):
-            r, hl = float(geom.radius), float(geom.halfLength)
-            slab(vz, p[2], hl)  # slab |z| <= hl
-            qa = vx * vx + vy * vy  # infinite cylinder x^2 + y^2 <= r^2
-            qb = p[0] * vx + p[1] * vy
-            qc = p[0] * p[0] + p[1] * p[1] - r * r
-            small = qa < 1e-300
-            miss |= small & (qc > 0.0)
-            disc = qb * qb - qa * qc
-            miss |= ~small & (disc < 0.0)
-            sq = np.sqrt(np.maximum(disc, 0.0))
-            t0 = np.where(small, t0, np.maximum(t0, (-qb - sq) / qa))
-            t1 = np.where(small, t1, np.minimum(t1, (-qb + sq) / qa))
-            return np.where(miss | ~(t0 <= t1), np.inf, t0)
-    if isinstance(geom, coal.Capsule):
-        r, hl = float(geom.radius), float(geom.halfLength)
-        cap = np.array([0.0, 0.0, hl])
-        out = np.minimum(_ray_entries(coal.Sphere(r), p - cap, V), _ray_entries(coal.Sphere(r), p + cap, V))
-        return np.minimum(out, _ray_entries(coal.Cylinder(r, 2 * hl), p, V)) if hl > 0 else out
-    raise InvalidType(f"echo model: unsupported coal geometry {type(geom).__name__} (supported: Sphere, Cylinder, Box, Halfspace, Capsule)")
-
-
-def _nearest_point(geom: Any, p: np.ndarray) -> np.ndarray:
-    """The point of ``geom`` nearest to ``p`` (``p`` itself when inside)."""
-    if isinstance(geom, coal.Sphere):
-        r = float(geom.radius)
-        n = float(np.linalg.norm(p))
-        return p.copy() if n <= r else p * (r / n)
-    if isinstance(geom, coal.Halfspace):
-        n = np.asarray(geom.n, dtype=float)
-        depth = float(n @ p) - float(geom.d)
-        return p.copy() if depth <= 0.0 else p - depth * n
-    if isinstance(geom, coal.Box):
-        h = np.asarray(geom.halfSide, dtype=float)
-        return np.clip(p, -h, h)
-    if isinstance(geom, coal.Cylinder):
-        r, hl = float(geom.radius), float(geom.halfLength)
-        q = p.copy()
-        rho = math.hypot(p[0], p[1])
-        if rho > r:
-            q[0], q[1] = p[0] * r / rho, p[1] * r / rho
-        q[2] = min(max(p[2], -hl), hl)
-        return q
-    if isinstance(geom, coal.Capsule):
-        r, hl = float(geom.radius), float(geom.halfLength)
-        axis_pt = np.array([0.0, 0.0, min(max(p[2], -hl), hl)])
-        d = p - axis_pt
-        n = float(np.linalg.norm(d))
-        return p.copy() if n <= r else axis_pt + d * (r / n)
-    raise InvalidType(f"echo model: unsupported coal geometry {type(geom).__name__}")
+    """Distance along the unit ray ``p + t v`` (t >= 0, in ``geom``'s frame) to its entry into ``geom``; inf
+    if it misses; 0 if p is inside."""
+    kind, prm = primitive(geom)
+    return cone_kernel.ray_entry(kind, prm, *(float(x) for x in p), *(float(x) for x in v))
 
 
 _COLLISION_REQUEST = coal.CollisionRequest()
@@ -264,7 +128,7 @@ def _cone(radius: float, length: float) -> "coal.Cone":
 
 
 def _rotation_taking_minus_z(b: np.ndarray) -> np.ndarray:
-    """:func:`_rotation_taking` of ``a = (0, 0, -1)`` to the unit ``b``, in scalar arithmetic.
+    """A rotation matrix taking ``a = (0, 0, -1)`` to the unit ``b``, in scalar arithmetic.
 
     With ``v = a x b = (b_y, -b_x, 0)`` and ``c = a . b = -b_z``, Rodrigues' formula
     ``R = I + [v]x + [v]x^2 / (1 + c)`` is ``c I + [v]x + v v^T / (1 + c)``.
@@ -282,28 +146,6 @@ def _rotation_taking_minus_z(b: np.ndarray) -> np.ndarray:
                      [-vy, vx, c]])
 
 
-def _rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """A rotation matrix R with R a = b (unit vectors)."""
-    a = a / np.linalg.norm(a)
-    b = b / np.linalg.norm(b)
-    v = np.cross(a, b)
-    c = float(a @ b)
-    if c < -1.0 + 1e-12:
-        perp = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        w = np.cross(a, perp)
-        w /= np.linalg.norm(w)
-        return 2.0 * np.outer(w, w) - np.eye(3)
-    vx = pin.skew(v)
-    return np.eye(3) + vx + vx @ vx / (1.0 + c)
-
-
-def _orthonormal_pair(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    helper = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(u, helper)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(u, e1)
-
-
 def nearest_in_cone(
     obstacle: Any,
     apex: np.ndarray,
@@ -316,58 +158,22 @@ def nearest_in_cone(
     """Distance from ``apex`` to the nearest point of ``obstacle`` inside the cone, m (inf if none).
 
     The cone has apex ``apex``, unit axis ``axis`` and half-angle
-    ``half_angle`` (rad); see the module docstring for the method. When the
-    nearest point is farther than ``max_range`` the result may be any value
-    above ``max_range`` (including inf): the sensor times out either way.
+    ``half_angle`` (rad); see the module docstring for the method (computed by
+    :func:`planner.sensing.cone_kernel.cone_range` on a fan of ``n_fan`` boundary rays). A nearest point
+    farther than ``max_range`` is reported as inf: the sensor times out.
     """
     geom, placement = _geometry(obstacle)
-    if not isinstance(geom, _SUPPORTED):
-        raise InvalidType(f"echo model: unsupported coal geometry {type(geom).__name__}")
+    kind, prm = primitive(geom)
     apex = np.asarray(apex, dtype=float).reshape(3)
     axis = np.asarray(axis, dtype=float).reshape(3)
     axis = axis / np.linalg.norm(axis)
     if math.isfinite(max_range) and not _cone_broad_phase(geom, placement, apex, axis, half_angle, max_range):
-        return math.inf
+        return math.inf  # nothing of the obstacle within the span inside the cone (it also spares the fan)
     rot_t = placement.rotation.T
     p = rot_t @ (apex - placement.translation)
     u = rot_t @ axis
-    x0 = _nearest_point(geom, p)
-    w = x0 - p
-    dist0 = float(np.linalg.norm(w))
-    if dist0 == 0.0:
-        return 0.0
-    if float(w @ u) >= dist0 * math.cos(half_angle):
-        return dist0
-    e1, e2 = _orthonormal_pair(u)
-    ca, sa = math.cos(half_angle), math.sin(half_angle)
-
-    def entry(phi: float) -> float:
-        v = ca * u + sa * (math.cos(phi) * e1 + math.sin(phi) * e2)
-        return _ray_entry(geom, p, v)
-
-    phis = np.linspace(0.0, 2.0 * math.pi, n_fan, endpoint=False)
-    fan = ca * u[None, :] + sa * (np.cos(phis)[:, None] * e1[None, :] + np.sin(phis)[:, None] * e2[None, :])
-    vals = _ray_entries(geom, p, fan)
-    if not np.any(np.isfinite(vals)):
-        # no fan ray hits: either nothing is in the cone, or the obstacle's
-        # trace on the cone's boundary is narrower than the fan spacing
-        if n_fan < 6000:
-            return nearest_in_cone(obstacle, apex, axis, half_angle, max_range=max_range, n_fan=n_fan * 8)
-        return math.inf
-    best = float(np.min(vals))
-    step = phis[1] - phis[0]
-    big = 1e9
-    # the fan's local minima (cyclic neighbours), each refined below
-    minima = np.flatnonzero(np.isfinite(vals) & (vals <= np.roll(vals, 1)) & (vals <= np.roll(vals, -1)))
-    for i in minima.tolist():
-        res = minimize_scalar(
-            lambda f: min(entry(f), big),
-            bounds=(phis[i] - step, phis[i] + step),
-            method="bounded",
-            options={"xatol": 1e-12},
-        )
-        best = min(best, float(res.fun))
-    return best
+    r = cone_kernel.cone_range(kind, prm, p, u, float(half_angle), int(n_fan))
+    return r if r <= max_range else math.inf
 
 
 def first_echo_range(

@@ -10,6 +10,8 @@ import pinocchio as pin
 import pytest
 
 import robots
+from planner.ik.jit import COMPILED
+from planner.sensing import cone_kernel as ck
 from planner.sensing import echo
 from planner.sensing.echo import EchoSensorModel, SensorTriplet, nearest_in_cone
 from planner.sensing.protocol import EchoReading
@@ -208,20 +210,27 @@ def test_echo_time_and_range_are_one_conversion():
     assert s.resolution == range_from_echo(s.tick_us, c)
 
 
-def test_vectorised_ray_fan_matches_the_scalar_ray_entry():
-    """nearest_in_cone's fan is evaluated with NumPy over the rays: same hits, same distances."""
+@pytest.mark.parametrize("geom", [coal.Sphere(0.3), coal.Box(0.2, 0.5, 0.3), coal.Cylinder(0.2, 0.8),
+                                  coal.Capsule(0.1, 0.6), coal.Halfspace(np.array([0.0, 0.0, 1.0]), 0.1)],
+                         ids=["sphere", "box", "cylinder", "capsule", "halfspace"])
+def test_cone_kernel_compiled_equals_interpreted(geom):
+    """planner.sensing.cone_kernel as numba machine code and as the same Python give the same ranges, and its
+    ray entry agrees with the primitive's nearest point (the entry of the ray towards it is its distance)."""
+    kind, prm = echo.primitive(geom)
     rng = np.random.default_rng(0)
-    geoms = [coal.Sphere(0.3), coal.Box(0.2, 0.5, 0.3), coal.Cylinder(0.2, 0.8),
-             coal.Halfspace(np.array([0.0, 0.0, 1.0]), 0.1)]
-    for g in geoms:
-        for trial in range(100):
-            p = rng.normal(0, 1, 3)
-            V = rng.normal(0, 1, (40, 3))
-            if trial % 5 == 0:  # rays parallel to a slab or the cylinder's axis
-                V[:4, 2] = 0.0
-                V[4:8, :2] = 0.0
-            V /= np.linalg.norm(V, axis=1)[:, None]
-            fan = echo._ray_entries(g, p, V)
-            one = np.array([echo._ray_entry(g, p, v) for v in V])
-            np.testing.assert_array_equal(np.isinf(fan), np.isinf(one))
-            np.testing.assert_allclose(fan[np.isfinite(fan)], one[np.isfinite(one)], rtol=0, atol=1e-12)
+    for trial in range(60):
+        p = rng.normal(0, 1, 3)
+        u = rng.normal(0, 1, 3)
+        u /= np.linalg.norm(u)
+        if trial % 5 == 0:  # axes parallel to a slab or the cylinder's axis
+            u = np.array([0.0, 0.0, 1.0]) if trial % 10 else np.array([1.0, 0.0, 0.0])
+        fast = ck.cone_range(kind, prm, p, u, ALPHA, 180)
+        if COMPILED:
+            slow = ck.cone_range.py_func(kind, prm, p, u, ALPHA, 180)
+            assert fast == pytest.approx(slow, abs=1e-12) or fast == slow == math.inf
+        x0 = np.array(ck.nearest_point(kind, prm, *p))
+        d = float(np.linalg.norm(x0 - p))
+        if d > 0:
+            v = (x0 - p) / d
+            assert ck.ray_entry(kind, prm, *p, *v) == pytest.approx(d, abs=1e-9)
+            assert fast >= d - 1e-12  # no point of the primitive is nearer than its nearest point
