@@ -95,15 +95,12 @@ def test_invalid_baud_is_refused():
         SerialReader("loop://", 10**12).readings(max_lines=1)
 
 
-def test_nonexistent_port_leaves_recording_unchanged(tmp_path):
+def test_nonexistent_port_leaves_recording_unchanged(tmp_path, capsys):
     existing = tmp_path / "existing.log"
     existing.write_bytes(b"# planner-sense recording v1\n1.000000 precious\\r\\n\n")
     before = existing.read_bytes()
-    out = subprocess.run(
-        [sys.executable, "-m", "planner.cli", "sense", "--port", "/dev/nonexistent", "--record", str(existing)],
-        capture_output=True, text=True, timeout=60, cwd=REPO,
-    )
-    assert out.returncode == 2 and "Traceback" not in out.stderr and "cannot open port" in out.stderr
+    code, _, err = _run(["sense", "--port", "/dev/nonexistent", "--record", str(existing)], capsys)
+    assert code == 2 and "Traceback" not in err and "cannot open port" in err
     assert existing.read_bytes() == before
 
 

@@ -26,13 +26,13 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
 
+from planner.cli import main as cli_main
 from planner.sensing.arduino import SerialReader
 from planner.cli.sense import triplet_reading
 from planner.sensing.echo import EchoSensorModel
@@ -140,17 +140,16 @@ def test_scripted_distances_recovered_through_pyserial(sim_board, tmp_path):
     assert st.good >= 2 * len(rows) and st.checksum == 0 and st.garbage == 0 and st.out_of_range == 0
 
 
-def _cli(args: list[str], timeout: float = 60.0) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "planner.cli", "sense", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        cwd=REPO,
-    )
+def _cli(args: list[str], capsys) -> subprocess.CompletedProcess:
+    """``planner sense ARGS`` in this interpreter (the CLI's own entry, ``planner.cli.main``): its exit status
+    and what it printed, as a finished process would report them."""
+    capsys.readouterr()
+    code = cli_main(["sense", *args])
+    cap = capsys.readouterr()
+    return subprocess.CompletedProcess(["planner", "sense", *args], code, cap.out, cap.err)
 
 
-def test_planner_sense_against_board_then_replay(sim_board, tmp_path):
+def test_planner_sense_against_board_then_replay(sim_board, tmp_path, capsys):
     # P = (0.2, 0.01, -0.02) m at d = 2 cm: |OP| = 0.2027 m < 0.3 m threshold -> critical point
     p = np.array([0.2, 0.01, -0.02])
     ra, rb, rc = ranges_to_point(p, 0.02)
@@ -159,7 +158,7 @@ def test_planner_sense_against_board_then_replay(sim_board, tmp_path):
     # the simulated board is noise-free: saturation within two ticks of range (1.37 mm), not the 2 mm noise model's
     two_ticks = f"{2 * EchoSensorModel(noise_std=0.0).resolution:.9f}"
     live = _cli(["--port", board.pty, "--record", str(rec), "--max-readings", "6", "--duration", "30", "--json",
-                 "--saturation-tolerance", two_ticks])
+                 "--saturation-tolerance", two_ticks], capsys)
     assert live.returncode == 0, live.stderr
     out = [json.loads(ln) for ln in live.stdout.splitlines()]
     assert len(out) == 6
@@ -183,14 +182,14 @@ def test_planner_sense_against_board_then_replay(sim_board, tmp_path):
         assert np.linalg.norm(np.array(o["point"]) - p) <= tol
         np.testing.assert_allclose(o["critical_world"], np.array(o["point"]) / 2, atol=1e-12)
     # the recording replays to the same output
-    replay = _cli(["--replay", str(rec), "--json", "--saturation-tolerance", two_ticks])
+    replay = _cli(["--replay", str(rec), "--json", "--saturation-tolerance", two_ticks], capsys)
     assert replay.returncode == 0, replay.stderr
     assert [json.loads(ln) for ln in replay.stdout.splitlines()] == out
     # with the default sensor model (2 mm noise) ranges 4 mm apart are one surface: saturated, freeze
-    noisy = _cli(["--replay", str(rec), "--json"])
+    noisy = _cli(["--replay", str(rec), "--json"], capsys)
     assert noisy.returncode == 0 and all(json.loads(ln)["status"] == "saturated" and json.loads(ln)["freeze"]
                                          for ln in noisy.stdout.splitlines())
-    human = _cli(["--replay", str(rec), "--saturation-tolerance", two_ticks])
+    human = _cli(["--replay", str(rec), "--saturation-tolerance", two_ticks], capsys)
     assert human.returncode == 0 and "critical created" in human.stdout and "good=6" in human.stdout
 
 

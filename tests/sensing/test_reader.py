@@ -10,6 +10,7 @@ from pathlib import Path
 
 import serial
 
+from planner.cli import main as cli_main
 from planner.cli.sense import add_sense_parser
 from planner.sensing.arduino import LineRecorder, ReplayReader, SerialReader, read_recording
 from planner.sensing.protocol import EchoReading, format_line
@@ -106,7 +107,7 @@ def test_recording_escapes_any_bytes(tmp_path):
     assert list(read_recording(path)) == [(100.0 + i, r) for i, r in enumerate(raw)]
 
 
-def test_cli_replay(tmp_path):
+def test_cli_replay(tmp_path, capsys):
     path = tmp_path / "r.log"
     with LineRecorder(path) as rec:
         rec.mark_connect("/dev/fake")
@@ -115,16 +116,14 @@ def test_cli_replay(tmp_path):
             rec.write(_good(i, (1180, 1180, 1164)))
         rec.write(b"garbage\r\n")
         rec.write(_good(4, (0, 0, 0), 7))
-    out = subprocess.run(
-        [sys.executable, "-m", "planner.cli", "sense", "--replay", str(path), "--json"],
-        capture_output=True, text=True, timeout=60, cwd=REPO,
-    )
-    assert out.returncode == 0, out.stderr
-    recs = [json.loads(ln) for ln in out.stdout.splitlines()]
+    capsys.readouterr()
+    assert cli_main(["sense", "--replay", str(path), "--json"]) == 0  # in this interpreter
+    out = capsys.readouterr()
+    recs = [json.loads(ln) for ln in out.out.splitlines()]
     assert [r["critical_event"] for r in recs] == ["created", "updated", "updated", "updated", "removed"]
     assert recs[-1]["status"] == "no_echo"
-    assert "garbage=1" in out.stderr and "good=5" in out.stderr
-    # empty recording: exit status 1
+    assert "garbage=1" in out.err and "good=5" in out.err
+    # empty recording, through the module's own entry point in a fresh interpreter: exit status 1
     empty = tmp_path / "e.log"
     empty.write_text("# planner-sense recording v1\n")
     out = subprocess.run([sys.executable, "-m", "planner.cli.sense", "--replay", str(empty)], capture_output=True, text=True, timeout=60, cwd=REPO)
