@@ -8,6 +8,7 @@ test session's cluster (``dask_scheduler`` in ``tests/conftest.py``).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -191,11 +192,16 @@ def dask_cluster(dask_scheduler):
 
 
 def test_scheduler_study_matches_local_cluster(local_study, dask_cluster, tmp_path):
+    """The local study's two paper-mode tasks (the quick ones: the code path is the same for every mode) on the
+    session's running cluster: one per worker, and the same rows as the engine's own cluster gave."""
     spec, local_out, _ = local_study
     out = tmp_path / "remote"
-    rep = study.run_study(spec, out, scheduler=dask_cluster, tasks=_chosen(spec), progress=False)
-    assert (rep.n_ok, rep.workers) == (4, 2)
+    chosen = [t for t in _chosen(spec) if t.params["mode"] == "paper"]
+    assert len(chosen) == 2
+    rep = study.run_study(spec, out, scheduler=dask_cluster, tasks=chosen, progress=False)
+    assert (rep.n_ok, rep.workers) == (2, 2)
     a, b = study.load_results(local_out), study.load_results(out)
+    a = a[a["task_id"].isin({t.task_id for t in chosen})]
     assert b["worker"].str.startswith("tcp://127.0.0.1:").all() and b["worker"].nunique() == 2
     cols = study.score_columns(a)
     assert "colliding_waypoints" in cols and "runtime_s" not in cols and "worker" not in cols
@@ -213,7 +219,8 @@ def test_workers_with_scheduler_is_a_usage_error(tmp_path):
 
 def test_failing_and_timed_out_tasks_do_not_stop_the_study(tmp_path, dask_cluster):
     spec = small_spec()
-    good = spec.tasks(2)
+    # two paper-mode tasks (the quick ones), at positions 0 and 1
+    good = [dataclasses.replace(spec.tasks(3)[i], index=k) for k, i in enumerate((0, 2))]
     bad = study.Task(1, {**good[0].params, "mode": "teleport"}, 60.0, 2)
     slow = study.Task(2, good[0].params, 1e-6, 3)
     rep = study.run_study(spec, tmp_path, scheduler=dask_cluster, tasks=[*good, bad, slow], progress=False)
