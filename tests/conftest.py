@@ -21,13 +21,45 @@ matplotlib.use("Agg")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import robots  # noqa: E402
-from planner.ik import ReferenceIK  # noqa: E402
+from planner.ik import PolynomialIK, ReferenceIK  # noqa: E402
+from planner.model.known import KnownGeometry  # noqa: E402
+from planner.model.obstacles import Sphere  # noqa: E402
 from planner.model.shape import from_plane  # noqa: E402
+from planner.sensing.echo import nearest_in_cone  # noqa: E402
 
 
 @pytest.fixture(scope="session")
 def arm4():
     return robots.nlink_arm(4)
+
+
+def _compile_structured_ik() -> None:
+    """The free structured IK's numba kernels (planner.ik.structured, chain_newton, chain_check)."""
+    arm = robots.nlink_arm(4)
+    PolynomialIK(arm).solve(np.array([0.5, 0.2, arm.shoulder_height]), ())
+
+
+def _compile_clearance_and_echo() -> None:
+    """The clearance SQP's numba kernels (planner.ik.clearance_kernels: its constructor solves once) and the
+    echo model's (planner.sensing.cone_kernel)."""
+    PolynomialIK(robots.nlink_arm(4), n_critical=1, n_spheres=8, known=KnownGeometry(), clearance=0.03)
+    nearest_in_cone(Sphere(np.array([1.0, 0.2, 0.0]), 0.1), np.zeros(3), np.array([1.0, 0.0, 0.0]), 0.13,
+                    max_range=4.0)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_kernels(worker_id):
+    """Under pytest-xdist with several workers (``make test``), every worker compiles the numba kernels before its
+    first test, in two groups of about equal compile time and in an order that alternates between workers: the
+    first two compile different groups at once, and each then loads the other's from the run's shared cache
+    (:data:`POLYSHAPE_CACHE_DIR` above) instead of compiling it again. Without xdist each kernel is compiled by
+    the first test that calls it."""
+    if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) < 2 or not worker_id.startswith("gw"):
+        return
+    groups = [_compile_structured_ik, _compile_clearance_and_echo]
+    k = int(worker_id[2:]) % len(groups)
+    for compile_group in groups[k:] + groups[:k]:
+        compile_group()
 
 
 @pytest.fixture(scope="session")

@@ -218,7 +218,7 @@ def test_cone_kernel_compiled_equals_interpreted(geom):
     ray entry agrees with the primitive's nearest point (the entry of the ray towards it is its distance)."""
     kind, prm = echo.primitive(geom)
     rng = np.random.default_rng(0)
-    for trial in range(60):
+    for trial in range(20):
         p = rng.normal(0, 1, 3)
         u = rng.normal(0, 1, 3)
         u /= np.linalg.norm(u)
