@@ -145,8 +145,9 @@ def test_failing_and_timed_out_tasks_are_rows():
 # --------------------------------------------------------------------------- studies on Dask
 @pytest.fixture(scope="module")
 def local_study(tmp_path_factory):
-    """Four tasks of the first scene (N = 4 and 6, each mode, the low noise: the paper-mode run at N = 6
-    collides) on the engine's own LocalCluster of 2 workers (the one test of its start-up)."""
+    """Four tasks of the third scene (N = 4 and 6, each mode, the low noise: both paper-mode runs collide, the
+    clearance-mode runs complete without a freeze, so quickly) on the engine's own LocalCluster of 2 workers
+    (the one test of its start-up)."""
     out = tmp_path_factory.mktemp("local_study")
     spec = small_spec()
     rep = study.run_study(spec, out, workers=2, tasks=_chosen(spec), progress=False, flush_every=1)
@@ -154,8 +155,9 @@ def local_study(tmp_path_factory):
 
 
 def _chosen(spec):
-    """The local study's four tasks (of the spec's order: n_links, then noise_std, then mode)."""
-    return [spec.tasks(8)[i] for i in (0, 1, 4, 5)]
+    """The local study's four tasks (of the spec's order: seed, then n_links, noise_std and mode)."""
+    tasks = spec.tasks()
+    return [tasks[i] for i in (16, 17, 20, 21)]
 
 
 def test_local_cluster_study(local_study):
