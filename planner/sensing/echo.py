@@ -81,6 +81,7 @@ def _geometry(obstacle: Any) -> tuple[Any, pin.SE3]:
 # the exact nearest surface inside the cone (planner.sensing.cone_kernel)
 # ---------------------------------------------------------------------------
 
+
 def primitive(geom: Any) -> tuple[int, np.ndarray]:
     """``(kind, prm)`` of a supported coal primitive for :mod:`planner.sensing.cone_kernel` (m)."""
     prm = np.zeros(4)
@@ -101,13 +102,6 @@ def primitive(geom: Any) -> tuple[int, np.ndarray]:
         return cone_kernel.CAPSULE, prm
     raise InvalidType(f"echo model: unsupported coal geometry {type(geom).__name__} "
                       "(supported: Sphere, Cylinder, Box, Halfspace, Capsule)")
-
-
-def _ray_entry(geom: Any, p: np.ndarray, v: np.ndarray) -> float:
-    """Distance along the unit ray ``p + t v`` (t >= 0, in ``geom``'s frame) to its entry into ``geom``; inf
-    if it misses; 0 if p is inside."""
-    kind, prm = primitive(geom)
-    return cone_kernel.ray_entry(kind, prm, *(float(x) for x in p), *(float(x) for x in v))
 
 
 _COLLISION_REQUEST = coal.CollisionRequest()
