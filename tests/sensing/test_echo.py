@@ -10,6 +10,7 @@ import pinocchio as pin
 import pytest
 
 import robots
+from planner.core.errors import InvalidType
 from planner.ik.jit import COMPILED
 from planner.sensing import cone_kernel as ck
 from planner.sensing import echo
@@ -234,3 +235,9 @@ def test_cone_kernel_compiled_equals_interpreted(geom):
             v = (x0 - p) / d
             assert ck.ray_entry(kind, prm, *p, *v) == pytest.approx(d, abs=1e-9)
             assert fast >= d - 1e-12  # no point of the primitive is nearer than its nearest point
+
+
+def test_unsupported_geometry_is_a_clear_error():
+    with pytest.raises(InvalidType, match="unsupported coal geometry Ellipsoid"):
+        nearest_in_cone((coal.Ellipsoid(0.1, 0.2, 0.3), pin.SE3.Identity()), np.zeros(3), np.array([1.0, 0, 0]),
+                        ALPHA, max_range=4.0)
