@@ -9,6 +9,9 @@ empty planner and matplotlib caches (as on a machine just set up), and prints:
 * the commit and whether the work tree has uncommitted changes;
 * the load average (1 min) before and after, and the number of cores: a figure measured under load
   is not the quiet-machine figure, and is said to be so;
+* the machine's speed before and after: the seconds one core takes for a fixed pure-Python loop (the sum of
+  the squares below 10^7; about 0.7 s on the quiet development machine): a virtual machine's host may slow
+  it down with no load inside it, and the suite's wall time then grows in proportion;
 * the 15 slowest tests and the 12 slowest test files (pytest's ``--durations=0``, setup, call and teardown
   summed per file: with ``--dist loadfile`` a file runs on one worker, so the slowest file bounds the wall time).
 
@@ -31,7 +34,19 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 TARGET_S = 240.0
+#: the fixed loop's time on one core of the quiet development machine, s
+QUIET_CORE_S = 0.70
 DURATION = re.compile(r"^\s*([\d.]+)s (?:setup|call|teardown)\s+([^:\s]+)::")
+
+
+def core_speed_s() -> float:
+    """Seconds for the sum of the squares below 10^7 in pure Python (the best of three runs)."""
+    best = float("inf")
+    for _ in range(3):
+        t = time.perf_counter()
+        sum(i * i for i in range(10**7))
+        best = min(best, time.perf_counter() - t)
+    return best
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,12 +64,14 @@ def main(argv: list[str] | None = None) -> int:
     env = dict(os.environ, MPLBACKEND="Agg", POLYSHAPE_CACHE_DIR=str(tmp / "cache"),
                MPLCONFIGDIR=str(tmp / "mpl"))
     load0 = os.getloadavg()[0]
+    speed0 = core_speed_s()
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "pytest", "-n", "auto", "--dist", "loadfile", "-p", "no:cacheprovider",
                            "--durations=0", "--durations-min=0",
                            *args.pytest_args], cwd=REPO, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     load1 = os.getloadavg()[0]
+    speed1 = core_speed_s()
     lines = proc.stdout.strip().splitlines()
     closing = next((ln for ln in reversed(lines) if re.search(r"\d+ (passed|failed)", ln)), "(no closing line)")
     timed = [(float(m.group(1)), m.string.strip()) for m in map(DURATION.match, lines) if m]
@@ -66,6 +83,8 @@ def main(argv: list[str] | None = None) -> int:
     files = sorted(per_file.items(), key=lambda kv: -kv[1])
     print(f"commit {commit}{' (with uncommitted changes)' if dirty else ''}")
     print(f"cores {os.cpu_count()}, load average (1 min) {load0:.2f} before, {load1:.2f} after")
+    print(f"core speed: {speed0:.2f} s before, {speed1:.2f} s after for the fixed loop (quiet machine: about "
+          f"{QUIET_CORE_S:.2f} s)")
     print(f"whole suite: {wall:.1f} s  (target {TARGET_S:.0f} s on the quiet 2-core machine: "
           f"{'PASS' if wall <= TARGET_S else 'FAIL'}{'' if max(load0, load1) < 1.5 else ', measured under load'})")
     print(closing)
@@ -76,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(f"  {sec:7.1f} s  {f}" for f, sec in files[:12]))
     if args.json:
         args.json.write_text(json.dumps({"wall_s": wall, "target_s": TARGET_S, "load_before": load0,
-                                         "load_after": load1, "cores": os.cpu_count(), "commit": commit, "dirty": dirty, "closing": closing,
+                                         "load_after": load1,
+                                         "core_speed_s_before": speed0, "core_speed_s_after": speed1, "cores": os.cpu_count(), "commit": commit, "dirty": dirty, "closing": closing,
                                          "returncode": proc.returncode, "slowest": slowest,
                                          "per_file_s": dict(files)}, indent=2))
     subprocess.run(["rm", "-rf", str(tmp)], check=False)
