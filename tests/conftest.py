@@ -50,9 +50,9 @@ def _compile_clearance_and_echo() -> None:
 @pytest.fixture(scope="session", autouse=True)
 def _compiled_kernels(worker_id):
     """Under pytest-xdist with several workers (``make test``), every worker compiles the numba kernels before its
-    first test, in two groups of about equal compile time and in an order that alternates between workers: the
-    first two compile different groups at once, and each then loads the other's from the run's shared cache
-    (:data:`POLYSHAPE_CACHE_DIR` above) instead of compiling it again. Without xdist each kernel is compiled by
+    first test, in two groups (about 6.5 s and 3.5 s of compiling, measured cold) in an order that alternates
+    between workers: the first two compile different groups at once, and each then loads what the other has
+    finished from the run's shared cache (``POLYSHAPE_CACHE_DIR`` above) instead of compiling it again. Without xdist each kernel is compiled by
     the first test that calls it."""
     if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) < 2 or not worker_id.startswith("gw"):
         return
