@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import coal
 import numpy as np
@@ -19,6 +23,7 @@ from planner.sensing.protocol import EchoReading
 from planner.sensing.sound import echo_from_range, range_from_echo, speed_of_sound
 from planner.sensing.trilateration import sensor_positions
 
+REPO = Path(__file__).resolve().parents[2]
 ALPHA = math.radians(7.5)
 
 
@@ -211,30 +216,63 @@ def test_echo_time_and_range_are_one_conversion():
     assert s.resolution == range_from_echo(s.tick_us, c)
 
 
-@pytest.mark.parametrize("geom", [coal.Sphere(0.3), coal.Box(0.2, 0.5, 0.3), coal.Cylinder(0.2, 0.8),
-                                  coal.Capsule(0.1, 0.6), coal.Halfspace(np.array([0.0, 0.0, 1.0]), 0.1)],
-                         ids=["sphere", "box", "cylinder", "capsule", "halfspace"])
-def test_cone_kernel_compiled_equals_interpreted(geom):
-    """planner.sensing.cone_kernel as numba machine code and as the same Python give the same ranges, and its
-    ray entry agrees with the primitive's nearest point (the entry of the ray towards it is its distance)."""
-    kind, prm = echo.primitive(geom)
+#: (kind, prm) of every primitive the cone kernel knows: sphere, box, cylinder, capsule, half-space
+KERNEL_PRIMITIVES = [echo.primitive(g) for g in (coal.Sphere(0.3), coal.Box(0.2, 0.5, 0.3), coal.Cylinder(0.2, 0.8),
+                                                 coal.Capsule(0.1, 0.6), coal.Halfspace(np.array([0.0, 0.0, 1.0]), 0.1))]
+
+
+def _kernel_cones(n: int = 20) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``n`` seeded (apex, unit axis) pairs in a primitive's frame: apexes 0.5-2 m from its origin looking roughly
+    at it (most cones see it, from inside or outside the cone's reach of its nearest point), some axes along a
+    slab or the cylinder's axis."""
     rng = np.random.default_rng(0)
-    for trial in range(20):
+    out = []
+    for trial in range(n):
         p = rng.normal(0, 1, 3)
-        u = rng.normal(0, 1, 3)
+        p *= rng.uniform(0.5, 2.0) / np.linalg.norm(p)
+        u = -p / np.linalg.norm(p) + rng.normal(0, 0.2, 3)
         u /= np.linalg.norm(u)
-        if trial % 5 == 0:  # axes parallel to a slab or the cylinder's axis
+        if trial % 5 == 0:
             u = np.array([0.0, 0.0, 1.0]) if trial % 10 else np.array([1.0, 0.0, 0.0])
-        fast = ck.cone_range(kind, prm, p, u, ALPHA, 180)
-        if COMPILED:
-            slow = ck.cone_range.py_func(kind, prm, p, u, ALPHA, 180)
-            assert fast == pytest.approx(slow, abs=1e-12) or fast == slow == math.inf
+        out.append((p, u))
+    return out
+
+
+def _kernel_ranges() -> list[float]:
+    return [float(ck.cone_range(kind, prm, p, u, ALPHA, 180)) for kind, prm in KERNEL_PRIMITIVES for p, u in _kernel_cones()]
+
+
+@pytest.mark.parametrize("index", range(len(KERNEL_PRIMITIVES)), ids=["sphere", "box", "cylinder", "capsule", "halfspace"])
+def test_cone_kernel_agrees_with_the_nearest_point(index):
+    """No point of the primitive is nearer than its nearest point, and the entry of the ray towards that point is
+    its distance."""
+    kind, prm = KERNEL_PRIMITIVES[index]
+    for p, u in _kernel_cones():
+        r = ck.cone_range(kind, prm, p, u, ALPHA, 180)
         x0 = np.array(ck.nearest_point(kind, prm, *p))
         d = float(np.linalg.norm(x0 - p))
         if d > 0:
             v = (x0 - p) / d
             assert ck.ray_entry(kind, prm, *p, *v) == pytest.approx(d, abs=1e-9)
-            assert fast >= d - 1e-12  # no point of the primitive is nearer than its nearest point
+            assert r >= d - 1e-12
+
+
+def test_interpreted_cone_kernel_gives_the_compiled_ranges(tmp_path):
+    """POLYSHAPE_NO_NUMBA=1 runs planner.sensing.cone_kernel as plain Python: the same ranges on every cone of
+    every primitive."""
+    code = ("import tests.sensing.test_echo as t\n"
+            "from planner.ik import jit\n"
+            "print(jit.COMPILED, repr(t._kernel_ranges()))\n")
+    env = {**os.environ, "POLYSHAPE_NO_NUMBA": "1", "PYTHONPATH": str(REPO)}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,
+                         cwd=tmp_path).stdout.split(maxsplit=1)
+    assert out[0] == "False"
+    interpreted = np.array(eval(out[1], {"inf": math.inf}))
+    compiled = np.array(_kernel_ranges())
+    assert COMPILED and np.sum(np.isfinite(compiled) & (compiled > 0)) >= 40  # cones that see a surface
+    np.testing.assert_array_equal(np.isinf(interpreted), np.isinf(compiled))
+    np.testing.assert_allclose(interpreted[np.isfinite(compiled)], compiled[np.isfinite(compiled)], rtol=0,
+                               atol=1e-12)
 
 
 def test_unsupported_geometry_is_a_clear_error():
