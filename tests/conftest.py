@@ -48,16 +48,17 @@ def _compile_clearance_and_echo() -> None:
 
 
 @pytest.fixture(scope="session", autouse=True)
-def _compiled_kernels(worker_id):
+def _compiled_kernels():
     """Under pytest-xdist with several workers (``make test``), every worker compiles the numba kernels before its
     first test, in two groups (about 6.5 s and 3.5 s of compiling, measured cold) in an order that alternates
     between workers: the first two compile different groups at once, and each then loads what the other has
     finished from the run's shared cache (``POLYSHAPE_CACHE_DIR`` above) instead of compiling it again. Without xdist each kernel is compiled by
     the first test that calls it."""
-    if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) < 2 or not worker_id.startswith("gw"):
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")  # not the worker_id fixture: it needs the xdist plugin
+    if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) < 2 or not worker.startswith("gw"):
         return
     groups = [_compile_structured_ik, _compile_clearance_and_echo]
-    k = int(worker_id[2:]) % len(groups)
+    k = int(worker[2:]) % len(groups)
     for compile_group in groups[k:] + groups[:k]:
         compile_group()
 
