@@ -13,7 +13,8 @@ empty planner and matplotlib caches (as on a machine just set up), and prints:
   the squares below 10^7; about 0.7 s on the quiet development machine): a virtual machine's host may slow
   it down with no load inside it, and the suite's wall time then grows in proportion;
 * the 15 slowest tests and the 12 slowest test files (pytest's ``--durations=0``, setup, call and teardown
-  summed per file: with ``--dist loadfile`` a file runs on one worker, so the slowest file bounds the wall time).
+  summed per file: with ``--dist loadfile`` a file runs on one worker, so the slowest file bounds the wall time);
+  ``--json`` also keeps every test's setup, call and teardown time, slowest first.
 
 The target of the redesign: the whole suite within 240 s on the quiet 2-core machine.
 
@@ -98,7 +99,8 @@ def main(argv: list[str] | None = None) -> int:
                                          "load_after": load1,
                                          "core_speed_s_before": speed0, "core_speed_s_after": speed1, "cores": os.cpu_count(), "commit": commit, "dirty": dirty, "closing": closing,
                                          "returncode": proc.returncode, "slowest": slowest,
-                                         "per_file_s": dict(files)}, indent=2))
+                                         "per_file_s": dict(files),
+                                         "durations": [ln for _, ln in sorted(timed, reverse=True)]}, indent=2))
     subprocess.run(["rm", "-rf", str(tmp)], check=False)
     return proc.returncode
 
