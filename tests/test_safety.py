@@ -111,9 +111,15 @@ def _wall() -> tuple:
     return (Wall(tuple(-0.15 * n), tuple(n)),)
 
 
+def _wall_plan(mode: str, search_solves: int | None = None):
+    """The wall scene planned in ``mode`` (61 waypoints) with ``search_solves`` (default: the settings' own), once
+    per module (two tests read the default clearance plan)."""
+    return _wall_plan_once(mode, PlannerSettings().search_solves if search_solves is None else search_solves)
+
+
 @functools.lru_cache(maxsize=None)
-def _wall_plan(mode: str, search_solves: int = PlannerSettings().search_solves):
-    """The wall scene planned in ``mode`` (61 waypoints), once per module (two tests read the clearance plan)."""
+def _wall_plan_once(mode: str, search_solves: int):
+    # the key is always (mode, solves): lru_cache keys _wall_plan("clearance") and _wall_plan("clearance", 30) apart
     scen = make_scenario(_wall(), n_links=4, link_length=0.25, settings=PlannerSettings(search_solves=search_solves))
     return scen, plan(scen, mode, n_waypoints=61)
 
