@@ -22,7 +22,7 @@ def scen():
 @pytest.fixture(scope="module")
 def runs(scen):
     cache = SolverCache.for_scenario(scen)
-    return {m: plan(scen, m, n_waypoints=91, solvers=cache) for m in ("free", "paper", "clearance")}, cache
+    return {m: plan(scen, m, n_waypoints=61, solvers=cache) for m in ("free", "paper", "clearance")}, cache
 
 
 def test_default_layout_covers_the_chain(scen):

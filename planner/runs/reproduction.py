@@ -104,7 +104,7 @@ def arm_to_critical_distance(arm, p: PlannedPath) -> float:
 
 def analyse(s: Scenario, out: Path, quick: bool) -> dict:
     """Plan every mode along the scenario's path, measure, draw the paper's figures into ``out``; the metrics."""
-    n = 91 if quick else s.n_waypoints
+    n = 61 if quick else s.n_waypoints  # quick: 3 degree steps (the full run: the scenario's own, 1 degree)
     solvers = SolverCache.for_scenario(s)
     runs = {m: plan(s, m, n_waypoints=n, solvers=solvers, progress=True) for m in MODES}
     clear = {m: clearance_along(s, p.q) for m, p in runs.items()}
