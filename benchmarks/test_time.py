@@ -50,6 +50,15 @@ def core_speed_s() -> float:
     return best
 
 
+def quiet_note(load_before: float, speed_before: float) -> str:
+    """What says a figure is not the quiet machine's: load before the run (the load after it is the suite's own,
+    about the number of cores) or a core slower than the quiet one by a fifth."""
+    notes = ([f"measured under load {load_before:.2f}"] if load_before >= 1.5 else []) + (
+        [f"on a host slowed to {speed_before / QUIET_CORE_S:.2f} x the quiet core time"]
+        if speed_before > 1.2 * QUIET_CORE_S else [])
+    return "".join(", " + n for n in notes)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", type=Path, default=None, help="also write the figures as JSON here")
@@ -87,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"core speed: {speed0:.2f} s before, {speed1:.2f} s after for the fixed loop (quiet machine: about "
           f"{QUIET_CORE_S:.2f} s)")
     print(f"whole suite: {wall:.1f} s  (target {TARGET_S:.0f} s on the quiet 2-core machine: "
-          f"{'PASS' if wall <= TARGET_S else 'FAIL'}{'' if max(load0, load1) < 1.5 else ', measured under load'})")
+          f"{'PASS' if wall <= TARGET_S else 'FAIL'}{quiet_note(load0, speed0)})")
     print(closing)
     if slowest:
         print("slowest:\n  " + "\n  ".join(slowest))
@@ -95,12 +104,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"test time {sum(per_file.values()):.0f} s in {len(files)} files; slowest files:")
         print("\n".join(f"  {sec:7.1f} s  {f}" for f, sec in files[:12]))
     if args.json:
-        args.json.write_text(json.dumps({"wall_s": wall, "target_s": TARGET_S, "load_before": load0,
-                                         "load_after": load1,
-                                         "core_speed_s_before": speed0, "core_speed_s_after": speed1, "cores": os.cpu_count(), "commit": commit, "dirty": dirty, "closing": closing,
-                                         "returncode": proc.returncode, "slowest": slowest,
-                                         "per_file_s": dict(files),
-                                         "durations": [ln for _, ln in sorted(timed, reverse=True)]}, indent=2))
+        # the machine's conditions under the names docs/generate.py shows as conditions
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({
+            "wall_s": wall, "target_s": TARGET_S, "passes_target": wall <= TARGET_S, "closing": closing,
+            "returncode": proc.returncode, "commit": commit + (" (with uncommitted changes)" if dirty else ""),
+            "cpu_count": os.cpu_count(), "load_average_before": load0, "load_average_after": load1,
+            "core_speed_s_before": speed0, "core_speed_s_after": speed1, "core_speed_s_quiet": QUIET_CORE_S,
+            "test_time_s": sum(per_file.values()),
+            "slowest": slowest,
+            "slowest_files": [{"file": f, "seconds": sec} for f, sec in files[:12]],
+            "per_file": [{"file": f, "seconds": sec} for f, sec in files],
+            "durations": [ln for _, ln in sorted(timed, reverse=True)]}, indent=2))
     subprocess.run(["rm", "-rf", str(tmp)], check=False)
     return proc.returncode
 

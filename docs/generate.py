@@ -31,7 +31,7 @@ from pathlib import Path
 DOCS = Path(__file__).resolve().parent
 #: keys of a JSON document that describe the machine and the run rather than the measurement
 CONDITIONS = ("commit", "machine", "platform", "python", "cpu_count", "load_average", "load_average_before",
-              "load_average_after", "workers")
+              "load_average_after", "core_speed_s_before", "core_speed_s_after", "core_speed_s_quiet", "workers")
 #: the planner modes, the rows of a per-mode table
 MODES = ("free", "paper", "clearance", "relaxed")
 
@@ -184,6 +184,9 @@ SECTIONS = (
             rest="settings"),
     Section("control_cycle", "benchmarks/control_cycle.json", _BENCH.format("control_cycle"),
             (rows_at("rows", "control-step latency (ms)"),), rest="settings"),
+    Section("test_time", "benchmarks/test_time.json", _BENCH.format("test_time"),
+            (rows_at("slowest_files", "the slowest test files (setup, call and teardown summed, s)"),
+             lines_at("slowest", "the slowest tests")), rest="the run (wall and test times in s)"),
 )
 
 

@@ -283,3 +283,27 @@ def test_committed_results_page_has_every_marker_once():
     for section in generate.SECTIONS:
         assert text.count(f"<!-- BEGIN generated: {section.name} -->") == 1, section.name
         assert text.count(f"<!-- END generated: {section.name} -->") == 1, section.name
+
+
+def test_generator_writes_the_suite_time_with_its_conditions(tmp_path):
+    """benchmarks/test_time.py's JSON: the core speed is a condition, the slowest files a table, and the
+    per-test durations (a list of 2000-odd lines) stay out of the page."""
+    spec = importlib.util.spec_from_file_location("bench_test_time", ROOT / "benchmarks" / "test_time.py")
+    test_time = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(test_time)
+    assert test_time.quiet_note(0.4, test_time.QUIET_CORE_S) == ""
+    note = test_time.quiet_note(1.6, 1.3 * test_time.QUIET_CORE_S)
+    assert "under load 1.60" in note and "slowed to 1.30 x" in note
+    doc = {"wall_s": 208.1, "target_s": 240.0, "passes_target": True, "commit": "abc1234", "cpu_count": 2,
+           "load_average_before": 0.88, "load_average_after": 2.68, "core_speed_s_before": 0.74,
+           "core_speed_s_after": 0.69, "core_speed_s_quiet": 0.7, "test_time_s": 384.0,
+           "slowest": ["21.22s setup    tests/test_comparison.py::test_rows"],
+           "slowest_files": [{"file": "tests/test_control.py", "seconds": 28.6}],
+           "per_file": [{"file": "tests/test_control.py", "seconds": 28.6}],
+           "durations": ["21.22s setup    tests/test_comparison.py::test_rows", "0.01s call    tests/a.py::b"]}
+    (section,) = [s for s in generate.SECTIONS if s.name == "test_time"]
+    block = generate.render(section, doc)
+    assert "Command: `python benchmarks/test_time.py --json results/benchmarks/test_time.json`" in block
+    assert "cpu_count 2, load_average_before 0.88, load_average_after 2.68, core_speed_s_before 0.74" in block
+    assert "| tests/test_control.py | 28.6 |" in block and "| wall_s | 208.1 |" in block
+    assert "| passes_target | yes |" in block and "tests/a.py::b" not in block
