@@ -3,12 +3,16 @@ the thread and process workers, and the fast loop's batched geometry against the
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 
 import numpy as np
 import pytest
 
 from planner.core.errors import InvalidSetting
+from planner.planning.executors import WORKER_NICENESS, ProcessExecutor, ThreadExecutor
+from planner.planning.worker import PlanAnswer, PlanRequest
 from planner.planning.controller import Controller
 from planner.planning.horizon import PlanarChain, known_clearances, sensed_clearances
 from planner.planning.settings import ControlSettings
@@ -239,3 +243,33 @@ def test_batched_geometry_matches_the_rules(n):
     S = sensed_clearances(m, P, arm.link_radius, reach=10.0)
     for p, s in zip(P, S):
         assert s == pytest.approx(m.clearance(p, arm.link_radius), abs=1e-12)
+
+
+class _SchedulingReport:
+    """A stand-in planning that answers with the scheduling class and niceness of the task it runs in."""
+
+    def plan(self, req):
+        tid = threading.get_native_id()
+        return PlanAnswer(req.id, req.version, req.t_due,
+                          hazard=f"{os.sched_getscheduler(0)} {os.getpriority(os.PRIO_PROCESS, tid)}")
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="Linux scheduling classes")
+@pytest.mark.parametrize("kind", [ThreadExecutor, ProcessExecutor])
+def test_background_workers_run_nicer_in_the_batch_class(kind):
+    """A request written to the worker must not let the woken worker preempt the fast loop that wrote it:
+    the worker runs in SCHED_BATCH, WORKER_NICENESS nicer than the caller (planner.planning.executors)."""
+    ex = kind(_SchedulingReport())
+    z = np.zeros(2)
+    req = PlanRequest(1, "replan", 0.0, 0.01, z, z, z, 0, 0.0, False, ControlStatus.MOVING, None, 0, np.zeros((0, 3)),
+                      None)
+    try:
+        ex.submit(req)
+        ans, _ = ex.wait(1, timeout=30.0)
+    finally:
+        ex.close()
+    policy, nice = map(int, ans.hazard.split())
+    mine = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    assert policy == os.SCHED_BATCH
+    assert nice == min(19, mine + WORKER_NICENESS)
+    assert os.sched_getscheduler(0) != os.SCHED_BATCH  # the caller's own class is left alone

@@ -15,7 +15,14 @@ backlog. :meth:`close` stops the worker (idempotent).
   interpreter lock: the fast loop only pays for pickling a request (the sensed model's arrays) and an answer.
 
 Either worker runs :data:`WORKER_NICENESS` nicer than the fast loop (Linux), as a servo loop runs above its
-planner: on a machine whose cores are busy the scheduler gives the fast loop the core first.
+planner: on a machine whose cores are busy the scheduler gives the fast loop the core first. And it runs in
+Linux's ``SCHED_BATCH`` class, whose tasks a wake-up never lets preempt the running one: a request written to
+the pipe wakes the worker, and the kernel places a task woken by a socket write on the writer's core and, for a
+normal task, lets it preempt the writer there. The fast loop's send of a request (1.5 kB) took 1.5 ms median and
+4.4 ms at worst that way, and 0.04 ms median (0.12 ms at worst) with the worker in ``SCHED_BATCH``: N = 4, the
+process worker, 72 requests in 4 s of ``benchmarks/control_cycle.py``'s wall-clock run (a harness timing the
+pipe write alone, 2-core machine). The class keeps the worker's fair share (``SCHED_IDLE`` would starve it on a
+busy machine, and a starved thread holding the interpreter lock would stall the fast loop).
 """
 
 from __future__ import annotations
@@ -38,7 +45,12 @@ WORKER_NICENESS = 10
 
 
 def _lower_priority() -> None:
-    """Make the calling thread (on Linux, a thread is a schedulable task of its own) nicer by WORKER_NICENESS."""
+    """Put the calling thread (on Linux, a thread is a schedulable task of its own) in ``SCHED_BATCH`` and make it
+    nicer by WORKER_NICENESS (module docstring)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))  # 0: the calling thread
+    except (AttributeError, OSError):  # not Linux, or not allowed: the normal class
+        pass
     try:
         tid = threading.get_native_id()
         os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + WORKER_NICENESS))
