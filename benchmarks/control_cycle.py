@@ -9,7 +9,8 @@ from z = 0.48 m up) on the paper's semicircle, and for each ``--workers`` kind:
    planning) of ``--warmup`` s builds the solvers the run needs (CasADi problems, numba kernels) into the
    shared :class:`planner.planning.solvers.SolverCache`, so a forked process worker inherits them.
 2. **Wall-clock run.** A fresh :class:`planner.planning.controller.Controller` with
-   ``ControlSettings(worker=...)`` is stepped every control period (10 ms) of real time for ``--seconds``
+   ``ControlSettings(worker=...)``, its worker started before the clock (:meth:`Controller.start_worker`), is
+   stepped every control period (10 ms) of real time for ``--seconds``
    against a :class:`planner.world.echoes.TimedEchoSimulator` of the static world (seeded), at the real time
    ``t`` since the start, each step ``wait=False``: the planning goes to the worker and its answers are adopted
    when they arrive. Tracking is perfect (the next measured configuration is the command). Only
@@ -109,6 +110,7 @@ def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float,
         statuses: Counter = Counter()
         planner_s = []
         q = np.asarray(q0, float).copy()
+        ctl.start_worker()  # as the closed loop's real-time clock does: the fork is not a step's
         gc.collect()
         start = time.perf_counter()
         t_prev = -math.inf

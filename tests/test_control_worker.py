@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from planner.core.errors import InvalidSetting
-from planner.planning.executors import WORKER_NICENESS, ProcessExecutor, ThreadExecutor
+from planner.planning.executors import WORKER_NICENESS, ProcessExecutor, ThreadExecutor, WorkerFailed
 from planner.planning.worker import PlanAnswer, PlanRequest
 from planner.planning.controller import Controller
 from planner.planning.horizon import PlanarChain, known_clearances, sensed_clearances
@@ -273,3 +273,20 @@ def test_background_workers_run_nicer_in_the_batch_class(kind):
     assert policy == os.SCHED_BATCH
     assert nice == min(19, mine + WORKER_NICENESS)
     assert os.sched_getscheduler(0) != os.SCHED_BATCH  # the caller's own class is left alone
+
+
+def test_the_worker_starts_before_the_first_period_when_asked(column, cache):
+    """Controller.start_worker forks the process (or starts the thread) outside any step; a closed worker does
+    not start again; an inline controller has nothing to start."""
+    with Controller.for_scenario(column, solvers=cache, control=ControlSettings(worker="process")) as ctl:
+        assert not ctl.executor.alive
+        ctl.start_worker()
+        assert ctl.executor.alive and ctl.executor.pid is not None
+        pid = ctl.executor.pid
+        ctl.start_worker()  # idempotent: the same child
+        assert ctl.executor.pid == pid
+    assert not ctl.executor.alive
+    with pytest.raises(WorkerFailed):
+        ctl.executor.start()
+    with Controller.for_scenario(column, solvers=cache, control=ControlSettings(worker="inline")) as ctl:
+        ctl.start_worker()

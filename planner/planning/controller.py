@@ -427,6 +427,14 @@ class Controller:
         """The critical points in use, (k, 3), m."""
         return self._active
 
+    def start_worker(self) -> None:
+        """Start the planner worker now, before the first control period (a real-time loop calls it before its
+        clock starts); without it the first request starts the worker inside its step. An executor without a
+        ``start`` (a custom one) starts as it does."""
+        start = getattr(self.executor, "start", None)
+        if start is not None:
+            start()
+
     def close(self) -> None:
         """Stop the planner worker (thread or process); idempotent."""
         self.executor.close()

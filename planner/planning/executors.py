@@ -88,6 +88,9 @@ class InlineExecutor:
         got = self.poll()
         return _split(got, req_id)
 
+    def start(self) -> None:
+        """Nothing to start: the planning runs in :meth:`submit`."""
+
     def close(self) -> None:
         self._ready.clear()
 
@@ -101,7 +104,17 @@ def _split(got: list[PlanAnswer], req_id: int) -> tuple[PlanAnswer, list[PlanAns
 
 class _Background:
     """What the two background workers share: :meth:`wait` on top of their ``_next`` (the next answer within
-    ``timeout`` s, ``None`` for ever; ``None`` when none came) and ``poll``."""
+    ``timeout`` s, ``None`` for ever; ``None`` when none came) and ``poll``; :meth:`start`."""
+
+    def _start(self) -> None:
+        raise NotImplementedError
+
+    def start(self) -> None:
+        """Start the worker now (idempotent). Otherwise the first request starts it, inside the control period that
+        sends it: forking the process took 7-9 ms of that step (N = 4, ``benchmarks/control_cycle.py``)."""
+        if getattr(self, "_closed", False):
+            raise WorkerFailed("the planner worker is closed")
+        self._start()
 
     def _next(self, timeout: float | None) -> PlanAnswer | None:
         raise NotImplementedError

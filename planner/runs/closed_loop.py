@@ -445,6 +445,7 @@ def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeSche
     rows, n_read, jitter = _Rows(), 0, []
     readings: list = []
     start = getattr(simulator, "start", None)
+    controller.start_worker()  # the worker process is forked here, not inside the first period that plans
     sched.start()
     if start is not None:
         start(sched.now)
