@@ -16,10 +16,10 @@ backlog. :meth:`close` stops the worker (idempotent).
 
 Either worker runs :data:`WORKER_NICENESS` nicer than the fast loop (Linux), as a servo loop runs above its
 planner: on a machine whose cores are busy the scheduler gives the fast loop the core first. And it runs in
-Linux's ``SCHED_BATCH`` class, whose tasks a wake-up never lets preempt the running one: a request written to
-the pipe wakes the worker, and the kernel places a task woken by a socket write on the writer's core and, for a
-normal task, lets it preempt the writer there. The fast loop's send of a request (1.5 kB) took 1.5 ms median and
-4.4 ms at worst that way, and 0.04 ms median (0.12 ms at worst) with the worker in ``SCHED_BATCH``: N = 4, the
+Linux's ``SCHED_BATCH`` class: a woken batch task never preempts the running task (it waits for the scheduler's
+tick), while a woken normal task may preempt the one that woke it. A request written to the pipe wakes the worker;
+with the worker in the normal class the fast loop's send of a request (1.5 kB) took 1.5 ms median and 4.4 ms at
+worst, in ``SCHED_BATCH`` 0.04 ms median (0.12 ms at worst): N = 4, the
 process worker, 72 requests in 4 s of ``benchmarks/control_cycle.py``'s wall-clock run (a harness timing the
 pipe write alone, 2-core machine). The class keeps the worker's fair share (``SCHED_IDLE`` would starve it on a
 busy machine, and a starved thread holding the interpreter lock would stall the fast loop).
