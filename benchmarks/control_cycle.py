@@ -24,12 +24,17 @@ from z = 0.48 m up) on the paper's semicircle, and for each ``--workers`` kind:
    (``PlanAnswer.planner_s``, measured in the worker). ``busy`` is the fraction of steps with a request in
    flight.
 
+4. **The peer** (issue 19): :class:`QPVelocityPeer`, a QP velocity controller as a practitioner would build it
+   (Pinocchio Jacobians, coal distances from every link to 8 spheres along the column, daqp through qpsolvers),
+   stepped ``--seconds / 10 ms`` times along the same path in the same run, every step timed; the fast step's
+   median and p99 over the peer's are printed per N and worker (``--no-peer`` leaves it out).
+
 Prints a markdown table (median, p99, p99.9 and max of the fast step in ms, wall and CPU; the GC's share; the worker's latency median, p99
 and max in ms; the answers adopted, stale and rejected; the fast loop's own brakes) and, with ``--json FILE``,
 writes every number with the machine's load average before and after.
 
 Run: ``python benchmarks/control_cycle.py [--n 4 16 64 128] [--workers thread process] [--seconds 6]
-[--warmup 2] [--seed 0] [--json FILE]``
+[--warmup 2] [--seed 0] [--no-peer] [--json FILE]``
 """
 
 from __future__ import annotations
@@ -44,7 +49,10 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import coal
 import numpy as np
+import pinocchio as pin
+import qpsolvers
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -146,7 +154,100 @@ def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float,
     return out
 
 
-def run_links(n: int, workers, seconds: float, warmup: float, seed: int) -> list[dict]:
+# --------------------------------------------------------------------------- the peer (issue 19)
+class QPVelocityPeer:
+    """A QP velocity controller as a practitioner would build it, the peer of the fast step.
+
+    Every control period ``dt`` (s), at ``q`` (rad): Pinocchio's kinematics, the tip's translation Jacobian
+    ``J`` (3, nv) and every collision capsule's placement; coal's distance ``d`` (m), witness points and normal
+    ``n`` from each link capsule to each of the ``spheres`` (S, 4) rows ``(c, r)``; then one QP (daqp through
+    qpsolvers) in the joint velocity ``v`` (rad/s)
+
+        minimise    |J v - v_tip|^2 + damping |v|^2,      v_tip = gain (x_target - x_tip) / dt   (m/s)
+        subject to  -n^T J_p v <= xi (d - d_safe) / dt    (a velocity damper per link and sphere, J_p the
+                                                           witness point's Jacobian),   |v| <= v_max
+
+    and the command ``q + v dt``. It keeps no polynomial shape and no sensing: it is the cost a user would pay
+    for a reactive controller built from the general-purpose tools, timed step by step in the same run.
+    """
+
+    def __init__(self, arm, spheres: np.ndarray, *, d_safe: float = 0.03, xi: float = 0.5, gain: float = 0.5,
+                 damping: float = 1e-4):
+        self.arm, self.model = arm, arm.model
+        self.data = self.model.createData()
+        self.gmodel = arm.collision_model
+        self.gdata = pin.GeometryData(self.gmodel)
+        self.tip = self.model.getFrameId(arm.tip_frame)
+        self.spheres = [(coal.Sphere(float(r)), coal.Transform3s(np.eye(3), np.asarray(c, float)))
+                        for *c, r in np.asarray(spheres, float)]
+        self.d_safe, self.xi, self.gain, self.damping = d_safe, xi, gain, damping
+        self.vmax = np.asarray(arm.limits.velocity, float)
+        self._req, self._res = coal.DistanceRequest(), coal.DistanceResult()
+
+    def step(self, q: np.ndarray, target: np.ndarray, dt: float) -> np.ndarray:
+        """The next command (rad) from ``q`` toward the tip ``target`` (m), one period ``dt`` (s) ahead."""
+        model, data = self.model, self.data
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        pin.updateGeometryPlacements(model, data, self.gmodel, self.gdata)
+        J = pin.getFrameJacobian(model, data, self.tip, pin.LOCAL_WORLD_ALIGNED)[:3]
+        v_tip = self.gain * (np.asarray(target) - data.oMf[self.tip].translation) / dt
+        G, h = [], []
+        for k, go in enumerate(self.gmodel.geometryObjects):
+            M = self.gdata.oMg[k]
+            link = coal.Transform3s(M.rotation, M.translation)
+            Jj = pin.getJointJacobian(model, data, go.parentJoint, pin.LOCAL_WORLD_ALIGNED)
+            o = data.oMi[go.parentJoint].translation
+            for sph, Ms in self.spheres:
+                self._res.clear()
+                d = coal.distance(go.geometry, link, sph, Ms, self._req, self._res)
+                p = self._res.getNearestPoint1()
+                nrm = self._res.getNearestPoint2() - p
+                nrm = nrm / max(float(np.linalg.norm(nrm)), 1e-12)
+                r = p - o
+                Jp = Jj[:3] - np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]]) @ Jj[3:]
+                G.append(nrm @ Jp)  # the distance shrinks at n^T J_p v
+                h.append(self.xi * (d - self.d_safe) / dt)
+        P = J.T @ J + self.damping * np.eye(model.nv)
+        v = qpsolvers.solve_qp(P, -J.T @ v_tip, np.array(G), np.array(h), lb=-self.vmax, ub=self.vmax,
+                               solver="daqp")
+        if v is None:  # infeasible (the start inside a damper's band): hold
+            v = np.zeros(model.nv)
+        return pin.integrate(model, q, v * dt)
+
+
+def column_spheres(column: Column, count: int = 8) -> np.ndarray:
+    """``count`` spheres of the column's radius along its axis from its lower end up, (count, 4) m: the obstacle
+    the peer keeps clear of."""
+    z = column.bottom_z + column.radius + np.arange(count) * 2.0 * column.radius
+    return np.column_stack([np.full(count, column.x), np.full(count, column.y), z, np.full(count, column.radius)])
+
+
+def peer_run(sc: Scenario, q0: np.ndarray, seconds: float) -> dict:
+    """The peer stepped ``seconds / dt`` times along the path at the planner's nominal speed (tip targets from
+    the path parameter advancing at ``settings.seconds_per_degree``); every step timed (wall and CPU)."""
+    column = sc.obstacles[0]
+    peer = QPVelocityPeer(sc.arm, column_spheres(column), d_safe=sc.settings.margin)
+    dt = ControlSettings().period
+    n = int(math.ceil(seconds / dt))
+    rate = math.radians(1.0) / sc.settings.seconds_per_degree  # rad of path parameter per s
+    step_s, cpu_s = np.empty(n), np.empty(n)
+    q = np.asarray(q0, float).copy()
+    s0 = float(sc.path.start)
+    sign = 1.0 if sc.path.stop >= sc.path.start else -1.0
+    for i in range(n):
+        target = sc.path.point(s0 + sign * rate * (i + 1) * dt)
+        t0, c0 = time.perf_counter(), time.thread_time()
+        q = peer.step(q, target, dt)
+        cpu_s[i] = time.thread_time() - c0
+        step_s[i] = time.perf_counter() - t0
+    world = World(sc.obstacles)
+    return {"worker": "QP velocity peer", "steps": n, "step": stats(step_s), "step_cpu": stats(cpu_s),
+            "true_clearance_m": float(world.clearance(sc.arm, q, 0.0)),
+            "tip_error_m": float(np.linalg.norm(sc.arm.tip_position(q) - sc.path.point(s0 + sign * rate * n * dt)))}
+
+
+def run_links(n: int, workers, seconds: float, warmup: float, seed: int, peer: bool = True) -> list[dict]:
     sc = column_scenario(n)
     cache = SolverCache.for_scenario(sc)
     t0 = time.perf_counter()
@@ -157,10 +258,23 @@ def run_links(n: int, workers, seconds: float, warmup: float, seed: int) -> list
         r = wall_clock(sc, cache, q0, w, seconds, seed)
         r.update({"N": n, "setup_s": setup})
         rows.append(r)
+    if peer:
+        r = peer_run(sc, q0, seconds)
+        r.update({"N": n, "setup_s": 0.0})
+        rows.append(r)
     return rows
 
 
 def summary_row(r: dict) -> dict:
+    if "requests" not in r:  # the peer: no worker, no answers
+        nan = math.nan
+        return {"N": r["N"], "worker": r["worker"], "step median ms": r["step"]["median_ms"],
+                "step p99 ms": r["step"]["p99_ms"], "step p99.9 ms": r["step"]["p999_ms"],
+                "step max ms": r["step"]["max_ms"], "cpu median ms": r["step_cpu"]["median_ms"],
+                "cpu p99 ms": r["step_cpu"]["p99_ms"], "cpu p99.9 ms": r["step_cpu"]["p999_ms"],
+                "cpu max ms": r["step_cpu"]["max_ms"], "gc share": nan, "planner median ms": nan,
+                "planner p99 ms": nan, "planner max ms": nan, "adopted": "-", "stale": "-", "rejected": "-",
+                "brakes": "-"}
     return {"N": r["N"], "worker": r["worker"], "step median ms": r["step"]["median_ms"],
             "step p99 ms": r["step"]["p99_ms"], "step p99.9 ms": r["step"]["p999_ms"],
             "step max ms": r["step"]["max_ms"], "cpu median ms": r["step_cpu"]["median_ms"],
@@ -168,6 +282,15 @@ def summary_row(r: dict) -> dict:
             "cpu max ms": r["step_cpu"]["max_ms"], "gc share": r["gc_share"], "planner median ms": r["planner_latency"]["median_ms"],
             "planner p99 ms": r["planner_latency"]["p99_ms"], "planner max ms": r["planner_latency"]["max_ms"],
             "adopted": r["adopted"], "stale": r["stale"], "rejected": r["rejected"], "brakes": r["brakes"]}
+
+
+def peer_ratios(rows: list[dict]) -> list[dict]:
+    """Per N and worker, the fast step's median and p99 over the peer's in the same run (< 1: the fast step is
+    quicker)."""
+    peers = {r["N"]: r for r in rows if r["worker"] == "QP velocity peer"}
+    return [{"N": r["N"], "worker": r["worker"], "median_ratio": r["step median ms"] / peers[r["N"]]["step median ms"],
+             "p99_ratio": r["step p99 ms"] / peers[r["N"]]["step p99 ms"]}
+            for r in rows if r["worker"] != "QP velocity peer" and r["N"] in peers]
 
 
 def _cell(v) -> str:
@@ -201,6 +324,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--seconds", type=float, default=6.0, help="wall-clock run per worker, s (default 6)")
     ap.add_argument("--warmup", type=float, default=2.0, help="lock-step warm-up building the solvers, s (default 2)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the simulator (board phases, sensor noise)")
+    ap.add_argument("--no-peer", action="store_true", help="leave out the QP velocity controller (the peer)")
     ap.add_argument("--json", default=None, help="also write every number to this JSON file")
     args = ap.parse_args(argv)
     if args.seconds <= 0 or args.warmup < 0:
@@ -208,17 +332,26 @@ def main(argv=None) -> dict:
     load_before = list(os.getloadavg())
     results = []
     for n in args.n:
-        for r in run_links(n, args.workers, args.seconds, args.warmup, args.seed):
+        for r in run_links(n, args.workers, args.seconds, args.warmup, args.seed, peer=not args.no_peer):
             results.append(r)
+            if "requests" not in r:
+                print(f"N={n} {r['worker']}: {r['steps']} steps, true clearance at the end "
+                      f"{r['true_clearance_m']:.3f} m, tip {1e3 * r['tip_error_m']:.1f} mm from the path", flush=True)
+                continue
             print(f"N={n} {r['worker']}: {r['steps']} steps ({r['late_steps']} late), path reached "
                   f"{r['path_deg_reached']:.1f} deg, statuses {r['statuses']}, requests {r['requests']}, "
                   f"busy {r['busy_fraction']:.0%}, setup {r['setup_s']:.1f} s", flush=True)
     rows = [summary_row(r) for r in results]
     print()
     print(markdown(rows, COLUMNS))
+    ratios = peer_ratios(rows)
+    for x in ratios:
+        print(f"N={x['N']} {x['worker']}: fast step median / peer's {x['median_ratio']:.2f}, "
+              f"p99 / peer's {x['p99_ratio']:.2f}")
     payload = {"seconds": args.seconds, "warmup": args.warmup, "seed": args.seed, "links": args.n,
                "workers": args.workers, "cpu_count": os.cpu_count(), "load_average_before": load_before,
-               "load_average_after": list(os.getloadavg()), "columns": list(COLUMNS), "rows": rows, "runs": results}
+               "load_average_after": list(os.getloadavg()), "columns": list(COLUMNS), "rows": rows,
+               "peer_ratios": ratios, "runs": results}
     print(f"\nload average before {load_before}, after {payload['load_average_after']}")
     if args.json:
         out = Path(args.json)
