@@ -164,15 +164,16 @@ class QPVelocityPeer:
     qpsolvers) in the joint velocity ``v`` (rad/s)
 
         minimise    |J v - v_tip|^2 + damping |v|^2,      v_tip = gain (x_target - x_tip) / dt   (m/s)
-        subject to  -n^T J_p v <= xi (d - d_safe) / dt    (a velocity damper per link and sphere, J_p the
-                                                           witness point's Jacobian),   |v| <= v_max
+        subject to  -n^T J_p v <= xi (d - d_safe) / dt    (a velocity damper per link and sphere within the
+                                                           influence distance (0.15 m), J_p the witness
+                                                           point's Jacobian),   |v| <= v_max
 
     and the command ``q + v dt``. It keeps no polynomial shape and no sensing: it is the cost a user would pay
     for a reactive controller built from the general-purpose tools, timed step by step in the same run.
     """
 
     def __init__(self, arm, spheres: np.ndarray, *, d_safe: float = 0.03, xi: float = 0.5, gain: float = 0.5,
-                 damping: float = 1e-4):
+                 damping: float = 1e-4, influence: float = 0.15):
         self.arm, self.model = arm, arm.model
         self.data = self.model.createData()
         self.gmodel = arm.collision_model
@@ -180,7 +181,7 @@ class QPVelocityPeer:
         self.tip = self.model.getFrameId(arm.tip_frame)
         self.spheres = [(coal.Sphere(float(r)), coal.Transform3s(np.eye(3), np.asarray(c, float)))
                         for *c, r in np.asarray(spheres, float)]
-        self.d_safe, self.xi, self.gain, self.damping = d_safe, xi, gain, damping
+        self.d_safe, self.xi, self.gain, self.damping, self.influence = d_safe, xi, gain, damping, influence
         self.vmax = np.asarray(arm.limits.velocity, float)
         self._req, self._res = coal.DistanceRequest(), coal.DistanceResult()
 
@@ -192,15 +193,20 @@ class QPVelocityPeer:
         pin.updateGeometryPlacements(model, data, self.gmodel, self.gdata)
         J = pin.getFrameJacobian(model, data, self.tip, pin.LOCAL_WORLD_ALIGNED)[:3]
         v_tip = self.gain * (np.asarray(target) - data.oMf[self.tip].translation) / dt
-        G, h = [], []
+        G, h = [], [0.0]
+        G.append(np.zeros(model.nv))  # a void row: the QP always has one
         for k, go in enumerate(self.gmodel.geometryObjects):
             M = self.gdata.oMg[k]
             link = coal.Transform3s(M.rotation, M.translation)
-            Jj = pin.getJointJacobian(model, data, go.parentJoint, pin.LOCAL_WORLD_ALIGNED)
-            o = data.oMi[go.parentJoint].translation
+            Jj = None
             for sph, Ms in self.spheres:
                 self._res.clear()
                 d = coal.distance(go.geometry, link, sph, Ms, self._req, self._res)
+                if d > self.influence:  # a damper acts only within its influence distance
+                    continue
+                if Jj is None:
+                    Jj = pin.getJointJacobian(model, data, go.parentJoint, pin.LOCAL_WORLD_ALIGNED)
+                    o = data.oMi[go.parentJoint].translation
                 p = self._res.getNearestPoint1()
                 nrm = self._res.getNearestPoint2() - p
                 nrm = nrm / max(float(np.linalg.norm(nrm)), 1e-12)

@@ -183,7 +183,9 @@ SECTIONS = (
             (rows_at("rows", "IK latency per solver and N (us)"), lines_at("acceptance", "acceptance")),
             rest="settings"),
     Section("control_cycle", "benchmarks/control_cycle.json", _BENCH.format("control_cycle"),
-            (rows_at("rows", "control-step latency (ms)"),), rest="settings"),
+            (rows_at("rows", "control-step latency (ms)"),
+             rows_at("peer_ratios", "the fast step's median and p99 over the QP velocity peer's (same run; < 1: "
+                                    "the fast step is quicker)")), rest="settings"),
     Section("test_time", "benchmarks/test_time.json", _BENCH.format("test_time"),
             (rows_at("slowest_files", "the slowest test files (setup, call and teardown summed, s)"),
              lines_at("slowest", "the slowest tests")), rest="the run (wall and test times in s)"),
