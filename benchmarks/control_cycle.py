@@ -155,6 +155,10 @@ def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float,
 
 
 # --------------------------------------------------------------------------- the peer (issue 19)
+#: the peer's name in the table's ``worker`` column
+PEER = "QP velocity peer"
+
+
 class QPVelocityPeer:
     """A QP velocity controller as a practitioner would build it, the peer of the fast step.
 
@@ -193,8 +197,7 @@ class QPVelocityPeer:
         pin.updateGeometryPlacements(model, data, self.gmodel, self.gdata)
         J = pin.getFrameJacobian(model, data, self.tip, pin.LOCAL_WORLD_ALIGNED)[:3]
         v_tip = self.gain * (np.asarray(target) - data.oMf[self.tip].translation) / dt
-        G, h = [], [0.0]
-        G.append(np.zeros(model.nv))  # a void row: the QP always has one
+        G, h = [np.zeros(model.nv)], [0.0]  # a void row: the QP has one even with no obstacle near
         for k, go in enumerate(self.gmodel.geometryObjects):
             M = self.gdata.oMg[k]
             link = coal.Transform3s(M.rotation, M.translation)
@@ -248,7 +251,7 @@ def peer_run(sc: Scenario, q0: np.ndarray, seconds: float) -> dict:
         cpu_s[i] = time.thread_time() - c0
         step_s[i] = time.perf_counter() - t0
     world = World(sc.obstacles)
-    return {"worker": "QP velocity peer", "steps": n, "step": stats(step_s), "step_cpu": stats(cpu_s),
+    return {"worker": PEER, "steps": n, "step": stats(step_s), "step_cpu": stats(cpu_s),
             "true_clearance_m": float(world.clearance(sc.arm, q, 0.0)),
             "tip_error_m": float(np.linalg.norm(sc.arm.tip_position(q) - sc.path.point(s0 + sign * rate * n * dt)))}
 
@@ -272,20 +275,17 @@ def run_links(n: int, workers, seconds: float, warmup: float, seed: int, peer: b
 
 
 def summary_row(r: dict) -> dict:
-    if "requests" not in r:  # the peer: no worker, no answers
-        nan = math.nan
-        return {"N": r["N"], "worker": r["worker"], "step median ms": r["step"]["median_ms"],
-                "step p99 ms": r["step"]["p99_ms"], "step p99.9 ms": r["step"]["p999_ms"],
-                "step max ms": r["step"]["max_ms"], "cpu median ms": r["step_cpu"]["median_ms"],
-                "cpu p99 ms": r["step_cpu"]["p99_ms"], "cpu p99.9 ms": r["step_cpu"]["p999_ms"],
-                "cpu max ms": r["step_cpu"]["max_ms"], "gc share": nan, "planner median ms": nan,
-                "planner p99 ms": nan, "planner max ms": nan, "adopted": "-", "stale": "-", "rejected": "-",
-                "brakes": "-"}
-    return {"N": r["N"], "worker": r["worker"], "step median ms": r["step"]["median_ms"],
-            "step p99 ms": r["step"]["p99_ms"], "step p99.9 ms": r["step"]["p999_ms"],
-            "step max ms": r["step"]["max_ms"], "cpu median ms": r["step_cpu"]["median_ms"],
-            "cpu p99 ms": r["step_cpu"]["p99_ms"], "cpu p99.9 ms": r["step_cpu"]["p999_ms"],
-            "cpu max ms": r["step_cpu"]["max_ms"], "gc share": r["gc_share"], "planner median ms": r["planner_latency"]["median_ms"],
+    """The table's row of a run: the fast step's (or the peer's) latency; the worker's columns for a worker run,
+    NaN and "-" for the peer (no worker, no answers)."""
+    row = {"N": r["N"], "worker": r["worker"], "step median ms": r["step"]["median_ms"],
+           "step p99 ms": r["step"]["p99_ms"], "step p99.9 ms": r["step"]["p999_ms"],
+           "step max ms": r["step"]["max_ms"], "cpu median ms": r["step_cpu"]["median_ms"],
+           "cpu p99 ms": r["step_cpu"]["p99_ms"], "cpu p99.9 ms": r["step_cpu"]["p999_ms"],
+           "cpu max ms": r["step_cpu"]["max_ms"]}
+    if r["worker"] == PEER:
+        return {**row, "gc share": math.nan, "planner median ms": math.nan, "planner p99 ms": math.nan,
+                "planner max ms": math.nan, "adopted": "-", "stale": "-", "rejected": "-", "brakes": "-"}
+    return {**row, "gc share": r["gc_share"], "planner median ms": r["planner_latency"]["median_ms"],
             "planner p99 ms": r["planner_latency"]["p99_ms"], "planner max ms": r["planner_latency"]["max_ms"],
             "adopted": r["adopted"], "stale": r["stale"], "rejected": r["rejected"], "brakes": r["brakes"]}
 
@@ -293,10 +293,10 @@ def summary_row(r: dict) -> dict:
 def peer_ratios(rows: list[dict]) -> list[dict]:
     """Per N and worker, the fast step's median and p99 over the peer's in the same run (< 1: the fast step is
     quicker)."""
-    peers = {r["N"]: r for r in rows if r["worker"] == "QP velocity peer"}
+    peers = {r["N"]: r for r in rows if r["worker"] == PEER}
     return [{"N": r["N"], "worker": r["worker"], "median_ratio": r["step median ms"] / peers[r["N"]]["step median ms"],
              "p99_ratio": r["step p99 ms"] / peers[r["N"]]["step p99 ms"]}
-            for r in rows if r["worker"] != "QP velocity peer" and r["N"] in peers]
+            for r in rows if r["worker"] != PEER and r["N"] in peers]
 
 
 def _cell(v) -> str:
@@ -340,7 +340,7 @@ def main(argv=None) -> dict:
     for n in args.n:
         for r in run_links(n, args.workers, args.seconds, args.warmup, args.seed, peer=not args.no_peer):
             results.append(r)
-            if "requests" not in r:
+            if r["worker"] == PEER:
                 print(f"N={n} {r['worker']}: {r['steps']} steps, true clearance at the end "
                       f"{r['true_clearance_m']:.3f} m, tip {1e3 * r['tip_error_m']:.1f} mm from the path", flush=True)
                 continue

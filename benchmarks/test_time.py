@@ -84,11 +84,11 @@ def main(argv: list[str] | None = None) -> int:
     speed1 = core_speed_s()
     lines = proc.stdout.strip().splitlines()
     closing = next((ln for ln in reversed(lines) if re.search(r"\d+ (passed|failed)", ln)), "(no closing line)")
-    timed = [(float(m.group(1)), m.string.strip()) for m in map(DURATION.match, lines) if m]
-    slowest = [ln for _, ln in sorted(timed, reverse=True)[:15]]
+    timed = sorted(((float(m.group(1)), m.string.strip(), m.group(2)) for m in map(DURATION.match, lines) if m),
+                   reverse=True)  # (seconds, the report's line, the test file), slowest first
+    slowest = [ln for _, ln, _ in timed[:15]]
     per_file: dict[str, float] = {}
-    for sec, ln in timed:
-        f = DURATION.match(ln).group(2)
+    for sec, _, f in timed:
         per_file[f] = per_file.get(f, 0.0) + sec
     files = sorted(per_file.items(), key=lambda kv: -kv[1])
     print(f"commit {commit}{' (with uncommitted changes)' if dirty else ''}")
@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
             "slowest": slowest,
             "slowest_files": [{"file": f, "seconds": sec} for f, sec in files[:12]],
             "per_file": [{"file": f, "seconds": sec} for f, sec in files],
-            "durations": [ln for _, ln in sorted(timed, reverse=True)]}, indent=2))
+            "durations": [ln for _, ln, _ in timed]}, indent=2))
     subprocess.run(["rm", "-rf", str(tmp)], check=False)
     return proc.returncode
 

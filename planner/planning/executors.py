@@ -106,13 +106,15 @@ class _Background:
     """What the two background workers share: :meth:`wait` on top of their ``_next`` (the next answer within
     ``timeout`` s, ``None`` for ever; ``None`` when none came) and ``poll``; :meth:`start`."""
 
+    _closed: bool  # set by each worker's constructor
+
     def _start(self) -> None:
         raise NotImplementedError
 
     def start(self) -> None:
         """Start the worker now (idempotent). Otherwise the first request starts it, inside the control period that
         sends it: forking the process took 7-9 ms of that step (N = 4, ``benchmarks/control_cycle.py``)."""
-        if getattr(self, "_closed", False):
+        if self._closed:
             raise WorkerFailed("the planner worker is closed")
         self._start()
 
