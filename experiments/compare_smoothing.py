@@ -7,7 +7,7 @@ scenario is also compared on its paper-mode waypoints (label
 ``paper_semicircle_column/paper-ik``), which collide with the column
 whatever the smoothing, because the IK path itself does. Nominal timing:
 0.05 s per degree of base angle (9 s for the semicircle). ``trajopt`` gets
-the arm, the path, the obstacle capsules and the scenario's margin. See
+the arm, the path, every sphere sensed along the run, the known floor and base and the scenario's margin. See
 :mod:`planner.runs.comparison`.
 
 Writes ``results/compare_smoothing/``: ``comparison.json`` (one row per

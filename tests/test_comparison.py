@@ -13,6 +13,7 @@ import pytest
 from planner.runs import comparison as cmp
 from planner.world.scenario import paper_column, two_obstacles
 from planner import smoothing
+from planner.smoothing import trajopt, trajopt_solver
 from planner.model.trajectory import Trajectory
 from tests.notebook_checks import run_notebook
 
@@ -134,13 +135,20 @@ def test_every_row_reports_deviation_and_clearance(quick):
 
 
 @pytest.mark.slow
-def test_trajopt_reuses_its_solver_and_reports_build_and_solve_time(quick):
-    _, metrics, _ = quick
+def test_trajopt_keeps_the_margin_from_what_was_sensed_and_reports_build_and_solve_time(quick):
+    _, metrics, rows = quick
     info = {label: metrics["scenarios"][label]["trajopt"] for label in LABELS}
     for v in info.values():
         assert v["build_time_s"] >= 0 and v["solve_time_s"] > 0
-    # the paper-mode waypoints of the column scenario have the structure of its clearance-mode ones
-    assert info["paper_semicircle_column" + cmp.PAPER_IK_SUFFIX]["solver_reused"] is True
+    # issue 22: on clearance-mode waypoints trajopt is held clear of everything sensed along the run (the spheres
+    # passed included), a bounded number per link, and keeps the margin from the true scene; the paper-mode
+    # waypoints keep no margin from what was sensed and their smoothing is given none
+    for label in SCENARIOS:
+        v = info[label]
+        assert v["obstacles_given"] > 20 and v["spheres_per_link"] == trajopt.NEAREST_SPHERES, label
+        assert v["all_obstacles_clearance_min_m"] >= 0.03 - trajopt_solver.SELECTION_TOL_M, label
+        assert _row(rows, label, "trajopt")["min_clearance_m"] >= 0.03, label
+    assert info["paper_semicircle_column" + cmp.PAPER_IK_SUFFIX]["obstacles_given"] == 0
 
 
 @pytest.mark.slow

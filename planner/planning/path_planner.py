@@ -67,7 +67,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -140,7 +140,9 @@ class PlannedPath(IKSummary):
         jumps: every step larger than ``max_step``.
         max_step: the continuity bound, rad.
         sensed_spheres: the sensed model at the end of the run, (S, 4) rows ``(c, rho)``, m (the spheres
-            the arm passed are in the model's ``passed`` archive, not here).
+            the arm passed are in :attr:`passed_spheres`, not here).
+        passed_spheres: the spheres the model forgot as passed during the run (its ``passed`` archive),
+            (P, 4) rows ``(c, rho)``, m: with :attr:`sensed_spheres`, everything sensed along the run.
     """
 
     scenario_name: str
@@ -162,6 +164,13 @@ class PlannedPath(IKSummary):
     jumps: tuple[Jump, ...]
     max_step: float
     sensed_spheres: np.ndarray
+    passed_spheres: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+
+    @property
+    def all_sensed_spheres(self) -> np.ndarray:
+        """Every sphere sensed along the run, (S + P, 4) rows ``(c, rho)``, m: the final model and the passed."""
+        return np.vstack([np.asarray(self.sensed_spheres, float).reshape(-1, 4),
+                          np.asarray(self.passed_spheres, float).reshape(-1, 4)])
 
     @property
     def success(self) -> np.ndarray:
@@ -374,7 +383,7 @@ class PathPlanner:
             critical_points=tuple(rec["cps"]), sensed_obstacles=tuple(rec["own"]), results=tuple(rec["results"]),
             n_saturated=np.array(rec["sat"]), n_partial=np.array(rec["part"]), model_size=np.array(rec["msize"]),
             sensed_clearance=np.array(rec["sclear"], dtype=float), jumps=tuple(jumps), max_step=max_step,
-            sensed_spheres=spheres)
+            sensed_spheres=spheres, passed_spheres=np.asarray(model.passed, dtype=float).reshape(-1, 4).copy())
 
     def solve_waypoint(self, target, crit: np.ndarray, q_prev: np.ndarray, k_prev: int, model: SensedModel,
                        max_step: float) -> tuple[IKResult | None, float | None, str]:

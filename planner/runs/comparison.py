@@ -15,7 +15,9 @@ For a scenario (:mod:`planner.planning.path_planner`) the comparison
    the number of waypoints), see :func:`nominal_dt`;
 3. runs every method of :data:`planner.smoothing.METHODS` on the same
    waypoints and the arm's limits; ``trajopt`` also gets the arm, the task
-   path, the obstacle capsules and ``clearance = scenario.margin``;
+   path, every sphere the planner sensed along the run (the passed ones included; each link at each
+   constrained instant is held clear of the nearest :data:`planner.smoothing.trajopt.NEAREST_SPHERES`), the
+   known floor and base and ``clearance = scenario.margin``;
 4. evaluates every trajectory with :func:`planner.evaluation.metrics.evaluate` on a
    1 ms grid (peak velocity/acceleration/jerk, RNEA torque and torque rate,
    end-effector deviation from the path, coal clearance to the true scene and its floor, duration, compute
@@ -46,7 +48,6 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from planner.evaluation import metrics as mt
-from planner.model.geometry import segment_distances
 from planner.viz import plotting
 from planner.planning.path_planner import PlannedPath
 from planner.world.scenario import Scenario
@@ -125,32 +126,36 @@ def nominal_dt(scenario: Scenario, n_waypoints: int, seconds_per_degree: float =
 TRAJOPT_OPTIONS = {"clearance_subsamples": 2}
 
 
-def sensed_obstacles(scenario: Scenario, planned: PlannedPath, n_max: int = 8) -> list[tuple]:
-    """The planner's sensed model as capsules ``(c, c, rho)`` for trajopt: the ``n_max`` spheres nearest the
-    planned arm poses (the scene itself is the scorer's, not the smoother's). Only these constrain trajopt:
-    its motion may leave them and meet other sensed spheres, which the scorer's clearance column shows."""
-    sph = np.asarray(planned.sensed_spheres, dtype=float).reshape(-1, 4)
-    if not len(sph):
-        return []
-    arm = scenario.arm
-    near = np.full(len(sph), np.inf)
-    for q in planned.q[:: max(1, len(planned.q) // 60)]:
-        if np.all(np.isfinite(q)):
-            pts = arm.chain_points(q)
-            near = np.minimum(near, segment_distances(pts[:-1], pts[1:], sph[:, :3]).min(axis=0) - sph[:, 3])
-    idx = np.argsort(near)[:n_max]
-    return [(sph[i, :3], sph[i, :3], float(sph[i, 3])) for i in idx]
+def sensed_obstacles(planned: PlannedPath) -> list[tuple]:
+    """Every sphere the planner sensed along the run (its final model and the spheres it forgot as passed,
+    :attr:`~planner.planning.path_planner.PlannedPath.all_sensed_spheres`) as capsules ``(c, c, rho)`` for
+    trajopt, which holds each constrained instant clear of the nearest of them
+    (:data:`planner.smoothing.trajopt.NEAREST_OBSTACLES`). The scene itself is the scorer's, not the
+    smoother's."""
+    sph = planned.all_sensed_spheres
+    return [(sph[i, :3], sph[i, :3], float(sph[i, 3])) for i in range(len(sph))]
+
+
+def _mapped(scenario: Scenario) -> list[tuple]:
+    """The known geometry's mapped obstacles as capsules ``(A, B, r)``."""
+    caps = scenario.known.mapped_capsules()
+    return [(caps[0:3, i], caps[3:6, i], float(caps[6, i])) for i in range(caps.shape[1])]
 
 
 def method_options(name: str, scenario: Scenario, trajopt_options: dict | None = None,
                    planned: PlannedPath | None = None) -> dict:
     """Keyword options of method ``name`` on ``scenario``: of the arm, the path, the sensed obstacle spheres
-    of ``planned`` (:func:`sensed_obstacles`) and ``clearance = scenario.margin``, those the method declares
+    of ``planned`` (:func:`sensed_obstacles`), the known geometry (``scenario.known``: the floor, the base and
+    the mapped obstacles, which join the obstacles) and ``clearance = scenario.margin``, those the method declares
+    (paper-mode waypoints keep no margin from what was sensed, as the paper's IK: their smoothing is not given
+    the sensed spheres either, only the known geometry)
     (:func:`planner.smoothing.options_of`; of the built-in methods only ``trajopt``); for ``trajopt`` then
     :data:`TRAJOPT_OPTIONS` and ``trajopt_options``."""
     declared = smoothing.options_of(name)
     context = {"arm": lambda: scenario.arm, "path": lambda: scenario.path, "clearance": lambda: scenario.margin,
-               "obstacles": lambda: sensed_obstacles(scenario, planned) if planned is not None else []}
+               "known": lambda: scenario.known,
+               "obstacles": lambda: ((sensed_obstacles(planned) if planned is not None and planned.mode != "paper"
+                                      else []) + [tuple(c) for c in _mapped(scenario)])}
     out = {k: get() for k, get in context.items() if k in declared}
     if name == "trajopt":
         out.update({**TRAJOPT_OPTIONS, **(trajopt_options or {})})

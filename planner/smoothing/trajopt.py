@@ -26,14 +26,22 @@ from collections.abc import Sequence
 import numpy as np
 
 from planner.core.errors import InvalidSetting
+from planner.core.validation import integer
+from planner.model.known import KnownGeometry
 from planner.model.trajectory import Trajectory, Waypoints
 from planner.smoothing.raw import check_inputs, reject_options
 from planner.smoothing.trajopt_nlp import capsules, polynomial_data
 from planner.smoothing.trajopt_solver import (ACCEPTED, DEFAULT_KNOTS, TrajectoryOptimizer, TrajoptError,
-                                              check_arm_and_knots, check_problem, compile_trajopt)
+                                              check_arm_and_knots, check_problem, compile_trajopt, split_spheres)
 from robots.arm import JointLimits
 
-__all__ = ["ACCEPTED", "DEFAULT_KNOTS", "TrajectoryOptimizer", "TrajoptError", "compile_trajopt", "smooth"]
+__all__ = ["ACCEPTED", "DEFAULT_KNOTS", "NEAREST_OBSTACLES", "NEAREST_SPHERES", "TrajectoryOptimizer", "TrajoptError", "compile_trajopt",
+           "smooth"]
+
+#: default bound on the spheres each link is held clear of at each constrained instant (those nearest it)
+NEAREST_SPHERES = 4
+#: default bound on the other obstacle capsules each constrained instant is held clear of
+NEAREST_OBSTACLES = 4
 
 
 def smooth(
@@ -44,6 +52,9 @@ def smooth(
     arm=None,
     path=None,
     obstacles: Sequence = (),
+    nearest_obstacles: int = NEAREST_OBSTACLES,
+    nearest_spheres: int = NEAREST_SPHERES,
+    known: KnownGeometry | None = None,
     clearance: float = 0.0,
     polynomial_weight: float = 1e3,
     reference_weight: float = 1e-2,
@@ -70,8 +81,19 @@ def smooth(
         arm: the N-link planar arm (:func:`robots.nlink_arm`), required: its
             Pinocchio model gives the CasADi forward kinematics.
         path: the task path (``point(s)``, e.g. :class:`~planner.model.paths.SemicirclePath`), required.
-        obstacles: obstacles with ``capsule()`` or ``(A, B, r)`` tuples (m).
-        clearance: minimum modelled link-obstacle distance, m.
+        obstacles: obstacles with ``capsule()`` or ``(A, B, r)`` tuples (m), any number (e.g. every sphere
+            sensed along the run).
+        nearest_spheres: the bound on the spheres (capsules with ``A = B``, as the sensed model's): at each
+            constrained instant every link is held clear of the ``nearest_spheres`` spheres nearest it in the
+            arm's nominal pose there (the waypoints interpolated at its nominal time; later selection rounds
+            add the solution's poses, :data:`~planner.smoothing.trajopt_solver.SELECTION_ROUNDS`), each by
+            the exact sphere-to-link distance (default :data:`NEAREST_SPHERES`).
+        nearest_obstacles: the same bound on the other capsules (columns, mapped obstacles), each held
+            clear of every link at ``samples_per_link`` points (default :data:`NEAREST_OBSTACLES`). The
+            NLP's size grows with the bounds, not with ``len(obstacles)``.
+        known: the known geometry (:class:`planner.model.known.KnownGeometry`): its floor and the arm's
+            base capsule are constrained at the same instants, with the same ``clearance``.
+        clearance: minimum modelled link-obstacle (and floor, base) distance, m.
         polynomial_weight, reference_weight: weights of the soft terms (dimensionless).
         duration: ``T`` in s (default: :func:`default_duration`).
         n_knots: ``K`` (default 60, at least 4).
@@ -113,13 +135,19 @@ def smooth(
     deg_wp, _ = polynomial_data(waypoints, coefficients, degrees)
     lo, hi = np.asarray(limits.lower, float), np.asarray(limits.upper, float)
     s_first, s_last = float(waypoints.s[0]), float(waypoints.s[-1])
+    nearest = integer("nearest_obstacles", nearest_obstacles, minimum=1)
+    per_link = integer("nearest_spheres", nearest_spheres, minimum=1)
+    floor = known is not None and known.floor_z is not None
+    base = known is not None and known.base_radius > 0
+    spheres, others = split_spheres(capsules(obstacles))
     opt = TrajectoryOptimizer(
-        arm, path, n_knots=K, n_obstacles=len(capsules(obstacles)), path_subsamples=path_subsamples,
+        arm, path, n_knots=K, n_obstacles=min(len(others), nearest), spheres_per_link=min(len(spheres), per_link),
+        floor=floor, base=base, path_subsamples=path_subsamples,
         clearance_subsamples=clearance_subsamples, samples_per_link=samples_per_link,
         max_degree=int(np.max(deg_wp)), finite_joints=np.flatnonzero(np.isfinite(lo) & np.isfinite(hi)),
         max_iter=max_iter, solver_options=solver_options, compiled=compiled,
         check_at=(s_first, 0.5 * (s_first + s_last), s_last))
-    tr = opt.solve(waypoints, limits, dt_sample=dt_sample, obstacles=obstacles, clearance=clearance,
+    tr = opt.solve(waypoints, limits, dt_sample=dt_sample, obstacles=obstacles, known=known, clearance=clearance,
                    polynomial_weight=polynomial_weight, reference_weight=reference_weight, duration=duration,
                    coefficients=coefficients, degrees=degrees)
     tr.info["build_time_s"] = opt.build_time_s

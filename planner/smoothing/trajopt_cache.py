@@ -35,7 +35,7 @@ import pinocchio as pin
 from planner.smoothing.trajopt_nlp import AUX, TrajoptStructure
 
 #: bump when the NLP's formulation changes: persisted solvers of another format are never read
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 #: flags of the C compiler for the generated derivatives
 CFLAGS = ("-O1",)
 #: the longest a compile may take before it is abandoned, s

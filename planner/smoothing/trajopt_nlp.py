@@ -37,15 +37,30 @@ Hard constraints (``lo, hi, v_max, a_max, j_max`` from ``limits``):
   degree of freedom per interval and IPOPT then converges very slowly).
   Between the constrained instants the tip is not constrained: the measured
   deviation there is reported by the tests, not guaranteed;
-* clearance: at every knot and at ``clearance_subsamples`` (default 1)
-  interior instants per interval, for every obstacle capsule ``(A, B, r)``
-  (:meth:`planner.model.obstacles.Sphere.capsule` etc.) and every link segment
-  (joint ``i`` to joint ``i+1``, capsule radius ``r_link``), at
-  ``samples_per_link`` equally spaced points ``p`` of the segment:
-  ``dist(p, [A, B]) - r - r_link >= clearance`` (m). This is a sampled,
-  smooth model of the exact (coal) distance; the obstacle capsules contain
-  the obstacles, so the model is conservative for a column, and sampling
-  (in time and along the link) can miss a little.
+* clearance: at every interior knot and at ``clearance_subsamples`` (default 1)
+  interior instants per interval (the *constrained instants*), for each of
+  the ``n_obstacles`` obstacle capsules ``(A, B, r)`` given *to that instant*
+  (:meth:`planner.model.obstacles.Sphere.capsule` etc.; each instant has its
+  own set, so a caller with many obstacles gives every instant the ones
+  nearest its nominal pose, see
+  :meth:`~planner.smoothing.trajopt_solver.TrajectoryOptimizer.solve`) and
+  every link segment (joint ``i`` to joint ``i+1``, capsule radius
+  ``r_link``), at ``samples_per_link`` equally spaced points ``p`` of the
+  segment: ``dist(p, [A, B]) - r - r_link >= clearance`` (m). This is a
+  sampled, smooth model of the exact (coal) distance; the obstacle capsules
+  contain the obstacles, so the model is conservative for a column, and
+  sampling (in time and along the link) can miss a little;
+* known geometry (:class:`planner.model.known.KnownGeometry`, when the
+  structure has it), at the same instants: the floor, ``z_i - floor_z -
+  r_link >= clearance`` at the joints ``1..N`` and the tip (the links are
+  straight, so the joints bound the chain against a plane), and the arm's
+  base capsule ``(A_b, B_b, r_b)``, cleared by the links from joint 1 on:
+  ``dist(P_j, [A_b, B_b]) - r_b - r_link >= clearance`` for the joints
+  ``j >= 1`` and ``dist(E, link) - r_b - r_link >= clearance`` for the base
+  axis' ends ``E`` and the links from joint 1. Exact for the planar chain:
+  its links lie in a vertical plane that holds the base axis, two coplanar
+  segments that do not cross are nearest at an end of one of them, and they
+  cannot cross while these hold (the motion starts clear and is continuous).
 
 Objective (dimensionless), minimised:
 
@@ -83,13 +98,16 @@ from the waypoints' ``s``.
 Structure. :class:`planner.smoothing.trajopt_solver.TrajectoryOptimizer` builds the NLP once per problem
 structure (:class:`TrajoptStructure`) and solves it many times with new numbers (DESIGN section 4). The
 structure is what shapes the expression graph: ``n_knots``, ``nq``, the
-number of obstacle capsules, ``path_subsamples``, ``clearance_subsamples``,
-``samples_per_link``, the highest polynomial degree, which joints have
-finite position limits, the arm's symbolic kinematics and the path's CasADi
-form. Everything that depends on the waypoints is a parameter or a bound:
-the knot step ``h`` and the duration ``T``, the velocity/acceleration/jerk
-limits, the reference configurations ``q_ref``, the fixed ``a_0`` of given
-coefficients, the obstacle capsules ``(A, B, r)``, the link radius,
+number of obstacle capsules and of spheres per link of each constrained
+instant, whether the floor and the base are constrained,
+``path_subsamples``, ``clearance_subsamples``, ``samples_per_link``, the
+highest polynomial degree, which joints have finite position limits, the
+arm's symbolic kinematics and the path's CasADi form. Everything that
+depends on the waypoints is a parameter or a bound: the knot step ``h`` and
+the duration ``T``, the velocity/acceleration/jerk limits, the reference
+configurations ``q_ref``, the fixed ``a_0`` of given coefficients, each
+instant's obstacle capsules ``(A, B, r)`` and spheres ``(c, rho)``, the
+floor height and the base capsule, the link radius,
 shoulder height and reach, the weights and the direction of the path
 parameter (parameters ``p``); the start and end states, position limits and
 clearance (bounds); the warm start (``x0``).
@@ -116,24 +134,30 @@ import casadi as ca
 import numpy as np
 
 from planner.core.errors import InvalidSetting
-from planner.model.obstacles import capsule_parameters, link_clearances
+from planner.model.obstacles import capsule_parameters, link_clearances, segment_point_distance
 from planner.model.paths import SemicirclePath
 from planner.model.trajectory import Waypoints
 
 #: blocks of the parameter vector ``p``, in order
 PARAMETERS = ("h", "T", "vmax", "amax", "jmax", "r_link", "z_sh", "reach", "direction",
-              "w_poly", "w_ref", "q_ref", "a0", "capsules")
+              "w_poly", "w_ref", "q_ref", "a0", "capsules", "pairs", "floor_z", "base")
 #: blocks of the decision vector ``x``, in order: knot states (scaled), jerks (scaled), path parameters, coefficients
 VARIABLES = ("q", "v", "a", "j", "sig", "sub", "coef")
 #: blocks of the constraint vector ``g``, in order
-CONSTRAINTS = ("q_step", "v_step", "a_step", "v_mid", "pos_b1", "pos_b2", "path", "monotone", "clearance")
+CONSTRAINTS = ("q_step", "v_step", "a_step", "v_mid", "pos_b1", "pos_b2", "path", "monotone", "clearance", "spheres",
+               "floor", "base")
 #: the auxiliary functions :func:`build_nlp` returns besides the NLP (named packing, constraint blocks, objective parts)
 AUX = ("pack_x", "unpack_x", "pack_p", "pack_g", "g_blocks", "parts")
 
 
 @dataclass(frozen=True)
 class TrajoptStructure:
-    """What fixes the NLP's shape (and so its CasADi graph); see the module docstring."""
+    """What fixes the NLP's shape (and so its CasADi graph); see the module docstring.
+
+    ``n_obstacles`` is the number of obstacle capsules *per constrained instant*, ``spheres_per_link`` the
+    number of spheres each link is held clear of at each constrained instant; ``floor`` and ``base`` whether
+    the known floor and the arm's base capsule are constrained.
+    """
 
     n_knots: int
     nq: int
@@ -143,6 +167,14 @@ class TrajoptStructure:
     samples_per_link: int
     max_degree: int
     finite_joints: tuple[int, ...]
+    floor: bool = False
+    base: bool = False
+    spheres_per_link: int = 0
+
+    @property
+    def n_instants(self) -> int:
+        """Constrained instants: the ``K - 2`` interior knots, then ``K - 1`` per clearance sub-sample."""
+        return (self.n_knots - 2) + (self.n_knots - 1) * self.clearance_subsamples
 
 
 def symbolic_path_point(path, check_at: Sequence[float] = (0.0,)):
@@ -229,6 +261,23 @@ def polynomial_data(waypoints: Waypoints, coefficients, degrees) -> tuple[np.nda
 
 
 
+def floor_clearances(pts, floor_z, link_radius):
+    """``z_j - floor_z - r_link`` (m) of the chain points ``j >= 1`` (pts: (3, L + 1), CasADi): the links'
+    clearance to the floor plane (straight links: their ends bound them)."""
+    return ca.vec(pts[2, 1:]) - floor_z - link_radius
+
+
+def base_clearances(pts, base, link_radius):
+    """The links' clearances (m) to the base capsule ``base = (A_b, B_b, r_b)`` (7,) from joint 1 on (module
+    docstring): the joints to the axis ``[A_b, B_b]``, the axis' ends to the links; their minimum is the exact
+    clearance for a planar chain, whose links lie in a vertical plane holding the axis."""
+    A_b, B_b, r_b = base[0:3], base[3:6], base[6]
+    n_links = pts.shape[1] - 1
+    d = [segment_point_distance(pts[:, j], A_b, B_b) for j in range(1, n_links + 1)]
+    d += [segment_point_distance(e, pts[:, j], pts[:, j + 1]) for e in (A_b, B_b) for j in range(1, n_links)]
+    return ca.vertcat(*d) - r_b - link_radius
+
+
 def build_nlp(chain: ca.Function, point_of: ca.Function, st: TrajoptStructure) -> tuple[dict, dict]:
     """The NLP of the module docstring as an MX graph over mapped one-instant SX functions.
 
@@ -239,7 +288,12 @@ def build_nlp(chain: ca.Function, point_of: ca.Function, st: TrajoptStructure) -
     K, nq, S, Sc = st.n_knots, st.nq, st.path_subsamples, st.clearance_subsamples
     m_deg, n_obs, spl = st.max_degree, st.n_obstacles, int(st.samples_per_link)
     p_sizes = {"h": 1, "T": 1, "vmax": nq, "amax": nq, "jmax": nq, "r_link": 1, "z_sh": 1, "reach": 1,
-               "direction": 1, "w_poly": 1, "w_ref": 1, "q_ref": nq * K, "a0": K, "capsules": 7 * n_obs}
+               "direction": 1, "w_poly": 1, "w_ref": 1, "q_ref": nq * K, "a0": K,
+               "capsules": 7 * n_obs * st.n_instants, "pairs": 0, "floor_z": 1, "base": 7}
+    n_links = int(chain.size2_out(0)) - 1  # chain points (3, L + 1)
+    per_link = int(st.spheres_per_link)
+    n_pairs = per_link * n_links
+    p_sizes["pairs"] = 4 * n_pairs * st.n_instants
     par = {name: ca.MX.sym(name, p_sizes[name]) for name in PARAMETERS}
     p = ca.vertcat(*(par[n] for n in PARAMETERS))
     shapes = {"q": (nq, K), "v": (nq, K), "a": (nq, K), "j": (nq, K - 1), "sig": (1, K), "sub": (S, K - 1),
@@ -250,7 +304,8 @@ def build_nlp(chain: ca.Function, point_of: ca.Function, st: TrajoptStructure) -
     Q, V, A, J, SIG, SUB, COEF = (blocks[n] for n in VARIABLES)
     h, T, r_link, z_sh, reach = par["h"], par["T"], par["r_link"], par["z_sh"], par["reach"]
     q_ref = ca.reshape(par["q_ref"], nq, K)  # column k = knot k (the values are passed as q_ref.T)
-    caps = ca.reshape(par["capsules"], 7, n_obs) if n_obs else ca.MX(7, 0)  # rows: A (3), B (3), r
+    # rows: A (3), B (3), r; columns: n_obs per constrained instant, the instants in order
+    caps = ca.reshape(par["capsules"], 7, n_obs * st.n_instants) if n_obs else ca.MX(7, 0)
     vm, am, jm = par["vmax"], par["amax"], par["jmax"]
     qd, qdd, jk = ca.diag(vm) @ V, ca.diag(am) @ A, ca.diag(jm) @ J
 
@@ -260,6 +315,15 @@ def build_nlp(chain: ca.Function, point_of: ca.Function, st: TrajoptStructure) -
     tip_f = ca.Function("tip", [qs], [pts[:, -1]])
     caps_s, rl_s = ca.SX.sym("caps", 7, n_obs), ca.SX.sym("r_link")
     clear_f = ca.Function("clear", [qs, caps_s, rl_s], [link_clearances(pts, caps_s, rl_s, spl)]) if n_obs else None
+    fz_s, base_s = ca.SX.sym("floor_z"), ca.SX.sym("base", 7, 1)
+    floor_f = ca.Function("floor", [qs, fz_s, rl_s], [floor_clearances(pts, fz_s, rl_s)])
+    base_f = ca.Function("base", [qs, base_s, rl_s], [base_clearances(pts, base_s, rl_s)])
+    # the spheres of one instant: column l * per_link + m = (centre c (3), radius rho) of link l's m-th
+    # sphere; exact sphere-to-link clearance, one per (link, sphere) pair
+    pair_s = ca.SX.sym("pairs", 4, max(n_pairs, 1))
+    pair_d = [segment_point_distance(pair_s[0:3, c], pts[:, c // per_link], pts[:, c // per_link + 1])
+              - pair_s[3, c] - rl_s for c in range(n_pairs)]
+    pair_f = ca.Function("pairs", [qs, pair_s, rl_s], [ca.vertcat(*pair_d)]) if n_pairs else None
     coef_s, a0_s, z_s, reach_s = ca.SX.sym("coef", m_deg), ca.SX.sym("a0"), ca.SX.sym("z_sh"), ca.SX.sym("reach")
     Xp = ca.cos(qs[0]) * pts[0, 1:] + ca.sin(qs[0]) * pts[1, 1:]
     Zp = pts[2, 1:] - z_s
@@ -290,12 +354,27 @@ def build_nlp(chain: ca.Function, point_of: ca.Function, st: TrajoptStructure) -
     # monotone path parameter along the trajectory: sig_0, sub_0.., sig_1, ...
     seq = ca.vertcat(ca.vec(ca.vertcat(SIG[:, :-1], SUB)), SIG[:, -1])
     G["monotone"] = par["direction"] * (seq[1:] - seq[:-1])
+    # the constrained instants (module docstring): interior knots, then each clearance sub-sample
+    instants = [inner] + [at((i + 1) / (Sc + 1)) for i in range(Sc)]
+    widths = [K - 2] + [K - 1] * Sc
     if n_obs:
-        clear = [clear_f.map(K - 2)(inner, caps, r_link)]
-        clear += [clear_f.map(K - 1)(at((i + 1) / (Sc + 1)), caps, r_link) for i in range(Sc)]
+        cols = np.cumsum([0] + [n_obs * w for w in widths]).tolist()
+        clear = [clear_f.map(w)(qi, caps[:, cols[i]:cols[i + 1]], r_link)
+                 for i, (qi, w) in enumerate(zip(instants, widths))]
         G["clearance"] = ca.vertcat(*(ca.vec(c) for c in clear))
     else:
         G["clearance"] = ca.MX(0, 1)
+    if n_pairs:
+        prs = ca.reshape(par["pairs"], 4, n_pairs * st.n_instants)
+        cols = np.cumsum([0] + [n_pairs * w for w in widths]).tolist()
+        G["spheres"] = ca.vertcat(*(ca.vec(pair_f.map(w)(qi, prs[:, cols[i]:cols[i + 1]], r_link))
+                                    for i, (qi, w) in enumerate(zip(instants, widths))))
+    else:
+        G["spheres"] = ca.MX(0, 1)
+    G["floor"] = (ca.vertcat(*(ca.vec(floor_f.map(w)(qi, par["floor_z"], r_link)) for qi, w in zip(instants, widths)))
+                  if st.floor else ca.MX(0, 1))
+    G["base"] = (ca.vertcat(*(ca.vec(base_f.map(w)(qi, par["base"], r_link)) for qi, w in zip(instants, widths)))
+                 if st.base else ca.MX(0, 1))
     G = {n: ca.vec(G[n]) for n in CONSTRAINTS}
     g = ca.vertcat(*G.values())
 

@@ -35,7 +35,9 @@ from scipy.interpolate import PPoly
 from planner.core.cache import cache_dir
 from planner.core.errors import InvalidSetting, SolverError
 from planner.ik.polynomial import fit_coefficients
+from planner.model.geometry import segment_distances
 from planner.model.kinematics import SymbolicKinematics, chain_points_function
+from planner.model.known import KnownGeometry
 from planner.model.trajectory import Trajectory, Waypoints
 from planner.smoothing.raw import check_inputs
 from planner.smoothing.trajopt_cache import (FORMAT_VERSION, CacheEntry, cache_key, c_compiler, compile_library,
@@ -53,6 +55,18 @@ KNOT_DEVIATION_TOL = 1e-6
 #: IPOPT statuses accepted as a solution
 ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 DEFAULT_KNOTS = 60
+#: solves at most per trajopt call: the first with each instant's nearest obstacles in its nominal pose, each
+#: later one with those nearest the previous solution's pose (:func:`select_spheres` keeps the binding ones),
+#: until the solution clears every obstacle given
+SELECTION_ROUNDS = 4
+#: a sphere of the last selection is kept while it is within this much of binding (its surface distance at most
+#: ``clearance + r_link + BINDING_M``), m
+BINDING_M = 0.01
+#: how far (m) below ``clearance`` the solution may come to a sphere outside its selection (at a constrained
+#: instant) and still be accepted; the selected ones hold to IPOPT's tolerance
+SELECTION_TOL_M = 1e-4
+#: the spheres one link is held clear of are taken this many link radii apart where the model allows it
+SPREAD_LINK_RADII = 1.0
 
 
 class TrajoptError(SolverError):
@@ -101,7 +115,12 @@ class TrajectoryOptimizer:
             model gives the CasADi forward kinematics.
         path: the task path (``point(s)``, see :func:`~planner.smoothing.trajopt_nlp.symbolic_path_point`).
         n_knots: ``K`` (at least 4).
-        n_obstacles: number of obstacle capsules the solves will pass.
+        n_obstacles: obstacle capsules per constrained instant (the bound): a solve given more gives every
+            instant the ``n_obstacles`` nearest its nominal pose (:func:`nearest_capsules`).
+        spheres_per_link: spheres each link is held clear of at each constrained instant (the bound; 0: spheres
+            are capsules like any other), each by the exact sphere-to-link distance: a solve gives every link
+            the spheres nearest it (:func:`select_spheres`).
+        floor, base: constrain the known floor and the arm's base capsule (a solve then needs ``known``).
         path_subsamples, clearance_subsamples, samples_per_link: as for :func:`planner.smoothing.trajopt.smooth`.
         max_degree: highest configuration-polynomial degree of the waypoints (3: one critical point).
         finite_joints: joints with finite position limits (default: those of ``arm.limits``).
@@ -129,6 +148,7 @@ class TrajectoryOptimizer:
 
     def __init__(self, arm, path, *, n_knots: int = DEFAULT_KNOTS, n_obstacles: int = 0, path_subsamples: int = 0,
                  clearance_subsamples: int = 1, samples_per_link: int = 9, max_degree: int = 3,
+                 spheres_per_link: int = 0, floor: bool = False, base: bool = False,
                  finite_joints: Sequence[int] | None = None, max_iter: int = 1000, solver_options: dict | None = None,
                  compiled: bool | None = None, persist: bool = True, check_at: Sequence[float] = (0.0,)):
         start = time.perf_counter()
@@ -146,7 +166,8 @@ class TrajectoryOptimizer:
         self.structure = TrajoptStructure(
             n_knots=int(n_knots), nq=int(arm.nq), n_obstacles=int(n_obstacles), path_subsamples=int(path_subsamples),
             clearance_subsamples=int(clearance_subsamples), samples_per_link=int(samples_per_link),
-            max_degree=int(max_degree), finite_joints=tuple(int(j) for j in finite_joints))
+            max_degree=int(max_degree), finite_joints=tuple(int(j) for j in finite_joints), floor=bool(floor),
+            base=bool(base), spheres_per_link=int(spheres_per_link))
         self.options = {
             "ipopt.print_level": 0,
             "print_time": False,
@@ -226,11 +247,29 @@ class TrajectoryOptimizer:
         self._g_sizes = {n: self._pack_g.size1_in(i) for i, n in enumerate(CONSTRAINTS)}
 
     # ------------------------------------------------------------------ solve
+    def _instant_poses(self, xs, h: float, vmax, amax, jmax) -> np.ndarray:
+        """The configurations (I, nq) of solution ``xs`` at the constrained instants, in the NLP's order."""
+        var = {k: np.asarray(v) for k, v in self._unpack_x(x=xs).items()}
+        q, qd, qdd, j = var["q"].T, var["v"].T * vmax, var["a"].T * amax, var["j"].T * jmax
+        out = [q[1:-1]]
+        for i in range(self.structure.clearance_subsamples):
+            u = h * (i + 1) / (self.structure.clearance_subsamples + 1)
+            out.append(q[:-1] + qd[:-1] * u + qdd[:-1] * u**2 / 2 + j * u**3 / 6)
+        return np.vstack(out)
+
     def solve(self, waypoints: Waypoints, limits: JointLimits, *, dt_sample: float = 1e-3, obstacles: Sequence = (),
               clearance: float = 0.0, polynomial_weight: float = 1e3, reference_weight: float = 1e-2,
               duration: float | None = None, coefficients: Sequence | None = None,
-              degrees: Sequence[int] | None = None) -> Trajectory:
+              degrees: Sequence[int] | None = None, known: KnownGeometry | None = None) -> Trajectory:
         """Solve for ``waypoints`` within ``limits`` (see :func:`planner.smoothing.trajopt.smooth` for the arguments and ``info``).
+
+        ``obstacles``: capsules ``(A, B, r)``; in a structure with ``spheres_per_link``, the spheres among them
+        (``A = B``) give each link at each constrained instant the ``spheres_per_link`` nearest it
+        (:func:`select_spheres`: in the arm's nominal pose there, the waypoints interpolated at the instant's
+        nominal time; in later selection rounds, in the last solution's pose, keeping the constraints that
+        bind), and the other capsules (all of them otherwise) the ``n_obstacles`` nearest the nominal pose
+        (:func:`nearest_capsules`).
+        ``known``: the floor and base of a structure built with them.
 
         Raises:
             ValueError: inputs that do not fit the built structure, end waypoints off the path.
@@ -251,9 +290,13 @@ class TrajectoryOptimizer:
         if tuple(int(j) for j in finite) != st.finite_joints:
             raise InvalidSetting(f"trajopt: joints with finite limits {finite.tolist()} differ from the built "
                              f"structure's {list(st.finite_joints)}")
-        caps = capsules(obstacles)
-        if len(caps) != st.n_obstacles:
-            raise InvalidSetting(f"trajopt: built for {st.n_obstacles} obstacle(s), got {len(caps)}")
+        given = capsules(obstacles)
+        spheres, caps = split_spheres(given) if st.spheres_per_link else ([], given)
+        if len(caps) < st.n_obstacles or (len(caps) and not st.n_obstacles):
+            raise InvalidSetting(f"trajopt: built for {st.n_obstacles} capsule(s) per instant, got {len(caps)}")
+        if len(spheres) < st.spheres_per_link:
+            raise InvalidSetting(f"trajopt: built for {st.spheres_per_link} sphere(s) per link, got {len(spheres)}")
+        floor_z, base_cap = _known_parameters(st, known, arm)
         nominal = float(waypoints.t[-1] - waypoints.t[0])
         T = default_duration(waypoints, vmax) if duration is None else float(duration)
         if not (np.isfinite(T) and T > 0):
@@ -282,20 +325,34 @@ class TrajectoryOptimizer:
             raise InvalidSetting(f"trajopt: the waypoints' highest polynomial degree {int(np.max(deg_wp))} differs "
                              f"from the built structure's {m_deg}")
         a0_k = fixed_coef[nearest, 0] if fixed_coef is not None else np.zeros(K)
-        cap_values = np.array([np.concatenate([A, B, [r]]) for A, B, r in caps]).reshape(-1, 7).T
-        p_val = self._pack_p(
-            h=h, T=T, vmax=vmax, amax=amax, jmax=jmax, r_link=float(arm.link_radius),
-            z_sh=float(arm.shoulder_height), reach=float(arm.reach), direction=direction,
-            w_poly=float(polynomial_weight), w_ref=float(reference_weight), q_ref=q_ref.ravel(), a0=a0_k,
-            capsules=cap_values.ravel(order="F"))["p"]
+        # the constrained instants' nominal poses, in the NLP's order (interior knots, then each sub-sample)
+        Sc = st.clearance_subsamples
+        tau_i = np.concatenate([tau[1:-1]] + [tau[:-1] + h * (i + 1) / (Sc + 1) for i in range(Sc)])
+        t_i = waypoints.t[0] + tau_i * (nominal / T)
+        q_i = np.column_stack([np.interp(t_i, waypoints.t, waypoints.q[:, j]) for j in range(nq)])
+        all_caps = np.array([np.concatenate([A, B, [r]]) for A, B, r in caps]).reshape(-1, 7)
+
+        all_spheres = np.array([np.concatenate([c, [r]]) for c, _, r in spheres]).reshape(-1, 4)
+        def parameters(picked: np.ndarray, chosen: np.ndarray):
+            """The parameter vector with the spheres ``picked`` (I, L, per_link) for every instant's links and the
+            capsules ``chosen`` (I, n_obstacles)."""
+            cap_values = all_caps[chosen.ravel()].T  # (7, I * n_obs), instant-major
+            pair_values = all_spheres[picked.reshape(-1)].T if picked.size else np.zeros((4, 0))  # (4, I L k)
+            return self._pack_p(
+                h=h, T=T, vmax=vmax, amax=amax, jmax=jmax, r_link=float(arm.link_radius),
+                z_sh=float(arm.shoulder_height), reach=float(arm.reach), direction=direction,
+                w_poly=float(polynomial_weight), w_ref=float(reference_weight), q_ref=q_ref.ravel(), a0=a0_k,
+                capsules=cap_values.ravel(order="F"), pairs=pair_values.ravel(order="F"), floor_z=floor_z,
+                base=base_cap)["p"]
 
         # constraint bounds by block
         zeros = {n: np.zeros(self._g_sizes[n]) for n in CONSTRAINTS}
         lb_pos, ub_pos = np.tile(lo[finite], K - 1), np.tile(hi[finite], K - 1)
         lbg = self._pack_g(**{**zeros, "v_mid": -1.0 + zeros["v_mid"], "pos_b1": lb_pos, "pos_b2": lb_pos,
-                              "clearance": float(clearance) + zeros["clearance"]})["g"]
+                              **{n: float(clearance) + zeros[n] for n in ("clearance", "spheres", "floor", "base")}})["g"]
         ubg = self._pack_g(**{**zeros, "v_mid": 1.0 + zeros["v_mid"], "pos_b1": ub_pos, "pos_b2": ub_pos,
-                              "monotone": np.inf + zeros["monotone"], "clearance": np.inf + zeros["clearance"]})["g"]
+                              **{n: np.inf + zeros[n] for n in ("monotone", "clearance", "spheres", "floor",
+                                                                "base")}})["g"]
         # variable bounds by block (columns = knots)
         q_lo = np.tile(np.where(np.isfinite(lo), lo, -np.inf)[:, None], (1, K))
         q_hi = np.tile(np.where(np.isfinite(hi), hi, np.inf)[:, None], (1, K))
@@ -337,16 +394,39 @@ class TrajectoryOptimizer:
         x0 = np.clip(np.asarray(x0).ravel(), np.asarray(lbx).ravel(), np.asarray(ubx).ravel())
 
         # ---------------------------------------------------------------- solve
+        # selection rounds: the nearest obstacles of each instant at the nominal poses, then also at each
+        # solution's, until the solution keeps the clearance from every obstacle given (or SELECTION_ROUNDS)
         t_solve = time.perf_counter()
-        sol = self.solver(x0=x0, p=p_val, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+        spread = SPREAD_LINK_RADII * float(arm.link_radius)
+        picked = select_spheres(arm, q_i, spheres, st.spheres_per_link, spread=spread)
+        chosen = nearest_capsules(arm, q_i, caps, st.n_obstacles, st.samples_per_link)
+        x_start, iterations, worst, solves = x0, 0, [], 0
+        for _ in range(SELECTION_ROUNDS):
+            solves += 1
+            p_val = parameters(picked, chosen)
+            sol = self.solver(x0=x_start, p=p_val, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            self.uses += 1
+            stats = self.solver.stats()
+            status = str(stats.get("return_status", "unknown"))
+            iterations += int(stats.get("iter_count", 0))
+            xs = sol["x"]
+            if status not in ACCEPTED:
+                break
+            q_sol = self._instant_poses(xs, h, vmax, amax, jmax)
+            worst.append(float(np.min(model_clearances(arm, q_sol, spheres, caps, st.samples_per_link),
+                                      initial=np.inf)))
+            if worst[-1] >= clearance - SELECTION_TOL_M:
+                break
+            picked = select_spheres(arm, q_sol, spheres, st.spheres_per_link, previous=picked,
+                                    binding=clearance + float(arm.link_radius) + BINDING_M, spread=spread)
+            chosen = nearest_capsules(arm, np.stack([q_i, q_sol]), caps, st.n_obstacles, st.samples_per_link)
+            x_start = xs
         solve_time = time.perf_counter() - t_solve
-        self.uses += 1
-        stats = self.solver.stats()
-        status = str(stats.get("return_status", "unknown"))
-        xs = sol["x"]
         info = {
             "status": status,
-            "iterations": int(stats.get("iter_count", 0)),
+            "iterations": iterations,
+            "selection_rounds": solves,
+            "all_obstacles_clearance_min_m": worst[-1] if worst else float("nan"),
             "objective": float(sol["f"]),
             "n_knots": K,
             "path_subsamples": S,
@@ -397,7 +477,13 @@ class TrajectoryOptimizer:
         }
         info.update(ratios)
         info["knot_path_deviation_max_m"] = knot_dev
-        info["model_clearance_min_m"] = float(np.min(gb["clearance"])) if gb["clearance"].size else float("inf")
+        model = np.concatenate([gb["clearance"], gb["spheres"]])
+        info["model_clearance_min_m"] = float(np.min(model)) if model.size else float("inf")
+        info["known_clearance_min_m"] = float(min((np.min(gb[n]) for n in ("floor", "base") if gb[n].size),
+                                                  default=float("inf")))
+        info["obstacles_given"] = len(given)
+        info["capsules_per_instant"] = st.n_obstacles
+        info["spheres_per_link"] = st.spheres_per_link
         info["path_residual_max_m"] = float(np.max(np.abs(gb["path"]))) if gb["path"].size else 0.0
         # landing: the pieces integrate to the next knot up to the equality tolerance
         end_gap = float(np.max(np.abs(pp(breaks[-1]) - waypoints.q[-1])))
@@ -409,16 +495,157 @@ class TrajectoryOptimizer:
             problems.append("position limits")
         if knot_dev > KNOT_DEVIATION_TOL:
             problems.append(f"knot path deviation {knot_dev:.3g} m > {KNOT_DEVIATION_TOL} m")
-        if gb["clearance"].size and info["model_clearance_min_m"] < clearance - 1e-7:
+        if model.size and info["model_clearance_min_m"] < clearance - 1e-7:
             problems.append(f"model clearance {info['model_clearance_min_m']:.6g} m < {clearance} m")
+        if info["known_clearance_min_m"] < clearance - 1e-7:
+            problems.append(f"floor/base clearance {info['known_clearance_min_m']:.6g} m < {clearance} m")
         if end_gap > 1e-7:
             problems.append(f"end gap {end_gap:.3g} rad")
+        if worst[-1] < clearance - SELECTION_TOL_M:
+            problems.append(f"clearance {worst[-1]:.6g} m < {clearance} m from the obstacles given (at the constrained "
+                            f"instants, after {len(worst)} selection rounds; a larger nearest_spheres bound may help)")
         if problems:
             raise TrajoptError(f"trajopt: IPOPT reported {status} but the result fails its checks: "
                                f"{'; '.join(problems)}", "check_failed", info)
         info["compute_s"] = time.perf_counter() - start
         return Trajectory(t=traj.t, q=traj.q, qd=traj.qd, qdd=traj.qdd, qddd=traj.qddd, method="trajopt",
                           compute_time_s=info["compute_s"], info=info, pp=pp)
+
+
+def _known_parameters(st: TrajoptStructure, known: KnownGeometry | None, arm) -> tuple[float, np.ndarray]:
+    """``(floor_z, base capsule (7,))`` of ``known`` for a structure with a floor / base (zeros where it has none)."""
+    floor_z, base = 0.0, np.zeros(7)
+    if not (st.floor or st.base):
+        return floor_z, base
+    if known is None:
+        raise InvalidSetting("trajopt: built with the floor or the base; the solve needs known=KnownGeometry(...)")
+    if st.floor:
+        if known.floor_z is None:
+            raise InvalidSetting("trajopt: built with a floor, but the known geometry has none")
+        floor_z = float(known.floor_z)
+    if st.base:
+        seg = known.base_segment(float(arm.shoulder_height))
+        if seg is None:
+            raise InvalidSetting("trajopt: built with the base, but the known geometry has no base body")
+        base = np.concatenate([seg[0], seg[1], [known.base_radius]])
+    return floor_z, base
+
+
+def _pose_sets(q: np.ndarray) -> np.ndarray:
+    """Poses as (R, I, nq): R sets of one pose per instant (a single (I, nq) set or one pose (nq,) allowed)."""
+    q = np.asarray(q, float)
+    return q.reshape((1,) * (3 - q.ndim) + q.shape)
+
+
+def _capsule_surface_distances(arm, q: np.ndarray, caps: Sequence, samples_per_link: int) -> np.ndarray:
+    """``min over link samples p of dist(p, [A, B]) - r`` (m) per capsule of ``caps``, at pose ``q``: (M,)."""
+    A = np.array([c[0] for c in caps], float).reshape(-1, 3)
+    B = np.array([c[1] for c in caps], float).reshape(-1, 3)
+    r = np.array([c[2] for c in caps], float)
+    f = np.linspace(0.0, 1.0, int(samples_per_link))[None, :, None]
+    P = arm.chain_points(q)
+    pts = (P[:-1, None, :] + f * (P[1:] - P[:-1])[:, None, :]).reshape(-1, 3)  # (Lp, 3)
+    ab = B - A  # (M, 3)
+    ap = pts[:, None, :] - A[None, :, :]  # (Lp, M, 3)
+    t = np.clip(np.einsum("lmj,mj->lm", ap, ab) / np.maximum(np.einsum("mj,mj->m", ab, ab), 1e-24), 0.0, 1.0)
+    return np.linalg.norm(ap - t[..., None] * ab[None, :, :], axis=2).min(axis=0) - r
+
+
+def _sphere_surface_distances(arm, q: np.ndarray, spheres: Sequence) -> np.ndarray:
+    """``dist(c, link) - rho`` (m) per (link, sphere) at pose ``q``: (L, S)."""
+    C = np.array([c[0] for c in spheres], float).reshape(-1, 3)
+    rho = np.array([c[2] for c in spheres], float)
+    P = arm.chain_points(q)
+    return segment_distances(P[:-1], P[1:], C) - rho[None, :]
+
+
+def model_clearances(arm, q_instants: np.ndarray, spheres: Sequence, caps: Sequence,
+                     samples_per_link: int) -> np.ndarray:
+    """Per pose of ``q_instants`` (I, nq), the NLP's clearance model against *every* sphere (exact) and capsule
+    (sampled links) given, link radius subtracted, m: (I,) (inf without obstacles)."""
+    out = np.full(len(q_instants), np.inf)
+    for i, q in enumerate(np.atleast_2d(q_instants)):
+        if len(spheres):
+            out[i] = float(np.min(_sphere_surface_distances(arm, q, spheres)))
+        if len(caps):
+            out[i] = min(out[i], float(np.min(_capsule_surface_distances(arm, q, caps, samples_per_link))))
+    return out - float(arm.link_radius)
+
+
+def nearest_capsules(arm, q_instants: np.ndarray, caps: Sequence, n: int, samples_per_link: int) -> np.ndarray:
+    """Per instant of ``q_instants`` ((I, nq), or (R, I, nq): R candidate poses per instant), the indices (I, n)
+    of the ``n`` capsules ``(A, B, r)`` of ``caps`` nearest its links (surface distance ``dist(p, [A, B]) - r``
+    over ``samples_per_link`` points per link, the smallest over the candidate poses; nearest first)."""
+    sets = _pose_sets(q_instants)
+    if n == 0 or not len(caps):
+        return np.zeros((sets.shape[1], 0), dtype=int)
+    out = np.empty((sets.shape[1], n), dtype=int)
+    for i in range(sets.shape[1]):
+        d = np.min([_capsule_surface_distances(arm, qs[i], caps, samples_per_link) for qs in sets], axis=0)
+        out[i] = np.argsort(d, kind="stable")[:n]
+    return out
+
+
+def split_spheres(caps: Sequence) -> tuple[list, list]:
+    """``(spheres, other capsules)`` of capsules ``(A, B, r)``: a sphere has ``A = B`` (to 1e-12 m)."""
+    spheres, others = [], []
+    for c in caps:
+        (spheres if float(np.linalg.norm(np.asarray(c[0]) - np.asarray(c[1]))) <= 1e-12 else others).append(c)
+    return spheres, others
+
+
+def _spread(order: np.ndarray, centres: np.ndarray, k: int, spread: float) -> np.ndarray:
+    """The first ``k`` of ``order`` whose centres lie more than ``spread`` (m) from every one taken before them
+    (a sensed model's spheres overlap: the next-nearest is mostly the nearest again), filled up in order with
+    the ones passed over when fewer qualify."""
+    taken: list[int] = []
+    passed: list[int] = []
+    for j in order:
+        if len(taken) == k:
+            break
+        if all(np.sum((centres[j] - centres[t]) ** 2) > spread**2 for t in taken):
+            taken.append(int(j))
+        else:
+            passed.append(int(j))
+    taken += passed[: k - len(taken)]
+    if len(taken) < k:
+        taken += [int(j) for j in order if int(j) not in taken][: k - len(taken)]
+    return np.array(taken, dtype=int)
+
+
+def select_spheres(arm, q_instants: np.ndarray, spheres: Sequence, k: int, *, previous: np.ndarray | None = None,
+                   binding: float = -np.inf, spread: float = 0.0) -> np.ndarray:
+    """Per pose of ``q_instants`` (I, nq), the ``k`` spheres ``(c, c, rho)`` each link is held clear of:
+    indices (I, L, k) into ``spheres``.
+
+    Ranked per link by the surface distance ``dist(c, link) - rho`` (m) in that pose, nearest first; with
+    ``previous`` (the last selection, (I, L, k)), the spheres of it still binding in this pose (surface
+    distance <= ``binding``) keep their places first, unless spheres nearer than they are (those the last
+    solution came too close to) need them, so that a solution does not trade the spheres that hold it for the
+    spheres it met. Within a link, spheres whose centres lie within ``spread`` (m) of one taken are passed
+    over while others remain (:func:`_spread`). The selection rounds of :meth:`TrajectoryOptimizer.solve` may
+    still not settle; the solve's check then fails.
+    """
+    q_instants = np.atleast_2d(np.asarray(q_instants, float))
+    L = len(arm.chain_points(q_instants[0])) - 1
+    out = np.zeros((len(q_instants), L, k), dtype=int)
+    if k == 0:
+        return out
+    centres = np.array([c[0] for c in spheres], float).reshape(-1, 3)
+    for i, q in enumerate(q_instants):
+        d = _sphere_surface_distances(arm, q, spheres)  # (L, S)
+        group = np.zeros_like(d)
+        if previous is not None:
+            keep = np.zeros_like(d, dtype=bool)
+            keep[np.arange(L)[:, None], previous[i]] = True
+            keep &= d <= binding
+            cut = np.where(keep, d, np.inf).min(axis=1, keepdims=True)  # the nearest kept sphere, per link
+            # first the spheres nearer than every kept one, then the kept ones, then the rest; each by distance
+            group = np.where(keep, 1.0, np.where(d < cut, 0.0, 2.0))
+        order = np.lexsort((d, group), axis=1)
+        for link in range(L):
+            out[i, link] = _spread(order[link], centres, k, spread)
+    return out
 
 
 def compile_trajopt(arm, path, **structure) -> TrajectoryOptimizer:

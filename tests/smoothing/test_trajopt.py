@@ -9,15 +9,20 @@ from __future__ import annotations
 
 import subprocess
 
+import casadi as ca
 import numpy as np
 import pytest
 from smoothing_cases import assert_trajectory_consistent
 
 from planner import smoothing
 from planner.evaluation import metrics
+from planner.model.geometry import segment_distances
+from planner.model.kinematics import SymbolicKinematics, chain_points_function
+from planner.model.known import KnownGeometry
 from planner.model.obstacles import Column, Scene, Sphere
 from planner.model.paths import SemicirclePath
 from planner.smoothing import trajopt, trajopt_cache, trajopt_solver
+from planner.smoothing.trajopt_nlp import base_clearances, floor_clearances
 
 LIMIT_RTOL = 1e-6
 KNOT_DEVIATION_M = 1e-6  # tip vs path at the knots (equality constraints; measured ~4e-16 m)
@@ -192,8 +197,102 @@ def test_nlp_is_built_once_per_structure_and_reused(free, arm, waypoints, path):
     assert loaded.loaded and loaded.key == built.key
     tr = loaded.solve(waypoints, arm.limits, obstacles=[moved], clearance=0.02, **kw)
     np.testing.assert_allclose(tr.q, again.q, atol=1e-8)
-    with pytest.raises(ValueError, match="built for 1 obstacle"):
+    with pytest.raises(ValueError, match="built for 1 capsule"):
         loaded.solve(waypoints, arm.limits, **kw)
+
+
+def _spheres_along(arm, free, waypoints, n, seed, keep_from_waypoints):
+    """``n`` spheres (radius 2-4 cm) 5-20 cm above random points of the free trajectory's links 1-3, each at
+    least ``keep_from_waypoints`` m from every waypoint's links (so that the waypoints remain feasible)."""
+    rng = np.random.default_rng(seed)
+    chains = [arm.chain_points(q) for q in waypoints.q]
+    out = []
+    while len(out) < n:
+        pts = arm.chain_points(free.q[rng.integers(len(free.t))])
+        j = int(rng.integers(1, len(pts) - 1))
+        c = pts[j] + rng.uniform(0, 1) * (pts[j + 1] - pts[j]) + np.array([0.0, 0.0, rng.uniform(0.05, 0.20)])
+        r = float(rng.uniform(0.02, 0.04))
+        if min(float(segment_distances(P[:-1], P[1:], c[None]).min()) for P in chains) - r - arm.link_radius \
+                >= keep_from_waypoints:
+            out.append(Sphere(tuple(float(v) for v in c), r))
+    return out
+
+
+def test_many_spheres_each_link_held_clear_of_its_nearest(free, arm, waypoints, path):
+    """Issue 22: any number of sensed spheres, a bounded NLP. Each link at each constrained instant is held
+    clear of its ``nearest_spheres`` nearest; the selection rounds make the result clear of every sphere given
+    (at the constrained instants), and the NLP's size does not grow with the spheres."""
+    clearance = 0.03
+    spheres = _spheres_along(arm, free, waypoints, 60, seed=3, keep_from_waypoints=clearance + 0.01)
+    scene = Scene(spheres)
+    assert metrics.min_clearance(arm, scene, free.t, free.q, free.qd)[0] < clearance - 0.02  # work to do
+    kw = dict(arm=arm, path=path, clearance=clearance, n_knots=20, nearest_spheres=2)
+    tr = trajopt.smooth(waypoints, arm.limits, obstacles=spheres, **kw)
+    info = tr.info
+    assert info["spheres_per_link"] == 2 and info["obstacles_given"] == 60
+    assert info["all_obstacles_clearance_min_m"] >= clearance - trajopt_solver.SELECTION_TOL_M
+    m = metrics.evaluate(tr, arm, path, scene)
+    assert m.min_clearance_m >= clearance - 0.01  # between the constrained instants, sampling misses a little
+    assert not m.limits_violated, m.violations
+    half = trajopt.TrajectoryOptimizer(arm, path, n_knots=20, spheres_per_link=2, max_degree=3, persist=False)
+    assert half.n_constraints == info["n_constraints"]  # 60 spheres or any other number: the same NLP
+    with pytest.raises(ValueError, match="2 sphere"):
+        half.solve(waypoints, arm.limits, obstacles=spheres[:1], clearance=clearance)
+
+
+def test_select_spheres_spreads_and_keeps_the_binding_ones(arm):
+    q = np.zeros(arm.nq)
+    pts = arm.chain_points(q)
+    mid = 0.5 * (pts[1] + pts[2])
+    up = np.array([0.0, 0.0, 1.0])
+    # on link 1: a cluster of three overlapping spheres 10 cm above its middle, one more 25 cm above
+    spheres = [(mid + 0.10 * up + d, mid + 0.10 * up + d, 0.02) for d in ([0, 0, 0], [0.004, 0, 0], [0, 0.004, 0])]
+    spheres.append((mid + 0.25 * up, mid + 0.25 * up, 0.02))
+    near = trajopt_solver.select_spheres(arm, q[None], spheres, 2)[0, 1]
+    spread = trajopt_solver.select_spheres(arm, q[None], spheres, 2, spread=0.04)[0, 1]
+    assert set(near) <= {0, 1, 2}  # by distance alone: the cluster twice
+    assert set(spread) == {0, 3}  # spread: the cluster once, and the other sphere
+    # a kept sphere still binding keeps its place against a nearer-ranked newcomer that does not cut in
+    prev = np.array([[[3, 0]] * (len(pts) - 1)])
+    kept = trajopt_solver.select_spheres(arm, q[None], spheres, 1, previous=prev, binding=0.3)[0, 1]
+    assert kept.tolist() == [0]  # sphere 0 is nearer than the kept sphere 3: it cuts in first
+    kept = trajopt_solver.select_spheres(arm, q[None], spheres[1:], 1, previous=prev - 1, binding=0.3)[0, 1]
+    assert kept.tolist() == [0]
+
+
+def test_floor_and_base_clearances_are_exact_for_the_planar_chain(arm):
+    """The NLP's known-geometry constraints (joints against the floor; joints to the base axis and the axis'
+    ends to the links) against a dense sampling of every link (2001 points), on random configurations."""
+    chain = chain_points_function(SymbolicKinematics(arm.model), arm.tip_frame)
+    qs = ca.SX.sym("q", arm.nq)
+    known = KnownGeometry(floor_z=0.0, base_radius=0.05, base_top=0.25)
+    A, B = known.base_segment(arm.shoulder_height)
+    f = ca.Function("known", [qs], [ca.vertcat(ca.mmin(floor_clearances(chain(qs), 0.0, arm.link_radius)),
+                                               ca.mmin(base_clearances(chain(qs), ca.DM([*A, *B, 0.05]),
+                                                                       arm.link_radius)))])
+    rng = np.random.default_rng(0)
+    fr = np.linspace(0, 1, 2001)[:, None]
+    compared = 0
+    for q in rng.uniform(-2.5, 2.5, (200, arm.nq)):
+        P = arm.chain_points(q)
+        dense = np.vstack([P[j] + fr * (P[j + 1] - P[j]) for j in range(1, len(P) - 1)])
+        floor_ref = float(np.min(dense[:, 2])) - arm.link_radius
+        base_ref = float(np.min(segment_distances(A[None], B[None], dense))) - 0.05 - arm.link_radius
+        got = np.asarray(f(q)).ravel()
+        assert got[0] == pytest.approx(floor_ref, abs=1e-9)
+        if base_ref + 0.05 + arm.link_radius > 1e-3:  # apart (a link through the axis: the formula's premise fails)
+            compared += 1
+            assert base_ref - 1e-6 <= got[1] + 1.25e-4 and got[1] <= base_ref + 1e-6  # dense sampling's spacing
+    assert compared > 150
+
+
+def test_known_geometry_needs_its_numbers(arm, waypoints, path):
+    with pytest.raises(ValueError, match="known=KnownGeometry"):
+        trajopt.TrajectoryOptimizer(arm, path, n_knots=20, floor=True, max_degree=3, persist=False).solve(
+            waypoints, arm.limits, clearance=0.03)
+    with pytest.raises(ValueError, match="no base body"):
+        trajopt.TrajectoryOptimizer(arm, path, n_knots=20, base=True, max_degree=3, persist=False).solve(
+            waypoints, arm.limits, clearance=0.03, known=KnownGeometry(base_radius=0.0))
 
 
 def test_cache_key_follows_structure_and_versions(arm, waypoints, path, monkeypatch):
