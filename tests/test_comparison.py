@@ -55,8 +55,8 @@ def test_one_row_per_scenario_and_method_with_exact_keys(quick):
         (label, m) for label in LABELS for m in smoothing.METHODS)
     for r in rows:
         assert list(r) == list(cmp.ROW_KEYS)
-        assert isinstance(r["limits_violated"], bool)
-        assert all(isinstance(r[k], float) for k in cmp.ROW_KEYS if k not in ("scenario", "method", "limits_violated"))
+        assert all(isinstance(r[k], bool) for k in cmp.FLAG_KEYS)
+        assert all(isinstance(r[k], float) for k in cmp.ROW_KEYS if k not in ("scenario", "method", *cmp.FLAG_KEYS))
     json.dumps(rows, allow_nan=False)
     json.loads((out / "metrics.json").read_text())
     assert metrics["scenarios"]["paper_semicircle_column"]["ik_mode"] == "clearance"

@@ -12,13 +12,15 @@ import pytest
 import robots
 from planner import smoothing
 from planner.evaluation import metrics
+from planner.model.obstacles import Scene, Sphere
 from planner.model.paths import SemicirclePath
 from planner.model.trajectory import Trajectory, Waypoints
 from scipy.interpolate import CubicSpline
 
 ROW_KEYS = ["scenario", "method", "peak_velocity", "peak_acceleration", "peak_jerk", "peak_torque",
-            "peak_torque_rate", "ee_deviation_max_m", "ee_deviation_rms_m", "min_clearance_m", "duration_s",
-            "compute_time_s", "limits_violated"]
+            "peak_torque_rate", "ee_deviation_max_m", "ee_deviation_rms_m", "min_clearance_m",
+            "min_clearance_bound_m", "sensed_clearance_m", "duration_s", "compute_time_s", "limits_violated",
+            "collides"]
 
 
 class SphereScene:
@@ -192,8 +194,9 @@ def test_as_row(evaluated):
     assert list(row) == ROW_KEYS
     json.dumps(row)
     assert row["scenario"] == "paper" and row["method"] == "ruckig"
-    assert all(type(row[k]) is float for k in ROW_KEYS[2:-1])
-    assert type(row["limits_violated"]) is bool
+    assert all(type(row[k]) is float for k in ROW_KEYS[2:-2])
+    assert type(row["limits_violated"]) is bool and type(row["collides"]) is bool
+    assert row["min_clearance_bound_m"] <= row["min_clearance_m"]
     assert row["peak_acceleration"] == pytest.approx(np.max(np.abs(tr.qdd)), rel=1e-9)
     assert row["duration_s"] == tr.duration and row["compute_time_s"] == tr.compute_time_s
     # raw's spikes appear as ratios over the smoothed methods
@@ -245,3 +248,28 @@ def test_realtime_metrics_without_answers_or_scheduler_are_nan():
     assert all(np.isnan(v) for v in m["planner_latency_ms"].values())
     assert all(np.isnan(v) for v in m["scheduler_jitter_ms"].values())
     assert metrics.latency_summary([np.nan, 0.002], (50.0,)) == {"median": 2.0, "max": 2.0}
+
+
+def test_the_certified_bound_sees_a_collision_between_samples():
+    """A tip that sweeps through a 5 mm sphere between two samples 0.1 s apart: every sample keeps clear, the
+    certified bound says it may collide, and it lies below the true minimum (a 0.1 ms grid) on this and on
+    random sweeps."""
+    arm = robots.nlink_arm(4)
+    q_at = lambda t: np.array([-1.0 + 2.0 * t, 0.4, -0.3, 0.2, -0.1])  # noqa: E731 - base yaw at 2 rad/s
+    qd = np.tile([2.0, 0, 0, 0, 0], (11, 1))
+    t = np.linspace(0.0, 1.0, 11)
+    q = np.array([q_at(x) for x in t])
+    scene = Scene([Sphere(tuple(float(v) for v in arm.tip_position(q_at(0.55))), 0.005)])
+    grid_min, _, _, bound = metrics.min_clearance(arm, scene, t, q, qd, qdd=np.zeros_like(q), bound=True, stride=2)
+    fine = np.linspace(0.0, 1.0, 10001)
+    q_fine = np.array([q_at(x) for x in fine])
+    truth = metrics.min_clearance(arm, scene, fine, q_fine, np.tile(qd[0], (len(fine), 1)))[0]
+    assert grid_min > 0.02 and truth < 0 and bound <= truth
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        q0, q1 = rng.uniform(-1.5, 1.5, (2, arm.nq))
+        q = q0 + np.outer(t, q1 - q0)
+        q_fine = q0 + np.outer(fine, q1 - q0)
+        v = np.tile(q1 - q0, (len(t), 1))
+        bound = metrics.min_clearance(arm, scene, t, q, v, qdd=np.zeros_like(q), bound=True, stride=2)[3]
+        assert bound <= metrics.min_clearance(arm, scene, fine, q_fine, np.tile(q1 - q0, (len(fine), 1)))[0] + 1e-9

@@ -15,6 +15,11 @@ For a trajectory resampled at ``t_k = t_0 + k grid_dt`` (see
 * end-effector deviation ``path.deviation(tip(q_k))`` (m): max and RMS;
 * minimum clearance ``min_k scene.min_distance(arm, q_k)`` (m; negative =
   penetration), and the floor's when one is given, see :func:`min_clearance`;
+  and between the samples a certified lower bound of the true clearance at
+  *every* instant (:func:`min_clearance`: the chain points move at most
+  ``V dt`` between samples, ``V`` the lever bound on their speed), which is
+  what says whether a trajectory collides (``collides``); optionally the
+  smallest clearance to the spheres the planner sensed (its own model);
 * duration, compute time of the method, and every limit violated
   (position, velocity, acceleration, jerk, effort) by more than a relative
   ``LIMIT_RTOL`` (:func:`planner.evaluation.limits.limit_violations`).
@@ -60,6 +65,10 @@ class TrajectoryMetrics:
         ee_deviation_max_m, ee_deviation_rms_m: tip distance from the task path.
         min_clearance_m: minimum of ``scene.min_distance`` over the grid.
         min_clearance_time_s: where that minimum occurs.
+        min_clearance_bound_m: certified lower bound of the true clearance at every instant, between the
+            samples too (:func:`min_clearance`); NaN without a lever bound.
+        sensed_clearance_m: minimum over the grid of the clearance to the sensed spheres given to
+            :func:`evaluate` (inf when none).
         duration_s, compute_time_s: from the trajectory.
         violations: one message per violated limit, e.g.
             ``"velocity joint 2: 3.1 > 2"``; empty when none.
@@ -87,10 +96,19 @@ class TrajectoryMetrics:
     torque_rate: np.ndarray
     ee_deviation: np.ndarray
     clearance_evaluations: int
+    min_clearance_bound_m: float = math.nan
+    sensed_clearance_m: float = math.inf
 
     @property
     def limits_violated(self) -> bool:
         return len(self.violations) > 0
+
+    @property
+    def collides(self) -> bool:
+        """The true clearance may be negative somewhere: its certified bound (or, without one, the grid
+        minimum) is below 0."""
+        bound = self.min_clearance_bound_m if math.isfinite(self.min_clearance_bound_m) else self.min_clearance_m
+        return bool(bound < 0)
 
     def as_row(self, scenario: str) -> dict:
         """The comparison-table row: plain floats/bools/strings, JSON serialisable."""
@@ -105,9 +123,12 @@ class TrajectoryMetrics:
             "ee_deviation_max_m": float(self.ee_deviation_max_m),
             "ee_deviation_rms_m": float(self.ee_deviation_rms_m),
             "min_clearance_m": float(self.min_clearance_m),
+            "min_clearance_bound_m": float(self.min_clearance_bound_m),
+            "sensed_clearance_m": float(self.sensed_clearance_m),
             "duration_s": float(self.duration_s),
             "compute_time_s": float(self.compute_time_s),
             "limits_violated": bool(self.limits_violated),
+            "collides": bool(self.collides),
         }
 
 
@@ -187,7 +208,8 @@ def lever_arms(arm) -> np.ndarray | None:
 
 
 def min_clearance(arm, scene: Scene, t: np.ndarray, q: np.ndarray, qd: np.ndarray,
-                  *, stride: int = 16, floor_z: float | None = None) -> tuple[float, float, int]:
+                  *, stride: int = 16, floor_z: float | None = None, qdd: np.ndarray | None = None,
+                  bound: bool = False) -> tuple:
     """Exact minimum of the true clearance ``d_k`` over all grid samples, with few evaluations.
 
     ``d_k`` is :func:`planner.world.truth.true_clearance` (the scorer's): ``scene.min_distance(arm, q_k)``
@@ -205,7 +227,14 @@ def min_clearance(arm, scene: Scene, t: np.ndarray, q: np.ndarray, qd: np.ndarra
     the bound's validity between samples). Without a lever bound
     (:func:`lever_arms` returns None) every sample is evaluated.
 
-    Returns ``(min distance m, time of the minimum s, evaluations)``.
+    With ``bound=True`` (``qdd`` given, rad/s^2), also a certified lower bound of the clearance at every
+    instant of ``[t_0, t_K]``, between the samples too. On an interval ``[t_a, t_b]`` every collision point
+    moves at most at ``W = max(V_a, ..., V_b) + A (t_b - t_a) / 2`` (``V_k`` as above, ``A = max_k sum_j
+    |qdd_kj| lever_j`` over the interval, the speed's growth between samples; jerk neglected), so the
+    distance, 1-Lipschitz in the points, is at least ``(d_a + d_b - W (t_b - t_a)) / 2`` there; the bound is
+    the smallest of these over the evaluated intervals and the coarse ones left out. NaN without a lever bound.
+
+    Returns ``(min distance m, time of the minimum s, evaluations)``, and the bound (m) with ``bound=True``.
     """
     k = len(t)
     lever = lever_arms(arm)
@@ -232,20 +261,54 @@ def min_clearance(arm, scene: Scene, t: np.ndarray, q: np.ndarray, qd: np.ndarra
             ev(np.arange(a[idx] + 1, b[idx]))
             best = np.nanmin(values)
     i_min = int(np.nanargmin(values))
-    return float(values[i_min]), float(t[i_min]), int(np.sum(~np.isnan(values)))
+    out = (float(values[i_min]), float(t[i_min]), int(np.sum(~np.isnan(values))))
+    if not bound:
+        return out
+    if lever is None or k < 2:
+        return (*out, math.nan)
+    speed = np.abs(qd) @ lever
+    accel = np.abs(qdd) @ lever if qdd is not None else np.zeros(k)
+    idx = np.flatnonzero(~np.isnan(values))  # consecutive evaluated samples bound the interval between them
+    a, b = idx[:-1], idx[1:]
+    vmax = np.array([speed[i : j + 1].max() for i, j in zip(a, b)])
+    amax = np.array([accel[i : j + 1].max() for i, j in zip(a, b)])
+    dt = t[b] - t[a]
+    w = vmax + amax * dt / 2
+    return (*out, float(np.min((values[a] + values[b] - w * dt) / 2)))
+
+
+def sensed_clearance(arm, q: np.ndarray, spheres: np.ndarray, chunk: int = 256) -> float:
+    """Smallest clearance (m) of the links over the configurations ``q`` (K, nq) to the spheres ``(c, rho)``
+    (S, 4): ``min_k,l,s dist(c_s, link_l(q_k)) - rho_s - r_link``; inf without spheres."""
+    sph = np.asarray(spheres, float).reshape(-1, 4)
+    if not len(sph) or not len(q):
+        return math.inf
+    best = math.inf
+    for i in range(0, len(q), chunk):
+        P = np.array([arm.chain_points(qi) for qi in q[i : i + chunk]])  # (k, L+1, 3)
+        a, ab = P[:, :-1], P[:, 1:] - P[:, :-1]  # (k, L, 3)
+        ac = sph[None, None, :, :3] - a[:, :, None, :]  # (k, L, S, 3)
+        den = np.maximum(np.einsum("klj,klj->kl", ab, ab), 1e-24)
+        tt = np.clip(np.einsum("klsj,klj->kls", ac, ab) / den[..., None], 0.0, 1.0)
+        d = np.linalg.norm(ac - tt[..., None] * ab[:, :, None, :], axis=3) - sph[None, None, :, 3]
+        best = min(best, float(d.min()))
+    return best - float(arm.link_radius)
 
 
 def evaluate(traj: Trajectory, arm, path: TaskPath, scene: Scene, *, grid_dt: float = 1e-3,
-             floor_z: float | None = None) -> TrajectoryMetrics:
+             floor_z: float | None = None, sensed: np.ndarray | None = None) -> TrajectoryMetrics:
     """All metrics of ``traj`` after resampling it on the ``grid_dt`` grid (see module docstring); the clearance
-    includes the floor plane ``z = floor_z`` (m) when one is given (:func:`min_clearance`)."""
+    includes the floor plane ``z = floor_z`` (m) when one is given (:func:`min_clearance`, with its certified
+    bound between the samples); ``sensed``: the spheres ``(c, rho)`` (S, 4) the planner sensed, for
+    ``sensed_clearance_m`` (:func:`sensed_clearance`)."""
     if traj.nq != arm.model.nq or arm.model.nq != arm.model.nv:
         raise InvalidSetting(f"trajectory has {traj.nq} joints, arm {arm.name} has nq={arm.model.nq}, nv={arm.model.nv}")
     grid = time_grid(float(traj.t[0]), float(traj.t[-1]), grid_dt)
     fine = traj.resample(times=grid)
     tau, rate = torques(arm.model, fine.q, fine.qd, fine.qdd, fine.qddd)
     dev = np.asarray(path.deviation(tip_positions(arm, fine.q)), dtype=float)
-    clear, t_clear, n_eval = min_clearance(arm, scene, fine.t, fine.q, fine.qd, floor_z=floor_z)
+    clear, t_clear, n_eval, clear_bound = min_clearance(arm, scene, fine.t, fine.q, fine.qd, floor_z=floor_z,
+                                                        qdd=fine.qdd, bound=True)
     return TrajectoryMetrics(
         method=traj.method,
         peak_velocity=np.max(np.abs(fine.qd), axis=0),
@@ -265,6 +328,8 @@ def evaluate(traj: Trajectory, arm, path: TaskPath, scene: Scene, *, grid_dt: fl
         torque_rate=rate,
         ee_deviation=dev,
         clearance_evaluations=n_eval,
+        min_clearance_bound_m=clear_bound,
+        sensed_clearance_m=sensed_clearance(arm, fine.q, sensed) if sensed is not None else math.inf,
     )
 
 

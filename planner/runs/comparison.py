@@ -28,7 +28,11 @@ For a scenario (:mod:`planner.planning.path_planner`) the comparison
    position/velocity/acceleration/jerk/torque grid, the end-effector paths
    (top view with the obstacles) and a bar chart of the key metrics.
 
-``limits_violated`` counts every limit of the arm (position, velocity,
+The clearance columns: ``min_clearance_m`` is the true clearance's minimum over the 1 ms grid (scene and
+floor), ``min_clearance_bound_m`` its certified lower bound at every instant between the samples
+(:func:`planner.evaluation.metrics.min_clearance`), ``sensed_clearance_m`` the smallest clearance to the
+spheres the planner sensed along the run; ``collides`` is the bound below 0, and the table, the figures and
+the report mark such a method. ``limits_violated`` counts every limit of the arm (position, velocity,
 acceleration, jerk, effort): ``toppra`` bounds only velocity and
 acceleration, so its jerk shows up there; ``raw``, ``linearise`` and (with a
 fixed sequence) ``timestep`` are not bound by any limit.
@@ -38,6 +42,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -68,8 +73,11 @@ WAYPOINT_MODE = "clearance"
 PAPER_IK_SUFFIX = "/paper-ik"
 #: the keys of a comparison row, in table order
 ROW_KEYS = ("scenario", "method", "peak_velocity", "peak_acceleration", "peak_jerk", "peak_torque",
-            "peak_torque_rate", "ee_deviation_max_m", "ee_deviation_rms_m", "min_clearance_m", "duration_s",
-            "compute_time_s", "limits_violated")
+            "peak_torque_rate", "ee_deviation_max_m", "ee_deviation_rms_m", "min_clearance_m",
+            "min_clearance_bound_m", "sensed_clearance_m", "duration_s", "compute_time_s", "limits_violated",
+            "collides")
+#: the boolean columns of a row
+FLAG_KEYS = ("limits_violated", "collides")
 #: the metrics of the spike ratios raw / method
 RATIO_KEYS = ("peak_acceleration", "peak_torque_rate")
 
@@ -197,7 +205,8 @@ def compare(scenario: Scenario, planned: PlannedPath, waypoints: Waypoints, *, l
             runs[name] = MethodRun(name, None, None, f"{type(exc).__name__}: {exc}")
             continue
         runs[name] = MethodRun(name, traj, mt.evaluate(traj, scenario.arm, scenario.path, scene, grid_dt=grid_dt,
-                                                          floor_z=scenario.floor_z))
+                                                          floor_z=scenario.floor_z,
+                                                          sensed=planned.all_sensed_spheres))
     clear = float(np.nanmin(clearance_along(scenario, planned.q)))
     return ScenarioComparison(label=label, scenario=scenario, mode=planned.mode, planned=planned,
                               waypoints=waypoints, runs=runs, waypoint_clearance_m=clear)
@@ -223,11 +232,13 @@ def ratio_rows(ratios: dict) -> list[dict]:
 
 
 def write_rows(rows: Sequence[dict], directory: Path, stem: str = "comparison") -> tuple[Path, Path]:
-    """``<stem>.json`` (a list of rows) and ``<stem>.csv`` (the same table, columns :data:`ROW_KEYS`)."""
+    """``<stem>.json`` (a list of rows; a value that is not finite, such as the sensed clearance of a run that
+    sensed nothing, is ``null``) and ``<stem>.csv`` (the same table, columns :data:`ROW_KEYS`)."""
     directory = Path(directory)
     rows = [{k: r[k] for k in ROW_KEYS} for r in rows]
     jpath = directory / f"{stem}.json"
-    jpath.write_text(json.dumps(rows, indent=2, allow_nan=False) + "\n")
+    finite = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in rows]
+    jpath.write_text(json.dumps(finite, indent=2, allow_nan=False) + "\n")
     cpath = directory / f"{stem}.csv"
     with open(cpath, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(ROW_KEYS))
@@ -242,7 +253,7 @@ def read_csv_rows(path: Path) -> list[dict]:
     out = []
     with open(path, newline="") as f:
         for r in csv.DictReader(f):
-            out.append({k: (r[k] if k in ("scenario", "method") else (r[k] == "True") if k == "limits_violated"
+            out.append({k: (r[k] if k in ("scenario", "method") else (r[k] == "True") if k in FLAG_KEYS
                             else float(r[k])) for k in ROW_KEYS})
     return out
 
@@ -300,7 +311,10 @@ def joint_grid(comp: ScenarioComparison):
             if c == 0:
                 ax.set_ylabel(ylabel, fontsize=8)
             if r == 0:
-                ax.set_title(run.method, fontsize=9)
+                marks = [w for w, on in (("collides", run.metrics.collides),
+                                         ("limit violated", run.metrics.limits_violated)) if on]
+                ax.set_title(run.method + (f" ({', '.join(marks)})" if marks else ""), fontsize=9,
+                             color="red" if run.metrics.collides else "black")
             if r == len(rows) - 1:
                 ax.set_xlabel("t [s]", fontsize=8)
     axes[0, 0].legend(fontsize=6, loc="best")
@@ -323,7 +337,8 @@ def ee_paths(comp: ScenarioComparison):
         tr = run.trajectory
         step = max(1, len(tr.t) // 2000)
         tips = mt.tip_positions(s.arm, tr.q[::step])
-        top.plot(tips[:, 0], tips[:, 1], color=_COLORS[name], lw=1.1, label=name)
+        top.plot(tips[:, 0], tips[:, 1], color=_COLORS[name], lw=1.1,
+                 label=name + (" (COLLIDES)" if run.metrics.collides else ""))
         m = run.metrics
         dev.plot(m.t / m.t[-1], 1e3 * m.ee_deviation, color=_COLORS[name], lw=1.0,
                  label=f"{name} (max {1e3 * m.ee_deviation_max_m:.3g} mm)")
@@ -350,7 +365,7 @@ def metric_bars(comp: ScenarioComparison):
               ("peak_torque_rate", "peak |dτ/dt| [N m/s]", 1.0, True),
               ("peak_torque", "peak |τ| [N m]", 1.0, False),
               ("ee_deviation_max_m", "max tip deviation [mm]", 1e3, True),
-              ("min_clearance_m", "min clearance (coal) [mm]", 1e3, False),
+              ("min_clearance_bound_m", "min clearance, certified between samples [mm]", 1e3, False),
               ("duration_s", "duration [s]", 1.0, False),
               ("compute_time_s", "compute time [s]", 1.0, True)]
     fig, axes = plt.subplots(2, 4, figsize=(16, 6.5))
@@ -359,18 +374,23 @@ def metric_bars(comp: ScenarioComparison):
         ax.bar(names, vals, color=[_COLORS[n] for n in names])
         if log and np.all(vals > 0):
             ax.set_yscale("log")
-        if key == "min_clearance_m":
+        if key == "min_clearance_bound_m":
             ax.axhline(1e3 * comp.scenario.margin, color="b", ls="--", lw=0.8, label="margin")
             ax.axhline(0, color="k", lw=0.8)
             ax.legend(fontsize=7)
         ax.set_title(title, fontsize=9)
         ax.tick_params(axis="x", rotation=45, labelsize=8)
         ax.grid(alpha=0.3, axis="y")
-    fig.suptitle(f"{comp.label}: key metrics (hatched bars: some limit violated)", fontsize=10)
+    fig.suptitle(f"{comp.label}: key metrics (hatched //: some limit violated; red edge, xx: collides, the true "
+                 "clearance's certified bound below 0)", fontsize=10)
     for ax in axes.ravel():
         for patch, r in zip(ax.patches, rows):
-            if r["limits_violated"]:
-                patch.set_hatch("//")
+            hatch = ("//" if r["limits_violated"] else "") + ("xx" if r["collides"] else "")
+            if hatch:
+                patch.set_hatch(hatch)
+            if r["collides"]:
+                patch.set_edgecolor("red")
+                patch.set_linewidth(1.5)
     fig.subplots_adjust(left=0.05, right=0.99, bottom=0.14, top=0.92, wspace=0.3, hspace=0.6)
     return fig
 
@@ -449,5 +469,10 @@ def print_report(rows: Sequence[dict], ratios: dict, failures: dict | None = Non
     print(format_table(list(rows), list(ROW_KEYS)))
     print("\n== spikes: raw / method (> 1: raw is higher) ==")
     print(format_table(ratio_rows(ratios), floatfmt=".3g"))
+    for r in rows:
+        marks = [w for w, on in (("COLLIDES (certified clearance bound < 0)", r["collides"]),
+                                 ("leaves a limit", r["limits_violated"])) if on]
+        if marks:
+            print(f"MARKED {r['scenario']}/{r['method']}: {', '.join(marks)}")
     for k, v in (failures or {}).items():
         print(f"FAILED {k}: {v}")

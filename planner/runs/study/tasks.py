@@ -177,8 +177,11 @@ def _smoothing_scores(scenario: Scenario, planned, method: str) -> dict:
     """Smooth the reached waypoints with ``method`` and score the trajectory (m, s, rad/s^3)."""
     wp = waypoints_of(scenario, planned, nominal_dt(scenario, len(planned.s), scenario.settings.seconds_per_degree))
     traj = smooth(method, wp, scenario.arm.limits, **method_options(method, scenario, None, planned))
-    m = evaluate(traj, scenario.arm, scenario.path, scenario.scene, floor_z=scenario.floor_z)
-    return {"smooth_min_clearance_m": float(m.min_clearance_m), "smooth_duration_s": float(m.duration_s),
+    m = evaluate(traj, scenario.arm, scenario.path, scenario.scene, floor_z=scenario.floor_z,
+                 sensed=planned.all_sensed_spheres)
+    return {"smooth_min_clearance_m": float(m.min_clearance_m),
+            "smooth_min_clearance_bound_m": float(m.min_clearance_bound_m), "smooth_collides": bool(m.collides),
+            "smooth_sensed_clearance_m": float(m.sensed_clearance_m), "smooth_duration_s": float(m.duration_s),
             "smooth_ee_deviation_max_m": float(m.ee_deviation_max_m),
             "smooth_peak_jerk_rad_s3": float(np.max(m.peak_jerk)), "smooth_violations": int(len(m.violations))}
 
