@@ -33,6 +33,20 @@ implemented (tests check both against each other on the paper's geometry).
 
 The linearised waypoints are then timed like ``raw`` (nominal step, the
 clamped cubic spline :func:`~planner.smoothing.raw.servo_spline`).
+
+Guarded (given ``arm`` and ``clearance``, with the ``obstacles`` sensed and the
+``known`` geometry). The paper linearises a whole region because its IK keeps
+no margin; waypoints that do (clearance mode) can lose it on the straight
+segments. Then a region's linear profile is taken only where it keeps
+``clearance`` (m) from the obstacles and the known geometry (or, where the
+waypoints it replaces come closer, at least their clearance) at every
+waypoint and at :data:`CHECKS_PER_STEP` instants between consecutive ones
+(the joints interpolated linearly). Otherwise each of the region's
+transitions (its entry and its exit, where the joints jump) is linearised
+alone: over the widest window ``boundary - w .. boundary + w`` (``w`` from
+the half-region down to 1 waypoint) whose linear profile keeps the margin,
+or not at all. ``info["regions"]`` says which was done per run
+(``"region"``, ``"transitions"`` with the windows, or ``"kept"``).
 """
 
 from __future__ import annotations
@@ -41,6 +55,8 @@ import time
 
 import numpy as np
 
+from planner.model.geometry import segment_distances
+from planner.model.known import KnownGeometry
 from planner.smoothing.raw import check_inputs, reject_options, servo_spline
 from planner.model.trajectory import Trajectory, Waypoints
 from robots.arm import JointLimits
@@ -88,6 +104,85 @@ def linearise_profile(waypoints: Waypoints, *, base_joint: int = 0) -> np.ndarra
     return q
 
 
+#: instants checked between consecutive linearised waypoints (besides the waypoints), guarded mode
+CHECKS_PER_STEP = 4
+
+
+class _Margin:
+    """Whether joint rows keep ``clearance`` (m) from the spheres ``(c, c, rho)`` and the known geometry."""
+
+    def __init__(self, arm, obstacles, known: KnownGeometry | None, clearance: float):
+        self.arm, self.known, self.clearance = arm, known, float(clearance)
+        caps = [tuple(o.capsule()) if hasattr(o, "capsule") else tuple(o) for o in obstacles]
+        self.spheres = np.array([[*np.asarray(a, float), float(r)] for a, _, r in caps]).reshape(-1, 4)
+        self.segments = [c for c in caps if np.linalg.norm(np.asarray(c[0]) - np.asarray(c[1])) > 1e-12]
+
+    def of(self, rows: np.ndarray) -> float:
+        """The smallest clearance (m) over the rows and :data:`CHECKS_PER_STEP` linear steps between them."""
+        f = np.linspace(0.0, 1.0, CHECKS_PER_STEP + 2)[:-1]
+        dense = np.vstack([(1 - a) * rows[:-1] + a * rows[1:] for a in f] + [rows[-1:]]) if len(rows) > 1 else rows
+        r = float(self.arm.link_radius)
+        f2 = np.linspace(0.0, 1.0, 9)[None, :, None]
+        best = np.inf
+        for q in dense:
+            P = self.arm.chain_points(q)
+            if len(self.spheres):
+                best = min(best, float(np.min(segment_distances(P[:-1], P[1:], self.spheres[:, :3])
+                                              - self.spheres[:, 3][None])) - r)
+            pts = (P[:-1, None, :] + f2 * (P[1:] - P[:-1])[:, None, :]).reshape(-1, 3)
+            for A, B, rad in self.segments:
+                d = segment_distances(np.asarray(A, float)[None], np.asarray(B, float)[None], pts)
+                best = min(best, float(np.min(d)) - rad - r)
+            if self.known is not None:
+                best = min(best, self.known.min_clearance(P, r, self.arm.shoulder_height))
+        return best
+
+    def holds(self, rows: np.ndarray, original: np.ndarray) -> bool:
+        """``rows`` keep the margin, or at least the clearance of the ``original`` rows they replace."""
+        return self.of(rows) >= min(self.clearance, self.of(original))
+
+
+def _linear(q: np.ndarray, s: np.ndarray, a: int, b: int, joints: list[int]) -> np.ndarray:
+    """``q[a..b]`` with ``joints`` interpolated linearly in ``s`` between the knots ``a`` and ``b``."""
+    out = q[a : b + 1].copy()
+    sign = 1.0 if s[b] >= s[a] else -1.0
+    for j in joints:
+        out[:, j] = np.interp(sign * s[a : b + 1], [sign * s[a], sign * s[b]], [q[a, j], q[b, j]])
+    return out
+
+
+def guarded_profile(waypoints: Waypoints, margin: _Margin, *, base_joint: int = 0) -> tuple[np.ndarray, list[dict]]:
+    """The guarded linearisation of the module docstring: ``(profile (M, nq), what was done per run)``."""
+    whole = linearise_profile(waypoints, base_joint=base_joint)
+    q = np.array(waypoints.q, copy=True)
+    s = waypoints.s
+    joints = [j for j in range(waypoints.nq) if j != base_joint]
+    done = []
+    for k, first, last, knots in region_knots(waypoints):
+        lo, hi = knots[0], knots[-1]
+        if margin.holds(whole[lo : hi + 1], q[lo : hi + 1]):
+            q[lo : hi + 1] = whole[lo : hi + 1]
+            done.append({"region": k, "first": first, "last": last, "linearised": "region"})
+            continue
+        windows = []
+        half = max(1, (last - first + 1) // 2)
+        for boundary in (first, last + 1):  # the jump lies between boundary - 1 and boundary
+            if boundary <= 0 or boundary >= waypoints.n:
+                continue
+            for w in range(half, 0, -1):
+                a, b = max(0, boundary - w), min(waypoints.n - 1, boundary + w - 1)
+                if b - a < 1:
+                    continue
+                seg = _linear(q, s, a, b, joints)
+                if margin.holds(seg, q[a : b + 1]):
+                    q[a : b + 1] = seg
+                    windows.append([a, b])
+                    break
+        done.append({"region": k, "first": first, "last": last,
+                     "linearised": "transitions" if windows else "kept", "windows": windows})
+    return q, done
+
+
 def smooth(
     waypoints: Waypoints,
     limits: JointLimits,
@@ -95,20 +190,32 @@ def smooth(
     dt_sample: float = 1e-3,
     base_joint: int = 0,
     ends: str = "rest",
+    arm=None,
+    obstacles=(),
+    known: KnownGeometry | None = None,
+    clearance: float | None = None,
     **options,
 ) -> Trajectory:
     """:func:`linearise_profile` timed at the nominal step (see module docstring).
 
-    ``ends``: as for ``raw`` (``"rest"`` or ``"free"``).
+    ``ends``: as for ``raw`` (``"rest"`` or ``"free"``). ``arm`` and ``clearance`` (m), with the ``obstacles``
+    sensed (capsules ``(A, B, r)`` or objects with ``capsule()``) and the ``known`` geometry: the guarded
+    linearisation (module docstring); without them the paper's, whole regions.
 
     ``info``: ``knots`` (per run: region id, first, last and the knot
     indices), ``max_change_rad`` (largest change of any joint angle),
-    ``nominal_dt_s``.
+    ``nominal_dt_s``; guarded: ``regions`` (per run what was linearised).
     """
     check_inputs(waypoints, limits, dt_sample)
     reject_options("linearise", options)
+    if (arm is None) != (clearance is None):
+        raise InvalidSetting("linearise: the guarded form needs both arm and clearance")
     start = time.perf_counter()
-    q = linearise_profile(waypoints, base_joint=base_joint)
+    regions = None
+    if arm is None:
+        q = linearise_profile(waypoints, base_joint=base_joint)
+    else:
+        q, regions = guarded_profile(waypoints, _Margin(arm, obstacles, known, clearance), base_joint=base_joint)
     pp = servo_spline(waypoints.t, q, ends)
     elapsed = time.perf_counter() - start
     info = {
@@ -116,4 +223,6 @@ def smooth(
         "max_change_rad": float(np.max(np.abs(q - waypoints.q))),
         "nominal_dt_s": waypoints.dt,
     }
+    if regions is not None:
+        info["regions"] = regions
     return Trajectory.from_ppoly(pp, dt_sample, method="linearise", compute_time_s=elapsed, info=info)

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import robots
 from smoothing_cases import paper_waypoints
 
+from planner.model.geometry import segment_distances
+from planner.smoothing import linearise
 from planner.smoothing.linearise import linearise_profile, region_knots
 from planner.model.trajectory import Waypoints
 
@@ -115,3 +118,41 @@ def test_decreasing_parameter_and_non_monotonic_error():
         linearise_profile(Waypoints.uniform(q, 0.1, s_bad, region, {1: 0.0}))
     with pytest.raises(ValueError, match="base_joint"):
         linearise_profile(Waypoints.uniform(q, 0.1, s, region), base_joint=5)
+
+
+def _arm():
+    return robots.nlink_arm(4)
+
+
+def test_guarded_linearisation_keeps_the_margin_it_is_given():
+    """Issue 22 point 4: with the arm and a margin, a region is linearised whole only where the straight
+    profile keeps the margin (or the clearance of the waypoints it replaces); else its transitions alone,
+    over the widest window that does, else not at all. Without obstacles it is the paper's profile."""
+    arm, wp = _arm(), paper_waypoints()
+    free = linearise.smooth(wp, arm.limits, arm=arm, clearance=0.03)
+    assert [r["linearised"] for r in free.info["regions"]] == ["region"]
+    np.testing.assert_allclose(free.q, linearise.smooth(wp, arm.limits).q, atol=1e-12)
+    # a sphere where the straight profile passes, 5 cm from the waypoints' own links at least
+    whole = linearise_profile(wp)
+    k, first, last, _ = region_knots(wp)[0]
+    chains = [arm.chain_points(q) for q in wp.q]
+
+    def own(c):  # clearance of the waypoints' links to a 1 cm sphere at c
+        return min(float(np.min(segment_distances(P[:-1], P[1:], c[None]))) for P in chains) - arm.link_radius - 0.01
+
+    candidates = [0.5 * (P[j] + P[j + 1]) for P in (arm.chain_points(q) for q in whole[first : last + 1])
+                  for j in range(1, len(P) - 1)]
+    centre = max(candidates, key=own)  # on the straight profile, as far as it gets from every waypoint
+    assert own(centre) > 0.04  # the waypoints keep the 3 cm margin from it
+    obstacles = [(centre, centre, 0.01)]
+    guarded = linearise.smooth(wp, arm.limits, arm=arm, clearance=0.03, obstacles=obstacles)
+    (done,) = guarded.info["regions"]
+    assert done["linearised"] in ("transitions", "kept")
+    margin = linearise._Margin(arm, obstacles, None, 0.03)
+    q_guarded, _ = linearise.guarded_profile(wp, margin)
+    assert margin.of(q_guarded) >= min(0.03, margin.of(wp.q)) - 1e-12
+    assert margin.of(whole) < 0.03  # the paper's profile would not have kept it
+    for a, b in done.get("windows", []):  # each window is the straight line between its ends
+        np.testing.assert_allclose(q_guarded[a : b + 1, 1:], linearise._linear(wp.q, wp.s, a, b, [1, 2, 3, 4])[:, 1:])
+    with pytest.raises(ValueError, match="both arm and clearance"):
+        linearise.smooth(wp, arm.limits, arm=arm)
