@@ -24,9 +24,9 @@ from planner.sensing.echo import SensorTriplet
 from planner.sensing.protocol import MICROS_TICK_US, format_line
 from planner.sensing.sound import speed_of_sound
 from planner.sensing.timing import FirmwareTiming
-from planner.world.board import FIRMWARE_ELF, HARNESS, BoardDied, BoardTimeout
+from planner.world.board import FIRMWARE_ELF, HARNESS
 from planner.world.echoes import true_range
-from planner.world.realtime_boards import RealTimeBoards
+from planner.world.realtime_boards import BoardFaultKind, RealTimeBoards
 from planner.world.scenario import paper_column
 from planner.world.truth import World
 from tests.closed_loop_checks import require_firmware
@@ -147,32 +147,67 @@ def test_board_time_never_runs_ahead_of_the_wall_clock(setup):
         assert abs((b.frame.t - a.frame.t) - _cycle_s(boards.timing, b.frame)) < CYCLE_TOL_S
 
 
-def test_a_killed_harness_raises_board_died_from_poll(setup):
+FRAMES2 = (FRAME, "tri_2_125_left")
+
+
+def _frames_of(boards, i: int) -> int:
+    return boards.info()["frames_per_board"][i]
+
+
+def _poll_until(boards, q, done, wait: float = WAIT_S) -> None:
+    t_end = time.perf_counter() + wait
+    while not done() and time.perf_counter() < t_end:
+        boards.poll(boards.info()["elapsed_s"], q)
+        time.sleep(0.01)
+
+
+def test_a_killed_harness_is_a_dead_board_fault_and_the_others_go_on(setup):
+    """A board killed mid-run: poll never raises, the fault is recorded (dead, when, its exit), the other board
+    is still answered and keeps sending, and the boards close cleanly."""
     sc, world, q_view, _ = setup
-    with RealTimeBoards(sc.arm, world, sc.sensor, [FRAME]) as boards:
-        assert boards.poll(0.0, q_view) == []
+    with RealTimeBoards(sc.arm, world, sc.sensor, FRAMES2) as boards:
+        assert boards.poll(0.0, q_view) == [] and boards.faults == ()
+        _poll_until(boards, q_view, lambda: min(boards.info()["frames_per_board"]) >= 1)
         pid = boards.pids[0]
+        t_kill = boards.info()["elapsed_s"]
         os.kill(pid, signal.SIGKILL)
-        t_end = time.perf_counter() + WAIT_S
-        with pytest.raises(BoardDied, match=rf"echo_sim \(pid {pid}\) (was killed by signal 9|could not answer)"):
-            while time.perf_counter() < t_end:
-                boards.poll(0.0, q_view)
-                time.sleep(0.01)
-        with pytest.raises(BoardDied):  # it stays raised
-            boards.poll(0.0, q_view)
+        _poll_until(boards, q_view, lambda: bool(boards.faults))
+        assert len(boards.faults) == 1, boards.faults
+        (fault,) = boards.faults
+        assert (fault.board, fault.frame, fault.kind, fault.pid) == (0, FRAME, BoardFaultKind.DEAD, pid)
+        assert fault.last_output_t <= t_kill + 0.05 < fault.t + 0.05 and fault.resumed_t is None
+        assert "killed by signal 9" in fault.detail or "could not answer" in fault.detail
+        before = _frames_of(boards, 1)
+        _poll_until(boards, q_view, lambda: _frames_of(boards, 1) >= before + 2)
+        assert _frames_of(boards, 1) >= before + 2  # the living board is still answered
+        info = boards.info()
+        assert info["board_faults"] == [fault.as_dict()] and info["board_faults"][0]["kind"] == "dead"
+        assert len(boards.faults) == 1  # recorded once
     boards.close()  # idempotent
     assert _echo_sim_children() == [] and _gone(pid)
 
 
-def test_a_hung_harness_raises_board_timeout_and_is_closed(setup):
+def test_a_hung_harness_is_a_hung_board_fault_until_it_speaks_again(setup):
     sc, world, q_view, _ = setup
     with RealTimeBoards(sc.arm, world, sc.sensor, [FRAME], timeout=0.3) as boards:
         boards.poll(0.0, q_view)
+        _poll_until(boards, q_view, lambda: _frames_of(boards, 0) >= 1)
         pid = boards.pids[0]
         os.kill(pid, signal.SIGSTOP)
         time.sleep(0.6)
-        with pytest.raises(BoardTimeout, match="sent nothing"):
-            boards.poll(0.6, q_view)
+        boards.poll(boards.info()["elapsed_s"], q_view)  # no BoardTimeout: a fault
+        (fault,) = boards.faults
+        assert fault.kind == BoardFaultKind.HUNG and fault.t - fault.last_output_t > 0.3 and fault.resumed_t is None
+        assert "sent nothing" in fault.detail
+        os.kill(pid, signal.SIGCONT)
+        n = _frames_of(boards, 0)
+        _poll_until(boards, q_view, lambda: _frames_of(boards, 0) > n)
+        (fault,) = boards.faults
+        assert fault.resumed_t is not None and fault.resumed_t > fault.t
+        os.kill(pid, signal.SIGSTOP)  # hung again, and left stopped: close must still end it
+        time.sleep(0.6)
+        boards.poll(boards.info()["elapsed_s"], q_view)
+        assert [f.kind for f in boards.faults] == ["hung", "hung"] and boards.faults[1].resumed_t is None
     assert _echo_sim_children() == [] and _gone(pid)
 
 

@@ -15,6 +15,14 @@ run time ``t``. Every frame the firmware sends (parsed by the same
 stamped with its arrival time on the run's clock and handed out by the next
 :meth:`~RealTimeBoards.poll`, as a real serial reader would.
 
+A board that dies (its harness exits or is killed: end of file on its channels, a broken pipe when answered)
+or hangs (sends nothing for ``timeout`` s of wall time as of the answerer's latest look at its channels: a
+stopped process) is a **board fault**, not an error:
+it is recorded (:class:`BoardFault`, :attr:`RealTimeBoards.faults`, ``board_faults`` of
+:meth:`~RealTimeBoards.info`), the answerer goes on serving the other boards, and the faulty board's triplet
+simply falls silent, which the controller's watchdog (:mod:`planner.sensing.watchdog`) turns into a brake and
+a hold. A hung board that speaks again is heard again (its fault keeps the time it resumed).
+
 Run time is ``clock() - t0`` in s (``clock`` default ``time.perf_counter``,
 ``t0`` given to :meth:`~RealTimeBoards.start` or taken at the first poll).
 Kinematics (pinocchio's shared data) run only on the caller's thread, in
@@ -35,23 +43,25 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
+from planner.core.enums import StrEnum
 from planner.core.errors import PlannerError, SolverError
 from planner.core.validation import positive_real
 from planner.sensing.echo import EchoSensorModel, SensorTriplet
 from planner.sensing.protocol import format_line
 from planner.sensing.readings import TripletReading
 from planner.sensing.timing import FirmwareTiming
-from planner.world.board import BoardDied, BoardEnded, BoardTimeout, Frame, LiveBoard, Query, board_frames
+from planner.world.board import BoardDied, BoardEnded, Frame, LiveBoard, Query, board_frames
 from planner.world.echoes import bounding_sphere, true_range
 
-__all__ = ["FrameArrival", "RealTimeBoards"]
+__all__ = ["BoardFault", "BoardFaultKind", "FrameArrival", "RealTimeBoards"]
 
-#: Default wall time a board may stay silent before :meth:`RealTimeBoards.poll` raises :class:`BoardTimeout`, s
+#: Default wall time a board may stay silent before :meth:`RealTimeBoards.poll` records it as hung, s
 #: (a board sends a query at least every 48 ms of board time: a sensor's 38 ms time-out and 10 ms of quiet).
 DEFAULT_HANG_S = 2.0
 _SELECT_S = 0.05  # longest the answerer sleeps in its selector (a stop request wakes it at once), s
@@ -68,6 +78,43 @@ class FrameArrival(NamedTuple):
     t: float
 
 
+class BoardFaultKind(StrEnum):
+    """How a board failed (each member equals its string value)."""
+
+    #: the harness exited or was killed: end of file on its channels, or a broken pipe when answered
+    DEAD = "dead"
+    #: the harness sent nothing for the boards' ``timeout`` (s of wall time): a stopped or stuck process
+    HUNG = "hung"
+
+
+@dataclass(frozen=True)
+class BoardFault:
+    """Board ``board`` (triplet ``frame``, harness ``pid``) failed as ``kind``; times are run time, s.
+
+    Attributes:
+        t: when the fault was detected (dead: its end of file or broken pipe was read; hung: the poll that found
+            it silent for longer than the timeout), s.
+        last_output_t: the board's last output before the fault (a query or a line), s.
+        detail: what was seen (the harness's exit and its stderr tail, or how long it was silent).
+        resumed_t: a hung board that spoke again: when (None: it never did; a dead board never does), s.
+    """
+
+    board: int
+    frame: str
+    kind: BoardFaultKind
+    t: float
+    last_output_t: float
+    pid: int
+    detail: str
+    resumed_t: float | None = None
+
+    def as_dict(self) -> dict:
+        """The fault as plain values (for ``metrics.json``)."""
+        return {"board": self.board, "frame": self.frame, "kind": str(self.kind), "t_s": self.t,
+                "last_output_t_s": self.last_output_t, "pid": self.pid, "detail": self.detail,
+                "resumed_t_s": self.resumed_t}
+
+
 class RealTimeBoards:
     """Simulated boards in real time for the triplets ``frames`` of ``arm`` (default: all of them).
 
@@ -82,7 +129,8 @@ class RealTimeBoards:
         temperature_c: air temperature of the simulated sensors, deg C (the firmware's echo widths).
         latency_us: trigger-to-echo latency of the simulated sensors, us.
         clock: the run's clock, s (monotonic).
-        timeout: wall time a board may send nothing before :meth:`poll` raises :class:`BoardTimeout`, s.
+        timeout: wall time a board may send nothing before :meth:`poll` records it as hung (a
+            :class:`BoardFault`), s.
         time_scale: board time runs at this multiple of the wall clock (default 1: real time; < 1 is slow
             motion, for a machine too slow for real time; run time and frame stamps stay on ``clock``).
         elf, harness: the firmware ELF and the ``echo_sim`` program (defaults: the built ones).
@@ -117,8 +165,12 @@ class RealTimeBoards:
         self._paced: list = [None] * len(names)  # (run time it arrived, s; the harness's latest Pacing)
         self._queries = 0
         self._blind = 0  # queries answered "no echo" before any pose was given
-        self._error: PlannerError | None = None
+        self._error: PlannerError | None = None  # the answerer itself failed (not a board): poll raises it
+        self._faults: list[BoardFault] = []
+        self._dead: set[int] = set()  # boards that died (never served again)
+        self._hung: dict[int, int] = {}  # board -> index in _faults of its open "hung" fault
         self._started_at: list[float] = []  # run time just before each board was told to go, s
+        self._looked = 0.0  # run time the answerer last returned from its selector, s
         self._t0: float | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -158,6 +210,7 @@ class RealTimeBoards:
             self._started_at.append(self._now())
             b.go()
         self._last_seen = [self._now()] * len(self.boards)
+        self._looked = self._now()  # run time the answerer last returned from its selector, s
         self._wake_r, self._wake_w = os.pipe()
         self._thread = threading.Thread(target=self._answer_loop, name="RealTimeBoards answerer", daemon=True)
         self._thread.start()
@@ -168,11 +221,11 @@ class RealTimeBoards:
         time, s). From now on queries are answered with the arm at ``q`` (rad). Starts the boards at the first
         call, with run time ``t`` (s) now.
 
+        A board that died or has sent nothing for ``timeout`` s of wall time is not an error here: it is
+        recorded as a :class:`BoardFault` (:attr:`faults`) and its triplet falls silent.
+
         Raises:
-            BoardDied: (a ``RuntimeError``) a board's harness died or ended (its stderr tail in the message),
-                or the answerer failed.
-            BoardTimeout: (a ``TimeoutError``) a board has sent nothing for ``timeout`` s of wall time.
-            SolverError: the boards are closed.
+            SolverError: the boards are closed, or the answerer itself failed (a defect, not a board's fault).
         """
         if self._closed:
             raise SolverError("the boards are closed")
@@ -186,13 +239,26 @@ class RealTimeBoards:
             last = list(self._last_seen)
         if error is not None:
             raise error
-        now = self._now()
+        # silent for the timeout as of the answerer's latest look at the channels (an answerer held up, by a
+        # compilation or a busy interpreter, is not a hung board)
+        now = min(self._now(), self._looked)
         for i, seen in enumerate(last):
             if now - seen > self.timeout:
-                b = self.boards[i]
-                raise BoardTimeout(f"board {i} ({self.frames[i]}, echo_sim pid {b.pid}) sent nothing for "
-                                   f"{now - seen:.2f} s; stderr: {b.stderr_tail() or '(empty)'}")
+                with self._lock:
+                    if i in self._dead or i in self._hung:
+                        continue
+                    b = self.boards[i]
+                    why = (f"board {i} ({self.frames[i]}, echo_sim pid {b.pid}) sent nothing for {now - seen:.2f} s "
+                           f"(timeout {self.timeout:g} s)")
+                    self._hung[i] = len(self._faults)
+                    self._faults.append(BoardFault(i, self.frames[i], BoardFaultKind.HUNG, now, seen, b.pid, why))
         return got
+
+    @property
+    def faults(self) -> tuple[BoardFault, ...]:
+        """The board faults so far (dead or hung boards), in the order they were detected."""
+        with self._lock:
+            return tuple(self._faults)
 
     def arrivals(self) -> list[FrameArrival]:
         """Every frame received so far (the latest million), in arrival order."""
@@ -221,6 +287,7 @@ class RealTimeBoards:
             lat = np.asarray(self._latency, float) * 1e3
             queries, blind = self._queries, self._blind
             paced = list(self._paced)
+            faults = [f.as_dict() for f in self._faults]
         now = self._now() if self._t0 is not None else 0.0
         fps = [n / (now - s0) if now > s0 else math.nan for n, s0 in zip(per, self._started_at or [now] * len(per))]
         nom = [n / s if s > 0 else math.nan for n, s in zip(per, nominal)]
@@ -247,6 +314,7 @@ class RealTimeBoards:
             "queries": queries,
             "queries_before_pose": blind,
             "reader_bad": int(sum(b.stats.bad for b in self.boards)),
+            "board_faults": faults,
         }
 
     @property
@@ -309,7 +377,8 @@ class RealTimeBoards:
         return r if math.isfinite(r) and r <= self.sensor.max_range else None
 
     def _answer_loop(self) -> None:
-        """The answerer thread: feed every readable channel, answer each query at once, file every frame."""
+        """The answerer thread: feed every readable channel, answer each query at once, file every frame; a board
+        that dies is recorded (:meth:`_died`) and no longer watched, the others are served on."""
         sel = selectors.DefaultSelector()
         try:
             sel.register(self._wake_r, selectors.EVENT_READ, None)
@@ -317,15 +386,25 @@ class RealTimeBoards:
                 for fd in b.channels:
                     sel.register(fd, selectors.EVENT_READ, i)
             while not self._stop.is_set():
-                for key, _ in sel.select(_SELECT_S):
+                ready = sel.select(_SELECT_S)
+                self._looked = self._now()  # (a float store: atomic)
+                for key, _ in ready:
                     if key.data is None or self._stop.is_set():
                         continue
                     i, b = key.data, self.boards[key.data]
+                    if i in self._dead:
+                        continue
                     t_read = self._clock()
-                    self._serve(i, b, key.fd, t_read)
-                    for fd in set(sel.get_map()) - set(b.channels) - {self._wake_r}:
+                    try:
+                        self._serve(i, b, key.fd, t_read)
+                        while not b.channels and not self._stop.is_set():  # both at end of file: the harness is gone
+                            self._serve(i, b, None, t_read)  # what is left, then how it ended (raised)
+                    except BoardDied as exc:
+                        self._died(i, exc)
+                    gone = () if i in self._dead else b.channels
+                    for fd in set(sel.get_map()) - set(gone) - {self._wake_r}:
                         if sel.get_key(fd).data == i:
-                            sel.unregister(fd)  # end of file on it
+                            sel.unregister(fd)  # end of file on it, or its board died
         except PlannerError as exc:
             with self._lock:
                 self._error = exc
@@ -335,8 +414,21 @@ class RealTimeBoards:
         finally:
             sel.close()
 
-    def _serve(self, i: int, b: LiveBoard, fd: int, t_read: float) -> None:
-        """Read ``fd`` of board ``i`` (ready), answer its query if it asks one, file its frames."""
+    def _died(self, i: int, exc: BoardDied) -> None:
+        """Board ``i`` died (``exc`` says how): recorded as a :class:`BoardFault`; it is not served again."""
+        b = self.boards[i]
+        with self._lock:
+            self._dead.add(i)
+            self._hung.pop(i, None)
+            self._faults.append(BoardFault(i, self.frames[i], BoardFaultKind.DEAD, self._now(), self._last_seen[i],
+                                           b.pid, str(exc)))
+
+    def _serve(self, i: int, b: LiveBoard, fd: int | None, t_read: float) -> None:
+        """Read ``fd`` of board ``i`` (ready; None: read nothing), answer its query if it asks one, file its frames.
+
+        Raises:
+            BoardDied: the board's harness died or ended (how, and its stderr tail, in the message).
+        """
         try:
             events = b.feed(fd)
             while events:
@@ -358,6 +450,9 @@ class RealTimeBoards:
                                 f"stderr: {b.stderr_tail() or '(empty)'}") from None
         with self._lock:
             self._last_seen[i] = t_read - self._t0  # type: ignore[operator]
+            k = self._hung.pop(i, None)
+            if k is not None:  # a hung board speaks again
+                self._faults[k] = replace(self._faults[k], resumed_t=self._last_seen[i])
             if b.pacing is not None and (self._paced[i] is None or self._paced[i][1] is not b.pacing):
                 self._paced[i] = (t_read - self._t0, b.pacing)  # type: ignore[operator]
 
