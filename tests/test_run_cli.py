@@ -4,13 +4,20 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
+import signal
+import threading
+import time
 
 import numpy as np
 import pytest
 
 from planner.cli.app import main
+from planner.cli.run import hil_frames
+from planner.world.scenario import paper_column
 from planner.world.scenes import random_moving
 from tests.closed_loop_checks import require_firmware
+from tests.test_hil_loop import _echo_sim_children
 from tests.replay_checks import assert_self_contained, hud, tracks
 
 HAVE_MESHCAT = importlib.util.find_spec("meshcat") is not None
@@ -122,6 +129,53 @@ def test_run_with_real_time_boards_on_the_wall_clock(tmp_path, capsys):
     assert m["info"]["frames"] >= 1 and m["info"]["reader_bad"] == 0
     assert len(m["info"]["rate_ratio"]) == 2 and m["info"]["simulated_readings"] > 0
     assert "board in the loop:" in capsys.readouterr().out
+
+
+def _kill_a_board(after_s: float, found: list) -> threading.Thread:
+    """A thread that SIGKILLs the first echo_sim child of this process ``after_s`` s after it appears."""
+    def kill():
+        t_end = time.perf_counter() + 60.0
+        while time.perf_counter() < t_end:
+            pids = _echo_sim_children()
+            if pids:
+                time.sleep(after_s)
+                found.append(min(pids))
+                os.kill(min(pids), signal.SIGKILL)
+                return
+            time.sleep(0.02)
+
+    th = threading.Thread(target=kill, daemon=True)
+    th.start()
+    return th
+
+
+def test_a_board_killed_during_the_run_ends_safely_with_everything_written(tmp_path, capsys):
+    """A dead board is a silent triplet: the run goes on to its end held (frozen, silent_triplets), writes
+    metrics.json (the fault recorded) and the replay, and exits 1 (it ended on a fault), not 2 and not raising."""
+    require_firmware()
+    # the controller's kernels compiled first (a cold first step on the wall clock would take the whole run)
+    assert main(["run", "--scenario", "paper_semicircle_column", "--lockstep", "--duration", "0.5",
+                 "--out", str(tmp_path / "warm")]) == 1  # not done in 0.5 s
+    capsys.readouterr()
+    killed: list = []
+    th = _kill_a_board(1.0, killed)
+    rc = main(["run", "--scenario", "paper_semicircle_column", "--hil", "--hil-frames", "2", "--duration", "2.5",
+               "--out", str(tmp_path)])
+    th.join()
+    assert killed and rc == 1
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    (fault,) = m["board_faults"]
+    assert m["info"]["board_faults"] == m["board_faults"] and fault["kind"] == "dead" and fault["pid"] == killed[0]
+    assert 0.5 < fault["t_s"] < 2.5 and fault["last_output_t_s"] <= fault["t_s"]
+    assert fault["frame"] in hil_frames(paper_column().arm, 2)
+    assert not m["collided"] and m["limit_violations"] == 0
+    assert m["skipped_periods"] < 50  # the loop ran on after the fault (kernels compiled)
+    out = capsys.readouterr().out
+    assert f"board fault: board {fault['board']} ({fault['frame']}) dead" in out and "silent triplets" in out
+    if HAVE_MESHCAT:
+        data = hud((tmp_path / "replay.html").read_text())
+        assert data["status"][-1] in ("freezing", "frozen"), data["status"][-1]
+    assert _echo_sim_children() == []
 
 
 def test_run_on_the_mujoco_arm_reports_its_tracking(tmp_path, capsys):

@@ -29,8 +29,15 @@ step time and deadline misses over time; needs the ``viewer`` extra) in ``--out`
 prints the reaction budget. A scenario is named by its own name (``Scenario.name``); ``--mode`` is the
 controller's IK mode (:data:`planner.planning.settings.MODES`).
 
+A board that dies or hangs during ``--hil`` on the wall clock is a board fault, not an error
+(:class:`planner.world.realtime_boards.BoardFault`): its triplet falls silent, the controller's watchdog brakes
+and holds the arm (status ``freezing``/``frozen``, reason ``silent_triplets``), the run goes on to its
+``--duration``, and ``metrics.json`` (``board_faults``: which board and triplet, when, dead or hung) and the
+replay are written as after any run.
+
 Exit status: 0 the path completed (``done``) without collision, or, with ``--hil`` or ``--port``, frames
-were read (and, simulated, nothing collided); 1 otherwise; 2 usage.
+were read (and, simulated, nothing collided) and no board failed; 1 otherwise (a collision, the path not
+done, a board fault); 2 usage.
 """
 
 from __future__ import annotations
@@ -55,14 +62,13 @@ from planner.planning.controller import Controller
 from planner.planning.reaction import reaction_budget
 from planner.planning.settings import DEFAULT_MODE, MODES, ControlSettings
 from planner.evaluation.metrics import realtime_metrics
-from planner.runs.closed_loop import Clock, ReadingSources, simulate, simulate_hil
+from planner.runs.closed_loop import Clock, simulate, simulate_hil, simulate_realtime_boards
 from planner.runs.results import results_dir, write_metrics
 from planner.sensing.arduino import SerialReader
 from planner.sensing.readings import TripletReading
 from planner.viz import plotting
 from planner.viz import replay as viz
 from planner.world.plant import MujocoPlant
-from planner.world.realtime_boards import RealTimeBoards
 from planner.world.echoes import TimedEchoSimulator
 from planner.world.scenario import Scenario, make_scenario, paper_column, two_obstacles
 from planner.world.scenes import MOVING_KINDS, random_moving
@@ -91,21 +97,6 @@ TIMING_FIELDS = ("clock", "deadline_misses", "skipped_periods", "step_time_ms", 
 PLANT_FIELDS = ("plant", "tracking_error_rad", "plant_contact_periods", "plant_max_penetration_m")
 #: the plants ``--plant`` names
 PLANTS = ("perfect", "mujoco")
-#: the interpreter's switch interval while real-time boards run beside the controller, s (Python's default 5 ms
-#: held the boards' answers up to 33 ms behind a busy main thread; 0.2 ms: 6.6 ms, benchmarks/hil_realtime.py)
-HIL_SWITCH_INTERVAL_S = 2e-4
-
-
-def _board_info(info: dict, run, simulated: bool) -> dict:
-    """What ``planner run --hil`` reports of real-time boards (``RealTimeBoards.info``) beside the run."""
-    return {"frames": int(sum(info["frames_per_board"])), "boards": info["boards"],
-            "frames_per_board": info["frames_per_board"], "fps_per_board": info["fps_per_board"],
-            "nominal_fps_per_board": info["nominal_fps_per_board"], "rate_ratio": info["rate_ratio"],
-            "realtime_factor": info["realtime_factor"], "max_lag_ms": info["max_lag_ms"],
-            "latency_ms": info["latency_ms"], "reader_bad": info["reader_bad"],
-            "simulated_readings": (run.n_readings - int(sum(info["frames_per_board"]))) if simulated else 0}
-
-
 def _scenario(args) -> tuple[Scenario, World, str]:
     if args.random is not None:
         scen = make_scenario(n_links=args.n_links, name=f"moving_{args.kind}_{args.random}")
@@ -264,20 +255,9 @@ def _simulated(args, ctl, scen, world, label, budget, out: Path) -> int:
         if args.lockstep:
             run = simulate_hil(ctl, world, q0, duration=args.duration, frames=frames,
                                progress="board in the loop", simulator=sim)
-        else:
-            # the boards run the firmware at its own speed (simavr paced to the wall clock) beside the controller;
-            # their answerer thread must get the interpreter within a fraction of a millisecond
-            switch = sys.getswitchinterval()
-            sys.setswitchinterval(HIL_SWITCH_INTERVAL_S)
-            try:
-                # the watchdog listens to what is fitted: the boards' triplets, and the simulated others
-                ctl.watch(tuple(frames) + (tuple(others) if sim is not None else ()))
-                with RealTimeBoards(scen.arm, world, scen.sensor, frames) as boards:
-                    run = simulate(ctl, world, ReadingSources(boards, sim), q0, duration=args.duration,
-                                   progress="board in the loop (real time)", clock=Clock.WALL)
-                    run.info.update(_board_info(boards.info(), run, sim is not None))
-            finally:
-                sys.setswitchinterval(switch)
+        else:  # the boards run the firmware at its own speed (simavr paced to the wall clock) beside the controller
+            run = simulate_realtime_boards(ctl, world, q0, duration=args.duration, frames=frames, simulator=sim,
+                                           progress="board in the loop (real time)")
     else:
         sim = TimedEchoSimulator(world, scen.arm, scen.triplets, scen.sensor, np.random.default_rng(args.seed))
         plant = MujocoPlant(scen.arm, world) if args.plant == "mujoco" else None
@@ -285,7 +265,8 @@ def _simulated(args, ctl, scen, world, label, budget, out: Path) -> int:
                        clock=Clock.LOCKSTEP if args.lockstep else Clock.WALL, plant=plant)
     wall = time.perf_counter() - t0
     timing = realtime_metrics(run)
-    metrics: dict[str, Any] = {"scenario": label, "hil": bool(args.hil), "wall_time_s": wall,
+    faults = run.info.get("board_faults", [])
+    metrics: dict[str, Any] = {"scenario": label, "hil": bool(args.hil), "wall_time_s": wall, "board_faults": faults,
                                **{k: timing[k] for k in TIMING_FIELDS},
                                **{k: run.info[k] for k in PLANT_FIELDS},
                                **score_closed_loop(run, scen.arm, ctl.limits, obstacle_speed=world.max_speed,
@@ -312,8 +293,12 @@ def _simulated(args, ctl, scen, world, label, budget, out: Path) -> int:
               f"{i.get('reader_bad')} rejected line(s), latency median {lat.get('median', float('nan')):.2f} / "
               f"p99 {lat.get('p99', float('nan')):.2f} / max {lat.get('max', float('nan')):.2f} ms; "
               f"{i.get('simulated_readings')} readings of the other triplets simulated")
+        for f in faults:
+            print(f"board fault: board {f['board']} ({f['frame']}) {f['kind']} at t = {f['t_s']:.2f} s "
+                  f"(last output {f['last_output_t_s']:.2f} s); the run ended {run.status[-1]}"
+                  + (f" ({run.reasons[-1]})" if run.reasons[-1] else ""))
     print(f"results written to {out}")
-    if metrics["collided"]:
+    if metrics["collided"] or faults:
         return 1
     return 0 if (run.done or (args.hil and run.n_readings > 0)) else 1
 

@@ -43,6 +43,7 @@ lock-step only.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -59,6 +60,7 @@ from planner.sensing.echo import SensorTriplet
 from planner.sensing.readings import TripletReading
 from planner.world.board import LiveBoards, Query, board_frames
 from planner.world.echoes import bounding_sphere, true_range
+from planner.world.realtime_boards import DEFAULT_HANG_S, RealTimeBoards
 
 
 class Clock(StrEnum):
@@ -318,15 +320,18 @@ class ReadingSources:
     """Several sources of readings (each with ``poll(t, q)``, as :func:`simulate` takes one) as one: every poll
     returns their readings in the order the sources were given; exhausted when any is. Sources that start
     themselves at their first poll (:class:`planner.world.realtime_boards.RealTimeBoards`) are not started
-    again (no ``start``)."""
+    again (no ``start``). :attr:`counts`: the readings each source has returned so far."""
 
     def __init__(self, *sources):
         self.sources = [s for s in sources if s is not None]
+        self.counts = [0] * len(self.sources)
 
     def poll(self, t: float, q: np.ndarray) -> list:
         out: list = []
-        for s in self.sources:
-            out.extend(s.poll(t, q))
+        for i, s in enumerate(self.sources):
+            got = s.poll(t, q)
+            self.counts[i] += len(got)
+            out.extend(got)
         return out
 
     @property
@@ -481,6 +486,55 @@ def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeSche
     return rows, n_read, jitter
 
 
+# --------------------------------------------------------------------------- the boards in real time
+#: the interpreter's switch interval while real-time boards run beside the controller, s (Python's default 5 ms
+#: held the boards' answers up to 33 ms behind a busy main thread; 0.2 ms: 6.6 ms, benchmarks/hil_realtime.py)
+HIL_SWITCH_INTERVAL_S = 2e-4
+
+
+def simulate_realtime_boards(controller: Controller, world, q0: np.ndarray, *, duration: float,
+                             frames: Sequence[str], simulator=None, progress: bool | str = False,
+                             timeout: float = DEFAULT_HANG_S,
+                             wrap: Callable[[RealTimeBoards], object] | None = None) -> ClosedLoopRun:
+    """Run ``controller`` from ``q0`` on the wall clock (:func:`simulate`) with its triplets ``frames`` on simulated
+    boards in real time (:class:`planner.world.realtime_boards.RealTimeBoards`: the firmware at its own speed,
+    every echo answered at once at the arm's latest pose) and, beside them, the readings of ``simulator`` (a
+    :class:`planner.world.echoes.TimedEchoSimulator` of other triplets, or None), for at most ``duration`` s.
+
+    The controller's watchdog watches the boards' triplets and the simulator's. The interpreter's switch interval
+    is :data:`HIL_SWITCH_INTERVAL_S` during the run (the boards' answerer thread must get the interpreter within
+    a fraction of a millisecond). ``timeout``: wall time a board may send nothing before it is recorded as hung,
+    s. ``wrap(boards)`` (optional) gives the source the loop reads instead of the boards themselves (a fault
+    injector). A board that dies or hangs is a board fault, not an
+    error: its triplet falls silent (the watchdog brakes and holds the arm) and the run goes on.
+
+    ``info`` of the run, beside :func:`simulate`'s: ``frames`` (from the boards), ``boards``,
+    ``frames_per_board``, ``fps_per_board``, ``nominal_fps_per_board``, ``rate_ratio``, ``realtime_factor``,
+    ``max_lag_ms``, ``latency_ms``, ``reader_bad`` (:meth:`RealTimeBoards.info`), ``board_faults`` (the dead or
+    hung boards: :meth:`planner.world.realtime_boards.BoardFault.as_dict`) and ``simulated_readings`` (the
+    readings the simulator returned to the loop).
+    """
+    names = tuple(frames)
+    controller.watch(names + (tuple(simulator.frames) if simulator is not None else ()))
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(HIL_SWITCH_INTERVAL_S)
+    try:
+        with RealTimeBoards(controller.arm, world, controller.sensor, names, timeout=timeout) as boards:
+            sources = ReadingSources(boards if wrap is None else wrap(boards), simulator)
+            run = simulate(controller, world, sources, q0, duration=duration, progress=progress, clock=Clock.WALL)
+            info = boards.info()
+    finally:
+        sys.setswitchinterval(switch)
+    from_boards = int(sum(info["frames_per_board"]))
+    run.info.update({"frames": from_boards, "boards": info["boards"], "frames_per_board": info["frames_per_board"],
+                     "fps_per_board": info["fps_per_board"], "nominal_fps_per_board": info["nominal_fps_per_board"],
+                     "rate_ratio": info["rate_ratio"], "realtime_factor": info["realtime_factor"],
+                     "max_lag_ms": info["max_lag_ms"], "latency_ms": info["latency_ms"],
+                     "reader_bad": info["reader_bad"], "board_faults": info["board_faults"],
+                     "simulated_readings": sources.counts[1] if simulator is not None else 0})
+    return run
+
+
 # --------------------------------------------------------------------------- the board in the loop
 def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: float,
                  frames: Sequence[str] | None = None, temperature_c: float = 20.0, latency_us: float = 200.0,
@@ -600,4 +654,5 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
     return run
 
 
-__all__ = ["CLOCKS", "Clock", "ClosedLoopRun", "ReadingSources", "RealTimeScheduler", "check_clock", "simulate", "simulate_hil"]
+__all__ = ["CLOCKS", "HIL_SWITCH_INTERVAL_S", "Clock", "ClosedLoopRun", "ReadingSources", "RealTimeScheduler",
+           "check_clock", "simulate", "simulate_hil", "simulate_realtime_boards"]
