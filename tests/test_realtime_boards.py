@@ -88,7 +88,9 @@ def test_frames_follow_the_firmware_cycle_and_the_pose(setup):
         q, switched, n_before = q_view, None, 0
         while time.perf_counter() - t0 < WAIT_S:
             t = time.perf_counter() - t0
-            got += boards.poll(t, q)
+            new = boards.poll(t, q)
+            assert all(r.t <= t for r in new), (t, new)  # nothing stamped after the time it is handed out for
+            got += new
             if switched is None and len(got) >= 4:
                 q, switched, n_before = q_away, t, len(got)
             if switched is not None and len(got) >= n_before + 3:
@@ -159,6 +161,22 @@ def _poll_until(boards, q, done, wait: float = WAIT_S) -> None:
     while not done() and time.perf_counter() < t_end:
         boards.poll(boards.info()["elapsed_s"], q)
         time.sleep(0.01)
+
+
+def test_a_poll_hands_out_only_the_frames_arrived_by_its_time(setup):
+    sc, world, q_view, _ = setup
+    with RealTimeBoards(sc.arm, world, sc.sensor, [FRAME]) as boards:
+        boards.start(q=q_view)
+        t_end = time.perf_counter() + WAIT_S
+        while len(boards.arrivals()) < 2 and time.perf_counter() < t_end:
+            time.sleep(0.01)
+        arrivals = boards.arrivals()
+        assert len(arrivals) >= 2
+        assert boards.poll(0.0, q_view) == []  # every frame so far arrived after run time 0
+        first = boards.poll(arrivals[0].t, q_view)
+        assert [r.t for r in first] == [arrivals[0].t]
+        rest = boards.poll(boards.info()["elapsed_s"], q_view)
+        assert [r.t for r in rest][: len(arrivals) - 1] == [a.t for a in arrivals[1:]]
 
 
 def test_a_killed_harness_is_a_dead_board_fault_and_the_others_go_on(setup):

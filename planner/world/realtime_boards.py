@@ -216,10 +216,12 @@ class RealTimeBoards:
         self._thread.start()
 
     def poll(self, t: float, q: np.ndarray) -> list[TripletReading]:
-        """The frames arrived since the previous poll, oldest first, each a
+        """The frames arrived by run time ``t`` (s) and not handed out yet, oldest first, each a
         :class:`~planner.sensing.readings.TripletReading` ``(frame, echo_us, t_arrival)`` (``t_arrival``: run
-        time, s). From now on queries are answered with the arm at ``q`` (rad). Starts the boards at the first
-        call, with run time ``t`` (s) now.
+        time, s); a frame that arrived after ``t`` (the caller polls a little after its period boundary ``t``)
+        waits for a later poll, so that no reading is stamped after the time it is handed out for. From now on
+        queries are answered with the arm at ``q`` (rad). Starts the boards at the first call, with run time
+        ``t`` (s) now.
 
         A board that died or has sent nothing for ``timeout`` s of wall time is not an error here: it is
         recorded as a :class:`BoardFault` (:attr:`faults`) and its triplet falls silent.
@@ -233,9 +235,13 @@ class RealTimeBoards:
             self.start(self._clock() - float(t), q)
         else:
             self._set_pose(q)
+        t = float(t)
         with self._lock:
             error = self._error
-            got, self._inbox = self._inbox, []
+            n = 0
+            while n < len(self._inbox) and self._inbox[n].t <= t:  # filed in arrival order
+                n += 1
+            got, self._inbox = self._inbox[:n], self._inbox[n:]
             last = list(self._last_seen)
         if error is not None:
             raise error
