@@ -169,3 +169,33 @@ def test_fuzzed_steps_keep_every_command_within_the_limits(small, data):
         cmds.append(cmd)
         q = cmd.q
     _within_limits(cmds, ctl.limits, arm, dt)
+
+
+def test_a_command_followed_alone_brakes_to_rest_within_the_limits(small):
+    """A drive that gets no newer command (the controller stalled) follows the last command's trajectory, which
+    brakes to rest within the limits after max_gap_periods periods instead of running on at its final velocity;
+    the controller, back after the gap, brakes from where that trajectory is then."""
+    ctl, q0 = _controller(small, watchdog_cycles=None)
+    cmds, q = _run(ctl, _sim(small), q0, 0.0, 60)
+    c, dt = cmds[-1], ctl.control.period
+    assert np.max(np.abs(c.dq)) > 0.05  # moving when the controller stalls
+    drive, t_step = c.trajectory, c.t - dt
+    t_stop = t_step + ctl.control.max_gap_periods * dt
+    for t in np.linspace(t_step, t_stop, 7):  # the followed trajectory itself until then
+        for a, b in zip(drive.at(t), drive.followed.at(t)):
+            np.testing.assert_allclose(a, b, atol=1e-12)
+    lim, arm = ctl.limits, small.arm
+    lo, hi = np.asarray(arm.limits.lower), np.asarray(arm.limits.upper)
+    ts = t_stop + np.arange(0, 200) * 1e-3
+    states = [drive.at(t) for t in ts]
+    dq = np.array([s[1] for s in states])
+    ddq = np.array([s[2] for s in states])
+    assert np.all(np.abs(dq) <= lim.velocity * (1 + 1e-6)) and np.all(np.abs(ddq) <= lim.acceleration * (1 + 1e-6))
+    assert np.all(np.abs(np.diff(ddq, axis=0)) / 1e-3 <= lim.jerk * (1 + 1e-3) + 1e-6)
+    q_late, dq_late, ddq_late = drive.at(t_step + 1000.0)
+    assert np.max(np.abs(dq_late)) < 1e-9 and np.max(np.abs(ddq_late)) < 1e-9 and np.all(q_late >= lo) and np.all(q_late <= hi)
+    assert np.max(np.abs(q_late - c.q)) < 0.05  # stopped near where it was, not 1000 s further on
+    assert not np.all((drive.followed.at(t_step + 1000.0)[0] >= lo) & (drive.followed.at(t_step + 1000.0)[0] <= hi))
+    cmd = ctl.step(t_step + 1000.0, q_late, [], wait=True)  # the arm where the drive left it
+    assert reason_code(cmd.reason) == FreezeReason.STEP_GAP and cmd.status == ControlStatus.FROZEN
+    assert np.max(np.abs(cmd.dq)) == 0 and np.max(np.abs(cmd.q - q_late)) < 1e-9

@@ -86,9 +86,11 @@ geometry, and the trajectory must still be within the horizon its planner checke
   and resumes as after any hazard once all are heard again. :meth:`Controller.watch` says which triplets are
   fitted (default all).
 * *A gap* of more than ``max_gap_periods`` (5) periods between two steps: the drive followed the last
-  command's trajectory unsupervised; the controller brakes (a Ruckig stop within the limits) from the last
-  command's velocity and acceleration, starting at the measured configuration (within the joint limits), and
-  plans again from there once the brake is done (reason code ``step_gap``, ``Command.resync``).
+  command's trajectory unsupervised, and braked to rest on it from ``max_gap_periods`` periods after that step
+  on (:class:`DriveTrajectory`: a command's trajectory never runs on at its final velocity, which would take a
+  drive left alone out of the joint limits); the controller brakes (a Ruckig stop within the limits) from the
+  velocity and acceleration that trajectory has now, starting at the measured configuration (within the joint
+  limits), and plans again from there once the brake is done (reason code ``step_gap``, ``Command.resync``).
 * *Tracking.* ``e = |q_measured - q_commanded(t)|_inf`` (rad, ``Command.tracking_error``) above
   ``tracking_tolerance`` (0.01 rad) re-initialises the followed trajectory at the measured configuration with
   the commanded velocity and acceleration (a Ruckig stop from there) and asks the planner at once
@@ -164,8 +166,9 @@ class Command:
         model_size: spheres in the sensed model.
         ik_target: the IK target Ruckig is heading to, rad.
         compute_s: wall time of the fast step, s (the planning a ``wait=True`` step waited for excluded).
-        trajectory: the trajectory the drive follows from now until the next command (absolute time): a drive
-            whose next command is late keeps following it.
+        trajectory: the trajectory the drive follows from now until the next command (absolute time,
+            :class:`DriveTrajectory`): a drive whose next command is late keeps following it, and one that has had
+            no newer command for ``max_gap_periods`` periods brakes to rest on it.
         planner_latency_s: age of the planner answer adopted in this step (request to adoption, s; nan if none).
         planner_s: wall time this step waited for planning (``wait=True``), s.
         rejected_readings: this step's readings turned away at the door, by reason
@@ -188,7 +191,7 @@ class Command:
     model_size: int = 0
     ik_target: np.ndarray | None = None
     compute_s: float = 0.0
-    trajectory: FollowedTrajectory | None = None
+    trajectory: DriveTrajectory | None = None
     planner_latency_s: float = math.nan
     planner_s: float = 0.0
     rejected_readings: dict[str, int] = field(default_factory=dict)
@@ -232,6 +235,40 @@ class FollowedTrajectory:
         if self.before is not None and t >= self.t0:
             return FollowedTrajectory(self._traj, self.t0, key=self.key)
         return self
+
+
+class DriveTrajectory:
+    """What a command hands the drive (:attr:`Command.trajectory`): the followed trajectory ``followed`` (a
+    :class:`FollowedTrajectory`) until the absolute time ``t_stop`` (s), then the Ruckig stop from its state there
+    within ``limits`` (velocity, acceleration, jerk; :class:`ControlLimits`): at rest once the stop is done.
+
+    The controller sets ``t_stop`` to its step's time plus ``max_gap_periods`` periods, the gap after which it
+    brakes itself when it comes back: a drive left without a newer command (a stalled controller, a gap between
+    steps) brakes to rest within the limits, instead of following the trajectory's extrapolation at its final
+    velocity (out of the joint limits, given time). Within ``t_stop`` it is ``followed`` exactly. The stop is
+    computed at the first :meth:`at` past ``t_stop`` (one Ruckig calculation; none in normal running)."""
+
+    __slots__ = ("followed", "t_stop", "limits", "_stop")
+
+    def __init__(self, followed: FollowedTrajectory, t_stop: float, limits: ControlLimits):
+        self.followed, self.t_stop, self.limits = followed, float(t_stop), limits
+        self._stop: ruckig.Trajectory | None = None
+
+    @property
+    def before(self) -> FollowedTrajectory | None:
+        """The followed trajectory's own ``before`` (what the arm follows until a spliced answer's due time)."""
+        return self.followed.before
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position (rad), velocity (rad/s), acceleration (rad/s^2) at absolute time ``t`` (s)."""
+        if t <= self.t_stop:
+            return self.followed.at(t)
+        if self._stop is None:
+            q, dq, ddq = self.followed.at(self.t_stop)
+            otg, inp = new_ruckig(self.limits)
+            self._stop = brake(otg, inp, _State(q, dq, ddq))
+        p, v, a = self._stop.at_time(float(t) - self.t_stop)
+        return np.asarray(p, float), np.asarray(v, float), np.asarray(a, float)
 
 
 @dataclass
@@ -394,6 +431,7 @@ class Controller:
         self.last_check = None
         self.stats = ControlStats()
         self._last_cmd: _State | None = None
+        self._last_drive: DriveTrajectory | None = None  # the last command's trajectory for the drive
         self._resync_times: deque[float] = deque()
         if getattr(self, "watchdog", None) is not None:
             self.watchdog = TripletWatchdog(self.watchdog.frames, self.timing,
@@ -631,10 +669,16 @@ class Controller:
             self._valid_until = math.inf
             self._goal = None
         elif gap:
-            # the drive followed the last command's trajectory unsupervised: brake from the last command's velocity
-            # and acceleration, starting where the arm is measured, and plan again from there
-            last = self._last_cmd or self._sample(t)
-            self._state = _State(np.clip(q_measured, self._lower, self._upper), last.dq.copy(), last.ddq.copy())
+            # the drive followed the last command's trajectory unsupervised (braking on it after max_gap_periods):
+            # brake from the velocity and acceleration it has there now, starting where the arm is measured, and
+            # plan again from there
+            if self._last_drive is not None:
+                _, dq_now, ddq_now = self._last_drive.at(t)
+            else:
+                last = self._last_cmd or self._sample(t)
+                dq_now, ddq_now = last.dq, last.ddq
+            self._state = _State(np.clip(q_measured, self._lower, self._upper), np.array(dq_now, float),
+                                 np.array(ddq_now, float))
             self._freeze(t, self._state)
             self._goal = self._state.q.copy()
             self.stats.gaps += 1
@@ -742,10 +786,11 @@ class Controller:
             self.status = ControlStatus.DONE
         sc = self.model.clearance(self._chain_points(nxt.q), arm.link_radius) if self.model is not None else math.inf
         self._last_cmd = nxt
+        self._last_drive = DriveTrajectory(self._traj, t + c.max_gap_periods * c.period, self.limits)
         return Command(float(t + c.period), nxt.q, nxt.dq, nxt.ddq, self.status, self.s, self.reason,
                        len(self._active), sc, 0 if self.model is None else len(self.model),
                        None if self._goal is None else self._goal.copy(), time.perf_counter() - t0 - self._waited_s,
-                       self._traj, self._adopted_age, self._waited_s, rejected, silent, tracking, resync)
+                       self._last_drive, self._adopted_age, self._waited_s, rejected, silent, tracking, resync)
 
     def _resync(self, t: float, q_measured: np.ndarray, error: float) -> str:
         """The arm is ``error`` rad (inf-norm) off its command: re-initialise the followed trajectory at the measured
@@ -772,4 +817,4 @@ class Controller:
         self._goal = st.q.copy() if self._goal is None else self._goal
 
 
-__all__ = ["RETRY_EVERY", "Command", "ControlStats", "Controller", "FollowedTrajectory"]
+__all__ = ["RETRY_EVERY", "Command", "ControlStats", "Controller", "DriveTrajectory", "FollowedTrajectory"]
