@@ -85,14 +85,17 @@ class PeriodLimits:
     jerk_ratio: float
 
 
-def period_limits(dq: np.ndarray, ddq: np.ndarray, dt: float, limits) -> PeriodLimits:
+def period_limits(dq: np.ndarray, ddq: np.ndarray, dt, limits) -> PeriodLimits:
     """:class:`PeriodLimits` of the executed velocity ``dq`` and acceleration ``ddq`` ((T, nv), rad/s and
-    rad/s^2, one row every ``dt`` s) against ``limits`` (``velocity``, ``acceleration``, ``jerk``); the jerk of
-    period ``k >= 1`` is ``(ddq_k - ddq_{k-1}) / dt``."""
+    rad/s^2, one row every ``dt`` s; or ``dt`` a (T - 1,) array: the time from each row to the next, s, for rows
+    with a gap between them) against ``limits`` (``velocity``, ``acceleration``, ``jerk``); the jerk of period
+    ``k >= 1`` is ``(ddq_k - ddq_{k-1}) / dt`` (``dt[k - 1]``)."""
     dq, ddq = np.asarray(dq, float), np.asarray(ddq, float)
     v_bad = np.any(exceeds(dq, limits.velocity, LIMIT_RTOL, LIMIT_ATOL), axis=1)
     a_bad = np.any(exceeds(ddq, limits.acceleration, LIMIT_RTOL, LIMIT_ATOL), axis=1)
-    jerk = np.diff(ddq, axis=0) / dt if len(ddq) > 1 else np.zeros((0, ddq.shape[1] if ddq.ndim == 2 else 0))
+    step = np.asarray(dt, float)
+    step = step.reshape(-1, 1) if step.ndim == 1 else step
+    jerk = np.diff(ddq, axis=0) / step if len(ddq) > 1 else np.zeros((0, ddq.shape[1] if ddq.ndim == 2 else 0))
     j_bad = np.concatenate([[False], np.any(exceeds(jerk, limits.jerk, JERK_RTOL, JERK_ATOL), axis=1)])[:len(dq)]
 
     def ratio(x, lim) -> float:

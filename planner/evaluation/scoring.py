@@ -89,7 +89,8 @@ def score_closed_loop(run, arm, limits, *, obstacle_speed: float = 0.0, budget=N
       time, and the floor); ``contact_at_rest``: of those, periods with the arm at rest (every joint below
       1e-3 rad/s): an obstacle that came at a stopped arm;
     * limit violations: periods whose executed velocity or acceleration exceeds the limit (relative 1e-6), or
-      whose jerk (finite difference of the executed acceleration over one period) exceeds it (relative 1e-3):
+      whose jerk (finite difference of the executed acceleration over the time to the previous row: one period,
+      or a gap between steps) exceeds it (relative 1e-3):
       :func:`planner.evaluation.limits.period_limits`;
     * tracking error: distance of the tip from the path point of the controller's own path parameter;
     * control-step time: the controller's wall time per step that ran (median, p99, max; ms).
@@ -97,7 +98,9 @@ def score_closed_loop(run, arm, limits, *, obstacle_speed: float = 0.0, budget=N
     c = np.asarray(run.true_clearance, float)
     collide = c < 0.0
     rest = np.max(np.abs(run.dq), axis=1) <= 1e-3 if len(run.dq) else np.zeros(0, bool)
-    lim = period_limits(np.reshape(run.dq, (-1, arm.nv)), np.reshape(run.ddq, (-1, arm.nv)), run.dt, limits)
+    # the jerk over the time between rows (one period, or longer across a gap between steps)
+    spacing = np.diff(np.asarray(run.t, float)) if len(run.t) > 1 else run.dt
+    lim = period_limits(np.reshape(run.dq, (-1, arm.nv)), np.reshape(run.ddq, (-1, arm.nv)), spacing, limits)
     tips = np.array([arm.chain_points(q)[-1] for q in run.q])
     err = np.linalg.norm(tips - run.targets, axis=1) if len(tips) else np.zeros(0)
     st = np.asarray(run.step_s, float) * 1e3

@@ -60,6 +60,7 @@ from planner.sensing.echo import SensorTriplet
 from planner.sensing.readings import TripletReading
 from planner.world.board import LiveBoards, Query, board_frames
 from planner.world.echoes import bounding_sphere, true_range
+from planner.world.faults import StepGap, skip_source
 from planner.world.realtime_boards import DEFAULT_HANG_S, RealTimeBoards
 
 
@@ -338,11 +339,17 @@ class ReadingSources:
     def exhausted(self) -> bool:
         return any(getattr(s, "exhausted", False) for s in self.sources)
 
+    def skip(self, t: float) -> None:
+        """Nobody read the sources until ``t`` (s): :func:`planner.world.faults.skip_source` of each."""
+        for s in self.sources:
+            skip_source(s, t)
+
 
 def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, duration: float,
              clock: Clock | str = Clock.WALL, progress: bool | str = False, score: bool = True,
              scheduler: RealTimeScheduler | None = None,
-             on_command: Callable[[float, Command], None] | None = None, plant=None) -> ClosedLoopRun:
+             on_command: Callable[[float, Command], None] | None = None, plant=None,
+             gaps: Sequence[StepGap] = ()) -> ClosedLoopRun:
     """Run ``controller`` against ``simulator`` from ``q0`` at rest, for at most ``duration`` s (stops at
     ``done``) on ``clock`` (:class:`Clock`, module docstring: ``"wall"`` by default, ``"lockstep"`` for
     deterministic runs).
@@ -368,6 +375,14 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
     the plant's measured ``q`` at every boundary, the drive following the last command's trajectory between
     them, and the run records the tracking error and the plant's own contacts.
 
+    ``gaps`` (lock-step only; :class:`planner.world.faults.StepGap`): the first step due at or after a gap's
+    ``at`` comes its ``length`` s late, and the loop runs on every ``dt`` from there (the rows jump over the gap;
+    the run still has at most ``duration / dt`` rows). Meanwhile the drive follows the last command's trajectory
+    unsupervised (the arm is where it puts it at the gap's end, at rest past its end; with a ``plant``, the plant
+    follows it) and nobody reads the sensors: the simulator's ``skip(t)`` (when it has one) loses what it sent in
+    the gap. The rows' time stamps say where the gaps are; ``info["gaps"]`` lists them (``at_s``, ``length_s``,
+    ``resumed_s``: the time of the late step).
+
     The world is read only by the simulator and, with ``score`` (and a ``world``), by the scorer, after the run:
     the true clearance at every recorded row. ``on_command(t_k, command)`` (optional) is called after every
     step (on the wall clock its time counts in the period). The caller owns (and closes) the controller.
@@ -378,20 +393,26 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
 
     Raises:
         InvalidSetting: an unknown ``clock``; a non-positive or non-finite ``duration``; on the wall clock, a
-            command without a trajectory to follow.
+            command without a trajectory to follow, or ``gaps``.
     """
     clock = check_clock(clock)
     if not (math.isfinite(duration) and duration > 0):
         raise InvalidSetting(f"duration must be a positive number of seconds, got {duration}")
+    gaps = sorted(gaps, key=lambda g: g.at)
+    if gaps and clock != Clock.LOCKSTEP:
+        raise InvalidSetting("gaps between steps are injected on the lock-step clock only")
     dt = controller.control.period
     n = int(math.ceil(duration / dt))
     share = _StatsShare(controller)
     bar = tqdm(total=n, desc=progress if isinstance(progress, str) else "closed loop", leave=False) \
         if progress else None
     try:
+        info: dict = {}
         if clock == Clock.LOCKSTEP:
-            rows, n_read = _lockstep(controller, simulator, q0, dt, n, bar, on_command, plant)
+            rows, n_read, done_gaps = _lockstep(controller, simulator, q0, dt, n, bar, on_command, plant, gaps)
             extra = {}
+            if gaps:
+                info["gaps"] = done_gaps
         else:
             rows, n_read, jitter = _wall(controller, simulator, q0, dt, n, bar, on_command,
                                          scheduler or RealTimeScheduler(), plant)
@@ -401,16 +422,33 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
     finally:
         if bar is not None:
             bar.close()
-    return _finish(rows, controller, world, score, n_read, {}, share, clock=clock.value, **extra)
+    return _finish(rows, controller, world, score, n_read, info, share, clock=clock.value, **extra)
 
 
-def _lockstep(controller, simulator, q0, dt, n, bar, on_command, plant=None) -> tuple[_Rows, int]:
+def _lockstep(controller, simulator, q0, dt, n, bar, on_command, plant=None, gaps=()
+              ) -> tuple[_Rows, int, list[dict]]:
     q = np.asarray(q0, float).copy()
     dq, ddq = np.zeros_like(q), np.zeros_like(q)
     rows, n_read = _Rows(), 0
     state = plant.reset(q, 0.0) if plant is not None else None
+    pending, done_gaps, offset, cmd = list(gaps), [], 0.0, None
     for i in range(n):
-        t = i * dt
+        t = i * dt + offset
+        while pending and cmd is not None and t >= pending[0].at - 1e-12:
+            gap = pending.pop(0)
+            offset += gap.length
+            t += gap.length
+            # the drive followed the last command's trajectory unsupervised; nobody read the sensors
+            follow = cmd.trajectory.at if cmd.trajectory is not None else (lambda _t, c=cmd: (c.q, c.dq, c.ddq))
+            if plant is None:
+                q, dq, ddq = (np.asarray(x, float) for x in follow(t))
+            else:
+                state = plant.advance(t, follow)
+                q = state.q
+                _, dq, ddq = (np.asarray(x, float) for x in follow(t))
+            if simulator is not None:
+                skip_source(simulator, t)
+            done_gaps.append({"at_s": float(gap.at), "length_s": float(gap.length), "resumed_s": float(t)})
         readings = simulator.poll(t, q) if simulator is not None else []
         n_read += len(readings)
         cmd = controller.step(t, q, readings, wait=True)
@@ -426,7 +464,7 @@ def _lockstep(controller, simulator, q0, dt, n, bar, on_command, plant=None) -> 
             q, dq, ddq = state.q, cmd.dq, cmd.ddq
         if cmd.status == "done" or getattr(simulator, "exhausted", False):
             break
-    return rows, n_read
+    return rows, n_read, done_gaps
 
 
 def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeScheduler, arm=None
@@ -505,7 +543,7 @@ def simulate_realtime_boards(controller: Controller, world, q0: np.ndarray, *, d
     is :data:`HIL_SWITCH_INTERVAL_S` during the run (the boards' answerer thread must get the interpreter within
     a fraction of a millisecond). ``timeout``: wall time a board may send nothing before it is recorded as hung,
     s. ``wrap(boards)`` (optional) gives the source the loop reads instead of the boards themselves (a fault
-    injector). A board that dies or hangs is a board fault, not an
+    injector, :class:`planner.world.faults.BoardSabotage`). A board that dies or hangs is a board fault, not an
     error: its triplet falls silent (the watchdog brakes and holds the arm) and the run goes on.
 
     ``info`` of the run, beside :func:`simulate`'s: ``frames`` (from the boards), ``boards``,

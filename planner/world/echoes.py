@@ -174,3 +174,14 @@ class TimedEchoSimulator:
         ready = [r for r in self._pending if r.t <= t]
         self._pending = [r for r in self._pending if r.t > t]
         return sorted(ready, key=lambda r: r.t)
+
+    def skip(self, t: float) -> None:
+        """Nobody read the boards until ``t`` (s; a loop that stalled): what they sent before ``t`` is lost, and
+        each board that would have triggered before ``t`` starts a new cycle (sensor A) at ``t``."""
+        t = float(t)
+        self._pending = [r for r in self._pending if r.t > t]
+        for f in self.frames:
+            if self._next[f] < t:
+                self._next[f] = t
+                self._sensor[f] = 0
+                self._echo[f] = []
