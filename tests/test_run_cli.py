@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from planner.cli.app import main
-from planner.cli.run import hil_frames
+from planner.world.board import hil_frames
 from planner.world.scenario import paper_column
 from planner.world.scenes import random_moving
 from tests.closed_loop_checks import require_firmware

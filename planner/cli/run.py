@@ -68,6 +68,7 @@ from planner.sensing.arduino import SerialReader
 from planner.sensing.readings import TripletReading
 from planner.viz import plotting
 from planner.viz import replay as viz
+from planner.world.board import hil_frames
 from planner.world.plant import MujocoPlant
 from planner.world.echoes import TimedEchoSimulator
 from planner.world.scenario import Scenario, make_scenario, paper_column, two_obstacles
@@ -125,14 +126,6 @@ def _check(args) -> None:
         raise InvalidSetting(f"--n-links must be in 2..64, got {args.n_links}")
     if args.hil_frames < 1:
         raise InvalidSetting(f"--hil-frames must be >= 1, got {args.hil_frames}")
-
-
-def hil_frames(arm, n: int, direction: str = "left") -> list[str]:
-    """``n`` triplet frames for the board in the loop: those looking ``direction``, nearest the chain's middle."""
-    frames = [f for f, t in arm.sensor_frames.items() if t.direction == direction] or list(arm.sensor_frames)
-    mid = 0.5 * (arm.nv - 1)
-    frames.sort(key=lambda f: abs(arm.sensor_frames[f].link - mid - 0.5))
-    return sorted(frames[:n], key=lambda f: (arm.sensor_frames[f].link, arm.sensor_frames[f].offset))
 
 
 class SerialSource:

@@ -54,6 +54,7 @@ from planner.core.errors import InvalidSetting, MissingFile, PlannerError, Solve
 __all__ = [
     "FIRMWARE_ELF",
     "board_frames",
+    "hil_frames",
     "HARNESS",
     "BoardDied",
     "BoardEnded",
@@ -89,6 +90,15 @@ def board_frames(arm, frames, who: str) -> tuple[str, ...]:
         if f not in arm.sensor_frames:
             raise UnknownName(f"{f!r} is not a triplet frame of {arm.name}")
     return names
+
+
+def hil_frames(arm, n: int, direction: str = "left") -> list[str]:
+    """``n`` triplet frames of ``arm`` for boards in the loop: those looking ``direction`` (all, when none does),
+    nearest the chain's middle, in chain order (link, then offset along it)."""
+    frames = [f for f, t in arm.sensor_frames.items() if t.direction == direction] or list(arm.sensor_frames)
+    mid = 0.5 * (arm.nv - 1)
+    frames.sort(key=lambda f: abs(arm.sensor_frames[f].link - mid - 0.5))
+    return sorted(frames[:n], key=lambda f: (arm.sensor_frames[f].link, arm.sensor_frames[f].offset))
 
 
 @dataclass(frozen=True)
