@@ -18,6 +18,7 @@ from planner.planning.controller import Controller
 from planner.planning.settings import ControlLimits, ControlSettings
 from planner.planning.status import FreezeReason, reason_code
 from planner.runs.closed_loop import Clock, ReadingSources, simulate
+from planner.runs.faults import FaultCase, FaultSettings, run_fault_case
 from planner.sensing.readings import TripletReading
 from planner.world.echoes import TimedEchoSimulator
 from planner.world.faults import BoardSabotage, BumpedPlant, FaultyReadings, ReadingFault, StepGap
@@ -168,3 +169,13 @@ def test_board_sabotage_kills_or_stops_the_board_at_its_time(small):
     with RealTimeBoards(small.arm, World(()), small.sensor, [frame]) as boards:
         with pytest.raises(InvalidSetting):
             BoardSabotage(boards, "kill", 0.2, board=1)
+
+
+def test_a_held_arm_with_a_silent_triplet_still_evades_what_the_others_sense(tmp_path):
+    """One triplet falls silent as the arm evades a sphere crossing at 0.1 m/s (the faults experiment's
+    dropout_one_5s on the sphere, N = 4, seed 1): held still, the arm was hit (by 5.7 cm, 1 s after the dropout);
+    it moves away from what the other triplets sense instead."""
+    r = run_fault_case(FaultCase("dropout_one_5s", "sphere", 4, 1), tmp_path,
+                       FaultSettings(duration_s=6.5, write_replay=False))
+    assert r.silent_steps > 100 and r.injected and r.injected[0]["kind"] == "readings_drop"
+    assert not r.collided and r.min_true_clearance_m > 0.01 and r.limit_violations == 0

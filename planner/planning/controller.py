@@ -83,7 +83,11 @@ geometry, and the trajectory must still be within the horizon its planner checke
   board cycles, about 0.45 s): a watched triplet with no admitted reading for that long is *silent*, its cone
   unknown; the arm brakes and holds (reason code ``silent_triplets``, naming them; no planning) while any is
   silent, whichever way it looks (the conservative rule: a cone the next motion may sweep is not worked out),
-  and resumes as after any hazard once all are heard again. :meth:`Controller.watch` says which triplets are
+  and resumes as after any hazard once all are heard again. While held so, something the other triplets sense
+  inside the margin still makes the arm *evade* (below: up the gradient of the sensed clearance, the path
+  holding), one IK period at a time: held still, an obstacle that keeps coming hits the arm (a sphere at
+  0.1 m/s did, by 5.7 cm, after one triplet fell silent as the arm was evading it); the evasive move is checked
+  against the sensed model, in which the silent cone is not. :meth:`Controller.watch` says which triplets are
   fitted (default all).
 * *A gap* of more than ``max_gap_periods`` (5) periods between two steps: the drive followed the last
   command's trajectory unsupervised, and braked to rest on it from ``max_gap_periods`` periods after that step
@@ -507,6 +511,12 @@ class Controller:
         self._active = per.critical_points
         self._danger.update(per.observations)
 
+    def _sensed_within_margin(self, q: np.ndarray) -> bool:
+        """Something in the sensed model is within the planner's ``margin`` (m) of the arm at ``q`` (rad)."""
+        if self.model is None or len(self.model) == 0:
+            return False
+        return bool(self.model.clearance(self._chain_points(q), self._arm.link_radius) < self.settings.margin)
+
     def _chain_points(self, q: np.ndarray) -> np.ndarray:
         """:meth:`Arm.chain_points` of ``q`` (rad), remembered for the last configuration asked (the next step's
         measured configuration is, with perfect tracking, this step's command)."""
@@ -720,8 +730,17 @@ class Controller:
         elif gap:
             forced = Reason(FreezeReason.STEP_GAP, resync)
         if forced:
-            # the arm brakes and holds, and nothing is planned, until the cause is gone
+            # the arm brakes and holds, and nothing is planned, until the cause is gone; but a held arm with silent
+            # triplets still moves away from what the others sense inside the margin (it may be coming at it)
             hazard = forced
+            if silent and not gap and len(self._resync_times) < c.tracking_resyncs:
+                if evading:
+                    hazard = ""
+                elif due and self._may_request(t, wait) and self._sensed_within_margin(st.q):
+                    self._t_ik = float(t)
+                    a = self._ask(EVADE, t, st, at_end, wait)
+                    if a is not None and self._receive(a, t, check=False) and a.evasion:
+                        hazard = ""
         elif self._danger and evading:
             hazard = ""
         elif self._danger:
