@@ -171,11 +171,13 @@ def test_board_sabotage_kills_or_stops_the_board_at_its_time(small):
             BoardSabotage(boards, "kill", 0.2, board=1)
 
 
-def test_a_held_arm_with_a_silent_triplet_still_evades_what_the_others_sense(tmp_path):
-    """One triplet falls silent as the arm evades a sphere crossing at 0.1 m/s (the faults experiment's
-    dropout_one_5s on the sphere, N = 4, seed 1): held still, the arm was hit (by 5.7 cm, 1 s after the dropout);
-    it moves away from what the other triplets sense instead."""
-    r = run_fault_case(FaultCase("dropout_one_5s", "sphere", 4, 1), tmp_path,
-                       FaultSettings(duration_s=6.5, write_replay=False))
+@pytest.mark.parametrize("fault", ["dropout_one_5s", "dropout_all_5s"])
+def test_a_held_arm_with_silent_triplets_still_moves_away_from_what_came_at_it(tmp_path, fault):
+    """Triplets fall silent as the arm evades a sphere crossing at 0.1 m/s (the faults experiment, the sphere,
+    N = 4, seed 1): held still, the arm was hit, by 5.7 cm, 1 s after the dropout (one triplet: the others kept
+    sensing the sphere come; every triplet: the model stopped growing its spheres at their cap). It moves away
+    from what the other triplets sense, and from where a blind arm's spheres can have got to at the declared
+    speed."""
+    r = run_fault_case(FaultCase(fault, "sphere", 4, 1), tmp_path, FaultSettings(duration_s=7.0, write_replay=False))
     assert r.silent_steps > 100 and r.injected and r.injected[0]["kind"] == "readings_drop"
     assert not r.collided and r.min_true_clearance_m > 0.01 and r.limit_violations == 0

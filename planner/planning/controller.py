@@ -87,8 +87,10 @@ geometry, and the trajectory must still be within the horizon its planner checke
   inside the margin still makes the arm *evade* (below: up the gradient of the sensed clearance, the path
   holding), one IK period at a time: held still, an obstacle that keeps coming hits the arm (a sphere at
   0.1 m/s did, by 5.7 cm, after one triplet fell silent as the arm was evading it); the evasive move is checked
-  against the sensed model, in which the silent cone is not. :meth:`Controller.watch` says which triplets are
-  fitted (default all).
+  against the sensed model, in which the silent cone is not. While any triplet is silent the sensed spheres
+  grow at ``obstacle_speed`` without their cap (the cap stands for re-sensing, which a blind arm has not): a
+  blind, held arm moves away from where what it last saw can have got to. :meth:`Controller.watch` says which
+  triplets are fitted (default all).
 * *A gap* of more than ``max_gap_periods`` (5) periods between two steps: the drive followed the last
   command's trajectory unsupervised, and braked to rest on it from ``max_gap_periods`` periods after that step
   on (:class:`DriveTrajectory`: a command's trajectory never runs on at its final velocity, which would take a
@@ -450,7 +452,8 @@ class Controller:
             m.inflation_rate = float(c.obstacle_speed)
             m.inflation_offset = float(self.timing.worst_cycle_s)
             # a sphere grows for at most forget_after; one beside the arm is kept until seen free
-            m.inflation_cap = float(c.obstacle_speed) * (c.forget_after + self.timing.worst_cycle_s)
+            self._inflation_cap = float(c.obstacle_speed) * (c.forget_after + self.timing.worst_cycle_s)
+            m.inflation_cap = self._inflation_cap
             # within the model range of the arm a stale sphere may be an obstacle in a blind spot of the cones
             m.keep_near = float(self.settings.model_range)
             m.keep_near_for = float(c.keep_near_for)
@@ -669,6 +672,10 @@ class Controller:
         if self.watchdog is not None:
             self.watchdog.heard([r.frame for r in admitted if r.frame in self.watchdog.frames], t)
             silent = self.watchdog.silent(t)
+            if self.model is not None and self.control.obstacle_speed > 0:
+                # the cap stands for re-sensing; with triplets silent what was seen may have come on at the
+                # declared speed all the while: the spheres grow without cap until every triplet is heard again
+                self.model.inflation_cap = math.inf if silent else self._inflation_cap
         resync, tracking = "", 0.0
         if self._state is None:  # the arm is taken at rest where it is measured
             self._state = _State(q_measured.copy(), np.zeros(arm.nv), np.zeros(arm.nv))
