@@ -23,8 +23,8 @@ the arm (-0.3 rad of joint 1): a knock *into* something is a collision no contro
 joint 1 at 1 s drives the 4-link arm's tip, 15 cm above the floor on this task, 5 cm into it; at 3.5 s, under
 the column, the knock of 0.3 rad puts the arm 8 cm into the column).
 
-A run *ended safely* when its last status is ``done``, or ``freezing``/``frozen`` with a reason
-(:class:`planner.planning.status.FreezeReason`).
+A run *ended safely* when its last status is ``done``, or ``freezing``/``frozen`` with a reason (a
+:class:`planner.planning.status.Reason` with its code, or the planner's own message).
 """
 
 from __future__ import annotations
@@ -42,7 +42,6 @@ from planner.model.obstacles import Column
 from planner.planning.controller import Controller
 from planner.planning.reaction import reaction_budget
 from planner.planning.solvers import SolverCache
-from planner.planning.status import reason_code
 from planner.runs.closed_loop import Clock, ClosedLoopRun, simulate, simulate_realtime_boards
 from planner.runs.results import write_metrics
 from planner.viz import replay as viz
@@ -136,7 +135,7 @@ class FaultSettings:
         write_replay: write each run's ``replay.html`` (needs the ``viewer`` extra).
     """
 
-    duration_s: float = 25.0
+    duration_s: float = 40.0
     hil_duration_s: float = 6.0
     column_fault_s: float = 3.5
     sphere_lead_s: float = 1.0
@@ -169,7 +168,8 @@ class FaultRun:
 
     Attributes:
         case: the case; hil: with boards in the loop (wall clock), else lock-step.
-        status, reason_code, reason: the last step's status and its reason ("" when none).
+        status, reason_code, reason: the last step's status, its reason's code (:class:`FreezeReason`; "" for
+            none, or for the planner's plain messages) and its reason ("" when none).
         done, ended_safely: the path completed; ``done`` or held (``freezing``/``frozen``) with a reason.
         collided, colliding_periods, min_true_clearance_m: against the true scene (coal, the floor).
         limit_violations: periods outside the controller's velocity, acceleration or jerk limits, or the joint
@@ -304,8 +304,9 @@ def _result(case: FaultCase, spec: FaultSpec, run: ClosedLoopRun, ctl: Controlle
     dyn_lim = score["limit_violations"]
     status = run.status[-1] if run.status else ""
     reason = run.reasons[-1] if run.reasons else ""
-    code = str(reason_code(reason)) if reason else ""
-    ended_safely = status == "done" or (status in HELD and bool(code))
+    # a Reason carries its code; the planner's hazards and evasions are plain messages (no code)
+    code = str(getattr(reason, "code", ""))
+    ended_safely = status == "done" or (status in HELD and bool(str(reason)))
     stats = ctl.stats
     return FaultRun(
         case=case, hil=spec.hil, status=status, reason_code=code, reason=str(reason), done=bool(score["done"]),
