@@ -66,7 +66,8 @@ def _failed_row(case: FaultCase, exc: BaseException, out: Path) -> dict:
 
 def _group(rows: list[dict]) -> dict:
     """The totals of ``rows``: runs, how they ended, collisions, limits, exceptions, files, what was detected."""
-    ended = Counter(r["status"] if r["status"] == "done" else f"{r['status']} ({r['reason_code'] or 'no reason'})"
+    ended = Counter(r["status"] if r["status"] == "done" else
+                    f"{r['status']} ({r['reason_code'] or ('planner message' if r['reason'] else 'no reason')})"
                     for r in rows if not r.get("exception"))
     rejected: Counter = Counter()
     for r in rows:
@@ -136,6 +137,18 @@ def _readme(metrics: dict, groups: list[dict], rows: list[dict]) -> str:
                        f"{r['limit_violations']} | {r.get('exception') or '-'} |")
         out.append("")
     return "\n".join(out)
+
+
+def render(out: Path) -> str:
+    """Write ``README.md`` in ``out`` again from its ``metrics.json`` (the same runs; the table's code changed)."""
+    metrics = json.loads((out / "metrics.json").read_text())
+    rows = metrics["runs"]
+    g = metrics["grid"]
+    groups = [{"fault": f, "scene": s, **_group([r for r in rows if r["fault"] == f and r["scene"] == s])}
+              for f in g["faults"] for s in g["scenes"]]
+    text = _readme(metrics, groups, rows)
+    (out / "README.md").write_text(text)
+    return text
 
 
 def run(out_dir: Path | None = None, *, quick: bool = False, faults=None, scenes=None, links=None, seeds=None,
