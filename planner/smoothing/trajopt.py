@@ -87,7 +87,9 @@ def smooth(
             constrained instant every link is held clear of the ``nearest_spheres`` spheres nearest it in the
             arm's nominal pose there (the waypoints interpolated at its nominal time; later selection rounds
             add the solution's poses, :data:`~planner.smoothing.trajopt_solver.SELECTION_ROUNDS`), each by
-            the exact sphere-to-link distance (default :data:`NEAREST_SPHERES`).
+            the exact sphere-to-link distance (default :data:`NEAREST_SPHERES`). When the selection rounds do
+            not settle (the solution still comes too close to a sphere outside its selection), the solve is
+            made once more with twice the bound (``info["spheres_per_link_bounds_tried"]``).
         nearest_obstacles: the same bound on the other capsules (columns, mapped obstacles), each held
             clear of every link at ``samples_per_link`` points (default :data:`NEAREST_OBSTACLES`). The
             NLP's size grows with the bounds, not with ``len(obstacles)``.
@@ -140,16 +142,27 @@ def smooth(
     floor = known is not None and known.floor_z is not None
     base = known is not None and known.base_radius > 0
     spheres, others = split_spheres(capsules(obstacles))
-    opt = TrajectoryOptimizer(
-        arm, path, n_knots=K, n_obstacles=min(len(others), nearest), spheres_per_link=min(len(spheres), per_link),
-        floor=floor, base=base, path_subsamples=path_subsamples,
-        clearance_subsamples=clearance_subsamples, samples_per_link=samples_per_link,
-        max_degree=int(np.max(deg_wp)), finite_joints=np.flatnonzero(np.isfinite(lo) & np.isfinite(hi)),
-        max_iter=max_iter, solver_options=solver_options, compiled=compiled,
-        check_at=(s_first, 0.5 * (s_first + s_last), s_last))
-    tr = opt.solve(waypoints, limits, dt_sample=dt_sample, obstacles=obstacles, known=known, clearance=clearance,
-                   polynomial_weight=polynomial_weight, reference_weight=reference_weight, duration=duration,
-                   coefficients=coefficients, degrees=degrees)
+    bounds = [min(len(spheres), per_link)]
+    if 2 * bounds[0] <= len(spheres):
+        bounds.append(2 * bounds[0])  # once more with twice the spheres per link when the selection did not settle
+    for attempt, bound in enumerate(bounds):
+        opt = TrajectoryOptimizer(
+            arm, path, n_knots=K, n_obstacles=min(len(others), nearest), spheres_per_link=bound,
+            floor=floor, base=base, path_subsamples=path_subsamples,
+            clearance_subsamples=clearance_subsamples, samples_per_link=samples_per_link,
+            max_degree=int(np.max(deg_wp)), finite_joints=np.flatnonzero(np.isfinite(lo) & np.isfinite(hi)),
+            max_iter=max_iter, solver_options=solver_options, compiled=compiled,
+            check_at=(s_first, 0.5 * (s_first + s_last), s_last))
+        try:
+            tr = opt.solve(waypoints, limits, dt_sample=dt_sample, obstacles=obstacles, known=known,
+                           clearance=clearance, polynomial_weight=polynomial_weight,
+                           reference_weight=reference_weight, duration=duration, coefficients=coefficients,
+                           degrees=degrees)
+            break
+        except TrajoptError as e:
+            if attempt + 1 == len(bounds) or e.info.get("selection_settled", True):
+                raise
+    tr.info["spheres_per_link_bounds_tried"] = bounds[: attempt + 1]
     tr.info["build_time_s"] = opt.build_time_s
     tr.info["solver_reused"] = opt.loaded
     elapsed = time.perf_counter() - start

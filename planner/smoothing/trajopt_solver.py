@@ -501,7 +501,8 @@ class TrajectoryOptimizer:
             problems.append(f"floor/base clearance {info['known_clearance_min_m']:.6g} m < {clearance} m")
         if end_gap > 1e-7:
             problems.append(f"end gap {end_gap:.3g} rad")
-        if worst[-1] < clearance - SELECTION_TOL_M:
+        info["selection_settled"] = worst[-1] >= clearance - SELECTION_TOL_M
+        if not info["selection_settled"]:
             problems.append(f"clearance {worst[-1]:.6g} m < {clearance} m from the obstacles given (at the constrained "
                             f"instants, after {len(worst)} selection rounds; a larger nearest_spheres bound may help)")
         if problems:

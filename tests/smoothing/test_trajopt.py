@@ -353,3 +353,28 @@ def test_compiled_derivatives_give_the_interpreted_result(arm, waypoints, path):
     assert a.info["objective"] == pytest.approx(b.info["objective"], rel=1e-8)
     with pytest.raises(ValueError, match="persist"):
         trajopt.compile_trajopt(arm, path, persist=False, **kw)
+
+
+def test_a_selection_that_does_not_settle_is_tried_once_with_twice_the_bound(free, arm, waypoints, path, monkeypatch):
+    """The escalation of :func:`trajopt.smooth`: a solve whose selection rounds did not settle is made once more
+    with twice the spheres per link; any other failure, or a second unsettled one, is raised."""
+    spheres = _spheres_along(arm, free, waypoints, 12, seed=3, keep_from_waypoints=0.04)
+    real, bounds = trajopt.TrajectoryOptimizer.solve, []
+
+    def first_unsettled(self, *a, **kw):
+        bounds.append(self.structure.spheres_per_link)
+        if len(bounds) == 1:
+            raise trajopt.TrajoptError("not settled", "check_failed", {"selection_settled": False})
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(trajopt.TrajectoryOptimizer, "solve", first_unsettled)
+    kw = dict(arm=arm, path=path, clearance=0.03, n_knots=12, obstacles=spheres, nearest_spheres=2)
+    tr = trajopt.smooth(waypoints, arm.limits, **kw)
+    assert bounds == [2, 4] and tr.info["spheres_per_link_bounds_tried"] == [2, 4] and tr.info["spheres_per_link"] == 4
+
+    def always(self, *a, **kw):
+        raise trajopt.TrajoptError("not settled", "check_failed", {"selection_settled": False})
+
+    monkeypatch.setattr(trajopt.TrajectoryOptimizer, "solve", always)
+    with pytest.raises(trajopt.TrajoptError, match="not settled"):
+        trajopt.smooth(waypoints, arm.limits, **kw)
