@@ -138,7 +138,7 @@ def sensed_obstacles(planned: PlannedPath) -> list[tuple]:
     """Every sphere the planner sensed along the run (its final model and the spheres it forgot as passed,
     :attr:`~planner.planning.path_planner.PlannedPath.all_sensed_spheres`) as capsules ``(c, c, rho)`` for
     trajopt, which holds each constrained instant clear of the nearest of them
-    (:data:`planner.smoothing.trajopt.NEAREST_OBSTACLES`). The scene itself is the scorer's, not the
+    (:data:`planner.smoothing.trajopt.NEAREST_SPHERES` per link). The scene itself is the scorer's, not the
     smoother's."""
     sph = planned.all_sensed_spheres
     return [(sph[i, :3], sph[i, :3], float(sph[i, 3])) for i in range(len(sph))]
