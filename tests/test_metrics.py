@@ -273,3 +273,20 @@ def test_the_certified_bound_sees_a_collision_between_samples():
         v = np.tile(q1 - q0, (len(t), 1))
         bound = metrics.min_clearance(arm, scene, t, q, v, qdd=np.zeros_like(q), bound=True, stride=2)[3]
         assert bound <= metrics.min_clearance(arm, scene, fine, q_fine, np.tile(q1 - q0, (len(fine), 1)))[0] + 1e-9
+
+
+def test_sensed_clearance_refined_by_the_lever_bound_equals_every_sample(evaluated, arm):
+    rng = np.random.default_rng(2)
+    for name in ("raw", "ruckig"):
+        tr, _ = evaluated[name]
+        pts = np.array([arm.chain_points(q)[-2] for q in tr.q[:: max(1, len(tr.q) // 30)]])
+        spheres = np.column_stack([pts + rng.normal(0, 0.05, pts.shape), rng.uniform(0.01, 0.03, len(pts))])
+        every = metrics.sensed_clearance(arm, tr.q, spheres)
+        refined = metrics.sensed_clearance(arm, tr.q, spheres, t=tr.t, qd=tr.qd)
+        assert refined == pytest.approx(every, abs=1e-12)
+        # the brute force is the minimum over the samples of the segment-point distance
+        i = len(tr.q) // 3
+        P = arm.chain_points(tr.q[i])
+        d = min(float(np.min(np.linalg.norm(np.linspace(P[j], P[j + 1], 2001)[:, None, :] - spheres[None, :, :3], axis=2)
+                             - spheres[None, :, 3])) for j in range(len(P) - 1)) - arm.link_radius
+        assert metrics.sensed_clearance(arm, tr.q[i : i + 1], spheres) == pytest.approx(d, abs=2e-4)

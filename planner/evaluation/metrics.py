@@ -277,13 +277,9 @@ def min_clearance(arm, scene: Scene, t: np.ndarray, q: np.ndarray, qd: np.ndarra
     return (*out, float(np.min((values[a] + values[b] - w * dt) / 2)))
 
 
-def sensed_clearance(arm, q: np.ndarray, spheres: np.ndarray, chunk: int = 256) -> float:
-    """Smallest clearance (m) of the links over the configurations ``q`` (K, nq) to the spheres ``(c, rho)``
-    (S, 4): ``min_k,l,s dist(c_s, link_l(q_k)) - rho_s - r_link``; inf without spheres."""
-    sph = np.asarray(spheres, float).reshape(-1, 4)
-    if not len(sph) or not len(q):
-        return math.inf
-    best = math.inf
+def _sphere_clearances(arm, q: np.ndarray, sph: np.ndarray, chunk: int = 256) -> np.ndarray:
+    """Per configuration of ``q`` (K, nq), ``min_l,s dist(c_s, link_l) - rho_s - r_link`` (m): (K,)."""
+    out = np.empty(len(q))
     for i in range(0, len(q), chunk):
         P = np.array([arm.chain_points(qi) for qi in q[i : i + chunk]])  # (k, L+1, 3)
         a, ab = P[:, :-1], P[:, 1:] - P[:, :-1]  # (k, L, 3)
@@ -291,8 +287,39 @@ def sensed_clearance(arm, q: np.ndarray, spheres: np.ndarray, chunk: int = 256) 
         den = np.maximum(np.einsum("klj,klj->kl", ab, ab), 1e-24)
         tt = np.clip(np.einsum("klsj,klj->kls", ac, ab) / den[..., None], 0.0, 1.0)
         d = np.linalg.norm(ac - tt[..., None] * ab[:, :, None, :], axis=3) - sph[None, None, :, 3]
-        best = min(best, float(d.min()))
-    return best - float(arm.link_radius)
+        out[i : i + chunk] = d.min(axis=(1, 2))
+    return out - float(arm.link_radius)
+
+
+def sensed_clearance(arm, q: np.ndarray, spheres: np.ndarray, *, t: np.ndarray | None = None,
+                     qd: np.ndarray | None = None, stride: int = 16) -> float:
+    """Smallest clearance (m) of the links over the configurations ``q`` (K, nq) to the spheres ``(c, rho)``
+    (S, 4): ``min_k,l,s dist(c_s, link_l(q_k)) - rho_s - r_link``; inf without spheres. With the samples' times
+    ``t`` (s) and velocities ``qd`` (rad/s), as :func:`min_clearance`: every ``stride``-th sample first, then
+    only the intervals whose lever bound may hold a smaller value (the same minimum, fewer evaluations)."""
+    sph = np.asarray(spheres, float).reshape(-1, 4)
+    if not len(sph) or not len(q):
+        return math.inf
+    lever = lever_arms(arm) if t is not None and qd is not None else None
+    k = len(q)
+    if lever is None or k <= 2 * stride:
+        return float(np.min(_sphere_clearances(arm, q, sph)))
+    coarse = np.unique(np.append(np.arange(0, k, stride), k - 1))
+    values = np.full(k, np.nan)
+    values[coarse] = _sphere_clearances(arm, q[coarse], sph)
+    speed = np.abs(qd) @ lever
+    a, b = coarse[:-1], coarse[1:]
+    vmax = np.array([speed[i : j + 1].max() for i, j in zip(a, b)])
+    lower = np.minimum(values[a], values[b]) - vmax * (t[b] - t[a]) / 2
+    best = float(np.nanmin(values))
+    for idx in np.argsort(lower):
+        if lower[idx] >= best:
+            break
+        inner = np.arange(a[idx] + 1, b[idx])
+        if len(inner):
+            values[inner] = _sphere_clearances(arm, q[inner], sph)
+            best = float(np.nanmin(values))
+    return best
 
 
 def evaluate(traj: Trajectory, arm, path: TaskPath, scene: Scene, *, grid_dt: float = 1e-3,
@@ -329,7 +356,8 @@ def evaluate(traj: Trajectory, arm, path: TaskPath, scene: Scene, *, grid_dt: fl
         ee_deviation=dev,
         clearance_evaluations=n_eval,
         min_clearance_bound_m=clear_bound,
-        sensed_clearance_m=sensed_clearance(arm, fine.q, sensed) if sensed is not None else math.inf,
+        sensed_clearance_m=(sensed_clearance(arm, fine.q, sensed, t=fine.t, qd=fine.qd) if sensed is not None
+                            else math.inf),
     )
 
 
