@@ -17,6 +17,7 @@ pytest.importorskip("pyarrow")
 
 from planner.experiments import moving_obstacles, random_scenes  # noqa: E402
 from planner.planning.settings import ControlSettings  # noqa: E402
+from planner import smoothing  # noqa: E402
 from planner.runs import study  # noqa: E402
 from planner.runs.study.tasks import build_scenario  # noqa: E402
 from planner.world.scenes import (  # noqa: E402
@@ -47,6 +48,10 @@ def test_the_experiment_specs_parse():
     declared = ControlSettings().obstacle_speed
     assert sum(t.params["speed"] <= declared for t in tasks) >= 200
     assert any(t.params["speed"] > declared for t in tasks)
+    smoothing_study = study.load_spec(STUDIES / "smoothing.toml")  # issue 22: every method on >= 100 scenes
+    assert (smoothing_study.task, len(smoothing_study.seeds)) == ("offline", 100)
+    assert set(smoothing_study.grid["smoothing"]) == set(smoothing.METHODS)
+    assert {t.params["mode"] for t in smoothing_study.tasks(60)} == {"clearance"}
     quick = {k: v for k, v in moving_obstacles.QUICK.items() if k != "clock"}
     q = moving_obstacles.spec_for(clock="lockstep", **quick)
     assert q.n_tasks == len(MOVING_KINDS) and {t.params["clock"] for t in q.tasks()} == {"lockstep"}
