@@ -39,6 +39,7 @@ import pinocchio as pin
 
 from planner.core.errors import InvalidSetting
 from planner.evaluation.limits import LIMIT_RTOL, limit_violations
+from planner.model.geometry import chains_sphere_clearance
 from planner.model.paths import TaskPath
 from planner.model.trajectory import Trajectory, time_grid
 from planner.world.truth import true_clearance
@@ -281,13 +282,7 @@ def _sphere_clearances(arm, q: np.ndarray, sph: np.ndarray, chunk: int = 256) ->
     """Per configuration of ``q`` (K, nq), ``min_l,s dist(c_s, link_l) - rho_s - r_link`` (m): (K,)."""
     out = np.empty(len(q))
     for i in range(0, len(q), chunk):
-        P = np.array([arm.chain_points(qi) for qi in q[i : i + chunk]])  # (k, L+1, 3)
-        a, ab = P[:, :-1], P[:, 1:] - P[:, :-1]  # (k, L, 3)
-        ac = sph[None, None, :, :3] - a[:, :, None, :]  # (k, L, S, 3)
-        den = np.maximum(np.einsum("klj,klj->kl", ab, ab), 1e-24)
-        tt = np.clip(np.einsum("klsj,klj->kls", ac, ab) / den[..., None], 0.0, 1.0)
-        d = np.linalg.norm(ac - tt[..., None] * ab[:, :, None, :], axis=3) - sph[None, None, :, 3]
-        out[i : i + chunk] = d.min(axis=(1, 2))
+        out[i : i + chunk] = chains_sphere_clearance(np.array([arm.chain_points(qi) for qi in q[i : i + chunk]]), sph)
     return out - float(arm.link_radius)
 
 

@@ -17,6 +17,8 @@ import numpy as np
 
 #: points taken along a segment by the sampled segment-to-segment distance
 SEGMENT_SAMPLES = 17
+#: chains per batch of :func:`chains_sphere_clearance`
+CHAINS_PER_BATCH = 256
 
 
 def segment_distances(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -27,6 +29,25 @@ def segment_distances(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray
     t = np.clip(np.einsum("lsj,lj->ls", ac, ab) / den[:, None], 0.0, 1.0)
     d = ac - t[..., None] * ab[:, None, :]
     return np.sqrt(np.einsum("lsj,lsj->ls", d, d))
+
+
+def chains_sphere_clearance(chains: np.ndarray, spheres: np.ndarray) -> np.ndarray:
+    """Per chain of ``chains`` (k, L+1, 3), the smallest surface distance (m) from its links to the spheres
+    ``(c, rho)`` (S, 4): ``min_l,s |c_s - link_l| - rho_s`` (the formula of :func:`segment_distances`,
+    batched over the chains): (k,); inf without spheres."""
+    P = np.asarray(chains, float)
+    sph = np.asarray(spheres, float).reshape(-1, 4)
+    out = np.full(len(P), np.inf)
+    if not len(sph):
+        return out
+    for i in range(0, len(P), CHAINS_PER_BATCH):  # bounded memory: (batch, L, S, 3) floats at a time
+        a, ab = P[i : i + CHAINS_PER_BATCH, :-1], np.diff(P[i : i + CHAINS_PER_BATCH], axis=1)  # (k, L, 3)
+        ac = sph[None, None, :, :3] - a[:, :, None, :]  # (k, L, S, 3)
+        den = np.maximum(np.einsum("klj,klj->kl", ab, ab), 1e-24)
+        t = np.clip(np.einsum("klsj,klj->kls", ac, ab) / den[..., None], 0.0, 1.0)
+        d = np.linalg.norm(ac - t[..., None] * ab[:, :, None, :], axis=3) - sph[None, None, :, 3]
+        out[i : i + CHAINS_PER_BATCH] = d.min(axis=(1, 2))
+    return out
 
 
 def point_segment_distances(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -55,7 +55,7 @@ import time
 
 import numpy as np
 
-from planner.model.geometry import segment_distances
+from planner.model.geometry import chains_sphere_clearance, segment_distances
 from planner.model.known import KnownGeometry
 from planner.smoothing.raw import check_inputs, reject_options, servo_spline
 from planner.model.trajectory import Trajectory, Waypoints
@@ -123,12 +123,9 @@ class _Margin:
         dense = np.vstack([(1 - a) * rows[:-1] + a * rows[1:] for a in f] + [rows[-1:]]) if len(rows) > 1 else rows
         r = float(self.arm.link_radius)
         f2 = np.linspace(0.0, 1.0, 9)[None, :, None]
-        best = np.inf
-        for q in dense:
-            P = self.arm.chain_points(q)
-            if len(self.spheres):
-                best = min(best, float(np.min(segment_distances(P[:-1], P[1:], self.spheres[:, :3])
-                                              - self.spheres[:, 3][None])) - r)
+        chains = np.array([self.arm.chain_points(q) for q in dense])  # (k, L+1, 3)
+        best = float(np.min(chains_sphere_clearance(chains, self.spheres))) - r
+        for P in chains:
             pts = (P[:-1, None, :] + f2 * (P[1:] - P[:-1])[:, None, :]).reshape(-1, 3)
             for A, B, rad in self.segments:
                 d = segment_distances(np.asarray(A, float)[None], np.asarray(B, float)[None], pts)
