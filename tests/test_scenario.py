@@ -79,6 +79,18 @@ def test_profiles_constant_outside_r2(runs):
     assert not reg.constant_within(p.q, x, [0], 1e-5)
 
 
+def test_paper_mode_reproduces_the_papers_r2_for_nine_noise_seeds(scen):
+    """Fig. 5: paper mode's R2 (the paper's release rule) starts and ends within 3 degrees of -20 and +20
+    degrees whatever the sensor noise; clearance mode (the safe rule) holds its point until the arm is past."""
+    cache = SolverCache.for_scenario(scen)
+    for seed in range(9):
+        p = plan(scen, "paper", seed=seed, solvers=cache)
+        (r2,) = [r for r in p.regions if not r.is_free]
+        assert abs(np.rad2deg(r2.s_start) + 20) <= 3 and abs(np.rad2deg(r2.s_end) - 20) <= 3, (seed, r2)
+    c = plan(scen, "clearance", seed=0, solvers=cache)
+    assert max(np.rad2deg(r.s_end) for r in c.regions if not r.is_free) > 30
+
+
 def test_clearance_jumps_are_reconfigurations_and_smoothers_get_them(scen, runs):
     p = runs[0]["clearance"]
     ok = np.flatnonzero(p.success)

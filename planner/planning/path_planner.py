@@ -19,7 +19,9 @@ and knows only its readings and the known geometry.
    around every echo within ``model_range``, forgotten only when seen free or
    passed. *Critical points* (:class:`planner.sensing.memory.CriticalPointMemory`):
    one per sensed obstacle (a cluster of located points), released only when
-   the arm is past it.
+   the arm is past it; in ``paper`` mode by the paper's rule instead, when its
+   triplet no longer senses the obstacle within ``release_above``
+   (:data:`RELEASE_BY_MODE`).
 3. *Freeze on saturation*: a saturated triplet whose range is below
    ``danger_distance`` (a large obstacle close ahead, the paper's wall case)
    freezes the arm in every sensing mode. A saturated triplet farther away
@@ -90,6 +92,10 @@ from robots.arm import Arm
 from planner.core.errors import InvalidSetting
 
 
+#: the critical points' release rule per mode (:data:`planner.sensing.memory.RELEASE_RULES`): ``paper`` mode
+#: reproduces the paper (a critical point while its triplet senses the obstacle within ``release_above``); the
+#: clearance modes keep a point until the arm is past its obstacle (the safe rule)
+RELEASE_BY_MODE = {"paper": "paper", "clearance": "past", "relaxed": "past"}
 #: while frozen, the reconfiguration search is retried every this many waypoints (default)
 RETRY_EVERY = 5
 
@@ -322,7 +328,7 @@ class PathPlanner:
                                  f"least {need} waypoints")
         sign = 1.0 if az[-1] >= az[0] else -1.0
         max_step = float(np.min(arm.limits.velocity)) * nominal_dt(self.path, n_waypoints, st.seconds_per_degree)
-        pipeline = SensingPipeline.for_arm(arm, st, self.sensor, self.known)
+        pipeline = SensingPipeline.for_arm(arm, st, self.sensor, self.known, release=RELEASE_BY_MODE.get(mode, "past"))
         model = pipeline.model
         may_create = self.rules.creator(sign)
         danger = DangerWatch(self.rules)

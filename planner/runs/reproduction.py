@@ -181,23 +181,30 @@ def figures(s, runs, clear, wp, q_lin, tips_ik, tips_lin, out: Path) -> None:
                              coefficients=[paper.results[i].coefficients for i in picks], obstacles=obst,
                              critical_points=cps, title=f"{s.name}: top and side views, paper mode (cf. Fig. 4)")
     plotting.save(fig, out / "fig4_top_side.png")
-    # Fig. 5: regions
-    fig, ax = plt.subplots(figsize=(6, 6))
+    # Fig. 5: regions, paper mode (the paper's release rule) beside clearance mode (the safe rule)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.5))
     R = s.path.radius
-    for r in paper.regions:
-        th = np.linspace(r.s_start, r.s_end, 50)
-        ax.fill(np.r_[0, R * 1.1 * np.cos(th), 0], np.r_[0, R * 1.1 * np.sin(th), 0],
-                color="tab:red" if not r.is_free else "tab:green", alpha=0.15 if r.is_free else 0.3)
-        mid = 0.5 * (r.s_start + r.s_end)
-        ax.text(0.8 * R * np.cos(mid), 0.8 * R * np.sin(mid), f"{r.name}\nk={r.n_critical}", ha="center")
-    ax.plot(paper.targets[:, 0], paper.targets[:, 1], "k:")
-    for ob in obst:
-        plotting.draw_top(ob, ax)
-    if len(cps):
-        ax.plot(cps[:, 0], cps[:, 1], "r.", ms=3, label="critical points")
-    ax.set_aspect("equal")
-    ax.set_title("regions (cf. Fig. 5): red = critical point active")
-    ax.legend()
+    for ax, mode in zip(axes, ("paper", "clearance")):
+        p = runs[mode]
+        for r in p.regions:
+            th = np.linspace(r.s_start, r.s_end, 50)
+            ax.fill(np.r_[0, R * 1.1 * np.cos(th), 0], np.r_[0, R * 1.1 * np.sin(th), 0],
+                    color="tab:red" if not r.is_free else "tab:green", alpha=0.15 if r.is_free else 0.3)
+            mid = 0.5 * (r.s_start + r.s_end)
+            ax.text(0.8 * R * np.cos(mid), 0.8 * R * np.sin(mid), f"{r.name}\nk={r.n_critical}", ha="center")
+        ax.plot(p.targets[:, 0], p.targets[:, 1], "k:")
+        for ob in obst:
+            plotting.draw_top(ob, ax)
+        pts = np.concatenate([c for c in p.critical_points if len(c)] or [np.zeros((0, 3))])
+        if len(pts):
+            ax.plot(pts[:, 0], pts[:, 1], "r.", ms=3, label="critical points")
+            ax.legend(loc="lower left")
+        spans = ", ".join(f"{a:+.0f} to {b:+.0f} deg" for a, b in
+                          ((np.rad2deg(r.s_start), np.rad2deg(r.s_end)) for r in p.regions if not r.is_free))
+        ax.set_aspect("equal")
+        ax.set_title(f"{mode} mode: critical point active {spans or 'nowhere'}", fontsize=9)
+    fig.suptitle("regions (cf. Fig. 5): red = critical point active; paper mode releases by the paper's rule, "
+                 "clearance mode once the arm is past", fontsize=9)
     plotting.save(fig, out / "fig5_regions.png")
     # Fig. 6
     fig = plotting.joint_profiles(paper.s, {"paper": paper.q, "clearance": runs["clearance"].q}, regions=_spans(paper),

@@ -24,12 +24,21 @@ speaks for it:
   all the cluster's points, not at the last noisy one, so one noisy reading
   cannot release it early.
 
-Two more release rules serve other users of the same memory:
+Three more release rules serve other users of the same memory:
 
+* *the paper's* (``release="paper"``, the planner's ``paper`` mode): a
+  critical point exists while a triplet looking along the motion senses its
+  obstacle within ``release_above`` (the hysteresis: created below
+  ``create_below``, kept up to ``release_above``); triplets looking back
+  neither keep nor move it. Seen farther, it is released; not seen (the
+  avoiding motion takes the sensors off it), it is held until its point ``P``
+  lies more than ``release_above`` behind the arm plane, the distance a
+  triplet looking back would measure. On the paper's column this gives the
+  paper's R2, about -20 to +20 degrees (Fig. 5);
 * *no arm* (``chain_points=None``: a triplet on a bench, ``planner sense``):
-  the paper's rule, released when the triplet that holds it reports its
-  obstacle farther than ``release_above``, somewhere else, or nothing at all
-  (a partial or rejected reading holds it);
+  released when the triplet that holds it reports its obstacle farther than
+  ``release_above``, somewhere else, or nothing at all (a partial or rejected
+  reading holds it);
 * *stale* (``forget_after`` set, the reactive controller's moving world): a
   located point older than ``forget_after`` seconds is dropped, and a cluster
   left without points is released.
@@ -64,6 +73,11 @@ class ActivePoint:
     seen: bool  # measured at this step (False: held)
 
 
+def _held(a: ActivePoint) -> ActivePoint:
+    """``a`` kept where it was, not measured at this step."""
+    return ActivePoint(a.obstacle, a.critical_world, a.p_world, a.distance, a.frame, False)
+
+
 @dataclass
 class _Cluster:
     id: int
@@ -71,6 +85,10 @@ class _Cluster:
     active: ActivePoint | None = None
     last_seen: int = 0
     stamps: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n,) time of each point, s
+
+
+#: the release rules of :class:`CriticalPointMemory` (module docstring)
+RELEASE_RULES = ("past", "paper")
 
 
 @dataclass
@@ -83,6 +101,9 @@ class CriticalPointMemory:
         cluster_radius: m.
         max_points: points kept per cluster (the newest).
         forget_after: seconds after which a located point is dropped (None: never).
+        release: the release rule, one of :data:`RELEASE_RULES` (module docstring): ``"past"`` (the arm past
+            every point of the obstacle) or ``"paper"`` (no triplet looking along the motion senses it within
+            ``release_above``, and it is not ahead of the arm plane by more than that).
     """
 
     create_below: float
@@ -91,6 +112,7 @@ class CriticalPointMemory:
     cluster_radius: float = 0.12
     max_points: int = 400
     forget_after: float | None = None
+    release: str = "past"
     clusters: list[_Cluster] = field(default_factory=list)
     _next: int = 0
     _step: int = 0
@@ -102,6 +124,8 @@ class CriticalPointMemory:
         if not self.release_above >= self.create_below:
             raise InvalidSetting(f"release_above ({self.release_above:g} m) must be >= create_below "
                                  f"({self.create_below:g} m): the hysteresis")
+        if self.release not in RELEASE_RULES:
+            raise InvalidSetting(f"release must be one of {RELEASE_RULES}, got {self.release!r}")
         if self.uncertainty < 0 or self.cluster_radius <= 0:
             raise InvalidSetting("uncertainty must be >= 0 and cluster_radius > 0")
         if self.forget_after is not None and not (math.isfinite(self.forget_after) and self.forget_after > 0):
@@ -130,7 +154,7 @@ class CriticalPointMemory:
             observations: the step's :class:`TripletObservation` s.
             may_create: ``may_create(frame) -> bool``: does this triplet look along the motion?
             chain_points: (N+1, 3) chain points of the pose the readings were taken at, m (None: no arm,
-                the paper's release rule).
+                the bench rule whatever ``release`` says).
             q0: azimuth of that pose, rad.
             link_radius: m.
             approach_sign: +1 when the base angle increases along the path, -1 otherwise.
@@ -150,14 +174,15 @@ class CriticalPointMemory:
                 if len(c.points):
                     kept.append(c)
             self.clusters = kept
+        paper = self.release == "paper" and chain_points is not None
         best: dict[int, TripletObservation] = {}
         for o in observations:
             if o.status not in (TripletStatus.LOCATED, TripletStatus.SATURATED) or o.p_world is None:
                 continue
             c = self._assign(o.p_world)
             c.last_seen = self._step
-            if c.active is None and not may_create(o.frame):
-                continue
+            if (c.active is None or paper) and not may_create(o.frame):
+                continue  # only a triplet looking along the motion creates (and, by the paper's rule, keeps)
             if c.id not in best or o.distance < best[c.id].distance:
                 best[c.id] = o
         sign = 1.0 if approach_sign >= 0 else -1.0
@@ -175,12 +200,19 @@ class CriticalPointMemory:
                 c.active = ActivePoint(c.id, o.critical_world, o.p_world.copy(), o.distance, o.frame, True)
                 continue
             if chain_points is None:
-                # no arm: the paper's rule (its triplet sees it beyond release_above, elsewhere, or nothing)
+                # no arm: its triplet sees it beyond release_above, elsewhere, or nothing
                 if c.active.frame in reporting:
                     c.active = None
                 else:
-                    h = c.active
-                    c.active = ActivePoint(h.obstacle, h.critical_world, h.p_world, h.distance, h.frame, False)
+                    c.active = _held(c.active)
+                continue
+            if paper:
+                # the paper's rule: seen beyond release_above by a triplet looking along the motion, or, unseen,
+                # its point ``P`` more than release_above behind the arm plane
+                if o is not None or -sign * float(c.active.p_world @ n_plane) > self.release_above:
+                    c.active = None
+                else:
+                    c.active = _held(c.active)
                 continue
             a, b = chain_points[:-1], chain_points[1:]
             behind = -sign * (c.points @ n_plane)
@@ -188,8 +220,7 @@ class CriticalPointMemory:
             if np.all(behind > self.uncertainty) and near > self.release_above + self.uncertainty:
                 c.active = None
             else:
-                h = c.active
-                c.active = ActivePoint(h.obstacle, h.critical_world, h.p_world, h.distance, h.frame, False)
+                c.active = _held(c.active)
         return [c.active for c in sorted(self.clusters, key=lambda c: c.id) if c.active is not None]
 
     def reset(self) -> None:

@@ -97,6 +97,9 @@ class SensingPipeline:
         forget_after: a moving world: forget what was not re-sensed for this long, s (None: static world).
         saturation_tolerance: three ranges this close are a saturated reading, m (None: the sensor's
             :func:`~planner.sensing.readings.saturation_tolerance`, from its noise and tick).
+        release: the critical points' release rule (:data:`planner.sensing.memory.RELEASE_RULES`): ``"past"``
+            (the arm past the obstacle, the safe rule) or ``"paper"`` (the paper's: while a triplet looking
+            along the motion senses it within ``release_above``, held while unseen).
     """
 
     sensor: SensorModel
@@ -110,6 +113,7 @@ class SensingPipeline:
     known: object | None = None
     forget_after: float | None = None
     saturation_tolerance: float | None = None
+    release: str = "past"
     model: SensedModel = field(init=False)
     memory: CriticalPointMemory = field(init=False)
 
@@ -129,7 +133,8 @@ class SensingPipeline:
                                  forget_after=self.forget_after)
         u = location_uncertainty(self.sensor, self.create_below, min(self.spacings.values()))
         self.memory = CriticalPointMemory(self.create_below, self.release_above, uncertainty=u,
-                                          cluster_radius=self.cluster_radius, forget_after=self.forget_after)
+                                          cluster_radius=self.cluster_radius, forget_after=self.forget_after,
+                                          release=self.release)
 
     @classmethod
     def for_arm(cls, arm, settings, sensor: SensorModel, known=None, *, forget_after: float | None = None,

@@ -182,3 +182,60 @@ def test_impossible_settings_refused(kw, word):
 def test_unknown_frame_refused():
     with pytest.raises(KeyError, match="nosuch"):
         _bench().observe(TripletReading("nosuch", (0, 0, 0)), pin.SE3.Identity())
+
+
+def _on_arm(release: str) -> tuple[SensingPipeline, dict]:
+    """Two triplets 0.5 m out on an arm in the plane ``q0 = 0`` (its normal +y, the motion along +y): ``fwd``
+    looks along the motion, ``back`` against it from 0.5 m ahead, so that both see one obstacle."""
+    pipe = SensingPipeline(EXACT, {"fwd": D, "back": D}, create_below=0.30, release_above=0.36, release=release)
+    rz = lambda a: pin.SE3(pin.utils.rpyToMatrix(0.0, 0.0, a), np.zeros(3))  # noqa: E731
+    places = {"fwd": pin.SE3(rz(math.pi / 2).rotation, np.array([0.5, 0.0, 0.0])),
+              "back": pin.SE3(rz(-math.pi / 2).rotation, np.array([0.5, 0.5, 0.0]))}
+    return pipe, places
+
+
+def _arm_step(pipe, places, frame, reading, q0=0.0):
+    obs = pipe.observe(reading, places[frame])
+    chain = np.array([[0.0, 0.0, 0.0], [0.01 * math.cos(q0), 0.01 * math.sin(q0), 0.0]])
+    return pipe.step([obs], chain_points=chain, q0=q0, approach_sign=1.0, may_create=lambda f: f == "fwd")
+
+
+def test_paper_release_rule_on_an_arm():
+    """The paper's rule (``release="paper"``, paper mode): a triplet looking back neither keeps nor moves the
+    point; unseen, it is held until its point lies more than ``release_above`` behind the arm plane; the safe
+    rule (``"past"``) lets the triplet looking back move it."""
+    for release in ("paper", "past"):
+        pipe, places = _on_arm(release)
+        per = _arm_step(pipe, places, "fwd", _reading(0.29 * DIRECTION, frame="fwd"))
+        (made,) = per.active
+        assert per.created == (made.obstacle,)
+        per = _arm_step(pipe, places, "back", _reading(0.2 * DIRECTION, frame="back"))
+        (a,) = per.active
+        if release == "paper":
+            assert not a.seen and np.array_equal(a.critical_world, made.critical_world)
+        else:
+            assert a.seen and not np.allclose(a.critical_world, made.critical_world)
+        if release == "past":
+            continue
+        # unseen (its triplet hears nothing): held while the point is not far enough behind the plane
+        p_y = made.p_world
+        for q0 in (0.0, 0.9):
+            behind = -float(p_y @ np.array([-math.sin(q0), math.cos(q0), 0.0]))
+            assert behind < 0.36
+            per = _arm_step(pipe, places, "fwd", TripletReading("fwd", (0, 0, 0)), q0=q0)
+            assert len(per.active) == 1 and not per.active[0].seen
+        per = _arm_step(pipe, places, "fwd", TripletReading("fwd", (0, 0, 0)), q0=1.5)
+        assert -float(p_y @ np.array([-math.sin(1.5), math.cos(1.5), 0.0])) > 0.36
+        assert per.active == () and per.released == (made.obstacle,)
+    # seen beyond release_above by the triplet looking along the motion: released at once
+    pipe, places = _on_arm("paper")
+    _arm_step(pipe, places, "fwd", _reading(0.29 * DIRECTION, frame="fwd"))
+    per = _arm_step(pipe, places, "fwd", _reading(0.33 * DIRECTION, frame="fwd"))
+    assert len(per.active) == 1 and per.active[0].seen  # within the hysteresis band: followed
+    per = _arm_step(pipe, places, "fwd", _reading(0.40 * DIRECTION, frame="fwd"))
+    assert per.active == ()
+
+
+def test_unknown_release_rule_refused():
+    with pytest.raises(ValueError, match="release"):
+        _bench(release="never")
