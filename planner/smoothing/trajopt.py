@@ -68,6 +68,7 @@ def smooth(
     max_iter: int = 1000,
     solver_options: dict | None = None,
     compiled: bool | None = None,
+    time_limit: float | None = None,
     **options,
 ) -> Trajectory:
     """Minimum-jerk whole-trajectory optimisation with the tip on ``path`` (see module docstring).
@@ -110,6 +111,10 @@ def smooth(
         compiled: see :class:`~planner.smoothing.trajopt_solver.TrajectoryOptimizer`: by default a
             compiled library of the structure from the cache when there is one (:func:`compile_trajopt`
             puts it there), else the interpreter; ``True`` compiles now, in the foreground.
+        time_limit: the call's time budget, s (None: none): every IPOPT call stops after it (IPOPT's
+            ``max_wall_time``), and no selection round or escalation starts once it has passed, so a call
+            returns within about twice the budget; running out raises :class:`TrajoptError` (status
+            ``Maximum_WallTime_Exceeded`` or ``time_limit``).
 
     ``info``: ``status``, ``iterations``, ``objective``, ``objective_jerk``,
     ``objective_polynomial``, ``objective_reference``, ``n_knots``,
@@ -139,6 +144,11 @@ def smooth(
     s_first, s_last = float(waypoints.s[0]), float(waypoints.s[-1])
     nearest = integer("nearest_obstacles", nearest_obstacles, minimum=1)
     per_link = integer("nearest_spheres", nearest_spheres, minimum=1)
+    if time_limit is not None:
+        if not (isinstance(time_limit, (int, float)) and np.isfinite(time_limit) and time_limit > 0):
+            raise InvalidSetting(f"trajopt: time_limit must be a positive number of seconds or None, got {time_limit!r}")
+        solver_options = {**(solver_options or {}), "max_wall_time": float(time_limit)}
+    deadline = None if time_limit is None else start + float(time_limit)
     floor = known is not None and known.floor_z is not None
     base = known is not None and known.base_radius > 0
     spheres, others = split_spheres(capsules(obstacles))
@@ -157,10 +167,11 @@ def smooth(
             tr = opt.solve(waypoints, limits, dt_sample=dt_sample, obstacles=obstacles, known=known,
                            clearance=clearance, polynomial_weight=polynomial_weight,
                            reference_weight=reference_weight, duration=duration, coefficients=coefficients,
-                           degrees=degrees)
+                           degrees=degrees, deadline=deadline)
             break
         except TrajoptError as e:
-            if attempt + 1 == len(bounds) or e.info.get("selection_settled", True):
+            if (attempt + 1 == len(bounds) or e.info.get("selection_settled", True)
+                    or (deadline is not None and time.perf_counter() >= deadline)):
                 raise
     tr.info["spheres_per_link_bounds_tried"] = bounds[: attempt + 1]
     tr.info["build_time_s"] = opt.build_time_s

@@ -54,6 +54,8 @@ ENDPOINT_TOL = 1e-6
 KNOT_DEVIATION_TOL = 1e-6
 #: IPOPT statuses accepted as a solution
 ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+#: the status of a solve stopped by its time limit (:meth:`TrajectoryOptimizer.solve` ``deadline``)
+TIME_LIMIT = "time_limit"
 DEFAULT_KNOTS = 60
 #: solves at most per trajopt call: the first with each instant's nearest obstacles in its nominal pose, each
 #: later one with those nearest the previous solution's pose (:func:`select_spheres` keeps the binding ones),
@@ -260,7 +262,8 @@ class TrajectoryOptimizer:
     def solve(self, waypoints: Waypoints, limits: JointLimits, *, dt_sample: float = 1e-3, obstacles: Sequence = (),
               clearance: float = 0.0, polynomial_weight: float = 1e3, reference_weight: float = 1e-2,
               duration: float | None = None, coefficients: Sequence | None = None,
-              degrees: Sequence[int] | None = None, known: KnownGeometry | None = None) -> Trajectory:
+              degrees: Sequence[int] | None = None, known: KnownGeometry | None = None,
+              deadline: float | None = None) -> Trajectory:
         """Solve for ``waypoints`` within ``limits`` (see :func:`planner.smoothing.trajopt.smooth` for the arguments and ``info``).
 
         ``obstacles``: capsules ``(A, B, r)``; in a structure with ``spheres_per_link``, the spheres among them
@@ -270,6 +273,9 @@ class TrajectoryOptimizer:
         bind), and the other capsules (all of them otherwise) the ``n_obstacles`` nearest the nominal pose
         (:func:`nearest_capsules`).
         ``known``: the floor and base of a structure built with them.
+        ``deadline``: a :func:`time.perf_counter` time after which no further selection round starts (the
+        round that runs past it raises :class:`TrajoptError` with status ``"time_limit"``; each IPOPT call is
+        bounded by the optimizer's own ``max_wall_time`` option, if it has one).
 
         Raises:
             ValueError: inputs that do not fit the built structure, end waypoints off the path.
@@ -417,6 +423,9 @@ class TrajectoryOptimizer:
                                       initial=np.inf)))
             if worst[-1] >= clearance - SELECTION_TOL_M:
                 break
+            if deadline is not None and time.perf_counter() >= deadline:
+                status = TIME_LIMIT
+                break
             picked = select_spheres(arm, q_sol, spheres, st.spheres_per_link, previous=picked,
                                     binding=clearance + float(arm.link_radius) + BINDING_M, spread=spread)
             chosen = nearest_capsules(arm, np.stack([q_i, q_sol]), caps, st.n_obstacles, st.samples_per_link)
@@ -447,6 +456,10 @@ class TrajectoryOptimizer:
         info.update(objective_jerk=float(parts["jerk"]),
                     objective_polynomial=float(polynomial_weight) * float(parts["polynomial"]),
                     objective_reference=float(reference_weight) * float(parts["reference"]))
+        if status == TIME_LIMIT:
+            raise TrajoptError(f"trajopt: time limit reached after {solves} selection round(s) "
+                               f"({info['iterations']} iterations, {solve_time:.1f} s) without a selection that "
+                               "settles", status, {**info, "x": np.asarray(xs).ravel()})
         if status not in ACCEPTED:
             raise TrajoptError(f"trajopt: IPOPT did not converge ({status}, {info['iterations']} iterations); "
                                "try a longer duration, more knots or a smaller clearance", status,

@@ -55,6 +55,22 @@ SUMMARIES: dict[str, tuple[tuple[str, str | float, str], ...]] = {
 }
 
 
+#: an offline table with smoothed trajectories (``smooth_status``) adds these, over the tasks whose smoothing
+#: succeeded (``smooth_failed_rate``: over every ``ok`` task); each distribution as median and 10th/90th percentiles
+SMOOTHING_SUMMARY: tuple[tuple[str, str | float, str], ...] = (
+    ("smooth_collision_rate", "rate", "smooth_collides"),  # the certified clearance bound below 0
+    ("smooth_violation_rate", "rate", "smooth_violations"),  # a limit left
+    *((f"{name}_{tag}", q, col) for name, col in (
+        ("smooth_peak_jerk", "smooth_peak_jerk_rad_s3"),
+        ("smooth_peak_torque_rate", "smooth_peak_torque_rate_nm_s"),
+        ("smooth_ee_deviation_m", "smooth_ee_deviation_max_m"),
+        ("smooth_clearance_bound_m", "smooth_min_clearance_bound_m"),
+        ("smooth_duration_s", "smooth_duration_s"),
+        ("smooth_compute_s", "smooth_compute_time_s"),
+    ) for tag, q in (("p10", 0.1), ("median", 0.5), ("p90", 0.9))),
+)
+
+
 def _kind(df) -> str:
     """The task kind of a table (tables written before closed-loop tasks existed are offline)."""
     kinds = set(df["task"].dropna()) if "task" in df.columns else set()
@@ -80,6 +96,17 @@ def _statistics(g, stats) -> dict:
         else:
             v = ok[col].dropna()
             out[name] = float(np.quantile(v, stat)) if len(v) else float("nan")
+    if "smooth_status" in g.columns:
+        done = ok[ok["smooth_status"] == "ok"]
+        out["smooth_failed_rate"] = float((ok["smooth_status"] == "failed").sum() / n) if n else float("nan")
+        for name, stat, col in SMOOTHING_SUMMARY:
+            v = done[col].dropna().to_numpy(float) if col in done.columns else np.zeros(0)
+            if not len(v):
+                out[name] = float("nan")
+            elif stat == "rate":
+                out[name] = float(np.mean(v > 0))
+            else:
+                out[name] = float(np.quantile(v, stat))
     return out
 
 
@@ -88,7 +115,8 @@ def summarise(df, by: Iterable[str] | None = None):
 
     Offline columns: ``tasks``, ``errors``, ``timeouts``, ``collision_rate``, ``silent_rate``, ``freeze_rate``,
     ``completed_mean``, ``completed_p10``, ``clearance_p10_m``, ``clearance_median_m``, ``runtime_median_s``;
-    closed-loop columns: :data:`SUMMARIES`.
+    closed-loop columns: :data:`SUMMARIES`. A table of smoothed trajectories adds ``smooth_failed_rate`` and
+    :data:`SMOOTHING_SUMMARY`.
     """
     import pandas as pd
 

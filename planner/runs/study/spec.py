@@ -132,6 +132,8 @@ PARAMETERS: dict[str, Parameter] = _table(
     Parameter("n_waypoints", int, 91, "", "waypoints along the semicircle", minimum=3),
     Parameter("smoothing", str, "none", "", "smoothing method scored after planning ('none': not smoothed)",
               ("none", *sorted(METHODS))),
+    Parameter("smoothing_time_s", float, 120.0, "s", "time budget of a smoothing method that has one (trajopt's "
+              "time_limit); running out is a failed smoothing, smooth_status", positive=True),
 )
 
 #: every parameter of a ``closed_loop`` task (the controller against a random moving obstacle), by name

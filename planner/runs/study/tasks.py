@@ -66,7 +66,7 @@ from planner.runs.comparison import method_options, nominal_dt
 from planner.runs.offline import plan
 from planner.runs.reproduction import waypoints_of
 from planner.sensing.echo import EchoSensorModel
-from planner.smoothing import smooth
+from planner.smoothing import options_of, smooth
 from planner.world.echoes import EchoSimulator, TimedEchoSimulator
 from planner.world.plant import MujocoPlant
 from planner.world.scenario import Scenario
@@ -173,17 +173,44 @@ def build_scenario(seed: int, params: dict) -> tuple[Scenario, SceneSpec]:
                            **_scenario_options(p))
 
 
-def _smoothing_scores(scenario: Scenario, planned, method: str) -> dict:
-    """Smooth the reached waypoints with ``method`` and score the trajectory (m, s, rad/s^3)."""
+#: what a smoothed trajectory scores, ``smooth_*`` (NaN when the method failed, ``smooth_status``)
+SMOOTHING_SCORES = ("smooth_min_clearance_m", "smooth_min_clearance_bound_m", "smooth_collides",
+                    "smooth_sensed_clearance_m", "smooth_duration_s", "smooth_ee_deviation_max_m",
+                    "smooth_peak_jerk_rad_s3", "smooth_peak_torque_rate_nm_s", "smooth_peak_torque_nm",
+                    "smooth_violations", "smooth_compute_time_s")
+
+
+def _smoothing_scores(scenario: Scenario, planned, method: str, time_limit: float) -> dict:
+    """Smooth the reached waypoints with ``method`` and score the trajectory (m, s, rad/s^3, N m, N m/s).
+
+    ``smooth_status`` is ``ok``, or ``failed`` when the method raised a :class:`PlannerError` (trajopt not
+    converging, or running out of ``time_limit`` s): then ``smooth_error`` says why, ``smooth_compute_time_s``
+    is the time spent and the other scores are NaN. A method's ``time_limit`` option, if it has one, is
+    ``time_limit``.
+    """
     wp = waypoints_of(scenario, planned, nominal_dt(scenario, len(planned.s), scenario.settings.seconds_per_degree))
-    traj = smooth(method, wp, scenario.arm.limits, **method_options(method, scenario, None, planned))
+    extra = {"time_limit": time_limit} if "time_limit" in options_of(method) else None
+    opts = method_options(method, scenario, extra, planned)
+    if extra and method != "trajopt":
+        opts.update(extra)
+    t0 = time.perf_counter()
+    try:
+        traj = smooth(method, wp, scenario.arm.limits, **opts)
+    except PlannerError as e:
+        return {**{k: float("nan") for k in SMOOTHING_SCORES}, "smooth_collides": None, "smooth_violations": None,
+                "smooth_status": "failed", "smooth_error": f"{type(e).__name__}: {e}"[:500],
+                "smooth_compute_time_s": time.perf_counter() - t0}
     m = evaluate(traj, scenario.arm, scenario.path, scenario.scene, floor_z=scenario.floor_z,
                  sensed=planned.all_sensed_spheres)
-    return {"smooth_min_clearance_m": float(m.min_clearance_m),
+    return {"smooth_status": "ok", "smooth_error": "",
+            "smooth_min_clearance_m": float(m.min_clearance_m),
             "smooth_min_clearance_bound_m": float(m.min_clearance_bound_m), "smooth_collides": bool(m.collides),
             "smooth_sensed_clearance_m": float(m.sensed_clearance_m), "smooth_duration_s": float(m.duration_s),
             "smooth_ee_deviation_max_m": float(m.ee_deviation_max_m),
-            "smooth_peak_jerk_rad_s3": float(np.max(m.peak_jerk)), "smooth_violations": int(len(m.violations))}
+            "smooth_peak_jerk_rad_s3": float(np.max(m.peak_jerk)),
+            "smooth_peak_torque_rate_nm_s": float(np.max(m.peak_torque_rate)),
+            "smooth_peak_torque_nm": float(np.max(m.peak_torque)),
+            "smooth_violations": int(len(m.violations)), "smooth_compute_time_s": float(traj.compute_time_s)}
 
 
 def _offline(task: Task, deadline: Deadline) -> tuple[dict, None]:
@@ -197,7 +224,7 @@ def _offline(task: Task, deadline: Deadline) -> tuple[dict, None]:
     row.update(score(scen, planned, time.perf_counter() - t1))
     if task.params["smoothing"] != "none":
         deadline.check("before smoothing")
-        row.update(_smoothing_scores(scen, planned, task.params["smoothing"]))
+        row.update(_smoothing_scores(scen, planned, task.params["smoothing"], task.params["smoothing_time_s"]))
     return row, None
 
 
