@@ -151,12 +151,15 @@ def _cmd_study(args) -> int:
         print(f"study {spec.name}: ran {rep.n_run} task(s) ({rep.n_ok} ok, {rep.n_error} error, {rep.n_timeout} "
               f"timeout), skipped {rep.n_skipped} already done, wall time {rep.wall_time_s:.1f} s "
               f"on {rep.workers} worker(s); table in {rep.out_dir}")
+        _smoothing_report(rep.out_dir, spec.name, f"planner study run {args.spec}")
         if rep.n_error or rep.n_timeout:
             print(f"{PROG}: {rep.n_error + rep.n_timeout} task(s) failed (recorded with their error in "
                   f"{rep.out_dir})", file=sys.stderr)
             return EXIT_FAILED
         return EXIT_OK
     df = study.load_results(args.dir)
+    if args.report:
+        _smoothing_report(args.dir, Path(args.dir).name, f"planner study summary {args.dir} --report", df)
     by = [c for c in args.by.split(",") if c] if args.by is not None else None
     table = study.summarise(df, by)
     if args.markdown:
@@ -164,6 +167,15 @@ def _cmd_study(args) -> int:
     else:
         print(format_table(table.to_dict("records"), floatfmt=".3g"))
     return EXIT_OK
+
+
+def _smoothing_report(directory, title: str, command: str, df=None) -> None:
+    """A smoothing study's report (README.md, smoothing.json, smoothing.png) into ``directory``, when its table
+    compares smoothing methods (:func:`planner.runs.study.smoothing.is_smoothing_table`)."""
+    df = study.load_results(directory) if df is None else df
+    if study.is_smoothing_table(df) and (df["status"] == "ok").any():
+        path = study.write_smoothing_report(df, directory, title=title, command=command)
+        print(f"smoothing report: {path} (and smoothing.png, smoothing.json)")
 
 
 def _add_study_parser(sub) -> None:
@@ -186,6 +198,8 @@ def _add_study_parser(sub) -> None:
     s.add_argument("--by", default=None, metavar="P1,P2",
                    help="comma-separated parameters to group by (default: those that vary; '' for none)")
     s.add_argument("--markdown", action="store_true", help="print a Markdown table")
+    s.add_argument("--report", action="store_true",
+                   help="also write a smoothing study's report into DIR (README.md, smoothing.png, smoothing.json)")
     p.set_defaults(func=_cmd_study)
 
 

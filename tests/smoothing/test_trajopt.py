@@ -378,3 +378,24 @@ def test_a_selection_that_does_not_settle_is_tried_once_with_twice_the_bound(fre
     monkeypatch.setattr(trajopt.TrajectoryOptimizer, "solve", always)
     with pytest.raises(trajopt.TrajoptError, match="not settled"):
         trajopt.smooth(waypoints, arm.limits, **kw)
+
+
+def test_time_limit_stops_ipopt_and_the_rounds(free, arm, waypoints, path, monkeypatch):
+    """``time_limit``: IPOPT stops at it (its max_wall_time), no selection round or escalation starts after it,
+    and running out raises TrajoptError; a bad budget is refused."""
+    with pytest.raises(trajopt.TrajoptError) as err:
+        trajopt.smooth(waypoints, arm.limits, arm=arm, path=path, time_limit=1e-3)
+    assert err.value.status == "Maximum_WallTime_Exceeded"
+    for bad in (0, -1.0, float("nan"), "1"):
+        with pytest.raises(ValueError, match="time_limit"):
+            trajopt.smooth(waypoints, arm.limits, arm=arm, path=path, time_limit=bad)
+    # a budget spent while the selection has not settled: no further round, status time_limit
+    spheres = _spheres_along(arm, free, waypoints, 12, seed=3, keep_from_waypoints=0.04)
+    clock = iter(np.arange(0.0, 1e6, 100.0))  # every reading of the clock is 100 s later
+    monkeypatch.setattr(trajopt_solver.time, "perf_counter", lambda: float(next(clock)))
+    monkeypatch.setattr(trajopt.time, "perf_counter", lambda: float(next(clock)))
+    monkeypatch.setattr(trajopt_solver, "model_clearances", lambda *a, **k: np.array([-1.0]))  # never settles
+    with pytest.raises(trajopt.TrajoptError) as err:
+        trajopt.smooth(waypoints, arm.limits, arm=arm, path=path, clearance=0.03, n_knots=12, obstacles=spheres,
+                       nearest_spheres=2, time_limit=150.0)
+    assert err.value.status == trajopt_solver.TIME_LIMIT and err.value.info["selection_rounds"] == 1

@@ -9,7 +9,9 @@ One batch engine for every seeded random-scene experiment, offline plans and clo
   :mod:`planner.world.scenes`, scored by :mod:`planner.evaluation.scoring`;
 * :mod:`~planner.runs.study.engine`: the missing tasks on Dask, with their time limits (:func:`run_study`);
 * :mod:`~planner.runs.study.table`: the Parquet table, appended as tasks finish (:func:`load_results`);
-* :mod:`~planner.runs.study.report`: rates and quantiles per group (:func:`summarise`).
+* :mod:`~planner.runs.study.report`: rates and quantiles per group (:func:`summarise`);
+* :mod:`~planner.runs.study.smoothing`: a smoothing study's report, who wins where and the distributions'
+  figure (:func:`write_smoothing_report`).
 
 ``planner study run SPEC.toml`` and ``planner study summary DIR`` are the command line;
 ``experiments/random_scenes.py`` and ``experiments/moving_obstacles.py`` run their specs
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 from planner.runs.study.engine import SchedulerUnreachable, StudyReport, run_study
 from planner.runs.study.report import SUMMARIES, format_markdown, summarise
+from planner.runs.study.smoothing import is_smoothing_table, smoothing_report, write_smoothing_report
 from planner.runs.study.spec import (
     ALL_PARAMETERS,
     CLOSED_LOOP_PARAMETERS,
@@ -57,5 +60,6 @@ __all__ = [
     "SUMMARIES", "TASK_PARAMETERS", "Deadline", "Draw", "Parameter", "ResultWriter", "SchedulerUnreachable",
     "StudyReport", "StudySpec", "Task", "TaskOutcome", "TaskTimeout", "build_scenario", "clear_results",
     "done_task_ids", "execute", "format_markdown", "load_results", "load_spec", "parse_spec", "run_study",
-    "run_task", "score_columns", "study_dir", "summarise",
+    "run_task", "score_columns", "study_dir", "summarise", "is_smoothing_table", "smoothing_report",
+    "write_smoothing_report",
 ]

@@ -1,0 +1,256 @@
+"""The smoothing study's report: per method, the distributions over the scenes, who wins where, and a figure.
+
+A study whose grid varies ``smoothing`` (``experiments/studies/smoothing.toml``) scores every method's
+trajectory from the same reached waypoints of each scene (:func:`planner.runs.study.tasks.execute`,
+``smooth_*``). :func:`smoothing_report` turns its table into
+
+* a table per method (:data:`METRICS`: median and the 10th and 90th percentiles over the scenes whose
+  smoothing succeeded, with the failure, collision and limit-violation rates),
+* the winner of each metric: the method with the best median (:data:`METRICS` says whether lower or higher
+  is better) among those that never collide, with the runner-up and the spread of both; a method that
+  leaves a limit somewhere is named with that rate, never reported as a plain number,
+* ``smoothing.png``: box plots of every metric per method (log scale where the values span decades),
+  methods that collide or leave a limit marked with ``*`` and a red edge,
+
+and :func:`write_smoothing_report` writes ``README.md`` (the summary and the table), ``smoothing.json`` and the
+figure into the study's directory. Lengths in m, times in s, jerk in rad/s^3, torque rate in N m/s.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from planner.core.errors import InvalidSetting
+from planner.viz import plotting
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One score of a smoothed trajectory.
+
+    Attributes:
+        column: its column in the study table.
+        label: its name in the report, with the unit.
+        lower_is_better: True when a smaller value wins.
+        log: drawn on a log scale, values below ``floor`` drawn at it.
+    """
+
+    column: str
+    label: str
+    lower_is_better: bool
+    log: bool = False
+    floor: float = 0.0
+
+
+#: the metrics of the report, in order
+METRICS = (
+    Metric("smooth_peak_jerk_rad_s3", "peak jerk (rad/s^3)", True, True),
+    Metric("smooth_peak_torque_rate_nm_s", "peak torque rate (N m/s)", True, True),
+    Metric("smooth_ee_deviation_max_m", "max tip deviation from the path (m)", True, True, 1e-6),
+    Metric("smooth_min_clearance_bound_m", "certified min clearance (m)", False),
+    Metric("smooth_duration_s", "duration (s)", True),
+    Metric("smooth_compute_time_s", "compute time (s)", True, True),
+)
+#: quantiles of each distribution
+QUANTILES = {"p10": 0.1, "median": 0.5, "p90": 0.9}
+
+
+@dataclass(frozen=True)
+class MethodSummary:
+    """One method over the scenes.
+
+    Attributes:
+        method: the smoothing method.
+        scenes: tasks of the method (planned scenes).
+        smoothed: of those, the ones whose smoothing succeeded.
+        failed_rate: fraction of the planned scenes where the method failed (raised, or ran out of time).
+        collision_rate: fraction of the smoothed ones whose certified clearance bound is below 0.
+        violation_rate: fraction of the smoothed ones that leave a joint limit.
+        stats: per metric column, ``{"p10", "median", "p90"}`` over the smoothed scenes.
+        values: per metric column, the values (for the figure).
+    """
+
+    method: str
+    scenes: int
+    smoothed: int
+    failed_rate: float
+    collision_rate: float
+    violation_rate: float
+    stats: dict
+    values: dict
+
+    @property
+    def marked(self) -> bool:
+        """It collides or leaves a limit in some scene."""
+        return self.collision_rate > 0 or self.violation_rate > 0
+
+
+def _quantiles(v: np.ndarray) -> dict:
+    return {k: (float(np.quantile(v, q)) if len(v) else math.nan) for k, q in QUANTILES.items()}
+
+
+def method_summaries(df) -> list[MethodSummary]:
+    """Per method, its :class:`MethodSummary` from a study table with ``smoothing`` and ``smooth_status``."""
+    for col in ("smoothing", "smooth_status"):
+        if col not in df.columns:
+            raise InvalidSetting(f"not a smoothing study table: no column {col!r}")
+    out = []
+    for method, g in df[df["status"] == "ok"].groupby("smoothing", sort=False):  # in the study's order
+        done = g[g["smooth_status"] == "ok"]
+        n = len(done)
+        values = {m.column: done[m.column].dropna().to_numpy(float) for m in METRICS if m.column in done.columns}
+        rate = (lambda col: float(np.mean(done[col].to_numpy(float) > 0)) if n and col in done.columns
+                else math.nan)
+        out.append(MethodSummary(str(method), len(g), n, float(np.mean(g["smooth_status"] == "failed")),
+                                 rate("smooth_collides"), rate("smooth_violations"),
+                                 {c: _quantiles(v) for c, v in values.items()}, values))
+    return out
+
+
+def _fmt(x: float) -> str:
+    return "n/a" if not np.isfinite(x) else f"{x:.3g}"
+
+
+def winners(summaries: list[MethodSummary]) -> list[dict]:
+    """Per metric: the best median among the methods that never collide (ties: the first), the runner-up,
+    and both spreads; methods leaving a limit keep their violation rate beside them."""
+    out = []
+    for m in METRICS:
+        cand = [s for s in summaries if s.collision_rate == 0 and np.isfinite(s.stats.get(m.column, {})
+                                                                               .get("median", math.nan))]
+        cand.sort(key=lambda s: s.stats[m.column]["median"] * (1 if m.lower_is_better else -1))
+        out.append({"metric": m.label, "column": m.column, "lower_is_better": m.lower_is_better,
+                    "ranking": [{"method": s.method, **s.stats[m.column], "violation_rate": s.violation_rate,
+                                 "failed_rate": s.failed_rate} for s in cand]})
+    return out
+
+
+def summary_lines(summaries: list[MethodSummary]) -> list[str]:
+    """The README's statements: per metric who wins, by how much, with the spread (module docstring)."""
+    lines = []
+    for w in winners(summaries):
+        r = w["ranking"]
+        if not r:
+            lines.append(f"- **{w['metric']}**: no method that never collides was scored.")
+            continue
+
+        def said(e: dict) -> str:
+            extra = []
+            if e["violation_rate"] > 0:
+                extra.append(f"leaves a limit in {100 * e['violation_rate']:.0f} % of its scenes")
+            if e["failed_rate"] > 0:
+                extra.append(f"fails in {100 * e['failed_rate']:.0f} %")
+            tail = f"; {', '.join(extra)}" if extra else ""
+            return (f"{e['method']} (median {_fmt(e['median'])}, 10-90 %: {_fmt(e['p10'])} to "
+                    f"{_fmt(e['p90'])}{tail})")
+
+        best = f"- **{w['metric']}** ({'lower' if w['lower_is_better'] else 'higher'} is better): {said(r[0])}"
+        lines.append(best + (f", ahead of {said(r[1])}." if len(r) > 1 else "."))
+    bad = [s for s in summaries if s.collision_rate > 0]
+    for s in bad:
+        lines.append(f"- **{s.method}** collides (certified clearance bound below 0) in "
+                     f"{100 * s.collision_rate:.0f} % of its smoothed scenes and is left out of the ranking.")
+    return lines
+
+
+def table_markdown(summaries: list[MethodSummary]) -> str:
+    """One row per method: scenes, smoothed, rates, and each metric as ``median [p10, p90]``."""
+    head = ["method", "scenes", "smoothed", "failed", "collides", "leaves a limit"] + [m.label for m in METRICS]
+    rows = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    for s in summaries:
+        cells = [s.method + (" *" if s.marked else ""), str(s.scenes), str(s.smoothed),
+                 f"{100 * s.failed_rate:.0f} %", f"{100 * s.collision_rate:.0f} %", f"{100 * s.violation_rate:.0f} %"]
+        for m in METRICS:
+            q = s.stats.get(m.column, {})
+            cells.append(f"{_fmt(q.get('median', math.nan))} [{_fmt(q.get('p10', math.nan))}, "
+                         f"{_fmt(q.get('p90', math.nan))}]")
+        rows.append("| " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def distributions_figure(summaries: list[MethodSummary], title: str = ""):
+    """Box plots (whiskers at the 10th and 90th percentiles) of every metric per method; a method that collides
+    or leaves a limit somewhere is marked ``*`` with a red edge."""
+    fig, axes = plt.subplots(2, 3, figsize=(14, 7.5))
+    names = [s.method + (" *" if s.marked else "") for s in summaries]
+    for ax, m in zip(axes.ravel(), METRICS):
+        data = [s.values.get(m.column, np.zeros(0)) for s in summaries]
+        data = [np.maximum(v, m.floor) if m.log and m.floor > 0 else v for v in data]
+        shown = [v if len(v) else np.array([np.nan]) for v in data]
+        bp = ax.boxplot(shown, whis=(10, 90), showfliers=True, patch_artist=True,
+                        flierprops={"markersize": 2, "alpha": 0.4})
+        for box, s in zip(bp["boxes"], summaries):
+            box.set_facecolor("tab:blue" if not s.marked else "white")
+            box.set_alpha(0.5 if not s.marked else 1.0)
+            if s.marked:
+                box.set_edgecolor("tab:red")
+                box.set_hatch("//")
+        ax.set_xticks(range(1, len(names) + 1), names, rotation=30, fontsize=8)
+        if m.log:
+            ax.set_yscale("log")
+        if m.column == "smooth_min_clearance_bound_m":
+            ax.axhline(0.0, color="tab:red", lw=0.8)
+        floor = f", drawn >= {m.floor:g}" if m.log and m.floor > 0 else ""
+        ax.set_title(m.label + (" lower" if m.lower_is_better else " higher") + f" is better{floor}", fontsize=9)
+    n = max((s.scenes for s in summaries), default=0)
+    fig.suptitle((title + ": " if title else "") + f"smoothing methods over {n} scenes (boxes: quartiles, whiskers: "
+                 "10-90 %; * hatched: collides or leaves a limit somewhere)", fontsize=10)
+    return fig
+
+
+def is_smoothing_table(df) -> bool:
+    """Does the table compare smoothing methods (smoothed trajectories of more than one method)?"""
+    return "smooth_status" in df.columns and "smoothing" in df.columns and df["smoothing"].nunique() > 1
+
+
+def smoothing_report(df, title: str = "") -> dict:
+    """The report of a smoothing study table: ``{"summaries", "winners", "lines", "table", "figure"}``."""
+    summaries = method_summaries(df)
+    if not summaries:
+        raise InvalidSetting("the study table has no successful task to report on")
+    return {"summaries": summaries, "winners": winners(summaries), "lines": summary_lines(summaries),
+            "table": table_markdown(summaries), "figure": distributions_figure(summaries, title)}
+
+
+def write_smoothing_report(df, directory: str | Path, *, title: str = "smoothing", command: str = "") -> Path:
+    """Write ``README.md``, ``smoothing.json`` and ``smoothing.png`` of :func:`smoothing_report` into
+    ``directory``; returns the README's path."""
+    out = Path(directory)
+    rep = smoothing_report(df, title)
+    plotting.save(rep["figure"], out / "smoothing.png")
+    plt.close(rep["figure"])
+    scenes = int(df["seed"].nunique()) if "seed" in df.columns else 0
+    doc = [f"# The smoothing study: {len(rep['summaries'])} methods over {scenes} scenes", ""]
+    if command:
+        doc += [f"Written by `{command}`.", ""]
+    doc += ["Each method smooths the same reached waypoints of each scene (clearance mode, from echoes alone) and "
+            "is scored against the true scene and its floor (the certified clearance bound between samples), "
+            "against the limits and by its own compute time. Distributions are over the scenes whose smoothing "
+            "succeeded: median [10th, 90th percentile]. A method marked * collides or leaves a limit somewhere.",
+            "", "## Who wins where", "", *rep["lines"], "", "## Per method", "", rep["table"], "",
+            "![distributions](smoothing.png)", ""]
+    path = out / "README.md"
+    path.write_text("\n".join(doc))
+    (out / "smoothing.json").write_text(json.dumps(_finite(
+        {"scenes": scenes, "winners": rep["winners"],
+         "methods": [{"method": s.method, "scenes": s.scenes, "smoothed": s.smoothed, "failed_rate": s.failed_rate,
+                      "collision_rate": s.collision_rate, "violation_rate": s.violation_rate, "stats": s.stats}
+                     for s in rep["summaries"]]}), indent=2, allow_nan=False) + "\n")
+    return path
+
+
+def _finite(o):
+    """``o`` with every non-finite float as None (JSON has no NaN)."""
+    if isinstance(o, dict):
+        return {k: _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o

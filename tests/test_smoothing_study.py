@@ -1,0 +1,97 @@
+"""The smoothing study (issue 22 point 5): a task's smoothing scores and failures, and the study's report."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pandas")
+pytest.importorskip("pyarrow")
+
+import pandas as pd  # noqa: E402
+
+from planner.runs import study  # noqa: E402
+from planner.runs.study import smoothing as report  # noqa: E402
+
+
+def _task(method: str, **fixed) -> study.Task:
+    spec = study.parse_spec({"study": {"name": "s", "seeds": [3]},
+                             "fixed": {"n_links": 4, "mode": "clearance", "kinds": "column", "n_waypoints": 61,
+                                       "smoothing": method, **fixed}})
+    (task,) = spec.tasks()
+    return task
+
+
+def test_a_smoothing_task_scores_the_method_and_a_failed_one_keeps_the_plan():
+    row = study.run_task(_task("ruckig"))
+    assert row["status"] == "ok" and row["smooth_status"] == "ok", row["error"]
+    for k in study.tasks.SMOOTHING_SCORES:
+        assert np.isfinite(float(row[k])), k
+    assert row["smooth_violations"] == 0 and row["smooth_peak_torque_rate_nm_s"] > 0
+    # trajopt out of its time budget: a failed smoothing, the plan's scores still there
+    row = study.run_task(_task("trajopt", smoothing_time_s=1e-3))
+    assert row["status"] == "ok" and row["smooth_status"] == "failed"
+    assert "WallTime" in row["smooth_error"] or "time limit" in row["smooth_error"]
+    assert np.isnan(row["smooth_peak_jerk_rad_s3"]) and row["smooth_compute_time_s"] > 0
+    assert np.isfinite(row["completed_fraction"])
+
+
+def _table() -> pd.DataFrame:
+    """Three methods over 20 scenes: ``smooth`` is the smoothest and never fails, ``fast`` the fastest but leaves
+    a limit in a quarter of its scenes, ``bad`` collides in one scene and fails in two."""
+    rng = np.random.default_rng(0)
+    rows = []
+    for seed in range(20):
+        for method, jerk, duration, fails, collides, violates in (
+                ("smooth", 5.0, 9.0, False, False, False), ("fast", 500.0, 3.0, False, False, seed % 4 == 0),
+                ("bad", 1.0, 8.0, seed in (3, 4), seed == 7, False)):
+            r = {"task_id": f"{seed}-{method}", "seed": seed, "status": "ok", "smoothing": method,
+                 "smooth_status": "failed" if fails else "ok"}
+            vals = {"smooth_peak_jerk_rad_s3": jerk * (1 + 0.1 * rng.random()),
+                    "smooth_peak_torque_rate_nm_s": 10 * jerk, "smooth_ee_deviation_max_m": 0.0,
+                    "smooth_min_clearance_bound_m": -0.01 if collides else 0.05,
+                    "smooth_duration_s": duration, "smooth_compute_time_s": 0.01,
+                    "smooth_collides": collides, "smooth_violations": int(violates)}
+            r.update({k: (np.nan if fails else v) for k, v in vals.items()})
+            rows.append(r)
+    return pd.DataFrame(rows)
+
+
+def test_the_report_names_the_winners_with_spread_and_marks_what_collides_or_leaves_a_limit(tmp_path):
+    df = _table()
+    assert report.is_smoothing_table(df) and not report.is_smoothing_table(df[df["smoothing"] == "fast"])
+    sums = {s.method: s for s in report.method_summaries(df)}
+    assert list(sums) == ["smooth", "fast", "bad"]  # the study's order
+    assert sums["bad"].failed_rate == pytest.approx(0.1) and sums["bad"].collision_rate == pytest.approx(1 / 18)
+    assert sums["fast"].violation_rate == pytest.approx(0.25) and sums["fast"].marked and not sums["smooth"].marked
+    win = {w["column"]: [e["method"] for e in w["ranking"]] for w in report.winners(list(sums.values()))}
+    assert win["smooth_peak_jerk_rad_s3"] == ["smooth", "fast"]  # bad collides: out of the ranking
+    assert win["smooth_duration_s"] == ["fast", "smooth"]
+    lines = report.summary_lines(list(sums.values()))
+    assert any(ln.startswith("- **peak jerk") and "smooth (median" in ln and "10-90 %" in ln for ln in lines)
+    assert any(ln.startswith("- **duration") and "leaves a limit in 25 %" in ln for ln in lines)
+    assert any("**bad** collides" in ln and "left out of the ranking" in ln for ln in lines)
+    readme = report.write_smoothing_report(df, tmp_path, command="planner study run x.toml")
+    text = readme.read_text()
+    assert "| fast * |" in text and "| smooth |" in text and "`planner study run x.toml`" in text
+    assert (tmp_path / "smoothing.png").stat().st_size > 20_000
+    js = json.loads((tmp_path / "smoothing.json").read_text())
+    assert {m["method"] for m in js["methods"]} == {"smooth", "fast", "bad"}
+    # the ee deviation is 0 everywhere: its statistics are numbers, and a method with no smoothed scene gives nulls
+    df.loc[df["smoothing"] == "fast", "smooth_status"] = "failed"
+    report.write_smoothing_report(df, tmp_path)
+    js = json.loads((tmp_path / "smoothing.json").read_text())
+    (fast,) = [m for m in js["methods"] if m["method"] == "fast"]
+    assert fast["smoothed"] == 0 and fast["stats"]["smooth_duration_s"]["median"] is None
+
+
+def test_the_summary_of_a_smoothing_table_has_the_distributions():
+    df = _table().assign(colliding_waypoints=0, silent_collisions=0, freezes=0, completed_fraction=1.0,
+                         min_true_clearance_m=0.05, runtime_s=1.0)
+    t = study.summarise(df, ["smoothing"]).set_index("smoothing")
+    assert t.loc["bad", "smooth_failed_rate"] == pytest.approx(0.1)
+    assert t.loc["fast", "smooth_violation_rate"] == pytest.approx(0.25)
+    assert t.loc["smooth", "smooth_peak_jerk_p10"] <= t.loc["smooth", "smooth_peak_jerk_median"] <= \
+        t.loc["smooth", "smooth_peak_jerk_p90"]
