@@ -461,8 +461,10 @@ class TrajectoryOptimizer:
                                f"({info['iterations']} iterations, {solve_time:.1f} s) without a selection that "
                                "settles", status, {**info, "x": np.asarray(xs).ravel()})
         if status not in ACCEPTED:
+            hint = ("it ran out of its time limit (time_limit)" if status == "Maximum_WallTime_Exceeded"
+                    else "try a longer duration, more knots or a smaller clearance")
             raise TrajoptError(f"trajopt: IPOPT did not converge ({status}, {info['iterations']} iterations); "
-                               "try a longer duration, more knots or a smaller clearance", status,
+                               f"{hint}", status,
                                {**info, "x": np.asarray(xs).ravel()})
 
         # ---------------------------------------------------------------- result

@@ -8,7 +8,8 @@ trajectory from the same reached waypoints of each scene (:func:`planner.runs.st
   smoothing succeeded, with the failure, collision and limit-violation rates),
 * the winner of each metric: the method with the best median (:data:`METRICS` says whether lower or higher
   is better) among those that never collide, with the runner-up and the spread of both; a method that
-  leaves a limit somewhere is named with that rate, never reported as a plain number,
+  leaves a limit somewhere is named with that rate, never reported as a plain number, and then the best
+  method within the limits everywhere is named too,
 * ``smoothing.png``: box plots of every metric per method (log scale where the values span decades),
   methods that collide or leave a limit marked with ``*`` and a red edge,
 
@@ -118,8 +119,8 @@ def _fmt(x: float) -> str:
 
 
 def winners(summaries: list[MethodSummary]) -> list[dict]:
-    """Per metric: the best median among the methods that never collide (ties: the first), the runner-up,
-    and both spreads; methods leaving a limit keep their violation rate beside them."""
+    """Per metric: the methods that never collide, best median first (ties: the study's order), each with its
+    spread, its violation rate and its failure rate."""
     out = []
     for m in METRICS:
         cand = [s for s in summaries if s.collision_rate == 0 and np.isfinite(s.stats.get(m.column, {})
@@ -132,7 +133,8 @@ def winners(summaries: list[MethodSummary]) -> list[dict]:
 
 
 def summary_lines(summaries: list[MethodSummary]) -> list[str]:
-    """The README's statements: per metric who wins, by how much, with the spread (module docstring)."""
+    """The README's statements: per metric who wins, the runner-up (or who ties), both with their spread, and,
+    when the winner leaves a limit somewhere, the best method that keeps the limits in every scene."""
     lines = []
     for w in winners(summaries):
         r = w["ranking"]
@@ -151,7 +153,15 @@ def summary_lines(summaries: list[MethodSummary]) -> list[str]:
                     f"{_fmt(e['p90'])}{tail})")
 
         best = f"- **{w['metric']}** ({'lower' if w['lower_is_better'] else 'higher'} is better): {said(r[0])}"
-        lines.append(best + (f", ahead of {said(r[1])}." if len(r) > 1 else "."))
+        if len(r) > 1:
+            tied = _fmt(r[1]["median"]) == _fmt(r[0]["median"])
+            best += f", {'tied with' if tied else 'ahead of'} {said(r[1])}"
+        clean = [e for e in r if e["violation_rate"] == 0]
+        if r[0]["violation_rate"] > 0 and clean and clean[0] is not (r[1] if len(r) > 1 else None):
+            best += f"; within the limits in every scene: {said(clean[0])}"
+        elif r[0]["violation_rate"] > 0 and not clean:
+            best += "; no method keeps the limits in every scene"
+        lines.append(best + ".")
     bad = [s for s in summaries if s.collision_rate > 0]
     for s in bad:
         lines.append(f"- **{s.method}** collides (certified clearance bound below 0) in "
@@ -159,19 +169,28 @@ def summary_lines(summaries: list[MethodSummary]) -> list[str]:
     return lines
 
 
-def table_markdown(summaries: list[MethodSummary]) -> str:
-    """One row per method: scenes, smoothed, rates, and each metric as ``median [p10, p90]``."""
-    head = ["method", "scenes", "smoothed", "failed", "collides", "leaves a limit"] + [m.label for m in METRICS]
-    rows = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+def table_rows(summaries: list[MethodSummary]) -> list[dict]:
+    """One row per method: scenes, smoothed, rates, and each metric as ``median [p10, p90]`` (strings)."""
+    out = []
     for s in summaries:
-        cells = [s.method + (" *" if s.marked else ""), str(s.scenes), str(s.smoothed),
-                 f"{100 * s.failed_rate:.0f} %", f"{100 * s.collision_rate:.0f} %", f"{100 * s.violation_rate:.0f} %"]
+        row = {"method": s.method + (" *" if s.marked else ""), "scenes": str(s.scenes), "smoothed": str(s.smoothed),
+               "failed": f"{100 * s.failed_rate:.0f} %", "collides": f"{100 * s.collision_rate:.0f} %",
+               "leaves a limit": f"{100 * s.violation_rate:.0f} %"}
         for m in METRICS:
             q = s.stats.get(m.column, {})
-            cells.append(f"{_fmt(q.get('median', math.nan))} [{_fmt(q.get('p10', math.nan))}, "
-                         f"{_fmt(q.get('p90', math.nan))}]")
-        rows.append("| " + " | ".join(cells) + " |")
-    return "\n".join(rows)
+            row[m.label] = (f"{_fmt(q.get('median', math.nan))} [{_fmt(q.get('p10', math.nan))}, "
+                            f"{_fmt(q.get('p90', math.nan))}]")
+        out.append(row)
+    return out
+
+
+def table_markdown(summaries: list[MethodSummary]) -> str:
+    """:func:`table_rows` as a Markdown table."""
+    rows = table_rows(summaries)
+    head = list(rows[0]) if rows else ["method"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    lines += ["| " + " | ".join(r[c] for c in head) + " |" for r in rows]
+    return "\n".join(lines)
 
 
 def distributions_figure(summaries: list[MethodSummary], title: str = ""):
@@ -238,7 +257,8 @@ def write_smoothing_report(df, directory: str | Path, *, title: str = "smoothing
     path = out / "README.md"
     path.write_text("\n".join(doc))
     (out / "smoothing.json").write_text(json.dumps(_finite(
-        {"scenes": scenes, "winners": rep["winners"],
+        {"scenes": scenes, "command": command, "statements": [ln.removeprefix("- ") for ln in rep["lines"]],
+         "table": table_rows(rep["summaries"]), "winners": rep["winners"],
          "methods": [{"method": s.method, "scenes": s.scenes, "smoothed": s.smoothed, "failed_rate": s.failed_rate,
                       "collision_rate": s.collision_rate, "violation_rate": s.violation_rate, "stats": s.stats}
                      for s in rep["summaries"]]}), indent=2, allow_nan=False) + "\n")
