@@ -38,6 +38,18 @@ def test_a_smoothing_task_scores_the_method_and_a_failed_one_keeps_the_plan():
     assert np.isfinite(row["completed_fraction"])
 
 
+def test_the_methods_of_one_scene_share_its_plan():
+    from planner.runs.study import tasks
+
+    tasks._PLANS.clear()
+    a, b = study.run_task(_task("raw")), study.run_task(_task("timestep"))
+    assert len(tasks._PLANS) == 1 and a["task_id"] != b["task_id"]
+    for k in ("completed_fraction", "min_true_clearance_m", "colliding_waypoints", "runtime_s"):
+        assert a[k] == b[k], k
+    other = study.run_task(_task("raw", noise_std=0.004))  # another plan
+    assert len(tasks._PLANS) == 2 and other["task_id"] != a["task_id"]
+
+
 def _table() -> pd.DataFrame:
     """Three methods over 20 scenes: ``smooth`` is the smoothest and never fails, ``fast`` the fastest but leaves
     a limit in a quarter of its scenes, ``bad`` collides in one scene and fails in two."""

@@ -31,7 +31,10 @@ the worker, on what the worker ran before or on the order of tasks (a closed
 loop on the ``wall`` clock excepted: its timing, and so what the controller
 does when, is the machine's; it needs :data:`CORES_PER_RUN` cores to itself). Each thread
 takes its IK solvers from the structure-keyed cache
-(:meth:`planner.planning.solvers.SolverCache.for_scenario`; warm starts reset).
+(:meth:`planner.planning.solvers.SolverCache.for_scenario`; warm starts reset). Offline tasks that
+differ only in what acts after planning (:data:`AFTER_PLANNING`: the smoothing method and its budget)
+share one plan per worker (the last :data:`PLANS_KEPT` are kept), so a smoothing study plans each scene
+once per worker, not once per method.
 
 A task never raises: an exception becomes a row with ``status = "error"`` and
 the error text; running past ``time_limit_s`` (:class:`Deadline`, checked
@@ -45,8 +48,10 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import threading
 import time
 import traceback
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -213,15 +218,47 @@ def _smoothing_scores(scenario: Scenario, planned, method: str, time_limit: floa
             "smooth_violations": int(len(m.violations)), "smooth_compute_time_s": float(traj.compute_time_s)}
 
 
-def _offline(task: Task, deadline: Deadline) -> tuple[dict, None]:
+#: parameters that act after planning: tasks differing only in these share one plan (:data:`_PLANS`)
+AFTER_PLANNING = ("smoothing", "smoothing_time_s")
+#: the plans a worker made last, by scene seed and planning parameters (a study's tasks are seed-major, so the
+#: smoothing methods of one scene find its plan here): ``key -> (scenario, scene spec, plan, plan scores)``
+_PLANS: OrderedDict[str, tuple] = OrderedDict()
+#: plans kept per worker
+PLANS_KEPT = 2
+_PLANS_LOCK = threading.Lock()
+
+
+def _plan_key(task: Task) -> str:
+    return json.dumps({"seed": int(task.seed), **{k: v for k, v in sorted(task.params.items())
+                                                   if k not in AFTER_PLANNING}}, sort_keys=True)
+
+
+def _planned(task: Task, deadline: Deadline) -> tuple:
+    """The task's scenario, scene spec, plan and plan scores; made once per scene and planning parameters in a
+    worker (a plan is deterministic in them, so sharing it changes no score; ``runtime_s`` is the time it
+    took when it was made)."""
+    key = _plan_key(task)
+    with _PLANS_LOCK:
+        if key in _PLANS:
+            _PLANS.move_to_end(key)
+            return _PLANS[key]
     scen, spec = build_scenario(task.seed, task.params)
-    row = {"obstacles": "+".join(spec.kinds)}
     sim = _Guarded(EchoSimulator(scen.scene, scen.arm, scen.triplets, scen.sensor,
                                  np.random.default_rng(int(task.seed))), deadline)
     cache = SolverCache.for_scenario(scen)
     t1 = time.perf_counter()
     planned = plan(scen, task.params["mode"], seed=int(task.seed), solvers=cache, simulator=sim)
-    row.update(score(scen, planned, time.perf_counter() - t1))
+    made = (scen, spec, planned, score(scen, planned, time.perf_counter() - t1))
+    with _PLANS_LOCK:
+        _PLANS[key] = made
+        while len(_PLANS) > PLANS_KEPT:
+            _PLANS.popitem(last=False)
+    return made
+
+
+def _offline(task: Task, deadline: Deadline) -> tuple[dict, None]:
+    scen, spec, planned, scores = _planned(task, deadline)
+    row = {"obstacles": "+".join(spec.kinds), **scores}
     if task.params["smoothing"] != "none":
         deadline.check("before smoothing")
         row.update(_smoothing_scores(scen, planned, task.params["smoothing"], task.params["smoothing_time_s"]))
