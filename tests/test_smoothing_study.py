@@ -14,6 +14,7 @@ import pandas as pd  # noqa: E402
 
 from planner.runs import study  # noqa: E402
 from planner.runs.study import smoothing as report  # noqa: E402
+from tests.notebook_checks import run_notebook  # noqa: E402
 
 
 def _task(method: str, **fixed) -> study.Task:
@@ -107,3 +108,23 @@ def test_the_summary_of_a_smoothing_table_has_the_distributions():
     assert t.loc["fast", "smooth_violation_rate"] == pytest.approx(0.25)
     assert t.loc["smooth", "smooth_peak_jerk_p10"] <= t.loc["smooth", "smooth_peak_jerk_median"] <= \
         t.loc["smooth", "smooth_peak_jerk_p90"]
+
+
+def test_notebook_executes_on_a_small_smoothing_study(tmp_path):
+
+
+    (tmp_path / "smoothing").mkdir()
+    writer = study.ResultWriter(tmp_path / "smoothing", flush_every=100)
+    for seed in (3, 5):
+        for method in ("raw", "ruckig", "trajopt"):
+            spec = study.parse_spec({"study": {"name": "s", "seeds": [seed]},
+                                     "fixed": {"n_links": 4, "mode": "clearance", "kinds": "column",
+                                               "n_waypoints": 61, "smoothing": method,
+                                               "smoothing_time_s": 1e-3}})  # trajopt fails: a quick test
+            writer.add(study.run_task(spec.tasks()[0]))
+    writer.flush()
+    nb, text = run_notebook("smoothing_study.ipynb", {"PLANNER_RESULTS": str(tmp_path)})
+    assert "smoothing: 6 tasks (6 ok" in text and "**trajopt" not in text and "2 scenes" in text
+    assert "**peak jerk" in text and "trajopt: 2 scenes; failed in 100%" in text
+    figures = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if "image/png" in o.get("data", {})]
+    assert len(figures) >= 2
