@@ -62,3 +62,21 @@ def test_benchmark_script_runs_small(tmp_path, capsys):
                                                   "ipopt (cold)", "reference", "pinocchio DLS", "pink + daqp"}
     assert all(r["success"] == 1.0 for r in out["rows"])
     assert all(r["max_tip_error_m"] < 1e-6 for r in out["rows"])
+
+
+def test_demo_as_two_jobs_and_several_names(tmp_path, capsys, monkeypatch):
+    """``planner experiment demo --jobs 2`` runs DEMO_JOBS as concurrent processes, each printing its output
+    whole, each experiment in its own folder under --out; several names run in one process, in order."""
+    import planner.cli.app as app
+
+    monkeypatch.setattr(app, "DEMO_JOBS", (("semicircle_free",), ("sensing_accuracy",)))
+    assert main(["experiment", "demo", "--quick", "--jobs", "2", "--out", str(tmp_path / "d")]) == 0
+    out = capsys.readouterr().out
+    assert "2 jobs at once: semicircle_free | sensing_accuracy" in out
+    assert "Trilateration RMS error" in out and "results written to" in out
+    for name in ("semicircle_free", "sensing_accuracy"):
+        assert (tmp_path / "d" / name / "metrics.json").is_file()
+    assert main(["experiment", "semicircle_free", "sensing_accuracy", "--quick", "--out", str(tmp_path / "s")]) == 0
+    assert (tmp_path / "s" / "sensing_accuracy" / "metrics.json").is_file()
+    with pytest.raises(ValueError, match="stand alone"):
+        app._cmd_experiment(app.build_parser().parse_args(["experiment", "demo", "semicircle_free"]))

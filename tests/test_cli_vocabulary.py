@@ -93,9 +93,9 @@ SPELLED_APART: dict[str, dict[str, tuple[object, str, str]]] = {
 CLI_ONLY: dict[str, set[str]] = {
     "": {"--version", "--debug"},
     "ik": set(),
-    "experiment": set(),
+    "experiment": {"--jobs"},
     "study run": {"--no-progress"},
-    "study summary": {"--markdown"},
+    "study summary": {"--markdown", "--report"},
     "view": {"--file", "--no-browser", "--print-only", "--screenshot", "--time", "--size"},
     "run": {"--scenario", "--random", "--seed", "--hil", "--hil-frames", "--hil-only", "--commands"},
     "sense": {"--replay", "--json", "--verbose", "--debug"},

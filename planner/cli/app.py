@@ -20,7 +20,10 @@ import argparse
 import functools
 import importlib
 import importlib.util
+import os
+import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +59,9 @@ EXPERIMENTS_DIR = (Path(importlib.import_module(_PACKAGE).__file__).parent if _P
                    else REPO_ROOT / "experiments")
 #: what `planner experiment demo` (and `make demo`) runs, in order
 DEMO = ["semicircle_free", "paper_semicircle_column", "two_obstacles", "compare_smoothing"]
+#: the demo as two jobs of about equal length for a 2-core machine (``--jobs 2``, the default on >= 2 cores):
+#: the comparison alone (its trajopt solves take half of it), beside the other three
+DEMO_JOBS = (("compare_smoothing",), ("semicircle_free", "paper_semicircle_column", "two_obstacles"))
 
 
 def _experiment_names() -> list[str]:
@@ -124,18 +130,49 @@ def _cmd_ik(args) -> int:
 
 
 def _cmd_experiment(args) -> int:
-    if args.name == "list":
+    if args.name == ["list"]:
         print("\n".join(_experiment_names()))
         return 0
-    names = DEMO if args.name == "demo" else (_experiment_names() if args.name == "all" else [args.name])
-    for name in names:
-        experiment_path(name)  # refuse an unknown name before running anything
+    if len(args.name) > 1 and any(n in ("demo", "all", "list") for n in args.name):
+        raise InvalidSetting("'demo', 'all' and 'list' stand alone; several experiment names may be given")
+    name = args.name[0]
+    names = DEMO if name == "demo" else (_experiment_names() if name == "all" else list(args.name))
+    for n in names:
+        experiment_path(n)  # refuse an unknown name before running anything
+    jobs = (min(2, os.cpu_count() or 1) if args.jobs is None else args.jobs) if name == "demo" else 1
+    if jobs > 1:
+        return _run_jobs(DEMO_JOBS, args)
     with reusing_plans():  # experiments that plan the same scenario in the same mode plan it once
-        for name in names:
+        for n in names:
             # --out is the result folder of one experiment, the parent of one folder each for several
-            out = None if args.out is None else (args.out if len(names) == 1 else args.out / name)
-            run_experiment(name, quick=args.quick, out_dir=out)
+            out = None if args.out is None else (args.out if len(names) == 1 else args.out / n)
+            run_experiment(n, quick=args.quick, out_dir=out)
     return 0
+
+
+def _run_jobs(groups, args) -> int:
+    """The demo as concurrent ``planner experiment A B ...`` processes, one per group of :data:`DEMO_JOBS`;
+    each one's output is printed whole when it ends (in the order they end); exit 1 if one failed."""
+    parent = Path(args.out) if args.out else Path("results")
+
+    def command(group) -> list[str]:  # --out: the experiment's folder for one, their parent for several
+        out = parent / group[0] if len(group) == 1 else parent
+        return ([sys.executable, "-m", "planner.cli", "experiment", *group, "--jobs", "1", "--out", str(out)]
+                + (["--quick"] if args.quick else []))
+
+    procs = [(g, subprocess.Popen(command(g), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+             for g in groups]
+    print(f"demo: {len(procs)} jobs at once: " + " | ".join(" + ".join(g) for g, _ in procs), flush=True)
+    with ThreadPoolExecutor(len(procs)) as pool:
+        futures = {pool.submit(p.communicate): g for g, p in procs}
+        for fut in as_completed(futures):
+            text = fut.result()[0]
+            print(text, end="" if text.endswith("\n") else "\n", flush=True)
+    failed = [f"{' + '.join(g)} (exit {p.returncode})" for g, p in procs if p.returncode != 0]
+    if failed:
+        print(f"{PROG}: demo job(s) failed: {', '.join(failed)}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
 
 
 def _cmd_study(args) -> int:
@@ -237,11 +274,14 @@ def build_parser() -> argparse.ArgumentParser:
     renamed(p, {"--links": "--n-links", "--length": "--total-length", "--critical": "--critical-point"})
     p.set_defaults(func=_cmd_ik)
 
-    p = sub.add_parser("experiment", help="run an experiment script (NAME, 'demo', 'all' or 'list')")
-    p.add_argument("name")
+    p = sub.add_parser("experiment", help="run experiment scripts (NAME [NAME ...], 'demo', 'all' or 'list')")
+    p.add_argument("name", nargs="+")
     p.add_argument("--quick", action="store_true", help="fewer waypoints/trials")
     p.add_argument("--out", type=Path, default=None,
-                   help="result folder (default ./results/NAME; for demo/all: the parent of one folder each)")
+                   help="result folder (default ./results/NAME; for several: the parent of one folder each)")
+    p.add_argument("--jobs", type=int, default=None, choices=(1, 2),
+                   help="demo only: 2 runs it as two concurrent processes (the default on a machine with 2 cores "
+                        "or more), 1 in one process, in order")
     p.set_defaults(func=_cmd_experiment)
 
     _add_study_parser(sub)
