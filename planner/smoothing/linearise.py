@@ -117,26 +117,39 @@ class _Margin:
         self.spheres = np.array([[*np.asarray(a, float), float(r)] for a, _, r in caps]).reshape(-1, 4)
         self.segments = [c for c in caps if np.linalg.norm(np.asarray(c[0]) - np.asarray(c[1])) > 1e-12]
 
-    def of(self, rows: np.ndarray) -> float:
-        """The smallest clearance (m) over the rows and :data:`CHECKS_PER_STEP` linear steps between them."""
-        f = np.linspace(0.0, 1.0, CHECKS_PER_STEP + 2)[:-1]
-        dense = np.vstack([(1 - a) * rows[:-1] + a * rows[1:] for a in f] + [rows[-1:]]) if len(rows) > 1 else rows
+    def _poses(self, poses: np.ndarray) -> np.ndarray:
+        """The clearance (m) of each pose (K, nq): to the spheres, the other capsules and the known geometry."""
         r = float(self.arm.link_radius)
         f2 = np.linspace(0.0, 1.0, 9)[None, :, None]
-        chains = np.array([self.arm.chain_points(q) for q in dense])  # (k, L+1, 3)
-        best = float(np.min(chains_sphere_clearance(chains, self.spheres))) - r
-        for P in chains:
+        chains = np.array([self.arm.chain_points(q) for q in poses])  # (k, L+1, 3)
+        best = chains_sphere_clearance(chains, self.spheres) - r  # (k,), inf without spheres
+        for i, P in enumerate(chains):
             pts = (P[:-1, None, :] + f2 * (P[1:] - P[:-1])[:, None, :]).reshape(-1, 3)
             for A, B, rad in self.segments:
                 d = segment_distances(np.asarray(A, float)[None], np.asarray(B, float)[None], pts)
-                best = min(best, float(np.min(d)) - rad - r)
+                best[i] = min(best[i], float(np.min(d)) - rad - r)
             if self.known is not None:
-                best = min(best, self.known.min_clearance(P, r, self.arm.shoulder_height))
+                best[i] = min(best[i], self.known.min_clearance(P, r, self.arm.shoulder_height))
         return best
 
-    def holds(self, rows: np.ndarray, original: np.ndarray) -> bool:
-        """``rows`` keep the margin, or at least the clearance of the ``original`` rows they replace."""
-        return self.of(rows) >= min(self.clearance, self.of(original))
+    def steps(self, rows: np.ndarray) -> np.ndarray:
+        """Per step between consecutive rows, the smallest clearance (m) at both rows and
+        :data:`CHECKS_PER_STEP` linear steps between them, (len(rows) - 1,) (one row: its own, (1,))."""
+        if len(rows) < 2:
+            return self._poses(rows)
+        f = np.linspace(0.0, 1.0, CHECKS_PER_STEP + 2)  # both ends of each step
+        dense = ((1 - f)[None, :, None] * rows[:-1, None, :] + f[None, :, None] * rows[1:, None, :])
+        return self._poses(dense.reshape(-1, rows.shape[1])).reshape(len(rows) - 1, len(f)).min(axis=1)
+
+    def of(self, rows: np.ndarray) -> float:
+        """The smallest clearance (m) over the rows and :data:`CHECKS_PER_STEP` linear steps between them."""
+        return float(np.min(self.steps(rows)))
+
+    def holds(self, rows: np.ndarray, original: np.ndarray | float) -> bool:
+        """``rows`` keep the margin, or at least the clearance of the ``original`` rows they replace (or that
+        clearance itself, m)."""
+        before = original if np.isscalar(original) else self.of(original)
+        return self.of(rows) >= min(self.clearance, float(before))
 
 
 def _linear(q: np.ndarray, s: np.ndarray, a: int, b: int, joints: list[int]) -> np.ndarray:
@@ -155,10 +168,12 @@ def guarded_profile(waypoints: Waypoints, margin: _Margin, *, base_joint: int = 
     s = waypoints.s
     joints = [j for j in range(waypoints.nq) if j != base_joint]
     done = []
+    kept = margin.steps(q)  # the original profile's clearance per step, for the windows' comparison
     for k, first, last, knots in region_knots(waypoints):
         lo, hi = knots[0], knots[-1]
-        if margin.holds(whole[lo : hi + 1], q[lo : hi + 1]):
+        if margin.holds(whole[lo : hi + 1], float(np.min(kept[lo:max(hi, lo + 1)]))):
             q[lo : hi + 1] = whole[lo : hi + 1]
+            kept[lo:hi] = margin.steps(q[lo : hi + 1])
             done.append({"region": k, "first": first, "last": last, "linearised": "region"})
             continue
         windows = []
@@ -171,8 +186,9 @@ def guarded_profile(waypoints: Waypoints, margin: _Margin, *, base_joint: int = 
                 if b - a < 1:
                     continue
                 seg = _linear(q, s, a, b, joints)
-                if margin.holds(seg, q[a : b + 1]):
+                if margin.holds(seg, float(np.min(kept[a:max(b, a + 1)]))):
                     q[a : b + 1] = seg
+                    kept[a:b] = margin.steps(seg)
                     windows.append([a, b])
                     break
         done.append({"region": k, "first": first, "last": last,
