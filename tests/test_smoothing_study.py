@@ -61,7 +61,10 @@ def _table() -> pd.DataFrame:
                 ("smooth", 5.0, 9.0, False, False, False), ("fast", 500.0, 3.0, False, False, seed % 4 == 0),
                 ("bad", 1.0, 8.0, seed in (3, 4), seed == 7, False)):
             r = {"task_id": f"{seed}-{method}", "seed": seed, "status": "ok", "smoothing": method,
-                 "smooth_status": "failed" if fails else "ok"}
+                 "smooth_status": "failed" if fails else "ok",
+                 "smooth_error": ("TrajoptError: trajopt: IPOPT did not converge (Maximum_WallTime_Exceeded, 40 "
+                                  "iterations)" if seed == 3 else "TrajoptError: trajopt: time limit reached after "
+                                  "2 selection round(s)") if fails else ""}
             vals = {"smooth_peak_jerk_rad_s3": jerk * (1 + 0.1 * rng.random()),
                     "smooth_peak_torque_rate_nm_s": 10 * jerk, "smooth_ee_deviation_max_m": 0.0,
                     "smooth_min_clearance_bound_m": -0.01 if collides else 0.05,
@@ -86,6 +89,9 @@ def test_the_report_names_the_winners_with_spread_and_marks_what_collides_or_lea
     assert any(ln.startswith("- **peak jerk") and "smooth (median" in ln and "10-90 %" in ln for ln in lines)
     assert any(ln.startswith("- **duration") and "leaves a limit in 25 %" in ln for ln in lines)
     assert any("**bad** collides" in ln and "left out of the ranking" in ln for ln in lines)
+    assert sums["bad"].failures == {"Maximum_WallTime_Exceeded": 1, "time_limit": 1}
+    assert any("**bad** failed in 2 of its 20 scenes (Maximum_WallTime_Exceeded 1, time_limit 1)" in ln
+               for ln in lines)
     readme = report.write_smoothing_report(df, tmp_path, command="planner study run x.toml")
     text = readme.read_text()
     assert "| fast * |" in text and "| smooth |" in text and "`planner study run x.toml`" in text

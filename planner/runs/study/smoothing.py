@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+import re
+from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -75,6 +77,7 @@ class MethodSummary:
         violation_rate: fraction of the smoothed ones that leave a joint limit.
         stats: per metric column, ``{"p10", "median", "p90"}`` over the smoothed scenes.
         values: per metric column, the values (for the figure).
+        failures: why it failed, by reason (:func:`failure_reason`), most frequent first.
     """
 
     method: str
@@ -85,11 +88,24 @@ class MethodSummary:
     violation_rate: float
     stats: dict
     values: dict
+    failures: dict = field(default_factory=dict)
 
     @property
     def marked(self) -> bool:
         """It collides or leaves a limit in some scene."""
         return self.collision_rate > 0 or self.violation_rate > 0
+
+
+def failure_reason(error: str) -> str:
+    """The reason of a failed smoothing from its ``smooth_error``: IPOPT's status (``Maximum_WallTime_Exceeded``,
+    ``Infeasible_Problem_Detected``, ...), ``time_limit`` (no selection round after the budget), else the error's
+    class name."""
+    m = re.search(r"IPOPT did not converge \(([A-Za-z_]+)", error or "")
+    if m:
+        return m.group(1)
+    if "time limit reached" in (error or ""):
+        return "time_limit"
+    return (error or "unknown").split(":", 1)[0].strip() or "unknown"
 
 
 def _quantiles(v: np.ndarray) -> dict:
@@ -108,9 +124,11 @@ def method_summaries(df) -> list[MethodSummary]:
         values = {m.column: done[m.column].dropna().to_numpy(float) for m in METRICS if m.column in done.columns}
         rate = (lambda col: float(np.mean(done[col].to_numpy(float) > 0)) if n and col in done.columns
                 else math.nan)
+        errors = g[g["smooth_status"] == "failed"]["smooth_error"] if "smooth_error" in g.columns else []
+        failures = dict(Counter(failure_reason(str(e)) for e in errors).most_common())
         out.append(MethodSummary(str(method), len(g), n, float(np.mean(g["smooth_status"] == "failed")),
                                  rate("smooth_collides"), rate("smooth_violations"),
-                                 {c: _quantiles(v) for c, v in values.items()}, values))
+                                 {c: _quantiles(v) for c, v in values.items()}, values, failures))
     return out
 
 
@@ -162,6 +180,11 @@ def summary_lines(summaries: list[MethodSummary]) -> list[str]:
         elif r[0]["violation_rate"] > 0 and not clean:
             best += "; no method keeps the limits in every scene"
         lines.append(best + ".")
+    for s in summaries:
+        if s.failures:
+            why = ", ".join(f"{k} {v}" for k, v in s.failures.items())
+            lines.append(f"- **{s.method}** failed in {s.scenes - s.smoothed} of its {s.scenes} scenes ({why}); "
+                         "its distributions are over the others.")
     bad = [s for s in summaries if s.collision_rate > 0]
     for s in bad:
         lines.append(f"- **{s.method}** collides (certified clearance bound below 0) in "
@@ -260,7 +283,8 @@ def write_smoothing_report(df, directory: str | Path, *, title: str = "smoothing
         {"scenes": scenes, "command": command, "statements": [ln.removeprefix("- ") for ln in rep["lines"]],
          "table": table_rows(rep["summaries"]), "winners": rep["winners"],
          "methods": [{"method": s.method, "scenes": s.scenes, "smoothed": s.smoothed, "failed_rate": s.failed_rate,
-                      "collision_rate": s.collision_rate, "violation_rate": s.violation_rate, "stats": s.stats}
+                      "collision_rate": s.collision_rate, "violation_rate": s.violation_rate,
+                      "failures": s.failures, "stats": s.stats}
                      for s in rep["summaries"]]}), indent=2, allow_nan=False) + "\n")
     return path
 
