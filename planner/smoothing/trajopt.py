@@ -32,7 +32,8 @@ from planner.model.trajectory import Trajectory, Waypoints
 from planner.smoothing.raw import check_inputs, reject_options
 from planner.smoothing.trajopt_nlp import capsules, polynomial_data
 from planner.smoothing.trajopt_solver import (ACCEPTED, DEFAULT_KNOTS, TrajectoryOptimizer, TrajoptError,
-                                              check_arm_and_knots, check_problem, compile_trajopt, split_spheres)
+                                              check_arm_and_knots, check_problem, compile_trajopt, model_clearances,
+                                              split_spheres)
 from robots.arm import JointLimits
 
 __all__ = ["ACCEPTED", "DEFAULT_KNOTS", "NEAREST_OBSTACLES", "NEAREST_SPHERES", "TrajectoryOptimizer", "TrajoptError", "compile_trajopt",
@@ -42,6 +43,16 @@ __all__ = ["ACCEPTED", "DEFAULT_KNOTS", "NEAREST_OBSTACLES", "NEAREST_SPHERES", 
 NEAREST_SPHERES = 4
 #: default bound on the other obstacle capsules each constrained instant is held clear of
 NEAREST_OBSTACLES = 4
+#: when the margin is infeasible and the waypoints themselves keep less, the retry keeps their clearance less
+#: this, m
+REFERENCE_SLACK_M = 1e-3
+
+
+def _relaxed_clearance(arm, q: np.ndarray, spheres, others, clearance: float, samples_per_link: int) -> float | None:
+    """The clearance of a retry after the margin proved infeasible: what the waypoints ``q`` themselves keep from
+    the obstacles given, less :data:`REFERENCE_SLACK_M` (m), when that is less than ``clearance``; else None."""
+    ref = float(np.min(model_clearances(arm, q, spheres, others, samples_per_link), initial=np.inf))
+    return ref - REFERENCE_SLACK_M if ref - REFERENCE_SLACK_M < clearance else None
 
 
 def smooth(
@@ -96,7 +107,11 @@ def smooth(
             NLP's size grows with the bounds, not with ``len(obstacles)``.
         known: the known geometry (:class:`planner.model.known.KnownGeometry`): its floor and the arm's
             base capsule are constrained at the same instants, with the same ``clearance``.
-        clearance: minimum modelled link-obstacle (and floor, base) distance, m.
+        clearance: minimum modelled link-obstacle (and floor, base) distance, m. When IPOPT finds it infeasible
+            and the waypoints themselves keep less from the obstacles given (a reconfiguration keeps only the
+            planner's transit margin; a sphere sensed later may lie closer to an earlier waypoint), the solve is
+            made once more keeping what the waypoints keep less :data:`REFERENCE_SLACK_M`, from the obstacles
+            and the floor and base alike (``info["clearance_kept_m"]`` beside ``info["clearance_requested_m"]``).
         polynomial_weight, reference_weight: weights of the soft terms (dimensionless).
         duration: ``T`` in s (default: :func:`default_duration`).
         n_knots: ``K`` (default 60, at least 4).
@@ -155,7 +170,11 @@ def smooth(
     bounds = [min(len(spheres), per_link)]
     if 2 * bounds[0] <= len(spheres):
         bounds.append(2 * bounds[0])  # once more with twice the spheres per link when the selection did not settle
-    for attempt, bound in enumerate(bounds):
+    kept = float(clearance)
+    attempts = [(b, kept) for b in bounds]
+    attempt = 0
+    while attempt < len(attempts):
+        bound, kept = attempts[attempt]
         opt = TrajectoryOptimizer(
             arm, path, n_knots=K, n_obstacles=min(len(others), nearest), spheres_per_link=bound,
             floor=floor, base=base, path_subsamples=path_subsamples,
@@ -165,15 +184,22 @@ def smooth(
             check_at=(s_first, 0.5 * (s_first + s_last), s_last))
         try:
             tr = opt.solve(waypoints, limits, dt_sample=dt_sample, obstacles=obstacles, known=known,
-                           clearance=clearance, polynomial_weight=polynomial_weight,
+                           clearance=kept, polynomial_weight=polynomial_weight,
                            reference_weight=reference_weight, duration=duration, coefficients=coefficients,
                            degrees=degrees, deadline=deadline)
             break
         except TrajoptError as e:
-            if (attempt + 1 == len(bounds) or e.info.get("selection_settled", True)
-                    or (deadline is not None and time.perf_counter() >= deadline)):
+            late = deadline is not None and time.perf_counter() >= deadline
+            relaxed = _relaxed_clearance(arm, waypoints.q, spheres, others, kept, samples_per_link) \
+                if e.status == "Infeasible_Problem_Detected" and kept == clearance and not late else None
+            if relaxed is not None:
+                attempts = attempts[: attempt + 1] + [(bound, relaxed)]
+            elif (attempt + 1 == len(attempts) or e.info.get("selection_settled", True) or late):
                 raise
-    tr.info["spheres_per_link_bounds_tried"] = bounds[: attempt + 1]
+        attempt += 1
+    tr.info["spheres_per_link_bounds_tried"] = [b for b, _ in attempts[: attempt + 1]]
+    tr.info["clearance_requested_m"] = float(clearance)
+    tr.info["clearance_kept_m"] = kept
     tr.info["build_time_s"] = opt.build_time_s
     tr.info["solver_reused"] = opt.loaded
     elapsed = time.perf_counter() - start

@@ -399,3 +399,29 @@ def test_time_limit_stops_ipopt_and_the_rounds(free, arm, waypoints, path, monke
         trajopt.smooth(waypoints, arm.limits, arm=arm, path=path, clearance=0.03, n_knots=12, obstacles=spheres,
                        nearest_spheres=2, time_limit=150.0)
     assert err.value.status == trajopt_solver.TIME_LIMIT and err.value.info["selection_rounds"] == 1
+
+
+def test_an_infeasible_margin_is_retried_with_what_the_waypoints_keep(free, arm, waypoints, path, monkeypatch):
+    """IPOPT finding the margin infeasible where the waypoints themselves keep less: one more solve keeping the
+    waypoints' own clearance less REFERENCE_SLACK_M, said in info; a margin the waypoints keep is not relaxed."""
+    spheres = _spheres_along(arm, free, waypoints, 12, seed=3, keep_from_waypoints=0.04)
+    own = float(np.min(trajopt_solver.model_clearances(arm, waypoints.q, [c for c in trajopt.capsules(spheres)], [],
+                                                        9)))
+    real, asked = trajopt.TrajectoryOptimizer.solve, []
+
+    def first_infeasible(self, *a, **kw):
+        asked.append(kw["clearance"])
+        if len(asked) == 1:
+            raise trajopt.TrajoptError("infeasible", "Infeasible_Problem_Detected", {})
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(trajopt.TrajectoryOptimizer, "solve", first_infeasible)
+    kw = dict(arm=arm, path=path, n_knots=12, obstacles=spheres, nearest_spheres=2)
+    tr = trajopt.smooth(waypoints, arm.limits, clearance=own + 0.05, **kw)
+    assert asked == [pytest.approx(own + 0.05), pytest.approx(own - trajopt.REFERENCE_SLACK_M)]
+    assert tr.info["clearance_kept_m"] == pytest.approx(own - trajopt.REFERENCE_SLACK_M)
+    assert tr.info["clearance_requested_m"] == pytest.approx(own + 0.05)
+    asked.clear()
+    with pytest.raises(trajopt.TrajoptError, match="infeasible"):  # the waypoints keep the margin: not relaxed
+        trajopt.smooth(waypoints, arm.limits, clearance=own - 0.01, **kw)
+    assert len(asked) == 1
