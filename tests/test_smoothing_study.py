@@ -130,7 +130,8 @@ def test_notebook_executes_on_a_small_smoothing_study(tmp_path):
             writer.add(study.run_task(spec.tasks()[0]))
     writer.flush()
     nb, text = run_notebook("smoothing_study.ipynb", {"PLANNER_RESULTS": str(tmp_path)})
-    assert "smoothing: 6 tasks (6 ok" in text and "**trajopt" not in text and "2 scenes" in text
+    assert "smoothing: 6 tasks (6 ok" in text and "2 scenes" in text
+    assert "**trajopt** failed in 2 of its 2 scenes (Maximum_WallTime_Exceeded 2)" in text
     assert "**peak jerk" in text and "trajopt: 2 scenes; failed in 100%" in text
     figures = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if "image/png" in o.get("data", {})]
     assert len(figures) >= 2
