@@ -44,9 +44,11 @@ experiments: $(STAMP)
 	$(PY) -m planner.cli experiment all
 
 ## The notebooks with their outputs: runs the experiments they read into $(NOTEBOOK_RESULTS)/ (full runs; the
-## study's first $(NOTEBOOK_STUDY_LIMIT) tasks, resumed when there), then executes notebooks/*.ipynb in place.
+## studies' first $(NOTEBOOK_STUDY_LIMIT) and $(NOTEBOOK_SMOOTHING_LIMIT) tasks, resumed when there: the whole
+## smoothing study takes over an hour on 2 cores), then executes notebooks/*.ipynb in place.
 NOTEBOOK_RESULTS     ?= results
 NOTEBOOK_STUDY_LIMIT ?= 64
+NOTEBOOK_SMOOTHING_LIMIT ?= 60
 NOTEBOOK_EXPERIMENTS := paper_semicircle_column two_obstacles sensing_accuracy compare_smoothing
 NOTEBOOK_QUICK       ?=
 notebooks: $(STAMP)
@@ -57,6 +59,9 @@ notebooks: $(STAMP)
 	$(PY) -m planner.cli study run experiments/studies/n_noise_mode_quick.toml --workers 2 \
 	  --limit $(NOTEBOOK_STUDY_LIMIT) --out $(NOTEBOOK_RESULTS)/n_noise_mode_quick --no-progress || \
 	  echo "notebooks: some study tasks errored or timed out (notebooks/study.ipynb counts them)"
+	$(PY) -m planner.cli study run experiments/studies/smoothing.toml --workers 2 \
+	  --limit $(NOTEBOOK_SMOOTHING_LIMIT) --out $(NOTEBOOK_RESULTS)/smoothing --no-progress || \
+	  echo "notebooks: some smoothing-study tasks errored or timed out (notebooks/smoothing_study.ipynb counts them)"
 	$(PY) notebooks/execute.py --results $(NOTEBOOK_RESULTS) --write
 
 ## The measured tables of docs/results.md, from the JSON in $(RESULTS)/ (after make demo; see docs/generate.py).
