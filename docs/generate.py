@@ -172,7 +172,9 @@ SECTIONS = (
     Section("smoothing_study", "smoothing/smoothing.json",
             "planner study run experiments/studies/smoothing.toml --workers 2",
             (lines_at("statements", "who wins where (median, 10-90 % over the scenes)"),
-             rows_at("table", "per method: median [10th, 90th percentile]; * collides or leaves a limit somewhere")),
+             rows_at("table_paired", "per method over the scenes every method smoothed: median [10th, 90th "
+                                     "percentile]; * collides or leaves a limit somewhere"),
+             rows_at("table", "per method over every scene it smoothed")),
             rest="the study"),
     Section("random_scenes", "random_scenes/metrics.json",
             "python experiments/random_scenes.py --scenes 300 --workers 2",

@@ -82,19 +82,30 @@ def test_the_report_names_the_winners_with_spread_and_marks_what_collides_or_lea
     assert list(sums) == ["smooth", "fast", "bad"]  # the study's order
     assert sums["bad"].failed_rate == pytest.approx(0.1) and sums["bad"].collision_rate == pytest.approx(1 / 18)
     assert sums["fast"].violation_rate == pytest.approx(0.25) and sums["fast"].marked and not sums["smooth"].marked
-    win = {w["column"]: [e["method"] for e in w["ranking"]] for w in report.winners(list(sums.values()))}
-    assert win["smooth_peak_jerk_rad_s3"] == ["smooth", "fast"]  # bad collides: out of the ranking
-    assert win["smooth_duration_s"] == ["fast", "smooth"]
-    lines = report.summary_lines(list(sums.values()))
-    assert any(ln.startswith("- **peak jerk") and "smooth (median" in ln and "10-90 %" in ln for ln in lines)
-    assert any(ln.startswith("- **duration") and "leaves a limit in 25 %" in ln for ln in lines)
-    assert any("**bad** collides" in ln and "left out of the ranking" in ln for ln in lines)
+    # the winners on the scenes every method smoothed (bad failed in seeds 3 and 4): the same 18 scenes for all
+    assert report.common_scenes(df) == [s for s in range(20) if s not in (3, 4)]
+    rep = report.smoothing_report(df)
+    paired = {s.method: s for s in rep["paired"]}
+    assert all(s.scenes == 18 and s.smoothed == 18 for s in paired.values())
+    win = {w["column"]: [e["method"] for e in w["ranking"]] for w in rep["winners"]}
+    assert win["smooth_peak_jerk_rad_s3"] == ["bad", "smooth", "fast"]  # ranked, and marked: it collides
+    assert win["smooth_duration_s"] == ["fast", "bad", "smooth"]
+    lines = rep["lines"]
+    assert lines[0] == "Over the 18 scenes every method smoothed (a paired comparison):"
+    jerk = next(ln for ln in lines if ln.startswith("- **peak jerk"))
+    assert "bad (median" in jerk and "collides in 6 % of these scenes" in jerk and "10-90 %" in jerk
+    assert "ahead of smooth (median" in jerk  # the runner-up is clear and within the limits: named already
+    duration = next(ln for ln in lines if ln.startswith("- **duration"))
+    assert "fast (median" in duration and "leaves a limit in" in duration
+    assert "clear and within the limits in every one of these scenes: smooth (median" in duration
+    assert any("**bad** collides" in ln and "6 % of the scenes it smoothed" in ln for ln in lines)
     assert sums["bad"].failures == {"Maximum_WallTime_Exceeded": 1, "time_limit": 1}
     assert any("**bad** failed in 2 of its 20 scenes (Maximum_WallTime_Exceeded 1, time_limit 1)" in ln
                for ln in lines)
     readme = report.write_smoothing_report(df, tmp_path, command="planner study run x.toml")
     text = readme.read_text()
     assert "| fast * |" in text and "| smooth |" in text and "`planner study run x.toml`" in text
+    assert "## Per method, over the 18 scenes every method smoothed" in text
     assert (tmp_path / "smoothing.png").stat().st_size > 20_000
     js = json.loads((tmp_path / "smoothing.json").read_text())
     assert {m["method"] for m in js["methods"]} == {"smooth", "fast", "bad"}

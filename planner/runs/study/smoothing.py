@@ -6,10 +6,11 @@ trajectory from the same reached waypoints of each scene (:func:`planner.runs.st
 
 * a table per method (:data:`METRICS`: median and the 10th and 90th percentiles over the scenes whose
   smoothing succeeded, with the failure, collision and limit-violation rates),
-* the winner of each metric: the method with the best median (:data:`METRICS` says whether lower or higher
-  is better) among those that never collide, with the runner-up and the spread of both; a method that
-  leaves a limit somewhere is named with that rate, never reported as a plain number, and then the best
-  method within the limits everywhere is named too,
+* the winner of each metric, decided on the scenes every method smoothed (:func:`common_scenes`: the same
+  scenes for every method, a paired comparison): the method with the best median (:data:`METRICS` says
+  whether lower or higher is better), with the runner-up and the spread of both; a method that collides or
+  leaves a limit in some of those scenes is named with those rates, never reported as a plain number, and
+  then the best method that does neither is named too,
 * ``smoothing.png``: box plots of every metric per method (log scale where the values span decades),
   methods that collide or leave a limit marked with ``*`` and a red edge,
 
@@ -136,59 +137,70 @@ def _fmt(x: float) -> str:
     return "n/a" if not np.isfinite(x) else f"{x:.3g}"
 
 
+def common_scenes(df) -> list[int]:
+    """The scene seeds whose planning succeeded and that every method smoothed (a paired comparison)."""
+    ok = df[df["status"] == "ok"]
+    methods = ok["smoothing"].nunique()
+    done = ok[ok["smooth_status"] == "ok"].groupby("seed")["smoothing"].nunique()
+    return sorted(int(s) for s, n in done.items() if n == methods)
+
+
 def winners(summaries: list[MethodSummary]) -> list[dict]:
-    """Per metric: the methods that never collide, best median first (ties: the study's order), each with its
-    spread, its violation rate and its failure rate."""
+    """Per metric: every method with a value, best median first (ties: the study's order), each with its spread
+    and its collision, violation and failure rates."""
     out = []
     for m in METRICS:
-        cand = [s for s in summaries if s.collision_rate == 0 and np.isfinite(s.stats.get(m.column, {})
-                                                                               .get("median", math.nan))]
+        cand = [s for s in summaries if np.isfinite(s.stats.get(m.column, {}).get("median", math.nan))]
         cand.sort(key=lambda s: s.stats[m.column]["median"] * (1 if m.lower_is_better else -1))
         out.append({"metric": m.label, "column": m.column, "lower_is_better": m.lower_is_better,
                     "ranking": [{"method": s.method, **s.stats[m.column], "violation_rate": s.violation_rate,
-                                 "failed_rate": s.failed_rate} for s in cand]})
+                                 "collision_rate": s.collision_rate, "failed_rate": s.failed_rate} for s in cand]})
     return out
 
 
-def summary_lines(summaries: list[MethodSummary]) -> list[str]:
-    """The README's statements: per metric who wins, the runner-up (or who ties), both with their spread, and,
-    when the winner leaves a limit somewhere, the best method that keeps the limits in every scene."""
+def _said(e: dict) -> str:
+    extra = []
+    if e["collision_rate"] > 0:
+        extra.append(f"collides in {100 * e['collision_rate']:.0f} % of these scenes")
+    if e["violation_rate"] > 0:
+        extra.append(f"leaves a limit in {100 * e['violation_rate']:.0f} %")
+    if e["failed_rate"] > 0:
+        extra.append(f"fails in {100 * e['failed_rate']:.0f} %")
+    tail = f"; {', '.join(extra)}" if extra else ""
+    return f"{e['method']} (median {_fmt(e['median'])}, 10-90 %: {_fmt(e['p10'])} to {_fmt(e['p90'])}{tail})"
+
+
+def summary_lines(summaries: list[MethodSummary], everything: list[MethodSummary] | None = None) -> list[str]:
+    """The README's statements: per metric who wins on ``summaries`` (the paired scenes), the runner-up (or who
+    ties), both with their spread and marks, and, when the winner collides or leaves a limit somewhere, the best
+    method that does neither; then, from ``everything`` (all scenes; default ``summaries``), who failed where
+    and who collides."""
+    everything = summaries if everything is None else everything
     lines = []
     for w in winners(summaries):
         r = w["ranking"]
         if not r:
-            lines.append(f"- **{w['metric']}**: no method that never collides was scored.")
+            lines.append(f"- **{w['metric']}**: no method was scored.")
             continue
-
-        def said(e: dict) -> str:
-            extra = []
-            if e["violation_rate"] > 0:
-                extra.append(f"leaves a limit in {100 * e['violation_rate']:.0f} % of its scenes")
-            if e["failed_rate"] > 0:
-                extra.append(f"fails in {100 * e['failed_rate']:.0f} %")
-            tail = f"; {', '.join(extra)}" if extra else ""
-            return (f"{e['method']} (median {_fmt(e['median'])}, 10-90 %: {_fmt(e['p10'])} to "
-                    f"{_fmt(e['p90'])}{tail})")
-
-        best = f"- **{w['metric']}** ({'lower' if w['lower_is_better'] else 'higher'} is better): {said(r[0])}"
+        best = f"- **{w['metric']}** ({'lower' if w['lower_is_better'] else 'higher'} is better): {_said(r[0])}"
         if len(r) > 1:
             tied = _fmt(r[1]["median"]) == _fmt(r[0]["median"])
-            best += f", {'tied with' if tied else 'ahead of'} {said(r[1])}"
-        clean = [e for e in r if e["violation_rate"] == 0]
-        if r[0]["violation_rate"] > 0 and clean and clean[0] is not (r[1] if len(r) > 1 else None):
-            best += f"; within the limits in every scene: {said(clean[0])}"
-        elif r[0]["violation_rate"] > 0 and not clean:
-            best += "; no method keeps the limits in every scene"
+            best += f", {'tied with' if tied else 'ahead of'} {_said(r[1])}"
+        clean = [e for e in r if e["violation_rate"] == 0 and e["collision_rate"] == 0]
+        marked = r[0]["violation_rate"] > 0 or r[0]["collision_rate"] > 0
+        if marked and clean and clean[0] is not (r[1] if len(r) > 1 else None):
+            best += f"; clear and within the limits in every one of these scenes: {_said(clean[0])}"
+        elif marked and not clean:
+            best += "; no method is clear and within the limits in every one of these scenes"
         lines.append(best + ".")
-    for s in summaries:
+    for s in everything:
         if s.failures:
             why = ", ".join(f"{k} {v}" for k, v in s.failures.items())
-            lines.append(f"- **{s.method}** failed in {s.scenes - s.smoothed} of its {s.scenes} scenes ({why}); "
-                         "its distributions are over the others.")
-    bad = [s for s in summaries if s.collision_rate > 0]
-    for s in bad:
-        lines.append(f"- **{s.method}** collides (certified clearance bound below 0) in "
-                     f"{100 * s.collision_rate:.0f} % of its smoothed scenes and is left out of the ranking.")
+            lines.append(f"- **{s.method}** failed in {s.scenes - s.smoothed} of its {s.scenes} scenes ({why}).")
+    for s in everything:
+        if s.collision_rate > 0:
+            lines.append(f"- **{s.method}** collides (certified clearance bound below 0) in "
+                         f"{100 * s.collision_rate:.0f} % of the scenes it smoothed.")
     return lines
 
 
@@ -252,12 +264,23 @@ def is_smoothing_table(df) -> bool:
 
 
 def smoothing_report(df, title: str = "") -> dict:
-    """The report of a smoothing study table: ``{"summaries", "winners", "lines", "table", "figure"}``."""
+    """The report of a smoothing study table: ``{"summaries"`` (every scene), ``"common"`` (the scene seeds every
+    method smoothed), ``"paired"`` (the summaries over those), ``"winners"``, ``"lines"``, ``"table"``,
+    ``"table_paired"``, ``"figure"`` (the paired distributions)``}``."""
     summaries = method_summaries(df)
     if not summaries:
         raise InvalidSetting("the study table has no successful task to report on")
-    return {"summaries": summaries, "winners": winners(summaries), "lines": summary_lines(summaries),
-            "table": table_markdown(summaries), "figure": distributions_figure(summaries, title)}
+    common = common_scenes(df)
+    paired = method_summaries(df[df["seed"].isin(common)]) if common else []
+    lines = ([f"Over the {len(common)} scenes every method smoothed (a paired comparison):", ""]
+             + summary_lines(paired, summaries) if paired else
+             ["No scene was smoothed by every method; per method over its own scenes:", ""]
+             + summary_lines(summaries))
+    shown = paired or summaries
+    return {"summaries": summaries, "common": common, "paired": paired, "winners": winners(shown), "lines": lines,
+            "table": table_markdown(summaries), "table_paired": table_markdown(paired) if paired else "",
+            "figure": distributions_figure(shown, title + (f" ({len(common)} scenes every method smoothed)"
+                                                           if paired else ""))}
 
 
 def write_smoothing_report(df, directory: str | Path, *, title: str = "smoothing", command: str = "") -> Path:
@@ -272,16 +295,21 @@ def write_smoothing_report(df, directory: str | Path, *, title: str = "smoothing
     if command:
         doc += [f"Written by `{command}`.", ""]
     doc += ["Each method smooths the same reached waypoints of each scene (clearance mode, from echoes alone) and "
-            "is scored against the true scene and its floor (the certified clearance bound between samples), "
-            "against the limits and by its own compute time. Distributions are over the scenes whose smoothing "
-            "succeeded: median [10th, 90th percentile]. A method marked * collides or leaves a limit somewhere.",
-            "", "## Who wins where", "", *rep["lines"], "", "## Per method", "", rep["table"], "",
-            "![distributions](smoothing.png)", ""]
+            "is scored against the true scene and its floor (the certified lower bound of the clearance between "
+            "samples), against the limits and by its own compute time. Distributions: median [10th, 90th "
+            "percentile]. Who wins is decided on the scenes every method smoothed, so that every method is "
+            "measured on the same scenes; a method marked * collides or leaves a limit somewhere.",
+            "", "## Who wins where", "", *rep["lines"], ""]
+    if rep["table_paired"]:
+        doc += [f"## Per method, over the {len(rep['common'])} scenes every method smoothed", "", rep["table_paired"],
+                ""]
+    doc += ["## Per method, over every scene it smoothed", "", rep["table"], "", "![distributions](smoothing.png)", ""]
     path = out / "README.md"
     path.write_text("\n".join(doc))
+    statements = [ln.removeprefix("- ") for ln in rep["lines"] if ln]
     (out / "smoothing.json").write_text(json.dumps(_finite(
-        {"scenes": scenes, "command": command, "statements": [ln.removeprefix("- ") for ln in rep["lines"]],
-         "table": table_rows(rep["summaries"]), "winners": rep["winners"],
+        {"scenes": scenes, "paired_scenes": len(rep["common"]), "command": command, "statements": statements,
+         "table_paired": table_rows(rep["paired"]), "table": table_rows(rep["summaries"]), "winners": rep["winners"],
          "methods": [{"method": s.method, "scenes": s.scenes, "smoothed": s.smoothed, "failed_rate": s.failed_rate,
                       "collision_rate": s.collision_rate, "violation_rate": s.violation_rate,
                       "failures": s.failures, "stats": s.stats}
