@@ -79,34 +79,34 @@ def _kind(df) -> str:
     return kinds.pop() if kinds else "offline"
 
 
+def _statistic(rows, col: str, stat) -> float:
+    """One statistic (module docstring) of column ``col`` over ``rows`` (NaN dropped; NaN when none is left)."""
+    if col not in rows.columns:
+        return float("nan")
+    v = rows[col].dropna().to_numpy(float)
+    if not len(v):
+        return float("nan")
+    if stat == "rate":
+        return float(np.mean(v > 0))
+    if stat == "mean":
+        return float(np.mean(v))
+    if stat == "max":
+        return float(np.max(v))
+    return float(np.quantile(v, stat))
+
+
 def _statistics(g, stats) -> dict:
     ok = g[g["status"] == "ok"]
     n = len(ok)
     out = {"tasks": len(g), "errors": int((g["status"] == "error").sum()),
            "timeouts": int((g["status"] == "timeout").sum())}
     for name, stat, col in stats:
-        if stat == "rate":
-            v = ok[col].dropna()
-            out[name] = float((v > 0).sum() / len(v)) if len(v) else float("nan")
-        elif stat == "mean":
-            out[name] = float(ok[col].mean()) if n else float("nan")
-        elif stat == "max":
-            v = ok[col].dropna()
-            out[name] = float(v.max()) if len(v) else float("nan")
-        else:
-            v = ok[col].dropna()
-            out[name] = float(np.quantile(v, stat)) if len(v) else float("nan")
+        out[name] = _statistic(ok, col, stat)
     if "smooth_status" in g.columns:
         done = ok[ok["smooth_status"] == "ok"]
         out["smooth_failed_rate"] = float((ok["smooth_status"] == "failed").sum() / n) if n else float("nan")
         for name, stat, col in SMOOTHING_SUMMARY:
-            v = done[col].dropna().to_numpy(float) if col in done.columns else np.zeros(0)
-            if not len(v):
-                out[name] = float("nan")
-            elif stat == "rate":
-                out[name] = float(np.mean(v > 0))
-            else:
-                out[name] = float(np.quantile(v, stat))
+            out[name] = _statistic(done, col, stat)
     return out
 
 

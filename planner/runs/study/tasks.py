@@ -194,10 +194,9 @@ def _smoothing_scores(scenario: Scenario, planned, method: str, time_limit: floa
     ``time_limit``.
     """
     wp = waypoints_of(scenario, planned, nominal_dt(scenario, len(planned.s), scenario.settings.seconds_per_degree))
-    extra = {"time_limit": time_limit} if "time_limit" in options_of(method) else None
-    opts = method_options(method, scenario, extra, planned)
-    if extra and method != "trajopt":
-        opts.update(extra)
+    opts = method_options(method, scenario, None, planned)
+    if "time_limit" in options_of(method):
+        opts["time_limit"] = time_limit
     t0 = time.perf_counter()
     try:
         traj = smooth(method, wp, scenario.arm.limits, **opts)
