@@ -15,9 +15,11 @@ Each run's wall time is printed with the time of each experiment (from one
 "results written to" line of the demo's output to the next; the first one
 includes the interpreter's start and imports). On two cores the demo runs as
 two concurrent processes whose output arrives whole when each ends
-(``planner experiment demo --jobs 2``), so these per-experiment times are the
-gaps between the ends of the experiments, not their durations; the total is
-exact. The issue's targets: first run within 120 s, second
+(``planner experiment demo --jobs 2``: the smoothing comparison's parts beside
+the other experiments, gathered at the end), so these per-experiment times are
+the gaps between the ends of the experiments, not their durations; the total is
+exact. The comparison's parts' own wall times are in its ``metrics.json``
+(``parts_wall_time_s``). The issue's targets: first run within 120 s, second
 within 60 s on the 2-core machine.
 
 Run: ``python benchmarks/demo_time.py [--json OUT] [--keep]``

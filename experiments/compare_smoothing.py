@@ -16,6 +16,10 @@ spike ratios, trajopt build vs solve time, violations, ...), the trajectories
 (``trajectories/*.npz``) and per scenario ``joints_*.png``,
 ``ee_paths_*.png``, ``metrics_*.png``; prints the table and the ratios.
 
+The comparison is made of parts (:data:`PARTS`) that can run in separate processes
+(``planner experiment compare_smoothing:PART``, then the gathering :func:`finish`; ``planner experiment
+demo`` does so), each writing ``parts/<part>.json`` beside its figures.
+
 Run: ``python experiments/compare_smoothing.py [--quick]``.
 """
 
@@ -24,6 +28,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from planner.core.errors import InvalidSetting
 from planner.runs import comparison as cmp
 from planner.world.scenario import paper_column, two_obstacles
 from planner.viz import replay as viz
@@ -36,21 +41,58 @@ QUICK = dict(n_waypoints=46, trajopt_options={"n_knots": 30})
 FULL = dict(n_waypoints=None, trajopt_options=None)
 
 
-def run(out_dir: Path | None = None, quick: bool = False) -> dict:
-    out = results_dir("compare_smoothing", out_dir)
+#: the comparison's parts (:func:`planner.runs.comparison.units`), in table order: ``planner experiment
+#: compare_smoothing:PART`` runs one (``planner experiment demo`` runs them beside the other experiments)
+PARTS = ("paper_semicircle_column", "paper_semicircle_column" + cmp.PAPER_IK_SUFFIX, "two_obstacles")
+#: the part whose Ruckig trajectory is replayed in 3D
+REPLAY = ("paper_semicircle_column", "ruckig")
+
+
+def _units() -> dict[str, cmp.Unit]:
     scenarios = [paper_column(), two_obstacles()]
-    metrics = cmp.run_comparison(scenarios, out, paper_ik=[scenarios[0].name], **(QUICK if quick else FULL))
-    metrics["quick"] = quick
-    write_metrics(out, metrics)
-    s0, method = scenarios[0], "ruckig"  # one replay: the paper scenario, smoothed by Ruckig
-    traj = out / "trajectories" / f"{cmp.file_label(s0.name)}__{method}.npz"
-    if traj.exists():
+    return {u.label: u for u in cmp.units(scenarios, paper_ik=[scenarios[0].name])}
+
+
+def _settings(quick: bool) -> dict:
+    return QUICK if quick else FULL
+
+
+def run_part(part: str, out_dir: Path | None = None, quick: bool = False) -> None:
+    """One part (one scenario's waypoints of one IK mode, every method): trajectories, figures and
+    ``parts/<part>.json`` in the results folder; :func:`finish` gathers the parts into the table."""
+    units = _units()
+    if part not in units:
+        raise InvalidSetting(f"compare_smoothing has no part {part!r}; its parts: {', '.join(units)}")
+    out = results_dir("compare_smoothing", out_dir)
+    cmp.run_unit(units[part], out, **_settings(quick))
+    label, method = REPLAY
+    traj = out / "trajectories" / f"{cmp.file_label(label)}__{method}.npz"
+    if part == label and traj.exists():
+        s0 = units[part].scenario
         viz.replay_trajectory(out, s0.arm, Trajectory.from_npz(traj), title=f"{s0.name}: {method}",
                               scene=viz.ReplayScene.of_scenario(s0))
+    print(f"compare_smoothing: part {part} written to {out}")
+
+
+def finish(out_dir: Path | None = None, quick: bool = False) -> dict:
+    """Gather every part (:data:`PARTS`, each written by :func:`run_part` with the same ``quick``) into
+    ``comparison.json``, ``comparison.csv`` and ``metrics.json``, and print the report."""
+    out = results_dir("compare_smoothing", out_dir)
+    metrics = cmp.collect(out, PARTS)
+    if metrics["settings"] != cmp.unit_settings(**_settings(quick)):
+        raise InvalidSetting(f"the parts in {out} were not computed with quick={quick}")
+    metrics["quick"] = quick
+    write_metrics(out, metrics)
     rows = json.loads((out / "comparison.json").read_text())
     cmp.print_report(rows, metrics["ratios_raw_over_method"], metrics["failures"])
     print(f"results written to {out}")
     return metrics
+
+
+def run(out_dir: Path | None = None, quick: bool = False) -> dict:
+    for part in PARTS:
+        run_part(part, out_dir, quick)
+    return finish(out_dir, quick)
 
 
 if __name__ == "__main__":

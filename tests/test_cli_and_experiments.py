@@ -64,6 +64,26 @@ def test_benchmark_script_runs_small(tmp_path, capsys):
     assert all(r["max_tip_error_m"] < 1e-6 for r in out["rows"])
 
 
+def test_demo_jobs_run_every_demo_experiment_once_and_parts_are_checked(capsys):
+    """DEMO_JOBS runs what DEMO names: each experiment whole or every one of its parts, once; a part that an
+    experiment does not have is refused before anything runs (exit 2, naming the parts)."""
+    import planner.cli.app as app
+
+    names = [n for g in app.DEMO_JOBS for n in g]
+    assert len(names) == len(set(names))
+    covered = {}
+    for n in names:
+        base, part = app.split_part(n)
+        covered.setdefault(base, []).append(part)
+    assert sorted(covered) == sorted(app.DEMO)
+    for base, parts in covered.items():
+        assert parts == [None] or sorted(parts) == sorted(app.experiment_parts(base)), base
+    assert main(["experiment", "compare_smoothing:nonsense"]) == 2
+    assert "has no part 'nonsense'; its parts: paper_semicircle_column" in capsys.readouterr().err
+    assert main(["experiment", "semicircle_free:x"]) == 2
+    assert "is not made of parts" in capsys.readouterr().err
+
+
 def test_demo_as_two_jobs_and_several_names(tmp_path, capsys, monkeypatch):
     """``planner experiment demo --jobs 2`` runs DEMO_JOBS as concurrent processes, each printing its output
     whole, each experiment in its own folder under --out; several names run in one process, in order."""

@@ -165,3 +165,25 @@ def test_notebook_executes(quick):
     nb, text = run_notebook("smoothing_comparison.ipynb", {"PLANNER_RESULTS": str(out.parent)})
     assert "Recommendation" in text
     assert f"(quick run: True); {len(rows)} rows" in text  # it read the session's quick comparison
+
+
+def test_parts_gather_into_the_same_table_and_refuse_a_mismatch(quick, tmp_path):
+    """The comparison is its parts (one per unit) gathered: gathering them again gives the same table; parts
+    of another setting, or a missing one, are refused with the reason."""
+    import shutil
+
+    from planner.core.errors import InvalidSetting, MissingFile
+
+    out, metrics, rows = quick
+    assert compare_smoothing.PARTS == tuple(compare_smoothing._units())
+    assert list(metrics["parts_wall_time_s"]) == list(compare_smoothing.PARTS)
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    again = compare_smoothing.finish(copy, quick=True)
+    assert json.loads((copy / "comparison.json").read_text()) == rows
+    assert again["ratios_raw_over_method"] == metrics["ratios_raw_over_method"]
+    with pytest.raises(InvalidSetting, match="quick=False"):
+        compare_smoothing.finish(copy, quick=False)
+    (copy / cmp.PARTS_DIR / "two_obstacles.json").unlink()
+    with pytest.raises(MissingFile, match="'two_obstacles' was not written"):
+        compare_smoothing.finish(copy, quick=True)

@@ -97,6 +97,56 @@ def test_replay_is_self_contained(meshcat, arm, tmp_path):
     assert data["dt"] == 0.25
 
 
+def _canonical_uuids(cmds):
+    """``cmds`` with each object uuid (random per object) replaced by its rank of first appearance."""
+    import re
+
+    seen: dict[str, str] = {}
+
+    def walk(x):
+        if isinstance(x, dict):
+            return {k: walk(v) for k, v in x.items()}
+        if isinstance(x, list):
+            return [walk(v) for v in x]
+        if isinstance(x, str) and re.fullmatch(r"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}", x):
+            return seen.setdefault(x, f"uuid-{len(seen)}")
+        if type(x).__name__ == "Ext":
+            return ("ext", x.type, x.data)
+        return x
+
+    return walk(cmds)
+
+
+def test_the_recorded_page_replays_what_meshcats_server_would(meshcat, arm, tmp_path, monkeypatch):
+    """The scene recorder (no server) gives the page the same commands, in the same order, as meshcat's own
+    window and server: the same replay written both ways, a closed-loop one with moving obstacles."""
+    from meshcat.visualizer import ViewerWindow
+
+    run = _closed_loop_run(arm)
+    world, _ = _moving_world()
+    ours = viz.replay_closed_loop(tmp_path / "ours", arm, run, world=world, fps=10, title="moving").read_text()
+    windows = []
+
+    def server_window():
+        windows.append(ViewerWindow(zmq_url=None, start_server=True, server_args=[]))
+        return windows[-1]
+
+    monkeypatch.setattr(meshcat_writer, "SceneRecorder", server_window)
+    try:
+        theirs = viz.replay_closed_loop(tmp_path / "theirs", arm, run, world=world, fps=10,
+                                        title="moving").read_text()
+    finally:
+        for w in windows:
+            w.zmq_socket.close(linger=0)
+            w.server_proc.kill()
+            w.server_proc.wait()
+    assert len(windows) == 1
+    mine, server = _canonical_uuids(commands(ours)), _canonical_uuids(commands(theirs))
+    assert len(mine) > 50
+    assert mine == server
+    assert hud(ours) == hud(theirs)
+
+
 def test_replay_refuses_bad_input(meshcat, arm, tmp_path):
     with pytest.raises(ValueError, match="dt"):
         viz.write_replay(tmp_path, viz.Replay(arm, viz.ReplayFrames(_frames(arm), 0.0)))

@@ -59,9 +59,19 @@ EXPERIMENTS_DIR = (Path(importlib.import_module(_PACKAGE).__file__).parent if _P
                    else REPO_ROOT / "experiments")
 #: what `planner experiment demo` (and `make demo`) runs, in order
 DEMO = ["semicircle_free", "paper_semicircle_column", "two_obstacles", "compare_smoothing"]
-#: the demo as two jobs of about equal length for a 2-core machine (``--jobs 2``, the default on >= 2 cores):
-#: the comparison alone (its trajopt solves take half of it), beside the other three
-DEMO_JOBS = (("compare_smoothing",), ("semicircle_free", "paper_semicircle_column", "two_obstacles"))
+#: the demo as two jobs of about equal length for a 2-core machine (``--jobs 2``, the default on >= 2 cores): the
+#: smoothing comparison's parts (``NAME:PART``) beside the experiments that plan the same scenarios (a process
+#: plans a scenario once for all its experiments, :func:`planner.runs.reuse.reusing_plans`), gathered when both
+#: jobs have ended (the experiment's ``finish``)
+DEMO_JOBS = (("paper_semicircle_column", "compare_smoothing:paper_semicircle_column"),
+             ("semicircle_free", "two_obstacles", "compare_smoothing:two_obstacles",
+              "compare_smoothing:paper_semicircle_column/paper-ik"))
+
+
+def split_part(name: str) -> tuple[str, str | None]:
+    """``"NAME:PART"`` as ``("NAME", "PART")``, a plain ``"NAME"`` as ``("NAME", None)``."""
+    base, sep, part = name.partition(":")
+    return base, (part if sep else None)
 
 
 def _experiment_names() -> list[str]:
@@ -83,22 +93,50 @@ def experiment_path(name: str) -> Path:
     return EXPERIMENTS_DIR / f"{name}.py"
 
 
-def run_experiment(name: str, quick: bool = False, out_dir: Path | None = None) -> dict:
-    """Import ``experiments/<name>.py`` and call its ``run``; ``SystemExit`` for an unknown name.
-
-    ``out_dir`` is the result folder (default ``./results/<name>``, relative to the working directory).
-    """
-    try:
-        path = experiment_path(name)
-    except InvalidSetting as exc:
-        raise SystemExit(str(exc)) from None
+def experiment_module(name: str):
+    """The module of ``experiments/<name>.py`` (:func:`experiment_path` checks the name), imported once."""
+    path = experiment_path(name)
     if _PACKAGE:
         module = importlib.import_module(f"{_PACKAGE}.{name}")
+    elif getattr(sys.modules.get(f"experiments.{name}"), "__file__", None) == str(path):
+        module = sys.modules[f"experiments.{name}"]
     else:
         spec = importlib.util.spec_from_file_location(f"experiments.{name}", path)
         module = importlib.util.module_from_spec(spec)
         sys.modules[spec.name] = module  # picklable functions (process pools)
         spec.loader.exec_module(module)
+    return module
+
+
+def experiment_parts(name: str) -> tuple[str, ...]:
+    """The parts an experiment can run one at a time (its ``PARTS``; none for most)."""
+    return tuple(getattr(experiment_module(name), "PARTS", ()))
+
+
+def check_experiment(name: str) -> None:
+    """Refuse an unknown ``NAME`` or ``NAME:PART`` (:class:`InvalidSetting`) before anything runs."""
+    base, part = split_part(name)
+    experiment_path(base)
+    if part is not None and part not in experiment_parts(base):
+        parts = experiment_parts(base)
+        raise InvalidSetting(f"experiment {base!r} has no part {part!r}; "
+                             + (f"its parts: {', '.join(parts)}" if parts else "it is not made of parts"))
+
+
+def run_experiment(name: str, quick: bool = False, out_dir: Path | None = None):
+    """Import ``experiments/<name>.py`` and call its ``run`` (for ``NAME:PART``: its ``run_part``, which writes
+    the part only; the experiment's ``finish`` gathers its parts); ``SystemExit`` for an unknown name.
+
+    ``out_dir`` is the result folder (default ``./results/<name>``, relative to the working directory).
+    """
+    base, part = split_part(name)
+    try:
+        check_experiment(name)
+    except InvalidSetting as exc:
+        raise SystemExit(str(exc)) from None
+    module = experiment_module(base)
+    if part is not None:
+        return module.run_part(part, out_dir=out_dir, quick=quick)
     return module.run(out_dir=out_dir, quick=quick)
 
 
@@ -138,31 +176,34 @@ def _cmd_experiment(args) -> int:
     name = args.name[0]
     names = DEMO if name == "demo" else (_experiment_names() if name == "all" else list(args.name))
     for n in names:
-        experiment_path(n)  # refuse an unknown name before running anything
+        check_experiment(n)  # refuse an unknown name before running anything
     jobs = (min(2, os.cpu_count() or 1) if args.jobs is None else args.jobs) if name == "demo" else 1
     if jobs > 1:
         return _run_jobs(DEMO_JOBS, args)
     with reusing_plans():  # experiments that plan the same scenario in the same mode plan it once
         for n in names:
             # --out is the result folder of one experiment, the parent of one folder each for several
-            out = None if args.out is None else (args.out if len(names) == 1 else args.out / n)
+            out = None if args.out is None else (args.out if len(names) == 1 else args.out / split_part(n)[0])
             run_experiment(n, quick=args.quick, out_dir=out)
     return 0
 
 
 def _run_jobs(groups, args) -> int:
     """The demo as concurrent ``planner experiment A B ...`` processes, one per group of :data:`DEMO_JOBS`;
-    each one's output is printed whole when it ends (in the order they end); exit 1 if one failed."""
+    each one's output is printed whole when it ends (in the order they end); then every experiment run in
+    parts is gathered here (its ``finish``); exit 1 if a job or a gathering failed."""
     parent = Path(args.out) if args.out else Path("results")
 
     def command(group) -> list[str]:  # --out: the experiment's folder for one, their parent for several
-        out = parent / group[0] if len(group) == 1 else parent
+        out = parent / split_part(group[0])[0] if len(group) == 1 else parent
         return ([sys.executable, "-m", "planner.cli", "experiment", *group, "--jobs", "1", "--out", str(out)]
                 + (["--quick"] if args.quick else []))
 
     procs = [(g, subprocess.Popen(command(g), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
              for g in groups]
     print(f"demo: {len(procs)} jobs at once: " + " | ".join(" + ".join(g) for g, _ in procs), flush=True)
+    in_parts = list(dict.fromkeys(split_part(n)[0] for g in groups for n in g if split_part(n)[1] is not None))
+    modules = {name: experiment_module(name) for name in in_parts}  # imported while the jobs run
     with ThreadPoolExecutor(len(procs)) as pool:
         futures = {pool.submit(p.communicate): g for g, p in procs}
         for fut in as_completed(futures):
@@ -172,6 +213,8 @@ def _run_jobs(groups, args) -> int:
     if failed:
         print(f"{PROG}: demo job(s) failed: {', '.join(failed)}", file=sys.stderr)
         return EXIT_FAILED
+    for name, module in modules.items():
+        module.finish(out_dir=parent / name, quick=args.quick)
     return EXIT_OK
 
 

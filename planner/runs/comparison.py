@@ -63,7 +63,7 @@ from planner import smoothing
 from planner.runs.reproduction import waypoints_of
 from planner.runs.results import format_table
 from planner.model.trajectory import Trajectory, Waypoints
-from planner.core.errors import SolverError
+from planner.core.errors import InvalidSetting, MissingFile, SolverError
 
 #: nominal time per degree of base angle along the path, s/deg (0.05: 9 s for the semicircle)
 SECONDS_PER_DEGREE = 0.05
@@ -404,55 +404,131 @@ def figures(comp: ScenarioComparison, directory: Path) -> list[Path]:
 
 
 # --------------------------------------------------------------------------- the whole comparison
+#: the comparison's parts folder: one ``<label>.json`` per unit (:func:`run_unit`), gathered by :func:`collect`
+PARTS_DIR = "parts"
+
+
+@dataclass(frozen=True, eq=False)
+class Unit:
+    """One part of a comparison: the methods on one scenario's waypoints of one IK mode, labelled ``label``."""
+
+    scenario: Scenario
+    mode: str
+    label: str
+
+
+def units(scenarios: Sequence[Scenario], paper_ik: Sequence[str] = ()) -> list[Unit]:
+    """The parts of a comparison, in table order: per scenario its :data:`WAYPOINT_MODE` waypoints, then its
+    paper-mode waypoints (label ``<name>`` :data:`PAPER_IK_SUFFIX`) when the name is in ``paper_ik``."""
+    out = []
+    for s in scenarios:
+        out.append(Unit(s, WAYPOINT_MODE, s.name))
+        if s.name in paper_ik:
+            out.append(Unit(s, "paper", s.name + PAPER_IK_SUFFIX))
+    return out
+
+
+def unit_settings(n_waypoints: int | None = None, trajopt_options: dict | None = None,
+                  seconds_per_degree: float = SECONDS_PER_DEGREE) -> dict:
+    """What a unit's rows depend on besides its scenario (parts gathered together must agree on it)."""
+    return {"n_waypoints": n_waypoints, "trajopt_options": {**TRAJOPT_OPTIONS, **(trajopt_options or {})},
+            "seconds_per_degree": seconds_per_degree}
+
+
+def run_unit(unit: Unit, directory: Path, *, n_waypoints: int | None = None, trajopt_options: dict | None = None,
+             progress: bool = True, seconds_per_degree: float = SECONDS_PER_DEGREE) -> ScenarioComparison:
+    """Plan, smooth, evaluate and draw one unit; write its trajectories, figures and its part
+    ``<directory>/parts/<label>.json`` (rows, summary, failures, wall time; :func:`collect` reads it).
+
+    Units are independent: each can run in its own process (``planner experiment demo`` runs them beside the
+    other experiments).
+    """
+    directory = Path(directory)
+    t_start = time.perf_counter()
+    s = unit.scenario
+    planned, wp = plan_waypoints(s, unit.mode, n_waypoints or s.n_waypoints, solvers=SolverCache.for_scenario(s),
+                                 seconds_per_degree=seconds_per_degree)
+    comp = compare(s, planned, wp, label=unit.label, trajopt_options=trajopt_options, progress=progress)
+    save_trajectories(comp, directory)
+    figures(comp, directory)
+    part = {"label": unit.label, "settings": unit_settings(n_waypoints, trajopt_options, seconds_per_degree),
+            "rows": comp.rows(), "summary": _summary(comp),
+            "failures": {f"{comp.label}/{m}": r.error for m, r in comp.runs.items() if not r.ok},
+            "wall_time_s": time.perf_counter() - t_start}
+    path = directory / PARTS_DIR / f"{file_label(unit.label)}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(part, indent=1) + "\n")  # NaN kept (read back by json): a part is not a deliverable
+    return comp
+
+
+def _summary(c: ScenarioComparison) -> dict:
+    """The facts of one unit that ``metrics.json`` keeps under ``scenarios``."""
+    return {
+        "ik_mode": c.mode,
+        "n_waypoints": c.waypoints.n,
+        "nominal_dt_s": c.waypoints.dt,
+        "nominal_duration_s": float(c.waypoints.t[-1] - c.waypoints.t[0]),
+        "completed_fraction": c.planned.completed_fraction,
+        "reconfigurations": int(sum(j.reconfiguration for j in c.planned.jumps)),
+        "margin_m": c.scenario.margin,
+        "waypoint_min_clearance_m": c.waypoint_clearance_m,
+        "regions": [[k, float(np.rad2deg(c.waypoints.s[a])), float(np.rad2deg(c.waypoints.s[b]))]
+                    for k, a, b in c.waypoints.runs()],
+        "violations": {m: list(r.metrics.violations) for m, r in c.runs.items() if r.ok},
+        "trajopt": _trajopt_info(c),
+    }
+
+
+def collect(directory: Path, labels: Sequence[str]) -> dict:
+    """Gather the parts ``labels`` (:func:`run_unit`) of ``directory``: write ``comparison.json`` and
+    ``comparison.csv`` (rows in ``labels`` order) and return the metrics dict (the content of the caller's
+    ``metrics.json``; ``wall_time_s`` is the parts' wall times summed, the comparison's cost on one core).
+
+    Raises:
+        MissingFile: a part was not written.
+        InvalidSetting: the parts were computed with different settings (waypoints, trajopt options, timing).
+    """
+    directory = Path(directory)
+    parts = []
+    for label in labels:
+        path = directory / PARTS_DIR / f"{file_label(label)}.json"
+        if not path.is_file():
+            raise MissingFile(f"comparison part {label!r} was not written ({path} is missing)")
+        parts.append(json.loads(path.read_text()))
+    settings = [p["settings"] for p in parts]
+    if any(x != settings[0] for x in settings):
+        raise InvalidSetting(f"the comparison's parts in {directory} were computed with different settings: "
+                             + "; ".join(f"{p['label']}: {p['settings']}" for p in parts))
+    rows = [r for p in parts for r in p["rows"]]
+    write_rows(rows, directory)
+    return {
+        "waypoint_mode": WAYPOINT_MODE,
+        "seconds_per_degree": settings[0]["seconds_per_degree"] if parts else SECONDS_PER_DEGREE,
+        "scenarios": {p["label"]: p["summary"] for p in parts},
+        "trajopt_options": settings[0]["trajopt_options"] if parts else dict(TRAJOPT_OPTIONS),
+        "ratios_raw_over_method": spike_ratios(rows),
+        "failures": {k: v for p in parts for k, v in p["failures"].items()},
+        "n_rows": len(rows),
+        "wall_time_s": float(sum(p["wall_time_s"] for p in parts)),
+        "parts_wall_time_s": {p["label"]: p["wall_time_s"] for p in parts},
+        "settings": settings[0] if parts else unit_settings(),
+    }
+
+
 def run_comparison(scenarios: Sequence[Scenario], directory: Path, *, n_waypoints: int | None = None,
                    trajopt_options: dict | None = None, paper_ik: Sequence[str] = (), progress: bool = True,
                    seconds_per_degree: float = SECONDS_PER_DEGREE) -> dict:
     """Compare every method on every scenario; write rows, trajectories and figures into ``directory``.
 
     ``paper_ik``: names of scenarios whose paper-mode waypoints are also compared (label
-    ``<name>/paper-ik``). Returns the metrics dict (also the content of ``metrics.json`` of the caller).
+    ``<name>/paper-ik``). Every :func:`units` part in turn (:func:`run_unit`), then :func:`collect`; returns
+    the metrics dict (also the content of ``metrics.json`` of the caller).
     """
-    directory = Path(directory)
-    t_start = time.perf_counter()
-    comps: list[ScenarioComparison] = []
-    for s in scenarios:
-        n = n_waypoints or s.n_waypoints
-        solvers = SolverCache.for_scenario(s)
-        modes = [(WAYPOINT_MODE, s.name)] + ([("paper", s.name + PAPER_IK_SUFFIX)] if s.name in paper_ik else [])
-        for mode, label in modes:
-            planned, wp = plan_waypoints(s, mode, n, solvers=solvers, seconds_per_degree=seconds_per_degree)
-            comp = compare(s, planned, wp, label=label, trajopt_options=trajopt_options, progress=progress)
-            save_trajectories(comp, directory)
-            figures(comp, directory)
-            comps.append(comp)
-    rows = [r for c in comps for r in c.rows()]
-    write_rows(rows, directory)
-    ratios = spike_ratios(rows)
-    failures = {f"{c.label}/{m}": r.error for c in comps for m, r in c.runs.items() if not r.ok}
-    out = {
-        "waypoint_mode": WAYPOINT_MODE,
-        "seconds_per_degree": seconds_per_degree,
-        "scenarios": {c.label: {
-            "ik_mode": c.mode,
-            "n_waypoints": c.waypoints.n,
-            "nominal_dt_s": c.waypoints.dt,
-            "nominal_duration_s": float(c.waypoints.t[-1] - c.waypoints.t[0]),
-            "completed_fraction": c.planned.completed_fraction,
-            "reconfigurations": int(sum(j.reconfiguration for j in c.planned.jumps)),
-            "margin_m": c.scenario.margin,
-            "waypoint_min_clearance_m": c.waypoint_clearance_m,
-            "regions": [[k, float(np.rad2deg(c.waypoints.s[a])), float(np.rad2deg(c.waypoints.s[b]))]
-                        for k, a, b in c.waypoints.runs()],
-            "violations": {m: list(r.metrics.violations) for m, r in c.runs.items() if r.ok},
-            "trajopt": _trajopt_info(c),
-        } for c in comps},
-        "trajopt_options": {**TRAJOPT_OPTIONS, **(trajopt_options or {})},
-        "ratios_raw_over_method": ratios,
-        "failures": failures,
-        "n_rows": len(rows),
-        "wall_time_s": time.perf_counter() - t_start,
-    }
-    return out
+    todo = units(scenarios, paper_ik)
+    for u in todo:
+        run_unit(u, directory, n_waypoints=n_waypoints, trajopt_options=trajopt_options, progress=progress,
+                 seconds_per_degree=seconds_per_degree)
+    return collect(directory, [u.label for u in todo])
 
 
 def _trajopt_info(comp: ScenarioComparison) -> dict | None:

@@ -17,8 +17,10 @@
   sensed model per frame (spheres scaled to their radii) and at the end;
 
 then adds the HUD (:mod:`planner.viz.hud`). The page is written with
-:meth:`meshcat.Visualizer.static_html`: it carries the meshcat viewer and
-every drawing command inline (1-5 MB, no network references) and plays
+:meth:`meshcat.Visualizer.static_html` of a visualizer whose window is a
+:class:`~planner.viz.scene_recorder.SceneRecorder` (the scene is recorded in
+this process, no meshcat server is started): it carries the meshcat viewer
+and every drawing command inline (1-5 MB, no network references) and plays
 offline. meshcat is an optional dependency (``pip install
 'polyshape-planner[viewer]'``): without it :func:`write_replay` raises
 :class:`ViewerUnavailable`. Units: m, rad, s.
@@ -26,8 +28,6 @@ offline. meshcat is an optional dependency (``pip install
 
 from __future__ import annotations
 
-import contextlib
-import io
 import logging
 import math
 from dataclasses import dataclass
@@ -42,7 +42,9 @@ from planner.model.shape import ConfigurationPolynomial, from_plane, to_plane
 from planner.viz.hud import add_hud, hud_data
 from planner.viz.meshcat_geometry import (animate_pose, draw_obstacle, obstacle_shape, rot_x90, safe_name,
                                           translation)
+from planner.viz import scene_recorder
 from planner.viz.replay_scene import PreparedReplay, Replay, prepare
+from planner.viz.scene_recorder import SceneRecorder
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +86,8 @@ def import_meshcat() -> Meshcat:
         raise ViewerUnavailable(
             f"the 3D replay needs meshcat ({exc}); install it with: pip install 'polyshape-planner[viewer]'"
         ) from exc
+    if scene_recorder.msgpack is None:
+        raise ViewerUnavailable("the 3D replay needs msgpack; install it with: pip install 'polyshape-planner[viewer]'")
     return Meshcat(meshcat, meshcat.geometry, meshcat.transformations, Animation, MeshcatVisualizer, createCapsule)
 
 
@@ -102,31 +106,27 @@ def write_replay(out_dir: Path | str, replay: Replay, *, filename: str = "replay
     prep = prepare(replay)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints its server's URL
-        vis = mc.meshcat.Visualizer()
-    try:
-        _set_view(vis, replay.camera)
-        root = vis["replay"]
-        anim = mc.Animation(default_framerate=1.0 / replay.frames.dt)
-        arm_nodes = _draw_arm_copies(mc, root, prep)
-        _draw_scene(mc, root, prep)
-        moving_nodes = _draw_moving(mc, root, prep)
-        _draw_cones(mc, root, prep)
-        n_slots, n_sensed = _draw_slots(mc, root, prep)
-        shape_frames = _draw_shapes(mc, root, prep)
-        _draw_final_model(mc, root, prep)
-        for i in range(prep.n):
-            _animate_frame(mc, anim.at_frame(root, i), prep, i, arm_nodes, moving_nodes, n_slots, n_sensed)
-        for i in shape_frames:  # each frame's polynomial visible on that frame only
-            track = [(0, False), (i, True), (i + 1, False)] if i > 0 else [(0, True), (1, False)]
-            for frame, visible in track:
-                if frame < prep.n:
-                    anim.at_frame(root, frame)[f"shape/{i}"].set_property("visible", "boolean", visible)
-        _fix_constant_tracks(mc, anim, vis)
-        vis.set_animation(anim, play=True, repetitions=1)
-        html = vis.static_html()
-    finally:
-        _close(vis)
+    vis = mc.meshcat.Visualizer(window=SceneRecorder())  # recorded here: no meshcat server
+    _set_view(vis, replay.camera)
+    root = vis["replay"]
+    anim = mc.Animation(default_framerate=1.0 / replay.frames.dt)
+    arm_nodes = _draw_arm_copies(mc, root, prep)
+    _draw_scene(mc, root, prep)
+    moving_nodes = _draw_moving(mc, root, prep)
+    _draw_cones(mc, root, prep)
+    n_slots, n_sensed = _draw_slots(mc, root, prep)
+    shape_frames = _draw_shapes(mc, root, prep)
+    _draw_final_model(mc, root, prep)
+    for i in range(prep.n):
+        _animate_frame(mc, anim.at_frame(root, i), prep, i, arm_nodes, moving_nodes, n_slots, n_sensed)
+    for i in shape_frames:  # each frame's polynomial visible on that frame only
+        track = [(0, False), (i, True), (i + 1, False)] if i > 0 else [(0, True), (1, False)]
+        for frame, visible in track:
+            if frame < prep.n:
+                anim.at_frame(root, frame)[f"shape/{i}"].set_property("visible", "boolean", visible)
+    _fix_constant_tracks(mc, anim, vis)
+    vis.set_animation(anim, play=True, repetitions=1)
+    html = vis.static_html()
     path = out / filename
     path.write_text(add_hud(html, hud_data(prep)), encoding="utf-8")
     log.info("replay written to %s (%d frames, %.1f s)", path, prep.n, (prep.n - 1) * replay.frames.dt)
@@ -310,17 +310,3 @@ def _fix_constant_tracks(mc: Meshcat, anim, vis) -> None:
             del clip.tracks[name]
         if not clip.tracks:
             del anim.clips[path]
-
-
-def _close(vis) -> None:
-    """Stop the meshcat server this module started and close its socket."""
-    window = vis.window
-    with contextlib.suppress(Exception):
-        window.zmq_socket.close(linger=0)
-    proc = getattr(window, "server_proc", None)
-    if proc is not None and proc.poll() is None:
-        proc.kill()
-        proc.wait()
-    for stream in (getattr(proc, "stdout", None), getattr(proc, "stderr", None)):
-        if stream is not None:
-            stream.close()
