@@ -14,11 +14,18 @@ implementation):
 
 A waypoint **collides** when its true clearance is below 0; a collision is
 **silent** when the planner called that waypoint ``ok``. The joint-space
-segments of the planner's reconfigurations are scored too, sampled as the
-planner checks them (:func:`planner.planning.rules.linear_segment`, every
-``max_step / 4``; ``colliding_transits``). :func:`score` is the
-one scoring function of every evaluation (the random-scene experiment and the
-studies).
+segments of the planner's reconfigurations are scored too, sampled every
+``max_step / 4`` (:func:`planner.planning.rules.linear_segment`; ``colliding_transits``).
+
+Every motion between two consecutive waypoints (the straight joint-space step the arm takes from one row
+of ``planned.q`` to the next; a frozen row holds the arm, so it does not move) is scored continuously
+(:func:`segment_clearances`): conservative advancement (:func:`planner.model.sweep.sweep`) with the collision
+model's lever bound (:func:`planner.evaluation.metrics.lever_arms`) checks the true clearance wherever the
+links can have moved :data:`SEGMENT_RESOLUTION_M` (1 mm) since the last checked pose, or sooner. A
+**colliding segment** has a checked pose below 0 (so it does penetrate); in a segment that does not, no pose
+penetrates by more than 1 mm. ``min_segment_bound_m`` is a lower bound of the true clearance over every
+motion, between the checked poses too. :func:`score` is the one scoring function of every evaluation (the
+random-scene experiment and the studies).
 """
 
 from __future__ import annotations
@@ -26,6 +33,8 @@ from __future__ import annotations
 import numpy as np
 
 from planner.evaluation.limits import period_limits
+from planner.evaluation.metrics import lever_arms
+from planner.model.sweep import sweep
 from planner.planning.rules import linear_segment
 from planner.world.scenario import Scenario
 from planner.world.truth import World
@@ -47,6 +56,34 @@ def true_clearance(scenario: Scenario, q: np.ndarray, *, world: World | None = N
 #: the scorer's true clearance per waypoint (the name the comparison and the reproduction use)
 clearance_along = true_clearance
 
+#: the scorer's resolution along a motion: the largest link motion (m) between two checked poses where the
+#: true clearance is below it
+SEGMENT_RESOLUTION_M = 1e-3
+
+
+def segment_clearances(scenario: Scenario, q: np.ndarray, *, world: World | None = None, t: float = 0.0,
+                       resolution: float = SEGMENT_RESOLUTION_M) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each motion between consecutive rows of ``q`` (rad) scored continuously (module docstring):
+    ``(collides, least, bound)``, each (M - 1,): a checked pose below 0 (bool), the smallest checked true
+    clearance (m) and a lower bound of it at every pose of the motion (m); False and NaN where an end is NaN
+    (a failed waypoint) or the model has no lever bound."""
+    world = world if world is not None else scenario.world
+    arm = scenario.arm
+    q = np.atleast_2d(q)
+    n = max(len(q) - 1, 0)
+    collides, least, bound = np.zeros(n, bool), np.full(n, np.nan), np.full(n, np.nan)
+    lever = lever_arms(arm)
+    if lever is None:
+        return collides, least, bound
+    for i in range(n):
+        qa, qb = q[i], q[i + 1]
+        if not (np.all(np.isfinite(qa)) and np.all(np.isfinite(qb))):
+            continue
+        sw = sweep(lambda x: world.clearance(arm, x, t), qa, qb, lever, resolution=resolution,
+                   stop_at_failure=False)
+        collides[i], least[i], bound[i] = not sw.holds, sw.least, sw.bound
+    return collides, least, bound
+
 
 def score(scenario, planned, runtime_s: float = float("nan")) -> dict:
     """Scores of one planned run (module docstring); lengths in m."""
@@ -63,10 +100,16 @@ def score(scenario, planned, runtime_s: float = float("nan")) -> dict:
                 back -= 1
             qa = planned.q[back]
             transit.append(float(np.nanmin(true_clearance(scenario, linear_segment(qa, qb, planned.max_step)))))
+    seg_collides, seg_least, seg_bound = segment_clearances(scenario, planned.q)
+    seg_fin = np.isfinite(seg_least)
     return {
         "n_waypoints": int(len(c)),
         "colliding_waypoints": int(np.sum(collide)),
         "silent_collisions": int(np.sum(collide & ok)),
+        "colliding_segments": int(np.sum(seg_collides)),
+        "silent_segment_collisions": int(np.sum(seg_collides & ok[1:])),
+        "min_segment_clearance_m": float(np.min(seg_least[seg_fin])) if np.any(seg_fin) else float("nan"),
+        "min_segment_bound_m": float(np.min(seg_bound[seg_fin])) if np.any(seg_fin) else float("nan"),
         "min_true_clearance_m": float(np.min(c[fin])) if np.any(fin) else float("nan"),
         "min_true_clearance_ok_m": float(np.min(c[fin & ok])) if np.any(fin & ok) else float("nan"),
         "completed_fraction": float(np.mean(ok)),

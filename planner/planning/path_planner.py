@@ -79,7 +79,7 @@ from planner.ik.result import IKReason, IKResult, failure
 from planner.ik.tracking import IKSummary
 from planner.model import regions as reg
 from planner.model.known import KnownGeometry
-from planner.planning.rules import DangerWatch, Rules, linear_segment
+from planner.planning.rules import DangerWatch, Rules
 from planner.planning.settings import DEFAULT_MODE, Mode, PlannerSettings, check_mode, nominal_dt
 from planner.planning.solvers import SolverCache
 from planner.planning.status import FreezeReason, Reason, WaypointStatus, reason_code
@@ -247,6 +247,7 @@ class PathPlanner:
         self.retry_every = int(retry_every)
         self.rules = Rules(arm, self.settings, self.known)
         self._frozen_for = 0
+        self._steps_refused = 0
         #: the budget of the last reconfiguration search (what it spent; None before the first)
         self.last_search: SearchBudget | None = None
         st = self.settings
@@ -258,11 +259,20 @@ class PathPlanner:
         return self.arm.chain_points(q)
 
     def _reconfiguration(self, qa, qb, model: SensedModel, max_step: float) -> tuple[bool, float]:
-        """Is the joint-space segment ``qa -> qb`` a safe segment (:meth:`Rules.safe_segment`, sampled every
-        ``max_step / 4``)? And its smallest clearance (m)."""
+        """Is the joint-space segment ``qa -> qb`` a safe segment? Checked continuously
+        (:meth:`Rules.safe_motion` against :meth:`Rules.segment_need`, at :data:`SEGMENT_TOL`). And its smallest
+        checked clearance (m)."""
         rules = self.rules
-        c = rules.segment_clearance(linear_segment(qa, qb, max_step), model)
-        return c.holds(rules.segment_need(qa, model)), c.least
+        sw, least = rules.safe_motion(qa, qb, model, rules.segment_need(qa, model))
+        return sw.holds, least.least
+
+    def _step_clear(self, qa, qb, model: SensedModel) -> bool:
+        """Does the ordinary step ``qa -> qb`` keep, at every pose, what a safe pose keeps (less
+        :data:`SEGMENT_TOL`; :meth:`Rules.safe_motion` against :meth:`Rules.step_need`)?"""
+        sw, _ = self.rules.safe_motion(qa, qb, model, self.rules.step_need())
+        if not sw.holds:
+            self._steps_refused += 1
+        return sw.holds
 
     def start(self, target) -> IKResult | None:
         """A start configuration for the tip target ``target`` (m): the free parabola bulging up, else down,
@@ -333,6 +343,7 @@ class PathPlanner:
         may_create = self.rules.creator(sign)
         danger = DangerWatch(self.rules)
         self._frozen_for = 0
+        self._steps_refused = 0
 
         rec = {k: [] for k in _RECORD}
         jumps: list[Jump] = []
@@ -441,7 +452,7 @@ class PathPlanner:
             for q0 in cands:
                 r = free.solve(target, (), q_init=q0)
                 if r.success and self.rules.safe_pose(r.q, model):
-                    if np.max(np.abs(r.q - q_prev)) <= max_step:
+                    if np.max(np.abs(r.q - q_prev)) <= max_step and self._step_clear(q_prev, r.q, model):
                         self._frozen_for = 0
                         return r, None, ""
                     clear, sw = self._reconfiguration(q_prev, r.q, model, max_step)
@@ -454,7 +465,8 @@ class PathPlanner:
             self._frozen_for += 1
             return None, None, Reason(FreezeReason.WAITING_TO_RETRY, "frozen: waiting to retry the IK")
         r = self._clearance_solve(target, crit, q_prev, model, box)
-        if r is not None:
+        step_refused = r is not None and not self._step_clear(q_prev, r.q, model)
+        if r is not None and not step_refused:
             self._frozen_for = 0
             return r, None, ""
         # no configuration within the trust region: a reconfiguration, if its motion is safe
@@ -475,6 +487,10 @@ class PathPlanner:
             return None, None, Reason(FreezeReason.SEARCH_BUDGET,
                                       f"the reconfiguration search ran out of its budget ({budget}) with "
                                       f"{found} safe answer(s), none clear")
+        if step_refused and not found:
+            return None, None, Reason(FreezeReason.STEP_NOT_CLEAR,
+                                      "the step to the safe IK answer comes closer than the margin between the "
+                                      "waypoints, and no reconfiguration was found")
         if not found:
             return None, None, Reason(FreezeReason.NO_SAFE_IK,
                                       "no IK keeps the margin from the sensed model and the known geometry")

@@ -18,11 +18,15 @@ question (no world, no scene). Lengths in m, angles in rad.
 * **Safe pose** (:meth:`Rules.safe_pose`): ``c_s >= margin - 1e-6`` and ``c_k >= margin - 1e-6 - 2 mm``
   (:data:`KNOWN_SLACK`: the NLPs keep the known geometry with smooth distances, which the exact check may
   find up to that much closer).
-* **Safe segment** (:meth:`Rules.segment_clearance`, :meth:`Rules.segment_need`): every sampled pose of a motion
-  keeps ``transit_margin`` from the sensed model and, apart, from the known geometry; a motion starting
+* **Safe segment** (:meth:`Rules.segment_clearance`, :meth:`Rules.segment_need`): every pose of a reconfiguration's
+  motion keeps ``transit_margin`` from the sensed model and, apart, from the known geometry; a motion starting
   closer than that to one of them must never get closer to it than 0.1 mm less than at its start
-  (:data:`CLOSER_SLACK`). Samples: consecutive poses at most ``max_step / 4`` apart in every joint
-  (:func:`segment_samples`).
+  (:data:`CLOSER_SLACK`).
+* **Safe step** (:meth:`Rules.step_need`): every pose of an ordinary step between two waypoints keeps what a
+  safe pose keeps.
+* **Continuously** (:meth:`Rules.safe_motion`): a motion is checked by conservative advancement
+  (:func:`planner.model.sweep.sweep`) at :data:`SEGMENT_TOL` of link motion, so every pose of it, between the
+  checked ones too, keeps its need less :data:`SEGMENT_TOL` (2 mm).
 """
 
 from __future__ import annotations
@@ -33,7 +37,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.core.errors import InvalidSetting
 from planner.model.known import KnownGeometry
+from planner.model.sweep import Sweep, chain_levers, sweep
 from planner.planning.settings import PlannerSettings
 from planner.sensing.model import SensedModel
 from planner.sensing.pipeline import danger_reason
@@ -48,6 +54,9 @@ POSE_TOL = 1e-6
 CLOSER_SLACK = 1e-4
 #: the largest joint step between two checked poses of a segment, as a fraction of ``max_step``
 SEGMENT_RESOLUTION = 0.25
+#: the continuous check's resolution: the largest link motion (m) between two checked poses of a motion where
+#: the clearance is within this of its need; every pose of a safe motion keeps its need less this
+SEGMENT_TOL = 2e-3
 
 
 @dataclass(frozen=True)
@@ -92,6 +101,7 @@ class Rules:
 
     def __init__(self, arm: Arm, settings: PlannerSettings, known: KnownGeometry):
         self.arm, self.settings, self.known = arm, settings, known
+        self.levers = chain_levers(arm) if arm.is_planar_chain else None  # the checks need a planar chain
 
     # ------------------------------------------------------------------ danger
     def danger(self, observation: TripletObservation) -> str:
@@ -147,6 +157,32 @@ class Rules:
     def safe_segment(self, poses: Iterable[np.ndarray], start: np.ndarray, model: SensedModel) -> bool:
         """Every sampled pose of the motion from ``start`` keeps :meth:`segment_need`."""
         return self.segment_clearance(poses, model).holds(self.segment_need(start, model))
+
+    def step_need(self) -> PoseClearance:
+        """What an ordinary step between two safe waypoints keeps (m): what :meth:`safe_pose` asks."""
+        m = self.settings.margin - POSE_TOL
+        return PoseClearance(m, m - KNOWN_SLACK)
+
+    def safe_motion(self, qa: np.ndarray, qb: np.ndarray, model: SensedModel,
+                    need: PoseClearance) -> tuple[Sweep, PoseClearance]:
+        """The straight joint-space motion ``qa -> qb`` (rad) checked continuously against ``need`` (module
+        docstring): the sweep (``holds`` when every pose of the motion keeps each part of ``need`` less
+        :data:`SEGMENT_TOL`; its excess is the smaller of the two parts' clearance less their need, m) and the
+        smallest clearance of each part at the checked poses (m)."""
+        if self.levers is None:
+            raise InvalidSetting("a motion is checked on a planar N-link chain only")
+        arm, known = self.arm, self.known
+        least = [math.inf, math.inf]
+
+        def excess(q):
+            pts = arm.chain_points(q)
+            cs = model.clearance(pts, arm.link_radius)
+            ck = known.min_clearance(pts, arm.link_radius, arm.shoulder_height)
+            least[0], least[1] = min(least[0], cs), min(least[1], ck)
+            return min(cs - need.sensed, ck - need.known)
+
+        sw = sweep(excess, qa, qb, self.levers, resolution=SEGMENT_TOL)
+        return sw, PoseClearance(*least)
 
 
 class DangerWatch:

@@ -37,6 +37,10 @@ class FreezeReason(StrEnum):
     NO_SAFE_IK = "no_safe_ik"
     #: safe answers exist, but no reconfiguration to any of them keeps ``transit_margin`` on the way
     NO_CLEAR_RECONFIGURATION = "no_clear_reconfiguration"
+    #: the safe IK answer's step from the held configuration comes closer than the margin between the two
+    #: waypoints (checked continuously, :meth:`~planner.planning.rules.Rules.safe_motion`), and no
+    #: reconfiguration was found
+    STEP_NOT_CLEAR = "step_not_clear"
     #: no safe start configuration (status ``failed``)
     NO_SAFE_START = "no_safe_start"
     #: the reconfiguration search ran out of its budget (``PlannerSettings.search_solves``/``search_seconds``)

@@ -28,6 +28,7 @@ SUMMARIES: dict[str, tuple[tuple[str, str | float, str], ...]] = {
     "offline": (
         ("collision_rate", "rate", "colliding_waypoints"),  # tasks with a colliding waypoint
         ("silent_rate", "rate", "silent_collisions"),  # a collision at an ``ok`` waypoint
+        ("segment_collision_rate", "rate", "colliding_segments"),  # tasks with a motion between waypoints that collides
         ("freeze_rate", "rate", "freezes"),
         ("completed_mean", "mean", "completed_fraction"),
         ("completed_p10", 0.1, "completed_fraction"),
@@ -113,7 +114,8 @@ def _statistics(g, stats) -> dict:
 def summarise(df, by: Iterable[str] | None = None):
     """Rates and quantiles per group of ``by`` (default: the parameters that vary in the table); module docstring.
 
-    Offline columns: ``tasks``, ``errors``, ``timeouts``, ``collision_rate``, ``silent_rate``, ``freeze_rate``,
+    Offline columns: ``tasks``, ``errors``, ``timeouts``, ``collision_rate``, ``silent_rate``,
+    ``segment_collision_rate``, ``freeze_rate``,
     ``completed_mean``, ``completed_p10``, ``clearance_p10_m``, ``clearance_median_m``, ``runtime_median_s``;
     closed-loop columns: :data:`SUMMARIES`. A table of smoothed trajectories adds ``smooth_failed_rate`` and
     :data:`SMOOTHING_SUMMARY`.
