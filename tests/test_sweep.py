@@ -104,3 +104,48 @@ def test_a_step_through_a_thin_post_is_refused_between_two_safe_waypoints():
     assert SEGMENT_TOL > SEGMENT_RESOLUTION_M > 0
     assert rules.step_need() == PoseClearance(rules.settings.margin - 1e-6, rules.settings.margin - 1e-6 - 2e-3)
 
+
+class _Line:
+    """A trajectory for the horizon check: the base joint turning at ``w`` rad/s from ``q0`` at time 0."""
+
+    def __init__(self, q0, w):
+        self.q0, self.w = np.asarray(q0, float), float(w)
+
+    def at(self, t):
+        q = self.q0.copy()
+        q[0] += self.w * t
+        v = np.zeros_like(q)
+        v[0] = self.w
+        return q, v, np.zeros_like(q)
+
+
+def test_the_horizon_check_certifies_between_its_samples():
+    """The fast loop's check of the followed trajectory: a thin sensed sphere that the links sweep through
+    between two samples (each of which keeps the transit margin) fails the check; the same motion beside it
+    passes; the cost stays bounded (at most REFINE_BUDGET poses added)."""
+    from planner.planning.controller import Controller
+    from planner.planning.horizon import REFINE_BUDGET, HorizonCheck
+
+    scen = make_scenario(n_links=4)
+    ctl = Controller.for_scenario(scen)
+    try:
+        arm, limits = scen.arm, ctl.limits
+        # samples 0.1 s apart: the base turns 0.2 rad between two of them at 2 rad/s
+        check = HorizonCheck(arm, scen.settings, scen.known, limits, 0.01, 0.4 * float(np.max(limits.velocity)))
+        assert check.delta == pytest.approx(0.1)
+        q0 = np.zeros(arm.nq)
+        traj = _Line(q0, 2.0)
+        tip_at = arm.chain_points(traj.at(0.15)[0])[-2]  # between the samples at 0.1 and 0.2 s
+        model = SensedModel(scen.sensor)
+        model.add_sphere(tip_at, 0.002)
+        samples_only = check._poses(traj, None, 0.0, 0.3)
+        S = [model.clearance(p, arm.link_radius) for p in samples_only[2]]
+        assert min(S) > scen.settings.transit_margin  # every sample keeps the margin: the old check passed
+        res = check.check(traj, None, 0.0, model, horizon=0.3)
+        assert not res.ok and "between its samples" in res.reason and "sensed model" in res.reason
+        assert res.samples <= len(samples_only[0]) + REFINE_BUDGET
+        far = SensedModel(scen.sensor)
+        far.add_sphere(tip_at + np.array([0.0, 0.0, 0.3]), 0.002)  # 30 cm above the swept plane
+        assert check.check(traj, None, 0.0, far, horizon=0.3).ok
+    finally:
+        ctl.close()

@@ -21,7 +21,16 @@ vectorised segment-to-sphere distance over the samples' links and the spheres th
 
 The check (:meth:`HorizonCheck.check`) passes when every sample keeps :meth:`planner.planning.rules.Rules.segment_need`
 (``transit_margin`` from the sensed model and from the known geometry, or no closer than now) and stays within
-the joint limits. Chain points come from the planar chain's closed form (:class:`PlanarChain`, checked against
+the joint limits, and the clearance is certified between the samples too.
+
+**Between the samples.** Between two samples ``h`` s apart at ``q_a`` and ``q_b`` no point of the links moves
+more than ``D = sum_j lever_j (|q_b,j - q_a,j| + a_j h^2 / 2)`` (m; ``a_j`` the acceleration limit bounds how far
+a joint can go beyond its net motion and come back, the levers are the chain's,
+:func:`planner.model.sweep.chain_levers`), so each clearance is at least ``(c_a + c_b - D) / 2`` there. A pair
+whose bound falls below the need less :data:`~planner.planning.rules.SEGMENT_TOL` (2 mm) is split at its middle
+time, every such pair at once, and the halves tested again, for at most :data:`REFINE_ROUNDS` rounds and
+:data:`REFINE_BUDGET` added poses per check (the cost stays bounded): a pose below the need, or a pair still
+uncertain when the budget is spent, fails the check (the arm brakes). Chain points come from the planar chain's closed form (:class:`PlanarChain`, checked against
 Pinocchio at construction), the known-geometry clearance from the same formulas as
 :meth:`planner.model.known.KnownGeometry.chain_clearance`, batched.
 """
@@ -37,13 +46,18 @@ from planner.core.errors import InvalidSetting
 from planner.ik.jit import jit
 from planner.model.geometry import SEGMENT_SAMPLES
 from planner.model.known import KnownGeometry
-from planner.planning.rules import CLOSER_SLACK, SEGMENT_RESOLUTION
+from planner.model.sweep import chain_levers
+from planner.planning.rules import CLOSER_SLACK, SEGMENT_RESOLUTION, SEGMENT_TOL
 from planner.planning.settings import ControlLimits, PlannerSettings
 from planner.sensing.model import SensedModel
 from robots.arm import Arm
 
 #: control periods added to the braking time in the reaction horizon
 EXTRA_PERIODS = 3
+#: the most poses one check adds between its samples, and in how many batched rounds (a bounded cost: the fast
+#: loop's)
+REFINE_BUDGET = 24
+REFINE_ROUNDS = 4
 
 
 class PlanarChain:
@@ -228,6 +242,9 @@ class HorizonCheck:
         self.lower = np.asarray(arm.limits.lower, float)
         self.upper = np.asarray(arm.limits.upper, float)
         self._a, self._aj = np.asarray(limits.acceleration, float), np.asarray(limits.acceleration / limits.jerk, float)
+        self.levers = chain_levers(arm)
+        #: the most poses one check adds between its samples to certify the clearance there
+        self.refine_budget = REFINE_BUDGET
         self._key = None
         self._cache: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
         # compile the kernels now (numba, or load them from its disk cache), not in the first step
@@ -263,7 +280,60 @@ class HorizonCheck:
         Qs = np.vstack([Q[:1]] + [r[0][None] for r in rows])
         Ps = np.concatenate([P[:1]] + [r[1][None] for r in rows])
         Ks = np.concatenate([K[:1], np.array([r[2] for r in rows])])
-        return Qs, Ps, Ks
+        return np.array([t] + [k * self.delta for k in ks]), Qs, Ps, Ks
+
+    def _motion(self, qa: np.ndarray, qb: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """Bounds (m) on how far any point of the links moves between pairs of samples ``h`` s apart at ``qa``
+        and ``qb`` (rows): per joint its path is at most ``|qb - qa| + a h^2 / 2`` (with its acceleration within
+        ``a``, a joint goes beyond its net motion and back by at most ``a h^2 / 4``), times the chain's lever
+        (:func:`planner.model.sweep.chain_levers`)."""
+        return (np.abs(qb - qa) + 0.5 * np.outer(h * h, self._a)) @ self.levers
+
+    def _uncertain(self, ta, tb, qa, qb, sa, sb, ka, kb, need_s: float, need_k: float):
+        """The pairs whose lower bound ``(c_a + c_b - D) / 2`` of either clearance falls below its need less
+        :data:`SEGMENT_TOL`: a boolean mask per pair, and which part is uncertain ("sensed", "known")."""
+        d = self._motion(qa, qb, tb - ta)
+        bad_s = (sa + sb - d) / 2 < need_s - SEGMENT_TOL
+        bad_k = (ka + kb - d) / 2 < need_k - SEGMENT_TOL
+        return bad_s | bad_k, bad_s, bad_k
+
+    def _between(self, traj, T, Q, S, K, need_s: float, need_k: float, model):
+        """Certify the clearance between consecutive samples (module docstring, "Between the samples"), splitting
+        the uncertain pairs at their middle time, all of them at once, for at most :data:`REFINE_ROUNDS` rounds
+        and :data:`REFINE_BUDGET` added poses: ``(ok, reason, poses added, smallest sensed, smallest known)``."""
+        ta, tb, qa, qb = T[:-1], T[1:], Q[:-1], Q[1:]
+        sa, sb, ka, kb = S[:-1], S[1:], K[:-1], K[1:]
+        bad, bad_s, bad_k = self._uncertain(ta, tb, qa, qb, sa, sb, ka, kb, need_s, need_k)
+        added, s_min, k_min = 0, math.inf, math.inf
+        reach = self.settings.margin
+        for _ in range(REFINE_ROUNDS):
+            if not np.any(bad):
+                return True, "", added, s_min, k_min
+            ta, tb, qa, qb, sa, sb, ka, kb = (x[bad] for x in (ta, tb, qa, qb, sa, sb, ka, kb))
+            if added + len(ta) > self.refine_budget:
+                break
+            tm = 0.5 * (ta + tb)
+            qm = np.array([traj.at(float(x))[0] for x in tm], float)
+            pm = self.chain.points(qm)
+            km = known_clearances(self.known, pm, self.arm.link_radius, self.arm.shoulder_height)
+            sm = sensed_clearances(model, pm, self.arm.link_radius, reach) if model is not None else np.full(len(tm), np.inf)
+            added += len(tm)
+            s_min, k_min = min(s_min, float(sm.min())), min(k_min, float(km.min()))
+            if s_min < need_s:
+                return False, f"the followed trajectory comes within {s_min:.3f} m of the sensed model between its samples", added, s_min, k_min
+            if k_min < need_k:
+                return False, f"the followed trajectory comes within {k_min:.3f} m of the known geometry between its samples", added, s_min, k_min
+            # the two halves of every split pair
+            ta, tb = np.concatenate([ta, tm]), np.concatenate([tm, tb])
+            qa, qb = np.concatenate([qa, qm]), np.concatenate([qm, qb])
+            sa, sb = np.concatenate([sa, sm]), np.concatenate([sm, sb])
+            ka, kb = np.concatenate([ka, km]), np.concatenate([km, kb])
+            bad, bad_s, bad_k = self._uncertain(ta, tb, qa, qb, sa, sb, ka, kb, need_s, need_k)
+        if not np.any(bad):
+            return True, "", added, s_min, k_min
+        part = "sensed model" if np.any(bad_s) else "known geometry"
+        return (False, f"the followed trajectory is not certified to keep the transit margin from the {part} "
+                f"between its samples ({added} poses added)", added, s_min, k_min)
 
     def check(self, traj, version, t: float, model: SensedModel | None, horizon: float | None = None) -> HorizonResult:
         """Check ``traj`` (anything with ``at(t) -> (q, dq, ddq)`` in absolute time) from ``t`` over ``horizon``
@@ -271,21 +341,25 @@ class HorizonCheck:
         if horizon is None:
             horizon = self.horizon(traj.at(t)[1])
         horizon = min(float(horizon), self.h_max + self.period)
-        Q, P, K = self._poses(traj, version, t, horizon)
+        T, Q, P, K = self._poses(traj, version, t, horizon)
         tm = self.settings.transit_margin
         reach = self.settings.margin  # only what is within the margin can matter (need <= transit_margin)
         S = sensed_clearances(model, P, self.arm.link_radius, reach) if model is not None else np.full(len(P), np.inf)
         need_s = tm if S[0] >= tm else S[0] - CLOSER_SLACK
         need_k = tm if K[0] >= tm else K[0] - CLOSER_SLACK
         s_min, k_min = float(S.min()), float(K.min())
-        reason = ""
+        reason, added = "", 0
         if s_min < need_s:
             reason = f"the followed trajectory comes within {s_min:.3f} m of the sensed model within {horizon:.2f} s"
         elif k_min < need_k:
             reason = f"the followed trajectory comes within {k_min:.3f} m of the known geometry within {horizon:.2f} s"
         elif np.any(Q < self.lower - 1e-9) or np.any(Q > self.upper + 1e-9):
             reason = f"the followed trajectory leaves the joint limits within {horizon:.2f} s"
-        return HorizonResult(not reason, horizon, len(Q), s_min, k_min, float(need_s), float(need_k), reason)
+        else:
+            ok, why, added, s_mid, k_mid = self._between(traj, T, Q, S, K, need_s, need_k, model)
+            s_min, k_min = min(s_min, s_mid), min(k_min, k_mid)
+            reason = "" if ok else why + f" within {horizon:.2f} s"
+        return HorizonResult(not reason, horizon, len(Q) + added, s_min, k_min, float(need_s), float(need_k), reason)
 
 
 __all__ = ["EXTRA_PERIODS", "HorizonCheck", "HorizonResult", "PlanarChain", "known_clearances", "sensed_clearances"]
