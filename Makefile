@@ -14,7 +14,7 @@ install: $(STAMP)
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test,bench,study,viewer,plant]'
+	$(PY) -m pip install --quiet -e '.[test,bench,study,viewer,plant,recovery]'
 	touch $(STAMP)
 
 ## Run the main experiment(s); results and figures land in results/.

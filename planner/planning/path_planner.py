@@ -79,7 +79,8 @@ from planner.ik.result import IKReason, IKResult, failure
 from planner.ik.tracking import IKSummary
 from planner.model import regions as reg
 from planner.model.known import KnownGeometry
-from planner.planning.rules import DangerWatch, Rules
+from planner.planning.recovery import resample, search_motion
+from planner.planning.rules import SEGMENT_TOL, DangerWatch, PoseClearance, Rules
 from planner.planning.settings import DEFAULT_MODE, Mode, PlannerSettings, check_mode, nominal_dt
 from planner.planning.solvers import SolverCache
 from planner.planning.status import FreezeReason, Reason, WaypointStatus, reason_code
@@ -98,6 +99,14 @@ from planner.core.errors import InvalidSetting
 RELEASE_BY_MODE = {"paper": "paper", "clearance": "past", "relaxed": "past"}
 #: while frozen, the reconfiguration search is retried every this many waypoints (default)
 RETRY_EVERY = 5
+
+#: the freezes the global recovery answers: the method's own search found no safe, clear answer
+RECOVERABLE = (FreezeReason.NO_SAFE_IK, FreezeReason.NO_CLEAR_RECONFIGURATION, FreezeReason.STEP_NOT_CLEAR,
+               FreezeReason.SEARCH_BUDGET)
+#: the waypoints ahead (counted from the frozen one) whose safe configurations are the recovery's goals
+RECOVERY_AHEAD = (3, 6, 12)
+#: the IK solves spent on the goals of one waypoint ahead
+RECOVERY_GOAL_SOLVES = 10
 
 #: what :meth:`PathPlanner.run` records per waypoint, in :meth:`PathPlanner._record`'s order
 _RECORD = ("results", "q", "status", "reason", "k", "deg", "cps", "own", "sat", "part", "msize", "sclear")
@@ -250,6 +259,8 @@ class PathPlanner:
         self._steps_refused = 0
         #: the budget of the last reconfiguration search (what it spent; None before the first)
         self.last_search: SearchBudget | None = None
+        #: the global recovery searches of the last run (waypoint, found, time, checks, planner, reason, goal)
+        self.recoveries: list[dict] = []
         st = self.settings
         self.solvers = solvers if solvers is not None else SolverCache(
             arm, st.margin + st.nlp_buffer, n_slots=st.n_slots, known=self.known)
@@ -349,6 +360,8 @@ class PathPlanner:
         jumps: list[Jump] = []
         q_prev = None
         k_prev = 0
+        recovering = None  # the global recovery's motion being followed (rows, goal), module docstring
+        self.recoveries = []
         it = range(len(s))
         if progress:
             it = tqdm(it, desc=progress if isinstance(progress, str) else f"{mode}", leave=False)
@@ -376,8 +389,31 @@ class PathPlanner:
             crit = np.array([a.critical_world for a in active]).reshape(k, 3)
             r = None
             reconfig = None
-            if not freeze_reason:
+            if recovering and not freeze_reason:
+                r, reconfig, freeze_reason = self._recovery_step(recovering, i, q_prev, model)
+                if r is None and not freeze_reason:  # a row of the motion, the goal not reached yet
+                    q_row = recovering["rows"][i - recovering["first"]]
+                    self._record_recovery_row(rec, jumps, q_prev, q_row, recovering, k, crit, active, n_sat, n_part,
+                                              model, max_step)
+                    q_prev = q_row
+                    k_prev = k
+                    continue
+                recovering = None
+            elif recovering:
+                recovering = None  # danger on the way: the recovery stops here, the arm holds
+            if r is None and not freeze_reason:
                 r, reconfig, freeze_reason = self.solve_waypoint(target, crit, q_prev, k_prev, model, max_step)
+            if freeze_reason and self._may_recover(freeze_reason):
+                found, why = self._recover(i, targets, crit, q_prev, model, max_step)
+                if found is not None:
+                    recovering = found
+                    q_row = found["rows"][0]
+                    self._record_recovery_row(rec, jumps, q_prev, q_row, found, k, crit, active, n_sat, n_part,
+                                              model, max_step)
+                    q_prev = q_row
+                    k_prev = k
+                    continue
+                freeze_reason = Reason(FreezeReason.NO_RECOVERY, f"{freeze_reason}; {why}")
             if freeze_reason:
                 res = r if r is not None else failure(arm, 2 + k, IKReason.FROZEN, freeze_reason)
                 self._record(rec, res, q_prev.copy(), WaypointStatus.FROZEN, freeze_reason, k, res.degree, crit,
@@ -496,6 +532,87 @@ class PathPlanner:
                                       "no IK keeps the margin from the sensed model and the known geometry")
         return None, None, Reason(FreezeReason.NO_CLEAR_RECONFIGURATION,
                                   f"no reconfiguration of the {found} found is clear (best {best_sw:.3f} m)")
+
+    # ------------------------------------------------------------------ the global recovery
+    def _may_recover(self, reason) -> bool:
+        """Is the global recovery on, in a clearance mode, for a freeze of the method's own search?"""
+        code = getattr(reason, "code", None)
+        return (self.settings.recovery_seconds is not None and self.mode in ("clearance", "relaxed")
+                and code in RECOVERABLE)
+
+    def _recover(self, i, targets, crit, q_prev, model: SensedModel, max_step: float):
+        """Search a joint-space motion (:func:`planner.planning.recovery.search_motion`) from the held ``q_prev``
+        to a safe configuration of the family at a waypoint ahead (:data:`RECOVERY_AHEAD`), on the sensed model
+        and the known geometry, keeping ``transit_margin``: ``(motion or None, why not)``. The motion's rows, one
+        per waypoint up to the goal's, are pieces of its edges (:func:`planner.planning.recovery.resample`)."""
+        st, rules, arm = self.settings, self.rules, self.arm
+        goals, owners, results = [], [], []
+        for m in RECOVERY_AHEAD:
+            g = i + m
+            if g >= len(targets):
+                break
+            budget = SearchBudget(RECOVERY_GOAL_SOLVES)
+            for r in self._clearance_candidates(targets[g], crit, q_prev, model, None,
+                                                starts=reconfiguration_starts(arm, targets[g]), budget=budget):
+                goals.append(r.q)
+                owners.append(g)
+                results.append(r)
+        if not goals:
+            return None, "no safe configuration of the family at the waypoints ahead to recover to"
+        need = PoseClearance(st.transit_margin, st.transit_margin)
+
+        def excess(q):
+            c = rules.pose_clearance(q, model)
+            return min(c.sensed - need.sensed, c.known - need.known)
+
+        lo, hi = np.asarray(arm.limits.lower, float), np.asarray(arm.limits.upper, float)
+        found = search_motion(excess, rules.levers, lo, hi, q_prev, goals, resolution=SEGMENT_TOL,
+                              time_limit=st.recovery_seconds, planner=st.recovery_planner)
+        self.recoveries.append({"waypoint": i, "found": found.found, "time_s": found.time_s,
+                                "checks": found.checks, "planner": found.planner, "reason": found.reason})
+        if not found.found:
+            return None, f"global recovery: {found.reason}"
+        g = owners[found.goal]
+        edges = len(found.path) - 1
+        if g - i + 1 < edges:
+            return None, f"global recovery: a motion of {edges} edges does not fit the {g - i + 1} waypoints to its goal"
+        rows = resample(found.path, g - i + 1)
+        self.recoveries[-1].update(goal=g, edges=edges)
+        return {"first": i, "goal": g, "rows": rows, "result": results[found.goal], "need": need,
+                "message": Reason(FreezeReason.RECOVERING, f"recovering: a joint-space motion to waypoint {g} "
+                                  f"({found.planner}, {found.time_s:.2f} s, {edges} edges)")}, ""
+
+    def _recovery_step(self, recovering, i, q_prev, model: SensedModel):
+        """Waypoint ``i`` while following a recovery: ``(None, None, "")`` to move to its next row (checked
+        below), the goal's result at the goal waypoint, or a freeze when what was sensed since makes the next
+        piece of the motion unsafe."""
+        q_row = recovering["rows"][i - recovering["first"]]
+        sw, least = self.rules.safe_motion(q_prev, q_row, model, recovering["need"])
+        if not sw.holds:
+            return None, None, Reason(FreezeReason.NO_CLEAR_RECONFIGURATION,
+                                      f"the recovery's motion is no longer clear of what was sensed since "
+                                      f"({least.least:.3f} m): the arm holds")
+        if i == recovering["goal"]:
+            r = recovering["result"]
+            if not self.rules.safe_pose(r.q, model):
+                return None, None, Reason(FreezeReason.NO_SAFE_IK,
+                                          "the recovery's goal no longer keeps the margin from what was sensed since")
+            self._frozen_for = 0
+            return r, least.least, ""
+        return None, None, ""
+
+    def _record_recovery_row(self, rec, jumps, q_prev, q_row, recovering, k, crit, active, n_sat, n_part, model,
+                             max_step):
+        """Record one row of a recovery (status ``recovering``): its step is a reconfiguration when larger than
+        ``max_step``."""
+        arm = self.arm
+        step = float(np.max(np.abs(q_row - q_prev)))
+        if step > max_step * (1 + 1e-6) + 1e-9:
+            jumps.append(Jump(len(rec["q"]), step, False, True, np.nan))
+        res = failure(arm, 2 + k, IKReason.FROZEN, recovering["message"])
+        self._record(rec, res, q_row.copy(), WaypointStatus.RECOVERING, recovering["message"], k, res.degree, crit,
+                     tuple(a.obstacle for a in active), n_sat, n_part, len(model),
+                     model.clearance(self._chain(q_row), arm.link_radius))
 
     @staticmethod
     def _record(rec, *values):

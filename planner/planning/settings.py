@@ -73,6 +73,10 @@ class PlannerSettings:
         search_seconds: the most wall time one reconfiguration search may spend, s (None: no time limit; a
             time limit makes a plan depend on the machine's speed, so the offline planner has none by
             default).
+        recovery_seconds: the global recovery (:mod:`planner.planning.recovery`, clearance modes): when a
+            waypoint freezes, an OMPL search of at most this many seconds for a joint-space motion to a safe
+            configuration of the family ahead (None, the default: no recovery, the method's own search only).
+        recovery_planner: the OMPL planner of the recovery (:data:`planner.planning.recovery.PLANNERS`).
     """
 
     create_below: float = 0.09
@@ -89,6 +93,8 @@ class PlannerSettings:
     max_sweep: float = 0.07
     search_solves: int = 30
     search_seconds: float | None = None
+    recovery_seconds: float | None = None
+    recovery_planner: str = "rrtconnect"
 
     def __post_init__(self):
         for name in ("create_below", "release_above", "margin", "danger_distance", "model_range",
@@ -108,6 +114,14 @@ class PlannerSettings:
                                                     and math.isfinite(self.search_seconds) and self.search_seconds > 0):
             raise InvalidSetting(f"PlannerSettings.search_seconds must be a positive number of seconds or None, "
                                  f"got {self.search_seconds!r}")
+        if self.recovery_seconds is not None and not (isinstance(self.recovery_seconds, (int, float))
+                                                      and math.isfinite(self.recovery_seconds)
+                                                      and self.recovery_seconds > 0):
+            raise InvalidSetting(f"PlannerSettings.recovery_seconds must be a positive number of seconds or None, "
+                                 f"got {self.recovery_seconds!r}")
+        if self.recovery_planner not in ("rrtconnect", "rrtstar"):
+            raise InvalidSetting(f"PlannerSettings.recovery_planner must be 'rrtconnect' or 'rrtstar', "
+                                 f"got {self.recovery_planner!r}")
 
 
 def nominal_dt(path, n_waypoints: int, seconds_per_degree: float = SECONDS_PER_DEGREE) -> float:

@@ -16,6 +16,8 @@ class WaypointStatus(StrEnum):
     FROZEN = "frozen"
     #: no safe configuration yet (the configuration is NaN)
     FAILED = "failed"
+    #: moving along the global recovery's joint-space motion, the tip off the path
+    RECOVERING = "recovering"
 
 
 STATUSES = tuple(WaypointStatus)
@@ -41,6 +43,10 @@ class FreezeReason(StrEnum):
     #: waypoints (checked continuously, :meth:`~planner.planning.rules.Rules.safe_motion`), and no
     #: reconfiguration was found
     STEP_NOT_CLEAR = "step_not_clear"
+    #: moving along the global recovery's motion to a waypoint ahead (status ``recovering``)
+    RECOVERING = "recovering"
+    #: the freeze's own reason, and the global recovery found no motion within its time (the message says both)
+    NO_RECOVERY = "no_recovery"
     #: no safe start configuration (status ``failed``)
     NO_SAFE_START = "no_safe_start"
     #: the reconfiguration search ran out of its budget (``PlannerSettings.search_solves``/``search_seconds``)

@@ -45,12 +45,14 @@ def waypoints_of(s: Scenario, p: PlannedPath, dt: float = 1.0) -> Waypoints:
     azimuth of the critical points the run used (what the sensors saw, not the scene). Every jump that the
     planner executes as a reconfiguration is inserted as its joint-space segment, sampled so that no step
     exceeds ``p.max_step`` (the arm stops, moves along it and resumes), so that no smoother interpolates a
-    jump through an obstacle on its own. Frozen waypoints are left out (the arm holds the pose before them).
+    jump through an obstacle on its own. Frozen waypoints are left out (the arm holds the pose before them);
+    the rows of a global recovery (status ``recovering``) are kept: the arm moves through them.
     """
     labels = reg.region_labels(p.n_critical)
     q = np.asarray(p.q, dtype=float)
     reconf = {j.index for j in p.jumps if j.reconfiguration}
-    keep = [i for i, st in enumerate(p.status) if st == "ok"]  # a frozen waypoint holds the previous pose
+    # a frozen waypoint holds the previous pose; a recovering one is a pose of the recovery's motion
+    keep = [i for i, st in enumerate(p.status) if st in ("ok", "recovering")]
     if len(keep) < 2:
         raise InvalidSetting(f"{p.scenario_name} [{p.mode}]: fewer than two reached waypoints to smooth")
     rows_q, rows_s, rows_l = [q[keep[0]]], [p.s[keep[0]]], [labels[keep[0]]]

@@ -23,6 +23,8 @@ from robots.arm import Arm
 
 #: RGB in [0, 1] of the arm for each waypoint status
 STATUS_COLORS = {"ok": (0.10, 0.65, 0.20), "frozen": (1.00, 0.55, 0.00), "failed": (0.85, 0.10, 0.10)}
+#: the arm's colour while it follows the global recovery's motion (a copy drawn only when a frame has it)
+RECOVERING_COLOR = (0.55, 0.25, 0.80)
 #: RGB in [0, 1] of the arm for each status of the reactive controller (:data:`planner.planning.status.CONTROL_STATUSES`)
 CLOSED_LOOP_COLORS = {"moving": (0.10, 0.65, 0.20), "avoiding": (0.15, 0.35, 0.90), "freezing": (0.80, 0.10, 0.35),
                       "frozen": (1.00, 0.55, 0.00), "resuming": (0.00, 0.65, 0.65), "done": (0.05, 0.40, 0.15)}
@@ -214,6 +216,8 @@ def prepare(replay: Replay) -> PreparedReplay:
     if not finite.all():
         palette.setdefault("failed", STATUS_COLORS["failed"])
     status = list(fr.status if fr.status is not None else [next(iter(palette))] * n)
+    if "recovering" in status:
+        palette.setdefault("recovering", RECOVERING_COLOR)
     status = [("failed" if not finite[i] else st) for i, st in enumerate(status)]
     if len(status) != n or any(st not in palette for st in status):
         raise InvalidSetting(f"status must be {n} entries of {sorted(palette)}")

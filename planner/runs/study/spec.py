@@ -130,6 +130,8 @@ PARAMETERS: dict[str, Parameter] = _table(
     Parameter("reach", float, 1.0, "m", "the chain's length (N equal links)", positive=True),
     *_SENSING,
     Parameter("n_waypoints", int, 91, "", "waypoints along the semicircle", minimum=3),
+    Parameter("recovery_s", float, 0.0, "s", "the global recovery's OMPL search time per freeze, clearance modes "
+              "(0: no recovery; planner.planning.recovery)", minimum=0.0),
     Parameter("smoothing", str, "none", "", "smoothing method scored after planning ('none': not smoothed)",
               ("none", *sorted(METHODS))),
     Parameter("smoothing_time_s", float, 120.0, "s", "time budget of a smoothing method that has one (trajopt's "

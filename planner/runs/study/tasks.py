@@ -158,10 +158,12 @@ class _Guarded:
 
 
 def planner_settings(p: dict) -> PlannerSettings:
-    """The planner's settings of a parameter set (thresholds and margin, m; the transit margin no larger)."""
+    """The planner's settings of a parameter set (thresholds and margin, m; the transit margin no larger; the
+    global recovery's time, s, 0 or absent: none)."""
     return PlannerSettings(create_below=p["create_below"], release_above=p["release_above"], margin=p["margin"],
                            danger_distance=p["danger_distance"],
-                           transit_margin=min(PlannerSettings.transit_margin, p["margin"]))
+                           transit_margin=min(PlannerSettings.transit_margin, p["margin"]),
+                           recovery_seconds=p.get("recovery_s") or None)
 
 
 def _scenario_options(p: dict) -> dict:

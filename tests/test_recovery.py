@@ -1,0 +1,118 @@
+"""The global recovery (planner.planning.recovery): OMPL's joint-space search with the continuous motion
+check, and the offline planner completing the path with it where the polynomial family freezes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from planner.core.errors import InvalidSetting
+from planner.evaluation.scoring import score
+from planner.model.known import KnownGeometry
+from planner.model.obstacles import Capsule
+from planner.model.sweep import sweep
+from planner.planning.recovery import resample, search_motion
+from planner.planning.settings import PlannerSettings
+from planner.planning.status import FreezeReason, WaypointStatus
+from planner.runs.offline import plan
+from planner.runs.reproduction import waypoints_of
+from planner.world.scenario import make_scenario
+
+pytest.importorskip("ompl")
+
+LEVER = np.ones(2)  # a point that moves as the joints do: the excess below is 1-Lipschitz in it
+
+
+def _wall_with_a_gap(q):
+    """Clearance (m) of the point q in the plane from a wall x = 0 with a gap at |y - 0.6| < 0.1."""
+    x, y = q
+    d_wall = abs(x) - 0.02
+    d_gap = np.hypot(x, max(0.0, 0.08 - abs(y - 0.6)))  # distance to the gap's edges, beyond the wall's faces
+    return float(max(d_wall, d_gap - 0.02) if abs(y - 0.6) < 0.1 else d_wall)
+
+
+def test_the_search_goes_through_the_gap_and_every_edge_is_clear():
+    lo, hi = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    found = search_motion(_wall_with_a_gap, LEVER, lo, hi, np.array([-0.5, -0.5]), [np.array([0.5, -0.5])],
+                          resolution=1e-3, time_limit=5.0)
+    assert found.found, found.reason
+    assert np.allclose(found.path[0], [-0.5, -0.5]) and np.allclose(found.path[-1], [0.5, -0.5])
+    assert found.goal == 0 and found.checks > 0 and found.time_s > 0
+    for a, b in zip(found.path[:-1], found.path[1:]):
+        assert sweep(_wall_with_a_gap, a, b, LEVER, resolution=1e-3).holds
+        # and by dense sampling: no pose of the answer is deeper than the resolution below 0
+        assert min(_wall_with_a_gap(a + f * (b - a)) for f in np.linspace(0, 1, 400)) >= -1e-3
+    # it crossed the wall where the gap is
+    crossing = [p for p in found.path if abs(p[0]) < 0.05]
+    assert not crossing or all(abs(p[1] - 0.6) < 0.1 for p in crossing)
+
+
+def test_no_motion_is_said_so_with_the_time_it_was_given():
+    def closed(q):  # the wall without a gap: the goal cannot be reached
+        return float(abs(q[0]) - 0.02)
+
+    found = search_motion(closed, LEVER, -np.ones(2), np.ones(2), np.array([-0.5, 0.0]), [np.array([0.5, 0.0])],
+                          resolution=1e-3, time_limit=0.3)
+    assert not found.found and found.path is None and found.goal == -1
+    assert "no motion found within 0.3 s" in found.reason
+    with pytest.raises(InvalidSetting, match="unknown recovery planner"):
+        search_motion(closed, LEVER, -np.ones(2), np.ones(2), np.zeros(2), [np.ones(2)], resolution=1e-3,
+                      planner="prm")
+    assert not search_motion(closed, LEVER, -np.ones(2), np.ones(2), np.zeros(2), [], resolution=1e-3).found
+
+
+def test_resample_keeps_every_vertex_and_pieces_of_the_edges():
+    path = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 2.0]])
+    rows = resample(path, 6)
+    assert len(rows) == 6 and np.allclose(rows[-1], path[-1])
+    assert any(np.allclose(r, path[1]) for r in rows)
+    prev = path[0]
+    for r in rows:  # each consecutive pair lies on one edge
+        on_first = np.isclose(prev[1], 0) and np.isclose(r[1], 0)
+        on_second = np.isclose(prev[0], 1) and np.isclose(r[0], 1)
+        assert on_first or on_second
+        prev = r
+    with pytest.raises(InvalidSetting, match="cannot hold"):
+        resample(path, 1)
+
+
+#: a rod at 45 degrees across the path, given to the planner as known geometry: the polynomial family freezes
+#: in front of it, a joint-space motion exists
+ROD = [Capsule((0.3, -0.25, 0.0), (0.9, 0.35, 0.6), 0.02, "rod at 45 deg")]
+
+
+def _rod(recovery_seconds):
+    return make_scenario(ROD, n_links=8, name="rod45", known=KnownGeometry(mapped=tuple(ROD)), n_waypoints=61,
+                         settings=PlannerSettings(recovery_seconds=recovery_seconds))
+
+
+@pytest.fixture(scope="module")
+def rod_plans():
+    return {rec: (_rod(rec), plan(_rod(rec), "clearance")) for rec in (None, 3.0)}
+
+
+def test_the_planner_recovers_where_the_family_freezes_and_every_motion_is_clear(rod_plans):
+    s0, p0 = rod_plans[None]
+    s1, p1 = rod_plans[3.0]
+    sc0, sc1 = score(s0, p0), score(s1, p1)
+    assert sc0["freezes"] >= 1 and sc0["completed_fraction"] < 0.6  # the method alone: frozen before the rod
+    assert sc1["freezes"] == 0 and sc1["completed_fraction"] >= 0.9
+    # honest about it: the rows of the motion are 'recovering', not 'ok', and say where they go
+    rows = [i for i, st in enumerate(p1.status) if st == WaypointStatus.RECOVERING]
+    assert rows and all(p1.reasons[i].code == FreezeReason.RECOVERING for i in rows)
+    assert "joint-space motion to waypoint" in p1.reasons[rows[0]]
+    # every motion, the recovery's too, clear of the true rod and floor (between the waypoints, at 1 mm)
+    assert sc1["colliding_waypoints"] == 0 and sc1["colliding_segments"] == 0
+    assert sc1["min_segment_clearance_m"] >= s1.settings.transit_margin - 2e-3
+    # the smoothers get the recovery's poses, not a straight line from where it froze to where it resumed
+    wp = waypoints_of(s1, p1)
+    assert all(np.any(np.all(np.isclose(wp.q, p1.q[i]), axis=1)) for i in rows)
+
+
+def test_a_recovery_that_finds_nothing_says_so():
+    s = _rod(1e-3)
+    p = plan(s, "clearance")
+    codes = {getattr(r, "code", None) for r in p.reasons}
+    assert FreezeReason.NO_RECOVERY in codes
+    msg = next(r for r in p.reasons if getattr(r, "code", None) == FreezeReason.NO_RECOVERY)
+    assert "global recovery" in msg and "no motion found within" in msg
