@@ -136,7 +136,7 @@ def test_sensor_model_drives_the_sensing_pipeline():
 
 def test_reasons_are_enums_that_read_as_strings():
     assert IKReason.OUT_OF_REACH == "out_of_reach" and IKReason("solver_failed") is IKReason.SOLVER_FAILED
-    assert WAYPOINT_STATUSES == ("ok", "frozen", "failed") and STATUSES[-1] is ControlStatus.DONE
+    assert WAYPOINT_STATUSES == ("ok", "frozen", "failed", "recovering") and STATUSES[-1] is ControlStatus.DONE
     assert json.dumps({"s": WaypointStatus.FROZEN, "r": IKReason.NO_ROOT}) == '{"s": "frozen", "r": "no_root"}'
     assert f"{ControlStatus.AVOIDING}" == str(ControlStatus.AVOIDING) == "avoiding"
     assert list(np.asarray([WaypointStatus.OK, WaypointStatus.FAILED]) == "ok") == [True, False]

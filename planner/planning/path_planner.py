@@ -139,8 +139,9 @@ class PlannedPath(IKSummary):
         scenario_name, mode: what was run.
         s: base angles of the waypoints, (M,), rad.
         targets: end-effector targets, (M, 3), m.
-        q: configurations, (M, nq), rad: the reached one (``ok``), the held one (``frozen``), NaN (``failed``).
-        status: ``ok`` / ``frozen`` / ``failed`` per waypoint (:class:`WaypointStatus`).
+        q: configurations, (M, nq), rad: the reached one (``ok``), the held one (``frozen``), NaN (``failed``), a
+            pose of the global recovery's motion (``recovering``).
+        status: ``ok`` / ``frozen`` / ``failed`` / ``recovering`` per waypoint (:class:`WaypointStatus`).
         reasons: why a waypoint is not ``ok`` ("" when it is): :class:`Reason` messages, whose kinds are
             :attr:`reason_codes`.
         n_critical: active critical points per waypoint, (M,).

@@ -17,9 +17,10 @@ safe configuration of the family further along the path. :func:`search_motion` l
 
 ``excess`` is what the caller knows: the offline planner's sensed model and known geometry
 (:meth:`planner.planning.rules.Rules.safe_motion`'s excess), or, for the oracle of the evaluation, the true
-scene (:mod:`planner.evaluation.oracle`). OMPL's random numbers are seeded once per process
-(:data:`SEED`), so a search depends on the searches before it in the process and on the time limit; the
-answers are checked, not trusted.
+scene. OMPL's random numbers are seeded once per process (:data:`SEED`; its Python bindings offer no
+sampler of one's own), so a search depends on the searches made before it in the process and on the time
+limit: a plan with the recovery is not reproducible to the bit the way a plan without it is. The answers are
+checked, not trusted.
 """
 
 from __future__ import annotations
