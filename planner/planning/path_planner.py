@@ -257,7 +257,6 @@ class PathPlanner:
         self.retry_every = int(retry_every)
         self.rules = Rules(arm, self.settings, self.known)
         self._frozen_for = 0
-        self._steps_refused = 0
         #: the budget of the last reconfiguration search (what it spent; None before the first)
         self.last_search: SearchBudget | None = None
         #: the global recovery searches of the last run (waypoint, found, time, checks, planner, reason, goal)
@@ -282,8 +281,6 @@ class PathPlanner:
         """Does the ordinary step ``qa -> qb`` keep, at every pose, what a safe pose keeps (less
         :data:`SEGMENT_TOL`; :meth:`Rules.safe_motion` against :meth:`Rules.step_need`)?"""
         sw, _ = self.rules.safe_motion(qa, qb, model, self.rules.step_need())
-        if not sw.holds:
-            self._steps_refused += 1
         return sw.holds
 
     def start(self, target) -> IKResult | None:
@@ -355,7 +352,6 @@ class PathPlanner:
         may_create = self.rules.creator(sign)
         danger = DangerWatch(self.rules)
         self._frozen_for = 0
-        self._steps_refused = 0
 
         rec = {k: [] for k in _RECORD}
         jumps: list[Jump] = []
