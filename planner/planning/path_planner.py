@@ -103,10 +103,13 @@ RETRY_EVERY = 5
 #: the freezes the global recovery answers: the method's own search found no safe, clear answer
 RECOVERABLE = (FreezeReason.NO_SAFE_IK, FreezeReason.NO_CLEAR_RECONFIGURATION, FreezeReason.STEP_NOT_CLEAR,
                FreezeReason.SEARCH_BUDGET)
-#: the waypoints ahead (counted from the frozen one) whose safe configurations are the recovery's goals
-RECOVERY_AHEAD = (3, 6, 12)
+#: the waypoints ahead (counted from the frozen one) whose safe configurations are the recovery's goals (the
+#: motion moves no link point more than ``max_sweep`` per waypoint, so a far goal leaves room for a long motion)
+RECOVERY_AHEAD = (3, 6, 12, 24)
 #: the IK solves spent on the goals of one waypoint ahead
 RECOVERY_GOAL_SOLVES = 10
+#: poses along a recovery edge at which the links' travel is measured
+TRAVEL_SAMPLES = 21
 
 #: what :meth:`PathPlanner.run` records per waypoint, in :meth:`PathPlanner._record`'s order
 _RECORD = ("results", "q", "status", "reason", "k", "deg", "cps", "own", "sat", "part", "msize", "sclear")
@@ -359,6 +362,10 @@ class PathPlanner:
         k_prev = 0
         recovering = None  # the global recovery's motion being followed (rows, goal), module docstring
         self.recoveries = []
+
+        def sense_at(q) -> str:  # sensing on the way of a recovery's piece: the danger it finds, or ""
+            seen = pipeline.sense_arm(arm, q, sense(q), approach_sign=sign, may_create=may_create)
+            return danger.update(seen.observations)
         it = range(len(s))
         if progress:
             it = tqdm(it, desc=progress if isinstance(progress, str) else f"{mode}", leave=False)
@@ -387,14 +394,16 @@ class PathPlanner:
             r = None
             reconfig = None
             if recovering and not freeze_reason:
-                r, reconfig, freeze_reason = self._recovery_step(recovering, i, q_prev, model)
-                if r is None and not freeze_reason:  # a row of the motion, the goal not reached yet
-                    q_row = recovering["rows"][i - recovering["first"]]
+                if i < recovering["goal"]:  # a row of the motion: go there, sensing on the way
+                    q_row, stopped = self._advance(q_prev, recovering["rows"][i - recovering["first"]], model,
+                                                   recovering["need"], sense_at)
                     self._record_recovery_row(rec, jumps, q_prev, q_row, recovering, k, crit, active, n_sat, n_part,
-                                              model, max_step)
+                                              model, max_step, stopped)
+                    recovering = None if stopped else recovering
                     q_prev = q_row
                     k_prev = k
                     continue
+                r, reconfig, freeze_reason = self._recovery_goal(recovering, q_prev, model, sense_at)
                 recovering = None
             elif recovering:
                 recovering = None  # danger on the way: the recovery stops here, the arm holds
@@ -403,10 +412,10 @@ class PathPlanner:
             if freeze_reason and self._may_recover(freeze_reason):
                 found, why = self._recover(i, targets, crit, q_prev, model, max_step)
                 if found is not None:
-                    recovering = found
-                    q_row = found["rows"][0]
+                    q_row, stopped = self._advance(q_prev, found["rows"][0], model, found["need"], sense_at)
                     self._record_recovery_row(rec, jumps, q_prev, q_row, found, k, crit, active, n_sat, n_part,
-                                              model, max_step)
+                                              model, max_step, stopped)
+                    recovering = None if stopped else found
                     q_prev = q_row
                     k_prev = k
                     continue
@@ -573,41 +582,64 @@ class PathPlanner:
         edges = len(found.path) - 1
         if g - i + 1 < edges:
             return None, f"global recovery: a motion of {edges} edges does not fit the {g - i + 1} waypoints to its goal"
-        rows = resample(found.path, g - i + 1)
+        # the rows split the motion by the links' travel; between two rows the arm senses every max_sweep (_advance)
+        rows = resample(found.path, g - i + 1, self._links_travel)
         self.recoveries[-1].update(goal=g, edges=edges)
         return {"first": i, "goal": g, "rows": rows, "result": results[found.goal], "need": need,
                 "message": Reason(FreezeReason.RECOVERING, f"recovering: a joint-space motion to waypoint {g} "
                                   f"({found.planner}, {found.time_s:.2f} s, {edges} edges)")}, ""
 
-    def _recovery_step(self, recovering, i, q_prev, model: SensedModel):
-        """Waypoint ``i`` while following a recovery: ``(None, None, "")`` to move to its next row (checked
-        below), the goal's result at the goal waypoint, or a freeze when what was sensed since makes the next
-        piece of the motion unsafe."""
-        q_row = recovering["rows"][i - recovering["first"]]
-        sw, least = self.rules.safe_motion(q_prev, q_row, model, recovering["need"])
-        if not sw.holds:
-            return None, None, Reason(FreezeReason.NO_CLEAR_RECONFIGURATION,
-                                      f"the recovery's motion is no longer clear of what was sensed since "
-                                      f"({least.least:.3f} m): the arm holds")
-        if i == recovering["goal"]:
-            r = recovering["result"]
-            if not self.rules.safe_pose(r.q, model):
-                return None, None, Reason(FreezeReason.NO_SAFE_IK,
-                                          "the recovery's goal no longer keeps the margin from what was sensed since")
-            self._frozen_for = 0
-            return r, least.least, ""
-        return None, None, ""
+    def _links_travel(self, qa, qb, samples: int = TRAVEL_SAMPLES) -> float:
+        """How far (m) the fastest chain point travels along the straight joint motion ``qa -> qb``: the length of
+        its path through ``samples`` evenly spaced poses (the sensing step's measure, :data:`max_sweep`)."""
+        f = np.linspace(0.0, 1.0, samples)[:, None]
+        P = np.array([self._chain(q) for q in (1 - f) * qa + f * qb])  # (S, N+1, 3)
+        return float(np.max(np.sum(np.linalg.norm(np.diff(P, axis=0), axis=2), axis=0)))
+
+    def _advance(self, q_from, q_to, model: SensedModel, need: PoseClearance, sense_at) -> tuple[np.ndarray, str]:
+        """Follow one piece ``q_from -> q_to`` of a recovery as the arm would: sensing at poses along it no
+        farther apart than the links may travel between two sensing steps (``max_sweep``,
+        :meth:`_links_travel`), and checking, from each, the rest of the piece against the model as sensed so
+        far (:meth:`Rules.safe_motion`). Returns the pose reached and, when it stopped short, why."""
+        n = max(1, int(np.ceil(self._links_travel(q_from, q_to) / self.settings.max_sweep - 1e-9)))
+        q = q_from
+        for j in range(1, n + 1):
+            sw, least = self.rules.safe_motion(q, q_to, model, need)
+            if not sw.holds:
+                return q, (f"the recovery's motion is no longer clear of what was sensed on the way "
+                           f"({least.least:.3f} m): the arm holds")
+            q = q_from + (j / n) * (q_to - q_from)
+            if j < n:
+                why = sense_at(q)
+                if why:
+                    return q, why
+        return q_to, ""
+
+    def _recovery_goal(self, recovering, q_prev, model: SensedModel, sense_at):
+        """The goal waypoint of a recovery: its last piece followed (:meth:`_advance`), then the goal's IK
+        result if it still keeps the margin, or a freeze."""
+        q, stopped = self._advance(q_prev, recovering["result"].q, model, recovering["need"], sense_at)
+        if stopped:
+            return None, None, Reason(FreezeReason.NO_CLEAR_RECONFIGURATION, stopped)
+        r = recovering["result"]
+        if not self.rules.safe_pose(r.q, model):
+            return None, None, Reason(FreezeReason.NO_SAFE_IK,
+                                      "the recovery's goal no longer keeps the margin from what was sensed since")
+        self._frozen_for = 0
+        return r, np.nan, ""
 
     def _record_recovery_row(self, rec, jumps, q_prev, q_row, recovering, k, crit, active, n_sat, n_part, model,
-                             max_step):
-        """Record one row of a recovery (status ``recovering``): its step is a reconfiguration when larger than
-        ``max_step``."""
+                             max_step, stopped: str = ""):
+        """Record one row of a recovery (status ``recovering``, the pose the arm reached on it; ``stopped``: why it
+        stopped short there, the recovery given up): its step is a reconfiguration when larger than ``max_step``."""
         arm = self.arm
         step = float(np.max(np.abs(q_row - q_prev)))
         if step > max_step * (1 + 1e-6) + 1e-9:
             jumps.append(Jump(len(rec["q"]), step, False, True, np.nan))
-        res = failure(arm, 2 + k, IKReason.FROZEN, recovering["message"])
-        self._record(rec, res, q_row.copy(), WaypointStatus.RECOVERING, recovering["message"], k, res.degree, crit,
+        message = (Reason(FreezeReason.RECOVERING, f"{recovering['message']}; stopped: {stopped}") if stopped
+                   else recovering["message"])
+        res = failure(arm, 2 + k, IKReason.FROZEN, message)
+        self._record(rec, res, q_row.copy(), WaypointStatus.RECOVERING, message, k, res.degree, crit,
                      tuple(a.obstacle for a in active), n_sat, n_part, len(model),
                      model.clearance(self._chain(q_row), arm.link_radius))
 

@@ -175,23 +175,25 @@ def search_motion(excess: Callable[[np.ndarray], float], lever: np.ndarray, lowe
     return MotionSearch(True, path, reached, time.perf_counter() - t0, checks[0], planner)
 
 
-def resample(path: np.ndarray, rows: int) -> np.ndarray:
+def resample(path: np.ndarray, rows: int, motion: Callable[[np.ndarray, np.ndarray], float] | None = None) -> np.ndarray:
     """``rows`` configurations along the polyline ``path`` (K, nq) after its start, ending at its end: every
     interior vertex is one of them (so consecutive rows are pieces of its edges), the rest placed along the
-    edges by joint-space length. Raises :class:`InvalidSetting` when ``rows`` is fewer than its edges."""
+    edges by their length (joint-space, or ``motion(q_a, q_b)``: how far the links move along an edge, m).
+    Raises :class:`InvalidSetting` when ``rows`` is fewer than its edges."""
     path = np.asarray(path, float)
     edges = len(path) - 1
     if rows < edges:
         raise InvalidSetting(f"{rows} rows cannot hold a motion of {edges} edges")
-    length = np.max(np.abs(np.diff(path, axis=0)), axis=1)
-    extra = rows - edges
-    # each edge gets 1 row (its end) plus a share of the extra rows by its length
-    share = np.floor(extra * length / max(float(length.sum()), 1e-300)).astype(int) if extra else np.zeros(edges, int)
-    while share.sum() < extra:
-        share[int(np.argmax(length / (share + 1)))] += 1
+    if motion is not None:
+        length = np.array([motion(path[e], path[e + 1]) for e in range(edges)])
+    else:
+        length = np.max(np.abs(np.diff(path, axis=0)), axis=1)
+    share = np.ones(edges, int)
+    while share.sum() < rows:  # each extra row to the edge whose pieces are longest
+        share[int(np.argmax(length / share))] += 1
     out = []
     for e in range(edges):
-        m = int(share[e]) + 1
+        m = int(share[e])
         for f in np.arange(1, m + 1) / m:
             out.append((1 - f) * path[e] + f * path[e + 1])
     return np.array(out)
