@@ -59,6 +59,9 @@ def test_no_motion_is_said_so_with_the_time_it_was_given():
         search_motion(closed, LEVER, -np.ones(2), np.ones(2), np.zeros(2), [np.ones(2)], resolution=1e-3,
                       planner="prm")
     assert not search_motion(closed, LEVER, -np.ones(2), np.ones(2), np.zeros(2), [], resolution=1e-3).found
+    inside = search_motion(closed, LEVER, -np.ones(2), np.ones(2), np.zeros(2), [np.array([0.5, 0.0])],
+                           resolution=1e-3, time_limit=0.3)  # the start itself is inside the wall
+    assert not inside.found and "OMPL says" in inside.reason
 
 
 def test_resample_keeps_every_vertex_and_pieces_of_the_edges():

@@ -159,10 +159,12 @@ def search_motion(excess: Callable[[np.ndarray], float], lever: np.ndarray, lowe
     status = ss.solve(stop)
     name = status.asString()
     if not ss.haveExactSolutionPath():
-        why = ("its check budget" if checks[0] > max_checks else f"{time_limit:.3g} s") if name != "Exact solution" \
-            else name
-        return MotionSearch(False, None, -1, time.perf_counter() - t0, checks[0], planner,
-                            f"no motion found within {why} ({name}, {planner})")
+        if name in ("Timeout", "Approximate solution"):
+            why = "its check budget" if checks[0] > max_checks else f"{time_limit:.3g} s"
+            reason = f"no motion found within {why} ({name}, {planner})"
+        else:  # e.g. the start itself keeps less than the need: nothing to search from
+            reason = f"no motion: OMPL says {name} ({planner})"
+        return MotionSearch(False, None, -1, time.perf_counter() - t0, checks[0], planner, reason)
     ss.simplifySolution(max(0.0, min(0.5, deadline - time.perf_counter())))
     p = ss.getSolutionPath()
     path = np.array([as_q(p.getState(i)) for i in range(p.getStateCount())])
