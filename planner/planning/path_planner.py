@@ -395,12 +395,8 @@ class PathPlanner:
             reconfig = None
             if recovering and not freeze_reason:
                 if i < recovering["goal"]:  # a row of the motion: go there, sensing on the way
-                    q_row, stopped = self._advance(q_prev, recovering["rows"][i - recovering["first"]], model,
-                                                   recovering["need"], sense_at)
-                    self._record_recovery_row(rec, jumps, q_prev, q_row, recovering, k, crit, active, n_sat, n_part,
-                                              model, max_step, stopped)
-                    recovering = None if stopped else recovering
-                    q_prev = q_row
+                    q_prev, recovering = self._follow(rec, jumps, q_prev, recovering, i, k, crit, active, n_sat,
+                                                      n_part, model, max_step, sense_at)
                     k_prev = k
                     continue
                 r, reconfig, freeze_reason = self._recovery_goal(recovering, q_prev, model, sense_at)
@@ -411,12 +407,9 @@ class PathPlanner:
                 r, reconfig, freeze_reason = self.solve_waypoint(target, crit, q_prev, k_prev, model, max_step)
             if freeze_reason and self._may_recover(freeze_reason):
                 found, why = self._recover(i, targets, crit, q_prev, model, max_step)
-                if found is not None:
-                    q_row, stopped = self._advance(q_prev, found["rows"][0], model, found["need"], sense_at)
-                    self._record_recovery_row(rec, jumps, q_prev, q_row, found, k, crit, active, n_sat, n_part,
-                                              model, max_step, stopped)
-                    recovering = None if stopped else found
-                    q_prev = q_row
+                if found is not None:  # its first row at this waypoint
+                    q_prev, recovering = self._follow(rec, jumps, q_prev, found, i, k, crit, active, n_sat, n_part,
+                                                      model, max_step, sense_at)
                     k_prev = k
                     continue
                 freeze_reason = Reason(FreezeReason.NO_RECOVERY, f"{freeze_reason}; {why}")
@@ -614,6 +607,15 @@ class PathPlanner:
                 if why:
                     return q, why
         return q_to, ""
+
+    def _follow(self, rec, jumps, q_prev, recovering, i, k, crit, active, n_sat, n_part, model, max_step, sense_at):
+        """Waypoint ``i``'s row of a recovery: follow its piece (:meth:`_advance`), record the row; returns the pose
+        reached and the recovery still followed (None once it stopped short)."""
+        q_row, stopped = self._advance(q_prev, recovering["rows"][i - recovering["first"]], model, recovering["need"],
+                                       sense_at)
+        self._record_recovery_row(rec, jumps, q_prev, q_row, recovering, k, crit, active, n_sat, n_part, model,
+                                  max_step, stopped)
+        return q_row, (None if stopped else recovering)
 
     def _recovery_goal(self, recovering, q_prev, model: SensedModel, sense_at):
         """The goal waypoint of a recovery: its last piece followed (:meth:`_advance`), then the goal's IK
