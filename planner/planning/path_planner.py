@@ -406,7 +406,7 @@ class PathPlanner:
             if r is None and not freeze_reason:
                 r, reconfig, freeze_reason = self.solve_waypoint(target, crit, q_prev, k_prev, model, max_step)
             if freeze_reason and self._may_recover(freeze_reason):
-                found, why = self._recover(i, targets, crit, q_prev, model, max_step)
+                found, why = self._recover(i, targets, crit, q_prev, model)
                 if found is not None:  # its first row at this waypoint
                     q_prev, recovering = self._follow(rec, jumps, q_prev, found, i, k, crit, active, n_sat, n_part,
                                                       model, max_step, sense_at)
@@ -539,7 +539,7 @@ class PathPlanner:
         return (self.settings.recovery_seconds is not None and self.mode in ("clearance", "relaxed")
                 and code in RECOVERABLE)
 
-    def _recover(self, i, targets, crit, q_prev, model: SensedModel, max_step: float):
+    def _recover(self, i, targets, crit, q_prev, model: SensedModel):
         """Search a joint-space motion (:func:`planner.planning.recovery.search_motion`) from the held ``q_prev``
         to a safe configuration of the family at a waypoint ahead (:data:`RECOVERY_AHEAD`), on the sensed model
         and the known geometry, keeping ``transit_margin``: ``(motion or None, why not)``. The motion's rows, one
@@ -559,13 +559,8 @@ class PathPlanner:
         if not goals:
             return None, "no safe configuration of the family at the waypoints ahead to recover to"
         need = PoseClearance(st.transit_margin, st.transit_margin)
-
-        def excess(q):
-            c = rules.pose_clearance(q, model)
-            return min(c.sensed - need.sensed, c.known - need.known)
-
         lo, hi = np.asarray(arm.limits.lower, float), np.asarray(arm.limits.upper, float)
-        found = search_motion(excess, rules.levers, lo, hi, q_prev, goals, resolution=SEGMENT_TOL,
+        found = search_motion(rules.excess(model, need), rules.levers, lo, hi, q_prev, goals, resolution=SEGMENT_TOL,
                               time_limit=st.recovery_seconds, planner=st.recovery_planner)
         self.recoveries.append({"waypoint": i, "found": found.found, "time_s": found.time_s,
                                 "checks": found.checks, "planner": found.planner, "reason": found.reason})

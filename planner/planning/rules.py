@@ -171,18 +171,25 @@ class Rules:
         smallest clearance of each part at the checked poses (m)."""
         if self.levers is None:
             raise InvalidSetting("a motion is checked on a planar N-link chain only")
-        arm, known = self.arm, self.known
         least = [math.inf, math.inf]
+        sw = sweep(self.excess(model, need, least), qa, qb, self.levers, resolution=SEGMENT_TOL)
+        return sw, PoseClearance(*least)
 
-        def excess(q):
+    def excess(self, model: SensedModel, need: PoseClearance, least: list | None = None):
+        """``q -> `` the smaller of the two parts' clearance (:meth:`pose_clearance`) less its ``need`` (m), the
+        excess the continuous check and the recovery's search keep >= 0; with ``least`` (two numbers), the
+        smallest clearance of each part seen is kept in it."""
+        arm, known = self.arm, self.known
+
+        def excess(q) -> float:
             pts = arm.chain_points(q)
             cs = model.clearance(pts, arm.link_radius)
             ck = known.min_clearance(pts, arm.link_radius, arm.shoulder_height)
-            least[0], least[1] = min(least[0], cs), min(least[1], ck)
+            if least is not None:
+                least[0], least[1] = min(least[0], cs), min(least[1], ck)
             return min(cs - need.sensed, ck - need.known)
 
-        sw = sweep(excess, qa, qb, self.levers, resolution=SEGMENT_TOL)
-        return sw, PoseClearance(*least)
+        return excess
 
 
 class DangerWatch:
