@@ -69,6 +69,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -100,12 +101,17 @@ RELEASE_BY_MODE = {"paper": "paper", "clearance": "past", "relaxed": "past"}
 #: while frozen, the reconfiguration search is retried every this many waypoints (default)
 RETRY_EVERY = 5
 
-#: the freezes the global recovery answers: the method's own search found no safe, clear answer
+#: the freezes the global recovery answers: the method's own search found no safe, clear answer; or a saturated
+#: triplet nearer than ``danger_distance`` (its echoes are spheres of the sensed model, so the search keeps clear
+#: of the surface it sees, and every piece senses on the way: a recovery stopped by a danger near a doorway's post
+#: would otherwise hold there for the rest of the path)
 RECOVERABLE = (FreezeReason.NO_SAFE_IK, FreezeReason.NO_CLEAR_RECONFIGURATION, FreezeReason.STEP_NOT_CLEAR,
-               FreezeReason.SEARCH_BUDGET)
+               FreezeReason.SEARCH_BUDGET, FreezeReason.DANGER)
 #: the waypoints ahead (counted from the frozen one) whose safe configurations are the recovery's goals (the
 #: motion moves no link point more than ``max_sweep`` per waypoint, so a far goal leaves room for a long motion)
 RECOVERY_AHEAD = (3, 6, 12, 24)
+#: the share of ``recovery_seconds`` of each stage of the search: goals up to 3 waypoints ahead, then 6, 12, 24
+RECOVERY_SHARES = (0.125, 0.125, 0.25, 0.5)
 #: the IK solves spent on the goals of one waypoint ahead
 RECOVERY_GOAL_SOLVES = 10
 #: poses along a recovery edge at which the links' travel is measured
@@ -541,8 +547,9 @@ class PathPlanner:
 
     def _recover(self, i, targets, crit, q_prev, model: SensedModel):
         """Search a joint-space motion (:func:`planner.planning.recovery.search_motion`) from the held ``q_prev``
-        to a safe configuration of the family at a waypoint ahead (:data:`RECOVERY_AHEAD`), on the sensed model
-        and the known geometry, keeping ``transit_margin``: ``(motion or None, why not)``. The motion's rows, one
+        to a safe configuration of the family at a waypoint ahead (:data:`RECOVERY_AHEAD`; the nearest first, in
+        stages of :data:`RECOVERY_SHARES` of the time), on the sensed model and the known geometry, keeping
+        ``transit_margin``: ``(motion or None, why not)``. The motion's rows, one
         per waypoint up to the goal's, are pieces of its edges (:func:`planner.planning.recovery.resample`)."""
         st, rules, arm = self.settings, self.rules, self.arm
         goals, owners, results = [], [], []
@@ -560,12 +567,27 @@ class PathPlanner:
             return None, "no safe configuration of the family at the waypoints ahead to recover to"
         need = PoseClearance(st.transit_margin, st.transit_margin)
         lo, hi = np.asarray(arm.limits.lower, float), np.asarray(arm.limits.upper, float)
-        found = search_motion(rules.excess(model, need), rules.levers, lo, hi, q_prev, goals, resolution=SEGMENT_TOL,
-                              time_limit=st.recovery_seconds, planner=st.recovery_planner)
-        self.recoveries.append({"waypoint": i, "found": found.found, "time_s": found.time_s,
-                                "checks": found.checks, "planner": found.planner, "reason": found.reason})
+        # the nearest goals first: a search per stage of RECOVERY_AHEAD, its share of the time (a stage that adds
+        # no goal hands its share on), so that a motion leaves the path for as few waypoints as it can
+        found, share, tried = None, 0.0, 0
+        for m, part in zip(RECOVERY_AHEAD, RECOVERY_SHARES):
+            share += part
+            sel = [j for j, g in enumerate(owners) if g - i <= m]
+            if len(sel) == tried:
+                continue
+            tried = len(sel)
+            found = search_motion(rules.excess(model, need), rules.levers, lo, hi, q_prev, [goals[j] for j in sel],
+                                  resolution=SEGMENT_TOL, time_limit=share * st.recovery_seconds,
+                                  planner=st.recovery_planner)
+            share = 0.0
+            self.recoveries.append({"waypoint": i, "ahead": m, "found": found.found, "time_s": found.time_s,
+                                    "checks": found.checks, "planner": found.planner, "reason": found.reason})
+            if found.found:
+                found = dataclasses.replace(found, goal=sel[found.goal])
+                break
         if not found.found:
-            return None, f"global recovery: {found.reason}"
+            spent = sum(r["time_s"] for r in self.recoveries if r["waypoint"] == i)
+            return None, f"global recovery: {found.reason} (searches of {spent:.2f} s in all)"
         g = owners[found.goal]
         edges = len(found.path) - 1
         if g - i + 1 < edges:

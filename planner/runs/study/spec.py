@@ -33,7 +33,7 @@ import numpy as np
 
 from planner.core.errors import InvalidSetting
 from planner.planning.settings import MODES, PlannerSettings
-from planner.runs.study.tasks import CLOCKS, PLANTS, Task, planner_settings
+from planner.runs.study.tasks import CLOCKS, ORACLE, PLANTS, Task, planner_settings
 from planner.sensing.echo import EchoSensorModel
 from planner.smoothing import METHODS
 from planner.world.scenes import KINDS, MOVING_KINDS
@@ -101,6 +101,11 @@ class Parameter:
         return v
 
 
+#: the grid key of a list of variants: tables of parameters, each one point of the grid (the other grid keys
+#: combine with every variant)
+VARIANTS = "variants"
+
+
 def _table(*ps: Parameter) -> dict[str, Parameter]:
     return {p.name: p for p in ps}
 
@@ -129,6 +134,8 @@ PARAMETERS: dict[str, Parameter] = _table(
     _N_LINKS,
     Parameter("reach", float, 1.0, "m", "the chain's length (N equal links)", positive=True),
     *_SENSING,
+    Parameter("mode", str, "clearance", "", "planner mode, or 'oracle': the best motion found on the true scene "
+              "(planner.evaluation.oracle, the evaluation's baseline)", (*MODES, ORACLE)),
     Parameter("n_waypoints", int, 91, "", "waypoints along the semicircle", minimum=3),
     Parameter("recovery_s", float, 0.0, "s", "the global recovery's OMPL search time per freeze, clearance modes "
               "(0: no recovery; planner.planning.recovery)", minimum=0.0),
@@ -164,6 +171,8 @@ def check_parameters(p: dict) -> None:
         planner_settings(p)
     except ValueError as exc:
         raise InvalidSetting(f"study parameters: {exc}") from None
+    if p.get("mode") == ORACLE and p.get("smoothing", "none") != "none":
+        raise InvalidSetting("study parameters: the oracle is not smoothed (smoothing = 'none' with mode = 'oracle')")
     if p.get("kinds") == "wall" and p.get("max_obstacles", 1) > 1:
         raise InvalidSetting("study parameters: with kinds = 'wall' max_obstacles must be 1 (one wall per scene)")
 
@@ -217,7 +226,9 @@ class StudySpec:
         if not (isinstance(self.time_limit_s, (int, float)) and self.time_limit_s > 0):
             raise InvalidSetting(f"time_limit_s must be > 0 s, got {self.time_limit_s!r}")
         table = self.parameters
-        names = [*self.fixed, *self.grid, *(d.name for d in self.draws)]
+        self._check_variants(table)
+        names = [*self.fixed, *(n for n in self.grid if n != VARIANTS), *self._variant_names(),
+                 *(d.name for d in self.draws)]
         unknown = [n for n in names if n not in table]
         if unknown:
             raise InvalidSetting(f"unknown study parameter {unknown[0]!r}; known: {', '.join(table)}")
@@ -227,6 +238,8 @@ class StudySpec:
         for n, v in self.fixed.items():
             table[n].coerce(v, "fixed")
         for n, vs in self.grid.items():
+            if n == VARIANTS:
+                continue
             if not isinstance(vs, (list, tuple)) or not vs:
                 raise InvalidSetting(f"grid parameter {n} needs a non-empty list of values, got {vs!r}")
             for v in vs:
@@ -236,6 +249,26 @@ class StudySpec:
         if not self.draws:  # cross-checks (thresholds, modes) once per combination
             for combo in self._combinations():
                 check_parameters(self._params(combo, {}))
+
+    def _check_variants(self, table: dict[str, Parameter]) -> None:
+        vs = self.grid.get(VARIANTS)
+        if vs is None:
+            return
+        if not isinstance(vs, (list, tuple)) or not vs or not all(isinstance(v, dict) and v for v in vs):
+            raise InvalidSetting(f"grid {VARIANTS} needs a non-empty list of non-empty tables of parameters, "
+                                 f"e.g. [{{mode = \"paper\"}}, {{mode = \"clearance\", recovery_s = 2.0}}]; got {vs!r}")
+        for v in vs:
+            for n, x in v.items():
+                if n not in table:
+                    raise InvalidSetting(f"unknown study parameter {n!r} in a grid variant; known: {', '.join(table)}")
+                table[n].coerce(x, "grid variant")
+
+    def _variant_names(self) -> list[str]:
+        """The parameters the grid's variants set (each once, in order of appearance)."""
+        out: list[str] = []
+        for v in self.grid.get(VARIANTS, ()):
+            out.extend(n for n in v if n not in out)
+        return out
 
     @staticmethod
     def _check_draw(d: Draw, p: Parameter) -> None:
@@ -258,8 +291,19 @@ class StudySpec:
         return TASK_PARAMETERS[self.task]
 
     def _combinations(self) -> list[dict]:
+        """Every combination of the grid's values; a variant (grid ``variants``) sets its own parameters, and
+        a parameter it leaves out takes its fixed value or its default."""
         keys = list(self.grid)
-        return [dict(zip(keys, vals)) for vals in itertools.product(*(self.grid[k] for k in keys))]
+        out = []
+        for vals in itertools.product(*(self.grid[k] for k in keys)):
+            combo: dict = {}
+            for k, v in zip(keys, vals):
+                if k == VARIANTS:
+                    combo.update(v)
+                else:
+                    combo[k] = v
+            out.append(combo)
+        return out
 
     def _params(self, combo: dict, drawn: dict) -> dict:
         table = self.parameters
@@ -286,7 +330,7 @@ class StudySpec:
 
     def varied(self) -> list[str]:
         """The parameters that differ between tasks (grid and random)."""
-        return [*self.grid, *(d.name for d in self.draws)]
+        return [*(n for n in self.grid if n != VARIANTS), *self._variant_names(), *(d.name for d in self.draws)]
 
 
 #: the keys of the ``[study]`` table
@@ -312,7 +356,9 @@ def parse_spec(data: dict, source: str = "spec") -> StudySpec:
 
     ``[study]``: ``name``, ``task`` (``offline``, the default, or ``closed_loop``), ``scenes`` (count; seeds
     ``first_seed`` .. ``first_seed + scenes - 1``) or ``seeds`` (a list), ``first_seed`` (0), ``time_limit_s``
-    (600 s), ``draw_seed`` (0). ``[random]``: ``param = {uniform = [lo, hi]}`` or ``param = {choice = [...]}``.
+    (600 s), ``draw_seed`` (0). ``[grid]``: ``param = [values]``, and ``variants = [{param = value, ...}, ...]``
+    (each table one point; the other grid keys combine with each). ``[random]``: ``param = {uniform = [lo, hi]}``
+    or ``param = {choice = [...]}``.
     """
     extra = sorted(set(data) - {"study", "fixed", "grid", "random"})
     if extra:

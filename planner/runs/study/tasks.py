@@ -10,7 +10,9 @@ parameters, the scores); :func:`execute` also hands back what the run produced
   (noise seeded by the scene seed) and scored by
   :func:`planner.evaluation.scoring.score`; with ``smoothing``, the reached
   waypoints smoothed and scored by :func:`planner.evaluation.metrics.evaluate`
-  (``smooth_*``);
+  (``smooth_*``); with ``mode = "oracle"``, the same scene given to the oracle instead
+  (:func:`planner.evaluation.oracle.oracle_path`: the true scene, no sensing; scored by
+  :func:`planner.evaluation.oracle.score_oracle`, the same columns where they apply);
 * ``closed_loop``: the moving scene of
   :func:`planner.world.scenes.random_moving_scenario`, the paper's semicircle
   followed by :class:`planner.planning.controller.Controller` every control period
@@ -61,6 +63,7 @@ import numpy as np
 from planner.core.errors import InvalidSetting, PlannerError, UnknownName
 from planner.evaluation.limits import outside
 from planner.evaluation.metrics import evaluate
+from planner.evaluation.oracle import oracle_path, score_oracle
 from planner.evaluation.scoring import score, score_closed_loop
 from planner.planning.controller import Controller
 from planner.planning.reaction import reaction_budget
@@ -219,6 +222,11 @@ def _smoothing_scores(scenario: Scenario, planned, method: str, time_limit: floa
             "smooth_violations": int(len(m.violations)), "smooth_compute_time_s": float(traj.compute_time_s)}
 
 
+#: the offline mode that is not a planner: the oracle on the true scene (:mod:`planner.evaluation.oracle`, the
+#: evaluation's baseline); ``recovery_s`` is its search time per waypoint (0: :data:`ORACLE_SECONDS`)
+ORACLE = "oracle"
+ORACLE_SECONDS = 2.0
+
 #: parameters that act after planning: tasks differing only in these share one plan (:data:`_PLANS`)
 AFTER_PLANNING = ("smoothing", "smoothing_time_s")
 #: the plans a worker made last, by scene seed and planning parameters (a study's tasks are seed-major, so the
@@ -244,12 +252,16 @@ def _planned(task: Task, deadline: Deadline) -> tuple:
             _PLANS.move_to_end(key)
             return _PLANS[key]
     scen, spec = build_scenario(task.seed, task.params)
-    sim = _Guarded(EchoSimulator(scen.scene, scen.arm, scen.triplets, scen.sensor,
-                                 np.random.default_rng(int(task.seed))), deadline)
-    cache = SolverCache.for_scenario(scen)
-    t1 = time.perf_counter()
-    planned = plan(scen, task.params["mode"], seed=int(task.seed), solvers=cache, simulator=sim)
-    made = (scen, spec, planned, score(scen, planned, time.perf_counter() - t1))
+    if task.params["mode"] == ORACLE:  # the baseline: the true scene, no sensing (planner.evaluation.oracle)
+        found = oracle_path(scen, seconds=task.params.get("recovery_s") or ORACLE_SECONDS, seed=int(task.seed))
+        made = (scen, spec, found, score_oracle(scen, found))
+    else:
+        sim = _Guarded(EchoSimulator(scen.scene, scen.arm, scen.triplets, scen.sensor,
+                                     np.random.default_rng(int(task.seed))), deadline)
+        cache = SolverCache.for_scenario(scen)
+        t1 = time.perf_counter()
+        planned = plan(scen, task.params["mode"], seed=int(task.seed), solvers=cache, simulator=sim)
+        made = (scen, spec, planned, score(scen, planned, time.perf_counter() - t1))
     with _PLANS_LOCK:
         _PLANS[key] = made
         while len(_PLANS) > PLANS_KEPT:
