@@ -41,7 +41,11 @@ import pinocchio as pin
 
 from planner.core.errors import InvalidSetting
 from planner.evaluation.metrics import lever_arms
-from planner.evaluation.scoring import segment_clearances, true_clearance
+from planner.evaluation.scoring import (
+    detection_scores,
+    segment_clearances,
+    true_clearance,
+)
 from planner.model.geometry import links_segment_distance, point_segment_distances
 from planner.model.sweep import sweep
 from planner.planning.path_planner import reconfiguration_starts
@@ -374,7 +378,7 @@ def score_oracle(scenario: Scenario, oracle: OraclePath) -> dict:
             "min_segment_bound_m": float(np.min(seg_bound[fin])) if np.any(fin) else float("nan"),
             "min_true_clearance_ok_m": float(np.nanmin(c[ok])) if np.any(ok) else float("nan"),
             "completed_fraction": oracle.completed_fraction,
-            "oracle_searches": len(oracle.searches), "oracle_reason": oracle.reason,
+            "oracle_searches": len(oracle.searches), "oracle_reason": oracle.reason, **detection_scores(scenario),
             "runtime_s": float(oracle.time_s)}
 
 

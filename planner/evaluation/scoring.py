@@ -25,13 +25,15 @@ links can have moved :data:`SEGMENT_RESOLUTION_M` (1 mm) since the last checked 
 **colliding segment** has a checked pose below 0 (so it does penetrate); in a segment that does not, no pose
 penetrates by more than 1 mm. ``min_segment_bound_m`` is a lower bound of the true clearance over every
 motion, between the checked poses too. :func:`score` is the one scoring function of every evaluation (the
-random-scene experiment and the studies).
+random-scene experiment and the studies). Every score marks the scene when it holds an obstacle below the
+layout's detection limit (:func:`detection_scores`, :mod:`planner.evaluation.detection`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from planner.evaluation.detection import below_limit
 from planner.evaluation.limits import period_limits
 from planner.evaluation.metrics import lever_arms
 from planner.model.sweep import sweep
@@ -121,8 +123,17 @@ def score(scenario, planned, runtime_s: float = float("nan")) -> dict:
         "colliding_transits": int(sum(t < 0 for t in transit)),
         "min_transit_clearance_m": float(min(transit)),
         "max_critical": int(np.max(planned.n_critical)) if len(planned.n_critical) else 0,
+        **detection_scores(scenario),
         "runtime_s": float(runtime_s),
     }
+
+
+def detection_scores(scenario) -> dict:
+    """``sub_limit_obstacles``: the scene's obstacles narrower than the detection limit of their kind
+    (:func:`planner.evaluation.detection.below_limit`); ``below_detection_limit``: any. The sensors may miss such
+    an obstacle, so its collisions are reported apart (``planner study summary --by mode,below_detection_limit``)."""
+    n = len(below_limit(scenario.scene.obstacles))
+    return {"sub_limit_obstacles": n, "below_detection_limit": bool(n)}
 
 
 def score_closed_loop(run, arm, limits, *, obstacle_speed: float = 0.0, budget=None, path=None) -> dict:
