@@ -101,12 +101,10 @@ RELEASE_BY_MODE = {"paper": "paper", "clearance": "past", "relaxed": "past"}
 #: while frozen, the reconfiguration search is retried every this many waypoints (default)
 RETRY_EVERY = 5
 
-#: the freezes the global recovery answers: the method's own search found no safe, clear answer; or a saturated
-#: triplet nearer than ``danger_distance`` (its echoes are spheres of the sensed model, so the search keeps clear
-#: of the surface it sees, and every piece senses on the way: a recovery stopped by a danger near a doorway's post
-#: would otherwise hold there for the rest of the path)
+#: the freezes the global recovery answers: the method's own search found no safe, clear answer (not a danger: a
+#: saturated surface that close is not located, and a search would move the arm blind towards it)
 RECOVERABLE = (FreezeReason.NO_SAFE_IK, FreezeReason.NO_CLEAR_RECONFIGURATION, FreezeReason.STEP_NOT_CLEAR,
-               FreezeReason.SEARCH_BUDGET, FreezeReason.DANGER)
+               FreezeReason.SEARCH_BUDGET)
 #: the waypoints ahead (counted from the frozen one) whose safe configurations are the recovery's goals (the
 #: motion moves no link point more than ``max_sweep`` per waypoint, so a far goal leaves room for a long motion)
 RECOVERY_AHEAD = (3, 6, 12, 24)
@@ -264,7 +262,7 @@ class PathPlanner:
         self.known = known if known is not None else KnownGeometry()
         self.sensor = sensor or EchoSensorModel()
         self.retry_every = int(retry_every)
-        self.rules = Rules(arm, self.settings, self.known)
+        self.rules = Rules(arm, self.settings, self.known, self.sensor)
         self._frozen_for = 0
         #: the budget of the last reconfiguration search (what it spent; None before the first)
         self.last_search: SearchBudget | None = None

@@ -99,14 +99,15 @@ def linear_segment(qa: np.ndarray, qb: np.ndarray, max_step: float) -> np.ndarra
 class Rules:
     """The rule set of the module docstring for one arm, its settings and its known geometry."""
 
-    def __init__(self, arm: Arm, settings: PlannerSettings, known: KnownGeometry):
-        self.arm, self.settings, self.known = arm, settings, known
+    def __init__(self, arm: Arm, settings: PlannerSettings, known: KnownGeometry, sensor=None):
+        self.arm, self.settings, self.known, self.sensor = arm, settings, known, sensor
         self.levers = chain_levers(arm) if arm.is_planar_chain else None  # the checks need a planar chain
 
     # ------------------------------------------------------------------ danger
     def danger(self, observation: TripletObservation) -> str:
-        """Why ``observation`` freezes the arm (a saturated reading nearer than ``danger_distance``), or ""."""
-        return danger_reason(observation, self.settings.danger_distance)
+        """Why ``observation`` freezes the arm (a saturated reading nearer than ``danger_distance`` that the known
+        geometry does not explain, given the sensor model), or ""."""
+        return danger_reason(observation, self.settings.danger_distance, self.known, self.sensor)
 
     # ------------------------------------------------------------------ critical points
     def may_create(self, frame: str, approach_sign: float) -> bool:

@@ -31,7 +31,7 @@ import pinocchio as pin
 
 from planner.sensing.echo import SensorModel
 from planner.sensing.memory import ActivePoint, CriticalPointMemory
-from planner.sensing.model import ModelUpdate, SensedModel
+from planner.sensing.model import ModelUpdate, SensedModel, cap_sphere
 from planner.sensing.readings import TripletObservation, TripletReading, TripletStatus, interpret
 from planner.sensing.trilateration import check_resolution
 from planner.core.errors import InvalidSetting, UnknownName
@@ -65,13 +65,32 @@ class Perception:
         return np.array([a.critical_world for a in self.active]).reshape(len(self.active), 3)
 
 
-def danger_reason(observation: TripletObservation, distance: float) -> str:
+def danger_reason(observation: TripletObservation, distance: float, known=None,
+                  sensor: SensorModel | None = None) -> str:
     """Why ``observation`` is a danger: saturated (a large surface facing the triplet) and nearer than
-    ``distance`` (m); "" otherwise. The one test of the danger flag here and of the planner's and the
-    controller's danger rule (:meth:`planner.planning.rules.Rules.danger`)."""
+    ``distance`` (m), and not explained by the known geometry; "" otherwise. The one test of the danger flag here
+    and of the planner's and the controller's danger rule (:meth:`planner.planning.rules.Rules.danger`).
+
+    With ``known`` (anything with ``point_clearance(points) -> (n,)``, m) and ``sensor``: a saturated reading
+    whose every echo is explained by the known geometry (its cone cap's sphere reaches a known surface, the test
+    by which the sensed model does not store an echo, :func:`explained`) is no danger: the surface is a declared
+    one (the floor, a mapped obstacle), and the planner keeps its margin from it by its own constraint."""
     if observation.status is TripletStatus.SATURATED and observation.min_range < distance:
+        if known is not None and sensor is not None and explained(observation, known, sensor):
+            return ""
         return f"saturated triplet {observation.frame} at {observation.min_range:.3f} m"
     return ""
+
+
+def explained(observation: TripletObservation, known, sensor: SensorModel) -> bool:
+    """Is every echo of ``observation`` explained by the known geometry (:func:`planner.sensing.model.cap_sphere`'s
+    sphere reaches a known surface: ``known.point_clearance(centre) <= radius``)? False without an echo."""
+    caps = [cap_sphere(apex, observation.axis, r, sensor) for apex, r in zip(observation.apexes, observation.ranges)
+            if r is not None]
+    if not caps:
+        return False
+    centres = np.array([c for c, _ in caps])
+    return bool(np.all(np.asarray(known.point_clearance(centres), float) <= np.array([rho for _, rho in caps])))
 
 
 def location_uncertainty(sensor: SensorModel, create_below: float, spacing: float) -> float:
@@ -179,7 +198,7 @@ class SensingPipeline:
             active = sorted(active, key=lambda a: a.distance)[: self.max_critical]
             active.sort(key=lambda a: a.obstacle)
         sat = [o for o in obs if o.status is TripletStatus.SATURATED]
-        why = next((w for w in (danger_reason(o, self.danger_distance) for o in sat) if w), "")
+        why = next((w for w in (danger_reason(o, self.danger_distance, self.known, self.sensor) for o in sat) if w), "")
         return Perception(obs, tuple(active), tuple(sorted(after - before)), tuple(sorted(before - after)),
                           len(sat), sum(o.status is TripletStatus.PARTIAL for o in obs), why, upd)
 
