@@ -33,7 +33,8 @@ A wall-clock run needs two cores to itself (its fast loop and its planner worker
 ``cores / 2`` workers by default (:func:`planner.runs.study.tasks.workers_for`; ``--workers 1`` on 2 cores).
 
 Run: ``python experiments/moving_obstacles.py [--clock wall|lockstep] [--seeds 6] [--speeds 0.05 0.1 0.2]
-[--links 4 8 16] [--kinds ...] [--workers N] [--scheduler ADDRESS] [--quick] [--out DIR]`` (the default grid,
+[--links 4 8 16] [--kinds ...] [--workers N] [--scheduler ADDRESS] [--recovery S] [--quick] [--out DIR]``
+(``--recovery S``: every run without the global recovery and with it, ``by_recovery`` in the metrics; the default grid,
 the spec's: 6 kinds x 3 speeds x 3 N x 6 seeds = 324 runs, 216 in spec). ``--quick``: one seed, every kind at
 0.1 m/s, N = 4, 12 s runs, on the lock-step clock unless ``--clock`` says otherwise.
 """
@@ -65,11 +66,15 @@ STATUS_SHADES = {"avoiding": "tab:blue", "freezing": "tab:orange", "frozen": "ta
 
 
 def spec_for(seeds=None, speeds=None, links=None, *, kinds=None, clock: str | None = None,
-             duration_limit_s: float | None = None, plant: str | None = None) -> study.StudySpec:
+             duration_limit_s: float | None = None, plant: str | None = None,
+             recovery: float | None = None) -> study.StudySpec:
     """The study of ``SPEC_FILE`` over ``seeds`` (a count: ``0 .. seeds - 1``; or the seeds), ``kinds``,
-    ``speeds`` (m/s) and ``links`` on ``clock`` with runs of at most ``duration_limit_s`` (s); None: the spec's."""
+    ``speeds`` (m/s) and ``links`` on ``clock`` with runs of at most ``duration_limit_s`` (s); None: the spec's.
+    ``recovery`` (s): every run twice, without the global recovery and with it (that search time)."""
     base = study.load_spec(SPEC_FILE)
     grid = dict(base.grid)
+    if recovery:
+        grid["recovery_s"] = [0.0, float(recovery)]
     for name, values, kind in (("obstacle", kinds, str), ("speed", speeds, float), ("n_links", links, int)):
         if values is not None:
             grid[name] = [kind(v) for v in values]
@@ -197,7 +202,7 @@ def _write_runs(df, out: Path) -> list[dict]:
 
 def run(out_dir: Path | None = None, *, seeds=None, speeds=None, links=None, kinds=None,
         clock: str | None = None, workers: int | None = None, quick: bool = False, scheduler: str | None = None,
-        duration_limit_s: float | None = None, plant: str | None = None) -> dict:
+        duration_limit_s: float | None = None, plant: str | None = None, recovery: float | None = None) -> dict:
     """Run the study afresh (None: the spec's seeds, speeds, N, kinds and clock; ``quick``: :data:`QUICK`, on
     the lock-step clock unless ``clock`` is given) on a local cluster of ``workers`` processes (default:
     :func:`planner.runs.study.tasks.workers_for` the clock) or on the cluster of ``scheduler``; write the
@@ -206,7 +211,8 @@ def run(out_dir: Path | None = None, *, seeds=None, speeds=None, links=None, kin
         seeds, speeds, links = QUICK["seeds"], QUICK["speeds"], QUICK["links"]
         duration_limit_s = QUICK["duration_limit_s"] if duration_limit_s is None else duration_limit_s
         clock = QUICK["clock"] if clock is None else clock
-    spec = spec_for(seeds, speeds, links, kinds=kinds, clock=clock, duration_limit_s=duration_limit_s, plant=plant)
+    spec = spec_for(seeds, speeds, links, kinds=kinds, clock=clock, duration_limit_s=duration_limit_s, plant=plant,
+                    recovery=recovery)
     kinds, speeds, links = spec.grid["obstacle"], spec.grid["speed"], spec.grid["n_links"]
     clock = spec.fixed["clock"]
     if scheduler is None and workers is None:
@@ -229,6 +235,12 @@ def run(out_dir: Path | None = None, *, seeds=None, speeds=None, links=None, kin
                "plant_contact_periods": int(sum(int(r.get("plant_contact_periods", 0)) for r in rows)),
                "reaction_budget": budget.as_dict() if budget is not None else None,
                "by_group": closed_loop_groups(rows)}
+    if recovery:  # the same runs without the recovery and with it
+        metrics["by_recovery"] = {f"{v:g}": closed_loop_metrics([r for r in rows if float(r["recovery_s"]) == v])
+                                  for v in spec.grid["recovery_s"]}
+        for v, m in metrics["by_recovery"].items():
+            print(f"recovery {v} s: completion {m['completion']:.3f} of {m['runs']} runs, collisions in spec "
+                  f"{m['collisions_in_spec']}, freezes {m['freezes']}")
     metrics.update({"quick": bool(quick), "wall_time_s": rep.wall_time_s, "workers": rep.workers,
                     "duration_limit_s": float(spec.fixed["duration_limit_s"]), "failed_runs": len(table) - len(ok),
                     "grid": {"kinds": list(kinds), "speeds": list(speeds), "links": list(links),
@@ -257,9 +269,11 @@ if __name__ == "__main__":
     ap.add_argument("--scheduler", default=None, help="address of a running Dask scheduler instead")
     ap.add_argument("--plant", choices=PLANTS, default=None,
                     help="the arm the commands drive: perfect (default) or mujoco (gravity, inertia, torque limits)")
+    ap.add_argument("--recovery", type=float, default=None, metavar="S",
+                    help="every run twice, without the global recovery and with S s of search (metrics: by_recovery)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
     run(a.out, seeds=a.seeds, speeds=a.speeds, links=a.links, kinds=a.kinds, clock=a.clock, workers=a.workers,
-        quick=a.quick, scheduler=a.scheduler, plant=a.plant)
+        quick=a.quick, scheduler=a.scheduler, plant=a.plant, recovery=a.recovery)
     sys.exit(0)

@@ -154,3 +154,37 @@ def test_a_recovery_piece_senses_on_the_way_and_stops_where_it_is_blocked():
     q, stopped = planner._advance(qa, qb, model, need, sense_at)
     assert "no longer clear" in stopped and 0.3 < q[0] < 0.8
     assert planner.rules.safe_motion(qa, q, model, need)[0].holds  # where it stopped, it got safely
+
+
+def test_the_controller_recovers_in_its_planner_worker_where_the_family_freezes():
+    """The closed loop on the lock-step clock past the rod at 45 degrees (known): without the recovery the arm holds
+    before the rod for the rest of the run; with it, the planner worker searches the motion (never the step),
+    the fast loop follows its moves (each checked like every trajectory), and the path resumes at the
+    recovery's goal and is done. No collision, no limit violation either way."""
+    import math
+
+    from planner.evaluation.scoring import score_closed_loop
+    from planner.model.paths import SemicirclePath
+    from planner.planning.controller import Controller
+    from planner.runs.closed_loop import simulate
+    from planner.world.echoes import TimedEchoSimulator
+
+    out = {}
+    for rec in (None, 3.0):
+        scen = make_scenario(ROD, n_links=8, name="rod45", known=KnownGeometry(mapped=tuple(ROD)),
+                             path=SemicirclePath(0.7, 0.15, math.radians(-30), math.radians(40)),
+                             settings=PlannerSettings(recovery_seconds=rec))
+        ctl = Controller.for_scenario(scen, mode="clearance")
+        try:
+            sim = TimedEchoSimulator(scen.world, scen.arm, scen.triplets, scen.sensor, np.random.default_rng(0))
+            q0 = ctl.planner.start(scen.path.point(scen.path.start)).q
+            run = simulate(ctl, scen.world, sim, q0, duration=30.0 if rec else 6.0, clock="lockstep")
+        finally:
+            ctl.close()
+        out[rec] = (score_closed_loop(run, scen.arm, scen.arm.limits), ctl.stats.recoveries, run)
+    (held, n0, r0), (done, n1, r1) = out[None], out[3.0]
+    assert not held["done"] and n0 == 0 and max(r0.s) < 0.1  # held before the rod (azimuth ~ 0)
+    assert done["done"] and n1 >= 1
+    assert any(str(x).startswith("recovering: a joint-space motion") for x in r1.reasons)
+    for sc in (held, done):
+        assert not sc["collided"] and sc["limit_violations"] == 0

@@ -240,6 +240,15 @@ def _cmd_study(args) -> int:
     df = study.load_results(args.dir)
     if args.report:
         _smoothing_report(args.dir, Path(args.dir).name, f"planner study summary {args.dir} --report", df)
+    if args.vs_oracle:  # every variant against the oracle, scene by scene (issue 21)
+        rows = study.oracle_comparison(df)
+        if args.markdown:
+            import pandas as pd
+
+            print(study.format_markdown(pd.DataFrame(rows)))
+        else:
+            print(format_table(rows, floatfmt=".3g"))
+        return EXIT_OK
     by = [c for c in args.by.split(",") if c] if args.by is not None else None
     table = study.summarise(df, by)
     if args.markdown:
@@ -280,6 +289,8 @@ def _add_study_parser(sub) -> None:
     s.add_argument("--markdown", action="store_true", help="print a Markdown table")
     s.add_argument("--report", action="store_true",
                    help="also write a smoothing study's report into DIR (README.md, smoothing.png, smoothing.json)")
+    s.add_argument("--vs-oracle", action="store_true",
+                   help="every planner variant against the oracle on the same scenes (a table with mode = 'oracle')")
     p.set_defaults(func=_cmd_study)
 
 

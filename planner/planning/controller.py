@@ -294,6 +294,7 @@ class ControlStats:
         gaps: steps that came more than ``max_gap_periods`` periods after the previous one.
         resyncs: re-initialisations at the measured configuration for the tracking error.
         silent: steps with a silent triplet.
+        recoveries: global recoveries completed (the path resumed at a recovery's goal).
     """
 
     requests: int = 0
@@ -307,6 +308,7 @@ class ControlStats:
     gaps: int = 0
     resyncs: int = 0
     silent: int = 0
+    recoveries: int = 0
 
 
 @dataclass
@@ -445,6 +447,8 @@ class Controller:
         if self.pipeline is not None:
             self.pipeline.reset()
             self._inflate()
+        if getattr(self, "planning", None) is not None:
+            self.planning.recovery = None  # (a process worker's copy starts none: it is forked at start_worker)
 
     def _inflate(self) -> None:
         if self.pipeline is not None:
@@ -621,6 +625,9 @@ class Controller:
         else:
             self._goal, self._k_prev = a.goal, a.k
             self.reason = ""
+            if a.resume_s is not None:  # the end of a global recovery: the path goes on from where its goal is
+                self.s = float(a.resume_s)
+                self.stats.recoveries += 1
             if a.status is not None and self.status in _FOLLOWING:
                 self.status = a.status
         if req.kind == REPLAN:

@@ -424,6 +424,23 @@ class PathPlanner:
                              model.clearance(self._chain(q_prev), arm.link_radius))
                 k_prev = k
                 continue
+            if reconfig is not None and np.isfinite(reconfig) and mode != "free":
+                # a reconfiguration is followed as the arm would: sensing wherever the links have travelled
+                # max_sweep, the rest of the motion checked against the model as sensed so far (_advance); a
+                # recovery's goal (NaN) was followed so already
+                q_at, stopped = self._advance(q_prev, r.q, model, self.rules.segment_need(q_prev, model), sense_at)
+                if stopped:
+                    why = Reason(FreezeReason.NO_CLEAR_RECONFIGURATION, f"the reconfiguration stopped short: {stopped}")
+                    step = float(np.max(np.abs(q_at - q_prev)))
+                    if step > max_step * (1 + 1e-6) + 1e-9:
+                        jumps.append(Jump(len(rec["q"]), step, False, True, np.nan))
+                    res = failure(arm, 2 + k, IKReason.FROZEN, why)
+                    self._record(rec, res, q_at.copy(), WaypointStatus.FROZEN, why, k, res.degree, crit,
+                                 tuple(a.obstacle for a in active), n_sat, n_part, len(model),
+                                 model.clearance(self._chain(q_at), arm.link_radius))
+                    q_prev, k_prev = q_at, k
+                    self._frozen_for += 1
+                    continue
             step = float(np.max(np.abs(r.q - q_prev)))
             if step > max_step * (1 + 1e-6) + 1e-9:
                 jumps.append(Jump(len(rec["q"]), step, k != k_prev, reconfig is not None,
@@ -593,7 +610,7 @@ class PathPlanner:
         # the rows split the motion by the links' travel; between two rows the arm senses every max_sweep (_advance)
         rows = resample(found.path, g - i + 1, self._links_travel)
         self.recoveries[-1].update(goal=g, edges=edges)
-        return {"first": i, "goal": g, "rows": rows, "result": results[found.goal], "need": need,
+        return {"first": i, "goal": g, "rows": rows, "path": found.path, "result": results[found.goal], "need": need,
                 "message": Reason(FreezeReason.RECOVERING, f"recovering: a joint-space motion to waypoint {g} "
                                   f"({found.planner}, {found.time_s:.2f} s, {edges} edges)")}, ""
 

@@ -34,10 +34,10 @@ from dataclasses import dataclass
 import numpy as np
 import ruckig
 
-from planner.planning.path_planner import PathPlanner
+from planner.planning.path_planner import RECOVERY_AHEAD, PathPlanner
 from planner.planning.rules import PoseClearance, segment_samples
 from planner.planning.settings import ControlLimits, ControlSettings, Mode
-from planner.planning.status import ControlStatus
+from planner.planning.status import ControlStatus, FreezeReason, Reason
 from planner.sensing.model import SensedModel
 from robots.arm import Arm
 
@@ -48,6 +48,10 @@ FOLLOWING = (ControlStatus.MOVING, ControlStatus.AVOIDING)
 
 #: kinds of request
 REPLAN, EVADE = "replan", "evade"
+#: a recovery's vertex is reached within this (rad, every joint) at rest (below this joint speed, rad/s)
+ARRIVED, REST_SPEED = 1e-3, 1e-3
+#: after a recovery search that found nothing, the next waits at least this long (s of controller time)
+RECOVERY_RETRY_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -102,6 +106,8 @@ class PlanAnswer:
         k: critical points the new target used.
         planner_s: wall time the planning took, s.
         skipped: the worker dropped the request for a newer one, unplanned.
+        resume_s: the path parameter the arm resumes the path at once the trajectory is adopted (rad; None: the
+            path parameter stays): the last move of a global recovery, to a configuration of the family there.
     """
 
     id: int
@@ -118,6 +124,7 @@ class PlanAnswer:
     k: int = 0
     planner_s: float = 0.0
     skipped: bool = False
+    resume_s: float | None = None
 
     @property
     def has_trajectory(self) -> bool:
@@ -206,6 +213,13 @@ class Planning:
         self.max_step = float(np.min(limits.velocity)) * control.ik_period
         self._otg, self._inp = new_ruckig(limits)
         self._empty = SensedModel(planner.sensor)
+        span = float(self.path.stop) - float(self.path.start)
+        rate = control.path_rate if control.path_rate is not None else math.radians(1.0) / self.settings.seconds_per_degree
+        #: the path parameter of one IK period at the nominal rate (the offline planner's waypoint spacing), rad
+        self.path_step = (1.0 if span >= 0 else -1.0) * rate * control.ik_period
+        #: the global recovery being followed (None: none): its remaining vertices, the path parameter of its goal
+        self.recovery: dict | None = None
+        self._recovery_failed_t = -math.inf  # the request time of the last recovery search that found nothing, s
 
     # ------------------------------------------------------------------ trajectories
     def point_limited(self, st, goal: np.ndarray, v_goal: np.ndarray) -> tuple[ruckig.Trajectory | None, float]:
@@ -269,7 +283,12 @@ class Planning:
         return _with(ans, planner_s=time.perf_counter() - t0)
 
     def replan(self, req: PlanRequest, st, model: SensedModel) -> PlanAnswer:
-        """IK at the path parameter and a checked Ruckig trajectory to it; else an evasion; else a hazard."""
+        """IK at the path parameter and a checked Ruckig trajectory to it; else an evasion; else, held and stuck,
+        the global recovery; else a hazard. While a recovery is followed, its next move."""
+        if self.recovery is not None:
+            ans = self._recovery_move(req, st, model)
+            if ans is not None:
+                return ans
         c, arm = self.control, self.arm
         target = np.asarray(self.path.point(req.s), float)
         frozen = req.status in HOLDING
@@ -287,6 +306,11 @@ class Planning:
             r, _, why = self.planner.solve_waypoint(target, crit, q_ref, req.k_prev, model, self.max_step)
         if why or r is None:
             ev = self.evade(req, st, model)
+            if ev is None and self._may_recover(why, req, st):
+                found = self._start_recovery(req, st, model, crit)
+                if isinstance(found, PlanAnswer):
+                    return found
+                why = Reason(FreezeReason.NO_RECOVERY, f"{why}; {found}")
             return ev if ev is not None else _with(hazard, hazard=why or "no IK")
         q_new = np.asarray(r.q, float)
         big = float(np.max(np.abs(q_new - q_ref))) > self.max_step * (1 + 1e-6)
@@ -303,12 +327,19 @@ class Planning:
         # that already) no less than the arm has now, each apart
         need = self.rules.segment_need(st.q, model)
         clear = self.clear(traj, horizon, model)
+        blocked = ""
         if clear.sensed < need.sensed:
-            return _with(hazard, hazard=f"the motion to the IK target comes within {clear.sensed:.3f} m of the "
-                                        "sensed model")
-        if clear.known < need.known:
-            return _with(hazard, hazard=f"the motion to the IK target comes within {clear.known:.3f} m of the "
-                                        "known geometry")
+            blocked = f"the motion to the IK target comes within {clear.sensed:.3f} m of the sensed model"
+        elif clear.known < need.known:
+            blocked = f"the motion to the IK target comes within {clear.known:.3f} m of the known geometry"
+        if blocked:  # the method's step is not clear: held and stuck, the global recovery
+            why = Reason(FreezeReason.STEP_NOT_CLEAR, blocked)
+            if self._may_recover(why, req, st):
+                found = self._start_recovery(req, st, model, crit)
+                if isinstance(found, PlanAnswer):
+                    return found
+                blocked = f"{blocked}; {found}"
+            return _with(hazard, hazard=blocked)
         status = None
         if req.status in FOLLOWING:
             near = len(crit) or (req.model is not None and req.model.clearance(
@@ -364,6 +395,59 @@ class Planning:
         return PlanAnswer(req.id, req.version, req.t_due, goal=q_ev, v_goal=v0, scale=scale, horizon=horizon,
                           evasion=True,
                           reason=f"evading: {'sensed' if binding == 0 else 'known-geometry'} clearance {c0:.3f} m")
+
+
+    # ------------------------------------------------------------------ the global recovery
+    def _may_recover(self, why, req: PlanRequest, st) -> bool:
+        """The recovery is on, the freeze is one it answers (the offline planner's rule), the arm is held at rest
+        before the path's end, and the last search that found nothing is ``recovery_seconds`` (at least
+        :data:`RECOVERY_RETRY_S`) of controller time ago."""
+        wait = max(RECOVERY_RETRY_S, float(self.settings.recovery_seconds or 0.0))
+        return (self.planner._may_recover(why) and req.status in HOLDING and not req.at_end
+                and float(np.max(np.abs(st.dq))) <= REST_SPEED and req.t_request - self._recovery_failed_t >= wait)
+
+    def _start_recovery(self, req: PlanRequest, st, model: SensedModel, crit) -> PlanAnswer | str:
+        """Search the global recovery's motion (:meth:`PathPlanner._recover`, on the request's sensed model) to a
+        safe configuration of the family at a path parameter ahead (one IK period of the path per waypoint):
+        its first move, or why there is none."""
+        end = float(self.path.stop)
+        ahead = np.arange(max(RECOVERY_AHEAD) + 1) * self.path_step + float(req.s)
+        ahead = np.minimum(ahead, end) if self.path_step > 0 else np.maximum(ahead, end)
+        targets = np.array([np.asarray(self.path.point(float(x)), float) for x in ahead])
+        found, why = self.planner._recover(0, targets, crit, st.q, model)
+        if found is None:
+            self._recovery_failed_t = float(req.t_request)
+            return why
+        self.recovery = {"vertices": [np.asarray(v, float) for v in found["path"][1:]], "s": float(ahead[found["goal"]]),
+                         "k": len(crit), "message": str(found["message"])}
+        ans = self._recovery_move(req, st, model)
+        return ans if ans is not None else "global recovery: its first move is not clear"
+
+    def _recovery_move(self, req: PlanRequest, st, model: SensedModel) -> PlanAnswer | None:
+        """The recovery's next move: to its next vertex at rest (the path held), checked like every trajectory;
+        at its last vertex (the goal, a configuration of the family), the answer that resumes the path there.
+        None (the recovery given up) when a move is not clear or Ruckig has none."""
+        rec = self.recovery
+        v = rec["vertices"][0]
+        arrived = float(np.max(np.abs(st.q - v))) <= ARRIVED and float(np.max(np.abs(st.dq))) <= REST_SPEED
+        if arrived and len(rec["vertices"]) == 1:
+            self.recovery = None
+            return PlanAnswer(req.id, req.version, req.t_due, goal=v.copy(), v_goal=np.zeros(self.arm.nv),
+                              horizon=2 * self.control.ik_period, status=ControlStatus.AVOIDING, k=rec["k"],
+                              resume_s=rec["s"])
+        if arrived:
+            rec["vertices"].pop(0)
+            v = rec["vertices"][0]
+        traj, scale = self.point_limited(st, v, np.zeros(self.arm.nv))
+        if traj is None:
+            self.recovery = None
+            return None
+        horizon = max(traj.duration, 2 * self.control.ik_period)
+        if not self.clear(traj, horizon, model).holds(self.rules.segment_need(st.q, model)):
+            self.recovery = None
+            return None
+        return PlanAnswer(req.id, req.version, req.t_due, goal=v.copy(), v_goal=np.zeros(self.arm.nv), scale=scale,
+                          horizon=horizon, evasion=True, reason=rec["message"])
 
 
 def _with(ans: PlanAnswer, **kw) -> PlanAnswer:

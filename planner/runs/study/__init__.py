@@ -21,7 +21,7 @@ One batch engine for every seeded random-scene experiment, offline plans and clo
 from __future__ import annotations
 
 from planner.runs.study.engine import SchedulerUnreachable, StudyReport, run_study
-from planner.runs.study.report import SUMMARIES, format_markdown, summarise
+from planner.runs.study.report import SUMMARIES, format_markdown, oracle_comparison, summarise
 from planner.runs.study.smoothing import is_smoothing_table, smoothing_report, write_smoothing_report
 from planner.runs.study.spec import (
     ALL_PARAMETERS,

@@ -242,3 +242,60 @@ def closed_loop_groups(rows, kind: str = "obstacle") -> list[dict]:
                     "deadline_misses": s["deadline_misses"], "step_ms_max": s["step_time_ms"]["max"],
                     "limit_violations": s["limit_violations"]})
     return out
+
+
+#: the oracle's mode in an offline table (planner.runs.study.tasks.ORACLE)
+_ORACLE = "oracle"
+
+
+def oracle_comparison(df) -> list[dict]:
+    """Every variant (``mode``, ``recovery_s``) of an offline table against the oracle on the same scenes.
+
+    Only the scene seeds where every variant ran ``ok`` count, so the variants are compared scene by scene.
+    Per variant:
+
+    - ``scenes``;
+    - ``completed_mean`` and ``completed_p10``, the mean and 10th percentile of the completed fraction;
+    - ``mean_vs_oracle`` and ``p10_vs_oracle``, those over the oracle's (issue 21's acceptance: at least 0.97 and
+      0.9);
+    - ``runtime_median_s``;
+    - ``colliding_waypoints``, ``colliding_segments`` and ``silent_collisions``, summed over the scenes without
+      an obstacle below the detection limit;
+    - ``sub_limit_scenes`` and ``sub_limit_collisions``: the other scenes, and how many of them collided
+      (reported apart, :func:`planner.evaluation.scoring.detection_scores`).
+
+    Raises :class:`InvalidSetting` when the table has no oracle rows.
+    """
+    ok = df[df["status"] == "ok"].copy()
+    if "mode" not in ok or not (ok["mode"] == _ORACLE).any():
+        raise InvalidSetting("the table has no oracle rows (mode = 'oracle'): nothing to compare with")
+    rec = ok["recovery_s"] if "recovery_s" in ok else 0.0
+    ok["variant"] = np.where(ok["mode"] == _ORACLE, _ORACLE,
+                             ok["mode"].astype(str) + np.where(np.asarray(rec, float) > 0, " + recovery", ""))
+    variants = list(dict.fromkeys(ok["variant"]))
+    counts = ok.groupby("seed")["variant"].nunique()
+    seeds = counts[counts == len(variants)].index
+    ok = ok[ok["seed"].isin(seeds)]
+    if "below_detection_limit" in ok:
+        sub = ok["below_detection_limit"].fillna(False).astype(bool)
+    else:
+        sub = ok["seed"] != ok["seed"]  # no marking in the table: no scene below the limit
+    oracle = ok.loc[ok["variant"] == _ORACLE, "completed_fraction"]
+    o_mean, o_p10 = float(oracle.mean()), float(np.quantile(oracle, 0.1))
+    out = []
+    for v in variants:
+        at = ok["variant"] == v
+        g, inside, below = ok[at], ok[at & ~sub], ok[at & sub]
+        c = g["completed_fraction"]
+        mean, p10 = float(c.mean()), float(np.quantile(c, 0.1))
+        out.append({"variant": v, "scenes": int(len(g)), "completed_mean": round(mean, 3),
+                    "completed_p10": round(p10, 3),
+                    "mean_vs_oracle": round(mean / o_mean, 3) if o_mean > 0 else float("nan"),
+                    "p10_vs_oracle": round(p10 / o_p10, 3) if o_p10 > 0 else float("nan"),
+                    "runtime_median_s": round(float(g["runtime_s"].median()), 2),
+                    "colliding_waypoints": int(inside["colliding_waypoints"].sum()),
+                    "colliding_segments": int(inside["colliding_segments"].sum()),
+                    "silent_collisions": int(inside["silent_collisions"].sum()),
+                    "sub_limit_scenes": int(len(below)),
+                    "sub_limit_collisions": int((below["colliding_segments"] > 0).sum())})
+    return out

@@ -157,6 +157,8 @@ CLOSED_LOOP_PARAMETERS: dict[str, Parameter] = _table(
               "wall (real time: needs cores of its own, planner.runs.study.tasks.CORES_PER_RUN)", CLOCKS),
     Parameter("plant", str, "perfect", "", "the arm the commands drive: perfect tracking, or a MuJoCo arm "
               "(planner.world.plant.MujocoPlant: gravity, inertia, torque limits; the plant extra)", PLANTS),
+    Parameter("recovery_s", float, 0.0, "s", "the global recovery's OMPL search time, in the controller's planner "
+              "worker (0: no recovery; planner.planning.worker)", minimum=0.0),
 )
 
 #: the parameters of each task kind

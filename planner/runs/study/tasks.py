@@ -360,6 +360,7 @@ def _closed_loop(task: Task, deadline: Deadline) -> tuple[dict, ClosedLoopRun]:
            # the arm beside its commands: how far it lagged them, and MuJoCo's own collision check
            "tracking_error_max_rad": float(run.info["tracking_error_rad"]["max"]),
            "plant_contact_periods": int(run.info["plant_contact_periods"]),
+           "recoveries": int(ctl.stats.recoveries),  # global recoveries completed (the path resumed at their goal)
            "wall_s": wall, **{f"budget_{k}": v for k, v in budget.as_dict().items()}}
     # in spec: no faster than the budget's bound (to rounding) and no smaller than the detection limit
     row["in_spec"] = bool(budget.in_spec(world.max_speed * (1.0 - SPEED_RTOL)) and spec.in_spec_size)
