@@ -178,3 +178,28 @@ def test_the_oracle_is_not_the_planner():
     tighter = dataclasses.replace(scen, settings=PlannerSettings(margin=0.05, transit_margin=0.02))
     o = oracle_path(tighter, seconds=0.5)
     assert o.margin == 0.05 and o.transit_margin == 0.02
+
+
+def test_the_variants_against_the_oracle_scene_by_scene():
+    """planner study summary --vs-oracle: only the scenes every variant ran, ratios of the means and of the 10th
+    percentiles to the oracle's, collisions of scenes below the detection limit apart."""
+    import pandas as pd
+
+    from planner.runs.study import oracle_comparison
+
+    rows = []
+    for seed, (orc, rec, below) in enumerate([(1.0, 0.9, False), (0.8, 0.8, False), (1.0, 0.5, True)]):
+        for mode, rs, c, seg in (("oracle", 2.0, orc, 0), ("clearance", 2.0, rec, 1 if below else 0)):
+            rows.append({"seed": seed, "status": "ok", "mode": mode, "recovery_s": rs, "completed_fraction": c,
+                         "runtime_s": 1.0, "colliding_waypoints": 0, "colliding_segments": seg,
+                         "silent_collisions": 0, "below_detection_limit": below})
+    rows.append({**rows[0], "seed": 9, "mode": "clearance"})  # a scene the oracle did not run: left out
+    out = {r["variant"]: r for r in oracle_comparison(pd.DataFrame(rows))}
+    rec, orc = out["clearance + recovery"], out["oracle"]
+    assert rec["scenes"] == orc["scenes"] == 3
+    assert rec["completed_mean"] == pytest.approx(round(2.2 / 3, 3))
+    assert rec["mean_vs_oracle"] == pytest.approx(round((2.2 / 3) / (2.8 / 3), 3), abs=1e-3)
+    assert orc["mean_vs_oracle"] == 1.0 and orc["p10_vs_oracle"] == 1.0
+    assert rec["colliding_segments"] == 0 and rec["sub_limit_scenes"] == 1 and rec["sub_limit_collisions"] == 1
+    with pytest.raises(InvalidSetting, match="no oracle rows"):
+        oracle_comparison(pd.DataFrame([r for r in rows if r["mode"] != "oracle"]))

@@ -59,7 +59,8 @@ __all__ = [
     "ALL_PARAMETERS", "CLOSED_LOOP_PARAMETERS", "EXECUTION_COLUMNS", "PARAMETERS", "ROW_COLUMNS", "STATUSES",
     "SUMMARIES", "TASK_PARAMETERS", "Deadline", "Draw", "Parameter", "ResultWriter", "SchedulerUnreachable",
     "StudyReport", "StudySpec", "Task", "TaskOutcome", "TaskTimeout", "build_scenario", "clear_results",
-    "done_task_ids", "execute", "format_markdown", "load_results", "load_spec", "parse_spec", "run_study",
+    "done_task_ids", "execute", "format_markdown", "load_results", "load_spec", "oracle_comparison", "parse_spec",
+    "run_study",
     "run_task", "score_columns", "study_dir", "summarise", "is_smoothing_table", "smoothing_report",
     "write_smoothing_report",
 ]
