@@ -3,6 +3,8 @@ check, and the offline planner completing the path with it where the polynomial 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -188,3 +190,31 @@ def test_the_controller_recovers_in_its_planner_worker_where_the_family_freezes(
     assert any(str(x).startswith("recovering: a joint-space motion") for x in r1.reasons)
     for sc in (held, done):
         assert not sc["collided"] and sc["limit_violations"] == 0
+
+
+def test_a_danger_freeze_is_answered_by_a_retreat_back_through_the_poses_held():
+    """Random scene 72 of the recovery study (N = 8: a column, a box, a sphere): a saturated surface nearer than
+    danger_distance freezes the arm at the third waypoint, and without the recovery it holds there for the rest of
+    the path. With it, the arm retreats back through the poses it held (sensing on the way) and plans again from
+    there, the surface now in its model: more of the path, every motion clear of the truth."""
+    from planner.runs.study.spec import load_spec
+    from planner.runs.study.tasks import build_scenario
+    from planner.world.echoes import EchoSimulator
+
+    spec = load_spec(Path(__file__).resolve().parents[1] / "experiments" / "studies" / "recovery.toml")
+    out = {}
+    for rec in (0.0, 2.0):
+        task = next(t for t in spec.tasks(4 * 73) if t.seed == 72 and t.params["mode"] == "clearance"
+                    and t.params["recovery_s"] == rec)
+        scen, _ = build_scenario(task.seed, task.params)
+        sim = EchoSimulator(scen.scene, scen.arm, scen.triplets, scen.sensor, np.random.default_rng(72))
+        p = plan(scen, "clearance", seed=72, simulator=sim)
+        out[rec] = (p, score(scen, p))
+    (p0, s0), (p1, s1) = out[0.0], out[2.0]
+    assert any(getattr(r, "code", None) == FreezeReason.DANGER for r in p0.reasons) and s0["completed_fraction"] < 0.1
+    back = [i for i, r in enumerate(p1.reasons) if "retreating from a saturated surface" in r]
+    assert back and all(p1.status[i] == WaypointStatus.RECOVERING for i in back)
+    # each retreat row is a pose held before it
+    assert all(any(np.allclose(p1.q[i], p1.q[j]) for j in range(i)) or "stopped" in p1.reasons[i] for i in back)
+    assert s1["completed_fraction"] > s0["completed_fraction"] + 0.1
+    assert s1["colliding_waypoints"] == 0 and s1["colliding_segments"] == 0

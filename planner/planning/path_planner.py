@@ -110,6 +110,10 @@ RECOVERABLE = (FreezeReason.NO_SAFE_IK, FreezeReason.NO_CLEAR_RECONFIGURATION, F
 RECOVERY_AHEAD = (3, 6, 12, 24)
 #: the share of ``recovery_seconds`` of each stage of the search: goals up to 3 waypoints ahead, then 6, 12, 24
 RECOVERY_SHARES = (0.125, 0.125, 0.25, 0.5)
+#: with the recovery on, a danger freeze (a saturated surface nearer than ``danger_distance``) is answered by a
+#: retreat: back through the last RETREAT_ROWS poses held, one waypoint each, sensing on the way, at most
+#: MAX_RETREATS times a run; from there the method (and its recovery) plans again, the surface now in the model
+RETREAT_ROWS, MAX_RETREATS = 4, 3
 #: the IK solves spent on the goals of one waypoint ahead
 RECOVERY_GOAL_SOLVES = 10
 #: poses along a recovery edge at which the links' travel is measured
@@ -365,6 +369,8 @@ class PathPlanner:
         q_prev = None
         k_prev = 0
         recovering = None  # the global recovery's motion being followed (rows, goal), module docstring
+        retreating = None  # a retreat being followed (the poses held before, most recent first)
+        retreats = 0
         self.recoveries = []
 
         def sense_at(q) -> str:  # sensing on the way of a recovery's piece: the danger it finds, or ""
@@ -397,6 +403,19 @@ class PathPlanner:
             crit = np.array([a.critical_world for a in active]).reshape(k, 3)
             r = None
             reconfig = None
+            if retreating and (not freeze_reason or getattr(freeze_reason, "code", None) == FreezeReason.DANGER):
+                # a row of a retreat: back to the pose held a waypoint earlier, whatever the danger says here
+                q_back = retreating["rows"].pop(0)
+                q_row, stopped = self._advance(q_prev, q_back, model, self.rules.segment_need(q_prev, model),
+                                               lambda q: sense_at(q) and "")
+                self._record_recovery_row(rec, jumps, q_prev, q_row, retreating, k, crit, active, n_sat, n_part,
+                                          model, max_step, stopped)
+                q_prev, k_prev = q_row, k
+                if stopped or not retreating["rows"]:
+                    retreating = None
+                    danger.reset()  # the danger is re-read at the pose the retreat reached
+                continue
+            retreating = None
             if recovering and not freeze_reason:
                 if i < recovering["goal"]:  # a row of the motion: go there, sensing on the way
                     q_prev, recovering = self._follow(rec, jumps, q_prev, recovering, i, k, crit, active, n_sat,
@@ -409,6 +428,23 @@ class PathPlanner:
                 recovering = None  # danger on the way: the recovery stops here, the arm holds
             if r is None and not freeze_reason:
                 r, reconfig, freeze_reason = self.solve_waypoint(target, crit, q_prev, k_prev, model, max_step)
+            if freeze_reason and self._may_retreat(freeze_reason, retreats):
+                back = self._retreat_rows(rec["q"], q_prev)
+                if back:  # its first row at this waypoint
+                    retreats += 1
+                    retreating = {"rows": back, "message": Reason(
+                        FreezeReason.RECOVERING, f"retreating from a saturated surface ({freeze_reason}): back "
+                        f"along the last {len(back)} poses held")}
+                    q_back = retreating["rows"].pop(0)
+                    q_row, stopped = self._advance(q_prev, q_back, model, self.rules.segment_need(q_prev, model),
+                                                   lambda q: sense_at(q) and "")
+                    self._record_recovery_row(rec, jumps, q_prev, q_row, retreating, k, crit, active, n_sat, n_part,
+                                              model, max_step, stopped)
+                    q_prev, k_prev = q_row, k
+                    if stopped or not retreating["rows"]:
+                        retreating = None
+                        danger.reset()
+                    continue
             if freeze_reason and self._may_recover(freeze_reason):
                 found, why = self._recover(i, targets, crit, q_prev, model)
                 if found is not None:  # its first row at this waypoint
@@ -560,6 +596,28 @@ class PathPlanner:
         return (self.settings.recovery_seconds is not None and self.mode in ("clearance", "relaxed")
                 and code in RECOVERABLE)
 
+    def _may_retreat(self, reason, retreats: int) -> bool:
+        """Retreat from a danger (the global recovery on, a clearance mode, a saturated triplet nearer than
+        ``danger_distance``), at most :data:`MAX_RETREATS` times a run."""
+        return (self.settings.recovery_seconds is not None and self.mode in ("clearance", "relaxed")
+                and getattr(reason, "code", None) == FreezeReason.DANGER and retreats < MAX_RETREATS)
+
+    @staticmethod
+    def _retreat_rows(held: Sequence[np.ndarray], q_now: np.ndarray) -> list[np.ndarray]:
+        """The poses to retreat through: the last :data:`RETREAT_ROWS` distinct poses held before ``q_now``
+        (rad), most recent first (the arm was at each of them, one waypoint apart, and the scene of an offline
+        plan stands still)."""
+        out, last = [], np.asarray(q_now, float)
+        for q in reversed(held):
+            q = np.asarray(q, float)
+            if not np.all(np.isfinite(q)) or np.max(np.abs(q - last)) < 1e-9:
+                continue
+            out.append(q.copy())
+            last = q
+            if len(out) == RETREAT_ROWS:
+                break
+        return out
+
     def _recover(self, i, targets, crit, q_prev, model: SensedModel):
         """Search a joint-space motion (:func:`planner.planning.recovery.search_motion`) from the held ``q_prev``
         to a safe configuration of the family at a waypoint ahead (:data:`RECOVERY_AHEAD`; the nearest first, in
@@ -599,14 +657,18 @@ class PathPlanner:
                                     "checks": found.checks, "planner": found.planner, "reason": found.reason})
             if found.found:
                 found = dataclasses.replace(found, goal=sel[found.goal])
-                break
+                edges = len(found.path) - 1
+                if owners[found.goal] - i + 1 >= edges:
+                    break
+                # more edges than waypoints to its goal: the next stage, with goals farther ahead
+                found = dataclasses.replace(found, found=False, reason=f"a motion of {edges} edges does not fit the "
+                                            f"{owners[found.goal] - i + 1} waypoints to its goal")
+                self.recoveries[-1].update(found=False, reason=found.reason)
         if not found.found:
             spent = sum(r["time_s"] for r in self.recoveries if r["waypoint"] == i)
             return None, f"global recovery: {found.reason} (searches of {spent:.2f} s in all)"
         g = owners[found.goal]
         edges = len(found.path) - 1
-        if g - i + 1 < edges:
-            return None, f"global recovery: a motion of {edges} edges does not fit the {g - i + 1} waypoints to its goal"
         # the rows split the motion by the links' travel; between two rows the arm senses every max_sweep (_advance)
         rows = resample(found.path, g - i + 1, self._links_travel)
         self.recoveries[-1].update(goal=g, edges=edges)
