@@ -405,15 +405,9 @@ class PathPlanner:
             reconfig = None
             if retreating and (not freeze_reason or getattr(freeze_reason, "code", None) == FreezeReason.DANGER):
                 # a row of a retreat: back to the pose held a waypoint earlier, whatever the danger says here
-                q_back = retreating["rows"].pop(0)
-                q_row, stopped = self._advance(q_prev, q_back, model, self.rules.segment_need(q_prev, model),
-                                               lambda q: sense_at(q) and "")
-                self._record_recovery_row(rec, jumps, q_prev, q_row, retreating, k, crit, active, n_sat, n_part,
-                                          model, max_step, stopped)
-                q_prev, k_prev = q_row, k
-                if stopped or not retreating["rows"]:
-                    retreating = None
-                    danger.reset()  # the danger is re-read at the pose the retreat reached
+                q_prev, retreating = self._retreat_row(rec, jumps, q_prev, retreating, k, crit, active, n_sat,
+                                                       n_part, model, max_step, sense_at, danger)
+                k_prev = k
                 continue
             retreating = None
             if recovering and not freeze_reason:
@@ -435,15 +429,9 @@ class PathPlanner:
                     retreating = {"rows": back, "message": Reason(
                         FreezeReason.RECOVERING, f"retreating from a saturated surface ({freeze_reason}): back "
                         f"along the last {len(back)} poses held")}
-                    q_back = retreating["rows"].pop(0)
-                    q_row, stopped = self._advance(q_prev, q_back, model, self.rules.segment_need(q_prev, model),
-                                                   lambda q: sense_at(q) and "")
-                    self._record_recovery_row(rec, jumps, q_prev, q_row, retreating, k, crit, active, n_sat, n_part,
-                                              model, max_step, stopped)
-                    q_prev, k_prev = q_row, k
-                    if stopped or not retreating["rows"]:
-                        retreating = None
-                        danger.reset()
+                    q_prev, retreating = self._retreat_row(rec, jumps, q_prev, retreating, k, crit, active, n_sat,
+                                                           n_part, model, max_step, sense_at, danger)
+                    k_prev = k
                     continue
             if freeze_reason and self._may_recover(freeze_reason):
                 found, why = self._recover(i, targets, crit, q_prev, model)
@@ -601,6 +589,20 @@ class PathPlanner:
         ``danger_distance``), at most :data:`MAX_RETREATS` times a run."""
         return (self.settings.recovery_seconds is not None and self.mode in ("clearance", "relaxed")
                 and getattr(reason, "code", None) == FreezeReason.DANGER and retreats < MAX_RETREATS)
+
+    def _retreat_row(self, rec, jumps, q_prev, retreating, k, crit, active, n_sat, n_part, model, max_step, sense_at,
+                     danger: DangerWatch):
+        """Waypoint's row of a retreat: back to its next pose (:meth:`_advance`, sensing on the way without stopping
+        for the danger it retreats from), the row recorded; returns the pose reached and the retreat still followed
+        (None once it ended or stopped short: then the danger is re-read where it ended)."""
+        q_row, stopped = self._advance(q_prev, retreating["rows"].pop(0), model, self.rules.segment_need(q_prev, model),
+                                       lambda q: sense_at(q) and "")
+        self._record_recovery_row(rec, jumps, q_prev, q_row, retreating, k, crit, active, n_sat, n_part, model,
+                                  max_step, stopped)
+        if stopped or not retreating["rows"]:
+            danger.reset()
+            return q_row, None
+        return q_row, retreating
 
     @staticmethod
     def _retreat_rows(held: Sequence[np.ndarray], q_now: np.ndarray) -> list[np.ndarray]:
