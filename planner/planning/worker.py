@@ -18,6 +18,11 @@ jump. What :class:`Planning` does for a request (the controller's step 2-4 of it
   ``max(2 ik_period, duration)`` (the duration counts after a large step, while frozen and for the first
   target). No safe target and something within the margin: an evasion instead (below). Otherwise a hazard.
 * ``evade``: the binding clearance's gradient step (:meth:`Planning.evade`), checked the same way.
+* the global recovery (``PlannerSettings.recovery_seconds``): held at rest and stuck (no safe IK target, or the
+  motion to it not clear, and nothing to evade), the offline planner's search
+  (:meth:`planner.planning.path_planner.PathPlanner._recover`) to a configuration of the family up to 24 IK
+  periods of path ahead; its moves come back one answer at a time (rest to rest to each vertex, the path held,
+  each checked), the last with ``resume_s``: the path goes on from the goal's path parameter.
 
 An answer carries what the fast loop needs to rebuild the very same trajectory with one Ruckig ``calculate``
 (the goal, its feed-forward velocity and the velocity scale the point-speed search settled on), never a Ruckig
@@ -214,7 +219,8 @@ class Planning:
         self._otg, self._inp = new_ruckig(limits)
         self._empty = SensedModel(planner.sensor)
         span = float(self.path.stop) - float(self.path.start)
-        rate = control.path_rate if control.path_rate is not None else math.radians(1.0) / self.settings.seconds_per_degree
+        rate = (control.path_rate if control.path_rate is not None
+                else math.radians(1.0) / self.settings.seconds_per_degree)
         #: the path parameter of one IK period at the nominal rate (the offline planner's waypoint spacing), rad
         self.path_step = (1.0 if span >= 0 else -1.0) * rate * control.ik_period
         #: the global recovery being followed (None: none): its remaining vertices, the path parameter of its goal
@@ -396,7 +402,6 @@ class Planning:
                           evasion=True,
                           reason=f"evading: {'sensed' if binding == 0 else 'known-geometry'} clearance {c0:.3f} m")
 
-
     # ------------------------------------------------------------------ the global recovery
     def _may_recover(self, why, req: PlanRequest, st) -> bool:
         """The recovery is on, the freeze is one it answers (the offline planner's rule), the arm is held at rest
@@ -418,8 +423,8 @@ class Planning:
         if found is None:
             self._recovery_failed_t = float(req.t_request)
             return why
-        self.recovery = {"vertices": [np.asarray(v, float) for v in found["path"][1:]], "s": float(ahead[found["goal"]]),
-                         "k": len(crit), "message": str(found["message"])}
+        self.recovery = {"vertices": [np.asarray(v, float) for v in found["path"][1:]],
+                         "s": float(ahead[found["goal"]]), "k": len(crit), "message": str(found["message"])}
         ans = self._recovery_move(req, st, model)
         return ans if ans is not None else "global recovery: its first move is not clear"
 
