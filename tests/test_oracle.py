@@ -204,3 +204,21 @@ def test_the_variants_against_the_oracle_scene_by_scene():
     assert rec["colliding_segments"] == 0 and rec["sub_limit_scenes"] == 1 and rec["sub_limit_collisions"] == 1
     with pytest.raises(InvalidSetting, match="no oracle rows"):
         oracle_comparison(pd.DataFrame([r for r in rows if r["mode"] != "oracle"]))
+
+
+def test_the_command_line_compares_with_the_oracle(tmp_path, capsys):
+    import pandas as pd
+
+    from planner.cli.app import main
+
+    rows = [{"task_id": f"t{i}", "index": i, "finished_at": float(i), "seed": i // 2, "status": "ok",
+             "mode": "oracle" if i % 2 else "clearance", "recovery_s": 2.0, "completed_fraction": 1.0 - 0.1 * (i % 2 == 0),
+             "runtime_s": 1.0, "colliding_waypoints": 0, "colliding_segments": 0, "silent_collisions": 0,
+             "below_detection_limit": False} for i in range(6)]
+    pd.DataFrame(rows).to_parquet(tmp_path / "part-0.parquet", index=False)
+    assert main(["study", "summary", str(tmp_path), "--vs-oracle", "--markdown"]) == 0
+    out = capsys.readouterr().out
+    assert "| clearance + recovery | 3 | 0.9 |" in out and "| oracle | 3 | 1 |" in out
+    pd.DataFrame([r for r in rows if r["mode"] != "oracle"]).to_parquet(tmp_path / "part-0.parquet", index=False)
+    assert main(["study", "summary", str(tmp_path), "--vs-oracle"]) == 2
+    assert "no oracle rows" in capsys.readouterr().err
