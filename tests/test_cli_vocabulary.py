@@ -95,7 +95,7 @@ CLI_ONLY: dict[str, set[str]] = {
     "ik": set(),
     "experiment": {"--jobs"},
     "study run": {"--no-progress"},
-    "study summary": {"--markdown", "--report"},
+    "study summary": {"--markdown", "--report", "--vs-oracle"},
     "view": {"--file", "--no-browser", "--print-only", "--screenshot", "--time", "--size"},
     "run": {"--scenario", "--random", "--seed", "--hil", "--hil-frames", "--hil-only", "--commands"},
     "sense": {"--replay", "--json", "--verbose", "--debug"},
