@@ -29,12 +29,17 @@ from z = 0.48 m up) on the paper's semicircle, and for each ``--workers`` kind:
    stepped ``--seconds / 10 ms`` times along the same path in the same run, every step timed; the fast step's
    median and p99 over the peer's are printed per N and worker (``--no-peer`` leaves it out).
 
+5. **Scheduling.** Both loops run in Linux's real-time class ``SCHED_FIFO`` where the system permits it, as
+   :func:`planner.runs.closed_loop.simulate` runs the wall-clock loop
+   (:class:`planner.planning.executors.fast_loop_priority`; the planner worker stays in ``SCHED_BATCH``); the
+   table's ``scheduling`` column says which class each ran in; ``--normal-class`` runs them in the normal class.
+
 Prints a markdown table (median, p99, p99.9 and max of the fast step in ms, wall and CPU; the GC's share; the worker's latency median, p99
 and max in ms; the answers adopted, stale and rejected; the fast loop's own brakes) and, with ``--json FILE``,
 writes every number with the machine's load average before and after.
 
 Run: ``python benchmarks/control_cycle.py [--n 4 16 64 128] [--workers thread process] [--seconds 6]
-[--warmup 2] [--seed 0] [--no-peer] [--json FILE]``
+[--warmup 2] [--seed 0] [--no-peer] [--normal-class] [--json FILE]``
 """
 
 from __future__ import annotations
@@ -58,6 +63,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from planner.runs.closed_loop import simulate  # noqa: E402
 from planner.planning.controller import Controller  # noqa: E402
+from planner.planning.executors import fast_loop_priority  # noqa: E402
 from planner.planning.settings import ControlSettings  # noqa: E402
 from planner.model.obstacles import Column  # noqa: E402
 from planner.planning.solvers import SolverCache  # noqa: E402
@@ -66,7 +72,7 @@ from planner.world.echoes import TimedEchoSimulator  # noqa: E402
 from planner.world.truth import World  # noqa: E402
 
 #: summary columns (the markdown table's header, in order)
-COLUMNS = ("N", "worker", "step median ms", "step p99 ms", "step p99.9 ms", "step max ms", "cpu median ms",
+COLUMNS = ("N", "worker", "scheduling", "step median ms", "step p99 ms", "step p99.9 ms", "step max ms", "cpu median ms",
            "cpu p99 ms", "cpu p99.9 ms", "cpu max ms", "gc share", "planner median ms", "planner p99 ms",
            "planner max ms", "adopted", "stale", "rejected", "brakes")
 
@@ -97,7 +103,8 @@ def warm_up(sc: Scenario, cache, seconds: float, seed: int) -> np.ndarray:
     return q0
 
 
-def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float, seed: int) -> dict:
+def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float, seed: int,
+               realtime: bool = True) -> dict:
     """Step a controller with a ``worker`` every control period of real time for ``seconds`` (module docstring)."""
     world = World(sc.obstacles)
     sim = TimedEchoSimulator(world, sc.arm, sc.triplets, sc.sensor, np.random.default_rng(seed))
@@ -120,6 +127,8 @@ def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float,
         q = np.asarray(q0, float).copy()
         ctl.start_worker()  # as the closed loop's real-time clock does: the fork is not a step's
         gc.collect()
+        prio = fast_loop_priority(realtime)  # as the closed loop's wall clock runs its loop
+        policy = prio.__enter__()
         start = time.perf_counter()
         t_prev = -math.inf
         for i in range(n):
@@ -141,10 +150,11 @@ def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float,
             statuses[str(cmd.status)] += 1
             q = cmd.q
         elapsed = time.perf_counter() - start
+        prio.__exit__(None, None, None)
         gc.callbacks.remove(on_gc)
         st = ctl.stats
         planner_s = [a for a in st.planner_latency_s]
-        out = {"worker": worker, "steps": n, "late_steps": late, "elapsed_s": elapsed,
+        out = {"worker": worker, "scheduling": policy, "steps": n, "late_steps": late, "elapsed_s": elapsed,
                "step": stats(step_s), "step_cpu": stats(cpu_s), "gc_in_steps": stats(gc_s[gc_s > 0]),
                "gc_share": float(gc_s.sum() / max(cpu_s.sum(), 1e-12)), "planner_latency": stats(planner_s),
                "requests": st.requests, "adopted": st.adopted, "stale": st.stale, "rejected": st.rejected,
@@ -232,9 +242,10 @@ def column_spheres(column: Column, count: int = 8) -> np.ndarray:
     return np.column_stack([np.full(count, column.x), np.full(count, column.y), z, np.full(count, column.radius)])
 
 
-def peer_run(sc: Scenario, q0: np.ndarray, seconds: float) -> dict:
+def peer_run(sc: Scenario, q0: np.ndarray, seconds: float, realtime: bool = True) -> dict:
     """The peer stepped ``seconds / dt`` times along the path at the planner's nominal speed (tip targets from
-    the path parameter advancing at ``settings.seconds_per_degree``); every step timed (wall and CPU)."""
+    the path parameter advancing at ``settings.seconds_per_degree``); every step timed (wall and CPU), in the
+    same scheduling class as the fast step (``realtime``)."""
     column = sc.obstacles[0]
     peer = QPVelocityPeer(sc.arm, column_spheres(column), d_safe=sc.settings.margin)
     dt = ControlSettings().period
@@ -244,19 +255,21 @@ def peer_run(sc: Scenario, q0: np.ndarray, seconds: float) -> dict:
     q = np.asarray(q0, float).copy()
     s0 = float(sc.path.start)
     sign = 1.0 if sc.path.stop >= sc.path.start else -1.0
-    for i in range(n):
-        target = sc.path.point(s0 + sign * rate * (i + 1) * dt)
-        t0, c0 = time.perf_counter(), time.thread_time()
-        q = peer.step(q, target, dt)
-        cpu_s[i] = time.thread_time() - c0
-        step_s[i] = time.perf_counter() - t0
+    with fast_loop_priority(realtime) as policy:
+        for i in range(n):
+            target = sc.path.point(s0 + sign * rate * (i + 1) * dt)
+            t0, c0 = time.perf_counter(), time.thread_time()
+            q = peer.step(q, target, dt)
+            cpu_s[i] = time.thread_time() - c0
+            step_s[i] = time.perf_counter() - t0
     world = World(sc.obstacles)
-    return {"worker": PEER, "steps": n, "step": stats(step_s), "step_cpu": stats(cpu_s),
+    return {"worker": PEER, "scheduling": policy, "steps": n, "step": stats(step_s), "step_cpu": stats(cpu_s),
             "true_clearance_m": float(world.clearance(sc.arm, q, 0.0)),
             "tip_error_m": float(np.linalg.norm(sc.arm.tip_position(q) - sc.path.point(s0 + sign * rate * n * dt)))}
 
 
-def run_links(n: int, workers, seconds: float, warmup: float, seed: int, peer: bool = True) -> list[dict]:
+def run_links(n: int, workers, seconds: float, warmup: float, seed: int, peer: bool = True,
+              realtime: bool = True) -> list[dict]:
     sc = column_scenario(n)
     cache = SolverCache.for_scenario(sc)
     t0 = time.perf_counter()
@@ -264,11 +277,11 @@ def run_links(n: int, workers, seconds: float, warmup: float, seed: int, peer: b
     setup = time.perf_counter() - t0
     rows = []
     for w in workers:
-        r = wall_clock(sc, cache, q0, w, seconds, seed)
+        r = wall_clock(sc, cache, q0, w, seconds, seed, realtime)
         r.update({"N": n, "setup_s": setup})
         rows.append(r)
     if peer:
-        r = peer_run(sc, q0, seconds)
+        r = peer_run(sc, q0, seconds, realtime)
         r.update({"N": n, "setup_s": 0.0})
         rows.append(r)
     return rows
@@ -277,7 +290,7 @@ def run_links(n: int, workers, seconds: float, warmup: float, seed: int, peer: b
 def summary_row(r: dict) -> dict:
     """The table's row of a run: the fast step's (or the peer's) latency; the worker's columns for a worker run,
     NaN and "-" for the peer (no worker, no answers)."""
-    row = {"N": r["N"], "worker": r["worker"], "step median ms": r["step"]["median_ms"],
+    row = {"N": r["N"], "worker": r["worker"], "scheduling": r.get("scheduling", "normal"), "step median ms": r["step"]["median_ms"],
            "step p99 ms": r["step"]["p99_ms"], "step p99.9 ms": r["step"]["p999_ms"],
            "step max ms": r["step"]["max_ms"], "cpu median ms": r["step_cpu"]["median_ms"],
            "cpu p99 ms": r["step_cpu"]["p99_ms"], "cpu p99.9 ms": r["step_cpu"]["p999_ms"],
@@ -331,6 +344,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--warmup", type=float, default=2.0, help="lock-step warm-up building the solvers, s (default 2)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the simulator (board phases, sensor noise)")
     ap.add_argument("--no-peer", action="store_true", help="leave out the QP velocity controller (the peer)")
+    ap.add_argument("--normal-class", action="store_true",
+                    help="run the loops in the normal scheduling class (default: SCHED_FIFO where permitted, as "
+                         "the closed loop's wall clock runs)")
     ap.add_argument("--json", default=None, help="also write every number to this JSON file")
     args = ap.parse_args(argv)
     if args.seconds <= 0 or args.warmup < 0:
@@ -338,7 +354,8 @@ def main(argv=None) -> dict:
     load_before = list(os.getloadavg())
     results = []
     for n in args.n:
-        for r in run_links(n, args.workers, args.seconds, args.warmup, args.seed, peer=not args.no_peer):
+        for r in run_links(n, args.workers, args.seconds, args.warmup, args.seed, peer=not args.no_peer,
+                           realtime=not args.normal_class):
             results.append(r)
             if r["worker"] == PEER:
                 print(f"N={n} {r['worker']}: {r['steps']} steps, true clearance at the end "

@@ -41,6 +41,8 @@ def test_control_cycle_benchmark_runs_small(tmp_path, capsys):
         assert run["steps"] == 50 and run["step"]["samples"] == 50
         assert run["requests"] > 0
         assert run["adopted"] + run["stale"] + run["rejected"] + run["hazards"] <= run["requests"]
+    # every loop ran in one scheduling class, the closed loop's (real-time where the system permits it)
+    assert len({r["scheduling"] for r in out["rows"]}) == 1 and out["rows"][0]["scheduling"] in ("fifo", "normal")
     saved = json.loads((tmp_path / "cc.json").read_text())
     assert saved["rows"][0]["N"] == 4 and len(saved["load_average_before"]) == 3
 

@@ -131,7 +131,7 @@ def test_interpreted_kernels_give_the_compiled_answer(arm4, tmp_path):
     code = (
         "import numpy as np, robots\n"
         "from planner.ik import PolynomialIK\n"
-        "from planner.ik import jit\n"
+        "from planner.core import jit\n"
         "arm = robots.nlink_arm(4)\n"
         "r = PolynomialIK(arm, n_critical=1).solve([0.7, 0.1, 0.2], [[0.35, 0.05, 0.5]])\n"
         "print(jit.COMPILED, r.success, repr(r.q.tolist()))\n"

@@ -8,6 +8,7 @@ meanwhile); the lock-step loop for being deterministic.
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 
 import numpy as np
@@ -15,14 +16,17 @@ import pytest
 
 from planner.core.errors import InvalidSetting
 from planner.planning.controller import Controller
+from planner.planning.executors import FAST_LOOP_PRIORITY, fast_loop_priority
 from planner.planning.solvers import SolverCache
 from planner.runs.closed_loop import CLOCKS, RealTimeScheduler, check_clock, simulate
 from planner.world.echoes import TimedEchoSimulator
 from planner.world.scenario import paper_column
 from planner.world.truth import World
 
+#: this process's scheduling class before any test (a wall-clock run must leave it so)
+POLICY_BEFORE = os.sched_getscheduler(0)
 #: the realtime_metrics fields every run's info has
-FIELDS = ("clock", "deadline_misses", "skipped_periods", "steps", "step_time_ms", "planner_latency_ms",
+FIELDS = ("clock", "scheduling", "deadline_misses", "skipped_periods", "steps", "step_time_ms", "planner_latency_ms",
           "stale_answers", "rejected_answers", "scheduler_jitter_ms")
 
 
@@ -110,6 +114,38 @@ def test_a_normal_wall_clock_run_reports_its_timing(column):
     assert info["scheduler_jitter_ms"]["max"] >= 0
     assert info["steps"] == len(ctl.commands) and info["stale_answers"] >= 0 and info["rejected_answers"] >= 0
     assert len(run.t) == 50 and run.stepped[0]
+    # the loop ran in the real-time class where the system let it, and is back in its own class after it
+    assert info["scheduling"] == run.scheduling in ("fifo", "normal")
+    assert os.sched_getscheduler(0) == POLICY_BEFORE
+
+
+def test_the_fast_loop_priority_is_this_threads_alone_and_undone_after():
+    before = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+    with fast_loop_priority() as policy:
+        assert policy in ("fifo", "normal")
+        if policy == "fifo":
+            assert os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO
+            assert os.sched_getparam(0).sched_priority == FAST_LOOP_PRIORITY
+            # a forked child starts in the normal class (SCHED_RESET_ON_FORK)
+            r, w = os.pipe()
+            pid = os.fork()
+            if pid == 0:  # pragma: no cover - the child
+                os.write(w, bytes([os.sched_getscheduler(0)]))
+                os._exit(0)
+            os.waitpid(pid, 0)
+            assert os.read(r, 1)[0] == os.SCHED_OTHER
+            os.close(r)
+            os.close(w)
+        else:
+            assert fast_loop_priority().reason == "not entered"
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+    with fast_loop_priority(enabled=False) as policy:
+        assert policy == "normal" and os.sched_getscheduler(0) == before[0]
+
+
+def test_a_lockstep_run_has_no_scheduling_class(column):
+    _, _, run = _loop(column, 0.05, "lockstep")
+    assert run.scheduling == run.info["scheduling"] == "none"
 
 
 def test_lockstep_is_deterministic_and_waits_for_the_planning(column):

@@ -1,2 +1,2 @@
-"""The base layer: string enums, argument checks, the error base, the on-disk cache.
+"""The base layer: string enums, argument checks, the error base, the on-disk cache, the optional JIT.
 """

@@ -373,7 +373,8 @@ def latency_summary(seconds, quantiles: tuple[float, ...] = (50.0, 99.0)) -> dic
 def realtime_metrics(run) -> dict:
     """How a closed-loop run (:class:`planner.runs.closed_loop.ClosedLoopRun`) kept its clock; times in ms.
 
-    * ``clock``: ``"wall"`` or ``"lockstep"``;
+    * ``clock``: ``"wall"`` or ``"lockstep"``; ``scheduling``: the wall-clock loop's scheduling class, ``"fifo"``
+      (real-time) or ``"normal"`` (``"none"`` in lock-step);
     * ``deadline_misses``: steps whose command came after the next period boundary ``t_k + dt`` (wall clock:
       measured; lock-step: steps whose wall time exceeded ``dt``, the deadline they would have missed);
       ``skipped_periods``: boundaries at which no step ran (a late step was still computing; wall clock only);
@@ -389,6 +390,7 @@ def realtime_metrics(run) -> dict:
     step_s = np.asarray(run.step_s, float)[stepped]
     return {
         "clock": str(run.clock),
+        "scheduling": str(getattr(run, "scheduling", "none")),
         "deadline_misses": int(np.sum(np.asarray(run.late, bool))),
         "skipped_periods": int(np.sum(~stepped)),
         "steps": int(np.sum(stepped)),

@@ -17,7 +17,7 @@ with ``N`` links and ``K = k + 2`` interpolation nodes (shoulder, target, ``k`` 
 
 from __future__ import annotations
 
-from planner.ik.jit import jit
+from planner.core.jit import jit
 
 HEADER = 20
 

@@ -19,7 +19,7 @@ import numpy as np
 from planner.core.errors import InvalidSetting
 from planner.ik.chain_buffer import offsets
 from planner.ik.chain_newton import horner
-from planner.ik.jit import jit
+from planner.core.jit import jit
 from robots.arm import Arm
 
 

@@ -47,7 +47,7 @@ arc of :func:`planner.ik.polynomial.initial_guess`): its in-plane joints
 
 Newton converges to the root its start lies in the basin of; nothing here
 minimises the NLP's continuity objective. The kernels work in caller-given
-arrays (no allocation) and are compiled by :func:`planner.ik.jit.jit`.
+arrays (no allocation) and are compiled by :func:`planner.core.jit.jit`.
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ import math
 
 import numpy as np
 
-from planner.ik.jit import jit
+from planner.core.jit import jit
 
 #: Status codes of :func:`newton_chain` (and ``NOT_ADMITTED`` of :func:`planner.ik.structured.admit_and_solve`).
 CONVERGED, SINGULAR, NO_CONVERGENCE, NOT_FINITE, BAD_NODES, LINE_SEARCH, NOT_ADMITTED = 0, 1, 2, 3, 4, 5, 6

@@ -33,7 +33,7 @@ World points: ``p_j = (X_j cos q0, X_j sin q0, h + Z_j)``.
   ``n_p ((1 - f) dp_l + f dp_{l+1})``; one row per link and capsule, its nearest sample (the NLP's rows of
   one link are nearly parallel: the smallest is the one that binds, and it is exactly the NLP's least).
 
-Everything works in caller-given arrays and is compiled by :func:`planner.ik.jit.jit`.
+Everything works in caller-given arrays and is compiled by :func:`planner.core.jit.jit`.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ from __future__ import annotations
 import math
 
 from planner.ik.chain_newton import CONVERGED, SINGULAR, newton_core, pivot_sweep
-from planner.ik.jit import jit
+from planner.core.jit import jit
 
 
 @jit

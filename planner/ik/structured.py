@@ -21,7 +21,7 @@ vanishing pivot: a link circle tangent to the curve), the iteration does not
 converge, an inequality fails, or the Pinocchio check rejects the answer.
 
 The kernels are compiled with numba when it is importable
-(:mod:`planner.ik.jit`; ``POLYSHAPE_NO_NUMBA=1`` forces the interpreted
+(:mod:`planner.core.jit`; ``POLYSHAPE_NO_NUMBA=1`` forces the interpreted
 path, identical results, slower).
 """
 
@@ -36,7 +36,7 @@ from planner.ik.chain_buffer import offsets
 from planner.ik.chain_check import chain_lengths, pinocchio_check
 from planner.ik.chain_newton import (CONVERGED, NOT_ADMITTED, STATUS_TEXT, chain_angles, chain_start, fit_start,
                                      newton_chain)
-from planner.ik.jit import jit
+from planner.core.jit import jit
 from robots.arm import Arm
 
 

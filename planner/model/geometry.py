@@ -15,20 +15,44 @@ import math
 
 import numpy as np
 
+from planner.core.errors import InvalidSetting
+from planner.core.jit import jit
+
 #: points taken along a segment by the sampled segment-to-segment distance
 SEGMENT_SAMPLES = 17
 #: chains per batch of :func:`chains_sphere_clearance`
 CHAINS_PER_BATCH = 256
 
 
+@jit
+def _segment_distances_kernel(a, b, c, out):  # pragma: no cover - numba
+    """``out[l, s]`` = the distance (m) of ``c[s]`` to ``[a[l], b[l]]``: the module's formula, every dot product
+    of three terms added as NumPy's ``einsum`` adds it, ``(x0 y0 + x2 y2) + x1 y1``, so the same number."""
+    for l in range(a.shape[0]):
+        ax, ay, az = a[l, 0], a[l, 1], a[l, 2]
+        abx, aby, abz = b[l, 0] - ax, b[l, 1] - ay, b[l, 2] - az
+        den = max((abx * abx + abz * abz) + aby * aby, 1e-24)
+        for s in range(c.shape[0]):
+            acx, acy, acz = c[s, 0] - ax, c[s, 1] - ay, c[s, 2] - az
+            t = min(max(((acx * abx + acz * abz) + acy * aby) / den, 0.0), 1.0)
+            dx, dy, dz = acx - t * abx, acy - t * aby, acz - t * abz
+            out[l, s] = math.sqrt((dx * dx + dz * dz) + dy * dy)
+
+
 def segment_distances(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Distances (m) from points ``c`` (S, 3) to segments ``[a_l, b_l]`` ((L, 3) each): shape (L, S)."""
-    ab = b - a  # (L, 3)
-    ac = c[None, :, :] - a[:, None, :]  # (L, S, 3)
-    den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-24)
-    t = np.clip(np.einsum("lsj,lj->ls", ac, ab) / den[:, None], 0.0, 1.0)
-    d = ac - t[..., None] * ab[:, None, :]
-    return np.sqrt(np.einsum("lsj,lsj->ls", d, d))
+    """Distances (m) from points ``c`` (S, 3) to segments ``[a_l, b_l]`` ((L, 3) each): shape (L, S).
+
+    One compiled pass (:func:`planner.core.jit.jit`), no temporary arrays: the sensed model, the memory and the
+    fast loop call it every control period on a few links and spheres, where NumPy's per-call overhead was
+    most of the cost."""
+    a = np.ascontiguousarray(a, dtype=float).reshape(-1, 3)
+    b = np.ascontiguousarray(b, dtype=float).reshape(-1, 3)
+    c = np.ascontiguousarray(c, dtype=float).reshape(-1, 3)
+    if len(a) != len(b):
+        raise InvalidSetting(f"segment_distances: {len(a)} segment starts but {len(b)} ends")
+    out = np.empty((len(a), len(c)))
+    _segment_distances_kernel(a, b, c, out)
+    return out
 
 
 def chains_sphere_clearance(chains: np.ndarray, spheres: np.ndarray) -> np.ndarray:

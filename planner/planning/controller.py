@@ -236,6 +236,16 @@ class FollowedTrajectory:
         p, v, a = self._traj.at_time(max(0.0, float(t) - self.t0))
         return np.asarray(p, float), np.asarray(v, float), np.asarray(a, float)
 
+    def _position(self, t: float):
+        if self.before is not None and t < self.t0:
+            return self.before._position(t)
+        return self._traj.at_time(max(0.0, t - self.t0))[0]
+
+    def positions(self, times) -> np.ndarray:
+        """Positions (len(times), nq), rad, at the absolute times ``times`` (s): :meth:`at`'s, without the
+        velocities and accelerations (the reaction-horizon check samples many)."""
+        return np.array([self._position(float(t)) for t in times], float)
+
     def settled(self, t: float) -> FollowedTrajectory:
         """The same motion from ``t`` on, without what it no longer needs (the part before ``t0`` once passed)."""
         if self.before is not None and t >= self.t0:

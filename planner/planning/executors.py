@@ -58,6 +58,61 @@ def _lower_priority() -> None:
         pass
 
 
+#: the fast loop's real-time priority (Linux ``SCHED_FIFO``, 1-99): above every normal task, well below the
+#: kernel's own real-time threads (50 and up)
+FAST_LOOP_PRIORITY = 10
+
+
+class fast_loop_priority:  # noqa: N801 - used as a function: ``with fast_loop_priority() as policy:``
+    """Run the calling thread in Linux's ``SCHED_FIFO`` class at :data:`FAST_LOOP_PRIORITY` inside the ``with``
+    block, and put back the class it had after it: the scheduling of a servo loop, which no normal task preempts
+    (a real-time task runs until it blocks or a higher one wakes). The flag ``SCHED_RESET_ON_FORK`` keeps it to
+    this thread: a thread, a forked worker or a board process started inside the block begins in the normal
+    class (the planner worker then goes down to ``SCHED_BATCH``, :func:`_lower_priority`). The kernel's
+    real-time throttling (by default real-time tasks get at most 95 % of every second) keeps a runaway loop from
+    locking a core.
+
+    Without the privilege (``CAP_SYS_NICE`` or an ``RLIMIT_RTPRIO``), or off Linux, nothing changes. ``policy``
+    (the value of the ``with``) is ``"fifo"`` or ``"normal"``; :attr:`reason` says why not when it is normal.
+
+    Measured with ``benchmarks/control_cycle.py`` (N = 4, 16, 64, the process worker, 4 s, 2-core machine): in
+    the normal class the fast step's wall time exceeded its CPU time by up to 3 ms at its p99 (the step
+    preempted by the planner worker and the machine's other tasks); in ``SCHED_FIFO`` the two agreed within
+    0.4 ms.
+    """
+
+    def __init__(self, enabled: bool = True):
+        self.enabled = bool(enabled)
+        self.policy, self.reason = "normal", "not entered"
+        self._saved: tuple[int, int] | None = None
+
+    def __enter__(self) -> str:
+        self._saved = None
+        if not self.enabled:
+            self.policy, self.reason = "normal", "real-time scheduling not asked for"
+            return self.policy
+        try:
+            saved = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+            os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(FAST_LOOP_PRIORITY))
+        except AttributeError:
+            self.policy, self.reason = "normal", "no SCHED_FIFO on this system"
+        except OSError as exc:
+            self.policy, self.reason = "normal", f"SCHED_FIFO not permitted ({exc.strerror})"
+        else:
+            self._saved = saved
+            self.policy, self.reason = "fifo", ""
+        return self.policy
+
+    def __exit__(self, *exc) -> None:
+        if self._saved is not None:
+            policy, prio = self._saved
+            try:
+                os.sched_setscheduler(0, policy, os.sched_param(prio))
+            except OSError:  # pragma: no cover - lowering a priority is always permitted
+                pass
+            self._saved = None
+
+
 class WorkerFailed(PlannerError, RuntimeError):
     """The planner worker died or did not answer in time."""
 
@@ -319,4 +374,4 @@ def make_executor(kind: str, planning: Planning):
     return EXECUTORS[kind](planning)
 
 
-__all__ = ["EXECUTORS", "InlineExecutor", "ProcessExecutor", "ThreadExecutor", "WorkerFailed", "make_executor"]
+__all__ = ["EXECUTORS", "FAST_LOOP_PRIORITY", "InlineExecutor", "ProcessExecutor", "ThreadExecutor", "WorkerFailed", "fast_loop_priority", "make_executor"]

@@ -15,9 +15,9 @@ planner's safe-segment rule (:func:`planner.planning.rules.segment_samples`). Th
 ``ceil(H_max / delta) + 2`` with ``H_max = T_stop(v_max) + n_extra period`` (25 for the default arms: 0.28 s at
 12.5 ms), whatever the planner does. The samples sit on an absolute grid, so a step reuses the poses, chain points
 and known-geometry clearances of the previous step's samples (same trajectory version) and only computes the
-newly entered ones; the sensed clearance is recomputed for every sample (the model changes every step), in one
-vectorised segment-to-sphere distance over the samples' links and the spheres that can be within
-``transit_margin`` of the swept chain's bounding box.
+newly entered ones (their chain points and known clearances in one compiled pass); the sensed clearance is
+recomputed for every sample (the model changes every step), in one compiled pass over the samples' links and
+the spheres that can be within ``margin`` of the swept chain's bounding box.
 
 The check (:meth:`HorizonCheck.check`) passes when every sample keeps :meth:`planner.planning.rules.Rules.segment_need`
 (``transit_margin`` from the sensed model and from the known geometry, or no closer than now) and stays within
@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.core.errors import InvalidSetting
-from planner.ik.jit import jit
+from planner.core.jit import jit
 from planner.model.geometry import SEGMENT_SAMPLES
 from planner.model.known import KnownGeometry
 from planner.model.sweep import chain_levers
@@ -72,7 +72,7 @@ class PlanarChain:
     def __init__(self, arm: Arm):
         if arm.link_lengths is None or arm.shoulder_height is None:
             raise InvalidSetting(f"{arm.name} is not an N-link planar chain")
-        self.lengths = np.asarray(arm.link_lengths, float)
+        self.lengths = np.ascontiguousarray(arm.link_lengths, dtype=float)
         self.h = float(arm.shoulder_height)
         rng = np.random.default_rng(0)
         for _ in range(3):
@@ -81,16 +81,13 @@ class PlanarChain:
                 raise InvalidSetting(f"{arm.name}: the planar chain's closed form disagrees with Pinocchio")
 
     def points(self, Q: np.ndarray) -> np.ndarray:
-        """Chain points (S, N+1, 3), m, of the poses ``Q`` (S, N+1), rad."""
-        Q = np.atleast_2d(Q)
-        phi = np.cumsum(Q[:, 1:], axis=1)
-        S, n = len(Q), len(self.lengths)
-        x = np.zeros((S, n + 1))
-        z = np.full((S, n + 1), self.h)
-        x[:, 1:] = np.cumsum(self.lengths * np.cos(phi), axis=1)
-        z[:, 1:] -= np.cumsum(self.lengths * np.sin(phi), axis=1)
-        c0, s0 = np.cos(Q[:, :1]), np.sin(Q[:, :1])
-        return np.stack([x * c0, x * s0, z], axis=2)
+        """Chain points (S, N+1, 3), m, of the poses ``Q`` (S, N+1), rad (one compiled pass)."""
+        Q = np.ascontiguousarray(np.atleast_2d(Q), dtype=float)
+        if Q.shape[1] != len(self.lengths) + 1:
+            raise InvalidSetting(f"poses of {len(self.lengths) + 1} joint angles expected, got {Q.shape[1]}")
+        P = np.empty((len(Q), len(self.lengths) + 1, 3))
+        _planar_points(Q, self.lengths, self.h, P)
+        return P
 
 
 @jit
@@ -123,28 +120,59 @@ def _sampled_to_segment(P, first, f, ax, ay, az, bx, by, bz):  # pragma: no cove
 
 
 @jit
+def _known_one(Q, f, floor_z, has_floor, base, base_radius, caps, link_radius):  # pragma: no cover - numba
+    """:meth:`KnownGeometry.min_clearance` (m) of one chain ``Q`` (M, 3); ``base`` (6,) the base segment (NaN:
+    none), ``caps`` (7, K) the mapped capsules."""
+    o = math.inf
+    if has_floor:
+        m = math.inf
+        for i in range(1, Q.shape[0]):
+            m = min(m, Q[i, 2])
+        o = min(o, m - floor_z - link_radius)
+    if not math.isnan(base[0]) and Q.shape[0] > 1:
+        d = _point_segment(Q[1, 0], Q[1, 1], Q[1, 2], base[0], base[1], base[2], base[3], base[4], base[5])
+        if Q.shape[0] > 2:
+            d = min(d, _sampled_to_segment(Q, 1, f, base[0], base[1], base[2], base[3], base[4], base[5]))
+        o = min(o, d - base_radius - link_radius)
+    if Q.shape[0] > 1:
+        for c in range(caps.shape[1]):
+            d = _sampled_to_segment(Q, 0, f, caps[0, c], caps[1, c], caps[2, c], caps[3, c], caps[4, c],
+                                    caps[5, c])
+            o = min(o, d - caps[6, c] - link_radius)
+    return o
+
+
+@jit
 def _known_kernel(P, f, floor_z, has_floor, base, base_radius, caps, link_radius, out):  # pragma: no cover
-    """:func:`known_clearances` of the chains ``P`` (S, M, 3) into ``out`` (S,); ``base`` (6,) the base segment
-    (NaN: none), ``caps`` (7, K) the mapped capsules."""
+    """:func:`known_clearances` of the chains ``P`` (S, M, 3) into ``out`` (S,)."""
     for s in range(P.shape[0]):
-        Q = P[s]
-        o = math.inf
-        if has_floor:
-            m = math.inf
-            for i in range(1, Q.shape[0]):
-                m = min(m, Q[i, 2])
-            o = min(o, m - floor_z - link_radius)
-        if not math.isnan(base[0]) and Q.shape[0] > 1:
-            d = _point_segment(Q[1, 0], Q[1, 1], Q[1, 2], base[0], base[1], base[2], base[3], base[4], base[5])
-            if Q.shape[0] > 2:
-                d = min(d, _sampled_to_segment(Q, 1, f, base[0], base[1], base[2], base[3], base[4], base[5]))
-            o = min(o, d - base_radius - link_radius)
-        if Q.shape[0] > 1:
-            for c in range(caps.shape[1]):
-                d = _sampled_to_segment(Q, 0, f, caps[0, c], caps[1, c], caps[2, c], caps[3, c], caps[4, c],
-                                        caps[5, c])
-                o = min(o, d - caps[6, c] - link_radius)
-        out[s] = o
+        out[s] = _known_one(P[s], f, floor_z, has_floor, base, base_radius, caps, link_radius)
+
+
+@jit
+def _planar_points(Q, lengths, h, P):  # pragma: no cover - numba
+    """:meth:`PlanarChain.points` of the poses ``Q`` (S, N+1) into ``P`` (S, N+1, 3), its sums in NumPy's
+    ``cumsum`` order."""
+    for s in range(Q.shape[0]):
+        c0, s0 = math.cos(Q[s, 0]), math.sin(Q[s, 0])
+        phi = 0.0
+        x = 0.0
+        dz = 0.0
+        P[s, 0, 0], P[s, 0, 1], P[s, 0, 2] = 0.0 * c0, 0.0 * s0, h
+        for i in range(lengths.shape[0]):
+            phi += Q[s, i + 1]
+            x += lengths[i] * math.cos(phi)
+            dz += lengths[i] * math.sin(phi)
+            P[s, i + 1, 0], P[s, i + 1, 1], P[s, i + 1, 2] = x * c0, x * s0, h - dz
+
+
+@jit
+def _pose_kernel(Q, lengths, h, f, floor_z, has_floor, base, base_radius, caps, link_radius, P, K):  # pragma: no cover
+    """The chain points ``P`` (S, N+1, 3) and known clearances ``K`` (S,) of the poses ``Q`` (S, N+1) in one pass:
+    :func:`_planar_points`, then :func:`_known_one` of every chain."""
+    _planar_points(Q, lengths, h, P)
+    for s in range(Q.shape[0]):
+        K[s] = _known_one(P[s], f, floor_z, has_floor, base, base_radius, caps, link_radius)
 
 
 _FRACTIONS = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
@@ -167,16 +195,32 @@ def known_clearances(known: KnownGeometry, P: np.ndarray, link_radius: float, sh
 
 
 @jit
-def _sensed_kernel(P, c, r, link_radius, out):  # pragma: no cover - numba
-    """Per chain ``P[s]`` (S, M, 3): the smallest ``|c_j - link| - r_j - link_radius`` (m) into ``out`` (S,)."""
+def _sensed_near_kernel(P, c, r, link_radius, reach, out):  # pragma: no cover - numba
+    """:func:`sensed_clearances` in one pass: the bounding box of every chain point of ``P`` (S, M, 3), the spheres
+    ``(c, r)`` farther than ``reach`` (m, with their radius and the link radius) from it left out, then the
+    smallest link-sphere clearance of every chain into ``out`` (S,) (+inf: none near)."""
+    lo0 = lo1 = lo2 = math.inf
+    hi0 = hi1 = hi2 = -math.inf
     for s in range(P.shape[0]):
-        o = math.inf
-        for l in range(P.shape[1] - 1):
-            for j in range(c.shape[0]):
+        for i in range(P.shape[1]):
+            lo0, hi0 = min(lo0, P[s, i, 0]), max(hi0, P[s, i, 0])
+            lo1, hi1 = min(lo1, P[s, i, 1]), max(hi1, P[s, i, 1])
+            lo2, hi2 = min(lo2, P[s, i, 2]), max(hi2, P[s, i, 2])
+    for s in range(P.shape[0]):
+        out[s] = math.inf
+    for j in range(c.shape[0]):
+        bx = max(0.0, max(lo0 - c[j, 0], c[j, 0] - hi0))
+        by = max(0.0, max(lo1 - c[j, 1], c[j, 1] - hi1))
+        bz = max(0.0, max(lo2 - c[j, 2], c[j, 2] - hi2))
+        if math.sqrt((bx * bx + by * by) + bz * bz) - r[j] - link_radius > reach:
+            continue
+        for s in range(P.shape[0]):
+            o = out[s]
+            for l in range(P.shape[1] - 1):
                 d = _point_segment(c[j, 0], c[j, 1], c[j, 2], P[s, l, 0], P[s, l, 1], P[s, l, 2],
                                    P[s, l + 1, 0], P[s, l + 1, 1], P[s, l + 1, 2])
                 o = min(o, d - r[j] - link_radius)
-        out[s] = o
+            out[s] = o
 
 
 def sensed_clearances(model: SensedModel, P: np.ndarray, link_radius: float, reach: float) -> np.ndarray:
@@ -186,17 +230,11 @@ def sensed_clearances(model: SensedModel, P: np.ndarray, link_radius: float, rea
     clearance exceeds ``reach`` may be reported as +inf. One compiled pass, the arithmetic of
     :func:`planner.model.geometry.segment_distances`."""
     out = np.full(len(P), np.inf)
-    if not len(model):
+    if not len(model) or not len(P):
         return out
-    r = model.effective_radii()
-    flat = P.reshape(-1, 3)
-    lo, hi = flat.min(axis=0), flat.max(axis=0)
-    box = np.linalg.norm(np.maximum(0.0, np.maximum(lo - model.centres, model.centres - hi)), axis=1)
-    near = box - r - link_radius <= reach
-    if not np.any(near):
-        return out
-    _sensed_kernel(np.ascontiguousarray(P, float), np.ascontiguousarray(model.centres[near]),
-                   np.ascontiguousarray(r[near], float), float(link_radius), out)
+    _sensed_near_kernel(np.ascontiguousarray(P, dtype=float), np.ascontiguousarray(model.centres, dtype=float),
+                        np.ascontiguousarray(model.effective_radii(), dtype=float), float(link_radius), float(reach),
+                        out)
     return out
 
 
@@ -243,14 +281,35 @@ class HorizonCheck:
         self.upper = np.asarray(arm.limits.upper, float)
         self._a, self._aj = np.asarray(limits.acceleration, float), np.asarray(limits.acceleration / limits.jerk, float)
         self.levers = chain_levers(arm)
+        # the known geometry's arrays, once (a KnownGeometry is frozen)
+        seg = known.base_segment(arm.shoulder_height)
+        self._base = np.full(6, np.nan) if seg is None else np.concatenate(seg).astype(float)
+        self._caps = np.ascontiguousarray(known.mapped_capsules(), dtype=float)
+        self._floor = (0.0, False) if known.floor_z is None else (float(known.floor_z), True)
         #: the most poses one check adds between its samples to certify the clearance there
         self.refine_budget = REFINE_BUDGET
         self._key = None
         self._cache: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
         # compile the kernels now (numba, or load them from its disk cache), not in the first step
-        P = self.chain.points(np.zeros((1, arm.nq)))
+        P, _ = self._chains(np.zeros((1, arm.nq)))
         known_clearances(known, P, arm.link_radius, arm.shoulder_height)
-        _sensed_kernel(P, np.zeros((1, 3)), np.zeros(1), 0.0, np.empty(1))
+        _sensed_near_kernel(P, np.zeros((1, 3)), np.zeros(1), 0.0, 0.0, np.empty(1))
+
+    def _chains(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Chain points (S, N+1, 3) and known clearances (S,) of the poses ``Q`` (S, nq), in one compiled pass."""
+        Q = np.ascontiguousarray(Q, dtype=float)
+        P, K = np.empty((len(Q), self.arm.nq, 3)), np.empty(len(Q))
+        _pose_kernel(Q, self.chain.lengths, self.chain.h, _FRACTIONS, self._floor[0], self._floor[1], self._base,
+                     float(self.known.base_radius), self._caps, float(self.arm.link_radius), P, K)
+        return P, K
+
+    @staticmethod
+    def _positions(traj, times) -> np.ndarray:
+        """The positions (len(times), nq) of ``traj`` at ``times`` (its ``positions`` when it has one)."""
+        many = getattr(traj, "positions", None)
+        if many is not None:
+            return many(times)
+        return np.array([traj.at(float(x))[0] for x in times], float)
 
     def horizon(self, dq: np.ndarray) -> float:
         """H (s) from the velocity ``dq`` (rad/s)."""
@@ -271,9 +330,8 @@ class HorizonCheck:
             if k < k0:
                 del self._cache[k]
         times = [t] + [k * self.delta for k in missing]
-        Q = np.array([traj.at(x)[0] for x in times])
-        P = self.chain.points(Q)
-        K = known_clearances(self.known, P, self.arm.link_radius, self.arm.shoulder_height)
+        Q = self._positions(traj, times)
+        P, K = self._chains(Q)
         for i, k in enumerate(missing, start=1):
             self._cache[k] = (Q[i], P[i], K[i])
         rows = [self._cache[k] for k in ks]
@@ -313,9 +371,8 @@ class HorizonCheck:
             if added + len(ta) > self.refine_budget:
                 break
             tm = 0.5 * (ta + tb)
-            qm = np.array([traj.at(float(x))[0] for x in tm], float)
-            pm = self.chain.points(qm)
-            km = known_clearances(self.known, pm, self.arm.link_radius, self.arm.shoulder_height)
+            qm = self._positions(traj, tm)
+            pm, km = self._chains(qm)
             sm = sensed_clearances(model, pm, self.arm.link_radius, reach) if model is not None else np.full(len(tm), np.inf)
             added += len(tm)
             s_min, k_min = min(s_min, float(sm.min())), min(k_min, float(km.min()))

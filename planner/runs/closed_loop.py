@@ -56,6 +56,7 @@ from tqdm.auto import tqdm
 from planner.core.errors import InvalidSetting
 from planner.evaluation.metrics import plant_metrics, realtime_metrics
 from planner.planning.controller import Command, Controller
+from planner.planning.executors import fast_loop_priority
 from planner.sensing.echo import SensorTriplet
 from planner.sensing.readings import TripletReading
 from planner.world.board import LiveBoards, Query, board_frames
@@ -93,13 +94,17 @@ class RealTimeScheduler:
     ``lead`` of a core per period: 5 % at 10 ms; yielding instead, ``time.sleep(0)``, woke about 1 ms late in
     the median on a loaded machine, spinning on time); it returns how late it woke (wall time of waking minus
     the boundary, s, >= 0): the scheduler's jitter. Its tail is the OS's: a process preempted on a busy machine
-    wakes milliseconds late whatever it does.
+    wakes milliseconds late whatever it does, unless it runs in the real-time class: with ``realtime`` (the
+    default) :func:`simulate` runs the loop in ``SCHED_FIFO`` where the system permits it
+    (:class:`planner.planning.executors.fast_loop_priority`; the run's ``scheduling`` says which it got).
     """
 
-    def __init__(self, lead: float = 5e-4):
+    def __init__(self, lead: float = 5e-4, *, realtime: bool = True):
         if not (math.isfinite(lead) and lead >= 0):
             raise InvalidSetting(f"lead must be a non-negative time in s, got {lead}")
         self.lead = float(lead)
+        #: the loop runs in the real-time class while it runs (:class:`planner.planning.executors.fast_loop_priority`)
+        self.realtime = bool(realtime)
         self.t0 = time.perf_counter()
 
     def start(self) -> None:
@@ -140,6 +145,8 @@ class ClosedLoopRun:
         sensed model as (S, 4) rows ``(cx, cy, cz, rho)`` with the inflated radii the controller keeps clear
         of (m). Both are what the controller believed, for the replay (:func:`planner.viz.replay.replay_closed_loop`).
         clock: ``"wall"`` or ``"lockstep"`` (:class:`Clock`).
+        scheduling: the loop's scheduling class on the wall clock, ``"fifo"`` (real-time) or ``"normal"``
+            (:class:`planner.planning.executors.fast_loop_priority`); ``"none"`` in lock-step.
         stepped: (T,) a step ran at that boundary (False: skipped, a late step was still computing; the row's
             status, path parameter, sensed values and model are the last step's, its pose the drive's).
         late: (T,) that step's command came after the next boundary (wall clock: it returned late; lock-step:
@@ -172,6 +179,7 @@ class ClosedLoopRun:
     critical_points: tuple[np.ndarray, ...] = ()
     sensed_spheres: tuple[np.ndarray, ...] = ()
     clock: str = Clock.LOCKSTEP.value
+    scheduling: str = "none"
     stepped: np.ndarray | None = None
     late: np.ndarray | None = None
     jitter_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -414,9 +422,10 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
             if gaps:
                 info["gaps"] = done_gaps
         else:
-            rows, n_read, jitter = _wall(controller, simulator, q0, dt, n, bar, on_command,
-                                         scheduler or RealTimeScheduler(), plant)
-            extra = {"jitter_s": np.asarray(jitter, float)}
+            sched = scheduler or RealTimeScheduler()
+            with fast_loop_priority(sched.realtime) as policy:
+                rows, n_read, jitter = _wall(controller, simulator, q0, dt, n, bar, on_command, sched, plant)
+            extra = {"jitter_s": np.asarray(jitter, float), "scheduling": policy}
         if plant is not None:
             extra["plant"] = str(getattr(plant, "name", type(plant).__name__))
     finally:

@@ -14,7 +14,7 @@ stated in :mod:`planner.sensing.echo`) for one convex primitive in its own frame
 A primitive is a ``kind`` (:data:`SPHERE`, :data:`HALFSPACE`, :data:`BOX`, :data:`CYLINDER`,
 :data:`CAPSULE`) and four parameters ``prm`` (m): the radius; the unit normal and offset ``d`` of
 ``{x : n.x <= d}``; the three half sides; the radius and half length along z (cylinder and capsule).
-Every function is compiled by :func:`planner.ik.jit.jit` when numba is available and runs as the same
+Every function is compiled by :func:`planner.core.jit.jit` when numba is available and runs as the same
 Python otherwise (the tests compare both).
 """
 
@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from planner.ik.jit import jit
+from planner.core.jit import jit
 
 SPHERE, HALFSPACE, BOX, CYLINDER, CAPSULE = 0, 1, 2, 3, 4
 #: the fan stops refining at this many rays (180, 1440, 11520)

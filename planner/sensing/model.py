@@ -55,12 +55,67 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner.core.jit import jit
 from planner.model.geometry import segment_distances
 from planner.sensing.echo import EchoSensorModel
 from planner.core.errors import InvalidSetting
 
 #: centre of an unused sphere slot: far from every arm (m); its radius is 0
 FAR_AWAY = np.array([1.0e3, 1.0e3, 1.0e3])
+
+#: the *seen free* rule's "same place": apexes within this distance (m) and axes within 0.5 deg
+_SAME_APEX = 5e-3
+_SAME_COS = math.cos(math.radians(0.5))
+
+
+@jit
+def _seen_free_kernel(apex, axis, rng, length, centres, radii, gen, half_angle, same_cos, tol, out):  # pragma: no cover
+    """The *seen free* rule (module docstring) of the spheres ``(centres, radii)`` (n,) against the cones of apexes
+    ``apex`` (m, 3), unit axes ``axis`` (m, 3), measured ranges ``rng`` (m,) (NaN: a time-out) and free lengths
+    ``length`` (m,) (the range less the uncertainty ``tol``, the span for a time-out); ``gen`` (n, 7) the cone
+    that produced each sphere (apex, axis, range; NaN range: merged). ``out[k]``: sphere ``k`` is seen free.
+
+    A sphere at distance ``d`` from an apex, its centre at angle ``theta`` off the axis, lies inside the cone's
+    free part when ``d + rho < length``, ``d > rho`` and ``theta + asin(rho / d) < alpha``; or the cone is the one
+    that produced it (apex within 5 mm, axis within 0.5 deg) and now sees farther than its range plus ``2 tol``.
+    The dot products and norms are added in NumPy's order (``einsum``'s ``(x0 y0 + x2 y2) + x1 y1``, a norm's
+    ``(x0^2 + x1^2) + x2^2``)."""
+    for k in range(centres.shape[0]):
+        cx, cy, cz, rk = centres[k, 0], centres[k, 1], centres[k, 2], radii[k]
+        g_r = gen[k, 6]
+        hit = False
+        for i in range(apex.shape[0]):
+            vx, vy, vz = cx - apex[i, 0], cy - apex[i, 1], cz - apex[i, 2]
+            ux, uy, uz = axis[i, 0], axis[i, 1], axis[i, 2]
+            dist = math.sqrt((vx * vx + vy * vy) + vz * vz)
+            safe = max(dist, 1e-12)
+            cosang = min(max(((vx * ux + vz * uz) + vy * uy) / safe, -1.0), 1.0)
+            ang = math.acos(cosang) + math.asin(min(max(rk / safe, 0.0), 1.0))
+            if dist + rk < length[i] and dist > rk and ang < half_angle:
+                hit = True
+                break
+            if math.isfinite(g_r):
+                gx, gy, gz = gen[k, 0] - apex[i, 0], gen[k, 1] - apex[i, 1], gen[k, 2] - apex[i, 2]
+                if math.sqrt((gx * gx + gy * gy) + gz * gz) < _SAME_APEX and \
+                        ((gen[k, 3] * ux + gen[k, 5] * uz) + gen[k, 4] * uy) > same_cos:
+                    if math.isnan(rng[i]) or g_r + 2.0 * tol < rng[i]:
+                        hit = True
+                        break
+        out[k] = hit
+
+
+_COMPILED: list[bool] = []
+
+
+def _compile_kernels() -> None:
+    """Compile (or load from numba's disk cache) the kernels the model calls every step, once per process: at
+    the first model's construction, not inside a control step."""
+    if _COMPILED:
+        return
+    z3, z = np.zeros((1, 3)), np.zeros(1)
+    _seen_free_kernel(z3, z3, z, z, z3, z, np.zeros((1, 7)), 0.1, 0.9, 0.0, np.zeros(1, dtype=np.bool_))
+    segment_distances(z3, z3, z3)
+    _COMPILED.append(True)
 
 
 def cap_sphere(apex: np.ndarray, axis: np.ndarray, r: float, sensor: EchoSensorModel) -> tuple[np.ndarray, float]:
@@ -128,6 +183,7 @@ class SensedModel:
         #: time of the last echo inside each sphere, s
         self.stamps = np.zeros(0)
         self._now = 0.0
+        _compile_kernels()
 
     def __len__(self) -> int:
         return len(self.radii)
@@ -139,24 +195,15 @@ class SensedModel:
         if n == 0 or not observations:
             return np.zeros(n, dtype=bool)
         tol = 3.0 * self.sensor.noise_std + self.sensor.resolution
-        apex = np.concatenate([o.apexes for o in observations])  # (m, 3)
-        axis = np.repeat(np.array([o.axis for o in observations]), 3, axis=0)
-        rng = np.array([np.nan if r is None else r for o in observations for r in o.ranges])
+        apex = np.ascontiguousarray(np.concatenate([o.apexes for o in observations]), dtype=float)  # (m, 3)
+        axis = np.ascontiguousarray(np.repeat(np.array([o.axis for o in observations], float), 3, axis=0))
+        rng = np.array([np.nan if r is None else r for o in observations for r in o.ranges], float)
         length = np.where(np.isnan(rng), self.sensor.max_range, rng - tol)  # (m,)
-        v = self.centres[None, :, :] - apex[:, None, :]  # (m, n, 3)
-        dist = np.linalg.norm(v, axis=2)
-        safe = np.maximum(dist, 1e-12)
-        cosang = np.clip(np.einsum("mnj,mj->mn", v, axis) / safe, -1.0, 1.0)
-        ang = np.arccos(cosang) + np.arcsin(np.clip(self.radii[None, :] / safe, 0.0, 1.0))
-        inside = (dist + self.radii[None, :] < length[:, None]) & (dist > self.radii[None, :]) & \
-            (ang < self.sensor.half_angle)
-        g = self._gen
-        same = (np.linalg.norm(g[None, :, :3] - apex[:, None, :], axis=2) < 5e-3) & \
-            (np.einsum("nj,mj->mn", g[:, 3:6], axis) > np.cos(np.radians(0.5)))
-        g_r = g[:, 6]
-        farther = np.isnan(rng)[:, None] | (g_r[None, :] + 2 * tol < np.nan_to_num(rng, nan=np.inf)[:, None])
-        cleared = same & farther & np.isfinite(g_r)[None, :]
-        return np.any(inside | cleared, axis=0)
+        out = np.zeros(n, dtype=np.bool_)
+        _seen_free_kernel(apex, axis, rng, length, np.ascontiguousarray(self.centres, dtype=float),
+                          np.ascontiguousarray(self.radii, dtype=float), np.ascontiguousarray(self._gen, dtype=float),
+                          float(self.sensor.half_angle), _SAME_COS, float(tol), out)
+        return out
 
     def _keep(self, keep: np.ndarray) -> None:
         self.centres, self.radii, self._gen = self.centres[keep], self.radii[keep], self._gen[keep]
@@ -189,17 +236,16 @@ class SensedModel:
         if seen_free:
             self._keep(~mask)
         added = merged = explained = 0
-        for o in observations:
-            for apex, r in zip(o.apexes, o.ranges):
-                if r is None or r > self.model_range:
-                    continue
-                c, rho = cap_sphere(apex, o.axis, r, self.sensor)
-                if self.known is not None and float(self.known.point_clearance(c[None, :])[0]) <= rho:
-                    explained += 1
-                    continue
-                a, m = self._insert(c, rho, np.concatenate([apex, o.axis, [r]]))
-                added += a
-                merged += m
+        caps = [(cap_sphere(apex, o.axis, r, self.sensor), apex, o.axis, r) for o in observations
+                for apex, r in zip(o.apexes, o.ranges) if r is not None and r <= self.model_range]
+        if caps and self.known is not None:  # the echoes the known geometry explains, in one query
+            d = self.known.point_clearance(np.array([c for (c, _), *_ in caps]))
+            explained = int(np.sum(d <= np.array([rho for (_, rho), *_ in caps])))
+            caps = [cap for cap, di in zip(caps, d) if not float(di) <= cap[0][1]]
+        for (c, rho), apex, axis, r in caps:
+            a, m = self._insert(c, rho, np.concatenate([apex, axis, [r]]))
+            added += a
+            merged += m
         passed = 0
         if chain_points is not None and q0 is not None and len(self.radii):
             behind = -np.sign(approach_sign or 1.0) * (-np.sin(q0) * self.centres[:, 0] + np.cos(q0) * self.centres[:, 1])

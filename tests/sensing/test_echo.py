@@ -15,7 +15,7 @@ import pytest
 
 import robots
 from planner.core.errors import InvalidType
-from planner.ik.jit import COMPILED
+from planner.core.jit import COMPILED
 from planner.sensing import cone_kernel as ck
 from planner.sensing import echo
 from planner.sensing.echo import EchoSensorModel, SensorTriplet, nearest_in_cone
@@ -261,7 +261,7 @@ def test_interpreted_cone_kernel_gives_the_compiled_ranges(tmp_path):
     """POLYSHAPE_NO_NUMBA=1 runs planner.sensing.cone_kernel as plain Python: the same ranges on every cone of
     every primitive."""
     code = ("import tests.sensing.test_echo as t\n"
-            "from planner.ik import jit\n"
+            "from planner.core import jit\n"
             "print(jit.COMPILED, repr(t._kernel_ranges()))\n")
     env = {**os.environ, "POLYSHAPE_NO_NUMBA": "1", "PYTHONPATH": str(REPO)}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,

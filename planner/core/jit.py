@@ -1,4 +1,4 @@
-"""Optional numba compilation of the structured solver's kernels.
+"""Optional numba compilation of the library's numerical kernels (the structured solver, the geometry, the fast loop).
 
 :func:`jit` compiles a plain-Python kernel with numba when numba is
 importable (``nopython``, ``nogil``, NumPy's error model, so a division by

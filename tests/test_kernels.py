@@ -1,0 +1,141 @@
+"""The compiled kernels of the fast loop's geometry against the NumPy statement of their formulas.
+
+:func:`planner.model.geometry.segment_distances` (point to segment), the sensed model's *seen free* rule
+(:meth:`planner.sensing.model.SensedModel._seen_free`) and the planar chain's closed form
+(:class:`planner.planning.horizon.PlanarChain`) run as numba kernels (or as the same Python without numba).
+Each is compared with the vectorised NumPy version of its formula written out here: the distances to the last
+bit (the kernel adds its dot products in NumPy's order), the rule's decisions exactly, the chain to Pinocchio.
+"""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from planner.core.errors import InvalidSetting
+from planner.model.geometry import segment_distances
+from planner.planning.horizon import PlanarChain, sensed_clearances
+from planner.sensing.echo import EchoSensorModel
+from planner.sensing.model import SensedModel
+from robots import nlink_arm
+
+
+def numpy_segment_distances(a, b, c):
+    """The module's formula, vectorised: t* = clip((c - a).(b - a) / |b - a|^2, 0, 1), d = |c - a - t* (b - a)|."""
+    ab = b - a
+    ac = c[None, :, :] - a[:, None, :]
+    den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-24)
+    t = np.clip(np.einsum("lsj,lj->ls", ac, ab) / den[:, None], 0.0, 1.0)
+    d = ac - t[..., None] * ab[:, None, :]
+    return np.sqrt(np.einsum("lsj,lsj->ls", d, d))
+
+
+coords = st.floats(-2.0, 2.0, allow_nan=False, width=64)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(1, 9).flatmap(lambda n: st.tuples(arrays(float, (n, 3), elements=coords),
+                                                     arrays(float, (n, 3), elements=coords))),
+       st.integers(0, 12).flatmap(lambda m: arrays(float, (m, 3), elements=coords)))
+def test_segment_distances_are_the_numpy_formula_to_the_last_bit(segments, points):
+    a, b = segments
+    got = segment_distances(a, b, points)
+    assert got.shape == (len(a), len(points))
+    np.testing.assert_array_equal(got, numpy_segment_distances(a, b, points))
+
+
+def test_segment_distances_of_degenerate_segments_and_bad_shapes():
+    a = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    c = np.array([[0.0, 3.0, 4.0]])
+    # a segment of one point is the point; the nearest point of [0, 1] x {0} to (0, 3, 4) is the origin
+    np.testing.assert_allclose(segment_distances(a[:1], a[:1], c), [[5.0]])
+    np.testing.assert_allclose(segment_distances(a[:1], a[1:], c), [[5.0]])
+    np.testing.assert_allclose(segment_distances(a[:1], a[1:], np.array([[0.5, 0.0, 0.2]])), [[0.2]])
+    with pytest.raises(InvalidSetting, match="segment starts"):
+        segment_distances(a, a[:1], c)
+
+
+def numpy_seen_free(model: SensedModel, observations) -> np.ndarray:
+    """The *seen free* rule (planner.sensing.model's docstring), vectorised over cones and spheres."""
+    tol = 3.0 * model.sensor.noise_std + model.sensor.resolution
+    apex = np.concatenate([o.apexes for o in observations])
+    axis = np.repeat(np.array([o.axis for o in observations]), 3, axis=0)
+    rng = np.array([np.nan if r is None else r for o in observations for r in o.ranges])
+    length = np.where(np.isnan(rng), model.sensor.max_range, rng - tol)
+    v = model.centres[None, :, :] - apex[:, None, :]
+    dist = np.linalg.norm(v, axis=2)
+    safe = np.maximum(dist, 1e-12)
+    ang = np.arccos(np.clip(np.einsum("mnj,mj->mn", v, axis) / safe, -1.0, 1.0)) + \
+        np.arcsin(np.clip(model.radii[None, :] / safe, 0.0, 1.0))
+    inside = (dist + model.radii < length[:, None]) & (dist > model.radii) & (ang < model.sensor.half_angle)
+    g = model._gen
+    same = (np.linalg.norm(g[None, :, :3] - apex[:, None, :], axis=2) < 5e-3) & \
+        (np.einsum("nj,mj->mn", g[:, 3:6], axis) > np.cos(np.radians(0.5)))
+    farther = np.isnan(rng)[:, None] | (g[None, :, 6] + 2 * tol < np.nan_to_num(rng, nan=np.inf)[:, None])
+    return np.any(inside | (same & farther & np.isfinite(g[:, 6])[None, :]), axis=0)
+
+
+def test_the_seen_free_kernel_decides_as_the_numpy_rule():
+    rng = np.random.default_rng(1)
+    sensor = EchoSensorModel()
+    decided = freed = 0
+    for _ in range(300):
+        m = SensedModel(sensor)
+        n = int(rng.integers(1, 30))
+        m.centres, m.radii, m.stamps = rng.uniform(-0.5, 0.5, (n, 3)), rng.uniform(0.0, 0.1, n), np.zeros(n)
+        g = np.zeros((n, 7))
+        g[:, :3] = rng.uniform(-0.5, 0.5, (n, 3))
+        ax = rng.normal(size=(n, 3))
+        g[:, 3:6] = ax / np.linalg.norm(ax, axis=1)[:, None]
+        g[:, 6] = np.where(rng.random(n) < 0.3, np.nan, rng.uniform(0.05, 0.5, n))  # NaN: a merged sphere
+        m._gen = g
+        obs = []
+        for _ in range(int(rng.integers(1, 5))):
+            a = rng.normal(size=3)
+            a /= np.linalg.norm(a)
+            base = rng.uniform(-0.3, 0.3, 3)
+            if rng.random() < 0.5:  # the cone that produced a sphere, from (about) the same place
+                k = int(rng.integers(n))
+                base, a = g[k, :3], g[k, 3:6]
+            apexes = base + rng.normal(scale=0.01, size=(3, 3)) * (rng.random() < 0.5)
+            ranges = tuple(None if rng.random() < 0.3 else float(rng.uniform(0.03, 1.0)) for _ in range(3))
+            obs.append(types.SimpleNamespace(apexes=apexes, axis=a, ranges=ranges))
+        want = numpy_seen_free(m, obs)
+        np.testing.assert_array_equal(m._seen_free(obs), want)
+        decided, freed = decided + n, freed + int(want.sum())
+    assert freed > 50 and decided - freed > 1000  # both outcomes were exercised
+
+
+def test_the_planar_chain_is_pinocchios_and_checks_its_input():
+    arm = nlink_arm(7)
+    chain = PlanarChain(arm)
+    rng = np.random.default_rng(3)
+    Q = rng.uniform(-2.0, 2.0, (5, arm.nq))
+    P = chain.points(Q)
+    for q, p in zip(Q, P):
+        np.testing.assert_allclose(p, arm.chain_points(q), atol=1e-12, rtol=0)
+    np.testing.assert_array_equal(chain.points(Q[0]), P[:1])  # one pose is a batch of one
+    with pytest.raises(InvalidSetting, match="joint angles"):
+        chain.points(Q[:, :-1])
+
+
+def test_the_horizon_sensed_clearance_leaves_out_only_what_is_beyond_its_reach():
+    arm = nlink_arm(4)
+    chain = PlanarChain(arm)
+    rng = np.random.default_rng(5)
+    P = chain.points(rng.uniform(-1.0, 1.0, (6, arm.nq)))
+    m = SensedModel(EchoSensorModel())
+    for c in rng.uniform(-1.0, 1.0, (40, 3)):
+        m.add_sphere(c, float(rng.uniform(0.01, 0.05)))
+    want = np.array([float(np.min(segment_distances(p[:-1], p[1:], m.centres) - m.radii[None, :]))
+                     for p in P]) - arm.link_radius
+    np.testing.assert_allclose(sensed_clearances(m, P, arm.link_radius, reach=10.0), want, atol=1e-12, rtol=0)
+    got = sensed_clearances(m, P, arm.link_radius, reach=0.05)
+    near = want <= 0.05
+    np.testing.assert_allclose(got[near], want[near], atol=1e-12, rtol=0)
+    assert np.all(got[~near] > 0.05)
