@@ -26,7 +26,8 @@ from z = 0.48 m up) on the paper's semicircle, and for each ``--workers`` kind:
 
 4. **The peer** (issue 19): :class:`QPVelocityPeer`, a QP velocity controller as a practitioner would build it
    (Pinocchio Jacobians, coal distances from every link to 8 spheres along the column, daqp through qpsolvers),
-   stepped ``--seconds / 10 ms`` times along the same path in the same run, every step timed; the fast step's
+   stepped once every control period of wall time (as the fast step) for ``--seconds`` along the same path in
+   the same run, every step timed; the fast step's
    median and p99 over the peer's are printed per N and worker (``--no-peer`` leaves it out).
 
 5. **Scheduling.** Both loops run in Linux's real-time class ``SCHED_FIFO`` where the system permits it, as
@@ -244,8 +245,10 @@ def column_spheres(column: Column, count: int = 8) -> np.ndarray:
 
 def peer_run(sc: Scenario, q0: np.ndarray, seconds: float, realtime: bool = True) -> dict:
     """The peer stepped ``seconds / dt`` times along the path at the planner's nominal speed (tip targets from
-    the path parameter advancing at ``settings.seconds_per_degree``); every step timed (wall and CPU), in the
-    same scheduling class as the fast step (``realtime``)."""
+    the path parameter advancing at ``settings.seconds_per_degree``), one step every control period of wall
+    time as the fast step is (a step run right after the last one finds the caches warm: a much shorter time
+    than the same step a period later); every step timed (wall and CPU), in the same scheduling class as the
+    fast step (``realtime``)."""
     column = sc.obstacles[0]
     peer = QPVelocityPeer(sc.arm, column_spheres(column), d_safe=sc.settings.margin)
     dt = ControlSettings().period
@@ -256,8 +259,12 @@ def peer_run(sc: Scenario, q0: np.ndarray, seconds: float, realtime: bool = True
     s0 = float(sc.path.start)
     sign = 1.0 if sc.path.stop >= sc.path.start else -1.0
     with fast_loop_priority(realtime) as policy:
+        start = time.perf_counter()
         for i in range(n):
             target = sc.path.point(s0 + sign * rate * (i + 1) * dt)
+            left = start + i * dt - time.perf_counter()  # paced as the fast step is: one step per period
+            if left > 0:
+                time.sleep(left)
             t0, c0 = time.perf_counter(), time.thread_time()
             q = peer.step(q, target, dt)
             cpu_s[i] = time.thread_time() - c0

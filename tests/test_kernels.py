@@ -139,3 +139,44 @@ def test_the_horizon_sensed_clearance_leaves_out_only_what_is_beyond_its_reach()
     near = want <= 0.05
     np.testing.assert_allclose(got[near], want[near], atol=1e-12, rtol=0)
     assert np.all(got[~near] > 0.05)
+
+
+@pytest.mark.parametrize("spread", [0.3, 0.04])
+def test_inserting_many_spheres_at_once_is_inserting_them_one_by_one(spread):
+    """The compiled insertion (:meth:`SensedModel._insert_many`, what a sensing step does) against the rule
+    applied sphere by sphere (:meth:`SensedModel._insert`): the same spheres, stamps and cones, in the same order,
+    and the same counts (a small ``spread`` makes most of them merge)."""
+    rng = np.random.default_rng(2)
+    totals = np.zeros(2, int)
+    for _ in range(300):
+        one, many = SensedModel(EchoSensorModel()), SensedModel(EchoSensorModel())
+        one._now = many._now = 1.0
+        for _ in range(int(rng.integers(0, 15))):
+            c, r = rng.uniform(-spread, spread, 3), float(rng.uniform(0.005, 0.08))
+            one._insert(c, r)
+            many._insert(c, r)
+        k = int(rng.integers(1, 12))
+        C, R, G = rng.uniform(-spread, spread, (k, 3)), rng.uniform(0.005, 0.15, k), rng.normal(size=(k, 7))
+        counts = np.sum([one._insert(C[i], float(R[i]), G[i]) for i in range(k)], axis=0)
+        assert many._insert_many(C, R, G) == tuple(int(x) for x in counts)
+        for name in ("centres", "radii", "stamps", "_gen"):
+            np.testing.assert_array_equal(getattr(many, name), getattr(one, name), err_msg=name)
+        totals += counts
+    assert totals.min() > 100  # spheres were both added and merged
+
+
+def test_the_pruned_link_sampling_is_every_sample_measured():
+    """The known geometry's sampled link-to-capsule distance skips links that cannot lower the minimum: it is the
+    minimum over every sample to the last bit (chains of 2 to 64 links, random segments near and far)."""
+    from planner.planning.horizon import _FRACTIONS, _sampled_to_segment
+
+    rng = np.random.default_rng(7)
+    f = _FRACTIONS
+    for _ in range(400):
+        m = int(rng.integers(2, 66))
+        P = np.cumsum(rng.normal(scale=rng.choice([0.02, 0.2]), size=(m, 3)), axis=0)
+        a, b = rng.normal(scale=0.5, size=3), rng.normal(scale=0.5, size=3)
+        first = int(rng.integers(0, 2))
+        pts = (P[first:-1, None, :] + f[None, :, None] * (P[first + 1:] - P[first:-1])[:, None, :]).reshape(-1, 3)
+        want = numpy_segment_distances(a[None], b[None], pts).min() if len(pts) else np.inf
+        assert _sampled_to_segment(np.ascontiguousarray(P), first, f, *a, *b) == want

@@ -107,15 +107,33 @@ def _point_segment(cx, cy, cz, ax, ay, az, bx, by, bz):  # pragma: no cover - nu
 @jit
 def _sampled_to_segment(P, first, f, ax, ay, az, bx, by, bz):  # pragma: no cover - numba
     """Smallest distance (m) to ``[a, b]`` of the points ``P[l] + f_k (P[l+1] - P[l])`` of the links from row
-    ``first`` of the chain ``P`` (M, 3) on, ``f`` the sample fractions."""
+    ``first`` of the chain ``P`` (M, 3) on, ``f`` the sample fractions (``f[0] = 0``, ``f[-1] = 1``).
+
+    The same number as measuring every sample, for less: the links' end samples first, their minimum an upper
+    bound of the result; then a link is sampled only when its lower bound, the smaller of its end distances
+    less half its length (the distance is 1-Lipschitz and every point of a link is within half its length of
+    an end), is below the smallest distance so far (less 1e-12 m for rounding): a link that is not cannot
+    lower the minimum."""
     best = math.inf
+    last = f.shape[0] - 1
     for l in range(first, P.shape[0] - 1):
-        for k in range(f.shape[0]):
+        for k in (0, last):
             fk = f[k]
             px = P[l, 0] + fk * (P[l + 1, 0] - P[l, 0])
             py = P[l, 1] + fk * (P[l + 1, 1] - P[l, 1])
             pz = P[l, 2] + fk * (P[l + 1, 2] - P[l, 2])
             best = min(best, _point_segment(px, py, pz, ax, ay, az, bx, by, bz))
+    for l in range(first, P.shape[0] - 1):
+        ex, ey, ez = P[l + 1, 0] - P[l, 0], P[l + 1, 1] - P[l, 1], P[l + 1, 2] - P[l, 2]
+        d0 = _point_segment(P[l, 0], P[l, 1], P[l, 2], ax, ay, az, bx, by, bz)
+        d1 = _point_segment(P[l, 0] + f[last] * ex, P[l, 1] + f[last] * ey, P[l, 2] + f[last] * ez,
+                            ax, ay, az, bx, by, bz)
+        if min(d0, d1) - 0.5 * math.sqrt(ex * ex + ey * ey + ez * ez) - 1e-12 >= best:
+            continue
+        for k in range(1, last):
+            fk = f[k]
+            best = min(best, _point_segment(P[l, 0] + fk * ex, P[l, 1] + fk * ey, P[l, 2] + fk * ez,
+                                            ax, ay, az, bx, by, bz))
     return best
 
 
@@ -176,6 +194,7 @@ def _pose_kernel(Q, lengths, h, f, floor_z, has_floor, base, base_radius, caps, 
 
 
 _FRACTIONS = np.linspace(0.0, 1.0, SEGMENT_SAMPLES)
+_NO_SPHERES, _NO_RADII = np.zeros((0, 3)), np.zeros(0)
 
 
 def known_clearances(known: KnownGeometry, P: np.ndarray, link_radius: float, shoulder_height: float) -> np.ndarray:
@@ -221,6 +240,41 @@ def _sensed_near_kernel(P, c, r, link_radius, reach, out):  # pragma: no cover -
                                    P[s, l + 1, 0], P[s, l + 1, 1], P[s, l + 1, 2])
                 o = min(o, d - r[j] - link_radius)
             out[s] = o
+
+
+@jit
+def _check_kernel(T, Q, lengths, h, f, floor_z, has_floor, base, base_radius, caps, link_radius, centres, radii,
+                  reach, lower, upper, acc, levers, tm, slack, tol, P, K, S, bad):  # pragma: no cover - numba
+    """:meth:`HorizonCheck.check`'s samples in one pass: the chain points ``P`` and known clearances ``K`` of the
+    poses ``Q`` (S, nq) at the times ``T`` (S,), their sensed clearances ``S`` to the spheres ``(centres, radii)``
+    (those within ``reach`` of the samples' bounding box), the needs (``tm``, or no closer than at ``T[0]`` less
+    ``slack``), and per consecutive pair ``bad[i]``: 1 when the sensed clearance is not certified between them
+    (the bound ``(c_a + c_b - D) / 2`` below the need less ``tol``), 2 the known one, 3 both. Returns ``(need_s,
+    need_k, smallest sensed, smallest known, some pose outside the joint limits)``."""
+    _planar_points(Q, lengths, h, P)
+    for s in range(Q.shape[0]):
+        K[s] = _known_one(P[s], f, floor_z, has_floor, base, base_radius, caps, link_radius)
+    _sensed_near_kernel(P, centres, radii, link_radius, reach, S)
+    need_s = tm if S[0] >= tm else S[0] - slack
+    need_k = tm if K[0] >= tm else K[0] - slack
+    s_min, k_min, outside = math.inf, math.inf, False
+    for s in range(Q.shape[0]):
+        s_min, k_min = min(s_min, S[s]), min(k_min, K[s])
+        for j in range(Q.shape[1]):
+            if Q[s, j] < lower[j] - 1e-9 or Q[s, j] > upper[j] + 1e-9:
+                outside = True
+    for i in range(Q.shape[0] - 1):
+        hh = T[i + 1] - T[i]
+        d = 0.0
+        for j in range(Q.shape[1]):
+            d += (abs(Q[i + 1, j] - Q[i, j]) + 0.5 * hh * hh * acc[j]) * levers[j]
+        flag = 0
+        if (S[i] + S[i + 1] - d) / 2 < need_s - tol:
+            flag += 1
+        if (K[i] + K[i + 1] - d) / 2 < need_k - tol:
+            flag += 2
+        bad[i] = flag
+    return need_s, need_k, s_min, k_min, outside
 
 
 def sensed_clearances(model: SensedModel, P: np.ndarray, link_radius: float, reach: float) -> np.ndarray:
@@ -277,10 +331,11 @@ class HorizonCheck:
         self.h_max = limits.stopping(limits.velocity)[0] + EXTRA_PERIODS * self.period
         #: the most poses one check samples
         self.max_samples = int(math.ceil(self.h_max / self.delta)) + 2
-        self.lower = np.asarray(arm.limits.lower, float)
-        self.upper = np.asarray(arm.limits.upper, float)
-        self._a, self._aj = np.asarray(limits.acceleration, float), np.asarray(limits.acceleration / limits.jerk, float)
-        self.levers = chain_levers(arm)
+        self.lower = np.ascontiguousarray(arm.limits.lower, dtype=float)
+        self.upper = np.ascontiguousarray(arm.limits.upper, dtype=float)
+        self._a = np.ascontiguousarray(limits.acceleration, dtype=float)
+        self._aj = np.asarray(limits.acceleration / limits.jerk, float)
+        self.levers = np.ascontiguousarray(chain_levers(arm), dtype=float)
         # the known geometry's arrays, once (a KnownGeometry is frozen)
         seg = known.base_segment(arm.shoulder_height)
         self._base = np.full(6, np.nan) if seg is None else np.concatenate(seg).astype(float)
@@ -289,11 +344,15 @@ class HorizonCheck:
         #: the most poses one check adds between its samples to certify the clearance there
         self.refine_budget = REFINE_BUDGET
         self._key = None
-        self._cache: dict[int, tuple[np.ndarray, np.ndarray, float]] = {}
+        self._cache: dict[int, np.ndarray] = {}
         # compile the kernels now (numba, or load them from its disk cache), not in the first step
         P, _ = self._chains(np.zeros((1, arm.nq)))
         known_clearances(known, P, arm.link_radius, arm.shoulder_height)
         _sensed_near_kernel(P, np.zeros((1, 3)), np.zeros(1), 0.0, 0.0, np.empty(1))
+        _check_kernel(np.zeros(2), np.zeros((2, arm.nq)), self.chain.lengths, self.chain.h, _FRACTIONS,
+                      self._floor[0], self._floor[1], self._base, 0.0, self._caps, 0.0, _NO_SPHERES, _NO_RADII, 0.0,
+                      self.lower, self.upper, self._a, self.levers, 0.0, 0.0, 0.0, np.empty((2, arm.nq, 3)),
+                      np.empty(2), np.empty(2), np.empty(1, np.int8))
 
     def _chains(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Chain points (S, N+1, 3) and known clearances (S,) of the poses ``Q`` (S, nq), in one compiled pass."""
@@ -316,29 +375,25 @@ class HorizonCheck:
         # ControlLimits.stopping's time, t = max_j |v_j| / a_j + a_j / j_j, without its angles
         return min(self.h_max, float(np.max(np.abs(dq) / self._a + self._aj)) + EXTRA_PERIODS * self.period)
 
-    def _poses(self, traj, version, t: float, horizon: float):
-        """Sampled poses (S, nq), chain points (S, N+1, 3) and known clearances (S,) of ``traj`` (``at(t)``) at
-        ``t`` and on the grid inside ``(t, t + horizon]``; grid samples are cached per trajectory ``version`` (any
-        key that names one motion; None: no cache)."""
+    def _samples(self, traj, version, t: float, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+        """The sample times (S,) and poses (S, nq) of ``traj`` at ``t`` and on the grid inside ``(t, t +
+        horizon]``; the grid's poses are cached per trajectory ``version`` (any key that names one motion; None: no
+        cache)."""
         if version is None or self._key != version:
             self._key, self._cache = version, {}
+        cache = self._cache
         k0 = int(math.floor(t / self.delta)) + 1
-        k1 = int(math.floor((t + horizon) / self.delta))
-        ks = list(range(k0, max(k0, k1 + 1)))
-        missing = [k for k in ks if k not in self._cache]
-        for k in list(self._cache):
-            if k < k0:
-                del self._cache[k]
-        times = [t] + [k * self.delta for k in missing]
-        Q = self._positions(traj, times)
-        P, K = self._chains(Q)
+        k1 = max(k0 - 1, int(math.floor((t + horizon) / self.delta)))
+        for k in [k for k in cache if k < k0]:
+            del cache[k]
+        missing = [k for k in range(k0, k1 + 1) if k not in cache]
+        times = [t] + [k * self.delta for k in range(k0, k1 + 1)]
+        Q = self._positions(traj, [t] + [k * self.delta for k in missing])
         for i, k in enumerate(missing, start=1):
-            self._cache[k] = (Q[i], P[i], K[i])
-        rows = [self._cache[k] for k in ks]
-        Qs = np.vstack([Q[:1]] + [r[0][None] for r in rows])
-        Ps = np.concatenate([P[:1]] + [r[1][None] for r in rows])
-        Ks = np.concatenate([K[:1], np.array([r[2] for r in rows])])
-        return np.array([t] + [k * self.delta for k in ks]), Qs, Ps, Ks
+            cache[k] = Q[i]
+        if len(missing) < k1 - k0 + 1:
+            Q = np.vstack([Q[:1]] + [cache[k][None] for k in range(k0, k1 + 1)])
+        return np.array(times), np.ascontiguousarray(Q)
 
     def _motion(self, qa: np.ndarray, qb: np.ndarray, h: np.ndarray) -> np.ndarray:
         """Bounds (m) on how far any point of the links moves between pairs of samples ``h`` s apart at ``qa``
@@ -355,13 +410,14 @@ class HorizonCheck:
         bad_k = (ka + kb - d) / 2 < need_k - SEGMENT_TOL
         return bad_s | bad_k, bad_s, bad_k
 
-    def _between(self, traj, T, Q, S, K, need_s: float, need_k: float, model):
+    def _between(self, traj, T, Q, S, K, need_s: float, need_k: float, model, flags: np.ndarray):
         """Certify the clearance between consecutive samples (module docstring, "Between the samples"), splitting
-        the uncertain pairs at their middle time, all of them at once, for at most :data:`REFINE_ROUNDS` rounds
-        and :data:`REFINE_BUDGET` added poses: ``(ok, reason, poses added, smallest sensed, smallest known)``."""
+        the uncertain pairs (``flags``, :func:`_check_kernel`'s) at their middle time, all of them at once, for at
+        most :data:`REFINE_ROUNDS` rounds and :data:`REFINE_BUDGET` added poses: ``(ok, reason, poses added,
+        smallest sensed, smallest known)``."""
         ta, tb, qa, qb = T[:-1], T[1:], Q[:-1], Q[1:]
         sa, sb, ka, kb = S[:-1], S[1:], K[:-1], K[1:]
-        bad, bad_s, bad_k = self._uncertain(ta, tb, qa, qb, sa, sb, ka, kb, need_s, need_k)
+        bad, bad_s, bad_k = flags != 0, (flags & 1) != 0, (flags & 2) != 0
         added, s_min, k_min = 0, math.inf, math.inf
         reach = self.settings.margin
         for _ in range(REFINE_ROUNDS):
@@ -398,22 +454,27 @@ class HorizonCheck:
         if horizon is None:
             horizon = self.horizon(traj.at(t)[1])
         horizon = min(float(horizon), self.h_max + self.period)
-        T, Q, P, K = self._poses(traj, version, t, horizon)
-        tm = self.settings.transit_margin
-        reach = self.settings.margin  # only what is within the margin can matter (need <= transit_margin)
-        S = sensed_clearances(model, P, self.arm.link_radius, reach) if model is not None else np.full(len(P), np.inf)
-        need_s = tm if S[0] >= tm else S[0] - CLOSER_SLACK
-        need_k = tm if K[0] >= tm else K[0] - CLOSER_SLACK
-        s_min, k_min = float(S.min()), float(K.min())
+        T, Q = self._samples(traj, version, t, horizon)
+        n = len(T)
+        P, K, S, flags = np.empty((n, Q.shape[1], 3)), np.empty(n), np.empty(n), np.empty(n - 1, np.int8)
+        if model is not None and len(model):
+            centres, radii = model.centres, np.ascontiguousarray(model.effective_radii(), dtype=float)
+        else:
+            centres, radii = _NO_SPHERES, _NO_RADII
+        need_s, need_k, s_min, k_min, outside = _check_kernel(
+            T, Q, self.chain.lengths, self.chain.h, _FRACTIONS, self._floor[0], self._floor[1], self._base,
+            float(self.known.base_radius), self._caps, float(self.arm.link_radius),
+            np.ascontiguousarray(centres, dtype=float), radii, float(self.settings.margin), self.lower, self.upper,
+            self._a, self.levers, float(self.settings.transit_margin), CLOSER_SLACK, SEGMENT_TOL, P, K, S, flags)
         reason, added = "", 0
         if s_min < need_s:
             reason = f"the followed trajectory comes within {s_min:.3f} m of the sensed model within {horizon:.2f} s"
         elif k_min < need_k:
             reason = f"the followed trajectory comes within {k_min:.3f} m of the known geometry within {horizon:.2f} s"
-        elif np.any(Q < self.lower - 1e-9) or np.any(Q > self.upper + 1e-9):
+        elif outside:
             reason = f"the followed trajectory leaves the joint limits within {horizon:.2f} s"
-        else:
-            ok, why, added, s_mid, k_mid = self._between(traj, T, Q, S, K, need_s, need_k, model)
+        elif flags.any():
+            ok, why, added, s_mid, k_mid = self._between(traj, T, Q, S, K, need_s, need_k, model, flags)
             s_min, k_min = min(s_min, s_mid), min(k_min, k_mid)
             reason = "" if ok else why + f" within {horizon:.2f} s"
         return HorizonResult(not reason, horizon, len(Q) + added, s_min, k_min, float(need_s), float(need_k), reason)

@@ -104,6 +104,54 @@ def _seen_free_kernel(apex, axis, rng, length, centres, radii, gen, half_angle, 
         out[k] = hit
 
 
+@jit
+def _insert_kernel(C, R, G, S, alive, n, new_c, new_rho, new_gen, now, merge_growth):  # pragma: no cover - numba
+    """Insert the spheres ``(new_c, new_rho)`` (k,) one after the other into the stored ``C, R, G, S`` (centres,
+    radii, generating cones, stamps; the first ``n`` rows in use, ``alive`` marking the kept ones, room for ``k``
+    more), by :meth:`SensedModel._insert`'s rule (module docstring, *Merging*): a new sphere (almost) inside a
+    stored one grows the smallest such; one that contains stored ones replaces them, grown to hold them; any
+    other is appended. Returns ``(rows in use, added, merged)``; a norm is added in NumPy's order."""
+    added = merged = 0
+    for i in range(new_c.shape[0]):
+        cx, cy, cz, rho = new_c[i, 0], new_c[i, 1], new_c[i, 2], new_rho[i]
+        j, rj = -1, math.inf
+        for s in range(n):
+            if alive[s]:
+                dx, dy, dz = C[s, 0] - cx, C[s, 1] - cy, C[s, 2] - cz
+                gap = math.sqrt((dx * dx + dy * dy) + dz * dz)
+                if gap + rho <= R[s] + merge_growth and R[s] < rj:
+                    j, rj = s, R[s]
+        if j >= 0:
+            dx, dy, dz = C[j, 0] - cx, C[j, 1] - cy, C[j, 2] - cz
+            R[j] = max(R[j], math.sqrt((dx * dx + dy * dy) + dz * dz) + rho)
+            G[j, :6] = 0.0
+            G[j, 6] = math.nan
+            S[j] = now
+            merged += 1
+            continue
+        grown, contains = rho, False
+        for s in range(n):
+            if alive[s]:
+                dx, dy, dz = C[s, 0] - cx, C[s, 1] - cy, C[s, 2] - cz
+                gap = math.sqrt((dx * dx + dy * dy) + dz * dz)
+                if gap + R[s] <= rho + merge_growth:
+                    alive[s] = False
+                    grown = max(grown, gap + R[s])
+                    contains = True
+        C[n, 0], C[n, 1], C[n, 2], S[n], alive[n] = cx, cy, cz, now, True
+        if contains:
+            R[n] = grown
+            G[n, :6] = 0.0
+            G[n, 6] = math.nan
+            merged += 1
+        else:
+            R[n] = rho
+            G[n, :] = new_gen[i, :]
+            added += 1
+        n += 1
+    return n, added, merged
+
+
 _COMPILED: list[bool] = []
 
 
@@ -115,6 +163,8 @@ def _compile_kernels() -> None:
     z3, z = np.zeros((1, 3)), np.zeros(1)
     _seen_free_kernel(z3, z3, z, z, z3, z, np.zeros((1, 7)), 0.1, 0.9, 0.0, np.zeros(1, dtype=np.bool_))
     segment_distances(z3, z3, z3)
+    _insert_kernel(np.zeros((1, 3)), np.zeros(1), np.zeros((1, 7)), np.zeros(1), np.zeros(1, dtype=np.bool_), 0,
+                   np.zeros((0, 3)), np.zeros(0), np.zeros((0, 7)), 0.0, 0.0)
     _COMPILED.append(True)
 
 
@@ -242,10 +292,10 @@ class SensedModel:
             d = self.known.point_clearance(np.array([c for (c, _), *_ in caps]))
             explained = int(np.sum(d <= np.array([rho for (_, rho), *_ in caps])))
             caps = [cap for cap, di in zip(caps, d) if not float(di) <= cap[0][1]]
-        for (c, rho), apex, axis, r in caps:
-            a, m = self._insert(c, rho, np.concatenate([apex, axis, [r]]))
-            added += a
-            merged += m
+        if caps:
+            added, merged = self._insert_many(np.array([c for (c, _), *_ in caps]),
+                                              np.array([rho for (_, rho), *_ in caps], float),
+                                              np.array([[*apex, *axis, r] for _, apex, axis, r in caps], float))
         passed = 0
         if chain_points is not None and q0 is not None and len(self.radii):
             behind = -np.sign(approach_sign or 1.0) * (-np.sin(q0) * self.centres[:, 0] + np.cos(q0) * self.centres[:, 1])
@@ -258,6 +308,24 @@ class SensedModel:
             if len(self.radii) > self.max_spheres:
                 self._keep(np.argsort(d[~gone])[: self.max_spheres])
         return ModelUpdate(added, merged, explained, seen_free, passed, stale)
+
+    def _insert_many(self, c: np.ndarray, rho: np.ndarray, gen: np.ndarray) -> tuple[int, int]:
+        """:meth:`_insert` of the spheres ``(c, rho)`` ((k, 3), (k,); m) with their generating cones ``gen``
+        (k, 7), one after the other, in one compiled pass: ``(added, merged)``."""
+        n, k = len(self.radii), len(rho)
+        C = np.empty((n + k, 3))
+        R, S, G = np.empty(n + k), np.empty(n + k), np.empty((n + k, 7))
+        C[:n], R[:n], S[:n], G[:n] = self.centres, self.radii, self.stamps, self._gen
+        alive = np.zeros(n + k, dtype=np.bool_)
+        alive[:n] = True
+        used, added, merged = _insert_kernel(C, R, G, S, alive, n, np.ascontiguousarray(c, dtype=float),
+                                             np.ascontiguousarray(rho, dtype=float),
+                                             np.ascontiguousarray(gen, dtype=float), float(self._now),
+                                             float(self.merge_growth))
+        keep = alive[:used]
+        self.centres, self.radii, self.stamps, self._gen = C[:used][keep], R[:used][keep], S[:used][keep], \
+            G[:used][keep]
+        return int(added), int(merged)
 
     def _insert(self, c: np.ndarray, rho: float, gen: np.ndarray | None = None) -> tuple[int, int]:
         merged = np.concatenate([np.zeros(6), [np.nan]])
