@@ -18,7 +18,9 @@ from z = 0.48 m up) on the paper's semicircle, and for each ``--workers`` kind:
    ``time.thread_time()`` around the call, which preemption by other processes does not inflate: on a busy
    machine the CPU time is what the step costs, the wall time what it got); the simulator's poll and the sleep
    to the next period are not. A step that starts later than its period is a *late* step. The garbage
-   collector's CPU time inside the steps (``gc.callbacks``) is reported as its share of the steps' CPU time.
+   collector's CPU time inside the steps (``gc.callbacks``) is reported as its share of the steps' CPU time;
+   what was set up before the clock is left out of the collections (``gc.freeze``), as the closed loop's wall
+   clock does.
 3. **The worker's latency**: for every answer, request to arrival (``Controller.stats.planner_latency_s``; its
    resolution is the control period, the fast loop looks every step) and the planning's own wall time
    (``PlanAnswer.planner_s``, measured in the worker). ``busy`` is the fraction of steps with a request in
@@ -129,6 +131,7 @@ def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float,
         ctl.start_worker()  # as the closed loop's real-time clock does: the fork is not a step's
         gc.collect()
         prio = fast_loop_priority(realtime)  # as the closed loop's wall clock runs its loop
+        gc.freeze()
         policy = prio.__enter__()
         start = time.perf_counter()
         t_prev = -math.inf
@@ -152,6 +155,7 @@ def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float,
             q = cmd.q
         elapsed = time.perf_counter() - start
         prio.__exit__(None, None, None)
+        gc.unfreeze()
         gc.callbacks.remove(on_gc)
         st = ctl.stats
         planner_s = [a for a in st.planner_latency_s]

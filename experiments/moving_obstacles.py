@@ -49,6 +49,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
+from planner.core.errors import SolverError
 from planner.planning.reaction import ReactionBudget
 from planner.runs import study
 from planner.runs.results import format_table, results_dir, write_metrics
@@ -225,6 +226,9 @@ def run(out_dir: Path | None = None, *, seeds=None, speeds=None, links=None, kin
                           on_result=keep)
     table = study.load_results(out)
     ok = table[table["status"] == "ok"]
+    if not len(ok):
+        errors = sorted({str(e) for e in table["error"] if isinstance(e, str) and e})
+        raise SolverError(f"no run of the {len(table)} finished ok; their errors: " + "; ".join(errors[:5]))
     rows = [{**r, "_trace": keep.traces[r["task_id"]]} for r in _write_runs(ok, out)]
     first = next((r for r in rows if r["n_links"] == int(links[0])), rows[0] if rows else None)
     budget = budget_of(first) if first is not None else None

@@ -290,3 +290,54 @@ def test_the_worker_starts_before_the_first_period_when_asked(column, cache):
         ctl.executor.start()
     with Controller.for_scenario(column, solvers=cache, control=ControlSettings(worker="inline")) as ctl:
         ctl.start_worker()
+
+
+class _HeldPlanning:
+    """A planning held inside its first request until ``release`` is set (a search that does not end while the
+    fast loop goes on asking); it answers with the request's id."""
+
+    def __init__(self, release):
+        self.release = release
+
+    def plan(self, req):
+        self.release.wait(60.0)
+        return PlanAnswer(req.id, req.version, req.t_due, hazard=f"planned {req.id}")
+
+
+@pytest.mark.parametrize("kind", [ThreadExecutor, ProcessExecutor])
+def test_requests_to_a_busy_worker_never_block_and_each_gets_one_answer(kind):
+    """While the worker is stuck in a search the fast loop goes on asking, with requests as big as a large sensed
+    model's: every send returns without the worker (a process worker holds the newest request back while one is
+    outstanding, so the pipe never fills; with the pipe full a send waited for the search to end), every request
+    gets exactly one answer once the worker is free, and the newest is planned."""
+    import multiprocessing as mp
+
+    release = mp.get_context("fork").Event()
+    ex = kind(_HeldPlanning(release))
+    z = np.zeros(2)
+    big = np.zeros((40000, 3))  # ~1 MB a request: a few fill a pipe's buffer
+    sent = []
+
+    def ask():
+        for i in range(1, 31):
+            ex.submit(PlanRequest(i, "replan", 0.0, 0.01, z, z, z, 0, 0.0, False, ControlStatus.MOVING, None, 0, big,
+                                  None))
+            sent.append(i)
+
+    try:
+        ex.start()
+        asker = threading.Thread(target=ask, daemon=True)
+        asker.start()
+        asker.join(timeout=30.0)  # liveness, not speed: a blocked send never returns while the search holds
+        assert not asker.is_alive() and sent == list(range(1, 31))
+        release.set()
+        answers, end = [], time.monotonic() + 60.0
+        while len(answers) < 30 and time.monotonic() < end:
+            answers += ex.poll()
+            time.sleep(0.01)
+    finally:
+        release.set()
+        ex.close()
+    assert sorted(a.id for a in answers) == list(range(1, 31))
+    planned = {a.id for a in answers if not a.skipped}
+    assert 30 in planned and len(planned) <= 3

@@ -208,3 +208,49 @@ def test_an_exception_in_a_wall_clock_step_propagates_and_leaves_no_thread(colum
         with pytest.raises(RuntimeError, match="a failure inside the loop"):
             simulate(ctl, world, None, q0, duration=0.2, clock="wall", progress="wall")
     assert threads() == before
+
+
+class _SlowWorld:
+    """A simulated source whose poll at ``slow_at`` (s) takes ``extra`` s (a slow simulation of the world)."""
+
+    def __init__(self, sim, slow_at, extra):
+        self.sim, self.slow_at, self.extra, self.polled = sim, slow_at, extra, []
+
+    def poll(self, t, q):
+        self.polled.append((t, time.perf_counter()))
+        if abs(t - self.slow_at) < 1e-9:
+            time.sleep(self.extra)
+        return self.sim.poll(t, q)
+
+
+def test_the_simulated_world_is_computed_before_the_boundary_and_its_overrun_is_not_the_controllers(column):
+    sc, world, cache = column
+    ctl = Controller.for_scenario(sc, solvers=cache)
+    sim = _SlowWorld(TimedEchoSimulator(world, sc.arm, sc.triplets, sc.sensor, np.random.default_rng(0)), 0.2, 0.025)
+    q0 = ctl.planner.start(sc.path.point(sc.path.start)).q
+    run = simulate(ctl, world, sim, q0, duration=0.4, clock="wall", score=False)
+    ctl.close()
+    k = 20  # the boundary the slow simulation made the step start late at
+    assert run.overrun[k] and run.info["simulator_overruns"] >= 1
+    # its step returned after the next boundary, the drive kept the older trajectory: the simulator's overrun,
+    # not a deadline miss of the controller
+    assert run.late[k] and run.info["deadline_misses"] == int(np.sum(run.late & ~run.overrun))
+    # a quick simulation is done before its boundary (the poll for t came before the wall clock reached t)
+    start = sim.polled[0][1]
+    early = [t for t, wall in sim.polled[1:20] if wall - start < t]
+    assert len(early) >= 15
+
+
+def test_a_live_source_is_read_at_the_boundary():
+    from planner.runs.closed_loop import ReadingSources, is_live
+    from planner.world.faults import FaultyReadings
+
+    class Live:
+        live = True
+
+        def poll(self, t, q):
+            return []
+
+    assert is_live(Live()) and is_live(ReadingSources(object(), Live())) and not is_live(object())
+    assert not is_live(None) and not is_live(ReadingSources(object()))
+    assert is_live(FaultyReadings(Live(), "nan", 0.0, 1.0))  # a fault wrapped around it

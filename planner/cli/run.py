@@ -135,6 +135,9 @@ class SerialSource:
     s of reading, or the port lost for good) and everything was handed over; :meth:`close` stops the thread
     (it closes the port itself, so never under a read in progress)."""
 
+    #: it reads the real world as it comes (:func:`planner.runs.closed_loop.is_live`): polled at each boundary
+    live = True
+
     def __init__(self, reader: SerialReader, frame: str, duration: float):
         self.reader, self.frame, self.duration = reader, frame, float(duration)
         self._inbox: queue.Queue = queue.Queue()

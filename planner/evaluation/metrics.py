@@ -376,7 +376,10 @@ def realtime_metrics(run) -> dict:
     * ``clock``: ``"wall"`` or ``"lockstep"``; ``scheduling``: the wall-clock loop's scheduling class, ``"fifo"``
       (real-time) or ``"normal"`` (``"none"`` in lock-step);
     * ``deadline_misses``: steps whose command came after the next period boundary ``t_k + dt`` (wall clock:
-      measured; lock-step: steps whose wall time exceeded ``dt``, the deadline they would have missed);
+      measured, but for the steps the simulated world made start late; lock-step: steps whose wall time exceeded
+      ``dt``, the deadline they would have missed); ``simulator_overruns``: boundaries at which the simulation of
+      the world up to them (the plant, the echoes: computed in the slack before each boundary) was not done in
+      time (wall clock; the harness, not the controller, fell behind the clock there);
       ``skipped_periods``: boundaries at which no step ran (a late step was still computing; wall clock only);
       ``steps``: steps that ran;
     * ``step_time_ms``: the fast step's wall time (``Command.compute_s``) over the steps: ``median``, ``p99``,
@@ -391,7 +394,8 @@ def realtime_metrics(run) -> dict:
     return {
         "clock": str(run.clock),
         "scheduling": str(getattr(run, "scheduling", "none")),
-        "deadline_misses": int(np.sum(np.asarray(run.late, bool))),
+        "deadline_misses": int(run.deadline_misses),
+        "simulator_overruns": int(np.sum(np.asarray(run.overrun, bool))),
         "skipped_periods": int(np.sum(~stepped)),
         "steps": int(np.sum(stepped)),
         "step_time_ms": latency_summary(step_s, (50.0, 99.0, 99.9)),

@@ -303,41 +303,79 @@ class ProcessExecutor(_Background):
         self._proc = None
         self._conn = None
         self._closed = False
+        #: requests sent and not answered yet (the child answers each once, planned or skipped): at most one
+        self._outstanding = 0
+        #: the newest request held back while one is outstanding; answers made here (held ones replaced)
+        self._held: PlanRequest | None = None
+        self._local: deque[PlanAnswer] = deque()
         _LIVE.add(self)
 
     def _start(self) -> None:
         if self._proc is None:
             ctx = mp.get_context("fork")
             parent, child = ctx.Pipe(duplex=True)
-            self._proc = ctx.Process(target=_child, args=(self.planning, child), name="planner-worker",
-                                     daemon=True)
-            self._proc.start()
+            proc = ctx.Process(target=_child, args=(self.planning, child), name="planner-worker", daemon=True)
+            try:
+                proc.start()
+            except (AssertionError, OSError) as exc:  # multiprocessing asserts a daemonic process has no child
+                parent.close()
+                child.close()
+                raise WorkerFailed(
+                    f"the planner worker process could not start ({exc or type(exc).__name__}): a daemonic process "
+                    "(a Dask worker by default) may not have children; run it with distributed.worker.daemon "
+                    "set to False, or use the thread worker (ControlSettings(worker='thread'))") from exc
             child.close()
-            self._conn = parent
+            self._proc, self._conn = proc, parent
 
     def submit(self, req: PlanRequest) -> None:
+        """Send ``req``, or, while a request is outstanding, hold it back until that one is answered (a newer one
+        replaces it, answered ``skipped`` here, as the child would): the pipe never holds more than one request,
+        so the send never blocks. A child busy with a long search stopped reading; the requests the fast loop
+        went on sending filled the pipe and the next send blocked the step until the search was done (1.5 s,
+        ``experiments/moving_obstacles.py``, two spheres, N = 16, seed 1)."""
         if self._closed:
             raise WorkerFailed("the planner worker is closed")
         self._start()
+        if self._outstanding:
+            if self._held is not None:
+                self._local.append(_skipped(self._held))
+            self._held = req
+            return
+        self._send(req)
+
+    def _send(self, req: PlanRequest) -> None:
         try:
             self._conn.send(req)
         except (BrokenPipeError, OSError) as exc:
             raise WorkerFailed(f"the planner process is gone: {exc}") from exc
+        self._outstanding += 1
+
+    def _answered(self, a: PlanAnswer) -> PlanAnswer:
+        """Book an answer of the child's: with nothing outstanding, the held request goes out (the child is
+        idle then, waiting for it: the send cannot block)."""
+        self._outstanding = max(0, self._outstanding - 1)
+        if not self._outstanding and self._held is not None:
+            held, self._held = self._held, None
+            self._send(held)
+        return a
 
     def poll(self) -> list[PlanAnswer]:
-        out = []
+        out = list(self._local)
+        self._local.clear()
         if self._conn is None:
             return out
         try:
             while self._conn.poll():
-                out.append(self._conn.recv())
+                out.append(self._answered(self._conn.recv()))
         except (EOFError, OSError):
             pass
         return out
 
     def _next(self, timeout: float | None) -> PlanAnswer | None:
+        if self._local:
+            return self._local.popleft()
         try:
-            return self._conn.recv() if self._conn.poll(timeout) else None
+            return self._answered(self._conn.recv()) if self._conn.poll(timeout) else None
         except (EOFError, OSError) as exc:
             raise WorkerFailed(f"the planner process is gone: {exc}") from exc
 

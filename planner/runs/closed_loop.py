@@ -19,7 +19,12 @@ Two clocks (:class:`Clock`):
   ``t_{k+1}`` is a **deadline miss**: the periods it overran are skipped (no
   step; the drive goes on following the older trajectory, and the recorded
   rows there are that trajectory), its command is adopted from its arrival
-  on, and the next step is called at the first period boundary after it.
+  on, and the next step is called at the first period boundary after it. A
+  simulated world (the plant, the echoes complete by ``t_k``) is computed in
+  the slack before the boundary, as the real world moves alongside the
+  controller; when that simulation is not done by the boundary the step starts
+  late, and the row says so (``overrun``: the harness's, not a deadline miss).
+  Boards in real time and a port (:func:`is_live`) are read at the boundary.
 * ``lockstep``: the clock stands still while the controller computes
   (``step(..., wait=True)``: the planning a step asks for is done before it
   returns); deterministic, for tests and the paper's numbers. Nothing is ever
@@ -42,6 +47,7 @@ lock-step only.
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import time
@@ -151,6 +157,9 @@ class ClosedLoopRun:
             status, path parameter, sensed values and model are the last step's, its pose the drive's).
         late: (T,) that step's command came after the next boundary (wall clock: it returned late; lock-step:
             its wall time exceeded ``dt``, a deadline it would have missed).
+        overrun: (T,) the simulation of the world up to that boundary (the plant, the echoes) was not done by the
+            boundary, so the step started late (wall clock, from the second boundary on; a late step there is
+            the simulator's overrun, not a deadline miss of the controller).
         jitter_s: per step, how late the scheduler woke for it, s (wall clock; empty in lock-step).
         planner_latency_s: every planner answer received during the run, request to arrival, s.
         planner_requests, adopted_answers, stale_answers, rejected_answers: the controller's planning over the
@@ -182,6 +191,7 @@ class ClosedLoopRun:
     scheduling: str = "none"
     stepped: np.ndarray | None = None
     late: np.ndarray | None = None
+    overrun: np.ndarray | None = None
     jitter_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     planner_latency_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     planner_requests: int = 0
@@ -202,6 +212,8 @@ class ClosedLoopRun:
             self.stepped = np.ones(n, bool)
         if self.late is None:
             self.late = np.zeros(n, bool)
+        if self.overrun is None:
+            self.overrun = np.zeros(n, bool)
 
     @property
     def done(self) -> bool:
@@ -219,22 +231,23 @@ class ClosedLoopRun:
 
     @property
     def deadline_misses(self) -> int:
-        """Steps whose command came after the next period boundary (see ``late``)."""
-        return int(np.sum(self.late))
+        """Steps whose command came after the next period boundary (see ``late``), but for the steps the
+        simulator made start late (``overrun``)."""
+        return int(np.sum(self.late & ~self.overrun))
 
 
 class _Rows:
     """The per-period rows of a :class:`ClosedLoopRun` (as :func:`simulate` records them)."""
 
     KEYS = ("t", "q", "dq", "ddq", "status", "s", "sensed", "k", "msize", "step", "why", "target", "crit",
-            "spheres", "stepped", "late", "track", "contacts", "depth")
+            "spheres", "stepped", "late", "overrun", "track", "contacts", "depth")
 
     def __init__(self):
         self.rows = {k: [] for k in self.KEYS}
         self.true: list[float] = []
 
     def add(self, controller: Controller, t: float, q, dq, ddq, cmd, true_clearance: float = math.nan, *,
-            late: bool = False, state=None) -> None:
+            late: bool = False, state=None, overrun: bool = False) -> None:
         r = self.rows
         self._plant(state)
         r["t"].append(t)
@@ -256,6 +269,7 @@ class _Rows:
         r["spheres"].append(np.column_stack([m.centres, m.effective_radii()]) if has else np.zeros((0, 4)))
         r["stepped"].append(True)
         r["late"].append(bool(late))
+        r["overrun"].append(bool(overrun))
 
     def _plant(self, state) -> None:
         """The plant's columns of a row (a :class:`planner.world.plant.PlantState`, or None: perfect tracking)."""
@@ -269,7 +283,7 @@ class _Rows:
         r = self.rows
         self._plant(state)
         for k in self.KEYS:
-            if k not in ("t", "q", "dq", "ddq", "step", "stepped", "late", "track", "contacts", "depth"):
+            if k not in ("t", "q", "dq", "ddq", "step", "stepped", "late", "overrun", "track", "contacts", "depth"):
                 r[k].append(r[k][-1])
         r["t"].append(t)
         r["q"].append(np.array(q, float))
@@ -278,6 +292,7 @@ class _Rows:
         r["step"].append(math.nan)
         r["stepped"].append(False)
         r["late"].append(False)
+        r["overrun"].append(False)
         self.true.append(math.nan)
 
     def __len__(self) -> int:
@@ -295,6 +310,7 @@ class _Rows:
                              np.array(r["k"]), np.array(r["msize"]), np.array(r["step"], float), tuple(r["why"]),
                              np.array(r["target"]), n_readings, info, tuple(r["crit"]), tuple(r["spheres"]),
                              stepped=np.array(r["stepped"], bool), late=np.array(r["late"], bool),
+                             overrun=np.array(r["overrun"], bool),
                              tracking_error=np.array(r["track"], float), plant_contacts=np.array(r["contacts"], int),
                              plant_penetration=np.array(r["depth"], float), **extra)
 
@@ -323,6 +339,19 @@ def _finish(rows: _Rows, controller: Controller, world, score: bool, n_read: int
     run.info.update(realtime_metrics(run))
     run.info.update(plant_metrics(run))
     return run
+
+
+def is_live(source) -> bool:
+    """Does ``source`` read the real world as it comes (its ``poll`` returns what has arrived by the wall clock's
+    now: boards running in real time, a serial port; a ``live`` attribute says so), itself or a source it wraps
+    (``source``, ``simulator``, ``boards`` or ``sources`` attributes)? A simulated world is not live: the wall
+    clock's loop computes it ahead of each boundary (:func:`simulate`)."""
+    if source is None:
+        return False
+    if getattr(source, "live", False):
+        return True
+    inner = [getattr(source, a, None) for a in ("source", "simulator", "boards")] + list(getattr(source, "sources", ()))
+    return any(is_live(x) for x in inner if x is not None and x is not source)
 
 
 class ReadingSources:
@@ -370,8 +399,9 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
 
     Wall clock: period ``k`` starts at ``T0 + k dt`` (``dt`` = ``controller.control.period``, s;
     :class:`RealTimeScheduler`); the plant is sampled there from the trajectory of the last command received
-    before (``q0`` at rest before the first); ``simulator.poll(t_k, q)``, then ``controller.step(t_k, q, readings,
-    wait=False)``. A step returning after ``t_{k+1}`` is a deadline miss: the boundaries it overran get rows of
+    before (``q0`` at rest before the first) and ``simulator.poll(t_k, q)`` gives the readings complete by then
+    (both computed in the slack before the boundary, or at it for a live source, :func:`is_live`), then
+    ``controller.step(t_k, q, readings, wait=False)`` at the boundary. A step returning after ``t_{k+1}`` is a deadline miss: the boundaries it overran get rows of
     the older trajectory (and the simulator is polled there with that pose, after the step returned: the echoes
     fired meanwhile), its command is followed from its arrival, and the next step runs at the first boundary
     after it. Lock-step: ``step(t_k, q, readings, wait=True)`` with ``q`` the previous command's, every period.
@@ -423,8 +453,14 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
                 info["gaps"] = done_gaps
         else:
             sched = scheduler or RealTimeScheduler()
-            with fast_loop_priority(sched.realtime) as policy:
-                rows, n_read, jitter = _wall(controller, simulator, q0, dt, n, bar, on_command, sched, plant)
+            # what is set up by now is left out of every garbage collection of the run (gc.freeze): a full
+            # collection of the planner's heap inside a step took 107 ms (experiments/moving_obstacles.py, N = 16)
+            gc.freeze()
+            try:
+                with fast_loop_priority(sched.realtime) as policy:
+                    rows, n_read, jitter = _wall(controller, simulator, q0, dt, n, bar, on_command, sched, plant)
+            finally:
+                gc.unfreeze()
             extra = {"jitter_s": np.asarray(jitter, float), "scheduling": policy}
         if plant is not None:
             extra["plant"] = str(getattr(plant, "name", type(plant).__name__))
@@ -501,13 +537,24 @@ def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeSche
     sched.start()
     if start is not None:
         start(sched.now)
+    ahead = not is_live(simulator)
     k = 0
     while k < n:
         t = k * dt
+        overrun = False
+        if ahead:
+            # a simulated world up to the boundary (the plant along the trajectory it follows, the echoes complete
+            # by then) is computed in the slack before it: the real world moves alongside the controller, at no
+            # cost to it
+            q, dq, ddq = plant(t)
+            if simulator is not None:
+                readings.extend(simulator.poll(t, q))
+            overrun = k > 0 and sched.now() > t
         jitter.append(sched.wait_until(t))
-        q, dq, ddq = plant(t)
-        if simulator is not None:
-            readings.extend(simulator.poll(t, q))
+        if not ahead:  # boards or a port: what has arrived by the boundary
+            q, dq, ddq = plant(t)
+            if simulator is not None:
+                readings.extend(simulator.poll(t, q))
         n_read += len(readings)
         cmd = controller.step(t, q, readings, wait=False)
         arrived = sched.now()
@@ -515,7 +562,7 @@ def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeSche
         if cmd.trajectory is None:
             raise InvalidSetting("on the wall clock every command needs a trajectory to follow (Command.trajectory)")
         nxt = k + 1 if arrived <= (k + 1) * dt else int(math.floor(arrived / dt)) + 1
-        rows.add(controller, t, q, dq, ddq, cmd, late=nxt > k + 1, state=state)
+        rows.add(controller, t, q, dq, ddq, cmd, late=nxt > k + 1, state=state, overrun=overrun)
         # the boundaries the step overran: the drive was still following the older trajectory
         for j in range(k + 1, min(nxt, n)):
             qj, dqj, ddqj = plant(j * dt)
@@ -702,4 +749,4 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
 
 
 __all__ = ["CLOCKS", "HIL_SWITCH_INTERVAL_S", "Clock", "ClosedLoopRun", "ReadingSources", "RealTimeScheduler",
-           "check_clock", "simulate", "simulate_hil", "simulate_realtime_boards"]
+           "check_clock", "is_live", "simulate", "simulate_hil", "simulate_realtime_boards"]

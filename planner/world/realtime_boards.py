@@ -141,6 +141,9 @@ class RealTimeBoards:
         FileNotFoundError: the firmware or the harness is not built (``make firmware``).
     """
 
+    #: the boards run on the wall clock (:func:`planner.runs.closed_loop.is_live`): polled at each boundary
+    live = True
+
     def __init__(self, arm, world, sensor: EchoSensorModel, frames: Sequence[str] | None = None, *,
                  temperature_c: float = 20.0, latency_us: float = 200.0,
                  clock: Callable[[], float] = time.perf_counter, timeout: float = DEFAULT_HANG_S,
