@@ -455,11 +455,16 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
             sched = scheduler or RealTimeScheduler()
             # what is set up by now is left out of every garbage collection of the run (gc.freeze): a full
             # collection of the planner's heap inside a step took 107 ms (experiments/moving_obstacles.py, N = 16)
+            # and another thread of the process (a Dask worker's event loop, a board's answerer) hands the
+            # interpreter back within FAST_LOOP_SWITCH_INTERVAL_S of the step asking for it (5 ms by default)
             gc.freeze()
+            switch = sys.getswitchinterval()
+            sys.setswitchinterval(min(switch, FAST_LOOP_SWITCH_INTERVAL_S))
             try:
                 with fast_loop_priority(sched.realtime) as policy:
                     rows, n_read, jitter = _wall(controller, simulator, q0, dt, n, bar, on_command, sched, plant)
             finally:
+                sys.setswitchinterval(switch)
                 gc.unfreeze()
             extra = {"jitter_s": np.asarray(jitter, float), "scheduling": policy}
         if plant is not None:
@@ -584,6 +589,9 @@ def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeSche
 #: the interpreter's switch interval while real-time boards run beside the controller, s (Python's default 5 ms
 #: held the boards' answers up to 33 ms behind a busy main thread; 0.2 ms: 6.6 ms, benchmarks/hil_realtime.py)
 HIL_SWITCH_INTERVAL_S = 2e-4
+#: the interpreter's switch interval during a wall-clock loop, s: a thread beside the fast loop (a Dask worker's
+#: own, inside a study) held the interpreter for up to Python's default 5 ms, and steps of 1-2 ms took 8-25 ms
+FAST_LOOP_SWITCH_INTERVAL_S = 2e-4
 
 
 def simulate_realtime_boards(controller: Controller, world, q0: np.ndarray, *, duration: float,
@@ -748,5 +756,5 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
     return run
 
 
-__all__ = ["CLOCKS", "HIL_SWITCH_INTERVAL_S", "Clock", "ClosedLoopRun", "ReadingSources", "RealTimeScheduler",
+__all__ = ["CLOCKS", "FAST_LOOP_SWITCH_INTERVAL_S", "HIL_SWITCH_INTERVAL_S", "Clock", "ClosedLoopRun", "ReadingSources", "RealTimeScheduler",
            "check_clock", "is_live", "simulate", "simulate_hil", "simulate_realtime_boards"]
