@@ -19,8 +19,9 @@ from z = 0.48 m up) on the paper's semicircle, and for each ``--workers`` kind:
    machine the CPU time is what the step costs, the wall time what it got); the simulator's poll and the sleep
    to the next period are not. A step that starts later than its period is a *late* step. The garbage
    collector's CPU time inside the steps (``gc.callbacks``) is reported as its share of the steps' CPU time;
-   what was set up before the clock is left out of the collections (``gc.freeze``), as the closed loop's wall
-   clock does.
+   what was set up before the clock is left out of the collections (``gc.freeze``) and the interpreter's switch
+   interval is :data:`planner.runs.closed_loop.FAST_LOOP_SWITCH_INTERVAL_S`, as the closed loop's wall clock
+   runs.
 3. **The worker's latency**: for every answer, request to arrival (``Controller.stats.planner_latency_s``; its
    resolution is the control period, the fast loop looks every step) and the planning's own wall time
    (``PlanAnswer.planner_s``, measured in the worker). ``busy`` is the fraction of steps with a request in
@@ -64,7 +65,7 @@ import qpsolvers
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from planner.runs.closed_loop import simulate  # noqa: E402
+from planner.runs.closed_loop import FAST_LOOP_SWITCH_INTERVAL_S, simulate  # noqa: E402
 from planner.planning.controller import Controller  # noqa: E402
 from planner.planning.executors import fast_loop_priority  # noqa: E402
 from planner.planning.settings import ControlSettings  # noqa: E402
@@ -132,6 +133,8 @@ def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float,
         gc.collect()
         prio = fast_loop_priority(realtime)  # as the closed loop's wall clock runs its loop
         gc.freeze()
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch, FAST_LOOP_SWITCH_INTERVAL_S))
         policy = prio.__enter__()
         start = time.perf_counter()
         t_prev = -math.inf
@@ -155,6 +158,7 @@ def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float,
             q = cmd.q
         elapsed = time.perf_counter() - start
         prio.__exit__(None, None, None)
+        sys.setswitchinterval(switch)
         gc.unfreeze()
         gc.callbacks.remove(on_gc)
         st = ctl.stats

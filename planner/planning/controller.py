@@ -535,11 +535,12 @@ class Controller:
         return bool(self.model.clearance(self._chain_points(q), self._arm.link_radius) < self.settings.margin)
 
     def _chain_points(self, q: np.ndarray) -> np.ndarray:
-        """:meth:`Arm.chain_points` of ``q`` (rad), remembered for the last configuration asked (the next step's
-        measured configuration is, with perfect tracking, this step's command)."""
+        """:meth:`Arm.chain_points` of ``q`` (rad) from the planar chain's compiled closed form (the reaction-horizon
+        check's, checked against Pinocchio), remembered for the last configuration asked (the next step's measured
+        configuration is, with perfect tracking, this step's command)."""
         key = q.tobytes()
         if self._chain_key != key:
-            self._chain_key, self._chain_pts = key, self._arm.chain_points(q)
+            self._chain_key, self._chain_pts = key, self.horizon.chain.points(q)[0]
         return self._chain_pts
 
     def _sample(self, t: float) -> _State:

@@ -13,11 +13,11 @@ trajectory is sampled at ``t`` and at the absolute times ``k delta`` inside ``(t
 so that no joint (none faster than its velocity limit) moves more than ``max_step / 4`` between two samples, the
 planner's safe-segment rule (:func:`planner.planning.rules.segment_samples`). The count is bounded by
 ``ceil(H_max / delta) + 2`` with ``H_max = T_stop(v_max) + n_extra period`` (25 for the default arms: 0.28 s at
-12.5 ms), whatever the planner does. The samples sit on an absolute grid, so a step reuses the poses, chain points
-and known-geometry clearances of the previous step's samples (same trajectory version) and only computes the
-newly entered ones (their chain points and known clearances in one compiled pass); the sensed clearance is
-recomputed for every sample (the model changes every step), in one compiled pass over the samples' links and
-the spheres that can be within ``margin`` of the swept chain's bounding box.
+12.5 ms), whatever the planner does. The samples sit on an absolute grid, so a step reuses the poses of the
+previous step's samples (same trajectory version) and samples the trajectory only at the newly entered ones;
+then one compiled pass (:func:`_check_kernel`) computes every sample's chain points, known-geometry clearance
+and sensed clearance (the spheres that can be within ``margin`` of the samples' bounding box), the joint limits
+and which pairs of samples need refining (below).
 
 The check (:meth:`HorizonCheck.check`) passes when every sample keeps :meth:`planner.planning.rules.Rules.segment_need`
 (``transit_margin`` from the sensed model and from the known geometry, or no closer than now) and stays within

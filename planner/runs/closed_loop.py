@@ -401,10 +401,10 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
     :class:`RealTimeScheduler`); the plant is sampled there from the trajectory of the last command received
     before (``q0`` at rest before the first) and ``simulator.poll(t_k, q)`` gives the readings complete by then
     (both computed in the slack before the boundary, or at it for a live source, :func:`is_live`), then
-    ``controller.step(t_k, q, readings, wait=False)`` at the boundary. A step returning after ``t_{k+1}`` is a deadline miss: the boundaries it overran get rows of
-    the older trajectory (and the simulator is polled there with that pose, after the step returned: the echoes
-    fired meanwhile), its command is followed from its arrival, and the next step runs at the first boundary
-    after it. Lock-step: ``step(t_k, q, readings, wait=True)`` with ``q`` the previous command's, every period.
+    ``controller.step(t_k, q, readings, wait=False)`` at the boundary. A step returning after ``t_{k+1}`` is a
+    deadline miss: the boundaries it overran get rows of the older trajectory (and the simulator is polled there
+    with that pose, after the step returned: the echoes fired meanwhile), its command is followed from its
+    arrival, and the next step runs at the first boundary after it. Lock-step: ``step(t_k, q, readings, wait=True)`` with ``q`` the previous command's, every period.
 
     ``plant``: the arm the commands drive (:class:`planner.world.plant.PerfectPlant`,
     :class:`planner.world.plant.MujocoPlant`, or any object with ``reset(q0, t0)`` and ``advance(t, reference)``
@@ -455,8 +455,8 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
             sched = scheduler or RealTimeScheduler()
             # what is set up by now is left out of every garbage collection of the run (gc.freeze): a full
             # collection of the planner's heap inside a step took 107 ms (experiments/moving_obstacles.py, N = 16)
-            # and another thread of the process (a Dask worker's event loop, a board's answerer) hands the
-            # interpreter back within FAST_LOOP_SWITCH_INTERVAL_S of the step asking for it (5 ms by default)
+            # and another thread of the process hands the interpreter back within FAST_LOOP_SWITCH_INTERVAL_S of
+            # the step asking for it
             gc.freeze()
             switch = sys.getswitchinterval()
             sys.setswitchinterval(min(switch, FAST_LOOP_SWITCH_INTERVAL_S))
@@ -589,8 +589,9 @@ def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeSche
 #: the interpreter's switch interval while real-time boards run beside the controller, s (Python's default 5 ms
 #: held the boards' answers up to 33 ms behind a busy main thread; 0.2 ms: 6.6 ms, benchmarks/hil_realtime.py)
 HIL_SWITCH_INTERVAL_S = 2e-4
-#: the interpreter's switch interval during a wall-clock loop, s: a thread beside the fast loop (a Dask worker's
-#: own, inside a study) held the interpreter for up to Python's default 5 ms, and steps of 1-2 ms took 8-25 ms
+#: the interpreter's switch interval during a wall-clock loop, s: a thread beside the fast loop that holds the
+#: interpreter (the thread worker's planning, a board's answerer, a Dask worker's event loop) hands it back within
+#: this of the step asking for it, not Python's default 5 ms
 FAST_LOOP_SWITCH_INTERVAL_S = 2e-4
 
 
@@ -756,5 +757,5 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
     return run
 
 
-__all__ = ["CLOCKS", "FAST_LOOP_SWITCH_INTERVAL_S", "HIL_SWITCH_INTERVAL_S", "Clock", "ClosedLoopRun", "ReadingSources", "RealTimeScheduler",
-           "check_clock", "is_live", "simulate", "simulate_hil", "simulate_realtime_boards"]
+__all__ = ["CLOCKS", "FAST_LOOP_SWITCH_INTERVAL_S", "HIL_SWITCH_INTERVAL_S", "Clock", "ClosedLoopRun",
+           "ReadingSources", "RealTimeScheduler", "check_clock", "is_live", "simulate", "simulate_hil", "simulate_realtime_boards"]

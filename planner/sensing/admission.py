@@ -133,6 +133,16 @@ class ReadingGate:
 
     # ------------------------------------------------------------------ the checks
     def _check(self, r: object, now: float) -> Admission:
+        if type(r) is TripletReading:  # the usual reading (whole us, a float time) admitted without the ABC checks
+            echo, t = r.echo_us, r.t
+            if type(echo) is tuple and len(echo) == 3 and type(t) is float and r.frame in self.frames and \
+                    now - self.horizon_s <= t <= now + self.future_tolerance_s:
+                a, b, c = echo
+                if type(a) is int and type(b) is int and type(c) is int and \
+                        0 <= a <= self.timeout_us and 0 <= b <= self.timeout_us and 0 <= c <= self.timeout_us:
+                    low = self.min_echo_us if self.raise_short else 1
+                    norm = tuple(0 if v == 0 or v > self.max_echo_us else max(v, low) for v in echo)
+                    return Admission(r if norm == echo else TripletReading(r.frame, norm, t))
         frame, echo, t = (getattr(r, k, None) for k in ("frame", "echo_us", "t"))
         if not isinstance(frame, str) or frame not in self.frames:
             return Admission(None, RejectReason.UNKNOWN_TRIPLET, f"names {frame!r}, not a triplet frame of the arm")

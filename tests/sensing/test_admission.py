@@ -117,3 +117,18 @@ def test_any_reading_is_admitted_in_range_or_rejected_with_a_reason(frame, echo,
         assert now - g.horizon_s <= r.t <= now + g.future_tolerance_s
     else:
         assert isinstance(a.reason, RejectReason) and a.detail and a.reading is None
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from([*FRAMES, "nope"]), st.tuples(*[st.integers(-5, 30_000)] * 3),
+       st.floats(-2.0, 2.0, allow_nan=False), st.booleans())
+def test_the_fast_path_admits_as_the_full_checks_do(frame, echo, dt, raise_short):
+    """A well-typed TripletReading takes a fast path through the gate; any other object with the same fields the
+    full checks: the same admission, the same reason, the same normalised reading."""
+    import types
+
+    g = gate(raise_short=raise_short)
+    now = 10.0
+    fast = g._check(TripletReading(frame, echo, now + dt), now)
+    full = g._check(types.SimpleNamespace(frame=frame, echo_us=echo, t=now + dt), now)
+    assert (fast.reason, fast.reading) == (full.reason, full.reading)

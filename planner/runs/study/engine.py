@@ -108,7 +108,7 @@ def _outcome(fut, task: Task) -> TaskOutcome:
     """The outcome of a finished future; a task that never returned (its worker died, or the cluster cancelled
     it) is an ``error`` row."""
     if fut.status == "finished":
-        return fut.result()
+        return fut.result().unpacked()
     try:
         exc = fut.exception()
     except Exception as lost:  # noqa: BLE001 - a cancelled future raises instead of returning

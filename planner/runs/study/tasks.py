@@ -50,6 +50,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import pickle
 import threading
 import time
 import traceback
@@ -122,10 +123,22 @@ class Task:
 @dataclass
 class TaskOutcome:
     """What :func:`execute` returns: the task's row and, when asked for, what the run produced (the
-    :class:`planner.runs.closed_loop.ClosedLoopRun` of a closed-loop task; None otherwise)."""
+    :class:`planner.runs.closed_loop.ClosedLoopRun` of a closed-loop task; None otherwise).
+
+    :func:`execute` hands the artifact over pickled (``packed``: bytes, made in the task's own thread), and
+    :meth:`unpacked` restores it: a Dask worker sends bytes without holding the interpreter, while pickling a
+    run's trace in its event loop thread held it for milliseconds at a time inside the next task's control
+    steps (a wall-clock study's steps of 2 ms took up to 25 ms, ``experiments/moving_obstacles.py``)."""
 
     row: dict
     artifact: object = None
+    packed: bool = False
+
+    def unpacked(self) -> TaskOutcome:
+        """This outcome with its artifact as the object it was made from."""
+        if not self.packed:
+            return self
+        return TaskOutcome(self.row, pickle.loads(self.artifact))
 
 
 class TaskTimeout(PlannerError, TimeoutError):
@@ -408,7 +421,9 @@ def execute(task: Task, keep: bool = False) -> TaskOutcome:
     row["worker"] = worker_name()
     row["task_runtime_s"] = time.perf_counter() - t0
     row["finished_at"] = time.time()
-    return TaskOutcome(row, artifact if keep and row["status"] == "ok" else None)
+    if keep and row["status"] == "ok" and artifact is not None:
+        return TaskOutcome(row, pickle.dumps(artifact, protocol=pickle.HIGHEST_PROTOCOL), packed=True)
+    return TaskOutcome(row)
 
 
 def run_task(task: Task) -> dict:
