@@ -254,3 +254,23 @@ def test_a_live_source_is_read_at_the_boundary():
     assert is_live(Live()) and is_live(ReadingSources(object(), Live())) and not is_live(object())
     assert not is_live(None) and not is_live(ReadingSources(object()))
     assert is_live(FaultyReadings(Live(), "nan", 0.0, 1.0))  # a fault wrapped around it
+
+
+def test_reading_sources_fetch_the_simulated_ones_ahead_and_keep_their_order():
+    from planner.runs.closed_loop import ReadingSources
+
+    class Source:
+        def __init__(self, name, live=False):
+            self.name, self.live, self.polls = name, live, []
+
+        def poll(self, t, q):
+            self.polls.append(t)
+            return [f"{self.name}@{t:g}"]
+
+    live, sim = Source("board", live=True), Source("sim")
+    src = ReadingSources(live, sim)
+    src.prefetch(0.01, None)
+    assert sim.polls == [0.01] and live.polls == []  # the simulated world ahead, the board not yet
+    assert src.poll(0.01, None) == ["board@0.01", "sim@0.01"] and sim.polls == [0.01]  # the board at the boundary
+    assert src.poll(0.02, None) == ["board@0.02", "sim@0.02"]  # not prefetched: polled then
+    assert src.counts == [2, 2]

@@ -363,11 +363,21 @@ class ReadingSources:
     def __init__(self, *sources):
         self.sources = [s for s in sources if s is not None]
         self.counts = [0] * len(self.sources)
+        self._live = [is_live(s) for s in self.sources]
+        self._fetched: dict[int, list] = {}
+
+    def prefetch(self, t: float, q: np.ndarray) -> None:
+        """Poll the simulated sources (not :func:`is_live`) for ``t`` now, ahead of the boundary: :meth:`poll` at
+        ``t`` then hands their readings over with the live sources' (the wall clock's loop computes a simulated
+        world in the slack before each boundary, and reads boards at it)."""
+        for i, s in enumerate(self.sources):
+            if not self._live[i]:
+                self._fetched.setdefault(i, []).extend(s.poll(t, q))
 
     def poll(self, t: float, q: np.ndarray) -> list:
         out: list = []
         for i, s in enumerate(self.sources):
-            got = s.poll(t, q)
+            got = self._fetched.pop(i) if i in self._fetched else s.poll(t, q)
             self.counts[i] += len(got)
             out.extend(got)
         return out
@@ -542,7 +552,9 @@ def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeSche
     sched.start()
     if start is not None:
         start(sched.now)
-    ahead = not is_live(simulator)
+    live = is_live(simulator)
+    prefetch = getattr(simulator, "prefetch", None) if live else None  # simulated sources beside live ones
+    ahead = not live or prefetch is not None
     k = 0
     while k < n:
         t = k * dt
@@ -553,13 +565,16 @@ def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeSche
             # cost to it
             q, dq, ddq = plant(t)
             if simulator is not None:
-                readings.extend(simulator.poll(t, q))
+                if live:
+                    prefetch(t, q)
+                else:
+                    readings.extend(simulator.poll(t, q))
             overrun = k > 0 and sched.now() > t
         jitter.append(sched.wait_until(t))
-        if not ahead:  # boards or a port: what has arrived by the boundary
-            q, dq, ddq = plant(t)
-            if simulator is not None:
-                readings.extend(simulator.poll(t, q))
+        if live:  # boards or a port: what has arrived by the boundary
+            if not ahead:
+                q, dq, ddq = plant(t)
+            readings.extend(simulator.poll(t, q))
         n_read += len(readings)
         cmd = controller.step(t, q, readings, wait=False)
         arrived = sched.now()
