@@ -76,7 +76,8 @@ from planner.world.echoes import TimedEchoSimulator  # noqa: E402
 from planner.world.truth import World  # noqa: E402
 
 #: summary columns (the markdown table's header, in order)
-COLUMNS = ("N", "worker", "scheduling", "step median ms", "step p99 ms", "step p99.9 ms", "step max ms", "cpu median ms",
+COLUMNS = ("N", "worker", "scheduling",
+           "step median ms", "step p99 ms", "step p99.9 ms", "step max ms", "cpu median ms",
            "cpu p99 ms", "cpu p99.9 ms", "cpu max ms", "gc share", "planner median ms", "planner p99 ms",
            "planner max ms", "adopted", "stale", "rejected", "brakes")
 
@@ -305,7 +306,8 @@ def run_links(n: int, workers, seconds: float, warmup: float, seed: int, peer: b
 def summary_row(r: dict) -> dict:
     """The table's row of a run: the fast step's (or the peer's) latency; the worker's columns for a worker run,
     NaN and "-" for the peer (no worker, no answers)."""
-    row = {"N": r["N"], "worker": r["worker"], "scheduling": r.get("scheduling", "normal"), "step median ms": r["step"]["median_ms"],
+    row = {"N": r["N"], "worker": r["worker"], "scheduling": r.get("scheduling", "normal"),
+           "step median ms": r["step"]["median_ms"],
            "step p99 ms": r["step"]["p99_ms"], "step p99.9 ms": r["step"]["p999_ms"],
            "step max ms": r["step"]["max_ms"], "cpu median ms": r["step_cpu"]["median_ms"],
            "cpu p99 ms": r["step_cpu"]["p99_ms"], "cpu p99.9 ms": r["step_cpu"]["p999_ms"],

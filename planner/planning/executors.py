@@ -75,10 +75,10 @@ class fast_loop_priority:  # noqa: N801 - used as a function: ``with fast_loop_p
     Without the privilege (``CAP_SYS_NICE`` or an ``RLIMIT_RTPRIO``), or off Linux, nothing changes. ``policy``
     (the value of the ``with``) is ``"fifo"`` or ``"normal"``; :attr:`reason` says why not when it is normal.
 
-    Measured with ``benchmarks/control_cycle.py`` (N = 4, 16, 64, the process worker, 4 s, 2-core machine): in
-    the normal class the fast step's wall time exceeded its CPU time by up to 3 ms at its p99 (the step
-    preempted by the planner worker and the machine's other tasks); in ``SCHED_FIFO`` the two agreed within
-    0.4 ms.
+    Measured with ``benchmarks/control_cycle.py`` (N = 4, 16, 64, the process worker, 2-core machine; the tables
+    of ``docs/results.md``): in the normal class the fast step's wall time exceeded its CPU time by up to 3 ms at
+    its p99.9 (5.7 against 2.7 ms at N = 4: the step preempted by the planner worker and the machine's other
+    tasks); in ``SCHED_FIFO`` the two agree within 0.1 ms.
     """
 
     def __init__(self, enabled: bool = True):
@@ -412,4 +412,5 @@ def make_executor(kind: str, planning: Planning):
     return EXECUTORS[kind](planning)
 
 
-__all__ = ["EXECUTORS", "FAST_LOOP_PRIORITY", "InlineExecutor", "ProcessExecutor", "ThreadExecutor", "WorkerFailed", "fast_loop_priority", "make_executor"]
+__all__ = ["EXECUTORS", "FAST_LOOP_PRIORITY", "InlineExecutor", "ProcessExecutor", "ThreadExecutor", "WorkerFailed",
+           "fast_loop_priority", "make_executor"]

@@ -414,7 +414,8 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
     ``controller.step(t_k, q, readings, wait=False)`` at the boundary. A step returning after ``t_{k+1}`` is a
     deadline miss: the boundaries it overran get rows of the older trajectory (and the simulator is polled there
     with that pose, after the step returned: the echoes fired meanwhile), its command is followed from its
-    arrival, and the next step runs at the first boundary after it. Lock-step: ``step(t_k, q, readings, wait=True)`` with ``q`` the previous command's, every period.
+    arrival, and the next step runs at the first boundary after it. Lock-step: ``step(t_k, q, readings,
+    wait=True)`` with ``q`` the previous command's, every period.
 
     ``plant``: the arm the commands drive (:class:`planner.world.plant.PerfectPlant`,
     :class:`planner.world.plant.MujocoPlant`, or any object with ``reset(q0, t0)`` and ``advance(t, reference)``
@@ -773,4 +774,5 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
 
 
 __all__ = ["CLOCKS", "FAST_LOOP_SWITCH_INTERVAL_S", "HIL_SWITCH_INTERVAL_S", "Clock", "ClosedLoopRun",
-           "ReadingSources", "RealTimeScheduler", "check_clock", "is_live", "simulate", "simulate_hil", "simulate_realtime_boards"]
+           "ReadingSources", "RealTimeScheduler", "check_clock", "is_live", "simulate", "simulate_hil",
+           "simulate_realtime_boards"]

@@ -77,11 +77,13 @@ def _check_options(scheduler, workers, limit, flush_every) -> None:
 #: the local cluster's workers: not daemonic (a wall-clock closed loop forks its planner worker process inside its
 #: task), and no thread of theirs takes the interpreter at the control rate: Dask's statistical profiler samples
 #: every thread's stack every 10 ms, its GIL monitor takes the lock every 1 ms, the event loop's tick runs every
-#: 20 ms and the memory and system monitors (psutil) every 100 and 500 ms; a wall-clock run's 1-2 ms control
-#: steps took up to 25 ms beside them (experiments/moving_obstacles.py)
+#: 20 ms and the memory and system monitors (psutil) every 100 and 500 ms; beside them (and the pickling of the
+#: previous task's run, :class:`planner.runs.study.tasks.TaskOutcome`) a wall-clock run's 1-2 ms control steps
+#: took up to 25 ms (experiments/moving_obstacles.py)
 QUIET_WORKERS = {"distributed.worker.daemon": False, "distributed.worker.profile.enabled": False,
                  "distributed.admin.system-monitor.gil.enabled": False, "distributed.admin.tick.interval": "1s",
-                 "distributed.admin.system-monitor.interval": "10s", "distributed.worker.memory.monitor-interval": "5s"}
+                 "distributed.admin.system-monitor.interval": "10s",
+                 "distributed.worker.memory.monitor-interval": "5s"}
 
 #: how long a study waits for a scheduler given by address before it says it cannot reach it, s
 CONNECT_TIMEOUT_S = 15.0
