@@ -138,12 +138,12 @@ def test_the_horizon_check_certifies_between_its_samples():
         tip_at = arm.chain_points(traj.at(0.15)[0])[-2]  # between the samples at 0.1 and 0.2 s
         model = SensedModel(scen.sensor)
         model.add_sphere(tip_at, 0.002)
-        samples_only = check._poses(traj, None, 0.0, 0.3)
-        S = [model.clearance(p, arm.link_radius) for p in samples_only[2]]
+        times, poses = check._samples(traj, None, 0.0, 0.3)
+        S = [model.clearance(arm.chain_points(q), arm.link_radius) for q in poses]
         assert min(S) > scen.settings.transit_margin  # every sample keeps the margin: the old check passed
         res = check.check(traj, None, 0.0, model, horizon=0.3)
         assert not res.ok and "between its samples" in res.reason and "sensed model" in res.reason
-        assert res.samples <= len(samples_only[0]) + REFINE_BUDGET
+        assert res.samples <= len(times) + REFINE_BUDGET
         far = SensedModel(scen.sensor)
         far.add_sphere(tip_at + np.array([0.0, 0.0, 0.3]), 0.002)  # 30 cm above the swept plane
         assert check.check(traj, None, 0.0, far, horizon=0.3).ok

@@ -391,11 +391,14 @@ def realtime_metrics(run) -> dict:
     """
     stepped = np.asarray(run.stepped, bool)
     step_s = np.asarray(run.step_s, float)[stepped]
+    late = np.asarray(run.late, bool)
+    overrun = getattr(run, "overrun", None)
+    overrun = np.zeros_like(late) if overrun is None else np.asarray(overrun, bool)
     return {
         "clock": str(run.clock),
         "scheduling": str(getattr(run, "scheduling", "none")),
-        "deadline_misses": int(run.deadline_misses),
-        "simulator_overruns": int(np.sum(np.asarray(run.overrun, bool))),
+        "deadline_misses": int(np.sum(late & ~overrun)),
+        "simulator_overruns": int(np.sum(overrun)),
         "skipped_periods": int(np.sum(~stepped)),
         "steps": int(np.sum(stepped)),
         "step_time_ms": latency_summary(step_s, (50.0, 99.0, 99.9)),
