@@ -56,6 +56,8 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import os
+import subprocess
 import time
 from pathlib import Path
 
@@ -344,6 +346,7 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     links = args.links or ([4, 16, 64] if args.quick else [4, 8, 16, 32, 64])
     steps = args.steps or (100 if args.quick else 600)
+    load_before = list(os.getloadavg())
     rows, crows = [], []
     for n in links:
         if not args.clearance_only:
@@ -372,8 +375,11 @@ def main(argv=None) -> dict:
         print("\nacceptance:\n  " + "\n  ".join(checks))
     out = Path(args.json) if args.json else results_dir("benchmarks", args.out) / "ik_latency.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    payload = {"steps": steps, "links": links, "tolerance_m": TOL, "rows": rows, "clearance_rows": crows,
-               "acceptance": checks}
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parents[1],
+                            capture_output=True, text=True).stdout.strip()
+    payload = {"commit": commit, "cpu_count": os.cpu_count(), "load_average_before": load_before,
+               "load_average_after": list(os.getloadavg()), "steps": steps, "links": links, "tolerance_m": TOL,
+               "rows": rows, "clearance_rows": crows, "acceptance": checks}
     out.write_text(json.dumps(payload, indent=2))
     print(f"\nwritten to {out}")
     return payload

@@ -187,8 +187,14 @@ SECTIONS = (
     Section("demo_time", "benchmarks/demo_time.json", _BENCH.format("demo_time"),
             (keyed_at("runs", "run", "wall time of the demo after set-up (s)"),)),
     Section("ik_latency", "benchmarks/ik_latency.json", "python benchmarks/ik_latency.py",
-            (rows_at("rows", "IK latency per solver and N (us)"), lines_at("acceptance", "acceptance")),
+            (rows_at("rows", "IK latency per solver and N (us)"),
+             rows_at("clearance_rows", "the clearance problem: the structured SQP against IPOPT on the same cases "
+                                       "(us)"),
+             lines_at("acceptance", "acceptance")),
             rest="settings"),
+    Section("plan_cost", "benchmarks/plan_cost.json", _BENCH.format("plan_cost"),
+            (rows_at("rows", "offline planning cost per waypoint, clearance against paper mode (ms)"),
+             lines_at("acceptance", "acceptance")), rest="settings"),
     Section("control_cycle", "benchmarks/control_cycle.json", _BENCH.format("control_cycle"),
             (rows_at("rows", "control-step latency (ms)"),
              rows_at("peer_ratios", "the fast step's median and p99 over the QP velocity peer's (same run; < 1: "

@@ -35,9 +35,10 @@ from planner.viz import replay as viz
 from planner.runs.results import experiment_args, results_dir, write_metrics
 from planner.model.trajectory import Trajectory
 
-# quick: 4 deg steps (the same 9 s nominal duration) and a coarse trajopt; full: the scenarios' 181 waypoints
-# (1 deg steps) and trajopt's default 60 knots
-QUICK = dict(n_waypoints=46, trajopt_options={"n_knots": 30})
+# quick: 4 deg steps (the same 9 s nominal duration) and a coarse trajopt (30 knots, so clearance at 3 instants
+# per knot interval: with 2, the two-obstacle waypoints of the faster clearance SQP had trajopt pass 7 mm into a
+# sensed sphere between instants); full: the scenarios' 181 waypoints (1 deg steps) and trajopt's default 60 knots
+QUICK = dict(n_waypoints=46, trajopt_options={"n_knots": 30, "clearance_subsamples": 3})
 FULL = dict(n_waypoints=None, trajopt_options=None)
 
 

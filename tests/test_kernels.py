@@ -180,3 +180,84 @@ def test_the_pruned_link_sampling_is_every_sample_measured():
         pts = (P[first:-1, None, :] + f[None, :, None] * (P[first + 1:] - P[first:-1])[:, None, :]).reshape(-1, 3)
         want = numpy_segment_distances(a[None], b[None], pts).min() if len(pts) else np.inf
         assert _sampled_to_segment(np.ascontiguousarray(P), first, f, *a, *b) == want
+
+
+def numpy_links_segment(P, a, b, samples):
+    """The sampled links-to-segment distance written with NumPy: every link at ``samples`` points, both ends."""
+    f = np.linspace(0.0, 1.0, samples)[None, :, None]
+    pts = (P[:-1, None, :] + f * (P[1:] - P[:-1])[:, None, :]).reshape(-1, 3)
+    return float(numpy_segment_distances(a[None, :], b[None, :], pts).min())
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(2, 9).flatmap(lambda n: arrays(float, (n, 3), elements=coords)),
+       arrays(float, (2, 3), elements=coords), st.integers(1, 20))
+def test_links_segment_min_is_the_sampled_numpy_formula(P, seg, samples):
+    from planner.model.geometry import links_segment_distance
+    got = links_segment_distance(P, seg[0], seg[1], samples)
+    assert got == pytest.approx(numpy_links_segment(P, seg[0], seg[1], samples), abs=1e-12)
+    assert links_segment_distance(P[:1], seg[0], seg[1]) == np.inf
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(2, 9).flatmap(lambda n: arrays(float, (n, 3), elements=coords)),
+       st.lists(arrays(float, (7,), elements=st.floats(0.01, 1.0)), max_size=3),
+       st.booleans(), st.floats(0.0, 0.1))
+def test_known_chain_clearance_is_the_numpy_formula(P, caps, floor, base_radius):
+    """Floor over the joints after the shoulder; base: the shoulder's far joint and links 2..N against the base
+    axis; each mapped capsule against every link (sampled); inf where a body is absent."""
+    from planner.model.geometry import SEGMENT_SAMPLES
+    from planner.model.known import KnownGeometry
+    mapped = tuple((c[:3], c[:3] + c[3:6], float(c[6])) for c in caps)
+    kn = KnownGeometry(floor_z=-0.2 if floor else None, base_radius=base_radius, mapped=mapped)
+    r, h = 0.015, 0.3
+    got = kn.chain_clearance(P, r, h)
+    want_floor = float(P[1:, 2].min()) + 0.2 - r if floor else np.inf
+    seg = kn.base_segment(h)
+    want_base = np.inf
+    if seg is not None:
+        d = float(numpy_segment_distances(seg[0][None], seg[1][None], P[1:2]).min())
+        if len(P) > 2:
+            d = min(d, numpy_links_segment(P[1:], seg[0], seg[1], SEGMENT_SAMPLES))
+        want_base = d - base_radius - r
+    want_mapped = min([numpy_links_segment(P, np.asarray(A), np.asarray(B), SEGMENT_SAMPLES) - rad - r
+                       for A, B, rad in mapped], default=np.inf)
+    assert got["floor"] == pytest.approx(want_floor, abs=1e-12)
+    assert got["base"] == pytest.approx(want_base, abs=1e-12)
+    assert got["mapped"] == pytest.approx(want_mapped, abs=1e-12)
+
+
+def test_solution_residuals_are_the_numpy_check():
+    """The compiled residuals of check_solution against the NumPy statement: tip error, Z - P(X) over the chain and
+    the critical points, the plane error, joints outside their limits, X increasing; and the words of a failure."""
+    from planner.ik import PolynomialIK
+    from planner.ik.result import check_solution
+    from planner.model.shape import ConfigurationPolynomial, out_of_plane, to_plane
+    arm = nlink_arm(6, total_length=1.0)
+    ik = PolynomialIK(arm, n_critical=1)
+    target = np.array([0.5, 0.2, arm.shoulder_height + 0.1])
+    crit = np.array([[0.2, 0.08, arm.shoulder_height + 0.1]])
+    r = ik.solve(target, crit)
+    assert r.success
+    rng = np.random.default_rng(3)
+    for k in range(20):
+        q = r.q + (0.0 if k == 0 else 0.05) * rng.normal(size=arm.nq)
+        a = r.coefficients + (0.0 if k == 0 else 0.01) * rng.normal(size=len(r.coefficients))
+        pts = arm.chain_points(q)
+        xz = to_plane(pts, float(q[0]), arm.shoulder_height)
+        poly = ConfigurationPolynomial(a)
+        ee, shape, cres, viol = check_solution(arm, q, a, target, crit, ee_tolerance=1e-6, shape_tolerance=1e-6)
+        assert ee == pytest.approx(float(np.linalg.norm(pts[-1] - target)), abs=1e-13)
+        assert shape == pytest.approx(float(np.max(np.abs(poly.residuals(xz)))), abs=1e-12)
+        assert cres == pytest.approx(float(np.max(np.abs(poly.residuals(to_plane(crit, float(q[0]),
+                                                                                  arm.shoulder_height))))), abs=1e-12)
+        plane = float(np.max(np.abs(out_of_plane(pts, float(q[0])))))
+        assert (k == 0) == (viol == ())
+        if k:
+            assert any("end-effector error" in v for v in viol)
+            assert any("shape residual" in v for v in viol) == (shape > 1e-6)
+            assert any("leaves the arm plane" in v for v in viol) == (plane > 1e-6)
+    q = r.q.copy()
+    q[2] = arm.limits.upper[2] + 0.1
+    assert any("joint 2" in v for v in check_solution(arm, q, r.coefficients, target, crit, ee_tolerance=1e-6,
+                                                       shape_tolerance=1e-6)[3])

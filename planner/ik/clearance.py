@@ -18,17 +18,25 @@ kernels give ``q``, the chain, ``dq/dt`` and every clearance with its exact grad
 
     minimise    1/2 d^T H d + grad f^T d + rho sigma + 1/2 mu sigma^2
     subject to  g_r + G_r d + sigma >= clearance,   dX_j + (dX_j/dt) d + sigma >= delta,
-                lo - q <= Jq d + sigma (and the upper side),     |d_i| <= Delta
+                lo - q <= Jq d + sigma (and the upper side),
+                |(dX_j/dt) d| <= Delta,  |(dZ_j/dt) d| <= Delta   (interior joints: the trust box, m),
+                |d_i| <= BOX
 
 with ``H`` the objective's Hessian (forward differences of its exact gradient, made positive definite:
 the Gauss-Newton term alone oscillates when the chain cannot follow ``q_ref`` closely); only rows within ``ACTIVATE`` (m or rad) of their bound enter it (every row is evaluated at every
 iterate, so a row that a step brings near enters the next QP). The slack keeps the QP feasible from an
-infeasible start. It goes to DAQP (a dual active-set solver). A step is taken with the largest
+infeasible start. It goes to the dual active-set method of :mod:`planner.ik.dual_qp` (Goldfarb-Idnani),
+and the whole iteration, its start included, is one compiled call (:func:`planner.ik.clearance_sqp.sqp_kernel`).
+A step is taken with the largest
 ``alpha in {1, 1/2, ..}`` that lowers the merit ``f + rho v`` (``v`` the worst violation, m or rad; the Newton
-solve must converge at the trial point); ``Delta`` doubles after a full step and halves after a rejected one.
-It stops at a feasible point whose step is below ``STEP_TOL`` m (a KKT point of the linearisation), or
-reports failure: the iteration limit, a trust box below ``STEP_TOL``, or a QP whose slack stays positive
-(locally infeasible). The caller (:meth:`planner.ik.polynomial.PolynomialIK.solve`) checks the answer with
+solve must converge at the trial point); ``Delta`` doubles after a full step (to at most 0.5 m), falls to a
+quarter of the step after a rejected one, and to twice the step taken after ``CREEP_STEPS`` steps in a row
+shortened to at most ``CREEP_ALPHA`` (the quadratic model holding over a sliver of the box: without it such
+solves crept for the whole iteration limit). It stops at a feasible point whose step is below ``STEP_TOL`` m
+(a KKT point of the linearisation); a feasible iterate at the iteration limit is an answer too
+(:data:`SQP_FEASIBLE`: every constraint holds, the objective lower than at the start, not shown minimal).
+Otherwise it reports failure: the iteration limit while infeasible, a trust box below ``STEP_TOL``, or a QP
+whose slack stays positive (locally infeasible). The caller (:meth:`planner.ik.polynomial.PolynomialIK.solve`) checks the answer with
 Pinocchio and the same margins as IPOPT's, and falls back to IPOPT whenever this solver fails.
 """
 
@@ -37,36 +45,22 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import daqp
 import numpy as np
 
 from planner.ik.chain_check import chain_lengths
-from planner.ik.chain_newton import CONVERGED, STATUS_TEXT, chain_start, interpolation_family
-from planner.ik.clearance_kernels import clearance_rows, family_chain, row_count
+from planner.ik.chain_newton import STATUS_TEXT, interpolation_family
+from planner.ik.clearance_kernels import row_count
+from planner.ik.clearance_sqp import (ACTIVATE, BOX, FD_STEP, FEAS_TOL, OUTCOME_TEXT, RHO, RIDGE, SQP_ACCEPTABLE,
+                                      SQP_ANSWERS, SQP_OK, SQP_START, STEP_TOL, sqp_kernel)
 from robots.arm import Arm
 
-#: rows within this distance of their bound enter the QP (m for clearances and X steps, rad for joints)
-ACTIVATE = 0.15
-#: a feasible iterate whose accepted step is below this (m, in t) is the answer
-STEP_TOL = 1e-8
-#: violation accepted as feasible inside the SQP (m or rad); the caller checks the answer again
-FEAS_TOL = 1e-8
+__all__ = ["ACTIVATE", "BOX", "FD_STEP", "FEAS_TOL", "RHO", "RIDGE", "STEP_TOL", "SQP_CONVERGED", "SQP_FEASIBLE",
+           "ClearanceAnswer", "StructuredClearance"]
+
 #: the message of a converged solve
-SQP_CONVERGED = "structured SQP: converged"
-#: penalty of the slack and of the merit (rad^2 per m)
-RHO = 1e3
-#: relative step of the forward differences of the objective's gradient (Hessian)
-FD_STEP = 1e-6
-#: bound on every step of a free coefficient, m (the QP stays bounded where the chain does not move)
-BOX = 1e4
-#: weight of the free coefficients in the least-squares start (m of fit per m of coefficient)
-RIDGE = 0.05
-
-
-def _stationary(violation: float, why: str) -> tuple[bool, str]:
-    """The SQP can move no further: ``(True, SQP_CONVERGED)`` when its iterate is feasible (the worst constraint
-    violation, m, within :data:`FEAS_TOL`), else ``(False, why)``."""
-    return (True, SQP_CONVERGED) if violation <= FEAS_TOL else (False, why)
+SQP_CONVERGED = OUTCOME_TEXT[SQP_OK]
+#: the message of a feasible answer at the iteration limit (every constraint holds, the objective not minimal)
+SQP_FEASIBLE = OUTCOME_TEXT[SQP_ACCEPTABLE]
 
 
 @dataclass(frozen=True)
@@ -74,7 +68,8 @@ class ClearanceAnswer:
     """What :meth:`StructuredClearance.solve` found.
 
     Attributes:
-        ok: converged to a feasible KKT point of the linearised problem.
+        ok: a feasible KKT point of the linearised problem, or a feasible iterate at the iteration limit (the
+            message says which: :data:`SQP_CONVERGED`, :data:`SQP_FEASIBLE`).
         x: ``(q, a)`` (rad, then the polynomial's coefficients lowest first; NaN when not ``ok``).
         t: the free coefficients, m.
         objective: ``sum w (q - q_ref)^2`` at ``x``, rad^2.
@@ -134,22 +129,17 @@ class StructuredClearance:
             caps = np.ascontiguousarray(known.mapped_capsules().T)
         self.base, self.caps = base, caps
         self.n_rows = row_count(n, self.n_spheres, self.has_floor, len(base), len(caps), self.samples)
-        K, e, M = self.K, self.e, self.K + 1 + self.e
+        K, e = self.K, self.e
         self._I, self._Nc = np.zeros(K + 1), np.zeros(K + 1)
         self._work = np.zeros((K, K + 1))
         self._xn, self._zn = np.zeros(K), np.zeros(K)
-        self._Ip, self._Np, self._coef = np.zeros(M), np.zeros(M), np.zeros(M)
-        self._P, self._dP, self._Nv, self._Xt = (np.zeros(n + 1) for _ in range(4))
-        self._c, self._alpha, self._beta = (np.zeros(n) for _ in range(3))
-        self._Z = np.zeros(n + 1)
+        self._t0, self._X0 = np.zeros(e), np.zeros(n + 1)  # the warm-state arguments of a cold solve
         # b_i(X) = Leg_i(2 X / R - 1) / R^(K - 1), i = 1..e, as monomial coefficients (e, e + 1)
         leg = np.polynomial.legendre.Legendre
         self._Bc = np.zeros((e, e + 1))
         for i in range(e):
             c = leg.basis(i + 1, domain=[0.0, self.R]).convert(kind=np.polynomial.Polynomial).coef
             self._Bc[i, : len(c)] = c / self.R ** (K - 1)
-        self._g = np.zeros(self.n_rows)
-        self._G = np.zeros((self.n_rows, e))
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray, float] | None = None  # (q, t, X, s)
         # compile once on a stretched chain
         self.solve(np.array([0.7 * self.R, 0.0, self.h]), np.zeros((self.k, 3)), np.zeros(n + 1),
@@ -160,76 +150,23 @@ class StructuredClearance:
         """Forget the warm start."""
         self._last = None
 
-    # ------------------------------------------------------------------ pieces
-    def _state(self):
-        n, e = self.n, self.e
-        return dict(X=np.zeros(n + 1), q=np.zeros(n + 1), pts=np.zeros((n + 1, 3)), dX=np.zeros((e, n + 1)),
-                    dZ=np.zeros((e, n + 1)), Jq=np.zeros((e, n + 1)), Jp=np.zeros((e, n + 1, 3)))
-
-    def _eval(self, t, X, s, q0, lo, hi, out):
-        """The chain of ``t`` from the Newton start ``(X, s)`` into ``out``; ``(status, s, dxmin, excess)``."""
-        out["X"][:] = X
-        r = family_chain(self.L, float(X[-1]), out["X"], s, 1e-13, 40, self._I, self._Nc, t, self._Bc,
-                         self.h, q0, lo, hi, self._Ip, self._Np, self._P, self._dP, self._Nv, self._c,
-                         self._alpha, self._beta, self._Xt, self._coef, out["q"], out["pts"], out["dX"],
-                         out["dZ"], out["Jq"], out["Jp"])
-        out["coef"] = self._coef.copy()
-        return r
-
-    def _rows(self, st, spheres):
-        """Every inequality as ``value - bound >= 0`` with its gradient: clearances, X steps, joint sides."""
-        m = clearance_rows(st["pts"], st["Jp"], spheres, self.r_link, self.floor_z, self.has_floor, self.base,
-                           self.caps, self.samples, self._g, self._G)
-        X, dX = st["X"], st["dX"]
-        return m, X, dX
-
-    def _constraints(self, st, spheres, lo, hi):
-        m, X, dX = self._rows(st, spheres)
-        q, Jq = st["q"], st["Jq"]
-        fin_lo, fin_hi = np.isfinite(lo[1:]), np.isfinite(hi[1:])
-        vals = np.concatenate([self._g[:m] - self.clearance, np.diff(X) - self.delta,
-                               (q[1:] - lo[1:])[fin_lo], (hi[1:] - q[1:])[fin_hi]])
-        grads = np.concatenate([self._G[:m], np.diff(dX, axis=1).T, Jq[:, 1:].T[fin_lo], -Jq[:, 1:].T[fin_hi]])
-        return vals, grads
-
-    def _hessian(self, t, s, cur, gf, q0, lo, hi, q_ref, scratch) -> np.ndarray:
-        """The objective's Hessian in ``t`` (rad^2/m^2): forward differences of its exact gradient
-        ``2 Jq^T W (q - q_ref)`` (steps ``FD_STEP max(1, |t_i|)`` m), symmetrised, its eigenvalues raised to
-        at least ``1e-6`` of the Gauss-Newton term's largest (positive definite for the QP). Where a
-        difference's chain does not converge, the Gauss-Newton term ``2 Jq^T W Jq`` alone."""
-        w, Jq, e = self.weights, cur["Jq"], self.e
-        gn = 2.0 * (Jq * w) @ Jq.T
-        H = np.empty((e, e))
-        for i in range(e):
-            tt = t.copy()
-            hstep = FD_STEP * max(1.0, abs(t[i]))
-            tt[i] += hstep
-            st_, _, _, _ = self._eval(tt, cur["X"], s, q0, lo, hi, scratch)
-            if st_ != CONVERGED:
-                H = gn
-                break
-            H[:, i] = (2.0 * scratch["Jq"] @ (w * (scratch["q"] - q_ref)) - gf) / hstep
-        H = 0.5 * (H + H.T)
-        lam, V = np.linalg.eigh(H)
-        floor = 1e-6 * max(float(np.max(np.linalg.eigvalsh(gn))), 1e-12)
-        return (V * np.maximum(lam, floor)) @ V.T
-
-    # ------------------------------------------------------------------ solve
     def solve(self, target, crit, q_start, spheres, lo, hi, q_ref=None) -> ClearanceAnswer:
         """The SQP from the chain of ``q_start`` (rad), the continuity reference ``q_ref`` (default
         ``q_start``); ``target`` (3,) and ``crit`` (k, 3) world, m; ``spheres`` (S, 4) rows ``(c, rho)`` m;
-        ``lo, hi`` (N+1,) the joint box, rad (limits and trust region)."""
+        ``lo, hi`` (N+1,) the joint box, rad (limits and trust region). One compiled call
+        (:func:`planner.ik.clearance_sqp.sqp_kernel`); warm from this solver's last answer when ``q_start`` is
+        that answer's configuration on the same target distance."""
         n, e, K = self.n, self.e, self.K
-        q_ref = np.asarray(q_start if q_ref is None else q_ref, float)
+        q_start = np.ascontiguousarray(q_start, dtype=float)
+        q_ref = q_start if q_ref is None else np.ascontiguousarray(q_ref, dtype=float)
         spheres = np.ascontiguousarray(spheres, dtype=float).reshape(-1, 4)
         lo, hi = np.ascontiguousarray(lo, dtype=float), np.ascontiguousarray(hi, dtype=float)
         q0 = math.atan2(float(target[1]), float(target[0]))
         c0, s0 = math.cos(q0), math.sin(q0)
         xstar = c0 * target[0] + s0 * target[1]
         nan = np.full(n + 1 + K + 1 + e, np.nan)
-        t = np.zeros(e)
         if not (lo[0] - 1e-9 <= q0 <= hi[0] + 1e-9):
-            return ClearanceAnswer(False, nan, t, math.inf, math.inf, 0, "base angle outside the joint box")
+            return ClearanceAnswer(False, nan, np.zeros(e), math.inf, math.inf, 0, "base angle outside the joint box")
         xn, zn = self._xn, self._zn
         xn[0], zn[0] = 0.0, 0.0
         xn[1], zn[1] = xstar, target[2] - self.h
@@ -237,118 +174,18 @@ class StructuredClearance:
             xn[2 + i] = c0 * crit[i, 0] + s0 * crit[i, 1]
             zn[2 + i] = crit[i, 2] - self.h
         if not interpolation_family(xn, zn, self._I, self._Nc, self._work):
-            return ClearanceAnswer(False, nan, t, math.inf, math.inf, 0, "interpolation nodes coincide")
-        # the start: the chain of q_start, X rescaled to X*, (s, t) least-squares members through its joints
-        # (nearly exact, and with a ridge on t); the one of least merit whose chain Newton converges
-        X = np.zeros(n + 1)
+            return ClearanceAnswer(False, nan, np.zeros(e), math.inf, math.inf, 0, "interpolation nodes coincide")
         last = self._last
-        starts = []
-        if last is not None and np.array_equal(last[0], q_start) and last[2][-1] == xstar:
-            starts.append((last[1].copy(), last[2].copy(), last[3]))
-        else:
-            chain_start(np.asarray(q_start, float), self.L, xstar, xn, zn, X, self._Z, self._I, self._Nc,
-                        self._work)
-            Xi = X[1:-1]
-            Iv = np.polynomial.polynomial.polyval(Xi, self._I)
-            Nv = np.polynomial.polynomial.polyval(Xi, self._Nc)
-            A = np.column_stack([Nv] + [Nv * np.polynomial.polynomial.polyval(Xi, self._Bc[i]) for i in range(e)])
-            for lam in (1e-6, RIDGE):
-                # a ridge on t (m of fit per m of t): N - 1 joints may not determine e + 1 unknowns, and the
-                # exact interpolant of a sharply bent chain may be far from any chain the objective wants
-                ridge = np.zeros((e, e + 1))
-                ridge[:, 1:] = lam * np.eye(e)
-                sol = np.linalg.lstsq(np.vstack([A, ridge]), np.concatenate([self._Z[1:-1] - Iv, np.zeros(e)]),
-                                      rcond=None)[0]
-                starts.append((sol[1:].copy(), X.copy(), float(sol[0])))
-            starts.append((np.zeros(e), X.copy(), starts[-1][2]))
-        cur, trial = self._state(), self._state()
-        best = None
-        for t0, X0, s0_ in starts:
-            status, s_new, _, _ = self._eval(t0, X0, s0_, q0, lo, hi, trial)
-            if status == CONVERGED:
-                vals, _ = self._constraints(trial, spheres, lo, hi)
-                r0 = trial["q"] - q_ref
-                m0 = float(np.sum(self.weights * r0 * r0)) + RHO * max(0.0, -float(vals.min(initial=0.0)))
-                if best is None or m0 < best[0]:
-                    best = (m0, t0, s_new)
-                    cur, trial = trial, cur
-        if best is None:
-            return ClearanceAnswer(False, nan, t, math.inf, math.inf, 0,
-                                   f"chain Newton at the start: {STATUS_TEXT[int(status)]}")
-        _, t, s_new = best
-        s = s_new
-        w = self.weights
-
-        def merit_parts(st):
-            vals, grads = self._constraints(st, spheres, lo, hi)
-            r = st["q"] - q_ref
-            f = float(np.sum(w * r * r))
-            v = max(0.0, -float(vals.min())) if vals.size else 0.0
-            return f, v, vals, grads, r
-
-        f, v, vals, grads, r = merit_parts(cur)
-        Delta = 0.05
-        it = 0
-        msg = "iteration limit"
-        ok = False
-        while it < self.max_iter:
-            it += 1
-            Jq = cur["Jq"]  # (e, N+1)
-            gf = 2.0 * Jq @ (w * r)
-            H = self._hessian(t, s, cur, gf, q0, lo, hi, q_ref, trial)
-            act = vals < ACTIVATE
-            A = grads[act]
-            b = -vals[act]  # A d + sigma >= b
-            nv = e + 1
-            Hq = np.zeros((nv, nv))
-            Hq[:e, :e] = H
-            Hq[e, e] = 1.0
-            fq = np.concatenate([gf, [RHO]])
-            # the trust region in m of chain motion: every interior joint moves at most Delta in X and in Z
-            # (first-order); a loose box on d keeps the QP bounded where the chain does not move
-            T = np.concatenate([cur["dX"][:, 1:-1].T, cur["dZ"][:, 1:-1].T])
-            Aq = np.vstack([np.column_stack([A, np.ones(len(A))]), np.column_stack([T, np.zeros(len(T))])])
-            bu = np.concatenate([np.full(e, BOX), [1e30], np.full(len(A), 1e30), np.full(len(T), Delta)])
-            bl = np.concatenate([np.full(e, -BOX), [0.0], b, np.full(len(T), -Delta)])
-            sol, _, flag, _ = daqp.solve(Hq, fq, np.ascontiguousarray(Aq), bu, bl)
-            if flag < 1:
-                msg = f"QP failed (DAQP exit {flag})"
-                break
-            d, sigma = sol[:e], float(sol[e])
-            step = float(np.max(np.abs(T @ d), initial=0.0))  # m of chain motion
-            if step <= STEP_TOL:
-                ok, msg = _stationary(v, f"locally infeasible (violation {v:.3g}, slack {sigma:.3g})")
-                break
-            phi = f + RHO * v
-            alpha = 1.0
-            accepted = False
-            for _ in range(12):
-                tt = t + alpha * d
-                st_, s_t, _, _ = self._eval(tt, cur["X"], s, q0, lo, hi, trial)
-                if st_ == CONVERGED:
-                    f_t, v_t, vals_t, grads_t, r_t = merit_parts(trial)
-                    if f_t + RHO * v_t < phi - 1e-14 * max(1.0, abs(phi)) or (
-                            alpha * step <= 1e-9 and v_t <= max(v, FEAS_TOL)):
-                        accepted = True
-                        break
-                alpha *= 0.5
-            if not accepted:
-                Delta = 0.25 * min(Delta, step)
-                if Delta <= STEP_TOL:
-                    ok, msg = _stationary(v, f"no descent (violation {v:.3g})")
-                    break
-                continue
-            t, s = tt, s_t
-            cur, trial = trial, cur
-            f, v, vals, grads, r = f_t, v_t, vals_t, grads_t, r_t
-            if alpha == 1.0:
-                Delta = min(2.0 * Delta, 0.5)
-            if alpha * step <= STEP_TOL and v <= FEAS_TOL:
-                ok, msg = True, SQP_CONVERGED
-                break
-        if ok and v > FEAS_TOL:
-            ok, msg = False, f"infeasible (violation {v:.3g})"
-        x = np.concatenate([cur["q"], cur["coef"]])
+        warm = last is not None and np.array_equal(last[0], q_start) and last[2][-1] == xstar
+        t_w, X_w, s_w = (last[1], last[2], last[3]) if warm else (self._t0, self._X0, 0.0)
+        q_out, coef, t, X = np.empty(n + 1), np.empty(K + 1 + e), np.empty(e), np.empty(n + 1)
+        code, s, f, v, it, sigma, detail = sqp_kernel(
+            self.L, float(xstar), q0, self.h, xn, zn, self._I, self._Nc, self._Bc, spheres, self.r_link,
+            self.floor_z, self.has_floor, self.base, self.caps, self.samples, lo, hi, q_ref, self.weights,
+            self.clearance, self.delta, self.max_iter, q_start, warm, t_w, X_w, s_w, q_out, coef, t, X)
+        ok = code in SQP_ANSWERS
+        msg = OUTCOME_TEXT[code].format(v=v, sigma=sigma,
+                                        x=STATUS_TEXT.get(int(detail), detail) if code == SQP_START else detail)
         if ok:
-            self._last = (cur["q"].copy(), t.copy(), cur["X"].copy(), s)
-        return ClearanceAnswer(ok, x if ok else nan, t, f, v, it, msg)
+            self._last = (q_out.copy(), t.copy(), X.copy(), s)
+        return ClearanceAnswer(ok, np.concatenate([q_out, coef]) if ok else nan, t, f, v, it, msg)

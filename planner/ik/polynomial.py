@@ -61,7 +61,7 @@ import numpy as np
 from planner.ik.result import (OFF_PLANE_TOLERANCE_REACHES, IKReason, IKResult, check_solution, failure, reachability,
                                validate_inputs)
 from planner.ik.chain_newton import BAD_NODES, STATUS_TEXT, nodes_coincide
-from planner.ik.clearance import SQP_CONVERGED, StructuredClearance
+from planner.ik.clearance import SQP_CONVERGED, SQP_FEASIBLE, StructuredClearance
 from planner.ik.structured import StructuredNewton
 from planner.model.geometry import segment_distances
 from planner.model.kinematics import SymbolicKinematics, chain_points_function
@@ -148,6 +148,9 @@ class PolynomialIK:
         solver_options: extra IPOPT options.
         neutral_retry: before reporting a failure, solve again from the neutral starts
             (:meth:`solve`); the planner, which has starts of its own, turns it off.
+        ipopt_fallback: where a structured solver (Newton, the clearance SQP) fails, solve the NLP with IPOPT
+            (the last resort); False reports the structured solver's failure instead. The planner turns it off
+            for the clearance problem, whose failure it answers with the wider relaxed problem.
     """
 
     def __init__(
@@ -169,6 +172,7 @@ class PolynomialIK:
         delta: float | None = None,
         solver_options: dict | None = None,
         neutral_retry: bool = True,
+        ipopt_fallback: bool = True,
     ):
         if not arm.is_planar_chain:
             raise InvalidSetting(f"PolynomialIK needs an N-link planar arm, got {arm.name}")
@@ -185,6 +189,7 @@ class PolynomialIK:
         delta = None if delta is None else positive_real("delta", delta, unit="m")
         self.arm = arm
         self.neutral_retry = bool(neutral_retry)
+        self.ipopt_fallback = bool(ipopt_fallback)
         self.n_critical = int(n_critical)
         self.n_obstacles = int(n_obstacles)
         if n_spheres < 0 or int(n_spheres) != n_spheres:
@@ -456,7 +461,9 @@ class PolynomialIK:
             sph = np.zeros((0, 4)) if not self.n_spheres else spheres.T
             ref = qi if reference is None else np.asarray(reference, dtype=float)
             ans = None
-            for q_s in [qi] + neutral_starts(arm, target)[:2]:
+            for i_s in range(3):
+                # the start, then (lazily: most solves end at the first) the two arcs of the neutral starts
+                q_s = qi if i_s == 0 else neutral_starts(arm, target)[i_s - 1]
                 key = q_s.tobytes() + ref.tobytes()
                 if tried is not None and key in tried:
                     continue
@@ -469,7 +476,7 @@ class PolynomialIK:
             if ans is None:
                 notes.append("structured SQP: every start already failed")
             elif ans.ok:
-                result = self._finish(ans.x, target, crit, obstacles, SQP_CONVERGED, iterations, t_start, spheres,
+                result = self._finish(ans.x, target, crit, obstacles, ans.message, iterations, t_start, spheres,
                                       (lbx, ubx))
                 if result.success:
                     self._remember(ans.x.copy())
@@ -477,6 +484,9 @@ class PolynomialIK:
                 notes.append("structured SQP: " + result.message)
             else:
                 notes.append("structured SQP: " + ans.message)
+            if not self.ipopt_fallback:
+                return failure(arm, self.degree, IKReason.SOLVER_FAILED, "; ".join(notes) + " (no IPOPT fallback)",
+                               solve_time=time.perf_counter() - t_start)
         # keep the base angle on the target's azimuth branch nearest the guess
         az = float(np.arctan2(target[1], target[0]))
         q_guess = qi.copy()
@@ -545,8 +555,9 @@ class PolynomialIK:
         arm = self.arm
         q = x_sol[: arm.nq].copy()
         a = x_sol[arm.nq:].copy()
+        pts = arm.chain_points(q)  # Pinocchio's, shared by every check below
         ee, shape_res, crit_res, violations = check_solution(
-            arm, q, a, target, crit, ee_tolerance=self.ee_tolerance, shape_tolerance=self.shape_tolerance
+            arm, q, a, target, crit, ee_tolerance=self.ee_tolerance, shape_tolerance=self.shape_tolerance, pts=pts
         )
         if self.n_obstacles:
             # re-evaluate the clearance constraints at the answer
@@ -555,7 +566,6 @@ class PolynomialIK:
             if worst < self.clearance - 1e-7:
                 violations = violations + (f"clearance {worst:.4f} m < required {self.clearance:.4f} m",)
         if self.n_spheres or self.known is not None:
-            pts = arm.chain_points(q)
             if self.n_spheres:
                 d = segment_distances(pts[:-1], pts[1:], spheres[:3].T) - spheres[3][None, :] - arm.link_radius
                 if d.size and float(d.min()) < self.clearance - 1e-7:
@@ -572,7 +582,8 @@ class PolynomialIK:
             lo, hi = bounds[0][: arm.nq], bounds[1][: arm.nq]
             if np.any(q < lo - 1e-7) or np.any(q > hi + 1e-7):
                 violations = violations + ("outside the requested joint box (continuity bound)",)
-        solver_ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "newton: converged", SQP_CONVERGED)
+        solver_ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "newton: converged", SQP_CONVERGED,
+                               SQP_FEASIBLE)
         if not solver_ok:
             violations = (f"solver: {status}",) + violations
         success = not violations

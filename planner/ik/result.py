@@ -29,7 +29,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from planner.core.enums import StrEnum
-from planner.model.shape import ConfigurationPolynomial, out_of_plane, to_plane
+from planner.core.jit import jit
+from planner.model.shape import ConfigurationPolynomial, out_of_plane
 from robots.arm import Arm
 from planner.core.errors import InvalidSetting, SolverError
 
@@ -235,31 +236,83 @@ def reachability(arm: Arm, target: np.ndarray, min_radius: float,
     return None
 
 
+@jit
+def solution_residuals(pts, q, coef, target, crit, h, lo, hi, limit_tol):
+    """The residuals of :func:`check_solution` in one compiled pass over Pinocchio's chain points ``pts``
+    (N+1, 3), m: ``(ee_error, shape_residual, critical_residual, plane_error, joints outside the limits,
+    X strictly increasing)``. In the plane of ``q0 = q[0]``: ``X = cos q0 x + sin q0 y``, ``Z = z - h``, the
+    residual ``Z - P(X)`` (Horner, coefficients lowest first), the plane error ``|-sin q0 x + cos q0 y|``."""
+    c0 = math.cos(q[0])
+    s0 = math.sin(q[0])
+    n = pts.shape[0]
+    ee = math.sqrt((pts[n - 1, 0] - target[0]) ** 2 + (pts[n - 1, 1] - target[1]) ** 2
+                   + (pts[n - 1, 2] - target[2]) ** 2)
+    shape = 0.0
+    plane = 0.0
+    increasing = True
+    xprev = 0.0
+    for j in range(n):
+        x = c0 * pts[j, 0] + s0 * pts[j, 1]
+        p = 0.0
+        for i in range(coef.shape[0] - 1, -1, -1):
+            p = p * x + coef[i]
+        shape = max(shape, abs(pts[j, 2] - h - p))
+        plane = max(plane, abs(-s0 * pts[j, 0] + c0 * pts[j, 1]))
+        if j > 0 and not (x - xprev > 0.0):
+            increasing = False
+        xprev = x
+    crit_res = 0.0
+    for k in range(crit.shape[0]):
+        x = c0 * crit[k, 0] + s0 * crit[k, 1]
+        p = 0.0
+        for i in range(coef.shape[0] - 1, -1, -1):
+            p = p * x + coef[i]
+        crit_res = max(crit_res, abs(crit[k, 2] - h - p))
+    bad = 0
+    for j in range(q.shape[0]):
+        if q[j] < lo[j] - limit_tol or q[j] > hi[j] + limit_tol:
+            bad += 1
+    return ee, shape, crit_res, plane, bad, increasing
+
+
 def check_solution(arm: Arm, q: np.ndarray, coefficients: np.ndarray, target: np.ndarray,
                    critical: np.ndarray, *, ee_tolerance: float, shape_tolerance: float,
-                   limit_tolerance: float = 1e-9) -> tuple[float, float, float, tuple[str, ...]]:
-    """Independent Pinocchio check of a candidate; returns ``(ee_error, shape_residual, critical_residual, violations)``."""
-    poly = ConfigurationPolynomial(coefficients)
-    pts = arm.chain_points(q)
-    q0 = float(q[0])
-    xz = to_plane(pts, q0, arm.shoulder_height)
-    ee_error = float(np.linalg.norm(pts[-1] - target))
-    shape_res = float(np.max(np.abs(poly.residuals(xz))))
-    crit_res = float(np.max(np.abs(poly.residuals(to_plane(critical, q0, arm.shoulder_height))))) if len(critical) else 0.0
-    v: list[str] = []
-    if ee_error > ee_tolerance:
-        v.append(f"end-effector error {ee_error:.3g} m > {ee_tolerance:g} m")
-    if shape_res > shape_tolerance:
-        v.append(f"shape residual {shape_res:.3g} m > {shape_tolerance:g} m")
-    if crit_res > shape_tolerance:
-        v.append(f"critical-point residual {crit_res:.3g} m > {shape_tolerance:g} m")
-    plane_err = float(np.max(np.abs(out_of_plane(pts, q0))))
-    if plane_err > shape_tolerance:
-        v.append(f"chain leaves the arm plane by {plane_err:.3g} m")
+                   limit_tolerance: float = 1e-9,
+                   pts: np.ndarray | None = None) -> tuple[float, float, float, tuple[str, ...]]:
+    """Independent Pinocchio check of a candidate; returns ``(ee_error, shape_residual, critical_residual, violations)``.
+
+    ``pts`` (N+1, 3), m: the chain points of ``q`` when the caller has them from Pinocchio already
+    (:meth:`robots.arm.Arm.chain_points`)."""
+    poly = ConfigurationPolynomial(coefficients)  # refuses non-finite coefficients
+    q = np.ascontiguousarray(q, dtype=float)
+    pts = arm.chain_points(q) if pts is None else pts
+    crit = np.ascontiguousarray(np.asarray(critical, dtype=float).reshape(-1, 3))
     lo, hi = arm.limits.lower, arm.limits.upper
+    ee_error, shape_res, crit_res, plane_err, bad, increasing = solution_residuals(
+        pts, q, poly.coefficients, np.asarray(target, dtype=float), crit, float(arm.shoulder_height), lo, hi,
+        float(limit_tolerance))
+    if not (ee_error <= ee_tolerance and shape_res <= shape_tolerance and crit_res <= shape_tolerance
+            and plane_err <= shape_tolerance and bad == 0 and increasing):
+        return ee_error, shape_res, crit_res, _violations(q, lo, hi, limit_tolerance, ee_error, shape_res, crit_res,
+                                                          plane_err, increasing, ee_tolerance, shape_tolerance)
+    return ee_error, shape_res, crit_res, ()
+
+
+def _violations(q, lo, hi, limit_tolerance, ee_error, shape_res, crit_res, plane_err, increasing, ee_tolerance,
+                shape_tolerance) -> tuple[str, ...]:
+    """The words of :func:`check_solution`'s violations (NaN residuals are violations)."""
+    v: list[str] = []
+    if not ee_error <= ee_tolerance:
+        v.append(f"end-effector error {ee_error:.3g} m > {ee_tolerance:g} m")
+    if not shape_res <= shape_tolerance:
+        v.append(f"shape residual {shape_res:.3g} m > {shape_tolerance:g} m")
+    if not crit_res <= shape_tolerance:
+        v.append(f"critical-point residual {crit_res:.3g} m > {shape_tolerance:g} m")
+    if not plane_err <= shape_tolerance:
+        v.append(f"chain leaves the arm plane by {plane_err:.3g} m")
     bad = np.where((q < lo - limit_tolerance) | (q > hi + limit_tolerance))[0]
     for j in bad:
         v.append(f"joint {j} at {q[j]:.4f} rad outside [{lo[j]:.4f}, {hi[j]:.4f}]")
-    if np.any(np.diff(xz[:, 0]) <= 0):
+    if not increasing:
         v.append("joint X coordinates are not strictly increasing along the chain")
-    return ee_error, shape_res, crit_res, tuple(v)
+    return tuple(v)

@@ -81,18 +81,41 @@ def point_segment_distances(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.n
     return segment_distances(a, b, np.atleast_2d(np.asarray(p, float)))[0]
 
 
+@jit
+def point_segment(px, py, pz, ax, ay, az, bx, by, bz):  # pragma: no cover - numba
+    """The distance (m) of the point ``p`` to ``[a, b]``, the module's formula on scalars."""
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = px - ax, py - ay, pz - az
+    den = max((abx * abx + abz * abz) + aby * aby, 1e-24)
+    t = min(max(((acx * abx + acz * abz) + acy * aby) / den, 0.0), 1.0)
+    dx, dy, dz = acx - t * abx, acy - t * aby, acz - t * abz
+    return math.sqrt((dx * dx + dz * dz) + dy * dy)
+
+
+@jit
+def links_segment_min(P, first, a, b, samples):  # pragma: no cover - numba
+    """The smallest distance (m) from the links ``P[j] -> P[j+1]``, ``j >= first``, each sampled at ``samples``
+    evenly spaced points (both ends), to the segment ``[a, b]``; inf when there is no such link."""
+    best = math.inf
+    for j in range(first, P.shape[0] - 1):
+        for m in range(samples):
+            f = m / (samples - 1) if samples > 1 else 0.0
+            best = min(best, point_segment(P[j, 0] + f * (P[j + 1, 0] - P[j, 0]),
+                                           P[j, 1] + f * (P[j + 1, 1] - P[j, 1]),
+                                           P[j, 2] + f * (P[j + 1, 2] - P[j, 2]),
+                                           a[0], a[1], a[2], b[0], b[1], b[2]))
+    return best
+
+
 def links_segment_distance(chain_points: np.ndarray, a: np.ndarray, b: np.ndarray,
                            samples: int = SEGMENT_SAMPLES) -> float:
     """Smallest distance (m) between the links ``P[j] -> P[j+1]`` of a chain ``P`` (N+1, 3) and the segment
     ``[a, b]``: every link sampled at ``samples`` evenly spaced points (both ends included), each projected on
-    the segment. The sampled value is an upper bound of the exact distance, by at most half a sample spacing
-    of the longest link; inf for a chain of one point."""
-    P = np.asarray(chain_points, float)
-    if len(P) < 2:
-        return math.inf
-    f = np.linspace(0.0, 1.0, samples)[None, :, None]
-    pts = (P[:-1, None, :] + f * (P[1:] - P[:-1])[:, None, :]).reshape(-1, 3)
-    return float(np.min(point_segment_distances(pts, a, b)))
+    the segment (:func:`links_segment_min`). The sampled value is an upper bound of the exact distance, by at
+    most half a sample spacing of the longest link; inf for a chain of one point."""
+    P = np.ascontiguousarray(chain_points, dtype=float).reshape(-1, 3)
+    return float(links_segment_min(P, 0, np.asarray(a, dtype=float).ravel(), np.asarray(b, dtype=float).ravel(),
+                                   int(samples)))
 
 
 def segment_segment_distance(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,

@@ -25,9 +25,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.model.geometry import links_segment_distance, point_segment_distances
+from planner.core.jit import jit
+from planner.model.geometry import SEGMENT_SAMPLES, links_segment_min, point_segment, point_segment_distances
 from planner.model.obstacles import capsule_parameters, check_extent
 from planner.core.errors import InvalidSetting
+
+
+_ORIGIN = np.zeros(3)
+
+
+@jit
+def _chain_clearance(P, r_link, has_floor, floor_z, has_base, a, b, base_r, caps, samples):  # pragma: no cover
+    """``(floor, base, mapped)`` clearances (m) of :meth:`KnownGeometry.chain_clearance`; inf where absent."""
+    n = P.shape[0]
+    floor = math.inf
+    if has_floor and n > 1:
+        for j in range(1, n):
+            floor = min(floor, P[j, 2] - floor_z - r_link)
+    base = math.inf
+    if has_base and n > 1:
+        d = min(point_segment(P[1, 0], P[1, 1], P[1, 2], a[0], a[1], a[2], b[0], b[1], b[2]),
+                links_segment_min(P, 1, a, b, samples))
+        base = d - base_r - r_link
+    mapped = math.inf
+    for o in range(caps.shape[0]):
+        mapped = min(mapped, links_segment_min(P, 0, caps[o, 0:3], caps[o, 3:6], samples) - caps[o, 6] - r_link)
+    return floor, base, mapped
 
 
 @dataclass(frozen=True)
@@ -55,7 +78,7 @@ class KnownGeometry:
             raise InvalidSetting("base_top must be finite or None")
         # the NLPs' smooth distances square these: refuse what would overflow (planner.model.obstacles.MAX_EXTENT)
         check_extent([v for v in (self.floor_z, self.base_radius, self.base_top) if v is not None], "known geometry")
-        self.mapped_capsules()
+        object.__setattr__(self, "_caps_rows", np.ascontiguousarray(self.mapped_capsules().T))
 
     def base_segment(self, shoulder_height: float) -> tuple[np.ndarray, np.ndarray] | None:
         if self.base_radius <= 0:
@@ -68,21 +91,27 @@ class KnownGeometry:
         return capsule_parameters(list(self.mapped)) if self.mapped else np.zeros((7, 0))
 
     def chain_clearance(self, chain_points: np.ndarray, link_radius: float, shoulder_height: float) -> dict[str, float]:
-        """Clearance (m) of the chain ``(N+1, 3)`` to the floor, the base and the mapped obstacles."""
-        P = np.asarray(chain_points, float)
-        out = {"floor": math.inf, "base": math.inf, "mapped": math.inf}
-        if self.floor_z is not None:
-            out["floor"] = float(np.min(P[1:, 2]) - self.floor_z - link_radius)
+        """Clearance (m) of the chain ``(N+1, 3)`` to the floor, the base and the mapped obstacles: the floor
+        ``min_j z_j - floor_z - r_link`` over the joints after the shoulder; the base, the shoulder's far joint
+        and links 2..N against the base segment; each mapped capsule against every link; links sampled at
+        :data:`planner.model.geometry.SEGMENT_SAMPLES` points (one compiled pass, :func:`_chain_clearance`)."""
+        P = np.ascontiguousarray(chain_points, dtype=float).reshape(-1, 3)
         seg = self.base_segment(shoulder_height)
-        if seg is not None and len(P) > 1:
-            d = min(float(point_segment_distances(P[1:2], *seg)[0]), links_segment_distance(P[1:], *seg))
-            out["base"] = d - self.base_radius - link_radius
-        caps = self.mapped_capsules()
-        for o in range(caps.shape[1]):
-            A, B, r = caps[0:3, o], caps[3:6, o], caps[6, o]
-            d = links_segment_distance(P, A, B)
-            out["mapped"] = min(out["mapped"], d - r - link_radius)
-        return out
+        a, b = seg if seg is not None else (_ORIGIN, _ORIGIN)
+        floor, base, mapped = _chain_clearance(P, float(link_radius), self.floor_z is not None,
+                                               0.0 if self.floor_z is None else float(self.floor_z),
+                                               seg is not None, a, b, float(self.base_radius),
+                                               self._capsules(), SEGMENT_SAMPLES)
+        return {"floor": floor, "base": base, "mapped": mapped}
+
+    def _capsules(self) -> np.ndarray:
+        """The mapped capsules as contiguous rows ``(A, B, r)`` (n, 7), built once (in ``__post_init__``, or here
+        for an instance unpickled from before it kept them)."""
+        caps = self.__dict__.get("_caps_rows")
+        if caps is None:
+            caps = np.ascontiguousarray(self.mapped_capsules().T)
+            object.__setattr__(self, "_caps_rows", caps)
+        return caps
 
     def min_clearance(self, chain_points: np.ndarray, link_radius: float, shoulder_height: float) -> float:
         return min(self.chain_clearance(chain_points, link_radius, shoulder_height).values())

@@ -35,6 +35,9 @@ from robots.arm import Arm
 
 #: IPOPT options of the clearance problems: a waypoint that needs more iterations is a freeze, not a wait
 CLEARANCE_IPOPT = {"ipopt.max_iter": 60}
+#: IPOPT after the clearance problem's SQP fails (off: the relaxed problem follows it in every planner search;
+#: on random scenes IPOPT answered almost none of those failures, at 40-160 ms each)
+CLEARANCE_IPOPT_FALLBACK = False
 #: structures whose solvers one thread keeps (the least recently used is dropped first)
 SHARED_STRUCTURES = 6
 
@@ -165,8 +168,11 @@ class SolverCache:
                                  clearance=self.margin, extra_degree=kk + 2, solver_options=CLEARANCE_IPOPT,
                                  neutral_retry=False)
             else:
+                # the planner answers a failed clearance problem with the relaxed one (wider: more free
+                # coefficients), so IPOPT is the last resort of that one only
                 s = PolynomialIK(self.arm, n_critical=kk, n_spheres=self.n_slots, known=self.known,
-                                 clearance=self.margin, solver_options=CLEARANCE_IPOPT, neutral_retry=False)
+                                 clearance=self.margin, solver_options=CLEARANCE_IPOPT, neutral_retry=False,
+                                 ipopt_fallback=CLEARANCE_IPOPT_FALLBACK)
             self._solvers[key] = s
         return self._solvers[key]
 
