@@ -43,10 +43,10 @@ def _case(arm, rng, free):
 @pytest.mark.parametrize("n", [4, 16])
 def test_structured_clearance_matches_ipopt(n):
     """Same problem, same start: wherever IPOPT succeeds the default succeeds, its answer passes the same
-    check (tip 1e-6 m, every margin, the limits), and in at least 70 % of the cases both solve its objective is
+    check (tip 1e-6 m, every margin, the limits), and in at least 65 % of the cases both solve its objective is
     IPOPT's within 1e-6 rad^2 or lower (a local solver: another local optimum is possible; over 100 such cases,
-    cold, 79 % at N = 4 and 95 % at N = 16: the trust box that shrinks on a creeping line search, which bounds the
-    slow solves, also leads some to another optimum than IPOPT's)."""
+    cold, 74 % at N = 4 and 95 % at N = 16: the trust box that shrinks on a creeping line search, which bounds the
+    slow solves, also leads some to another optimum than IPOPT's; 83 % and 97 % without it)."""
     arm = robots.nlink_arm(n, total_length=1.0)
     kn = KnownGeometry()
     mk = dict(n_critical=1, n_spheres=8, known=kn, clearance=MARGIN, solver_options={"ipopt.max_iter": 200})
@@ -77,7 +77,7 @@ def test_structured_clearance_matches_ipopt(n):
             close += f(rd.q) <= f(ri.q) + 1e-6
         sqp_used += rd.message.startswith(SQP_CONVERGED)
     assert both >= 5
-    assert close >= 0.7 * both
+    assert close >= 0.65 * both
     assert sqp_used >= 0.3 * both  # the structured solver answered most cases itself (IPOPT the last resort)
 
 

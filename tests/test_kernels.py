@@ -261,3 +261,20 @@ def test_solution_residuals_are_the_numpy_check():
     q[2] = arm.limits.upper[2] + 0.1
     assert any("joint 2" in v for v in check_solution(arm, q, r.coefficients, target, crit, ee_tolerance=1e-6,
                                                        shape_tolerance=1e-6)[3])
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(1, 4), st.integers(0, 8), st.integers(0, 2**32 - 1))
+def test_least_squares_is_numpys_on_full_rank_systems(p, extra, seed):
+    """The clearance SQP's start fit (Householder QR, planner.ik.clearance_sqp.least_squares) against
+    numpy.linalg.lstsq on random full-rank (m >= p) systems; a zero column gets 0."""
+    from planner.ik.clearance_sqp import least_squares
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(p + extra, p))
+    b = rng.normal(size=p + extra)
+    x = np.zeros(p)
+    least_squares(A.copy(), b.copy(), x)
+    np.testing.assert_allclose(x, np.linalg.lstsq(A, b, rcond=None)[0], atol=1e-9 * max(1.0, np.abs(b).max()) * 1e3)
+    A[:, 0] = 0.0
+    least_squares(A.copy(), b.copy(), x)
+    assert x[0] == 0.0

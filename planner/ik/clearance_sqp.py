@@ -37,7 +37,7 @@ BOX = 1e4
 #: weight of the free coefficients in the least-squares start (m of fit per m of coefficient)
 RIDGE = 0.05
 #: accepted steps in a row shortened to at most CREEP_ALPHA of the QP's step make the trust box that step's size
-CREEP_STEPS, CREEP_ALPHA = 3, 1.0 / 64.0
+CREEP_STEPS, CREEP_ALPHA = 2, 1.0 / 16.0
 #: the first trust box, m of chain motion, and its largest
 DELTA0, DELTA_MAX = 0.05, 0.5
 
