@@ -46,7 +46,8 @@ def test_structured_clearance_matches_ipopt(n):
     check (tip 1e-6 m, every margin, the limits), and in at least 65 % of the cases both solve its objective is
     IPOPT's within 1e-6 rad^2 or lower (a local solver: another local optimum is possible; over 100 such cases,
     cold, 74 % at N = 4 and 95 % at N = 16: the trust box that shrinks on a creeping line search, which bounds the
-    slow solves, also leads some to another optimum than IPOPT's; 83 % and 97 % without it)."""
+    slow solves, also leads some to another optimum than IPOPT's; without it, 83 % and 97 % at an iteration limit
+    of 100)."""
     arm = robots.nlink_arm(n, total_length=1.0)
     kn = KnownGeometry()
     mk = dict(n_critical=1, n_spheres=8, known=kn, clearance=MARGIN, solver_options={"ipopt.max_iter": 200})
