@@ -30,6 +30,7 @@ import numpy as np
 
 from planner.core.enums import StrEnum
 from planner.core.jit import jit
+from planner.ik.chain_newton import horner
 from planner.model.shape import ConfigurationPolynomial, out_of_plane
 from robots.arm import Arm
 from planner.core.errors import InvalidSetting, SolverError
@@ -241,7 +242,7 @@ def solution_residuals(pts, q, coef, target, crit, h, lo, hi, limit_tol):
     """The residuals of :func:`check_solution` in one compiled pass over Pinocchio's chain points ``pts``
     (N+1, 3), m: ``(ee_error, shape_residual, critical_residual, plane_error, joints outside the limits,
     X strictly increasing)``. In the plane of ``q0 = q[0]``: ``X = cos q0 x + sin q0 y``, ``Z = z - h``, the
-    residual ``Z - P(X)`` (Horner, coefficients lowest first), the plane error ``|-sin q0 x + cos q0 y|``."""
+    residual ``Z - P(X)`` (:func:`planner.ik.chain_newton.horner`, coefficients lowest first), the plane error ``|-sin q0 x + cos q0 y|``."""
     c0 = math.cos(q[0])
     s0 = math.sin(q[0])
     n = pts.shape[0]
@@ -253,9 +254,7 @@ def solution_residuals(pts, q, coef, target, crit, h, lo, hi, limit_tol):
     xprev = 0.0
     for j in range(n):
         x = c0 * pts[j, 0] + s0 * pts[j, 1]
-        p = 0.0
-        for i in range(coef.shape[0] - 1, -1, -1):
-            p = p * x + coef[i]
+        p, _ = horner(coef, x)
         shape = max(shape, abs(pts[j, 2] - h - p))
         plane = max(plane, abs(-s0 * pts[j, 0] + c0 * pts[j, 1]))
         if j > 0 and not (x - xprev > 0.0):
@@ -264,9 +263,7 @@ def solution_residuals(pts, q, coef, target, crit, h, lo, hi, limit_tol):
     crit_res = 0.0
     for k in range(crit.shape[0]):
         x = c0 * crit[k, 0] + s0 * crit[k, 1]
-        p = 0.0
-        for i in range(coef.shape[0] - 1, -1, -1):
-            p = p * x + coef[i]
+        p, _ = horner(coef, x)
         crit_res = max(crit_res, abs(crit[k, 2] - h - p))
     bad = 0
     for j in range(q.shape[0]):
