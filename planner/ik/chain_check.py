@@ -18,7 +18,7 @@ import numpy as np
 
 from planner.core.errors import InvalidSetting
 from planner.ik.chain_buffer import offsets
-from planner.ik.chain_newton import horner
+from planner.ik.chain_newton import critical_residual, horner
 from planner.core.jit import jit
 from robots.arm import Arm
 
@@ -77,11 +77,7 @@ def pinocchio_check(J, tip, target, crit, buf):
     shape = max(shape, abs(zt - pv))
     dxmin = min(dxmin, xt - xprev)
     plane = abs(-s0 * tip[0] + c0 * tip[1])
-    crit_res = 0.0
-    for i in range(crit.shape[0]):
-        xc = c0 * crit[i, 0] + s0 * crit[i, 1]
-        pv, _ = horner(coef, xc)
-        crit_res = max(crit_res, abs(crit[i, 2] - h - pv))
+    crit_res = critical_residual(coef, crit, c0, s0, h)
     bad = 0
     for j in range(nq):
         if x[j] < buf[o_lo + j] - limit_tol or x[j] > buf[o_hi + j] + limit_tol:

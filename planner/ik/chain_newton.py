@@ -83,6 +83,18 @@ def horner(c, x):
 
 
 @jit
+def critical_residual(coef, crit, c0, s0, h):
+    """``max_i |z_i - h - P(X_i)|`` (m) over the critical points ``crit`` (k, 3), world, with ``X_i = c0 x_i +
+    s0 y_i`` in the arm plane of azimuth ``(c0, s0) = (cos q0, sin q0)`` and ``P`` of ``coef`` (lowest first);
+    0 without points."""
+    r = 0.0
+    for i in range(crit.shape[0]):
+        v, _ = horner(coef, c0 * crit[i, 0] + s0 * crit[i, 1])
+        r = max(r, abs(crit[i, 2] - h - v))
+    return r
+
+
+@jit
 def interpolation_family(xn, zn, I, Nc, work):
     """Fill ``I`` (degree len(xn)-1 interpolant, zero-padded to len(I)) and ``Nc = prod (X - xn_i)``.
 

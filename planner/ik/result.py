@@ -30,7 +30,7 @@ import numpy as np
 
 from planner.core.enums import StrEnum
 from planner.core.jit import jit
-from planner.ik.chain_newton import horner
+from planner.ik.chain_newton import critical_residual, horner
 from planner.model.shape import ConfigurationPolynomial, out_of_plane
 from robots.arm import Arm
 from planner.core.errors import InvalidSetting, SolverError
@@ -260,11 +260,7 @@ def solution_residuals(pts, q, coef, target, crit, h, lo, hi, limit_tol):
         if j > 0 and not (x - xprev > 0.0):
             increasing = False
         xprev = x
-    crit_res = 0.0
-    for k in range(crit.shape[0]):
-        x = c0 * crit[k, 0] + s0 * crit[k, 1]
-        p, _ = horner(coef, x)
-        crit_res = max(crit_res, abs(crit[k, 2] - h - p))
+    crit_res = critical_residual(coef, crit, c0, s0, h)
     bad = 0
     for j in range(q.shape[0]):
         if q[j] < lo[j] - limit_tol or q[j] > hi[j] + limit_tol:
