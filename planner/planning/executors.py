@@ -31,6 +31,7 @@ import atexit
 import multiprocessing as mp
 import os
 import queue
+import select
 import threading
 import time
 import weakref
@@ -302,6 +303,7 @@ class ProcessExecutor(_Background):
         self.planning = planning
         self._proc = None
         self._conn = None
+        self._ready = None  # the pipe's poll object (select.poll), made with the pipe
         self._closed = False
         #: requests sent and not answered yet (the child answers each once, planned or skipped): at most one
         self._outstanding = 0
@@ -326,6 +328,9 @@ class ProcessExecutor(_Background):
                     "set to False, or use the thread worker (ControlSettings(worker='thread'))") from exc
             child.close()
             self._proc, self._conn = proc, parent
+            # the fast loop looks at the pipe every period: one poll object, not a selector built per look
+            self._ready = select.poll()
+            self._ready.register(parent.fileno(), select.POLLIN)
 
     def submit(self, req: PlanRequest) -> None:
         """Send ``req``, or, while a request is outstanding, hold it back until that one is answered (a newer one
@@ -362,11 +367,13 @@ class ProcessExecutor(_Background):
     def poll(self) -> list[PlanAnswer]:
         out = list(self._local)
         self._local.clear()
-        if self._conn is None:
+        if self._conn is None or not self._outstanding:  # nothing asked, nothing to answer
             return out
         try:
-            while self._conn.poll():
+            while self._ready.poll(0):  # readable (an answer), or hung up (recv raises EOFError)
                 out.append(self._answered(self._conn.recv()))
+                if not self._outstanding:
+                    break
         except (EOFError, OSError):
             pass
         return out

@@ -9,15 +9,51 @@ around it,
     i = min{i : t_i >= t},    f = (t - t_{i-1}) / (t_i - t_{i-1}),    q(t) = (1 - f) q_{i-1} + f q_i,
 
 clamped to the first (``t <= t_0``) and the last (``t > t_last``) measurement; :meth:`PoseHistory.at` does it
-for many times at once (one ``searchsorted``, one vectorised interpolation), with the same floating-point
-operations, row by row, as the scalar formula.
+for many times at once in one compiled pass (a bisection and the interpolation per time: the fast loop asks
+for a few every period), with the same floating-point operations as the scalar formula and NumPy's
+``searchsorted`` order (a NaN time after every measurement).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from planner.core.errors import InvalidSetting
+from planner.core.jit import jit
+
+
+@jit
+def _at_kernel(ts, qs, x, out):  # pragma: no cover - numba
+    """``out[r]``: the pose at ``x[r]`` (s) from the measurements ``ts`` (n,) s, ``qs`` (n, nq) rad (module
+    docstring), ``i`` as ``np.searchsorted(ts, x[r], side="left")``."""
+    n = ts.shape[0]
+    for r in range(x.shape[0]):
+        xr = x[r]
+        if math.isnan(xr):
+            i = n
+        else:
+            lo, hi = 0, n
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if ts[mid] < xr:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            i = lo
+        if i <= 0:
+            out[r, :] = qs[0]
+        elif i >= n:
+            out[r, :] = qs[n - 1]
+        else:
+            ta, tb = ts[i - 1], ts[i]
+            f = 0.0 if tb <= ta else (xr - ta) / (tb - ta)
+            for j in range(qs.shape[1]):
+                out[r, j] = (1 - f) * qs[i - 1, j] + f * qs[i, j]
+
+
+_COMPILED: list[bool] = []
 
 
 class PoseHistory:
@@ -32,6 +68,9 @@ class PoseHistory:
         self._t = np.empty(2 * self.capacity)
         self._q = np.empty((2 * self.capacity, int(nq)))
         self._lo = self._hi = 0
+        if not _COMPILED:  # compiled (or loaded from the disk cache) here, not in a control step
+            _at_kernel(np.zeros(1), np.zeros((1, 1)), np.zeros(1), np.zeros((1, 1)))
+            _COMPILED.append(True)
 
     def __len__(self) -> int:
         return self._hi - self._lo
@@ -67,31 +106,9 @@ class PoseHistory:
         n = self._hi - self._lo
         if n == 0:
             raise InvalidSetting("the pose history is empty")
-        ts, qs = self._t[self._lo:self._hi], self._q[self._lo:self._hi]
-        x = np.asarray(times, float).reshape(-1)
-        i = np.searchsorted(ts, x, side="left")
-        out = np.empty((len(x), qs.shape[1]))
-        if len(x) <= 4:  # a few readings (the usual step): row by row is cheaper than the masks below
-            for r, (xr, ir) in enumerate(zip(x.tolist(), i.tolist())):
-                if ir <= 0:
-                    out[r] = qs[0]
-                elif ir >= n:
-                    out[r] = qs[-1]
-                else:
-                    ta, tb = float(ts[ir - 1]), float(ts[ir])
-                    f = 0.0 if tb <= ta else (xr - ta) / (tb - ta)
-                    out[r] = (1 - f) * qs[ir - 1] + f * qs[ir]
-            return out
-        first, last = i <= 0, i >= n
-        out[first] = qs[0]
-        out[last] = qs[-1]
-        mid = ~(first | last)
-        if np.any(mid):
-            j = i[mid]
-            ta, tb = ts[j - 1], ts[j]
-            dt = tb - ta
-            f = np.divide(x[mid] - ta, dt, out=np.zeros_like(dt), where=dt > 0)
-            out[mid] = (1 - f)[:, None] * qs[j - 1] + f[:, None] * qs[j]
+        x = np.ascontiguousarray(times, dtype=float).reshape(-1)
+        out = np.empty((len(x), self._q.shape[1]))
+        _at_kernel(self._t[self._lo:self._hi], self._q[self._lo:self._hi], x, out)
         return out
 
 

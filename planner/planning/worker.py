@@ -31,7 +31,6 @@ object, so it crosses a process boundary as plain data.
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from dataclasses import dataclass
@@ -39,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 import ruckig
 
+from planner.core.packing import pack, unpack
 from planner.planning.path_planner import RECOVERY_AHEAD, PathPlanner
 from planner.planning.rules import PoseClearance, segment_samples
 from planner.planning.settings import ControlLimits, ControlSettings, Mode
@@ -94,6 +94,13 @@ class PlanRequest:
     critical: np.ndarray
     model: SensedModel | None
 
+    def __reduce__(self):
+        """Pickled with its arrays in one byte string (:func:`planner.core.packing.pack`; the model packs its
+        own): a request crosses to a process worker every IK period."""
+        shapes, data = pack(self.q, self.dq, self.ddq, self.goal, self.critical)
+        return _request_from_wire, (self.id, self.kind, self.t_request, self.t_due, self.version, self.s,
+                                    self.at_end, str(self.status), self.k_prev, self.model, shapes, data)
+
 
 @dataclass(frozen=True)
 class PlanAnswer:
@@ -135,17 +142,34 @@ class PlanAnswer:
     def has_trajectory(self) -> bool:
         return self.goal is not None and not self.hazard and not self.skipped
 
+    def __reduce__(self):
+        """Pickled with its arrays in one byte string (:func:`planner.core.packing.pack`)."""
+        shapes, data = pack(self.goal, self.v_goal)
+        return _answer_from_wire, (self.id, self.version, self.t_due, self.hazard, self.scale, self.horizon,
+                                   self.evasion, self.reason, None if self.status is None else str(self.status),
+                                   self.k, self.planner_s, self.skipped, self.resume_s, shapes, data)
+
+
+def _request_from_wire(id, kind, t_request, t_due, version, s, at_end, status, k_prev, model, shapes,
+                       data) -> PlanRequest:
+    """The request of :meth:`PlanRequest.__reduce__`."""
+    q, dq, ddq, goal, critical = unpack(shapes, data)
+    return PlanRequest(id, kind, t_request, t_due, q, dq, ddq, version, s, at_end, ControlStatus(status), goal,
+                       k_prev, critical, model)
+
+
+def _answer_from_wire(id, version, t_due, hazard, scale, horizon, evasion, reason, status, k, planner_s, skipped,
+                      resume_s, shapes, data) -> PlanAnswer:
+    """The answer of :meth:`PlanAnswer.__reduce__`."""
+    goal, v_goal = unpack(shapes, data)
+    return PlanAnswer(id, version, t_due, hazard, goal, v_goal, scale, horizon, evasion, reason,
+                      None if status is None else ControlStatus(status), k, planner_s, skipped, resume_s)
+
 
 def snapshot(model: SensedModel | None, t: float) -> SensedModel | None:
-    """A copy of ``model`` (every array copied) advanced to ``t`` (s): the fast loop goes on updating its own."""
-    if model is None:
-        return None
-    m = copy.copy(model)
-    for k, v in vars(model).items():
-        if isinstance(v, np.ndarray):
-            setattr(m, k, v.copy())
-    m.advance(t)
-    return m
+    """:meth:`SensedModel.snapshot` of ``model`` at ``t`` (s), None without a model: what a request carries (the
+    fast loop goes on updating its own)."""
+    return None if model is None else model.snapshot(t)
 
 
 @dataclass

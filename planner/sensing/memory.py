@@ -166,10 +166,13 @@ class CriticalPointMemory:
         self._step += 1
         if t is not None:
             self._now = max(self._now, float(t))
-        if self.forget_after is not None:
-            kept = []
+        if self.forget_after is not None and self.clusters:
+            kept, limit = [], self._now - self.forget_after
             for c in self.clusters:
-                fresh = c.stamps >= self._now - self.forget_after
+                if len(c.stamps) and c.stamps[0] >= limit:  # the stamps only grow: every point is fresh
+                    kept.append(c)
+                    continue
+                fresh = c.stamps >= limit
                 c.points, c.stamps = c.points[fresh], c.stamps[fresh]
                 if len(c.points):
                     kept.append(c)
@@ -185,8 +188,10 @@ class CriticalPointMemory:
                 continue  # only a triplet looking along the motion creates (and, by the paper's rule, keeps)
             if c.id not in best or o.distance < best[c.id].distance:
                 best[c.id] = o
+        if not self.clusters:
+            return []
         sign = 1.0 if approach_sign >= 0 else -1.0
-        n_plane = np.array([-np.sin(q0), np.cos(q0), 0.0])
+        n_plane = np.array([-math.sin(q0), math.cos(q0), 0.0])
         # frames whose reading this step says where their obstacle is, or that there is none
         reporting = {o.frame for o in observations
                      if o.status in (TripletStatus.NO_ECHO, TripletStatus.LOCATED, TripletStatus.SATURATED)}

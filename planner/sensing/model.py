@@ -56,6 +56,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.core.jit import jit
+from planner.core.packing import pack, unpack
 from planner.model.geometry import segment_distances
 from planner.sensing.echo import EchoSensorModel
 from planner.core.errors import InvalidSetting
@@ -66,6 +67,8 @@ FAR_AWAY = np.array([1.0e3, 1.0e3, 1.0e3])
 #: the *seen free* rule's "same place": apexes within this distance (m) and axes within 0.5 deg
 _SAME_APEX = 5e-3
 _SAME_COS = math.cos(math.radians(0.5))
+#: the ranges of a reading in which every sensor timed out
+_NO_ECHO = (None, None, None)
 
 
 @jit
@@ -238,6 +241,15 @@ class SensedModel:
     def __len__(self) -> int:
         return len(self.radii)
 
+    def __reduce__(self):
+        """Pickled with every array attribute in one byte string (:func:`planner.core.packing.pack`): the
+        sensed model crosses to the planner worker with every request."""
+        state = vars(self)
+        names = tuple(k for k, v in state.items() if type(v) is np.ndarray and v.dtype == np.float64)
+        shapes, data = pack(*(state[k] for k in names))
+        rest = {k: v for k, v in state.items() if k not in names}
+        return _model_from_wire, (type(self), rest, names, shapes, data)
+
     # ------------------------------------------------------------------ update
     def _seen_free(self, observations) -> np.ndarray:
         """Mask of stored spheres inside the observed free space of any cone of ``observations``."""
@@ -287,7 +299,8 @@ class SensedModel:
             self._keep(~mask)
         added = merged = explained = 0
         caps = [(cap_sphere(apex, o.axis, r, self.sensor), apex, o.axis, r) for o in observations
-                for apex, r in zip(o.apexes, o.ranges) if r is not None and r <= self.model_range]
+                if o.ranges != _NO_ECHO for apex, r in zip(o.apexes, o.ranges)
+                if r is not None and r <= self.model_range]
         if caps and self.known is not None:  # the echoes the known geometry explains, in one query
             d = self.known.point_clearance(np.array([c for (c, _), *_ in caps]))
             explained = int(np.sum(d <= np.array([rho for (_, rho), *_ in caps])))
@@ -364,6 +377,19 @@ class SensedModel:
         """The model's clock (s): with an ``inflation_rate`` the spheres grow with the time since their echo."""
         self._now = max(self._now, float(t))
 
+    def snapshot(self, t: float) -> SensedModel:
+        """A copy for the planner's queries (every array copied; the clearances, :meth:`nearest`,
+        :meth:`effective_radii`), advanced to ``t`` (s): the caller goes on updating its own. It leaves out what
+        only updates and reports use: the known geometry (None: the planner holds its own) and the spheres
+        forgotten as *passed* (a list that grows with the run)."""
+        m = object.__new__(type(self))
+        for k, v in vars(self).items():
+            setattr(m, k, v.copy() if isinstance(v, np.ndarray) else v)
+        m.known = None
+        m.passed = np.zeros((0, 4))
+        m.advance(t)
+        return m
+
     def effective_radii(self) -> np.ndarray:
         """Radii the queries use, m: ``rho + inflation_rate (now - stamp + inflation_offset)``. In a moving world
         (``inflation_rate`` the fastest obstacle speed assumed, m/s; ``inflation_offset`` the sensing latency, s)
@@ -399,3 +425,11 @@ class SensedModel:
     def swept_clearance(self, chain_points_seq, link_radius: float) -> float:
         """Smallest clearance (m) over a sequence of chain poses (a densely sampled motion)."""
         return min((self.clearance(p, link_radius) for p in chain_points_seq), default=math.inf)
+
+
+def _model_from_wire(cls, rest: dict, names: tuple, shapes: tuple, data: bytes) -> SensedModel:
+    """The model of :meth:`SensedModel.__reduce__`."""
+    m = object.__new__(cls)
+    vars(m).update(rest)
+    vars(m).update(zip(names, unpack(shapes, data)))
+    return m
