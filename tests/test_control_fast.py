@@ -104,3 +104,49 @@ def test_compiled_clearances_match_the_batched_formulas(n):
         np.testing.assert_allclose(sensed_clearances(m, P, arm.link_radius, 10.0), ref, atol=1e-12, rtol=0)
         got = sensed_clearances(m, P, arm.link_radius, 0.03)  # within the reach exact; beyond, beyond it
         assert np.all(np.where(ref <= 0.03, np.abs(got - ref) <= 1e-12, got > 0.03))
+
+
+class _Motion:
+    """A smooth joint motion ``q(t) = a sin(w t + phi)`` (rad) with ``at`` and ``positions``, counting the poses
+    it is asked for."""
+
+    def __init__(self, nq, rng):
+        self.a, self.w, self.phi = rng.uniform(0.2, 1.0, nq), rng.uniform(0.5, 2.0, nq), rng.uniform(-1, 1, nq)
+        self.asked = 0
+
+    def at(self, t):
+        x = self.w * t + self.phi
+        return self.a * np.sin(x), self.a * self.w * np.cos(x), -self.a * self.w ** 2 * np.sin(x)
+
+    def positions(self, times):
+        self.asked += len(times)
+        return np.array([self.at(float(t))[0] for t in times])
+
+
+def test_the_horizon_samples_cached_are_the_samples_computed_afresh():
+    """The reaction-horizon check keeps the grid poses of the trajectory it follows across steps: the cached
+    samples and the check's result equal those of a check that caches nothing, step after step (the horizon
+    growing, shrinking, a new trajectory), and a step asks the trajectory only for the poses it lacks."""
+    from planner.planning.controller import Controller
+    sc = make_scenario((Column(0.4, 0.0, 0.04, 0.48, 1.2),), n_links=4)
+    rng = np.random.default_rng(2)
+    with Controller.for_scenario(sc) as ctl:
+        cached, fresh = ctl.horizon, Controller.for_scenario(sc).horizon
+        m = SensedModel(EchoSensorModel())
+        m.add_sphere([0.4, 0.0, 0.6], 0.05)
+        for key in (1, 2):
+            motion, t = _Motion(sc.arm.nq, rng), 0.0
+            for step in range(40):
+                h = float(rng.uniform(0.0, 0.3))
+                before = motion.asked
+                T1, Q1 = cached._samples(motion, key, t, h)
+                new = motion.asked - before
+                T2, Q2 = fresh._samples(motion, None, t, h)
+                assert T1.tobytes() == T2.tobytes() and Q1.tobytes() == Q2.tobytes()
+                assert new <= len(T1)
+                if step and h <= h_prev - cached.period:  # nothing new past the last horizon: only the pose at t
+                    assert new == 1
+                a = cached.check(motion, key, t, m, horizon=h)
+                b = fresh.check(motion, None, t, m, horizon=h)
+                assert a == b
+                t, h_prev = t + cached.period, h

@@ -344,7 +344,9 @@ class HorizonCheck:
         #: the most poses one check adds between its samples to certify the clearance there
         self.refine_budget = REFINE_BUDGET
         self._key = None
-        self._cache: dict[int, np.ndarray] = {}
+        #: the cached grid poses of the trajectory ``_key``: row ``i`` is grid point ``_k_first + i``
+        self._k_first = 0
+        self._grid = np.zeros((0, arm.nq))
         # compile the kernels now (numba, or load them from its disk cache), not in the first step
         P, _ = self._chains(np.zeros((1, arm.nq)))
         known_clearances(known, P, arm.link_radius, arm.shoulder_height)
@@ -380,20 +382,20 @@ class HorizonCheck:
         horizon]``; the grid's poses are cached per trajectory ``version`` (any key that names one motion; None: no
         cache)."""
         if version is None or self._key != version:
-            self._key, self._cache = version, {}
-        cache = self._cache
+            self._key, self._k_first, self._grid = version, 0, self._grid[:0]
         k0 = int(math.floor(t / self.delta)) + 1
         k1 = max(k0 - 1, int(math.floor((t + horizon) / self.delta)))
-        for k in [k for k in cache if k < k0]:
-            del cache[k]
-        missing = [k for k in range(k0, k1 + 1) if k not in cache]
-        times = [t] + [k * self.delta for k in range(k0, k1 + 1)]
-        Q = self._positions(traj, [t] + [k * self.delta for k in missing])
-        for i, k in enumerate(missing, start=1):
-            cache[k] = Q[i]
-        if len(missing) < k1 - k0 + 1:
-            Q = np.vstack([Q[:1]] + [cache[k][None] for k in range(k0, k1 + 1)])
-        return np.array(times), np.ascontiguousarray(Q)
+        grid = np.arange(k0, k1 + 1)
+        times = np.concatenate(([float(t)], grid * self.delta))
+        # the cached rows from k0 on (the cache holds one run of consecutive grid points)
+        have = self._grid[max(0, k0 - self._k_first):] if self._k_first <= k0 else self._grid[:0]
+        have = have[:k1 - k0 + 1]
+        Q = self._positions(traj, times[[0, *range(1 + len(have), len(times))]] if len(have) else times)
+        if len(have):
+            Q = np.concatenate((Q[:1], have, Q[1:]))
+        if version is not None:
+            self._k_first, self._grid = k0, Q[1:]
+        return times, np.ascontiguousarray(Q)
 
     def _motion(self, qa: np.ndarray, qb: np.ndarray, h: np.ndarray) -> np.ndarray:
         """Bounds (m) on how far any point of the links moves between pairs of samples ``h`` s apart at ``qa``

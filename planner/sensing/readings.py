@@ -156,18 +156,21 @@ def interpret(reading: TripletReading, placement: pin.SE3, spacing: float, senso
 
     ``tolerance``: the saturation tolerance, m (default :func:`saturation_tolerance` of ``sensor``).
     """
-    if len(reading.echo_us) != 3:
-        raise InvalidSetting(f"a triplet reading has three echo times, got {reading.echo_us!r}")
+    try:
+        ea, eb, ec = reading.echo_us
+    except (TypeError, ValueError):
+        raise InvalidSetting(f"a triplet reading has three echo times, got {reading.echo_us!r}") from None
     to_range, positions, tol = _constants(sensor, spacing, tolerance)
-    ranges = tuple(None if int(t) <= 0 else to_range(int(t)) for t in reading.echo_us)
-    R = placement.rotation
-    apexes = (R @ positions.T).T + placement.translation
-    axis = R[:, 0].copy()
-    base = dict(frame=reading.frame, ranges=ranges, apexes=apexes, axis=axis,
-                origin=placement.translation.copy(), placement=placement)
+    ea, eb, ec = int(ea), int(eb), int(ec)
+    ranges = (None if ea <= 0 else to_range(ea), None if eb <= 0 else to_range(eb), None if ec <= 0 else to_range(ec))
+    H = placement.homogeneous  # one copy of the placement: R = H[:3, :3], the origin H[:3, 3]
+    origin = H[:3, 3]
+    apexes = (H[:3, :3] @ positions.T).T + origin
+    axis = H[:3, 0]
     echoed = [r for r in ranges if r is not None]
     if not echoed:
-        return TripletObservation(status=TripletStatus.NO_ECHO, **base)
+        return TripletObservation(reading.frame, TripletStatus.NO_ECHO, ranges, apexes, axis, origin, placement)
+    base = dict(frame=reading.frame, ranges=ranges, apexes=apexes, axis=axis, origin=origin, placement=placement)
     if len(echoed) < 3:
         return TripletObservation(status=TripletStatus.PARTIAL, **base)
     ra, rb, rc = ranges  # type: ignore[misc]
