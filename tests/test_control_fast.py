@@ -135,7 +135,7 @@ def test_the_horizon_samples_cached_are_the_samples_computed_afresh():
         m = SensedModel(EchoSensorModel())
         m.add_sphere([0.4, 0.0, 0.6], 0.05)
         for key in (1, 2):
-            motion, t = _Motion(sc.arm.nq, rng), 0.0
+            motion, t, h_prev = _Motion(sc.arm.nq, rng), 0.0, 0.0
             for step in range(40):
                 h = float(rng.uniform(0.0, 0.3))
                 before = motion.asked
