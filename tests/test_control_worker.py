@@ -341,3 +341,39 @@ def test_requests_to_a_busy_worker_never_block_and_each_gets_one_answer(kind):
     assert sorted(a.id for a in answers) == list(range(1, 31))
     planned = {a.id for a in answers if not a.skipped}
     assert 30 in planned and len(planned) <= 3
+
+
+def test_a_trajectory_adopted_in_a_step_is_not_checked_twice_in_it(column, cache):
+    """The fast loop's own check reuses the adoption check of a trajectory adopted in the same step when that one
+    covered as long a horizon (the same time, the same model): a step that adopts checks once, and the check it
+    stands for holds, run afresh over every shorter horizon (the sample set that passed, in part)."""
+    ctl = Controller.for_scenario(column, solvers=cache, executor=lambda p: DelayedExecutor(p, 2))
+    q0 = ctl.planner.start(column.path.point(column.path.start)).q
+    calls, adopted = [], []
+    check = ctl.horizon.check
+
+    def spy(traj, version, t, model, horizon=None):
+        res = check(traj, version, t, model, horizon=horizon)
+        calls.append((t, traj, None if model is None else model.snapshot(t), res))
+        return res
+
+    ctl.horizon.check = spy
+    sim = TimedEchoSimulator(World(column.obstacles), column.arm, column.triplets, column.sensor,
+                             np.random.default_rng(0))
+    q = q0.copy()
+    for i in range(300):
+        t = i * ctl.control.period
+        n = ctl.stats.adopted
+        q = ctl.step(t, q, sim.poll(t, q)).q
+        if ctl.stats.adopted > n:
+            adopted.append(t)
+    assert len(adopted) >= 10
+    sensed = 0
+    for t in adopted:
+        in_step = [x for x in calls if x[0] == t]
+        assert len(in_step) == 1 and in_step[0][3].ok  # the adoption check only
+        _, traj, snap, res = in_step[0]
+        sensed += snap is not None and len(snap) > 0
+        for f in (0.25, 0.5, 0.75, 1.0):
+            assert check(traj, None, t, snap, horizon=f * res.horizon).ok
+    assert sensed >= 3  # adopted with something sensed

@@ -68,7 +68,9 @@ for its answer and uses it at once, exactly as a single loop would (the determin
 (:mod:`planner.planning.horizon`: the braking time from the current speed plus three periods; at most 25
 poses for the default arms) must keep the safe-segment rule against the latest sensed model and the known
 geometry, and the trajectory must still be within the horizon its planner checked; otherwise the arm brakes
-(a Ruckig stop within the limits), whatever the planner is doing.
+(a Ruckig stop within the limits), whatever the planner is doing. A trajectory adopted in this step was checked
+at this step's time against this step's model on its adoption: over a horizon at least as long, that check is
+this one (the same samples and more, the same needs: a sample set that passes passes in part).
 
 **When the world misbehaves** (every constant a :class:`ControlSettings` field):
 
@@ -447,6 +449,8 @@ class Controller:
         self._t_last: float | None = None
         self.last_perception: Perception | None = None
         self.last_check = None
+        #: the adoption check of this step: (trajectory key, time, horizon), its result in last_check
+        self._adoption_check: tuple | None = None
         self.stats = ControlStats()
         self._last_cmd: _State | None = None
         self._last_drive: DriveTrajectory | None = None  # the last command's trajectory for the drive
@@ -622,6 +626,7 @@ class Controller:
             if not res.ok:
                 self.stats.rejected += 1
                 return False
+            self._adoption_check = (new.key, t, res.horizon)
         self.stats.adopted += 1
         self._adopted_age = age
         self._traj = new
@@ -792,7 +797,11 @@ class Controller:
             else:
                 # over the reaction horizon, but not past what the planner checked (the arm brakes there)
                 h = min(self.horizon.horizon(st.dq), max(c.period, self._valid_until - t))
-                res = self.horizon.check(self._traj, self._traj.key, t, self.model, horizon=h)
+                done = self._adoption_check
+                if done is not None and done[0] == self._traj.key and done[1] == t and done[2] >= h:
+                    res = self.last_check  # adopted in this step after the same check over as long (docstring)
+                else:
+                    res = self.horizon.check(self._traj, self._traj.key, t, self.model, horizon=h)
                 self.last_check = res
                 if not res.ok:
                     hazard = res.reason
