@@ -14,12 +14,19 @@ Prints the success counts, the cases IPOPT solved from either start and the
 default did not (must be none), how often the fallback ran, and the median
 solve times.
 
-Run: ``python benchmarks/critical_sweep.py [--cases 2000] [--seed 0] [--links 4] [--start cold reused]``
+With ``--json FILE``, writes every run's counts and medians (``runs``) with the commit and the machine's load
+average before and after.
+
+Run: ``python benchmarks/critical_sweep.py [--cases 2000] [--seed 0] [--links 4] [--start cold reused]
+[--json FILE]``
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -74,7 +81,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--links", type=int, nargs="+", default=[4])
     ap.add_argument("--start", nargs="+", default=["cold", "reused"], choices=["cold", "reused"])
+    ap.add_argument("--json", type=Path, default=None, help="write the runs and the conditions here")
     args = ap.parse_args(argv)
+    load_before = list(os.getloadavg())
     outs = []
     for n in args.links:
         for start in args.start:
@@ -87,6 +96,20 @@ def main(argv=None) -> dict:
             print(f"  structured fell back to IPOPT in {out['structured_fallbacks']} cases")
             print(f"  cases IPOPT solved (from either start) and the default did not: {out['ipopt_only']} (must be 0)")
             print(f"  cases IPOPT solved and newton did not: {out['newton_missed']}")
+    if args.json is not None:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=Path(__file__).resolve().parents[1],
+                                capture_output=True, text=True).stdout.strip()
+        rows = [{"N": o["N"], "start": o["start"], "cases": o["cases"],
+                 **{f"{s}_success": o[s] for s in ("structured", "newton", "ipopt")},
+                 "ipopt_only": o["ipopt_only"], "newton_missed": o["newton_missed"],
+                 "structured_fallbacks": o["structured_fallbacks"],
+                 **{f"{s}_median_ms": o["median_ms"][s] for s in ("structured", "newton", "ipopt")}} for o in outs]
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"commit": commit, "cpu_count": os.cpu_count(),
+                                         "load_average_before": load_before,
+                                         "load_average_after": list(os.getloadavg()), "seed": args.seed,
+                                         "runs": rows}, indent=1))
+        print(f"written to {args.json}")
     return outs[0] if len(outs) == 1 else {"runs": outs}
 
 

@@ -192,6 +192,10 @@ SECTIONS = (
                                        "(us)"),
              lines_at("acceptance", "acceptance")),
             rest="settings"),
+    Section("critical_sweep", "benchmarks/critical_sweep.json",
+            "python benchmarks/critical_sweep.py --links 4 16 --json results/benchmarks/critical_sweep.json",
+            (rows_at("runs", "random critical-point cases: successes, the cases IPOPT solved and the default did "
+                             "not, median solve times"),), rest="settings"),
     Section("plan_cost", "benchmarks/plan_cost.json", _BENCH.format("plan_cost"),
             (rows_at("rows", "offline planning cost per waypoint, clearance against paper mode (ms)"),
              lines_at("acceptance", "acceptance")), rest="settings"),
