@@ -17,6 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from planner.core.errors import InvalidSetting
 from planner.core.packing import pack, unpack
 from planner.model.known import KnownGeometry
 from planner.planning.status import ControlStatus, FreezeReason, Reason
@@ -56,7 +57,7 @@ def test_pack_converts_and_unpack_checks():
     a, b = unpack(shapes, data)
     assert a.dtype == b.dtype == np.float64
     assert same(a, [1.0, 2.0, 3.0]) and same(b, [[0.0, 1.0], [2.0, 3.0]])
-    with pytest.raises(ValueError, match="packed data holds"):
+    with pytest.raises(InvalidSetting, match="packed data holds"):
         unpack(((2,),), data)
 
 

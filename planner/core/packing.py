@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from planner.core.errors import InvalidSetting
+
 
 def pack(*arrays) -> tuple[tuple, bytes]:
     """``(shapes, data)``: the arrays' shapes (None for a None) and their values, C order, as one ``float64``
@@ -29,7 +31,11 @@ def pack(*arrays) -> tuple[tuple, bytes]:
 
 
 def unpack(shapes: tuple, data: bytes) -> list:
-    """The arrays of :func:`pack` (fresh writable ``float64`` arrays; None where a None was packed)."""
+    """The arrays of :func:`pack` (fresh writable ``float64`` arrays; None where a None was packed).
+
+    Raises:
+        InvalidSetting: ``data`` does not hold the values of ``shapes``.
+    """
     flat = np.frombuffer(data, dtype=np.float64).copy() if data else np.zeros(0)
     out, i = [], 0
     for shape in shapes:
@@ -42,7 +48,7 @@ def unpack(shapes: tuple, data: bytes) -> list:
         out.append(flat[i:i + n].reshape(shape))
         i += n
     if i != flat.size:
-        raise ValueError(f"packed data holds {flat.size} values, the shapes {shapes} {i}")
+        raise InvalidSetting(f"packed data holds {flat.size} values, the shapes {shapes} {i}")
     return out
 
 
