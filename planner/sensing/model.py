@@ -282,7 +282,8 @@ class SensedModel:
         if t is not None:
             self._now = max(self._now, float(t))
         stale = 0
-        if self.forget_after is not None and len(self.radii):
+        if self.forget_after is not None and len(self.radii) and \
+                float(self.stamps.min()) < self._now - self.forget_after:
             old = self.stamps < self._now - self.forget_after
             if chain_points is not None and self.keep_near > 0:
                 # a sphere beside the arm may be an obstacle in a blind spot of the cones: kept keep_near_for
@@ -312,14 +313,17 @@ class SensedModel:
         passed = 0
         if chain_points is not None and q0 is not None and len(self.radii):
             behind = -np.sign(approach_sign or 1.0) * (-np.sin(q0) * self.centres[:, 0] + np.cos(q0) * self.centres[:, 1])
-            d = segment_distances(chain_points[:-1], chain_points[1:], self.centres).min(axis=0) - self.radii
-            gone = (behind - self.radii > self.forget_behind) & (d > self.forget_behind)
-            passed = int(gone.sum())
-            if passed:
-                self.passed = np.vstack([self.passed, np.column_stack([self.centres[gone], self.radii[gone]])])
-            self._keep(~gone)
-            if len(self.radii) > self.max_spheres:
-                self._keep(np.argsort(d[~gone])[: self.max_spheres])
+            far_behind = behind - self.radii > self.forget_behind
+            many = len(self.radii) > self.max_spheres
+            if far_behind.any() or many:  # (the distances are needed only then)
+                d = segment_distances(chain_points[:-1], chain_points[1:], self.centres).min(axis=0) - self.radii
+                gone = far_behind & (d > self.forget_behind)
+                passed = int(gone.sum())
+                if passed:
+                    self.passed = np.vstack([self.passed, np.column_stack([self.centres[gone], self.radii[gone]])])
+                    self._keep(~gone)
+                if len(self.radii) > self.max_spheres:
+                    self._keep(np.argsort(d[~gone])[: self.max_spheres])
         return ModelUpdate(added, merged, explained, seen_free, passed, stale)
 
     def _insert_many(self, c: np.ndarray, rho: np.ndarray, gen: np.ndarray) -> tuple[int, int]:
