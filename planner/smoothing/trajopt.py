@@ -131,7 +131,11 @@ def smooth(
             returns within about twice the budget; running out raises :class:`TrajoptError` (status
             ``Maximum_WallTime_Exceeded`` or ``time_limit``).
 
-    ``info``: ``status``, ``iterations``, ``objective``, ``objective_jerk``,
+    ``info``: ``status``, ``iterations`` (of every IPOPT call), ``selection_rounds``, per IPOPT call
+    ``call_iterations``, ``call_cpu_s`` (CPU time of the process during the call, s) and
+    ``call_warm_started`` (the later rounds start from the last round's solution and multipliers,
+    :data:`~planner.smoothing.trajopt_solver.WARM_START_OPTIONS`; a warm call IPOPT does not accept is
+    followed by a cold one), ``objective``, ``objective_jerk``,
     ``objective_polynomial``, ``objective_reference``, ``n_knots``,
     ``duration_s``, ``nominal_duration_s``, ``build_time_s`` (this call's
     construction: build, or load from the cache directory), ``solve_time_s``,

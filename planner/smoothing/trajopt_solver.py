@@ -57,10 +57,21 @@ ACCEPTED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 #: the status of a solve stopped by its time limit (:meth:`TrajectoryOptimizer.solve` ``deadline``)
 TIME_LIMIT = "time_limit"
 DEFAULT_KNOTS = 60
-#: solves at most per trajopt call: the first with each instant's nearest obstacles in its nominal pose, each
+#: selection rounds at most per trajopt call (an IPOPT solve each; a warm-started one IPOPT does not accept is
+#: made again cold): the first with each instant's nearest obstacles in its nominal pose, each
 #: later one with those nearest the previous solution's pose (:func:`select_spheres` keeps the binding ones),
 #: until the solution clears every obstacle given
 SELECTION_ROUNDS = 4
+#: IPOPT options of the later selection rounds (:meth:`TrajectoryOptimizer.solve` with ``warm_start``), which
+#: start from the last round's solution and multipliers (:func:`carry_multipliers`): IPOPT's warm start with
+#: small pushes off the bounds, so that a start near the new solution is not first pushed back into the
+#: interior, and the adaptive barrier-parameter update, which starts from the start's own complementarity
+#: instead of the monotone update's 0.1. A warm round that IPOPT does not accept is made again as before (cold,
+#: from the last solution, the first round's options).
+WARM_START_OPTIONS = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_strategy": "adaptive",
+                      "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_bound_frac": 1e-6,
+                      "ipopt.warm_start_slack_bound_push": 1e-6, "ipopt.warm_start_slack_bound_frac": 1e-6,
+                      "ipopt.warm_start_mult_bound_push": 1e-6}
 #: a sphere of the last selection is kept while it is within this much of binding (its surface distance at most
 #: ``clearance + r_link + BINDING_M``), m
 BINDING_M = 0.01
@@ -137,6 +148,9 @@ class TrajectoryOptimizer:
             says why). False: the virtual machine.
         persist: read and write built solvers in :func:`planner.core.cache.cache_dir` ``/trajopt``.
         check_at: path parameters where the CasADi path must reproduce ``path.point``.
+        warm_start: start the second and later selection rounds of a solve from the last round's solution
+            *and* its multipliers, with IPOPT's warm start (:data:`WARM_START_OPTIONS`; a second solver of
+            the same NLP, made on first use); False: from the last solution only, with the first round's options.
 
     Attributes:
         structure: the :class:`~planner.smoothing.trajopt_nlp.TrajoptStructure`.
@@ -152,8 +166,10 @@ class TrajectoryOptimizer:
                  clearance_subsamples: int = 1, samples_per_link: int = 9, max_degree: int = 3,
                  spheres_per_link: int = 0, floor: bool = False, base: bool = False,
                  finite_joints: Sequence[int] | None = None, max_iter: int = 1000, solver_options: dict | None = None,
-                 compiled: bool | None = None, persist: bool = True, check_at: Sequence[float] = (0.0,)):
+                 compiled: bool | None = None, persist: bool = True, check_at: Sequence[float] = (0.0,),
+                 warm_start: bool = True):
         start = time.perf_counter()
+        self.warm_start = bool(warm_start)
         if arm is None or path is None:
             raise InvalidSetting("TrajectoryOptimizer needs the arm (forward kinematics) and the task path")
         check_arm_and_knots(arm, n_knots)
@@ -195,6 +211,7 @@ class TrajectoryOptimizer:
         key_i = self._key(None)
         self.loaded = False
         self.compiled = False
+        self._nlp = self._library = self._warm_solver = None
         if (compiled is not False and key_c is not None and folder is not None
                 and self._load(CacheEntry(folder, key_c, True))):
             self.key, self.loaded = key_c, True
@@ -218,6 +235,7 @@ class TrajectoryOptimizer:
         if got is None:
             return False
         self._set(got.solver, got.aux, got.meta["n_variables"], got.meta["n_constraints"], entry.compiled)
+        self._library = entry.files["solver"] if entry.compiled else None
         self.original_build_time_s = float(got.meta.get("build_time_s", float("nan")))
         return True
 
@@ -228,9 +246,12 @@ class TrajectoryOptimizer:
         solver = ca.nlpsol("trajopt", "ipopt", nlp, self.options)
         n_x, n_g = int(nlp["x"].numel()), int(nlp["g"].numel())
         compiled = cc is not None
+        self._nlp, self._library = nlp, None
         if compiled:
             try:
-                solver = ca.nlpsol("trajopt", "ipopt", str(compile_library(solver, cc, folder, key)), self.options)
+                library = compile_library(solver, cc, folder, key)
+                solver = ca.nlpsol("trajopt", "ipopt", str(library), self.options)
+                self._library = library
             except Exception as e:  # noqa: BLE001 - any compiler trouble: interpreted fallback
                 self.compile_error = f"{type(e).__name__}: {e}"[:500]
                 compiled = False
@@ -241,6 +262,18 @@ class TrajectoryOptimizer:
                     "build_time_s": self.original_build_time_s, "compiled": compiled,
                     "casadi": ca.__version__, "pinocchio": pin.__version__, "format": FORMAT_VERSION}
             CacheEntry(folder, key, compiled).save(solver, aux, meta)
+
+    def _warm(self) -> ca.Function:
+        """The solver of the later selection rounds: the same NLP (the compiled library when there is one) with
+        IPOPT's warm start (:data:`WARM_START_OPTIONS`), made on first use (the NLP rebuilt when it was loaded)."""
+        if self._warm_solver is None:
+            options = {**self.options, **WARM_START_OPTIONS}
+            if self._library is not None:
+                self._warm_solver = ca.nlpsol("trajopt_warm", "ipopt", str(self._library), options)
+            else:
+                nlp = self._nlp if self._nlp is not None else build_nlp(self._chain, self.point_of, self.structure)[0]
+                self._warm_solver = ca.nlpsol("trajopt_warm", "ipopt", nlp, options)
+        return self._warm_solver
 
     def _set(self, solver, aux, n_x, n_g, compiled) -> None:
         self.solver, self.n_variables, self.n_constraints, self.compiled = solver, n_x, n_g, compiled
@@ -401,20 +434,37 @@ class TrajectoryOptimizer:
 
         # ---------------------------------------------------------------- solve
         # selection rounds: the nearest obstacles of each instant at the nominal poses, then also at each
-        # solution's, until the solution keeps the clearance from every obstacle given (or SELECTION_ROUNDS)
+        # solution's, until the solution keeps the clearance from every obstacle given (or SELECTION_ROUNDS);
+        # a later round starts from the last solution (with warm_start also from its multipliers)
         t_solve = time.perf_counter()
         spread = SPREAD_LINK_RADII * float(arm.link_radius)
         picked = select_spheres(arm, q_i, spheres, st.spheres_per_link, spread=spread)
         chosen = nearest_capsules(arm, q_i, caps, st.n_obstacles, st.samples_per_link)
         x_start, iterations, worst, solves = x0, 0, [], 0
+        call_iterations, call_cpu, call_warm = [], [], []
+        g_offsets = dict(zip(CONSTRAINTS, np.cumsum([0] + [self._g_sizes[n] for n in CONSTRAINTS]).tolist()))
+        n_links = len(arm.chain_points(q_i[0])) - 1
+        warm = None  # (lam_x, lam_g) of the last accepted round, its multipliers carried to the new selection
         for _ in range(SELECTION_ROUNDS):
             solves += 1
             p_val = parameters(picked, chosen)
-            sol = self.solver(x0=x_start, p=p_val, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
-            self.uses += 1
-            stats = self.solver.stats()
-            status = str(stats.get("return_status", "unknown"))
-            iterations += int(stats.get("iter_count", 0))
+            # a warm round IPOPT does not accept is made again cold (unless the time budget has run out)
+            attempts = [warm, None] if warm is not None else [None]
+            for start_duals in attempts:
+                solver = self.solver if start_duals is None else self._warm()
+                duals = {} if start_duals is None else {"lam_x0": start_duals[0], "lam_g0": start_duals[1]}
+                cpu0 = time.process_time()
+                sol = solver(x0=x_start, p=p_val, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, **duals)
+                call_cpu.append(time.process_time() - cpu0)
+                self.uses += 1
+                stats = solver.stats()
+                status = str(stats.get("return_status", "unknown"))
+                call_iterations.append(int(stats.get("iter_count", 0)))
+                call_warm.append(start_duals is not None)
+                iterations += call_iterations[-1]
+                if status in ACCEPTED or status == "Maximum_WallTime_Exceeded" or (
+                        deadline is not None and time.perf_counter() >= deadline):
+                    break
             xs = sol["x"]
             if status not in ACCEPTED:
                 break
@@ -426,15 +476,32 @@ class TrajectoryOptimizer:
             if deadline is not None and time.perf_counter() >= deadline:
                 status = TIME_LIMIT
                 break
-            picked = select_spheres(arm, q_sol, spheres, st.spheres_per_link, previous=picked,
-                                    binding=clearance + float(arm.link_radius) + BINDING_M, spread=spread)
-            chosen = nearest_capsules(arm, np.stack([q_i, q_sol]), caps, st.n_obstacles, st.samples_per_link)
+            new_picked = select_spheres(arm, q_sol, spheres, st.spheres_per_link, previous=picked,
+                                        binding=clearance + float(arm.link_radius) + BINDING_M, spread=spread)
+            new_chosen = nearest_capsules(arm, np.stack([q_i, q_sol]), caps, st.n_obstacles, st.samples_per_link)
+            if self.warm_start:
+                # the sphere constraints by (instant, link), the capsules' by instant (their rows per capsule:
+                # every link sample); the other blocks keep their places
+                lam_g = np.array(sol["lam_g"], float).ravel()
+                blocks = [("clearance", chosen, new_chosen, n_links * st.samples_per_link)]
+                if st.spheres_per_link:
+                    blocks.append(("spheres", picked.reshape(-1, st.spheres_per_link),
+                                   new_picked.reshape(-1, st.spheres_per_link), 1))
+                for name, old, new, rows in blocks:
+                    a, b = g_offsets[name], g_offsets[name] + self._g_sizes[name]
+                    if b > a:
+                        lam_g[a:b] = carry_multipliers(lam_g[a:b], old, new, rows)
+                warm = (np.array(sol["lam_x"], float).ravel(), lam_g)
+            picked, chosen = new_picked, new_chosen
             x_start = xs
         solve_time = time.perf_counter() - t_solve
         info = {
             "status": status,
             "iterations": iterations,
             "selection_rounds": solves,
+            "call_iterations": call_iterations,
+            "call_cpu_s": call_cpu,
+            "call_warm_started": call_warm,
             "all_obstacles_clearance_min_m": worst[-1] if worst else float("nan"),
             "objective": float(sol["f"]),
             "n_knots": K,
@@ -526,6 +593,20 @@ class TrajectoryOptimizer:
         info["compute_s"] = time.perf_counter() - start
         return Trajectory(t=traj.t, q=traj.q, qd=traj.qd, qdd=traj.qdd, qddd=traj.qddd, method="trajopt",
                           compute_time_s=info["compute_s"], info=info, pp=pp)
+
+
+def carry_multipliers(lam: np.ndarray, old: np.ndarray, new: np.ndarray, rows: int) -> np.ndarray:
+    """Multipliers of a constraint block for a new selection: ``lam`` holds ``rows`` multipliers per selected
+    item, laid out as ``old`` (G, n) (item indices, ``n`` slots per group, group-major); the result is laid out
+    as ``new`` (G, n), each item's multipliers where the same group selected it before (wherever its slot
+    was), zero for an item new to its group."""
+    old, new = np.asarray(old, int), np.asarray(new, int)
+    lam = np.asarray(lam, float).reshape(old.shape[0], old.shape[1], rows)
+    out = np.zeros_like(lam)
+    match = old[:, None, :] == new[:, :, None]  # (G, n_new, n_old)
+    g, j_new, j_old = np.nonzero(match)
+    out[g, j_new] = lam[g, j_old]
+    return out.ravel()
 
 
 def _known_parameters(st: TrajoptStructure, known: KnownGeometry | None, arm) -> tuple[float, np.ndarray]:
@@ -642,14 +723,14 @@ def select_spheres(arm, q_instants: np.ndarray, spheres: Sequence, k: int, *, pr
     over while others remain (:func:`_spread`). The selection rounds of :meth:`TrajectoryOptimizer.solve` may
     still not settle; the solve's check then fails.
     """
-    q_instants = np.atleast_2d(np.asarray(q_instants, float))
-    L = len(arm.chain_points(q_instants[0])) - 1
-    out = np.zeros((len(q_instants), L, k), dtype=int)
+    sets = _pose_sets(q_instants)
+    L = len(arm.chain_points(sets[0, 0])) - 1
+    out = np.zeros((sets.shape[1], L, k), dtype=int)
     if k == 0:
         return out
     centres = np.array([c[0] for c in spheres], float).reshape(-1, 3)
-    for i, q in enumerate(q_instants):
-        d = _sphere_surface_distances(arm, q, spheres)  # (L, S)
+    for i in range(sets.shape[1]):
+        d = np.min([_sphere_surface_distances(arm, qs[i], spheres) for qs in sets], axis=0)  # (L, S)
         group = np.zeros_like(d)
         if previous is not None:
             keep = np.zeros_like(d, dtype=bool)

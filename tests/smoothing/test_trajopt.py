@@ -425,3 +425,65 @@ def test_an_infeasible_margin_is_retried_with_what_the_waypoints_keep(free, arm,
     with pytest.raises(trajopt.TrajoptError, match="infeasible"):  # the waypoints keep the margin: not relaxed
         trajopt.smooth(waypoints, arm.limits, clearance=own - 0.01, **kw)
     assert len(asked) == 1
+
+
+def test_carry_multipliers_follows_each_item_to_its_new_slot():
+    """A sphere (or capsule) selected again keeps its multipliers wherever its new slot is; a new one starts at 0;
+    each group (an instant's link, or an instant) is matched on its own."""
+    old = np.array([[5, 7, 9], [1, 2, 3]])
+    lam = np.arange(12, dtype=float) + 1.0  # two rows per item: group 0 items 5, 7, 9 -> (1, 2), (3, 4), (5, 6)
+    new = np.array([[9, 4, 5], [3, 1, 7]])
+    out = trajopt_solver.carry_multipliers(lam, old, new, 2).reshape(2, 3, 2)
+    np.testing.assert_array_equal(out[0], [[5, 6], [0, 0], [1, 2]])
+    np.testing.assert_array_equal(out[1], [[11, 12], [7, 8], [0, 0]])  # 7 was group 0's, not group 1's
+
+
+def test_later_selection_rounds_are_warm_started(free, arm, waypoints, path, monkeypatch):
+    """With ``warm_start`` (the default) a later selection round starts from the last round's solution and
+    multipliers: made to re-solve the same selection (the check reports a clash once), the warm round takes a
+    few IPOPT iterations; started cold (``warm_start=False``) from the same solution it takes more, to the same
+    optimum. A warm round IPOPT does not accept is made again cold."""
+    spheres = _spheres_along(arm, free, waypoints, 12, seed=3, keep_from_waypoints=0.04)
+    real_clear = trajopt_solver.model_clearances
+    calls = []
+
+    def clash_once(*a, **k):  # the first round's solution is reported too close to a sphere outside its selection
+        calls.append(1)
+        out = real_clear(*a, **k)
+        return out - 1.0 if len(calls) == 1 else out
+
+    def same_selection(arm_, q, spheres_, k, *, previous=None, **kw):
+        return previous if previous is not None else real_select(arm_, q, spheres_, k, **kw)
+
+    real_select = trajopt_solver.select_spheres
+    monkeypatch.setattr(trajopt_solver, "select_spheres", same_selection)
+    kw = dict(obstacles=spheres, clearance=0.03)
+    infos = {}
+    for warm in (True, False):
+        calls.clear()
+        monkeypatch.setattr(trajopt_solver, "model_clearances", clash_once)
+        opt = trajopt.TrajectoryOptimizer(arm, path, n_knots=12, spheres_per_link=2, max_degree=3, persist=False,
+                                          warm_start=warm)
+        infos[warm] = opt.solve(waypoints, arm.limits, **kw).info
+    w, c = infos[True], infos[False]
+    assert w["selection_rounds"] == c["selection_rounds"] == 2 and w["call_warm_started"] == [False, True]
+    assert c["call_warm_started"] == [False, False] and w["call_iterations"][0] == c["call_iterations"][0]
+    assert w["call_iterations"][1] <= 5 < c["call_iterations"][1], (w["call_iterations"], c["call_iterations"])
+    assert w["objective"] == pytest.approx(c["objective"], rel=1e-4)
+    # a warm round that fails is made again cold
+    real_warm = trajopt.TrajectoryOptimizer._warm
+
+    def failing_warm(self):
+        solver = real_warm(self)
+
+        def call(**args):
+            out = solver(**{**args, "lam_g0": np.full(np.shape(args["lam_g0"]), 1e12)})
+            return out
+        call.stats = lambda: {**solver.stats(), "return_status": "Invalid_Number_Detected"}
+        return call
+
+    monkeypatch.setattr(trajopt.TrajectoryOptimizer, "_warm", failing_warm)
+    calls.clear()
+    opt = trajopt.TrajectoryOptimizer(arm, path, n_knots=12, spheres_per_link=2, max_degree=3, persist=False)
+    info = opt.solve(waypoints, arm.limits, **kw).info
+    assert info["call_warm_started"] == [False, True, False] and info["status"] in trajopt.ACCEPTED
