@@ -35,7 +35,7 @@ import pinocchio as pin
 from planner.smoothing.trajopt_nlp import AUX, TrajoptStructure
 
 #: bump when the NLP's formulation changes: persisted solvers of another format are never read
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 #: flags of the C compiler for the generated derivatives
 CFLAGS = ("-O1",)
 #: the longest a compile may take before it is abandoned, s
@@ -154,22 +154,32 @@ def generate_c(solver: ca.Function, work: Path, key: str) -> Path:
     return c_file
 
 
-def compile_library(solver: ca.Function, cc: str, out_dir: Path | None, key: str) -> Path:
+def compile_library(solver: ca.Function, cc: str, out_dir: Path | None, key: str,
+                    extra: tuple[ca.Function, ...] = ()) -> Path:
     """Compile the NLP of ``solver`` into ``<key>.nlp.so`` in ``out_dir`` (a temp dir when None), in the foreground.
 
-    Generates the C code, runs ``cc`` and waits for it (at most :data:`COMPILE_TIMEOUT_S`); the library
-    appears under its name only once complete.
+    Generates the C code (with that of the functions ``extra``, by their names: a derivative the solver was
+    given, e.g. its ``hess_lag`` as ``nlp_hess_l``, is not among its generated dependencies), runs ``cc`` and
+    waits for it (at most :data:`COMPILE_TIMEOUT_S`); the library appears under its name only once complete.
 
     Raises:
         subprocess.CalledProcessError, subprocess.TimeoutExpired, OSError: the compiler failed.
     """
     work = Path(tempfile.mkdtemp(prefix="trajopt-cc-"))
     try:
-        c_file = generate_c(solver, work, key)
+        c_files = [generate_c(solver, work, key)]
+        cwd = os.getcwd()
+        os.chdir(work)  # generate takes a bare file name (a C identifier) and writes into the working directory
+        try:
+            for f in extra:
+                c_files.append(work / f"{f.name()}_{key}.c")
+                f.generate(c_files[-1].name, {"with_header": False})
+        finally:
+            os.chdir(cwd)
         out = out_dir if out_dir is not None else Path(tempfile.mkdtemp(prefix="trajopt-so-"))
         so = out / f"{key}.nlp.so"
         tmp_so = out / f"{so.name}.{os.getpid()}.part"
-        subprocess.run([cc, *CFLAGS, "-fPIC", "-shared", str(c_file), "-o", str(tmp_so), "-lm"],
+        subprocess.run([cc, *CFLAGS, "-fPIC", "-shared", *map(str, c_files), "-o", str(tmp_so), "-lm"],
                        check=True, capture_output=True, timeout=COMPILE_TIMEOUT_S)
         os.replace(tmp_so, so)
         return so

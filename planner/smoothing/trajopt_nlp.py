@@ -116,7 +116,12 @@ The graph (:func:`build_nlp`) is an MX graph over small SX functions of one inst
 sampled clearances, polynomial residual of one configuration) mapped over
 the knots and sub-samples, so its size, its exact derivatives and their
 generated C code grow with one instant's expressions, not with ``K`` times
-them.
+them. Its Hessian of the Lagrangian (``hess_lag``, for the interpreted solver)
+is assembled by blocks: the clearance, sphere, floor and base constraints
+depend on x only through the constrained instants' configurations, linear in
+x, so their part is ``M' H_z M`` with ``H_z`` made of one-instant SX Hessians
+(exact; the same matrix as CasADi's AD of the whole graph, in about a third of
+its time for the comparison's problem).
 
 Path genericity. ``path.point`` is called with a CasADi symbol; if it
 cannot take one (the project's :class:`~planner.model.paths.SemicirclePath` uses
@@ -146,7 +151,9 @@ VARIABLES = ("q", "v", "a", "j", "sig", "sub", "coef")
 #: blocks of the constraint vector ``g``, in order
 CONSTRAINTS = ("q_step", "v_step", "a_step", "v_mid", "pos_b1", "pos_b2", "path", "monotone", "clearance", "spheres",
                "floor", "base")
-#: the auxiliary functions :func:`build_nlp` returns besides the NLP (named packing, constraint blocks, objective parts)
+#: the auxiliary functions :func:`build_nlp` returns besides the NLP (named packing, constraint blocks, objective
+#: parts), kept in the cache beside a built solver; ``build_nlp`` also returns ``hess_lag``, the structured Hessian
+#: of the Lagrangian (:func:`_structured_hessian`), which a built solver holds
 AUX = ("pack_x", "unpack_x", "pack_p", "pack_g", "g_blocks", "parts")
 
 
@@ -278,12 +285,40 @@ def base_clearances(pts, base, link_radius):
     return ca.vertcat(*d) - r_b - link_radius
 
 
+#: the constraint blocks that depend on x only through the constrained instants' configurations
+INSTANT_BLOCKS = ("clearance", "spheres", "floor", "base")
+
+
+def _structured_hessian(x, p, f, G: dict, instants: list, instant_hessians) -> ca.Function:
+    """The Hessian of the Lagrangian ``lam_f f + lam_g' g`` in x (upper triangle, IPOPT's ``hess_lag``), exact,
+    computed by blocks: the objective and the blocks other than :data:`INSTANT_BLOCKS` by CasADi's AD in x; the
+    instant blocks through the configurations ``z_i`` of the constrained instants, on which they depend one
+    instant at a time and which are linear in x (``z = M x``, ``M`` a function of the parameters only): their
+    Hessian is ``M' H_z M`` with ``H_z`` block diagonal, one (nq, nq) block per instant made by the one-instant
+    SX Hessians of ``instant_hessians`` (about a third of the time of CasADi's AD of the whole graph for the
+    comparison's problem, which colours the coupled knot variables instead)."""
+    sizes = [int(G[n].numel()) for n in CONSTRAINTS]
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", sum(sizes))
+    lam = dict(zip(CONSTRAINTS, ca.vertsplit(lam_g, np.cumsum([0] + sizes).tolist())))
+    rest = lam_f * f + sum((ca.dot(lam[n], ca.vec(G[n])) for n in CONSTRAINTS if n not in INSTANT_BLOCKS
+                            and sizes[CONSTRAINTS.index(n)]), ca.MX(0))
+    h = ca.hessian(rest, x)[0]
+    blocks = [b for grp in instant_hessians(instants, lam) for b in ca.horzsplit(grp, int(grp.shape[0]))]
+    if blocks:
+        z_of_x = ca.vertcat(*(ca.vec(qi) for qi in instants))
+        m = ca.jacobian(z_of_x, x)
+        h = h + ca.mtimes([m.T, ca.diagcat(*blocks), m])
+    return ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [ca.triu(h)], ["x", "p", "lam_f", "lam_g"],
+                       ["triu_hess_gamma_x_x"])
+
+
 def build_nlp(chain: ca.Function, point_of: ca.Function, st: TrajoptStructure) -> tuple[dict, dict]:
     """The NLP of the module docstring as an MX graph over mapped one-instant SX functions.
 
     Returns ``(nlp, aux)``: ``nlp = {x, p, f, g}`` and the auxiliary functions
     of :data:`AUX` (named packing and unpacking of ``x``, ``p`` and ``g``,
-    the constraint blocks and the objective's parts).
+    the constraint blocks and the objective's parts) and ``hess_lag``, the
+    Hessian of the Lagrangian for IPOPT (:func:`_structured_hessian`).
     """
     K, nq, S, Sc = st.n_knots, st.nq, st.path_subsamples, st.clearance_subsamples
     m_deg, n_obs, spl = st.max_degree, st.n_obstacles, int(st.samples_per_link)
@@ -357,24 +392,43 @@ def build_nlp(chain: ca.Function, point_of: ca.Function, st: TrajoptStructure) -
     # the constrained instants (module docstring): interior knots, then each clearance sub-sample
     instants = [inner] + [at((i + 1) / (Sc + 1)) for i in range(Sc)]
     widths = [K - 2] + [K - 1] * Sc
-    if n_obs:
-        cols = np.cumsum([0] + [n_obs * w for w in widths]).tolist()
-        clear = [clear_f.map(w)(qi, caps[:, cols[i]:cols[i + 1]], r_link)
-                 for i, (qi, w) in enumerate(zip(instants, widths))]
-        G["clearance"] = ca.vertcat(*(ca.vec(c) for c in clear))
-    else:
-        G["clearance"] = ca.MX(0, 1)
-    if n_pairs:
-        prs = ca.reshape(par["pairs"], 4, n_pairs * st.n_instants)
-        cols = np.cumsum([0] + [n_pairs * w for w in widths]).tolist()
-        G["spheres"] = ca.vertcat(*(ca.vec(pair_f.map(w)(qi, prs[:, cols[i]:cols[i + 1]], r_link))
-                                    for i, (qi, w) in enumerate(zip(instants, widths))))
-    else:
-        G["spheres"] = ca.MX(0, 1)
-    G["floor"] = (ca.vertcat(*(ca.vec(floor_f.map(w)(qi, par["floor_z"], r_link)) for qi, w in zip(instants, widths)))
-                  if st.floor else ca.MX(0, 1))
-    G["base"] = (ca.vertcat(*(ca.vec(base_f.map(w)(qi, par["base"], r_link)) for qi, w in zip(instants, widths)))
-                 if st.base else ca.MX(0, 1))
+
+    # the blocks of the constrained instants: (name, one-instant function, its other arguments for a group of
+    # instants from column c0 to c1 of the instant order) in CONSTRAINTS order
+    pair_cols = ca.reshape(par["pairs"], 4, n_pairs * st.n_instants) if n_pairs else None
+    per_instant = [("clearance", clear_f, lambda c0, c1: [caps[:, n_obs * c0:n_obs * c1], r_link]) if n_obs else None,
+                   ("spheres", pair_f, lambda c0, c1: [pair_cols[:, n_pairs * c0:n_pairs * c1], r_link])
+                   if n_pairs else None,
+                   ("floor", floor_f, lambda c0, c1: [par["floor_z"], r_link]) if st.floor else None,
+                   ("base", base_f, lambda c0, c1: [par["base"], r_link]) if st.base else None]
+    per_instant = [b for b in per_instant if b is not None]
+    starts = np.cumsum([0] + widths).tolist()
+
+    def instant_blocks(insts) -> dict:
+        """The blocks of the constrained instants (clearance, spheres, floor, base) at configurations ``insts``
+        (one (nq, width) matrix per group of ``widths``), each a column instant by instant."""
+        out = {n: ca.MX(0, 1) for n in INSTANT_BLOCKS}
+        for name, fun, args in per_instant:
+            out[name] = ca.vertcat(*(ca.vec(fun.map(w)(qi, *args(starts[i], starts[i + 1])))
+                                     for i, (qi, w) in enumerate(zip(insts, widths))))
+        return out
+
+    def instant_hessians(insts, lam: dict) -> list:
+        """Per group of instants, the Hessians ``d2 (lam' g_i) / dq_i^2`` of every instant block at the
+        configurations ``insts`` summed over the blocks, each (nq, nq): (nq, nq * width) per group. One-instant
+        SX Hessians (exact), mapped over the instants; ``lam``: each block's multipliers (instant-major)."""
+        out = [ca.MX.zeros(nq, nq * w) for w in widths]
+        for name, fun, args in per_instant:
+            rows = int(fun.size1_out(0))
+            ins = [ca.SX.sym(f"a{k}", fun.sparsity_in(k)) for k in range(fun.n_in())]
+            lam_s = ca.SX.sym("lam", rows)
+            hess = ca.Function(f"hess_{name}", [*ins, lam_s], [ca.hessian(ca.dot(lam_s, fun(*ins)), ins[0])[0]])
+            for i, (qi, w) in enumerate(zip(insts, widths)):
+                lam_i = ca.reshape(lam[name][rows * starts[i]:rows * starts[i + 1]], rows, w)
+                out[i] += ca.densify(hess.map(w)(qi, *args(starts[i], starts[i + 1]), lam_i))
+        return out
+
+    G.update(instant_blocks(instants))
     G = {n: ca.vec(G[n]) for n in CONSTRAINTS}
     g = ca.vertcat(*G.values())
 
@@ -395,4 +449,5 @@ def build_nlp(chain: ca.Function, point_of: ca.Function, st: TrajoptStructure) -
         "g_blocks": ca.Function("g_blocks", [x, p], list(G.values()), ["x", "p"], list(CONSTRAINTS)),
         "parts": ca.Function("parts", [x, p], [f_jerk, f_poly, f_ref], ["x", "p"], ["jerk", "polynomial", "reference"]),
     }
+    aux["hess_lag"] = _structured_hessian(x, p, f, G, instants, instant_hessians)
     return {"x": x, "p": p, "f": f, "g": g}, aux

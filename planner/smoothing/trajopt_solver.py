@@ -12,7 +12,8 @@ Pinocchio (at most :data:`KNOT_DEVIATION_TOL` m), and a violation also raises.
 
 Compiled derivatives. The NLP's functions and derivatives are evaluated by
 CasADi's virtual machine, or by a shared library the system C compiler made
-of their generated C code (faster solves; building it takes a minute or two
+of their generated C code (faster solves; either way the Hessian of the Lagrangian is the structured one of
+:func:`~planner.smoothing.trajopt_nlp.build_nlp`, ``hess_lag``; building it takes a minute or two
 and several GB of compiler memory for the comparison's problem). A library
 call never starts a compiler on its own: with ``compiled=None`` (the
 default) an optimiser uses a compiled library already in the cache, else the
@@ -243,13 +244,14 @@ class TrajectoryOptimizer:
         """Build the NLP; with a compiler ``cc``, compile it in the foreground (interpreted if that fails)."""
         start = time.perf_counter()
         nlp, aux = build_nlp(self._chain, self.point_of, self.structure)
-        solver = ca.nlpsol("trajopt", "ipopt", nlp, self.options)
+        # the structured Hessian of the Lagrangian (trajopt_nlp, aux "hess_lag"), also compiled into a library
+        solver = ca.nlpsol("trajopt", "ipopt", nlp, {**self.options, "hess_lag": aux["hess_lag"]})
         n_x, n_g = int(nlp["x"].numel()), int(nlp["g"].numel())
         compiled = cc is not None
-        self._nlp, self._library = nlp, None
+        self._nlp, self._library = (nlp, aux["hess_lag"]), None
         if compiled:
             try:
-                library = compile_library(solver, cc, folder, key)
+                library = compile_library(solver, cc, folder, key, extra=(aux["hess_lag"],))
                 solver = ca.nlpsol("trajopt", "ipopt", str(library), self.options)
                 self._library = library
             except Exception as e:  # noqa: BLE001 - any compiler trouble: interpreted fallback
@@ -271,8 +273,11 @@ class TrajectoryOptimizer:
             if self._library is not None:
                 self._warm_solver = ca.nlpsol("trajopt_warm", "ipopt", str(self._library), options)
             else:
-                nlp = self._nlp if self._nlp is not None else build_nlp(self._chain, self.point_of, self.structure)[0]
-                self._warm_solver = ca.nlpsol("trajopt_warm", "ipopt", nlp, options)
+                if self._nlp is None:
+                    nlp, aux = build_nlp(self._chain, self.point_of, self.structure)
+                    self._nlp = (nlp, aux["hess_lag"])
+                self._warm_solver = ca.nlpsol("trajopt_warm", "ipopt", self._nlp[0],
+                                              {**options, "hess_lag": self._nlp[1]})
         return self._warm_solver
 
     def _set(self, solver, aux, n_x, n_g, compiled) -> None:

@@ -487,3 +487,30 @@ def test_later_selection_rounds_are_warm_started(free, arm, waypoints, path, mon
     opt = trajopt.TrajectoryOptimizer(arm, path, n_knots=12, spheres_per_link=2, max_degree=3, persist=False)
     info = opt.solve(waypoints, arm.limits, **kw).info
     assert info["call_warm_started"] == [False, True, False] and info["status"] in trajopt.ACCEPTED
+
+
+@pytest.mark.parametrize("n_obstacles, spheres, path_subsamples, clearance_subsamples",
+                         [(2, 3, 1, 2), (0, 0, 0, 1), (1, 0, 0, 0)])
+def test_structured_hessian_is_the_lagrangian_hessian(arm, path, n_obstacles, spheres, path_subsamples,
+                                                      clearance_subsamples):
+    """The NLP's Hessian of the Lagrangian (by blocks, through the constrained instants' configurations) equals
+    CasADi's AD of the whole graph, at random points, multipliers and parameters, for structures with every kind
+    of block (capsules, spheres, floor, base, path sub-samples) and with few."""
+    from planner.smoothing import trajopt_nlp
+
+    st = trajopt_nlp.TrajoptStructure(n_knots=8, nq=arm.nq, n_obstacles=n_obstacles, path_subsamples=path_subsamples,
+                                      clearance_subsamples=clearance_subsamples, samples_per_link=3, max_degree=3,
+                                      finite_joints=(1, 2), floor=True, base=n_obstacles > 0,
+                                      spheres_per_link=spheres)
+    chain = chain_points_function(SymbolicKinematics(arm.model), arm.tip_frame)
+    nlp, aux = trajopt_nlp.build_nlp(chain, trajopt_nlp.symbolic_path_point(path), st)
+    reference = ca.nlpsol("reference", "ipopt", nlp, {"print_time": False}).get_function("nlp_hess_l")
+    ours = aux["hess_lag"]
+    assert ours.sparsity_out(0).is_triu()
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        args = (rng.uniform(-1, 1, nlp["x"].numel()), rng.uniform(0.1, 1, nlp["p"].numel()), rng.uniform(0.5, 2),
+                rng.normal(size=nlp["g"].numel()))
+        want, got = (np.array(ca.densify(fn(*args))) for fn in (reference, ours))
+        assert np.max(np.abs(want)) > 1.0  # a non-trivial Hessian
+        np.testing.assert_allclose(np.triu(got), np.triu(want), rtol=0, atol=1e-10 * np.max(np.abs(want)))
