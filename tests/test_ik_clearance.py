@@ -9,6 +9,7 @@ from planner.ik.clearance import SQP_CONVERGED, StructuredClearance
 from planner.ik.clearance_kernels import clearance_rows, family_chain
 from planner.ik.chain_newton import CONVERGED, interpolation_family
 from planner.ik.polynomial import neutral_starts
+from planner.ik.result import IKReason, failure
 from planner.model.geometry import segment_distances
 from planner.model.known import KnownGeometry
 from tests.conftest import random_polynomial_chain
@@ -221,3 +222,37 @@ def test_interpreted_sqp_gives_the_compiled_answer(tmp_path):
     assert r.success and r.message.startswith(SQP_CONVERGED) and out[4].startswith(SQP_CONVERGED)
     assert int(out[2]) == r.iterations > 1
     np.testing.assert_allclose(np.array(eval(out[3])), r.q, atol=1e-9)
+
+
+class _Stubborn(PolynomialIK):
+    """Fails every solve that starts from or is referenced to an earlier answer (as a start left by an unrelated
+    answer can), and every solve of a target in ``hopeless``."""
+
+    hopeless: tuple = ()
+
+    def _solve_once(self, target, critical_points=(), q_init=None, **kw):
+        if self._last is not None or kw.get("reference") is not None or q_init is not None or any(
+                np.array_equal(target, h) for h in self.hopeless):
+            return failure(self.arm, self.degree, IKReason.SOLVER_FAILED, "stubborn")
+        return super()._solve_once(target, critical_points, q_init, **kw)
+
+
+def test_a_solver_warm_from_an_unrelated_answer_last_solves_cold():
+    """When the start and the continuity reference were the solver's own previous answer, the last retry is the
+    solve of a freshly built solver (its message says so); a failure there leaves the warm start as it was, and
+    a caller's own ``q_init`` is never dropped."""
+    arm = robots.nlink_arm(4)
+    ik = _Stubborn(arm, n_critical=1)
+    rng = np.random.default_rng(3)
+    cases = [random_polynomial_chain(arm, 1, rng)[2:] for _ in range(3)]
+    first = ik.solve(*cases[0])
+    assert first.success and "solved cold" not in first.message
+    second = ik.solve(*cases[1])
+    assert second.success and "solved cold" in second.message
+    assert second.ee_error <= 1e-6
+    kept = ik._last["x"].copy()
+    ik.hopeless = (cases[2][0],)
+    third = ik.solve(*cases[2])
+    assert not third.success and np.array_equal(ik._last["x"], kept)
+    ik.hopeless = ()
+    assert not ik.solve(*cases[2], q_init=second.q).success  # the caller's start and reference stay

@@ -361,7 +361,9 @@ class PolynomialIK:
         start is easy. When the solve from ``q_init`` (or the warm start) fails and ``neutral_retry`` is set,
         it is solved again from each neutral start (:func:`neutral_starts`: the arcs bulging up and down, the
         free parabola's cold starts) with the continuity reference unchanged, before the failure is reported;
-        the first success is returned (its message says it was a retry), else the first failure.
+        the first success is returned (its message says it was a retry). When no ``q_init`` was given (the start
+        and the reference were this solver's previous answer), it is last solved as a freshly built solver would
+        (from the arc guess, which is then the reference); else the first failure is returned.
         """
         tried: set[bytes] = set()  # the SQP's (start, reference) pairs of this call: a deterministic solve that
         # failed from one fails again from it, so a retry does not repeat it
@@ -381,6 +383,18 @@ class PolynomialIK:
             if r.success:
                 return dataclasses.replace(r, message=f"{r.message} (retried from a neutral start)",
                                            solve_time=r.solve_time + first.solve_time)
+        if q_init is None and self._last is not None:
+            # the warm start was this solver's own previous answer, an unrelated configuration: its continuity
+            # reference too; last, the solve a freshly built solver would make (the arc guess as start and
+            # reference, no multipliers), as IPOPT cold does
+            last, self._last = self._last, None
+            r = self._solve_once(target, critical_points, None, obstacles=obstacles, spheres=spheres,
+                                 q_bounds=q_bounds, tried=tried)
+            if r.success:
+                return dataclasses.replace(r, message=f"{r.message} (solved cold: the previous answer left out as "
+                                                      "start and continuity reference)",
+                                           solve_time=r.solve_time + first.solve_time)
+            self._last = last
         return first
 
     def _solve_once(self, target, critical_points=(), q_init=None, *, obstacles=(), spheres=None,
