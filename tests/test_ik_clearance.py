@@ -8,7 +8,7 @@ from planner.ik import PolynomialIK
 from planner.ik.clearance import SQP_CONVERGED, StructuredClearance
 from planner.ik.clearance_kernels import clearance_rows, family_chain
 from planner.ik.chain_newton import CONVERGED, interpolation_family
-from planner.ik.polynomial import neutral_starts
+from planner.ik.polynomial import neutral_starts, restart_starts
 from planner.ik.result import IKReason, failure
 from planner.model.geometry import segment_distances
 from planner.model.known import KnownGeometry
@@ -256,3 +256,16 @@ def test_a_solver_warm_from_an_unrelated_answer_last_solves_cold():
     assert not third.success and np.array_equal(ik._last["x"], kept)
     ik.hopeless = ()
     assert not ik.solve(*cases[2], q_init=second.q).success  # the caller's start and reference stay
+
+
+def test_restart_starts_are_in_the_box_on_the_azimuth_and_deterministic():
+    arm = robots.nlink_arm(8)
+    target = np.array([-0.3, 0.5, 0.7])
+    a, b = restart_starts(arm, target, 5), restart_starts(arm, target, 5)
+    assert len(a) == 5 and all(np.array_equal(x, y) for x, y in zip(a, b))
+    for q in a:
+        assert np.isclose(q[0], np.arctan2(0.5, -0.3))
+        assert np.all(q[1:] >= np.maximum(arm.limits.lower[1:], -np.pi / 2))
+        assert np.all(q[1:] <= np.minimum(arm.limits.upper[1:], np.pi / 2))
+    assert not np.array_equal(a[0], a[1])
+    assert not np.array_equal(a[0], restart_starts(arm, target + [0.0, 0.0, 1e-3], 1)[0])

@@ -112,6 +112,26 @@ def neutral_starts(arm: Arm, target: np.ndarray) -> list[np.ndarray]:
             np.clip(straight, arm.limits.lower, arm.limits.upper)]
 
 
+#: starts drawn in the joint box by :meth:`PolynomialIK.solve`'s last retry (a solver warm from its own answer)
+RESTARTS = 4
+
+
+def restart_starts(arm: Arm, target: np.ndarray, count: int) -> list[np.ndarray]:
+    """``count`` configurations (rad) drawn uniformly in the joint box (the pitch joints within +-pi/2 as
+    well), the base on the target's azimuth; the draw is seeded by the target's bytes, so a solve is
+    deterministic in its inputs."""
+    target = np.asarray(target, dtype=float)
+    rng = np.random.default_rng(np.frombuffer(target.tobytes(), dtype=np.uint32))
+    lo = np.maximum(arm.limits.lower, -np.pi / 2)
+    hi = np.minimum(arm.limits.upper, np.pi / 2)
+    out = []
+    for _ in range(int(count)):
+        q = rng.uniform(lo, hi)
+        q[0] = np.clip(np.arctan2(target[1], target[0]), arm.limits.lower[0], arm.limits.upper[0])
+        out.append(q)
+    return out
+
+
 def fit_coefficients(arm: Arm, q: np.ndarray, degree: int) -> np.ndarray:
     """Least-squares polynomial through the chain of ``q`` with ``a0 = 0`` (a warm start for ``a``)."""
     xz = to_plane(arm.chain_points(q), float(q[0]), arm.shoulder_height)
@@ -363,7 +383,8 @@ class PolynomialIK:
         free parabola's cold starts) with the continuity reference unchanged, before the failure is reported;
         the first success is returned (its message says it was a retry). When no ``q_init`` was given (the start
         and the reference were this solver's previous answer), it is last solved as a freshly built solver would
-        (from the arc guess, which is then the reference); else the first failure is returned.
+        (from the arc guess, which is then the reference), then from :data:`RESTARTS` starts drawn in the joint
+        box (:func:`restart_starts`); else the first failure is returned.
         """
         tried: set[bytes] = set()  # the SQP's (start, reference) pairs of this call: a deterministic solve that
         # failed from one fails again from it, so a retry does not repeat it
@@ -394,6 +415,15 @@ class PolynomialIK:
                 return dataclasses.replace(r, message=f"{r.message} (solved cold: the previous answer left out as "
                                                       "start and continuity reference)",
                                            solve_time=r.solve_time + first.solve_time)
+            # then a few starts drawn in the joint box (deterministic in the target), the arc guess the reference
+            arc = initial_guess(self.arm, np.asarray(target, dtype=float))
+            for q_r in restart_starts(self.arm, np.asarray(target, dtype=float), RESTARTS):
+                self._last = None
+                r = self._solve_once(target, critical_points, q_r, obstacles=obstacles, spheres=spheres,
+                                     q_bounds=q_bounds, reference=arc, tried=tried)
+                if r.success:
+                    return dataclasses.replace(r, message=f"{r.message} (solved from a start drawn in the joint "
+                                                          "box)", solve_time=r.solve_time + first.solve_time)
             self._last = last
         return first
 
