@@ -102,11 +102,11 @@ def test_snapshot_is_an_independent_query_copy():
     assert snapshot(None, 1.0) is None
 
 
-def _request(goal, model, critical) -> PlanRequest:
+def _request(goal, model, critical, budget_s=0.03) -> PlanRequest:
     rng = np.random.default_rng(5)
     q, dq, ddq = rng.normal(size=(3, 6))
     return PlanRequest(7, "evade", 1.25, 1.3, q, dq, ddq, 11, -0.4, True, ControlStatus.FROZEN, goal, 2, critical,
-                       model)
+                       model, budget_s)
 
 
 @pytest.mark.parametrize("with_goal", [True, False])
@@ -114,15 +114,15 @@ def test_request_round_trip(with_goal):
     goal = np.linspace(-1, 1, 6) if with_goal else None
     req = _request(goal, snapshot(_model(), 1.3), np.array([[0.1, 0.2, 0.3], [0.4, 0.5, 0.6]]))
     back = pickle.loads(pickle.dumps(req))
-    for f in ("id", "kind", "t_request", "t_due", "version", "s", "at_end", "status", "k_prev"):
+    for f in ("id", "kind", "t_request", "t_due", "version", "s", "at_end", "status", "k_prev", "budget_s"):
         assert getattr(back, f) == getattr(req, f), f
     assert type(back.status) is ControlStatus
     for f in ("q", "dq", "ddq", "critical"):
         assert same(getattr(back, f), getattr(req, f)), f
     assert (back.goal is None) if goal is None else same(back.goal, goal)
     assert same(back.model.centres, req.model.centres) and back.model.known is None
-    empty = pickle.loads(pickle.dumps(_request(None, None, np.zeros((0, 3)))))
-    assert empty.model is None and empty.critical.shape == (0, 3)
+    empty = pickle.loads(pickle.dumps(_request(None, None, np.zeros((0, 3)), None)))
+    assert empty.model is None and empty.critical.shape == (0, 3) and empty.budget_s is None
 
 
 def test_answer_round_trip():

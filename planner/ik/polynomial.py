@@ -372,7 +372,7 @@ class PolynomialIK:
             self._sqp.reset()
 
     def solve(self, target, critical_points=(), q_init=None, *, obstacles=(), spheres=None,
-              q_bounds: tuple[np.ndarray, np.ndarray] | None = None) -> IKResult:
+              q_bounds: tuple[np.ndarray, np.ndarray] | None = None, ipopt: bool = True) -> IKResult:
         """Solve for ``target`` (world, m) through ``critical_points`` ((k, 3), world, m); see :meth:`_solve_once`
         for the arguments.
 
@@ -385,11 +385,14 @@ class PolynomialIK:
         and the reference were this solver's previous answer), it is last solved as a freshly built solver would
         (from the arc guess, which is then the reference), then from :data:`RESTARTS` starts drawn in the joint
         box (:func:`restart_starts`); else the first failure is returned.
+
+        ``ipopt=False`` leaves the IPOPT fallback out of this call whatever :attr:`ipopt_fallback` says (a solve
+        with a deadline: IPOPT cannot be stopped, and takes 10-1400 ms where the structured solvers take 1).
         """
         tried: set[bytes] = set()  # the SQP's (start, reference) pairs of this call: a deterministic solve that
         # failed from one fails again from it, so a retry does not repeat it
         first = self._solve_once(target, critical_points, q_init, obstacles=obstacles, spheres=spheres,
-                                 q_bounds=q_bounds, tried=tried)
+                                 q_bounds=q_bounds, tried=tried, ipopt=ipopt)
         if first.success or not self.neutral_retry or first.reason not in (IKReason.SOLVER_FAILED,
                                                                            IKReason.CONSTRAINT_VIOLATION):
             return first
@@ -400,7 +403,7 @@ class PolynomialIK:
             if ref is not None and np.array_equal(q_n, ref):
                 continue
             r = self._solve_once(target, critical_points, q_n, obstacles=obstacles, spheres=spheres,
-                                 q_bounds=q_bounds, reference=ref, tried=tried)
+                                 q_bounds=q_bounds, reference=ref, tried=tried, ipopt=ipopt)
             if r.success:
                 return dataclasses.replace(r, message=f"{r.message} (retried from a neutral start)",
                                            solve_time=r.solve_time + first.solve_time)
@@ -410,7 +413,7 @@ class PolynomialIK:
             # reference, no multipliers), as IPOPT cold does
             last, self._last = self._last, None
             r = self._solve_once(target, critical_points, None, obstacles=obstacles, spheres=spheres,
-                                 q_bounds=q_bounds, tried=tried)
+                                 q_bounds=q_bounds, tried=tried, ipopt=ipopt)
             if r.success:
                 return dataclasses.replace(r, message=f"{r.message} (solved cold: the previous answer left out as "
                                                       "start and continuity reference)",
@@ -420,7 +423,7 @@ class PolynomialIK:
             for q_r in restart_starts(self.arm, np.asarray(target, dtype=float), RESTARTS):
                 self._last = None
                 r = self._solve_once(target, critical_points, q_r, obstacles=obstacles, spheres=spheres,
-                                     q_bounds=q_bounds, reference=arc, tried=tried)
+                                     q_bounds=q_bounds, reference=arc, tried=tried, ipopt=ipopt)
                 if r.success:
                     return dataclasses.replace(r, message=f"{r.message} (solved from a start drawn in the joint "
                                                           "box)", solve_time=r.solve_time + first.solve_time)
@@ -429,7 +432,7 @@ class PolynomialIK:
 
     def _solve_once(self, target, critical_points=(), q_init=None, *, obstacles=(), spheres=None,
                     q_bounds: tuple[np.ndarray, np.ndarray] | None = None, reference=None,
-                    tried: set[bytes] | None = None) -> IKResult:
+                    tried: set[bytes] | None = None, ipopt: bool = True) -> IKResult:
         """Solve for ``target`` (world, m) through ``critical_points`` ((k, 3), world, m).
 
         ``q_init`` is both the initial guess and the continuity reference
@@ -443,6 +446,7 @@ class PolynomialIK:
         (rad), when given, is the continuity reference instead of ``q_init`` (which is then the start only).
         ``tried`` (of :meth:`solve`, the same target, points, spheres and bounds): the clearance SQP's
         ``(start, reference)`` pairs that already failed; they are skipped, and this call's failures are added.
+        ``ipopt``: False leaves the IPOPT fallback out (:meth:`solve`).
 
         Raises:
             ValueError: malformed arguments (shapes, NaN, wrong counts), obstacle or sphere data beyond
@@ -528,7 +532,7 @@ class PolynomialIK:
                 notes.append("structured SQP: " + result.message)
             else:
                 notes.append("structured SQP: " + ans.message)
-            if not self.ipopt_fallback:
+            if not (self.ipopt_fallback and ipopt):
                 return failure(arm, self.degree, IKReason.SOLVER_FAILED, "; ".join(notes) + " (no IPOPT fallback)",
                                solve_time=time.perf_counter() - t_start)
         # keep the base angle on the target's azimuth branch nearest the guess
@@ -570,6 +574,9 @@ class PolynomialIK:
             else:
                 notes.append("newton: " + ("rootfinder failed" if not stats.get("success", False)
                                            else "root violates an inequality"))
+        if not ipopt and self.solver_name != "ipopt":
+            return failure(arm, self.degree, IKReason.SOLVER_FAILED, "; ".join(notes) + " (IPOPT left out: a solve "
+                           "with a deadline)", solve_time=time.perf_counter() - t_start)
         kw = dict(x0=x0, p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
         if use_warm:
             kw.update(lam_x0=self._last["lam_x"], lam_g0=self._last["lam_g"])

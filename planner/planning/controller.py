@@ -57,7 +57,12 @@ or sensed spheres shape the IK), ``freezing``, ``frozen``, ``resuming``,
 :meth:`Controller.step` at a bounded cost. Steps 2-3 and the evasion search are the *planning*
 (:class:`planner.planning.worker.Planning`): every ``ik_period`` the step sends a request, planned from the state
 the followed trajectory will have at the request's due time ``t_due = t + ik_period``, to the worker
-(:attr:`ControlSettings.worker`: ``thread`` or ``process``, or ``inline``) and goes on. When an answer arrives the
+(:attr:`ControlSettings.worker`: ``thread`` or ``process``, or ``inline``) and goes on. The request carries its
+share of the deadline (``planning_share`` of it, ``PlanRequest.budget_s``): the worker plans under
+:meth:`planner.planning.path_planner.PathPlanner.time_limit` (no IPOPT, which cannot be stopped; the
+reconfiguration search cut there, to go on at the next request), so that its answer, an IK target, an evasion or a
+hazard, comes while it can still be used; while an evasive move runs the next evasion is asked for ahead, due as
+the move's IK period ends. When an answer arrives the
 step rebuilds its trajectory (one Ruckig ``calculate``), checks it over the reaction horizon against the latest
 sensed model and the known geometry, and splices it in at ``t_due``; an answer for a trajectory no longer
 followed, or arriving after ``t_due``, is *stale* and dropped; one failing the check is *rejected*
@@ -493,7 +498,9 @@ class Controller:
     def start_worker(self) -> None:
         """Start the planner worker now, before the first control period (a real-time loop calls it before its
         clock starts); without it the first request starts the worker inside its step. An executor without a
-        ``start`` (a custom one) starts as it does."""
+        ``start`` (a custom one) starts as it does. The planner's solvers are built first
+        (:meth:`planner.planning.path_planner.PathPlanner.prepare`: no planning on the clock builds one)."""
+        self.planner.prepare()
         start = getattr(self.executor, "start", None)
         if start is not None:
             start()
@@ -568,6 +575,13 @@ class Controller:
             if wait:
                 self._waited_s += time.perf_counter() - w0
 
+    def _ask_ahead(self, t: float, st: _State, at_end: bool) -> None:
+        """On the real clock, while an evasive move runs and the danger it answers is still there: the next evasion
+        is asked for now, due when this IK period ends, as a step whose clock waits asks for it then (and uses it
+        at once): its answer arrives in time to follow on from this one."""
+        self._t_ik = float(t)
+        self._ask(EVADE, t, st, at_end, False)
+
     def _send(self, kind: str, t: float, st: _State, at_end: bool, wait: bool) -> PlanAnswer | None:
         """Send a request (module docstring); with ``wait``, the answer (planned from now, with the live model).
 
@@ -581,7 +595,8 @@ class Controller:
         req = PlanRequest(self._next_id, kind, float(t), t_due, due.q.copy(), due.dq.copy(), due.ddq.copy(),
                           self._version, float(self.s), bool(at_end), self.status,
                           None if self._goal is None else self._goal.copy(), int(self._k_prev),
-                          np.array(self._active, float).reshape(-1, 3), model)
+                          np.array(self._active, float).reshape(-1, 3), model,
+                          None if wait else self.control.planning_share * (t_due - float(t)))
         self._pending[req.id] = (req, time.perf_counter())
         self.stats.requests += 1
         if not wait:
@@ -745,7 +760,12 @@ class Controller:
                 self._receive(a, t, check=True)
 
         due = t - self._t_ik >= c.ik_period - 1e-9
-        evading = t < self._evading_until  # an evasive move runs until the next IK period
+        # an evasive move runs until the next IK period; on the real clock, until the answer to the request sent
+        # while it ran is due (freezing in the meantime would make that answer stale: the arm would evade every
+        # other IK period, at half the speed, against an obstacle that keeps coming); the fast check below still
+        # holds the move to the latest model
+        evading = t < self._evading_until or (not wait and any(
+            r.t_request < self._evading_until <= r.t_due and r.t_due >= t for r, _ in self._pending.values()))
         forced = ""
         if silent:
             self.stats.silent += 1
@@ -766,6 +786,8 @@ class Controller:
             if silent and not gap and len(self._resync_times) < c.tracking_resyncs:
                 if evading:
                     hazard = ""
+                    if not wait and due and self._may_request(t, wait) and self._sensed_within_margin(st.q):
+                        self._ask_ahead(t, st, at_end)
                 elif due and self._may_request(t, wait) and self._sensed_within_margin(st.q):
                     self._t_ik = float(t)
                     a = self._ask(EVADE, t, st, at_end, wait)
@@ -773,6 +795,8 @@ class Controller:
                         hazard = ""
         elif self._danger and evading:
             hazard = ""
+            if not wait and due and self._may_request(t, wait):
+                self._ask_ahead(t, st, at_end)
         elif self._danger:
             hazard = self._danger.reason
             if due and self._may_request(t, wait):

@@ -66,6 +66,7 @@ and knows only its readings and the known geometry.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -270,11 +271,61 @@ class PathPlanner:
         self._frozen_for = 0
         #: the budget of the last reconfiguration search (what it spent; None before the first)
         self.last_search: SearchBudget | None = None
+        #: the wall-clock instant (``time.perf_counter``) the planning in progress must end by (None: no limit;
+        #: :meth:`time_limit`), and where a reconfiguration search cut by it goes on (:meth:`_step_clearance`)
+        self._deadline: float | None = None
+        self._search_resume: tuple[bytes, int] | None = None
+        self._search_at = 0
         #: the global recovery searches of the last run (waypoint, found, time, checks, planner, reason, goal)
         self.recoveries: list[dict] = []
         st = self.settings
         self.solvers = solvers if solvers is not None else SolverCache(
             arm, st.margin + st.nlp_buffer, n_slots=st.n_slots, known=self.known)
+
+    # ------------------------------------------------------------------ a deadline
+    @contextlib.contextmanager
+    def time_limit(self, seconds: float | None):
+        """Plan with at most ``seconds`` of wall time from now (None: no limit), as a real-time planner worker
+        does with a request whose answer is due at a set time (:meth:`planner.planning.worker.Planning.plan`).
+
+        Within it, every IK solve leaves the IPOPT fallback out (``PolynomialIK.solve(ipopt=False)``: IPOPT
+        cannot be stopped, and takes 10-1400 ms where the structured solvers take about 1), and a reconfiguration
+        search stops when the time is up (at most ``settings.search_seconds`` as always), freezing with
+        ``search_budget``; the next search for the same target under a deadline goes on from the start it stopped
+        at (a search is not cut at the same place every time), round and round. The answers that come are checked
+        as without a limit: a deadline makes the planner give up sooner, never accept more. Without a limit
+        (offline plans, a controller whose clock waits) the planning is as deterministic as before.
+        """
+        prev = self._deadline
+        self._deadline = None if seconds is None else time.perf_counter() + max(0.0, float(seconds))
+        try:
+            yield self
+        finally:
+            self._deadline = prev
+
+    def prepare(self) -> None:
+        """Build now every IK solver this planner's mode may ask for (the free parabola, and the problems of the mode
+        for 0 to ``settings.max_critical`` critical points), so that no planning has to: a build takes 0.1-0.4 s
+        (a real-time planner worker calls this before its clock starts: a forked worker inherits them)."""
+        problems = {"free": (), "paper": ("paper",), "clearance": ("clearance", "relaxed"),
+                    "relaxed": ("relaxed",)}[str(self.mode)]
+        self.solvers.get("free", 0)
+        for k in range(self.settings.max_critical + 1):
+            for problem in problems:
+                self.solvers.get(problem, k)
+
+    @property
+    def _ipopt(self) -> bool:
+        """May this planning call IPOPT (no deadline)?"""
+        return self._deadline is None
+
+    def _search_seconds(self) -> float | None:
+        """A search's wall-time limit: ``settings.search_seconds``, and no later than the deadline."""
+        limit = self.settings.search_seconds
+        if self._deadline is not None:
+            left = max(0.0, self._deadline - time.perf_counter())
+            limit = left if limit is None else min(limit, left)
+        return limit
 
     # ------------------------------------------------------------------ helpers
     def _chain(self, q):
@@ -319,14 +370,19 @@ class PathPlanner:
         return None
 
     def _clearance_candidates(self, target, crit, q_prev, model: SensedModel, box, starts=(),
-                              budget: SearchBudget | None = None):
+                              budget: SearchBudget | None = None, first: int = 0):
         """Every answer of the clearance/relaxed problems (from ``q_prev``, then from each of ``starts``) that
-        keeps the margin from the whole sensed model and the known geometry, lazily, in that order; with a
-        ``budget``, until it is spent (every solve counts)."""
+        keeps the margin from the whole sensed model and the known geometry, lazily, in that order (from the
+        ``first`` of those starts on, then round to the ones before it); with a ``budget``, until it is spent
+        (every solve counts; ``_search_at`` then says at which start)."""
         st, k = self.settings, len(crit)
         problems = [("clearance", k)] if (self.mode == "clearance" and k) else []
         problems.append(("relaxed", k))
-        for q0 in (q_prev, *starts):
+        seq = (q_prev, *starts)
+        first = int(first) % len(seq)
+        for i in (*range(first, len(seq)), *range(first)):
+            q0 = seq[i]
+            self._search_at = i
             for kind, kk in problems:
                 solver = self.solvers.get(kind, kk)
                 spheres = model.nearest(self._chain(q_prev), self.arm.link_radius, st.n_slots)
@@ -334,7 +390,7 @@ class PathPlanner:
                     if budget is not None and not budget.take():
                         return
                     r = solver.solve(target, crit if kind == "clearance" else (), q_init=q0, spheres=spheres,
-                                     q_bounds=box)
+                                     q_bounds=box, ipopt=self._ipopt)
                     if not r.success:
                         break
                     if self.rules.safe_pose(r.q, model):
@@ -504,13 +560,13 @@ class PathPlanner:
         if mode in ("clearance", "relaxed"):
             return self._step_clearance(target, crit, q_prev, k, k_prev, model, max_step)
         solver = self.solvers.get(mode, k)
-        r = solver.solve(target, crit if mode == "paper" else (), q_init=q_prev)
+        r = solver.solve(target, crit if mode == "paper" else (), q_init=q_prev, ipopt=self._ipopt)
         if not r.success and mode == "paper":
-            r2 = solver.solve(target, crit, q_init=initial_guess(arm, target, bulge=-1.0))
+            r2 = solver.solve(target, crit, q_init=initial_guess(arm, target, bulge=-1.0), ipopt=self._ipopt)
             r = r2 if r2.success else r
         if k == 0 and k_prev > 0:
             # leaving an obstacle region: back to the nominal branch (R3 mirrors R1, paper Fig. 6)
-            rn = solver.solve(target, (), q_init=initial_guess(arm, target))
+            rn = solver.solve(target, (), q_init=initial_guess(arm, target), ipopt=self._ipopt)
             r = rn if rn.success else r
         if not r.success:
             freeze_reason = Reason(FreezeReason.IK_FAILED, f"IK failed: {r.message}")
@@ -530,7 +586,7 @@ class PathPlanner:
             if k_prev > 0:
                 cands.insert(0, initial_guess(arm, target))  # leaving a region: try the nominal branch first
             for q0 in cands:
-                r = free.solve(target, (), q_init=q0)
+                r = free.solve(target, (), q_init=q0, ipopt=self._ipopt)
                 if r.success and self.rules.safe_pose(r.q, model):
                     if np.max(np.abs(r.q - q_prev)) <= max_step and self._step_clear(q_prev, r.q, model):
                         self._frozen_for = 0
@@ -553,10 +609,14 @@ class PathPlanner:
         self._frozen_for += 1
         # the safe answers from each start in turn: the first whose joint-space segment is clear
         found, best_sw = 0, -math.inf
-        budget = SearchBudget(st.search_solves, st.search_seconds)
+        budget = SearchBudget(st.search_solves, self._search_seconds())
         self.last_search = budget
+        # under a deadline, a search cut short before goes on where it stopped (time_limit)
+        key = np.asarray(target, float).tobytes()
+        resume, self._search_resume = self._search_resume, None
+        first = resume[1] if (self._deadline is not None and resume is not None and resume[0] == key) else 0
         for r in self._clearance_candidates(target, crit, q_prev, model, None,
-                                            starts=reconfiguration_starts(arm, target), budget=budget):
+                                            starts=reconfiguration_starts(arm, target), budget=budget, first=first):
             found += 1
             clear, sw = self._reconfiguration(q_prev, r.q, model, max_step)
             if clear:
@@ -564,6 +624,8 @@ class PathPlanner:
                 return r, sw, ""
             best_sw = max(best_sw, sw)
         if budget.exhausted:
+            if self._deadline is not None:
+                self._search_resume = (key, self._search_at)
             return None, None, Reason(FreezeReason.SEARCH_BUDGET,
                                       f"the reconfiguration search ran out of its budget ({budget}) with "
                                       f"{found} safe answer(s), none clear")

@@ -201,6 +201,11 @@ class ControlSettings:
             seconds mean the arm does not follow: it brakes and holds (reason ``tracking_lost``) until the error
             has stayed below the tolerance for ``resume_after``. 0.01 rad moves a point 1 m out by 1 cm: below
             the transit margin.
+        planning_share: the share of a request's deadline (one IK period from the request to when its answer is
+            due) the planner worker may spend on it (:meth:`planner.planning.path_planner.PathPlanner.time_limit`:
+            no IPOPT, the reconfiguration search cut there and resumed at the next request), the rest left for
+            the evasion, the answer's way back and the fast loop's poll (one period); a request the step waits
+            for (lock-step) has no limit. 0.6 of 50 ms: 30 ms.
         worker: where the planning (IK, fallbacks, reconfiguration and evasion searches) runs when a step does
             not wait for it (:mod:`planner.planning.executors`): ``"inline"`` (inside the step that asks, as if
             every step waited), ``"thread"`` (a daemon thread sharing the interpreter lock with the fast loop) or
@@ -231,6 +236,7 @@ class ControlSettings:
     tracking_tolerance: float = 0.01
     tracking_resyncs: int = 3
     tracking_window: float = 1.0
+    planning_share: float = 0.6
     worker: str = "process"
 
     def __post_init__(self):
@@ -259,5 +265,7 @@ class ControlSettings:
             raise InvalidSetting("ControlSettings.stop_error must be > slow_error")
         if self.ik_period < self.period:
             raise InvalidSetting("ControlSettings.ik_period must be >= period")
+        if not (isinstance(self.planning_share, (int, float)) and 0 < self.planning_share <= 1):
+            raise InvalidSetting(f"ControlSettings.planning_share must be in (0, 1], got {self.planning_share!r}")
         if int(self.n_check) != self.n_check or self.n_check < 2:
             raise InvalidSetting("ControlSettings.n_check must be an integer >= 2")

@@ -76,6 +76,9 @@ class PlanRequest:
         k_prev: critical points the previous IK target used.
         critical: the critical points in use, (k, 3), m.
         model: the sensed model (a snapshot at ``t_due`` when the request goes to a worker; None: no triplets).
+        budget_s: the wall time the planning may take, s (None: no limit, a request the fast loop waits for):
+            :meth:`Planning.plan` plans under :meth:`planner.planning.path_planner.PathPlanner.time_limit` of
+            it, so that the answer comes before it is due.
     """
 
     id: int
@@ -93,13 +96,15 @@ class PlanRequest:
     k_prev: int
     critical: np.ndarray
     model: SensedModel | None
+    budget_s: float | None = None
 
     def __reduce__(self):
         """Pickled with its arrays in one byte string (:func:`planner.core.packing.pack`; the model packs its
         own): a request crosses to a process worker every IK period."""
         shapes, data = pack(self.q, self.dq, self.ddq, self.goal, self.critical)
         return _request_from_wire, (self.id, self.kind, self.t_request, self.t_due, self.version, self.s,
-                                    self.at_end, str(self.status), self.k_prev, self.model, shapes, data)
+                                    self.at_end, str(self.status), self.k_prev, self.model, shapes, data,
+                                    self.budget_s)
 
 
 @dataclass(frozen=True)
@@ -151,11 +156,11 @@ class PlanAnswer:
 
 
 def _request_from_wire(id, kind, t_request, t_due, version, s, at_end, status, k_prev, model, shapes,
-                       data) -> PlanRequest:
+                       data, budget_s) -> PlanRequest:
     """The request of :meth:`PlanRequest.__reduce__`."""
     q, dq, ddq, goal, critical = unpack(shapes, data)
     return PlanRequest(id, kind, t_request, t_due, q, dq, ddq, version, s, at_end, ControlStatus(status), goal,
-                       k_prev, critical, model)
+                       k_prev, critical, model, budget_s)
 
 
 def _answer_from_wire(id, version, t_due, hazard, scale, horizon, evasion, reason, status, k, planner_s, skipped,
@@ -304,12 +309,13 @@ class Planning:
         t0 = time.perf_counter()
         st = _State(np.asarray(req.q, float), np.asarray(req.dq, float), np.asarray(req.ddq, float))
         model = req.model if req.model is not None else self._empty
-        if req.kind == EVADE:
-            ans = self.evade(req, st, model)
-            if ans is None:
-                ans = PlanAnswer(req.id, req.version, req.t_due, hazard="no evasive move")
-        else:
-            ans = self.replan(req, st, model)
+        with self.planner.time_limit(req.budget_s):
+            if req.kind == EVADE:
+                ans = self.evade(req, st, model)
+                if ans is None:
+                    ans = PlanAnswer(req.id, req.version, req.t_due, hazard="no evasive move")
+            else:
+                ans = self.replan(req, st, model)
         return _with(ans, planner_s=time.perf_counter() - t0)
 
     def replan(self, req: PlanRequest, st, model: SensedModel) -> PlanAnswer:
@@ -320,6 +326,16 @@ class Planning:
             if ans is not None:
                 return ans
         c, arm = self.control, self.arm
+        if req.model is not None and self.mode != Mode.FREE and \
+                self.rules.pose_clearance(st.q, model).sensed < self.settings.transit_margin:
+            # encroached: what is sensed has come (or grown) within the transit margin of the arm, which no motion
+            # the planner makes may come to: away first, up the clearance's gradient at the continuity bound (an
+            # IK target at the held path parameter moves the arm only as far as the margin there asks, and a
+            # trajectory no closer than now is all it must keep: against something that keeps coming, that holds
+            # the arm where it is hit)
+            ev = self.evade(req, st, model)
+            if ev is not None:
+                return ev
         target = np.asarray(self.path.point(req.s), float)
         frozen = req.status in HOLDING
         goal = req.goal
