@@ -326,16 +326,6 @@ class Planning:
             if ans is not None:
                 return ans
         c, arm = self.control, self.arm
-        if req.model is not None and self.mode != Mode.FREE and \
-                self.rules.pose_clearance(st.q, model).sensed < self.settings.transit_margin:
-            # encroached: what is sensed has come (or grown) within the transit margin of the arm, which no motion
-            # the planner makes may come to: away first, up the clearance's gradient at the continuity bound (an
-            # IK target at the held path parameter moves the arm only as far as the margin there asks, and a
-            # trajectory no closer than now is all it must keep: against something that keeps coming, that holds
-            # the arm where it is hit)
-            ev = self.evade(req, st, model)
-            if ev is not None:
-                return ev
         target = np.asarray(self.path.point(req.s), float)
         frozen = req.status in HOLDING
         goal = req.goal
