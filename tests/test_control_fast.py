@@ -107,7 +107,7 @@ def test_compiled_clearances_match_the_batched_formulas(n):
 
 
 class _Motion:
-    """A smooth joint motion ``q(t) = a sin(w t + phi)`` (rad) with ``at`` and ``positions``, counting the poses
+    """A smooth joint motion ``q(t) = a sin(w t + phi)`` (rad) with ``at`` and ``states``, counting the poses
     it is asked for."""
 
     def __init__(self, nq, rng):
@@ -118,9 +118,10 @@ class _Motion:
         x = self.w * t + self.phi
         return self.a * np.sin(x), self.a * self.w * np.cos(x), -self.a * self.w ** 2 * np.sin(x)
 
-    def positions(self, times):
+    def states(self, times):
         self.asked += len(times)
-        return np.array([self.at(float(t))[0] for t in times])
+        got = [self.at(float(t)) for t in times]
+        return np.array([g[0] for g in got]), np.array([g[1] for g in got])
 
 
 def test_the_horizon_samples_cached_are_the_samples_computed_afresh():
@@ -139,10 +140,10 @@ def test_the_horizon_samples_cached_are_the_samples_computed_afresh():
             for step in range(40):
                 h = float(rng.uniform(0.0, 0.3))
                 before = motion.asked
-                T1, Q1 = cached._samples(motion, key, t, h)
+                T1, Q1, V1 = cached._samples(motion, key, t, h)
                 new = motion.asked - before
-                T2, Q2 = fresh._samples(motion, None, t, h)
-                assert T1.tobytes() == T2.tobytes() and Q1.tobytes() == Q2.tobytes()
+                T2, Q2, V2 = fresh._samples(motion, None, t, h)
+                assert T1.tobytes() == T2.tobytes() and Q1.tobytes() == Q2.tobytes() and V1.tobytes() == V2.tobytes()
                 assert new <= len(T1)
                 if step and h <= h_prev - cached.period:  # nothing new past the last horizon: only the pose at t
                     assert new == 1
@@ -150,3 +151,48 @@ def test_the_horizon_samples_cached_are_the_samples_computed_afresh():
                 b = fresh.check(motion, None, t, m, horizon=h)
                 assert a == b
                 t, h_prev = t + cached.period, h
+
+
+@pytest.mark.parametrize("n", [4, 16])
+def test_the_between_samples_bound_holds_on_jerk_limited_motions(n):
+    """The reaction-horizon check's lower bound of a clearance between two samples
+    (:func:`planner.planning.horizon._pair_lower`: from the net motion, and from the velocities at both samples
+    with the acceleration limits) is below the clearance at every time between them, measured every 0.5 ms, on
+    Ruckig trajectories within the controller's limits from random states, to random spheres and the known
+    geometry (the floor, the base)."""
+    from planner.model.sweep import chain_levers
+    from planner.planning.controller import Controller
+    from planner.planning.horizon import _pair_lower
+    from planner.planning.worker import _State, new_ruckig, ruckig_to
+
+    sc = make_scenario((Column(0.4, 0.0, 0.04, 0.48, 1.2),), n_links=n)
+    arm = sc.arm
+    rng = np.random.default_rng(n)
+    with Controller.for_scenario(sc) as ctl:
+        limits, chain = ctl.limits, ctl.horizon.chain
+        acc, levers = limits.acceleration, chain_levers(arm)
+        otg, inp = new_ruckig(limits)
+        tightened = 0
+        for trial in range(30):
+            st = _State(rng.uniform(-0.6, 0.6, arm.nq), rng.uniform(-1, 1, arm.nq) * limits.velocity * 0.8,
+                        rng.uniform(-1, 1, arm.nq) * limits.acceleration * 0.5)
+            goal = rng.uniform(-0.8, 0.8, arm.nq)
+            traj = ruckig_to(otg, inp, st, goal, np.zeros(arm.nq), 1.0, limits.velocity)
+            assert traj is not None
+            m = SensedModel(EchoSensorModel())
+            for _ in range(3):
+                m.add_sphere(rng.uniform(-0.8, 0.8, 3) * [1, 1, 0.5] + [0, 0, 0.5], float(rng.uniform(0.01, 0.1)))
+            h = float(rng.uniform(0.005, 0.1))
+            ta = float(rng.uniform(0.0, max(traj.duration - h, 0.0)))
+            times = np.linspace(ta, ta + h, int(h / 5e-4) + 2)
+            got = [traj.at_time(float(x)) for x in times]
+            Q, V = np.array([g[0] for g in got]), np.array([g[1] for g in got])
+            P = chain.points(Q)
+            sensed = sensed_clearances(m, P, arm.link_radius, 10.0)
+            known = known_clearances(sc.known, P, arm.link_radius, arm.shoulder_height)
+            for c in (sensed, known):
+                lb = _pair_lower(c[0], c[-1], h, Q[0], Q[-1], V[0], V[-1], acc, levers)
+                d = float(np.sum((np.abs(Q[-1] - Q[0]) + 0.5 * h * h * acc) * levers))
+                assert lb <= float(c.min()) + 1e-9, (trial, lb, float(c.min()))
+                tightened += lb > (c[0] + c[-1] - d) / 2 + 1e-9
+        assert tightened > 0  # the velocities' bound is the larger one at times

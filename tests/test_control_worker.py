@@ -377,3 +377,63 @@ def test_a_trajectory_adopted_in_a_step_is_not_checked_twice_in_it(column, cache
         for f in (0.25, 0.5, 0.75, 1.0):
             assert check(traj, None, t, snap, horizon=f * res.horizon).ok
     assert sensed >= 3  # adopted with something sensed
+
+
+class _Echo:
+    """A stand-in planning that answers at once with a trajectory to the request's configuration."""
+
+    def plan(self, req):
+        return PlanAnswer(req.id, req.version, req.t_due, goal=req.q + 1.0, v_goal=np.zeros_like(req.q))
+
+
+def _request(i):
+    z = np.zeros(2)
+    return PlanRequest(i, "replan", 0.0, 0.01, z, z, z, 0, 0.0, False, ControlStatus.MOVING, None, 0,
+                       np.zeros((0, 3)), None)
+
+
+def test_the_process_courier_exchanges_only_outside_the_steps_and_prepares_answers():
+    """The process worker's courier (planner.planning.executors.ProcessExecutor) sends nothing and unpickles
+    nothing while the fast loop holds ``quiet`` (a step); after it, the answer arrives with what ``prepare``
+    made of it (taken once), and a skipped request gets no preparation."""
+    ex = ProcessExecutor(_Echo())
+    seen = []
+    ex.prepare = lambda req, a: seen.append((req.id, a.id)) or ("trajectory of", a.id)
+    try:
+        ex.start()
+        with ex.quiet:
+            ex.submit(_request(1))
+            ex.submit(_request(2))  # replaces 1, which is answered skipped here
+            time.sleep(0.3)
+            got = ex.poll()
+            assert [(a.id, a.skipped) for a in got] == [(1, True)]  # nothing from the child within a step
+        ans, others = ex.wait(2, timeout=30.0)
+        assert not others and ans.has_trajectory and np.allclose(ans.goal, 1.0)
+        assert seen == [(2, 2)]
+        assert ex.take_prepared(2) == (("trajectory of", 2),)
+        assert ex.take_prepared(2) is None and ex.take_prepared(1) is None
+    finally:
+        ex.close()
+
+
+def test_a_dead_process_worker_is_reported_to_the_next_request():
+    """A planner process that dies: the courier sees the pipe close, and the next request raises WorkerFailed
+    (the fast loop's caller turns it into a brake and a reason) instead of hanging."""
+    ex = ProcessExecutor(_Echo())
+    try:
+        ex.start()
+        ex.submit(_request(1))
+        ex.wait(1, timeout=30.0)
+        os.kill(ex.pid, 9)
+        end = time.monotonic() + 30.0
+        while time.monotonic() < end:
+            try:
+                ex.submit(_request(2))
+            except WorkerFailed as exc:
+                assert "gone" in str(exc)
+                break
+            time.sleep(0.05)
+        else:
+            pytest.fail("a dead worker was never reported")
+    finally:
+        ex.close()

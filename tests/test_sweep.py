@@ -138,7 +138,7 @@ def test_the_horizon_check_certifies_between_its_samples():
         tip_at = arm.chain_points(traj.at(0.15)[0])[-2]  # between the samples at 0.1 and 0.2 s
         model = SensedModel(scen.sensor)
         model.add_sphere(tip_at, 0.002)
-        times, poses = check._samples(traj, None, 0.0, 0.3)
+        times, poses, _ = check._samples(traj, None, 0.0, 0.3)
         S = [model.clearance(arm.chain_points(q), arm.link_radius) for q in poses]
         assert min(S) > scen.settings.transit_margin  # every sample keeps the margin: the old check passed
         res = check.check(traj, None, 0.0, model, horizon=0.3)

@@ -243,15 +243,16 @@ class FollowedTrajectory:
         p, v, a = self._traj.at_time(max(0.0, float(t) - self.t0))
         return np.asarray(p, float), np.asarray(v, float), np.asarray(a, float)
 
-    def _position(self, t: float):
+    def _state(self, t: float):
         if self.before is not None and t < self.t0:
-            return self.before._position(t)
-        return self._traj.at_time(max(0.0, t - self.t0))[0]
+            return self.before._state(t)
+        return self._traj.at_time(max(0.0, t - self.t0))
 
-    def positions(self, times) -> np.ndarray:
-        """Positions (len(times), nq), rad, at the absolute times ``times`` (s): :meth:`at`'s, without the
-        velocities and accelerations (the reaction-horizon check samples many)."""
-        return np.array([self._position(float(t)) for t in times], float)
+    def states(self, times) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (rad) and velocities (rad/s), each (len(times), nq), at the absolute times ``times`` (s):
+        :meth:`at`'s, without the accelerations (the reaction-horizon check samples many)."""
+        got = [self._state(float(t)) for t in times]
+        return np.array([g[0] for g in got], float), np.array([g[1] for g in got], float)
 
     def settled(self, t: float) -> FollowedTrajectory:
         """The same motion from ``t`` on, without what it no longer needs (the part before ``t0`` once passed)."""
@@ -389,6 +390,11 @@ class Controller:
         self.executor = (executor or (lambda p: make_executor(c.worker, p)))(self.planning)
         self.horizon = HorizonCheck(self._arm, self.settings, self.known, self.limits, c.period, self.max_step)
         self._otg, self._inp = new_ruckig(self.limits)
+        if hasattr(self.executor, "prepare"):
+            # a worker's courier rebuilds each answer's Ruckig trajectory as it arrives, outside the steps (the
+            # same deterministic calculation as _receive's, with Ruckig objects of its own)
+            otg, inp, vmax = *new_ruckig(self.limits), self.limits.velocity
+            self.executor.prepare = lambda req, a: ruckig_to(otg, inp, req, a.goal, a.v_goal, a.scale, vmax)
         self._lower = np.asarray(arm.limits.lower, float)
         self._upper = np.asarray(arm.limits.upper, float)
         #: the door of the readings (module docstring): older than the pose history they cannot be placed
@@ -615,6 +621,8 @@ class Controller:
     def _receive(self, a: PlanAnswer, t: float, *, check: bool) -> bool:
         """Take one answer at time ``t``: drop it if stale, keep its hazard, or rebuild, check (``check``: against
         the latest sensed model over the reaction horizon) and adopt its trajectory. Returns whether adopted."""
+        take = getattr(self.executor, "take_prepared", None)
+        got = take(a.id) if take is not None else None  # the courier's Ruckig trajectory of it (taken in any case)
         pend = self._pending.pop(a.id, None)
         if pend is None:  # an answer to a request from before a reset
             return False
@@ -629,7 +637,8 @@ class Controller:
             if req.kind == REPLAN:
                 self._ik_hazard = a.hazard
             return False
-        traj = ruckig_to(self._otg, self._inp, req, a.goal, a.v_goal, a.scale, self.limits.velocity)
+        traj = got[0] if got else ruckig_to(self._otg, self._inp, req, a.goal, a.v_goal, a.scale,
+                                            self.limits.velocity)
         if traj is None:
             self.stats.rejected += 1
             return False
@@ -682,8 +691,19 @@ class Controller:
                 later than the previous step's.
         """
         t0 = time.perf_counter()
-        self._waited_s = 0.0
         wait = bool(wait) or getattr(self.executor, "kind", "") == "inline"
+        # a worker's courier (planner.planning.executors.ProcessExecutor) pickles and unpickles outside the steps:
+        # the step holds its lock (a step that waits for its planning does not: the courier brings the answer)
+        quiet = None if wait else getattr(self.executor, "quiet", None)
+        if quiet is None:
+            return self._step(t0, t, q_measured, readings, wait)
+        with quiet:
+            return self._step(t0, t, q_measured, readings, wait)
+
+    def _step(self, t0: float, t: float, q_measured, readings, wait: bool) -> Command:
+        """:meth:`step` from ``t0`` (``time.perf_counter()`` when it was called: the step's time counts from
+        there, whatever it waited for)."""
+        self._waited_s = 0.0
         c, arm = self.control, self._arm
         try:
             q_measured = np.asarray(q_measured, float)

@@ -12,7 +12,8 @@ backlog. :meth:`close` stops the worker (idempotent).
   and the interpreter hands it over every ``sys.getswitchinterval()`` s (5 ms by default) at best.
 * :class:`ProcessExecutor`: a daemon child made with ``fork``, which inherits the built planner (solvers, numba
   kernels, the arm): nothing but requests and answers is pickled, through one pipe each way. Its own
-  interpreter lock: the fast loop only pays for pickling a request (the sensed model's arrays) and an answer.
+  interpreter lock; the pickling is done by a courier thread between the fast loop's steps (the class's
+  docstring), so the fast loop pays for neither.
 
 Either worker runs :data:`WORKER_NICENESS` nicer than the fast loop (Linux), as a servo loop runs above its
 planner: on a machine whose cores are busy the scheduler gives the fast loop the core first. And it runs in
@@ -294,8 +295,24 @@ def _close_all() -> None:
 
 
 class ProcessExecutor(_Background):
-    """Planning in a forked daemon process (module docstring). The child is forked at the first request, so it
-    inherits whatever the planner has built by then."""
+    """Planning in a forked daemon process (module docstring). The child is forked at the first request (or at
+    :meth:`start`), so it inherits whatever the planner has built by then.
+
+    **The courier.** Pickling a request (the sensed model's arrays) and unpickling an answer cost the fast loop
+    0.2-0.8 ms a step (N = 16 to 64, ``benchmarks/control_cycle.py``), the largest part of its slowest steps. They
+    run in a courier thread of this process instead: :meth:`submit` only hands the request over (and wakes the
+    courier), :meth:`poll` only takes the answers the courier has unpickled. The courier does its work outside
+    the fast loop's steps: the fast loop holds :attr:`quiet` for each step
+    (:meth:`planner.planning.controller.Controller.step`), and the courier takes it before each exchange with
+    the child, so it never takes the interpreter lock from a step for longer than it needs to reach that lock.
+    A request then goes out right after the step that made it, an answer is unpickled when it arrives (or right
+    after the step it arrived in). The courier runs in the normal scheduling class (it is started outside the
+    fast loop's real-time class, or starts in the normal one: ``SCHED_RESET_ON_FORK``).
+
+    :attr:`prepare`, when set (``f(request, answer) -> anything``), is called by the courier on every answer with
+    a trajectory as it is unpickled, outside the steps; :meth:`take_prepared` hands its result to the fast loop
+    (the controller rebuilds the answer's Ruckig trajectory there: 0.1-0.6 ms at N = 4 to 64 out of the step).
+    """
 
     kind = "process"
 
@@ -303,13 +320,25 @@ class ProcessExecutor(_Background):
         self.planning = planning
         self._proc = None
         self._conn = None
-        self._ready = None  # the pipe's poll object (select.poll), made with the pipe
         self._closed = False
-        #: requests sent and not answered yet (the child answers each once, planned or skipped): at most one
-        self._outstanding = 0
-        #: the newest request held back while one is outstanding; answers made here (held ones replaced)
+        #: held by the fast loop for each of its steps: the courier exchanges with the child only outside them
+        self.quiet = threading.Lock()
+        # what the fast loop and the courier share, under _cv: the newest request not sent yet (one is sent only
+        # when none is outstanding, so the pipe never holds more than one request and a send never blocks on a
+        # busy child; a newer one replaces it, answered ``skipped`` here, as the child would), the answers
+        # received, and why the child is gone
+        self._cv = threading.Condition()
         self._held: PlanRequest | None = None
-        self._local: deque[PlanAnswer] = deque()
+        self._answers: deque[PlanAnswer] = deque()
+        self._failure = ""
+        #: requests sent and not answered yet (the courier's own): at most one
+        self._outstanding = 0
+        self._courier: threading.Thread | None = None
+        self._wake_r = self._wake_w = -1
+        #: ``f(request, answer)``, called by the courier on each answer with a trajectory (class docstring)
+        self.prepare = None
+        self._sent: dict[int, PlanRequest] = {}  # the courier's: the outstanding request, by id
+        self._prepared: dict[int, object] = {}  # under _cv
         _LIVE.add(self)
 
     def _start(self) -> None:
@@ -328,63 +357,107 @@ class ProcessExecutor(_Background):
                     "set to False, or use the thread worker (ControlSettings(worker='thread'))") from exc
             child.close()
             self._proc, self._conn = proc, parent
-            # the fast loop looks at the pipe every period: one poll object, not a selector built per look
-            self._ready = select.poll()
-            self._ready.register(parent.fileno(), select.POLLIN)
+            # made after the fork: the child does not hold the courier's wake-up pipe
+            self._wake_r, self._wake_w = os.pipe()
+            os.set_blocking(self._wake_r, False)
+            os.set_blocking(self._wake_w, False)
+            self._courier = threading.Thread(target=self._courier_loop, name="planner-courier", daemon=True)
+            self._courier.start()
+
+    def _wake(self) -> None:
+        try:
+            os.write(self._wake_w, b"\0")
+        except (BlockingIOError, OSError):  # full: the courier has wake-ups waiting already
+            pass
+
+    def _courier_loop(self) -> None:
+        """Wait for an answer or a request to send; outside the fast loop's steps, unpickle the answers and send
+        the held request when none is outstanding (class docstring)."""
+        ready = select.poll()
+        ready.register(self._conn.fileno(), select.POLLIN)
+        ready.register(self._wake_r, select.POLLIN)
+        while True:
+            ready.poll()
+            try:
+                os.read(self._wake_r, 4096)
+            except (BlockingIOError, OSError):
+                pass
+            if self._closed:
+                return
+            with self.quiet:
+                try:
+                    while self._conn.poll(0):  # an answer, or the child hung up (recv raises EOFError)
+                        a = self._conn.recv()
+                        self._outstanding = max(0, self._outstanding - 1)
+                        req = self._sent.pop(a.id, None)
+                        done = self._prepare(req, a)
+                        with self._cv:
+                            if done:
+                                self._prepared[a.id] = done[0]
+                            self._answers.append(a)
+                            self._cv.notify_all()
+                    req = None
+                    with self._cv:
+                        if not self._outstanding and self._held is not None:
+                            req, self._held = self._held, None
+                    if req is not None:
+                        self._conn.send(req)
+                        self._outstanding += 1
+                        self._sent[req.id] = req
+                except (EOFError, OSError) as exc:
+                    with self._cv:
+                        self._failure = f"the planner process is gone: {exc or type(exc).__name__}"
+                        self._cv.notify_all()
+                    return
+
+    def _prepare(self, req: PlanRequest | None, a: PlanAnswer) -> tuple | None:
+        """``(prepare(req, a),)``, or None (no hook, no trajectory, or the hook failed: the fast loop does it)."""
+        if self.prepare is None or req is None or a.skipped or not a.has_trajectory:
+            return None
+        try:
+            return (self.prepare(req, a),)
+        except Exception:  # noqa: BLE001 - the fast loop then does the same work itself
+            return None
+
+    def take_prepared(self, answer_id: int) -> tuple | None:
+        """``(result,)`` of :attr:`prepare` for the answer ``answer_id`` (once), or None when there is none."""
+        with self._cv:
+            if answer_id in self._prepared:
+                return (self._prepared.pop(answer_id),)
+        return None
 
     def submit(self, req: PlanRequest) -> None:
-        """Send ``req``, or, while a request is outstanding, hold it back until that one is answered (a newer one
-        replaces it, answered ``skipped`` here, as the child would): the pipe never holds more than one request,
-        so the send never blocks. A child busy with a long search stopped reading; the requests the fast loop
-        went on sending filled the pipe and the next send blocked the step until the search was done (1.5 s,
-        ``experiments/moving_obstacles.py``, two spheres, N = 16, seed 1)."""
+        """Hand ``req`` to the courier, which sends it after this step (class docstring); a request still held
+        (one is outstanding) is replaced and answered ``skipped``. Never blocks on the child: a child busy with a
+        long search stopped reading, and when requests were written to the pipe as they came it filled and the
+        next send blocked the step until the search was done (1.5 s, ``experiments/moving_obstacles.py``, two
+        spheres, N = 16, seed 1)."""
         if self._closed:
             raise WorkerFailed("the planner worker is closed")
         self._start()
-        if self._outstanding:
+        with self._cv:
+            if self._failure:
+                raise WorkerFailed(self._failure)
             if self._held is not None:
-                self._local.append(_skipped(self._held))
+                self._answers.append(_skipped(self._held))
             self._held = req
-            return
-        self._send(req)
-
-    def _send(self, req: PlanRequest) -> None:
-        try:
-            self._conn.send(req)
-        except (BrokenPipeError, OSError) as exc:
-            raise WorkerFailed(f"the planner process is gone: {exc}") from exc
-        self._outstanding += 1
-
-    def _answered(self, a: PlanAnswer) -> PlanAnswer:
-        """Book an answer of the child's: with nothing outstanding, the held request goes out (the child is
-        idle then, waiting for it: the send cannot block)."""
-        self._outstanding = max(0, self._outstanding - 1)
-        if not self._outstanding and self._held is not None:
-            held, self._held = self._held, None
-            self._send(held)
-        return a
+        self._wake()
 
     def poll(self) -> list[PlanAnswer]:
-        out = list(self._local)
-        self._local.clear()
-        if self._conn is None or not self._outstanding:  # nothing asked, nothing to answer
-            return out
-        try:
-            while self._ready.poll(0):  # readable (an answer), or hung up (recv raises EOFError)
-                out.append(self._answered(self._conn.recv()))
-                if not self._outstanding:
-                    break
-        except (EOFError, OSError):
-            pass
+        with self._cv:
+            out = list(self._answers)
+            self._answers.clear()
         return out
 
     def _next(self, timeout: float | None) -> PlanAnswer | None:
-        if self._local:
-            return self._local.popleft()
-        try:
-            return self._answered(self._conn.recv()) if self._conn.poll(timeout) else None
-        except (EOFError, OSError) as exc:
-            raise WorkerFailed(f"the planner process is gone: {exc}") from exc
+        """The next answer within ``timeout`` s (not from inside a step: the courier waits for :attr:`quiet`)."""
+        with self._cv:
+            self._cv.wait_for(lambda: self._answers or self._failure, timeout)
+            if self._answers:
+                return self._answers.popleft()
+            if self._failure:
+                raise WorkerFailed(self._failure)
+            return None
 
     @property
     def alive(self) -> bool:
@@ -399,6 +472,9 @@ class ProcessExecutor(_Background):
             return
         self._closed = True
         if self._proc is not None:
+            self._wake()
+            if self._courier is not None:
+                self._courier.join(timeout=5.0)
             try:
                 self._conn.send(None)
             except (BrokenPipeError, OSError):
@@ -408,6 +484,11 @@ class ProcessExecutor(_Background):
                 self._proc.terminate()
                 self._proc.join(timeout=5.0)
             self._conn.close()
+            for fd in (self._wake_r, self._wake_w):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
         _LIVE.discard(self)
 
 

@@ -26,7 +26,14 @@ the joint limits, and the clearance is certified between the samples too.
 **Between the samples.** Between two samples ``h`` s apart at ``q_a`` and ``q_b`` no point of the links moves
 more than ``D = sum_j lever_j (|q_b,j - q_a,j| + a_j h^2 / 2)`` (m; ``a_j`` the acceleration limit bounds how far
 a joint can go beyond its net motion and come back, the levers are the chain's,
-:func:`planner.model.sweep.chain_levers`), so each clearance is at least ``(c_a + c_b - D) / 2`` there. A pair
+:func:`planner.model.sweep.chain_levers`), so each clearance is at least ``(c_a + c_b - D) / 2`` there. The
+samples' joint velocities ``v_a``, ``v_b`` give a second bound: ``tau`` s after the first sample no point has
+moved more than ``A(tau) = sum_j lever_j (|v_a,j| tau + a_j tau^2 / 2)``, and likewise ``B`` before the second,
+so the clearance is at least ``min_tau max(c_a - A(tau), c_b - B(h - tau))`` (:func:`_pair_lower`; the larger of
+the two is used). Near an obstacle, where the bound matters, the second halves the acceleration's share (the
+arm seldom turns a joint round between two samples): on ``benchmarks/control_cycle.py``'s column the arm went
+past the column at N = 4 and 16 with no brake, where with the first bound alone the check refused the evasions
+it was given and the arm froze beside it. A pair
 whose bound falls below the need less :data:`~planner.planning.rules.SEGMENT_TOL` (2 mm) is split at its middle
 time, every such pair at once, and the halves tested again, for at most :data:`REFINE_ROUNDS` rounds and
 :data:`REFINE_BUDGET` added poses per check (the cost stays bounded): a pose below the need, or a pair still
@@ -243,14 +250,60 @@ def _sensed_near_kernel(P, c, r, link_radius, reach, out):  # pragma: no cover -
 
 
 @jit
-def _check_kernel(T, Q, lengths, h, f, floor_z, has_floor, base, base_radius, caps, link_radius, centres, radii,
+def _pair_lower(ca, cb, h, qa, qb, va, vb, acc, levers):  # pragma: no cover - numba
+    """A lower bound (m) of a clearance between two samples ``h`` s apart with clearances ``ca``, ``cb`` (m), joint
+    positions ``qa``, ``qb`` (rad) and velocities ``va``, ``vb`` (rad/s), every joint's acceleration within
+    ``acc`` (rad/s^2), ``levers`` the chain's (m/rad): the larger of (module docstring, "Between the samples")
+
+    * ``(ca + cb - D) / 2``, ``D = sum_j lever_j (|qb_j - qa_j| + acc_j h^2 / 2)``, and
+    * ``min_tau max(ca - A(tau), cb - B(h - tau))``, ``A(tau) = sum_j lever_j (|va_j| tau + acc_j tau^2 / 2)``
+      (how far a point of the links can have moved ``tau`` s after the first sample) and ``B`` the same from the
+      second sample backwards with ``vb``; the two terms cross where a linear equation says (the quadratic terms
+      cancel), clipped to ``[0, h]``.
+
+    Each holds because the clearance is 1-Lipschitz in the links' points."""
+    d = 0.0
+    a1 = 0.0
+    b1 = 0.0
+    a2 = 0.0
+    for j in range(qa.shape[0]):
+        d += (abs(qb[j] - qa[j]) + 0.5 * h * h * acc[j]) * levers[j]
+        a1 += abs(va[j]) * levers[j]
+        b1 += abs(vb[j]) * levers[j]
+        a2 += 0.5 * acc[j] * levers[j]
+    lb = (ca + cb - d) / 2
+    if not (math.isfinite(ca) and math.isfinite(cb)):
+        return lb
+    den = a1 + b1 + 2.0 * a2 * h
+    if den <= 0.0:
+        return max(lb, min(ca, cb))
+    tau = min(max((ca - cb + b1 * h + a2 * h * h) / den, 0.0), h)
+    r = h - tau
+    return max(lb, max(ca - a1 * tau - a2 * tau * tau, cb - b1 * r - a2 * r * r))
+
+
+@jit
+def _pair_flags(ta, tb, qa, qb, va, vb, sa, sb, ka, kb, acc, levers, need_s, need_k, tol, bad):  # pragma: no cover
+    """Per pair ``i`` of samples (rows of the arrays), ``bad[i]``: 1 when the sensed clearance is not certified
+    between them (:func:`_pair_lower` below the need less ``tol``), 2 the known one, 3 both."""
+    for i in range(ta.shape[0]):
+        h = tb[i] - ta[i]
+        flag = 0
+        if _pair_lower(sa[i], sb[i], h, qa[i], qb[i], va[i], vb[i], acc, levers) < need_s - tol:
+            flag += 1
+        if _pair_lower(ka[i], kb[i], h, qa[i], qb[i], va[i], vb[i], acc, levers) < need_k - tol:
+            flag += 2
+        bad[i] = flag
+
+
+@jit
+def _check_kernel(T, Q, V, lengths, h, f, floor_z, has_floor, base, base_radius, caps, link_radius, centres, radii,
                   reach, lower, upper, acc, levers, tm, slack, tol, P, K, S, bad):  # pragma: no cover - numba
     """:meth:`HorizonCheck.check`'s samples in one pass: the chain points ``P`` and known clearances ``K`` of the
-    poses ``Q`` (S, nq) at the times ``T`` (S,), their sensed clearances ``S`` to the spheres ``(centres, radii)``
-    (those within ``reach`` of the samples' bounding box), the needs (``tm``, or no closer than at ``T[0]`` less
-    ``slack``), and per consecutive pair ``bad[i]``: 1 when the sensed clearance is not certified between them
-    (the bound ``(c_a + c_b - D) / 2`` below the need less ``tol``), 2 the known one, 3 both. Returns ``(need_s,
-    need_k, smallest sensed, smallest known, some pose outside the joint limits)``."""
+    poses ``Q`` (S, nq) at the times ``T`` (S,) (velocities ``V``), their sensed clearances ``S`` to the spheres
+    ``(centres, radii)`` (those within ``reach`` of the samples' bounding box), the needs (``tm``, or no closer
+    than at ``T[0]`` less ``slack``), and per consecutive pair ``bad[i]`` (:func:`_pair_flags`). Returns
+    ``(need_s, need_k, smallest sensed, smallest known, some pose outside the joint limits)``."""
     _planar_points(Q, lengths, h, P)
     for s in range(Q.shape[0]):
         K[s] = _known_one(P[s], f, floor_z, has_floor, base, base_radius, caps, link_radius)
@@ -263,17 +316,9 @@ def _check_kernel(T, Q, lengths, h, f, floor_z, has_floor, base, base_radius, ca
         for j in range(Q.shape[1]):
             if Q[s, j] < lower[j] - 1e-9 or Q[s, j] > upper[j] + 1e-9:
                 outside = True
-    for i in range(Q.shape[0] - 1):
-        hh = T[i + 1] - T[i]
-        d = 0.0
-        for j in range(Q.shape[1]):
-            d += (abs(Q[i + 1, j] - Q[i, j]) + 0.5 * hh * hh * acc[j]) * levers[j]
-        flag = 0
-        if (S[i] + S[i + 1] - d) / 2 < need_s - tol:
-            flag += 1
-        if (K[i] + K[i + 1] - d) / 2 < need_k - tol:
-            flag += 2
-        bad[i] = flag
+    n = Q.shape[0] - 1
+    _pair_flags(T[:n], T[1:], Q[:n], Q[1:], V[:n], V[1:], S[:n], S[1:], K[:n], K[1:], acc, levers, need_s, need_k,
+                tol, bad)
     return need_s, need_k, s_min, k_min, outside
 
 
@@ -347,14 +392,18 @@ class HorizonCheck:
         #: the cached grid poses of the trajectory ``_key``: row ``i`` is grid point ``_k_first + i``
         self._k_first = 0
         self._grid = np.zeros((0, arm.nq))
+        self._grid_v = np.zeros((0, arm.nq))  # their joint velocities
         # compile the kernels now (numba, or load them from its disk cache), not in the first step
         P, _ = self._chains(np.zeros((1, arm.nq)))
         known_clearances(known, P, arm.link_radius, arm.shoulder_height)
         _sensed_near_kernel(P, np.zeros((1, 3)), np.zeros(1), 0.0, 0.0, np.empty(1))
-        _check_kernel(np.zeros(2), np.zeros((2, arm.nq)), self.chain.lengths, self.chain.h, _FRACTIONS,
+        _check_kernel(np.zeros(2), np.zeros((2, arm.nq)), np.zeros((2, arm.nq)), self.chain.lengths, self.chain.h, _FRACTIONS,
                       self._floor[0], self._floor[1], self._base, 0.0, self._caps, 0.0, _NO_SPHERES, _NO_RADII, 0.0,
                       self.lower, self.upper, self._a, self.levers, 0.0, 0.0, 0.0, np.empty((2, arm.nq, 3)),
                       np.empty(2), np.empty(2), np.empty(1, np.int8))
+        _pair_flags(np.zeros(1), np.ones(1), np.zeros((1, arm.nq)), np.zeros((1, arm.nq)), np.zeros((1, arm.nq)),
+                    np.zeros((1, arm.nq)), np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), self._a, self.levers,
+                    0.0, 0.0, 0.0, np.empty(1, np.int8))
 
     def _chains(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Chain points (S, N+1, 3) and known clearances (S,) of the poses ``Q`` (S, nq), in one compiled pass."""
@@ -365,73 +414,66 @@ class HorizonCheck:
         return P, K
 
     @staticmethod
-    def _positions(traj, times) -> np.ndarray:
-        """The positions (len(times), nq) of ``traj`` at ``times`` (its ``positions`` when it has one)."""
-        many = getattr(traj, "positions", None)
+    def _states(traj, times) -> tuple[np.ndarray, np.ndarray]:
+        """The positions and velocities (each len(times), nq) of ``traj`` at ``times`` (its ``states`` when it has
+        one)."""
+        many = getattr(traj, "states", None)
         if many is not None:
             return many(times)
-        return np.array([traj.at(float(x))[0] for x in times], float)
+        got = [traj.at(float(x)) for x in times]
+        return np.array([g[0] for g in got], float), np.array([g[1] for g in got], float)
 
     def horizon(self, dq: np.ndarray) -> float:
         """H (s) from the velocity ``dq`` (rad/s)."""
         # ControlLimits.stopping's time, t = max_j |v_j| / a_j + a_j / j_j, without its angles
         return min(self.h_max, float(np.max(np.abs(dq) / self._a + self._aj)) + EXTRA_PERIODS * self.period)
 
-    def _samples(self, traj, version, t: float, horizon: float) -> tuple[np.ndarray, np.ndarray]:
-        """The sample times (S,) and poses (S, nq) of ``traj`` at ``t`` and on the grid inside ``(t, t +
-        horizon]``; the grid's poses are cached per trajectory ``version`` (any key that names one motion; None: no
-        cache)."""
+    def _samples(self, traj, version, t: float, horizon: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The sample times (S,), poses (S, nq) and joint velocities (S, nq) of ``traj`` at ``t`` and on the grid
+        inside ``(t, t + horizon]``; the grid's states are cached per trajectory ``version`` (any key that names one
+        motion; None: no cache)."""
         if version is None or self._key != version:
-            self._key, self._k_first, self._grid = version, 0, self._grid[:0]
+            self._key, self._k_first, self._grid, self._grid_v = version, 0, self._grid[:0], self._grid[:0]
         k0 = int(math.floor(t / self.delta)) + 1
         k1 = max(k0 - 1, int(math.floor((t + horizon) / self.delta)))
         grid = np.arange(k0, k1 + 1)
         times = np.concatenate(([float(t)], grid * self.delta))
         # the cached rows from k0 on (the cache holds one run of consecutive grid points)
-        have = self._grid[max(0, k0 - self._k_first):] if self._k_first <= k0 else self._grid[:0]
-        have = have[:k1 - k0 + 1]
-        Q = self._positions(traj, times[[0, *range(1 + len(have), len(times))]] if len(have) else times)
+        lo = max(0, k0 - self._k_first)
+        have = self._grid[lo:lo + k1 - k0 + 1] if self._k_first <= k0 else self._grid[:0]
+        have_v = self._grid_v[lo:lo + len(have)]
+        Q, V = self._states(traj, times[[0, *range(1 + len(have), len(times))]] if len(have) else times)
         if len(have):
-            Q = np.concatenate((Q[:1], have, Q[1:]))
+            Q, V = np.concatenate((Q[:1], have, Q[1:])), np.concatenate((V[:1], have_v, V[1:]))
         if version is not None:
-            self._k_first, self._grid = k0, Q[1:]
-        return times, np.ascontiguousarray(Q)
+            self._k_first, self._grid, self._grid_v = k0, Q[1:], V[1:]
+        return times, np.ascontiguousarray(Q), np.ascontiguousarray(V)
 
-    def _motion(self, qa: np.ndarray, qb: np.ndarray, h: np.ndarray) -> np.ndarray:
-        """Bounds (m) on how far any point of the links moves between pairs of samples ``h`` s apart at ``qa``
-        and ``qb`` (rows): per joint its path is at most ``|qb - qa| + a h^2 / 2`` (with its acceleration within
-        ``a``, a joint goes beyond its net motion and back by at most ``a h^2 / 4``), times the chain's lever
-        (:func:`planner.model.sweep.chain_levers`)."""
-        return (np.abs(qb - qa) + 0.5 * np.outer(h * h, self._a)) @ self.levers
-
-    def _uncertain(self, ta, tb, qa, qb, sa, sb, ka, kb, need_s: float, need_k: float):
-        """The pairs whose lower bound ``(c_a + c_b - D) / 2`` of either clearance falls below its need less
-        :data:`SEGMENT_TOL`: a boolean mask per pair, and which part is uncertain ("sensed", "known")."""
-        d = self._motion(qa, qb, tb - ta)
-        bad_s = (sa + sb - d) / 2 < need_s - SEGMENT_TOL
-        bad_k = (ka + kb - d) / 2 < need_k - SEGMENT_TOL
-        return bad_s | bad_k, bad_s, bad_k
-
-    def _between(self, traj, T, Q, S, K, need_s: float, need_k: float, model, flags: np.ndarray):
+    def _between(self, traj, T, Q, V, S, K, need_s: float, need_k: float, model, flags: np.ndarray):
         """Certify the clearance between consecutive samples (module docstring, "Between the samples"), splitting
         the uncertain pairs (``flags``, :func:`_check_kernel`'s) at their middle time, all of them at once, for at
         most :data:`REFINE_ROUNDS` rounds and :data:`REFINE_BUDGET` added poses: ``(ok, reason, poses added,
         smallest sensed, smallest known)``."""
-        ta, tb, qa, qb = T[:-1], T[1:], Q[:-1], Q[1:]
+        ta, tb, qa, qb, va, vb = T[:-1], T[1:], Q[:-1], Q[1:], V[:-1], V[1:]
         sa, sb, ka, kb = S[:-1], S[1:], K[:-1], K[1:]
-        bad, bad_s, bad_k = flags != 0, (flags & 1) != 0, (flags & 2) != 0
+        bad = flags != 0
         added, s_min, k_min = 0, math.inf, math.inf
         reach = self.settings.margin
+        if model is not None and len(model):
+            centres = np.ascontiguousarray(model.centres, dtype=float)
+            radii = np.ascontiguousarray(model.effective_radii(), dtype=float)
         for _ in range(REFINE_ROUNDS):
             if not np.any(bad):
                 return True, "", added, s_min, k_min
-            ta, tb, qa, qb, sa, sb, ka, kb = (x[bad] for x in (ta, tb, qa, qb, sa, sb, ka, kb))
+            ta, tb, qa, qb, va, vb, sa, sb, ka, kb = (x[bad] for x in (ta, tb, qa, qb, va, vb, sa, sb, ka, kb))
             if added + len(ta) > self.refine_budget:
                 break
             tm = 0.5 * (ta + tb)
-            qm = self._positions(traj, tm)
+            qm, vm = self._states(traj, tm)
             pm, km = self._chains(qm)
-            sm = sensed_clearances(model, pm, self.arm.link_radius, reach) if model is not None else np.full(len(tm), np.inf)
+            sm = np.full(len(tm), np.inf)
+            if model is not None and len(model):
+                _sensed_near_kernel(pm, centres, radii, float(self.arm.link_radius), float(reach), sm)
             added += len(tm)
             s_min, k_min = min(s_min, float(sm.min())), min(k_min, float(km.min()))
             if s_min < need_s:
@@ -441,12 +483,16 @@ class HorizonCheck:
             # the two halves of every split pair
             ta, tb = np.concatenate([ta, tm]), np.concatenate([tm, tb])
             qa, qb = np.concatenate([qa, qm]), np.concatenate([qm, qb])
+            va, vb = np.concatenate([va, vm]), np.concatenate([vm, vb])
             sa, sb = np.concatenate([sa, sm]), np.concatenate([sm, sb])
             ka, kb = np.concatenate([ka, km]), np.concatenate([km, kb])
-            bad, bad_s, bad_k = self._uncertain(ta, tb, qa, qb, sa, sb, ka, kb, need_s, need_k)
+            flags = np.empty(len(ta), np.int8)
+            _pair_flags(ta, tb, qa, qb, va, vb, sa, sb, ka, kb, self._a, self.levers, need_s, need_k, SEGMENT_TOL,
+                        flags)
+            bad = flags != 0
         if not np.any(bad):
             return True, "", added, s_min, k_min
-        part = "sensed model" if np.any(bad_s) else "known geometry"
+        part = "sensed model" if np.any(flags[bad] & 1) else "known geometry"
         return (False, f"the followed trajectory is not certified to keep the transit margin from the {part} "
                 f"between its samples ({added} poses added)", added, s_min, k_min)
 
@@ -456,7 +502,7 @@ class HorizonCheck:
         if horizon is None:
             horizon = self.horizon(traj.at(t)[1])
         horizon = min(float(horizon), self.h_max + self.period)
-        T, Q = self._samples(traj, version, t, horizon)
+        T, Q, V = self._samples(traj, version, t, horizon)
         n = len(T)
         P, K, S, flags = np.empty((n, Q.shape[1], 3)), np.empty(n), np.empty(n), np.empty(n - 1, np.int8)
         if model is not None and len(model):
@@ -464,7 +510,7 @@ class HorizonCheck:
         else:
             centres, radii = _NO_SPHERES, _NO_RADII
         need_s, need_k, s_min, k_min, outside = _check_kernel(
-            T, Q, self.chain.lengths, self.chain.h, _FRACTIONS, self._floor[0], self._floor[1], self._base,
+            T, Q, V, self.chain.lengths, self.chain.h, _FRACTIONS, self._floor[0], self._floor[1], self._base,
             float(self.known.base_radius), self._caps, float(self.arm.link_radius),
             np.ascontiguousarray(centres, dtype=float), radii, float(self.settings.margin), self.lower, self.upper,
             self._a, self.levers, float(self.settings.transit_margin), CLOSER_SLACK, SEGMENT_TOL, P, K, S, flags)
@@ -476,7 +522,7 @@ class HorizonCheck:
         elif outside:
             reason = f"the followed trajectory leaves the joint limits within {horizon:.2f} s"
         elif flags.any():
-            ok, why, added, s_mid, k_mid = self._between(traj, T, Q, S, K, need_s, need_k, model, flags)
+            ok, why, added, s_mid, k_mid = self._between(traj, T, Q, V, S, K, need_s, need_k, model, flags)
             s_min, k_min = min(s_min, s_mid), min(k_min, k_mid)
             reason = "" if ok else why + f" within {horizon:.2f} s"
         return HorizonResult(not reason, horizon, len(Q) + added, s_min, k_min, float(need_s), float(need_k), reason)
