@@ -196,3 +196,38 @@ def test_the_between_samples_bound_holds_on_jerk_limited_motions(n):
                 assert lb <= float(c.min()) + 1e-9, (trial, lb, float(c.min()))
                 tightened += lb > (c[0] + c[-1] - d) / 2 + 1e-9
         assert tightened > 0  # the velocities' bound is the larger one at times
+
+
+def test_a_prefilled_grid_gives_the_samples_and_the_check_computed_afresh():
+    """A trajectory spliced in at its due time with its grid states computed beforehand (``prefilled``, as a
+    process worker's courier computes them: HorizonCheck.grid_states from the due time on) gives the reaction-
+    horizon check the very samples, velocities and result of one that samples everything itself, from a step
+    before its due time and in the steps after."""
+    from planner.planning.controller import Controller, FollowedTrajectory
+    from planner.planning.worker import _State, new_ruckig, ruckig_to
+
+    sc = make_scenario((Column(0.4, 0.0, 0.04, 0.48, 1.2),), n_links=8)
+    rng = np.random.default_rng(5)
+    with Controller.for_scenario(sc) as ctl:
+        cached, fresh = ctl.horizon, Controller.for_scenario(sc).horizon
+        otg, inp = new_ruckig(ctl.limits)
+        v = ctl.limits.velocity
+        old = FollowedTrajectory(ruckig_to(otg, inp, _State(np.zeros(sc.arm.nq), np.zeros(sc.arm.nq),
+                                                            np.zeros(sc.arm.nq)),
+                                           rng.uniform(-0.5, 0.5, sc.arm.nq), np.zeros(sc.arm.nq), 1.0, v), 0.0)
+        m = SensedModel(EchoSensorModel())
+        m.add_sphere([0.45, 0.05, 0.55], 0.05)
+        t, t_due = 0.1234, 0.1734
+        q, dq, ddq = old.at(t_due)
+        nxt = ruckig_to(otg, inp, _State(q, dq, ddq), rng.uniform(-0.5, 0.5, sc.arm.nq), np.zeros(sc.arm.nq), 1.0, v)
+        a = FollowedTrajectory(nxt, t_due, old)
+        b = FollowedTrajectory(nxt, t_due, old, key=a.key + 10_000)
+        a.prefilled = cached.grid_states(FollowedTrajectory(nxt, t_due, key=-1), t_due, t_due + cached.h_max + 0.02)
+        assert a.prefilled[1] * cached.delta >= t_due and len(a.prefilled[2]) > 10
+        for step in range(12):
+            h = (t_due - t) + cached.horizon(a.at(t)[1]) if step == 0 else cached.horizon(a.at(t)[1])
+            T1, Q1, V1 = cached._samples(a, a.key, t, h)
+            T2, Q2, V2 = fresh._samples(b, None, t, h)
+            assert T1.tobytes() == T2.tobytes() and Q1.tobytes() == Q2.tobytes() and V1.tobytes() == V2.tobytes()
+            assert cached.check(a, a.key, t, m, horizon=h) == fresh.check(b, None, t, m, horizon=h)
+            t += 0.01

@@ -3,6 +3,7 @@ the thread and process workers, and the fast loop's batched geometry against the
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -126,6 +127,42 @@ def test_prompt_answers_are_adopted_at_their_due_time(column, cache):
     # a spliced answer continues the followed trajectory without a jump at its due time
     assert any(c.trajectory.before is not None for c in cmds)
     assert sum(np.isfinite(c.planner_latency_s) for c in cmds) == st.adopted
+
+
+def test_answers_left_for_a_later_step_are_adopted_before_their_due_time(column, cache):
+    """ControlSettings.adoption_budget: with a budget of 0 every answer whose trajectory starts after the next
+    step is left to the last step before its due time (ControlStats.deferred counts them) and adopted there, as
+    many as adopting each at once (budget inf) adopts, none stale; the motion stays within the velocity limits;
+    each answer's latency is still from its request to its first arrival."""
+    runs = []
+    for budget in (math.inf, 0.0):
+        control = ControlSettings(adoption_budget=budget)
+        ctl = Controller.for_scenario(column, solvers=cache, control=control,
+                                      executor=lambda p: DelayedExecutor(p, 2))
+        seen = []
+        receive = ctl._receive
+
+        def spy(a, t, *, check, arrived=None, receive=receive, seen=seen):
+            ok = receive(a, t, check=check, arrived=arrived)
+            seen.append((t, a.t_due, ok, arrived))
+            return ok
+
+        ctl._receive = spy
+        q0 = ctl.planner.start(column.path.point(column.path.start)).q
+        cmds = _loop(ctl, column, World(column.obstacles), q0, 80, wait=False)
+        runs.append((cmds, ctl.stats, seen, ctl.control.period, ctl.limits.velocity))
+    (_, st_now, seen_now, dt, vmax), (later, st_later, seen_later, _, _) = runs
+    assert st_now.deferred == 0 and st_later.deferred >= st_later.adopted >= 5
+    assert st_later.stale == st_now.stale == 0 and st_later.rejected == 0
+    assert abs(st_later.adopted - st_now.adopted) <= 1
+    adopted = [(t, due) for t, due, ok, _ in seen_later if ok]
+    assert adopted and all(due - dt - 1e-9 <= t < due for t, due in adopted)  # the last step before its due time
+    assert all(arrived is not None for *_, arrived in seen_later)
+    assert np.max(np.abs(later[-1].q - later[0].q)) > 0.01  # it moved
+    for a, b in zip(later, later[1:]):
+        assert np.all(np.abs(b.q - a.q) <= vmax * dt + 1e-9)
+    with pytest.raises(InvalidSetting, match="adoption_budget"):
+        ControlSettings(adoption_budget=-1.0)
 
 
 def _sphere_ahead(ctl, t):

@@ -222,11 +222,14 @@ class FollowedTrajectory:
     its end, or going on at its final velocity, as Ruckig extrapolates). A planner's answer is spliced in at its
     due time: ``before`` is what the arm follows until then (the answer starts from its state at ``t0``)."""
 
-    __slots__ = ("_traj", "t0", "before", "key")
+    __slots__ = ("_traj", "t0", "before", "key", "prefilled")
 
     def __init__(self, traj: ruckig.Trajectory, t0: float, before: FollowedTrajectory | None = None,
                  key: int | None = None):
         self._traj, self.t0, self.before = traj, float(t0), before
+        #: its states on the reaction-horizon check's grid from ``t0`` on, computed elsewhere (None: none;
+        #: :meth:`planner.planning.horizon.HorizonCheck.grid_states`)
+        self.prefilled = None
         #: names the motion (the reaction-horizon check caches its samples under it): a new number for a new
         #: trajectory, the same for :meth:`settled` (the same motion from then on)
         self.key = next(_KEYS) if key is None else key
@@ -313,6 +316,7 @@ class ControlStats:
         resyncs: re-initialisations at the measured configuration for the tracking error.
         silent: steps with a silent triplet.
         recoveries: global recoveries completed (the path resumed at a recovery's goal).
+        deferred: times an answer was left for a later step (``ControlSettings.adoption_budget``).
     """
 
     requests: int = 0
@@ -327,6 +331,7 @@ class ControlStats:
     resyncs: int = 0
     silent: int = 0
     recoveries: int = 0
+    deferred: int = 0
 
 
 @dataclass
@@ -392,9 +397,20 @@ class Controller:
         self._otg, self._inp = new_ruckig(self.limits)
         if hasattr(self.executor, "prepare"):
             # a worker's courier rebuilds each answer's Ruckig trajectory as it arrives, outside the steps (the
-            # same deterministic calculation as _receive's, with Ruckig objects of its own)
+            # same deterministic calculation as _receive's, with Ruckig objects of its own), and samples it on the
+            # reaction-horizon check's grid over the longest horizon from its due time (the same numbers as the
+            # check would compute)
             otg, inp, vmax = *new_ruckig(self.limits), self.limits.velocity
-            self.executor.prepare = lambda req, a: ruckig_to(otg, inp, req, a.goal, a.v_goal, a.scale, vmax)
+            span = self.horizon.h_max + 2 * c.period
+
+            def prepare(req, a):
+                traj = ruckig_to(otg, inp, req, a.goal, a.v_goal, a.scale, vmax)
+                if traj is None:
+                    return None, None
+                return traj, self.horizon.grid_states(FollowedTrajectory(traj, a.t_due, key=-1), a.t_due,
+                                                      a.t_due + span)
+
+            self.executor.prepare = prepare
         self._lower = np.asarray(arm.limits.lower, float)
         self._upper = np.asarray(arm.limits.upper, float)
         #: the door of the readings (module docstring): older than the pose history they cannot be placed
@@ -441,6 +457,8 @@ class Controller:
         self._version = 0
         self._valid_until = math.inf
         self._pending: dict[int, tuple[PlanRequest, float]] = {}
+        #: answers left for a later step (adoption_budget), with when they arrived (perf_counter, s)
+        self._deferred: list[tuple[PlanAnswer, float]] = []
         self._waited_s = 0.0  # the planning the current step waited for (wait=True), s
         self._next_id = getattr(self, "_next_id", 0)
         self._goal: np.ndarray | None = None
@@ -618,16 +636,17 @@ class Controller:
             self._receive(a, t, check=True)
         return ans
 
-    def _receive(self, a: PlanAnswer, t: float, *, check: bool) -> bool:
+    def _receive(self, a: PlanAnswer, t: float, *, check: bool, arrived: float | None = None) -> bool:
         """Take one answer at time ``t``: drop it if stale, keep its hazard, or rebuild, check (``check``: against
-        the latest sensed model over the reaction horizon) and adopt its trajectory. Returns whether adopted."""
+        the latest sensed model over the reaction horizon) and adopt its trajectory. Returns whether adopted.
+        ``arrived``: when the fast loop first saw it (``time.perf_counter()``; default now), for its latency."""
         take = getattr(self.executor, "take_prepared", None)
         got = take(a.id) if take is not None else None  # the courier's Ruckig trajectory of it (taken in any case)
         pend = self._pending.pop(a.id, None)
         if pend is None:  # an answer to a request from before a reset
             return False
         req, sent = pend
-        age = time.perf_counter() - sent
+        age = (time.perf_counter() if arrived is None else arrived) - sent
         self.stats.planner_latency_s.append(age)
         if a.skipped or a.version != self._version or a.t_due < t - 1e-9:
             self.stats.stale += 1
@@ -637,12 +656,13 @@ class Controller:
             if req.kind == REPLAN:
                 self._ik_hazard = a.hazard
             return False
-        traj = got[0] if got else ruckig_to(self._otg, self._inp, req, a.goal, a.v_goal, a.scale,
-                                            self.limits.velocity)
+        traj, grid = got[0] if got else (ruckig_to(self._otg, self._inp, req, a.goal, a.v_goal, a.scale,
+                                                   self.limits.velocity), None)
         if traj is None:
             self.stats.rejected += 1
             return False
         new = FollowedTrajectory(traj, a.t_due, self._traj if a.t_due > t else None)
+        new.prefilled = grid
         if check:
             h = min((a.t_due - t) + self.horizon.horizon(req.dq), a.t_due - t + a.horizon)
             res = self.horizon.check(new, new.key, t, self.model, horizon=h)
@@ -776,8 +796,20 @@ class Controller:
         at_end = (self.s - end) * self.direction >= -1e-12
         self._adopted_age = math.nan
         if not wait:
-            for a in self.executor.poll():
-                self._receive(a, t, check=True)
+            now = time.perf_counter()
+            got = self._deferred + [(a, now) for a in self.executor.poll()]
+            self._deferred = []
+            # a step that has run adoption_budget already leaves an answer whose trajectory starts later than
+            # the next step to a later step (its trajectory is spliced in at its due time either way; it is then
+            # checked against a newer model): the slowest steps no longer add an adoption's check to the sensing
+            # of many readings
+            busy = now - t0 > c.adoption_budget
+            for a, arrived in got:
+                if busy and a.has_trajectory and a.id in self._pending and a.t_due > t + c.period + 1e-9:
+                    self._deferred.append((a, arrived))
+                    self.stats.deferred += 1
+                    continue
+                self._receive(a, t, check=True, arrived=arrived)
 
         due = t - self._t_ik >= c.ik_period - 1e-9
         # an evasive move runs until the next IK period; on the real clock, until the answer to the request sent

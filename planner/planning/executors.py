@@ -311,7 +311,8 @@ class ProcessExecutor(_Background):
 
     :attr:`prepare`, when set (``f(request, answer) -> anything``), is called by the courier on every answer with
     a trajectory as it is unpickled, outside the steps; :meth:`take_prepared` hands its result to the fast loop
-    (the controller rebuilds the answer's Ruckig trajectory there: 0.1-0.6 ms at N = 4 to 64 out of the step).
+    (the controller rebuilds the answer's Ruckig trajectory there and samples it on its reaction-horizon check's
+    grid: 0.1-0.6 ms for the trajectory and 0.1-0.5 ms for the samples at N = 4 to 64, out of the step).
     """
 
     kind = "process"

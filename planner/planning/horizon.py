@@ -431,23 +431,50 @@ class HorizonCheck:
     def _samples(self, traj, version, t: float, horizon: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The sample times (S,), poses (S, nq) and joint velocities (S, nq) of ``traj`` at ``t`` and on the grid
         inside ``(t, t + horizon]``; the grid's states are cached per trajectory ``version`` (any key that names one
-        motion; None: no cache)."""
+        motion; None: no cache). A trajectory with ``prefilled = (delta, k, Q, V)`` (its states at the grid points
+        ``k, k + 1, ...`` of this grid, computed elsewhere: the courier of a process worker) starts its cache
+        with them."""
         if version is None or self._key != version:
-            self._key, self._k_first, self._grid, self._grid_v = version, 0, self._grid[:0], self._grid[:0]
+            self._key, self._k_first, self._grid, self._grid_v = version, 0, self._grid[:0], self._grid_v[:0]
+            pre = getattr(traj, "prefilled", None)
+            if version is not None and pre is not None and pre[0] == self.delta:
+                self._k_first, self._grid, self._grid_v = int(pre[1]), pre[2], pre[3]
         k0 = int(math.floor(t / self.delta)) + 1
         k1 = max(k0 - 1, int(math.floor((t + horizon) / self.delta)))
         grid = np.arange(k0, k1 + 1)
         times = np.concatenate(([float(t)], grid * self.delta))
-        # the cached rows from k0 on (the cache holds one run of consecutive grid points)
-        lo = max(0, k0 - self._k_first)
-        have = self._grid[lo:lo + k1 - k0 + 1] if self._k_first <= k0 else self._grid[:0]
-        have_v = self._grid_v[lo:lo + len(have)]
-        Q, V = self._states(traj, times[[0, *range(1 + len(have), len(times))]] if len(have) else times)
-        if len(have):
-            Q, V = np.concatenate((Q[:1], have, Q[1:])), np.concatenate((V[:1], have_v, V[1:]))
+        # the cached grid points among k0..k1 (the cache holds one run of consecutive grid points)
+        kf, m = self._k_first, len(self._grid)
+        lo, hi = max(k0, kf), min(k1, kf + m - 1)
+        n = len(times)
+        if lo > hi:
+            Q, V = self._states(traj, times)
+        else:
+            rows = 1 + np.arange(lo - k0, hi - k0 + 1)
+            need = np.ones(n, bool)
+            need[rows] = False
+            Qn, Vn = self._states(traj, times[need])
+            Q, V = np.empty((n, Qn.shape[1])), np.empty((n, Qn.shape[1]))
+            Q[need], V[need] = Qn, Vn
+            Q[rows], V[rows] = self._grid[lo - kf:hi - kf + 1], self._grid_v[lo - kf:hi - kf + 1]
         if version is not None:
-            self._k_first, self._grid, self._grid_v = k0, Q[1:], V[1:]
+            if lo <= hi and hi == k1 and kf + m - 1 > k1:  # cached points past the horizon are kept
+                self._k_first = k0
+                self._grid = np.concatenate((Q[1:], self._grid[k1 + 1 - kf:]))
+                self._grid_v = np.concatenate((V[1:], self._grid_v[k1 + 1 - kf:]))
+            else:
+                self._k_first, self._grid, self._grid_v = k0, Q[1:], V[1:]
         return times, np.ascontiguousarray(Q), np.ascontiguousarray(V)
+
+    def grid_states(self, traj, t0: float, until: float) -> tuple[float, int, np.ndarray, np.ndarray]:
+        """``(delta, k, Q, V)``: the states of ``traj`` (positions and velocities, as its ``states`` gives them) at
+        the grid points ``k delta, (k + 1) delta, ...`` from the first at or after ``t0`` to ``until`` (s): what a
+        trajectory's ``prefilled`` holds (:meth:`_samples`)."""
+        ks = np.arange(int(math.floor(t0 / self.delta)), int(math.floor(until / self.delta)) + 1)
+        times = ks * self.delta
+        ks, times = ks[times >= t0], times[times >= t0]
+        Q, V = self._states(traj, times)
+        return self.delta, int(ks[0]) if len(ks) else 0, Q, V
 
     def _between(self, traj, T, Q, V, S, K, need_s: float, need_k: float, model, flags: np.ndarray):
         """Certify the clearance between consecutive samples (module docstring, "Between the samples"), splitting

@@ -206,6 +206,13 @@ class ControlSettings:
             no IPOPT, the reconfiguration search cut there and resumed at the next request), the rest left for
             the evasion, the answer's way back and the fast loop's poll (one period); a request the step waits
             for (lock-step) has no limit. 0.6 of 50 ms: 30 ms.
+        adoption_budget: on the real clock, a step that has run this long (s) when it looks for the planner's
+            answers leaves those whose trajectory starts after the next step to a later step (a trajectory is
+            spliced in at its answer's due time, one IK period after its request, whenever it is adopted), so
+            that an adoption's Ruckig rebuild and check do not add to the sensing of many readings in the
+            slowest steps (``ControlStats.deferred`` counts them); 0 defers every such answer to its last step,
+            ``inf`` none. 1 ms: a step with the usual three to eight readings has run 0.4-1.6 ms by then
+            (``benchmarks/control_cycle.py``, N = 16, 2-core machine).
         worker: where the planning (IK, fallbacks, reconfiguration and evasion searches) runs when a step does
             not wait for it (:mod:`planner.planning.executors`): ``"inline"`` (inside the step that asks, as if
             every step waited), ``"thread"`` (a daemon thread sharing the interpreter lock with the fast loop) or
@@ -237,6 +244,7 @@ class ControlSettings:
     tracking_resyncs: int = 3
     tracking_window: float = 1.0
     planning_share: float = 0.6
+    adoption_budget: float = 1e-3
     worker: str = "process"
 
     def __post_init__(self):
@@ -265,6 +273,10 @@ class ControlSettings:
             raise InvalidSetting("ControlSettings.stop_error must be > slow_error")
         if self.ik_period < self.period:
             raise InvalidSetting("ControlSettings.ik_period must be >= period")
+        if not (isinstance(self.adoption_budget, (int, float)) and not isinstance(self.adoption_budget, bool)
+                and self.adoption_budget >= 0 and not math.isnan(self.adoption_budget)):
+            raise InvalidSetting(f"ControlSettings.adoption_budget must be a number of seconds >= 0 (inf: never "
+                                 f"defer), got {self.adoption_budget!r}")
         if not (isinstance(self.planning_share, (int, float)) and 0 < self.planning_share <= 1):
             raise InvalidSetting(f"ControlSettings.planning_share must be in (0, 1], got {self.planning_share!r}")
         if int(self.n_check) != self.n_check or self.n_check < 2:
