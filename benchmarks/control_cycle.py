@@ -9,7 +9,8 @@ from z = 0.48 m up) on the paper's semicircle, and for each ``--workers`` kind:
    planning) of ``--warmup`` s builds the solvers the run needs (CasADi problems, numba kernels) into the
    shared :class:`planner.planning.solvers.SolverCache`, so a forked process worker inherits them.
 2. **Wall-clock run.** A fresh :class:`planner.planning.controller.Controller` with
-   ``ControlSettings(worker=...)``, its worker started before the clock (:meth:`Controller.start_worker`), is
+   ``ControlSettings(worker=...)``, its worker started and the arm taken at rest before the clock
+   (:meth:`Controller.start_worker`, :meth:`Controller.begin`), is
    stepped every control period (10 ms) of real time for ``--seconds``
    against a :class:`planner.world.echoes.TimedEchoSimulator` of the static world (seeded), at the real time
    ``t`` since the start, each step ``wait=False``: the planning goes to the worker and its answers are adopted
@@ -131,6 +132,7 @@ def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float,
         planner_s = []
         q = np.asarray(q0, float).copy()
         ctl.start_worker()  # as the closed loop's real-time clock does: the fork is not a step's
+        ctl.begin(0.0, q)  # and the arm taken at rest before the clock
         gc.collect()
         prio = fast_loop_priority(realtime)  # as the closed loop's wall clock runs its loop
         gc.freeze()

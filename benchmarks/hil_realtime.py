@@ -77,6 +77,8 @@ def run(seconds: float, n_boards: int, period: float, busy_s: float, scale: floa
         for i in range(50):
             qw = warm.step(i * period, qw, ()).q
         ctl = Controller.for_scenario(sc, solvers=cache)
+        ctl.start_worker()
+        ctl.begin(0.0, poses[0])  # the arm taken at rest before the clock, as the closed loop's wall clock does
     q = poses[0]
     steps: list[float] = []
     status = None

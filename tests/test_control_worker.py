@@ -105,6 +105,32 @@ def test_lock_step_runs_are_deterministic(column, cache):
     assert np.max(np.abs(a.q[-1] - a.q[0])) > 0.01  # it moved
 
 
+def test_taking_the_arm_before_the_clock_changes_no_decision(column, cache):
+    """:meth:`Controller.begin` (the arm taken at rest before a real-time loop's clock) gives the very commands of
+    a run whose first step takes it, step after step (lock-step); it comes before the first step only, and its
+    configuration is checked as a step's is."""
+    world = World(column.obstacles)
+    runs = []
+    for begin in (False, True):
+        with Controller.for_scenario(column, solvers=cache) as ctl:
+            q0 = ctl.planner.start(column.path.point(column.path.start)).q
+            assert not ctl.started
+            if begin:
+                ctl.begin(0.0, q0)
+                assert ctl.started
+            runs.append(_loop(ctl, column, world, q0, 120, wait=True))
+            with pytest.raises(InvalidSetting, match="before the first step"):
+                ctl.begin(2.0, q0)
+            ctl.reset()
+            assert not ctl.started
+            with pytest.raises(InvalidSetting, match="finite joint angles"):
+                ctl.begin(0.0, np.full(column.arm.nq, np.nan))
+    a, b = runs
+    assert [c.status for c in a] == [c.status for c in b] and [c.reason for c in a] == [c.reason for c in b]
+    assert all(np.array_equal(x.q, y.q) and np.array_equal(x.dq, y.dq) and x.s == y.s for x, y in zip(a, b))
+    assert np.max(np.abs(a[-1].q - a[0].q)) > 0.01  # it moved
+
+
 def test_late_answers_are_stale_and_the_arm_keeps_its_safe_trajectory(column, cache):
     ctl = Controller.for_scenario(column, solvers=cache, executor=lambda p: DelayedExecutor(p, 8))
     q0 = ctl.planner.start(column.path.point(column.path.start)).q

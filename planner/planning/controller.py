@@ -134,6 +134,7 @@ from planner.planning.executors import make_executor
 from planner.planning.history import PoseHistory
 from planner.planning.horizon import HorizonCheck
 from planner.planning.path_planner import PathPlanner
+from planner.planning.profile_table import ProfileTable
 from planner.planning.rules import DangerWatch
 from planner.planning.settings import DEFAULT_MODE, ControlLimits, ControlSettings, Mode, PlannerSettings, check_mode
 from planner.planning.solvers import SolverCache
@@ -222,11 +223,15 @@ class FollowedTrajectory:
     its end, or going on at its final velocity, as Ruckig extrapolates). A planner's answer is spliced in at its
     due time: ``before`` is what the arm follows until then (the answer starts from its state at ``t0``)."""
 
-    __slots__ = ("_traj", "t0", "before", "key", "prefilled")
+    __slots__ = ("_traj", "t0", "before", "key", "prefilled", "table", "_chain")
 
     def __init__(self, traj: ruckig.Trajectory, t0: float, before: FollowedTrajectory | None = None,
-                 key: int | None = None):
+                 key: int | None = None, table: ProfileTable | None = None):
         self._traj, self.t0, self.before = traj, float(t0), before
+        #: its profiles as one array (:class:`planner.planning.profile_table.ProfileTable`, read elsewhere: the
+        #: courier of a process worker), sampled in compiled code; None: sampled with Ruckig's ``at_time``
+        self.table = table
+        self._chain = None
         #: its states on the reaction-horizon check's grid from ``t0`` on, computed elsewhere (None: none;
         #: :meth:`planner.planning.horizon.HorizonCheck.grid_states`)
         self.prefilled = None
@@ -254,13 +259,38 @@ class FollowedTrajectory:
     def states(self, times) -> tuple[np.ndarray, np.ndarray]:
         """Positions (rad) and velocities (rad/s), each (len(times), nq), at the absolute times ``times`` (s):
         :meth:`at`'s, without the accelerations (the reaction-horizon check samples many)."""
-        got = [self._state(float(t)) for t in times]
-        return np.array([g[0] for g in got], float), np.array([g[1] for g in got], float)
+        if self.table is None:
+            got = [self._state(float(t)) for t in times]
+            return np.array([g[0] for g in got], float), np.array([g[1] for g in got], float)
+        times = np.asarray(times, float)
+        Q, V = self.table.states(times - self.t0)
+        if self.before is not None:
+            early = times < self.t0
+            if early.any():
+                Q[early], V[early] = self.before.states(times[early])
+        return Q, V
+
+    def chain(self, t_from: float = -math.inf) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(starts, tables)`` for :func:`planner.planning.profile_table.chain_state` at times from ``t_from`` (s)
+        on: this trajectory and those ``before`` it that such times reach, newest first (s; (m, n, 49)); None
+        when one of them has no :attr:`table`."""
+        parts, f = [], self
+        while f is not None:
+            if f.table is None:
+                return None
+            parts.append(f)
+            if f.t0 <= t_from:
+                break
+            f = f.before
+        if self._chain is None or len(self._chain[0]) != len(parts):
+            self._chain = (np.array([p.t0 for p in parts]),
+                           np.ascontiguousarray(np.stack([p.table.rows for p in parts])))
+        return self._chain
 
     def settled(self, t: float) -> FollowedTrajectory:
         """The same motion from ``t`` on, without what it no longer needs (the part before ``t0`` once passed)."""
         if self.before is not None and t >= self.t0:
-            return FollowedTrajectory(self._traj, self.t0, key=self.key)
+            return FollowedTrajectory(self._traj, self.t0, key=self.key, table=self.table)
         return self
 
 
@@ -406,9 +436,10 @@ class Controller:
             def prepare(req, a):
                 traj = ruckig_to(otg, inp, req, a.goal, a.v_goal, a.scale, vmax)
                 if traj is None:
-                    return None, None
-                return traj, self.horizon.grid_states(FollowedTrajectory(traj, a.t_due, key=-1), a.t_due,
-                                                      a.t_due + span)
+                    return None, None, None
+                table = ProfileTable.of(traj)
+                return traj, self.horizon.grid_states(FollowedTrajectory(traj, a.t_due, key=-1, table=table),
+                                                      a.t_due, a.t_due + span), table
 
             self.executor.prepare = prepare
         self._lower = np.asarray(arm.limits.lower, float)
@@ -528,6 +559,51 @@ class Controller:
         start = getattr(self.executor, "start", None)
         if start is not None:
             start()
+
+    @property
+    def started(self) -> bool:
+        """The arm has been taken (by :meth:`begin` or a step) since construction or :meth:`reset`."""
+        return self._state is not None
+
+    def begin(self, t: float, q_measured: np.ndarray) -> None:
+        """Take the arm at rest where it is measured, ``q_measured`` (rad) at time ``t`` (s), before the first
+        step: the trajectory it holds (one Ruckig calculation) and one reaction-horizon check of it, the first
+        step's own set-up. A real-time loop calls it before its clock starts, after :meth:`start_worker`; without
+        it the first step does the same (the same decisions either way).
+
+        Raises:
+            InvalidSetting: ``q_measured`` not ``nq`` finite angles, ``t`` not a finite number of seconds, or a
+                step already taken (:meth:`reset` first).
+        """
+        t, q_measured = self._validated(t, q_measured)
+        if self._t_last is not None or self._state is not None:
+            raise InvalidSetting("begin() comes before the first step (reset() to start again)")
+        self._take_at_rest(t, q_measured)
+        self.horizon.check(self._traj, self._traj.key, t, self.model)
+
+    def _validated(self, t, q_measured) -> tuple[float, np.ndarray]:
+        """``(t, q_measured)`` as a float and an array, or :class:`InvalidSetting` (:meth:`step`'s Raises)."""
+        nq = self._arm.nq
+        try:
+            q_measured = np.asarray(q_measured, float)
+        except (TypeError, ValueError):
+            raise InvalidSetting(f"q_measured must be {nq} finite joint angles in rad, got {q_measured!r}") \
+                from None
+        if q_measured.shape != (nq,) or not np.all(np.isfinite(q_measured)):
+            raise InvalidSetting(f"q_measured must be {nq} finite joint angles in rad, got {q_measured!r}")
+        if isinstance(t, bool) or not isinstance(t, numbers.Real) or not math.isfinite(float(t)):
+            raise InvalidSetting(f"time must be a finite number of seconds, got {t!r}")
+        return float(t), q_measured
+
+    def _take_at_rest(self, t: float, q_measured: np.ndarray) -> None:
+        """The followed trajectory: at rest at ``q_measured`` (rad) from ``t`` (s)."""
+        nv = self._arm.nv
+        self._state = _State(q_measured.copy(), np.zeros(nv), np.zeros(nv))
+        rest = ruckig_to(self._otg, self._inp, self._state, q_measured, np.zeros(nv), 1.0, self.limits.velocity)
+        self._traj = FollowedTrajectory(rest, t)
+        self._version += 1
+        self._valid_until = math.inf
+        self._goal = None
 
     def close(self) -> None:
         """Stop the planner worker (thread or process); idempotent."""
@@ -656,15 +732,20 @@ class Controller:
             if req.kind == REPLAN:
                 self._ik_hazard = a.hazard
             return False
-        traj, grid = got[0] if got else (ruckig_to(self._otg, self._inp, req, a.goal, a.v_goal, a.scale,
-                                                   self.limits.velocity), None)
+        traj, grid, table = got[0] if got else (ruckig_to(self._otg, self._inp, req, a.goal, a.v_goal, a.scale,
+                                                          self.limits.velocity), None, None)
         if traj is None:
             self.stats.rejected += 1
             return False
-        new = FollowedTrajectory(traj, a.t_due, self._traj if a.t_due > t else None)
+        new = FollowedTrajectory(traj, a.t_due, self._traj if a.t_due > t else None, table=table)
         new.prefilled = grid
         if check:
             h = min((a.t_due - t) + self.horizon.horizon(req.dq), a.t_due - t + a.horizon)
+            if self._state is not None:
+                # and over what this step's own check of it asks (from the velocity now: the arm may be slowing
+                # down to the request's state), so that check is this one (the step does not check twice)
+                h = max(h, min(self.horizon.horizon(self._state.dq), max(self.control.period,
+                                                                         a.t_due + a.horizon - t)))
             res = self.horizon.check(new, new.key, t, self.model, horizon=h)
             self.last_check = res
             if not res.ok:
@@ -725,18 +806,9 @@ class Controller:
         there, whatever it waited for)."""
         self._waited_s = 0.0
         c, arm = self.control, self._arm
-        try:
-            q_measured = np.asarray(q_measured, float)
-        except (TypeError, ValueError):
-            raise InvalidSetting(f"q_measured must be {arm.nq} finite joint angles in rad, got {q_measured!r}") \
-                from None
-        if q_measured.shape != (arm.nq,) or not np.all(np.isfinite(q_measured)):
-            raise InvalidSetting(f"q_measured must be {arm.nq} finite joint angles in rad, got {q_measured!r}")
-        if isinstance(t, bool) or not isinstance(t, numbers.Real) or not math.isfinite(float(t)):
-            raise InvalidSetting(f"time must be a finite number of seconds, got {t!r}")
+        t, q_measured = self._validated(t, q_measured)
         if self._t_last is not None and not t > self._t_last:
             raise InvalidSetting(f"time must increase: {t!r} after {self._t_last!r}")
-        t = float(t)
         gap = self._t_last is not None and t - self._t_last > c.max_gap_periods * c.period + 1e-9
         gap_s = 0.0 if self._t_last is None else t - self._t_last
         self._t_last = t
@@ -756,13 +828,7 @@ class Controller:
                 self.model.inflation_cap = math.inf if silent else self._inflation_cap
         resync, tracking = "", 0.0
         if self._state is None:  # the arm is taken at rest where it is measured
-            self._state = _State(q_measured.copy(), np.zeros(arm.nv), np.zeros(arm.nv))
-            rest = ruckig_to(self._otg, self._inp, self._state, q_measured, np.zeros(arm.nv), 1.0,
-                             self.limits.velocity)
-            self._traj = FollowedTrajectory(rest, t)
-            self._version += 1
-            self._valid_until = math.inf
-            self._goal = None
+            self._take_at_rest(t, q_measured)
         elif gap:
             # the drive followed the last command's trajectory unsupervised (braking on it after max_gap_periods):
             # brake from the velocity and acceleration it has there now, starting where the arm is measured, and

@@ -54,6 +54,7 @@ from planner.core.jit import jit
 from planner.model.geometry import SEGMENT_SAMPLES
 from planner.model.known import KnownGeometry
 from planner.model.sweep import chain_levers
+from planner.planning.profile_table import COLUMNS, chain_state, table_states
 from planner.planning.rules import CLOSER_SLACK, SEGMENT_RESOLUTION, SEGMENT_TOL
 from planner.planning.settings import ControlLimits, PlannerSettings
 from planner.sensing.model import SensedModel
@@ -322,6 +323,74 @@ def _check_kernel(T, Q, V, lengths, h, f, floor_z, has_floor, base, base_radius,
     return need_s, need_k, s_min, k_min, outside
 
 
+@jit
+def _between_kernel(T, Q, V, S, K, flags, starts, tables, lengths, h, f, floor_z, has_floor, base, base_radius,
+                    caps, link_radius, centres, radii, reach, acc, levers, need_s, need_k, tol, budget,
+                    rounds):  # pragma: no cover - numba
+    """:meth:`HorizonCheck._between` in one compiled pass, the trajectory sampled from its profile tables
+    (``starts``, ``tables``: :func:`planner.planning.profile_table.chain_state`'s). Returns ``(code, poses added,
+    smallest sensed, smallest known)``, ``code`` 0: certified; 1, 2: a pose below the sensed, known need; 3, 4:
+    pairs still uncertain when the budget was spent, some for the sensed clearance (3) or only the known (4)."""
+    nq = Q.shape[1]
+    cap = T.shape[0] + budget
+    TT, QQ, VV, SS, KK = np.empty(cap), np.empty((cap, nq)), np.empty((cap, nq)), np.empty(cap), np.empty(cap)
+    n = T.shape[0]
+    TT[:n] = T
+    QQ[:n] = Q
+    VV[:n] = V
+    SS[:n] = S
+    KK[:n] = K
+    # the uncertain pairs: pose indices and flags
+    pa, pb, pf = np.empty(2 * cap, np.int64), np.empty(2 * cap, np.int64), np.empty(2 * cap, np.int8)
+    nb = 0
+    for i in range(n - 1):
+        if flags[i] != 0:
+            pa[nb], pb[nb], pf[nb] = i, i + 1, flags[i]
+            nb += 1
+    added, s_min, k_min, m = 0, math.inf, math.inf, n
+    for _ in range(rounds):
+        if nb == 0:
+            return 0, added, s_min, k_min
+        if added + nb > budget:
+            break
+        for i in range(nb):
+            TT[m + i] = 0.5 * (TT[pa[i]] + TT[pb[i]])
+            chain_state(starts, tables, TT[m + i], QQ[m + i], VV[m + i])
+        P = np.empty((nb, nq, 3))
+        _planar_points(QQ[m:m + nb], lengths, h, P)
+        for i in range(nb):
+            KK[m + i] = _known_one(P[i], f, floor_z, has_floor, base, base_radius, caps, link_radius)
+        _sensed_near_kernel(P, centres, radii, link_radius, reach, SS[m:m + nb])
+        added += nb
+        for i in range(nb):
+            s_min, k_min = min(s_min, SS[m + i]), min(k_min, KK[m + i])
+        if s_min < need_s:
+            return 1, added, s_min, k_min
+        if k_min < need_k:
+            return 2, added, s_min, k_min
+        # the two halves of every split pair, the uncertain kept
+        na, nbb, nf, k = pa.copy(), pb.copy(), pf.copy(), 0
+        for half in range(2):
+            for i in range(nb):
+                a, b = (pa[i], m + i) if half == 0 else (m + i, pb[i])
+                flag = 0
+                if _pair_lower(SS[a], SS[b], TT[b] - TT[a], QQ[a], QQ[b], VV[a], VV[b], acc, levers) < need_s - tol:
+                    flag += 1
+                if _pair_lower(KK[a], KK[b], TT[b] - TT[a], QQ[a], QQ[b], VV[a], VV[b], acc, levers) < need_k - tol:
+                    flag += 2
+                if flag:
+                    na[k], nbb[k], nf[k] = a, b, flag
+                    k += 1
+        m += nb
+        pa, pb, pf, nb = na, nbb, nf, k
+    if nb == 0:
+        return 0, added, s_min, k_min
+    for i in range(nb):
+        if pf[i] & 1:
+            return 3, added, s_min, k_min
+    return 4, added, s_min, k_min
+
+
 def sensed_clearances(model: SensedModel, P: np.ndarray, link_radius: float, reach: float) -> np.ndarray:
     """Smallest link-sphere clearance (m) of every chain ``P[s]`` (S, N+1, 3) to ``model`` (+inf when empty), as
     :meth:`SensedModel.clearance`, batched over the poses. Only spheres that can be within ``reach`` (m) of a link
@@ -404,6 +473,12 @@ class HorizonCheck:
         _pair_flags(np.zeros(1), np.ones(1), np.zeros((1, arm.nq)), np.zeros((1, arm.nq)), np.zeros((1, arm.nq)),
                     np.zeros((1, arm.nq)), np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), self._a, self.levers,
                     0.0, 0.0, 0.0, np.empty(1, np.int8))
+        tables = np.zeros((1, arm.nq, COLUMNS))
+        table_states(tables[0], np.zeros(1), np.empty((1, arm.nq)), np.empty((1, arm.nq)))
+        _between_kernel(np.arange(2.0), np.zeros((2, arm.nq)), np.zeros((2, arm.nq)), np.zeros(2), np.zeros(2),
+                        np.ones(1, np.int8), np.zeros(1), tables, self.chain.lengths, self.chain.h, _FRACTIONS,
+                        self._floor[0], self._floor[1], self._base, 0.0, self._caps, 0.0, _NO_SPHERES, _NO_RADII, 0.0,
+                        self._a, self.levers, 0.0, 0.0, 0.0, 2, 1)
 
     def _chains(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Chain points (S, N+1, 3) and known clearances (S,) of the poses ``Q`` (S, nq), in one compiled pass."""
@@ -481,14 +556,25 @@ class HorizonCheck:
         the uncertain pairs (``flags``, :func:`_check_kernel`'s) at their middle time, all of them at once, for at
         most :data:`REFINE_ROUNDS` rounds and :data:`REFINE_BUDGET` added poses: ``(ok, reason, poses added,
         smallest sensed, smallest known)``."""
-        ta, tb, qa, qb, va, vb = T[:-1], T[1:], Q[:-1], Q[1:], V[:-1], V[1:]
-        sa, sb, ka, kb = S[:-1], S[1:], K[:-1], K[1:]
-        bad = flags != 0
-        added, s_min, k_min = 0, math.inf, math.inf
         reach = self.settings.margin
         if model is not None and len(model):
             centres = np.ascontiguousarray(model.centres, dtype=float)
             radii = np.ascontiguousarray(model.effective_radii(), dtype=float)
+        else:
+            centres, radii = _NO_SPHERES, _NO_RADII
+        chain = getattr(traj, "chain", None)
+        chain = chain(float(T[0])) if chain is not None else None
+        if chain is not None:  # the trajectory's profiles as tables: the whole refinement compiled
+            code, added, s_min, k_min = _between_kernel(
+                T, Q, V, S, K, flags, chain[0], chain[1], self.chain.lengths, self.chain.h, _FRACTIONS,
+                self._floor[0], self._floor[1], self._base, float(self.known.base_radius), self._caps,
+                float(self.arm.link_radius), centres, radii, float(reach), self._a, self.levers, float(need_s),
+                float(need_k), SEGMENT_TOL, int(self.refine_budget), REFINE_ROUNDS)
+            return self._between_outcome(code, added, s_min, k_min)
+        ta, tb, qa, qb, va, vb = T[:-1], T[1:], Q[:-1], Q[1:], V[:-1], V[1:]
+        sa, sb, ka, kb = S[:-1], S[1:], K[:-1], K[1:]
+        bad = flags != 0
+        added, s_min, k_min = 0, math.inf, math.inf
         for _ in range(REFINE_ROUNDS):
             if not np.any(bad):
                 return True, "", added, s_min, k_min
@@ -504,9 +590,9 @@ class HorizonCheck:
             added += len(tm)
             s_min, k_min = min(s_min, float(sm.min())), min(k_min, float(km.min()))
             if s_min < need_s:
-                return False, f"the followed trajectory comes within {s_min:.3f} m of the sensed model between its samples", added, s_min, k_min
+                return self._between_outcome(1, added, s_min, k_min)
             if k_min < need_k:
-                return False, f"the followed trajectory comes within {k_min:.3f} m of the known geometry between its samples", added, s_min, k_min
+                return self._between_outcome(2, added, s_min, k_min)
             # the two halves of every split pair
             ta, tb = np.concatenate([ta, tm]), np.concatenate([tm, tb])
             qa, qb = np.concatenate([qa, qm]), np.concatenate([qm, qb])
@@ -519,9 +605,22 @@ class HorizonCheck:
             bad = flags != 0
         if not np.any(bad):
             return True, "", added, s_min, k_min
-        part = "sensed model" if np.any(flags[bad] & 1) else "known geometry"
-        return (False, f"the followed trajectory is not certified to keep the transit margin from the {part} "
-                f"between its samples ({added} poses added)", added, s_min, k_min)
+        return self._between_outcome(3 if np.any(flags[bad] & 1) else 4, added, s_min, k_min)
+
+    @staticmethod
+    def _between_outcome(code: int, added: int, s_min: float, k_min: float):
+        """:meth:`_between`'s answer from :func:`_between_kernel`'s code."""
+        if code == 0:
+            return True, "", added, s_min, k_min
+        if code == 1:
+            why = f"the followed trajectory comes within {s_min:.3f} m of the sensed model between its samples"
+        elif code == 2:
+            why = f"the followed trajectory comes within {k_min:.3f} m of the known geometry between its samples"
+        else:
+            part = "sensed model" if code == 3 else "known geometry"
+            why = (f"the followed trajectory is not certified to keep the transit margin from the {part} between "
+                   f"its samples ({added} poses added)")
+        return False, why, added, s_min, k_min
 
     def check(self, traj, version, t: float, model: SensedModel | None, horizon: float | None = None) -> HorizonResult:
         """Check ``traj`` (anything with ``at(t) -> (q, dq, ddq)`` in absolute time) from ``t`` over ``horizon``

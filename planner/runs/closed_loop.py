@@ -550,6 +550,8 @@ def _wall(controller, simulator, q0, dt, n, bar, on_command, sched: RealTimeSche
     readings: list = []
     start = getattr(simulator, "start", None)
     controller.start_worker()  # the worker process is forked here, not inside the first period that plans
+    if not getattr(controller, "started", True):  # the arm taken at rest before the clock, not in its first period
+        controller.begin(0.0, q_rest)
     sched.start()
     if start is not None:
         start(sched.now)
