@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from planner.core.errors import InvalidSetting
-from planner.planning.executors import WORKER_NICENESS, ProcessExecutor, ThreadExecutor, WorkerFailed
+from planner.planning.executors import WORKER_NICENESS, ProcessExecutor, StepWindow, ThreadExecutor, WorkerFailed
 from planner.planning.worker import PlanAnswer, PlanRequest
 from planner.planning.controller import Controller
 from planner.planning.horizon import PlanarChain, known_clearances, sensed_clearances
@@ -453,6 +453,46 @@ def _request(i):
     z = np.zeros(2)
     return PlanRequest(i, "replan", 0.0, 0.01, z, z, z, 0, 0.0, False, ControlStatus.MOVING, None, 0,
                        np.zeros((0, 3)), None)
+
+
+def test_the_step_window_keeps_the_couriers_work_out_of_the_next_step():
+    """:class:`StepWindow`: work the courier starts late in a period, when its estimate (the longest recent
+    piece) would run it into the next step, waits for that step to end; work that fits goes at once; a loop that
+    stops stepping does not hold the work for ever."""
+    import threading
+    w = StepWindow()
+    w.period = 0.4
+    order = []
+    with w.slack():  # a first piece of work: twice its duration is the estimate
+        time.sleep(0.12)
+    assert w.estimate() >= 0.12
+    with w:
+        order.append("step 1")
+    with w.slack():  # right after a step: it fits
+        order.append("fits")
+    assert w.held_back == 0
+
+    def late_work():
+        with w.slack():
+            order.append("late work")
+
+    time.sleep(0.2)  # late in the period: 0.2 + 2 x 0.12 > 0.4
+    courier = threading.Thread(target=late_work)
+    courier.start()
+    time.sleep(0.25)
+    with w:
+        order.append("step 2")
+    courier.join(timeout=10)
+    assert order == ["step 1", "fits", "step 2", "late work"] and w.held_back == 1
+    time.sleep(0.2)  # no step comes any more: held back at most until two periods after the last start
+    done = threading.Event()
+
+    def after_the_last_step():
+        with w.slack():
+            done.set()
+
+    threading.Thread(target=after_the_last_step, daemon=True).start()
+    assert done.wait(timeout=10) and w.held_back == 2
 
 
 def test_the_process_courier_exchanges_only_outside_the_steps_and_prepares_answers():

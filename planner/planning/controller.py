@@ -130,7 +130,7 @@ import ruckig
 
 from planner.core.errors import InvalidSetting, UnknownName
 from planner.model.known import KnownGeometry
-from planner.planning.executors import make_executor
+from planner.planning.executors import StepWindow, make_executor
 from planner.planning.history import PoseHistory
 from planner.planning.horizon import HorizonCheck
 from planner.planning.path_planner import PathPlanner
@@ -442,6 +442,9 @@ class Controller:
                                                       a.t_due, a.t_due + span), table
 
             self.executor.prepare = prepare
+        window = getattr(self.executor, "quiet", None)
+        if isinstance(window, StepWindow):  # the courier's work kept out of the next step too
+            window.period = c.period
         self._lower = np.asarray(arm.limits.lower, float)
         self._upper = np.asarray(arm.limits.upper, float)
         #: the door of the readings (module docstring): older than the pose history they cannot be placed

@@ -37,6 +37,7 @@ import threading
 import time
 import weakref
 from collections import deque
+from contextlib import contextmanager
 
 from planner.core.errors import PlannerError
 from planner.planning.worker import PlanAnswer, PlanRequest, Planning
@@ -294,6 +295,68 @@ def _close_all() -> None:
         ex.close()
 
 
+class StepWindow:
+    """The fast loop's steps as a courier sees them: the fast loop holds the window for each step (``with
+    window:``, a lock), and a courier takes it for each piece of its work with :meth:`slack`, which also keeps
+    the work out of the *next* step: with :attr:`period` set (s, the fast loop's; the controller sets it), work
+    that would not end before the next step is due (the last step's start plus the period, less
+    :attr:`margin`) waits for that step to end and goes then, at the start of the longest slack. How long the
+    work takes is estimated as twice the longest of its last :data:`WORK_HISTORY` pieces (the loop's own Python
+    between its steps, a simulator's poll, slows a piece down). A loop that stops stepping
+    holds the work back until two periods after its last step's start at most.
+    """
+
+    #: the courier's pieces of work its estimate looks back over
+    WORK_HISTORY = 16
+
+    def __init__(self, margin: float = 2e-4):
+        self._lock = threading.Lock()
+        self._ended = threading.Condition()
+        self._start: float | None = None  # time.perf_counter() at the last step's start
+        self._ends = 0
+        self._work: deque[float] = deque(maxlen=self.WORK_HISTORY)
+        #: the fast loop's period, s (None: the window is a plain lock)
+        self.period: float | None = None
+        #: s, kept free before a step is due
+        self.margin = float(margin)
+        #: pieces of work held back to after a step
+        self.held_back = 0
+
+    def __enter__(self) -> StepWindow:
+        self._lock.acquire()
+        self._start = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._lock.release()
+        with self._ended:
+            self._ends += 1
+            self._ended.notify_all()
+
+    def estimate(self) -> float:
+        """How long the next piece of work may take, s (the longest of the recent ones; 0 before any)."""
+        return max(self._work, default=0.0)
+
+    @contextmanager
+    def slack(self):
+        """Hold the window for a piece of the courier's work, started where it fits before the next step."""
+        if self.period is not None and self._start is not None and not self._lock.locked():
+            with self._ended:
+                ends, start = self._ends, self._start
+                now = time.perf_counter()
+                # the work would run into the next step (or that step is due): after it, unless the loop has
+                # stopped stepping
+                if now + 2.0 * self.estimate() > start + self.period - self.margin and now < start + 2 * self.period:
+                    self.held_back += 1
+                    self._ended.wait_for(lambda: self._ends != ends, timeout=start + 2 * self.period - now)
+        with self._lock:
+            w0 = time.perf_counter()
+            try:
+                yield self
+            finally:
+                self._work.append(time.perf_counter() - w0)
+
+
 class ProcessExecutor(_Background):
     """Planning in a forked daemon process (module docstring). The child is forked at the first request (or at
     :meth:`start`), so it inherits whatever the planner has built by then.
@@ -304,7 +367,9 @@ class ProcessExecutor(_Background):
     courier), :meth:`poll` only takes the answers the courier has unpickled. The courier does its work outside
     the fast loop's steps: the fast loop holds :attr:`quiet` for each step
     (:meth:`planner.planning.controller.Controller.step`), and the courier takes it before each exchange with
-    the child, so it never takes the interpreter lock from a step for longer than it needs to reach that lock.
+    the child, so it never takes the interpreter lock from a step for longer than it needs to reach that lock;
+    :attr:`quiet` is a :class:`StepWindow`, so an exchange that would run into the next step waits for that step
+    to end (at N = 64 an exchange takes about 1 ms: begun late in a period, it held the next step back by as much).
     A request then goes out right after the step that made it, an answer is unpickled when it arrives (or right
     after the step it arrived in). The courier runs in the normal scheduling class (it is started outside the
     fast loop's real-time class, or starts in the normal one: ``SCHED_RESET_ON_FORK``).
@@ -323,7 +388,7 @@ class ProcessExecutor(_Background):
         self._conn = None
         self._closed = False
         #: held by the fast loop for each of its steps: the courier exchanges with the child only outside them
-        self.quiet = threading.Lock()
+        self.quiet = StepWindow()
         # what the fast loop and the courier share, under _cv: the newest request not sent yet (one is sent only
         # when none is outstanding, so the pipe never holds more than one request and a send never blocks on a
         # busy child; a newer one replaces it, answered ``skipped`` here, as the child would), the answers
@@ -385,7 +450,7 @@ class ProcessExecutor(_Background):
                 pass
             if self._closed:
                 return
-            with self.quiet:
+            with self.quiet.slack():
                 try:
                     while self._conn.poll(0):  # an answer, or the child hung up (recv raises EOFError)
                         a = self._conn.recv()
@@ -501,5 +566,5 @@ def make_executor(kind: str, planning: Planning):
     return EXECUTORS[kind](planning)
 
 
-__all__ = ["EXECUTORS", "FAST_LOOP_PRIORITY", "InlineExecutor", "ProcessExecutor", "ThreadExecutor", "WorkerFailed",
-           "fast_loop_priority", "make_executor"]
+__all__ = ["EXECUTORS", "FAST_LOOP_PRIORITY", "InlineExecutor", "ProcessExecutor", "StepWindow", "ThreadExecutor",
+           "WorkerFailed", "fast_loop_priority", "make_executor"]
