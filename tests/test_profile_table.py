@@ -35,7 +35,8 @@ def _random_trajectory(rng, n: int) -> ruckig.Trajectory:
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 70))
 def test_the_table_samples_what_ruckig_samples(seed, n):
     """At random times within the trajectory, at its ends and past its end (extrapolated), the table's positions
-    and velocities are Ruckig's ``at_time`` to 1e-9, braking starts among the cases."""
+    and velocities (and, one time at once, accelerations) are Ruckig's ``at_time`` to 1e-9, braking starts among
+    the cases."""
     rng = np.random.default_rng(seed)
     traj = _random_trajectory(rng, n)
     table = ProfileTable.of(traj)
@@ -43,9 +44,13 @@ def test_the_table_samples_what_ruckig_samples(seed, n):
     times = np.concatenate([rng.uniform(0.0, 1.3 * traj.duration, 30), [0.0, traj.duration, -0.1]])
     Q, V = table.states(times)
     for k, t in enumerate(times):
-        p, v, _ = traj.at_time(max(0.0, float(t)))
+        p, v, a = traj.at_time(max(0.0, float(t)))
         np.testing.assert_allclose(Q[k], p, rtol=0, atol=1e-9)
         np.testing.assert_allclose(V[k], v, rtol=0, atol=1e-9)
+        q1, v1, a1 = table.at(float(t))
+        np.testing.assert_allclose(q1, p, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(v1, v, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a1, a, rtol=0, atol=1e-9)
 
 
 def test_braking_starts_are_held_by_the_table():

@@ -248,6 +248,8 @@ class FollowedTrajectory:
         """Position (rad), velocity (rad/s), acceleration (rad/s^2) at absolute time ``t`` (s)."""
         if self.before is not None and t < self.t0:
             return self.before.at(t)
+        if self.table is not None:
+            return self.table.at(float(t) - self.t0)
         p, v, a = self._traj.at_time(max(0.0, float(t) - self.t0))
         return np.asarray(p, float), np.asarray(v, float), np.asarray(a, float)
 

@@ -54,7 +54,7 @@ from planner.core.jit import jit
 from planner.model.geometry import SEGMENT_SAMPLES
 from planner.model.known import KnownGeometry
 from planner.model.sweep import chain_levers
-from planner.planning.profile_table import COLUMNS, chain_state, table_states
+from planner.planning.profile_table import COLUMNS, chain_state, table_state3, table_states
 from planner.planning.rules import CLOSER_SLACK, SEGMENT_RESOLUTION, SEGMENT_TOL
 from planner.planning.settings import ControlLimits, PlannerSettings
 from planner.sensing.model import SensedModel
@@ -475,6 +475,7 @@ class HorizonCheck:
                     0.0, 0.0, 0.0, np.empty(1, np.int8))
         tables = np.zeros((1, arm.nq, COLUMNS))
         table_states(tables[0], np.zeros(1), np.empty((1, arm.nq)), np.empty((1, arm.nq)))
+        table_state3(tables[0], 0.0, np.empty(arm.nq), np.empty(arm.nq), np.empty(arm.nq))
         _between_kernel(np.arange(2.0), np.zeros((2, arm.nq)), np.zeros((2, arm.nq)), np.zeros(2), np.zeros(2),
                         np.ones(1, np.int8), np.zeros(1), tables, self.chain.lengths, self.chain.h, _FRACTIONS,
                         self._floor[0], self._floor[1], self._base, 0.0, self._caps, 0.0, _NO_SPHERES, _NO_RADII, 0.0,

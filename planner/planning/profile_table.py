@@ -15,9 +15,10 @@ after ``tau``); past the last phase the state goes on at its final acceleration 
 pass. ``tests/test_profile_table.py`` checks it against ``at_time`` (1e-9) on random trajectories,
 braking starts among them.
 
-Reading the table costs about as much as ten ``at_time`` calls at N = 64 (pybind11 builds a Python list per
-array): a trajectory sampled at a few times is cheaper through ``at_time``; :class:`planner.planning.controller.FollowedTrajectory`
-reads its table the first time it is sampled at :data:`TABLE_FROM` times or more.
+Reading the table costs about as much as thirty ``at_time`` calls at N = 64 (0.3 ms: pybind11 builds a Python
+list per array), so the fast loop does not read it: the courier of a process worker does, as an answer arrives
+(:class:`planner.planning.controller.FollowedTrajectory` ``table``); trajectories made in the fast loop are
+sampled with ``at_time``.
 """
 
 from __future__ import annotations
@@ -35,8 +36,6 @@ _BD, _BT, _BJ, _BA, _BV, _BP = 0, 1, 3, 5, 7, 9
 _TS, _J, _A, _V, _P = 11, 18, 25, 33, 41
 COLUMNS = 49
 _NO_BRAKE = [0.0] * _TS
-#: a trajectory sampled at this many times at once or more reads its table (module docstring)
-TABLE_FROM = 4
 
 
 class ProfileTable:
@@ -69,6 +68,13 @@ class ProfileTable:
             rows.append(head + list(accumulate(pr.t)) + pr.j + pr.a + pr.v + pr.p)
         rows = np.array(rows, dtype=float).reshape(len(rows), COLUMNS)
         return cls(rows, traj.duration)
+
+    def at(self, tau: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity and acceleration (each (n,)) at the trajectory's time ``tau`` (s, clipped at 0)."""
+        n = len(self.rows)
+        q, v, a = np.empty(n), np.empty(n), np.empty(n)
+        table_state3(self.rows, float(tau), q, v, a)
+        return q, v, a
 
     def states(self, times) -> tuple[np.ndarray, np.ndarray]:
         """Positions and velocities (each (len(times), n)) at the trajectory's times ``times`` (s, clipped at 0)."""
@@ -110,6 +116,35 @@ def table_state(rows, tau, q, v):  # pragma: no cover - numba
 
 
 @jit
+def table_state3(rows, tau, q, v, a):  # pragma: no cover - numba
+    """:func:`table_state` with the accelerations into ``a`` too."""
+    tau = max(0.0, tau)
+    for i in range(rows.shape[0]):
+        row = rows[i]
+        q[i], v[i] = _dof_state(row, tau)
+        a[i] = _dof_acceleration(row, tau)
+
+
+@jit
+def _dof_acceleration(row, tau):  # pragma: no cover - numba
+    """:func:`_dof_state`'s acceleration, rad/s^2."""
+    bd = row[_BD]
+    if bd > 0.0:
+        if tau < bd:
+            k = 0 if tau < row[_BT] else 1
+            d = tau - row[_BT] if k == 1 else tau
+            return row[_BA + k] + d * row[_BJ + k]
+        tau -= bd
+    if tau >= row[_TS + 6]:
+        return row[_A + 7]
+    k = 0
+    while row[_TS + k] <= tau:
+        k += 1
+    d = tau - row[_TS + k - 1] if k > 0 else tau
+    return row[_A + k] + d * row[_J + k]
+
+
+@jit
 def table_states(rows, times, Q, V):  # pragma: no cover - numba
     """:func:`table_state` at every time of ``times`` into the rows of ``Q``, ``V``."""
     for s in range(times.shape[0]):
@@ -126,4 +161,4 @@ def chain_state(starts, tables, t, q, v):  # pragma: no cover - numba
     table_state(tables[i], t - starts[i], q, v)
 
 
-__all__ = ["COLUMNS", "TABLE_FROM", "ProfileTable", "chain_state", "table_state", "table_states"]
+__all__ = ["COLUMNS", "ProfileTable", "chain_state", "table_state", "table_state3", "table_states"]
