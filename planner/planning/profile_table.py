@@ -85,25 +85,31 @@ class ProfileTable:
 
 
 @jit
-def _dof_state(row, tau):  # pragma: no cover - numba
-    """Position and velocity of one degree of freedom (its table ``row``) at the trajectory's time ``tau`` (s)."""
+def _dof_phase(row, tau):  # pragma: no cover - numba
+    """The phase of one degree of freedom (its table ``row``) that the trajectory's time ``tau`` (s) falls in:
+    ``(p_k, v_k, a_k, j_k, d)``, its start state, its jerk and the time since its start (past the last phase,
+    the end state with no jerk)."""
     bd = row[_BD]
     if bd > 0.0:
         if tau < bd:
             k = 0 if tau < row[_BT] else 1
             d = tau - row[_BT] if k == 1 else tau
-            p0, v0, a0, j = row[_BP + k], row[_BV + k], row[_BA + k], row[_BJ + k]
-            return p0 + d * (v0 + d * (a0 / 2 + d * j / 6)), v0 + d * (a0 + d * j / 2)
+            return row[_BP + k], row[_BV + k], row[_BA + k], row[_BJ + k], d
         tau -= bd
     if tau >= row[_TS + 6]:
-        d = tau - row[_TS + 6]
-        p0, v0, a0 = row[_P + 7], row[_V + 7], row[_A + 7]
-        return p0 + d * (v0 + d * (a0 / 2)), v0 + d * a0
+        return row[_P + 7], row[_V + 7], row[_A + 7], 0.0, tau - row[_TS + 6]
     k = 0
     while row[_TS + k] <= tau:
         k += 1
     d = tau - row[_TS + k - 1] if k > 0 else tau
-    p0, v0, a0, j = row[_P + k], row[_V + k], row[_A + k], row[_J + k]
+    return row[_P + k], row[_V + k], row[_A + k], row[_J + k], d
+
+
+@jit
+def _dof_state(row, tau):  # pragma: no cover - numba
+    """Position and velocity of one degree of freedom at the trajectory's time ``tau`` (s): the constant-jerk
+    integral over its phase (module docstring)."""
+    p0, v0, a0, j, d = _dof_phase(row, tau)
     return p0 + d * (v0 + d * (a0 / 2 + d * j / 6)), v0 + d * (a0 + d * j / 2)
 
 
@@ -120,28 +126,10 @@ def table_state3(rows, tau, q, v, a):  # pragma: no cover - numba
     """:func:`table_state` with the accelerations into ``a`` too."""
     tau = max(0.0, tau)
     for i in range(rows.shape[0]):
-        row = rows[i]
-        q[i], v[i] = _dof_state(row, tau)
-        a[i] = _dof_acceleration(row, tau)
-
-
-@jit
-def _dof_acceleration(row, tau):  # pragma: no cover - numba
-    """:func:`_dof_state`'s acceleration, rad/s^2."""
-    bd = row[_BD]
-    if bd > 0.0:
-        if tau < bd:
-            k = 0 if tau < row[_BT] else 1
-            d = tau - row[_BT] if k == 1 else tau
-            return row[_BA + k] + d * row[_BJ + k]
-        tau -= bd
-    if tau >= row[_TS + 6]:
-        return row[_A + 7]
-    k = 0
-    while row[_TS + k] <= tau:
-        k += 1
-    d = tau - row[_TS + k - 1] if k > 0 else tau
-    return row[_A + k] + d * row[_J + k]
+        p0, v0, a0, j, d = _dof_phase(rows[i], tau)
+        q[i] = p0 + d * (v0 + d * (a0 / 2 + d * j / 6))
+        v[i] = v0 + d * (a0 + d * j / 2)
+        a[i] = a0 + d * j
 
 
 @jit
