@@ -224,7 +224,7 @@ def _timed_run(**kw):
                 late=np.array([False, True, False, False, False]),
                 step_s=np.array([0.001, 0.025, np.nan, np.nan, 0.003]), jitter_s=np.array([0.0, 1e-4, 2e-4]),
                 planner_latency_s=[0.04, 0.06], planner_requests=3, adopted_answers=1, stale_answers=1,
-                rejected_answers=1)
+                rejected_answers=1, deferred_answers=2)
     return SimpleNamespace(**{**base, **kw})
 
 
@@ -238,6 +238,7 @@ def test_realtime_metrics_of_a_run_with_a_late_step():
     assert st["median"] <= st["p99"] <= st["p99.9"] <= st["max"]
     assert m["planner_latency_ms"] == pytest.approx({"median": 50.0, "p99": 59.8, "max": 60.0})
     assert (m["planner_requests"], m["adopted_answers"], m["stale_answers"], m["rejected_answers"]) == (3, 1, 1, 1)
+    assert m["deferred_answers"] == 2
     assert m["scheduler_jitter_ms"]["max"] == pytest.approx(0.2)
     json.dumps(m)  # plain numbers
 

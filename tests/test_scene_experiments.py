@@ -115,7 +115,7 @@ def test_moving_obstacles_experiment_writes_its_metrics_and_figures(tmp_path, da
     assert set(df["clock"]) == {"lockstep"} and df["in_spec"].all()
     for col in ("deadline_misses", "step_time_ms_p999", "step_time_ms_max", "planner_latency_ms_median",
                 "planner_latency_ms_p99", "planner_latency_ms_max", "stale_answers", "rejected_answers",
-                "position_violations", "n_obstacles", "min_size_m", "frames"):
+                "deferred_answers", "position_violations", "n_obstacles", "min_size_m", "frames"):
         assert col in df.columns, col
     by = df.set_index("obstacle")
     assert by.loc["pair", "n_obstacles"] == 2 and by.loc["between", "frames"].count("+") == 1

@@ -320,7 +320,8 @@ def _moving_row(kind, n, speed, *, in_spec=True, collided=False, done=True, miss
             "deadline_misses": nan if misses is None else misses, "step_time_ms_p999": p999, "step_time_ms_max": smax,
             "planner_latency_ms_median": nan if lat is None else lat[0],
             "planner_latency_ms_p99": nan if lat is None else lat[1], "planner_latency_ms_max": nan if lat is None else lat[2],
-            "stale_answers": nan if misses is None else 0, "rejected_answers": nan if misses is None else 1}
+            "stale_answers": nan if misses is None else 0, "rejected_answers": nan if misses is None else 1,
+            "deferred_answers": nan if misses is None else 2}
 
 
 def test_moving_obstacle_metrics_keep_in_spec_collisions_apart():
@@ -335,7 +336,7 @@ def test_moving_obstacle_metrics_keep_in_spec_collisions_apart():
     assert m["deadline_misses"] == 3 and m["limit_violations"] == 3 and m["position_violations"] == 2
     assert m["step_time_ms"] == {"p99.9": 7.0, "max": 12.0}
     assert m["planner_latency_ms"] == {"median": 22.5, "p99": 45.0, "max": 80.0}
-    assert (m["stale_answers"], m["rejected_answers"], m["completion"]) == (0, 4, 0.75)
+    assert (m["stale_answers"], m["rejected_answers"], m["deferred_answers"], m["completion"]) == (0, 4, 8, 0.75)
     assert m["min_true_clearance_in_spec_m"] == -0.01
     assert m["by_kind"]["pair"]["collisions_in_spec"] == 1 and m["by_kind"]["drop"]["collisions_in_spec"] == 0
     assert m["by_n_links"]["8"]["deadline_misses"] == 2 and m["by_n_links"]["4"]["in_spec_runs"] == 1

@@ -386,6 +386,7 @@ def realtime_metrics(run) -> dict:
       ``p99.9``, ``max``;
     * ``planner_latency_ms``: every planner answer's request-to-arrival time: ``median``, ``p99``, ``max``;
     * ``planner_requests``, ``adopted_answers``, ``stale_answers``, ``rejected_answers``: the planner's answers;
+      ``deferred_answers``: those a busy step left to a later one before their due time;
     * ``scheduler_jitter_ms``: how late the real-time scheduler woke for a step (``median``, ``p99``, ``max``;
       ``nan`` in lock-step, where there is no scheduler).
     """
@@ -407,6 +408,7 @@ def realtime_metrics(run) -> dict:
         "adopted_answers": int(run.adopted_answers),
         "stale_answers": int(run.stale_answers),
         "rejected_answers": int(run.rejected_answers),
+        "deferred_answers": int(getattr(run, "deferred_answers", 0)),
         "scheduler_jitter_ms": latency_summary(run.jitter_s),
     }
 
