@@ -16,7 +16,8 @@ jump. What :class:`Planning` does for a request (the controller's step 2-4 of it
   frozen or at the end), re-planned with scaled velocity limits while a chain point would be faster than
   ``max_point_speed`` (:func:`point_limited`), then the safe-segment check over the horizon
   ``max(2 ik_period, duration)`` (the duration counts after a large step, while frozen and for the first
-  target). No safe target and something within the margin: an evasion instead (below). Otherwise a hazard.
+  target). No safe target, or the motion to it not clear, and something within the margin: an evasion instead
+  (below). Otherwise a hazard.
 * ``evade``: the binding clearance's gradient step (:meth:`Planning.evade`), checked the same way.
 * the global recovery (``PlannerSettings.recovery_seconds``): held at rest and stuck (no safe IK target, or the
   motion to it not clear, and nothing to evade), the offline planner's search
@@ -368,7 +369,12 @@ class Planning:
             blocked = f"the motion to the IK target comes within {clear.sensed:.3f} m of the sensed model"
         elif clear.known < need.known:
             blocked = f"the motion to the IK target comes within {clear.known:.3f} m of the known geometry"
-        if blocked:  # the method's step is not clear: held and stuck, the global recovery
+        if blocked:  # the method's step is not clear: no safe target either; evade, or held and stuck, the recovery
+            # (a held arm whose only target is blocked by something inside the margin moves away from it, as with
+            # no target at all: what blocks it may be coming on)
+            ev = self.evade(req, st, model)
+            if ev is not None:
+                return ev
             why = Reason(FreezeReason.STEP_NOT_CLEAR, blocked)
             if self._may_recover(why, req, st):
                 found = self._start_recovery(req, st, model, crit)
