@@ -540,3 +540,39 @@ def test_a_dead_process_worker_is_reported_to_the_next_request():
             pytest.fail("a dead worker was never reported")
     finally:
         ex.close()
+
+
+def test_a_held_arm_whose_target_is_blocked_evades_what_is_inside_the_margin(monkeypatch):
+    """The worker's replan: the IK gives a target but the motion to it comes too close to a sensed sphere. With the
+    sphere inside the margin of the held arm, the answer is an evasion (up the clearance gradient, checked), not a
+    hazard: what blocks the arm may be coming on. With the sphere outside the margin, a hazard that says why."""
+    from types import SimpleNamespace
+
+    from planner.planning.worker import REPLAN
+    from planner.sensing.model import SensedModel
+
+    sc = make_scenario((), n_links=4)
+    arm = sc.arm
+    with Controller.for_scenario(sc, mode="clearance") as ctl:
+        planning = ctl.planning
+        q = np.asarray(ctl.planner.start(sc.path.point(sc.path.start)).q, float)
+        target = q.copy()
+        target[2] += 0.25  # a positive pitch lowers links 2.. : the tip comes down onto the sphere below it
+        tip = arm.chain_points(q)[-1]
+        monkeypatch.setattr(planning.planner, "solve_waypoint",
+                            lambda *a, **k: (SimpleNamespace(q=target), None, ""))
+        answers = {}
+        for gap in (0.022, 0.045):  # below the tip: inside the margin (0.03), then outside it
+            model = SensedModel(sc.sensor)
+            radius = 0.03
+            model.add_sphere(tip - np.array([0.0, 0.0, gap + radius + arm.link_radius]), radius)
+            now = planning.rules.pose_clearance(q, model).sensed
+            assert now == pytest.approx(gap, abs=2e-3)
+            req = PlanRequest(1, REPLAN, 0.0, 0.05, q, np.zeros(arm.nv), np.zeros(arm.nv), 1, float(sc.path.start),
+                              False, ControlStatus.FROZEN, q.copy(), 0, np.zeros((0, 3)), model, None)
+            answers[gap] = (planning.plan(req), model)
+        ev, model = answers[0.022]
+        assert ev.evasion and ev.has_trajectory and "evading" in ev.reason
+        assert planning.rules.pose_clearance(ev.goal, model).sensed > 0.022  # away from it
+        held, _ = answers[0.045]
+        assert not held.has_trajectory and "the motion to the IK target comes within" in held.hazard

@@ -39,9 +39,10 @@ acceleration to command for the next period, and a status. Inside, in order:
    reading), the arm **freezes**: Ruckig brakes to rest within the
    limits (``freezing``), then holds (``frozen``). While frozen the IK is
    retried every ``ik_period`` (the reconfiguration search every tenth). When
-   there is no safe target and something sensed is inside the margin (or a
-   saturated surface is close), the arm *evades*: it moves up the gradient of
-   its sensed clearance (status ``avoiding``, the path held). After
+   there is no safe target (or the motion to it is not clear) and something
+   sensed is inside the margin (or a saturated surface is close), the arm
+   *evades*: it moves up the gradient of its sensed clearance (status
+   ``avoiding``, the path held). After
    ``resume_after`` seconds without a hazard the path ramps back up
    (``resuming``).
 5. **Path parameter.** ``s`` advances at ``alpha`` times the nominal rate,
