@@ -370,8 +370,8 @@ class Planning:
         elif clear.known < need.known:
             blocked = f"the motion to the IK target comes within {clear.known:.3f} m of the known geometry"
         if blocked:  # the method's step is not clear: no safe target either; evade, or held and stuck, the recovery
-            # (a held arm whose only target is blocked by something inside the margin moves away from it, as with
-            # no target at all: what blocks it may be coming on)
+            # (an arm whose target is blocked by something inside the margin moves away from it, the path held, as
+            # with no target at all: what blocks it may be coming on; before, a held arm stayed held)
             ev = self.evade(req, st, model)
             if ev is not None:
                 return ev
