@@ -576,3 +576,41 @@ def test_a_held_arm_whose_target_is_blocked_evades_what_is_inside_the_margin(mon
         assert planning.rules.pose_clearance(ev.goal, model).sensed > 0.022  # away from it
         held, _ = answers[0.045]
         assert not held.has_trajectory and "the motion to the IK target comes within" in held.hazard
+
+
+def test_an_evasion_whose_longest_step_is_not_clear_takes_a_shorter_one(monkeypatch):
+    """Planning.evade: when the motion to the longest gradient step fails its check, the next shorter step (half
+    as long) whose pose and motion keep the needs is the answer, not "no evasive move"."""
+    from planner.planning.worker import EVADE
+    from planner.sensing.model import SensedModel
+
+    sc = make_scenario((), n_links=4)
+    arm = sc.arm
+    with Controller.for_scenario(sc, mode="clearance") as ctl:
+        planning = ctl.planning
+        q = np.asarray(ctl.planner.start(sc.path.point(sc.path.start)).q, float)
+        tip = arm.chain_points(q)[-1]
+        model = SensedModel(sc.sensor)
+        model.add_sphere(tip - np.array([0.0, 0.0, 0.022 + 0.03 + arm.link_radius]), 0.03)
+        req = PlanRequest(1, EVADE, 0.0, 0.05, q, np.zeros(arm.nv), np.zeros(arm.nv), 1, float(sc.path.start),
+                          False, ControlStatus.FROZEN, q.copy(), 0, np.zeros((0, 3)), model, None)
+        free = planning.evade(req, planning_state(req), model)
+        assert free is not None and free.evasion
+        clear, calls = planning.clear, []
+
+        def first_fails(traj, horizon, m):  # the motion of the first candidate step is not clear
+            calls.append(traj.duration)
+            got = clear(traj, horizon, m)
+            return got if len(calls) > 1 else type(got)(-1.0, -1.0)
+
+        monkeypatch.setattr(planning, "clear", first_fails)
+        shorter = planning.evade(req, planning_state(req), model)
+        assert len(calls) >= 2 and shorter is not None and shorter.evasion
+        step = lambda a: float(np.max(np.abs(a.goal - q)))  # noqa: E731
+        assert step(shorter) < step(free) - 1e-9
+
+
+def planning_state(req):
+    """The planner worker's state of a request (as Planning.plan makes it)."""
+    from planner.planning.worker import _State
+    return _State(np.asarray(req.q, float), np.asarray(req.dq, float), np.asarray(req.ddq, float))

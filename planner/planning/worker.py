@@ -397,7 +397,8 @@ class Planning:
         ``g`` is its gradient in q by central differences (1 mm-rad steps). The arm heads for
         ``q + f max_step g / |g|_inf`` (f = 1, 1/2, 1/4, 1/8: the first that makes the binding clearance grow
         and keeps the other one, each at least ``transit_margin`` or no less than now; within the joint limits)
-        along a Ruckig trajectory checked the same way, and the path holds. None: no evasive move.
+        along a Ruckig trajectory checked the same way (a step whose motion fails goes on to the next ``f``), and
+        the path holds. None: no evasive move.
         """
         arm, rules = self.arm, self.rules
         now = rules.pose_clearance(st.q, model)
@@ -419,20 +420,21 @@ class Planning:
             g[j] = (part(st.q + e) - part(st.q - e)) / (2 * eps)
         if not np.all(np.isfinite(g)) or np.max(np.abs(g)) < 1e-9:
             return None
-        # the clearance is a minimum over many spheres (not smooth): halve the step until it improves
+        # the clearance is a minimum over many spheres (not smooth): halve the step until it improves, at the pose
+        # and along the motion there (a longer step whose motion is not clear may have a shorter one that is)
+        v0 = np.zeros(arm.nv)
         for frac in (1.0, 0.5, 0.25, 0.125):
             q_ev = np.clip(st.q + frac * self.max_step * g / np.max(np.abs(g)), arm.limits.lower, arm.limits.upper)
             c = rules.pose_clearance(q_ev, model)
-            if (c.sensed, c.known)[binding] > c0 + 1e-4 and c.holds(need):
+            if not ((c.sensed, c.known)[binding] > c0 + 1e-4 and c.holds(need)):
+                continue
+            traj, scale = self.point_limited(st, q_ev, v0)
+            if traj is None:
+                continue
+            horizon = max(traj.duration, 2 * self.control.ik_period)
+            if self.clear(traj, horizon, model).holds(need):
                 break
         else:
-            return None
-        v0 = np.zeros(arm.nv)
-        traj, scale = self.point_limited(st, q_ev, v0)
-        if traj is None:
-            return None
-        horizon = max(traj.duration, 2 * self.control.ik_period)
-        if not self.clear(traj, horizon, model).holds(need):
             return None
         return PlanAnswer(req.id, req.version, req.t_due, goal=q_ev, v_goal=v0, scale=scale, horizon=horizon,
                           evasion=True,
