@@ -660,6 +660,11 @@ class Controller:
             self._chain_key, self._chain_pts = key, self.horizon.chain.points(q)[0]
         return self._chain_pts
 
+    def _fast_horizon(self, t: float, dq: np.ndarray, valid_until: float) -> float:
+        """The horizon (s) of the fast loop's own check at ``t`` (s) with the velocity ``dq`` (rad/s): the reaction
+        horizon, but not past ``valid_until``, what the planner checked (the arm brakes there)."""
+        return min(self.horizon.horizon(dq), max(self.control.period, valid_until - t))
+
     def _sample(self, t: float) -> _State:
         return _State(*self._traj.at(t))
 
@@ -750,8 +755,7 @@ class Controller:
             if self._state is not None:
                 # and over what this step's own check of it asks (from the velocity now: the arm may be slowing
                 # down to the request's state), so that check is this one (the step does not check twice)
-                h = max(h, min(self.horizon.horizon(self._state.dq), max(self.control.period,
-                                                                         a.t_due + a.horizon - t)))
+                h = max(h, self._fast_horizon(t, self._state.dq, a.t_due + a.horizon))
             res = self.horizon.check(new, new.key, t, self.model, horizon=h)
             self.last_check = res
             if not res.ok:
@@ -943,8 +947,7 @@ class Controller:
             if t + c.period > self._valid_until + 1e-9 and not self._at_rest(st):
                 hazard = "the planner's answer is overdue"
             else:
-                # over the reaction horizon, but not past what the planner checked (the arm brakes there)
-                h = min(self.horizon.horizon(st.dq), max(c.period, self._valid_until - t))
+                h = self._fast_horizon(t, st.dq, self._valid_until)
                 done = self._adoption_check
                 if done is not None and done[0] == self._traj.key and done[1] == t and done[2] >= h:
                     res = self.last_check  # adopted in this step after the same check over as long (docstring)

@@ -284,17 +284,23 @@ def _pair_lower(ca, cb, h, qa, qb, va, vb, acc, levers):  # pragma: no cover - n
 
 
 @jit
+def _pair_flag(sa, sb, ka, kb, h, qa, qb, va, vb, acc, levers, need_s, need_k, tol):  # pragma: no cover - numba
+    """One pair of samples ``h`` s apart: 1 when the sensed clearance (``sa``, ``sb``) is not certified between
+    them (:func:`_pair_lower` below the need less ``tol``), 2 the known one (``ka``, ``kb``), 3 both, 0 neither."""
+    flag = 0
+    if _pair_lower(sa, sb, h, qa, qb, va, vb, acc, levers) < need_s - tol:
+        flag += 1
+    if _pair_lower(ka, kb, h, qa, qb, va, vb, acc, levers) < need_k - tol:
+        flag += 2
+    return flag
+
+
+@jit
 def _pair_flags(ta, tb, qa, qb, va, vb, sa, sb, ka, kb, acc, levers, need_s, need_k, tol, bad):  # pragma: no cover
-    """Per pair ``i`` of samples (rows of the arrays), ``bad[i]``: 1 when the sensed clearance is not certified
-    between them (:func:`_pair_lower` below the need less ``tol``), 2 the known one, 3 both."""
+    """Per pair ``i`` of samples (rows of the arrays), ``bad[i]``: :func:`_pair_flag`."""
     for i in range(ta.shape[0]):
-        h = tb[i] - ta[i]
-        flag = 0
-        if _pair_lower(sa[i], sb[i], h, qa[i], qb[i], va[i], vb[i], acc, levers) < need_s - tol:
-            flag += 1
-        if _pair_lower(ka[i], kb[i], h, qa[i], qb[i], va[i], vb[i], acc, levers) < need_k - tol:
-            flag += 2
-        bad[i] = flag
+        bad[i] = _pair_flag(sa[i], sb[i], ka[i], kb[i], tb[i] - ta[i], qa[i], qb[i], va[i], vb[i], acc, levers,
+                            need_s, need_k, tol)
 
 
 @jit
@@ -373,11 +379,8 @@ def _between_kernel(T, Q, V, S, K, flags, starts, tables, lengths, h, f, floor_z
         for half in range(2):
             for i in range(nb):
                 a, b = (pa[i], m + i) if half == 0 else (m + i, pb[i])
-                flag = 0
-                if _pair_lower(SS[a], SS[b], TT[b] - TT[a], QQ[a], QQ[b], VV[a], VV[b], acc, levers) < need_s - tol:
-                    flag += 1
-                if _pair_lower(KK[a], KK[b], TT[b] - TT[a], QQ[a], QQ[b], VV[a], VV[b], acc, levers) < need_k - tol:
-                    flag += 2
+                flag = _pair_flag(SS[a], SS[b], KK[a], KK[b], TT[b] - TT[a], QQ[a], QQ[b], VV[a], VV[b], acc, levers,
+                                  need_s, need_k, tol)
                 if flag:
                     na[k], nbb[k], nf[k] = a, b, flag
                     k += 1
