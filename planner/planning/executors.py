@@ -369,7 +369,7 @@ class ProcessExecutor(_Background):
     (:meth:`planner.planning.controller.Controller.step`), and the courier takes it before each exchange with
     the child, so it never takes the interpreter lock from a step for longer than it needs to reach that lock;
     :attr:`quiet` is a :class:`StepWindow`, so an exchange that would run into the next step waits for that step
-    to end (at N = 64 an exchange takes about 1 ms: begun late in a period, it held the next step back by as much).
+    to end (begun late in a period, an exchange with its preparation held the next step back).
     A request then goes out right after the step that made it, an answer is unpickled when it arrives (or right
     after the step it arrived in). The courier runs in the normal scheduling class (it is started outside the
     fast loop's real-time class, or starts in the normal one: ``SCHED_RESET_ON_FORK``).

@@ -15,8 +15,8 @@ after ``tau``); past the last phase the state goes on at its final acceleration 
 pass. ``tests/test_profile_table.py`` checks it against ``at_time`` (1e-9) on random trajectories,
 braking starts among them.
 
-Reading the table costs about as much as thirty ``at_time`` calls at N = 64 (0.3 ms: pybind11 builds a Python
-list per array), so the fast loop does not read it: the courier of a process worker does, as an answer arrives
+Reading the table costs as much as many ``at_time`` calls (pybind11 builds a Python list per array of every degree of
+freedom), so the fast loop does not read it: the courier of a process worker does, as an answer arrives
 (:class:`planner.planning.controller.FollowedTrajectory` ``table``); trajectories made in the fast loop are
 sampled with ``at_time``.
 """
