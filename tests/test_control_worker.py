@@ -579,8 +579,8 @@ def test_a_held_arm_whose_target_is_blocked_evades_what_is_inside_the_margin(mon
 
 
 def test_an_evasion_whose_longest_step_is_not_clear_takes_a_shorter_one(monkeypatch):
-    """Planning.evade: when the motion to the longest gradient step fails its check, the next shorter step (half
-    as long) whose pose and motion keep the needs is the answer, not "no evasive move"."""
+    """Planning.evade: when the motion to the best candidate step fails its check, another candidate (a shorter
+    step or another direction) whose pose and motion keep the needs is the answer, not "no evasive move"."""
     from planner.planning.worker import EVADE
     from planner.sensing.model import SensedModel
 
@@ -606,8 +606,44 @@ def test_an_evasion_whose_longest_step_is_not_clear_takes_a_shorter_one(monkeypa
         monkeypatch.setattr(planning, "clear", first_fails)
         shorter = planning.evade(req, planning_state(req), model)
         assert len(calls) >= 2 and shorter is not None and shorter.evasion
-        step = lambda a: float(np.max(np.abs(a.goal - q)))  # noqa: E731
-        assert step(shorter) < step(free) - 1e-9
+        assert float(np.max(np.abs(shorter.goal - free.goal))) > 1e-9  # not the step whose motion failed
+        assert planning.rules.pose_clearance(shorter.goal, model).sensed > 0.022  # still away from the sphere
+
+
+def test_an_evasion_between_a_sensed_obstacle_and_the_floor_keeps_off_the_floor():
+    """Planning.evade: a sphere coming down onto a link near the floor. The sensed clearance's gradient points
+    into the floor (every step along it breaks the known geometry's need); the evasion takes the gradient less its
+    component along the known clearance's, and the answer raises the sensed clearance and keeps the known one."""
+    from planner.planning.worker import EVADE
+    from planner.sensing.model import SensedModel
+
+    sc = make_scenario((), n_links=8)
+    arm = sc.arm
+    with Controller.for_scenario(sc, mode="clearance") as ctl:
+        planning, rules = ctl.planning, ctl.planning.rules
+        q = np.asarray(ctl.planner.start(sc.path.point(sc.path.start)).q, float)
+        # lower the arm until its lowest link is about 2.5 cm over the floor
+        lowest = lambda q: rules.known_clearance(q)  # noqa: E731
+        for _ in range(200):
+            if lowest(q) <= 0.025:
+                break
+            q[1] += 0.005
+        known0 = lowest(q)
+        assert 0.015 < known0 <= 0.03
+        pts = arm.chain_points(q)
+        k = int(np.argmin(pts[1:, 2])) + 1  # the lowest chain point: the sphere comes down on to it
+        model = SensedModel(sc.sensor)
+        radius = 0.03
+        model.add_sphere(pts[k] + np.array([0.0, 0.0, 0.018 + radius + arm.link_radius]), radius)
+        now = rules.pose_clearance(q, model)
+        assert now.sensed < now.known and now.sensed < planning.settings.margin
+        req = PlanRequest(1, EVADE, 0.0, 0.05, q, np.zeros(arm.nv), np.zeros(arm.nv), 1, float(sc.path.start),
+                          False, ControlStatus.FROZEN, q.copy(), 0, np.zeros((0, 3)), model, None)
+        ans = planning.evade(req, planning_state(req), model)
+        assert ans is not None and ans.evasion and ans.has_trajectory
+        got = rules.pose_clearance(ans.goal, model)
+        need = rules.segment_need(q, model)
+        assert got.sensed > now.sensed + 1e-3 and got.holds(need)
 
 
 def planning_state(req):

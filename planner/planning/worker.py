@@ -391,43 +391,57 @@ class Planning:
                           status=status, k=len(crit))
 
     def evade(self, req: PlanRequest, st, model: SensedModel) -> PlanAnswer | None:
-        """No safe IK target and something within the margin: move up the gradient of the binding clearance.
+        """No safe IK target and something within the margin: move up the gradient of the binding clearance,
+        without giving up the other.
 
         The binding clearance is the smaller of the clearance to the sensed model and to the known geometry;
-        ``g`` is its gradient in q by central differences (1 mm-rad steps). The arm heads for
-        ``q + f max_step g / |g|_inf`` (f = 1, 1/2, 1/4, 1/8: the first that makes the binding clearance grow
-        and keeps the other one, each at least ``transit_margin`` or no less than now; within the joint limits)
-        along a Ruckig trajectory checked the same way (a step whose motion fails goes on to the next ``f``), and
-        the path holds. None: no evasive move.
+        ``g_b`` is its gradient in q and ``g_o`` the other one's, both by central differences (1 mm-rad steps, the
+        same poses). The directions tried are ``g_b`` and, where the two pull against each other
+        (``g_b . g_o < 0``), ``g_b`` less its component along ``g_o`` (to first order the other clearance does not
+        fall: an obstacle coming down onto an arm near the floor is evaded sideways and up the arm, not into the
+        floor). Each is tried at ``q + f max_step d / |d|_inf`` (f = 1, 1/2, 1/4, 1/8; within the joint limits);
+        the poses that make the binding clearance grow and keep the other part, each at least
+        ``transit_margin`` or no less than now, are taken in the order of the binding clearance they reach
+        (largest first), and the first whose Ruckig trajectory passes the same check is the answer (the path
+        holds). None: no evasive move.
         """
         arm, rules = self.arm, self.rules
         now = rules.pose_clearance(st.q, model)
         if not (now.least < self.settings.margin):
             return None
         binding = 0 if now.sensed <= now.known else 1
-
-        def part(q: np.ndarray) -> float:
-            c = rules.pose_clearance(q, model)
-            return c.sensed if binding == 0 else c.known
-
-        c0 = part(st.q)
+        c0 = (now.sensed, now.known)[binding]
         need = rules.segment_need(st.q, model)
         eps = 1e-3
-        g = np.zeros(arm.nq)
+        g = np.zeros((2, arm.nq))  # rows: the gradients of the sensed and the known clearance, m/rad
         for j in range(arm.nq):
             e = np.zeros(arm.nq)
             e[j] = eps
-            g[j] = (part(st.q + e) - part(st.q - e)) / (2 * eps)
-        if not np.all(np.isfinite(g)) or np.max(np.abs(g)) < 1e-9:
+            up, down = rules.pose_clearance(st.q + e, model), rules.pose_clearance(st.q - e, model)
+            g[0, j] = (up.sensed - down.sensed) / (2 * eps)
+            g[1, j] = (up.known - down.known) / (2 * eps)
+        g_b, g_o = g[binding], g[1 - binding]
+        if not np.all(np.isfinite(g_b)) or np.max(np.abs(g_b)) < 1e-9:
             return None
-        # the clearance is a minimum over many spheres (not smooth): halve the step until it improves, at the pose
+        directions = [g_b]
+        dot, oo = float(g_b @ g_o), float(g_o @ g_o)
+        if np.all(np.isfinite(g_o)) and dot < 0.0 and oo > 1e-18:
+            p = g_b - (dot / oo) * g_o
+            if np.max(np.abs(p)) > 1e-9:
+                directions.append(p)
+        # the clearance is a minimum over many spheres (not smooth): several step lengths, checked at the pose
         # and along the motion there (a longer step whose motion is not clear may have a shorter one that is)
+        candidates = []
+        for d in directions:
+            for frac in (1.0, 0.5, 0.25, 0.125):
+                q_ev = np.clip(st.q + frac * self.max_step * d / np.max(np.abs(d)), arm.limits.lower,
+                               arm.limits.upper)
+                c = rules.pose_clearance(q_ev, model)
+                reached = (c.sensed, c.known)[binding]
+                if reached > c0 + 1e-4 and c.holds(need):
+                    candidates.append((reached, len(candidates), q_ev))
         v0 = np.zeros(arm.nv)
-        for frac in (1.0, 0.5, 0.25, 0.125):
-            q_ev = np.clip(st.q + frac * self.max_step * g / np.max(np.abs(g)), arm.limits.lower, arm.limits.upper)
-            c = rules.pose_clearance(q_ev, model)
-            if not ((c.sensed, c.known)[binding] > c0 + 1e-4 and c.holds(need)):
-                continue
+        for _, _, q_ev in sorted(candidates, key=lambda x: (-x[0], x[1])):
             traj, scale = self.point_limited(st, q_ev, v0)
             if traj is None:
                 continue
