@@ -41,7 +41,8 @@ acceleration to command for the next period, and a status. Inside, in order:
    retried every ``ik_period`` (the reconfiguration search every tenth). When
    there is no safe target (or the motion to it is not clear) and something
    sensed is inside the margin (or a saturated surface is close), the arm
-   *evades*: it moves up the gradient of its sensed clearance (status
+   *evades*: it moves up the gradient of its binding clearance without giving
+   up the other (:meth:`planner.planning.worker.Planning.evade`; status
    ``avoiding``, the path held). After
    ``resume_after`` seconds without a hazard the path ramps back up
    (``resuming``).

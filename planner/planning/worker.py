@@ -439,9 +439,9 @@ class Planning:
                 c = rules.pose_clearance(q_ev, model)
                 reached = (c.sensed, c.known)[binding]
                 if reached > c0 + 1e-4 and c.holds(need):
-                    candidates.append((reached, len(candidates), q_ev))
+                    candidates.append((reached, q_ev))
         v0 = np.zeros(arm.nv)
-        for _, _, q_ev in sorted(candidates, key=lambda x: (-x[0], x[1])):
+        for _, q_ev in sorted(candidates, key=lambda x: -x[0]):  # (stable: ties keep the order tried)
             traj, scale = self.point_limited(st, q_ev, v0)
             if traj is None:
                 continue
