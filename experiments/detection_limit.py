@@ -11,6 +11,10 @@ the links' surface in bearing ``beta`` (0 left, 90 up, 180 right, 270 down), at 
 (every 5 mm); the narrowest width seen at every position, by bisection to 0.5 mm (inf: not even 12 cm). The
 layout is the same for every N (sites evenly along the chain); ``--quick`` measures N = 8 at the design range
 in the look directions only (the limits at that gap).
+
+Also (not with ``--quick``) the all-round layout (:data:`robots.layout.ALL_ROUND`: eight directions 45 deg apart,
+what the moving-obstacle closed loop carries) at the bearings of a look direction (0), the middle of its wedges
+(22.5) and its diagonal (45): ``all_round`` in ``metrics.json`` and its tables in ``README.md``.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from planner.evaluation.detection import (
     measured_limits,
 )
 from planner.runs.results import experiment_args, results_dir
+from robots.layout import ALL_ROUND
 from planner.world.scenario import make_scenario
 
 
@@ -88,6 +93,9 @@ def run(out_dir: pathlib.Path | None = None, quick: bool = False) -> dict:
         for p in points:
             w.writerow([p.n_links, p.kind, p.gap, p.bearing, p.width, p.blind_at])
     figure = _figure(out, points, gaps, bearings)
+    round_bearings = (0.0, 22.5, 45.0)
+    round_points = [] if quick else detection_curve(make_scenario(n_links=8, directions=ALL_ROUND).arm, gaps,
+                                                    round_bearings)
     lines = ["# Detection limit of the default sensor layout", "",
              "`planner experiment detection_limit` (planner.evaluation.detection). N = 8, 1 m reach, 12 sites x 4 "
              "directions; the layout is the same for every N.", ""]
@@ -100,6 +108,12 @@ def run(out_dir: pathlib.Path | None = None, quick: bool = False) -> dict:
         got = max(v[kind] for v in per_n.values())
         lines.append(f"- {kind}: {got * 100:.2f} cm measured (planner.evaluation.detection.LIMITS: "
                      f"{LIMITS[kind] * 100:.2f} cm)")
+    if round_points:
+        lines += ["", "## The all-round layout", "",
+                  "12 sites x 8 directions (robots.layout.ALL_ROUND, 45 deg apart; bearing 22.5: the middle of a "
+                  "wedge), N = 8:", ""]
+        for kind in KINDS:
+            lines += [*_table(round_points, kind, gaps, round_bearings), ""]
     (out / "README.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     metrics = {"experiment": "detection_limit", "quick": quick, "n_links": 8,
@@ -107,6 +121,8 @@ def run(out_dir: pathlib.Path | None = None, quick: bool = False) -> dict:
                            "width_m": p.width if math.isfinite(p.width) else None,
                            "blind_at_m": p.blind_at if math.isfinite(p.blind_at) else None} for p in points],
                "measured_limits_m": {str(n): v for n, v in per_n.items()}, "limits_m": dict(LIMITS),
+               "all_round": [{"kind": p.kind, "gap_m": p.gap, "bearing_deg": p.bearing,
+                              "width_m": p.width if math.isfinite(p.width) else None} for p in round_points],
                "figures": [figure]}
     with open(out / "metrics.json", "w") as f:
         json.dump(metrics, f, indent=1, allow_nan=False)

@@ -181,7 +181,8 @@ def replays(picks: dict, out: Path) -> list[Path]:
     """The 3D replays of ``picks`` (kind -> (row, run)): ``replay.html`` for the first, ``replay_<kind>.html``."""
     paths = []
     for j, (kind, (row, r)) in enumerate(picks.items()):
-        sc, _, world = random_moving_scenario(int(row["seed"]), kind, float(row["speed"]), int(row["n_links"]))
+        sc, _, world = random_moving_scenario(int(row["seed"]), kind, float(row["speed"]), int(row["n_links"]),
+                                              directions=tuple(str(row["directions"]).split("+")))
         title = (f"moving {kind} at {row['speed']} m/s, N = {row['n_links']}, seed {row['seed']}: "
                  f"min clearance {100 * row['min_true_clearance_m']:.1f} cm")
         # the world's obstacles: the moving obstacle where it is at every frame

@@ -9,6 +9,7 @@ for the kinematics and dynamics; the fields here only name things in it
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -65,6 +66,18 @@ TRIPLET_DIRECTIONS: dict[str, tuple[float, float, float]] = {
     "left": (0.0, 1.0, 0.0),
     "right": (0.0, -1.0, 0.0),
     "forward": (1.0, 0.0, 0.0),
+    # the diagonals, 45 deg between up or down and left or right: with the four above, the all-round layout
+    # (robots.layout.ALL_ROUND) looks every 45 deg about the link
+    "up_left": (0.0, math.sqrt(0.5), math.sqrt(0.5)),
+    "up_right": (0.0, -math.sqrt(0.5), math.sqrt(0.5)),
+    "down_left": (0.0, math.sqrt(0.5), -math.sqrt(0.5)),
+    "down_right": (0.0, -math.sqrt(0.5), -math.sqrt(0.5)),
+    # past the tip, 45 deg between forward and a side: a layout's tip cap (robots.layout.TIP_CAP) looks ahead of
+    # the tip, where neither the sideways cones nor the forward one reach
+    "forward_left": (math.sqrt(0.5), math.sqrt(0.5), 0.0),
+    "forward_right": (math.sqrt(0.5), -math.sqrt(0.5), 0.0),
+    "forward_up": (math.sqrt(0.5), 0.0, math.sqrt(0.5)),
+    "forward_down": (math.sqrt(0.5), 0.0, -math.sqrt(0.5)),
 }
 
 

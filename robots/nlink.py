@@ -195,8 +195,10 @@ def nlink_urdf(
     ]
     for t in triplets:
         rot = _rotation_x_to(np.array(TRIPLET_DIRECTIONS[t.direction]))
-        # the triplet sits on the link's surface, on the side it looks towards
-        surface = np.array(TRIPLET_DIRECTIONS[t.direction]) * (link_radius if t.direction != "forward" else 0.0)
+        # the triplet sits on the link's surface, on the side it looks towards (a direction with a forward
+        # component, on the link's end face: its sideways part only, so forward sits on the axis)
+        look = np.array(TRIPLET_DIRECTIONS[t.direction])
+        surface = np.array([0.0, look[1], look[2]]) * link_radius
         pos = np.array([t.offset, 0.0, 0.0]) + surface
         r, p, y = _rpy(rot)
         out += [

@@ -15,6 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import robots
 from planner.core.errors import InvalidSetting, UnknownName
 from planner.model.obstacles import Box, Capsule, Sphere
 from planner.runs.study.tasks import CORES_PER_RUN, clock_scores, workers_for
@@ -66,13 +67,18 @@ def test_no_point_of_any_obstacle_is_faster_than_its_speed(seed, kind, speed, n_
         assert np.all(moved <= m.max_speed * h * (1 + 1e-9) + 1e-12), (type(m).__name__, moved / h, m.max_speed)
 
 
+@pytest.mark.parametrize("layout, bisector_deg", [("all_round", 22.5), ("sweep", 45.0)])
 @pytest.mark.parametrize("n_links", [4, 16])
 @pytest.mark.parametrize("seed", [0, 1, 2, 7])
-def test_between_comes_in_between_two_neighbouring_look_directions(seed, n_links):
-    spec, world = random_moving(seed, "between", 0.1, n_links)
+def test_between_comes_in_between_two_neighbouring_look_directions(seed, n_links, layout, bisector_deg):
+    if layout == "all_round":  # random_moving's default: the layout random_moving_scenario builds
+        arm = make_scenario(n_links=n_links, directions=robots.ALL_ROUND_TIP).arm
+        spec, world = random_moving(seed, "between", 0.1, n_links)
+    else:
+        arm = make_scenario(n_links=n_links, directions=robots.SWEEP).arm
+        spec, world = random_moving(seed, "between", 0.1, n_links, arm=arm)
     (ob,) = world.moving
     assert isinstance(ob, SlidingSphere) and len(spec.frames) == 2
-    arm = make_scenario(n_links=n_links).arm  # the default layout the scene was drawn for
     q = scenes._nominal_q(n_links, math.radians(spec.meet_deg))  # the nominal pose where it meets the arm
     u = [np.asarray(arm.frame_placement(q, f).rotation[:, 0], float) for f in spec.frames]
     b = np.asarray(spec.approach, float)
@@ -82,7 +88,7 @@ def test_between_comes_in_between_two_neighbouring_look_directions(seed, n_links
     angles = [math.degrees(math.acos(np.clip(b @ x, -1.0, 1.0))) for x in u]
     half = math.degrees(EchoSensorModel().half_angle)
     assert angles[0] == pytest.approx(angles[1], abs=1e-9) and min(angles) > half
-    assert angles[0] == pytest.approx(45.0, abs=1e-6)  # left, right, up, down: neighbours are 90 deg apart
+    assert angles[0] == pytest.approx(bisector_deg, abs=1e-6)  # neighbours 45 deg (all round) or 90 deg apart
     # the two frames are neighbours at one site: same link and offset, the smallest angle there
     f0, f1 = (arm.sensor_frames[f] for f in spec.frames)
     assert (f0.link, f0.offset) == (f1.link, f1.offset) and f0.direction != f1.direction

@@ -72,7 +72,7 @@ from planner.world.board import hil_frames
 from planner.world.plant import MujocoPlant
 from planner.world.echoes import TimedEchoSimulator
 from planner.world.scenario import Scenario, make_scenario, paper_column, two_obstacles
-from planner.world.scenes import MOVING_KINDS, random_moving
+from planner.world.scenes import MOVING_KINDS, random_moving_scenario
 from planner.world.truth import World
 from planner.planning.solvers import SolverCache
 
@@ -101,8 +101,7 @@ PLANT_FIELDS = ("plant", "tracking_error_rad", "plant_contact_periods", "plant_m
 PLANTS = ("perfect", "mujoco")
 def _scenario(args) -> tuple[Scenario, World, str]:
     if args.random is not None:
-        scen = make_scenario(n_links=args.n_links, name=f"moving_{args.kind}_{args.random}")
-        _, world = random_moving(args.random, args.kind, args.speed, args.n_links)
+        scen, _, world = random_moving_scenario(args.random, args.kind, args.speed, args.n_links)
         return scen, world, f"{args.kind} at {args.speed} m/s (seed {args.random}, N = {args.n_links})"
     scen = SCENARIOS[args.scenario](args.n_links)
     return scen, World(scen.obstacles), scen.name

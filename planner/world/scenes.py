@@ -46,6 +46,7 @@ from planner.world.moving import (
 from planner.world.scenario import Scenario, make_scenario
 from planner.world.truth import World
 from robots.arm import Arm
+from robots.layout import AHEAD
 
 KINDS = ("column", "sphere", "box", "panel", "wall")
 
@@ -243,10 +244,11 @@ def _nominal_chain(n_links: int, az: float) -> np.ndarray:
 
 
 @lru_cache(maxsize=8)
-def _layout_arm(n_links: int) -> Arm:
-    """The N-link arm of 1 m reach with the default sensor layout (what :func:`make_scenario` builds)."""
+def _layout_arm(n_links: int, directions: tuple[str, ...] = robots.ALL_ROUND_TIP) -> Arm:
+    """The N-link arm of 1 m reach with the sensor layout of ``directions`` (what :func:`make_scenario` builds;
+    default: the all-round layout of :func:`random_moving_scenario`)."""
     lengths = [1.0 / n_links] * n_links
-    triplets, _ = robots.coverage_layout(lengths, half_angle=EchoSensorModel().half_angle)
+    triplets, _ = robots.coverage_layout(lengths, half_angle=EchoSensorModel().half_angle, directions=directions)
     return robots.nlink_arm(n_links, lengths, triplets=triplets)
 
 
@@ -294,13 +296,17 @@ def _crossing(kind: str, rng: np.random.Generator, p: np.ndarray, az: float, sid
 def look_pairs(arm: Arm, q: np.ndarray) -> list[tuple[str, str, np.ndarray, np.ndarray, np.ndarray]]:
     """The neighbouring look directions of the arm's triplets at ``q`` (rad): per triplet site (a link and an
     offset along it), every two of its frames whose look directions (the frames' +X, world) make the smallest
-    angle there (0 < angle < 180 deg; the default layout: left-up, up-right, right-down, down-left, 90 deg).
+    angle there (0 < angle < 180 deg; :data:`robots.layout.SWEEP`: left-up, up-right, right-down, down-left, 90
+    deg; :data:`robots.layout.ALL_ROUND`: every direction with its two diagonal neighbours, 45 deg; a tip cap's
+    directions, :data:`robots.layout.AHEAD`, are left out).
 
     Returns ``(frame_i, frame_j, u_i, u_j, a)`` per pair: the names, the unit look directions and the point of
     the link's axis at the site, ``a`` (m; a frame sits on the link's surface, ``link_radius`` out along its look
     direction)."""
     sites: dict[tuple[int, float], list[str]] = {}
     for name, f in arm.sensor_frames.items():
+        if f.direction in AHEAD:  # the tip cap looks ahead of the link, not about it
+            continue
         sites.setdefault((int(f.link), round(float(f.offset), 9)), []).append(name)
     out = []
     for names in sites.values():
@@ -315,7 +321,7 @@ def look_pairs(arm: Arm, q: np.ndarray) -> list[tuple[str, str, np.ndarray, np.n
         for i, j, ang in pairs:
             if ang <= smallest + 1e-6:
                 f = arm.sensor_frames[i]
-                lift = 0.0 if f.direction == "forward" else float(arm.link_radius)
+                lift = float(arm.link_radius)
                 a = np.asarray(pls[i].translation, float) - lift * u[i]
                 out.append((i, j, u[i], u[j], a))
     return out
@@ -376,9 +382,10 @@ def random_moving(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_
     * ``box`` (half extents 3-7 cm) sliding horizontally from 0.6 m away into the arm plane, stopping with its
       centre at the point;
     * ``between`` (radius 4-8 cm): a sphere coming in between two neighbouring triplets' look directions
-      (:func:`look_pairs` of ``arm``, default: the default layout's, at the nominal pose of the meeting azimuth,
+      (:func:`look_pairs` of ``arm``, default: the all-round layout's, at the nominal pose of the meeting azimuth,
       the start pose turned about the base axis), the hardest approach for the cones: along the unit bisector
-      ``b = (u_i + u_j) / |u_i + u_j|`` (45 deg from each for the default layout, far outside the 7.5 deg
+      ``b = (u_i + u_j) / |u_i + u_j|`` (22.5 deg from each for the all-round layout, 45 deg for the four
+      directions of :data:`robots.layout.SWEEP`, both outside the 7.5 deg
       cones) at the point ``a`` of the link's axis at a site from 30 % of the chain out. It starts at
       ``a + 0.6 b``, slides along ``-b`` at ``speed`` through ``a`` at the meeting time and on for at most
       0.3 m (its centre no lower than its radius above the floor), then stays; sites whose start would be
@@ -427,9 +434,11 @@ def random_moving(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_
 def random_moving_scenario(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_s: float = 20.0,
                            start_deg: float = -90.0, **kw) -> tuple[Scenario, MovingSpec, World]:
     """A closed-loop scene: the controller's scenario (N links, 1 m reach, the default sensor layout, the floor
-    known, no static obstacle; ``kw`` to :func:`planner.world.scenario.make_scenario`) and the world of
+    known, no static obstacle; ``kw`` to :func:`planner.world.scenario.make_scenario`; the layout looks all
+    round with a tip cap, :data:`robots.layout.ALL_ROUND_TIP`, unless ``directions`` says otherwise) and the world of
     :func:`random_moving` (the moving obstacles of ``seed``, ``kind`` and top speed ``speed`` m/s; ``between``
     comes in between the look directions of this scenario's arm)."""
+    kw.setdefault("directions", robots.ALL_ROUND_TIP)
     scen = make_scenario(n_links=n_links, name=f"moving_{kind}_{seed}", **kw)
     spec, world = random_moving(seed, kind, speed, n_links, rate_deg_s=rate_deg_s, start_deg=start_deg, arm=scen.arm)
     return scen, spec, world

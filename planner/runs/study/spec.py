@@ -16,7 +16,9 @@ SI units), a parameter left out takes its default:
 * ``closed_loop`` (:data:`CLOSED_LOOP_PARAMETERS`): the moving obstacle of
   :func:`planner.world.scenes.random_moving` (``obstacle`` kind, top ``speed`` m/s),
   ``n_links``, the run's ``duration_limit_s`` (s) and ``clock`` (``lockstep``, the default, or
-  ``wall``), the same sensing, layout and threshold parameters and the controller's ``mode``.
+  ``wall``), the same sensing, layout and threshold parameters and the controller's ``mode``; its
+  ``directions`` default to all round with a tip cap (:data:`robots.layout.ALL_ROUND_TIP`, the offline tasks':
+  :data:`robots.layout.SWEEP`).
 
 The tasks are seed-major: every combination of the first seed, then the next.
 """
@@ -37,6 +39,7 @@ from planner.runs.study.tasks import CLOCKS, ORACLE, PLANTS, Task, planner_setti
 from planner.sensing.echo import EchoSensorModel
 from planner.smoothing import METHODS
 from planner.world.scenes import KINDS, MOVING_KINDS
+from robots.layout import ABOUT_THE_LINK, AHEAD, ALL_ROUND_TIP, SWEEP
 
 try:
     import tomllib
@@ -115,8 +118,6 @@ _N_LINKS = Parameter("n_links", int, 4, "", "N, the arm's number of links", mini
 #: the sensor layout, sensing, the planner's thresholds and mode: the same in every task kind
 _SENSING = (
     Parameter("sensor_spacing", float, 0.02, "m", "sensor spacing d of every triplet", positive=True),
-    Parameter("directions", str, "left+right+up+down", "", "viewing directions of the sensor layout",
-              ("left", "right", "up", "down"), multi=True),
     Parameter("noise_std", float, _SENSOR.noise_std, "m", "echo range noise (standard deviation)", minimum=0.0),
     Parameter("create_below", float, _ST.create_below, "m", "critical point created below this |OP|", positive=True),
     Parameter("release_above", float, _ST.release_above, "m", "critical point released above this |OP|",
@@ -127,12 +128,21 @@ _SENSING = (
     Parameter("mode", str, "clearance", "", "planner mode", tuple(MODES)),
 )
 
+#: the layout's viewing directions (robots.layout): the static scenes' four, the closed loop's all round (obstacles
+#: that move come from anywhere about the arm)
+_DIRECTIONS = Parameter("directions", str, "+".join(SWEEP), "", "viewing directions of the sensor layout "
+                        "(robots.layout)", ABOUT_THE_LINK + AHEAD, multi=True)
+_DIRECTIONS_ALL_ROUND = Parameter("directions", str, "+".join(ALL_ROUND_TIP), "", "viewing directions of the "
+                                  "sensor layout (robots.layout; all round and a tip cap: obstacles come from "
+                                  "anywhere)", ABOUT_THE_LINK + AHEAD, multi=True)
+
 #: every parameter of an ``offline`` task (a planned random scene), by name
 PARAMETERS: dict[str, Parameter] = _table(
     Parameter("kinds", str, "+".join(KINDS), "", "obstacle kinds the generator draws from", KINDS, multi=True),
     Parameter("max_obstacles", int, 3, "", "the generator draws 1..max_obstacles obstacles", minimum=1),
     _N_LINKS,
     Parameter("reach", float, 1.0, "m", "the chain's length (N equal links)", positive=True),
+    _DIRECTIONS,
     *_SENSING,
     Parameter("mode", str, "clearance", "", "planner mode, or 'oracle': the best motion found on the true scene "
               "(planner.evaluation.oracle, the evaluation's baseline)", (*MODES, ORACLE)),
@@ -150,6 +160,7 @@ CLOSED_LOOP_PARAMETERS: dict[str, Parameter] = _table(
     Parameter("obstacle", str, "sphere", "", "the moving obstacle's kind", MOVING_KINDS),
     Parameter("speed", float, 0.1, "m/s", "the moving obstacle's top speed", positive=True),
     _N_LINKS,
+    _DIRECTIONS_ALL_ROUND,
     *_SENSING,
     Parameter("duration_limit_s", float, 25.0, "s", "the run's longest duration (it stops when the path is done)",
               positive=True),
