@@ -44,7 +44,9 @@ and max in ms; the answers adopted, stale and rejected; the fast loop's own brak
 writes every number with the machine's load average before and after.
 
 Run: ``python benchmarks/control_cycle.py [--n 4 16 64 128] [--workers thread process] [--seconds 6]
-[--warmup 2] [--seed 0] [--no-peer] [--normal-class] [--json FILE]``
+[--warmup 2] [--seed 0] [--no-peer] [--normal-class] [--layout sweep|all_round_tip] [--json FILE]``
+(``--layout``: the static scenes' four-direction layout, the default, or the closed loop's all-round one with its tip
+cap, twice the triplets)
 """
 
 from __future__ import annotations
@@ -73,6 +75,7 @@ from planner.planning.settings import ControlSettings  # noqa: E402
 from planner.model.obstacles import Column  # noqa: E402
 from planner.planning.solvers import SolverCache  # noqa: E402
 from planner.world.scenario import Scenario, make_scenario  # noqa: E402
+import robots  # noqa: E402
 from planner.world.echoes import TimedEchoSimulator  # noqa: E402
 from planner.world.truth import World  # noqa: E402
 
@@ -83,10 +86,15 @@ COLUMNS = ("N", "worker", "scheduling",
            "planner max ms", "adopted", "stale", "rejected", "brakes")
 
 
-def column_scenario(n: int) -> Scenario:
-    """The N-link arm (1 m reach, default layout) and the column of :func:`planner.world.scenario.paper_column`."""
+#: the sensor layouts ``--layout`` names: the static scenes' default and the closed loop's (robots.layout)
+LAYOUTS = {"sweep": robots.SWEEP, "all_round_tip": robots.ALL_ROUND_TIP}
+
+
+def column_scenario(n: int, layout: str = "sweep") -> Scenario:
+    """The N-link arm (1 m reach, the sensor layout ``layout`` of :data:`LAYOUTS`, default the static scenes') and
+    the column of :func:`planner.world.scenario.paper_column`."""
     column = Column(0.40, 0.0, 0.04, 0.48, 1.2, name="column")
-    return make_scenario((column,), n_links=n, name=f"column N={n}")
+    return make_scenario((column,), n_links=n, name=f"column N={n}", directions=LAYOUTS[layout])
 
 
 def stats(seconds) -> dict:
@@ -287,8 +295,8 @@ def peer_run(sc: Scenario, q0: np.ndarray, seconds: float, realtime: bool = True
 
 
 def run_links(n: int, workers, seconds: float, warmup: float, seed: int, peer: bool = True,
-              realtime: bool = True) -> list[dict]:
-    sc = column_scenario(n)
+              realtime: bool = True, layout: str = "sweep") -> list[dict]:
+    sc = column_scenario(n, layout)
     cache = SolverCache.for_scenario(sc)
     t0 = time.perf_counter()
     q0 = warm_up(sc, cache, warmup, seed)
@@ -366,6 +374,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--normal-class", action="store_true",
                     help="run the loops in the normal scheduling class (default: SCHED_FIFO where permitted, as "
                          "the closed loop's wall clock runs)")
+    ap.add_argument("--layout", default="sweep", choices=sorted(LAYOUTS),
+                    help="sensor layout: sweep (the static scenes' four directions, 48 triplets; default) or "
+                         "all_round_tip (the closed loop's, 101 triplets)")
     ap.add_argument("--json", default=None, help="also write every number to this JSON file")
     args = ap.parse_args(argv)
     if args.seconds <= 0 or args.warmup < 0:
@@ -374,7 +385,7 @@ def main(argv=None) -> dict:
     results = []
     for n in args.n:
         for r in run_links(n, args.workers, args.seconds, args.warmup, args.seed, peer=not args.no_peer,
-                           realtime=not args.normal_class):
+                           realtime=not args.normal_class, layout=args.layout):
             results.append(r)
             if r["worker"] == PEER:
                 print(f"N={n} {r['worker']}: {r['steps']} steps, true clearance at the end "
@@ -391,6 +402,7 @@ def main(argv=None) -> dict:
         print(f"N={x['N']} {x['worker']}: fast step median / peer's {x['median_ratio']:.2f}, "
               f"p99 / peer's {x['p99_ratio']:.2f}")
     payload = {"seconds": args.seconds, "warmup": args.warmup, "seed": args.seed, "links": args.n,
+               "layout": args.layout,
                "workers": args.workers, "cpu_count": os.cpu_count(), "load_average_before": load_before,
                "load_average_after": list(os.getloadavg()), "columns": list(COLUMNS), "rows": rows,
                "peer_ratios": ratios, "runs": results}

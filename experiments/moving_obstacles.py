@@ -4,8 +4,10 @@ The study ``experiments/studies/moving_obstacles.toml`` (closed-loop tasks) on t
 (:func:`planner.runs.study.run_study`, Dask). Every run is the obstacles of
 :func:`planner.world.scenes.random_moving` of one kind (a sphere crossing the arm's way, a rod swinging as a
 pendulum across it, a box sliding into it, a sphere coming in between two triplets' look directions, a sphere
-or box dropping onto it from above, two of the first three at once) at a top speed from ``--speeds``, for N in
-``--links`` (1 m reach, the default sensor layout, the floor known), and the paper's semicircle task followed by
+or box dropping onto it from above, two of the first three at once; ``--kinds chase``: a sphere that chases the
+arm's tip, not in the spec's grid) at a top speed from ``--speeds``, for N in ``--links`` (1 m reach, the
+closed loop's all-round sensor layout with its tip cap, :data:`robots.layout.ALL_ROUND_TIP`, the floor known),
+and the paper's semicircle task followed by
 :class:`planner.planning.controller.Controller` in ``clearance`` mode every 10 ms on the ``--clock`` (``wall``:
 real time; ``lockstep``: the clock waits while the controller computes), sensing through
 :class:`planner.world.echoes.TimedEchoSimulator` (the firmware's timing: three sensors in turn, each waiting for
@@ -183,6 +185,7 @@ def replays(picks: dict, out: Path) -> list[Path]:
     for j, (kind, (row, r)) in enumerate(picks.items()):
         sc, _, world = random_moving_scenario(int(row["seed"]), kind, float(row["speed"]), int(row["n_links"]),
                                               directions=tuple(str(row["directions"]).split("+")))
+        world.retrace(sc.arm, r.t, r.q)  # an obstacle that moved with the arm moves as it did in that run
         title = (f"moving {kind} at {row['speed']} m/s, N = {row['n_links']}, seed {row['seed']}: "
                  f"min clearance {100 * row['min_true_clearance_m']:.1f} cm")
         # the world's obstacles: the moving obstacle where it is at every frame

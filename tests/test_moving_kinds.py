@@ -21,7 +21,7 @@ from planner.model.obstacles import Box, Capsule, Sphere
 from planner.runs.study.tasks import CORES_PER_RUN, clock_scores, workers_for
 from planner.sensing.echo import EchoSensorModel
 from planner.world import scenes
-from planner.world.moving import FallingBox, FallingSphere, SlidingSphere
+from planner.world.moving import ChasingSphere, FallingBox, FallingSphere, SlidingSphere
 from planner.world.scenario import make_scenario
 from planner.world.scenes import (
     APPROACH_DISTANCE,
@@ -32,7 +32,7 @@ from planner.world.scenes import (
     random_moving,
 )
 
-NEW_KINDS = ("between", "drop", "pair")
+NEW_KINDS = ("between", "drop", "pair", "chase")
 
 
 def _points(ob) -> np.ndarray:
@@ -189,3 +189,67 @@ def test_a_wall_clock_run_gets_two_cores():
     with pytest.raises(UnknownName):
         workers_for("sundial", 2)
 
+
+
+def _tip_path(t: float) -> np.ndarray:
+    """A chain of two points whose tip runs round a circle (radius 0.3 m, 0.2 rad/s) at z = 0.2 m."""
+    return np.array([[0.0, 0.0, 0.3], [0.3 * math.cos(0.2 * t), 0.3 * math.sin(0.2 * t), 0.2]])
+
+
+def test_a_chasing_sphere_heads_for_the_tip_no_faster_than_its_speed_and_stops_after_its_distance():
+    ch = ChasingSphere((1.0, 0.0, 0.5), 0.05, 0.1, t_start=1.0, chase_distance=0.5)
+    dt, prev = 0.01, np.array(ch.start)
+    for k in range(1, 1201):
+        t = k * dt
+        before = ch.centre(t - dt)
+        ch.follow(t, _tip_path(t))
+        now = ch.centre(t)
+        moved = float(np.linalg.norm(now - before))
+        assert moved <= 0.1 * dt * (1 + 1e-9) + 1e-15
+        if t <= 1.0:
+            assert np.allclose(now, ch.start)
+        elif 0.0 < moved and ch.travelled < 0.5 - 1e-9:  # straight at the tip it saw
+            to_tip = _tip_path(t)[-1] - before
+            assert float((now - before) @ to_tip) / (moved * np.linalg.norm(to_tip)) == pytest.approx(1.0, abs=1e-9)
+        prev = now
+    assert ch.travelled == pytest.approx(0.5)  # 11 s at 0.1 m/s would be 1.1 m: it stopped after 0.5
+    assert np.allclose(ch.centre(30.0), prev) and np.allclose(ch.at(12.0).center, prev)
+    # the record is what the scorer reads afterwards: between two records, on the segment between them
+    mid = ch.centre(5.005)
+    assert np.allclose(mid, 0.5 * (ch.centre(5.0) + ch.centre(5.01)))
+    ch.follow(3.0, _tip_path(3.0))  # an earlier time changes nothing
+    assert np.allclose(ch.centre(30.0), prev)
+    ch.reset()
+    assert np.allclose(ch.centre(5.0), ch.start) and ch.travelled == 0.0
+
+
+def test_a_chasing_sphere_rolls_along_the_floor_and_refuses_bad_settings():
+    ch = ChasingSphere((0.5, 0.0, 0.3), 0.06, 0.2, chase_distance=5.0)
+    low = np.array([[0.0, 0.0, 0.3], [0.0, 0.0, -0.5]])  # a tip below the floor
+    xs = []
+    for k in range(1, 501):
+        ch.follow(k * 0.01, low)
+        assert ch.centre(k * 0.01)[2] >= 0.06 - 1e-12
+        xs.append(ch.centre(k * 0.01)[0])
+    assert np.all(np.diff(xs) < 0) and xs[-1] < 0.15  # on along the floor, under the tip's way
+    for bad in (dict(radius=0.0), dict(speed=-1.0), dict(chase_distance=math.inf), dict(t_start=math.nan)):
+        kw = dict(radius=0.05, speed=0.1) | bad
+        with pytest.raises(InvalidSetting):
+            ChasingSphere((0.5, 0.0, 0.3), **kw)
+    with pytest.raises(InvalidSetting, match="below the floor"):
+        ChasingSphere((0.5, 0.0, 0.01), 0.05, 0.1)
+
+
+def test_the_chase_kind_sets_off_for_the_nominal_tip_and_the_world_moves_it_with_the_arm():
+    spec, world = random_moving(5, "chase", 0.1, 4)
+    (ch,) = world.moving
+    assert isinstance(ch, ChasingSphere) and world.reactive and spec.max_speed == pytest.approx(0.1)
+    tip = scenes._nominal_chain(4, math.radians(spec.meet_deg))[-1]
+    assert np.linalg.norm(np.asarray(ch.start) - tip) == pytest.approx(APPROACH_DISTANCE)
+    assert ch.t_start == pytest.approx(spec.meet_t - APPROACH_DISTANCE / 0.1) and ch.start[2] >= tip[2] - 1e-12
+    sc = make_scenario(n_links=4)
+    q = scenes._nominal_q(4, math.radians(spec.meet_deg))
+    for k in range(int(round(spec.meet_t / 0.01)) + 1):  # the arm held at the nominal pose: reached at meet_t
+        world.advance(k * 0.01, sc.arm, q)
+    assert np.linalg.norm(ch.centre(spec.meet_t) - sc.arm.chain_points(q)[-1]) < 0.01
+    assert not random_moving(5, "sphere", 0.1, 4)[1].reactive

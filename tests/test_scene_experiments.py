@@ -15,6 +15,7 @@ import pytest
 pytest.importorskip("distributed")
 pytest.importorskip("pyarrow")
 
+import robots  # noqa: E402
 from planner.experiments import moving_obstacles, random_scenes  # noqa: E402
 from planner.planning.settings import ControlSettings  # noqa: E402
 from planner import smoothing  # noqa: E402
@@ -41,7 +42,10 @@ def test_the_experiment_specs_parse():
     assert (moving.task, len(moving.seeds), moving.n_tasks) == ("closed_loop", 6, 324)
     tasks = moving.tasks()
     assert set(tasks[0].params) == set(study.CLOSED_LOOP_PARAMETERS)
-    assert {t.params["clock"] for t in tasks} == {"wall"} and set(moving.grid["obstacle"]) == set(MOVING_KINDS)
+    # every kind but the chaser (an obstacle that keeps coming: the faults issue's, its own runs with --kinds chase)
+    assert {t.params["clock"] for t in tasks} == {"wall"}
+    assert set(moving.grid["obstacle"]) == set(MOVING_KINDS) - {"chase"}
+    assert {t.params["directions"] for t in tasks} == {"+".join(robots.ALL_ROUND_TIP)}
     assert {t.params["n_links"] for t in tasks} == {4, 8, 16}
     # >= 200 runs in spec (no faster than the controller is declared for, the reaction budget's bound for every
     # N here), and out-of-spec ones
@@ -54,7 +58,7 @@ def test_the_experiment_specs_parse():
     assert {t.params["mode"] for t in smoothing_study.tasks(60)} == {"clearance"}
     quick = {k: v for k, v in moving_obstacles.QUICK.items() if k != "clock"}
     q = moving_obstacles.spec_for(clock="lockstep", **quick)
-    assert q.n_tasks == len(MOVING_KINDS) and {t.params["clock"] for t in q.tasks()} == {"lockstep"}
+    assert q.n_tasks == len(MOVING_KINDS) - 1 and {t.params["clock"] for t in q.tasks()} == {"lockstep"}
 
 
 def test_a_seed_draws_one_scene_whatever_the_study_varies():

@@ -437,7 +437,9 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
     ``resumed_s``: the time of the late step).
 
     The world is read only by the simulator and, with ``score`` (and a ``world``), by the scorer, after the run:
-    the true clearance at every recorded row. ``on_command(t_k, command)`` (optional) is called after every
+    the true clearance at every recorded row. A world whose obstacles move with the arm (``world.reactive``: a
+    :class:`planner.world.moving.ChasingSphere`) is moved on (``world.advance(t, arm, q)``) at every time the
+    simulator is polled, with the arm's pose there, before the poll. ``on_command(t_k, command)`` (optional) is called after every
     step (on the wall clock its time counts in the period). The caller owns (and closes) the controller.
 
     ``info`` of the run: :func:`planner.evaluation.metrics.realtime_metrics` of it (``clock``,
@@ -457,6 +459,7 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
     dt = controller.control.period
     n = int(math.ceil(duration / dt))
     share = _StatsShare(controller)
+    simulator = _Advancing.around(simulator, world, controller.arm)
     bar = tqdm(total=n, desc=progress if isinstance(progress, str) else "closed loop", leave=False) \
         if progress else None
     try:
@@ -488,6 +491,31 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
         if bar is not None:
             bar.close()
     return _finish(rows, controller, world, score, n_read, info, share, clock=clock.value, **extra)
+
+
+class _Advancing:
+    """A simulator whose world has obstacles that move with the arm: every ``poll(t, q)`` first moves the world
+    on to ``t`` with the arm at ``q`` (:meth:`planner.world.truth.World.advance`); the rest is the simulator's."""
+
+    def __init__(self, simulator, world, arm):
+        self.simulator, self._world, self._arm = simulator, world, arm  # ``simulator``: what is_live looks into
+
+    @classmethod
+    def around(cls, simulator, world, arm):
+        """``simulator`` itself unless ``world`` is reactive (then wrapped; with no simulator, one that only
+        advances the world and reads nothing)."""
+        if world is None or not getattr(world, "reactive", False):
+            return simulator
+        return cls(simulator, world, arm)
+
+    def poll(self, t: float, q) -> list:
+        self._world.advance(t, self._arm, q)
+        return self.simulator.poll(t, q) if self.simulator is not None else []
+
+    def __getattr__(self, name):  # start, skip, exhausted, prefetch, frames ...: the simulator's
+        if name == "simulator" or self.__dict__.get("simulator") is None:
+            raise AttributeError(name)
+        return getattr(self.__dict__["simulator"], name)
 
 
 def _lockstep(controller, simulator, q0, dt, n, bar, on_command, plant=None, gaps=()
@@ -714,6 +742,8 @@ def simulate_hil(controller: Controller, world, q0: np.ndarray, *, duration: flo
         while state["k"] < n and not state["done"] and state["k"] * dt < t:
             tk = state["k"] * dt
             readings = []
+            if getattr(world, "reactive", False):  # obstacles that move with the arm, moved on to tk
+                world.advance(tk, arm, q)
             while pending and pending[0][1].t <= tk:
                 b, fr = pending.popleft()
                 readings.append(TripletReading(names[b], tuple(fr.reading.echo_us), fr.t))

@@ -18,7 +18,9 @@ time-out, the reading delivered when its line is out
 
 A cheap, exact pre-filter skips the echo model for a sensor whose cone sector
 (apex, axis, half-angle, out to the sensor's span) cannot reach an obstacle's
-bounding sphere; it changes no reading.
+bounding sphere, and, for a long obstacle (a rod, a column: its bounding sphere
+is large), the balls of 1 cm pieces of its bounding capsule
+(:func:`obstacle_bounds`, :func:`_capsule_outside_cone`); it changes no reading.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from planner.core.jit import jit
 from planner.model.obstacles import Scene
 from planner.sensing.echo import EchoSensorModel, SensorTriplet, nearest_in_cone
 from planner.sensing.readings import TripletReading
@@ -46,32 +49,86 @@ def bounding_sphere(obstacle) -> tuple[np.ndarray, float] | None:
     return 0.5 * (A + B), 0.5 * float(np.linalg.norm(B - A)) + float(r)
 
 
+#: the capsule pre-filter's pieces: at most this long, m
+PIECE = 0.01
+
+
+def obstacle_bounds(obstacle):
+    """``(centre, radius, A, B, r)``: :func:`bounding_sphere` and the bounding capsule ``(A, B, r)`` it comes from
+    (m), or None when unbounded: what :func:`true_range`'s pre-filters read."""
+    try:
+        A, B, r = obstacle.capsule()
+    except (NotImplementedError, AttributeError):
+        return None
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    return 0.5 * (A + B), 0.5 * float(np.linalg.norm(B - A)) + float(r), A, B, float(r)
+
+
+@jit
+def _capsule_outside_cone(A, B, r, apex, axis, half_angle, max_range, piece):  # pragma: no cover - numba
+    """Is the capsule ``(A, B, r)`` (m) outside the cone sector (``apex``, unit ``axis``, ``half_angle`` rad, out to
+    ``max_range`` m)? The segment is cut into ``k = ceil(|AB| / piece)`` pieces; the capsule lies in the union of
+    the balls of radius ``r + |AB| / (2 k)`` about the pieces' midpoints, and each ball is tested as the bounding
+    sphere is (farther than the span, or ``angle - asin(rho / d) > half_angle``): True only when every ball is
+    outside (exact: never True for a capsule the sector reaches)."""
+    dx, dy, dz = B[0] - A[0], B[1] - A[1], B[2] - A[2]
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    k = max(1, int(math.ceil(length / piece)))
+    rho = r + 0.5 * length / k
+    for i in range(k):
+        w = (i + 0.5) / k
+        vx = A[0] + w * dx - apex[0]
+        vy = A[1] + w * dy - apex[1]
+        vz = A[2] + w * dz - apex[2]
+        dist = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if dist - rho > max_range:
+            continue
+        if dist <= rho:
+            return False
+        cosang = (vx * axis[0] + vy * axis[1] + vz * axis[2]) / dist
+        ang = math.acos(max(-1.0, min(1.0, cosang)))
+        if ang - math.asin(min(1.0, rho / dist)) <= half_angle:
+            return False
+    return True
+
+
 def true_range(obstacles: Sequence, apex: np.ndarray, axis: np.ndarray, sensor: EchoSensorModel,
                bounds: Sequence | None = None) -> float:
     """The noise-free range (m) sensor ``sensor`` at ``apex`` looking along the unit ``axis`` measures: the
     nearest point of any of ``obstacles`` inside its cone (inf when none; any value above
-    ``sensor.max_range`` means no echo). ``bounds``: the obstacles' :func:`bounding_sphere` (computed when
-    None), for the exact pre-filter of the module docstring."""
+    ``sensor.max_range`` means no echo). ``bounds``: the obstacles' :func:`obstacle_bounds` or
+    :func:`bounding_sphere` (computed when None), for the exact pre-filters of the module docstring (the capsule's
+    with :func:`obstacle_bounds` only)."""
     if bounds is None:
-        bounds = [bounding_sphere(o) for o in obstacles]
+        bounds = [obstacle_bounds(o) for o in obstacles]
     apex = np.asarray(apex, float)
     axis = np.asarray(axis, float)
-    ax, ay, az = apex.tolist()
-    ux, uy, uz = axis.tolist()
     best = math.inf
     for ob, bs in zip(obstacles, bounds):
-        if bs is not None:  # scalar arithmetic: this runs for every sensor and obstacle
-            (cx, cy, cz), rb = bs[0].tolist(), bs[1]
-            vx, vy, vz = cx - ax, cy - ay, cz - az
-            dist = math.sqrt(vx * vx + vy * vy + vz * vz)
-            if dist - rb > min(sensor.max_range, best):
-                continue
-            if dist > rb:
-                ang = math.acos(max(-1.0, min(1.0, (vx * ux + vy * uy + vz * uz) / dist)))
-                if ang - math.asin(min(1.0, rb / dist)) > sensor.half_angle:
-                    continue
+        if bs is not None and not _may_reach(bs, apex, axis, sensor, best):
+            continue
         best = min(best, nearest_in_cone(ob, apex, axis, sensor.half_angle, max_range=sensor.max_range))
     return best
+
+
+def _may_reach(bs, apex: np.ndarray, axis: np.ndarray, sensor: EchoSensorModel, best: float = math.inf) -> bool:
+    """The pre-filters of :func:`true_range`: may the cone (``apex``, unit ``axis``; out to the span, or ``best``
+    m when nearer) reach an obstacle bounded by ``bs`` (:func:`obstacle_bounds` or :func:`bounding_sphere`)?
+    False only when it cannot."""
+    ax, ay, az = float(apex[0]), float(apex[1]), float(apex[2])  # scalar arithmetic: this runs for every sensor
+    (cx, cy, cz), rb = bs[0].tolist(), bs[1]
+    vx, vy, vz = cx - ax, cy - ay, cz - az
+    dist = math.sqrt(vx * vx + vy * vy + vz * vz)
+    if dist - rb > min(sensor.max_range, best):
+        return False
+    if dist > rb:
+        cosang = (vx * float(axis[0]) + vy * float(axis[1]) + vz * float(axis[2])) / dist
+        if math.acos(max(-1.0, min(1.0, cosang))) - math.asin(min(1.0, rb / dist)) > sensor.half_angle:
+            return False
+    if len(bs) > 2 and rb - bs[4] > PIECE and _capsule_outside_cone(
+            bs[2], bs[3], bs[4], apex, axis, float(sensor.half_angle), min(sensor.max_range, best), PIECE):
+        return False
+    return True
 
 
 class EchoSimulator:
@@ -96,7 +153,7 @@ class EchoSimulator:
         self.frames = tuple(frames if frames is not None else arm.sensor_frames)
         self.rng = rng
         self.triplets = [SensorTriplet.from_arm(arm, f, self.sensor) for f in self.frames]
-        self._bounds = [bounding_sphere(o) for o in self.obstacles]
+        self._bounds = [obstacle_bounds(o) for o in self.obstacles]
         self.n_fired = 0
 
     def _range(self, apex: np.ndarray, axis: np.ndarray) -> float:
@@ -144,6 +201,10 @@ class TimedEchoSimulator:
         self._pending: list[TripletReading] = []
         self.n_fired = 0
 
+    #: skip the world at a trigger's own time when nothing the world holds over the poll's window can be in the
+    #: cone (:meth:`_window_bounds`); False: every trigger reads the world at its time (the same readings)
+    window_filter = True
+
     def _range(self, obstacles, bounds, apex, axis) -> float:
         return true_range(obstacles, apex, axis, self.sensor, bounds)
 
@@ -151,17 +212,27 @@ class TimedEchoSimulator:
         """Advance the boards to time ``t`` (s) with the arm at ``q``; the readings whose line is complete."""
         tm = self.timing
         world_cache: dict[float, tuple[list, list]] = {}
-        for f in self.frames:
+        firing = [f for f in self.frames if self._next[f] <= t]
+        # the placements of the triplets that fire in this poll, from one kinematics pass (the same numbers as
+        # one frame_placement per trigger)
+        placements = self.arm.frame_placements(q, firing) if firing else {}
+        coarse = self._window_bounds(min(self._next[f] for f in firing), t) if firing and self.window_filter else None
+        for f in firing:
+            pl = placements[f]
+            apexes, axis = self.triplets[f].positions_world(pl), pl.rotation[:, 0]
             while self._next[f] <= t:
                 tt = self._next[f]
-                if tt not in world_cache:
-                    obs = self.world.obstacles_at(tt)
-                    world_cache[tt] = (obs, [bounding_sphere(o) for o in obs])
-                obstacles, bounds = world_cache[tt]
                 i = self._sensor[f]
-                pl = self.arm.frame_placement(q, f)
-                apex = self.triplets[f].positions_world(pl)[i]
-                echo = self.sensor.echo_time_us(self._range(obstacles, bounds, apex, pl.rotation[:, 0]), self.rng)
+                if coarse is not None and not any(b is None or _may_reach(b, apexes[i], axis, self.sensor)
+                                                  for b in coarse):
+                    r = math.inf  # nothing the world holds in this poll's window can be in the cone
+                else:
+                    if tt not in world_cache:
+                        obs = self.world.obstacles_at(tt)
+                        world_cache[tt] = (obs, [obstacle_bounds(o) for o in obs])
+                    obstacles, bounds = world_cache[tt]
+                    r = self._range(obstacles, bounds, apexes[i], axis)
+                echo = self.sensor.echo_time_us(r, self.rng)
                 self.n_fired += 1
                 self._echo[f].append(echo)
                 done = tt + tm.sensor_us(echo) * 1e-6
@@ -174,6 +245,22 @@ class TimedEchoSimulator:
         ready = [r for r in self._pending if r.t <= t]
         self._pending = [r for r in self._pending if r.t > t]
         return sorted(ready, key=lambda r: r.t)
+
+    def _window_bounds(self, t0: float, t1: float) -> list | None:
+        """Bounds (:func:`obstacle_bounds`) holding every obstacle of the world at every time of ``[t0, t1]`` (s):
+        each one's at ``t1`` grown by the world's speed times ``t1 - t0``; None when the obstacles present at
+        ``t0`` and ``t1`` are not the same count (one appeared or went: every trigger then reads the world at
+        its own time). What a poll's triggers cannot reach is no echo, without the world at each trigger time
+        (an obstacle present for less than the window, inside it, is missed)."""
+        now, then = self.world.obstacles_at(t1), self.world.obstacles_at(t0)
+        if len(now) != len(then):
+            return None
+        grow = float(self.world.max_speed) * max(0.0, t1 - t0)
+        out = []
+        for o in now:
+            b = obstacle_bounds(o)
+            out.append(None if b is None else (b[0], b[1] + grow, b[2], b[3], b[4] + grow))
+        return out
 
     def skip(self, t: float) -> None:
         """Nobody read the boards until ``t`` (s; a loop that stalled): what they sent before ``t`` is lost, and

@@ -246,6 +246,93 @@ class Present:
         return 0.0
 
 
+class ChasingSphere:
+    """A sphere that chases the arm's tip: from ``start`` (m), at rest until ``t_start`` (s), then heading at
+    ``speed`` (m/s) straight for where the tip is, for ``chase_distance`` m of travel, then at rest where it got.
+
+    Its motion depends on the arm, so the world moves it as the arm moves: :meth:`follow` (called by the closed
+    loop's world, :meth:`planner.world.truth.World.advance`, every period with the arm's chain points, m) moves
+    the centre from its last time ``t_k`` to ``t`` by
+
+        c(t) = c(t_k) + min(speed (t - t_k), |tip - c(t_k)|, what is left of chase_distance) (tip - c) / |tip - c|
+
+    (time before ``t_start`` does not count; with a floor at ``floor_z`` the centre stays ``radius`` above it, the
+    step's vertical part cut off, so it rolls along the floor) and records it; :meth:`at` is the recorded motion,
+    linear between the records (the scorer reads it after the run), at rest after the last. No point moves faster
+    than ``speed``. It aims at the tip's point, not at a standoff: an arm that does not get away is reached.
+    """
+
+    def __init__(self, start, radius: float, speed: float, *, t_start: float = 0.0, chase_distance: float = 0.9,
+                 floor_z: float | None = 0.0, name: str = "chasing sphere") -> None:
+        c = np.asarray(start, float)
+        if c.shape != (3,) or not np.all(np.isfinite(c)):
+            raise InvalidSetting(f"ChasingSphere: start must be a finite point (x, y, z) in m, got {start!r}")
+        for what, v in (("radius", radius), ("speed", speed), ("chase_distance", chase_distance)):
+            if not (math.isfinite(v) and v > 0):
+                raise InvalidSetting(f"ChasingSphere: {what} must be positive and finite, got {v!r}")
+        if not math.isfinite(t_start):
+            raise InvalidSetting(f"ChasingSphere: t_start must be a finite time in s, got {t_start!r}")
+        self.start, self.radius, self.speed = tuple(float(x) for x in c), float(radius), float(speed)
+        self.t_start, self.chase_distance, self.name = float(t_start), float(chase_distance), name
+        self.floor_z = None if floor_z is None else float(floor_z)
+        if self.floor_z is not None and self.start[2] < self.floor_z + self.radius:
+            raise InvalidSetting(f"ChasingSphere: start {self.start} is below the floor (z = {self.floor_z} m) plus "
+                                 f"its radius {self.radius} m")
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the chase (back at ``start``, nothing recorded)."""
+        self._t: list[float] = [-math.inf]
+        self._c: list[np.ndarray] = [np.asarray(self.start, float)]
+        self.travelled = 0.0
+
+    reactive = True  # its motion depends on the arm (World.advance feeds it)
+
+    def follow(self, t: float, chain_points: np.ndarray) -> None:
+        """Move on to time ``t`` (s) towards the tip of ``chain_points`` ((N+1, 3), m; the tip is the last row).
+        Times not after the last record are ignored (the motion is recorded once)."""
+        t = float(t)
+        if not t > self._t[-1]:
+            return
+        c = self._c[-1]
+        active = max(0.0, t - max(self._t[-1], self.t_start))
+        to_tip = np.asarray(chain_points, float)[-1] - c
+        dist = float(np.linalg.norm(to_tip))
+        step = min(self.speed * active, dist, self.chase_distance - self.travelled)
+        if step > 0.0:
+            move = step * to_tip / dist
+            if self.floor_z is not None:  # no lower than its radius above the floor
+                move[2] = max(move[2], self.floor_z + self.radius - c[2])
+            c = c + move
+            self.travelled += float(np.linalg.norm(move))
+        self._t.append(t)
+        self._c.append(c)
+
+    def centre(self, t: float) -> np.ndarray:
+        """The centre at ``t`` (s) as recorded, m (linear between records; the last one after them)."""
+        ts = self._t
+        if t >= ts[-1]:
+            return self._c[-1].copy()
+        k = int(np.searchsorted(ts, t, side="right"))  # ts[k-1] <= t < ts[k]
+        if k == 0:
+            return self._c[0].copy()
+        t0, t1 = ts[k - 1], ts[k]
+        w = 0.0 if not math.isfinite(t0) else (t - t0) / (t1 - t0)
+        return (1.0 - w) * self._c[k - 1] + w * self._c[k]
+
+    def at(self, t: float) -> Sphere:
+        return Sphere(tuple(self.centre(t)), self.radius, self.name)
+
+    @property
+    def max_speed(self) -> float:
+        """Fastest motion of any point, m/s: ``speed``."""
+        return self.speed
+
+    def __repr__(self) -> str:
+        return (f"ChasingSphere(start={self.start}, radius={self.radius}, speed={self.speed}, t_start={self.t_start}, "
+                f"chase_distance={self.chase_distance})")
+
+
 #: the motion of each kind of :func:`planner.world.scenes.random_moving` (``pair``: two of the first three)
 MOVING_KINDS = {"sphere": CrossingSphere, "pendulum": SwingingColumn, "box": SlidingBox, "between": SlidingSphere,
-                "drop": (FallingSphere, FallingBox)}
+                "drop": (FallingSphere, FallingBox), "chase": ChasingSphere}

@@ -36,6 +36,7 @@ from planner.model.obstacles import Box, Column, Scene, Sphere, Wall
 from planner.planning.solvers import SolverCache
 from planner.sensing.echo import EchoSensorModel
 from planner.world.moving import (
+    ChasingSphere,
     CrossingSphere,
     FallingBox,
     FallingSphere,
@@ -172,7 +173,7 @@ def random_scenario(seed: int, n_links_choices=(4, 8, 16), n_waypoints: int = 91
 
 # --------------------------------------------------------------------------- moving obstacles, in time
 #: the kinds of :func:`random_moving`
-MOVING_KINDS = ("sphere", "pendulum", "box", "between", "drop", "pair")
+MOVING_KINDS = ("sphere", "pendulum", "box", "between", "drop", "pair", "chase")
 #: the kinds a ``pair`` combines (two different ones)
 PAIR_KINDS = ("sphere", "pendulum", "box")
 #: the smallest obstacle in spec, m: its size (:func:`obstacle_size`: the radius of a sphere or a rod, the smallest
@@ -293,6 +294,23 @@ def _crossing(kind: str, rng: np.random.Generator, p: np.ndarray, az: float, sid
     return SlidingBox(tuple(start), tuple(p), h, speed, t_start=meet_t - APPROACH_DISTANCE / speed)
 
 
+#: how far a ``chase`` sphere travels, m: the approach and 0.3 m past the nominal tip
+CHASE_DISTANCE = APPROACH_DISTANCE + 0.3
+
+
+def _chaser(rng: np.random.Generator, n_links: int, az: float, speed: float, meet_t: float) -> ChasingSphere:
+    """The ``chase`` sphere of :func:`random_moving`: towards the nominal tip at azimuth ``az`` (rad)."""
+    tip = _nominal_chain(n_links, az)[-1]
+    normal = np.array([-np.sin(az), np.cos(az), 0.0])
+    radius = float(rng.uniform(0.04, 0.08))
+    side = 1.0 if rng.uniform() < 0.5 else -1.0
+    elev = np.radians(rng.uniform(0.0, 30.0))  # it comes from level to 30 deg above the tip
+    d = side * np.cos(elev) * normal - np.sin(elev) * np.array([0.0, 0.0, 1.0])  # its heading at the start
+    start = tip - APPROACH_DISTANCE * d
+    return ChasingSphere(tuple(start), radius, speed, t_start=meet_t - APPROACH_DISTANCE / speed,
+                         chase_distance=CHASE_DISTANCE)
+
+
 def look_pairs(arm: Arm, q: np.ndarray) -> list[tuple[str, str, np.ndarray, np.ndarray, np.ndarray]]:
     """The neighbouring look directions of the arm's triplets at ``q`` (rad): per triplet site (a link and an
     offset along it), every two of its frames whose look directions (the frames' +X, world) make the smallest
@@ -397,7 +415,13 @@ def random_moving(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_
       through to the floor would pin an arm that stopped under it, an obstacle that keeps coming at it);
     * ``pair``: two obstacles at once, two different kinds of sphere, pendulum and box, from opposite sides
       of the arm plane at the same meeting azimuth, each through its own point of the arm, the second
-      arriving within 0.25 s of the first.
+      arriving within 0.25 s of the first;
+    * ``chase`` (radius 4-8 cm): a sphere that chases the arm's tip (:class:`planner.world.moving.ChasingSphere`,
+      an obstacle that keeps coming): it starts 0.6 m from the nominal tip at the meeting azimuth, from either
+      side of the arm plane and from level to 30 deg above, sets off so as to reach the nominal tip at the meeting
+      time, and heads for wherever the tip is at ``speed`` for 0.9 m of travel (0.3 m past reaching it), then
+      stays where it got. Its motion depends on the arm: the closed loop moves it
+      (:meth:`planner.world.truth.World.advance`).
 
     Every point of every obstacle is at most ``speed`` fast (``max_speed``). Returns ``(MovingSpec, World)``:
     the world holds the moving obstacles alone (the floor is the known geometry).
@@ -425,6 +449,8 @@ def random_moving(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_
             raise InvalidSetting(f"random_moving: the arm must have {n_links} links and 1 m reach, got {arm.name}")
         ob, frames, approach = _between(rng, arm, n_links, az, speed, meet_t)
         obs = (ob,)
+    elif kind == "chase":
+        obs = (_chaser(rng, n_links, az, speed, meet_t),)
     else:
         obs = (_drop(rng, n_links, az, speed, meet_t),)
     spec = MovingSpec(seed, n_links, kind, float(speed), obs[0], meet_deg, meet_t, obs, frames, approach)

@@ -74,6 +74,34 @@ class World:
         """Fastest obstacle point of the world, m/s (0 for a static world)."""
         return max((m.max_speed for m in self.moving), default=0.0)
 
+    @property
+    def reactive(self) -> bool:
+        """Does an obstacle of the world move with the arm (one with ``follow``, e.g.
+        :class:`planner.world.moving.ChasingSphere`)? Then the closed loop calls :meth:`advance` every period."""
+        return any(getattr(m, "reactive", False) for m in self.moving)
+
+    def advance(self, t: float, arm: Arm, q: np.ndarray) -> None:
+        """The world at time ``t`` (s) with the arm at ``q`` (rad): every obstacle that moves with the arm
+        (``follow(t, chain_points)``) moves on to ``t``. The simulators call it before reading the world at ``t``,
+        in increasing ``t``; a world without such obstacles ignores it."""
+        followers = [m for m in self.moving if getattr(m, "reactive", False)]
+        if followers:
+            pts = arm.chain_points(np.asarray(q, float))
+            for m in followers:
+                m.follow(t, pts)
+
+    def retrace(self, arm: Arm, times, qs) -> None:
+        """Move the obstacles that move with the arm as they moved in a recorded run (every period's time, s, and
+        the arm's pose there, rad: a :class:`planner.runs.closed_loop.ClosedLoopRun`'s ``t`` and ``q``): each is
+        reset and advanced along the record, which is what the closed loop fed it. A fresh world of the same seed
+        then replays that run's motion."""
+        for m in self.moving:
+            if getattr(m, "reactive", False):
+                m.reset()
+        qs = np.reshape(np.asarray(qs, float), (len(times), -1))
+        for t, q in zip(times, qs):
+            self.advance(float(t), arm, q)
+
     def obstacles_at(self, t: float) -> list:
         """Where every obstacle is at time ``t`` (s); absent ones are left out."""
         return self.static + self._moving_at(t)
