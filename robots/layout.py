@@ -35,7 +35,7 @@ plane; the sensors' ``+-d`` offsets and the neighbouring sites only help):
 this holds. The four directions of :data:`SWEEP` (90 deg apart) see a 4 cm
 sphere in a wedge only when it is 0.1 cm from a 2 cm link; the eight of
 :data:`ALL_ROUND` (45 deg apart), from 8.4 cm: a reactive controller facing
-obstacles that come from anywhere around the arm carries :data:`ALL_ROUND`.
+obstacles that come from anywhere around the arm carries them (:data:`ALL_ROUND_TIP`).
 :class:`Coverage` states both for the layout built.
 
 **Ahead of the tip.** Directions with a forward component (:data:`AHEAD`) go on

@@ -117,3 +117,26 @@ def test_step_refuses_bad_input(column):
         ctl.step(0.0, np.zeros(column.arm.nq))
     with pytest.raises(ValueError, match="ControlLimits"):
         ControlLimits(np.array([1.0, -1.0]), np.ones(2), np.ones(2))
+
+
+#: a chaser set off before the run (t_start < 0: it starts 0.6 m out as the run starts)
+CHASE_SEED = 3
+
+
+def test_an_obstacle_that_keeps_coming_at_the_tip_is_got_away_from():
+    """A sphere chasing the tip (planner.world.moving.ChasingSphere, 0.1 m/s: the declared obstacle speed) against
+    the controller (the all-round layout with its tip cap, lock-step): it comes within reach of the tip and keeps
+    coming, the arm evades it, and it never touches the arm."""
+    from planner.world.scenes import random_moving_scenario
+
+    sc, spec, world = random_moving_scenario(CHASE_SEED, "chase", 0.1, 4)
+    (chaser,) = world.moving
+    ctl, run = _run(sc, world, duration=25.0, seed=CHASE_SEED)
+    qs = np.reshape(run.q, (len(run.t), -1))
+    gap = [float(np.linalg.norm(chaser.centre(t) - sc.arm.chain_points(q)[-1])) - chaser.radius
+           for t, q in zip(run.t, qs)]
+    assert min(gap) < 0.15  # it came at the tip ...
+    assert np.nanmin(run.true_clearance) > 0.0, f"{np.nanmin(run.true_clearance):.3f} m"  # ... and never reached it
+    assert any("evading" in r for r in run.reasons)
+    assert_limits(run, ctl.limits)
+    assert chaser.travelled > 0.5  # it kept coming (an arm held where it aims is reached: test_moving_kinds)

@@ -338,9 +338,7 @@ def look_pairs(arm: Arm, q: np.ndarray) -> list[tuple[str, str, np.ndarray, np.n
         smallest = min(x[2] for x in pairs)
         for i, j, ang in pairs:
             if ang <= smallest + 1e-6:
-                f = arm.sensor_frames[i]
-                lift = float(arm.link_radius)
-                a = np.asarray(pls[i].translation, float) - lift * u[i]
+                a = np.asarray(pls[i].translation, float) - float(arm.link_radius) * u[i]  # on the surface
                 out.append((i, j, u[i], u[j], a))
     return out
 
@@ -419,7 +417,8 @@ def random_moving(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_
     * ``chase`` (radius 4-8 cm): a sphere that chases the arm's tip (:class:`planner.world.moving.ChasingSphere`,
       an obstacle that keeps coming): it starts 0.6 m from the nominal tip at the meeting azimuth, from either
       side of the arm plane and from level to 30 deg above, sets off so as to reach the nominal tip at the meeting
-      time, and heads for wherever the tip is at ``speed`` for 0.9 m of travel (0.3 m past reaching it), then
+      time (at the run's start when that is sooner than 0.6 m at ``speed``: it is never nearer at the start),
+      and heads for wherever the tip is at ``speed`` for 0.9 m of travel (0.3 m past reaching it), then
       stays where it got. Its motion depends on the arm: the closed loop moves it
       (:meth:`planner.world.truth.World.advance`).
 
@@ -459,8 +458,7 @@ def random_moving(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_
 
 def random_moving_scenario(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_s: float = 20.0,
                            start_deg: float = -90.0, **kw) -> tuple[Scenario, MovingSpec, World]:
-    """A closed-loop scene: the controller's scenario (N links, 1 m reach, the default sensor layout, the floor
-    known, no static obstacle; ``kw`` to :func:`planner.world.scenario.make_scenario`; the layout looks all
+    """A closed-loop scene: the controller's scenario (N links, 1 m reach, the floor known, no static obstacle; ``kw`` to :func:`planner.world.scenario.make_scenario`; the layout looks all
     round with a tip cap, :data:`robots.layout.ALL_ROUND_TIP`, unless ``directions`` says otherwise) and the world of
     :func:`random_moving` (the moving obstacles of ``seed``, ``kind`` and top speed ``speed`` m/s; ``between``
     comes in between the look directions of this scenario's arm)."""
