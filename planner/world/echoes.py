@@ -21,6 +21,10 @@ A cheap, exact pre-filter skips the echo model for a sensor whose cone sector
 bounding sphere, and, for a long obstacle (a rod, a column: its bounding sphere
 is large), the balls of 1 cm pieces of its bounding capsule
 (:func:`obstacle_bounds`, :func:`_capsule_outside_cone`); it changes no reading.
+:class:`TimedEchoSimulator` also skips the world at a trigger's own time when
+nothing the world holds over the poll's window can reach the cone
+(:meth:`TimedEchoSimulator._window_bounds`): the same readings, but for an
+obstacle present for less than one poll's window, inside it.
 """
 
 from __future__ import annotations

@@ -256,8 +256,9 @@ class ChasingSphere:
 
         c(t) = c(t_k) + min(speed (t - t_k), |tip - c(t_k)|, what is left of chase_distance) (tip - c) / |tip - c|
 
-    (time before ``t_start`` does not count, nor time before the first call: there was no tip to chase; with a floor at ``floor_z`` the centre stays ``radius`` above it, the
-    step's vertical part cut off, so it rolls along the floor) and records it; :meth:`at` is the recorded motion,
+    (time before ``t_start`` does not count, nor time before the first call: there was no tip to chase; with a
+    floor at ``floor_z`` the centre stays ``radius`` above it, the step's vertical part cut off, so it rolls
+    along the floor) and records it; :meth:`at` is the recorded motion,
     linear between the records (the scorer reads it after the run), at rest after the last. No point moves faster
     than ``speed``. It aims at the tip's point, not at a standoff: an arm that does not get away is reached.
     """
