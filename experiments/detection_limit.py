@@ -37,8 +37,8 @@ from planner.evaluation.detection import (
     measured_limits,
 )
 from planner.runs.results import experiment_args, results_dir
-from robots.layout import ALL_ROUND
 from planner.world.scenario import make_scenario
+from robots.layout import ALL_ROUND
 
 
 def _cm(w: float) -> str:

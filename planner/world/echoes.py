@@ -44,13 +44,10 @@ from robots.arm import Arm
 
 
 def bounding_sphere(obstacle) -> tuple[np.ndarray, float] | None:
-    """A sphere (centre, radius; m) containing ``obstacle`` (None when unbounded, e.g. a wall)."""
-    try:
-        A, B, r = obstacle.capsule()
-    except (NotImplementedError, AttributeError):
-        return None
-    A, B = np.asarray(A, float), np.asarray(B, float)
-    return 0.5 * (A + B), 0.5 * float(np.linalg.norm(B - A)) + float(r)
+    """A sphere (centre, radius; m) containing ``obstacle`` (None when unbounded, e.g. a wall): the first two
+    of :func:`obstacle_bounds`."""
+    b = obstacle_bounds(obstacle)
+    return None if b is None else (b[0], b[1])
 
 
 #: the capsule pre-filter's pieces: at most this long, m
