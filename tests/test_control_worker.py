@@ -157,7 +157,7 @@ def test_prompt_answers_are_adopted_at_their_due_time(column, cache):
 
 def test_answers_left_for_a_later_step_are_adopted_before_their_due_time(column, cache):
     """ControlSettings.adoption_budget: with a budget of 0 every answer whose trajectory starts after the next
-    step is left to the last step before its due time (ControlStats.deferred counts them) and adopted there, as
+    step's deadline is left to the last step whose command takes effect before its due time (ControlStats.deferred counts them) and adopted there, as
     many as adopting each at once (budget inf) adopts, none stale; the motion stays within the velocity limits;
     each answer's latency is still from its request to its first arrival."""
     runs = []
@@ -182,7 +182,8 @@ def test_answers_left_for_a_later_step_are_adopted_before_their_due_time(column,
     assert st_later.stale == st_now.stale == 0 and st_later.rejected == 0
     assert abs(st_later.adopted - st_now.adopted) <= 1
     adopted = [(t, due) for t, due, ok, _ in seen_later if ok]
-    assert adopted and all(due - dt - 1e-9 <= t < due for t, due in adopted)  # the last step before its due time
+    # the last step whose command takes effect before the due time (on the real clock, one period after the step)
+    assert adopted and all(due - 2 * dt - 1e-9 <= t <= due - dt + 1e-9 for t, due in adopted)
     assert all(arrived is not None for *_, arrived in seen_later)
     assert np.max(np.abs(later[-1].q - later[0].q)) > 0.01  # it moved
     for a, b in zip(later, later[1:]):
@@ -249,6 +250,37 @@ def test_the_fast_loop_brakes_on_its_own_while_the_planner_is_slow(column, cache
     dq = np.array([c.dq for c in cmds])
     ddq = np.array([c.ddq for c in cmds])
     assert np.all(np.abs(dq) <= lim.velocity * (1 + 1e-6)) and np.all(np.abs(ddq) <= lim.acceleration * (1 + 1e-6))
+
+
+def test_on_the_real_clock_a_command_changes_nothing_before_its_deadline(column, cache):
+    """The controller module's *committed*: every command's trajectory is the previous command's up to one period
+    after its step (adopted answers and the fast loop's own brake alike), so a drive that takes a command up to a
+    period late joins it without a jump; the brake itself starts from the followed state at the deadline."""
+    ctl = Controller.for_scenario(column, solvers=cache, executor=lambda p: DelayedExecutor(p, 2))
+    q0 = ctl.planner.start(column.path.point(column.path.start)).q
+    state = {}
+
+    def before(i, t):
+        if i == 45:  # the arm speeding up: a brake from now differs from its motion at once
+            state["adopted"] = ctl.stats.adopted
+            _sphere_ahead(ctl, t)
+
+    cmds = _loop(ctl, column, World([]), q0, 70, wait=False, before_step=before)
+    dt = ctl.control.period
+    assert state["adopted"] >= 5 and cmds[44].status == ControlStatus.MOVING
+    assert cmds[45].status == ControlStatus.FREEZING
+    for k in range(1, len(cmds)):
+        t_k = k * dt
+        for tau in t_k + np.linspace(0.0, dt, 9):
+            for a, b in zip(cmds[k].trajectory.at(tau), cmds[k - 1].trajectory.at(tau)):
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-9, err_msg=f"command {k} at {tau:.4f} s")
+    # the brake: from the state at the deadline it slows the arm down at once (not a period later)
+    speed = [float(np.max(np.abs(cmds[45].trajectory.at(45 * dt + dt + h)[1]))) for h in (0.0, 0.02, 0.05)]
+    assert speed[0] > speed[1] > speed[2]
+    # a drive one period late on every command: the jerk between its period samples stays within the limit
+    rows = [cmds[max(0, k - 2)].trajectory.at(k * dt) for k in range(len(cmds))]
+    ddq = np.array([r[2] for r in rows])
+    assert np.all(np.abs(np.diff(ddq, axis=0)) / dt <= ctl.limits.jerk * (1 + 1e-3) + 1e-9)
 
 
 @pytest.mark.parametrize("worker", ["thread", "process"])

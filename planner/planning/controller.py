@@ -79,6 +79,14 @@ geometry, and the trajectory must still be within the horizon its planner checke
 at this step's time against this step's model on its adoption: over a horizon at least as long, that check is
 this one (the same samples and more, the same needs: a sample set that passes passes in part).
 
+**Committed.** On the real clock a step's command takes effect at its deadline, ``t + period``: until then the
+drive follows the previous command, which the step cannot change. So the fast loop brakes from the followed
+trajectory's state at ``t + period`` (the trajectory followed until then; the reaction horizon's three extra
+periods count this one), and an answer due before ``t + period`` is stale. A command that arrives up to one
+period late (a deadline miss) then still joins what the drive followed without a jump in position, velocity or
+acceleration: the two are the same motion until the command's start. In lock-step (``wait=True``) the clock
+waits for the step, and the command takes effect at ``t``.
+
 **When the world misbehaves** (every constant a :class:`ControlSettings` field):
 
 * *At the door.* Every reading goes through a :class:`planner.sensing.admission.ReadingGate` first: a known
@@ -498,6 +506,8 @@ class Controller:
         #: answers left for a later step (adoption_budget), with when they arrived (perf_counter, s)
         self._deferred: list[tuple[PlanAnswer, float]] = []
         self._waited_s = 0.0  # the planning the current step waited for (wait=True), s
+        #: how long after its time the current step's command takes effect, s (module docstring, *committed*)
+        self._commit = 0.0
         self._next_id = getattr(self, "_next_id", 0)
         self._goal: np.ndarray | None = None
         self._t_ik = -math.inf
@@ -675,7 +685,7 @@ class Controller:
     # ------------------------------------------------------------------ planning requests and answers
     def _may_request(self, t: float, wait: bool) -> bool:
         """A new request may go out: the clock waits, or no request is in flight that can still be used."""
-        return wait or all(r.t_due < t - 1e-9 for r, _ in self._pending.values())
+        return wait or all(r.t_due < t + self._commit - 1e-9 for r, _ in self._pending.values())
 
     def _ask(self, kind: str, t: float, st: _State, at_end: bool, wait: bool) -> PlanAnswer | None:
         """:meth:`_send`; with ``wait`` the time it took is the planning the step waited for (``_waited_s``, left
@@ -736,7 +746,7 @@ class Controller:
         req, sent = pend
         age = (time.perf_counter() if arrived is None else arrived) - sent
         self.stats.planner_latency_s.append(age)
-        if a.skipped or a.version != self._version or a.t_due < t - 1e-9:
+        if a.skipped or a.version != self._version or a.t_due < t + self._commit - 1e-9:
             self.stats.stale += 1
             return False
         if not a.has_trajectory:
@@ -817,6 +827,9 @@ class Controller:
         there, whatever it waited for)."""
         self._waited_s = 0.0
         c, arm = self.control, self._arm
+        # on the real clock the command takes effect at the step's deadline; until then the arm does what the
+        # previous command said (module docstring, *committed*)
+        self._commit = 0.0 if wait else c.period
         t, q_measured = self._validated(t, q_measured)
         if self._t_last is not None and not t > self._t_last:
             raise InvalidSetting(f"time must increase: {t!r} after {self._t_last!r}")
@@ -882,7 +895,8 @@ class Controller:
             # of many readings
             busy = now - t0 > c.adoption_budget
             for a, arrived in got:
-                if busy and a.has_trajectory and a.id in self._pending and a.t_due > t + c.period + 1e-9:
+                if busy and a.has_trajectory and a.id in self._pending and \
+                        a.t_due > t + c.period + self._commit + 1e-9:
                     self._deferred.append((a, arrived))
                     self.stats.deferred += 1
                     continue
@@ -964,7 +978,7 @@ class Controller:
             self.reason = hazard
             self._clear_since = None
             if self.status not in _HOLDING:
-                self._freeze(t, st)
+                self._brake(t)
         else:
             if self._clear_since is None:
                 self._clear_since = float(t)
@@ -1014,8 +1028,19 @@ class Controller:
         return (f"tracking error {error:.4f} rad > {self.control.tracking_tolerance:g} rad: re-planned from the "
                 "measured configuration")
 
-    def _freeze(self, t: float, st: _State) -> None:
-        self._traj = FollowedTrajectory(brake(self._otg, self._inp, st), t)
+    def _brake(self, t: float) -> None:
+        """The fast loop brakes at ``t`` (s): a Ruckig stop within the limits from the followed trajectory's state
+        where the command takes effect (``t``, or on the real clock ``t + period``; the trajectory followed until
+        then), and holds."""
+        if self._commit <= 0.0:
+            self._freeze(t, self._state)
+            return
+        t_b = t + self._commit
+        self._freeze(t_b, self._sample(t_b), before=self._traj)
+
+    def _freeze(self, t: float, st: _State, before: FollowedTrajectory | None = None) -> None:
+        """A Ruckig stop from the state ``st`` at ``t`` (s) (``before``: what the arm follows until then), and hold."""
+        self._traj = FollowedTrajectory(brake(self._otg, self._inp, st), t, before)
         self._version += 1
         self._valid_until = math.inf
         self.status = ControlStatus.FROZEN if self._at_rest(st) else ControlStatus.FREEZING
