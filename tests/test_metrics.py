@@ -228,6 +228,18 @@ def _timed_run(**kw):
     return SimpleNamespace(**{**base, **kw})
 
 
+def test_a_late_start_excuses_a_step_only_if_it_took_less_than_a_period():
+    """A step the simulated world made start late (overrun) is the harness's, not a deadline miss, unless it took
+    longer than the period itself."""
+    late = np.array([True, True, True, False])
+    overrun = np.array([False, True, True, True])
+    step_s = np.array([0.004, 0.004, 0.027, 0.002])
+    np.testing.assert_array_equal(metrics.deadline_missed(late, overrun, step_s, 0.01), [True, False, True, False])
+    m = metrics.realtime_metrics(_timed_run(t=np.arange(4) * 0.01, late=late, overrun=overrun, step_s=step_s,
+                                            stepped=np.ones(4, bool)))
+    assert m["deadline_misses"] == 2 and m["simulator_overruns"] == 3
+
+
 def test_realtime_metrics_of_a_run_with_a_late_step():
     m = metrics.realtime_metrics(_timed_run())
     assert m["clock"] == "wall" and m["deadline_misses"] == 1 and m["skipped_periods"] == 2 and m["steps"] == 3

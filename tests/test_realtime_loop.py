@@ -234,7 +234,8 @@ def test_the_simulated_world_is_computed_before_the_boundary_and_its_overrun_is_
     assert run.overrun[k] and run.info["simulator_overruns"] >= 1
     # its step returned after the next boundary, the drive kept the older trajectory: the simulator's overrun,
     # not a deadline miss of the controller
-    assert run.late[k] and run.info["deadline_misses"] == int(np.sum(run.late & ~run.overrun))
+    assert run.late[k] and run.step_s[k] < run.dt and run.info["deadline_misses"] == run.deadline_misses
+    assert run.deadline_misses == int(np.sum(run.late & (~run.overrun | (np.nan_to_num(run.step_s) > run.dt))))
     # a quick simulation is done before its boundary (the poll for t came before the wall clock reached t)
     start = sim.polled[0][1]
     early = [t for t, wall in sim.polled[1:20] if wall - start < t]

@@ -370,14 +370,27 @@ def latency_summary(seconds, quantiles: tuple[float, ...] = (50.0, 99.0)) -> dic
     return out
 
 
+def deadline_missed(late, overrun, step_s, dt: float) -> np.ndarray:
+    """Which steps missed their deadline: those whose command came after the next period boundary (``late``),
+    but for those the simulated world made start late (``overrun``: the harness's) unless the step itself took
+    longer than the period ``dt`` (s; ``step_s``, s, NaN where no step ran): such a step would have missed it from
+    an on-time start too."""
+    late = np.asarray(late, bool)
+    overrun = np.zeros_like(late) if overrun is None else np.asarray(overrun, bool)
+    with np.errstate(invalid="ignore"):
+        slow = np.asarray(step_s, float) > dt
+    return late & (~overrun | slow)
+
+
 def realtime_metrics(run) -> dict:
     """How a closed-loop run (:class:`planner.runs.closed_loop.ClosedLoopRun`) kept its clock; times in ms.
 
     * ``clock``: ``"wall"`` or ``"lockstep"``; ``scheduling``: the wall-clock loop's scheduling class, ``"fifo"``
       (real-time) or ``"normal"`` (``"none"`` in lock-step);
     * ``deadline_misses``: steps whose command came after the next period boundary ``t_k + dt`` (wall clock:
-      measured, but for the steps the simulated world made start late; lock-step: steps whose wall time exceeded
-      ``dt``, the deadline they would have missed); ``simulator_overruns``: boundaries at which the simulation of
+      measured, but for the steps the simulated world made start late and that took less than a period
+      themselves; lock-step: steps whose wall time exceeded ``dt``, the deadline they would have missed;
+      :func:`deadline_missed`); ``simulator_overruns``: boundaries at which the simulation of
       the world up to them (the plant, the echoes: computed in the slack before each boundary) was not done in
       time (wall clock; the harness, not the controller, fell behind the clock there);
       ``skipped_periods``: boundaries at which no step ran (a late step was still computing; wall clock only);
@@ -395,10 +408,12 @@ def realtime_metrics(run) -> dict:
     late = np.asarray(run.late, bool)
     overrun = getattr(run, "overrun", None)
     overrun = np.zeros_like(late) if overrun is None else np.asarray(overrun, bool)
+    t = np.asarray(getattr(run, "t", ()), float)
+    period = float(t[1] - t[0]) if len(t) > 1 else math.inf
     return {
         "clock": str(run.clock),
         "scheduling": str(getattr(run, "scheduling", "none")),
-        "deadline_misses": int(np.sum(late & ~overrun)),
+        "deadline_misses": int(np.sum(deadline_missed(late, overrun, run.step_s, period))),
         "simulator_overruns": int(np.sum(overrun)),
         "skipped_periods": int(np.sum(~stepped)),
         "steps": int(np.sum(stepped)),

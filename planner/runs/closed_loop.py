@@ -23,7 +23,8 @@ Two clocks (:class:`Clock`):
   simulated world (the plant, the echoes complete by ``t_k``) is computed in
   the slack before the boundary, as the real world moves alongside the
   controller; when that simulation is not done by the boundary the step starts
-  late, and the row says so (``overrun``: the harness's, not a deadline miss).
+  late, and the row says so (``overrun``: the harness's, not a deadline miss, unless the step itself took more
+  than a period).
   Boards in real time and a port (:func:`is_live`) are read at the boundary.
 * ``lockstep``: the clock stands still while the controller computes
   (``step(..., wait=True)``: the planning a step asks for is done before it
@@ -60,7 +61,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from planner.core.errors import InvalidSetting
-from planner.evaluation.metrics import plant_metrics, realtime_metrics
+from planner.evaluation.metrics import deadline_missed, plant_metrics, realtime_metrics
 from planner.planning.controller import Command, Controller
 from planner.planning.executors import fast_loop_priority
 from planner.sensing.echo import SensorTriplet
@@ -235,8 +236,9 @@ class ClosedLoopRun:
     @property
     def deadline_misses(self) -> int:
         """Steps whose command came after the next period boundary (see ``late``), but for the steps the
-        simulator made start late (``overrun``)."""
-        return int(np.sum(self.late & ~self.overrun))
+        simulator made start late (``overrun``) that took less than a period themselves
+        (:func:`planner.evaluation.metrics.deadline_missed`)."""
+        return int(np.sum(deadline_missed(self.late, self.overrun, self.step_s, self.dt)))
 
 
 class _Rows:
