@@ -138,6 +138,20 @@ def by_mode(title: str):
     return part
 
 
+def counts_at(key: str, label: str, title: str):
+    """The dict of records at ``key``: one row per record, keyed by ``label``; a record's dicts of counts (how the
+    runs ended, by reason) as one cell each, ``name count, ...``."""
+    def part(doc):
+        found = doc.get(key)
+        if not isinstance(found, dict) or not found:
+            return [], {key}
+        rows = tuple({label: k, **{f: (", ".join(f"{a} {b}" for a, b in v.items()) or "-") if isinstance(v, dict)
+                                   else v for f, v in rec.items() if not isinstance(v, list)}}
+                     for k, rec in found.items() if isinstance(rec, dict))
+        return [Table(title, _columns(rows), rows)], {key}
+    return part
+
+
 def lines_at(key: str, title: str):
     """A list of strings at ``key`` (acceptance lines), one row each."""
     def part(doc):
@@ -182,6 +196,10 @@ SECTIONS = (
     Section("moving_obstacles", "moving_obstacles/metrics.json", "python experiments/moving_obstacles.py",
             (keyed_at("by_kind", "kind", "per obstacle kind"), keyed_at("by_n_links", "N", "per N"),
              rows_at("by_group", "per obstacle kind, speed and N")), rest="over all runs"),
+    Section("faults", "faults/metrics.json", "python experiments/faults.py",
+            (counts_at("by_fault", "fault", "per fault, over both scenes, every N and seed"),
+             lines_at("not_safe", "the runs that did not end done or held with a reason")),
+            rest="over all runs"),
     Section("sensing_accuracy", "sensing_accuracy/metrics.json", _EXPERIMENT.format("sensing_accuracy"),
             rest="trilateration accuracy and saturation"),
     Section("demo_time", "benchmarks/demo_time.json", _BENCH.format("demo_time"),
