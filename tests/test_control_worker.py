@@ -157,9 +157,10 @@ def test_prompt_answers_are_adopted_at_their_due_time(column, cache):
 
 def test_answers_left_for_a_later_step_are_adopted_before_their_due_time(column, cache):
     """ControlSettings.adoption_budget: with a budget of 0 every answer whose trajectory starts after the next
-    step's deadline is left to the last step whose command takes effect before its due time (ControlStats.deferred counts them) and adopted there, as
-    many as adopting each at once (budget inf) adopts, none stale; the motion stays within the velocity limits;
-    each answer's latency is still from its request to its first arrival."""
+    step's deadline is left to the last step whose command takes effect before its due time
+    (ControlStats.deferred counts them) and adopted there, as many as adopting each at once (budget inf) adopts,
+    none stale; the motion stays within the velocity limits; each answer's latency is still from its request to
+    its first arrival."""
     runs = []
     for budget in (math.inf, 0.0):
         control = ControlSettings(adoption_budget=budget)

@@ -207,12 +207,11 @@ class ControlSettings:
             the evasion, the answer's way back and the fast loop's poll (one period); a request the step waits
             for (lock-step) has no limit. 0.6 of 50 ms: 30 ms.
         adoption_budget: on the real clock, a step that has run this long (s) when it looks for the planner's
-            answers leaves those the next step can still adopt (due after that step's command takes effect) to a later
-            step (a trajectory is spliced in at its answer's due time, one IK period after its request, whenever
-            it is adopted), so
-            that an adoption's Ruckig rebuild and check do not add to the sensing of many readings in the
-            slowest steps (``ControlStats.deferred`` counts them); 0 defers every such answer to its last step,
-            ``inf`` none. 1 ms: a step with the usual three to eight readings has run 0.4-1.6 ms by then
+            answers leaves those the next step can still adopt (due after that step's command takes effect) to
+            a later step (a trajectory is spliced in at its answer's due time, one IK period after its request,
+            whenever it is adopted), so that an adoption's Ruckig rebuild and check do not add to the sensing of
+            many readings in the slowest steps (``ControlStats.deferred`` counts them); 0 defers every such
+            answer to its last step, ``inf`` none. 1 ms: a step with the usual three to eight readings has run 0.4-1.6 ms by then
             (``benchmarks/control_cycle.py``, N = 16, 2-core machine).
         worker: where the planning (IK, fallbacks, reconfiguration and evasion searches) runs when a step does
             not wait for it (:mod:`planner.planning.executors`): ``"inline"`` (inside the step that asks, as if
