@@ -40,7 +40,8 @@ def test_the_capsule_filter_drops_a_rod_beside_the_cone_that_its_bounding_sphere
     assert b[1] > 0.6 and not _capsule_outside_cone(b[2], b[3], b[4], apex, np.array([1.0, 0.0, 0.0]),
                                                      sensor.half_angle, sensor.max_range, PIECE)
     assert _capsule_outside_cone(b[2], b[3], b[4], apex, up, sensor.half_angle, sensor.max_range, PIECE)
-    assert math.isinf(true_range([rod], apex, up, sensor)) and math.isinf(nearest_in_cone(rod, apex, up, sensor.half_angle))
+    assert math.isinf(true_range([rod], apex, up, sensor))
+    assert math.isinf(nearest_in_cone(rod, apex, up, sensor.half_angle))
 
 
 @pytest.mark.parametrize("kind", ["pair", "pendulum", "drop"])

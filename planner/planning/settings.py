@@ -211,7 +211,8 @@ class ControlSettings:
             a later step (a trajectory is spliced in at its answer's due time, one IK period after its request,
             whenever it is adopted), so that an adoption's Ruckig rebuild and check do not add to the sensing of
             many readings in the slowest steps (``ControlStats.deferred`` counts them); 0 defers every such
-            answer to its last step, ``inf`` none. 1 ms: a step with the usual three to eight readings has run 0.4-1.6 ms by then
+            answer to its last step, ``inf`` none. 1 ms: a step with the usual three to eight readings has run
+            0.4-1.6 ms by then
             (``benchmarks/control_cycle.py``, N = 16, 2-core machine).
         worker: where the planning (IK, fallbacks, reconfiguration and evasion searches) runs when a step does
             not wait for it (:mod:`planner.planning.executors`): ``"inline"`` (inside the step that asks, as if

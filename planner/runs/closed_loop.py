@@ -442,7 +442,8 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
     the true clearance at every recorded row. A world whose obstacles move with the arm (``world.reactive``: a
     :class:`planner.world.moving.ChasingSphere`) is moved on (``world.advance(t, arm, q)``) at every time the
     simulator is polled, with the arm's pose there, before the poll. ``on_command(t_k, command)`` (optional) is
-    called after every step (on the wall clock its time counts in the period). The caller owns (and closes) the controller.
+    called after every step (on the wall clock its time counts in the period). The caller owns (and closes) the
+    controller.
 
     ``info`` of the run: :func:`planner.evaluation.metrics.realtime_metrics` of it (``clock``,
     ``deadline_misses``, ``skipped_periods``, ``step_time_ms``, ``planner_latency_ms``, ``stale_answers``,

@@ -458,10 +458,11 @@ def random_moving(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_
 
 def random_moving_scenario(seed: int, kind: str, speed: float, n_links: int, *, rate_deg_s: float = 20.0,
                            start_deg: float = -90.0, **kw) -> tuple[Scenario, MovingSpec, World]:
-    """A closed-loop scene: the controller's scenario (N links, 1 m reach, the floor known, no static obstacle; ``kw`` to :func:`planner.world.scenario.make_scenario`; the layout looks all
-    round with a tip cap, :data:`robots.layout.ALL_ROUND_TIP`, unless ``directions`` says otherwise) and the world of
-    :func:`random_moving` (the moving obstacles of ``seed``, ``kind`` and top speed ``speed`` m/s; ``between``
-    comes in between the look directions of this scenario's arm)."""
+    """A closed-loop scene: the controller's scenario (N links, 1 m reach, the floor known, no static obstacle;
+    ``kw`` to :func:`planner.world.scenario.make_scenario`; the layout looks all round with a tip cap,
+    :data:`robots.layout.ALL_ROUND_TIP`, unless ``directions`` says otherwise) and the world of
+    :func:`random_moving` (the moving obstacles of ``seed``, ``kind`` and top speed ``speed`` m/s; ``between`` comes
+    in between the look directions of this scenario's arm)."""
     kw.setdefault("directions", robots.ALL_ROUND_TIP)
     scen = make_scenario(n_links=n_links, name=f"moving_{kind}_{seed}", **kw)
     spec, world = random_moving(seed, kind, speed, n_links, rate_deg_s=rate_deg_s, start_deg=start_deg, arm=scen.arm)
