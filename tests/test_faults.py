@@ -100,7 +100,16 @@ def test_a_gap_jumps_the_loop_and_the_readings_of_the_gap_are_lost(small):
     ctl.step = spied
     run = simulate(ctl, World(()), sim, q0, duration=1.0, clock=Clock.LOCKSTEP, gaps=[StepGap(0.5, 1000.0)])
     t = run.t
-    assert len(t) == 100 and run.info["gaps"] == [{"at_s": 0.5, "length_s": 1000.0, "resumed_s": pytest.approx(1000.5)}]
+    gap = run.info["gaps"]
+    assert len(t) == 100 and len(gap) == 1
+    assert {k: gap[0][k] for k in ("at_s", "length_s", "resumed_s")} == {
+        "at_s": 0.5, "length_s": 1000.0, "resumed_s": pytest.approx(1000.5)}
+    # the arm inside the gap: at every boundary of it, where the drive left it, scored (the floor, > 0)
+    assert len(run.gap_t) == 1 and len(run.gap_t[0]) == 100_000 and run.gap_q[0].shape == (100_000, small.arm.nq)
+    assert np.allclose(np.diff(run.gap_t[0]), 0.01)
+    assert run.gap_t[0][0] == pytest.approx(0.5) and run.gap_t[0][-1] == pytest.approx(1000.49)
+    low = float(np.min(run.gap_true_clearance[0]))
+    assert gap[0]["min_true_clearance_m"] == pytest.approx(low) and low > 0
     i = int(np.flatnonzero(np.diff(t) > 1.0)[0])
     assert t[i] == pytest.approx(0.49) and t[i + 1] == pytest.approx(1000.5)
     assert np.allclose(np.diff(t[: i + 1]), 0.01) and np.allclose(np.diff(t[i + 1:]), 0.01)
@@ -117,6 +126,32 @@ def test_a_gap_jumps_the_loop_and_the_readings_of_the_gap_are_lost(small):
         simulate(ctl, World(()), sim, q0, duration=0.1, clock=Clock.WALL, gaps=[StepGap(0.5, 1.0)])
     with pytest.raises(InvalidSetting):
         StepGap(-1.0, 1.0)
+
+
+def test_what_comes_at_the_arm_in_a_gap_is_scored_and_counted_apart(small):
+    """An obstacle there only inside a gap (over the arm's base: any pose collides) is a collision the rows never
+    see; it is scored, and counted as begun while no step ran; one there after the gap too began in the gap."""
+    from planner.model.obstacles import Sphere
+    from planner.world.moving import Present
+
+    base = Sphere(tuple(small.arm.chain_points(np.zeros(small.arm.nq))[0]), 0.12, "on the base")
+    q0 = None
+    for until, after in ((1.2, False), (2.0, True)):
+        ctl = Controller.for_scenario(small, control=ControlSettings(worker="inline", watchdog_cycles=None))
+        q0 = ctl.planner.start(small.path.point(small.path.start)).q if q0 is None else q0
+        world = World((), moving=[Present(base, 0.7, until)])
+        run = simulate(ctl, world, None, q0, duration=2.5, clock=Clock.LOCKSTEP, gaps=[StepGap(0.5, 1.0)])
+        sc = score_closed_loop(run, small.arm, ctl.limits)
+        hit = run.gap_true_clearance[0] < 0
+        assert np.any(hit) and sc["collided"] and sc["collided_unsupervised"] and sc["collisions_under_control"] == 0
+        assert sc["unsupervised_colliding_periods"] == int(np.sum(hit)) and sc["min_true_clearance_m"] < 0
+        assert bool(np.any(run.true_clearance < 0)) == after  # the rows see it only when it is still there after
+        assert sc["colliding_periods"] == int(np.sum(hit)) + int(np.sum(run.true_clearance < 0))
+    # the same obstacle put there while the loop runs is a collision under control
+    ctl = Controller.for_scenario(small, control=ControlSettings(worker="inline", watchdog_cycles=None))
+    run = simulate(ctl, World((), moving=[Present(base, 0.7, 1.2)]), None, q0, duration=2.0, clock=Clock.LOCKSTEP)
+    sc = score_closed_loop(run, small.arm, ctl.limits)
+    assert sc["collisions_under_control"] == 1 and not sc["collided_unsupervised"] and run.gap_t == ()
 
 
 def test_period_limits_take_the_time_between_rows():

@@ -136,12 +136,48 @@ def detection_scores(scenario) -> dict:
     return {"sub_limit_obstacles": n, "below_detection_limit": bool(n)}
 
 
+def _unsupervised_collisions(run, collide: np.ndarray) -> dict:
+    """The collisions of ``run`` that began while no step ran, and those that began under control
+    (:func:`score_closed_loop`); ``collide``: (T,) the rows' true clearance < 0."""
+    t = np.asarray(run.t, float)
+    gaps_t = tuple(getattr(run, "gap_t", ()))
+    gaps_c = tuple(np.asarray(g, float) for g in getattr(run, "gap_true_clearance", ()))
+    after = {}  # the first row after each gap -> whether the gap ended colliding, whether it collided at all
+    periods, began, low = 0, 0, np.inf
+    for ts, cs in zip(gaps_t, gaps_c):
+        if not len(ts) or len(cs) != len(ts):
+            continue
+        k = int(np.searchsorted(t, ts[-1], side="right"))
+        hit = cs < 0.0
+        periods += int(np.sum(hit))
+        began += int(np.sum(hit[1:] & ~hit[:-1]))
+        low = min(low, float(np.min(cs)))
+        after[k] = bool(hit[-1])
+        if len(hit) and hit[0]:
+            prev = k - 1
+            began += 0 if 0 <= prev < len(collide) and collide[prev] else 1
+    under = 0
+    for k in np.flatnonzero(collide):
+        if k in after:  # the pose the gap left; began inside the gap when the gap ended colliding
+            began += 0 if after[k] else 1
+        elif k == 0 or not collide[k - 1]:
+            under += 1
+    return {"periods": periods, "began": began, "under_control": under, "min": low}
+
+
 def score_closed_loop(run, arm, limits, *, obstacle_speed: float = 0.0, budget=None, path=None) -> dict:
     """Scores of one closed-loop run (:class:`planner.runs.closed_loop.ClosedLoopRun`); lengths in m, times in s.
 
     * collisions: control periods with true clearance below 0 (coal against where every obstacle is at that
       time, and the floor); ``contact_at_rest``: of those, periods with the arm at rest (every joint below
       1e-3 rad/s): an obstacle that came at a stopped arm;
+    * collisions in a gap between steps (``run.gap_true_clearance``, lock-step ``gaps``): the boundaries inside a
+      gap are scored too (``unsupervised_colliding_periods``; ``collided`` and ``colliding_periods`` count them).
+      A collision *began* where the true clearance first went below 0: ``collisions_under_control`` counts the
+      beginnings at a row whose previous row was clear, and ``collided_unsupervised`` says one began while no step
+      ran (inside a gap, or at the first row after one: the pose the drive left alone put there, before that
+      step's command could act). No controller can keep something moving at ``v`` from an arm it does not
+      command: after a gap of ``g`` s it may have come ``v g`` closer.
     * limit violations: periods whose executed velocity or acceleration exceeds the limit (relative 1e-6), or
       whose jerk (finite difference of the executed acceleration over the time to the previous row: one period,
       or a gap between steps) exceeds it (relative 1e-3):
@@ -151,6 +187,7 @@ def score_closed_loop(run, arm, limits, *, obstacle_speed: float = 0.0, budget=N
     """
     c = np.asarray(run.true_clearance, float)
     collide = c < 0.0
+    unsupervised = _unsupervised_collisions(run, collide)
     rest = np.max(np.abs(run.dq), axis=1) <= 1e-3 if len(run.dq) else np.zeros(0, bool)
     # the jerk over the time between rows (one period, or longer across a gap between steps)
     spacing = np.diff(np.asarray(run.t, float)) if len(run.t) > 1 else run.dt
@@ -165,10 +202,14 @@ def score_closed_loop(run, arm, limits, *, obstacle_speed: float = 0.0, budget=N
         "duration_s": float(run.t[-1] + run.dt) if len(run.t) else 0.0,
         "done": bool(done),
         "time_to_complete_s": float(run.t[-1] + run.dt) if done else float("nan"),
-        "collided": bool(np.any(collide)),
-        "colliding_periods": int(np.sum(collide)),
+        "collided": bool(np.any(collide)) or unsupervised["periods"] > 0,
+        "colliding_periods": int(np.sum(collide)) + unsupervised["periods"],
+        "collisions_under_control": unsupervised["under_control"],
+        "collided_unsupervised": unsupervised["began"] > 0,
+        "unsupervised_colliding_periods": unsupervised["periods"],
         "contact_at_rest_periods": int(np.sum(collide & rest)),
-        "min_true_clearance_m": float(np.min(c)) if len(c) else float("nan"),
+        "min_true_clearance_m": float(min(np.min(c) if len(c) else np.inf, unsupervised["min"]))
+        if len(c) or np.isfinite(unsupervised["min"]) else float("nan"),
         "freezes": int(run.freezes),
         "frozen_s": float(np.sum([s in ("freezing", "frozen") for s in run.status]) * run.dt),
         "limit_violations": int(np.sum(lim.violated)),

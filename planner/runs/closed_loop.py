@@ -171,6 +171,9 @@ class ClosedLoopRun:
         tracking_error: (T,) ``max_j |q_j - q_ref_j|`` at each boundary, rad (zeros with perfect tracking).
         plant_contacts, plant_penetration: (T,) the plant's own arm-to-world contacts in its last physics step
             and the deepest, m (a MuJoCo plant's collision check, independent of the scorer's; zeros otherwise).
+        gap_t, gap_q, gap_true_clearance: per gap between steps (lock-step ``gaps``), the period boundaries inside
+            it (s), the arm's pose there as the drive left alone put it (rad), and the true clearance there (m;
+            scored runs, else empty): the time no step ran, which the rows jump over.
     """
 
     t: np.ndarray
@@ -206,6 +209,9 @@ class ClosedLoopRun:
     tracking_error: np.ndarray | None = None
     plant_contacts: np.ndarray | None = None
     plant_penetration: np.ndarray | None = None
+    gap_t: tuple[np.ndarray, ...] = ()
+    gap_q: tuple[np.ndarray, ...] = ()
+    gap_true_clearance: tuple[np.ndarray, ...] = ()
 
     def __post_init__(self):
         n = len(self.t)
@@ -250,6 +256,10 @@ class _Rows:
     def __init__(self):
         self.rows = {k: [] for k in self.KEYS}
         self.true: list[float] = []
+        #: per gap between steps, the boundaries inside it and the arm's poses there, ((G,), (G, nq)) arrays
+        self.unsupervised: list[tuple[np.ndarray, np.ndarray]] = []
+        #: per gap, the true clearance at those poses (m; scorer only)
+        self.unsupervised_true: list[np.ndarray] = []
 
     def add(self, controller: Controller, t: float, q, dq, ddq, cmd, true_clearance: float = math.nan, *,
             late: bool = False, state=None, overrun: bool = False) -> None:
@@ -307,6 +317,7 @@ class _Rows:
         """The true clearance of every row (after the run: scoring never takes the controller's time)."""
         r = self.rows
         self.true = [world.clearance(arm, q, t) for t, q in zip(r["t"], r["q"])]
+        self.unsupervised_true = [_clearances(world, arm, ts, qs) for ts, qs in self.unsupervised]
 
     def run(self, n_readings: int, info: dict, **extra) -> ClosedLoopRun:
         r = self.rows
@@ -317,7 +328,20 @@ class _Rows:
                              stepped=np.array(r["stepped"], bool), late=np.array(r["late"], bool),
                              overrun=np.array(r["overrun"], bool),
                              tracking_error=np.array(r["track"], float), plant_contacts=np.array(r["contacts"], int),
-                             plant_penetration=np.array(r["depth"], float), **extra)
+                             plant_penetration=np.array(r["depth"], float),
+                             gap_t=tuple(ts for ts, _ in self.unsupervised),
+                             gap_q=tuple(qs for _, qs in self.unsupervised),
+                             gap_true_clearance=tuple(self.unsupervised_true), **extra)
+
+
+def _clearances(world, arm, times, qs) -> np.ndarray:
+    """The true clearance of the arm at poses ``qs`` (rad) at ``times`` (s), m; in a world without moving
+    obstacles a pose repeated from the previous time is not scored again (the arm at rest in a long gap)."""
+    out = np.empty(len(times))
+    still = not world.moving
+    for i, (t, q) in enumerate(zip(times, qs)):
+        out[i] = out[i - 1] if still and i and np.array_equal(q, qs[i - 1]) else world.clearance(arm, q, t)
+    return out
 
 
 class _StatsShare:
@@ -341,6 +365,8 @@ def _finish(rows: _Rows, controller: Controller, world, score: bool, n_read: int
             **extra) -> ClosedLoopRun:
     if score and world is not None and len(rows):
         rows.score(world, controller.arm)
+        for g, c in zip(info.get("gaps", ()), rows.unsupervised_true):
+            g["min_true_clearance_m"] = float(np.min(c)) if len(c) else math.nan
     run = rows.run(n_read, info, **share.fields(), **extra)
     run.info.update(realtime_metrics(run))
     run.info.update(plant_metrics(run))
@@ -436,7 +462,8 @@ def simulate(controller: Controller, world, simulator, q0: np.ndarray, *, durati
     unsupervised (the arm is where it puts it at the gap's end, at rest past its end; with a ``plant``, the plant
     follows it) and nobody reads the sensors: the simulator's ``skip(t)`` (when it has one) loses what it sent in
     the gap. The rows' time stamps say where the gaps are; ``info["gaps"]`` lists them (``at_s``, ``length_s``,
-    ``resumed_s``: the time of the late step).
+    ``resumed_s``: the time of the late step; scored, ``min_true_clearance_m``: the least true clearance at the
+    boundaries inside the gap), and ``gap_t``, ``gap_q`` and ``gap_true_clearance`` hold the arm there.
 
     The world is read only by the simulator and, with ``score`` (and a ``world``), by the scorer, after the run:
     the true clearance at every recorded row. A world whose obstacles move with the arm (``world.reactive``: a
@@ -534,14 +561,20 @@ def _lockstep(controller, simulator, q0, dt, n, bar, on_command, plant=None, gap
             gap = pending.pop(0)
             offset += gap.length
             t += gap.length
-            # the drive followed the last command's trajectory unsupervised; nobody read the sensors
+            # the drive followed the last command's trajectory unsupervised; nobody read the sensors. The arm is
+            # recorded at every boundary of the gap (for the scorer: what came at it while no step ran)
             follow = cmd.trajectory.at if cmd.trajectory is not None else (lambda _t, c=cmd: (c.q, c.dq, c.ddq))
+            inside = t - gap.length + dt * np.arange(max(1, int(math.ceil(gap.length / dt - 1e-9))))
+            poses = []
+            for tb in inside:
+                poses.append(np.asarray(follow(tb)[0], float) if plant is None else plant.advance(tb, follow).q)
             if plant is None:
                 q, dq, ddq = (np.asarray(x, float) for x in follow(t))
             else:
                 state = plant.advance(t, follow)
                 q = state.q
                 _, dq, ddq = (np.asarray(x, float) for x in follow(t))
+            rows.unsupervised.append((inside, np.reshape(poses, (len(inside), -1))))
             if simulator is not None:
                 skip_source(simulator, t)
             done_gaps.append({"at_s": float(gap.at), "length_s": float(gap.length), "resumed_s": float(t)})
