@@ -9,8 +9,11 @@ column and with a sphere crossing at 0.1 m/s, for N in ``--links`` and ``--seeds
 told). Lock-step for every fault but the boards' (wall clock, simulated boards in real time).
 
 A run must end ``done`` or held (``freezing``/``frozen``) with a reason, with 0 collisions (coal against the
-true scene and the floor, every period), 0 limit violations (joint positions, and the controller's velocity,
-acceleration and jerk limits), no exception, and its ``metrics.json`` and ``replay.html`` written.
+true scene and the floor, every period, the periods inside a gap between steps too), 0 limit violations (joint
+positions, and the controller's velocity, acceleration and jerk limits), no exception, and its ``metrics.json``
+and ``replay.html`` written. A collision that began while no step ran (inside a gap, or at the pose the gap
+left) is counted apart, ``collided_in_gap``: a sphere at 0.1 m/s comes 10 cm nearer in a 1 s gap, and an arm
+nobody commands cannot move away (the drive brakes to rest on its last trajectory).
 
 Writes, in ``--out`` (default ``./results/faults``): ``metrics.json`` (the totals, ``by_fault``,
 ``by_fault_and_scene``, every run's row, the settings), ``README.md`` (the table by fault and scene, and the
@@ -56,7 +59,7 @@ def _failed_row(case: FaultCase, exc: BaseException, out: Path) -> dict:
     spec = fault_named(case.fault)
     return {"fault": case.fault, "scene": case.scene, "n_links": case.n_links, "seed": case.seed, "hil": spec.hil,
             "status": "", "reason_code": "", "reason": "", "done": False, "ended_safely": False, "collided": False,
-            "colliding_periods": 0, "min_true_clearance_m": math.nan, "limit_violations": 0,
+            "colliding_periods": 0, "collisions_under_control": 0, "collided_unsupervised": False, "min_true_clearance_m": math.nan, "limit_violations": 0,
             "fault_at_s": math.nan, "injected": [], "board_faults": [], "rejected_readings": {}, "silent_steps": 0,
             "gaps": 0, "resyncs": 0, "tracking_error_max_rad": math.nan, "frozen_s": math.nan,
             "duration_s": math.nan, "deadline_misses": 0, "metrics_written": (out / "metrics.json").is_file(),
@@ -76,6 +79,8 @@ def _group(rows: list[dict]) -> dict:
     return {"runs": len(rows), "ended_safely": sum(bool(r["ended_safely"]) for r in rows),
             "done": sum(bool(r["done"]) for r in rows), "ended": dict(sorted(ended.items())),
             "collided_runs": sum(bool(r["collided"]) for r in rows),
+            "collided_under_control": sum(int(r.get("collisions_under_control", r["collided"])) > 0 for r in rows),
+            "collided_in_gap": sum(bool(r.get("collided_unsupervised", False)) for r in rows),
             "min_true_clearance_m": min(clear) if clear else math.nan,
             "limit_violations": sum(int(r["limit_violations"]) for r in rows),
             "exceptions": sum(bool(r.get("exception")) for r in rows),
@@ -104,6 +109,12 @@ def _detected(g: dict) -> str:
     return "; ".join(parts) or "-"
 
 
+def _collided(g: dict) -> str:
+    """Runs that collided, and of them those in which a collision began while no step ran (a gap)."""
+    gap = g.get("collided_in_gap", 0)
+    return f"{g['collided_runs']} ({gap} began in the gap)" if gap else f"{g['collided_runs']}"
+
+
 def table(groups: list[dict]) -> str:
     """The markdown table of ``groups`` (rows of :func:`_group` with ``fault`` and ``scene``)."""
     head = ("| fault | scene | runs | ended safely | how they ended | collided | min clearance cm | limit violations "
@@ -113,9 +124,16 @@ def table(groups: list[dict]) -> str:
         ended = ", ".join(f"{k} {v}" for k, v in g["ended"].items())
         mc = g["min_true_clearance_m"]
         lines.append(f"| {g['fault']} | {g['scene']} | {g['runs']} | {g['ended_safely']} | {ended} | "
-                     f"{g['collided_runs']} | {'n/a' if mc != mc else f'{100 * mc:.1f}'} | {g['limit_violations']} | "
+                     f"{_collided(g)} | {'n/a' if mc != mc else f'{100 * mc:.1f}'} | {g['limit_violations']} | "
                      f"{g['exceptions']} | {g['metrics_written']} / {g['replays_written']} | {_detected(g)} |")
     return "\n".join(lines)
+
+
+def _collisions(metrics: dict) -> str:
+    """The collisions of the whole grid in words: under control, and those that began in a gap."""
+    under, gap = metrics.get("collided_under_control", metrics["collided_runs"]), metrics.get("collided_in_gap", 0)
+    return (f"{metrics['collided_runs']} collided ({under} under control, {gap} in which a collision began while no "
+            f"step ran: in a gap between steps)" if gap else f"{metrics['collided_runs']} collided")
 
 
 def _readme(metrics: dict, groups: list[dict], rows: list[dict]) -> str:
@@ -124,7 +142,7 @@ def _readme(metrics: dict, groups: list[dict], rows: list[dict]) -> str:
     out = ["# Faults: when the world misbehaves", "",
            f"`python experiments/faults.py{' --quick' if metrics['quick'] else ''}`: {metrics['n_runs']} runs "
            f"(N in {metrics['grid']['links']}, seeds {metrics['grid']['seeds']}) in {metrics['wall_time_s']:.0f} s; "
-           f"{metrics['ended_safely']} ended safely, {metrics['collided_runs']} collided, "
+           f"{metrics['ended_safely']} ended safely, {_collisions(metrics)}, "
            f"{metrics['limit_violations']} limit violation(s), {metrics['exceptions']} exception(s).", "",
            table(groups), ""]
     if bad:
@@ -177,7 +195,8 @@ def run(out_dir: Path | None = None, *, quick: bool = False, faults=None, scenes
     total = _group(rows)
     metrics = {"n_runs": len(rows), **{k: total[k] for k in ("ended_safely", "done", "exceptions", "metrics_written",
                                                               "replays_written", "limit_violations")},
-               "collided_runs": total["collided_runs"], "min_true_clearance_m": total["min_true_clearance_m"],
+               "collided_runs": total["collided_runs"], "collided_under_control": total["collided_under_control"],
+               "collided_in_gap": total["collided_in_gap"], "min_true_clearance_m": total["min_true_clearance_m"],
                "not_safe": [f"{r['fault']}/{r['scene']}_N{r['n_links']}_seed{r['seed']}: {r['status']} "
                             f"{r['reason'] or r.get('exception', '')}" for r in rows if not r["ended_safely"]],
                "by_fault": {f: _group([r for r in rows if r["fault"] == f]) for f in faults},
@@ -194,7 +213,7 @@ def run(out_dir: Path | None = None, *, quick: bool = False, faults=None, scenes
     (out / "README.md").write_text(_readme(metrics, groups, rows))
     print(table(groups))
     print(f"{metrics['n_runs']} runs in {wall:.0f} s: {metrics['ended_safely']} ended safely, "
-          f"{metrics['collided_runs']} collided, {metrics['limit_violations']} limit violation(s), "
+          f"{_collisions(metrics)}, {metrics['limit_violations']} limit violation(s), "
           f"{metrics['exceptions']} exception(s); results written to {out}")
     return metrics
 

@@ -127,22 +127,27 @@ class FaultSettings:
 
     Attributes:
         duration_s: lock-step runs stop here at the latest (the task takes 9 s at 20 deg/s, more when held).
-        hil_duration_s: board runs (wall clock) stop here.
+        hil_duration_s: board runs (wall clock) stop here (the task takes 11-16 s of its 9 s nominal without a
+            fault, held by the sphere or the column; a board that stays dead holds the arm to the end).
         column_fault_s, sphere_lead_s, hil_fault_s, bump_s: when the faults come (module docstring).
         bump_joint: the joint knocked (1: the first pitch joint).
-        hil_boards: triplets on simulated boards in board runs (the others simulated).
+        hil_boards: triplets on simulated boards in board runs (the others simulated). One: an emulated board
+            takes about 0.4 of a core to run in real time (simavr), at the planner worker's expense on a 2-core
+            machine: with two, the worker had 7 % of a core in a ``top`` sample, its answers took 20-40 ms, and
+            the arm, braking for want of them, let the sphere reach it (``boards_none``, sphere, N = 4, seed 1:
+            -0.2 cm in 1 of 10 runs, -2.7 cm in another); with one, 12 runs kept 1.8 cm or more.
         hang_timeout_s: wall time a board may send nothing before it is recorded as hung.
         write_replay: write each run's ``replay.html`` (needs the ``viewer`` extra).
     """
 
     duration_s: float = 40.0
-    hil_duration_s: float = 6.0
+    hil_duration_s: float = 25.0
     column_fault_s: float = 3.5
     sphere_lead_s: float = 1.0
     hil_fault_s: float = 2.0
     bump_s: float = 1.0
     bump_joint: int = 1
-    hil_boards: int = 2
+    hil_boards: int = 1
     hang_timeout_s: float = 2.0
     write_replay: bool = True
 
@@ -171,7 +176,10 @@ class FaultRun:
         status, reason_code, reason: the last step's status, its reason's code (:class:`FreezeReason`; "" for
             none, or for the planner's plain messages) and its reason ("" when none).
         done, ended_safely: the path completed; ``done`` or held (``freezing``/``frozen``) with a reason.
-        collided, colliding_periods, min_true_clearance_m: against the true scene (coal, the floor).
+        collided, colliding_periods, min_true_clearance_m: against the true scene (coal, the floor), at every
+            period boundary (those inside a gap between steps too).
+        collisions_under_control, collided_unsupervised: collisions that began under control, and whether one
+            began while no step ran (in a gap: :func:`planner.evaluation.scoring.score_closed_loop`).
         limit_violations: periods outside the controller's velocity, acceleration or jerk limits, or the joint
             position limits.
         fault_at_s: when the fault was scheduled (nan: ``none``); injected: what the injectors did
@@ -193,6 +201,8 @@ class FaultRun:
     collided: bool
     colliding_periods: int
     min_true_clearance_m: float
+    collisions_under_control: int
+    collided_unsupervised: bool
     limit_violations: int
     fault_at_s: float
     injected: list = field(default_factory=list)
@@ -312,6 +322,8 @@ def _result(case: FaultCase, spec: FaultSpec, run: ClosedLoopRun, ctl: Controlle
         case=case, hil=spec.hil, status=status, reason_code=code, reason=str(reason), done=bool(score["done"]),
         ended_safely=ended_safely, collided=bool(score["collided"]), colliding_periods=int(score["colliding_periods"]),
         min_true_clearance_m=float(score["min_true_clearance_m"]),
+        collisions_under_control=int(score["collisions_under_control"]),
+        collided_unsupervised=bool(score["collided_unsupervised"]),
         limit_violations=int(dyn_lim) + int(np.sum(np.any(below | above, axis=1))),
         fault_at_s=float(t_fault), injected=[i.as_dict() for inj in injectors for i in inj.injected] + [
             {"kind": "step_gap", "t_s": g["at_s"], "detail": f"no step from {g['at_s']:g} s to {g['resumed_s']:g} s"}
