@@ -683,3 +683,42 @@ def planning_state(req):
     """The planner worker's state of a request (as Planning.plan makes it)."""
     from planner.planning.worker import _State
     return _State(np.asarray(req.q, float), np.asarray(req.dq, float), np.asarray(req.ddq, float))
+
+
+def test_an_evasion_between_two_sensed_spheres_raises_both():
+    """Planning.evade: the tip link between a sphere below it and one above it, a little further. The binding
+    sphere's gradient points into the other (every step along it, of every length tried, lowers the clearance);
+    the max-min step (planner.planning.ascent) raises both, and the answer is an evasion that gains clearance."""
+    from planner.planning.worker import EVADE
+    from planner.sensing.model import SensedModel
+
+    sc = make_scenario((), n_links=4)
+    arm = sc.arm
+    with Controller.for_scenario(sc, mode="clearance") as ctl:
+        planning, rules = ctl.planning, ctl.planning.rules
+        q = np.asarray(ctl.planner.start(sc.path.point(sc.path.start)).q, float)
+        pts = arm.chain_points(q)
+        mid = 0.5 * (pts[-2] + pts[-1])  # the tip link's middle, and its normal in the vertical plane through it
+        u = (pts[-1] - pts[-2]) / np.linalg.norm(pts[-1] - pts[-2])
+        n = np.array([0.0, 0.0, 1.0]) - u[2] * u
+        n /= np.linalg.norm(n)
+        model = SensedModel(sc.sensor)
+        radius = 0.03
+        model.add_sphere(mid - (0.010 + radius + arm.link_radius) * n, radius)
+        model.add_sphere(mid + (0.013 + radius + arm.link_radius) * n, radius)
+        now = rules.pose_clearance(q, model)
+        assert now.sensed == pytest.approx(0.010, abs=2e-3) and now.sensed < now.known
+        # the precondition: along the sensed clearance's gradient every step tried lowers it
+        eps, g = 1e-3, np.zeros(arm.nq)
+        for j in range(arm.nq):
+            e = np.zeros(arm.nq)
+            e[j] = eps
+            g[j] = (rules.pose_clearance(q + e, model).sensed - rules.pose_clearance(q - e, model).sensed) / (2 * eps)
+        step = planning.max_step * g / np.max(np.abs(g))
+        assert all(rules.pose_clearance(q + f * step, model).sensed <= now.sensed for f in (1.0, 0.5, 0.25, 0.125))
+        req = PlanRequest(1, EVADE, 0.0, 0.05, q, np.zeros(arm.nv), np.zeros(arm.nv), 1, float(sc.path.start),
+                          False, ControlStatus.FROZEN, q.copy(), 0, np.zeros((0, 3)), model, None)
+        ans = planning.evade(req, planning_state(req), model)
+        assert ans is not None and ans.evasion and ans.has_trajectory
+        got = rules.pose_clearance(ans.goal, model)
+        assert got.sensed > now.sensed + 1e-4 and got.holds(rules.segment_need(q, model))

@@ -18,7 +18,8 @@ jump. What :class:`Planning` does for a request (the controller's step 2-4 of it
   ``max(2 ik_period, duration)`` (the duration counts after a large step, while frozen and for the first
   target). No safe target, or the motion to it not clear, and something within the margin: an evasion instead
   (below). Otherwise a hazard.
-* ``evade``: the binding clearance's gradient step (:meth:`Planning.evade`), checked the same way.
+* ``evade``: a step up the binding clearance (its gradient, or the step that raises every nearly binding
+  link-sphere clearance at once: :meth:`Planning.evade`), checked the same way.
 * the global recovery (``PlannerSettings.recovery_seconds``): held at rest and stuck (no safe IK target, or the
   motion to it not clear, and nothing to evade), the offline planner's search
   (:meth:`planner.planning.path_planner.PathPlanner._recover`) to a configuration of the family up to 24 IK
@@ -40,6 +41,7 @@ import numpy as np
 import ruckig
 
 from planner.core.packing import pack, unpack
+from planner.planning.ascent import max_min_step
 from planner.planning.path_planner import RECOVERY_AHEAD, PathPlanner
 from planner.planning.rules import PoseClearance, segment_samples
 from planner.planning.settings import ControlLimits, ControlSettings, Mode
@@ -399,7 +401,11 @@ class Planning:
         same poses). The directions tried are ``g_b`` and, where the two pull against each other
         (``g_b . g_o < 0``), ``g_b`` less its component along ``g_o`` (to first order the other clearance does not
         fall: an obstacle coming down onto an arm near the floor is evaded sideways and up the arm, not into the
-        floor). Each is tried at ``q + f max_step d / |d|_inf`` (f = 1, 1/2, 1/4, 1/8; within the joint limits);
+        floor), and, when the sensed model binds, the max-min step of :func:`planner.planning.ascent.max_min_step`
+        over every link-sphere clearance (gradients by the same differences; the known clearance may not fall
+        below its need to first order): where two spheres bind, ``g_b`` may lead into the other, so that every
+        step along it lowers the clearance. Each gradient is tried at ``q + f max_step d / |d|_inf`` and the max-min
+        step ``d`` (at most ``max_step`` per joint) at ``q + f d`` (f = 1, 1/2, 1/4, 1/8; within the joint limits);
         the poses that make the binding clearance grow and keep the other part, each at least
         ``transit_margin`` or no less than now, are taken in the order of the binding clearance they reach
         (largest first), and the first whose Ruckig trajectory passes the same check is the answer (the path
@@ -414,12 +420,18 @@ class Planning:
         need = rules.segment_need(st.q, model)
         eps = 1e-3
         g = np.zeros((2, arm.nq))  # rows: the gradients of the sensed and the known clearance, m/rad
+        pieces = binding == 0 and len(model) > 0  # the sensed clearance's pieces, for the max-min step
+        lp_step = None
+        c0_pieces = model.link_clearances(arm.chain_points(st.q), arm.link_radius).ravel() if pieces else None
+        g_pieces = np.zeros((0 if c0_pieces is None else c0_pieces.size, arm.nq))
         for j in range(arm.nq):
             e = np.zeros(arm.nq)
             e[j] = eps
-            up, down = rules.pose_clearance(st.q + e, model), rules.pose_clearance(st.q - e, model)
-            g[0, j] = (up.sensed - down.sensed) / (2 * eps)
-            g[1, j] = (up.known - down.known) / (2 * eps)
+            up, down = self._clearance_parts(st.q + e, model, pieces), self._clearance_parts(st.q - e, model, pieces)
+            g[0, j] = (up[0].sensed - down[0].sensed) / (2 * eps)
+            g[1, j] = (up[0].known - down[0].known) / (2 * eps)
+            if pieces:
+                g_pieces[:, j] = (up[1] - down[1]) / (2 * eps)
         g_b, g_o = g[binding], g[1 - binding]
         if not np.all(np.isfinite(g_b)) or np.max(np.abs(g_b)) < 1e-9:
             return None
@@ -429,13 +441,23 @@ class Planning:
             p = g_b - (dot / oo) * g_o
             if np.max(np.abs(p)) > 1e-9:
                 directions.append(p)
+        if pieces:
+            # the step that raises every nearly binding link-sphere clearance at once (planner.planning.ascent):
+            # where two spheres bind, the binding one's gradient may point into the other
+            found = max_min_step(c0_pieces, g_pieces, self.max_step, arm.limits.lower - st.q,
+                                 arm.limits.upper - st.q, other=(now.known, g_o, need.known))
+            if found is not None:
+                lp_step = found[0]
         # the clearance is a minimum over many spheres (not smooth): several step lengths, checked at the pose
         # and along the motion there (a longer step whose motion is not clear may have a shorter one that is)
         candidates = []
-        for d in directions:
+        # the gradients' steps are max_step long (every joint); the max-min step is the LP's own (its length is
+        # where the linearised pieces balance)
+        steps = [self.max_step * d / np.max(np.abs(d)) for d in directions]
+        steps += [lp_step] if lp_step is not None else []
+        for d in steps:
             for frac in (1.0, 0.5, 0.25, 0.125):
-                q_ev = np.clip(st.q + frac * self.max_step * d / np.max(np.abs(d)), arm.limits.lower,
-                               arm.limits.upper)
+                q_ev = np.clip(st.q + frac * d, arm.limits.lower, arm.limits.upper)
                 c = rules.pose_clearance(q_ev, model)
                 reached = (c.sensed, c.known)[binding]
                 if reached > c0 + 1e-4 and c.holds(need):
@@ -453,6 +475,18 @@ class Planning:
         return PlanAnswer(req.id, req.version, req.t_due, goal=q_ev, v_goal=v0, scale=scale, horizon=horizon,
                           evasion=True,
                           reason=f"evading: {'sensed' if binding == 0 else 'known-geometry'} clearance {c0:.3f} m")
+
+    def _clearance_parts(self, q: np.ndarray, model: SensedModel, pieces: bool
+                         ) -> tuple[PoseClearance, np.ndarray | None]:
+        """The arm's clearance at ``q`` (rad) to ``model`` and to the known geometry (m), and with ``pieces`` every
+        link-sphere clearance, (N S,) m (one evaluation of the chain serves both)."""
+        arm = self.arm
+        pts = arm.chain_points(q)
+        known = self.rules.known.min_clearance(pts, arm.link_radius, arm.shoulder_height)
+        if not pieces:
+            return PoseClearance(model.clearance(pts, arm.link_radius), known), None
+        each = model.link_clearances(pts, arm.link_radius).ravel()
+        return PoseClearance(float(each.min()) if each.size else math.inf, known), each
 
     # ------------------------------------------------------------------ the global recovery
     def _may_recover(self, why, req: PlanRequest, st) -> bool:
