@@ -401,15 +401,18 @@ class Planning:
         same poses). The directions tried are ``g_b`` and, where the two pull against each other
         (``g_b . g_o < 0``), ``g_b`` less its component along ``g_o`` (to first order the other clearance does not
         fall: an obstacle coming down onto an arm near the floor is evaded sideways and up the arm, not into the
-        floor), and, when the sensed model binds, the max-min step of :func:`planner.planning.ascent.max_min_step`
-        over every link-sphere clearance (gradients by the same differences; the known clearance may not fall
-        below its need to first order): where two spheres bind, ``g_b`` may lead into the other, so that every
-        step along it lowers the clearance. Each gradient is tried at ``q + f max_step d / |d|_inf`` and the max-min
-        step ``d`` (at most ``max_step`` per joint) at ``q + f d`` (f = 1, 1/2, 1/4, 1/8; within the joint limits);
+        floor). Each is tried at ``q + f max_step d / |d|_inf`` (f = 1, 1/2, 1/4, 1/8; within the joint limits);
         the poses that make the binding clearance grow and keep the other part, each at least
         ``transit_margin`` or no less than now, are taken in the order of the binding clearance they reach
         (largest first), and the first whose Ruckig trajectory passes the same check is the answer (the path
-        holds). None: no evasive move.
+        holds). When none is and the sensed model binds, the max-min step ``d`` of
+        :func:`planner.planning.ascent.max_min_step` over every link-sphere clearance (gradients by the same
+        differences; the known clearance may not fall below its need to first order) is tried the same way, at
+        ``q + f d``: where two spheres bind, ``g_b`` may lead into the other, so that every step along it lowers
+        the clearance (an arm engulfed by the grown spheres of what keeps coming was held so). The LP only when
+        the gradients fail: tried beside them, its long steps across the box took the arm nearer the column it
+        had not sensed all of (the faults experiment's smallest true clearance 0.5 cm, from 2.1). None: no
+        evasive move.
         """
         arm, rules = self.arm, self.rules
         now = rules.pose_clearance(st.q, model)
@@ -421,7 +424,6 @@ class Planning:
         eps = 1e-3
         g = np.zeros((2, arm.nq))  # rows: the gradients of the sensed and the known clearance, m/rad
         pieces = binding == 0 and len(model) > 0  # the sensed clearance's pieces, for the max-min step
-        lp_step = None
         c0_pieces = model.link_clearances(arm.chain_points(st.q), arm.link_radius).ravel() if pieces else None
         g_pieces = np.zeros((0 if c0_pieces is None else c0_pieces.size, arm.nq))
         for j in range(arm.nq):
@@ -441,20 +443,33 @@ class Planning:
             p = g_b - (dot / oo) * g_o
             if np.max(np.abs(p)) > 1e-9:
                 directions.append(p)
-        if pieces:
-            # the step that raises every nearly binding link-sphere clearance at once (planner.planning.ascent):
-            # where two spheres bind, the binding one's gradient may point into the other
-            found = max_min_step(c0_pieces, g_pieces, self.max_step, arm.limits.lower - st.q,
-                                 arm.limits.upper - st.q, other=(now.known, g_o, need.known))
-            if found is not None:
-                lp_step = found[0]
         # the clearance is a minimum over many spheres (not smooth): several step lengths, checked at the pose
         # and along the motion there (a longer step whose motion is not clear may have a shorter one that is)
+        found = self._evasive_move(st, model, [self.max_step * d / np.max(np.abs(d)) for d in directions], binding,
+                                   c0, need)
+        if found is None and pieces:
+            # none: the step that raises every nearly binding link-sphere clearance at once
+            # (planner.planning.ascent), the LP's own length (where the linearised pieces balance): where two
+            # spheres bind, the binding one's gradient may lead into the other
+            lp = max_min_step(c0_pieces, g_pieces, self.max_step, arm.limits.lower - st.q, arm.limits.upper - st.q,
+                              other=(now.known, g_o, need.known))
+            if lp is not None:
+                found = self._evasive_move(st, model, [lp[0]], binding, c0, need)
+        if found is None:
+            return None
+        q_ev, scale, horizon = found
+        return PlanAnswer(req.id, req.version, req.t_due, goal=q_ev, v_goal=np.zeros(arm.nv), scale=scale,
+                          horizon=horizon, evasion=True,
+                          reason=f"evading: {'sensed' if binding == 0 else 'known-geometry'} clearance {c0:.3f} m")
+
+    def _evasive_move(self, st, model: SensedModel, steps: list, binding: int, c0: float, need: PoseClearance
+                      ) -> tuple[np.ndarray, float, float] | None:
+        """Of the poses ``q + f d`` (``d`` in ``steps``, rad; f = 1, 1/2, 1/4, 1/8; within the joint limits) that
+        raise the binding clearance (``binding``: 0 sensed, 1 known) above ``c0`` (m) and keep ``need``, in the
+        order of the clearance they reach (largest first), the first whose Ruckig trajectory from ``st`` keeps
+        ``need`` too: ``(goal, velocity scale, horizon s)``; None: none."""
+        arm, rules = self.arm, self.rules
         candidates = []
-        # the gradients' steps are max_step long (every joint); the max-min step is the LP's own (its length is
-        # where the linearised pieces balance)
-        steps = [self.max_step * d / np.max(np.abs(d)) for d in directions]
-        steps += [lp_step] if lp_step is not None else []
         for d in steps:
             for frac in (1.0, 0.5, 0.25, 0.125):
                 q_ev = np.clip(st.q + frac * d, arm.limits.lower, arm.limits.upper)
@@ -469,12 +484,8 @@ class Planning:
                 continue
             horizon = max(traj.duration, 2 * self.control.ik_period)
             if self.clear(traj, horizon, model).holds(need):
-                break
-        else:
-            return None
-        return PlanAnswer(req.id, req.version, req.t_due, goal=q_ev, v_goal=v0, scale=scale, horizon=horizon,
-                          evasion=True,
-                          reason=f"evading: {'sensed' if binding == 0 else 'known-geometry'} clearance {c0:.3f} m")
+                return q_ev, scale, horizon
+        return None
 
     def _clearance_parts(self, q: np.ndarray, model: SensedModel, pieces: bool
                          ) -> tuple[PoseClearance, np.ndarray | None]:
