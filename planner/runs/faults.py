@@ -126,9 +126,10 @@ class FaultSettings:
     """How the fault runs go; times in s, angles in rad.
 
     Attributes:
-        duration_s: lock-step runs stop here at the latest (the task takes 9 s at 20 deg/s, more when held).
-        hil_duration_s: board runs (wall clock) stop here (the task takes 11-16 s of its 9 s nominal without a
-            fault, held by the sphere or the column; a board that stays dead holds the arm to the end).
+        duration_s: runs stop here at the latest, lock-step and board runs without a board fault (the task takes
+            9 s at 20 deg/s, 11-29 s when held by the sphere, the column or the fault).
+        hil_duration_s: runs with a board fault (wall clock) stop here: a board that stays dead holds the arm
+            to the end.
         column_fault_s, sphere_lead_s, hil_fault_s, bump_s: when the faults come (module docstring).
         bump_joint: the joint knocked (1: the first pitch joint).
         hil_boards: triplets on simulated boards in board runs (the others simulated). One: an emulated board
@@ -141,7 +142,7 @@ class FaultSettings:
     """
 
     duration_s: float = 40.0
-    hil_duration_s: float = 25.0
+    hil_duration_s: float = 20.0
     column_fault_s: float = 3.5
     sphere_lead_s: float = 1.0
     hil_fault_s: float = 2.0
@@ -276,7 +277,8 @@ def run_fault_case(case: FaultCase, out_dir: Path | str, settings: FaultSettings
                 injectors.append(BoardSabotage(boards, spec.board, t_fault, board=0))
                 return injectors[-1]
 
-            run = simulate_realtime_boards(ctl, world, q0, duration=st.hil_duration_s, frames=frames, simulator=sim,
+            duration = st.hil_duration_s if spec.board is not None else st.duration_s
+            run = simulate_realtime_boards(ctl, world, q0, duration=duration, frames=frames, simulator=sim,
                                            timeout=st.hang_timeout_s, wrap=sabotage if spec.board else None)
         else:
             source = TimedEchoSimulator(world, sc.arm, sc.triplets, sc.sensor, rng)
