@@ -59,7 +59,8 @@ def _failed_row(case: FaultCase, exc: BaseException, out: Path) -> dict:
     spec = fault_named(case.fault)
     return {"fault": case.fault, "scene": case.scene, "n_links": case.n_links, "seed": case.seed, "hil": spec.hil,
             "status": "", "reason_code": "", "reason": "", "done": False, "ended_safely": False, "collided": False,
-            "colliding_periods": 0, "collisions_under_control": 0, "collided_unsupervised": False, "min_true_clearance_m": math.nan, "limit_violations": 0,
+            "colliding_periods": 0, "collisions_under_control": 0, "collided_unsupervised": False,
+            "min_true_clearance_m": math.nan, "limit_violations": 0,
             "fault_at_s": math.nan, "injected": [], "board_faults": [], "rejected_readings": {}, "silent_steps": 0,
             "gaps": 0, "resyncs": 0, "tracking_error_max_rad": math.nan, "frozen_s": math.nan,
             "duration_s": math.nan, "deadline_misses": 0, "metrics_written": (out / "metrics.json").is_file(),

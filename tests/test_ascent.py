@@ -1,5 +1,5 @@
 """The max-min step (planner.planning.ascent): the LP's step against a brute-force search of the same linear
-model, and the evasion it gives an arm pinched between two spheres."""
+model (the evasion it gives an arm between two sensed spheres: tests/test_control_worker.py)."""
 
 from __future__ import annotations
 
@@ -44,8 +44,8 @@ def test_the_step_is_the_best_of_the_box_to_first_order(seed, n, k):
 
 
 def test_two_binding_pieces_are_raised_together_where_either_gradient_lowers_the_other():
-    # c1 = 0 + x, c2 = 0 - x + y: the gradient of the binding piece (either) lowers the other; d = (0, 1)
-    # raises both (the max-min ascent), and the LP finds a step as good as (x, y) = (step/2, step)
+    # c1 = 0 + x, c2 = 0 - x + y: a step along either piece's gradient lowers the other; (x, y) = (step/2,
+    # step) raises both to step/2 (the max-min ascent), and the LP finds it
     c = np.array([0.0, 0.0])
     g = np.array([[1.0, 0.0], [-1.0, 1.0]])
     for binding in g:

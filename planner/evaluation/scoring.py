@@ -142,7 +142,7 @@ def _unsupervised_collisions(run, collide: np.ndarray) -> dict:
     t = np.asarray(run.t, float)
     gaps_t = tuple(getattr(run, "gap_t", ()))
     gaps_c = tuple(np.asarray(g, float) for g in getattr(run, "gap_true_clearance", ()))
-    after = {}  # the first row after each gap -> whether the gap ended colliding, whether it collided at all
+    after = {}  # the first row after each gap -> whether the gap ended colliding
     periods, began, low = 0, 0, np.inf
     for ts, cs in zip(gaps_t, gaps_c):
         if not len(ts) or len(cs) != len(ts):
