@@ -59,7 +59,7 @@ def test_column_closed_loop_completes_clear_within_limits(column):
     assert_limits(run, ctl.limits)
 
 
-def test_wall_brakes_within_limits_stops_before_contact_and_resumes_when_removed():
+def test_wall_stops_the_arm_within_limits_before_contact_and_resumes_when_removed():
     sc = make_scenario(n_links=4)
     az = np.radians(-45.0)
     # a wall whose face is parallel to the radial line at -45 deg, 0.15 m beyond the base axis, facing the arm
@@ -70,9 +70,8 @@ def test_wall_brakes_within_limits_stops_before_contact_and_resumes_when_removed
     ctl, run = _run(sc, world, duration=20.0)
     assert np.nanmin(run.true_clearance) > 0.0
     t = run.t
-    before = [s for s, ti in zip(run.status, t) if ti < 4.0]
-    assert "freezing" in before
-    # the path stops in front of the wall: the path parameter holds over the last second before its removal
+    # it stops in front of the wall, braking or slowed to a stand by the speed and separation bound (then held
+    # by the evasions and the hazards): the path parameter holds over the last second before its removal
     i3, i4 = np.searchsorted(t, 3.0), np.searchsorted(t, 4.0)
     assert abs(run.s[i4 - 1] - run.s[i3]) < 1e-9
     assert np.degrees(run.s[i4 - 1]) < -45.0

@@ -722,3 +722,62 @@ def test_an_evasion_between_two_sensed_spheres_raises_both():
         assert ans is not None and ans.evasion and ans.has_trajectory
         got = rules.pose_clearance(ans.goal, model)
         assert got.sensed > now.sensed + 1e-4 and got.holds(rules.segment_need(q, model))
+
+
+def _approach(planning, traj, centre, radius, t_from, t_to, dt=0.005):
+    """Independently of the planner: at every ``dt`` s in ``[t_from, t_to]``, each chain point's and link midpoint's
+    speed toward ``centre`` (m/s) and the speed the separation bound allows it at its clearance to the sphere
+    (``(c - v_o (T_r + T_stop)) / (T_r + T_stop / 2)``, ``T_stop`` from the fastest joint speed sampled)."""
+    arm, c = planning.arm, planning.control
+    ts = np.arange(t_from, min(t_to, traj.duration), dt)
+    states = [traj.at_time(float(x)) for x in ts]
+    pts = np.array([arm.chain_points(np.asarray(q)) for q, _, _ in states])
+    pts = np.concatenate([pts, 0.5 * (pts[:, 1:] + pts[:, :-1])], axis=1)
+    vel, mid = np.diff(pts, axis=0) / dt, 0.5 * (pts[1:] + pts[:-1])
+    rel = centre - mid
+    dist = np.linalg.norm(rel, axis=2)
+    toward = np.einsum("smx,smx->sm", rel, vel) / dist
+    t_stop = planning.limits.stopping(max(np.max(np.abs(np.asarray(dq))) for _, dq, _ in states))[0]
+    t, t_arm = c.separation_reaction + t_stop, c.separation_reaction + 0.5 * t_stop
+    allowed = np.maximum(0.0, (dist - radius - arm.link_radius - c.obstacle_speed * t) / t_arm)
+    return toward, allowed
+
+
+def test_the_separation_bound_slows_an_approach_to_a_sensed_sphere_but_not_a_retreat():
+    """Planning.point_limited with the sensed model (speed and separation): a move of the tip down toward a sphere
+    4 cm below it is slowed until no point approaches the sphere faster than the bound allows at its clearance
+    (checked here at every 5 ms, independently of the planner's 20 ms samples); the same move away from the
+    sphere is planned as without the model; a sphere so close that no approach can stop short of it leaves no
+    trajectory, and says so."""
+    from planner.planning.worker import _State
+    from planner.sensing.model import SensedModel
+
+    sc = make_scenario((), n_links=4)
+    arm = sc.arm
+    with Controller.for_scenario(sc, mode="clearance") as ctl:
+        planning = ctl.planning
+        q = np.asarray(ctl.planner.start(sc.path.point(sc.path.start)).q, float)
+        rest = _State(q, np.zeros(arm.nv), np.zeros(arm.nv))
+        down, up = q.copy(), q.copy()
+        down[2] += 0.3  # a positive pitch lowers links 2.. : the tip comes down toward the sphere
+        up[2] -= 0.3
+        tip, radius = arm.chain_points(q)[-1], 0.03
+        centre = tip - np.array([0.0, 0.0, 0.04 + radius + arm.link_radius])
+        model = SensedModel(sc.sensor)
+        model.add_sphere(centre, radius)
+        zero = np.zeros(arm.nv)
+        fast, s_fast = planning.point_limited(rest, down, zero)
+        slow, s_slow = planning.point_limited(rest, down, zero, model)
+        assert fast is not None and slow is not None and not planning.separation_failed
+        assert s_slow < 0.7 * s_fast and slow.duration > fast.duration
+        window = planning.separation_window
+        toward, allowed = _approach(planning, fast, centre, radius, 0.0, window)
+        assert np.max(toward - allowed) > 0.05  # unlimited, it comes on faster than it could stop
+        toward, allowed = _approach(planning, slow, centre, radius, 0.0, window)
+        assert np.all(toward <= 1.05 * allowed + 2e-3), float(np.max(toward - allowed))
+        away, s_away = planning.point_limited(rest, up, zero, model)
+        assert s_away == planning.point_limited(rest, up, zero)[1]
+        near = SensedModel(sc.sensor)
+        near.add_sphere(tip - np.array([0.0, 0.0, 0.004 + radius + arm.link_radius]), radius)
+        none, _ = planning.point_limited(rest, down, zero, near)
+        assert none is None and planning.separation_failed

@@ -189,6 +189,20 @@ class ControlSettings:
             where an obstacle that fast can have got to (0: a static world).
         max_point_speed: no point of the arm is commanded faster than this, m/s (transitions, evasions and the
             way back to the path included); the reaction budget counts on it.
+        separation_reaction: speed and separation near the sensed model, s (None: off). A motion along the path
+            (or of a global recovery) keeps every chain point's and link midpoint's speed toward each sensed
+            sphere's centre at or below ``v(c) = max(0, (c - obstacle_speed T) / (separation_reaction + T_stop /
+            2))`` m/s, ``c`` its clearance to that sphere (m), ``T = separation_reaction + T_stop`` and ``T_stop``
+            the jerk-limited braking time from the motion's fastest joint speed (:meth:`ControlLimits.stopping`):
+            reacting within ``separation_reaction`` and braking then (a point's braking distance at most its speed
+            times ``T_stop / 2``), it stops short of the sphere even if the obstacle comes on at the declared speed
+            meanwhile, and short of what lies beyond the sphere and is not sensed yet (a cone sees a surface only
+            where it looks). Moving along or away from a sphere is not limited; evasions are not limited. No
+            trajectory keeps the bound (at 2 % of the velocity limits): the motion is not clear (an evasion
+            instead). 0.03 s: the three periods the fast loop's reaction horizon adds
+            (:data:`planner.planning.horizon.EXTRA_PERIODS`). Traced on the chasing sphere of
+            ``experiments/moving_obstacles.py`` (N = 8, seed 12, wall clock): without it the arm went at the
+            sphere at 0.35 m/s, braked when the sphere's near side was sensed, and hit it in 3 of 6 runs.
         watchdog_cycles: a triplet not heard (no admitted reading) for this many of the board's worst-case cycles
             (:class:`planner.sensing.watchdog.TripletWatchdog`; about 0.15 s each) is *silent*: the arm brakes and
             holds until it is heard again (None: no watchdog).
@@ -238,6 +252,7 @@ class ControlSettings:
     done_error: float = 1e-3
     obstacle_speed: float = 0.1
     max_point_speed: float = 0.35
+    separation_reaction: float | None = 0.03
     keep_near_for: float = 1.0
     watchdog_cycles: float | None = 3.0
     max_gap_periods: float = 5.0
@@ -266,6 +281,11 @@ class ControlSettings:
             raise InvalidSetting("ControlSettings.tracking_resyncs must be an integer >= 1")
         if self.path_rate is not None and not (math.isfinite(self.path_rate) and self.path_rate > 0):
             raise InvalidSetting(f"ControlSettings.path_rate must be positive (rad/s) or None, got {self.path_rate!r}")
+        if self.separation_reaction is not None and not (
+                isinstance(self.separation_reaction, (int, float)) and not isinstance(self.separation_reaction, bool)
+                and math.isfinite(self.separation_reaction) and self.separation_reaction >= 0):
+            raise InvalidSetting(f"ControlSettings.separation_reaction must be a number of seconds >= 0 or None, "
+                                 f"got {self.separation_reaction!r}")
         if not (math.isfinite(self.obstacle_speed) and self.obstacle_speed >= 0):
             raise InvalidSetting(f"ControlSettings.obstacle_speed must be >= 0 m/s, got {self.obstacle_speed!r}")
         if not (math.isfinite(self.resume_after) and self.resume_after >= 0):

@@ -14,7 +14,9 @@ jump. What :class:`Planning` does for a request (the controller's step 2-4 of it
   reconfiguration search), then the Ruckig trajectory to it from the request's state with the feed-forward
   velocity ``(q_new - q_goal_prev) / ik_period`` (within 90 % of the limit; zero after a large step, while
   frozen or at the end), re-planned with scaled velocity limits while a chain point would be faster than
-  ``max_point_speed`` (:func:`point_limited`), then the safe-segment check over the horizon
+  ``max_point_speed`` or would approach a sensed sphere faster than the speed and separation bound allows
+  (:meth:`Planning.point_limited`, :attr:`planner.planning.settings.ControlSettings.separation_reaction`;
+  no trajectory keeps it: the motion is not clear), then the safe-segment check over the horizon
   ``max(2 ik_period, duration)`` (the duration counts after a large step, while frozen and for the first
   target). No safe target, or the motion to it not clear, and something within the margin: an evasion instead
   (below). Otherwise a hazard.
@@ -58,6 +60,10 @@ FOLLOWING = (ControlStatus.MOVING, ControlStatus.AVOIDING)
 REPLAN, EVADE = "replan", "evade"
 #: a recovery's vertex is reached within this (rad, every joint) at rest (below this joint speed, rad/s)
 ARRIVED, REST_SPEED = 1e-3, 1e-3
+#: the smallest velocity scale the speed and separation bound plans with (:meth:`Planning.point_limited`)
+MIN_SCALE = 0.02
+#: the most samples a trajectory's point speed is measured at (every 20 ms, or evenly when it is longer)
+SPEED_SAMPLES = 64
 #: after a recovery search that found nothing, the next waits at least this long (s of controller time)
 RECOVERY_RETRY_S = 1.0
 
@@ -248,6 +254,11 @@ class Planning:
         self.path, self.mode, self.settings = planner.path, planner.mode, planner.settings
         self.rules = planner.rules
         self.max_step = float(np.min(limits.velocity)) * control.ik_period
+        #: how much of a trajectory the separation bound measures, s: until the answer to a request sent one IK
+        #: period later is due (it replaces this one), and the brake from there (the fast loop brakes when that
+        #: answer is overdue)
+        self.separation_window = 2 * control.ik_period + limits.stopping(limits.velocity)[0]
+        self.separation_failed = False
         self._otg, self._inp = new_ruckig(limits)
         self._empty = SensedModel(planner.sensor)
         span = float(self.path.stop) - float(self.path.start)
@@ -260,41 +271,109 @@ class Planning:
         self._recovery_failed_t = -math.inf  # the request time of the last recovery search that found nothing, s
 
     # ------------------------------------------------------------------ trajectories
-    def point_limited(self, st, goal: np.ndarray, v_goal: np.ndarray) -> tuple[ruckig.Trajectory | None, float]:
+    def point_limited(self, st, goal: np.ndarray, v_goal: np.ndarray,
+                      model: SensedModel | None = None) -> tuple[ruckig.Trajectory | None, float]:
         """Ruckig from ``st`` to ``goal`` (rad) arriving at ``v_goal`` (rad/s), every chain point kept below
-        ``max_point_speed`` (m/s): planned under the joint limits, then, while a sampled chain point is faster,
-        re-planned with the velocity limits scaled down (at most four times), never below the current speed
-        (Ruckig starts from it). Returns the trajectory (None: none found) and its velocity scale."""
+        ``max_point_speed`` (m/s) and, given the sensed ``model``, its approach to every sensed sphere below the
+        speed and separation bound (:meth:`approach_ratio`): planned under the joint limits, then, while a
+        sampled chain point is faster, re-planned with the velocity limits scaled down (at most four times).
+        Under ``max_point_speed`` alone the scale stays at or above the current speed (Ruckig starts from it);
+        under the separation bound it may go below it (to :data:`MIN_SCALE`), and the approach is measured from
+        when the arm can have slowed down (the braking time from its current joint speed). Returns the
+        trajectory (None: none found, or, with ``model``, none that keeps the separation bound) and its velocity
+        scale."""
         vmax = self.limits.velocity
         floor = float(np.max(np.abs(st.dq) / vmax))
-        scale, traj, used = 1.0, None, 1.0
+        sep = model is not None and len(model) > 0 and self.control.separation_reaction is not None
+        slowed = self.limits.stopping(st.dq)[0] if sep else 0.0
+        scale, traj, used, ratio = 1.0, None, 1.0, 0.0
         for _ in range(5):
             cand = ruckig_to(self._otg, self._inp, st, goal, v_goal, scale, vmax)
             if cand is None:
                 break
             traj, used = cand, scale
-            fastest = self.point_speed(cand)
-            if fastest <= self.control.max_point_speed * 1.02 or scale <= floor + 1e-9:
+            fastest, ratio = self._speeds(cand, model if sep else None, slowed)
+            over = max(fastest / self.control.max_point_speed, ratio)
+            low = floor if ratio <= 1.0 else MIN_SCALE
+            if over <= 1.02 or scale <= low + 1e-9:
                 break
-            scale = max(floor, scale * 0.95 * self.control.max_point_speed / fastest)
+            scale = max(low, scale * 0.95 / over)
+        #: the last :meth:`point_limited` found a trajectory, but none that keeps the separation bound
+        self.separation_failed = bool(sep and traj is not None and ratio > 1.02)
+        if self.separation_failed:
+            return None, used
         return traj, used
+
+    def approach_ratio(self, pts: np.ndarray, dt: float, model: SensedModel, joint_speed: float) -> float:
+        """Speed and separation (:attr:`ControlSettings.separation_reaction`) over chain points sampled ``dt`` s
+        apart, ``pts`` (S, M, 3), m: the largest ``a / v(c)`` over the samples, the chain points and the link
+        midpoints, and the sensed spheres, where ``a`` is the point's speed toward the sphere's centre (m/s, 0
+        when it moves away or along) and ``c`` its clearance to the sphere (m), with
+        ``v(c) = max(0, c / (separation_reaction + T_stop) - obstacle_speed)`` and ``T_stop`` the braking time
+        from ``joint_speed`` (rad/s). At most 1: every point approaching a sensed sphere can stop short of it
+        after reacting, even if the obstacle comes on at the declared speed meanwhile (and what is beyond the
+        sphere is not sensed yet). 0: no sphere, or nothing approaches."""
+        c = self.control
+        if len(model) == 0 or len(pts) < 2:
+            return 0.0
+        pts = np.concatenate([pts, 0.5 * (pts[:, 1:] + pts[:, :-1])], axis=1)
+        vel = np.diff(pts, axis=0) / dt  # (S-1, M, 3), at the midpoint of each interval
+        mid = 0.5 * (pts[1:] + pts[:-1])
+        t_stop = self.limits.stopping(joint_speed)[0]
+        t, t_arm = float(c.separation_reaction) + t_stop, float(c.separation_reaction) + 0.5 * t_stop
+        # a sphere farther than fastest t_arm + obstacle_speed t from every point allows more than any point does
+        reach = float(np.max(np.linalg.norm(vel, axis=2))) * t_arm + c.obstacle_speed * t
+        radii = model.effective_radii()
+        lo, hi = mid.min(axis=(0, 1)), mid.max(axis=(0, 1))
+        box = np.linalg.norm(np.maximum(0.0, np.maximum(lo - model.centres, model.centres - hi)), axis=1)
+        near = box - radii - self.arm.link_radius <= reach
+        if not np.any(near):
+            return 0.0
+        rel = model.centres[near][None, None, :, :] - mid[:, :, None, :]  # (S-1, M, K, 3)
+        dist = np.linalg.norm(rel, axis=3)
+        toward = np.einsum("smkx,smx->smk", rel, vel) / np.maximum(dist, 1e-12)
+        clear = dist - radii[near][None, None, :] - self.arm.link_radius
+        allowed = np.maximum(0.0, (clear - c.obstacle_speed * t) / t_arm)
+        a = np.maximum(toward, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(a > 1e-6, a / allowed, 0.0)
+        return float(np.max(r))
 
     def point_speed(self, traj: ruckig.Trajectory) -> float:
         """Fastest chain point (m/s) of a trajectory, from chain points sampled every 20 ms (and, beyond its
         duration, where it goes on at its final velocity)."""
+        return self._speeds(traj)[0]
+
+    def _speeds(self, traj: ruckig.Trajectory, model: SensedModel | None = None,
+                after: float = 0.0) -> tuple[float, float]:
+        """:meth:`point_speed` of the trajectory, and with ``model`` its :meth:`approach_ratio` from ``after`` s
+        on (0 without), ``T_stop`` from its fastest joint speed there."""
         arm = self.arm
-        n = max(3, int(math.ceil(traj.duration / 0.02)) + 1)
+        n = min(SPEED_SAMPLES, max(3, int(math.ceil(traj.duration / 0.02)) + 1))
         ts = np.linspace(0.0, max(traj.duration, 1e-6), n)
-        pts = np.array([arm.chain_points(np.asarray(traj.at_time(float(x))[0])) for x in ts])
+        states = [traj.at_time(float(x)) for x in ts]
+        pts = np.array([arm.chain_points(np.asarray(q)) for q, _, _ in states])
         v = np.linalg.norm(np.diff(pts, axis=0), axis=2) / (ts[1] - ts[0])
-        end = np.asarray(traj.at_time(float(traj.duration))[1])
+        end = np.asarray(states[-1][1])
         tail = 0.0
         if np.any(end):
             dt = 0.02
-            q_end = np.asarray(traj.at_time(float(traj.duration))[0])
-            tail = float(np.max(np.linalg.norm(arm.chain_points(q_end + dt * end) - arm.chain_points(q_end),
-                                               axis=1)) / dt)
-        return max(float(np.max(v)), tail)
+            q_end = np.asarray(states[-1][0])
+            tail_pts = arm.chain_points(q_end + dt * end)
+            tail = float(np.max(np.linalg.norm(tail_pts - pts[-1], axis=1)) / dt)
+        ratio = 0.0
+        if model is not None:
+            # from the last sample at or before ``after`` on
+            # from the last sample at or before ``after`` to the first at or after the window's end (what the
+            # arm follows before an answer planned later has replaced it, whatever the trajectory's length)
+            i0 = max(0, int(np.searchsorted(ts, after, side="right")) - 1)
+            i1 = int(np.searchsorted(ts, after + self.separation_window, side="left")) + 1
+            seq, dts = pts[i0:i1], float(ts[1] - ts[0])
+            joint = float(max(np.max(np.abs(np.asarray(dq))) for _, dq, _ in states[i0:i1]))
+            if np.any(end) and i1 >= len(ts):
+                seq = np.concatenate([seq, tail_pts[None]], axis=0)
+            ratio = self.approach_ratio(seq, dts, model, joint)
+        return max(float(np.max(v)), tail), ratio
 
     def clear(self, traj: ruckig.Trajectory, horizon: float, model: SensedModel) -> PoseClearance:
         """Smallest clearance (m) of the trajectory's poses up to ``horizon`` s to the sensed model and, apart,
@@ -358,8 +437,16 @@ class Planning:
         else:
             cap = 0.9 * self.limits.velocity
             v_goal = np.clip((q_new - goal) / c.ik_period, -cap, cap)
-        traj, scale = self.point_limited(st, q_new, v_goal)
+        # speed and separation: near the sensed model the motion is slower, the closer the slower
+        traj, scale = self.point_limited(st, q_new, v_goal, model)
         if traj is None:
+            if self.separation_failed:  # Ruckig has one, but too fast near the model
+                blocked = ("the motion to the IK target approaches the sensed model faster than the arm could stop "
+                           "(speed and separation)")
+                ev = self.evade(req, st, model)
+                if ev is not None:
+                    return ev
+                return _with(hazard, hazard=Reason(FreezeReason.STEP_NOT_CLEAR, blocked))
             return _with(hazard, hazard="Ruckig found no trajectory to the IK target")
         horizon = max(2 * c.ik_period, traj.duration if (big or frozen or goal is None) else 2 * c.ik_period)
         # every pose keeps transit_margin from the sensed model and from the known geometry, or (closer than
@@ -540,7 +627,7 @@ class Planning:
         if arrived:
             rec["vertices"].pop(0)
             v = rec["vertices"][0]
-        traj, scale = self.point_limited(st, v, np.zeros(self.arm.nv))
+        traj, scale = self.point_limited(st, v, np.zeros(self.arm.nv), model)
         if traj is None:
             self.recovery = None
             return None
