@@ -62,7 +62,8 @@ REPLAN, EVADE = "replan", "evade"
 ARRIVED, REST_SPEED = 1e-3, 1e-3
 #: the smallest velocity scale the speed and separation bound plans with (:meth:`Planning.point_limited`)
 MIN_SCALE = 0.02
-#: the most samples a trajectory's point speed is measured at (every 20 ms, or evenly when it is longer)
+#: the most samples a trajectory's point speed is measured at (every 20 ms; evenly, farther apart, past 1.26 s:
+#: a long trajectory is a slow one, and its samples' cost is the planner's every IK period)
 SPEED_SAMPLES = 64
 #: after a recovery search that found nothing, the next waits at least this long (s of controller time)
 RECOVERY_RETRY_S = 1.0
@@ -309,10 +310,11 @@ class Planning:
         apart, ``pts`` (S, M, 3), m: the largest ``a / v(c)`` over the samples, the chain points and the link
         midpoints, and the sensed spheres, where ``a`` is the point's speed toward the sphere's centre (m/s, 0
         when it moves away or along) and ``c`` its clearance to the sphere (m), with
-        ``v(c) = max(0, c / (separation_reaction + T_stop) - obstacle_speed)`` and ``T_stop`` the braking time
-        from ``joint_speed`` (rad/s). At most 1: every point approaching a sensed sphere can stop short of it
-        after reacting, even if the obstacle comes on at the declared speed meanwhile (and what is beyond the
-        sphere is not sensed yet). 0: no sphere, or nothing approaches."""
+        ``v(c) = max(0, (c - obstacle_speed T) / (separation_reaction + T_stop / 2))``,
+        ``T = separation_reaction + T_stop`` and ``T_stop`` the braking time from ``joint_speed`` (rad/s). At
+        most 1: every point approaching a sensed sphere can react and stop short of it (a point braking from
+        speed ``a`` covers at most ``a T_stop / 2``), even if the obstacle comes on at the declared speed
+        meanwhile (and what is beyond the sphere is not sensed yet). 0: no sphere, or nothing approaches."""
         c = self.control
         if len(model) == 0 or len(pts) < 2:
             return 0.0
@@ -363,7 +365,6 @@ class Planning:
             tail = float(np.max(np.linalg.norm(tail_pts - pts[-1], axis=1)) / dt)
         ratio = 0.0
         if model is not None:
-            # from the last sample at or before ``after`` on
             # from the last sample at or before ``after`` to the first at or after the window's end (what the
             # arm follows before an answer planned later has replaced it, whatever the trajectory's length)
             i0 = max(0, int(np.searchsorted(ts, after, side="right")) - 1)
