@@ -202,7 +202,7 @@ class ControlSettings:
             instead). 0.03 s: the three periods the fast loop's reaction horizon adds
             (:data:`planner.planning.horizon.EXTRA_PERIODS`). Traced on the chasing sphere of
             ``experiments/moving_obstacles.py`` (N = 8, seed 12, wall clock): without it the arm went at the
-            sphere at 0.35 m/s, braked when the sphere's near side was sensed, and hit it in 3 of 6 runs.
+            sphere along the path, braked when the sphere's near side was sensed, and hit it in 4 of 9 runs.
         watchdog_cycles: a triplet not heard (no admitted reading) for this many of the board's worst-case cycles
             (:class:`planner.sensing.watchdog.TripletWatchdog`; about 0.15 s each) is *silent*: the arm brakes and
             holds until it is heard again (None: no watchdog).
