@@ -440,25 +440,22 @@ class Planning:
             v_goal = np.clip((q_new - goal) / c.ik_period, -cap, cap)
         # speed and separation: near the sensed model the motion is slower, the closer the slower
         traj, scale = self.point_limited(st, q_new, v_goal, model)
-        if traj is None:
-            if self.separation_failed:  # Ruckig has one, but too fast near the model
-                blocked = ("the motion to the IK target approaches the sensed model faster than the arm could stop "
-                           "(speed and separation)")
-                ev = self.evade(req, st, model)
-                if ev is not None:
-                    return ev
-                return _with(hazard, hazard=Reason(FreezeReason.STEP_NOT_CLEAR, blocked))
-            return _with(hazard, hazard="Ruckig found no trajectory to the IK target")
-        horizon = max(2 * c.ik_period, traj.duration if (big or frozen or goal is None) else 2 * c.ik_period)
-        # every pose keeps transit_margin from the sensed model and from the known geometry, or (closer than
-        # that already) no less than the arm has now, each apart
-        need = self.rules.segment_need(st.q, model)
-        clear = self.clear(traj, horizon, model)
         blocked = ""
-        if clear.sensed < need.sensed:
-            blocked = f"the motion to the IK target comes within {clear.sensed:.3f} m of the sensed model"
-        elif clear.known < need.known:
-            blocked = f"the motion to the IK target comes within {clear.known:.3f} m of the known geometry"
+        if traj is None and self.separation_failed:  # Ruckig has one, but too fast near the model
+            blocked = ("the motion to the IK target approaches the sensed model faster than the arm could stop "
+                       "(speed and separation)")
+        elif traj is None:
+            return _with(hazard, hazard="Ruckig found no trajectory to the IK target")
+        else:
+            horizon = max(2 * c.ik_period, traj.duration if (big or frozen or goal is None) else 2 * c.ik_period)
+            # every pose keeps transit_margin from the sensed model and from the known geometry, or (closer than
+            # that already) no less than the arm has now, each apart
+            need = self.rules.segment_need(st.q, model)
+            clear = self.clear(traj, horizon, model)
+            if clear.sensed < need.sensed:
+                blocked = f"the motion to the IK target comes within {clear.sensed:.3f} m of the sensed model"
+            elif clear.known < need.known:
+                blocked = f"the motion to the IK target comes within {clear.known:.3f} m of the known geometry"
         if blocked:  # the method's step is not clear: no safe target either; evade, or held and stuck, the recovery
             # (an arm whose target is blocked by something inside the margin moves away from it, the path held, as
             # with no target at all: what blocks it may be coming on; before, a held arm stayed held)
