@@ -246,7 +246,11 @@ def test_the_fast_loop_brakes_on_its_own_while_the_planner_is_slow(column, cache
     assert cmds[51].status == ControlStatus.MOVING
     assert cmds[52].status == ControlStatus.FREEZING and "sensed model" in cmds[52].reason
     assert ctl.stats.brakes == state["brakes"] + 1 and ctl.stats.adopted == state["adopted"]
-    assert cmds[-1].status == ControlStatus.FROZEN
+    # braked inside the margin of a sphere, the planner silent: the fast loop moves away on its own
+    # (planner.planning.retreat), from the closest the brake came, without a planner answer
+    worst = min(range(52, 90), key=lambda k: cmds[k].sensed_clearance)
+    assert ctl.stats.retreats >= 1 and cmds[-1].status == ControlStatus.AVOIDING and "retreating" in cmds[-1].reason
+    assert cmds[-1].sensed_clearance > cmds[worst].sensed_clearance + 0.02
     lim = ctl.limits
     dq = np.array([c.dq for c in cmds])
     ddq = np.array([c.ddq for c in cmds])

@@ -171,11 +171,11 @@ def test_falling_body_checks_and_inverse():
 def test_clock_scores_copy_the_runs_clock_fields():
     info = {"clock": "wall", "deadline_misses": 2, "step_time_ms": {"median": 1.0, "p99": 3.0, "p99.9": 4.5, "max": 9.0},
             "planner_latency_ms": {"median": 20.0, "p99": 48.0, "max": 60.0}, "stale_answers": 3,
-            "rejected_answers": 1, "deferred_answers": 4}
+            "rejected_answers": 1, "deferred_answers": 4, "retreats": 5}
     got = clock_scores(info, np.full(10, 0.5))
     assert got == {"deadline_misses": 2, "step_time_ms_p999": 4.5, "step_time_ms_max": 9.0,
                    "planner_latency_ms_median": 20.0, "planner_latency_ms_p99": 48.0, "planner_latency_ms_max": 60.0,
-                   "stale_answers": 3, "rejected_answers": 1, "deferred_answers": 4}
+                   "stale_answers": 3, "rejected_answers": 1, "deferred_answers": 4, "retreats": 5}
     # a lock-step run without them: the step time from its own steps, nothing else invented
     own = clock_scores({}, np.array([0.001] * 999 + [0.02]))
     assert own["step_time_ms_max"] == pytest.approx(20.0) and 1.0 < own["step_time_ms_p999"] < 20.0

@@ -27,7 +27,8 @@ from planner.world.truth import World
 POLICY_BEFORE = os.sched_getscheduler(0)
 #: the realtime_metrics fields every run's info has
 FIELDS = ("clock", "scheduling", "deadline_misses", "skipped_periods", "steps", "step_time_ms", "planner_latency_ms",
-          "stale_answers", "rejected_answers", "deferred_answers", "scheduler_jitter_ms")
+          "stale_answers", "rejected_answers", "deferred_answers", "retreats",
+          "scheduler_jitter_ms")
 
 
 @pytest.fixture(scope="module")

@@ -25,7 +25,8 @@ HAVE_MESHCAT = importlib.util.find_spec("meshcat") is not None
 
 #: the timing fields metrics.json has at its top level (planner.evaluation.metrics.realtime_metrics)
 TIMING = ("clock", "deadline_misses", "skipped_periods", "step_time_ms", "planner_latency_ms", "stale_answers",
-          "rejected_answers", "deferred_answers", "scheduler_jitter_ms")
+          "rejected_answers", "deferred_answers", "retreats",
+          "scheduler_jitter_ms")
 
 
 def test_run_free_scenario_completes_and_writes_metrics(tmp_path, capsys):

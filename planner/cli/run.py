@@ -94,7 +94,7 @@ PUMP_JOIN_S = 1.0
 #: the fields of :func:`planner.evaluation.metrics.realtime_metrics` that ``metrics.json`` has at its top level
 TIMING_FIELDS = ("clock", "deadline_misses", "skipped_periods", "step_time_ms", "planner_latency_ms",
                  "planner_requests", "adopted_answers", "stale_answers", "rejected_answers", "deferred_answers",
-                 "scheduler_jitter_ms")
+                 "retreats", "scheduler_jitter_ms")
 #: what metrics.json says of the arm beside its commands (planner.evaluation.metrics.plant_metrics)
 PLANT_FIELDS = ("plant", "tracking_error_rad", "plant_contact_periods", "plant_max_penetration_m")
 #: the plants ``--plant`` names

@@ -399,7 +399,8 @@ def realtime_metrics(run) -> dict:
       ``p99.9``, ``max``;
     * ``planner_latency_ms``: every planner answer's request-to-arrival time: ``median``, ``p99``, ``max``;
     * ``planner_requests``, ``adopted_answers``, ``stale_answers``, ``rejected_answers``: the planner's answers;
-      ``deferred_answers``: those a busy step left to a later one before their due time;
+      ``deferred_answers``: those a busy step left to a later one before their due time; ``retreats``: the
+      fast loop's own retreats while the planner was late (:mod:`planner.planning.retreat`);
     * ``scheduler_jitter_ms``: how late the real-time scheduler woke for a step (``median``, ``p99``, ``max``;
       ``nan`` in lock-step, where there is no scheduler).
     """
@@ -424,6 +425,7 @@ def realtime_metrics(run) -> dict:
         "stale_answers": int(run.stale_answers),
         "rejected_answers": int(run.rejected_answers),
         "deferred_answers": int(getattr(run, "deferred_answers", 0)),
+        "retreats": int(getattr(run, "retreats", 0)),
         "scheduler_jitter_ms": latency_summary(run.jitter_s),
     }
 

@@ -79,6 +79,18 @@ geometry, and the trajectory must still be within the horizon its planner checke
 at this step's time against this step's model on its adoption: over a horizon at least as long, that check is
 this one (the same samples and more, the same needs: a sample set that passes passes in part).
 
+**Retreat.** On the real clock, while the planner is late (a request's answer overdue, or no answer that was
+not stale for a deadline and an IK period) and something sensed is within the ``margin`` of the pose where the
+command takes effect, the fast loop moves the arm away on its own, at most once an IK period
+(:class:`planner.planning.retreat.FastRetreat`: a step up the sensed clearance's gradient from one batched pass
+of the chain's closed form, one Ruckig trajectory under ``max_point_speed``), if that move passes the fast loop's
+check over its whole length (status ``avoiding``, the path held as after an evasion; ``ControlStats.retreats``).
+Held still while the answers were late, an arm was reached by what kept coming (every collision left in the
+wall-clock runs of ``experiments/moving_obstacles.py`` was a held arm reached); with a planner that never
+answers, a sphere coming at the declared 0.1 m/s goes through an arm that stands (``tests/test_retreat.py``).
+An answer adopted from the planner replaces it. Never in lock-step (its answers are never late), after a gap
+or with the tracking lost.
+
 **Committed.** On the real clock a step's command takes effect at its deadline, ``t + period``: until then the
 drive follows the previous command, which the step cannot change. So the fast loop brakes from the followed
 trajectory's state at ``t + period`` (the trajectory followed until then; the reaction horizon's three extra
@@ -145,6 +157,7 @@ from planner.planning.history import PoseHistory
 from planner.planning.horizon import HorizonCheck
 from planner.planning.path_planner import PathPlanner
 from planner.planning.profile_table import ProfileTable
+from planner.planning.retreat import FastRetreat
 from planner.planning.rules import DangerWatch
 from planner.planning.settings import DEFAULT_MODE, ControlLimits, ControlSettings, Mode, PlannerSettings, check_mode
 from planner.planning.solvers import SolverCache
@@ -359,6 +372,8 @@ class ControlStats:
         silent: steps with a silent triplet.
         recoveries: global recoveries completed (the path resumed at a recovery's goal).
         deferred: times an answer was left for a later step (``ControlSettings.adoption_budget``).
+        retreats: retreats the fast loop made on its own while the planner's answer was late
+            (:mod:`planner.planning.retreat`).
     """
 
     requests: int = 0
@@ -374,6 +389,7 @@ class ControlStats:
     silent: int = 0
     recoveries: int = 0
     deferred: int = 0
+    retreats: int = 0
 
 
 @dataclass
@@ -436,6 +452,8 @@ class Controller:
         self.planning = Planning(self.planner, self.limits, c)
         self.executor = (executor or (lambda p: make_executor(c.worker, p)))(self.planning)
         self.horizon = HorizonCheck(self._arm, self.settings, self.known, self.limits, c.period, self.max_step)
+        #: the fast loop's own retreat while the planner's answer is late (module docstring, *retreat*)
+        self.retreat = FastRetreat(self.horizon, self.settings, c, self.limits, self.max_step)
         self._otg, self._inp = new_ruckig(self.limits)
         if hasattr(self.executor, "prepare"):
             # a worker's courier rebuilds each answer's Ruckig trajectory as it arrives, outside the steps (the
@@ -517,6 +535,8 @@ class Controller:
         self._ik_hazard = ""
         self._hold_until = -math.inf
         self._evading_until = -math.inf
+        #: when the last answer that was not stale arrived (controller time, s); the fast loop's retreat follows
+        self._heard_t = -math.inf
         self._hazard_since: float | None = None
         self._clear_since: float | None = None
         self._resume_t: float | None = None
@@ -749,6 +769,7 @@ class Controller:
         if a.skipped or a.version != self._version or a.t_due < t + self._commit - 1e-9:
             self.stats.stale += 1
             return False
+        self._heard_t = float(t)
         if not a.has_trajectory:
             self.stats.hazards += 1
             if req.kind == REPLAN:
@@ -974,6 +995,8 @@ class Controller:
             if hazard:
                 self._ik_hazard = hazard
                 self.stats.brakes += 1
+        if self._may_retreat(t, wait, gap) and self._retreat(t):
+            hazard = ""
         if hazard:
             self.reason = hazard
             self._clear_since = None
@@ -1027,6 +1050,48 @@ class Controller:
         self.stats.resyncs += 1
         return (f"tracking error {error:.4f} rad > {self.control.tracking_tolerance:g} rad: re-planned from the "
                 "measured configuration")
+
+    def _may_retreat(self, t: float, wait: bool, gap: bool) -> bool:
+        """The fast loop may retreat on its own at ``t`` (module docstring, *retreat*): on the real clock, with
+        something sensed, no evasive move begun within the last IK period, no gap and the tracking not lost, the
+        planner late (a request's answer overdue, or no answer that was not stale for a deadline and an IK
+        period), and something sensed within the margin of the pose where the command takes effect."""
+        c = self.control
+        if wait or gap or self.model is None or len(self.model) == 0 or t < self._evading_until:
+            return False
+        if len(self._resync_times) >= c.tracking_resyncs:
+            return False
+        overdue = any(r.t_due < t + self._commit - 1e-9 for r, _ in self._pending.values())
+        if not (overdue or t - self._heard_t > self.deadline + c.ik_period + 1e-9):
+            return False
+        return self._sensed_within_margin(self._sample(t + self._commit).q)
+
+    def _retreat(self, t: float) -> bool:
+        """Retreat (:class:`planner.planning.retreat.FastRetreat`) from the followed state where the command takes
+        effect, if the move passes the fast loop's check over its whole length from ``t`` (s): then it is
+        followed (status ``avoiding``, the path held as after an evasion) and True."""
+        c = self.control
+        t_b = t + self._commit
+        st = self._sample(t_b)
+        mv = self.retreat.plan(st, self.model)
+        if mv is None:
+            return False
+        new = FollowedTrajectory(mv.trajectory, t_b, self._traj if t_b > t else None)
+        res = self.horizon.check(new, new.key, t, self.model, horizon=(t_b - t) + mv.trajectory.duration)
+        self.last_check = res
+        if not res.ok:
+            return False
+        self._traj = new
+        self._version += 1
+        self._valid_until = t_b + mv.trajectory.duration
+        self._hold_until = t_b + max(c.ik_period, c.resume_after)
+        self._evading_until = t_b + c.ik_period - 1e-9
+        self._ik_hazard = ""
+        self.status = ControlStatus.AVOIDING
+        self.reason = (f"retreating: sensed clearance {mv.sensed_now:.3f} m, the planner's answer late (the fast "
+                       "loop's own move)")
+        self.stats.retreats += 1
+        return True
 
     def _brake(self, t: float) -> None:
         """The fast loop brakes at ``t`` (s): a Ruckig stop within the limits from the followed trajectory's state

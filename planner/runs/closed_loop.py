@@ -166,7 +166,8 @@ class ClosedLoopRun:
         planner_requests, adopted_answers, stale_answers, rejected_answers: the controller's planning over the
             run (:class:`planner.planning.controller.ControlStats`, the run's share).
         deferred_answers: answers a busy step left to a later step before their due time (``ControlStats.deferred``,
-            the run's share).
+            the run's share); retreats: the fast loop's own retreats while the planner was late
+            (``ControlStats.retreats``, the run's share).
         plant: ``"perfect"`` (the arm where commanded) or the plant's name (:mod:`planner.world.plant`).
         tracking_error: (T,) ``max_j |q_j - q_ref_j|`` at each boundary, rad (zeros with perfect tracking).
         plant_contacts, plant_penetration: (T,) the plant's own arm-to-world contacts in its last physics step
@@ -205,6 +206,7 @@ class ClosedLoopRun:
     stale_answers: int = 0
     rejected_answers: int = 0
     deferred_answers: int = 0
+    retreats: int = 0
     plant: str = "perfect"
     tracking_error: np.ndarray | None = None
     plant_contacts: np.ndarray | None = None
@@ -350,14 +352,15 @@ class _StatsShare:
     def __init__(self, controller: Controller):
         st = controller.stats
         self.controller = controller
-        self.base = (st.requests, st.adopted, st.stale, st.rejected, st.deferred, len(st.planner_latency_s))
+        self.base = (st.requests, st.adopted, st.stale, st.rejected, st.deferred, st.retreats,
+                     len(st.planner_latency_s))
 
     def fields(self) -> dict:
         st = self.controller.stats
-        r0, a0, s0, j0, d0, n0 = self.base
+        r0, a0, s0, j0, d0, f0, n0 = self.base
         return {"planner_requests": st.requests - r0, "adopted_answers": st.adopted - a0,
                 "stale_answers": st.stale - s0, "rejected_answers": st.rejected - j0,
-                "deferred_answers": st.deferred - d0,
+                "deferred_answers": st.deferred - d0, "retreats": st.retreats - f0,
                 "planner_latency_s": np.asarray(st.planner_latency_s[n0:], float)}
 
 

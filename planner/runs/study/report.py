@@ -191,6 +191,7 @@ def _clock_summary(rows: list[dict]) -> dict:
         "stale_answers": _total(rows, "stale_answers"),
         "rejected_answers": _total(rows, "rejected_answers"),
         "deferred_answers": _total(rows, "deferred_answers"),
+        "retreats": _total(rows, "retreats"),
         "limit_violations": int(sum(int(r["limit_violations"]) + int(r.get("position_violations", 0) or 0)
                                     for r in rows)),
         "position_violations": _total(rows, "position_violations"),
@@ -207,7 +208,7 @@ def closed_loop_metrics(rows, kind: str = "obstacle") -> dict:
     of true clearance < 0), ``contacts_at_rest_in_spec``, ``min_true_clearance_in_spec_m`` (m),
     ``deadline_misses`` (periods, summed over the runs), ``step_time_ms`` (``p99.9`` and ``max``: the largest
     of the runs', ms), ``planner_latency_ms`` (``median`` of the runs' medians, ``p99`` and ``max``: the
-    largest, ms), ``stale_answers``, ``rejected_answers`` and ``deferred_answers`` (summed), ``limit_violations``
+    largest, ms), ``stale_answers``, ``rejected_answers``, ``deferred_answers`` and ``retreats`` (summed), ``limit_violations``
     (periods over a velocity, acceleration or jerk limit plus periods outside a position limit, summed),
     ``position_violations``, ``freezes`` and ``completion`` (the fraction of runs done). A field no run reports
     (a lock-step run has no deadlines or planner latency) is None.

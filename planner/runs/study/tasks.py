@@ -321,9 +321,9 @@ def clock_scores(info: dict, step_s) -> dict:
     """The real-clock columns of a closed-loop row from the run's ``info`` (what
     :func:`planner.runs.closed_loop.simulate` reports of its clock: ``deadline_misses``, ``step_time_ms``
     ``{median, p99, p99.9, max}``, ``planner_latency_ms`` ``{median, p99, max}``, ``stale_answers``,
-    ``rejected_answers``, ``deferred_answers``; ms): ``deadline_misses``, ``step_time_ms_p999``,
+    ``rejected_answers``, ``deferred_answers``, ``retreats``; ms): ``deadline_misses``, ``step_time_ms_p999``,
     ``step_time_ms_max``, ``planner_latency_ms_median``, ``_p99``, ``_max``, ``stale_answers``,
-    ``rejected_answers``, ``deferred_answers``. A field the run does not report is NaN, but for the step time:
+    ``rejected_answers``, ``deferred_answers``, ``retreats``. A field the run does not report is NaN, but for the step time:
     without it, the quantiles of ``step_s`` (the controller's time per step, s; what a lock-step run measures)."""
     st = info.get("step_time_ms") or {}
     lat = info.get("planner_latency_ms") or {}
@@ -338,7 +338,8 @@ def clock_scores(info: dict, step_s) -> dict:
             "planner_latency_ms_max": _nan_or(lat.get("max")),
             "stale_answers": _nan_or(info.get("stale_answers"), int),
             "rejected_answers": _nan_or(info.get("rejected_answers"), int),
-            "deferred_answers": _nan_or(info.get("deferred_answers"), int)}
+            "deferred_answers": _nan_or(info.get("deferred_answers"), int),
+            "retreats": _nan_or(info.get("retreats"), int)}
 
 
 def _closed_loop(task: Task, deadline: Deadline) -> tuple[dict, ClosedLoopRun]:
