@@ -18,7 +18,8 @@ the move the fast loop makes then, at a bounded cost (no IK, no NLP, no search, 
    the ``c_s`` they reach.
 3. For at most :data:`ATTEMPTS` of them: one Ruckig trajectory from the arm's state to the pose at rest, its
    velocity limits scaled down (at most :data:`SPEED_ROUNDS` times) while a chain point sampled every 20 ms
-   (at most :data:`SPEED_SAMPLES` samples) would be faster than ``max_point_speed``; the controller then checks it
+   (at most :data:`SPEED_SAMPLES` samples) would be faster than ``max_point_speed``, from
+   :data:`HINT_GROWTH` times the last retreat's scale (at most 1); the controller then checks it
    over the whole move with the fast loop's own reaction-horizon check before it follows it.
 
 A retreat is a step up the sensed clearance, as the planner's evasion is; it is not the planner's whole search
@@ -50,6 +51,8 @@ ATTEMPTS = 2
 SPEED_ROUNDS = 3
 #: samples of a trajectory's chain points for its point speed (every 20 ms)
 SPEED_SAMPLES = 16
+#: a retreat's first velocity scale is this times the last retreat's (at most 1)
+HINT_GROWTH = 1.25
 
 
 @dataclass(frozen=True)
@@ -87,6 +90,7 @@ class FastRetreat:
         self.arm = horizon.arm
         self.max_step = float(max_step)
         self._otg, self._inp = new_ruckig(limits)
+        self._scale_hint = 1.0 / HINT_GROWTH
         nq = self.arm.nq
         self._probe = np.vstack([np.zeros(nq), EPS * np.eye(nq), -EPS * np.eye(nq)])
         self._lower = np.asarray(self.arm.limits.lower, float)
@@ -141,7 +145,8 @@ class FastRetreat:
         vmax = self.limits.velocity
         floor = float(np.max(np.abs(st.dq) / vmax))
         v0 = np.zeros(len(goal))
-        scale, traj = 1.0, None
+        # from a little above the last retreat's scale (the next is much like it: one or two calculations)
+        scale, traj = max(floor, min(1.0, HINT_GROWTH * self._scale_hint)), None
         for _ in range(SPEED_ROUNDS + 1):
             traj = ruckig_to(self._otg, self._inp, st, goal, v0, scale, vmax)
             if traj is None:
@@ -150,6 +155,7 @@ class FastRetreat:
             if over <= 1.02 or scale <= floor + 1e-9:
                 break
             scale = max(floor, scale * 0.95 / over)
+        self._scale_hint = scale
         return traj, scale
 
     def _point_speed(self, traj: ruckig.Trajectory) -> float:
