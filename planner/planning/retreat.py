@@ -8,8 +8,9 @@ the move the fast loop makes then, at a bounded cost (no IK, no NLP, no search, 
 
 1. One batched pass of the planar chain's closed form (:meth:`planner.planning.horizon.HorizonCheck._chains`)
    at ``q`` and at ``q +- eps e_j`` (``eps`` = 1 mrad, every joint ``j``) gives the sensed clearance ``c_s`` (to
-   the sensed model, m) and the known clearance ``c_k`` (to the declared geometry, m) there, and their gradients
-   ``g_s``, ``g_k`` (m/rad) by central differences: the same quantities as the planner's evasion.
+   the sensed model, m; the spheres within twice the margin of the arm at ``q``) and the known clearance ``c_k`` (to
+   the declared geometry, m) there, and their gradients ``g_s``, ``g_k`` (m/rad) by central differences: the same
+   quantities as the planner's evasion.
 2. The directions are ``g_s`` and, where the two pull against each other (``g_s . g_k < 0``), ``g_s`` less its
    component along ``g_k`` (an obstacle coming down onto an arm near the floor is left sideways, not into the
    floor). Each is tried at ``q + f max_step d / |d|_inf`` (f = 1, 1/2, 1/4; within the joint limits), all in one
@@ -35,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 import ruckig
 
-from planner.planning.horizon import HorizonCheck, sensed_clearances
+from planner.planning.horizon import HorizonCheck, _sensed_near_kernel, sensed_clearances
 from planner.planning.rules import CLOSER_SLACK
 from planner.planning.settings import ControlLimits, ControlSettings, PlannerSettings
 from planner.planning.worker import new_ruckig, ruckig_to
@@ -103,6 +104,25 @@ class FastRetreat:
         S = sensed_clearances(model, P, self.arm.link_radius, 2.0 * self.settings.margin)
         return S, K
 
+    def _probed(self, q: np.ndarray, model: SensedModel) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_clearances` of ``q`` and its probes ``q +- EPS e_j``, the sensed part measured between the
+        spheres and the run of links within twice the margin of each other at ``q`` alone (a probe moves no link
+        point more than ``EPS`` times the chain's largest lever, 1 mm a metre of reach: no other pair comes within
+        the margin there, so the smallest clearance below the margin is the same)."""
+        P, K = self.horizon._chains(q[None, :] + self._probe)
+        reach = 2.0 * self.settings.margin
+        S = np.full(len(P), np.inf)
+        each = model.link_clearances(P[0], self.arm.link_radius)  # (links, spheres) at q
+        pairs = each < reach
+        if np.any(pairs):
+            spheres, links = np.any(pairs, axis=0), np.flatnonzero(np.any(pairs, axis=1))
+            lo, hi = int(links[0]), int(links[-1])
+            _sensed_near_kernel(np.ascontiguousarray(P[:, lo:hi + 2]),
+                                np.ascontiguousarray(model.centres[spheres], dtype=float),
+                                np.ascontiguousarray(model.effective_radii()[spheres], dtype=float),
+                                float(self.arm.link_radius), reach, S)
+        return S, K
+
     def plan(self, st, model: SensedModel | None) -> RetreatMove | None:
         """A retreat from the state ``st`` (``q, dq, ddq``: rad, rad/s, rad/s^2) away from ``model``; None when
         nothing sensed is inside the margin, or no candidate raises the sensed clearance and keeps the need, or
@@ -111,7 +131,7 @@ class FastRetreat:
             return None
         q = np.asarray(st.q, float)
         nq = len(q)
-        S, K = self._clearances(q[None, :] + self._probe, model)
+        S, K = self._probed(q, model)
         s0, k0 = float(S[0]), float(K[0])
         if not s0 < self.settings.margin:
             return None
