@@ -39,9 +39,9 @@ from z = 0.48 m up) on the paper's semicircle, and for each ``--workers`` kind:
    (:class:`planner.planning.executors.fast_loop_priority`; the planner worker stays in ``SCHED_BATCH``); the
    table's ``scheduling`` column says which class each ran in; ``--normal-class`` runs them in the normal class.
 
-Prints a markdown table (median, p99, p99.9 and max of the fast step in ms, wall and CPU; the GC's share; the worker's latency median, p99
-and max in ms; the answers adopted, stale and rejected; the fast loop's own brakes) and, with ``--json FILE``,
-writes every number with the machine's load average before and after.
+Prints a markdown table (median, p99, p99.9 and max of the fast step in ms, wall and CPU; the GC's share; the
+worker's latency median, p99 and max in ms; the answers adopted, stale and rejected; the fast loop's own brakes
+and retreats) and, with ``--json FILE``, writes every number with the machine's load average before and after.
 
 Run: ``python benchmarks/control_cycle.py [--n 4 16 64 128] [--workers thread process] [--seconds 6]
 [--warmup 2] [--seed 0] [--no-peer] [--normal-class] [--layout sweep|all_round_tip] [--json FILE]``
@@ -83,7 +83,7 @@ from planner.world.truth import World  # noqa: E402
 COLUMNS = ("N", "worker", "scheduling",
            "step median ms", "step p99 ms", "step p99.9 ms", "step max ms", "cpu median ms",
            "cpu p99 ms", "cpu p99.9 ms", "cpu max ms", "gc share", "planner median ms", "planner p99 ms",
-           "planner max ms", "adopted", "stale", "rejected", "brakes")
+           "planner max ms", "adopted", "stale", "rejected", "brakes", "retreats")
 
 
 #: the sensor layouts ``--layout`` names: the static scenes' default and the closed loop's (robots.layout)
@@ -178,7 +178,7 @@ def wall_clock(sc: Scenario, cache, q0: np.ndarray, worker: str, seconds: float,
                "step": stats(step_s), "step_cpu": stats(cpu_s), "gc_in_steps": stats(gc_s[gc_s > 0]),
                "gc_share": float(gc_s.sum() / max(cpu_s.sum(), 1e-12)), "planner_latency": stats(planner_s),
                "requests": st.requests, "adopted": st.adopted, "stale": st.stale, "rejected": st.rejected,
-               "hazards": st.hazards, "brakes": st.brakes, "busy_fraction": busy / n,
+               "hazards": st.hazards, "brakes": st.brakes, "retreats": st.retreats, "busy_fraction": busy / n,
                "path_deg_reached": float(np.degrees(ctl.s)), "statuses": dict(statuses),
                "horizon_samples_max": ctl.horizon.max_samples}
     return out
@@ -324,10 +324,12 @@ def summary_row(r: dict) -> dict:
            "cpu max ms": r["step_cpu"]["max_ms"]}
     if r["worker"] == PEER:
         return {**row, "gc share": math.nan, "planner median ms": math.nan, "planner p99 ms": math.nan,
-                "planner max ms": math.nan, "adopted": "-", "stale": "-", "rejected": "-", "brakes": "-"}
+                "planner max ms": math.nan, "adopted": "-", "stale": "-", "rejected": "-", "brakes": "-",
+                "retreats": "-"}
     return {**row, "gc share": r["gc_share"], "planner median ms": r["planner_latency"]["median_ms"],
             "planner p99 ms": r["planner_latency"]["p99_ms"], "planner max ms": r["planner_latency"]["max_ms"],
-            "adopted": r["adopted"], "stale": r["stale"], "rejected": r["rejected"], "brakes": r["brakes"]}
+            "adopted": r["adopted"], "stale": r["stale"], "rejected": r["rejected"], "brakes": r["brakes"],
+            "retreats": r.get("retreats", "-")}
 
 
 def peer_ratios(rows: list[dict]) -> list[dict]:
