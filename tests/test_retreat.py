@@ -125,3 +125,28 @@ def test_no_retreat_without_something_inside_the_margin(arm8):
     far = SensedModel(sc.sensor)
     far.add_sphere(arm.chain_points(q)[-1] + np.array([0.0, 0.0, 0.2]), 0.04)
     assert ctl.retreat.plan(st, far) is None
+
+
+def test_the_probed_gradients_are_those_of_every_joint_against_the_whole_model(arm8):
+    """FastRetreat._probed measures the links and spheres near each other and probes only the joints that move
+    those links: its clearances and gradients equal central differences of the Pinocchio chain against the whole
+    model over every joint (the joints past the near links' get 0)."""
+    sc, ctl = arm8
+    arm, rules = sc.arm, ctl.rules
+    q = np.asarray(ctl.planner.start(sc.path.point(sc.path.start)).q, float)
+    pts = arm.chain_points(q)
+    model = SensedModel(sc.sensor)
+    model.add_sphere(0.5 * (pts[2] + pts[3]) - np.array([0.0, 0.0, 0.012 + 0.03 + arm.link_radius]), 0.03)
+    model.add_sphere(pts[-1] + np.array([0.0, 0.0, 0.5]), 0.05)  # far from every link
+    s0, k0, g_s, g_k = ctl.retreat._probed(q, model)
+    now = rules.pose_clearance(q, model)
+    assert s0 == pytest.approx(now.sensed, abs=1e-9) and k0 == pytest.approx(now.known, abs=1e-9)
+    eps = 1e-3
+    for j in range(arm.nq):
+        e = np.zeros(arm.nq)
+        e[j] = eps
+        up, down = rules.pose_clearance(q + e, model), rules.pose_clearance(q - e, model)
+        assert g_s[j] == pytest.approx((up.sensed - down.sensed) / (2 * eps), abs=1e-6)
+        if j <= 3:  # the base and the pitch joints 1..3, which move link 2 (the near one): probed
+            assert g_k[j] == pytest.approx((up.known - down.known) / (2 * eps), abs=1e-6)
+    assert np.all(g_s[4:] == 0.0) and np.all(g_k[4:] == 0.0) and np.any(np.abs(g_s[:4]) > 1e-3)

@@ -7,10 +7,11 @@ in the wall-clock runs of ``experiments/moving_obstacles.py`` was a held arm rea
 the move the fast loop makes then, at a bounded cost (no IK, no NLP, no search, no unbounded loop):
 
 1. One batched pass of the planar chain's closed form (:meth:`planner.planning.horizon.HorizonCheck._chains`)
-   at ``q`` and at ``q +- eps e_j`` (``eps`` = 1 mrad, every joint ``j``) gives the sensed clearance ``c_s`` (to
-   the sensed model, m; the spheres within twice the margin of the arm at ``q``) and the known clearance ``c_k`` (to
-   the declared geometry, m) there, and their gradients ``g_s``, ``g_k`` (m/rad) by central differences: the same
-   quantities as the planner's evasion.
+   at ``q`` and at ``q +- eps e_j`` (``eps`` = 1 mrad, every joint ``j`` that moves a link near a sphere) gives
+   the sensed clearance ``c_s`` (to the sensed model, m; the links and spheres within twice the margin of each
+   other at ``q``) and the known clearance ``c_k`` (to the declared geometry, m) there, and their gradients
+   ``g_s``, ``g_k`` (m/rad) by central differences: the same quantities as the planner's evasion
+   (:meth:`FastRetreat._probed`).
 2. The directions are ``g_s`` and, where the two pull against each other (``g_s . g_k < 0``), ``g_s`` less its
    component along ``g_k`` (an obstacle coming down onto an arm near the floor is left sideways, not into the
    floor). Each is tried at ``q + f max_step d / |d|_inf`` (f = 1, 1/2, 1/4; within the joint limits), all in one
@@ -92,8 +93,6 @@ class FastRetreat:
         self.max_step = float(max_step)
         self._otg, self._inp = new_ruckig(limits)
         self._scale_hint = 1.0 / HINT_GROWTH
-        nq = self.arm.nq
-        self._probe = np.vstack([np.zeros(nq), EPS * np.eye(nq), -EPS * np.eye(nq)])
         self._lower = np.asarray(self.arm.limits.lower, float)
         self._upper = np.asarray(self.arm.limits.upper, float)
 
@@ -104,24 +103,37 @@ class FastRetreat:
         S = sensed_clearances(model, P, self.arm.link_radius, 2.0 * self.settings.margin)
         return S, K
 
-    def _probed(self, q: np.ndarray, model: SensedModel) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`_clearances` of ``q`` and its probes ``q +- EPS e_j``, the sensed part measured between the
-        spheres and the run of links within twice the margin of each other at ``q`` alone (a probe moves no link
-        point more than ``EPS`` times the chain's largest lever, 1 mm a metre of reach: no other pair comes within
-        the margin there, so the smallest clearance below the margin is the same)."""
-        P, K = self.horizon._chains(q[None, :] + self._probe)
+    def _probed(self, q: np.ndarray, model: SensedModel) -> tuple[float, float, np.ndarray, np.ndarray] | None:
+        """The sensed and known clearances (m) at ``q`` and their gradients (m/rad) by central differences
+        (``q +- EPS e_j``): ``(c_s, c_k, g_s, g_k)``; None when no link is within twice the margin of a sphere.
+
+        The sensed part is measured between the spheres and the run of links ``lo..hi`` within twice the margin of
+        each other at ``q`` alone (a probe moves no link point more than ``EPS`` times the chain's largest lever,
+        1 mm a metre of reach: no other pair comes within the margin there, so the smallest clearance below the
+        margin is the same), and only the joints that move those links are probed (the base and the pitch joints
+        up to ``hi + 1``; the others move only links farther than that from every sphere: their ``g_s`` is 0, and
+        ``g_k`` is kept to the same joints, the only ones a step along ``g_s`` turns)."""
         reach = 2.0 * self.settings.margin
+        pairs = model.link_clearances(self.horizon.chain.points(q[None, :])[0], self.arm.link_radius) < reach
+        if not np.any(pairs):
+            return None
+        spheres, links = np.any(pairs, axis=0), np.flatnonzero(np.any(pairs, axis=1))
+        lo, hi = int(links[0]), int(links[-1])
+        nq = len(q)
+        m = min(nq, hi + 2)
+        probe = np.zeros((1 + 2 * m, nq))
+        probe[1:m + 1, :m] = EPS * np.eye(m)
+        probe[m + 1:, :m] = -EPS * np.eye(m)
+        P, K = self.horizon._chains(q[None, :] + probe)
         S = np.full(len(P), np.inf)
-        each = model.link_clearances(P[0], self.arm.link_radius)  # (links, spheres) at q
-        pairs = each < reach
-        if np.any(pairs):
-            spheres, links = np.any(pairs, axis=0), np.flatnonzero(np.any(pairs, axis=1))
-            lo, hi = int(links[0]), int(links[-1])
-            _sensed_near_kernel(np.ascontiguousarray(P[:, lo:hi + 2]),
-                                np.ascontiguousarray(model.centres[spheres], dtype=float),
-                                np.ascontiguousarray(model.effective_radii()[spheres], dtype=float),
-                                float(self.arm.link_radius), reach, S)
-        return S, K
+        _sensed_near_kernel(np.ascontiguousarray(P[:, lo:hi + 2]),
+                            np.ascontiguousarray(model.centres[spheres], dtype=float),
+                            np.ascontiguousarray(model.effective_radii()[spheres], dtype=float),
+                            float(self.arm.link_radius), reach, S)
+        g_s, g_k = np.zeros(nq), np.zeros(nq)
+        g_s[:m] = (S[1:m + 1] - S[m + 1:]) / (2 * EPS)
+        g_k[:m] = (K[1:m + 1] - K[m + 1:]) / (2 * EPS)
+        return float(S[0]), float(K[0]), g_s, g_k
 
     def plan(self, st, model: SensedModel | None) -> RetreatMove | None:
         """A retreat from the state ``st`` (``q, dq, ddq``: rad, rad/s, rad/s^2) away from ``model``; None when
@@ -130,13 +142,12 @@ class FastRetreat:
         if model is None or len(model) == 0:
             return None
         q = np.asarray(st.q, float)
-        nq = len(q)
-        S, K = self._probed(q, model)
-        s0, k0 = float(S[0]), float(K[0])
+        probed = self._probed(q, model)
+        if probed is None:
+            return None
+        s0, k0, g_s, g_k = probed
         if not s0 < self.settings.margin:
             return None
-        g_s = (S[1:nq + 1] - S[nq + 1:]) / (2 * EPS)
-        g_k = (K[1:nq + 1] - K[nq + 1:]) / (2 * EPS)
         if not np.all(np.isfinite(g_s)) or float(np.max(np.abs(g_s))) < 1e-9:
             return None
         directions = [g_s]
