@@ -141,12 +141,16 @@ def test_the_probed_gradients_are_those_of_every_joint_against_the_whole_model(a
     s0, k0, g_s, g_k = ctl.retreat._probed(q, model)
     now = rules.pose_clearance(q, model)
     assert s0 == pytest.approx(now.sensed, abs=1e-9) and k0 == pytest.approx(now.known, abs=1e-9)
+    # the probed joints: the base and the pitch joints up to the last link within twice the margin of a sphere's
+    near = np.flatnonzero((model.link_clearances(pts, arm.link_radius) < 2 * ctl.settings.margin).any(axis=1))
+    m = int(near[-1]) + 2
+    assert m < arm.nq  # some joints are not probed
     eps = 1e-3
     for j in range(arm.nq):
         e = np.zeros(arm.nq)
         e[j] = eps
         up, down = rules.pose_clearance(q + e, model), rules.pose_clearance(q - e, model)
         assert g_s[j] == pytest.approx((up.sensed - down.sensed) / (2 * eps), abs=1e-6)
-        if j <= 3:  # the base and the pitch joints 1..3, which move link 2 (the near one): probed
+        if j < m:
             assert g_k[j] == pytest.approx((up.known - down.known) / (2 * eps), abs=1e-6)
-    assert np.all(g_s[4:] == 0.0) and np.all(g_k[4:] == 0.0) and np.any(np.abs(g_s[:4]) > 1e-3)
+    assert np.all(g_s[m:] == 0.0) and np.all(g_k[m:] == 0.0) and np.any(np.abs(g_s[:m]) > 1e-3)
