@@ -172,7 +172,8 @@ class FastRetreat:
 
     def _trajectory(self, st, goal: np.ndarray) -> tuple[ruckig.Trajectory, float] | None:
         """Ruckig from ``st`` to ``goal`` at rest, every sampled chain point below ``max_point_speed`` (m/s):
-        ``(trajectory, velocity scale)``, None when Ruckig has none."""
+        ``(trajectory, velocity scale)``; None when Ruckig has none, or none below it within the rounds (unless the
+        arm is already as fast as the scale allows: Ruckig brings it down from there)."""
         vmax = self.limits.velocity
         floor = float(np.max(np.abs(st.dq) / vmax))
         v0 = np.zeros(len(goal))
@@ -184,10 +185,11 @@ class FastRetreat:
                 return None
             over = self._point_speed(traj) / self.control.max_point_speed
             if over <= 1.02 or scale <= floor + 1e-9:
-                break
+                self._scale_hint = scale
+                return traj, scale
             scale = max(floor, scale * 0.95 / over)
         self._scale_hint = scale
-        return traj, scale
+        return None
 
     def _point_speed(self, traj: ruckig.Trajectory) -> float:
         """The fastest chain point (m/s) of ``traj``, its chain points sampled every 20 ms (at most
