@@ -24,7 +24,20 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linprog
 
-__all__ = ["LENGTH_COST", "MAX_PIECES", "max_min_step"]
+__all__ = ["LENGTH_COST", "MAX_PIECES", "ascent_directions", "max_min_step"]
+
+def ascent_directions(g_b: np.ndarray, g_o: np.ndarray) -> list[np.ndarray]:
+    """The directions an evasion tries (m/rad gradients in q): ``g_b``, the binding clearance's gradient, and,
+    where the other clearance's gradient ``g_o`` pulls against it (``g_b . g_o < 0``), ``g_b`` less its component
+    along ``g_o`` (to first order the other clearance does not fall along it)."""
+    directions = [g_b]
+    dot, oo = float(g_b @ g_o), float(g_o @ g_o)
+    if np.all(np.isfinite(g_o)) and dot < 0.0 and oo > 1e-18:
+        p = g_b - (dot / oo) * g_o
+        if float(np.max(np.abs(p))) > 1e-9:
+            directions.append(p)
+    return directions
+
 
 #: at most this many of the nearest pieces enter the LP (the rest are further from binding)
 MAX_PIECES = 64

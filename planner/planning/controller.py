@@ -453,7 +453,7 @@ class Controller:
         self.executor = (executor or (lambda p: make_executor(c.worker, p)))(self.planning)
         self.horizon = HorizonCheck(self._arm, self.settings, self.known, self.limits, c.period, self.max_step)
         #: the fast loop's own retreat while the planner's answer is late (module docstring, *retreat*)
-        self.retreat = FastRetreat(self.horizon, self.settings, c, self.limits, self.max_step)
+        self.retreat = FastRetreat(self.horizon, self.rules, c, self.limits, self.max_step)
         self._otg, self._inp = new_ruckig(self.limits)
         if hasattr(self.executor, "prepare"):
             # a worker's courier rebuilds each answer's Ruckig trajectory as it arrives, outside the steps (the

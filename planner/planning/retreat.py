@@ -38,8 +38,9 @@ import numpy as np
 import ruckig
 
 from planner.planning.horizon import HorizonCheck, _sensed_near_kernel, sensed_clearances
-from planner.planning.rules import CLOSER_SLACK
-from planner.planning.settings import ControlLimits, ControlSettings, PlannerSettings
+from planner.planning.ascent import ascent_directions
+from planner.planning.rules import PoseClearance, Rules
+from planner.planning.settings import ControlLimits, ControlSettings
 from planner.planning.worker import new_ruckig, ruckig_to
 from planner.sensing.model import SensedModel
 
@@ -82,13 +83,14 @@ class FastRetreat:
 
     Args:
         horizon: the controller's reaction-horizon check (its chain, known geometry and arm);
-        settings: the planner's settings (``margin``, ``transit_margin``); control: the controller's
+        rules: the planner's rules (their ``margin`` and safe-segment need); control: the controller's
             (``max_point_speed``); limits: the Ruckig limits; max_step: the planner's trust region, rad.
     """
 
-    def __init__(self, horizon: HorizonCheck, settings: PlannerSettings, control: ControlSettings,
-                 limits: ControlLimits, max_step: float):
-        self.horizon, self.settings, self.control, self.limits = horizon, settings, control, limits
+    def __init__(self, horizon: HorizonCheck, rules: Rules, control: ControlSettings, limits: ControlLimits,
+                 max_step: float):
+        self.horizon, self.rules, self.control, self.limits = horizon, rules, control, limits
+        self.settings = rules.settings
         self.arm = horizon.arm
         self.max_step = float(max_step)
         self._otg, self._inp = new_ruckig(limits)
@@ -150,19 +152,12 @@ class FastRetreat:
             return None
         if not np.all(np.isfinite(g_s)) or float(np.max(np.abs(g_s))) < 1e-9:
             return None
-        directions = [g_s]
-        dot, kk = float(g_s @ g_k), float(g_k @ g_k)
-        if np.all(np.isfinite(g_k)) and dot < 0.0 and kk > 1e-18:
-            p = g_s - (dot / kk) * g_k
-            if float(np.max(np.abs(p))) > 1e-9:
-                directions.append(p)
+        directions = ascent_directions(g_s, g_k)
         poses = np.array([np.clip(q + f * self.max_step * d / np.max(np.abs(d)), self._lower, self._upper)
                           for d in directions for f in FRACTIONS])
         Sc, Kc = self._clearances(poses, model)
-        tm = self.settings.transit_margin
-        need_s = tm if s0 >= tm else s0 - CLOSER_SLACK
-        need_k = tm if k0 >= tm else k0 - CLOSER_SLACK
-        good = np.flatnonzero((Sc > s0 + 1e-4) & (Sc >= need_s) & (Kc >= need_k))
+        need = self.rules.need_from(PoseClearance(s0, k0))
+        good = np.flatnonzero((Sc > s0 + 1e-4) & (Sc >= need.sensed) & (Kc >= need.known))
         order = good[np.argsort(-Sc[good], kind="stable")]
         for i in order[:ATTEMPTS]:
             found = self._trajectory(st, poses[i])

@@ -151,8 +151,11 @@ class Rules:
     def segment_need(self, start: np.ndarray, model: SensedModel) -> PoseClearance:
         """What a motion from ``start`` (rad) must keep (m) from the sensed model and, apart, the known geometry:
         ``transit_margin``, or, starting closer than that, no less than now less :data:`CLOSER_SLACK`."""
+        return self.need_from(self.pose_clearance(start, model))
+
+    def need_from(self, c: PoseClearance) -> PoseClearance:
+        """:meth:`segment_need` of a motion whose start has the clearance ``c`` (m)."""
         tm = self.settings.transit_margin
-        c = self.pose_clearance(start, model)
         return PoseClearance(*(tm if x >= tm else x - CLOSER_SLACK for x in (c.sensed, c.known)))
 
     def safe_segment(self, poses: Iterable[np.ndarray], start: np.ndarray, model: SensedModel) -> bool:

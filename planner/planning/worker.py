@@ -43,7 +43,7 @@ import numpy as np
 import ruckig
 
 from planner.core.packing import pack, unpack
-from planner.planning.ascent import max_min_step
+from planner.planning.ascent import ascent_directions, max_min_step
 from planner.planning.path_planner import RECOVERY_AHEAD, PathPlanner
 from planner.planning.rules import PoseClearance, segment_samples
 from planner.planning.settings import ControlLimits, ControlSettings, Mode
@@ -522,12 +522,7 @@ class Planning:
         g_b, g_o = g[binding], g[1 - binding]
         if not np.all(np.isfinite(g_b)) or np.max(np.abs(g_b)) < 1e-9:
             return None
-        directions = [g_b]
-        dot, oo = float(g_b @ g_o), float(g_o @ g_o)
-        if np.all(np.isfinite(g_o)) and dot < 0.0 and oo > 1e-18:
-            p = g_b - (dot / oo) * g_o
-            if np.max(np.abs(p)) > 1e-9:
-                directions.append(p)
+        directions = ascent_directions(g_b, g_o)
         # the clearance is a minimum over many spheres (not smooth): several step lengths, checked at the pose
         # and along the motion there (a longer step whose motion is not clear may have a shorter one that is)
         found = self._evasive_move(st, model, [self.max_step * d / np.max(np.abs(d)) for d in directions], binding,
