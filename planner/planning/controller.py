@@ -995,7 +995,8 @@ class Controller:
             if hazard:
                 self._ik_hazard = hazard
                 self.stats.brakes += 1
-        if self._may_retreat(t, wait, gap) and self._retreat(t):
+        retreat_from = self._may_retreat(t, wait, gap)
+        if retreat_from is not None and self._retreat(t, retreat_from):
             hazard = ""
         if hazard:
             self.reason = hazard
@@ -1051,28 +1052,29 @@ class Controller:
         return (f"tracking error {error:.4f} rad > {self.control.tracking_tolerance:g} rad: re-planned from the "
                 "measured configuration")
 
-    def _may_retreat(self, t: float, wait: bool, gap: bool) -> bool:
+    def _may_retreat(self, t: float, wait: bool, gap: bool) -> _State | None:
         """The fast loop may retreat on its own at ``t`` (module docstring, *retreat*): on the real clock, with
         something sensed, no evasive move begun within the last IK period, no gap and the tracking not lost, the
         planner late (a request's answer overdue, or no answer that was not stale for a deadline and an IK
-        period), and something sensed within the margin of the pose where the command takes effect."""
+        period), and something sensed within the margin of the pose where the command takes effect: the followed
+        state there, where the retreat starts (None: no retreat)."""
         c = self.control
         if wait or gap or self.model is None or len(self.model) == 0 or t < self._evading_until:
-            return False
+            return None
         if len(self._resync_times) >= c.tracking_resyncs:
-            return False
+            return None
         overdue = any(r.t_due < t + self._commit - 1e-9 for r, _ in self._pending.values())
         if not (overdue or t - self._heard_t > self.deadline + c.ik_period + 1e-9):
-            return False
-        return self._sensed_within_margin(self._sample(t + self._commit).q)
+            return None
+        st = self._sample(t + self._commit)
+        return st if self._sensed_within_margin(st.q) else None
 
-    def _retreat(self, t: float) -> bool:
-        """Retreat (:class:`planner.planning.retreat.FastRetreat`) from the followed state where the command takes
-        effect, if the move passes the fast loop's check over its whole length from ``t`` (s): then it is
+    def _retreat(self, t: float, st: _State) -> bool:
+        """Retreat (:class:`planner.planning.retreat.FastRetreat`) from ``st``, the followed state where the command
+        takes effect, if the move passes the fast loop's check over its whole length from ``t`` (s): then it is
         followed (status ``avoiding``, the path held as after an evasion) and True."""
         c = self.control
         t_b = t + self._commit
-        st = self._sample(t_b)
         mv = self.retreat.plan(st, self.model)
         if mv is None:
             return False
